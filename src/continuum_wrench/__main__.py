@@ -1,0 +1,5 @@
+"""``python -m continuum_wrench`` runs the command-line interface."""
+
+from continuum_wrench.cli import main
+
+raise SystemExit(main())

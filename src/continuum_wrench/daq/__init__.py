@@ -1,0 +1,1 @@
+"""daq layer (see DESIGN.md)."""

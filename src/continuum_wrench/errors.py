@@ -1,0 +1,147 @@
+"""One rooted exception tree for the whole package.
+
+Every error this package raises on purpose is a ``ContinuumWrenchError``. Foreign errors
+(numpy, tomllib, python-can, pyserial, mcap, ...) are converted at the boundary with
+``raise ... from``. Errors that describe bad input also derive from ``ValueError`` so that
+generic callers can catch them the usual way::
+
+    ContinuumWrenchError
+    ├── InputError (ValueError)            bad argument to a public function
+    │   ├── ShapeError                     wrong array shape / length
+    │   ├── NonFiniteError                 NaN or inf where a number is required
+    │   └── OutOfRangeError                a finite value outside configured limits
+    ├── ConfigError (ValueError)           a configuration / calibration / scenario file
+    │   ├── UnknownKeyError                a key the schema does not know
+    │   ├── MissingKeyError                a required key is absent
+    │   └── BadValueError                  wrong type, unit or value for a known key
+    ├── EstimationError                    the estimator cannot produce a wrench
+    ├── ProtocolError                      a frame or datagram that does not decode
+    │   ├── FramingError                   serial framing (COBS) damaged
+    │   └── ChecksumError                  CRC mismatch
+    ├── LinkBudgetError (ValueError)       configuration exceeds the link capacity
+    ├── CommandError (ValueError)          an actuator command rejected by the limits
+    ├── BackendError                       a device backend cannot do what was asked
+    │   ├── BackendUnavailableError        unknown URL scheme or hardware not present
+    │   ├── BackendStateError              call not allowed in the current lifecycle state
+    │   ├── DeviceFaultError               the device reported a fault (latched)
+    │   ├── HeartbeatTimeoutError          a peer's heartbeat or sample stream went silent
+    │   └── DisconnectedError              the link went away
+    ├── RecordingError                     a log file cannot be written or read
+    │   └── LogFormatError (ValueError)    malformed / truncated / wrong-schema log file
+    ├── SafetyError                        the supervisor refused or faulted
+    └── DependencyMissingError (ImportError)  an optional part is not installed
+"""
+
+from __future__ import annotations
+
+
+class ContinuumWrenchError(Exception):
+    """Root of every error raised on purpose by continuum_wrench."""
+
+
+class InputError(ContinuumWrenchError, ValueError):
+    """A bad argument to a public function."""
+
+
+class ShapeError(InputError):
+    """An array argument has the wrong shape or length."""
+
+
+class NonFiniteError(InputError):
+    """NaN or inf where a finite number is required."""
+
+
+class OutOfRangeError(InputError):
+    """A finite value outside the configured limits."""
+
+
+class ConfigError(ContinuumWrenchError, ValueError):
+    """A configuration, calibration or scenario file is wrong."""
+
+
+class UnknownKeyError(ConfigError):
+    """A key that the schema does not know."""
+
+
+class MissingKeyError(ConfigError):
+    """A required key is absent."""
+
+
+class BadValueError(ConfigError):
+    """A known key has the wrong type, unit or value."""
+
+
+class EstimationError(ContinuumWrenchError):
+    """The estimator cannot produce a wrench for these inputs."""
+
+
+class ProtocolError(ContinuumWrenchError):
+    """A frame or datagram that does not decode to a valid message."""
+
+
+class FramingError(ProtocolError):
+    """Serial framing (COBS / delimiter) is damaged."""
+
+
+class ChecksumError(ProtocolError):
+    """The CRC of a frame does not match its contents."""
+
+
+class LinkBudgetError(ContinuumWrenchError, ValueError):
+    """A configuration needs more of a link's capacity than allowed."""
+
+
+class CommandError(ContinuumWrenchError, ValueError):
+    """An actuator command rejected by the command limits."""
+
+
+class BackendError(ContinuumWrenchError):
+    """A device backend cannot do what was asked."""
+
+
+class BackendUnavailableError(BackendError):
+    """Unknown backend URL scheme, or the hardware / driver is not present."""
+
+
+class BackendStateError(BackendError):
+    """The call is not allowed in the backend's current lifecycle state."""
+
+
+class DeviceFaultError(BackendError):
+    """A device reported a fault; it stays latched until an explicit reset."""
+
+
+class HeartbeatTimeoutError(BackendError):
+    """A peer's heartbeat or sample stream went silent for longer than allowed."""
+
+
+class DisconnectedError(BackendError):
+    """The link to the device went away."""
+
+
+class RecordingError(ContinuumWrenchError):
+    """A log file cannot be written or read."""
+
+
+class LogFormatError(RecordingError, ValueError):
+    """A malformed, truncated or wrong-schema log file."""
+
+
+class SafetyError(ContinuumWrenchError):
+    """The safety supervisor refused a command or faulted."""
+
+
+class DependencyMissingError(ContinuumWrenchError, ImportError):
+    """An optional dependency is not installed; the message names the fix."""
+
+
+def require(module: str, extra: str) -> object:
+    """Import an optional dependency or fail fast naming the install command."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:  # pragma: no cover - exercised only without the extra
+        raise DependencyMissingError(
+            f"{module!r} is not installed; install it with: pip install 'continuum-wrench[{extra}]'"
+        ) from exc

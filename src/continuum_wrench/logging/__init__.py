@@ -1,0 +1,1 @@
+"""logging layer (see DESIGN.md)."""

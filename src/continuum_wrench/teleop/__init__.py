@@ -1,0 +1,1 @@
+"""teleop layer (see DESIGN.md)."""
