@@ -1,0 +1,60 @@
+"""The ``continuum-wrench`` command line.
+
+Each sub-command lives in its own module of this package and exposes
+``register(subparsers)``; the module's heavy imports happen inside its handler so that
+``continuum-wrench --help`` stays fast. Every ``ContinuumWrenchError`` becomes a one-line
+message on stderr and exit status 2; nothing prints a traceback for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from continuum_wrench import __version__
+from continuum_wrench.errors import ContinuumWrenchError
+
+#: Sub-command modules, in the order ``--help`` lists them.
+COMMAND_MODULES: tuple[str, ...] = (
+    "continuum_wrench.cli.index",
+    "continuum_wrench.cli.estimate",
+)
+
+EXIT_OK = 0
+EXIT_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with exit status 2 and a one-line message (its default, made explicit)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="continuum-wrench",
+        description="Intrinsic wrench sensing for multi-segment continuum robots "
+        "(Xu & Simaan, IEEE T-RO 2010).",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the process exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help()
+        return EXIT_ERROR
+    try:
+        return int(handler(args) or EXIT_OK)
+    except ContinuumWrenchError as exc:
+        print(f"continuum-wrench {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        return 130

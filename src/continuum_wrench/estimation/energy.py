@@ -1,0 +1,102 @@
+"""Elastic and gravitational potential energy and its analytic gradient (eq. 14, MODEL.md).
+
+Elastic energy of segment t with secondary lengths L_ti = L_t + q_ti (local, corrected when
+the model is corrected):  E_t = (eps^2 / 2) [E I / L + sum_i E I / L_ti]. The secondary
+curvature is read as eps / L_ti (MODEL.md's reading of the ambiguous scan).
+
+Gravity (MODEL.md): E_g = -sum_t gamma_t L_t (P_{t-1} + R_{t-1} c_t) . g, c_t the arc centroid.
+The paper differentiated it numerically; here the gradient is analytic, from the centroid
+Jacobians and the twist of every proximal segment.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from continuum_wrench.estimation.kinematics import (
+    THETA_0,
+    Array,
+    Params,
+    SegmentKinematics,
+    Stack,
+    coeff_centroid,
+    cross,
+    local_joint_values,
+)
+
+
+def elastic_energy(theta: Array, delta: Array, p: Params) -> Array:
+    """Sum over segments of eq. (14); shape (...)."""
+    eps = theta - THETA_0
+    q, _, _ = local_joint_values(theta, delta, p)
+    lengths = p.length[..., None] + q
+    inv = 1.0 / p.length + np.sum(1.0 / lengths, axis=-1)
+    return np.sum(0.5 * eps**2 * p.ei * inv, axis=-1)
+
+
+def elastic_gradient(theta: Array, delta: Array, p: Params) -> tuple[Array, Array]:
+    """dE/dtheta_L and dE/ddelta of eq. (14), each (..., n)."""
+    eps = theta - THETA_0
+    q, dq_dth, dq_dde = local_joint_values(theta, delta, p)
+    lengths = p.length[..., None] + q
+    inv = 1.0 / p.length + np.sum(1.0 / lengths, axis=-1)
+    inv2 = 1.0 / lengths**2
+    half = 0.5 * eps**2 * p.ei
+    d_theta = eps * p.ei * inv - half * np.sum(inv2 * dq_dth, axis=-1)
+    d_delta = -half * np.sum(inv2 * dq_dde, axis=-1)
+    return d_theta, d_delta
+
+
+def _centroids(theta: Array, delta: Array, p: Params) -> tuple[Array, Array, Array]:
+    """Local arc centroid c_t (..., n, 3) and its partials dc/dtheta, dc/ddelta."""
+    eps = theta - THETA_0
+    g1, g2, dg1, dg2 = coeff_centroid(eps)
+    cd, sd = np.cos(delta), np.sin(delta)
+    L = p.length
+    c = np.stack([L * cd * g1, -L * sd * g1, L * g2], axis=-1)
+    dc_th = np.stack([L * cd * dg1, -L * sd * dg1, L * dg2], axis=-1)
+    dc_de = np.stack([-L * sd * g1, -L * cd * g1, np.zeros_like(g1)], axis=-1)
+    return c, dc_th, dc_de
+
+
+def gravity_energy(theta: Array, delta: Array, p: Params, frames: Stack) -> Array:
+    """E_g = -sum_t gamma_t L_t (P_{t-1} + R_{t-1} c_t) . g; shape (...)."""
+    c, _, _ = _centroids(theta, delta, p)
+    x = frames.base_pos + np.einsum("...ij,...j->...i", frames.base_rot, c)
+    m = p.mass * p.length
+    return -np.sum(m * (x @ p.gravity), axis=-1)
+
+
+def gravity_gradient(
+    theta: Array, delta: Array, p: Params, seg: SegmentKinematics, frames: Stack
+) -> tuple[Array, Array]:
+    """Analytic gradient of :func:`gravity_energy`, each (..., n).
+
+    For k < t the centroid x_t moves rigidly with segment k's end disk:
+    dx_t/dpsi_k = R_{k-1} J_kv + (R_{k-1} J_kw) x (x_t - P_k); for k = t only through c_t.
+    """
+    c, dc_th, dc_de = _centroids(theta, delta, p)
+    x = frames.base_pos + np.einsum("...ij,...j->...i", frames.base_rot, c)
+    m = p.mass * p.length  # (n,)
+    g = p.gravity
+    n = theta.shape[-1]
+    weight = m[:, None] * g  # (n, 3) gravity force on each segment
+    jv = frames.base_rot @ seg.jv  # (..., n, 3, 2)
+    jw = frames.base_rot @ seg.jw
+    grads = []
+    for col, dc in ((0, dc_th), (1, dc_de)):
+        own = np.einsum("...ij,...j->...i", frames.base_rot, dc)  # (..., n, 3)
+        d = -np.sum(own * weight, axis=-1)  # k = t term, (..., n)
+        terms = []
+        for k in range(n):
+            if k + 1 >= n:
+                terms.append(np.zeros(theta.shape[:-1]))
+                continue
+            wsum = weight[k + 1 :].sum(axis=0)  # total distal weight
+            lin = -(jv[..., k, :, col] @ wsum)
+            arm = x[..., k + 1 :, :] - frames.end_pos[..., k, None, :]
+            moment = np.sum(cross(arm, np.broadcast_to(weight[k + 1 :], arm.shape)), axis=-2)
+            ang = -np.sum(jw[..., k, :, col] * moment, axis=-1)
+            terms.append(lin + ang)
+        grads.append(d + np.stack(terms, axis=-1))
+    return grads[0], grads[1]

@@ -1,0 +1,405 @@
+"""The robot model: parameters, configuration file, and the public estimation API.
+
+``RobotModel`` is an immutable description of an n-segment multi-backbone continuum robot
+(MODEL.md) whose methods are the paper's equations, vectorised over leading batch
+dimensions. Angles in radians, lengths in metres, forces in newtons.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from continuum_wrench import schema
+from continuum_wrench.errors import BadValueError, InputError, OutOfRangeError
+from continuum_wrench.estimation import energy as _energy
+from continuum_wrench.estimation import kinematics as _kin
+from continuum_wrench.estimation import statics as _statics
+from continuum_wrench.estimation._validate import as_array, broadcast_lead
+from continuum_wrench.estimation.kinematics import BETA, THETA_0, Array, Params
+
+_ROBOT_KEYS = ("pitch_radius_m",)
+_ROBOT_OPT = ("name", "gravity_m_s2", "use_corrections")
+_EST_OPT = ("max_condition", "tau_error_n")
+_SEG_KEYS = ("length_m", "outer_diameter_m", "inner_diameter_m", "youngs_modulus_pa")
+_SEG_OPT = ("mass_per_length_kg_m", "bend_limit_deg", "kappa", "theta_c_deg")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment (MODEL.md, Table II). Primary and secondary backbones are the same tube."""
+
+    length_m: float
+    outer_diameter_m: float
+    inner_diameter_m: float
+    youngs_modulus_pa: float = 62.0e9
+    mass_per_length_kg_m: float = 0.0
+    bend_limit_rad: float = math.pi / 2
+    kappa: float = 1.0
+    theta_c_rad: float = 0.0
+
+    @property
+    def second_moment_m4(self) -> float:
+        """I = pi (D^4 - d^4) / 64."""
+        return math.pi * (self.outer_diameter_m**4 - self.inner_diameter_m**4) / 64.0
+
+    @property
+    def bending_stiffness_nm2(self) -> float:
+        """E I of one backbone."""
+        return self.youngs_modulus_pa * self.second_moment_m4
+
+    @staticmethod
+    def from_table(table: Mapping[str, Any], where: str) -> Segment:
+        """A segment from a ``[[segment]]`` TOML table (units in key names)."""
+        schema.check_keys(table, where, _SEG_KEYS, _SEG_OPT)
+        metres = "lengths are in metres"
+        length = schema.number(table, "length_m", where, lo=1e-4, hi=2.0, hint=metres)
+        outer = schema.number(table, "outer_diameter_m", where, lo=1e-6, hi=0.05, lo_open=True,
+                              hint=metres)
+        inner = schema.number(table, "inner_diameter_m", where, lo=0.0, hi=0.05, hint=metres)
+        if inner >= outer:
+            raise BadValueError(
+                f"{where}.inner_diameter_m = {inner:g} must be smaller than "
+                f"outer_diameter_m = {outer:g}"
+            )
+        e_mod = schema.number(table, "youngs_modulus_pa", where, lo=1e6, hi=1e13,
+                              hint="Young's modulus is in pascals (62 GPa = 62.0e9)")
+        mass = schema.number(table, "mass_per_length_kg_m", where, default=0.0, lo=0.0, hi=10.0)
+        limit = schema.number(table, "bend_limit_deg", where, default=90.0, lo=0.0, hi=180.0,
+                              lo_open=True)
+        kappa = schema.number(table, "kappa", where, default=1.0, lo=0.5, hi=2.0)
+        theta_c = schema.number(table, "theta_c_deg", where, default=0.0, lo=-45.0, hi=45.0)
+        return Segment(length, outer, inner, e_mod, mass, math.radians(limit), kappa,
+                       math.radians(theta_c))
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """An n-segment multi-backbone continuum robot (Xu & Simaan 2010).
+
+    Build one with :meth:`reference`, :meth:`from_toml` or :meth:`from_dict`. ``corrected``
+    selects the kappa/theta_c joint-space corrections (eqs. 25-26 as read in MODEL.md) in
+    J_nq, the joint values and the energy; J_nx is never corrected.
+    """
+
+    segments: tuple[Segment, ...]
+    pitch_radius_m: float = 3.0e-3
+    gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    corrected: bool = False
+    max_condition: float = 1.0e4
+    tau_error_n: float = 4.903325e-3
+    name: str = "robot"
+    _params: Params = field(init=False, repr=False, compare=False)
+    _lower: Array = field(init=False, repr=False, compare=False)
+    _upper: Array = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if len(self.segments) < 1:
+            raise InputError("a robot needs at least one segment")
+        segs = self.segments
+        kappa = np.array([s.kappa if self.corrected else 1.0 for s in segs])
+        theta_c = np.array([s.theta_c_rad if self.corrected else 0.0 for s in segs])
+        params = Params(
+            length=np.array([s.length_m for s in segs]),
+            ei=np.array([s.bending_stiffness_nm2 for s in segs]),
+            kappa=kappa,
+            theta_c=theta_c,
+            mass=np.array([s.mass_per_length_kg_m for s in segs]),
+            radius=float(self.pitch_radius_m),
+            gravity=np.array(self.gravity_m_s2, dtype=float),
+        )
+        limits = np.array([s.bend_limit_rad for s in segs])
+        object.__setattr__(self, "_params", params)
+        object.__setattr__(self, "_lower", THETA_0 - limits)
+        object.__setattr__(self, "_upper", THETA_0 + limits)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def reference(cls, corrected: bool = False) -> RobotModel:
+        """The paper's Table II robot (SI, gravity off, ideal kinematics unless ``corrected``)."""
+        text = resources.files("continuum_wrench.data").joinpath("reference_robot.toml")
+        import tomllib
+
+        model = cls.from_dict(tomllib.loads(text.read_text(encoding="utf-8")),
+                              source="reference_robot.toml")
+        return replace(model, corrected=corrected)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> RobotModel:
+        """A robot from a TOML file (see ``data/reference_robot.toml`` for the schema)."""
+        return cls.from_dict(schema.load_toml(path, "robot config"), source=str(path))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "robot config") -> RobotModel:
+        """A robot from parsed TOML data; unknown keys and bad values are rejected by name."""
+        schema.check_keys(data, source, ("robot", "segment"), ("estimator",))
+        robot = data["robot"]
+        where = f"{source} [robot]"
+        schema.check_keys(robot, where, _ROBOT_KEYS, _ROBOT_OPT)
+        radius = schema.number(robot, "pitch_radius_m", where, lo=1e-5, hi=0.5, lo_open=True,
+                               hint="lengths are in metres")
+        gravity = schema.vector(robot, "gravity_m_s2", where, 3, (0.0, 0.0, -9.81))
+        use_corr = schema.boolean(robot, "use_corrections", where, False)
+        name = schema.string(robot, "name", where, "robot")
+        est = data.get("estimator", {})
+        ewhere = f"{source} [estimator]"
+        schema.check_keys(est, ewhere, (), _EST_OPT)
+        max_cond = schema.number(est, "max_condition", ewhere, default=1e4, lo=1.0, hi=1e15)
+        tau_err = schema.number(est, "tau_error_n", ewhere, default=4.903325e-3, lo=0.0, hi=1e3)
+        segs = data["segment"]
+        if not isinstance(segs, list) or not segs:
+            raise BadValueError(f"{source}: [[segment]] must be a non-empty array of tables")
+        segments = tuple(
+            Segment.from_table(t, f"{source} [[segment]] #{i + 1}") for i, t in enumerate(segs)
+        )
+        return cls(segments, radius, gravity, use_corr, max_cond, tau_err, name)  # type: ignore[arg-type]
+
+    def with_corrections(self, kappa: Any, theta_c_rad: Any) -> RobotModel:
+        """A corrected copy with new per-segment kappa_t and theta_tc (calibration data)."""
+        k = as_array(kappa, "kappa", self.n_segments).reshape(-1)
+        tc = as_array(theta_c_rad, "theta_c_rad", self.n_segments).reshape(-1)
+        segs = tuple(
+            replace(s, kappa=float(a), theta_c_rad=float(b))
+            for s, a, b in zip(self.segments, k, tc, strict=True)
+        )
+        return replace(self, segments=segs, corrected=True)
+
+    # ------------------------------------------------------------------ basics
+    @property
+    def n_segments(self) -> int:
+        """Number of segments n."""
+        return len(self.segments)
+
+    @property
+    def n_joints(self) -> int:
+        """3n actuators / backbone forces."""
+        return 3 * len(self.segments)
+
+    @property
+    def length_scale_m(self) -> float:
+        """Total length, used to make the estimator's condition number dimensionless."""
+        return float(np.sum(self._params.length))
+
+    @property
+    def params(self) -> Params:
+        """The per-segment constants as arrays (read-only use)."""
+        return self._params
+
+    def check_psi(self, psi: Any) -> Array:
+        """psi as an array (..., 2n): finite, within each segment's bend limit."""
+        arr = as_array(psi, "psi", 2 * self.n_segments)
+        theta = arr[..., 0::2]
+        bad = (theta < self._lower - 1e-12) | (theta > self._upper + 1e-12)
+        if np.any(bad):
+            idx = np.argwhere(bad)[0]
+            t = int(idx[-1])
+            val = float(theta[tuple(idx)])
+            raise OutOfRangeError(
+                f"segment {t + 1}: theta_{t + 1}L = {math.degrees(val):.3f} deg is a bend of "
+                f"{math.degrees(THETA_0 - val):.3f} deg, outside the bend limit of "
+                f"{math.degrees(self.segments[t].bend_limit_rad):.3f} deg"
+            )
+        return arr
+
+    def _kinematics(self, psi: Array) -> tuple[Array, Array, _kin.SegmentKinematics, _kin.Stack]:
+        theta, delta = _kin.split(psi)
+        seg = _kin.segment_kinematics(theta, delta, self._params.length)
+        return theta, delta, seg, _kin.stack_frames(seg)
+
+    # ------------------------------------------------------------------ kinematics
+    def joint_values(self, psi: Any) -> Array:
+        """Coupled actuator displacements q (..., 3n), eqs. (2)/(10) (eq. 25 when corrected)."""
+        p = self.check_psi(psi)
+        theta, delta = _kin.split(p)
+        return _kin.joint_values(theta, delta, self._params)
+
+    def configuration(self, q: Any) -> Array:
+        """psi (..., 2n) from actuator displacements q (..., 3n): inverse of joint_values.
+
+        Per segment, the local q_t = q_t - q_{t-1} is fitted in least squares over the
+        redundancy (the common mode sum_i q_ti carries no configuration information).
+        delta_t is 0 for a straight (or dead-band) segment; delta is wrapped to (-pi, pi].
+        """
+        arr = as_array(q, "q", self.n_joints)
+        p = self._params
+        n = self.n_segments
+        coupled = arr.reshape(*arr.shape[:-1], n, 3)
+        local = np.diff(coupled, axis=-2, prepend=np.zeros_like(coupled[..., :1, :]))
+        beta = BETA * np.arange(3)
+        cx = local @ np.cos(beta)
+        cy = local @ np.sin(beta)
+        scale = 2.0 / (3.0 * p.radius)
+        x, y = -scale * cx, scale * cy  # phi_eff cos(delta), phi_eff sin(delta)
+        phi_eff = np.hypot(x, y)
+        delta = np.arctan2(y, x)
+        phi = np.where(phi_eff > 0.0, (phi_eff + p.theta_c) / p.kappa, 0.0)
+        psi = np.empty((*arr.shape[:-1], 2 * n))
+        psi[..., 0::2] = THETA_0 - phi
+        psi[..., 1::2] = delta
+        return self.check_psi(psi)
+
+    def tip_pose(self, psi: Any) -> tuple[Array, Array]:
+        """Rotation (..., 3, 3) and position (..., 3) of segment n's end disk in {b1}."""
+        _, _, _, frames = self._kinematics(self.check_psi(psi))
+        return frames.tip_rot, frames.tip_pos
+
+    def disk_frames(self, psi: Any) -> tuple[Array, Array]:
+        """End-disk rotations (..., n, 3, 3) and positions (..., n, 3) of every segment in {b1}."""
+        _, _, seg, frames = self._kinematics(self.check_psi(psi))
+        rots = frames.base_rot @ seg.rot
+        return rots, frames.end_pos
+
+    def backbone_curve(self, psi: Any, points_per_segment: int = 20) -> Array:
+        """Primary backbone centre line (..., n * points + 1, 3) in {b1}, base to tip."""
+        p = self.check_psi(psi)
+        theta, delta, _, frames = self._kinematics(p)
+        s = np.linspace(0.0, 1.0, points_per_segment + 1)[1:]
+        eps = theta - THETA_0  # (..., n)
+        # point at arc fraction s: same formulas with eps -> s eps, L -> s L
+        es = eps[..., None] * s  # (..., n, k)
+        _, b, _, s0 = _kin.coeff_abc(es)
+        length = self._params.length[:, None] * s
+        cd, sd = np.cos(delta)[..., None], np.sin(delta)[..., None]
+        local = np.stack([length * cd * b, -length * sd * b, length * s0], axis=-1)
+        pts = frames.base_pos[..., None, :] + np.einsum("...nij,...nkj->...nki",
+                                                       frames.base_rot, local)
+        lead = p.shape[:-1]
+        pts = pts.reshape(*lead, -1, 3)
+        return np.concatenate([np.zeros((*lead, 1, 3)), pts], axis=-2)
+
+    def jacobian_x(self, psi: Any) -> Array:
+        """J_nx (..., 6, 2n): tip twist [v; w] in {b1} per psi rate, eqs. (6)/(8)."""
+        _, _, seg, frames = self._kinematics(self.check_psi(psi))
+        return _kin.jacobian_x(seg, frames)
+
+    def jacobian_q(self, psi: Any) -> Array:
+        """J_nq (..., 3n, 2n): coupled joint-space Jacobian, eq. (10) (eq. 26 when corrected)."""
+        theta, delta = _kin.split(self.check_psi(psi))
+        return _kin.jacobian_q(theta, delta, self._params)
+
+    # ------------------------------------------------------------------ energy
+    def energy(self, psi: Any) -> Array:
+        """Potential energy (...): elastic, eq. (14), plus gravity when mass_per_length > 0."""
+        theta, delta, _, frames = self._kinematics(self.check_psi(psi))
+        e = _energy.elastic_energy(theta, delta, self._params)
+        if np.any(self._params.mass):
+            e = e + _energy.gravity_energy(theta, delta, self._params, frames)
+        return e
+
+    def energy_gradient(self, psi: Any) -> Array:
+        """Analytic dE/dpsi (..., 2n) of :meth:`energy`."""
+        theta, delta, seg, frames = self._kinematics(self.check_psi(psi))
+        return self._gradient(theta, delta, seg, frames)
+
+    def _gradient(self, theta: Array, delta: Array, seg: _kin.SegmentKinematics,
+                  frames: _kin.Stack) -> Array:
+        d_th, d_de = _energy.elastic_gradient(theta, delta, self._params)
+        if np.any(self._params.mass):
+            g_th, g_de = _energy.gravity_gradient(theta, delta, self._params, seg, frames)
+            d_th, d_de = d_th + g_th, d_de + g_de
+        out = np.empty((*theta.shape[:-1], 2 * theta.shape[-1]))
+        out[..., 0::2] = d_th
+        out[..., 1::2] = d_de
+        return out
+
+    # ------------------------------------------------------------------ statics
+    def backbone_forces(self, psi: Any, wrench: Any, preload: Any = None) -> Array:
+        """Forward statics, eq. (13): backbone forces tau (..., 3n) that hold ``wrench``.
+
+        ``wrench`` (..., 6) is applied by the environment on the robot. The minimum-norm
+        solution of J_nq^T tau = grad E - J_nx^T W is returned, plus an optional per-segment
+        common-mode ``preload`` (..., n) in N (positive = compression) which lies in the null
+        space of J_nq^T and so holds no wrench.
+        """
+        p = self.check_psi(psi)
+        w = as_array(wrench, "wrench", 6)
+        p, w = broadcast_lead("psi", p, "wrench", w)
+        theta, delta, seg, frames = self._kinematics(p)
+        jx = _kin.jacobian_x(seg, frames)
+        jq = _kin.jacobian_q(theta, delta, self._params)
+        rhs = self._gradient(theta, delta, seg, frames) - np.einsum("...ji,...j->...i", jx, w)
+        pinv = np.linalg.pinv(np.swapaxes(jq, -1, -2))
+        tau = np.einsum("...ij,...j->...i", pinv, rhs)
+        if preload is not None:
+            pre = as_array(preload, "preload", self.n_segments)
+            tau = tau + np.repeat(pre, 3, axis=-1)
+        return tau
+
+    def estimate_wrench(self, psi: Any, tau: Any, prior: Any = None,
+                        tau_error_n: Any = None) -> _statics.EstimateResult:
+        """Estimate the external tip wrench from backbone forces, eqs. (16)/(17).
+
+        Args:
+            psi: configuration (..., 2n) in rad.
+            tau: measured backbone forces (..., 3n) in N, positive in compression.
+            prior: wrench eta (..., 6) for the unobservable directions (eq. 16); default 0.
+            tau_error_n: per-channel load-cell error in N for the eq. (22) bounds
+                (default: the model's ``tau_error_n``).
+        """
+        from continuum_wrench.estimation import _fast
+
+        p = self.check_psi(psi)
+        t = as_array(tau, "tau", self.n_joints)
+        eta = None if prior is None else as_array(prior, "prior", 6)
+        err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
+        if p.ndim == 1 and t.ndim == 1 and (eta is None or eta.ndim == 1) \
+                and self.n_segments == 3 and np.ndim(err) == 0:
+            return _fast.estimate_one(self, p, t, eta, float(err))
+        return self._estimate_vectorised(p, t, eta, err)
+
+    def estimate_wrench_batch(self, psi: Any, tau: Any, prior: Any = None,
+                              tau_error_n: Any = None) -> _statics.EstimateResult:
+        """:meth:`estimate_wrench` always through the vectorised path (shapes (N, ...))."""
+        p = np.atleast_2d(self.check_psi(psi))
+        t = np.atleast_2d(as_array(tau, "tau", self.n_joints))
+        eta = None if prior is None else as_array(prior, "prior", 6)
+        err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
+        return self._estimate_vectorised(p, t, eta, err)
+
+    def _estimate_vectorised(self, p: Array, t: Array, eta: Array | None,
+                             err: Any) -> _statics.EstimateResult:
+        p, t = broadcast_lead("psi", p, "tau", t)
+        theta, delta, seg, frames = self._kinematics(p)
+        jx = _kin.jacobian_x(seg, frames)
+        jq = _kin.jacobian_q(theta, delta, self._params)
+        grad = self._gradient(theta, delta, seg, frames)
+        w, valid, cond, sens = _statics.solve_estimate(
+            jx, jq, grad, t, eta, self.length_scale_m, self.max_condition
+        )
+        fb, mb = _statics.eq22_bounds(sens, err)
+        return _statics.EstimateResult(w, valid, cond, sens, np.asarray(err, float), fb, mb)
+
+    # ------------------------------------------------------------------ index
+    def performance_index(self, psi: Any, length_unit: float = 1.0) -> Array:
+        """chi = ||(J_nx^T)^+ J_nq^T||_F, eq. (23), with lengths in ``length_unit`` metres.
+
+        Smaller is better: it bounds how load-cell errors reach the wrench (eq. 22). The
+        value depends on the unit (MODEL.md); 1e-3 reproduces the paper's Fig. 4 study.
+        """
+        return self.index_details(psi, length_unit)["chi"]
+
+    def index_details(self, psi: Any, length_unit: float = 1.0) -> dict[str, Array]:
+        """chi (eq. 23) with its parts: force/moment row norms and the condition number."""
+        if not (isinstance(length_unit, int | float) and math.isfinite(length_unit)
+                and length_unit > 0):
+            raise InputError(f"length_unit must be a positive number of metres, got {length_unit!r}")
+        p = self.check_psi(psi)
+        theta, delta, seg, frames = self._kinematics(p)
+        jx = _kin.jacobian_x(seg, frames)
+        jq = _kin.jacobian_q(theta, delta, self._params)
+        k, s = _statics.sensitivity_in_unit(jx, jq, float(length_unit))
+        force = np.sqrt(np.sum(k[..., :3, :] ** 2, axis=(-1, -2)))
+        moment = np.sqrt(np.sum(k[..., 3:, :] ** 2, axis=(-1, -2)))
+        return {
+            "chi": np.sqrt(force**2 + moment**2),
+            "force_norm": force,
+            "moment_norm": moment,
+            "condition": _statics.condition_from_singular_values(s),
+        }
+

@@ -1,0 +1,123 @@
+"""Small schema checks for TOML configuration tables, shared by every layer.
+
+Configuration is data (DESIGN.md): units live in key names (``length_m``, ``force_limit_n``),
+unknown keys are rejected by name (with the closest known key as a hint, which catches a
+wrong unit such as ``length_mm``), and every value is type- and range-checked here so that
+the code behind it can trust it.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from continuum_wrench.errors import BadValueError, ConfigError, MissingKeyError, UnknownKeyError
+
+_NUMBER = (int, float)
+
+
+def load_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """Read a TOML file; a missing or unparsable file is a ConfigError naming it."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{what} file not found: {p}") from exc
+    except IsADirectoryError as exc:
+        raise ConfigError(f"{what} path is a directory, not a file: {p}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} file {p} is not valid TOML: {exc}") from exc
+    except OSError as exc:
+        raise ConfigError(f"{what} file {p} cannot be read: {exc}") from exc
+
+
+def _unit_hint(key: str, known: list[str]) -> str:
+    stem = key.rsplit("_", 1)[0]
+    same_stem = [k for k in known if k.rsplit("_", 1)[0] == stem]
+    close = same_stem or difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+    if not close:
+        return f"known keys: {', '.join(sorted(known))}"
+    return f"did you mean {close[0]!r}? (units are part of the key name)"
+
+
+def check_keys(
+    table: Mapping[str, Any],
+    where: str,
+    required: tuple[str, ...],
+    optional: tuple[str, ...] = (),
+) -> None:
+    """Reject unknown keys and report missing ones, naming the table they belong to."""
+    if not isinstance(table, Mapping):
+        raise BadValueError(f"{where} must be a table, got {type(table).__name__}")
+    known = list(required) + list(optional)
+    for key in table:
+        if key not in known:
+            raise UnknownKeyError(f"unknown key {key!r} in {where}; {_unit_hint(key, known)}")
+    for key in required:
+        if key not in table:
+            raise MissingKeyError(f"missing key {key!r} in {where}")
+
+
+def number(
+    table: Mapping[str, Any],
+    key: str,
+    where: str,
+    default: float | None = None,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    lo_open: bool = False,
+    hint: str = "",
+) -> float:
+    """A finite number from ``table[key]`` within [lo, hi] (or (lo, hi] with lo_open)."""
+    if key not in table:
+        if default is None:
+            raise MissingKeyError(f"missing key {key!r} in {where}")
+        return float(default)
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, _NUMBER):
+        raise BadValueError(f"{where}.{key} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise BadValueError(f"{where}.{key} must be finite, got {value!r}")
+    below = value <= lo if lo_open else value < lo
+    if below or value > hi:
+        span = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        extra = f"; {hint}" if hint else ""
+        raise BadValueError(f"{where}.{key} = {value:g} is outside {span}{extra}")
+    return value
+
+
+def boolean(table: Mapping[str, Any], key: str, where: str, default: bool) -> bool:
+    """A boolean from ``table[key]``."""
+    value = table.get(key, default)
+    if not isinstance(value, bool):
+        raise BadValueError(f"{where}.{key} must be true or false, got {value!r}")
+    return value
+
+
+def string(table: Mapping[str, Any], key: str, where: str, default: str) -> str:
+    """A string from ``table[key]``."""
+    value = table.get(key, default)
+    if not isinstance(value, str):
+        raise BadValueError(f"{where}.{key} must be a string, got {value!r}")
+    return value
+
+
+def vector(
+    table: Mapping[str, Any], key: str, where: str, length: int, default: tuple[float, ...]
+) -> tuple[float, ...]:
+    """A list of ``length`` finite numbers from ``table[key]``."""
+    value = table.get(key, list(default))
+    if not isinstance(value, list) or len(value) != length:
+        raise BadValueError(f"{where}.{key} must be a list of {length} numbers, got {value!r}")
+    out = []
+    for i, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, _NUMBER) or not math.isfinite(item):
+            raise BadValueError(f"{where}.{key}[{i}] must be a finite number, got {item!r}")
+        out.append(float(item))
+    return tuple(out)
