@@ -1,0 +1,317 @@
+"""CAN codec: logical messages <-> CAN frames, every frame through cantools and the DBC.
+
+The DBC shipped beside this module (``continuum_wrench.dbc``) is the single definition of
+the frame layouts; nothing here packs bits by hand. Frames that carry per-channel data
+(load cells, setpoints, feedback, status) go one per segment with a 4-bit ``segment``
+field, so the same DBC serves any segment count up to 16; :class:`CanDecoder` assembles
+the n frames back into one logical message.
+
+Classic CAN (8-byte frames, 1 Mbit/s) is the default. With ``fd=True`` the same frames
+are sent as CAN FD frames with bit-rate switching (the data phase at the FD data rate).
+Frame ids are offset by ``id_offset`` so that several boards can share one bus.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+import cantools
+import cantools.database
+
+from continuum_wrench.actuation.messages import (
+    CHANNELS_PER_SEGMENT,
+    MAX_SEGMENTS,
+    ActuatorFeedback,
+    ActuatorSetpoints,
+    ActuatorStatus,
+    DeviceCommand,
+    DeviceFault,
+    DeviceHeartbeat,
+    HostHeartbeat,
+    LoadCellSample,
+    Message,
+)
+from continuum_wrench.errors import ProtocolError, ShapeError
+
+__all__ = ["DBC_RESOURCE", "CanCodec", "CanDecoder", "CanFrame", "load_dbc"]
+
+#: Name of the DBC file inside the ``continuum_wrench.actuation`` package.
+DBC_RESOURCE = "continuum_wrench.dbc"
+
+# Frame ids as defined in the DBC (before the node offset).
+ID_DEVICE_FAULT = 0x080
+ID_HOST_COMMAND = 0x0A0
+ID_LC_SAMPLE = 0x100
+ID_ACT_SETPOINT = 0x200
+ID_ACT_FEEDBACK = 0x280
+ID_ACT_STATUS = 0x300
+ID_HOST_HEARTBEAT = 0x700
+ID_DEVICE_HEARTBEAT = 0x701
+
+
+@dataclass(frozen=True, slots=True)
+class CanFrame:
+    """One CAN frame as it is on the bus (standard 11-bit identifier)."""
+
+    arbitration_id: int
+    data: bytes
+    is_fd: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.arbitration_id < 0x800:
+            raise ProtocolError(f"arbitration id {self.arbitration_id:#x} is not an 11-bit id")
+        limit = 64 if self.is_fd else 8
+        if len(self.data) > limit:
+            raise ProtocolError(f"{len(self.data)} data bytes exceed {limit} for this frame type")
+
+
+@functools.cache
+def load_dbc() -> cantools.database.can.Database:
+    """The package's DBC, parsed once."""
+    text = resources.files("continuum_wrench.actuation").joinpath(DBC_RESOURCE).read_text()
+    return cantools.database.load_string(text, database_format="dbc", strict=True)
+
+
+class CanCodec:
+    """Stateless translation between logical messages and CAN frames."""
+
+    def __init__(self, n_segments: int = 3, *, id_offset: int = 0, fd: bool = False) -> None:
+        if not 1 <= n_segments <= MAX_SEGMENTS:
+            raise ShapeError(f"n_segments = {n_segments} outside [1, {MAX_SEGMENTS}]")
+        if not 0 <= id_offset or id_offset + ID_DEVICE_HEARTBEAT >= 0x800:
+            raise ShapeError(f"id_offset {id_offset} puts frame ids outside 11 bits")
+        self.n_segments = n_segments
+        self.n_channels = CHANNELS_PER_SEGMENT * n_segments
+        self.id_offset = id_offset
+        self.fd = fd
+        db = load_dbc()
+        self._by_id = {m.frame_id + id_offset: m for m in db.messages}
+        self._m = {m.frame_id: m for m in db.messages}
+        # Range checks only where the DBC range is narrower than the field's bit width.
+        self._checks: dict[int, list[tuple[str, int, int]]] = {}
+        for m in db.messages:
+            checks = []
+            for sg in m.signals:
+                lo_bits = -(1 << (sg.length - 1)) if sg.is_signed else 0
+                hi_bits = (1 << (sg.length - 1)) - 1 if sg.is_signed else (1 << sg.length) - 1
+                lo = int(sg.minimum) if sg.minimum is not None else lo_bits
+                hi = int(sg.maximum) if sg.maximum is not None else hi_bits
+                if sg.name == "segment":
+                    hi = min(hi, n_segments - 1)
+                if lo > lo_bits or hi < hi_bits:
+                    checks.append((sg.name, lo, hi))
+            self._checks[m.frame_id + id_offset] = checks
+
+    # -- encoding -----------------------------------------------------------------------
+    def _frame(self, base_id: int, signals: dict[str, int]) -> CanFrame:
+        data = self._m[base_id].encode(signals, scaling=False, strict=True, padding=False)
+        return CanFrame(base_id + self.id_offset, bytes(data), self.fd)
+
+    def _check_n(self, n_segments: int, what: str) -> None:
+        if n_segments != self.n_segments:
+            raise ShapeError(
+                f"{what} has {n_segments} segments, the codec is set up for {self.n_segments}"
+            )
+
+    def encode(self, msg: Message) -> list[CanFrame]:
+        """The frames that carry ``msg``, in transmission order."""
+        if isinstance(msg, LoadCellSample):
+            self._check_n(msg.n_segments, "load-cell sample")
+            out = []
+            for s in range(self.n_segments):
+                k = CHANNELS_PER_SEGMENT * s
+                c, st = msg.counts, msg.status
+                out.append(
+                    self._frame(
+                        ID_LC_SAMPLE,
+                        {
+                            "segment": s,
+                            "status_0": st[k],
+                            "status_1": st[k + 1],
+                            "status_2": st[k + 2],
+                            "seq": msg.seq,
+                            "counts_0": c[k],
+                            "counts_1": c[k + 1],
+                            "counts_2": c[k + 2],
+                        },
+                    )
+                )
+            return out
+        if isinstance(msg, ActuatorSetpoints | ActuatorFeedback):
+            self._check_n(msg.n_segments, type(msg).__name__)
+            base = ID_ACT_SETPOINT if isinstance(msg, ActuatorSetpoints) else ID_ACT_FEEDBACK
+            p = msg.positions_counts
+            return [
+                self._frame(
+                    base,
+                    {
+                        "segment": s,
+                        "position_0": p[3 * s],
+                        "position_1": p[3 * s + 1],
+                        "position_2": p[3 * s + 2],
+                    },
+                )
+                for s in range(self.n_segments)
+            ]
+        if isinstance(msg, ActuatorStatus):
+            self._check_n(msg.n_segments, "actuator status")
+            a, f = msg.states, msg.faults
+            return [
+                self._frame(
+                    ID_ACT_STATUS,
+                    {
+                        "segment": s,
+                        "state_0": int(a[3 * s]),
+                        "state_1": int(a[3 * s + 1]),
+                        "state_2": int(a[3 * s + 2]),
+                        "fault_0": int(f[3 * s]),
+                        "fault_1": int(f[3 * s + 1]),
+                        "fault_2": int(f[3 * s + 2]),
+                    },
+                )
+                for s in range(self.n_segments)
+            ]
+        if isinstance(msg, DeviceCommand):
+            return [self._frame(ID_HOST_COMMAND, {"command": int(msg.command)})]
+        if isinstance(msg, HostHeartbeat):
+            return [self._frame(ID_HOST_HEARTBEAT, {"counter": msg.counter})]
+        if isinstance(msg, DeviceHeartbeat):
+            return [
+                self._frame(
+                    ID_DEVICE_HEARTBEAT,
+                    {"counter": msg.counter, "state": int(msg.state), "fault": int(msg.fault)},
+                )
+            ]
+        if isinstance(msg, DeviceFault):
+            return [
+                self._frame(ID_DEVICE_FAULT, {"fault": int(msg.fault), "actuator": msg.actuator})
+            ]
+        raise TypeError(f"not a protocol message: {msg!r}")
+
+    # -- decoding -----------------------------------------------------------------------
+    def is_ours(self, arbitration_id: int) -> bool:
+        """Whether a frame id belongs to this protocol (others share the bus legitimately)."""
+        return arbitration_id in self._by_id
+
+    def decode_frame(self, frame: CanFrame) -> tuple[int, dict[str, int]]:
+        """Signals of one frame, with its base id; raises ProtocolError if it does not decode.
+
+        Checks the id, the exact length the DBC defines, and the value ranges (unsigned
+        fields are in range by construction; segment and enumerations are checked here).
+        """
+        m = self._by_id.get(frame.arbitration_id)
+        if m is None:
+            raise ProtocolError(f"unknown frame id {frame.arbitration_id:#x}")
+        if len(frame.data) != m.length:
+            raise ProtocolError(
+                f"{m.name}: {len(frame.data)} data bytes, the DBC defines {m.length}"
+            )
+        try:
+            sig: dict[str, Any] = m.decode(frame.data, decode_choices=False, scaling=False)
+        except cantools.database.DecodeError as exc:  # pragma: no cover - length checked
+            raise ProtocolError(f"{m.name}: {exc}") from exc
+        for name, lo, hi in self._checks[frame.arbitration_id]:
+            v = sig[name]
+            if v < lo or v > hi:
+                raise ProtocolError(f"{m.name}.{name} = {v} outside [{lo}, {hi}]")
+        return m.frame_id, sig
+
+    def decode_single(self, frame: CanFrame) -> Message | None:
+        """Decode a frame that is a whole message by itself; None for per-segment frames."""
+        base, s = self.decode_frame(frame)
+        if base == ID_HOST_HEARTBEAT:
+            return HostHeartbeat(s["counter"])
+        if base == ID_DEVICE_HEARTBEAT:
+            return DeviceHeartbeat(s["counter"], s["state"], s["fault"])
+        if base == ID_HOST_COMMAND:
+            return DeviceCommand(s["command"])
+        if base == ID_DEVICE_FAULT:
+            return DeviceFault(s["fault"], s["actuator"])
+        return None
+
+
+@dataclass
+class _Partial:
+    key: int | None = None
+    parts: dict[int, dict[str, int]] = field(default_factory=dict)
+
+
+@dataclass
+class CanDecoderStats:
+    """What a :class:`CanDecoder` has seen."""
+
+    frames: int = 0
+    messages: int = 0
+    foreign: int = 0  # frames with ids outside the protocol (other nodes): ignored
+    errors: int = 0  # protocol frames that did not decode: dropped
+    incomplete: int = 0  # per-segment groups abandoned because a frame was missing
+
+
+class CanDecoder:
+    """Stateful frame -> message decoder; assembles the per-segment frames.
+
+    :meth:`feed` never raises for bad input: a frame that does not decode is dropped and
+    counted in ``stats.errors`` (``last_error`` keeps the reason), a frame of another
+    node is counted in ``stats.foreign``. A group (same kind, and for samples the same
+    ``seq``) is emitted when all n segments are present; a frame that restarts a group
+    (new ``seq`` or a segment seen twice) abandons the partial one (``stats.incomplete``).
+    """
+
+    def __init__(self, codec: CanCodec) -> None:
+        self.codec = codec
+        self.stats = CanDecoderStats()
+        self.last_error: ProtocolError | None = None
+        self._partial: dict[int, _Partial] = {
+            b: _Partial() for b in (ID_LC_SAMPLE, ID_ACT_SETPOINT, ID_ACT_FEEDBACK, ID_ACT_STATUS)
+        }
+
+    def feed(self, frame: CanFrame) -> list[Message]:
+        """Messages completed by this frame (zero or one)."""
+        self.stats.frames += 1
+        if not self.codec.is_ours(frame.arbitration_id):
+            self.stats.foreign += 1
+            return []
+        try:
+            msg = self._feed(frame)
+        except ProtocolError as exc:
+            self.stats.errors += 1
+            self.last_error = exc
+            return []
+        if msg is None:
+            return []
+        self.stats.messages += 1
+        return [msg]
+
+    def _feed(self, frame: CanFrame) -> Message | None:
+        codec = self.codec
+        base, sig = codec.decode_frame(frame)
+        single = codec.decode_single(frame) if base >= ID_HOST_HEARTBEAT or base < 0x100 else None
+        if single is not None:
+            return single
+        p = self._partial[base]
+        key = sig["seq"] if base == ID_LC_SAMPLE else None
+        seg = sig["segment"]
+        if p.parts and (key != p.key or seg in p.parts):
+            self.stats.incomplete += 1
+            p.parts = {}
+        p.key = key
+        p.parts[seg] = sig
+        if len(p.parts) < codec.n_segments:
+            return None
+        parts = [p.parts[s] for s in range(codec.n_segments)]
+        p.parts = {}
+        if base == ID_LC_SAMPLE:
+            counts = tuple(q[f"counts_{i}"] for q in parts for i in range(3))
+            status = tuple(q[f"status_{i}"] for q in parts for i in range(3))
+            return LoadCellSample(key if key is not None else 0, counts, status)
+        if base == ID_ACT_STATUS:
+            states = tuple(q[f"state_{i}"] for q in parts for i in range(3))
+            faults = tuple(q[f"fault_{i}"] for q in parts for i in range(3))
+            return ActuatorStatus(states, faults)
+        pos = tuple(q[f"position_{i}"] for q in parts for i in range(3))
+        if base == ID_ACT_SETPOINT:
+            return ActuatorSetpoints(pos)
+        return ActuatorFeedback(pos)

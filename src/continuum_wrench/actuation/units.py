@@ -1,0 +1,242 @@
+"""Unit conversion at the hardware edge, in one place.
+
+- Encoder counts <-> metres of backbone displacement through a lead screw:
+  ``length_m = (counts - zero_counts) * pitch_m / (counts_per_rev * gear_ratio)``
+  (``gear_ratio`` = motor revolutions per lead-screw revolution).
+- 12-bit ADC counts <-> newtons per load cell:
+  ``force_n = (counts - offset_counts) * gain_n_per_count - tare_n``.
+  Forces are positive in compression (push), as tau in MODEL.md.
+
+The calibration comes from a TOML file (schema: :meth:`Calibration.from_toml`), unknown
+keys rejected by name; defaults describe the reference rig.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from continuum_wrench.actuation.messages import (
+    ADC_MAX,
+    CHANNELS_PER_SEGMENT,
+    POSITION_MAX_COUNTS,
+    POSITION_MIN_COUNTS,
+)
+from continuum_wrench.errors import (
+    BadValueError,
+    ConfigError,
+    NonFiniteError,
+    OutOfRangeError,
+    ShapeError,
+    UnknownKeyError,
+)
+
+__all__ = ["Calibration", "EncoderScale", "LoadCellCalibration"]
+
+GRAM_FORCE_N = 9.80665e-3
+
+
+def _finite(name: str, value: float) -> float:
+    v = float(value)
+    if not math.isfinite(v):
+        raise NonFiniteError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _per_channel(name: str, value: float | Sequence[float], n: int) -> tuple[float, ...]:
+    if isinstance(value, int | float):
+        return (_finite(name, value),) * n
+    vals = tuple(_finite(f"{name}[{k}]", v) for k, v in enumerate(value))
+    if len(vals) != n:
+        raise ShapeError(f"{name} has {len(vals)} values for {n} channels")
+    return vals
+
+
+@dataclass(frozen=True)
+class EncoderScale:
+    """Lead-screw actuators: encoder counts <-> backbone displacement in metres."""
+
+    n_channels: int = 9
+    pitch_m: float = 0.5e-3
+    gear_ratio: float = 1.0
+    counts_per_rev: float = 4096.0
+    zero_counts: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.n_channels <= 0 or self.n_channels % CHANNELS_PER_SEGMENT:
+            raise ShapeError(f"n_channels = {self.n_channels} is not 3*n")
+        for name in ("pitch_m", "gear_ratio", "counts_per_rev"):
+            if _finite(name, getattr(self, name)) <= 0:
+                raise OutOfRangeError(f"{name} must be positive, got {getattr(self, name)}")
+        zero = self.zero_counts or (0,) * self.n_channels
+        if len(zero) != self.n_channels:
+            raise ShapeError(f"zero_counts has {len(zero)} values for {self.n_channels}")
+        object.__setattr__(self, "zero_counts", tuple(int(z) for z in zero))
+        object.__setattr__(self, "_zero", np.array(self.zero_counts, dtype=np.int64))
+
+    @property
+    def counts_per_m(self) -> float:
+        """Encoder counts per metre of backbone displacement."""
+        return self.counts_per_rev * self.gear_ratio / self.pitch_m
+
+    @property
+    def range_m(self) -> tuple[float, float]:
+        """Displacements representable on the wire (signed 20-bit counts), zero at 0."""
+        return POSITION_MIN_COUNTS / self.counts_per_m, POSITION_MAX_COUNTS / self.counts_per_m
+
+    def to_m(self, counts: Sequence[int] | np.ndarray) -> np.ndarray:
+        """Encoder counts -> displacement in metres."""
+        c = np.asarray(counts, dtype=np.int64)
+        return (c - self._zero) / self.counts_per_m  # type: ignore[attr-defined]
+
+    def to_counts(self, length_m: Sequence[float] | np.ndarray) -> tuple[int, ...]:
+        """Displacement in metres -> nearest encoder counts (range-checked)."""
+        x = np.asarray(length_m, dtype=float)
+        if x.shape != (self.n_channels,):
+            raise ShapeError(f"expected {self.n_channels} positions, got shape {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise NonFiniteError(f"non-finite position in {x.tolist()}")
+        c = np.rint(x * self.counts_per_m).astype(np.int64) + self._zero  # type: ignore[attr-defined]
+        bad = (c < POSITION_MIN_COUNTS) | (c > POSITION_MAX_COUNTS)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise OutOfRangeError(
+                f"actuator {k}: {x[k]:.6g} m = {int(c[k])} counts is outside the 20-bit "
+                f"position range [{POSITION_MIN_COUNTS}, {POSITION_MAX_COUNTS}]"
+            )
+        return tuple(int(v) for v in c)
+
+
+@dataclass(frozen=True)
+class LoadCellCalibration:
+    """Per-channel ADC gain and offset, and the tare taken on the host."""
+
+    n_channels: int = 9
+    gain_n_per_count: tuple[float, ...] = ()
+    offset_counts: tuple[float, ...] = ()
+    tare_n: tuple[float, ...] = ()
+    _gain: np.ndarray = field(init=False, repr=False, compare=False)
+    _offset: np.ndarray = field(init=False, repr=False, compare=False)
+    _tare: np.ndarray = field(init=False, repr=False, compare=False)
+
+    #: Nominal board: 0 N at mid-scale, 200 counts per newton (about +-10 N full scale).
+    NOMINAL_GAIN_N_PER_COUNT = 1.0 / 200.0
+    NOMINAL_OFFSET_COUNTS = 2048.0
+
+    def __post_init__(self) -> None:
+        n = self.n_channels
+        if n <= 0 or n % CHANNELS_PER_SEGMENT:
+            raise ShapeError(f"n_channels = {n} is not 3*n")
+        gain = _per_channel(
+            "gain_n_per_count", self.gain_n_per_count or self.NOMINAL_GAIN_N_PER_COUNT, n
+        )
+        if any(g == 0 for g in gain):
+            raise OutOfRangeError("gain_n_per_count must be non-zero")
+        offset = _per_channel("offset_counts", self.offset_counts or self.NOMINAL_OFFSET_COUNTS, n)
+        tare = _per_channel("tare_n", self.tare_n or 0.0, n)
+        object.__setattr__(self, "gain_n_per_count", gain)
+        object.__setattr__(self, "offset_counts", offset)
+        object.__setattr__(self, "tare_n", tare)
+        object.__setattr__(self, "_gain", np.array(gain))
+        object.__setattr__(self, "_offset", np.array(offset))
+        object.__setattr__(self, "_tare", np.array(tare))
+
+    def to_n(self, counts: Sequence[int] | np.ndarray) -> np.ndarray:
+        """ADC counts -> force in newtons (tare removed)."""
+        return (np.asarray(counts, dtype=float) - self._offset) * self._gain - self._tare
+
+    def to_counts(self, force_n: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Force in newtons -> the (unrounded, unclipped) ADC counts that would read it."""
+        return (np.asarray(force_n, dtype=float) + self._tare) / self._gain + self._offset
+
+    @property
+    def range_n(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-channel force at counts 0 and at counts 4095 (lower, upper; tare removed)."""
+        a, b = self.to_n(np.zeros(self.n_channels)), self.to_n(np.full(self.n_channels, ADC_MAX))
+        return np.minimum(a, b), np.maximum(a, b)
+
+    def tared(self, mean_counts: Sequence[float] | np.ndarray) -> LoadCellCalibration:
+        """A copy whose tare makes ``mean_counts`` (e.g. a mean at no load) read 0 N."""
+        raw = (np.asarray(mean_counts, dtype=float) - self._offset) * self._gain
+        if raw.shape != (self.n_channels,) or not np.all(np.isfinite(raw)):
+            raise ShapeError(f"tare needs {self.n_channels} finite means, got {raw.tolist()}")
+        return replace(self, tare_n=tuple(float(v) for v in raw))
+
+
+_ENCODER_KEYS = {"pitch_m", "gear_ratio", "counts_per_rev", "zero_counts"}
+_LOAD_KEYS = {"gain_n_per_count", "offset_counts", "tare_n"}
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Everything needed to turn wire counts into SI and back, for one rig."""
+
+    encoder: EncoderScale = field(default_factory=EncoderScale)
+    load_cells: LoadCellCalibration = field(default_factory=LoadCellCalibration)
+
+    def __post_init__(self) -> None:
+        if self.encoder.n_channels != self.load_cells.n_channels:
+            raise ShapeError(
+                f"encoder has {self.encoder.n_channels} channels, load cells "
+                f"{self.load_cells.n_channels}"
+            )
+
+    @property
+    def n_channels(self) -> int:
+        return self.encoder.n_channels
+
+    @classmethod
+    def default(cls, n_segments: int = 3) -> Calibration:
+        """Nominal calibration of the reference rig with ``n_segments`` segments."""
+        n = CHANNELS_PER_SEGMENT * n_segments
+        return cls(EncoderScale(n_channels=n), LoadCellCalibration(n_channels=n))
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], n_segments: int = 3) -> Calibration:
+        """Build from parsed TOML::
+
+        [encoder]      pitch_m, gear_ratio, counts_per_rev, zero_counts (list)
+        [load_cells]   gain_n_per_count, offset_counts, tare_n (number or list of 3n)
+        """
+        unknown = set(data) - {"encoder", "load_cells"}
+        if unknown:
+            raise UnknownKeyError(f"unknown calibration section(s): {sorted(unknown)}")
+        n = CHANNELS_PER_SEGMENT * n_segments
+        enc = dict(data.get("encoder", {}))
+        lc = dict(data.get("load_cells", {}))
+        for section, keys, allowed in (
+            ("encoder", enc, _ENCODER_KEYS),
+            ("load_cells", lc, _LOAD_KEYS),
+        ):
+            bad = set(keys) - allowed
+            if bad:
+                raise UnknownKeyError(f"unknown key(s) in [{section}]: {sorted(bad)}")
+        try:
+            if "zero_counts" in enc:
+                enc["zero_counts"] = tuple(int(v) for v in enc["zero_counts"])
+            for k in _LOAD_KEYS & set(lc):
+                v = lc[k]
+                lc[k] = (float(v),) * n if isinstance(v, int | float) else tuple(v)
+            return cls(EncoderScale(n_channels=n, **enc), LoadCellCalibration(n_channels=n, **lc))
+        except ConfigError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise BadValueError(f"calibration: {exc}") from exc
+
+    @classmethod
+    def from_toml(cls, path: str | Path, n_segments: int = 3) -> Calibration:
+        """Load a calibration TOML file (see :meth:`from_mapping` for the schema)."""
+        try:
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
+        except OSError as exc:
+            raise ConfigError(f"cannot read calibration file {path}: {exc}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise BadValueError(f"calibration file {path}: {exc}") from exc
+        return cls.from_mapping(data, n_segments)

@@ -1,0 +1,162 @@
+"""Serial wire transcripts, COBS and CRC-16 against independent references."""
+
+from __future__ import annotations
+
+import pytest
+
+from continuum_wrench.actuation.messages import (
+    ActuatorFeedback,
+    ActuatorSetpoints,
+    ActuatorStatus,
+    Command,
+    DeviceCommand,
+    DeviceFault,
+    DeviceHeartbeat,
+    DeviceState,
+    FaultCode,
+    HostHeartbeat,
+    LoadCellSample,
+)
+from continuum_wrench.actuation.serial_codec import (
+    SerialCodec,
+    SerialDeframer,
+    cobs_decode,
+    cobs_encode,
+    crc16_ccitt_false,
+    decode_frame,
+    encode_frame,
+)
+from continuum_wrench.errors import ChecksumError, FramingError, ProtocolError, ShapeError
+
+# Documented in docs/protocol.md ("Transcripts").
+TRANSCRIPTS = [
+    (
+        LoadCellSample(513, (0, 1, 2, 2048, 4095, 100, 200, 300, 400), (1, 0, 0, 0, 2, 0, 0, 0, 3)),
+        "06011e0102090102010202010508ff0f6402c8062c019001010101020201010403cedd00",
+    ),
+    (
+        ActuatorSetpoints((0, 1, -1, 1000, -1000, 524287, -524288, 12345, -12345)),
+        "040225090101010201010107ffffffffe803010818fcffffffff07010105f8ff39300107c7cffffff6ac00",
+    ),
+    (
+        ActuatorFeedback((5,) * 9),
+        "05032509050101020501010205010102050101020501010205010102050101020501010205010103716b00",
+    ),
+    (
+        ActuatorStatus((0, 1, 2) * 3, (0, 0, 1, 0, 0, 3, 0, 0, 2)),
+        "040413090301020301020301020102010102030104028fd500",
+    ),
+    (DeviceCommand(Command.ENABLE), "06100101acef00"),
+    (DeviceCommand(Command.FAULT_RESET), "061001038cad00"),
+    (HostHeartbeat(42), "0620012afc4300"),
+    (DeviceHeartbeat(7, DeviceState.FAULT, FaultCode.HOST_HEARTBEAT_LOST), "082103070202eb8500"),
+    (DeviceFault(FaultCode.FOLLOWING_ERROR, 4), "0730020104b5fc00"),
+]
+
+
+def crc16_bitwise(data: bytes) -> int:
+    """Reference CRC-16/CCITT-FALSE, bit by bit."""
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+def test_crc_check_value():
+    assert crc16_ccitt_false(b"123456789") == 0x29B1
+    for data in (b"", b"\x00", b"\xff" * 40, bytes(range(256))):
+        assert crc16_ccitt_false(data) == crc16_bitwise(data)
+
+
+@pytest.mark.parametrize(
+    ("raw", "enc"),
+    [
+        (b"", b"\x01"),
+        (b"\x00", b"\x01\x01"),
+        (b"\x00\x00", b"\x01\x01\x01"),
+        (b"\x11\x22\x00\x33", b"\x03\x11\x22\x02\x33"),
+        (b"\x11\x22\x33\x44", b"\x05\x11\x22\x33\x44"),
+        (b"\x11\x00\x00\x00", b"\x02\x11\x01\x01\x01"),
+    ],
+)
+def test_cobs_reference_vectors(raw, enc):
+    # Vectors from the COBS paper / Wikipedia examples.
+    assert cobs_encode(raw) == enc
+    assert cobs_decode(enc) == raw
+
+
+def test_cobs_long_runs():
+    for n in (253, 254, 255, 508, 600):
+        data = bytes((i % 255) + 1 for i in range(n))
+        enc = cobs_encode(data)
+        assert 0 not in enc
+        assert cobs_decode(enc) == data
+
+
+@pytest.mark.parametrize(("msg", "wire"), TRANSCRIPTS, ids=lambda x: type(x).__name__)
+def test_encode_gives_documented_bytes(msg, wire):
+    assert encode_frame(msg).hex() == wire
+
+
+@pytest.mark.parametrize(("msg", "wire"), TRANSCRIPTS, ids=lambda x: type(x).__name__)
+def test_documented_bytes_decode_to_values(msg, wire):
+    raw = bytes.fromhex(wire)
+    assert decode_frame(raw[:-1]) == msg
+    body = cobs_decode(raw[:-1])
+    assert crc16_bitwise(body[:-2]) == int.from_bytes(body[-2:], "big")
+    assert body[1] == len(body) - 4
+
+
+def test_stream_with_damage_resynchronises_and_counts():
+    frames = [encode_frame(m) for m, _ in TRANSCRIPTS]
+    bad_crc = bytearray(frames[0])
+    bad_crc[5] ^= 0x01  # one bit: CRC-16 detects every single-bit error
+    stream = b"\x55\x66" + b"".join([frames[1], bytes(bad_crc), frames[2], b"\x01\x00", frames[3]])
+    d = SerialDeframer()  # joins mid-stream: garbage before the first 0x00 is discarded
+    out = []
+    for i in range(0, len(stream), 7):  # arbitrary chunking
+        out += d.feed(stream[i : i + 7])
+    assert out == [TRANSCRIPTS[2][0], TRANSCRIPTS[3][0]]
+    assert d.stats.discarded_bytes == len(b"\x55\x66") + len(frames[1]) - 1
+    assert d.stats.checksum_errors == 1
+    assert d.stats.framing_errors == 1  # b"\x01" decodes to an empty, too short frame
+
+
+def test_synced_decoder_takes_first_frame():
+    d = SerialDeframer(synced=True)
+    assert d.feed(encode_frame(HostHeartbeat(1))) == [HostHeartbeat(1)]
+
+
+def test_overlong_garbage_is_dropped_and_resyncs():
+    d = SerialDeframer(synced=True)
+    assert d.feed(b"\x07" * 1000) == []
+    assert d.stats.framing_errors == 1
+    assert d.feed(b"\x00" + encode_frame(HostHeartbeat(2))) == [HostHeartbeat(2)]
+
+
+def test_typed_errors():
+    with pytest.raises(FramingError):
+        decode_frame(b"")
+    with pytest.raises(FramingError):
+        decode_frame(b"\x05\x01")
+    good = encode_frame(HostHeartbeat(3))[:-1]
+    body = bytearray(cobs_decode(good))
+    body[2] ^= 0xFF
+    with pytest.raises(ChecksumError):
+        decode_frame(cobs_encode(bytes(body)))
+    # valid CRC, unknown type
+    b = bytes([0x7E, 1, 0])
+    with pytest.raises(ProtocolError):
+        decode_frame(cobs_encode(b + crc16_ccitt_false(b).to_bytes(2, "big")))
+    # valid CRC, count out of range (4096) in a sample
+    b = bytes([0x01, 30, 0, 0, 9]) + (4096).to_bytes(2, "little") * 9 + bytes(9)
+    with pytest.raises(ProtocolError):
+        decode_frame(cobs_encode(b + crc16_ccitt_false(b).to_bytes(2, "big")))
+
+
+def test_codec_checks_segment_count():
+    with pytest.raises(ShapeError):
+        SerialCodec(2).encode(ActuatorFeedback((0,) * 9))
+    assert SerialCodec(3).encode(HostHeartbeat(0)) == encode_frame(HostHeartbeat(0))
