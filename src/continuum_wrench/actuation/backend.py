@@ -1,0 +1,592 @@
+"""The async Backend interface: one fat public base, narrow raw-I/O hooks per driver.
+
+The base does everything that must be the same for every link: lifecycle state (a pure
+transition table, :mod:`.lifecycle`), the link-budget check, validation and command
+limits, timeouts, stamping (once, with the injected clock, when a sample is complete),
+sequence-gap and stuck-channel detection, host-heartbeat sending, device-heartbeat
+watching and fault latching. A driver implements only:
+
+- ``_open_link()`` / ``_close_link()``: acquire / release the port or bus;
+- ``_send(msg)``: encode one logical message and write it;
+- ``_receive(timeout_s)``: wait up to ``timeout_s`` for bytes/frames and return the
+  decoded messages (``[]`` on timeout; raise DisconnectedError when the link is gone);
+- ``_decoder_errors()``: the codec's drop counters; ``_budget()``: the link's load.
+
+Faults are reported in stream order: the read after the last good sample raises the
+typed error (DeviceFaultError, HeartbeatTimeoutError, DisconnectedError) once; reading
+then goes on (sensing is allowed in FAULT) except after a disconnect. Motion stays
+disabled until :meth:`Backend.reset_fault` succeeds and :meth:`Backend.enable` is called.
+"""
+
+from __future__ import annotations
+
+import abc
+import asyncio
+import contextlib
+import time
+from collections.abc import AsyncIterator, Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from continuum_wrench.actuation.lifecycle import Event, LifecycleState, next_state
+from continuum_wrench.actuation.limits import CommandLimits, MotionState, check_setpoints
+from continuum_wrench.actuation.link_budget import LinkBudget, LinkRates, check_budget
+from continuum_wrench.actuation.messages import (
+    CHANNELS_PER_SEGMENT,
+    SEQ_MODULUS,
+    ActuatorFeedback,
+    ActuatorSetpoints,
+    ActuatorState,
+    ActuatorStatus,
+    ChannelStatus,
+    Command,
+    DeviceCommand,
+    DeviceFault,
+    DeviceHeartbeat,
+    DeviceState,
+    FaultCode,
+    HostHeartbeat,
+    LoadCellSample,
+    Message,
+)
+from continuum_wrench.actuation.units import Calibration
+from continuum_wrench.errors import (
+    BackendError,
+    BackendStateError,
+    BackendUnavailableError,
+    DeviceFaultError,
+    DisconnectedError,
+    HeartbeatTimeoutError,
+    ShapeError,
+)
+
+__all__ = ["Backend", "BackendConfig", "DeviceStatus", "LinkStats", "Sample"]
+
+ClockNs = Callable[[], int]
+
+
+@dataclass(frozen=True)
+class BackendConfig:
+    """Host-side settings common to every backend (SI units, seconds)."""
+
+    n_segments: int = 3
+    calibration: Calibration | None = None  # None: Calibration.default(n_segments)
+    limits: CommandLimits | None = None  # None: +-10 mm, 20 mm/s, 2 m/s^2 per actuator
+    rates: LinkRates | None = None  # None: LinkRates(n_segments) defaults
+    host_heartbeat_period_s: float = 0.010
+    device_heartbeat_timeout_s: float = 0.050
+    sample_timeout_s: float = 0.100
+    command_timeout_s: float = 0.500
+    connect_timeout_s: float = 1.0
+    stuck_window: int = 25  # identical counts for this many samples -> STUCK
+    queue_size: int = 4096
+    poll_s: float = 0.005  # how often the receiver checks the heartbeat age when idle
+
+    def __post_init__(self) -> None:
+        n = self.n_segments
+        if not 1 <= n <= 16:
+            raise ShapeError(f"n_segments = {n} outside [1, 16]")
+        cal = self.calibration or Calibration.default(n)
+        if cal.n_channels != CHANNELS_PER_SEGMENT * n:
+            raise ShapeError(f"calibration has {cal.n_channels} channels for {n} segments")
+        object.__setattr__(self, "calibration", cal)
+        lim = self.limits or CommandLimits.symmetric(CHANNELS_PER_SEGMENT * n)
+        if lim.n_channels != CHANNELS_PER_SEGMENT * n:
+            raise ShapeError(f"limits have {lim.n_channels} channels for {n} segments")
+        object.__setattr__(self, "limits", lim)
+        rates = self.rates or LinkRates(n_segments=n)
+        if rates.n_segments != n:
+            raise ShapeError(f"rates are for {rates.n_segments} segments, config for {n}")
+        object.__setattr__(self, "rates", rates)
+        if self.stuck_window < 2:
+            raise ShapeError("stuck_window must be >= 2")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Sample:
+    """One load-cell sample as the host sees it: stamped, converted, flagged."""
+
+    stamp_ns: int  # host monotonic clock when the sample was complete
+    seq: int
+    counts: np.ndarray  # (3n,) int, 0..4095
+    forces_n: np.ndarray  # (3n,) float, tau positive in compression
+    status: np.ndarray  # (3n,) uint8, ChannelStatus bits (board bits + host STUCK)
+    lost: int  # samples missing in the sequence just before this one
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """Channels at 0 or 4095 counts (board flag or value)."""
+        return (self.status & ChannelStatus.ADC_FAULT) != 0
+
+    @property
+    def stuck(self) -> np.ndarray:
+        return (self.status & ChannelStatus.STUCK) != 0
+
+
+@dataclass
+class LinkStats:
+    """Counters of the host side of a link (all monotonic while open)."""
+
+    samples: int = 0
+    gaps: int = 0  # places where the sequence jumped
+    lost_samples: int = 0  # samples missing in total
+    framing_errors: int = 0
+    checksum_errors: int = 0
+    protocol_errors: int = 0
+    incomplete: int = 0  # CAN: per-segment groups abandoned
+    foreign_frames: int = 0  # CAN: frames of other nodes
+    queue_overruns: int = 0  # samples dropped because nobody read them
+    heartbeat_timeouts: int = 0
+    device_faults: int = 0
+    late_heartbeats: int = 0  # device heartbeats later than half the timeout
+    setpoints_sent: int = 0
+    setpoints_skipped: int = 0  # written faster than the configured setpoint rate
+
+    @property
+    def frame_errors(self) -> int:
+        """Frames dropped for damage (framing + CRC + protocol)."""
+        return self.framing_errors + self.checksum_errors + self.protocol_errors
+
+
+@dataclass(frozen=True)
+class DeviceStatus:
+    """What the host last heard from the board."""
+
+    state: DeviceState | None = None  # None: no heartbeat yet
+    fault: FaultCode = FaultCode.NONE
+    heartbeat_ns: int | None = None
+    actuator_states: tuple[ActuatorState, ...] = ()
+    actuator_faults: tuple[FaultCode, ...] = ()
+    positions_counts: tuple[int, ...] = ()
+    positions_m: tuple[float, ...] = ()
+    feedback_ns: int | None = None
+    last_fault: DeviceFault | None = None
+
+
+class Backend(abc.ABC):
+    """Async backend: open/close, read samples, write setpoints, enable/disable/reset."""
+
+    #: Human-readable link description, set by drivers (e.g. the URL).
+    url: str = ""
+
+    def __init__(
+        self, config: BackendConfig | None = None, *, clock_ns: ClockNs = time.monotonic_ns
+    ) -> None:
+        self.config = config or BackendConfig()
+        self.calibration: Calibration = self.config.calibration  # type: ignore[assignment]
+        self._clock = clock_ns
+        self._state = LifecycleState.CLOSED
+        self.stats = LinkStats()
+        self.device = DeviceStatus()
+        self._n = CHANNELS_PER_SEGMENT * self.config.n_segments
+        self._reset_stream()
+
+    def _reset_stream(self) -> None:
+        self._queue: asyncio.Queue[Sample | BackendError] | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._last_seq: int | None = None
+        self._last_counts = np.full(self._n, -1, dtype=np.int64)
+        self._run = np.zeros(self._n, dtype=np.int64)
+        self._disconnected: DisconnectedError | None = None
+        self._hb_missing = False
+        self._opened_ns = 0
+        self._device_changed: asyncio.Event | None = None
+        self._motion: MotionState | None = None
+        self._last_cmd_ns = 0
+        self._sent_any = False
+
+    # ---------------------------------------------------------------- properties
+    @property
+    def state(self) -> LifecycleState:
+        """Host-side lifecycle state."""
+        return self._state
+
+    @property
+    def n_channels(self) -> int:
+        return self._n
+
+    def budget(self) -> LinkBudget:
+        """This link's computed load for the configured rates."""
+        return self._budget()
+
+    def _transition(self, event: Event) -> None:
+        self._state = next_state(self._state, event)
+
+    # ---------------------------------------------------------------- lifecycle
+    async def open(self) -> None:
+        """Connect (motion stays disabled) and wait for the device's first heartbeat.
+
+        Raises LinkBudgetError if the configured rates exceed 70 % of the link, and
+        BackendUnavailableError if the link cannot be opened or no device answers.
+        """
+        next_state(self._state, Event.OPEN)  # validate before touching hardware
+        check_budget(self._budget())
+        self._reset_stream()
+        self.stats = LinkStats()
+        self.device = DeviceStatus()
+        await self._open_link()
+        self._queue = asyncio.Queue(self.config.queue_size)
+        self._device_changed = asyncio.Event()
+        self._opened_ns = self._clock()
+        self._transition(Event.OPEN)
+        self._tasks = [
+            asyncio.create_task(self._rx_loop(), name=f"rx {self.url}"),
+            asyncio.create_task(self._heartbeat_loop(), name=f"heartbeat {self.url}"),
+        ]
+        try:
+            await self._wait(lambda: self.device.state is not None, self.config.connect_timeout_s)
+        except TimeoutError:
+            await self.close()
+            raise BackendUnavailableError(
+                f"no device heartbeat on {self.url} within {self.config.connect_timeout_s} s: "
+                "check that the board is powered and connected, and the bus settings "
+                "(bitrate, node offset, baud)"
+            ) from None
+        except DisconnectedError as exc:
+            await self.close()
+            raise BackendUnavailableError(
+                f"{self.url}: link went away while connecting: {exc}"
+            ) from exc
+
+    async def close(self) -> None:
+        """Disable motion (best effort), stop the tasks and release the link."""
+        if self._state is LifecycleState.CLOSED:
+            return
+        if self._state is LifecycleState.ENABLED and self._disconnected is None:
+            with contextlib.suppress(BackendError):
+                await self._send(DeviceCommand(Command.DISABLE))
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, BackendError):
+                await t
+        self._tasks = []
+        try:
+            await self._close_link()
+        finally:
+            self._transition(Event.CLOSE)
+
+    async def __aenter__(self) -> Backend:
+        await self.open()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # ---------------------------------------------------------------- reading
+    async def read_sample(self, timeout_s: float | None = None) -> Sample:
+        """The next sample in stream order; raises the typed error of a detected fault.
+
+        Never hangs: with no sample within ``timeout_s`` (default
+        ``config.sample_timeout_s``) it raises HeartbeatTimeoutError (and the backend
+        goes to FAULT); after a disconnect it raises DisconnectedError.
+        """
+        q = self._queue
+        if self._state is LifecycleState.CLOSED or q is None:
+            raise BackendStateError("cannot read: the backend is closed; open() it first")
+        if q.empty():
+            if self._disconnected is not None:
+                raise self._disconnected
+            timeout = self.config.sample_timeout_s if timeout_s is None else timeout_s
+            try:
+                item = await asyncio.wait_for(q.get(), timeout)
+            except TimeoutError:
+                if self._disconnected is not None:
+                    raise self._disconnected from None
+                err = HeartbeatTimeoutError(
+                    f"no load-cell sample from {self.url} for {timeout * 1e3:.0f} ms "
+                    f"(last seq {self._last_seq})"
+                )
+                self._latch_fault()
+                self.stats.heartbeat_timeouts += 1
+                raise err from None
+        else:
+            item = q.get_nowait()
+        if isinstance(item, BackendError):
+            raise item
+        return item
+
+    async def samples(self) -> AsyncIterator[Sample]:
+        """Iterate over samples until the backend is closed (errors propagate)."""
+        while self._state is not LifecycleState.CLOSED:
+            yield await self.read_sample()
+
+    async def tare(self, n_samples: int = 200) -> Calibration:
+        """Average ``n_samples`` samples and make them read 0 N (returns the new calibration)."""
+        acc = np.zeros(self._n)
+        for _ in range(n_samples):
+            acc += (await self.read_sample()).counts
+        lc = self.calibration.load_cells.tared(acc / n_samples)
+        self.calibration = replace(self.calibration, load_cells=lc)
+        return self.calibration
+
+    # ---------------------------------------------------------------- motion
+    async def enable(self) -> None:
+        """Enable motion (one explicit call); waits until the board reports ENABLED."""
+        if self._state is LifecycleState.FAULT:
+            raise DeviceFaultError(
+                f"{self.url}: a fault is latched ({self.device.fault.name}); "
+                "call reset_fault() before enable()"
+            )
+        next_state(self._state, Event.ENABLE)
+        await self._send(DeviceCommand(Command.ENABLE))
+        st = await self.wait_device_state(DeviceState.ENABLED, DeviceState.FAULT)
+        if st.state is DeviceState.FAULT:
+            raise DeviceFaultError(f"{self.url}: device refused enable: fault {st.fault.name}")
+        self._transition(Event.ENABLE)
+        now = self._clock()
+        pos = self.device.positions_m or (0.0,) * self._n
+        self._motion = MotionState(tuple(pos), (0.0,) * self._n)
+        self._last_cmd_ns = now
+        self._sent_any = False
+
+    async def disable(self) -> None:
+        """Disable motion; waits until the board no longer reports ENABLED."""
+        self._transition(Event.DISABLE)  # host intent first: the board's DISABLED is expected
+        await self._send(DeviceCommand(Command.DISABLE))
+        await self.wait_device_state(DeviceState.DISABLED, DeviceState.FAULT)
+
+    async def reset_fault(self) -> None:
+        """Clear a latched fault on the board and the host; motion stays disabled."""
+        next_state(self._state, Event.RESET)
+        if self._disconnected is not None:
+            raise self._disconnected
+        await self._send(DeviceCommand(Command.FAULT_RESET))
+        try:
+            await self.wait_device_state(DeviceState.DISABLED)
+        except HeartbeatTimeoutError as exc:
+            raise DeviceFaultError(
+                f"{self.url}: the device did not clear its fault ({self.device.fault.name}); "
+                "its cause is still present"
+            ) from exc
+        self._hb_missing = False
+        self._transition(Event.RESET)
+
+    async def write_setpoints(
+        self, positions_m: Sequence[float] | np.ndarray, *, t_ns: int | None = None
+    ) -> bool:
+        """Command every actuator's position (metres); checked against the limits.
+
+        ``t_ns`` is the command time on the host's monotonic clock (default: now). The
+        link carries setpoints at most at ``config.rates.setpoint_rate_hz`` (the budget
+        was checked for that rate): a call sooner than 0.9 periods after the last sent
+        setpoint is validated but not sent, and returns False. The velocity and
+        acceleration limits apply between sent setpoints, over the time between them.
+        """
+        if self._state is not LifecycleState.ENABLED:
+            if self._state is LifecycleState.FAULT:
+                raise DeviceFaultError(f"{self.url}: fault latched; setpoint refused")
+            raise BackendStateError(
+                f"cannot write setpoints while {self._state.value}; call enable() first"
+            )
+        t = self._clock() if t_ns is None else int(t_ns)
+        dt = (t - self._last_cmd_ns) / 1e9
+        limits = self.config.limits
+        assert limits is not None and self.config.rates is not None
+        rate = self.config.rates.setpoint_rate_hz
+        if rate <= 0:
+            raise BackendStateError("setpoint_rate_hz is 0: this link carries no setpoints")
+        if self._sent_any and dt < 0.9 / rate:
+            check_setpoints(limits, positions_m)  # still reject bad values at once
+            self.stats.setpoints_skipped += 1
+            return False
+        motion = check_setpoints(limits, positions_m, self._motion, dt if dt > 0 else None)
+        counts = self.calibration.encoder.to_counts(positions_m)
+        await self._send(ActuatorSetpoints(counts))
+        self._motion, self._last_cmd_ns, self._sent_any = motion, t, True
+        self.stats.setpoints_sent += 1
+        return True
+
+    async def wait_device_state(
+        self, *states: DeviceState, timeout_s: float | None = None
+    ) -> DeviceStatus:
+        """Wait until the board reports one of ``states``; HeartbeatTimeoutError if not."""
+        timeout = self.config.command_timeout_s if timeout_s is None else timeout_s
+        try:
+            await self._wait(lambda: self.device.state in states, timeout)
+        except TimeoutError:
+            raise HeartbeatTimeoutError(
+                f"{self.url}: device did not reach {[s.name for s in states]} within "
+                f"{timeout} s (it reports {self.device.state})"
+            ) from None
+        return self.device
+
+    async def _wait(self, predicate: Callable[[], bool], timeout_s: float) -> None:
+        ev = self._device_changed
+        assert ev is not None
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if self._disconnected is not None:
+                raise self._disconnected
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError
+            ev.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(ev.wait(), remaining)
+
+    # ---------------------------------------------------------------- receive side
+    async def _rx_loop(self) -> None:
+        while True:
+            try:
+                msgs = await self._receive(self.config.poll_s)
+            except DisconnectedError as exc:
+                self._disconnect(exc)
+                return
+            now = self._clock()
+            for m in msgs:
+                self._handle(m, now)
+            self._sync_decoder_stats()
+            self._check_heartbeat(now)
+
+    def _sync_decoder_stats(self) -> None:
+        for k, v in self._decoder_errors().items():
+            setattr(self.stats, k, v)
+
+    def _handle(self, m: Message, now: int) -> None:
+        if isinstance(m, LoadCellSample):
+            self._on_sample(m, now)
+        elif isinstance(m, DeviceHeartbeat):
+            self._on_heartbeat(m, now)
+        elif isinstance(m, DeviceFault):
+            self.device = replace(self.device, last_fault=m)
+            self._fault(
+                DeviceFaultError(
+                    f"{self.url}: device fault {m.fault.name}"
+                    + ("" if m.actuator == 255 else f" on actuator {m.actuator}")
+                )
+            )
+        elif isinstance(m, ActuatorFeedback):
+            pos = self.calibration.encoder.to_m(m.positions_counts)
+            self.device = replace(
+                self.device,
+                positions_counts=m.positions_counts,
+                positions_m=tuple(pos.tolist()),
+                feedback_ns=now,
+            )
+        elif isinstance(m, ActuatorStatus):
+            self.device = replace(self.device, actuator_states=m.states, actuator_faults=m.faults)
+        # Host-to-device messages seen on a shared bus are ignored.
+
+    def _on_sample(self, m: LoadCellSample, now: int) -> None:
+        lost = 0
+        if self._last_seq is not None:
+            lost = (m.seq - self._last_seq - 1) % SEQ_MODULUS
+            if lost:
+                self.stats.gaps += 1
+                self.stats.lost_samples += lost
+        self._last_seq = m.seq
+        counts = np.fromiter(m.counts, dtype=np.int64, count=self._n)
+        same = counts == self._last_counts
+        self._run = np.where(same, self._run + 1, 0)
+        self._last_counts = counts
+        status = np.fromiter(m.status, dtype=np.uint8, count=self._n)
+        status |= np.where(counts == 0, 1, 0).astype(np.uint8)
+        status |= np.where(counts == 4095, 2, 0).astype(np.uint8)
+        status |= np.where(self._run >= self.config.stuck_window - 1, 4, 0).astype(np.uint8)
+        sample = Sample(now, m.seq, counts, self.calibration.load_cells.to_n(counts), status, lost)
+        self.stats.samples += 1
+        self._put(sample)
+
+    def _put(self, item: Sample | BackendError) -> None:
+        q = self._queue
+        assert q is not None
+        if q.full():
+            with contextlib.suppress(asyncio.QueueEmpty):
+                dropped = q.get_nowait()
+                if isinstance(dropped, BackendError):  # never lose an error
+                    q.put_nowait(dropped)
+                    return
+            self.stats.queue_overruns += 1
+        q.put_nowait(item)
+
+    def _on_heartbeat(self, m: DeviceHeartbeat, now: int) -> None:
+        last = self.device.heartbeat_ns
+        if last is not None and now - last > self.config.device_heartbeat_timeout_s * 0.5e9:
+            self.stats.late_heartbeats += 1
+        self.device = replace(self.device, state=m.state, fault=m.fault, heartbeat_ns=now)
+        self._hb_missing = False
+        if m.state is DeviceState.FAULT and self._state is not LifecycleState.FAULT:
+            self._fault(DeviceFaultError(f"{self.url}: device in FAULT ({m.fault.name})"))
+        elif m.state is DeviceState.DISABLED and self._state is LifecycleState.ENABLED:
+            self._fault(DeviceFaultError(f"{self.url}: device disabled motion on its own"))
+        assert self._device_changed is not None
+        self._device_changed.set()
+
+    def _check_heartbeat(self, now: int) -> None:
+        if self._hb_missing or self._state is LifecycleState.CLOSED:
+            return
+        last = self.device.heartbeat_ns
+        since = now - (last if last is not None else self._opened_ns)
+        limit = self.config.device_heartbeat_timeout_s * 1e9
+        if last is None:
+            limit = max(limit, self.config.connect_timeout_s * 1e9)
+        if since > limit:
+            self._hb_missing = True
+            self.stats.heartbeat_timeouts += 1
+            self._fault(
+                HeartbeatTimeoutError(
+                    f"{self.url}: no device heartbeat for {since / 1e6:.0f} ms "
+                    f"(limit {self.config.device_heartbeat_timeout_s * 1e3:.0f} ms)"
+                )
+            )
+
+    def _latch_fault(self) -> None:
+        if self._state in (LifecycleState.CONNECTED, LifecycleState.ENABLED):
+            self._transition(Event.FAULT)
+
+    def _fault(self, exc: BackendError) -> None:
+        if isinstance(exc, DeviceFaultError):
+            if self._state is LifecycleState.FAULT and self.stats.device_faults:
+                # Already latched for a device fault: one report per fault episode.
+                return
+            self.stats.device_faults += 1
+        self._latch_fault()
+        self._put(exc)
+        if self._device_changed is not None:
+            self._device_changed.set()
+
+    def _disconnect(self, exc: DisconnectedError) -> None:
+        self._disconnected = exc
+        self._latch_fault()
+        self._put(exc)
+        if self._device_changed is not None:
+            self._device_changed.set()
+
+    async def _heartbeat_loop(self) -> None:
+        counter = 0
+        period = self.config.host_heartbeat_period_s
+        while True:
+            try:
+                await self._send(HostHeartbeat(counter))
+            except DisconnectedError as exc:
+                self._disconnect(exc)
+                return
+            counter = (counter + 1) % 256
+            await asyncio.sleep(period)
+
+    # ---------------------------------------------------------------- driver hooks
+    @abc.abstractmethod
+    async def _open_link(self) -> None:
+        """Acquire the port / bus; raise BackendUnavailableError naming the fix."""
+
+    @abc.abstractmethod
+    async def _close_link(self) -> None:
+        """Release the port / bus."""
+
+    @abc.abstractmethod
+    async def _send(self, msg: Message) -> None:
+        """Encode and write one message; DisconnectedError if the link is gone."""
+
+    @abc.abstractmethod
+    async def _receive(self, timeout_s: float) -> list[Message]:
+        """Decoded messages that arrived within ``timeout_s`` ([] if none)."""
+
+    @abc.abstractmethod
+    def _decoder_errors(self) -> dict[str, int]:
+        """Codec drop counters, keyed by LinkStats field names."""
+
+    @abc.abstractmethod
+    def _budget(self) -> LinkBudget:
+        """The link's load for ``config.rates``."""

@@ -1,0 +1,129 @@
+"""CAN driver: python-can bus + the DBC codec. Raw I/O only; the base does the rest."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from typing import Any
+
+import can
+
+from continuum_wrench.actuation.backend import Backend, BackendConfig, ClockNs
+from continuum_wrench.actuation.can_codec import CanCodec, CanDecoder, CanFrame
+from continuum_wrench.actuation.link_budget import LinkBudget, can_budget
+from continuum_wrench.actuation.messages import Message
+from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
+
+__all__ = ["CanBackend"]
+
+
+class CanBackend(Backend):
+    """A rig on a CAN bus (``can://socketcan/can0``, ``can://virtual/<channel>``)."""
+
+    def __init__(
+        self,
+        interface: str,
+        channel: str,
+        *,
+        bitrate: int = 1_000_000,
+        fd: bool = False,
+        data_bitrate: int = 5_000_000,
+        id_offset: int = 0,
+        config: BackendConfig | None = None,
+        clock_ns: ClockNs = time.monotonic_ns,
+        bus_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(config, clock_ns=clock_ns)
+        self.interface, self.channel = interface, channel
+        self.bitrate, self.fd, self.data_bitrate = bitrate, fd, data_bitrate
+        self.codec = CanCodec(self.config.n_segments, id_offset=id_offset, fd=fd)
+        self.decoder = CanDecoder(self.codec)
+        self.url = f"can://{interface}/{channel}"
+        self._bus_kwargs = dict(bus_kwargs or {})
+        self._bus: can.BusABC | None = None
+        self._notifier: can.Notifier | None = None
+        self._reader: can.AsyncBufferedReader | None = None
+
+    def _budget(self) -> LinkBudget:
+        return can_budget(
+            self.config.rates,  # type: ignore[arg-type]
+            bitrate=self.bitrate,
+            fd=self.fd,
+            data_bitrate=self.data_bitrate if self.fd else None,
+        )
+
+    async def _open_link(self) -> None:
+        self.decoder = CanDecoder(self.codec)
+        kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
+        if self.interface != "virtual":
+            kwargs["bitrate"] = self.bitrate
+            if self.fd:
+                kwargs.update(fd=True, data_bitrate=self.data_bitrate)
+        kwargs.update(self._bus_kwargs)
+        try:
+            self._bus = can.Bus(**kwargs)
+        except (can.CanError, OSError, ImportError, ValueError) as exc:
+            hint = (
+                f"bring the interface up: sudo ip link set {self.channel} up type can "
+                f"bitrate {self.bitrate}"
+                if self.interface == "socketcan"
+                else f"check that python-can supports interface {self.interface!r} here"
+            )
+            raise BackendUnavailableError(
+                f"{self.url}: cannot open the bus ({exc}); {hint}"
+            ) from exc
+        self._reader = can.AsyncBufferedReader()
+        self._notifier = can.Notifier(self._bus, [self._reader], loop=asyncio.get_running_loop())
+
+    async def _close_link(self) -> None:
+        if self._notifier is not None:
+            self._notifier.stop()
+            self._notifier = None
+        if self._bus is not None:
+            self._bus.shutdown()
+            self._bus = None
+
+    async def _send(self, msg: Message) -> None:
+        bus = self._bus
+        if bus is None:
+            raise DisconnectedError(f"{self.url}: bus is closed")
+        for f in self.codec.encode(msg):
+            frame = can.Message(
+                arbitration_id=f.arbitration_id,
+                data=f.data,
+                is_extended_id=False,
+                is_fd=f.is_fd,
+                bitrate_switch=f.is_fd,
+            )
+            try:
+                bus.send(frame, timeout=0.01)
+            except can.CanError as exc:
+                raise DisconnectedError(f"{self.url}: send failed: {exc}") from exc
+
+    async def _receive(self, timeout_s: float) -> list[Message]:
+        reader = self._reader
+        if reader is None:
+            raise DisconnectedError(f"{self.url}: bus is closed")
+        q = reader.buffer
+        raw: list[can.Message] = []
+        if q.empty():
+            with contextlib.suppress(TimeoutError):
+                raw.append(await asyncio.wait_for(q.get(), timeout_s))
+        while not q.empty():
+            raw.append(q.get_nowait())
+        out: list[Message] = []
+        for m in raw:
+            if m.is_error_frame or m.is_remote_frame or m.is_extended_id:
+                self.decoder.stats.foreign += 1
+                continue
+            out += self.decoder.feed(CanFrame(m.arbitration_id, bytes(m.data), m.is_fd))
+        return out
+
+    def _decoder_errors(self) -> dict[str, int]:
+        s = self.decoder.stats
+        return {
+            "protocol_errors": s.errors,
+            "incomplete": s.incomplete,
+            "foreign_frames": s.foreign,
+        }

@@ -1,0 +1,113 @@
+"""Serial driver: pyserial port + COBS/CRC-16 framing. Raw I/O only."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+
+import serial
+
+from continuum_wrench.actuation.backend import Backend, BackendConfig, ClockNs
+from continuum_wrench.actuation.link_budget import LinkBudget, serial_budget
+from continuum_wrench.actuation.messages import Message
+from continuum_wrench.actuation.serial_codec import SerialCodec, SerialDeframer
+from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
+
+__all__ = ["SerialBackend"]
+
+
+class SerialBackend(Backend):
+    """A bench controller board on a serial port (``serial:///dev/ttyACM0?baud=N``)."""
+
+    def __init__(
+        self,
+        port: str,
+        *,
+        baud: int = 1_000_000,
+        config: BackendConfig | None = None,
+        clock_ns: ClockNs = time.monotonic_ns,
+    ) -> None:
+        super().__init__(config, clock_ns=clock_ns)
+        self.port, self.baud = port, baud
+        self.codec = SerialCodec(self.config.n_segments)
+        self.deframer = SerialDeframer()
+        self.url = f"serial://{port}?baud={baud}"
+        self._ser: serial.Serial | None = None
+        self._chunks: asyncio.Queue[bytes | DisconnectedError] | None = None
+
+    def _budget(self) -> LinkBudget:
+        return serial_budget(self.config.rates, baud=self.baud)  # type: ignore[arg-type]
+
+    async def _open_link(self) -> None:
+        self.deframer = SerialDeframer()
+        try:
+            ser = serial.Serial(self.port, baudrate=self.baud, timeout=0, write_timeout=0.1)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise BackendUnavailableError(
+                f"{self.url}: cannot open the port ({exc}); check the cable, the device "
+                "path and permissions (add your user to the 'dialout' group)"
+            ) from exc
+        ser.reset_input_buffer()
+        self._ser = ser
+        self._chunks = asyncio.Queue()
+        asyncio.get_running_loop().add_reader(ser.fileno(), self._on_readable)
+
+    def _on_readable(self) -> None:
+        ser, q = self._ser, self._chunks
+        if ser is None or q is None:
+            return
+        try:
+            data = ser.read(ser.in_waiting or 1)
+        except (serial.SerialException, OSError) as exc:
+            self._drop_reader()
+            q.put_nowait(DisconnectedError(f"{self.url}: read failed: {exc}"))
+            return
+        if data:
+            q.put_nowait(data)
+
+    def _drop_reader(self) -> None:
+        if self._ser is not None:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self._ser.fileno())
+
+    async def _close_link(self) -> None:
+        self._drop_reader()
+        if self._ser is not None:
+            with contextlib.suppress(serial.SerialException, OSError):
+                self._ser.close()
+            self._ser = None
+
+    async def _send(self, msg: Message) -> None:
+        ser = self._ser
+        if ser is None:
+            raise DisconnectedError(f"{self.url}: port is closed")
+        try:
+            ser.write(self.codec.encode(msg))
+        except (serial.SerialException, OSError) as exc:
+            raise DisconnectedError(f"{self.url}: write failed: {exc}") from exc
+
+    async def _receive(self, timeout_s: float) -> list[Message]:
+        q = self._chunks
+        if q is None:
+            raise DisconnectedError(f"{self.url}: port is closed")
+        chunks: list[bytes | DisconnectedError] = []
+        if q.empty():
+            with contextlib.suppress(TimeoutError):
+                chunks.append(await asyncio.wait_for(q.get(), timeout_s))
+        while not q.empty():
+            chunks.append(q.get_nowait())
+        out: list[Message] = []
+        for c in chunks:
+            if isinstance(c, DisconnectedError):
+                raise c
+            out += self.deframer.feed(c)
+        return out
+
+    def _decoder_errors(self) -> dict[str, int]:
+        s = self.deframer.stats
+        return {
+            "framing_errors": s.framing_errors,
+            "checksum_errors": s.checksum_errors,
+            "protocol_errors": s.protocol_errors,
+        }

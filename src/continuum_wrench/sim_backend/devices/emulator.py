@@ -1,0 +1,201 @@
+"""Device emulator base: a thread that paces itself with its own clock and runs the model.
+
+Pacing: sleep until shortly before each deadline, then spin (NOTES.md: ``time.sleep``
+alone is too coarse). Deadlines are absolute (``start + k * period``); after a stall the
+board catches up by emitting the missed ticks back to back, as an ADC with a FIFO would,
+so a late host thread does not turn into sequence gaps. A stall longer than
+``max_catch_up_s`` is given up on (counted in ``overruns``: the samples are lost).
+
+Transport faults (drop, corruption, disconnect) are applied here, on the way out; model
+faults are applied in :class:`DeviceModel`.
+"""
+
+from __future__ import annotations
+
+import abc
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from continuum_wrench.actuation.messages import LoadCellSample, Message
+from continuum_wrench.sim_backend.devices.faults import FaultPlan
+from continuum_wrench.sim_backend.devices.model import DeviceModel
+
+__all__ = ["DeviceEmulator", "EmulatorStats"]
+
+
+@dataclass
+class EmulatorStats:
+    """Device-side transport counters."""
+
+    messages_sent: int = 0
+    messages_received: int = 0
+    dropped: int = 0  # injected drops
+    corrupted: int = 0  # frames with at least one injected corrupt byte
+    tx_overruns: int = 0  # frames not sent: link busy (baud) or nobody reading
+    overruns: int = 0  # ticks skipped after a long stall
+    late_ticks: int = 0  # ticks run more than one period late
+    decode_errors: int = 0
+
+
+class DeviceEmulator(abc.ABC):
+    """Runs a :class:`DeviceModel` in a thread, talking over a concrete transport."""
+
+    def __init__(
+        self,
+        model: DeviceModel,
+        *,
+        spin_s: float = 150e-6,
+        max_catch_up_s: float = 0.5,
+        record_samples: bool = False,
+    ) -> None:
+        self.model = model
+        self.faults: FaultPlan = model.faults
+        self.stats = EmulatorStats()
+        self.period_ns = int(model.config.sample_period_s * 1e9)
+        self.spin_ns = int(spin_s * 1e9)
+        self.max_catch_up_ns = int(max_catch_up_s * 1e9)
+        self._rng = np.random.default_rng(model.faults.seed + 1)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._start_ns = 0
+        self.disconnected = threading.Event()
+        self._disconnect_req = threading.Event()
+        self._drop_seqs: set[int] = set()
+        self._drop_lock = threading.Lock()
+        #: seq -> counts of every sample actually put on the wire (if record_samples).
+        self.sent_samples: dict[int, tuple[int, ...]] | None = {} if record_samples else None
+        self.error: BaseException | None = None
+
+    # ------------------------------------------------------------------ control
+    def start(self) -> None:
+        """Start the device thread."""
+        self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the thread and release the transport."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        self._close_transport()
+
+    def disconnect(self) -> None:
+        """Unplug the device now (from any thread)."""
+        self._disconnect_req.set()
+
+    def drop_samples(self, seqs: set[int] | range) -> None:
+        """Drop the frames of these sample sequence numbers (from any thread)."""
+        with self._drop_lock:
+            self._drop_seqs |= set(seqs)
+
+    def inject(self, kind: str, *args: object) -> None:
+        """Model fault injection (see :meth:`DeviceModel.inject`)."""
+        self.model.inject(kind, *args)
+
+    @property
+    def seq(self) -> int:
+        """Sequence number of the next sample."""
+        return self.model.seq
+
+    # ------------------------------------------------------------------ the loop
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # surfaced to tests / the server via .error
+            self.error = exc
+            raise
+
+    def _loop(self) -> None:
+        period = self.period_ns
+        start = time.monotonic_ns()
+        self._start_ns = start
+        k = 0
+        plan = self.faults
+        while not self._stop.is_set():
+            deadline = start + k * period
+            now = time.monotonic_ns()
+            if now < deadline:
+                sleep_ns = deadline - now - self.spin_ns
+                if sleep_ns > 0:
+                    time.sleep(sleep_ns / 1e9)
+                while time.monotonic_ns() < deadline:
+                    pass
+            elif now - deadline > self.max_catch_up_ns:
+                skipped = (now - deadline) // period
+                self.stats.overruns += int(skipped)
+                k += int(skipped)
+                deadline = start + k * period
+            elif now - deadline > period:
+                self.stats.late_ticks += 1
+            if self.disconnected.is_set():
+                k += 1
+                continue
+            t_ns = deadline
+            if self._disconnect_req.is_set() or (
+                plan.disconnect_at_s is not None and t_ns - start >= plan.disconnect_at_s * 1e9
+            ):
+                self._do_disconnect()
+                k += 1
+                continue
+            out: list[Message] = []
+            for msg in self._receive():
+                self.stats.messages_received += 1
+                out += self.model.handle(msg, t_ns)
+            out += self.model.tick(t_ns)
+            for msg in out:
+                self._emit(msg)
+            self._flush()
+            k += 1
+
+    def _do_disconnect(self) -> None:
+        self.disconnected.set()
+        self._close_transport()
+
+    def _emit(self, msg: Message) -> None:
+        if isinstance(msg, LoadCellSample):
+            with self._drop_lock:
+                drop = msg.seq in self._drop_seqs
+                if drop:
+                    self._drop_seqs.discard(msg.seq)
+            if drop:
+                self.stats.dropped += 1
+                return
+        rate = self.faults.drop_rate
+        if rate and self._rng.random() < rate:
+            self.stats.dropped += 1
+            return
+        if self._send(msg) and isinstance(msg, LoadCellSample) and self.sent_samples is not None:
+            self.sent_samples[msg.seq] = msg.counts
+        self.stats.messages_sent += 1
+
+    def _corrupt(self, data: bytes) -> tuple[bytes, bool]:
+        """Flip bytes at the configured rate; returns (data, whether any changed)."""
+        rate = self.faults.corrupt_byte_rate
+        if not rate:
+            return data, False
+        hits = self._rng.random(len(data)) < rate
+        if not hits.any():
+            return data, False
+        b = bytearray(data)
+        for i in np.flatnonzero(hits):
+            b[i] ^= int(self._rng.integers(1, 256))
+        return bytes(b), True
+
+    # ------------------------------------------------------------------ transport hooks
+    @abc.abstractmethod
+    def _receive(self) -> list[Message]:
+        """Host messages that arrived since the last tick (non-blocking)."""
+
+    @abc.abstractmethod
+    def _send(self, msg: Message) -> bool:
+        """Put one message on the wire; False if it was lost (corrupted, overrun...)."""
+
+    def _flush(self) -> None:  # noqa: B027 - optional hook
+        """End of a tick: push buffered bytes out."""
+
+    @abc.abstractmethod
+    def _close_transport(self) -> None:
+        """Release the bus / pty (idempotent)."""

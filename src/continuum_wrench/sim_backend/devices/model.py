@@ -1,0 +1,425 @@
+"""The simulated rig, independent of the wire: actuators, load cells, watchdog, faults.
+
+:class:`DeviceModel` is driven by its emulator: ``handle(msg, t_ns)`` for every message
+from the host and ``tick(t_ns)`` once per sample period; both return the messages the
+board sends. It reads no clock and does no I/O, so it is tested directly as well.
+
+Actuators (per channel, SI): the motor tracks its setpoint with a velocity limit and an
+acceleration limit (bang-bang profile), the load side follows through a backlash dead
+band; ``|setpoint - position| > following_error_max_m`` while enabled latches a
+FOLLOWING_ERROR fault, a setpoint outside the travel latches POSITION_LIMIT. Motion is
+only enabled by an ENABLE command while no fault is latched; a latched fault (any cause)
+keeps motion disabled until FAULT_RESET. The watchdog: while ENABLED, no host heartbeat
+for ``host_heartbeat_timeout_s`` latches HOST_HEARTBEAT_LOST.
+
+Load cells: ``counts = rint(offset + gain * force_n + drift * t + noise)`` clipped to
+0..4095, with per-channel gain and offset errors and drift rates drawn once from the seed,
+Gaussian noise (default 0.5 gram-force), saturation flags at 0 and 4095.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from continuum_wrench.actuation.messages import (
+    ADC_MAX,
+    CHANNELS_PER_SEGMENT,
+    POSITION_MAX_COUNTS,
+    POSITION_MIN_COUNTS,
+    SEQ_MODULUS,
+    ActuatorFeedback,
+    ActuatorSetpoints,
+    ActuatorState,
+    ActuatorStatus,
+    Command,
+    DeviceCommand,
+    DeviceFault,
+    DeviceHeartbeat,
+    DeviceState,
+    FaultCode,
+    HostHeartbeat,
+    LoadCellSample,
+    Message,
+)
+from continuum_wrench.actuation.units import GRAM_FORCE_N, EncoderScale
+from continuum_wrench.errors import BadValueError, ShapeError, UnknownKeyError
+from continuum_wrench.sim_backend.devices.faults import FaultPlan
+from continuum_wrench.sim_backend.devices.protocol import Plant
+
+__all__ = ["DeviceConfig", "DeviceModel"]
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    """Parameters of the simulated board (defaults: the reference rig)."""
+
+    n_segments: int = 3
+    sample_period_s: float = 1e-3
+    feedback_every: int = 4  # samples between actuator feedback messages (250 Hz)
+    status_every: int = 10  # ... actuator status (100 Hz)
+    heartbeat_every: int = 10  # ... device heartbeats (100 Hz)
+    host_heartbeat_timeout_s: float = 0.050
+    # load cells
+    counts_per_n: float = 200.0
+    offset_counts: float = 2048.0
+    noise_n: float = 0.5 * GRAM_FORCE_N
+    gain_error_std: float = 0.005  # relative
+    offset_error_std_counts: float = 2.0
+    drift_std_counts_per_s: float = 0.01
+    # actuators
+    pitch_m: float = 0.5e-3
+    gear_ratio: float = 1.0
+    counts_per_rev: float = 4096.0
+    velocity_max_m_s: float = 0.05
+    acceleration_max_m_s2: float = 5.0
+    backlash_m: float = 5e-6
+    following_error_max_m: float = 1e-3
+    travel_m: float = 0.012
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.n_segments <= 16:
+            raise BadValueError(f"device.n_segments = {self.n_segments} outside [1, 16]")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise BadValueError(f"device.{f.name} must be finite")
+        for name in ("feedback_every", "status_every", "heartbeat_every"):
+            if getattr(self, name) < 1:
+                raise BadValueError(f"device.{name} must be >= 1")
+        if self.sample_period_s <= 0:
+            raise BadValueError("device.sample_period_s must be positive")
+
+    @property
+    def n_channels(self) -> int:
+        return CHANNELS_PER_SEGMENT * self.n_segments
+
+    @property
+    def encoder(self) -> EncoderScale:
+        return EncoderScale(self.n_channels, self.pitch_m, self.gear_ratio, self.counts_per_rev)
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], **overrides: Any) -> DeviceConfig:
+        """From a scenario's ``[device]`` table; unknown keys are rejected by name."""
+        names = {f.name for f in fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise UnknownKeyError(f"unknown key(s) in [device]: {sorted(unknown)}")
+        try:
+            return cls(**{**dict(data), **overrides})
+        except TypeError as exc:
+            raise BadValueError(f"[device]: {exc}") from exc
+
+
+@dataclass
+class DeviceCounters:
+    """What the simulated board did (for tests and the simulator's own report)."""
+
+    ticks: int = 0
+    host_messages: int = 0
+    ignored_setpoints: int = 0  # setpoints received while motion was not enabled
+    watchdog_trips: int = 0
+    faults: int = 0
+    resets: int = 0
+
+
+@dataclass
+class _Injected:
+    stuck: set[int] = field(default_factory=set)
+    saturated: set[int] = field(default_factory=set)
+    heartbeat_off_until_ns: int = -1
+    actuator_fault: tuple[int, FaultCode] | None = None
+
+
+class DeviceModel:
+    """One simulated board: 3n actuators and 3n load cells. Not thread-safe by itself:
+    the emulator calls it from its own thread; :meth:`inject` is the thread-safe way in.
+    """
+
+    def __init__(self, config: DeviceConfig, plant: Plant, faults: FaultPlan | None = None) -> None:
+        self.config = config
+        self.plant = plant
+        self.faults = faults or FaultPlan()
+        n = config.n_channels
+        self.n = n
+        self.encoder = config.encoder
+        rng = np.random.default_rng(config.seed)
+        self._rng = rng
+        self.gain_counts_per_n = config.counts_per_n * (
+            1 + config.gain_error_std * rng.standard_normal(n)
+        )
+        self.offset_counts = (
+            config.offset_counts + config.offset_error_std_counts * rng.standard_normal(n)
+        )
+        self.drift_counts_per_s = config.drift_std_counts_per_s * rng.standard_normal(n)
+        self.noise_counts = config.noise_n * config.counts_per_n
+        self.counters = DeviceCounters()
+        self.state = DeviceState.DISABLED
+        self.fault = FaultCode.NONE
+        self.actuator_states = [ActuatorState.DISABLED] * n
+        self.actuator_faults = [FaultCode.NONE] * n
+        self.motor_m = np.zeros(n)
+        self.velocity_m_s = np.zeros(n)
+        self.load_m = np.zeros(n)
+        self.target_m = np.zeros(n)
+        self.seq = 0
+        self._start_ns: int | None = None
+        self._last_host_hb_ns: int | None = None
+        self._hb_counter = 0
+        self._last_counts = np.full(n, int(config.offset_counts), dtype=np.int64)
+        self._injected = _Injected()
+        self._pending: deque[tuple[str, tuple[Any, ...]]] = deque()
+        self._lock = threading.Lock()
+        self.injection_log: list[tuple[int, str]] = []  # (first seq affected, what)
+        self.last_forces_n = np.zeros(n)
+        self.last_sample: LoadCellSample | None = None
+
+    # ------------------------------------------------------------------ injection API
+    def inject(self, kind: str, *args: Any) -> None:
+        """Thread-safe fault injection, effective from the next tick.
+
+        kinds: ``stuck`` (channel), ``saturate`` (channel), ``heartbeat_gap``
+        (seconds, inf = missing for good), ``actuator_fault`` (index, FaultCode),
+        ``clear`` (stuck and saturated channels back to normal).
+        """
+        if kind not in {"stuck", "saturate", "heartbeat_gap", "actuator_fault", "clear"}:
+            raise ValueError(f"unknown fault kind {kind!r}")
+        with self._lock:
+            self._pending.append((kind, args))
+
+    def _apply_pending(self, t_ns: int) -> list[Message]:
+        out: list[Message] = []
+        with self._lock:
+            pending = list(self._pending)
+            self._pending.clear()
+        for kind, args in pending:
+            self.injection_log.append((self.seq, kind))
+            inj = self._injected
+            if kind == "stuck":
+                inj.stuck.add(int(args[0]))
+            elif kind == "saturate":
+                inj.saturated.add(int(args[0]))
+            elif kind == "clear":
+                inj.stuck.clear()
+                inj.saturated.clear()
+            elif kind == "heartbeat_gap":
+                gap = float(args[0])
+                inj.heartbeat_off_until_ns = 2**62 if math.isinf(gap) else t_ns + int(gap * 1e9)
+            elif kind == "actuator_fault":
+                k, code = int(args[0]), FaultCode(args[1])
+                inj.actuator_fault = (k, code)
+                out += self._latch(code, k)
+        return out
+
+    def _apply_plan(self, t_ns: int) -> None:
+        """Time-triggered faults of the FaultPlan (once each)."""
+        plan, start = self.faults, self._start_ns or t_ns
+        t = (t_ns - start) / 1e9
+        armed = getattr(self, "_armed", None)
+        if armed is None:
+            armed = self._armed = {"stuck", "saturate", "heartbeat", "actuator"}
+        if "stuck" in armed and plan.stuck_channels and t >= plan.stuck_at_s:
+            armed.discard("stuck")
+            for c in plan.stuck_channels:
+                self.inject("stuck", c)
+        if "saturate" in armed and plan.saturated_channels and t >= plan.saturated_at_s:
+            armed.discard("saturate")
+            for c in plan.saturated_channels:
+                self.inject("saturate", c)
+        if (
+            "heartbeat" in armed
+            and plan.heartbeat_gap_at_s is not None
+            and t >= plan.heartbeat_gap_at_s
+        ):
+            armed.discard("heartbeat")
+            self.inject("heartbeat_gap", plan.heartbeat_gap_s)
+        if (
+            "actuator" in armed
+            and plan.actuator_fault_at_s is not None
+            and t >= plan.actuator_fault_at_s
+        ):
+            armed.discard("actuator")
+            self.inject("actuator_fault", plan.actuator_fault_index, plan.actuator_fault_code)
+
+    # ------------------------------------------------------------------ host messages
+    def handle(self, msg: Message, t_ns: int) -> list[Message]:
+        """React to one host message; returns immediate replies."""
+        self.counters.host_messages += 1
+        self._now = t_ns
+        if isinstance(msg, HostHeartbeat):
+            self._last_host_hb_ns = t_ns
+            return []
+        if isinstance(msg, DeviceCommand):
+            return self._command(msg.command, t_ns)
+        if isinstance(msg, ActuatorSetpoints):
+            if len(msg.positions_counts) != self.n:
+                return []
+            if self.state is not DeviceState.ENABLED:
+                self.counters.ignored_setpoints += 1
+                return []
+            target = self.encoder.to_m(msg.positions_counts)
+            over = np.abs(target) > self.config.travel_m
+            if over.any():
+                return self._latch(FaultCode.POSITION_LIMIT, int(np.argmax(over)))
+            self.target_m = target
+            return []
+        return []
+
+    def _host_alive(self, t_ns: int) -> bool:
+        last = self._last_host_hb_ns
+        return last is not None and t_ns - last <= self.config.host_heartbeat_timeout_s * 1e9
+
+    def _command(self, cmd: Command, t_ns: int) -> list[Message]:
+        if cmd is Command.ENABLE:
+            if self.state is DeviceState.DISABLED and self._host_alive(t_ns):
+                self.state = DeviceState.ENABLED
+                self.actuator_states = [ActuatorState.ENABLED] * self.n
+                self.target_m = self.motor_m.copy()
+                self.velocity_m_s[:] = 0.0
+        elif cmd is Command.DISABLE:
+            if self.state is DeviceState.ENABLED:
+                self._disable()
+        elif cmd is Command.FAULT_RESET and self.state is DeviceState.FAULT:
+            self.counters.resets += 1
+            self._injected.actuator_fault = None
+            self.state = DeviceState.DISABLED
+            self.fault = FaultCode.NONE
+            self.actuator_states = [ActuatorState.DISABLED] * self.n
+            self.actuator_faults = [FaultCode.NONE] * self.n
+        return [self._heartbeat()]
+
+    def _disable(self) -> None:
+        self.state = DeviceState.DISABLED
+        self.actuator_states = [ActuatorState.DISABLED] * self.n
+        self.velocity_m_s[:] = 0.0
+        self.target_m = self.motor_m.copy()
+
+    def _latch(self, code: FaultCode, actuator: int | None) -> list[Message]:
+        self.counters.faults += 1
+        first = self.state is not DeviceState.FAULT
+        self._disable()
+        self.state = DeviceState.FAULT
+        if first:
+            self.fault = code
+        if actuator is not None and 0 <= actuator < self.n:
+            self.actuator_states[actuator] = ActuatorState.FAULT
+            self.actuator_faults[actuator] = code
+        out: list[Message] = [DeviceFault(code, 255 if actuator is None else actuator)]
+        if self._heartbeat_on(self._now):
+            out.append(self._heartbeat())
+        return out
+
+    def _heartbeat(self) -> DeviceHeartbeat:
+        hb = DeviceHeartbeat(self._hb_counter, self.state, self.fault)
+        self._hb_counter = (self._hb_counter + 1) % 256
+        return hb
+
+    def _heartbeat_on(self, t_ns: int) -> bool:
+        return t_ns >= self._injected.heartbeat_off_until_ns
+
+    # ------------------------------------------------------------------ the sample tick
+    _now = 0
+
+    def tick(self, t_ns: int) -> list[Message]:
+        """Advance one sample period to ``t_ns``; returns the messages to send."""
+        if self._start_ns is None:
+            self._start_ns = t_ns
+        self._now = t_ns
+        self._apply_plan(t_ns)
+        out = self._apply_pending(t_ns)
+        cfg = self.config
+        dt = cfg.sample_period_s
+        self.counters.ticks += 1
+        # watchdog
+        if self.state is DeviceState.ENABLED and not self._host_alive(t_ns):
+            self.counters.watchdog_trips += 1
+            out += self._latch(FaultCode.HOST_HEARTBEAT_LOST, None)
+        # actuators
+        if self.state is DeviceState.ENABLED:
+            self._move(dt)
+            err = np.abs(self.target_m - self.motor_m)
+            bad = err > cfg.following_error_max_m
+            if bad.any():
+                out += self._latch(FaultCode.FOLLOWING_ERROR, int(np.argmax(bad)))
+        half = cfg.backlash_m / 2
+        self.load_m = np.clip(self.load_m, self.motor_m - half, self.motor_m + half)
+        # load cells
+        out.append(self._sample(t_ns))
+        k = self.counters.ticks
+        if k % cfg.feedback_every == 0:
+            c = np.rint(self.motor_m * self.encoder.counts_per_m).astype(np.int64)
+            c = np.clip(c, POSITION_MIN_COUNTS, POSITION_MAX_COUNTS)
+            out.append(ActuatorFeedback(tuple(int(v) for v in c)))
+        if k % cfg.status_every == 0:
+            out.append(ActuatorStatus(tuple(self.actuator_states), tuple(self.actuator_faults)))
+        if k % cfg.heartbeat_every == 0 and self._heartbeat_on(t_ns):
+            out.append(self._heartbeat())
+        return out
+
+    def _move(self, dt: float) -> None:
+        cfg = self.config
+        e = self.target_m - self.motor_m
+        vmax, amax = cfg.velocity_max_m_s, cfg.acceleration_max_m_s2
+        v_des = np.sign(e) * np.minimum(vmax, np.sqrt(2 * amax * np.abs(e)))
+        dv = np.clip(v_des - self.velocity_m_s, -amax * dt, amax * dt)
+        self.velocity_m_s = self.velocity_m_s + dv
+        step = self.velocity_m_s * dt
+        arrive = np.abs(e) <= np.abs(step)
+        self.motor_m = np.where(arrive, self.target_m, self.motor_m + step)
+        self.velocity_m_s = np.where(arrive & (np.abs(e) < amax * dt * dt), 0.0, self.velocity_m_s)
+
+    def _sample(self, t_ns: int) -> LoadCellSample:
+        forces = np.asarray(self.plant.forces_n(t_ns, self.load_m.copy()), dtype=float)
+        if forces.shape != (self.n,):
+            raise ShapeError(f"plant returned forces of shape {forces.shape}, expected ({self.n},)")
+        self.last_forces_n = forces
+        t = (t_ns - (self._start_ns or t_ns)) / 1e9
+        x = (
+            self.offset_counts
+            + self.gain_counts_per_n * forces
+            + self.drift_counts_per_s * t
+            + self.noise_counts * self._rng.standard_normal(self.n)
+        )
+        counts = np.clip(np.rint(np.nan_to_num(x, nan=0.0)), 0, ADC_MAX).astype(np.int64)
+        inj = self._injected
+        for c in inj.stuck:
+            if 0 <= c < self.n:
+                counts[c] = self._last_counts[c]
+        for c in inj.saturated:
+            if 0 <= c < self.n:
+                counts[c] = ADC_MAX
+        self._last_counts = counts
+        status = np.where(counts == 0, 1, 0) | np.where(counts == ADC_MAX, 2, 0)
+        s = LoadCellSample(self.seq, tuple(counts.tolist()), tuple(status.tolist()))
+        self.seq = (self.seq + 1) % SEQ_MODULUS
+        self.last_sample = s
+        return s
+
+    # ------------------------------------------------------------------ truth
+    def expected_counts(self, forces_n: np.ndarray, t_s: float = 0.0) -> np.ndarray:
+        """Noise-free (unrounded) counts this board reads for ``forces_n`` at time t_s."""
+        return (
+            self.offset_counts + self.gain_counts_per_n * forces_n + self.drift_counts_per_s * t_s
+        )
+
+    def truth(self) -> dict[str, Any]:
+        """Ground truth: actuator positions, forces, state, and the plant's own truth."""
+        out: dict[str, Any] = {
+            "motor_m": self.motor_m.copy(),
+            "load_side_m": self.load_m.copy(),
+            "forces_n": self.last_forces_n.copy(),
+            "state": self.state,
+            "fault": self.fault,
+            "seq": self.seq,
+        }
+        plant_truth = getattr(self.plant, "truth", None)
+        if callable(plant_truth):
+            out["plant"] = plant_truth()
+        return out
