@@ -1,22 +1,30 @@
-"""Scalar fast path of the estimate for one configuration of a 3-segment robot.
+"""Structure-of-arrays assembly of eq. (17) and its solvers: the estimator's hot path.
 
-The same equations as the vectorised path (kinematics.py, energy.py, statics.py) written
-with ``math`` on Python floats for the 2x2/3x3 blocks and one LAPACK LU solve
-(``dgesv``) for eq. (17); the condition number comes from LAPACK's singular values
-(``dgesvd``). Used by the control loop and by replay alike, so both produce the same bits.
-Gravity-on models, ill-conditioned poses and n != 3 go through the vectorised path.
-Agreement with the vectorised path is a test (to ~1e-12 relative).
+The same equations as the matrix-form reference in kinematics.py / energy.py, written one
+scalar at a time so that they run either on Python floats (one configuration: ``math`` for
+the 2x2/3x3 blocks, then one LAPACK LU factorisation) or on (N,) numpy arrays (a batch:
+every operation is a whole-column numpy call, no tiny trailing axes). Agreement with the
+matrix-form reference is a test.
+
+The assembled block is [A^T | grad E - J_nq^T tau | -J_nq^T] (2n rows), where
+A^T = [J_nv^T / l, J_nw^T] is J_nx^T with its force columns scaled by the robot's length l.
+
+Condition number: kappa_1(A^T) = ||A^T||_1 ||(A^T)^+||_1, exact, from the inverse (n = 3)
+or the pseudo-inverse (n != 3); the same definition on both paths.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from itertools import chain
+from operator import itemgetter
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from scipy.linalg import lapack
 
-from continuum_wrench.estimation import statics as _statics
+from continuum_wrench.errors import NonFiniteError
 from continuum_wrench.estimation.kinematics import SERIES_EPS, THETA_0, Array
 
 if TYPE_CHECKING:
@@ -24,169 +32,292 @@ if TYPE_CHECKING:
 
 _C1, _S1 = math.cos(2 * math.pi / 3), math.sin(2 * math.pi / 3)
 _C2, _S2 = math.cos(4 * math.pi / 3), math.sin(4 * math.pi / 3)
-_ROOT9 = 3.0
+_dgetrf = lapack.dgetrf
+_dgetri = lapack.dgetri
+_dlange = lapack.dlange
+#: Condition numbers are capped here so that an exactly singular case stays finite.
+CONDITION_CAP = 1e16
 
 
-def estimate_one(
-    model: RobotModel, psi: Array, tau: Array, prior: Array | None, tau_error: float
-) -> _statics.EstimateResult:
-    """Eq. (17) for one configuration (psi (6,), tau (9,)); see module docstring."""
+class Consts(NamedTuple):
+    """Per-model constants as Python floats (built once per model)."""
+
+    n: int
+    lengths: tuple[float, ...]
+    eis: tuple[float, ...]
+    kappas: tuple[float, ...]
+    tcs: tuple[float, ...]
+    radius: float
+    inv_l: float
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    max_condition: float
+    gravity_off: bool
+    nq_pick: Callable[[list[Any]], tuple[Any, ...]]  # -J_nq^T entries from their sources
+
+
+def consts(model: RobotModel) -> Consts:
+    """Constants of ``model`` for the assembly below."""
     p = model.params
-    if p.mass.any():
-        return _squeeze(model.estimate_wrench_batch(psi, tau, prior, tau_error))
-    cos, sin = math.cos, math.sin
-    r = p.radius
-    lengths = p.length.tolist()
-    eis = p.ei.tolist()
-    kappas = p.kappa.tolist()
-    tcs = p.theta_c.tolist()
-    ps = psi.tolist()
-    ts = tau.tolist()
-    # rotation of the current segment base (row-major 3x3) and position
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    lim = [s.bend_limit_rad for s in model.segments]
+    return Consts(
+        model.n_segments,
+        tuple(p.length.tolist()),
+        tuple(p.ei.tolist()),
+        tuple(p.kappa.tolist()),
+        tuple(p.theta_c.tolist()),
+        float(p.radius),
+        1.0 / model.length_scale_m,
+        tuple(THETA_0 - x - 1e-12 for x in lim),
+        tuple(THETA_0 + x + 1e-12 for x in lim),
+        float(model.max_condition),
+        not p.mass.any(),
+        itemgetter(*_nq_pattern(model.n_segments)),
+    )
+
+
+def _nq_pattern(n: int) -> tuple[int, ...]:
+    """Column-major source indices of -J_nq^T (eq. 10): the column of channel (t, i) holds
+    segment kk's (theta, delta) partials of backbone i for kk <= t and zeros below."""
+    out = []
+    for t in range(n):
+        for i in range(3):
+            for kk in range(n):
+                out += [1 + 6 * kk + i, 4 + 6 * kk + i] if kk <= t else [0, 0]
+    return tuple(out)
+
+
+def check_one(model: RobotModel, k: Consts, ps: list[float], ts: list[float]) -> None:
+    """Finite and within the bend limits, in plain Python (raises the typed errors)."""
+    if not math.isfinite(math.fsum(ps) + math.fsum(ts)):
+        for name, seq in (("psi", ps), ("tau", ts)):
+            for i, x in enumerate(seq):
+                if not math.isfinite(x):
+                    raise NonFiniteError(f"{name} contains a non-finite value at index ({i},)")
+    for t in range(k.n):
+        th = ps[2 * t]
+        if th < k.lower[t] or th > k.upper[t]:
+            model.check_psi(ps)  # raises OutOfRangeError with the full message
+
+
+def assemble(k: Consts, ps: list[Any], ts: list[Any], vec: bool) -> tuple[list[Any], list[Any]]:
+    """Column-major entries of [A^T | rhs] (2n x 7), eqs. (6)-(17), and the sources of
+    -J_nq^T (``k.nq_pick(src)`` gives its column-major entries).
+
+    ``ps`` holds the 2n configuration values and ``ts`` the 3n backbone forces, each a float
+    (``vec`` False) or an (N,) array (``vec`` True).
+    """
+    if vec:
+        cos, sin, fabs = np.cos, np.sin, np.abs
+        zero = np.zeros_like(ps[0])
+    else:
+        cos, sin, fabs = math.cos, math.sin, abs
+        zero = 0.0
+    n = k.n
+    r = k.radius
+    # Q = R_{t-1} Rz(-delta_t) by columns (q0, q1, q2); in that frame segment t bends in
+    # its x-z plane, so (eq. 6) v0 = L a q0 + L c q2, v1 = -L b q1, w0 = -q1,
+    # w1 = cos(theta) q0 + (sin(theta) - 1) q2, p_t = L b q0 + L s0 q2 (MODEL.md forms)
+    x0, y0, z0, x1, y1, z1, x2, y2, z2 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px = py = pz = 0.0
-    jv_cols: list[tuple[float, float, float]] = []
-    jw_cols: list[tuple[float, float, float]] = []
-    ends: list[tuple[float, float, float]] = []
-    grad: list[float] = []
-    dq: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = []
-    for k in range(3):
-        th = ps[2 * k]
-        de = ps[2 * k + 1]
-        L = lengths[k]
+    cols = []  # per joint column (vx, vy, vz, wx, wy, wz) in {b1}
+    rhs = []  # grad E - J_q^T tau
+    nq = []  # per segment: (-dq/dtheta, -dq/ddelta) for its 3 backbones
+    # suffix sums of tau per backbone index over segments t..n-1 (eq. 10 coupling)
+    suffix: list[tuple[Any, Any, Any]] = [(zero, zero, zero)] * n
+    acc0 = acc1 = acc2 = zero
+    for t in range(n - 1, -1, -1):
+        acc0, acc1, acc2 = acc0 + ts[3 * t], acc1 + ts[3 * t + 1], acc2 + ts[3 * t + 2]
+        suffix[t] = (acc0, acc1, acc2)
+    for t in range(n):
+        th = ps[2 * t]
+        de = ps[2 * t + 1]
+        L = k.lengths[t]
         e = th - THETA_0
-        if -SERIES_EPS < e < SERIES_EPS:
+        if vec:
+            small = fabs(e) < SERIES_EPS
+            es = np.where(small, 1.0, e)
+            ce, se = cos(es), sin(es)
+            ie = 1.0 / es
             e2 = e * e
-            a = -0.5 + e2 / 8.0 - e2 * e2 / 144.0 + 7.0 * e2 * e2 * e2 / 40320.0
-            b = e * (-0.5 + e2 / 24.0 - e2 * e2 / 720.0)
-            c = e * (-1.0 / 3.0 + e2 / 30.0 - e2 * e2 / 840.0)
-            s0 = 1.0 - e2 / 6.0 + e2 * e2 / 120.0 - e2 * e2 * e2 / 5040.0
+            a = np.where(
+                small,
+                -0.5 + e2 * (0.125 - e2 * (1.0 / 144.0 - e2 * (7.0 / 40320.0))),
+                (1.0 - ce - es * se) * ie * ie,
+            )
+            b = np.where(small, e * (-0.5 + e2 * (1.0 / 24.0 - e2 / 720.0)), (ce - 1.0) * ie)
+            c = np.where(
+                small, e * (-1.0 / 3.0 + e2 * (1.0 / 30.0 - e2 / 840.0)), (es * ce - se) * ie * ie
+            )
+            s0 = np.where(small, 1.0 - e2 * (1.0 / 6.0 - e2 * (1.0 / 120.0 - e2 / 5040.0)), se * ie)
+            ct, st = cos(th), sin(th)
+        elif -SERIES_EPS < e < SERIES_EPS:
+            e2 = e * e
+            a = -0.5 + e2 * (0.125 - e2 * (1.0 / 144.0 - e2 * (7.0 / 40320.0)))
+            b = e * (-0.5 + e2 * (1.0 / 24.0 - e2 / 720.0))
+            c = e * (-1.0 / 3.0 + e2 * (1.0 / 30.0 - e2 / 840.0))
+            s0 = 1.0 - e2 * (1.0 / 6.0 - e2 * (1.0 / 120.0 - e2 / 5040.0))
+            ct, st = cos(th), sin(th)
         else:
             ce, se = cos(e), sin(e)
-            a = (1.0 - ce - e * se) / (e * e)
-            b = (ce - 1.0) / e
-            c = (e * ce - se) / (e * e)
-            s0 = se / e
+            ie = 1.0 / e
+            a = (1.0 - ce - e * se) * ie * ie
+            b = (ce - 1.0) * ie
+            c = (e * ce - se) * ie * ie
+            s0 = se * ie
+            ct, st = -se, ce  # theta = pi/2 + eps
         cd, sd = cos(de), sin(de)
-        ct, st = cos(th), sin(th)
-        # local Jacobian columns (theta, delta), eq. (6)
-        lv0 = (L * cd * a, -L * sd * a, L * c)
-        lv1 = (-L * sd * b, -L * cd * b, 0.0)
-        lw0 = (-sd, -cd, 0.0)
-        lw1 = (cd * ct, -sd * ct, st - 1.0)
-        for lv, lw in ((lv0, lw0), (lv1, lw1)):
-            jv_cols.append((
-                r00 * lv[0] + r01 * lv[1] + r02 * lv[2],
-                r10 * lv[0] + r11 * lv[1] + r12 * lv[2],
-                r20 * lv[0] + r21 * lv[1] + r22 * lv[2],
-            ))
-            jw_cols.append((
-                r00 * lw[0] + r01 * lw[1] + r02 * lw[2],
-                r10 * lw[0] + r11 * lw[1] + r12 * lw[2],
-                r20 * lw[0] + r21 * lw[1] + r22 * lw[2],
-            ))
-        # end-disk position P_k = P_{k-1} + R_{k-1} p_k
-        lx, ly, lz = L * cd * b, -L * sd * b, L * s0
-        px += r00 * lx + r01 * ly + r02 * lz
-        py += r10 * lx + r11 * ly + r12 * lz
-        pz += r20 * lx + r21 * ly + r22 * lz
-        ends.append((px, py, pz))
-        # R_k = R_{k-1} R_loc, R_loc = Rz(-d) Ry(phi) Rz(d), cos phi = st, sin phi = ct
-        v = 1.0 - st
-        m00, m01, m02 = 1.0 - v * cd * cd, v * cd * sd, cd * ct
-        m10, m11, m12 = v * cd * sd, 1.0 - v * sd * sd, -sd * ct
-        m20, m21, m22 = -ct * cd, ct * sd, st
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
-            r00 * m00 + r01 * m10 + r02 * m20,
-            r00 * m01 + r01 * m11 + r02 * m21,
-            r00 * m02 + r01 * m12 + r02 * m22,
-            r10 * m00 + r11 * m10 + r12 * m20,
-            r10 * m01 + r11 * m11 + r12 * m21,
-            r10 * m02 + r11 * m12 + r12 * m22,
-            r20 * m00 + r21 * m10 + r22 * m20,
-            r20 * m01 + r21 * m11 + r22 * m21,
-            r20 * m02 + r21 * m12 + r22 * m22,
-        )
-        # joint values within the segment (eq. 2 / eq. 25 reading) and eq. (14) gradient
-        kap, tc = kappas[k], tcs[k]
-        mag = kap * abs(e) - tc
-        if mag >= 0.0:
-            f = math.copysign(mag, e) if e != 0.0 else 0.0
-            df = kap
+        # Q = R_{t-1} Rz(-d): col0 = cd r0 - sd r1, col1 = sd r0 + cd r1, col2 = r2
+        if t == 0:
+            x0, y0, z0, x1, y1, z1 = cd, -sd, zero, sd, cd, zero
         else:
-            f = df = 0.0
-        c0, s0_ = cd, sd
+            x0, y0, z0, x1, y1, z1 = (
+                cd * x0 - sd * x1,
+                cd * y0 - sd * y1,
+                cd * z0 - sd * z1,
+                sd * x0 + cd * x1,
+                sd * y0 + cd * y1,
+                sd * z0 + cd * z1,
+            )
+        La, Lb, Lc, Ls = L * a, L * b, L * c, L * s0
+        sm1 = st - 1.0
+        px = px + Lb * x0 + Ls * x2
+        py = py + Lb * y0 + Ls * y2
+        pz = pz + Lb * z0 + Ls * z2
+        # columns with the -w x P_t part of the arm term of eq. (8) folded in now; the
+        # +w x P_n part is added once P_n is known
+        wx, wy, wz = ct * x0 + sm1 * x2, ct * y0 + sm1 * y2, ct * z0 + sm1 * z2
+        cols.append(
+            (
+                La * x0 + Lc * x2 + y1 * pz - z1 * py,
+                La * y0 + Lc * y2 + z1 * px - x1 * pz,
+                La * z0 + Lc * z2 + x1 * py - y1 * px,
+                -x1,
+                -y1,
+                -z1,
+            )
+        )
+        cols.append(
+            (
+                -Lb * x1 - wy * pz + wz * py,
+                -Lb * y1 - wz * px + wx * pz,
+                -Lb * z1 - wx * py + wy * px,
+                wx,
+                wy,
+                wz,
+            )
+        )
+        if t < n - 1:
+            # R_t = Q Ry(phi) Rz(d), eq. (4); cos phi = sin theta, sin phi = cos theta
+            u0, v0_, w0_ = st * x0 - ct * x2, st * y0 - ct * y2, st * z0 - ct * z2
+            x2, y2, z2 = ct * x0 + st * x2, ct * y0 + st * y2, ct * z0 + st * z2
+            x0, y0, z0, x1, y1, z1 = (
+                cd * u0 + sd * x1,
+                cd * v0_ + sd * y1,
+                cd * w0_ + sd * z1,
+                cd * x1 - sd * u0,
+                cd * y1 - sd * v0_,
+                cd * z1 - sd * w0_,
+            )
+        # joint values within the segment (eq. 2 / eq. 25 as read in MODEL.md: f(eps) =
+        # sign(eps) max(kappa |eps| - theta_c, 0)) and the gradient of eq. (14)
+        kap = k.kappas[t]
+        mag = kap * fabs(e) - k.tcs[t]
+        if vec:
+            live = mag >= 0.0
+            f = np.where(live, np.sign(e) * mag, 0.0)
+            rdf = np.where(live, r * kap, 0.0)
+        elif mag >= 0.0:
+            f = -mag if e < 0.0 else (mag if e > 0.0 else 0.0)
+            rdf = r * kap
+        else:
+            f = rdf = 0.0
+        rf = r * f
         c1, s1 = cd * _C1 - sd * _S1, sd * _C1 + cd * _S1
         c2, s2 = cd * _C2 - sd * _S2, sd * _C2 + cd * _S2
-        dth = (r * c0 * df, r * c1 * df, r * c2 * df)
-        dde = (-r * s0_ * f, -r * s1 * f, -r * s2 * f)
-        i0 = 1.0 / (L + r * c0 * f)
-        i1 = 1.0 / (L + r * c1 * f)
-        i2 = 1.0 / (L + r * c2 * f)
-        ei = eis[k]
+        i0 = 1.0 / (L + rf * cd)
+        i1 = 1.0 / (L + rf * c1)
+        i2 = 1.0 / (L + rf * c2)
+        ei = k.eis[t]
         half = 0.5 * e * e * ei
-        grad.append(e * ei * (1.0 / L + i0 + i1 + i2)
-                    - half * (dth[0] * i0 * i0 + dth[1] * i1 * i1 + dth[2] * i2 * i2))
-        grad.append(-half * (dde[0] * i0 * i0 + dde[1] * i1 * i1 + dde[2] * i2 * i2))
-        dq.append((dth, dde))
-    # J_nx^T, scaled: row j = [J_v[:, j] / l, J_w[:, j]] with the moment-arm term, eq. (8)
-    ls = model.length_scale_m
-    inv_l = 1.0 / ls
-    at = np.empty((6, 6), order="F")
-    for j in range(6):
-        wx, wy, wz = jw_cols[j]
-        ex, ey, ez = ends[j // 2]
-        ax, ay, az = px - ex, py - ey, pz - ez
-        vx, vy, vz = jv_cols[j]
-        at[j, 0] = (vx + wy * az - wz * ay) * inv_l
-        at[j, 1] = (vy + wz * ax - wx * az) * inv_l
-        at[j, 2] = (vz + wx * ay - wy * ax) * inv_l
-        at[j, 3] = wx
-        at[j, 4] = wy
-        at[j, 5] = wz
-    # right-hand sides: [grad - J_q^T tau, -J_q^T]; J_q^T row (k, col) touches channels t >= k
-    suffix = [[ts[3 * t + i] for i in range(3)] for t in range(3)]
-    for t in (1, 0):
-        for i in range(3):
-            suffix[t][i] += suffix[t + 1][i]
-    b = np.zeros((6, 10), order="F")
-    for k in range(3):
-        dth, dde = dq[k]
-        sk = suffix[k]
-        b[2 * k, 0] = grad[2 * k] - (dth[0] * sk[0] + dth[1] * sk[1] + dth[2] * sk[2])
-        b[2 * k + 1, 0] = grad[2 * k + 1] - (dde[0] * sk[0] + dde[1] * sk[1] + dde[2] * sk[2])
-        for t in range(k, 3):
-            for i in range(3):
-                b[2 * k, 1 + 3 * t + i] = -dth[i]
-                b[2 * k + 1, 1 + 3 * t + i] = -dde[i]
-    s = lapack.dgesvd(at, compute_uv=0)[1]
-    cond = float(_statics.condition_from_singular_values(s))
-    if cond > model.max_condition:
-        res = model.estimate_wrench_batch(psi, tau, prior, tau_error)
-        return _squeeze(res)
-    _, _, y, info = lapack.dgesv(at, b)
-    if info != 0:  # exactly singular despite the SVD check: take the SVD path
-        return _squeeze(model.estimate_wrench_batch(psi, tau, prior, tau_error))
-    y[:3, :] *= inv_l
-    wrench = y[:, 0].copy()
-    sens = y[:, 1:].copy()
-    fro_f = math.sqrt(float(np.sum(sens[:3] ** 2)))
-    fro_m = math.sqrt(float(np.sum(sens[3:] ** 2)))
-    e_norm = abs(tau_error) * _ROOT9
-    return _statics.EstimateResult(
-        wrench,
-        np.bool_(True),
-        np.float64(cond),
-        sens,
-        np.float64(tau_error),
-        np.float64(fro_f * e_norm),
-        np.float64(fro_m * e_norm),
-    )
+        nth = (-rdf * cd, -rdf * c1, -rdf * c2)
+        nde = (rf * sd, rf * s1, rf * s2)
+        s_0, s_1, s_2 = suffix[t]
+        rhs.append(
+            e * ei * (1.0 / L + i0 + i1 + i2)
+            - half * rdf * (cd * i0 * i0 + c1 * i1 * i1 + c2 * i2 * i2)
+            + nth[0] * s_0
+            + nth[1] * s_1
+            + nth[2] * s_2
+        )
+        rhs.append(
+            half * rf * (sd * i0 * i0 + s1 * i1 * i1 + s2 * i2 * i2)
+            + nde[0] * s_0
+            + nde[1] * s_1
+            + nde[2] * s_2
+        )
+        nq.append((nth, nde))
+    inv_l = k.inv_l
+    rows = [  # row j of A^T: [(v + w x P_n) / l, w] with v already holding -w x P_t
+        (
+            (u + b_ * pz - c_ * py) * inv_l,
+            (v + c_ * px - a_ * pz) * inv_l,
+            (w + a_ * py - b_ * px) * inv_l,
+            a_,
+            b_,
+            c_,
+        )
+        for u, v, w, a_, b_, c_ in cols
+    ]
+    src = [zero]
+    for nth, nde in nq:
+        src.extend(nth)
+        src.extend(nde)
+    flat = list(chain.from_iterable(zip(*rows, strict=True)))  # column-major A^T
+    flat.extend(rhs)
+    return flat, src
 
 
-def _squeeze(res: _statics.EstimateResult) -> _statics.EstimateResult:
-    """Drop the batch axis of length 1 added by the vectorised fallback."""
-    return _statics.EstimateResult(
-        res.wrench[0], res.valid[0], res.condition[0], res.sensitivity[0],
-        np.asarray(res.tau_error_n, float), res.force_bound_n[0], res.moment_bound_nm[0],
-    )
+def solve_one(
+    k: Consts, ps: list[float], ts: list[float]
+) -> tuple[Array, float, Array, list[float]] | None:
+    """Eq. (17) for one configuration of a 3-segment robot.
+
+    Returns (wrench (6,), condition, scaled inverse of A^T, -J_nq^T sources) or None when the
+    pose is too ill-conditioned for eq. (17) (the caller takes eq. 16). The sensitivity is
+    ``inverse @ nq_matrix(k, sources)``.
+    """
+    flat, src = assemble(k, ps, ts, False)
+    block = np.array(flat).reshape((6, 7), order="F")
+    at = block[:, :6]
+    lu, piv, info = _dgetrf(at)
+    if info:
+        return None
+    inv, info = _dgetri(lu, piv)
+    cond = _dlange("1", at) * _dlange("1", inv)
+    if info or not cond <= k.max_condition:
+        return None
+    inv[:3] *= k.inv_l
+    return inv.dot(block[:, 6]), cond, inv, src
+
+
+def nq_matrix(k: Consts, src: list[float]) -> Array:
+    """-J_nq^T (2n, 3n) from the sources of :func:`assemble`."""
+    return np.array(k.nq_pick(src)).reshape((2 * k.n, 3 * k.n), order="F")
+
+
+def assemble_batch(k: Consts, psi: Array, tau: Array) -> tuple[Array, Array, list[Array]]:
+    """A (N, 6, 2n) = [J_nv / l; J_nw], rhs (N, 2n) and the -J_nq^T sources for a batch."""
+    n = k.n
+    flat, src = assemble(k, list(psi.T), list(tau.T), True)
+    soa = np.array(flat)  # (6 * 2n + 2n, N): column-major A^T == row-major A
+    a = np.ascontiguousarray(soa[: 12 * n].T).reshape(psi.shape[0], 6, 2 * n)
+    rhs = np.ascontiguousarray(soa[12 * n :].T)
+    return a, rhs, src
+
+
+def nq_batch(k: Consts, src: list[Array]) -> Array:
+    """-J_nq^T (N, 2n, 3n) from the batch sources of :func:`assemble`."""
+    n = k.n
+    cols = np.array(k.nq_pick(src))  # (2n * 3n, N) column-major
+    return np.ascontiguousarray(cols.T).reshape(-1, 3 * n, 2 * n).swapaxes(-1, -2)

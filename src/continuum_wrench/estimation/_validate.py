@@ -18,9 +18,7 @@ def as_array(value: Any, name: str, last: int | None = None) -> Array:
         raise InputError(f"{name} must be numeric, got {type(value).__name__}: {exc}") from exc
     if last is not None:
         if arr.ndim == 0 or arr.shape[-1] != last:
-            raise ShapeError(
-                f"{name} must have shape (..., {last}), got {arr.shape}"
-            )
+            raise ShapeError(f"{name} must have shape (..., {last}), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise NonFiniteError(f"{name} contains a non-finite value at index {tuple(bad)}")

@@ -168,7 +168,10 @@ class Stack(NamedTuple):
 
 
 def stack_frames(seg: SegmentKinematics) -> Stack:
-    """Compose the segment transforms base to tip: R_t = R_{t-1} R_t^loc, P_t = P_{t-1} + R_{t-1} p_t."""
+    """Compose the segment transforms base to tip (eq. 4 stacked).
+
+    R_t = R_{t-1} R_t^loc and P_t = P_{t-1} + R_{t-1} p_t.
+    """
     lead = seg.pos.shape[:-2]
     n = seg.pos.shape[-2]
     base_rot = np.empty((*lead, n, 3, 3))

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from functools import partial
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ import numpy as np
 
 from continuum_wrench import schema
 from continuum_wrench.errors import BadValueError, InputError, OutOfRangeError
+from continuum_wrench.estimation import _fast
 from continuum_wrench.estimation import energy as _energy
 from continuum_wrench.estimation import kinematics as _kin
 from continuum_wrench.estimation import statics as _statics
@@ -60,23 +62,32 @@ class Segment:
         schema.check_keys(table, where, _SEG_KEYS, _SEG_OPT)
         metres = "lengths are in metres"
         length = schema.number(table, "length_m", where, lo=1e-4, hi=2.0, hint=metres)
-        outer = schema.number(table, "outer_diameter_m", where, lo=1e-6, hi=0.05, lo_open=True,
-                              hint=metres)
+        outer = schema.number(
+            table, "outer_diameter_m", where, lo=1e-6, hi=0.05, lo_open=True, hint=metres
+        )
         inner = schema.number(table, "inner_diameter_m", where, lo=0.0, hi=0.05, hint=metres)
         if inner >= outer:
             raise BadValueError(
                 f"{where}.inner_diameter_m = {inner:g} must be smaller than "
                 f"outer_diameter_m = {outer:g}"
             )
-        e_mod = schema.number(table, "youngs_modulus_pa", where, lo=1e6, hi=1e13,
-                              hint="Young's modulus is in pascals (62 GPa = 62.0e9)")
+        e_mod = schema.number(
+            table,
+            "youngs_modulus_pa",
+            where,
+            lo=1e6,
+            hi=1e13,
+            hint="Young's modulus is in pascals (62 GPa = 62.0e9)",
+        )
         mass = schema.number(table, "mass_per_length_kg_m", where, default=0.0, lo=0.0, hi=10.0)
-        limit = schema.number(table, "bend_limit_deg", where, default=90.0, lo=0.0, hi=180.0,
-                              lo_open=True)
+        limit = schema.number(
+            table, "bend_limit_deg", where, default=90.0, lo=0.0, hi=180.0, lo_open=True
+        )
         kappa = schema.number(table, "kappa", where, default=1.0, lo=0.5, hi=2.0)
         theta_c = schema.number(table, "theta_c_deg", where, default=0.0, lo=-45.0, hi=45.0)
-        return Segment(length, outer, inner, e_mod, mass, math.radians(limit), kappa,
-                       math.radians(theta_c))
+        return Segment(
+            length, outer, inner, e_mod, mass, math.radians(limit), kappa, math.radians(theta_c)
+        )
 
 
 @dataclass(frozen=True)
@@ -98,6 +109,7 @@ class RobotModel:
     _params: Params = field(init=False, repr=False, compare=False)
     _lower: Array = field(init=False, repr=False, compare=False)
     _upper: Array = field(init=False, repr=False, compare=False)
+    _fast_consts: _fast.Consts = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if len(self.segments) < 1:
@@ -118,6 +130,7 @@ class RobotModel:
         object.__setattr__(self, "_params", params)
         object.__setattr__(self, "_lower", THETA_0 - limits)
         object.__setattr__(self, "_upper", THETA_0 + limits)
+        object.__setattr__(self, "_fast_consts", _fast.consts(self))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -126,8 +139,9 @@ class RobotModel:
         text = resources.files("continuum_wrench.data").joinpath("reference_robot.toml")
         import tomllib
 
-        model = cls.from_dict(tomllib.loads(text.read_text(encoding="utf-8")),
-                              source="reference_robot.toml")
+        model = cls.from_dict(
+            tomllib.loads(text.read_text(encoding="utf-8")), source="reference_robot.toml"
+        )
         return replace(model, corrected=corrected)
 
     @classmethod
@@ -142,8 +156,15 @@ class RobotModel:
         robot = data["robot"]
         where = f"{source} [robot]"
         schema.check_keys(robot, where, _ROBOT_KEYS, _ROBOT_OPT)
-        radius = schema.number(robot, "pitch_radius_m", where, lo=1e-5, hi=0.5, lo_open=True,
-                               hint="lengths are in metres")
+        radius = schema.number(
+            robot,
+            "pitch_radius_m",
+            where,
+            lo=1e-5,
+            hi=0.5,
+            lo_open=True,
+            hint="lengths are in metres",
+        )
         gravity = schema.vector(robot, "gravity_m_s2", where, 3, (0.0, 0.0, -9.81))
         use_corr = schema.boolean(robot, "use_corrections", where, False)
         name = schema.string(robot, "name", where, "robot")
@@ -267,8 +288,9 @@ class RobotModel:
         length = self._params.length[:, None] * s
         cd, sd = np.cos(delta)[..., None], np.sin(delta)[..., None]
         local = np.stack([length * cd * b, -length * sd * b, length * s0], axis=-1)
-        pts = frames.base_pos[..., None, :] + np.einsum("...nij,...nkj->...nki",
-                                                       frames.base_rot, local)
+        pts = frames.base_pos[..., None, :] + np.einsum(
+            "...nij,...nkj->...nki", frames.base_rot, local
+        )
         lead = p.shape[:-1]
         pts = pts.reshape(*lead, -1, 3)
         return np.concatenate([np.zeros((*lead, 1, 3)), pts], axis=-2)
@@ -297,8 +319,9 @@ class RobotModel:
         theta, delta, seg, frames = self._kinematics(self.check_psi(psi))
         return self._gradient(theta, delta, seg, frames)
 
-    def _gradient(self, theta: Array, delta: Array, seg: _kin.SegmentKinematics,
-                  frames: _kin.Stack) -> Array:
+    def _gradient(
+        self, theta: Array, delta: Array, seg: _kin.SegmentKinematics, frames: _kin.Stack
+    ) -> Array:
         d_th, d_de = _energy.elastic_gradient(theta, delta, self._params)
         if np.any(self._params.mass):
             g_th, g_de = _energy.gravity_gradient(theta, delta, self._params, seg, frames)
@@ -331,8 +354,9 @@ class RobotModel:
             tau = tau + np.repeat(pre, 3, axis=-1)
         return tau
 
-    def estimate_wrench(self, psi: Any, tau: Any, prior: Any = None,
-                        tau_error_n: Any = None) -> _statics.EstimateResult:
+    def estimate_wrench(
+        self, psi: Any, tau: Any, prior: Any = None, tau_error_n: Any = None
+    ) -> _statics.EstimateResult:
         """Estimate the external tip wrench from backbone forces, eqs. (16)/(17).
 
         Args:
@@ -342,19 +366,38 @@ class RobotModel:
             tau_error_n: per-channel load-cell error in N for the eq. (22) bounds
                 (default: the model's ``tau_error_n``).
         """
-        from continuum_wrench.estimation import _fast
-
+        k = self._fast_consts
+        if (
+            prior is None
+            and k.n == 3
+            and k.gravity_off
+            and (tau_error_n is None or type(tau_error_n) is float)
+        ):
+            ps, ts = _fast_lists(psi, tau)
+            if ps is not None and len(ps) == 6 and len(ts) == 9:
+                _fast.check_one(self, k, ps, ts)
+                solved = _fast.solve_one(k, ps, ts)
+                if solved is not None:
+                    w, cond, inv, src = solved
+                    return _statics.EstimateResult(
+                        w,
+                        np.True_,
+                        cond,
+                        None,
+                        self.tau_error_n if tau_error_n is None else tau_error_n,
+                        (inv, partial(_fast.nq_matrix, k, src)),
+                    )
         p = self.check_psi(psi)
         t = as_array(tau, "tau", self.n_joints)
         eta = None if prior is None else as_array(prior, "prior", 6)
         err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
-        if p.ndim == 1 and t.ndim == 1 and (eta is None or eta.ndim == 1) \
-                and self.n_segments == 3 and np.ndim(err) == 0:
-            return _fast.estimate_one(self, p, t, eta, float(err))
+        if p.ndim == 1 and t.ndim == 1 and (eta is None or eta.ndim == 1):
+            return _squeeze(self._estimate_vectorised(p[None], t[None], eta, err))
         return self._estimate_vectorised(p, t, eta, err)
 
-    def estimate_wrench_batch(self, psi: Any, tau: Any, prior: Any = None,
-                              tau_error_n: Any = None) -> _statics.EstimateResult:
+    def estimate_wrench_batch(
+        self, psi: Any, tau: Any, prior: Any = None, tau_error_n: Any = None
+    ) -> _statics.EstimateResult:
         """:meth:`estimate_wrench` always through the vectorised path (shapes (N, ...))."""
         p = np.atleast_2d(self.check_psi(psi))
         t = np.atleast_2d(as_array(tau, "tau", self.n_joints))
@@ -362,18 +405,47 @@ class RobotModel:
         err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
         return self._estimate_vectorised(p, t, eta, err)
 
-    def _estimate_vectorised(self, p: Array, t: Array, eta: Array | None,
-                             err: Any) -> _statics.EstimateResult:
+    def _estimate_vectorised(
+        self, p: Array, t: Array, eta: Array | None, err: Any
+    ) -> _statics.EstimateResult:
+        p, t = broadcast_lead("psi", p, "tau", t)
+        lead = p.shape[:-1]
+        p2 = p.reshape(-1, p.shape[-1])
+        t2 = t.reshape(-1, t.shape[-1])
+        if eta is not None:
+            eta = np.broadcast_to(eta, (*lead, 6)).reshape(-1, 6)
+        k = self._fast_consts
+        if k.gravity_off:
+            a, rhs, src = _fast.assemble_batch(k, p2, t2)
+            neg_jqt: Any = partial(_fast.nq_batch, k, src)
+        else:
+            a, rhs, njqt = self.estimation_system(p2, t2)
+            neg_jqt = partial(_identity, njqt)
+        w, valid, cond, g = _statics.solve_system(
+            a, rhs, eta, self.length_scale_m, self.max_condition
+        )
+        shape6 = (*lead, 6)
+        return _statics.EstimateResult(
+            w.reshape(shape6),
+            valid.reshape(lead),
+            cond.reshape(lead),
+            None,
+            np.asarray(err, float),
+            (g.reshape(*lead, 6, g.shape[-1]), _reshaped(neg_jqt, lead, self.n_joints)),
+        )
+
+    def estimation_system(self, psi: Any, tau: Any) -> tuple[Array, Array, Array]:
+        """A = [J_nv / l; J_nw] (..., 6, 2n), rhs = grad E - J_nq^T tau (..., 2n) and -J_nq^T
+        (..., 2n, 3n) from the matrix-form Jacobians (eqs. 8, 10, 14): the reference that
+        the fast assembly is tested against, and the gravity-on path."""
+        p = self.check_psi(psi)
+        t = as_array(tau, "tau", self.n_joints)
         p, t = broadcast_lead("psi", p, "tau", t)
         theta, delta, seg, frames = self._kinematics(p)
         jx = _kin.jacobian_x(seg, frames)
         jq = _kin.jacobian_q(theta, delta, self._params)
         grad = self._gradient(theta, delta, seg, frames)
-        w, valid, cond, sens = _statics.solve_estimate(
-            jx, jq, grad, t, eta, self.length_scale_m, self.max_condition
-        )
-        fb, mb = _statics.eq22_bounds(sens, err)
-        return _statics.EstimateResult(w, valid, cond, sens, np.asarray(err, float), fb, mb)
+        return _statics.matrix_system(jx, jq, grad, t, self.length_scale_m)
 
     # ------------------------------------------------------------------ index
     def performance_index(self, psi: Any, length_unit: float = 1.0) -> Array:
@@ -386,20 +458,56 @@ class RobotModel:
 
     def index_details(self, psi: Any, length_unit: float = 1.0) -> dict[str, Array]:
         """chi (eq. 23) with its parts: force/moment row norms and the condition number."""
-        if not (isinstance(length_unit, int | float) and math.isfinite(length_unit)
-                and length_unit > 0):
-            raise InputError(f"length_unit must be a positive number of metres, got {length_unit!r}")
+        if not (
+            isinstance(length_unit, int | float) and math.isfinite(length_unit) and length_unit > 0
+        ):
+            raise InputError(
+                f"length_unit must be a positive number of metres, got {length_unit!r}"
+            )
         p = self.check_psi(psi)
         theta, delta, seg, frames = self._kinematics(p)
         jx = _kin.jacobian_x(seg, frames)
         jq = _kin.jacobian_q(theta, delta, self._params)
-        k, s = _statics.sensitivity_in_unit(jx, jq, float(length_unit))
+        k, cond = _statics.sensitivity_in_unit(jx, jq, float(length_unit))
         force = np.sqrt(np.sum(k[..., :3, :] ** 2, axis=(-1, -2)))
         moment = np.sqrt(np.sum(k[..., 3:, :] ** 2, axis=(-1, -2)))
         return {
             "chi": np.sqrt(force**2 + moment**2),
             "force_norm": force,
             "moment_norm": moment,
-            "condition": _statics.condition_from_singular_values(s),
+            "condition": cond,
         }
 
+
+def _fast_lists(psi: Any, tau: Any) -> tuple[list[float] | None, list[float] | None]:
+    """psi and tau as lists of floats when both are flat float sequences, else (None, None)."""
+    if isinstance(psi, np.ndarray) and isinstance(tau, np.ndarray):
+        if psi.ndim == 1 and tau.ndim == 1 and psi.dtype.kind == "f" and tau.dtype.kind == "f":
+            return psi.tolist(), tau.tolist()
+        return None, None
+    if isinstance(psi, list | tuple) and isinstance(tau, list | tuple):
+        if all(type(x) is float for x in psi) and all(type(x) is float for x in tau):
+            return list(psi), list(tau)
+    return None, None
+
+
+def _squeeze(res: _statics.EstimateResult) -> _statics.EstimateResult:
+    """Drop the batch axis of length 1 of a vectorised result."""
+    return _statics.EstimateResult(
+        res.wrench[0], res.valid[0], res.condition[0], res.sensitivity[0], res.tau_error_n
+    )
+
+
+def _identity(x: Array) -> Array:
+    return x
+
+
+class _reshaped:
+    """-J_nq^T source that reshapes a flat batch back to the caller's batch shape."""
+
+    def __init__(self, make: Any, lead: tuple[int, ...], n_joints: int) -> None:
+        self.make, self.lead, self.n_joints = make, lead, n_joints
+
+    def __call__(self) -> Array:
+        m = self.make()
+        return m.reshape(*self.lead, m.shape[-2], self.n_joints)

@@ -8,8 +8,8 @@
 
 Conditioning. J_nx^T mixes units (its force columns carry a length). The estimator works
 with the dimensionless matrix A^T = [J_nv^T / l, J_nw^T], l = the robot's total length, and
-reports ``condition`` = sigma_max / sigma_min of A^T (2-norm). When 2n == 6 and the condition
-is at most ``max_condition`` eq. (17) is solved by LU; otherwise (near-straight segments,
+reports ``condition`` = kappa_1(A^T) = ||A^T||_1 ||(A^T)^+||_1 (exact). When 2n == 6 and
+the condition is at most ``max_condition`` eq. (17) is solved by LU; otherwise (near-straight segments,
 n != 3 rank deficiency, or n > 3 redundancy) the truncated SVD pseudo-inverse
 (singular values below sigma_max / max_condition are dropped) gives eq. (16), with the prior
 eta filling the null space. ``valid`` is True only when all six wrench components are
@@ -18,17 +18,14 @@ observable within ``max_condition``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 
+from continuum_wrench.estimation._fast import CONDITION_CAP
 from continuum_wrench.estimation.kinematics import Array
 
-#: Condition numbers are capped here so that an exactly singular case stays finite.
-CONDITION_CAP = 1e16
 
-
-@dataclass(frozen=True)
 class EstimateResult:
     """Result of :meth:`RobotModel.estimate_wrench` (eqs. 16/17, bound of eq. 22).
 
@@ -37,20 +34,44 @@ class EstimateResult:
             centre of segment n; the wrench the environment applies on the robot.
         valid: (...) True when eq. (17) applies (all six components observable, condition
             at most the model's ``max_condition``); False when eq. (16) with the prior was used.
-        condition: (...) 2-norm condition number of the scaled J_nx^T (finite, capped).
-        sensitivity: (..., 6, 3n) dW/dtau = -(J_nx^T)^+ J_nq^T in N/N and N m/N.
-        tau_error_n: per-channel load-cell error (N) the bounds below were computed for.
-        force_bound_n: (...) eq. (22) bound on ||df|| for that error.
-        moment_bound_nm: (...) eq. (22) bound on ||dm|| for that error.
+        condition: (...) kappa_1 of the scaled J_nx^T (finite, capped at 1e16).
+        sensitivity: (..., 6, 3n) dW/dtau = -(J_nx^T)^+ J_nq^T in N/N and N m/N (computed
+            on first access on the single-configuration path).
+        tau_error_n: per-channel load-cell error (N) that ``force_bound_n`` and
+            ``moment_bound_nm`` are computed for (the model's default unless given).
     """
 
-    wrench: Array
-    valid: Array
-    condition: Array
-    sensitivity: Array
-    tau_error_n: Array
-    force_bound_n: Array
-    moment_bound_nm: Array
+    __slots__ = ("_lazy", "_sensitivity", "condition", "tau_error_n", "valid", "wrench")
+
+    def __init__(
+        self,
+        wrench: Array,
+        valid: Array,
+        condition: Array,
+        sensitivity: Array | None,
+        tau_error_n: Array | float,
+        lazy: tuple[Array, Callable[[], Array]] | None = None,
+    ) -> None:
+        self.wrench = wrench
+        self.valid = valid
+        self.condition = condition
+        self.tau_error_n = tau_error_n
+        self._sensitivity = sensitivity
+        self._lazy = lazy
+
+    @property
+    def sensitivity(self) -> Array:
+        """(..., 6, 3n) dW/dtau = -(J_nx^T)^+ J_nq^T."""
+        if self._sensitivity is None:
+            inv, neg_jqt = self._lazy  # type: ignore[misc]
+            self._sensitivity = np.matmul(inv, neg_jqt())
+        return self._sensitivity
+
+    def __repr__(self) -> str:
+        return (
+            f"EstimateResult(wrench={self.wrench!r}, valid={self.valid!r}, "
+            f"condition={self.condition!r})"
+        )
 
     @property
     def force(self) -> Array:
@@ -62,14 +83,25 @@ class EstimateResult:
         """(..., 3) moment part in N m."""
         return self.wrench[..., 3:]
 
-    def error_bound(self, tau_error_n: float | Array) -> tuple[Array, Array]:
-        """Eq. (22) for another per-channel error: (||df|| bound in N, ||dm|| bound in N m).
+    @property
+    def force_bound_n(self) -> Array:
+        """Eq. (22) bound on ||df|| (N) for ``tau_error_n``."""
+        return eq22_bounds(self.sensitivity, self.tau_error_n)[0]
+
+    @property
+    def moment_bound_nm(self) -> Array:
+        """Eq. (22) bound on ||dm|| (N m) for ``tau_error_n``."""
+        return eq22_bounds(self.sensitivity, self.tau_error_n)[1]
+
+    def error_bound(self, tau_error_n: float | Array | None = None) -> tuple[Array, Array]:
+        """Eq. (22): (bound on ||df|| in N, bound on ||dm|| in N m) for a per-channel error.
 
         ``tau_error_n`` is the largest error of each load cell (scalar or (..., 3n)); the
         bound uses ||dtau||_2 <= ||tau_error_n||_2 and the Frobenius norms of the force and
         moment rows of the sensitivity.
         """
-        return eq22_bounds(self.sensitivity, tau_error_n)
+        e = self.tau_error_n if tau_error_n is None else tau_error_n
+        return eq22_bounds(self.sensitivity, e)
 
     def component_bound(self, tau_error_n: float | Array | None = None) -> Array:
         """Tight per-component bound (..., 6): |dW_j| <= sum_i |dW_j/dtau_i| e_i."""
@@ -89,13 +121,13 @@ def eq22_bounds(sensitivity: Array, tau_error_n: float | Array) -> tuple[Array, 
     return sf * e_norm, sm * e_norm
 
 
-def condition_from_singular_values(s: Array) -> Array:
-    """sigma_max / sigma_min, capped at CONDITION_CAP (s sorted descending)."""
-    smax = s[..., 0]
-    smin = s[..., -1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cond = np.where(smin > smax / CONDITION_CAP, smax / np.where(smin > 0, smin, 1.0), CONDITION_CAP)
-    return np.minimum(cond, CONDITION_CAP)
+def kappa1(at: Array) -> Array:
+    """kappa_1(A^T) = ||A^T||_1 ||(A^T)^+||_1 of (..., m, 6) matrices, capped and finite."""
+    norm = np.abs(at).sum(axis=-2).max(axis=-1)
+    with np.errstate(all="ignore"):
+        pinv = np.linalg.pinv(at)
+        cond = norm * np.abs(pinv).sum(axis=-2).max(axis=-1)
+    return np.where(np.isfinite(cond), np.minimum(cond, CONDITION_CAP), CONDITION_CAP)
 
 
 def truncated_pinv(a: Array, rel_tol: float) -> tuple[Array, Array]:
@@ -110,52 +142,71 @@ def truncated_pinv(a: Array, rel_tol: float) -> tuple[Array, Array]:
     return pinv, s
 
 
-def solve_estimate(
-    jx: Array,
-    jq: Array,
-    grad: Array,
-    tau: Array,
-    prior: Array | None,
-    length_scale: float,
-    max_condition: float,
-) -> tuple[Array, Array, Array, Array]:
-    """Batch eq. (16)/(17). Returns wrench (...,6), valid (...), condition (...), S (...,6,3n)."""
-    lead = jx.shape[:-2]
-    m = jx.shape[-1]  # 2n
-    at = np.swapaxes(jx, -1, -2).copy()  # (..., 2n, 6)
-    at[..., :, :3] /= length_scale
-    jqt = np.swapaxes(jq, -1, -2)  # (..., 2n, 3n)
+def matrix_system(
+    jx: Array, jq: Array, grad: Array, tau: Array, length_scale: float
+) -> tuple[Array, Array, Array]:
+    """A (..., 6, 2n), rhs = grad E - J_nq^T tau (..., 2n) and -J_nq^T (..., 2n, 3n) from the
+    matrix-form Jacobians, with A = [J_nv / l; J_nw] (so A^T is the scaled J_nx^T)."""
+    a = jx.copy()
+    a[..., :3, :] /= length_scale
+    jqt = np.swapaxes(jq, -1, -2)
     rhs = grad - np.einsum("...ij,...j->...i", jqt, tau)
-    b = np.concatenate([rhs[..., None], -jqt], axis=-1)  # (..., 2n, 1 + 3n)
-    s = np.linalg.svd(at, compute_uv=False)
-    cond = condition_from_singular_values(s)
-    y = np.empty((*lead, 6, b.shape[-1]))
-    # all six components observable only when 2n >= 6 and well conditioned
-    valid = (cond <= max_condition) if m >= 6 else np.zeros(lead, dtype=bool)
-    direct = valid if m == 6 else np.zeros(lead, dtype=bool)
-    if np.any(direct):
-        y[direct] = np.linalg.solve(at[direct], b[direct])
+    return a, rhs, -jqt
+
+
+def solve_system(
+    a: Array, rhs: Array, prior: Array | None, length_scale: float, max_condition: float
+) -> tuple[Array, Array, Array, Array]:
+    """Batch eq. (16)/(17): solve A^T y = rhs for N systems, A (N, 6, 2n), rhs (N, 2n).
+
+    Returns wrench (N, 6), valid (N,), condition (N,) and G (N, 6, 2n), the (pseudo-)inverse
+    of J_nx^T actually applied (W = G rhs, plus the prior's null-space part for eq. 16), so
+    that the sensitivity is G (-J_nq^T).
+    """
+    count, m = a.shape[0], a.shape[-1]
+    g = np.empty((count, 6, m))
+    direct = np.zeros(count, dtype=bool)
+    with np.errstate(all="ignore"):
+        if m == 6:
+            try:
+                inv_a = np.linalg.inv(a)  # inv(A)^T = inv(A^T)
+            except np.linalg.LinAlgError:
+                inv_a = np.linalg.pinv(a)
+            cond = np.abs(a).sum(axis=-1).max(axis=-1) * np.abs(inv_a).sum(axis=-1).max(axis=-1)
+            cond = np.where(np.isfinite(cond), np.minimum(cond, CONDITION_CAP), CONDITION_CAP)
+            direct = cond <= max_condition
+            g[...] = np.swapaxes(inv_a, -1, -2)
+            valid = direct
+        else:
+            cond = kappa1(np.swapaxes(a, -1, -2))
+            # all six components observable only when 2n > 6 and well conditioned
+            valid = (cond <= max_condition) if m > 6 else np.zeros(count, dtype=bool)
     rest = ~direct
+    null_part = None
     if np.any(rest):
-        pinv, _ = truncated_pinv(at[rest], 1.0 / max_condition)
-        yr = pinv @ b[rest]
+        at_rest = np.swapaxes(a[rest], -1, -2)
+        pinv, _ = truncated_pinv(at_rest, 1.0 / max_condition)
+        g[rest] = pinv
         if prior is not None:
-            eta = np.broadcast_to(prior, (*lead, 6))[rest].copy()
+            eta = np.broadcast_to(prior, (count, 6))[rest].copy()
             eta[..., :3] *= length_scale
-            null = np.eye(6) - pinv @ at[rest]
-            yr[..., 0] += np.einsum("...ij,...j->...i", null, eta)
-        y[rest] = yr
-    y[..., :3, :] /= length_scale
-    return y[..., 0], valid, cond, y[..., 1:]
+            null = np.eye(6) - pinv @ at_rest
+            null_part = np.einsum("...ij,...j->...i", null, eta)
+    g[..., :3, :] *= 1.0 / length_scale
+    w = np.einsum("nij,nj->ni", g, rhs)
+    if null_part is not None:
+        null_part[..., :3] *= 1.0 / length_scale
+        w[rest] += null_part
+    return w, valid, cond, g
 
 
 def sensitivity_in_unit(jx: Array, jq: Array, length_unit: float) -> tuple[Array, Array]:
     """(J_nx^T)^+ J_nq^T with every length divided by ``length_unit`` (eq. 23's matrix).
 
-    Returns the matrix (..., 6, 3n) and the singular values of the scaled J_nx^T.
+    Returns the matrix (..., 6, 3n) and kappa_1 of the scaled J_nx^T.
     """
     at = np.swapaxes(jx, -1, -2).copy()
     at[..., :, :3] /= length_unit
     jqt = np.swapaxes(jq, -1, -2) / length_unit
-    pinv, s = truncated_pinv(at, max(at.shape[-2:]) * np.finfo(float).eps)
-    return pinv @ jqt, s
+    pinv, _ = truncated_pinv(at, max(at.shape[-2:]) * np.finfo(float).eps)
+    return pinv @ jqt, kappa1(at)
