@@ -1,0 +1,78 @@
+"""Helpers for the simulated-device tests: a test plant and the backend matrix.
+
+The contract suite runs unchanged against ``sim://`` and ``sim+serial://``; with the
+environment variable ``CONTINUUM_WRENCH_HARDWARE_URL`` set (and ``-m hardware``) it runs
+against a real rig too (motion tests move the actuators by at most 0.1 mm).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+from collections.abc import Coroutine
+from typing import Any
+
+import numpy as np
+import pytest
+
+from continuum_wrench.sim_backend.devices.model import DeviceConfig
+
+PRELOAD_N = np.array([0.5, 1.0, 1.5, -0.5, -1.0, 2.0, 0.0, 0.25, -0.25])
+STIFFNESS_N_PER_M = 2000.0
+
+
+class SpringPlant:
+    """Test plant: each backbone a linear spring with a preload, plus an optional load."""
+
+    def __init__(self, n_segments: int = 3, scenario: Any = None) -> None:
+        n = 3 * n_segments
+        self.preload_n = np.resize(PRELOAD_N, n)
+        self.extra_n = np.zeros(n)
+        self.last_x = np.zeros(n)
+
+    def forces_n(self, t_ns: int, actuator_positions_m: np.ndarray) -> np.ndarray:
+        self.last_x = actuator_positions_m
+        return self.preload_n + self.extra_n + STIFFNESS_N_PER_M * actuator_positions_m
+
+    def truth(self) -> dict[str, Any]:
+        return {"preload_n": self.preload_n.copy(), "extra_n": self.extra_n.copy()}
+
+
+#: An ideal board: no gain/offset errors, no drift (noise stays on).
+IDEAL = DeviceConfig(gain_error_std=0.0, offset_error_std_counts=0.0, drift_std_counts_per_s=0.0)
+
+SIM_URLS = ["sim://", "sim+serial://"]
+
+
+def backend_params() -> list[Any]:
+    params: list[Any] = list(SIM_URLS)
+    hw = os.environ.get("CONTINUUM_WRENCH_HARDWARE_URL")
+    params.append(
+        pytest.param(
+            hw or "hardware",
+            marks=[
+                pytest.mark.hardware,
+                pytest.mark.skipif(not hw, reason="set CONTINUUM_WRENCH_HARDWARE_URL"),
+            ],
+        )
+    )
+    return params
+
+
+def sim_options(url: str, **kw: Any) -> dict[str, Any]:
+    """Keyword options for open_backend: sim schemes get the spring plant."""
+    if url.startswith("sim"):
+        kw.setdefault("plant_factory", SpringPlant)
+        kw.setdefault("device_config", IDEAL)
+    return kw
+
+
+def run(coro: Coroutine[Any, Any, Any], timeout_s: float = 60.0) -> Any:
+    """Run a coroutine with a hang guard (a guard, not a timing assertion)."""
+
+    async def guarded() -> Any:
+        return await asyncio.wait_for(coro, timeout_s)
+
+    return asyncio.run(guarded())
+
+
