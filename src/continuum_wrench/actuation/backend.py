@@ -192,6 +192,7 @@ class Backend(abc.ABC):
         self._hb_missing = False
         self._opened_ns = 0
         self._device_changed: asyncio.Event | None = None
+        self._hb_suspended_until = 0.0
         self._motion: MotionState | None = None
         self._last_cmd_ns = 0
         self._sent_any = False
@@ -554,10 +555,18 @@ class Backend(abc.ABC):
         if self._device_changed is not None:
             self._device_changed.set()
 
+    def suspend_heartbeat(self, duration_s: float) -> None:
+        """Stop sending host heartbeats for ``duration_s`` (commissioning: prove that the
+        board's watchdog disables motion). Everything else goes on."""
+        self._hb_suspended_until = time.monotonic() + duration_s
+
     async def _heartbeat_loop(self) -> None:
         counter = 0
         period = self.config.host_heartbeat_period_s
         while True:
+            if time.monotonic() < self._hb_suspended_until:
+                await asyncio.sleep(period)
+                continue
             try:
                 await self._send(HostHeartbeat(counter))
             except DisconnectedError as exc:

@@ -175,6 +175,10 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
         raise BadValueError(f"{url}: {exc}") from exc
     if "scenario" in query and "scenario" not in options:
         options["scenario"] = load_scenario(query["scenario"])
+    scenario = options.get("scenario") or {}
+    # Validate the tables this layer owns now, not at open(): unknown keys fail early.
+    FaultPlan.from_mapping(scenario.get("faults", {}))
+    DeviceConfig.from_mapping(scenario.get("device", {}), n_segments=n)
     if seed is not None:
         options.setdefault("seed", seed)
     if "config" not in options or options["config"] is None:
