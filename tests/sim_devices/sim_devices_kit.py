@@ -27,11 +27,19 @@ class SpringPlant:
     def __init__(self, n_segments: int = 3, scenario: Any = None) -> None:
         n = 3 * n_segments
         self.preload_n = np.resize(PRELOAD_N, n)
+        # A scenario can hang a "weight": [spring] extra_n = [...] from t = at_s.
+        spring = dict((scenario or {}).get("spring", {}))
+        self.load_n = np.resize(np.asarray(spring.get("extra_n", [0.0]), dtype=float), n)
+        self.at_ns = int(float(spring.get("at_s", 0.0)) * 1e9)
+        self.t0_ns: int | None = None
         self.extra_n = np.zeros(n)
         self.last_x = np.zeros(n)
 
     def forces_n(self, t_ns: int, actuator_positions_m: np.ndarray) -> np.ndarray:
         self.last_x = actuator_positions_m
+        if self.t0_ns is None:
+            self.t0_ns = t_ns
+        self.extra_n = self.load_n if t_ns - self.t0_ns >= self.at_ns else 0.0 * self.load_n
         return self.preload_n + self.extra_n + STIFFNESS_N_PER_M * actuator_positions_m
 
     def truth(self) -> dict[str, Any]:
@@ -74,5 +82,3 @@ def run(coro: Coroutine[Any, Any, Any], timeout_s: float = 60.0) -> Any:
         return await asyncio.wait_for(coro, timeout_s)
 
     return asyncio.run(guarded())
-
-

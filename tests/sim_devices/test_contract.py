@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from sim_devices_kit import PRELOAD_N, run, sim_options
 
 from continuum_wrench.actuation.lifecycle import LifecycleState
 from continuum_wrench.actuation.messages import DeviceState, FaultCode
@@ -15,8 +16,6 @@ from continuum_wrench.errors import (
     CommandError,
     DeviceFaultError,
 )
-
-from sim_devices_kit import PRELOAD_N, run, sim_options
 
 N_GF = 9.80665e-3
 

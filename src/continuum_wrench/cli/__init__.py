@@ -20,6 +20,8 @@ from continuum_wrench.errors import ContinuumWrenchError
 COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.index",
     "continuum_wrench.cli.estimate",
+    "continuum_wrench.cli.probe",
+    "continuum_wrench.cli.sim",
 )
 
 EXIT_OK = 0
@@ -43,10 +45,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Options whose value is a number list that may start with a minus sign.
+_LIST_OPTIONS = ("--psi-deg", "--tau-n", "--prior", "--ratios")
+
+
+def _join_negative_lists(argv: list[str]) -> list[str]:
+    """Turn ``--psi-deg -45,30`` into ``--psi-deg=-45,30`` (argparse would read an option)."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if arg in _LIST_OPTIONS and nxt is not None and nxt.startswith("-") and len(nxt) > 1 \
+                and (nxt[1].isdigit() or nxt[1] == "."):
+            out.append(f"{arg}={nxt}")
+            i += 2
+            continue
+        out.append(arg)
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    raw = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(_join_negative_lists(raw))
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()

@@ -1,0 +1,61 @@
+"""``continuum-wrench sim serve --serial``: run the simulated bench board standalone.
+
+Prints the pseudo-terminal path (open it like a real port:
+``continuum-wrench probe --backend serial://<path>``) and serves until interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from typing import Any
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("sim", help="simulated hardware", description=__doc__)
+    sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
+    s = sub.add_parser("serve", help="serve the simulated board behind a pseudo-terminal")
+    s.add_argument("--serial", action="store_true", required=True, help="serve over a pty")
+    s.add_argument("--baud", type=int, default=1_000_000, help="paced output rate (8N1)")
+    s.add_argument("--segments", type=int, default=3)
+    s.add_argument("--scenario", metavar="TOML", help="scenario file ([device], [faults], plant)")
+    s.add_argument("--seed", type=int, default=None)
+    s.add_argument(
+        "--plant", metavar="MODULE:FACTORY", help="plant factory (default: the robot plant)"
+    )
+    s.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    s.set_defaults(handler=serve)
+    p.set_defaults(handler=lambda a: (p.print_help(), 2)[1])
+
+
+def serve(args: argparse.Namespace) -> int:
+    from continuum_wrench.cli.probe import load_factory
+    from continuum_wrench.sim_backend.devices.backends import build_model, load_scenario
+    from continuum_wrench.sim_backend.devices.serial_device import SerialDeviceEmulator
+
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    factory = load_factory(args.plant) if args.plant else None
+    model = build_model(args.segments, plant_factory=factory, scenario=scenario, seed=args.seed)
+    emu = SerialDeviceEmulator(model, baud=args.baud)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    emu.start()
+    print(emu.path, flush=True)
+    print(
+        f"simulated board: {args.segments} segments, {1 / model.config.sample_period_s:g} Hz, "
+        f"paced at {args.baud} baud; open serial://{emu.path}?baud={args.baud}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        stop.wait(args.seconds)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()
+    if emu.error is not None:
+        print(f"simulator stopped on error: {emu.error}", file=sys.stderr)
+        return 2
+    return 0
