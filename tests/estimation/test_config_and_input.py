@@ -75,11 +75,17 @@ def test_from_toml_any_n(tmp_path):
     [
         (("length_m = 0.040", "length_mm = 40"), UnknownKeyError, ["length_mm", "length_m"]),
         (("length_m = 0.040", "length_m = 40"), BadValueError, ["length_m", "metres"]),
-        (("youngs_modulus_pa = 60e9\n\n[[", "youngs_modulus_pa = 60\n\n[["), BadValueError,
-         ["youngs_modulus_pa", "pascals"]),
+        (
+            ("youngs_modulus_pa = 60e9\n\n[[", "youngs_modulus_pa = 60\n\n[["),
+            BadValueError,
+            ["youngs_modulus_pa", "pascals"],
+        ),
         (("pitch_radius_m = 2.5e-3", ""), MissingKeyError, ["pitch_radius_m"]),
-        (("inner_diameter_m = 0.6e-3", "inner_diameter_m = 0.9e-3"), BadValueError,
-         ["inner_diameter_m", "smaller"]),
+        (
+            ("inner_diameter_m = 0.6e-3", "inner_diameter_m = 0.9e-3"),
+            BadValueError,
+            ["inner_diameter_m", "smaller"],
+        ),
         (("length_m = 0.040", 'length_m = "forty"'), BadValueError, ["length_m", "number"]),
         (("bend_limit_deg = 120", "bend_limit_rad = 2"), UnknownKeyError, ["bend_limit_rad"]),
         (("[robot]", "[robots]"), UnknownKeyError, ["robots"]),
@@ -129,7 +135,7 @@ def test_bad_arrays_are_typed_errors():
 def test_bend_outside_limits_is_out_of_range():
     model = RobotModel.reference()
     psi = np.radians([60, -45, -40, 0, 10, 150])  # segment 2 bent 130 deg
-    with pytest.raises(OutOfRangeError, match="segment 2.*bend limit"):
+    with pytest.raises(OutOfRangeError, match=r"segment 2.*bend limit"):
         model.estimate_wrench(psi, np.zeros(9))
     with pytest.raises(OutOfRangeError):
         model.tip_pose(psi)

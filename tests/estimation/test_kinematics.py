@@ -97,8 +97,11 @@ def test_jacobian_x_columns_match_model_md_single_segment():
     L = 0.05
     jv = L * np.array([[np.cos(d) * a, -np.sin(d) * b], [-np.sin(d) * a, -np.cos(d) * b], [c, 0]])
     jw = np.array(
-        [[-np.sin(d), np.cos(d) * np.cos(th)], [-np.cos(d), -np.sin(d) * np.cos(th)],
-         [0, np.sin(th) - 1]]
+        [
+            [-np.sin(d), np.cos(d) * np.cos(th)],
+            [-np.cos(d), -np.sin(d) * np.cos(th)],
+            [0, np.sin(th) - 1],
+        ]
     )
     np.testing.assert_allclose(model.jacobian_x([th, d]), np.vstack([jv, jw]), atol=1e-15)
 
@@ -175,7 +178,9 @@ def test_corrected_dead_band_and_reading():
     q = model.joint_values(psi)[:3]
     expected = 3e-3 * np.cos(di) * (seg.kappa * (th - np.pi / 2) + seg.theta_c_rad)
     np.testing.assert_allclose(q, expected, rtol=1e-13)
-    inside = np.array([np.pi / 2 - 0.5 * seg.theta_c_rad / seg.kappa, d, np.pi / 2, 0, np.pi / 2, 0])
+    inside = np.array(
+        [np.pi / 2 - 0.5 * seg.theta_c_rad / seg.kappa, d, np.pi / 2, 0, np.pi / 2, 0]
+    )
     np.testing.assert_allclose(model.joint_values(inside), 0.0, atol=1e-18)
 
 

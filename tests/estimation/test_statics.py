@@ -34,8 +34,9 @@ def test_round_trip_n3(seed, wrench, corrected):
     assert rel(res.wrench, wrench) < 1e-9
 
 
-@given(st.integers(0, 2**32 - 1), wrench_strategy,
-       st.lists(st.floats(-20, 20), min_size=3, max_size=3))
+@given(
+    st.integers(0, 2**32 - 1), wrench_strategy, st.lists(st.floats(-20, 20), min_size=3, max_size=3)
+)
 def test_common_mode_preload_does_not_change_the_estimate(seed, wrench, preload):
     rng = np.random.default_rng(seed)
     model = RobotModel.reference()
@@ -77,8 +78,7 @@ def test_scalar_and_batch_paths_agree():
         assert bool(one.valid) == bool(batch.valid[i])
         np.testing.assert_allclose(one.wrench, batch.wrench[i], rtol=1e-11, atol=1e-13)
         np.testing.assert_allclose(one.condition, batch.condition[i], rtol=1e-10)
-        np.testing.assert_allclose(one.sensitivity, batch.sensitivity[i], rtol=1e-10,
-                                   atol=1e-14)
+        np.testing.assert_allclose(one.sensitivity, batch.sensitivity[i], rtol=1e-10, atol=1e-14)
 
 
 def test_fast_assembly_matches_matrix_form_reference():
@@ -207,7 +207,9 @@ def test_sensitivity_is_derivative_of_estimate():
         np.testing.assert_allclose(fd, res.sensitivity[:, i], rtol=1e-7, atol=1e-12)
 
 
-@pytest.mark.parametrize(("cfg", "chi"), list(zip(TABLE_III_DEG, [0.335, 0.359, 0.339], strict=True)))
+@pytest.mark.parametrize(
+    ("cfg", "chi"), list(zip(TABLE_III_DEG, [0.335, 0.359, 0.339], strict=True))
+)
 def test_performance_index_table_iii(cfg, chi):
     model = RobotModel.reference()
     assert float(model.performance_index(np.radians(cfg))) == pytest.approx(chi, abs=5e-4)
@@ -228,29 +230,42 @@ def test_one_segment_index_depends_on_bend_not_delta(bend, chi):
     model = robot(1)
     for delta in (0.0, 33.0, 120.0, -75.0):
         psi = psi_from_bends([bend], [delta])
-        assert float(model.performance_index(psi, length_unit=1e-3)) == pytest.approx(
-            chi, abs=5e-4
-        )
+        assert float(model.performance_index(psi, length_unit=1e-3)) == pytest.approx(chi, abs=5e-4)
 
 
 @pytest.mark.parametrize(("ratio", "chi"), [(5, 0.711), (10, 0.358), (25, 0.143), (50, 0.072)])
 def test_one_segment_index_falls_as_l_over_r_grows(ratio, chi):
-    model = RobotModel.from_dict({
-        "robot": {"pitch_radius_m": 3e-3},
-        "segment": [{"length_m": ratio * 3e-3, "outer_diameter_m": 0.889e-3,
-                     "inner_diameter_m": 0.762e-3, "youngs_modulus_pa": 62e9}],
-    })
+    model = RobotModel.from_dict(
+        {
+            "robot": {"pitch_radius_m": 3e-3},
+            "segment": [
+                {
+                    "length_m": ratio * 3e-3,
+                    "outer_diameter_m": 0.889e-3,
+                    "inner_diameter_m": 0.762e-3,
+                    "youngs_modulus_pa": 62e9,
+                }
+            ],
+        }
+    )
     psi = psi_from_bends([45.0], [0.0])
     assert float(model.performance_index(psi, length_unit=1e-3)) == pytest.approx(chi, abs=5e-4)
 
 
 def test_index_proportional_to_r():
-    base = {"length_m": 0.05, "outer_diameter_m": 0.889e-3, "inner_diameter_m": 0.762e-3,
-            "youngs_modulus_pa": 62e9}
+    base = {
+        "length_m": 0.05,
+        "outer_diameter_m": 0.889e-3,
+        "inner_diameter_m": 0.762e-3,
+        "youngs_modulus_pa": 62e9,
+    }
     psi = psi_from_bends([45.0], [0.0])
     chis = [
-        float(RobotModel.from_dict({"robot": {"pitch_radius_m": r}, "segment": [base]})
-              .performance_index(psi, 1e-3))
+        float(
+            RobotModel.from_dict(
+                {"robot": {"pitch_radius_m": r}, "segment": [base]}
+            ).performance_index(psi, 1e-3)
+        )
         for r in (1.5e-3, 3e-3, 6e-3)
     ]
     # chi grows with r (MODEL.md: chi proportional to r for fixed L)

@@ -46,7 +46,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Options whose value is a number list that may start with a minus sign.
-_LIST_OPTIONS = ("--psi-deg", "--tau-n", "--prior", "--ratios")
+_LIST_OPTIONS = (
+    "--psi-deg",
+    "--tau-n",
+    "--prior",
+    "--ratios",
+    "--x-range-deg",
+    "--y-range-deg",
+    "--theta-range-deg",
+)
 
 
 def _join_negative_lists(argv: list[str]) -> list[str]:
@@ -56,8 +64,13 @@ def _join_negative_lists(argv: list[str]) -> list[str]:
     while i < len(argv):
         arg = argv[i]
         nxt = argv[i + 1] if i + 1 < len(argv) else None
-        if arg in _LIST_OPTIONS and nxt is not None and nxt.startswith("-") and len(nxt) > 1 \
-                and (nxt[1].isdigit() or nxt[1] == "."):
+        if (
+            arg in _LIST_OPTIONS
+            and nxt is not None
+            and nxt.startswith("-")
+            and len(nxt) > 1
+            and (nxt[1].isdigit() or nxt[1] == ".")
+        ):
             out.append(f"{arg}={nxt}")
             i += 2
             continue

@@ -258,7 +258,7 @@ class RobotModel:
         scale = 2.0 / (3.0 * p.radius)
         x, y = -scale * cx, scale * cy  # phi_eff cos(delta), phi_eff sin(delta)
         phi_eff = np.hypot(x, y)
-        delta = np.arctan2(y, x)
+        delta = np.where(phi_eff > 0.0, np.arctan2(y, x), 0.0)
         phi = np.where(phi_eff > 0.0, (phi_eff + p.theta_c) / p.kappa, 0.0)
         psi = np.empty((*arr.shape[:-1], 2 * n))
         psi[..., 0::2] = THETA_0 - phi

@@ -9,8 +9,9 @@
 Conditioning. J_nx^T mixes units (its force columns carry a length). The estimator works
 with the dimensionless matrix A^T = [J_nv^T / l, J_nw^T], l = the robot's total length, and
 reports ``condition`` = kappa_1(A^T) = ||A^T||_1 ||(A^T)^+||_1 (exact). When 2n == 6 and
-the condition is at most ``max_condition`` eq. (17) is solved by LU; otherwise (near-straight segments,
-n != 3 rank deficiency, or n > 3 redundancy) the truncated SVD pseudo-inverse
+the condition is at most ``max_condition`` eq. (17) is solved through the LU inverse;
+otherwise (near-straight segments, n != 3 rank deficiency, or n > 3 redundancy) the
+truncated SVD pseudo-inverse
 (singular values below sigma_max / max_condition are dropped) gives eq. (16), with the prior
 eta filling the null space. ``valid`` is True only when all six wrench components are
 observable within ``max_condition``.
