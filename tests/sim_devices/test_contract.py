@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -36,7 +37,7 @@ def test_open_read_close(url):
 
     b, samples = run(body())
     seqs = [s.seq for s in samples]
-    assert all((b_ - a) % 65536 == 1 for a, b_ in zip(seqs, seqs[1:], strict=False))
+    assert all((b_ - a) % 65536 == 1 for a, b_ in itertools.pairwise(seqs))
     assert b.stats.gaps == 0 and b.stats.frame_errors == 0
     stamps = [s.stamp_ns for s in samples]
     assert stamps == sorted(stamps)

@@ -25,7 +25,7 @@ from continuum_wrench.sim_backend.devices.faults import FaultPlan
 
 SIM = ["sim://", "sim+serial://"]
 STUCK_WINDOW = 25
-# heartbeat timeout 50 samples + heartbeat period 10 + receiver poll 5 (docs/protocol.md)
+# heartbeat timeout 50 samples + heartbeat period 10 + margin 5 (docs/protocol.md)
 HEARTBEAT_BOUND = 65
 
 
@@ -93,12 +93,12 @@ def test_missing_device_heartbeat(url):
         async with backend(url) as b:
             await b.read_sample()
             b.emulator.inject("heartbeat_gap", float("inf"))
-            n = 0
+            last = None
             with pytest.raises(HeartbeatTimeoutError):
-                while True:
-                    await b.read_sample()
-                    n += 1
-            assert n <= HEARTBEAT_BOUND
+                for _ in range(5000):
+                    last = (await b.read_sample()).seq
+            start = b.emulator.model.injection_log[-1][0]
+            assert last is not None and (last - start) % 65536 <= HEARTBEAT_BOUND
             assert b.state is LifecycleState.FAULT
             # samples keep coming: sensing goes on in FAULT
             await b.read_sample()

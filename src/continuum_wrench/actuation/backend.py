@@ -23,6 +23,7 @@ from __future__ import annotations
 import abc
 import asyncio
 import contextlib
+import math
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, replace
@@ -190,6 +191,7 @@ class Backend(abc.ABC):
         self._run = np.zeros(self._n, dtype=np.int64)
         self._disconnected: DisconnectedError | None = None
         self._hb_missing = False
+        self._samples_since_hb = 0
         self._opened_ns = 0
         self._device_changed: asyncio.Event | None = None
         self._hb_suspended_until = 0.0
@@ -295,6 +297,9 @@ class Backend(abc.ABC):
             except TimeoutError:
                 if self._disconnected is not None:
                     raise self._disconnected from None
+                await asyncio.sleep(0.001)  # after a host stall: let pending I/O land
+                if not q.empty():
+                    return await self.read_sample(timeout_s)
                 err = HeartbeatTimeoutError(
                     f"no load-cell sample from {self.url} for {timeout * 1e3:.0f} ms "
                     f"(last seq {self._last_seq})"
@@ -488,6 +493,7 @@ class Backend(abc.ABC):
         status |= np.where(self._run >= self.config.stuck_window - 1, 4, 0).astype(np.uint8)
         sample = Sample(now, m.seq, counts, self.calibration.load_cells.to_n(counts), status, lost)
         self.stats.samples += 1
+        self._samples_since_hb += 1
         self._put(sample)
 
     def _put(self, item: Sample | BackendError) -> None:
@@ -508,6 +514,7 @@ class Backend(abc.ABC):
             self.stats.late_heartbeats += 1
         self.device = replace(self.device, state=m.state, fault=m.fault, heartbeat_ns=now)
         self._hb_missing = False
+        self._samples_since_hb = 0
         if m.state is DeviceState.FAULT and self._state is not LifecycleState.FAULT:
             self._fault(DeviceFaultError(f"{self.url}: device in FAULT ({m.fault.name})"))
         elif m.state is DeviceState.DISABLED and self._state is LifecycleState.ENABLED:
@@ -516,20 +523,24 @@ class Backend(abc.ABC):
         self._device_changed.set()
 
     def _check_heartbeat(self, now: int) -> None:
+        """Device heartbeat watch, counted in samples (the board's own clock).
+
+        Counting samples rather than host time keeps a stall of the host (a VM pause,
+        the GIL) from looking like a silent board; a board that stops everything is
+        caught by the sample timeout of :meth:`read_sample` instead.
+        """
         if self._hb_missing or self._state is LifecycleState.CLOSED:
             return
-        last = self.device.heartbeat_ns
-        since = now - (last if last is not None else self._opened_ns)
-        limit = self.config.device_heartbeat_timeout_s * 1e9
-        if last is None:
-            limit = max(limit, self.config.connect_timeout_s * 1e9)
-        if since > limit:
+        rates = self.config.rates
+        assert rates is not None
+        limit = math.ceil(self.config.device_heartbeat_timeout_s * rates.sample_rate_hz)
+        if self._samples_since_hb > limit:
             self._hb_missing = True
             self.stats.heartbeat_timeouts += 1
             self._fault(
                 HeartbeatTimeoutError(
-                    f"{self.url}: no device heartbeat for {since / 1e6:.0f} ms "
-                    f"(limit {self.config.device_heartbeat_timeout_s * 1e3:.0f} ms)"
+                    f"{self.url}: no device heartbeat for {self._samples_since_hb} samples "
+                    f"(limit {limit} = {self.config.device_heartbeat_timeout_s * 1e3:.0f} ms)"
                 )
             )
 

@@ -364,16 +364,24 @@ class DeviceModel:
         return out
 
     def _move(self, dt: float) -> None:
+        """One step of a discrete bang-bang profile: |v| <= v_max, |dv| <= a_max dt.
+
+        The braking speed is the largest v from which decelerating by a_max dt per step
+        stops within the remaining distance e: v = a dt (sqrt(2|e|/(a dt^2) + 1/4) - 1/2).
+        The last step snaps onto the target, stopping from at most 2 a dt.
+        """
         cfg = self.config
         e = self.target_m - self.motor_m
         vmax, amax = cfg.velocity_max_m_s, cfg.acceleration_max_m_s2
-        v_des = np.sign(e) * np.minimum(vmax, np.sqrt(2 * amax * np.abs(e)))
-        dv = np.clip(v_des - self.velocity_m_s, -amax * dt, amax * dt)
+        adt = amax * dt
+        v_brake = adt * (np.sqrt(2 * np.abs(e) / (adt * dt) + 0.25) - 0.5)
+        v_des = np.sign(e) * np.minimum(vmax, v_brake)
+        dv = np.clip(v_des - self.velocity_m_s, -adt, adt)
         self.velocity_m_s = self.velocity_m_s + dv
         step = self.velocity_m_s * dt
-        arrive = np.abs(e) <= np.abs(step)
+        arrive = (np.abs(e) <= np.abs(step)) & (np.abs(self.velocity_m_s) <= adt * (1 + 1e-9))
         self.motor_m = np.where(arrive, self.target_m, self.motor_m + step)
-        self.velocity_m_s = np.where(arrive & (np.abs(e) < amax * dt * dt), 0.0, self.velocity_m_s)
+        self.velocity_m_s = np.where(arrive, 0.0, self.velocity_m_s)
 
     def _sample(self, t_ns: int) -> LoadCellSample:
         forces = np.asarray(self.plant.forces_n(t_ns, self.load_m.copy()), dtype=float)

@@ -19,8 +19,9 @@ class SerialDeviceEmulator(DeviceEmulator):
     """Board on the master side of ``os.openpty()``; :attr:`path` is the port to open.
 
     A pty has no baud rate, so with ``baud`` set the board paces its output to that many
-    bits per second (8N1, 10 bits per byte); bytes beyond ``tx_buffer_bytes`` waiting to
-    go out are dropped whole frames at a time and counted in ``stats.tx_overruns``.
+    bits per second (8N1, 10 bits per byte); frames that would overflow ``tx_buffer_bytes``
+    are dropped, and when the pty itself is full (nobody reading) the pending bytes are
+    discarded, as a UART's would be; both count in ``stats.tx_overruns``.
     """
 
     def __init__(
@@ -90,9 +91,13 @@ class SerialDeviceEmulator(DeviceEmulator):
             return
         try:
             written = os.write(fd, bytes(self._tx[:n]))
-        except (BlockingIOError, InterruptedError):
+        except BlockingIOError:
+            # Nobody is reading the port: like a UART, the board's bytes go into the void
+            # (they are not kept for a host that opens the port later).
+            self.stats.tx_overruns += 1
+            self._tx.clear()
             return
-        except OSError:
+        except (InterruptedError, OSError):
             return
         del self._tx[:written]
         if self.baud:
