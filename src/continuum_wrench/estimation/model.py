@@ -332,6 +332,22 @@ class RobotModel:
         return out
 
     # ------------------------------------------------------------------ statics
+    def statics_terms(self, psi: Any) -> dict[str, Array]:
+        """Everything eq. (13) needs at psi, from one kinematics pass.
+
+        Returns ``jx`` (..., 6, 2n), ``jq`` (..., 3n, 2n), ``grad`` (..., 2n) and the tip pose
+        ``tip_rot`` (..., 3, 3), ``tip_pos`` (..., 3).
+        """
+        p = self.check_psi(psi)
+        theta, delta, seg, frames = self._kinematics(p)
+        return {
+            "jx": _kin.jacobian_x(seg, frames),
+            "jq": _kin.jacobian_q(theta, delta, self._params),
+            "grad": self._gradient(theta, delta, seg, frames),
+            "tip_rot": frames.tip_rot,
+            "tip_pos": frames.tip_pos,
+        }
+
     def backbone_forces(self, psi: Any, wrench: Any, preload: Any = None) -> Array:
         """Forward statics, eq. (13): backbone forces tau (..., 3n) that hold ``wrench``.
 
@@ -343,11 +359,14 @@ class RobotModel:
         p = self.check_psi(psi)
         w = as_array(wrench, "wrench", 6)
         p, w = broadcast_lead("psi", p, "wrench", w)
-        theta, delta, seg, frames = self._kinematics(p)
-        jx = _kin.jacobian_x(seg, frames)
-        jq = _kin.jacobian_q(theta, delta, self._params)
-        rhs = self._gradient(theta, delta, seg, frames) - np.einsum("...ji,...j->...i", jx, w)
-        pinv = np.linalg.pinv(np.swapaxes(jq, -1, -2))
+        return self.forces_from_terms(self.statics_terms(p), w, preload)
+
+    def forces_from_terms(
+        self, terms: Mapping[str, Array], wrench: Array, preload: Any = None
+    ) -> Array:
+        """Eq. (13) solved for tau with precomputed :meth:`statics_terms`."""
+        rhs = terms["grad"] - np.einsum("...ji,...j->...i", terms["jx"], wrench)
+        pinv = np.linalg.pinv(np.swapaxes(terms["jq"], -1, -2))
         tau = np.einsum("...ij,...j->...i", pinv, rhs)
         if preload is not None:
             pre = as_array(preload, "preload", self.n_segments)

@@ -1,0 +1,394 @@
+"""The simulated robot's physics: the "truth" plant behind the simulated load cells.
+
+Quasi-static and displacement-controlled: the actuator (load-side) positions q, with 0 = the
+straight home pose, fix the configuration psi of a *truth* robot. The external load of the
+scenario at the probe tip and gravity then fix the backbone forces (eq. 13). The truth robot
+is deliberately not the estimator's model:
+
+- corrected kinematics (kappa_t, theta_tc of Table II, eqs. 25-26 as read in MODEL.md), where
+  the estimator assumes ideal kinematics unless it is calibrated;
+- gravity on, with a realistic mass per length: the NiTi tubes (density 6450 kg/m^3) of the
+  segment's primary and secondary backbones, the secondary backbones of the distal segments
+  that pass through it, and the spacer disks;
+- backbone preload from the common mode of each segment's three actuator positions
+  (axial stiffness E A / path length), which the estimator must be blind to;
+- backbone friction on the way from the segment to the load cell: Coulomb while a backbone
+  slides, stiction while it is at rest (the load cell reading sticks until the true force
+  moves by more than the static friction), so readings depend on the direction of travel.
+
+Load-cell gain and offset errors, drift, noise, 12-bit quantisation and saturation belong to
+the simulated board (``sim_backend.devices.model``), not to this plant.
+
+Scenario tables (all optional)::
+
+    [plant]
+    robot = "path/robot.toml"      # truth robot (default: Table II, corrected)
+    corrected = true
+    gravity = true
+    gravity_m_s2 = [0.0, 0.0, -9.81]
+    density_kg_m3 = 6450.0
+    spacer_disk_mass_kg = 0.15e-3
+    spacer_pitch_m = 5e-3
+    friction_coulomb_n = 2.94e-3   # 0.3 gram-force
+    friction_static_n = 4.41e-3    # 0.45 gram-force
+    preload_stiffness = true
+    update_period_s = 0.005         # re-solve at most every 5 ms while moving (200 Hz)
+
+    [[load]]                        # a calibration weight on a thread over a pulley
+    kind = "weight"
+    mass_g = 25.0
+    direction = [1.0, 0.0, 0.0]     # unit pull direction in {b1} (default: gravity)
+    probe_length_m = 0.025          # probe along the end-disk axis
+    start_s = 2.0                   # optional end_s, ramp_s
+
+    [[load]]                        # linear spring contact along a surface normal
+    kind = "spring"
+    stiffness_n_m = 300.0
+    point_m = [0.0, 0.0, 0.1]       # a point of the contact plane
+    normal = [0.0, 0.0, -1.0]       # outward normal of the surface (toward the probe)
+
+    [[load]]
+    kind = "wrench"                 # a fixed wrench on the end disk, {b1}
+    wrench = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from continuum_wrench import schema
+from continuum_wrench.errors import BadValueError, InputError
+from continuum_wrench.estimation import RobotModel
+
+GRAM_FORCE_N = 9.80665e-3
+G0 = 9.80665
+
+_PLANT_KEYS = (
+    "robot",
+    "corrected",
+    "gravity",
+    "gravity_m_s2",
+    "density_kg_m3",
+    "spacer_disk_mass_kg",
+    "spacer_pitch_m",
+    "friction_coulomb_n",
+    "friction_static_n",
+    "preload_stiffness",
+    "update_period_s",
+)
+_LOAD_KEYS = {
+    "weight": ("mass_g", "direction", "probe_length_m"),
+    "spring": ("stiffness_n_m", "point_m", "normal", "probe_length_m"),
+    "wrench": ("wrench",),
+}
+_TIME_KEYS = ("kind", "start_s", "end_s", "ramp_s")
+
+
+@dataclass(frozen=True)
+class Load:
+    """One external load of a scenario, active from start_s to end_s (ramped in ramp_s)."""
+
+    kind: str
+    start_s: float = 0.0
+    end_s: float = math.inf
+    ramp_s: float = 0.0
+    mass_g: float = 0.0
+    direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    probe_length_m: float = 0.025
+    stiffness_n_m: float = 0.0
+    point_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    wrench: tuple[float, ...] = (0.0,) * 6
+
+    @staticmethod
+    def from_table(table: Mapping[str, Any], where: str, gravity: Sequence[float]) -> Load:
+        """A load from a ``[[load]]`` table; unknown keys and bad values rejected by name."""
+        kind = table.get("kind")
+        if kind not in _LOAD_KEYS:
+            raise BadValueError(f"{where}.kind must be one of {sorted(_LOAD_KEYS)}, got {kind!r}")
+        schema.check_keys(table, where, ("kind",), _TIME_KEYS[1:] + _LOAD_KEYS[kind])
+        start = schema.number(table, "start_s", where, default=0.0, lo=0.0)
+        end = schema.number(table, "end_s", where, default=math.inf, lo=start)
+        ramp = schema.number(table, "ramp_s", where, default=0.0, lo=0.0, hi=3600.0)
+        probe = schema.number(
+            table,
+            "probe_length_m",
+            where,
+            default=0.025,
+            lo=0.0,
+            hi=1.0,
+            hint="lengths are in metres",
+        )
+        if kind == "weight":
+            g = np.asarray(gravity, float)
+            default_dir = tuple(g / np.linalg.norm(g)) if np.linalg.norm(g) > 0 else (0, 0, -1)
+            direction = _unit(
+                schema.vector(table, "direction", where, 3, default_dir), f"{where}.direction"
+            )
+            mass = schema.number(
+                table, "mass_g", where, lo=0.0, hi=5000.0, hint="masses are in grams"
+            )
+            return Load(
+                kind, start, end, ramp, mass_g=mass, direction=direction, probe_length_m=probe
+            )
+        if kind == "spring":
+            k = schema.number(table, "stiffness_n_m", where, lo=0.0, hi=1e7)
+            point = schema.vector(table, "point_m", where, 3, (0.0, 0.0, 0.0))
+            normal = _unit(
+                schema.vector(table, "normal", where, 3, (0.0, 0.0, 1.0)), f"{where}.normal"
+            )
+            return Load(
+                kind,
+                start,
+                end,
+                ramp,
+                stiffness_n_m=k,
+                point_m=point,
+                normal=normal,
+                probe_length_m=probe,
+            )
+        w = schema.vector(table, "wrench", where, 6, (0.0,) * 6)
+        return Load(kind, start, end, ramp, wrench=w)
+
+    def scale(self, t_s: float) -> float:
+        """0..1 activity at time t_s (linear ramp in after start_s)."""
+        if t_s < self.start_s or t_s >= self.end_s:
+            return 0.0
+        if self.ramp_s > 0.0:
+            return min(1.0, (t_s - self.start_s) / self.ramp_s)
+        return 1.0
+
+    def wrench_on_end_disk(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """The wrench (6,) this load applies on the robot, about the end-disk centre, {b1}."""
+        s = self.scale(t_s)
+        if s == 0.0:
+            return np.zeros(6)
+        if self.kind == "wrench":
+            return s * np.asarray(self.wrench, float)
+        arm = self.probe_length_m * rot[:, 2]  # probe along the end-disk axis
+        if self.kind == "weight":
+            force = s * self.mass_g * 1e-3 * G0 * np.asarray(self.direction, float)
+        else:  # spring: push out of the surface while the probe tip is inside it
+            tip = pos + arm
+            n = np.asarray(self.normal, float)
+            depth = float(np.dot(np.asarray(self.point_m, float) - tip, n))
+            force = s * self.stiffness_n_m * max(depth, 0.0) * n
+        return np.concatenate([force, np.cross(arm, force)])
+
+
+def _unit(v: Sequence[float], where: str) -> tuple[float, float, float]:
+    a = np.asarray(v, float)
+    norm = float(np.linalg.norm(a))
+    if norm == 0.0:
+        raise BadValueError(f"{where} must be a non-zero vector")
+    return tuple((a / norm).tolist())  # type: ignore[return-value]
+
+
+def truth_robot(
+    base: RobotModel | None = None,
+    corrected: bool = True,
+    gravity: bool = True,
+    gravity_m_s2: Sequence[float] = (0.0, 0.0, -9.81),
+    density_kg_m3: float = 6450.0,
+    spacer_disk_mass_kg: float = 0.15e-3,
+    spacer_pitch_m: float = 5e-3,
+) -> RobotModel:
+    """The truth robot: ``base`` (default Table II) with corrections and realistic mass.
+
+    Mass per length of segment t: NiTi tubes of its primary and 3 secondary backbones plus
+    the 3 secondary backbones of every distal segment that run through it, plus the spacer
+    disks (one of ``spacer_disk_mass_kg`` every ``spacer_pitch_m``).
+    """
+    base = base or RobotModel.reference()
+    areas = [math.pi / 4 * (s.outer_diameter_m**2 - s.inner_diameter_m**2) for s in base.segments]
+    segs = []
+    for t, seg in enumerate(base.segments):
+        tubes = 4 * areas[t] + 3 * sum(areas[t + 1 :])
+        gamma = density_kg_m3 * tubes + spacer_disk_mass_kg / spacer_pitch_m if gravity else 0.0
+        # generous bend limits: the plant must follow wherever the actuators push it
+        segs.append(replace(seg, mass_per_length_kg_m=gamma, bend_limit_rad=math.radians(179)))
+    return replace(
+        base,
+        segments=tuple(segs),
+        corrected=corrected,
+        gravity_m_s2=tuple(float(x) for x in gravity_m_s2),
+    )  # type: ignore[arg-type]
+
+
+class RobotPlant:
+    """Actuator positions -> measured backbone forces of the truth robot (see module doc).
+
+    Implements the ``Plant`` protocol of ``sim_backend.devices`` and ``truth()``.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        loads: Sequence[Load] = (),
+        friction_coulomb_n: float = 0.3 * GRAM_FORCE_N,
+        friction_static_n: float = 0.45 * GRAM_FORCE_N,
+        preload_stiffness: bool = True,
+        update_period_s: float = 0.005,
+    ) -> None:
+        if friction_static_n < friction_coulomb_n:
+            raise InputError("static friction must be at least the Coulomb friction")
+        self.robot = robot
+        self.loads = tuple(loads)
+        self.friction_coulomb_n = float(friction_coulomb_n)
+        self.friction_static_n = float(friction_static_n)
+        n = robot.n_segments
+        areas = np.array(
+            [math.pi / 4 * (s.outer_diameter_m**2 - s.inner_diameter_m**2) for s in robot.segments]
+        )
+        e_mod = np.array([s.youngs_modulus_pa for s in robot.segments])
+        path = np.cumsum([s.length_m for s in robot.segments])
+        self._axial_n_m = np.repeat(e_mod * areas / path, 3) if preload_stiffness else None
+        self._lock = threading.Lock()
+        self._last_q: np.ndarray | None = None
+        self._last_key: tuple[Any, ...] | None = None
+        self._true_tau = np.zeros(3 * n)
+        self._measured = np.zeros(3 * n)
+        self._psi = np.array([math.pi / 2, 0.0] * n)
+        self._wrench = np.zeros(6)
+        self._tip = (np.eye(3), np.array([0.0, 0.0, float(path[-1])]))
+        self._first = True
+        self._last_t_ns = -(2**62)
+        #: while the actuators move (or a load changes) the equilibrium is re-solved at most
+        #: once per update period; in between the last solution is streamed
+        self.update_period_ns = int(update_period_s * 1e9)
+
+    # ------------------------------------------------------------------ physics
+    def _configuration(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """psi from q and the common-mode residual of each segment's actuators."""
+        psi = self.robot.configuration(q)
+        residual = q - self.robot.joint_values(psi)
+        return psi, residual
+
+    def external_wrench(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """Sum of the scenario's loads at t_s for the tip pose (rot, pos), about the end disk."""
+        total = np.zeros(6)
+        for load in self.loads:
+            total += load.wrench_on_end_disk(t_s, rot, pos)
+        return total
+
+    def forces_n(self, t_ns: int, actuator_positions_m: np.ndarray) -> np.ndarray:
+        """Backbone forces (3n,) the load cells see, tau positive in compression."""
+        q = np.asarray(actuator_positions_m, dtype=float)
+        t_s = t_ns * 1e-9
+        key = (self.loads, tuple(load.scale(t_s) for load in self.loads))
+        with self._lock:
+            if self._last_q is not None and key == self._last_key:
+                if np.array_equal(q, self._last_q):
+                    return self._measured.copy()  # nothing moved or changed: stiction holds
+                if t_ns - self._last_t_ns < self.update_period_ns:
+                    return self._measured.copy()  # quasi-static: re-solve at the update rate
+            psi, residual = self._configuration(q)
+            terms = self.robot.statics_terms(psi)
+            wrench = self.external_wrench(t_s, terms["tip_rot"], terms["tip_pos"])
+            tau = self.robot.forces_from_terms(terms, wrench)
+            if self._axial_n_m is not None:
+                tau = tau + self._axial_n_m * residual
+            self._update_friction(q, tau)
+            self._last_q = q.copy()
+            self._last_key = key
+            self._last_t_ns = t_ns
+            self._true_tau = tau
+            self._psi = psi
+            self._wrench = wrench
+            self._tip = (terms["tip_rot"], terms["tip_pos"])
+            return self._measured.copy()
+
+    def _update_friction(self, q: np.ndarray, tau: np.ndarray) -> None:
+        """Coulomb while sliding (opposing the motion), stiction while at rest."""
+        if self._first:
+            self._measured = tau.copy()
+            self._first = False
+            return
+        assert self._last_q is not None
+        dq = q - self._last_q
+        moving = np.abs(dq) > 1e-10
+        # pushing a backbone (dq > 0) against friction reads more compression
+        sliding = tau + np.sign(dq) * self.friction_coulomb_n
+        held = self._measured
+        slip_hi = held - tau > self.friction_static_n
+        slip_lo = tau - held > self.friction_static_n
+        at_rest = np.where(
+            slip_hi,
+            tau + self.friction_coulomb_n,
+            np.where(slip_lo, tau - self.friction_coulomb_n, held),
+        )
+        self._measured = np.where(moving, sliding, at_rest)
+
+    # ------------------------------------------------------------------ truth
+    def truth(self) -> dict[str, Any]:
+        """What the simulator knows and the estimator must not."""
+        with self._lock:
+            rot, pos = self._tip
+            return {
+                "wrench": self._wrench.copy(),
+                "psi": self._psi.copy(),
+                "tau_true_n": self._true_tau.copy(),
+                "tau_measured_n": self._measured.copy(),
+                "tip_rotation": rot.copy(),
+                "tip_position_m": pos.copy(),
+            }
+
+
+def plant_from_scenario(n_segments: int, scenario: Mapping[str, Any] | None) -> RobotPlant:
+    """Build the truth plant from a scenario mapping (its ``[plant]`` and ``[[load]]``)."""
+    scenario = scenario or {}
+    table = scenario.get("plant", {})
+    where = "scenario [plant]"
+    schema.check_keys(table, where, (), _PLANT_KEYS)
+    base = RobotModel.from_toml(table["robot"]) if "robot" in table else RobotModel.reference()
+    if base.n_segments != n_segments:
+        raise BadValueError(
+            f"{where}: the truth robot has {base.n_segments} segments but the simulated board "
+            f"is configured for {n_segments}"
+        )
+    gravity_vec = schema.vector(table, "gravity_m_s2", where, 3, (0.0, 0.0, -9.81))
+    robot = truth_robot(
+        base,
+        corrected=schema.boolean(table, "corrected", where, True),
+        gravity=schema.boolean(table, "gravity", where, True),
+        gravity_m_s2=gravity_vec,
+        density_kg_m3=schema.number(table, "density_kg_m3", where, default=6450.0, lo=0.0, hi=3e4),
+        spacer_disk_mass_kg=schema.number(
+            table, "spacer_disk_mass_kg", where, default=0.15e-3, lo=0.0, hi=0.1
+        ),
+        spacer_pitch_m=schema.number(
+            table, "spacer_pitch_m", where, default=5e-3, lo=1e-4, hi=1.0, lo_open=True
+        ),
+    )
+    raw_loads = scenario.get("load", [])
+    if not isinstance(raw_loads, list):
+        raise BadValueError("scenario: [[load]] must be an array of tables")
+    loads = [
+        Load.from_table(t, f"scenario [[load]] #{i + 1}", gravity_vec)
+        for i, t in enumerate(raw_loads)
+    ]
+    return RobotPlant(
+        robot,
+        loads,
+        friction_coulomb_n=schema.number(
+            table, "friction_coulomb_n", where, default=0.3 * GRAM_FORCE_N, lo=0.0, hi=10.0
+        ),
+        friction_static_n=schema.number(
+            table, "friction_static_n", where, default=0.45 * GRAM_FORCE_N, lo=0.0, hi=10.0
+        ),
+        preload_stiffness=schema.boolean(table, "preload_stiffness", where, True),
+        update_period_s=schema.number(
+            table, "update_period_s", where, default=0.005, lo=0.0, hi=1.0
+        ),
+    )
+
+
+def default_plant(n_segments: int = 3, scenario: Mapping[str, Any] | None = None) -> RobotPlant:
+    """Plant factory used by ``sim://`` and ``sim+serial://`` (see ``devices.protocol``)."""
+    return plant_from_scenario(n_segments, scenario)
