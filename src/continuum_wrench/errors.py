@@ -9,7 +9,9 @@ generic callers can catch them the usual way::
     ├── InputError (ValueError)            bad argument to a public function
     │   ├── ShapeError                     wrong array shape / length
     │   ├── NonFiniteError                 NaN or inf where a number is required
-    │   └── OutOfRangeError                a finite value outside configured limits
+    │   ├── OutOfRangeError                a finite value outside configured limits
+    │   ├── UnknownTopicError              a topic the recorder's topic table does not know
+    │   └── BadRecordError                 a record lacking a key or with a wrong value
     ├── ConfigError (ValueError)           a configuration / calibration / scenario file
     │   ├── UnknownKeyError                a key the schema does not know
     │   ├── MissingKeyError                a required key is absent
@@ -27,7 +29,8 @@ generic callers can catch them the usual way::
     │   ├── HeartbeatTimeoutError          a peer's heartbeat or sample stream went silent
     │   └── DisconnectedError              the link went away
     ├── RecordingError                     a log file cannot be written or read
-    │   └── LogFormatError (ValueError)    malformed / truncated / wrong-schema log file
+    │   ├── LogFormatError (ValueError)    malformed / truncated / wrong-schema log file
+    │   └── RecordingStoppedError          recording stopped for good (disk full, write error)
     ├── SafetyError                        the supervisor refused or faulted
     └── DependencyMissingError (ImportError)  an optional part is not installed
 """
@@ -53,6 +56,14 @@ class NonFiniteError(InputError):
 
 class OutOfRangeError(InputError):
     """A finite value outside the configured limits."""
+
+
+class UnknownTopicError(InputError):
+    """A topic that the recorder's topic table does not know."""
+
+
+class BadRecordError(InputError):
+    """A record that lacks a key of its topic or holds a wrong value."""
 
 
 class ConfigError(ContinuumWrenchError, ValueError):
@@ -125,6 +136,11 @@ class RecordingError(ContinuumWrenchError):
 
 class LogFormatError(RecordingError, ValueError):
     """A malformed, truncated or wrong-schema log file."""
+
+
+class RecordingStoppedError(RecordingError):
+    """A recording stopped for good (full disk, write error); data written before stays
+    readable. The service turns it into an event and holds motion."""
 
 
 class SafetyError(ContinuumWrenchError):

@@ -1,0 +1,210 @@
+"""The Sink interface, a threaded bounded-queue wrapper, and a fan-out of several sinks.
+
+A sink receives ``publish(topic, stamp_ns, record)`` calls and is closed once. The service
+never calls a slow sink directly: ``QueuedSink`` puts each record into a bounded queue
+(``put_nowait``) and a worker thread feeds the inner sink. A full queue drops the record
+and counts it per topic; an inner sink that raises is counted (``errors``, ``last_error``)
+and keeps receiving records, except after a ``RecordingStoppedError``, which marks the sink
+failed: later records are dropped (and counted) without calling it again. Nothing is ever
+lost silently: ``stats()`` reports every record as written, dropped or errored.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, Protocol, runtime_checkable
+
+from continuum_wrench.errors import InputError, RecordingStoppedError
+
+
+@runtime_checkable
+class Sink(Protocol):
+    """Anything that takes records: ``publish`` per record, ``close`` once at the end."""
+
+    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+_STOP = object()
+
+#: Called from the worker thread as ``on_error(sink_name, error)`` on the first error of
+#: each exception type and on the error that stops a sink. Use
+#: ``loop.call_soon_threadsafe`` inside it to reach an asyncio loop.
+ErrorCallback = Callable[[str, BaseException], None]
+
+
+class QueuedSink:
+    """Runs ``inner`` in its own thread behind a queue of at most ``maxsize`` records.
+
+    ``publish`` never blocks; call it from one thread (the service loop). ``close(timeout)``
+    lets the worker drain what is queued, closes the inner sink and joins the thread;
+    records still queued when the timeout expires (an inner sink that blocks) are counted
+    as dropped.
+    """
+
+    def __init__(
+        self,
+        inner: Sink,
+        maxsize: int = 10_000,
+        *,
+        name: str | None = None,
+        on_error: ErrorCallback | None = None,
+    ) -> None:
+        if maxsize < 1:
+            raise InputError(f"maxsize must be >= 1, got {maxsize}")
+        self.inner = inner
+        self.name = name or type(inner).__name__
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize)
+        self._on_error = on_error
+        self._lock = threading.Lock()
+        self._published: Counter[str] = Counter()
+        self._dropped: Counter[str] = Counter()  # by the publishing thread only
+        self._dropped_worker: Counter[str] = Counter()  # by the worker thread only
+        self._written = 0
+        self._errors = 0
+        self._error_types: set[type] = set()
+        self._last_error: BaseException | None = None
+        self._failed: BaseException | None = None
+        self._closing = False
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"sink-{self.name}", daemon=True)
+        self._thread.start()
+
+    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        """Queue one record; a full queue or a closed/failed sink counts a drop."""
+        self._published[topic] += 1
+        if self._closing or self._failed is not None:
+            self._dropped[topic] += 1
+            return
+        try:
+            self._queue.put_nowait((topic, stamp_ns, record))
+        except queue.Full:
+            self._dropped[topic] += 1
+
+    @property
+    def failed(self) -> BaseException | None:
+        """The error that stopped the inner sink for good, or None."""
+        return self._failed
+
+    def stats(self) -> dict[str, Any]:
+        """published/written/dropped/errors counts, last error text, queue depth."""
+        with self._lock:
+            published = dict(self._published)
+            dropped = dict(self._dropped + self._dropped_worker)
+            return {
+                "name": self.name,
+                "published": sum(published.values()),
+                "written": self._written,
+                "dropped": sum(dropped.values()),
+                "dropped_by_topic": dropped,
+                "errors": self._errors,
+                "last_error": None if self._last_error is None else repr(self._last_error),
+                "failed": None if self._failed is None else str(self._failed),
+                "queued": self._queue.qsize(),
+            }
+
+    def close(self, timeout: float | None = 5.0) -> None:
+        """Drain, close the inner sink and join the worker (at most ``timeout`` s)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._closing = True
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            try:
+                self._queue.put(_STOP, timeout=0.05)
+                break
+            except queue.Full:
+                if deadline is not None and time.monotonic() > deadline:
+                    break
+                if not self._thread.is_alive():
+                    break
+        remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+        self._thread.join(remaining)
+        if self._thread.is_alive():
+            self._abandon()
+
+    def _abandon(self) -> None:
+        """The inner sink is stuck: count whatever is still queued as dropped."""
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if item is not _STOP:
+                self._dropped[item[0]] += 1
+
+    def _report(self, exc: BaseException, first_of_kind: bool) -> None:
+        if self._on_error is not None and first_of_kind:
+            try:
+                self._on_error(self.name, exc)
+            except Exception:  # a broken callback must not kill the worker
+                pass
+
+    def _run(self) -> None:
+        get = self._queue.get
+        inner = self.inner
+        while True:
+            item = get()
+            if item is _STOP:
+                break
+            topic, stamp_ns, record = item
+            if self._failed is not None:
+                with self._lock:
+                    self._dropped_worker[topic] += 1
+                continue
+            try:
+                inner.publish(topic, stamp_ns, record)
+            except Exception as exc:
+                with self._lock:
+                    self._errors += 1
+                    self._last_error = exc
+                    first = type(exc) not in self._error_types
+                    self._error_types.add(type(exc))
+                    if isinstance(exc, RecordingStoppedError):
+                        self._failed = exc
+                        first = True
+                self._report(exc, first)
+            else:
+                with self._lock:
+                    self._written += 1
+        try:
+            inner.close()
+        except Exception as exc:
+            with self._lock:
+                self._errors += 1
+                self._last_error = exc
+            self._report(exc, True)
+
+
+class FanOut:
+    """Publishes every record to several sinks (normally ``QueuedSink`` instances)."""
+
+    def __init__(self, sinks: Iterable[Sink]) -> None:
+        self.sinks = list(sinks)
+
+    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        for sink in self.sinks:
+            sink.publish(topic, stamp_ns, record)
+
+    def close(self, timeout: float | None = 5.0) -> None:
+        """Close every sink, each within ``timeout`` s if it supports one."""
+        for sink in self.sinks:
+            if isinstance(sink, QueuedSink):
+                sink.close(timeout)
+            else:
+                sink.close()
+
+    def stats(self) -> list[dict[str, Any]]:
+        """``stats()`` of each sink that has them."""
+        return [s.stats() for s in self.sinks if hasattr(s, "stats")]
+
+    @property
+    def dropped(self) -> int:
+        """Total records dropped across the queued sinks."""
+        return sum(s.stats()["dropped"] for s in self.sinks if isinstance(s, QueuedSink))
