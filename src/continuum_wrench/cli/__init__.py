@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.estimate",
     "continuum_wrench.cli.probe",
     "continuum_wrench.cli.sim",
+    "continuum_wrench.cli.recover",
 )
 
 EXIT_OK = 0

@@ -1,0 +1,50 @@
+"""Sample records for every topic, shared by the logging tests and the child process."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+BACKBONES = [f"s{s}b{b}" for s in (1, 2, 3) for b in (1, 2, 3)]
+PSI_NAMES = ["theta1L", "delta1", "theta2L", "delta2", "theta3L", "delta3"]
+
+
+def cycle(i: int, stamp_ns: int) -> dict[str, dict[str, Any]]:
+    """One 1 kHz cycle's records, values varying with ``i`` like a real run."""
+    s = math.sin(i * 1e-3)
+    return {
+        "/loadcell/raw": {
+            "seq": i & 0xFFFFFFFF,
+            "counts": [(32768 + 37 * k + (i * 7919 + k * 104729) % 200) & 0xFFFF for k in range(9)],
+            "status": [0] * 8 + [i % 2],
+        },
+        "/backbone/state": {
+            "name": BACKBONES,
+            "position": [1e-3 * s * (k + 1) for k in range(9)],
+            "effort": [2.0 + 0.1 * k + 0.01 * math.cos(i + k) for k in range(9)],
+        },
+        "/robot/configuration": {
+            "name": PSI_NAMES,
+            "psi_rad": [math.pi / 2 - 0.1 * s, 0.2, math.pi / 2 - 0.05, -0.3, math.pi / 2, 1.0 + s],
+        },
+        "/wrench/estimate": {
+            "force_n": [0.01 * s, -0.02, 0.05 + 1e-4 * math.cos(i)],
+            "torque_nm": [1e-4, -2e-4 * s, 3e-5],
+        },
+        "/wrench/estimate/quality": {
+            "valid": i % 100 != 0,
+            "condition": 40.0 + s,
+            "force_bound_n": 0.012,
+            "moment_bound_nm": 3e-4,
+            "chi": 1.7 + 0.1 * s,
+        },
+        "/sim/truth/wrench": {"force_n": [0.0, 0.0, 0.049], "torque_nm": [0.0, 0.0, 0.0]},
+        "/timing": {"arrival_ns": stamp_ns, "published_ns": stamp_ns + 45_000 + i % 13, "seq": i},
+    }
+
+
+EVENTS = [
+    {"level": "info", "code": "run.start", "text": "recording started"},
+    {"level": "warn", "code": "supervisor.gap", "text": "sample gap of 2"},
+    {"level": "error", "code": "recording.stopped", "text": "disk full"},
+]
