@@ -198,3 +198,13 @@ def test_invalid_recorder_options(tmp_path):
         McapRecorder(tmp_path / "x.mcap", compression="gzip")
     with pytest.raises(BadRecordError, match="JSON"):
         McapRecorder(tmp_path / "x.mcap", RecordingInfo(run_params={"x": object()}))
+
+
+def test_fast_replay_decoders_agree_with_the_generic_ros2_decoder(tmp_path):
+    from continuum_wrench.logging import Recording
+
+    path = tmp_path / "fast.mcap"
+    _write(path, n=200)
+    with Recording(path) as fast, Recording(path, fast_decode=False) as generic:
+        a, b = list(fast.iter()), list(generic.iter())
+    assert a == b and len(a) == 200 * 7 + 2

@@ -47,6 +47,7 @@ from continuum_wrench.errors import (
     RecordingError,
     RecordingStoppedError,
 )
+from continuum_wrench.logging._cdr_fast import FAST_DECODERS
 from continuum_wrench.logging.topics import DISPLAY_TOPICS, TOPICS, TopicSpec, check_record, spec
 
 #: Name of the MCAP metadata record this package writes.
@@ -413,8 +414,9 @@ class RawMessage:
 class Recording:
     """A recorded MCAP file opened for reading (see ``open_recording``)."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, fast_decode: bool = True) -> None:
         self.path = Path(path)
+        self.fast_decode = fast_decode
         try:
             self._fh = open(self.path, "rb")
             self._size = os.fstat(self._fh.fileno()).st_size
@@ -517,7 +519,7 @@ class Recording:
                 continue
             decode = self._decoder(m.channel, m.schema, s)
             try:
-                record = s.decode(decode(m.data))
+                record = decode(m.data)
             except Exception as exc:
                 raise LogFormatError(
                     f"{self.path}: message on {topic} at log time {m.log_time_ns} does not "
@@ -747,7 +749,10 @@ class Recording:
                 )
             yield RawMessage(ch, schema, log_time, pub_time, seq, rec[_MSG_HEAD.size :])
 
-    def _decoder(self, ch: Channel, schema: Schema, s: TopicSpec) -> Callable[[bytes], Any]:
+    def _decoder(
+        self, ch: Channel, schema: Schema, s: TopicSpec
+    ) -> Callable[[bytes], dict[str, Any]]:
+        """bytes -> record for this channel (fast path when the msgdef is ours)."""
         dec = self._decoders.get(ch.id)
         if dec is not None:
             return dec
@@ -761,12 +766,21 @@ class Recording:
                 f"{self.path}: {ch.topic} is encoded {ch.message_encoding!r}/"
                 f"{schema.encoding!r}, expected cdr/ros2msg"
             )
-        try:
-            dec = generate_dynamic(schema.name, schema.data.decode())[schema.name]
-        except Exception as exc:
-            raise LogFormatError(
-                f"{self.path}: schema {schema.name!r} of {ch.topic} does not parse: {exc}"
-            ) from exc
+        fast = FAST_DECODERS.get(ch.topic) if self.fast_decode else None
+        if fast is not None and bytes(schema.data) == s.msgdef.encode():
+            dec = fast
+        else:
+            try:
+                generic = generate_dynamic(schema.name, schema.data.decode())[schema.name]
+            except Exception as exc:
+                raise LogFormatError(
+                    f"{self.path}: schema {schema.name!r} of {ch.topic} does not parse: {exc}"
+                ) from exc
+            to_record = s.decode
+
+            def dec(data: bytes) -> dict[str, Any]:
+                return to_record(generic(data))
+
         self._decoders[ch.id] = dec
         return dec
 
