@@ -280,25 +280,39 @@ def assemble(k: Consts, ps: list[Any], ts: list[Any], vec: bool) -> tuple[list[A
 
 def solve_one(
     k: Consts, ps: list[float], ts: list[float]
-) -> tuple[Array, float, Array, list[float]] | None:
+) -> tuple[Array, float, Array, list[float]] | tuple[None, Array, list[float]]:
     """Eq. (17) for one configuration of a 3-segment robot.
 
-    Returns (wrench (6,), condition, scaled inverse of A^T, -J_nq^T sources) or None when the
-    pose is too ill-conditioned for eq. (17) (the caller takes eq. 16). The sensitivity is
-    ``inverse @ nq_matrix(k, sources)``.
+    Returns (wrench (6,), condition, scaled inverse of A^T, -J_nq^T sources), or, when the
+    pose is too ill-conditioned for eq. (17), (None, block [A^T | rhs], sources) for the
+    caller's eq. (16). The sensitivity is ``inverse @ nq_matrix(k, sources)``.
     """
     flat, src = assemble(k, ps, ts, False)
     block = np.array(flat).reshape((6, 7), order="F")
     at = block[:, :6]
     lu, piv, info = _dgetrf(at)
     if info:
-        return None
+        return None, block, src
     inv, info = _dgetri(lu, piv)
     cond = _dlange("1", at) * _dlange("1", inv)
     if info or not cond <= k.max_condition:
-        return None
+        return None, block, src
     inv[:3] *= k.inv_l
     return inv.dot(block[:, 6]), cond, inv, src
+
+
+def assemble_single(k: Consts, psi: Array, tau: Array) -> tuple[Array, Array, list[float]]:
+    """A (1, 6, 2n), rhs (1, 2n) and the -J_nq^T sources for one configuration, with the
+    scalar assembly (cheaper than the array path for a batch of one)."""
+    flat, src = assemble(k, psi.tolist(), tau.tolist(), False)
+    m = 2 * k.n
+    arr = np.array(flat)
+    return arr[: 6 * m].reshape(1, 6, m), arr[6 * m :].reshape(1, m), src
+
+
+def nq_single(k: Consts, src: list[float]) -> Array:
+    """-J_nq^T (1, 2n, 3n) from the sources of :func:`assemble_single`."""
+    return nq_matrix(k, src)[None]
 
 
 def nq_matrix(k: Consts, src: list[float]) -> Array:

@@ -396,16 +396,19 @@ class RobotModel:
             if ps is not None and len(ps) == 6 and len(ts) == 9:
                 _fast.check_one(self, k, ps, ts)
                 solved = _fast.solve_one(k, ps, ts)
-                if solved is not None:
+                err1 = self.tau_error_n if tau_error_n is None else tau_error_n
+                if solved[0] is not None:
                     w, cond, inv, src = solved
                     return _statics.EstimateResult(
-                        w,
-                        np.True_,
-                        cond,
-                        None,
-                        self.tau_error_n if tau_error_n is None else tau_error_n,
-                        (inv, partial(_fast.nq_matrix, k, src)),
+                        w, np.True_, cond, None, err1, (inv, partial(_fast.nq_matrix, k, src))
                     )
+                _, block, src = solved
+                w, valid, cond, g = _statics.solve_small(
+                    block[:, :6], block[:, 6], None, self.length_scale_m, self.max_condition
+                )
+                return _statics.EstimateResult(
+                    w, np.bool_(valid), cond, None, err1, (g, partial(_fast.nq_matrix, k, src))
+                )
         p = self.check_psi(psi)
         t = as_array(tau, "tau", self.n_joints)
         eta = None if prior is None else as_array(prior, "prior", 6)
@@ -434,9 +437,12 @@ class RobotModel:
         if eta is not None:
             eta = np.broadcast_to(eta, (*lead, 6)).reshape(-1, 6)
         k = self._fast_consts
-        if k.gravity_off:
+        if k.gravity_off and p2.shape[0] == 1:
+            a, rhs, src1 = _fast.assemble_single(k, p2[0], t2[0])
+            neg_jqt: Any = partial(_fast.nq_single, k, src1)
+        elif k.gravity_off:
             a, rhs, src = _fast.assemble_batch(k, p2, t2)
-            neg_jqt: Any = partial(_fast.nq_batch, k, src)
+            neg_jqt = partial(_fast.nq_batch, k, src)
         else:
             a, rhs, njqt = self.estimation_system(p2, t2)
             neg_jqt = partial(_identity, njqt)

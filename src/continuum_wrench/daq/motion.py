@@ -1,0 +1,118 @@
+"""Configuration-space moves: smooth trajectories converted to actuator setpoints (pure).
+
+A move from psi_0 to psi_1 interpolates each segment's *bend vector*
+u_t = phi_t (cos delta_t, sin delta_t) (phi_t = theta_0 - theta_tL, the bend) with the
+quintic minimum-jerk profile s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: position, velocity and
+acceleration are continuous, start and end at rest, and the path passes smoothly through
+straight segments, where delta is undefined. With the ideal joint map (eq. 2) the joint
+values are linear in u, so every actuator moves along a straight line with peak velocity
+1.875 |dq| / T and peak acceleration 5.7735 |dq| / T^2; the duration is the smallest that
+respects the configured limits (or the one asked for, if longer).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from continuum_wrench.errors import CommandError, InputError
+
+Array = NDArray[np.float64]
+
+PEAK_VELOCITY = 1.875  # max ds/dtau of the quintic
+PEAK_ACCELERATION = 10.0 / math.sqrt(3.0)  # max d2s/dtau2 of the quintic (5.7735)
+
+
+def bend_vectors(psi: Array) -> Array:
+    """(..., n, 2) bend vectors u_t = phi_t (cos delta_t, sin delta_t)."""
+    phi = np.pi / 2 - psi[..., 0::2]
+    d = psi[..., 1::2]
+    return np.stack([phi * np.cos(d), phi * np.sin(d)], axis=-1)
+
+
+def psi_from_bend_vectors(u: Array, delta_hint: Array) -> Array:
+    """Inverse of :func:`bend_vectors`; straight segments keep ``delta_hint``."""
+    phi = np.hypot(u[..., 0], u[..., 1])
+    delta = np.where(phi > 1e-12, np.arctan2(u[..., 1], u[..., 0]), delta_hint)
+    out = np.empty((*u.shape[:-2], 2 * u.shape[-2]))
+    out[..., 0::2] = np.pi / 2 - phi
+    out[..., 1::2] = delta
+    return out
+
+
+def quintic(tau: Array | float) -> tuple[Array, Array, Array]:
+    """s, ds/dtau, d2s/dtau2 of the minimum-jerk profile, tau clipped to [0, 1]."""
+    t = np.clip(tau, 0.0, 1.0)
+    s = t**3 * (10 - 15 * t + 6 * t**2)
+    ds = 30 * t**2 * (1 - t) ** 2
+    dds = 60 * t * (1 - t) * (1 - 2 * t)
+    return s, ds, dds
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A planned move; :meth:`at` gives the configuration and actuator setpoints."""
+
+    model: Any  # estimation.RobotModel (kept untyped: daq composes the layers)
+    psi_start: Array
+    psi_goal: Array
+    duration_s: float
+
+    def psi_at(self, t_s: float) -> Array:
+        """Configuration at time t_s after the start (held at the ends)."""
+        s, _, _ = quintic(t_s / self.duration_s if self.duration_s > 0 else 1.0)
+        u0, u1 = bend_vectors(self.psi_start), bend_vectors(self.psi_goal)
+        u = u0 + float(s) * (u1 - u0)
+        return psi_from_bend_vectors(u, self.psi_goal[1::2])
+
+    def setpoints_at(self, t_s: float) -> Array:
+        """Actuator setpoints q (3n,) in metres at time t_s (eq. 10 joint map)."""
+        return self.model.joint_values(self.psi_at(t_s))
+
+    def done(self, t_s: float) -> bool:
+        return t_s >= self.duration_s
+
+
+def plan_move(
+    model: Any,
+    psi_start: Array,
+    psi_goal: Array,
+    velocity_max_m_s: float,
+    acceleration_max_m_s2: float,
+    duration_s: float | None = None,
+    margin: float = 0.8,
+) -> Trajectory:
+    """Plan a move that keeps every actuator within ``margin`` of the velocity and
+    acceleration limits; a requested ``duration_s`` that is too short is refused."""
+    a = model.check_psi(psi_start)
+    b = model.check_psi(psi_goal)
+    if a.shape != b.shape or a.ndim != 1:
+        raise InputError("plan_move takes one start and one goal configuration")
+    # sample the joint path to find the largest actuator excursion per unit of s
+    s = np.linspace(0.0, 1.0, 101)
+    u0, u1 = bend_vectors(a), bend_vectors(b)
+    path_u = u0 + s[:, None, None] * (u1 - u0)
+    path_psi = psi_from_bend_vectors(path_u, np.broadcast_to(b[1::2], path_u.shape[:-1]))
+    q = model.joint_values(path_psi)  # (101, 3n)
+    dq_ds = np.max(np.abs(np.diff(q, axis=0)), axis=0) / np.diff(s)[0]  # per actuator
+    worst = float(np.max(dq_ds)) if dq_ds.size else 0.0
+    t_v = PEAK_VELOCITY * worst / (margin * velocity_max_m_s)
+    t_a = math.sqrt(PEAK_ACCELERATION * worst / (margin * acceleration_max_m_s2))
+    t_min = max(t_v, t_a)
+    if duration_s is None:
+        duration = max(t_min, 0.05 if worst > 0 else 0.0)
+    else:
+        if not (math.isfinite(duration_s) and duration_s >= 0):
+            raise InputError(f"duration must be a non-negative number of seconds: {duration_s}")
+        if duration_s < t_min:
+            raise CommandError(
+                f"a {duration_s:.3g} s move would exceed the actuator limits "
+                f"(velocity {velocity_max_m_s:g} m/s, acceleration {acceleration_max_m_s2:g} "
+                f"m/s^2); it needs at least {t_min:.3g} s"
+            )
+        duration = duration_s
+    return Trajectory(model, a, b, duration)

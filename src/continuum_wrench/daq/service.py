@@ -1,0 +1,377 @@
+"""The acquisition service: an asyncio loop paced by the device's own sample stream.
+
+Each sample (1 kHz by default): counts -> forces (the backend's calibration) -> psi from
+the actuator positions -> wrench estimate with validity and the eq. (22) bound (the pure
+:class:`~continuum_wrench.daq.pipeline.Estimator`, the same one replay uses) ->
+supervision -> motion setpoint (if a move is active and nothing holds) -> publish to the
+sinks. Sinks sit behind bounded queues in their own threads (``continuum_wrench.logging``)
+so a slow or failing sink never delays the loop; the loop only calls ``publish``.
+
+Timing per cycle: latency = clock when the estimate was published - the sample's arrival
+stamp (the backend stamps a sample once, when it is complete).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import sys
+import time
+from array import array
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from continuum_wrench.actuation.backend import Backend
+from continuum_wrench.actuation.lifecycle import LifecycleState
+from continuum_wrench.daq.motion import Trajectory, plan_move
+from continuum_wrench.daq.pipeline import CycleEstimate, Estimator
+from continuum_wrench.daq.supervisor import Supervisor, SupervisorEvent
+from continuum_wrench.errors import (
+    BackendError,
+    CommandError,
+    DeviceFaultError,
+    DisconnectedError,
+    HeartbeatTimeoutError,
+    SafetyError,
+)
+
+G0 = 9.80665
+
+
+class Sink(Protocol):
+    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def backbone_names(n_segments: int) -> list[str]:
+    """``s1b1 .. s<n>b3``: segment and backbone, as in /backbone/state."""
+    return [f"s{t + 1}b{i + 1}" for t in range(n_segments) for i in range(3)]
+
+
+def configuration_names(n_segments: int) -> list[str]:
+    return [f"{k}{t + 1}" for t in range(n_segments) for k in ("theta_L", "delta_")]
+
+
+@dataclass
+class RunStats:
+    """Summary of a run (``--stats-json``)."""
+
+    samples: int = 0
+    gaps: int = 0
+    lost_samples: int = 0
+    faults: int = 0
+    events: int = 0
+    started_ns: int = 0
+    stopped_ns: int = 0
+    cpu_s: float = 0.0
+    latencies_ns: array = field(default_factory=lambda: array("q"))
+    sink_drops: int = 0
+    sink_errors: int = 0
+    holding: bool = False
+    hold_reasons: list[str] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        lat = (
+            np.frombuffer(self.latencies_ns, dtype=np.int64) / 1e3
+            if self.latencies_ns
+            else np.zeros(0)
+        )
+        wall = max((self.stopped_ns - self.started_ns) * 1e-9, 1e-9)
+        pct = (lambda q: float(np.percentile(lat, q))) if lat.size else (lambda q: math.nan)
+        return {
+            "samples": self.samples,
+            "gaps": self.gaps,
+            "lost_samples": self.lost_samples,
+            "faults": self.faults,
+            "events": self.events,
+            "duration_s": wall,
+            "rate_hz": self.samples / wall,
+            "latency_us": {
+                "p50": pct(50),
+                "p99": pct(99),
+                "max": pct(100),
+                "mean": float(lat.mean()) if lat.size else math.nan,
+            },
+            "cpu_s": self.cpu_s,
+            "cpu_fraction": self.cpu_s / wall,
+            "sink_drops": self.sink_drops,
+            "sink_errors": self.sink_errors,
+            "holding": self.holding,
+            "hold_reasons": self.hold_reasons,
+        }
+
+
+class AcquisitionService:
+    """Compose a backend, the estimator, the supervisor and the sinks (DESIGN.md)."""
+
+    def __init__(
+        self,
+        backend: Backend,
+        model: Any,
+        sinks: Sequence[Sink] = (),
+        *,
+        supervisor: Supervisor | None = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        truth: Callable[[], Mapping[str, Any] | None] | None = None,
+        shape_every: int = 33,
+        status: Callable[[str], None] | None = None,
+        status_period_s: float = 0.5,
+    ) -> None:
+        self.backend = backend
+        self.model = model
+        self.estimator = Estimator(model)
+        self.sinks = list(sinks)
+        self.supervisor = supervisor or Supervisor()
+        self.clock = clock_ns
+        self.truth = truth
+        self.shape_every = max(1, shape_every)
+        self.status = status
+        self.status_period_ns = int(status_period_s * 1e9)
+        self.stats = RunStats()
+        self.last: CycleEstimate | None = None
+        self._stop = asyncio.Event()
+        self._names = backbone_names(model.n_segments)
+        self._cfg_names = configuration_names(model.n_segments)
+        self._trajectory: Trajectory | None = None
+        self._traj_t0 = 0
+        self._move_done: asyncio.Future[None] | None = None
+        self._last_status_ns = 0
+        self._status_count = 0
+
+    # ------------------------------------------------------------------ control
+    def stop(self) -> None:
+        """Ask the loop to finish (signal handlers call this)."""
+        self._stop.set()
+
+    async def move_to(self, psi: np.ndarray, duration_s: float | None = None) -> None:
+        """Move to configuration ``psi`` along a smooth trajectory; returns at the end.
+
+        Needs motion enabled (``backend.enable()``); refused while the supervisor holds.
+        """
+        if self.supervisor.holding:
+            raise SafetyError(f"motion is held ({', '.join(self.supervisor.reasons)}); reset first")
+        if self.backend.state is not LifecycleState.ENABLED:
+            raise SafetyError("motion is not enabled: call backend.enable() first")
+        start_q = np.array(self.backend.device.positions_m or (0.0,) * self.model.n_joints)
+        start = self.estimator(start_q, np.zeros(self.model.n_joints)).psi
+        limits = self.backend.config.limits
+        assert limits is not None
+        traj = plan_move(
+            self.model,
+            start,
+            psi,
+            limits.velocity_max_m_s,
+            limits.acceleration_max_m_s2,
+            duration_s,
+        )
+        loop = asyncio.get_running_loop()
+        self._move_done = loop.create_future()
+        self._trajectory = traj
+        self._traj_t0 = self.clock()
+        self._publish_event(
+            self.supervisor.info(
+                self._traj_t0,
+                "MOVE",
+                f"move to psi = {np.degrees(psi).round(2).tolist()} deg in {traj.duration_s:.2f} s",
+            )
+        )
+        await self._move_done
+
+    # ------------------------------------------------------------------ the loop
+    async def run(self, duration_s: float | None = None) -> RunStats:
+        """Read, estimate, supervise and publish until stopped or ``duration_s`` elapsed.
+
+        BLAS/LAPACK run single-threaded inside the loop: the estimator's small matrices
+        gain nothing from a thread pool, and its spinning threads steal the core from the
+        device and sink threads (measured: a 6x6 SVD went from 8 us to 650 us).
+        """
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1):
+            return await self._run(duration_s)
+
+    async def _run(self, duration_s: float | None) -> RunStats:
+        st = self.stats
+        cpu0 = time.process_time()
+        st.started_ns = self.clock()
+        deadline = st.started_ns + int(duration_s * 1e9) if duration_s else None
+        self._publish_event(
+            self.supervisor.info(
+                st.started_ns, "START", f"acquisition started on {self.backend.url}"
+            )
+        )
+        try:
+            while not self._stop.is_set():
+                if deadline is not None and self.clock() >= deadline:
+                    break
+                try:
+                    sample = await self.backend.read_sample()
+                except DisconnectedError as exc:
+                    self._fault("DISCONNECTED", str(exc))
+                    break
+                except (DeviceFaultError, HeartbeatTimeoutError) as exc:
+                    self._fault("DEVICE_FAULT", str(exc))
+                    await self._hold_motion()
+                    continue
+                except BackendError as exc:
+                    self._fault("BACKEND_ERROR", str(exc))
+                    break
+                await self._cycle(sample)
+                # a backlog of queued samples must not starve the other tasks (heartbeat,
+                # receive, the caller's moves): yield once per cycle
+                await asyncio.sleep(0)
+        finally:
+            await self._hold_motion()
+            st.stopped_ns = self.clock()
+            st.cpu_s = time.process_time() - cpu0
+            self._publish_event(self.supervisor.info(st.stopped_ns, "STOP", "acquisition stopped"))
+            if self._move_done is not None and not self._move_done.done():
+                self._move_done.set_exception(SafetyError("the loop stopped during a move"))
+            st.holding = self.supervisor.holding
+            st.hold_reasons = list(self.supervisor.reasons)
+        return st
+
+    async def _cycle(self, sample: Any) -> None:
+        st = self.stats
+        st.samples += 1
+        if sample.lost:
+            st.gaps += 1
+            st.lost_samples += sample.lost
+        positions = np.asarray(
+            self.backend.device.positions_m or (0.0,) * self.model.n_joints, dtype=np.float64
+        )
+        est = self.estimator(positions, sample.forces_n)
+        self.last = est
+        saturated = np.flatnonzero(sample.saturated).tolist()
+        events = self.supervisor.observe_sample(
+            sample.stamp_ns, sample.seq, sample.lost, est.valid, saturated
+        )
+        if events and self.supervisor.holding:
+            await self._hold_motion()
+        if self._trajectory is not None:
+            await self._motion_step()
+        stamp = sample.stamp_ns
+        pub = self._publish
+        pub(
+            "/loadcell/raw",
+            stamp,
+            {"seq": sample.seq, "counts": sample.counts, "status": sample.status},
+        )
+        pub(
+            "/backbone/state",
+            stamp,
+            {"name": self._names, "position": positions, "effort": sample.forces_n},
+        )
+        pub("/robot/configuration", stamp, {"name": self._cfg_names, "psi": est.psi})
+        pub("/wrench/estimate", stamp, {"force_n": est.force_n, "torque_nm": est.torque_nm})
+        pub(
+            "/wrench/estimate/quality",
+            stamp,
+            {
+                "valid": est.valid,
+                "condition": est.condition,
+                "force_bound_n": est.force_bound_n,
+                "moment_bound_nm": est.moment_bound_nm,
+                "chi": est.chi,
+            },
+        )
+        if self.truth is not None:
+            truth = self.truth()
+            if truth is not None and "wrench" in truth:
+                w = np.asarray(truth["wrench"], dtype=float)
+                pub("/sim/truth/wrench", stamp, {"force_n": w[:3], "torque_nm": w[3:]})
+        if st.samples % self.shape_every == 1:
+            rots, ends = self.model.disk_frames(est.psi)
+            pub(
+                "/robot/shape",
+                stamp,
+                {
+                    "points": self.model.backbone_curve(est.psi, 12),
+                    "disk_positions": ends,
+                    "disk_rotations": rots,
+                    "force_n": est.force_n,
+                    "torque_nm": est.torque_nm,
+                },
+            )
+        for ev in events:
+            self._publish_event(ev)
+        done = self.clock()
+        st.latencies_ns.append(done - stamp)
+        pub("/timing", stamp, {"arrival_ns": stamp, "published_ns": done, "seq": sample.seq})
+        if self.status is not None and done - self._last_status_ns >= self.status_period_ns:
+            self._status_line(done)
+
+    async def _motion_step(self) -> None:
+        traj = self._trajectory
+        assert traj is not None
+        t = (self.clock() - self._traj_t0) * 1e-9
+        if self.supervisor.holding or self.backend.state is not LifecycleState.ENABLED:
+            self._finish_move(SafetyError("move aborted: motion held or disabled"))
+            return
+        try:
+            await self.backend.write_setpoints(traj.setpoints_at(t))
+        except (CommandError, BackendError) as exc:
+            self._fault("SETPOINT_REFUSED", str(exc))
+            await self._hold_motion()
+            self._finish_move(SafetyError(f"move aborted: {exc}"))
+            return
+        if traj.done(t):
+            self._finish_move(None)
+
+    def _finish_move(self, error: Exception | None) -> None:
+        self._trajectory = None
+        fut = self._move_done
+        if fut is not None and not fut.done():
+            if error is None:
+                fut.set_result(None)
+            else:
+                fut.set_exception(error)
+
+    async def _hold_motion(self) -> None:
+        """Hold = disable motion on the board (safe state); idempotent."""
+        if self.backend.state is LifecycleState.ENABLED:
+            with contextlib.suppress(BackendError):
+                await self.backend.disable()
+
+    def _fault(self, code: str, text: str) -> None:
+        self.stats.faults += 1
+        for ev in self.supervisor.observe_fault(self.clock(), code, text):
+            self._publish_event(ev)
+
+    # ------------------------------------------------------------------ publishing
+    def _publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        for sink in self.sinks:
+            sink.publish(topic, stamp_ns, record)
+
+    def _publish_event(self, ev: SupervisorEvent) -> None:
+        self.stats.events += 1
+        self._publish(
+            "/events", ev.stamp_ns, {"level": ev.level.value, "code": ev.code, "text": ev.text}
+        )
+
+    def _status_line(self, now_ns: int) -> None:
+        assert self.status is not None
+        dt = (now_ns - self._last_status_ns) * 1e-9 if self._last_status_ns else 0.0
+        rate = (self.stats.samples - self._status_count) / dt if dt > 0 else 0.0
+        self._last_status_ns, self._status_count = now_ns, self.stats.samples
+        e = self.last
+        if e is None:
+            return
+        f_g = e.force_n / G0 * 1e3
+        hold = f"HOLD {','.join(self.supervisor.reasons)}" if self.supervisor.holding else "ok"
+        self.status(
+            f"{rate:7.1f} Hz  F = [{f_g[0]:+7.2f} {f_g[1]:+7.2f} {f_g[2]:+7.2f}] g  "
+            f"+-{e.force_bound_n / G0 * 1e3:.2f} g  chi {e.chi:.3f}  "
+            f"{'valid' if e.valid else 'INVALID'}  faults {self.stats.faults}  {hold}"
+        )
+
+
+def tty_status(line: str) -> None:
+    """Overwrite one terminal line (stderr)."""
+    sys.stderr.write("\r" + line + "\x1b[K")
+    sys.stderr.flush()

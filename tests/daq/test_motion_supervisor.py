@@ -1,0 +1,104 @@
+"""Pure parts of the service: configuration-space moves and the supervisor rules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from continuum_wrench.daq.motion import (
+    PEAK_ACCELERATION,
+    PEAK_VELOCITY,
+    bend_vectors,
+    plan_move,
+    psi_from_bend_vectors,
+    quintic,
+)
+from continuum_wrench.daq.pipeline import Estimator
+from continuum_wrench.daq.supervisor import Supervisor
+from continuum_wrench.errors import CommandError
+from continuum_wrench.estimation import RobotModel
+
+MODEL = RobotModel.reference()
+GOAL = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])
+STRAIGHT = np.array([np.pi / 2, 0.0] * 3)
+
+
+def test_quintic_profile_peaks():
+    tau = np.linspace(0, 1, 100001)
+    s, ds, dds = quintic(tau)
+    assert s[0] == 0 and s[-1] == pytest.approx(1.0)
+    assert ds[0] == ds[-1] == 0 and dds[0] == 0 and abs(dds[-1]) < 1e-9
+    assert ds.max() == pytest.approx(PEAK_VELOCITY, rel=1e-6)
+    assert np.abs(dds).max() == pytest.approx(PEAK_ACCELERATION, rel=1e-4)
+
+
+def test_bend_vectors_round_trip_and_straight():
+    u = bend_vectors(GOAL)
+    np.testing.assert_allclose(psi_from_bend_vectors(u, GOAL[1::2]), GOAL, atol=1e-14)
+    back = psi_from_bend_vectors(bend_vectors(STRAIGHT), np.array([0.3, 0.2, 0.1]))
+    np.testing.assert_allclose(back[1::2], [0.3, 0.2, 0.1])
+
+
+def test_move_respects_limits_and_is_smooth():
+    v_max, a_max = 0.02, 2.0
+    traj = plan_move(MODEL, STRAIGHT, GOAL, v_max, a_max)
+    t = np.linspace(0, traj.duration_s, 2001)
+    q = np.array([traj.setpoints_at(x) for x in t])
+    dt = t[1] - t[0]
+    v = np.diff(q, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    assert np.abs(v).max() <= v_max
+    assert np.abs(a).max() <= a_max
+    np.testing.assert_allclose(q[0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(q[-1], MODEL.joint_values(GOAL), atol=1e-12)
+    assert np.abs(v[0]).max() < 1e-3 * v_max and np.abs(v[-1]).max() < 1e-3 * v_max
+    assert traj.done(traj.duration_s) and not traj.done(0.5 * traj.duration_s)
+
+
+def test_too_short_move_is_refused():
+    with pytest.raises(CommandError, match="needs at least"):
+        plan_move(MODEL, STRAIGHT, GOAL, 0.02, 2.0, duration_s=0.01)
+
+
+def test_estimator_matches_the_model_and_flags_bad_poses():
+    est = Estimator(MODEL)
+    q = MODEL.joint_values(GOAL)
+    w = np.array([0.1, 0.0, -0.2, 0.0, 0.003, 0.0])
+    tau = MODEL.backbone_forces(GOAL, w)
+    out = est(q, tau)
+    assert out.valid and out.configuration_ok
+    np.testing.assert_allclose(
+        np.concatenate([out.force_n, out.torque_nm]), w, rtol=1e-8, atol=1e-12
+    )
+    assert out.chi == pytest.approx(0.335, abs=1e-3)
+    straight = est(np.zeros(9), np.zeros(9))
+    assert not straight.valid and np.all(np.isfinite(straight.force_n))
+    too_far = est(np.array([0.02, -0.01, -0.01] + [0.0] * 6), np.zeros(9))
+    assert not too_far.configuration_ok and not too_far.valid
+
+
+def test_supervisor_latches_and_only_reset_clears():
+    sup = Supervisor()
+    assert sup.observe_sample(0, 0, 0, True, []) == []
+    ev = sup.observe_sample(1_000_000, 1, 2, True, [])
+    assert [e.code for e in ev] == ["SAMPLE_GAP"] and sup.holding
+    for k in range(2, 50):  # good samples do not clear the hold
+        assert sup.observe_sample(k * 1_000_000, k, 0, True, []) == []
+    assert sup.holding
+    reset = sup.reset(60_000_000)
+    assert reset.code == "RESET" and not sup.holding
+
+
+def test_supervisor_rules():
+    sup = Supervisor()
+    sup.observe_sample(0, 0, 0, True, [])
+    stale = sup.observe_sample(30_000_000, 1, 0, True, [])
+    assert [e.code for e in stale] == ["STALE_SAMPLES"]
+    inv = sup.observe_sample(31_000_000, 2, 0, False, [])
+    assert [e.code for e in inv] == ["ESTIMATE_INVALID"]
+    assert sup.observe_sample(32_000_000, 3, 0, False, []) == []  # one event per episode
+    sat = sup.observe_sample(33_000_000, 4, 0, True, [3])
+    assert [e.code for e in sat] == ["SATURATION"]
+    fault = sup.observe_fault(34_000_000, "DEVICE_FAULT", "following error")
+    assert fault[0].level == "error"
+    assert set(sup.reasons) == {"STALE_SAMPLES", "ESTIMATE_INVALID", "SATURATION", "DEVICE_FAULT"}
