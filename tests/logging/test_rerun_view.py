@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -160,3 +161,63 @@ def test_missing_rerun_fails_fast_naming_the_extra():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert "pip install 'continuum-wrench[view]'" in out.stdout, out.stderr
+
+
+def test_connect_streams_to_a_headless_receiver(tmp_path):
+    import shutil
+    import signal
+    import time
+
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    if not Path(exe).exists():
+        pytest.skip("no rerun executable")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "received.rrd"
+    recv = subprocess.Popen(
+        [exe, "--bind", "127.0.0.1", "--port", str(port), "--save", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        for _ in range(200):  # wait until the receiver listens (not a timing assertion)
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.05)
+        sink = RerunSink("connect", url=f"rerun+http://127.0.0.1:{port}/proxy", rate_hz=50)
+        for i in range(1000):
+            stamp = T0 + i * 1_000_000
+            sink.publish(
+                "/wrench/estimate", stamp, {"force_n": [0, 0, 1e-3 * i], "torque_nm": [0, 0, 0]}
+            )
+        sink.close()
+        for _ in range(100):  # the receiver writes what it got; wait for the rows to land
+            if out.exists() and _rows(out, "/force/components") >= 50:
+                break
+            time.sleep(0.05)
+    finally:
+        recv.send_signal(signal.SIGINT)
+        try:
+            recv.wait(10)
+        except subprocess.TimeoutExpired:
+            recv.kill()
+            recv.wait(5)
+    assert _rows(out, "/force/components") == 50  # 1 s of 1 kHz decimated to 50 Hz
+
+
+def _rows(path, entity):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a receiver's file may lack the footer
+        try:
+            return sum(
+                c.num_rows
+                for c in RrdReader(str(path)).stream()
+                if c.entity_path == entity and not c.is_static
+            )
+        except Exception:
+            return 0
