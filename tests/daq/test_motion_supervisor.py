@@ -102,3 +102,22 @@ def test_supervisor_rules():
     fault = sup.observe_fault(34_000_000, "DEVICE_FAULT", "following error")
     assert fault[0].level == "error"
     assert set(sup.reasons) == {"STALE_SAMPLES", "ESTIMATE_INVALID", "SATURATION", "DEVICE_FAULT"}
+
+
+def test_cached_estimator_agrees_with_the_model_and_is_order_independent():
+    rng = np.random.default_rng(5)
+    est = Estimator(MODEL)
+    poses = [GOAL, np.radians([50.0, 90.0, 75.0, 30.0, 10.0, 60.0])]
+    taus = rng.normal(size=(20, 9))
+    first = []
+    for k in range(20):
+        psi = poses[k % 2]
+        out = est(MODEL.joint_values(psi), taus[k])
+        ref = MODEL.estimate_wrench(out.psi, taus[k]).wrench
+        np.testing.assert_allclose(np.concatenate([out.force_n, out.torque_nm]), ref,
+                                   rtol=1e-10, atol=1e-13)
+        first.append(np.concatenate([out.force_n, out.torque_nm]).tobytes())
+    again = Estimator(MODEL)
+    for k in reversed(range(20)):
+        out = again(MODEL.joint_values(poses[k % 2]), taus[k])
+        assert np.concatenate([out.force_n, out.torque_nm]).tobytes() == first[k]

@@ -4,6 +4,7 @@
     actuator positions --(eq. 10^-1)--> psi --+--> estimate_wrench (eqs. 16/17, 22)
 
 Same inputs, same bits: replay calls exactly this with the recorded counts and positions.
+The estimate agrees with ``RobotModel.estimate_wrench`` to rounding (a test).
 """
 
 from __future__ import annotations
@@ -38,57 +39,54 @@ class CycleEstimate:
 class Estimator:
     """``(positions_m, forces_n) -> CycleEstimate`` for one robot model.
 
-    psi and chi depend only on the actuator positions, so they are cached on them (the
-    cache never changes a result: it stores what the same computation returned).
+    Eqs. (16)/(17) are linear in tau for a fixed configuration: W = W_0(psi) + S(psi) tau,
+    with S = dW/dtau = -(J_nx^T)^+ J_nq^T and W_0 the estimate for tau = 0. Everything that
+    depends on psi (W_0, S, validity, condition, the eq. (22) bounds, chi) is computed once
+    per distinct set of actuator positions, and each sample costs one 6 x 3n product. The
+    result is the same function of (positions, forces) whatever the order of the samples,
+    so replay reproduces the live estimate bit for bit.
     """
 
     def __init__(self, model: Any) -> None:
         self.model = model
         self._key: bytes | None = None
-        self._psi: Array | None = None
-        self._chi = math.nan
-        self._ok = True
+        self._cached: tuple[Array, Array, Array, bool, float, float, float, float, bool] | None
+        self._cached = None
 
-    def _configuration(self, positions_m: Array) -> tuple[Array, float, bool]:
-        key = positions_m.tobytes()
-        if key != self._key:
-            try:
-                psi = self.model.configuration(positions_m)
-                ok = True
-            except InputError:  # bend outside the limits: report, estimate at the limit
-                psi = self._clamped(positions_m)
-                ok = False
-            self._chi = float(self.model.performance_index(psi))
-            self._key, self._psi, self._ok = key, psi, ok
-        assert self._psi is not None
-        return self._psi, self._chi, self._ok
+    def _prepare(self, positions_m: Array) -> None:
+        try:
+            psi = self.model.configuration(positions_m)
+            ok = True
+        except InputError:  # bend outside the limits: report, estimate at the limit
+            psi = self._clamped(positions_m)
+            ok = False
+        res = self.model.estimate_wrench(psi, np.zeros(self.model.n_joints))
+        fb, mb = res.error_bound()
+        chi = float(self.model.performance_index(psi))
+        self._cached = (psi, np.asarray(res.wrench, dtype=np.float64).copy(),
+                        np.ascontiguousarray(res.sensitivity), bool(res.valid) and ok,
+                        float(res.condition), float(fb), float(mb), chi, ok)
 
     def _clamped(self, positions_m: Array) -> Array:
         """psi with every bend clipped to its segment's limit (for an OutOfRange pose)."""
         from dataclasses import replace
 
-        loose = replace(
-            self.model,
-            segments=tuple(replace(s, bend_limit_rad=math.inf) for s in self.model.segments),
-        )
+        loose = replace(self.model, segments=tuple(
+            replace(s, bend_limit_rad=math.inf) for s in self.model.segments))
         psi = loose.configuration(positions_m)
         lim = np.array([s.bend_limit_rad for s in self.model.segments])
         psi[0::2] = np.clip(psi[0::2], np.pi / 2 - lim, np.pi / 2 + lim)
         return psi
 
     def __call__(self, positions_m: Array, forces_n: Array) -> CycleEstimate:
-        psi, chi, ok = self._configuration(np.asarray(positions_m, dtype=np.float64))
-        res = self.model.estimate_wrench(psi, np.asarray(forces_n, dtype=np.float64))
-        fb, mb = res.error_bound()
-        w = res.wrench
-        return CycleEstimate(
-            psi,
-            w[:3],
-            w[3:],
-            bool(res.valid) and ok,
-            float(res.condition),
-            float(fb),
-            float(mb),
-            chi,
-            ok,
-        )
+        q = np.asarray(positions_m, dtype=np.float64)
+        key = q.tobytes()
+        if key != self._key or self._cached is None:
+            self._prepare(q)
+            self._key = key
+        psi, w0, sens, valid, cond, fb, mb, chi, ok = self._cached  # type: ignore[misc]
+        tau = np.asarray(forces_n, dtype=np.float64)
+        if tau.shape != (sens.shape[1],) or not np.all(np.isfinite(tau)):
+            raise InputError(f"forces_n must be {sens.shape[1]} finite values, got {tau!r}")
+        w = w0 + sens @ tau
+        return CycleEstimate(psi, w[:3], w[3:], valid, cond, fb, mb, chi, ok)
