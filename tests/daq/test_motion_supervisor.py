@@ -14,7 +14,7 @@ from continuum_wrench.daq.motion import (
     quintic,
 )
 from continuum_wrench.daq.pipeline import Estimator
-from continuum_wrench.daq.supervisor import Supervisor
+from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import CommandError
 from continuum_wrench.estimation import RobotModel
 
@@ -78,7 +78,7 @@ def test_estimator_matches_the_model_and_flags_bad_poses():
 
 
 def test_supervisor_latches_and_only_reset_clears():
-    sup = Supervisor()
+    sup = Supervisor(SupervisorConfig(warmup_samples=0))
     assert sup.observe_sample(0, 0, 0, True, []) == []
     ev = sup.observe_sample(1_000_000, 1, 2, True, [])
     assert [e.code for e in ev] == ["SAMPLE_GAP"] and sup.holding
@@ -90,11 +90,11 @@ def test_supervisor_latches_and_only_reset_clears():
 
 
 def test_supervisor_rules():
-    sup = Supervisor()
+    sup = Supervisor(SupervisorConfig(warmup_samples=0))
     sup.observe_sample(0, 0, 0, True, [])
     stale = sup.observe_sample(30_000_000, 1, 0, True, [])
     assert [e.code for e in stale] == ["STALE_SAMPLES"]
-    inv = sup.observe_sample(31_000_000, 2, 0, False, [])
+    inv = sup.observe_sample(31_000_000, 2, 0, False, [], motion_active=True)
     assert [e.code for e in inv] == ["ESTIMATE_INVALID"]
     assert sup.observe_sample(32_000_000, 3, 0, False, []) == []  # one event per episode
     sat = sup.observe_sample(33_000_000, 4, 0, True, [3])
@@ -114,10 +114,22 @@ def test_cached_estimator_agrees_with_the_model_and_is_order_independent():
         psi = poses[k % 2]
         out = est(MODEL.joint_values(psi), taus[k])
         ref = MODEL.estimate_wrench(out.psi, taus[k]).wrench
-        np.testing.assert_allclose(np.concatenate([out.force_n, out.torque_nm]), ref,
-                                   rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(
+            np.concatenate([out.force_n, out.torque_nm]), ref, rtol=1e-10, atol=1e-13
+        )
         first.append(np.concatenate([out.force_n, out.torque_nm]).tobytes())
     again = Estimator(MODEL)
     for k in reversed(range(20)):
         out = again(MODEL.joint_values(poses[k % 2]), taus[k])
         assert np.concatenate([out.force_n, out.torque_nm]).tobytes() == first[k]
+
+
+def test_invalid_estimate_holds_only_while_moving_and_warmup():
+    sup = Supervisor(SupervisorConfig(warmup_samples=3))
+    assert sup.observe_sample(0, 0, 5, True, []) == []  # warm-up: burst after connecting
+    ev = sup.observe_sample(1_000_000, 1, 0, False, [], motion_active=False)
+    assert [e.code for e in ev] == ["ESTIMATE_INVALID"] and not sup.holding
+    sup.observe_sample(2_000_000, 2, 0, True, [])
+    sup.observe_sample(3_000_000, 3, 0, False, [], motion_active=True)
+    assert sup.holding and sup.reasons == ["ESTIMATE_INVALID"]
+    assert [e.code for e in sup.observe_sample(4_000_000, 4, 1, True, [])] == ["SAMPLE_GAP"]

@@ -63,16 +63,26 @@ class Estimator:
         res = self.model.estimate_wrench(psi, np.zeros(self.model.n_joints))
         fb, mb = res.error_bound()
         chi = float(self.model.performance_index(psi))
-        self._cached = (psi, np.asarray(res.wrench, dtype=np.float64).copy(),
-                        np.ascontiguousarray(res.sensitivity), bool(res.valid) and ok,
-                        float(res.condition), float(fb), float(mb), chi, ok)
+        self._cached = (
+            psi,
+            np.asarray(res.wrench, dtype=np.float64).copy(),
+            np.ascontiguousarray(res.sensitivity),
+            bool(res.valid) and ok,
+            float(res.condition),
+            float(fb),
+            float(mb),
+            chi,
+            ok,
+        )
 
     def _clamped(self, positions_m: Array) -> Array:
         """psi with every bend clipped to its segment's limit (for an OutOfRange pose)."""
         from dataclasses import replace
 
-        loose = replace(self.model, segments=tuple(
-            replace(s, bend_limit_rad=math.inf) for s in self.model.segments))
+        loose = replace(
+            self.model,
+            segments=tuple(replace(s, bend_limit_rad=math.inf) for s in self.model.segments),
+        )
         psi = loose.configuration(positions_m)
         lim = np.array([s.bend_limit_rad for s in self.model.segments])
         psi[0::2] = np.clip(psi[0::2], np.pi / 2 - lim, np.pi / 2 + lim)

@@ -54,7 +54,7 @@ def backbone_names(n_segments: int) -> list[str]:
 
 
 def configuration_names(n_segments: int) -> list[str]:
-    return [f"{k}{t + 1}" for t in range(n_segments) for k in ("theta_L", "delta_")]
+    return [name for t in range(n_segments) for name in (f"theta{t + 1}L", f"delta{t + 1}")]
 
 
 @dataclass
@@ -267,7 +267,7 @@ class AcquisitionService:
             stamp,
             {"name": self._names, "position": positions, "effort": sample.forces_n},
         )
-        pub("/robot/configuration", stamp, {"name": self._cfg_names, "psi": est.psi})
+        pub("/robot/configuration", stamp, {"name": self._cfg_names, "psi_rad": est.psi})
         pub("/wrench/estimate", stamp, {"force_n": est.force_n, "torque_nm": est.torque_nm})
         pub(
             "/wrench/estimate/quality",

@@ -15,7 +15,10 @@ action): no fault resumes motion by itself.
 | recording failed  | the recorder reported a write error                  | RECORDING_FAILED   |
 
 The estimator-invalid rule fires on the transition only (a robot at rest near straight is
-invalid for as long as it stays there; one event, one hold).
+invalid for as long as it stays there: one event). It holds only while motion is active:
+with motion disabled there is nothing to hold, and a configuration move out of a singular
+pose (the robot powers up straight) must stay possible. The gap and stale rules start
+after ``warmup_samples`` (the first samples after connecting arrive in a burst).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from dataclasses import dataclass, field
 
 class Level(enum.StrEnum):
     INFO = "info"
-    WARNING = "warning"
+    WARNING = "warn"  # rcl_interfaces/msg/Log level names
     ERROR = "error"
 
 
@@ -42,9 +45,9 @@ class SupervisorEvent:
 
 @dataclass
 class SupervisorConfig:
-    stale_after_s: float = 0.010  # 10 sample periods at 1 kHz
+    stale_after_s: float = 0.050  # the device-heartbeat timeout; shorter stalls are caught up
     invalid_after: int = 1
-    hold_on_invalid: bool = True
+    warmup_samples: int = 50
 
 
 @dataclass
@@ -58,6 +61,7 @@ class Supervisor:
     _invalid_run: int = 0
     _invalid_reported: bool = False
     _saturated_reported: bool = False
+    _seen: int = 0
     counts: dict[str, int] = field(default_factory=dict)
 
     def _event(
@@ -73,10 +77,20 @@ class Supervisor:
         return SupervisorEvent(stamp_ns, level, code, text)
 
     def observe_sample(
-        self, stamp_ns: int, seq: int, lost: int, valid: bool, saturated_channels: list[int]
+        self,
+        stamp_ns: int,
+        seq: int,
+        lost: int,
+        valid: bool,
+        saturated_channels: list[int],
+        motion_active: bool = False,
     ) -> list[SupervisorEvent]:
         """Rules on one good sample."""
         out: list[SupervisorEvent] = []
+        self._seen += 1
+        if self._seen <= self.config.warmup_samples:
+            lost = 0
+            self._last_arrival_ns = None
         if lost > 0:
             out.append(
                 self._event(
@@ -111,7 +125,7 @@ class Supervisor:
                         Level.WARNING,
                         "ESTIMATE_INVALID",
                         "wrench estimate invalid (near-singular pose or bend outside the limits)",
-                        hold=self.config.hold_on_invalid,
+                        hold=motion_active,
                     )
                 )
         if saturated_channels:
@@ -132,6 +146,7 @@ class Supervisor:
     def observe_fault(self, stamp_ns: int, code: str, text: str) -> list[SupervisorEvent]:
         """A typed error from the backend or a sink (code: DEVICE_FAULT, DISCONNECTED, ...)."""
         self._last_arrival_ns = None  # the stream restarts after a fault
+        self._seen = 0
         return [self._event(stamp_ns, Level.ERROR, code, text)]
 
     def info(self, stamp_ns: int, code: str, text: str) -> SupervisorEvent:
