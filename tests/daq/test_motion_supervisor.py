@@ -92,14 +92,14 @@ def test_supervisor_latches_and_only_reset_clears():
 def test_supervisor_rules():
     sup = Supervisor(SupervisorConfig(warmup_samples=0))
     sup.observe_sample(0, 0, 0, True, [])
-    stale = sup.observe_sample(30_000_000, 1, 0, True, [])
+    stale = sup.observe_sample(60_000_000, 1, 0, True, [])
     assert [e.code for e in stale] == ["STALE_SAMPLES"]
-    inv = sup.observe_sample(31_000_000, 2, 0, False, [], motion_active=True)
+    inv = sup.observe_sample(61_000_000, 2, 0, False, [], motion_active=True)
     assert [e.code for e in inv] == ["ESTIMATE_INVALID"]
-    assert sup.observe_sample(32_000_000, 3, 0, False, []) == []  # one event per episode
-    sat = sup.observe_sample(33_000_000, 4, 0, True, [3])
+    assert sup.observe_sample(62_000_000, 3, 0, False, []) == []  # one event per episode
+    sat = sup.observe_sample(63_000_000, 4, 0, True, [3])
     assert [e.code for e in sat] == ["SATURATION"]
-    fault = sup.observe_fault(34_000_000, "DEVICE_FAULT", "following error")
+    fault = sup.observe_fault(64_000_000, "DEVICE_FAULT", "following error")
     assert fault[0].level == "error"
     assert set(sup.reasons) == {"STALE_SAMPLES", "ESTIMATE_INVALID", "SATURATION", "DEVICE_FAULT"}
 
