@@ -54,6 +54,7 @@ async def sustained(url: str, seconds: float) -> dict[str, object]:
     iv = np.array(intervals) / 1e3
     return {
         "samples": n,
+        "samples_received": stats.samples,
         "rate_hz": n / seconds,
         "gaps": stats.gaps,
         "lost_samples": stats.lost_samples,

@@ -86,7 +86,8 @@ def test_can_backend_transcript():
     seen, s = asyncio.run(body())
     sp = [(m.arbitration_id, bytes(m.data).hex()) for m in seen if m.arbitration_id == 0x200]
     assert sp == SETPOINT_FRAMES
-    assert [m.arbitration_id for m in seen if m.arbitration_id == 0x0A0] == [0x0A0]
+    commands = [bytes(m.data).hex() for m in seen if m.arbitration_id == 0x0A0]
+    assert commands in (["01"], ["01", "02"])  # ENABLE; close() sends DISABLE when enabled
     assert any(m.arbitration_id == 0x700 for m in seen)  # host heartbeats
     assert s.seq == SAMPLE.seq and tuple(s.counts.tolist()) == SAMPLE.counts
     np.testing.assert_allclose(s.forces_n, 0.0)

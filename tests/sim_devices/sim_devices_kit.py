@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import asyncio
 import os
+import sys
+import threading
 from collections.abc import Coroutine
 from typing import Any
 
@@ -79,6 +81,18 @@ def run(coro: Coroutine[Any, Any, Any], timeout_s: float = 60.0) -> Any:
     """Run a coroutine with a hang guard (a guard, not a timing assertion)."""
 
     async def guarded() -> Any:
-        return await asyncio.wait_for(coro, timeout_s)
+        loop = asyncio.get_running_loop()
+        done = threading.Event()
+
+        def dump() -> None:  # diagnostics if the guard itself cannot fire
+            if not done.wait(timeout_s / 2):
+                for task in asyncio.all_tasks(loop):
+                    task.print_stack(file=sys.stderr)
+
+        threading.Thread(target=dump, daemon=True).start()
+        try:
+            return await asyncio.wait_for(coro, timeout_s)
+        finally:
+            done.set()
 
     return asyncio.run(guarded())

@@ -92,6 +92,7 @@ def test_watchdog_trips_after_timeout_only_when_enabled():
     assert m.state is DeviceState.ENABLED  # 50 ms exactly: still alive
     t, out = step(m, t, 1, heartbeat=False)
     assert m.state is DeviceState.FAULT and m.fault is FaultCode.HOST_HEARTBEAT_LOST
+    assert DeviceFault(FaultCode.HOST_HEARTBEAT_LOST, 255) in out
     d = DeviceModel(DeviceConfig(), SpringPlant())
     step(d, 0, 200, heartbeat=False)
     assert d.state is DeviceState.DISABLED

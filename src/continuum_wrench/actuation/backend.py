@@ -137,7 +137,7 @@ class LinkStats:
     protocol_errors: int = 0
     incomplete: int = 0  # CAN: per-segment groups abandoned
     foreign_frames: int = 0  # CAN: frames of other nodes
-    queue_overruns: int = 0  # samples dropped because nobody read them
+    queue_overruns: int = 0  # samples dropped because nobody read them (also in gaps)
     heartbeat_timeouts: int = 0
     device_faults: int = 0
     late_heartbeats: int = 0  # device heartbeats later than half the timeout
@@ -192,6 +192,7 @@ class Backend(abc.ABC):
         self._disconnected: DisconnectedError | None = None
         self._hb_missing = False
         self._samples_since_hb = 0
+        self._overflow = 0
         self._opened_ns = 0
         self._device_changed: asyncio.Event | None = None
         self._hb_suspended_until = 0.0
@@ -261,9 +262,8 @@ class Backend(abc.ABC):
                 await self._send(DeviceCommand(Command.DISABLE))
         for t in self._tasks:
             t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, BackendError):
-                await t
+        # gather, not suppress: a cancellation of close() itself must still propagate
+        await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
         try:
             await self._close_link()
@@ -293,7 +293,10 @@ class Backend(abc.ABC):
                 raise self._disconnected
             timeout = self.config.sample_timeout_s if timeout_s is None else timeout_s
             try:
-                item = await asyncio.wait_for(q.get(), timeout)
+                # asyncio.timeout, not wait_for: wait_for can lose a cancellation that
+                # races with the queue (seen on 3.11), which then hangs close().
+                async with asyncio.timeout(timeout):
+                    item = await q.get()
             except TimeoutError:
                 if self._disconnected is not None:
                     raise self._disconnected from None
@@ -430,7 +433,8 @@ class Backend(abc.ABC):
                 raise TimeoutError
             ev.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(ev.wait(), remaining)
+                async with asyncio.timeout(remaining):
+                    await ev.wait()
 
     # ---------------------------------------------------------------- receive side
     async def _rx_loop(self) -> None:
@@ -491,21 +495,33 @@ class Backend(abc.ABC):
         status |= np.where(counts == 0, 1, 0).astype(np.uint8)
         status |= np.where(counts == 4095, 2, 0).astype(np.uint8)
         status |= np.where(self._run >= self.config.stuck_window - 1, 4, 0).astype(np.uint8)
-        sample = Sample(now, m.seq, counts, self.calibration.load_cells.to_n(counts), status, lost)
         self.stats.samples += 1
         self._samples_since_hb += 1
-        self._put(sample)
+        q = self._queue
+        assert q is not None
+        if q.full():
+            # Nobody is reading fast enough: drop this sample, and tell the reader through
+            # the next sample's ``lost`` (and the gap counters) rather than silently.
+            self.stats.queue_overruns += 1
+            self._overflow += 1
+            return
+        if self._overflow:
+            self.stats.gaps += 0 if lost else 1
+            self.stats.lost_samples += self._overflow
+            lost += self._overflow
+            self._overflow = 0
+        sample = Sample(now, m.seq, counts, self.calibration.load_cells.to_n(counts), status, lost)
+        q.put_nowait(sample)
 
-    def _put(self, item: Sample | BackendError) -> None:
+    def _put(self, item: BackendError) -> None:
+        """Queue an error in stream order; errors are never dropped (one slot is kept)."""
         q = self._queue
         assert q is not None
         if q.full():
             with contextlib.suppress(asyncio.QueueEmpty):
-                dropped = q.get_nowait()
-                if isinstance(dropped, BackendError):  # never lose an error
-                    q.put_nowait(dropped)
-                    return
-            self.stats.queue_overruns += 1
+                q.get_nowait()
+                self.stats.queue_overruns += 1
+                self._overflow += 1
         q.put_nowait(item)
 
     def _on_heartbeat(self, m: DeviceHeartbeat, now: int) -> None:

@@ -109,7 +109,8 @@ class CanBackend(Backend):
         raw: list[can.Message] = []
         if q.empty():
             with contextlib.suppress(TimeoutError):
-                raw.append(await asyncio.wait_for(q.get(), timeout_s))
+                async with asyncio.timeout(timeout_s):
+                    raw.append(await q.get())
         while not q.empty():
             raw.append(q.get_nowait())
         out: list[Message] = []

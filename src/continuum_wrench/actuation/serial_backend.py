@@ -94,7 +94,8 @@ class SerialBackend(Backend):
         chunks: list[bytes | DisconnectedError] = []
         if q.empty():
             with contextlib.suppress(TimeoutError):
-                chunks.append(await asyncio.wait_for(q.get(), timeout_s))
+                async with asyncio.timeout(timeout_s):
+                    chunks.append(await q.get())
         while not q.empty():
             chunks.append(q.get_nowait())
         out: list[Message] = []
