@@ -23,6 +23,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.probe",
     "continuum_wrench.cli.sim",
     "continuum_wrench.cli.recover",
+    "continuum_wrench.cli.run",
+    "continuum_wrench.cli.replay",
 )
 
 EXIT_OK = 0

@@ -1,0 +1,76 @@
+"""``continuum-wrench replay``: re-run the estimator on a recording's raw channels."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+
+def _speed(text: str) -> float | None:
+    if text == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--speed is a factor (e.g. 1) or 'max', not {text!r}"
+        ) from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("--speed must be > 0")
+    return value
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="re-estimate the wrench from a recording's raw load-cell counts and positions",
+        description="Re-run the live estimator on /loadcell/raw and /backbone/state of a "
+        "recording, with its recorded calibration and robot (bit-for-bit the recorded "
+        "/wrench/estimate) or with new ones. Drives no hardware.",
+    )
+    p.add_argument("input", type=Path, metavar="IN.mcap")
+    p.add_argument("--calibration", type=Path, metavar="FILE", help="a new calibration TOML")
+    p.add_argument("--config", type=Path, metavar="FILE", help="a new robot TOML")
+    p.add_argument("--out", type=Path, metavar="RE.mcap", help="write the replayed topics")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--view", action="store_true", help="serve a live Rerun view")
+    view.add_argument("--save-view", type=Path, metavar="VIEW.rrd", help="write a Rerun file")
+    p.add_argument(
+        "--speed", type=_speed, default=None, metavar="1|max", help="1 = real time; default max"
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from continuum_wrench.cli._common import print_json
+    from continuum_wrench.daq.replay import ReplayOptions, replay
+
+    summary = replay(
+        ReplayOptions(
+            input_path=args.input,
+            calibration_path=args.calibration,
+            config_path=args.config,
+            out_path=args.out,
+            view=args.view,
+            save_view_path=args.save_view,
+            speed=args.speed,
+        )
+    )
+    if args.json:
+        print_json(summary)
+        return 0
+    print(
+        f"replayed {summary['samples']} samples of {summary['input']} "
+        f"({summary['log_span_s']:.2f} s of log in {summary['elapsed_s']:.2f} s, "
+        f"{summary['x_real_time']:.1f}x real time)"
+    )
+    print(
+        f"estimates bit-for-bit equal to the recorded ones: {summary['bit_exact']}/"
+        f"{summary['compared']}"
+        + (f" (max |diff| {summary['max_abs_diff']:.3g})" if summary["max_abs_diff"] else "")
+    )
+    if summary["out"]:
+        print(f"wrote {summary['out']}")
+    return 0

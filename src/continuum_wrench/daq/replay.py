@@ -1,0 +1,262 @@
+"""Replay: re-run the live estimator on a recording's raw channels (drives no hardware).
+
+For each cycle of the recording, ``/loadcell/raw`` counts -> forces with the calibration
+(the file's ``calibration.toml`` attachment unless another is given; ``to_n`` exactly as
+the live backend converted them, tare included) and ``/backbone/state`` positions (the
+actuator displacements the loop used, paired with the raw sample by stamp) go through the
+SAME :class:`~continuum_wrench.daq.pipeline.Estimator`. With the recorded calibration and
+robot the replayed ``/wrench/estimate`` is bit-for-bit the recorded one (``bit_exact``
+in the summary counts it).
+
+Written to ``out``: ``/wrench/estimate``, ``/wrench/estimate/quality``,
+``/robot/configuration``, ``/backbone/state`` (effort recomputed) and copies of
+``/loadcell/raw``, ``/events`` and ``/sim/truth/wrench``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import tomllib
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from continuum_wrench.actuation.units import Calibration
+from continuum_wrench.daq.pipeline import Estimator
+from continuum_wrench.daq.service import configuration_names
+from continuum_wrench.errors import ConfigError, LogFormatError
+from continuum_wrench.logging import McapRecorder, RecordingInfo, Sink, open_recording
+
+__all__ = ["ReplayOptions", "replay"]
+
+RAW = "/loadcell/raw"
+STATE = "/backbone/state"
+ESTIMATE = "/wrench/estimate"
+QUALITY = "/wrench/estimate/quality"
+CONFIG = "/robot/configuration"
+COPIED = ("/events", "/sim/truth/wrench")
+
+
+@dataclass
+class ReplayOptions:
+    """``continuum-wrench replay`` arguments (``speed`` None = as fast as possible)."""
+
+    input_path: Path
+    calibration_path: Path | None = None
+    config_path: Path | None = None
+    out_path: Path | None = None
+    view: bool = False
+    save_view_path: Path | None = None
+    speed: float | None = None
+    progress: bool | None = None  # None: only when stderr is a TTY
+    sinks: Sequence[Sink] = field(default_factory=tuple)  # extra sinks (called directly)
+
+
+def _toml(text: str, what: str, path: Path) -> dict[str, Any]:
+    if not text.strip():
+        raise LogFormatError(f"{path}: the recording carries no {what}; pass it explicitly")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise LogFormatError(f"{path}: the recorded {what} is not valid TOML: {exc}") from exc
+
+
+class _Progress:
+    """A one-line text bar on stderr, at most 5 updates per second."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total = max(total, 1)
+        self.enabled = enabled
+        self._last = 0.0
+
+    def update(self, done: int, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not force and now - self._last < 0.2:
+            return
+        self._last = now
+        frac = min(done / self.total, 1.0)
+        bar = "#" * int(frac * 40)
+        sys.stderr.write(f"\rreplay [{bar:<40s}] {frac * 100:5.1f} % ({done}/{self.total})")
+        sys.stderr.flush()
+
+    def finish(self) -> None:
+        if self.enabled:
+            self.update(self.total, force=True)
+            sys.stderr.write("\n")
+
+
+def replay(o: ReplayOptions) -> dict[str, Any]:
+    """Re-estimate a recording; returns a summary (counts, bit-exactness, speed)."""
+    from continuum_wrench.estimation import RobotModel
+
+    with open_recording(o.input_path, require=(RAW, STATE)) as rec:
+        info = rec.info
+        if o.config_path is not None:
+            model = RobotModel.from_toml(o.config_path)
+            robot_text = Path(o.config_path).read_text(encoding="utf-8")
+        else:
+            robot_text = info.robot_config_toml
+            data = _toml(robot_text, "robot config (robot.toml)", rec.path)
+            try:
+                model = RobotModel.from_dict(data, source=f"{rec.path} robot.toml")
+            except ConfigError as exc:
+                raise LogFormatError(f"{rec.path}: recorded robot.toml: {exc}") from exc
+        n = model.n_segments
+        if o.calibration_path is not None:
+            cal = Calibration.from_toml(o.calibration_path, n)
+            cal_text = Path(o.calibration_path).read_text(encoding="utf-8")
+        else:
+            cal_text = info.calibration_toml
+            data = _toml(cal_text, "calibration (calibration.toml)", rec.path)
+            try:
+                cal = Calibration.from_mapping(data, n)
+            except ConfigError as exc:
+                raise LogFormatError(f"{rec.path}: recorded calibration.toml: {exc}") from exc
+        counts = rec.counts
+        total = sum(counts.values())
+        sinks: list[Sink] = list(o.sinks)
+        out: McapRecorder | None = None
+        if o.out_path is not None:
+            out = McapRecorder(
+                o.out_path,
+                metadata=RecordingInfo(
+                    robot_config_toml=robot_text,
+                    calibration_toml=cal_text,
+                    run_params={**dict(info.run_params), "replay_of": str(o.input_path)},
+                ),
+            )
+            sinks.append(out)
+        if o.view or o.save_view_path is not None:
+            from continuum_wrench.logging import RerunSink
+
+            sinks.append(
+                RerunSink("save", o.save_view_path)
+                if o.save_view_path is not None
+                else RerunSink("serve")
+            )
+        progress = _Progress(total, sys.stderr.isatty() if o.progress is None else o.progress)
+        try:
+            summary = _run(rec, model, cal, sinks, o.speed, progress)
+        finally:
+            for s in sinks:
+                s.close()
+        progress.finish()
+    summary["out"] = str(o.out_path) if o.out_path else None
+    summary["calibration"] = str(o.calibration_path) if o.calibration_path else "recorded"
+    summary["config"] = str(o.config_path) if o.config_path else "recorded"
+    return summary
+
+
+def _run(
+    rec: Any,
+    model: Any,
+    cal: Calibration,
+    sinks: Sequence[Sink],
+    speed: float | None,
+    progress: _Progress,
+) -> dict[str, Any]:
+    estimator = Estimator(model)
+    to_n = cal.load_cells.to_n
+    # Stamps are not unique (the host stamps a burst of samples with one clock reading),
+    # so raw samples and states are paired in order: a state goes with the oldest pending
+    # raw sample of the same stamp, and a recorded estimate with the oldest replayed one.
+    raws: deque[tuple[int, dict[str, Any]]] = deque()
+    replayed: deque[tuple[int, tuple[float, ...]]] = deque()
+    cfg_names: list[str] | None = None
+    samples = compared = exact = unpaired = forces_equal = 0
+    max_diff = 0.0
+    first_stamp: int | None = None
+    last_stamp = 0
+    t0 = time.monotonic()
+    done = 0
+
+    def publish(topic: str, stamp: int, record: dict[str, Any]) -> None:
+        for s in sinks:
+            s.publish(topic, stamp, record)
+
+    wanted = (RAW, STATE, ESTIMATE, CONFIG, *COPIED)
+    for topic, stamp, record in rec.iter(topics=wanted):
+        done += 1
+        last_stamp = stamp
+        if first_stamp is None:
+            first_stamp = stamp
+        if speed is not None:
+            ahead = (stamp - first_stamp) * 1e-9 / speed - (time.monotonic() - t0)
+            if ahead > 0.002:
+                time.sleep(ahead)
+        if topic == RAW:
+            raws.append((stamp, record))
+            publish(RAW, stamp, record)
+        elif topic == ESTIMATE:
+            while replayed and replayed[0][0] < stamp:
+                replayed.popleft()
+            if replayed and replayed[0][0] == stamp:
+                mine = replayed.popleft()[1]
+                theirs = (*record["force_n"], *record["torque_nm"])
+                compared += 1
+                if mine == tuple(theirs):
+                    exact += 1
+                else:
+                    diff = np.abs(np.subtract(mine, theirs)).max()
+                    max_diff = max(max_diff, float(diff))
+        elif topic == CONFIG:
+            cfg_names = cfg_names or list(record.get("name", []))
+        elif topic == STATE:
+            while raws and raws[0][0] < stamp:
+                raws.popleft()
+                unpaired += 1
+            if not raws or raws[0][0] != stamp:
+                unpaired += 1
+                continue
+            raw = raws.popleft()[1]
+            positions = np.asarray(record["position"], dtype=np.float64)
+            forces = to_n(np.asarray(raw["counts"], dtype=np.int64))
+            if np.array_equal(forces, np.asarray(record["effort"], dtype=np.float64)):
+                forces_equal += 1
+            est = estimator(positions, forces)
+            samples += 1
+            publish(
+                STATE,
+                stamp,
+                {"name": list(record["name"]), "position": positions, "effort": forces},
+            )
+            cfg = cfg_names or configuration_names(model.n_segments)
+            publish(CONFIG, stamp, {"name": cfg, "psi_rad": est.psi})
+            publish(ESTIMATE, stamp, {"force_n": est.force_n, "torque_nm": est.torque_nm})
+            publish(
+                QUALITY,
+                stamp,
+                {
+                    "valid": est.valid,
+                    "condition": est.condition,
+                    "force_bound_n": est.force_bound_n,
+                    "moment_bound_nm": est.moment_bound_nm,
+                    "chi": est.chi,
+                },
+            )
+            replayed.append((stamp, (*est.force_n.tolist(), *est.torque_nm.tolist())))
+        else:
+            publish(topic, stamp, record)
+        progress.update(done)
+    elapsed = time.monotonic() - t0
+    unpaired += len(raws)
+    span = 0.0 if first_stamp is None else (last_stamp - first_stamp) * 1e-9
+    return {
+        "input": str(rec.path),
+        "samples": samples,
+        "unpaired": unpaired,
+        "compared": compared,
+        "bit_exact": exact,
+        "max_abs_diff": max_diff,
+        "forces_equal_recorded": forces_equal,
+        "log_span_s": span,
+        "elapsed_s": elapsed,
+        "x_real_time": span / elapsed if elapsed > 0 else float("inf"),
+    }

@@ -1,0 +1,433 @@
+"""Orchestration of ``continuum-wrench run``: backend + estimator + sinks + signals + stats.
+
+``await run_service(RunOptions(...))`` opens the backend, optionally enables motion and
+moves to ``psi_deg``, runs the :class:`~continuum_wrench.daq.service.AcquisitionService`
+until ``duration_s`` or SIGINT/SIGTERM, then shuts down in order: motion disabled (the
+loop's own ``finally``), sinks drained and closed (the recording finished), backend closed
+(with a timeout). It returns the run summary (``RunStats.summary()`` plus sink stats).
+
+Scenario times (``[[load]] start_s``/``end_s``) count from the start of the run (just
+before the backend is opened): the simulated plant is driven by the emulator's monotonic
+clock, so the runner shifts them by that clock's reading (``scenario_t0_ns`` in the
+summary and the recording's run parameters).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+import time
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit, urlunsplit
+
+import numpy as np
+
+from continuum_wrench.actuation.backend import Backend, BackendConfig
+from continuum_wrench.actuation.registry import open_backend, parse_query
+from continuum_wrench.actuation.units import Calibration
+from continuum_wrench.daq.service import AcquisitionService, tty_status
+from continuum_wrench.daq.supervisor import Supervisor
+from continuum_wrench.errors import (
+    BadValueError,
+    ConfigError,
+    InputError,
+    RecordingStoppedError,
+    SafetyError,
+)
+from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo, Sink
+
+__all__ = [
+    "RunOptions",
+    "calibration_toml",
+    "load_scenario_text",
+    "run_service",
+    "write_stats",
+]
+
+#: Names ``--scenario`` accepts for the scenarios shipped in ``continuum_wrench/data``.
+PACKAGED_SCENARIOS = {"demo": "demo_scenario.toml"}
+
+SWITCH_INTERVAL_S = 2e-4
+BACKEND_CLOSE_TIMEOUT_S = 5.0
+SINK_CLOSE_TIMEOUT_S = 5.0
+DURATION_GRACE_S = 5.0
+
+
+@dataclass
+class RunOptions:
+    """Everything ``continuum-wrench run`` can be asked for (SI; paths for files)."""
+
+    backend_url: str = "sim://"
+    config_path: Path | None = None
+    calibration_path: Path | None = None
+    record_path: Path | None = None
+    view: bool = False
+    save_view_path: Path | None = None
+    duration_s: float | None = None
+    scenario: str | Path | Mapping[str, Any] | None = None  # path, packaged name or mapping
+    stats_json_path: Path | None = None
+    psi_deg: Sequence[float] | None = None
+    move_duration_s: float | None = None
+    enable_motion: bool = False  # required for a move on a non-simulated backend
+    status: bool | None = None  # live status line; None: only when stderr is a TTY
+    extra_sinks: Sequence[Sink] = ()  # more sinks (each behind its own QueuedSink)
+    queue_size: int = 20_000
+    backend_options: Mapping[str, Any] = field(default_factory=dict)
+    signals: bool = True  # install SIGINT/SIGTERM handlers (main thread only)
+    supervisor: Supervisor | None = None  # default: Supervisor() (50 ms stale rule)
+    switch_interval_s: float = SWITCH_INTERVAL_S  # sys.setswitchinterval during the run
+
+
+def _is_sim(url: str) -> bool:
+    return urlsplit(url).scheme in ("sim", "sim+serial")
+
+
+def load_scenario_text(scenario: str | Path) -> tuple[str, str]:
+    """``(name, TOML text)`` of a scenario given by packaged name (``demo``) or path."""
+    name = str(scenario)
+    if name in PACKAGED_SCENARIOS:
+        res = resources.files("continuum_wrench.data").joinpath(PACKAGED_SCENARIOS[name])
+        return name, res.read_text(encoding="utf-8")
+    try:
+        return name, Path(scenario).read_text(encoding="utf-8")
+    except OSError as exc:
+        known = ", ".join(sorted(PACKAGED_SCENARIOS))
+        raise ConfigError(f"cannot read scenario {scenario} ({exc}); packaged: {known}") from exc
+
+
+def _parse_toml(text: str, what: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise BadValueError(f"{what}: {exc}") from exc
+
+
+def _shift_loads(scenario: Mapping[str, Any], offset_s: float) -> dict[str, Any]:
+    """A copy of ``scenario`` with every load's start_s/end_s moved by ``offset_s``."""
+    out = dict(scenario)
+    loads = scenario.get("load")
+    if isinstance(loads, list):
+        shifted = []
+        for table in loads:
+            t = dict(table)
+            t["start_s"] = float(t.get("start_s", 0.0)) + offset_s
+            if "end_s" in t:
+                t["end_s"] = float(t["end_s"]) + offset_s
+            shifted.append(t)
+        out["load"] = shifted
+    return out
+
+
+def _toml_list(values: Sequence[float] | Sequence[int]) -> str:
+    return "[" + ", ".join(repr(v) for v in values) + "]"
+
+
+def calibration_toml(cal: Calibration) -> str:
+    """TOML text that ``Calibration.from_mapping`` reads back to the same numbers (bits)."""
+    e, lc = cal.encoder, cal.load_cells
+    return "\n".join(
+        [
+            "[encoder]",
+            f"pitch_m = {float(e.pitch_m)!r}",
+            f"gear_ratio = {float(e.gear_ratio)!r}",
+            f"counts_per_rev = {float(e.counts_per_rev)!r}",
+            f"zero_counts = {_toml_list([int(z) for z in e.zero_counts])}",
+            "",
+            "[load_cells]",
+            f"gain_n_per_count = {_toml_list([float(g) for g in lc.gain_n_per_count])}",
+            f"offset_counts = {_toml_list([float(o) for o in lc.offset_counts])}",
+            f"tare_n = {_toml_list([float(t) for t in lc.tare_n])}",
+            "",
+        ]
+    )
+
+
+def write_stats(path: Path, summary: Mapping[str, Any]) -> None:
+    """Write the summary as JSON (NaN for an empty latency set)."""
+    try:
+        Path(path).write_text(json.dumps(summary, indent=2, default=_jsonable) + "\n")
+    except OSError as exc:
+        raise InputError(f"cannot write stats to {path}: {exc}") from exc
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)
+
+
+class _Setup:
+    """What the runner builds before the loop: model, calibration, scenario, texts."""
+
+    def __init__(self, o: RunOptions) -> None:
+        from continuum_wrench.estimation import RobotModel
+
+        if o.config_path is not None:
+            self.model = RobotModel.from_toml(o.config_path)
+            self.robot_text = Path(o.config_path).read_text(encoding="utf-8")
+        else:
+            self.model = RobotModel.reference()
+            self.robot_text = (
+                resources.files("continuum_wrench.data")
+                .joinpath("reference_robot.toml")
+                .read_text(encoding="utf-8")
+            )
+        n = self.model.n_segments
+        if o.calibration_path is not None:
+            self.calibration = Calibration.from_toml(o.calibration_path, n)
+            self.calibration_text = Path(o.calibration_path).read_text(encoding="utf-8")
+        else:
+            self.calibration = Calibration.default(n)
+            self.calibration_text = calibration_toml(self.calibration)
+        url = o.backend_url
+        self.scenario: dict[str, Any] | None = None
+        self.scenario_name: str | None = None
+        self.scenario_text: str | None = None
+        parts = urlsplit(url)
+        query = parse_query(parts.query)
+        if "scenario" in query and o.scenario is None and _is_sim(url):
+            # take it out of the URL so that its load times can be shifted (module doc)
+            o_scenario: str | Path | Mapping[str, Any] | None = query.pop("scenario")
+            url = urlunsplit(parts._replace(query="&".join(f"{k}={v}" for k, v in query.items())))
+        else:
+            o_scenario = o.scenario
+        if o_scenario is not None:
+            if not _is_sim(url):
+                raise InputError(f"--scenario needs a simulated backend (sim://), not {url}")
+            if isinstance(o_scenario, Mapping):
+                self.scenario = dict(o_scenario)
+                self.scenario_name = "<mapping>"
+            else:
+                self.scenario_name, self.scenario_text = load_scenario_text(o_scenario)
+                self.scenario = _parse_toml(self.scenario_text, f"scenario {o_scenario}")
+        self.url = url
+        #: the origin of scenario times (monotonic ns; the plant runs on this clock)
+        self.t0_ns = time.monotonic_ns()
+        self.psi_rad: np.ndarray | None = None
+        if o.psi_deg is not None:
+            if len(o.psi_deg) != 2 * n:
+                raise InputError(
+                    f"--psi-deg needs {2 * n} values (theta_tL, delta_t per segment) for "
+                    f"this {n}-segment robot, got {len(o.psi_deg)}"
+                )
+            if not (_is_sim(url) or o.enable_motion):
+                raise SafetyError(
+                    f"moving a real rig ({url}) needs --enable-motion as well as --psi-deg"
+                )
+            self.psi_rad = np.radians(np.asarray(o.psi_deg, dtype=float))
+
+    def run_params(self, o: RunOptions) -> dict[str, Any]:
+        return {
+            "backend": o.backend_url,
+            "config": str(o.config_path) if o.config_path else "reference",
+            "calibration": str(o.calibration_path) if o.calibration_path else "default",
+            "scenario": self.scenario_name,
+            "duration_s": o.duration_s,
+            "psi_deg": list(o.psi_deg) if o.psi_deg is not None else None,
+            "move_duration_s": o.move_duration_s,
+            "scenario_t0_ns": self.t0_ns if self.scenario is not None else None,
+        }
+
+    def open_backend(self, o: RunOptions) -> Backend:
+        options = dict(o.backend_options)
+        options.setdefault(
+            "config", BackendConfig(n_segments=self.model.n_segments, calibration=self.calibration)
+        )
+        if self.scenario is not None:
+            options["scenario"] = _shift_loads(self.scenario, self.t0_ns * 1e-9)
+        return open_backend(self.url, **options)
+
+
+def _truth_of(backend: Backend) -> Any:
+    """A callable with the simulated plant's truth, or None for real hardware."""
+    if getattr(backend, "emulator", None) is None:
+        return None
+
+    def truth() -> Mapping[str, Any] | None:
+        emu = getattr(backend, "emulator", None)
+        plant = getattr(getattr(emu, "model", None), "plant", None)
+        fn = getattr(plant, "truth", None)
+        return fn() if callable(fn) else None
+
+    return truth
+
+
+async def _close_backend(backend: Backend) -> str:
+    try:
+        await asyncio.wait_for(backend.close(), BACKEND_CLOSE_TIMEOUT_S)
+    except TimeoutError:
+        return f"timeout after {BACKEND_CLOSE_TIMEOUT_S} s"
+    return "ok"
+
+
+async def run_service(options: RunOptions) -> dict[str, Any]:
+    """Run the acquisition service as ``continuum-wrench run`` does; returns the summary."""
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(options.switch_interval_s)
+    try:
+        return await _run(options)
+    finally:
+        sys.setswitchinterval(old_switch)
+
+
+async def _run(o: RunOptions) -> dict[str, Any]:
+    setup = _Setup(o)
+    loop = asyncio.get_running_loop()
+    service: AcquisitionService | None = None
+
+    def on_sink_error(name: str, exc: BaseException) -> None:
+        loop.call_soon_threadsafe(_sink_failed, name, exc)
+
+    def _sink_failed(name: str, exc: BaseException) -> None:
+        if service is None:
+            return
+        if isinstance(exc, RecordingStoppedError):
+            # the service's own fault path: event + latched hold + motion disabled
+            service._fault("RECORDING_FAILED", f"{name}: {exc}")
+            holds.append(loop.create_task(service._hold_motion()))
+        else:
+            service.stats.sink_errors += 1
+            service._publish_event(
+                service.supervisor.info(service.clock(), "SINK_ERROR", f"{name}: {exc!r}")
+            )
+
+    holds: list[asyncio.Task[None]] = []
+    sinks: list[QueuedSink] = []
+    try:
+        if o.record_path is not None:
+            attachments = {"scenario.toml": setup.scenario_text} if setup.scenario_text else None
+            info = RecordingInfo(
+                robot_config_toml=setup.robot_text,
+                calibration_toml=setup.calibration_text,
+                run_params=setup.run_params(o),
+            )
+            rec = McapRecorder(o.record_path, metadata=info, attachments=attachments)
+            sinks.append(QueuedSink(rec, o.queue_size, name="mcap", on_error=on_sink_error))
+        if o.view or o.save_view_path is not None:
+            from continuum_wrench.logging import RerunSink
+
+            view = (
+                RerunSink("save", o.save_view_path)
+                if o.save_view_path is not None
+                else RerunSink("serve")
+            )
+            if o.view:
+                print(f"Rerun view: open a viewer on {view.url}", file=sys.stderr)
+            sinks.append(QueuedSink(view, o.queue_size, name="rerun", on_error=on_sink_error))
+        for i, extra in enumerate(o.extra_sinks):
+            sinks.append(QueuedSink(extra, o.queue_size, name=f"extra{i}", on_error=on_sink_error))
+        backend = setup.open_backend(o)
+        await backend.open()
+    except BaseException:
+        for s in sinks:
+            s.close(SINK_CLOSE_TIMEOUT_S)
+        raise
+
+    show_status = sys.stderr.isatty() if o.status is None else o.status
+    stamps = _LastStamp()
+    service = AcquisitionService(
+        backend,
+        setup.model,
+        [*sinks, stamps],
+        supervisor=o.supervisor,
+        truth=_truth_of(backend),
+        status=tty_status if show_status else None,
+    )
+    installed: list[int] = []
+    move_error: str | None = None
+    backend_close = "not closed"
+    try:
+        if o.signals:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    loop.add_signal_handler(sig, service.stop)
+                    installed.append(sig)
+        if setup.psi_rad is not None:
+            await backend.enable()
+        run_task = asyncio.create_task(service.run(None))
+        watch = asyncio.create_task(_stop_after(service, stamps, o.duration_s))
+        move_task = None
+        if setup.psi_rad is not None:
+            move_task = asyncio.create_task(service.move_to(setup.psi_rad, o.move_duration_s))
+        try:
+            await run_task
+        finally:
+            watch.cancel()
+            if move_task is not None:
+                if not move_task.done():
+                    move_task.cancel()
+                results = await asyncio.gather(move_task, return_exceptions=True)
+                if isinstance(results[0], BaseException):
+                    move_error = str(results[0]) or type(results[0]).__name__
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+        if show_status:
+            sys.stderr.write("\n")
+        # the loop's finally has disabled motion; now finish the recording, then the link
+        await asyncio.to_thread(_close_sinks, sinks)
+        backend_close = await _close_backend(backend)
+
+    st = service.stats
+    sink_stats = [s.stats() for s in sinks]
+    st.sink_drops = sum(s["dropped"] for s in sink_stats)
+    st.sink_errors = max(st.sink_errors, sum(s["errors"] for s in sink_stats))
+    summary = st.summary()
+    summary["sinks"] = sink_stats
+    summary["move_error"] = move_error
+    summary["backend_close"] = backend_close
+    summary["backend"] = setup.url
+    summary["record"] = str(o.record_path) if o.record_path else None
+    summary["scenario_t0_ns"] = setup.t0_ns if setup.scenario is not None else None
+    if o.stats_json_path is not None:
+        write_stats(o.stats_json_path, summary)
+    return summary
+
+
+class _LastStamp:
+    """In-loop sink that remembers the newest sample stamp published (one assignment)."""
+
+    def __init__(self) -> None:
+        self.stamp_ns = 0
+
+    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        if topic == "/timing":
+            self.stamp_ns = stamp_ns
+
+    def close(self) -> None:
+        return None
+
+
+async def _stop_after(
+    service: AcquisitionService, stamps: _LastStamp, duration_s: float | None
+) -> None:
+    """Stop once samples spanning ``duration_s`` have been processed.
+
+    Counted in sample time, not wall time, so that a loop running behind (the in-process
+    simulator competes for the GIL) still processes and records every sample of the
+    requested span; a wall-clock limit of duration + DURATION_GRACE_S bounds it when
+    samples stop arriving.
+    """
+    if duration_s is None:
+        return
+    t0 = service.clock()
+    end = t0 + int(duration_s * 1e9)
+    hard = end + int(DURATION_GRACE_S * 1e9)
+    while stamps.stamp_ns < end and service.clock() < hard:
+        await asyncio.sleep(0.01)
+    service.stop()
+
+
+def _close_sinks(sinks: Sequence[QueuedSink]) -> None:
+    for s in sinks:
+        s.close(SINK_CLOSE_TIMEOUT_S)
