@@ -169,7 +169,7 @@ def _run(
     # raw sample of the same stamp, and a recorded estimate with the oldest replayed one.
     raws: deque[tuple[int, dict[str, Any]]] = deque()
     replayed: deque[tuple[int, tuple[float, ...]]] = deque()
-    cfg_names: list[str] | None = None
+    cfg_names = configuration_names(model.n_segments)
     samples = compared = exact = unpaired = forces_equal = 0
     max_diff = 0.0
     first_stamp: int | None = None
@@ -181,7 +181,7 @@ def _run(
         for s in sinks:
             s.publish(topic, stamp, record)
 
-    wanted = (RAW, STATE, ESTIMATE, CONFIG, *COPIED)
+    wanted = (RAW, STATE, ESTIMATE, *COPIED)
     for topic, stamp, record in rec.iter(topics=wanted):
         done += 1
         last_stamp = stamp
@@ -206,8 +206,6 @@ def _run(
                 else:
                     diff = np.abs(np.subtract(mine, theirs)).max()
                     max_diff = max(max_diff, float(diff))
-        elif topic == CONFIG:
-            cfg_names = cfg_names or list(record.get("name", []))
         elif topic == STATE:
             while raws and raws[0][0] < stamp:
                 raws.popleft()
@@ -227,8 +225,7 @@ def _run(
                 stamp,
                 {"name": list(record["name"]), "position": positions, "effort": forces},
             )
-            cfg = cfg_names or configuration_names(model.n_segments)
-            publish(CONFIG, stamp, {"name": cfg, "psi_rad": est.psi})
+            publish(CONFIG, stamp, {"name": cfg_names, "psi_rad": est.psi})
             publish(ESTIMATE, stamp, {"force_n": est.force_n, "torque_nm": est.torque_nm})
             publish(
                 QUALITY,

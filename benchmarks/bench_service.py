@@ -1,0 +1,93 @@
+"""The acquisition service at 1 kHz on ``sim://`` with recording and ``--save-view`` on.
+
+Measures sample gaps, sample-to-estimate latency (p50/p99/max), process CPU fraction, sink
+drops, then replays the recording with ``--speed max`` (x real time, bit-exactness).
+Baseline measured in the same run: the simulated backend alone (samples read and dropped,
+no estimate, no sinks) for its CPU fraction, which the service cannot go below in-process.
+
+    .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--switch-interval 2e-4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from continuum_wrench.actuation.registry import open_backend
+from continuum_wrench.daq.replay import ReplayOptions, replay
+from continuum_wrench.daq.runner import RunOptions, run_service
+
+
+async def _backend_only(url: str, seconds: float, switch_interval_s: float) -> dict:
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(switch_interval_s)
+    try:
+        b = open_backend(url)
+        await b.open()
+        cpu0, t0, n = time.process_time(), time.monotonic(), 0
+        while time.monotonic() - t0 < seconds:
+            await b.read_sample()
+            n += 1
+        wall = time.monotonic() - t0
+        cpu = time.process_time() - cpu0
+        await asyncio.wait_for(b.close(), 10)
+    finally:
+        sys.setswitchinterval(old)
+    return {"samples": n, "cpu_fraction": cpu / wall}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--backend", default="sim://")
+    ap.add_argument("--switch-interval", type=float, default=2e-4)
+    ap.add_argument("--baseline-seconds", type=float, default=5.0)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        rec, view = Path(d) / "bench.mcap", Path(d) / "bench.rrd"
+        base = asyncio.run(_backend_only(args.backend, args.baseline_seconds, args.switch_interval))
+        s = asyncio.run(
+            run_service(
+                RunOptions(
+                    backend_url=args.backend,
+                    record_path=rec,
+                    save_view_path=view,
+                    duration_s=args.seconds,
+                    status=False,
+                    signals=False,
+                    switch_interval_s=args.switch_interval,
+                )
+            )
+        )
+        r = replay(ReplayOptions(rec, out_path=Path(d) / "re.mcap", progress=False))
+        out = {
+            "backend": args.backend,
+            "seconds": args.seconds,
+            "switch_interval_s": args.switch_interval,
+            "samples": s["samples"],
+            "rate_hz": s["rate_hz"],
+            "gaps": s["gaps"],
+            "lost_samples": s["lost_samples"],
+            "faults": s["faults"],
+            "hold_reasons": s["hold_reasons"],
+            "latency_us": s["latency_us"],
+            "cpu_fraction": s["cpu_fraction"],
+            "sink_drops": s["sink_drops"],
+            "backend_close": s["backend_close"],
+            "mcap_bytes": rec.stat().st_size,
+            "rrd_bytes": view.stat().st_size,
+            "baseline_backend_only": base,
+            "replay": {
+                k: r[k] for k in ("samples", "bit_exact", "compared", "elapsed_s", "x_real_time")
+            },
+        }
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
