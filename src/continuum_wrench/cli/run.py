@@ -48,6 +48,13 @@ def register(sub: Any) -> None:
         action="store_true",
         help="allow --psi-deg to move a real rig (always allowed in simulation)",
     )
+    p.add_argument(
+        "--stale-after-s",
+        type=positive_float,
+        metavar="S",
+        help="hold motion after a sample gap this long (default 0.05 s, the device "
+        "heartbeat timeout; the in-process simulator may stall longer on a small machine)",
+    )
     p.set_defaults(handler=run)
 
 
@@ -56,6 +63,11 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from continuum_wrench.daq.runner import RunOptions, run_service
+    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
+
+    supervisor = None
+    if args.stale_after_s is not None:
+        supervisor = Supervisor(SupervisorConfig(stale_after_s=args.stale_after_s))
 
     options = RunOptions(
         backend_url=args.backend,
@@ -70,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         psi_deg=args.psi_deg,
         move_duration_s=args.move_duration,
         enable_motion=args.enable_motion,
+        supervisor=supervisor,
     )
     summary = asyncio.run(run_service(options))
     brief = {
