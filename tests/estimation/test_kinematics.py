@@ -209,3 +209,38 @@ def test_batch_shapes():
     assert model.energy_gradient(psi).shape == (2, 4, 6)
     one = model.jacobian_x(psi[1, 2])
     np.testing.assert_array_equal(model.jacobian_x(psi)[1, 2], one)
+
+
+def smooth_reference() -> RobotModel:
+    from dataclasses import replace
+
+    return replace(RobotModel.reference(corrected=True), correction_shape="smooth")
+
+
+@given(st.integers(0, 2**32 - 1))
+def test_smooth_corrections_jacobian_and_inverse(seed):
+    """The smooth correction shape: J_nq equals differences, and configuration inverts
+    joint_values everywhere, straight included."""
+    rng = np.random.default_rng(seed)
+    model = smooth_reference()
+    psi = random_psi(rng, 3, 0.0, 89.0)
+    jq = model.jacobian_q(psi)
+    fd = np.zeros_like(jq)
+    for j in range(6):
+        dp = np.zeros(6)
+        dp[j] = H
+        fd[:, j] = (model.joint_values(psi + dp) - model.joint_values(psi - dp)) / (2 * H)
+    assert rel_err(jq, fd) < 1e-7
+    back = model.configuration(model.joint_values(psi))
+    np.testing.assert_allclose(back[0::2], psi[0::2], atol=1e-10)
+
+
+def test_smooth_corrections_agree_with_the_dead_band_when_bent():
+    dead = RobotModel.reference(corrected=True)
+    smooth = smooth_reference()
+    bent = psi_from_bends([60.0, 70.0, 80.0], [10.0, 20.0, 30.0])
+    np.testing.assert_allclose(smooth.joint_values(bent), dead.joint_values(bent), rtol=2e-3)
+    near = psi_from_bends([2.0, 1.0, 0.5], [10.0, 20.0, 30.0])
+    assert np.all(np.abs(dead.joint_values(near)) == 0.0)  # inside the dead band
+    assert np.all(np.abs(smooth.joint_values(near)) > 0.0)  # no dead band
+    assert np.linalg.matrix_rank(smooth.jacobian_q(near)) == 6

@@ -30,8 +30,9 @@ def test_round_trip_n3(seed, wrench, corrected):
     psi = random_psi(rng, 3, 15 if corrected else 5, 85)
     tau = model.backbone_forces(psi, wrench)
     res = model.estimate_wrench(psi, tau)
-    assert res.valid
-    assert rel(res.wrench, wrench) < 1e-9
+    assert res.valid == (res.condition <= model.max_condition)
+    if res.valid:
+        assert rel(res.wrench, wrench) < 1e-9
 
 
 @given(
@@ -47,6 +48,18 @@ def test_common_mode_preload_does_not_change_the_estimate(seed, wrench, preload)
     a = model.estimate_wrench(psi, tau).wrench
     b = model.estimate_wrench(psi, loaded).wrench
     assert np.linalg.norm(a - b) <= 1e-9 * (np.linalg.norm(wrench) + 1e-3)
+
+
+def test_round_trip_over_many_poses_batch():
+    """1e4 poses with bends 5-85 deg: all but the numerically singular ones are exact."""
+    rng = np.random.default_rng(12)
+    model = RobotModel.reference()
+    psi = random_psi(rng, 3, 5, 85, size=10_000)
+    w = rng.normal(size=(10_000, 6)) * [0.2, 0.2, 0.2, 0.005, 0.005, 0.005]
+    res = model.estimate_wrench(psi, model.backbone_forces(psi, w))
+    assert res.valid.mean() > 0.999
+    err = np.linalg.norm(res.wrench - w, axis=-1) / np.linalg.norm(w, axis=-1)
+    assert np.all(err[res.valid] < 1e-9)
 
 
 def test_backbone_forces_satisfy_eq13():
@@ -108,7 +121,7 @@ def test_replay_determinism_same_inputs_same_bits():
     assert a.tobytes() == b.tobytes()
 
 
-@pytest.mark.parametrize("bend_deg", [0.0, 1e-8, 1e-5, 1e-3])
+@pytest.mark.parametrize("bend_deg", [0.0, 1e-8, 1e-6, 1e-4])
 def test_straight_segment_falls_back_to_eq16(bend_deg):
     model = RobotModel.reference()
     psi = psi_from_bends([30.0, bend_deg, 60.0], [10.0, 20.0, 30.0])

@@ -52,7 +52,7 @@ class Consts(NamedTuple):
     lower: tuple[float, ...]
     upper: tuple[float, ...]
     max_condition: float
-    gravity_off: bool
+    gravity_off: bool  # and the dead-band correction shape: the cases this module handles
     nq_pick: Callable[[list[Any]], tuple[Any, ...]]  # -J_nq^T entries from their sources
 
 

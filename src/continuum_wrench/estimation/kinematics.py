@@ -34,6 +34,7 @@ class Params(NamedTuple):
     mass: Array  # gamma_t [kg/m] along the primary backbone
     radius: float  # r [m], pitch radius of the secondary backbones
     gravity: Array  # (3,) gravity vector in {b1} [m/s^2]
+    smooth: bool = False  # smooth correction shape instead of the dead band (see below)
 
 
 def split(psi: Array) -> tuple[Array, Array]:
@@ -204,18 +205,47 @@ def jacobian_x(seg: SegmentKinematics, frames: Stack) -> Array:
     return out
 
 
-def effective_bend(eps: Array, kappa: Array, theta_c: Array) -> tuple[Array, Array]:
+def effective_bend(
+    eps: Array, kappa: Array, theta_c: Array, smooth: bool = False
+) -> tuple[Array, Array]:
     """Corrected joint-space bend f(eps) and its slope df/deps (eq. 25, MODEL.md reading).
 
-    f(eps) = sign(eps) max(kappa |eps| - theta_c, 0): equal to kappa eps + theta_c for a bent
-    segment (eps < 0), zero in the dead band |eps| < theta_c/kappa, and exactly eps when
-    uncorrected (kappa = 1, theta_c = 0).
+    Dead band (default, the MODEL.md reading): f(eps) = sign(eps) max(kappa |eps| -
+    theta_c, 0), equal to kappa eps + theta_c for a bent segment (eps < 0), zero in the dead
+    band |eps| < theta_c/kappa, and exactly eps when uncorrected (kappa = 1, theta_c = 0).
+
+    Smooth (``smooth=True``, for simulated truth robots): f(eps) = kappa eps - theta_c
+    tanh(eps / w), w = 2 |theta_c| / kappa. It tends to the same kappa eps + theta_c for a
+    bent segment (within 0.5 % of theta_c beyond a bend of 3 w), passes through 0 at straight
+    with slope kappa / 2, and is strictly increasing, so J_nq never vanishes and the statics
+    stay regular near straight.
     """
+    if smooth:
+        w = np.where(theta_c != 0.0, 2.0 * np.abs(theta_c) / kappa, 1.0)
+        th = np.tanh(eps / w)
+        f = kappa * eps - theta_c * th
+        df = kappa - (theta_c / w) * (1.0 - th * th)
+        return f, df
     mag = kappa * np.abs(eps) - theta_c
     live = mag >= 0.0
     f = np.where(live, np.sign(eps) * mag, 0.0)
     df = np.where(live, kappa, 0.0) * np.ones_like(eps)
     return f, df
+
+
+def inverse_effective_bend(f: Array, kappa: Array, theta_c: Array, smooth: bool = False) -> Array:
+    """eps <= 0 from a joint-space bend f <= 0 (the inverse of :func:`effective_bend` on the
+    bent side); 0 for f == 0 (straight, or inside the dead band)."""
+    if not smooth:
+        return np.where(f < 0.0, (f - theta_c) / kappa, 0.0)
+    eps = np.where(f < 0.0, (f - theta_c) / kappa, 0.0)
+    for _ in range(50):  # Newton on a strictly increasing function with slope >= kappa / 2
+        g, dg = effective_bend(eps, kappa, theta_c, True)
+        step = (g - f) / dg
+        eps = eps - step
+        if np.all(np.abs(step) < 1e-15):
+            break
+    return eps
 
 
 def local_joint_values(theta: Array, delta: Array, p: Params) -> tuple[Array, Array, Array]:
@@ -224,7 +254,7 @@ def local_joint_values(theta: Array, delta: Array, p: Params) -> tuple[Array, Ar
     Returns q, dq/dtheta_L, dq/ddelta for backbone i of each segment within that segment.
     """
     eps = theta - THETA_0
-    f, df = effective_bend(eps, p.kappa, p.theta_c)
+    f, df = effective_bend(eps, p.kappa, p.theta_c, p.smooth)
     di = delta[..., None] + BETA * np.arange(3)
     cdi, sdi = np.cos(di), np.sin(di)
     q = p.radius * cdi * f[..., None]

@@ -103,9 +103,11 @@ class RobotModel:
     pitch_radius_m: float = 3.0e-3
     gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
     corrected: bool = False
-    max_condition: float = 1.0e4
+    max_condition: float = 1.0e7
     tau_error_n: float = 4.903325e-3
     name: str = "robot"
+    #: "dead_band" (the MODEL.md reading of eq. 25) or "smooth" (see kinematics.effective_bend)
+    correction_shape: str = "dead_band"
     _params: Params = field(init=False, repr=False, compare=False)
     _lower: Array = field(init=False, repr=False, compare=False)
     _upper: Array = field(init=False, repr=False, compare=False)
@@ -114,6 +116,10 @@ class RobotModel:
     def __post_init__(self) -> None:
         if len(self.segments) < 1:
             raise InputError("a robot needs at least one segment")
+        if self.correction_shape not in ("dead_band", "smooth"):
+            raise InputError(
+                f"correction_shape must be 'dead_band' or 'smooth', got {self.correction_shape!r}"
+            )
         segs = self.segments
         kappa = np.array([s.kappa if self.corrected else 1.0 for s in segs])
         theta_c = np.array([s.theta_c_rad if self.corrected else 0.0 for s in segs])
@@ -125,6 +131,7 @@ class RobotModel:
             mass=np.array([s.mass_per_length_kg_m for s in segs]),
             radius=float(self.pitch_radius_m),
             gravity=np.array(self.gravity_m_s2, dtype=float),
+            smooth=self.corrected and self.correction_shape == "smooth",
         )
         limits = np.array([s.bend_limit_rad for s in segs])
         object.__setattr__(self, "_params", params)
@@ -171,7 +178,7 @@ class RobotModel:
         est = data.get("estimator", {})
         ewhere = f"{source} [estimator]"
         schema.check_keys(est, ewhere, (), _EST_OPT)
-        max_cond = schema.number(est, "max_condition", ewhere, default=1e4, lo=1.0, hi=1e15)
+        max_cond = schema.number(est, "max_condition", ewhere, default=1e7, lo=1.0, hi=1e15)
         tau_err = schema.number(est, "tau_error_n", ewhere, default=4.903325e-3, lo=0.0, hi=1e3)
         segs = data["segment"]
         if not isinstance(segs, list) or not segs:
@@ -259,7 +266,7 @@ class RobotModel:
         x, y = -scale * cx, scale * cy  # phi_eff cos(delta), phi_eff sin(delta)
         phi_eff = np.hypot(x, y)
         delta = np.where(phi_eff > 0.0, np.arctan2(y, x), 0.0)
-        phi = np.where(phi_eff > 0.0, (phi_eff + p.theta_c) / p.kappa, 0.0)
+        phi = -_kin.inverse_effective_bend(-phi_eff, p.kappa, p.theta_c, p.smooth)
         psi = np.empty((*arr.shape[:-1], 2 * n))
         psi[..., 0::2] = THETA_0 - phi
         psi[..., 1::2] = delta

@@ -6,10 +6,10 @@ scenario at the probe tip and gravity then fix the backbone forces (eq. 13). The
 is deliberately not the estimator's model:
 
 - corrected kinematics (kappa_t, theta_tc of Table II, eqs. 25-26 as read in MODEL.md), where
-  the estimator assumes ideal kinematics unless it is calibrated. That reading has a dead
-  band: below a bend of theta_c / kappa (7-11 deg) the actuators do not move with the bend,
-  J_nq is zero there, and a tip load on such a segment needs no backbone force. The paper's
-  experiments are all in bent poses; for a nearly straight robot set ``corrected = false``;
+  the estimator assumes ideal kinematics unless it is calibrated. The truth uses the smooth
+  shape of the correction (``correction_shape="smooth"``: the same kappa eps + theta_c for a
+  bent segment, no dead band), so its statics stay regular when the robot leaves or passes
+  straight; the MODEL.md dead band would make gravity need unbounded forces there;
 - gravity on, with a realistic mass per length: the NiTi tubes (density 6450 kg/m^3) of the
   segment's primary and secondary backbones, the secondary backbones of the distal segments
   that pass through it, and the spacer disks;
@@ -220,6 +220,7 @@ def truth_robot(
         base,
         segments=tuple(segs),
         corrected=corrected,
+        correction_shape="smooth",
         gravity_m_s2=tuple(float(x) for x in gravity_m_s2),
     )  # type: ignore[arg-type]
 
