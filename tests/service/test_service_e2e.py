@@ -263,14 +263,14 @@ def test_failing_and_blocking_sinks_do_not_stop_the_loop_or_lose_the_recording(t
             duration_s=1.5,
             scenario=LIGHT,
             extra_sinks=[raising, blocking],
-            queue_size=500,
         )
     finally:
         blocking.release.set()
     by_name = {x["name"]: x for x in s["sinks"]}
     assert by_name["mcap"]["dropped"] == 0 and by_name["mcap"]["errors"] == 0
     assert by_name["extra0"]["errors"] == raising.calls > 0
-    assert by_name["extra1"]["dropped"] > 0  # the blocked sink's queue overflowed: counted
+    # the blocked sink's queue is abandoned at close (after its timeout): counted as drops
+    assert by_name["extra1"]["dropped"] > 0 and by_name["extra1"]["written"] == 0
     assert s["sink_drops"] == sum(x["dropped"] for x in s["sinks"])
     with open_recording(rec) as r:
         counts = r.counts
