@@ -46,7 +46,7 @@ G0 = 9.80665
 MASS_G = 25.0
 MOVE_S = 2.5
 LOAD_START_S = MOVE_S + 2.0
-DURATION_S = LOAD_START_S + 1.4
+DURATION_S = LOAD_START_S + 1.6
 FRICTION_STATIC_N = 0.45e-3 * G0  # the plant's default stiction band per backbone
 TAU_ERROR_N = 0.5e-3 * G0  # per-channel error behind the recorded eq. (22) bound
 PSI_DEG = [70.0, -45.0, 60.0, 0.0, 50.0, 150.0]
@@ -159,7 +159,9 @@ def test_weight_step_matches_the_truth(weighed):
     t_rest = t[moved[-1] + 1] if moved.size else t[0]
     assert t_rest < LOAD_START_S - 0.5, ("still moving", t_rest)
     before = (t > max(LOAD_START_S - 1.0, t_rest + 0.2)) & (t < LOAD_START_S - 0.05)
-    after = (t > LOAD_START_S + 0.3) & (t < LOAD_START_S + 1.3)
+    # a sample's host stamp is at most the emulator's catch-up limit (0.5 s) later than the
+    # plant time it was made at: start the after-window past it
+    after = (t > LOAD_START_S + 0.6) & (t < LOAD_START_S + 1.5)
     assert before.sum() > 100 and after.sum() > 200, (before.sum(), after.sum())
     valid = np.array([q["valid"] for q in qual])
     assert valid[before].all() and valid[after].all()
@@ -349,3 +351,34 @@ def test_recover_after_sigkill(tmp_path):
     # the recovered file replays (its attachments survived)
     s = replay(ReplayOptions(fixed, progress=False))
     assert s["samples"] > 0 and s["bit_exact"] == s["compared"]
+
+
+def _limit_file_size() -> None:
+    import resource
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails (EFBIG)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))
+
+
+def test_a_recording_write_error_is_an_event_and_holds_motion(tmp_path):
+    rec, stats = tmp_path / "run.mcap", tmp_path / "stats.json"
+    scen = tmp_path / "light.toml"
+    scen.write_text("[device]\nhost_heartbeat_timeout_s = 2.0\nsample_period_s = 0.002\n")
+    env = {**os.environ, "PYTHONPATH": SRC + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    cmd = [
+        sys.executable, "-m", "continuum_wrench", "run", "--backend", "sim://",
+        "--scenario", str(scen), "--record", str(rec), "--stats-json", str(stats),
+        "--duration", "3", "--stale-after-s", "2",
+    ]  # fmt: skip
+    proc = subprocess.run(
+        cmd, capture_output=True, env=env, timeout=120, preexec_fn=_limit_file_size
+    )
+    assert proc.returncode == 0, proc.stderr.decode()
+    summary = json.loads(stats.read_text())
+    assert "RECORDING_FAILED" in summary["hold_reasons"] and summary["faults"] >= 1
+    mcap = next(s for s in summary["sinks"] if s["name"] == "mcap")
+    assert mcap["failed"] and mcap["dropped"] > 0  # counted, not silent
+    # what reached the disk stays readable
+    fixed = tmp_path / "fixed.mcap"
+    report = recover(rec, fixed)
+    assert report.total_messages > 0
