@@ -10,7 +10,9 @@ Accuracy test (``test_weight_step_matches_the_truth``): the truth plant has grav
 friction; its kinematics are the ideal ones (``corrected = false``) because the
 corrected-kinematics truth jumps to a finite bend (about 7 deg) for sub-micron actuator
 displacements at the straight pose, which saturates load cells 1-2 at the start of every
-move (see the report in the PR). The estimator is the uncalibrated Table II model, so its
+move. (e2472a6 since made the correction smooth near straight; the corrected truth has
+not been re-measured with this test, so it keeps the ideal one.) The estimator is the
+uncalibrated Table II model, so its
 absolute estimate carries the robot's own gravity load (about -10 g along x and -14 g
 along z at this pose); the CHANGE when a 25 g weight is hung on the probe cancels it.
 What does not cancel is stiction (each backbone reading sticks within +-0.45 gram-force
