@@ -5,7 +5,7 @@ drops, then replays the recording with ``--speed max`` (x real time, bit-exactne
 Baseline measured in the same run: the simulated backend alone (samples read and dropped,
 no estimate, no sinks) for its CPU fraction, which the service cannot go below in-process.
 
-    .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--switch-interval 2e-4]
+    .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--switch-interval 5e-3]
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--backend", default="sim://")
-    ap.add_argument("--switch-interval", type=float, default=2e-4)
+    ap.add_argument("--switch-interval", type=float, default=5e-3)
     ap.add_argument("--baseline-seconds", type=float, default=5.0)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:

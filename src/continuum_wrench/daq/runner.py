@@ -55,7 +55,10 @@ __all__ = [
 #: Names ``--scenario`` accepts for the scenarios shipped in ``continuum_wrench/data``.
 PACKAGED_SCENARIOS = {"demo": "demo_scenario.toml"}
 
-SWITCH_INTERVAL_S = 2e-4
+#: The interpreter's thread switch interval during a run. Measured on the 2-core VM with the
+#: in-process simulator (benchmarks/bench_service.py --switch-interval): 5 ms gave a loop
+#: latency p50 of 0.6 ms against 2.6 ms at 2e-4 s, so the interpreter default is kept.
+SWITCH_INTERVAL_S = 5e-3
 BACKEND_CLOSE_TIMEOUT_S = 5.0
 SINK_CLOSE_TIMEOUT_S = 5.0
 DURATION_GRACE_S = 5.0
