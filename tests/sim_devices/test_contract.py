@@ -124,7 +124,11 @@ def test_watchdog_disables_motion_until_reset(url):
                 for _ in range(1000):
                     await b.read_sample()
             assert b.state is LifecycleState.FAULT
-            assert b.device.fault is FaultCode.HOST_HEARTBEAT_LOST
+            assert b.device.last_fault is not None
+            assert b.device.last_fault.fault is FaultCode.HOST_HEARTBEAT_LOST
+            # the fault message can arrive before the heartbeat that reports the state
+            status = await b.wait_device_state(DeviceState.FAULT)
+            assert status.fault is FaultCode.HOST_HEARTBEAT_LOST
             with pytest.raises(DeviceFaultError):
                 await b.enable()
             with pytest.raises(DeviceFaultError):
