@@ -290,3 +290,47 @@ def test_index_details_parts():
     d = model.index_details(np.radians(TABLE_III_DEG[0]))
     assert d["chi"] == pytest.approx(np.hypot(d["force_norm"], d["moment_norm"]))
     assert d["condition"] > 1.0
+
+
+def test_smooth_corrected_model_takes_its_own_joint_map():
+    """Review regression: the fast path must not apply the dead-band map to a smooth model."""
+    from dataclasses import replace
+
+    model = replace(RobotModel.reference(corrected=True), correction_shape="smooth")
+    psi = np.radians(TABLE_III_DEG[0])
+    tau = np.linspace(-1.0, 1.0, 9)
+    a, rhs, _ = model.estimation_system(psi[None], tau[None])
+    res = model.estimate_wrench(psi, tau)
+    ref = np.linalg.solve(np.swapaxes(a, -1, -2)[0], rhs[0])
+    ref[:3] /= model.length_scale_m
+    np.testing.assert_allclose(res.wrench, ref, rtol=1e-10)
+    np.testing.assert_allclose(model.estimate_wrench_batch(psi, tau).wrench[0], ref, rtol=1e-10)
+
+
+def test_rank_deficient_systems_are_never_valid():
+    """Review regression: an exactly singular J_nx^T reports the capped condition."""
+    four = robot(4)
+    straight = np.array([np.pi / 2, 0.0] * 4)
+    res = four.estimate_wrench(straight, np.zeros(12))
+    assert not res.valid and res.condition >= 1e15
+    model = RobotModel.reference()
+    d = model.index_details(np.array([np.pi / 2, 0.0] * 3))
+    assert d["condition"] >= 1e15
+    psi = random_psi(np.random.default_rng(2), 3, size=4)
+    psi[1] = [np.pi / 2, 0.0] * 3  # one exactly straight robot in a batch
+    batch = model.estimate_wrench(psi, np.zeros((4, 9)))
+    assert list(batch.valid) == [True, False, True, True]
+    assert batch.condition[1] >= 1e15 and np.all(np.isfinite(batch.wrench))
+
+
+def test_opposite_infinities_are_typed_errors():
+    from continuum_wrench.errors import NonFiniteError, OutOfRangeError
+
+    model = RobotModel.reference()
+    psi = np.radians(TABLE_III_DEG[0])
+    with pytest.raises(NonFiniteError):
+        model.estimate_wrench(psi, np.array([np.inf, -np.inf] + [0.0] * 7))
+    with pytest.raises(NonFiniteError):
+        model.estimate_wrench(psi, np.zeros(9), tau_error_n=float("nan"))
+    with pytest.raises(OutOfRangeError, match="tau_error_n"):
+        model.estimate_wrench(psi, np.zeros(9), tau_error_n=-1.0)

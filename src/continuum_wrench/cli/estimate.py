@@ -7,7 +7,14 @@ from typing import Any
 
 import numpy as np
 
-from continuum_wrench.cli._common import add_model_args, float_list, load_model, print_json, psi_rad
+from continuum_wrench.cli._common import (
+    add_model_args,
+    float_list,
+    load_model,
+    non_negative_float,
+    print_json,
+    psi_rad,
+)
 from continuum_wrench.errors import InputError
 
 G0 = 9.80665  # standard gravity, for grams-force
@@ -37,7 +44,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--tau-error-n",
-        type=float,
+        type=non_negative_float,
         default=None,
         metavar="E",
         help="per-channel load-cell error for the eq. (22) bound (default: model)",

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from continuum_wrench.errors import InputError
+from continuum_wrench.errors import InputError, OutOfRangeError
 
 Array = NDArray[np.float64]
 
@@ -48,7 +48,14 @@ class Estimator:
     """
 
     def __init__(self, model: Any) -> None:
+        from dataclasses import replace
+
         self.model = model
+        # the same robot without bend limits, to map out-of-limit positions (then clipped)
+        self._loose = replace(
+            model, segments=tuple(replace(s, bend_limit_rad=math.inf) for s in model.segments)
+        )
+        self._limits = np.array([s.bend_limit_rad for s in model.segments])
         self._key: bytes | None = None
         self._cached: tuple[Array, Array, Array, bool, float, float, float, float, bool] | None
         self._cached = None
@@ -57,12 +64,16 @@ class Estimator:
         try:
             psi = self.model.configuration(positions_m)
             ok = True
-        except InputError:  # bend outside the limits: report, estimate at the limit
-            psi = self._clamped(positions_m)
+        except OutOfRangeError:  # bend outside the limits: report, estimate at the limit
+            psi = self._loose.configuration(positions_m)
+            lim = self._limits
+            psi[0::2] = np.clip(psi[0::2], np.pi / 2 - lim, np.pi / 2 + lim)
             ok = False
         res = self.model.estimate_wrench(psi, np.zeros(self.model.n_joints))
         fb, mb = res.error_bound()
-        chi = float(self.model.performance_index(psi))
+        # eq. (23) in SI is the Frobenius norm of the estimator's own dW/dtau (equal to
+        # performance_index(psi) whenever eq. 17 applies; no second kinematics pass)
+        chi = float(np.linalg.norm(res.sensitivity))
         self._cached = (
             psi,
             np.asarray(res.wrench, dtype=np.float64).copy(),
@@ -74,19 +85,6 @@ class Estimator:
             chi,
             ok,
         )
-
-    def _clamped(self, positions_m: Array) -> Array:
-        """psi with every bend clipped to its segment's limit (for an OutOfRange pose)."""
-        from dataclasses import replace
-
-        loose = replace(
-            self.model,
-            segments=tuple(replace(s, bend_limit_rad=math.inf) for s in self.model.segments),
-        )
-        psi = loose.configuration(positions_m)
-        lim = np.array([s.bend_limit_rad for s in self.model.segments])
-        psi[0::2] = np.clip(psi[0::2], np.pi / 2 - lim, np.pi / 2 + lim)
-        return psi
 
     def __call__(self, positions_m: Array, forces_n: Array) -> CycleEstimate:
         q = np.asarray(positions_m, dtype=np.float64)

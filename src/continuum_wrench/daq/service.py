@@ -249,7 +249,12 @@ class AcquisitionService:
         self.last = est
         saturated = np.flatnonzero(sample.saturated).tolist()
         events = self.supervisor.observe_sample(
-            sample.stamp_ns, sample.seq, sample.lost, est.valid, saturated
+            sample.stamp_ns,
+            sample.seq,
+            sample.lost,
+            est.valid,
+            saturated,
+            motion_active=self.backend.state is LifecycleState.ENABLED,
         )
         if events and self.supervisor.holding:
             await self._hold_motion()

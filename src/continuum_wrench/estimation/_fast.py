@@ -52,7 +52,7 @@ class Consts(NamedTuple):
     lower: tuple[float, ...]
     upper: tuple[float, ...]
     max_condition: float
-    gravity_off: bool  # and the dead-band correction shape: the cases this module handles
+    gravity_off: bool  # gravity off and the dead-band correction: what this module handles
     nq_pick: Callable[[list[Any]], tuple[Any, ...]]  # -J_nq^T entries from their sources
 
 
@@ -71,7 +71,7 @@ def consts(model: RobotModel) -> Consts:
         tuple(THETA_0 - x - 1e-12 for x in lim),
         tuple(THETA_0 + x + 1e-12 for x in lim),
         float(model.max_condition),
-        not p.mass.any(),
+        not p.mass.any() and not p.smooth,
         itemgetter(*_nq_pattern(model.n_segments)),
     )
 
@@ -89,7 +89,11 @@ def _nq_pattern(n: int) -> tuple[int, ...]:
 
 def check_one(model: RobotModel, k: Consts, ps: list[float], ts: list[float]) -> None:
     """Finite and within the bend limits, in plain Python (raises the typed errors)."""
-    if not math.isfinite(math.fsum(ps) + math.fsum(ts)):
+    try:
+        total = math.fsum(ps) + math.fsum(ts)
+    except (ValueError, OverflowError):  # inf - inf, or an overflowing partial sum
+        total = math.nan
+    if not math.isfinite(total):
         for name, seq in (("psi", ps), ("tau", ts)):
             for i, x in enumerate(seq):
                 if not math.isfinite(x):

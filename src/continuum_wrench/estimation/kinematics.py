@@ -217,8 +217,8 @@ def effective_bend(
     Smooth (``smooth=True``, for simulated truth robots): f(eps) = kappa eps - theta_c
     tanh(eps / w), w = 2 |theta_c| / kappa. It tends to the same kappa eps + theta_c for a
     bent segment (within 0.5 % of theta_c beyond a bend of 3 w), passes through 0 at straight
-    with slope kappa / 2, and is strictly increasing, so J_nq never vanishes and the statics
-    stay regular near straight.
+    with slope kappa (1 - sign(theta_c) / 2), between kappa / 2 and 3 kappa / 2, and is
+    strictly increasing, so J_nq never vanishes and the statics stay regular near straight.
     """
     if smooth:
         w = np.where(theta_c != 0.0, 2.0 * np.abs(theta_c) / kappa, 1.0)

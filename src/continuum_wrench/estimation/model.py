@@ -392,6 +392,8 @@ class RobotModel:
             tau_error_n: per-channel load-cell error in N for the eq. (22) bounds
                 (default: the model's ``tau_error_n``).
         """
+        if tau_error_n is not None:
+            _check_tau_error(tau_error_n)
         k = self._fast_consts
         if (
             prior is None
@@ -428,6 +430,8 @@ class RobotModel:
         self, psi: Any, tau: Any, prior: Any = None, tau_error_n: Any = None
     ) -> _statics.EstimateResult:
         """:meth:`estimate_wrench` always through the vectorised path (shapes (N, ...))."""
+        if tau_error_n is not None:
+            _check_tau_error(tau_error_n)
         p = np.atleast_2d(self.check_psi(psi))
         t = np.atleast_2d(as_array(tau, "tau", self.n_joints))
         eta = None if prior is None else as_array(prior, "prior", 6)
@@ -543,3 +547,10 @@ class _reshaped:
     def __call__(self) -> Array:
         m = self.make()
         return m.reshape(*self.lead, m.shape[-2], self.n_joints)
+
+
+def _check_tau_error(value: Any) -> None:
+    """A per-channel load-cell error must be finite and non-negative (N)."""
+    arr = as_array(value, "tau_error_n")
+    if np.any(arr < 0.0):
+        raise OutOfRangeError(f"tau_error_n must be >= 0 N, got {arr.tolist()}")

@@ -37,7 +37,7 @@ class EstimateResult:
             at most the model's ``max_condition``); False when eq. (16) with the prior was used.
         condition: (...) kappa_1 of the scaled J_nx^T (finite, capped at 1e16).
         sensitivity: (..., 6, 3n) dW/dtau = -(J_nx^T)^+ J_nq^T in N/N and N m/N (computed
-            on first access on the single-configuration path).
+            on first access).
         tau_error_n: per-channel load-cell error (N) that ``force_bound_n`` and
             ``moment_bound_nm`` are computed for (the model's default unless given).
     """
@@ -123,12 +123,20 @@ def eq22_bounds(sensitivity: Array, tau_error_n: float | Array) -> tuple[Array, 
 
 
 def kappa1(at: Array) -> Array:
-    """kappa_1(A^T) = ||A^T||_1 ||(A^T)^+||_1 of (..., m, 6) matrices, capped and finite."""
-    norm = np.abs(at).sum(axis=-2).max(axis=-1)
+    """kappa_1(A^T) = ||A^T||_1 ||(A^T)^+||_1 of (..., m, 6) matrices, capped and finite.
+
+    A matrix without full rank min(m, 6) (numerically: a singular value at or below
+    s_max max(m, 6) eps) gets CONDITION_CAP, not the condition of its pseudo-inverse.
+    """
+    u, s, vt = np.linalg.svd(at, full_matrices=False)
+    tol = s[..., :1] * max(at.shape[-2:]) * np.finfo(float).eps
+    live = s > tol
     with np.errstate(all="ignore"):
-        pinv = np.linalg.pinv(at)
-        cond = norm * np.abs(pinv).sum(axis=-2).max(axis=-1)
-    return np.where(np.isfinite(cond), np.minimum(cond, CONDITION_CAP), CONDITION_CAP)
+        inv_s = np.where(live, 1.0 / np.where(live, s, 1.0), 0.0)
+        pinv = np.swapaxes(vt, -1, -2) @ (inv_s[..., :, None] * np.swapaxes(u, -1, -2))
+        cond = np.abs(at).sum(axis=-2).max(axis=-1) * np.abs(pinv).sum(axis=-2).max(axis=-1)
+    ok = np.all(live, axis=-1) & np.isfinite(cond)
+    return np.where(ok, np.minimum(cond, CONDITION_CAP), CONDITION_CAP)
 
 
 def truncated_pinv(a: Array, rel_tol: float) -> tuple[Array, Array]:
@@ -171,10 +179,14 @@ def solve_system(
         if m == 6:
             try:
                 inv_a = np.linalg.inv(a)  # inv(A)^T = inv(A^T)
-            except np.linalg.LinAlgError:
-                inv_a = np.linalg.pinv(a)
-            cond = np.abs(a).sum(axis=-1).max(axis=-1) * np.abs(inv_a).sum(axis=-1).max(axis=-1)
-            cond = np.where(np.isfinite(cond), np.minimum(cond, CONDITION_CAP), CONDITION_CAP)
+                cond = np.abs(a).sum(axis=-1).max(axis=-1) * np.abs(inv_a).sum(axis=-1).max(axis=-1)
+                cond = np.where(np.isfinite(cond), np.minimum(cond, CONDITION_CAP), CONDITION_CAP)
+            except np.linalg.LinAlgError:  # an exactly singular matrix in the batch
+                cond = kappa1(np.swapaxes(a, -1, -2))
+                inv_a = np.zeros_like(a)
+                ok = cond <= max_condition
+                if np.any(ok):
+                    inv_a[ok] = np.linalg.inv(a[ok])
             direct = cond <= max_condition
             g[...] = np.swapaxes(inv_a, -1, -2)
             valid = direct
@@ -204,8 +216,8 @@ def solve_system(
 def solve_small(
     at: Array, rhs: Array, prior: Array | None, length_scale: float, max_condition: float
 ) -> tuple[Array, bool, float, Array]:
-    """Eq. (16)/(17) for one system A^T (2n, 6) y = rhs with one SVD (the single-sample
-    counterpart of :func:`solve_system` for ill-conditioned poses and n != 3).
+    """Eq. (16)/(17) for one system A^T (2n, 6) y = rhs with one SVD: the single-sample
+    counterpart of :func:`solve_system`, used when LU finds the pose too ill-conditioned.
 
     Returns wrench (6,), valid, condition (kappa_1) and G (6, 2n) as in solve_system.
     """
