@@ -133,3 +133,15 @@ def test_invalid_estimate_holds_only_while_moving_and_warmup():
     sup.observe_sample(3_000_000, 3, 0, False, [], motion_active=True)
     assert sup.holding and sup.reasons == ["ESTIMATE_INVALID"]
     assert [e.code for e in sup.observe_sample(4_000_000, 4, 1, True, [])] == ["SAMPLE_GAP"]
+
+
+def test_move_starts_where_the_actuators_are():
+    from dataclasses import replace
+
+    traj = plan_move(MODEL, STRAIGHT, GOAL, 0.02, 2.0)
+    offset = np.array([3e-6, -1e-6, 2e-6, 0.0, 1e-6, 0.0, 0.0, 0.0, -2e-6])
+    traj = replace(traj, q_offset=offset)
+    np.testing.assert_allclose(traj.setpoints_at(0.0), offset, atol=1e-15)
+    np.testing.assert_allclose(
+        traj.setpoints_at(traj.duration_s), MODEL.joint_values(GOAL), atol=1e-12
+    )

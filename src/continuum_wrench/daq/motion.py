@@ -61,6 +61,9 @@ class Trajectory:
     psi_start: Array
     psi_goal: Array
     duration_s: float
+    #: actuator positions at the start minus joint_values(psi_start) (backlash, common
+    #: mode): faded out along the move so that the first setpoint is where the actuators are
+    q_offset: Array | None = None
 
     def psi_at(self, t_s: float) -> Array:
         """Configuration at time t_s after the start (held at the ends)."""
@@ -71,7 +74,11 @@ class Trajectory:
 
     def setpoints_at(self, t_s: float) -> Array:
         """Actuator setpoints q (3n,) in metres at time t_s (eq. 10 joint map)."""
-        return self.model.joint_values(self.psi_at(t_s))
+        q = self.model.joint_values(self.psi_at(t_s))
+        if self.q_offset is not None:
+            s, _, _ = quintic(t_s / self.duration_s if self.duration_s > 0 else 1.0)
+            q = q + (1.0 - float(s)) * self.q_offset
+        return q
 
     def done(self, t_s: float) -> bool:
         return t_s >= self.duration_s

@@ -36,6 +36,26 @@ class CycleEstimate:
     configuration_ok: bool  # False when the positions map outside the bend limits
 
 
+def estimate_records(
+    est: CycleEstimate, configuration_names: list[str]
+) -> tuple[tuple[str, dict[str, Any]], ...]:
+    """The records one estimate publishes (live loop and replay alike), topic first."""
+    return (
+        ("/robot/configuration", {"name": configuration_names, "psi_rad": est.psi}),
+        ("/wrench/estimate", {"force_n": est.force_n, "torque_nm": est.torque_nm}),
+        (
+            "/wrench/estimate/quality",
+            {
+                "valid": est.valid,
+                "condition": est.condition,
+                "force_bound_n": est.force_bound_n,
+                "moment_bound_nm": est.moment_bound_nm,
+                "chi": est.chi,
+            },
+        ),
+    )
+
+
 class Estimator:
     """``(positions_m, forces_n) -> CycleEstimate`` for one robot model.
 

@@ -15,6 +15,7 @@ Written to ``out``: ``/wrench/estimate``, ``/wrench/estimate/quality``,
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 import tomllib
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench.actuation.units import Calibration
-from continuum_wrench.daq.pipeline import Estimator
+from continuum_wrench.daq.pipeline import Estimator, estimate_records
 from continuum_wrench.daq.service import configuration_names
 from continuum_wrench.errors import ConfigError, LogFormatError
 from continuum_wrench.logging import McapRecorder, RecordingInfo, Sink, open_recording
@@ -122,31 +123,32 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
         counts = rec.counts
         total = sum(counts.values())
         sinks: list[Sink] = list(o.sinks)
-        out: McapRecorder | None = None
-        if o.out_path is not None:
-            out = McapRecorder(
-                o.out_path,
-                metadata=RecordingInfo(
-                    robot_config_toml=robot_text,
-                    calibration_toml=cal_text,
-                    run_params={**dict(info.run_params), "replay_of": str(o.input_path)},
-                ),
-            )
-            sinks.append(out)
-        if o.view or o.save_view_path is not None:
-            from continuum_wrench.logging import RerunSink
-
-            sinks.append(
-                RerunSink("save", o.save_view_path)
-                if o.save_view_path is not None
-                else RerunSink("serve")
-            )
         progress = _Progress(total, sys.stderr.isatty() if o.progress is None else o.progress)
-        try:
-            summary = _run(rec, model, cal, sinks, o.speed, progress)
-        finally:
+        with contextlib.ExitStack() as stack:  # every sink opened is closed, in any case
             for s in sinks:
-                s.close()
+                stack.callback(s.close)
+            if o.out_path is not None:
+                out = McapRecorder(
+                    o.out_path,
+                    metadata=RecordingInfo(
+                        robot_config_toml=robot_text,
+                        calibration_toml=cal_text,
+                        run_params={**dict(info.run_params), "replay_of": str(o.input_path)},
+                    ),
+                )
+                stack.callback(out.close)
+                sinks.append(out)
+            if o.view or o.save_view_path is not None:
+                from continuum_wrench.logging import RerunSink
+
+                view = (
+                    RerunSink("save", o.save_view_path)
+                    if o.save_view_path is not None
+                    else RerunSink("serve")
+                )
+                stack.callback(view.close)
+                sinks.append(view)
+            summary = _run(rec, model, cal, sinks, o.speed, progress)
         progress.finish()
     summary["out"] = str(o.out_path) if o.out_path else None
     summary["calibration"] = str(o.calibration_path) if o.calibration_path else "recorded"
@@ -225,19 +227,8 @@ def _run(
                 stamp,
                 {"name": list(record["name"]), "position": positions, "effort": forces},
             )
-            publish(CONFIG, stamp, {"name": cfg_names, "psi_rad": est.psi})
-            publish(ESTIMATE, stamp, {"force_n": est.force_n, "torque_nm": est.torque_nm})
-            publish(
-                QUALITY,
-                stamp,
-                {
-                    "valid": est.valid,
-                    "condition": est.condition,
-                    "force_bound_n": est.force_bound_n,
-                    "moment_bound_nm": est.moment_bound_nm,
-                    "chi": est.chi,
-                },
-            )
+            for est_topic, est_record in estimate_records(est, cfg_names):
+                publish(est_topic, stamp, est_record)
             replayed.append((stamp, (*est.force_n.tolist(), *est.torque_nm.tolist())))
         else:
             publish(topic, stamp, record)

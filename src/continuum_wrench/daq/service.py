@@ -20,7 +20,7 @@ import sys
 import time
 from array import array
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -28,7 +28,7 @@ import numpy as np
 from continuum_wrench.actuation.backend import Backend
 from continuum_wrench.actuation.lifecycle import LifecycleState
 from continuum_wrench.daq.motion import Trajectory, plan_move
-from continuum_wrench.daq.pipeline import CycleEstimate, Estimator
+from continuum_wrench.daq.pipeline import CycleEstimate, Estimator, estimate_records
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorEvent
 from continuum_wrench.errors import (
     BackendError,
@@ -158,7 +158,7 @@ class AcquisitionService:
         if self.backend.state is not LifecycleState.ENABLED:
             raise SafetyError("motion is not enabled: call backend.enable() first")
         start_q = np.array(self.backend.device.positions_m or (0.0,) * self.model.n_joints)
-        start = self.estimator(start_q, np.zeros(self.model.n_joints)).psi
+        start = self.estimator(start_q, np.zeros(self.model.n_joints)).psi  # cached psi
         limits = self.backend.config.limits
         assert limits is not None
         traj = plan_move(
@@ -169,6 +169,9 @@ class AcquisitionService:
             limits.acceleration_max_m_s2,
             duration_s,
         )
+        offset = start_q - self.model.joint_values(start)
+        if np.any(offset):
+            traj = replace(traj, q_offset=offset)
         loop = asyncio.get_running_loop()
         self._move_done = loop.create_future()
         self._trajectory = traj
@@ -254,7 +257,9 @@ class AcquisitionService:
             sample.lost,
             est.valid,
             saturated,
-            motion_active=self.backend.state is LifecycleState.ENABLED,
+            # planned moves do not use the estimate (a move out of a singular pose must stay
+            # possible); motion that feeds back the wrench (teleoperation) will set this
+            motion_active=False,
         )
         if events and self.supervisor.holding:
             await self._hold_motion()
@@ -272,19 +277,8 @@ class AcquisitionService:
             stamp,
             {"name": self._names, "position": positions, "effort": sample.forces_n},
         )
-        pub("/robot/configuration", stamp, {"name": self._cfg_names, "psi_rad": est.psi})
-        pub("/wrench/estimate", stamp, {"force_n": est.force_n, "torque_nm": est.torque_nm})
-        pub(
-            "/wrench/estimate/quality",
-            stamp,
-            {
-                "valid": est.valid,
-                "condition": est.condition,
-                "force_bound_n": est.force_bound_n,
-                "moment_bound_nm": est.moment_bound_nm,
-                "chi": est.chi,
-            },
-        )
+        for topic, record in estimate_records(est, self._cfg_names):
+            pub(topic, stamp, record)
         if self.truth is not None:
             truth = self.truth()
             if truth is not None and "wrench" in truth:
@@ -314,12 +308,14 @@ class AcquisitionService:
     async def _motion_step(self) -> None:
         traj = self._trajectory
         assert traj is not None
-        t = (self.clock() - self._traj_t0) * 1e-9
+        now = self.clock()
+        t = (now - self._traj_t0) * 1e-9
         if self.supervisor.holding or self.backend.state is not LifecycleState.ENABLED:
             self._finish_move(SafetyError("move aborted: motion held or disabled"))
             return
         try:
-            await self.backend.write_setpoints(traj.setpoints_at(t))
+            # the command time is the trajectory time: the limits see the planned rates
+            await self.backend.write_setpoints(traj.setpoints_at(t), t_ns=now)
         except (CommandError, BackendError) as exc:
             self._fault("SETPOINT_REFUSED", str(exc))
             await self._hold_motion()

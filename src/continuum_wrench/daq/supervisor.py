@@ -15,9 +15,10 @@ action): no fault resumes motion by itself.
 | recording failed  | the recorder reported a write error                  | RECORDING_FAILED   |
 
 The estimator-invalid rule fires on the transition only (a robot at rest near straight is
-invalid for as long as it stays there: one event). It holds only while motion is active:
-with motion disabled there is nothing to hold, and a configuration move out of a singular
-pose (the robot powers up straight) must stay possible. The gap and stale rules start
+invalid for as long as it stays there: one event). It holds only while the motion depends on
+the estimate (``motion_active``: teleoperation with force feedback). Planned configuration
+moves do not use it, and a move out of a singular pose (the robot powers up straight) must
+stay possible. The gap and stale rules start
 after ``warmup_samples`` (the first samples after connecting arrive in a burst).
 """
 
