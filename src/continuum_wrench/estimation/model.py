@@ -477,11 +477,10 @@ class RobotModel:
         p = self.check_psi(psi)
         t = as_array(tau, "tau", self.n_joints)
         p, t = broadcast_lead("psi", p, "tau", t)
-        theta, delta, seg, frames = self._kinematics(p)
-        jx = _kin.jacobian_x(seg, frames)
-        jq = _kin.jacobian_q(theta, delta, self._params)
-        grad = self._gradient(theta, delta, seg, frames)
-        return _statics.matrix_system(jx, jq, grad, t, self.length_scale_m)
+        terms = self.statics_terms(p)
+        return _statics.matrix_system(
+            terms["jx"], terms["jq"], terms["grad"], t, self.length_scale_m
+        )
 
     # ------------------------------------------------------------------ index
     def performance_index(self, psi: Any, length_unit: float = 1.0) -> Array:
