@@ -19,6 +19,7 @@ were published. Any malformed input is a ``LogFormatError`` naming the problem.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -116,7 +117,7 @@ class _UnbufferedFile:
         return self._pos
 
     def flush(self) -> None:
-        pass
+        """Nothing to do: every write() went to the file descriptor already (os.write)."""
 
     def close(self) -> None:
         if self._fd >= 0:
@@ -286,10 +287,8 @@ class McapRecorder:
             err.__cause__ = exc
             self._failed = err
             if self._file is not None:
-                try:
+                with contextlib.suppress(OSError):  # the file is already failing
                     self._file.stream.close()
-                except OSError:
-                    pass
             if self._on_error is not None:
                 self._on_error(err)
             raise err from exc
