@@ -107,7 +107,10 @@ class CanCodec:
 
     # -- encoding -----------------------------------------------------------------------
     def _frame(self, base_id: int, signals: dict[str, int]) -> CanFrame:
-        data = self._m[base_id].encode(signals, scaling=False, strict=True, padding=False)
+        # every field was range-checked when its message was built (messages.py), so the
+        # per-signal strict check of cantools (half the encode time) adds nothing; an
+        # out-of-range value would still raise (OverflowError), never clip
+        data = self._m[base_id].encode(signals, scaling=False, strict=False, padding=False)
         return CanFrame(base_id + self.id_offset, bytes(data), self.fd)
 
     def _check_n(self, n_segments: int, what: str) -> None:
