@@ -39,8 +39,6 @@ from continuum_wrench.errors import (
 
 __all__ = ["Calibration", "EncoderScale", "LoadCellCalibration"]
 
-GRAM_FORCE_N = 9.80665e-3
-
 
 def _finite(name: str, value: float) -> float:
     v = float(value)

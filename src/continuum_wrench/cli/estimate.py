@@ -15,9 +15,8 @@ from continuum_wrench.cli._common import (
     print_json,
     psi_rad,
 )
+from continuum_wrench.constants import G0
 from continuum_wrench.errors import InputError
-
-G0 = 9.80665  # standard gravity, for grams-force
 
 
 def register(sub: Any) -> None:

@@ -27,6 +27,7 @@ import numpy as np
 
 from continuum_wrench.actuation.backend import Backend
 from continuum_wrench.actuation.lifecycle import LifecycleState
+from continuum_wrench.constants import G0
 from continuum_wrench.daq.motion import Trajectory, plan_move
 from continuum_wrench.daq.pipeline import CycleEstimate, Estimator, estimate_records
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorEvent
@@ -38,8 +39,6 @@ from continuum_wrench.errors import (
     HeartbeatTimeoutError,
     SafetyError,
 )
-
-G0 = 9.80665
 
 
 class Sink(Protocol):

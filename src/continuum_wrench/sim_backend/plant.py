@@ -66,11 +66,9 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench import schema
+from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
-
-GRAM_FORCE_N = 9.80665e-3
-G0 = 9.80665
 
 _PLANT_KEYS = (
     "robot",

@@ -48,7 +48,8 @@ from continuum_wrench.actuation.messages import (
     LoadCellSample,
     Message,
 )
-from continuum_wrench.actuation.units import GRAM_FORCE_N, EncoderScale
+from continuum_wrench.actuation.units import EncoderScale
+from continuum_wrench.constants import GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, ShapeError, UnknownKeyError
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
 from continuum_wrench.sim_backend.devices.protocol import Plant

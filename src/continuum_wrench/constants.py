@@ -1,0 +1,7 @@
+"""Physical constants shared by every layer (SI)."""
+
+#: Standard gravity [m/s^2]: a gram-force is G0 * 1e-3 N.
+G0 = 9.80665
+
+#: One gram-force in newtons (the unit the bench reports forces in, as the paper does).
+GRAM_FORCE_N = G0 * 1e-3
