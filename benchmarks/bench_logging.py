@@ -1,7 +1,8 @@
 """Logging-layer costs: per-message MCAP write cost, bytes/s at 1 kHz, Rerun send cost.
 
 Prints one JSON object. Baselines measured in the same run: a bare CDR encode (what the
-recorder cannot avoid) for the write cost, and one ``rr.log`` per sample for send_columns.
+recorder cannot avoid) for the write cost, the generic mcap_ros2 CDR encoder against the
+hand-written one (``fast_encode=False`` / default), and one ``rr.log`` per sample for send_columns.
 
     .venv/bin/python benchmarks/bench_logging.py [--seconds 5]
 """
@@ -18,8 +19,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mcap_ros2._dynamic import serialize_dynamic
 
 from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo, open_recording
+from continuum_wrench.logging._cdr_fast import FAST_ENCODERS
 from continuum_wrench.logging.topics import TOPICS, check_record
 
 NAMES = [f"s{s}b{b}" for s in (1, 2, 3) for b in (1, 2, 3)]
@@ -74,15 +77,37 @@ def bench_mcap(seconds: float, tmp: Path) -> dict:
             check_record(topic, 10**9 + i * 10**6, rec)
     encode_us = (time.perf_counter() - t) / msgs * 1e6
 
-    path = tmp / "bench.mcap"
-    rec = McapRecorder(path, RecordingInfo(robot_config_toml="[robot]\n" * 20))
-    t = time.perf_counter()
-    for i, c in enumerate(cycles):
-        stamp = 10**9 + i * 10**6
-        for topic, r in c.items():
-            rec.publish(topic, stamp, r)
-    rec.close()
-    write_us = (time.perf_counter() - t) / msgs * 1e6
+    # CDR encode alone (message dicts prebuilt): generic mcap_ros2 encoder vs hand-written
+    msgs_built = [
+        (TOPICS[topic].schema_name, check_record(topic, 10**9 + i * 10**6, r))
+        for i, c in enumerate(cycles)
+        for topic, r in c.items()
+    ]
+    generic = {
+        s.schema_name: serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
+        for s in TOPICS.values()
+    }
+    fast = {name: enc for name, (_, enc) in FAST_ENCODERS.items()}
+    cdr_us = {}
+    for label, table in (("generic", generic), ("fast", fast)):
+        t = time.perf_counter()
+        for name, m in msgs_built:
+            table[name](m)
+        cdr_us[label] = (time.perf_counter() - t) / msgs * 1e6
+
+    write_us = {}
+    for label, fast_encode in (("generic", False), ("fast", True)):
+        path = tmp / f"bench_{label}.mcap"
+        rec = McapRecorder(
+            path, RecordingInfo(robot_config_toml="[robot]\n" * 20), fast_encode=fast_encode
+        )
+        t = time.perf_counter()
+        for i, c in enumerate(cycles):
+            stamp = 10**9 + i * 10**6
+            for topic, r in c.items():
+                rec.publish(topic, stamp, r)
+        rec.close()
+        write_us[label] = (time.perf_counter() - t) / msgs * 1e6
     size = path.stat().st_size
 
     # queued: cost seen by the caller (put_nowait) with the recorder in its own thread
@@ -96,6 +121,7 @@ def bench_mcap(seconds: float, tmp: Path) -> dict:
     caller_us = (time.perf_counter() - t) / msgs * 1e6
     q.close(timeout=120)
 
+    path = tmp / "bench_fast.mcap"
     with open_recording(path) as r:
         t = time.perf_counter()
         count = sum(1 for _ in r.iter())
@@ -109,8 +135,12 @@ def bench_mcap(seconds: float, tmp: Path) -> dict:
         "topics_per_cycle": len(cycles[0]),
         "messages": msgs,
         "baseline_table_encode_us_per_msg": round(encode_us, 2),
-        "mcap_write_us_per_msg": round(write_us, 2),
-        "mcap_write_us_per_cycle": round(write_us * len(cycles[0]), 1),
+        "cdr_encode_generic_us_per_msg": round(cdr_us["generic"], 2),
+        "cdr_encode_fast_us_per_msg": round(cdr_us["fast"], 2),
+        "mcap_write_generic_us_per_msg": round(write_us["generic"], 2),
+        "mcap_write_us_per_msg": round(write_us["fast"], 2),
+        "mcap_write_us_per_cycle": round(write_us["fast"] * len(cycles[0]), 1),
+        "mcap_write_generic_us_per_cycle": round(write_us["generic"] * len(cycles[0]), 1),
         "queued_publish_caller_us_per_msg": round(caller_us, 2),
         "queued_drops": q.stats()["dropped"],
         "bytes_per_s_at_1khz_all_topics": round(size / seconds),

@@ -1,4 +1,4 @@
-"""Hand-written little-endian CDR decoders for the replay topics' fixed schemas.
+"""Hand-written little-endian CDR decoders (replay topics) and encoders (per-sample topics).
 
 Replay reads ``/loadcell/raw``, ``/backbone/state`` and ``/robot/configuration`` at many
 times real time; mcap_ros2's generic decoder builds objects per field and is the bottleneck.
@@ -6,6 +6,14 @@ These decoders return the topic's record directly and are used only when the fil
 message definition is byte-for-byte this package's (tests check they agree with the generic
 decoder). Any inconsistency raises (struct.error, ValueError), which the reader turns into
 a LogFormatError.
+
+The encoders turn the message dict the topic table builds (``check_record``) into the bytes
+mcap_ros2's generic encoder writes for it (XCDR1 little-endian: header ``00 01 00 00``,
+alignment relative to byte 4, strings as uint32 length including the NUL, sequences as a
+uint32 count then the elements aligned to their size, no trailing padding). Each is one
+precompiled ``struct.Struct``; the parts that repeat (frame_id, joint names) are cached.
+The recorder uses them only for this package's message definitions, and the tests check
+they are byte-for-byte the generic encoder's output.
 """
 
 from __future__ import annotations
@@ -13,6 +21,14 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 from typing import Any
+
+from continuum_wrench.logging.topics import (
+    CYCLE_TIMING_MSGDEF,
+    ESTIMATE_QUALITY_MSGDEF,
+    JOINT_STATE_MSGDEF,
+    LOADCELL_RAW_MSGDEF,
+    WRENCH_STAMPED_MSGDEF,
+)
 
 _U32 = struct.Struct("<I")
 _CDR_LE = b"\x00\x01\x00\x00"
@@ -94,4 +110,212 @@ FAST_DECODERS: dict[str, Callable[[bytes], dict[str, Any]]] = {
     "/backbone/state": backbone_state,
     "/robot/configuration": configuration,
     "/loadcell/raw": loadcell_raw,
+}
+
+
+# --- encoders: message dict (as built by topics.check_record) -> CDR bytes ----------------
+
+
+def _pad(rel: int, k: int) -> int:
+    return -rel % k
+
+
+def _string_fmt(rel: int, value: str) -> tuple[str, list[Any], int]:
+    """Format, arguments and new offset for one CDR string starting at ``rel``."""
+    data = value.encode("utf-8")
+    pad = _pad(rel, 4)
+    rel += pad + 4 + len(data) + 1
+    return f"{pad}xI{len(data) + 1}s", [len(data) + 1, data + b"\0"], rel
+
+
+def _frame_prefix(frame_id: str) -> tuple[bytes, int]:
+    """Bytes of Header.frame_id (it starts at rel 8, after the stamp) and the offset after."""
+    fmt, args, rel = _string_fmt(8, frame_id)
+    return struct.pack("<" + fmt, *args), rel
+
+
+_FRAMES: dict[str, tuple[bytes, int]] = {}
+
+
+def _frame(frame_id: str) -> tuple[bytes, int]:
+    hit = _FRAMES.get(frame_id)
+    if hit is None:
+        if len(_FRAMES) > 64:
+            _FRAMES.clear()
+        hit = _FRAMES[frame_id] = _frame_prefix(frame_id)
+    return hit
+
+
+_STAMPED_CACHE: dict[tuple[str, bytes, int], struct.Struct] = {}
+
+
+def _stamped_struct(key: str, frame: tuple[bytes, int], body: Callable[[int], str]) -> Any:
+    """Struct for CDR header + stamp + frame_id + ``body(rel after frame_id)``."""
+    ck = (key, frame[0], frame[1])
+    st = _STAMPED_CACHE.get(ck)
+    if st is None:
+        if len(_STAMPED_CACHE) > 256:
+            _STAMPED_CACHE.clear()
+        st = _STAMPED_CACHE[ck] = struct.Struct(f"<4siI{len(frame[0])}s" + body(frame[1]))
+    return st
+
+
+def _wrench_body(rel: int) -> str:
+    return f"{_pad(rel, 8)}x6d"
+
+
+def _quality_body(rel: int) -> str:
+    return f"?{_pad(rel + 1, 8)}x4d"
+
+
+def encode_wrench_stamped(msg: dict[str, Any]) -> bytes:
+    h = msg["header"]
+    st = h["stamp"]
+    frame = _frame(h["frame_id"])
+    w = msg["wrench"]
+    f, t = w["force"], w["torque"]
+    return _stamped_struct("wrench", frame, _wrench_body).pack(
+        _CDR_LE,
+        st["sec"],
+        st["nanosec"],
+        frame[0],
+        f["x"],
+        f["y"],
+        f["z"],
+        t["x"],
+        t["y"],
+        t["z"],
+    )
+
+
+def encode_estimate_quality(msg: dict[str, Any]) -> bytes:
+    h = msg["header"]
+    st = h["stamp"]
+    frame = _frame(h["frame_id"])
+    return _stamped_struct("quality", frame, _quality_body).pack(
+        _CDR_LE,
+        st["sec"],
+        st["nanosec"],
+        frame[0],
+        bool(msg["valid"]),
+        msg["condition"],
+        msg["force_bound_n"],
+        msg["moment_bound_nm"],
+        msg["chi"],
+    )
+
+
+_TIMING = struct.Struct("<4sqqI")
+
+
+def encode_cycle_timing(msg: dict[str, Any]) -> bytes:
+    return _TIMING.pack(_CDR_LE, msg["arrival_ns"], msg["published_ns"], msg["seq"])
+
+
+def _seq_fmt(rel: int, n: int, code: str, size: int) -> tuple[str, int]:
+    """Format of a primitive sequence (count, then n elements) starting at ``rel``."""
+    pad = _pad(rel, 4)
+    rel += pad + 4
+    fmt = f"{pad}xI"
+    if n:
+        epad = _pad(rel, size) if size > 1 else 0
+        fmt += f"{epad}x{n}{code}"
+        rel += epad + n * size
+    return fmt, rel
+
+
+_JS_CACHE: dict[tuple[str, tuple[str, ...], int, int, int], tuple[struct.Struct, bytes]] = {}
+
+
+def _joint_state_struct(
+    frame_id: str, names: tuple[str, ...], npos: int, nvel: int, neff: int
+) -> tuple[struct.Struct, bytes]:
+    """Struct for a JointState of these sizes, and the constant frame_id + names bytes."""
+    fmt, args, rel = _string_fmt(8, frame_id)
+    pad = _pad(rel, 4)
+    fmt += f"{pad}xI"
+    rel += pad + 4
+    for name in names:
+        f, a, rel = _string_fmt(rel, name)
+        fmt += f
+        args += a
+    const = struct.pack("<" + fmt, *args[:2], len(names), *args[2:])
+    tail = ""
+    for n in (npos, nvel, neff):
+        f, rel = _seq_fmt(rel, n, "d", 8)
+        tail += f
+    if len(_JS_CACHE) > 256:
+        _JS_CACHE.clear()
+    hit = _JS_CACHE[(frame_id, names, npos, nvel, neff)] = (
+        struct.Struct(f"<4siI{len(const)}s{tail}"),
+        const,
+    )
+    return hit
+
+
+def encode_joint_state(msg: dict[str, Any]) -> bytes:
+    h = msg["header"]
+    st = h["stamp"]
+    pos, vel, eff = msg["position"], msg["velocity"], msg["effort"]
+    key = (h["frame_id"], tuple(msg["name"]), len(pos), len(vel), len(eff))
+    hit = _JS_CACHE.get(key)
+    if hit is None:
+        hit = _joint_state_struct(*key)
+    return hit[0].pack(
+        _CDR_LE,
+        st["sec"],
+        st["nanosec"],
+        hit[1],
+        len(pos),
+        *pos,
+        len(vel),
+        *vel,
+        len(eff),
+        *eff,
+    )
+
+
+_LC_CACHE: dict[tuple[str, int, int], struct.Struct] = {}
+
+
+def encode_loadcell_raw(msg: dict[str, Any]) -> bytes:
+    h = msg["header"]
+    st = h["stamp"]
+    frame = _frame(h["frame_id"])
+    counts, status = msg["counts"], msg["status"]
+    key = (h["frame_id"], len(counts), len(status))
+    s = _LC_CACHE.get(key)
+    if s is None:
+        rel = frame[1]
+        pad = _pad(rel, 4)
+        fmt = f"<4siI{len(frame[0])}s{pad}xI"
+        rel += pad + 4
+        f, rel = _seq_fmt(rel, len(counts), "H", 2)
+        fmt += f
+        f, rel = _seq_fmt(rel, len(status), "B", 1)
+        fmt += f
+        if len(_LC_CACHE) > 256:
+            _LC_CACHE.clear()
+        s = _LC_CACHE[key] = struct.Struct(fmt)
+    return s.pack(
+        _CDR_LE,
+        st["sec"],
+        st["nanosec"],
+        frame[0],
+        msg["seq"],
+        len(counts),
+        *counts,
+        len(status),
+        *status,
+    )
+
+
+#: schema name -> (the message definition the encoder was written for, encoder from the
+#: topic table's message dict to CDR bytes). Use only when the topic's msgdef is that text.
+FAST_ENCODERS: dict[str, tuple[str, Callable[[dict[str, Any]], bytes]]] = {
+    "geometry_msgs/msg/WrenchStamped": (WRENCH_STAMPED_MSGDEF, encode_wrench_stamped),
+    "sensor_msgs/msg/JointState": (JOINT_STATE_MSGDEF, encode_joint_state),
+    "continuum_wrench_msgs/msg/EstimateQuality": (ESTIMATE_QUALITY_MSGDEF, encode_estimate_quality),
+    "continuum_wrench_msgs/msg/LoadCellRaw": (LOADCELL_RAW_MSGDEF, encode_loadcell_raw),
+    "continuum_wrench_msgs/msg/CycleTiming": (CYCLE_TIMING_MSGDEF, encode_cycle_timing),
 }

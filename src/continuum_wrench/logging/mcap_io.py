@@ -48,7 +48,7 @@ from continuum_wrench.errors import (
     RecordingError,
     RecordingStoppedError,
 )
-from continuum_wrench.logging._cdr_fast import FAST_DECODERS
+from continuum_wrench.logging._cdr_fast import FAST_DECODERS, FAST_ENCODERS
 from continuum_wrench.logging.topics import DISPLAY_TOPICS, TOPICS, TopicSpec, check_record, spec
 
 #: Name of the MCAP metadata record this package writes.
@@ -145,7 +145,8 @@ class McapRecorder:
     when the current one reaches that size or spans that much log time. ``topics`` limits
     what is recorded (default: every table topic). Display-only topics (``/robot/shape``)
     are skipped and counted. ``on_error`` is called once, from the publishing thread, with
-    the ``RecordingStoppedError`` that stopped the recording.
+    the ``RecordingStoppedError`` that stopped the recording. ``fast_encode=False`` encodes
+    with mcap_ros2's generic CDR encoder instead of the hand-written ones (same bytes).
     """
 
     def __init__(
@@ -161,6 +162,7 @@ class McapRecorder:
         compression: str = "zstd",
         topics: Iterable[str] | None = None,
         on_error: Callable[[RecordingStoppedError], None] | None = None,
+        fast_encode: bool = True,
     ) -> None:
         if not 1024 <= chunk_size <= MAX_CHUNK_SIZE:
             raise BadRecordError(f"chunk_size must be in [1 KiB, 256 KiB], got {chunk_size}")
@@ -193,6 +195,7 @@ class McapRecorder:
             frozenset(TOPICS) if topics is None else frozenset(spec(t).topic for t in topics)
         )
         self._on_error = on_error
+        self._fast_encode = fast_encode
         self._encoders: dict[str, Callable[[Any], bytes]] = {}
         self._counts: Counter[str] = Counter()
         self._skipped: Counter[str] = Counter()
@@ -327,7 +330,11 @@ class McapRecorder:
     def _encoder(self, s: TopicSpec) -> Callable[[Any], bytes]:
         enc = self._encoders.get(s.schema_name)
         if enc is None:
-            enc = serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
+            fast = FAST_ENCODERS.get(s.schema_name) if self._fast_encode else None
+            if fast is not None and fast[0] == s.msgdef:
+                enc = fast[1]
+            else:
+                enc = serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
             self._encoders[s.schema_name] = enc
         return enc
 

@@ -1,0 +1,195 @@
+"""The hand-written CDR encoders write exactly the bytes of mcap_ros2's generic encoder."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from mcap_ros2._dynamic import serialize_dynamic
+from mcap_ros2.decoder import DecoderFactory
+
+from continuum_wrench.logging import McapRecorder, RecordingInfo, open_recording
+from continuum_wrench.logging._cdr_fast import FAST_ENCODERS
+from continuum_wrench.logging.topics import TOPICS, check_record
+
+from .records import EVENTS, cycle
+
+PER_SAMPLE = (
+    "/wrench/estimate",
+    "/sim/truth/wrench",
+    "/wrench/estimate/quality",
+    "/backbone/state",
+    "/loadcell/raw",
+    "/robot/configuration",
+    "/timing",
+)
+
+_f = st.floats(allow_nan=True, allow_infinity=True, width=64)
+_f3 = st.lists(_f, min_size=3, max_size=3)
+_name = st.text(min_size=0, max_size=12).filter(lambda s: "\x00" not in s)
+_u32 = st.integers(0, 2**32 - 1)
+_i64 = st.integers(-(2**63), 2**63 - 1)
+_stamp = st.integers(-(2**31) * 10**9, 2**31 * 10**9 - 1)
+
+
+@st.composite
+def _joint(draw, second: str):
+    names = draw(st.lists(_name, max_size=12))
+    n = len(names)
+    rec = {"name": names, "position": draw(st.lists(_f, min_size=n, max_size=n))}
+    if second == "effort":
+        rec["effort"] = draw(st.lists(_f, min_size=n, max_size=n))
+        return rec
+    return {"name": names, "psi_rad": rec["position"]}
+
+
+RECORDS = {
+    "/wrench/estimate": st.fixed_dictionaries({"force_n": _f3, "torque_nm": _f3}),
+    "/sim/truth/wrench": st.fixed_dictionaries({"force_n": _f3, "torque_nm": _f3}),
+    "/wrench/estimate/quality": st.fixed_dictionaries(
+        {
+            "valid": st.booleans(),
+            "condition": _f,
+            "force_bound_n": _f,
+            "moment_bound_nm": _f,
+            "chi": _f,
+        }
+    ),
+    "/backbone/state": _joint("effort"),
+    "/robot/configuration": _joint("psi"),
+    "/loadcell/raw": st.fixed_dictionaries(
+        {
+            "seq": _u32,
+            "counts": st.lists(st.integers(0, 0xFFFF), max_size=20),
+            "status": st.lists(st.integers(0, 0xFF), max_size=20),
+        }
+    ),
+    "/timing": st.fixed_dictionaries({"arrival_ns": _i64, "published_ns": _i64, "seq": _u32}),
+}
+
+_GENERIC = {}
+
+
+def _generic(schema: str, msgdef: str):
+    enc = _GENERIC.get(schema)
+    if enc is None:
+        enc = _GENERIC[schema] = serialize_dynamic(schema, msgdef)[schema]
+    return enc
+
+
+@pytest.mark.parametrize("topic", PER_SAMPLE)
+def test_every_per_sample_topic_has_a_fast_encoder_for_its_msgdef(topic):
+    s = TOPICS[topic]
+    msgdef, _ = FAST_ENCODERS[s.schema_name]
+    assert msgdef == s.msgdef
+
+
+@pytest.mark.parametrize("topic", PER_SAMPLE)
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_fast_encoder_bytes_equal_generic(topic, data):
+    s = TOPICS[topic]
+    record = data.draw(RECORDS[topic])
+    stamp = data.draw(_stamp)
+    msg = check_record(topic, stamp, record)
+    fast = FAST_ENCODERS[s.schema_name][1](msg)
+    assert fast == _generic(s.schema_name, s.msgdef)(msg)
+
+
+@pytest.mark.parametrize("frame_id", ["", "b", "base", "tool0", "wörld_frame_é"])
+def test_fast_encoders_handle_other_frame_ids(frame_id):
+    for i, (topic, record) in enumerate(cycle(3, 7_000_000_123).items()):
+        s = TOPICS[topic]
+        msg = check_record(topic, 7_000_000_123 + i, record)
+        if "header" in msg:
+            msg["header"]["frame_id"] = frame_id
+        fast = FAST_ENCODERS[s.schema_name][1](msg)
+        assert fast == _generic(s.schema_name, s.msgdef)(msg), topic
+
+
+T0 = 5_000_000_000
+INFO = RecordingInfo(
+    robot_config_toml="[robot]\nn_segments = 3\n",
+    calibration_toml="[calibration]\noffset_counts = [1, 2, 3]\n",
+    software_version="9.9.9-test",
+    run_params={"rate_hz": 1000},
+)
+
+
+def _write(path, fast: bool, n: int = 250):
+    expected = []
+    with McapRecorder(
+        path, INFO, attachments={"x.bin": b"\x01\x02"}, fast_encode=fast, chunk_size=4096
+    ) as rec:
+        for i in range(n):
+            stamp = T0 + i * 1_000_000
+            for topic, record in cycle(i, stamp).items():
+                rec.publish(topic, stamp, record)
+                expected.append((topic, stamp, record))
+            if i % 100 == 0:
+                rec.publish("/events", stamp, EVENTS[0])
+                expected.append(("/events", stamp, EVENTS[0]))
+    return expected
+
+
+def _same(a, b):
+    if isinstance(a, float) or isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    if isinstance(a, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    return a == b
+
+
+def _summary(path):
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {(s.name, s.encoding, bytes(s.data)) for s in summary.schemas.values()}
+        channels = {
+            (c.topic, c.message_encoding, summary.schemas[c.schema_id].name)
+            for c in summary.channels.values()
+        }
+        meta = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        atts = [(a.name, a.media_type, bytes(a.data)) for a in reader.iter_attachments()]
+        raw = [
+            (c.topic, m.log_time, m.sequence, bytes(m.data)) for _, c, m in reader.iter_messages()
+        ]
+    return schemas, channels, meta, atts, raw
+
+
+def test_fast_written_file_reads_back_identically(tmp_path):
+    fast_path, slow_path = tmp_path / "fast.mcap", tmp_path / "slow.mcap"
+    expected = _write(fast_path, fast=True)
+    _write(slow_path, fast=False)
+
+    # same schemas, channels, metadata keys, attachments and message bytes as the generic path
+    f_sch, f_ch, f_meta, f_att, f_raw = _summary(fast_path)
+    s_sch, s_ch, s_meta, s_att, s_raw = _summary(slow_path)
+    assert f_sch == s_sch and f_ch == s_ch
+    assert [(n, sorted(m)) for n, m in f_meta] == [(n, sorted(m)) for n, m in s_meta]
+    assert f_att == s_att
+    assert f_raw == s_raw
+
+    with open_recording(fast_path) as rec:
+        got = list(rec.iter())
+    assert len(got) == len(expected)
+    for (t, ts, r), (et, ets, er) in zip(got, expected, strict=True):
+        assert (t, ts) == (et, ets)
+        assert _same(r, {k: er[k] for k in r}), t
+
+    with open(fast_path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        decoded = list(reader.iter_decoded_messages())
+    assert len(decoded) == len(expected)
+    for (_, channel, message, msg), (et, ets, er) in zip(decoded, expected, strict=True):
+        assert channel.topic == et and message.log_time == ets
+        assert message.publish_time == ets
+        if et != "/timing" and et != "/events":
+            assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == ets
+            assert msg.header.frame_id == "base"
+        assert _same(TOPICS[et].decode(msg), {k: er[k] for k in TOPICS[et].decode(msg)}), et
