@@ -141,9 +141,14 @@ class DeviceEmulator(abc.ABC):
                 k += 1
                 continue
             out: list[Message] = []
+            # host messages are stamped when the board actually reads them, not with the
+            # deadline of a late (catch-up) tick: after a stall of this thread the queued
+            # heartbeats prove the host alive, and must not trip the watchdog on the
+            # catch-up ticks that follow (a real board never stalls behind its host)
+            rx_ns = time.monotonic_ns()
             for msg in self._receive():
                 self.stats.messages_received += 1
-                out += self.model.handle(msg, t_ns)
+                out += self.model.handle(msg, max(t_ns, rx_ns))
             out += self.model.tick(t_ns)
             for msg in out:
                 self._emit(msg)
