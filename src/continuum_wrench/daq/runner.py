@@ -253,16 +253,8 @@ class _Setup:
 
 def _truth_of(backend: Backend) -> Any:
     """A callable with the simulated plant's truth, or None for real hardware."""
-    if getattr(backend, "emulator", None) is None:
-        return None
-
-    def truth() -> Mapping[str, Any] | None:
-        emu = getattr(backend, "emulator", None)
-        plant = getattr(getattr(emu, "model", None), "plant", None)
-        fn = getattr(plant, "truth", None)
-        return fn() if callable(fn) else None
-
-    return truth
+    sim = getattr(backend, "simulator", None)
+    return None if sim is None else sim.truth
 
 
 async def _close_backend(backend: Backend) -> str:

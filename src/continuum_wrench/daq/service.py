@@ -28,9 +28,10 @@ import numpy as np
 from continuum_wrench.actuation.backend import Backend
 from continuum_wrench.actuation.lifecycle import LifecycleState
 from continuum_wrench.constants import G0
+from continuum_wrench.daq.control import EVENT_LEVELS, ControlInput, Controller, ControlOutput
 from continuum_wrench.daq.motion import Trajectory, plan_move
 from continuum_wrench.daq.pipeline import CycleEstimate, Estimator, estimate_records
-from continuum_wrench.daq.supervisor import Supervisor, SupervisorEvent
+from continuum_wrench.daq.supervisor import Level, Supervisor, SupervisorEvent
 from continuum_wrench.errors import (
     BackendError,
     CommandError,
@@ -141,11 +142,18 @@ class AcquisitionService:
         self._move_done: asyncio.Future[None] | None = None
         self._last_status_ns = 0
         self._status_count = 0
+        self._controller: Controller | None = None
+        self._motion_active = False
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
         """Ask the loop to finish (signal handlers call this)."""
         self._stop.set()
+
+    def attach_controller(self, controller: Controller | None) -> None:
+        """Call ``controller.step`` every cycle (``daq.control``); None detaches it."""
+        self._controller = controller
+        self._motion_active = False
 
     async def move_to(self, psi: np.ndarray, duration_s: float | None = None) -> None:
         """Move to configuration ``psi`` along a smooth trajectory; returns at the end.
@@ -258,12 +266,14 @@ class AcquisitionService:
             saturated,
             # planned moves do not use the estimate (a move out of a singular pose must stay
             # possible); motion that feeds back the wrench (teleoperation) will set this
-            motion_active=False,
+            motion_active=self._motion_active,
         )
         if events and self.supervisor.holding:
             await self._hold_motion()
         if self._trajectory is not None:
             await self._motion_step()
+        elif self._controller is not None:
+            await self._control_step(sample, positions, est)
         stamp = sample.stamp_ns
         pub = self._publish
         pub(
@@ -322,6 +332,40 @@ class AcquisitionService:
             return
         if traj.done(t):
             self._finish_move(None)
+
+    async def _control_step(self, sample: Any, positions: np.ndarray, est: CycleEstimate) -> None:
+        assert self._controller is not None
+        inp = ControlInput(
+            now_ns=self.clock(),
+            stamp_ns=sample.stamp_ns,
+            seq=sample.seq,
+            positions_m=positions,
+            forces_n=np.asarray(sample.forces_n, dtype=np.float64),
+            estimate=est,
+            holding=self.supervisor.holding,
+            enabled=self.backend.state is LifecycleState.ENABLED,
+        )
+        try:
+            out = self._controller.step(inp)
+        except Exception as exc:  # a controller bug must not take the loop down: hold
+            out = ControlOutput(fault=("CONTROLLER_ERROR", f"{type(exc).__name__}: {exc}"))
+        self._motion_active = bool(out.motion_active)
+        for level, code, text in out.events:
+            lvl = Level(level) if level in EVENT_LEVELS else Level.WARNING
+            self._publish_event(SupervisorEvent(inp.now_ns, lvl, code, text))
+        for topic, record in out.records:
+            self._publish(topic, sample.stamp_ns, record)
+        if out.fault is not None:
+            self._fault(*out.fault)
+            await self._hold_motion()
+            return
+        if out.setpoints_m is None or self.supervisor.holding or not inp.enabled:
+            return
+        try:
+            await self.backend.write_setpoints(out.setpoints_m, t_ns=inp.now_ns)
+        except (CommandError, BackendError) as exc:
+            self._fault("SETPOINT_REFUSED", str(exc))
+            await self._hold_motion()
 
     def _finish_move(self, error: Exception | None) -> None:
         self._trajectory = None

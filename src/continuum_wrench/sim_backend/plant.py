@@ -237,6 +237,7 @@ class RobotPlant:
         friction_static_n: float = 0.45 * GRAM_FORCE_N,
         preload_stiffness: bool = True,
         update_period_s: float = 0.005,
+        gravity_m_s2: Sequence[float] = (0.0, 0.0, -9.81),
     ) -> None:
         if friction_static_n < friction_coulomb_n:
             raise InputError("static friction must be at least the Coulomb friction")
@@ -261,9 +262,27 @@ class RobotPlant:
         self._tip = (np.eye(3), np.array([0.0, 0.0, float(path[-1])]))
         self._first = True
         self._last_t_ns = -(2**62)
+        self._seen_t_ns = 0
+        self._gravity = tuple(float(x) for x in gravity_m_s2)
         #: while the actuators move (or a load changes) the equilibrium is re-solved at most
         #: once per update period; in between the last solution is streamed
         self.update_period_ns = int(update_period_s * 1e9)
+
+    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
+        """Replace the external loads at run time (``[[load]]`` tables of the scenario).
+
+        Their ``start_s`` / ``end_s`` count from now (the last time the board sampled the
+        plant), so ``[{"kind": "weight", "mass_g": 25}]`` hangs the weight at once. Bad
+        tables raise before anything changes.
+        """
+        loads = [
+            Load.from_table(t, f"set_loads #{i + 1}", self._gravity) for i, t in enumerate(tables)
+        ]
+        with self._lock:
+            now_s = self._seen_t_ns * 1e-9
+            self.loads = tuple(
+                replace(ld, start_s=ld.start_s + now_s, end_s=ld.end_s + now_s) for ld in loads
+            )
 
     # ------------------------------------------------------------------ physics
     def _configuration(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -283,8 +302,9 @@ class RobotPlant:
         """Backbone forces (3n,) the load cells see, tau positive in compression."""
         q = np.asarray(actuator_positions_m, dtype=float)
         t_s = t_ns * 1e-9
-        key = (self.loads, tuple(load.scale(t_s) for load in self.loads))
         with self._lock:
+            self._seen_t_ns = t_ns
+            key = (self.loads, tuple(load.scale(t_s) for load in self.loads))
             if self._last_q is not None and key == self._last_key:
                 if np.array_equal(q, self._last_q):
                     return self._measured.copy()  # nothing moved or changed: stiction holds
@@ -388,6 +408,7 @@ def plant_from_scenario(n_segments: int, scenario: Mapping[str, Any] | None) -> 
         update_period_s=schema.number(
             table, "update_period_s", where, default=0.005, lo=0.0, hi=1.0
         ),
+        gravity_m_s2=gravity_vec,
     )
 
 

@@ -16,14 +16,19 @@ from __future__ import annotations
 import time
 import tomllib
 import uuid
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from continuum_wrench.actuation.backend import BackendConfig, ClockNs
 from continuum_wrench.actuation.can_backend import CanBackend
 from continuum_wrench.actuation.serial_backend import SerialBackend
-from continuum_wrench.errors import BadValueError, ConfigError, UnknownKeyError
+from continuum_wrench.errors import (
+    BackendStateError,
+    BadValueError,
+    ConfigError,
+    UnknownKeyError,
+)
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
@@ -34,6 +39,7 @@ from continuum_wrench.sim_backend.devices.serial_device import SerialDeviceEmula
 __all__ = [
     "SimCanBackend",
     "SimSerialBackend",
+    "SimulatorHandle",
     "build_model",
     "load_scenario",
     "sim_can_backend",
@@ -75,8 +81,45 @@ def build_model(
     return DeviceModel(device_config, plant, faults)
 
 
+class SimulatorHandle:
+    """What a simulated rig offers beyond the wire protocol: its truth and its loads.
+
+    ``backend.simulator`` on every simulated backend. Real hardware has no such handle, so
+    code that needs it (an automatic bench run, the truth topic) checks for it.
+    """
+
+    def __init__(self, backend: _SimMixin) -> None:
+        self._backend = backend
+
+    def _plant(self) -> Any:
+        emu = self._backend.emulator
+        if emu is None:
+            raise BackendStateError("the simulated rig is not running: open the backend first")
+        return emu.model.plant
+
+    def truth(self) -> Mapping[str, Any] | None:
+        """The plant's ground truth (``wrench``, ``psi``, ...), None before the first sample."""
+        emu = self._backend.emulator
+        fn = getattr(getattr(emu, "model", None), "plant", None)
+        get = getattr(fn, "truth", None)
+        return get() if callable(get) else None
+
+    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
+        """Replace the external loads now (scenario ``[[load]]`` tables; times count from now)."""
+        plant = self._plant()
+        setter = getattr(plant, "set_loads", None)
+        if not callable(setter):
+            raise BackendStateError(f"the plant {type(plant).__name__} cannot change its loads")
+        setter(list(tables))
+
+
 class _SimMixin:
     emulator: DeviceEmulator | None
+
+    @property
+    def simulator(self) -> SimulatorHandle:
+        """Run-time access to the simulated rig's truth and loads."""
+        return SimulatorHandle(self)
 
     def _model(self) -> DeviceModel:
         o = self._sim_options  # type: ignore[attr-defined]
