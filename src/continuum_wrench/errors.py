@@ -11,7 +11,9 @@ generic callers can catch them the usual way::
     │   ├── NonFiniteError                 NaN or inf where a number is required
     │   ├── OutOfRangeError                a finite value outside configured limits
     │   ├── UnknownTopicError              a topic the recorder's topic table does not know
-    │   └── BadRecordError                 a record lacking a key or with a wrong value
+    │   ├── BadRecordError                 a record lacking a key or with a wrong value
+    │   ├── DataFileError                  a data table (CSV) with a missing column or bad cell
+    │   └── UnreachableError               a task-space target the robot cannot reach
     ├── ConfigError (ValueError)           a configuration / calibration / scenario file
     │   ├── UnknownKeyError                a key the schema does not know
     │   ├── MissingKeyError                a required key is absent
@@ -64,6 +66,15 @@ class UnknownTopicError(InputError):
 
 class BadRecordError(InputError):
     """A record that lacks a key of its topic or holds a wrong value."""
+
+
+class DataFileError(InputError):
+    """A data table (e.g. a bench ``results.csv``) with a missing column or a bad cell;
+    the message names the row (line) and the column."""
+
+
+class UnreachableError(InputError):
+    """A task-space target (tip position and probe axis) outside the reachable workspace."""
 
 
 class ConfigError(ContinuumWrenchError, ValueError):

@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.recover",
     "continuum_wrench.cli.run",
     "continuum_wrench.cli.replay",
+    "continuum_wrench.cli.bench",
 )
 
 EXIT_OK = 0
