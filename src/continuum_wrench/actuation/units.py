@@ -8,7 +8,10 @@
   Forces are positive in compression (push), as tau in MODEL.md.
 
 The calibration comes from a TOML file (schema: :meth:`Calibration.from_toml`), unknown
-keys rejected by name; defaults describe the reference rig.
+keys rejected by name; defaults describe the reference rig. An optional ``[kinematics]``
+table carries fitted kinematic corrections (kappa_t, theta_tc of eqs. 25-26) so that one
+file holds everything ``continuum-wrench calibrate`` fits; the service and replay apply
+them to the estimator's robot model (:meth:`Calibration.apply_kinematics`).
 """
 
 from __future__ import annotations
@@ -31,13 +34,14 @@ from continuum_wrench.actuation.messages import (
 from continuum_wrench.errors import (
     BadValueError,
     ConfigError,
+    MissingKeyError,
     NonFiniteError,
     OutOfRangeError,
     ShapeError,
     UnknownKeyError,
 )
 
-__all__ = ["Calibration", "EncoderScale", "LoadCellCalibration"]
+__all__ = ["Calibration", "EncoderScale", "KinematicCorrections", "LoadCellCalibration"]
 
 
 def _finite(name: str, value: float) -> float:
@@ -167,6 +171,75 @@ class LoadCellCalibration:
         return replace(self, tare_n=tuple(float(v) for v in raw))
 
 
+@dataclass(frozen=True)
+class KinematicCorrections:
+    """Per-segment kappa_t and theta_tc (eqs. 25-26, MODEL.md reading) and their shape.
+
+    Pure data here (actuation knows nothing of the estimator); :meth:`apply` hands them to
+    a robot model's ``with_corrections``.
+    """
+
+    kappa: tuple[float, ...]
+    theta_c_rad: tuple[float, ...]
+    correction_shape: str = "dead_band"
+
+    def __post_init__(self) -> None:
+        if len(self.kappa) != len(self.theta_c_rad) or not self.kappa:
+            raise ShapeError(
+                f"kinematics: {len(self.kappa)} kappa and {len(self.theta_c_rad)} theta_c "
+                "values; give one of each per segment"
+            )
+        for i, (k, tc) in enumerate(zip(self.kappa, self.theta_c_rad, strict=True)):
+            if not (math.isfinite(k) and 0.5 <= k <= 2.0):
+                raise BadValueError(f"[kinematics] kappa[{i}] = {k!r} is outside [0.5, 2]")
+            if not (math.isfinite(tc) and abs(tc) <= math.radians(45.0)):
+                raise BadValueError(
+                    f"[kinematics] theta_c_deg[{i}] = {math.degrees(tc)!r} is outside [-45, 45]"
+                )
+        if self.correction_shape not in ("dead_band", "smooth"):
+            raise BadValueError(
+                "[kinematics] correction_shape must be 'dead_band' or 'smooth', got "
+                f"{self.correction_shape!r}"
+            )
+
+    def apply(self, model: Any) -> Any:
+        """A corrected copy of ``model`` (an ``estimation.RobotModel``)."""
+        if model.n_segments != len(self.kappa):
+            raise ShapeError(
+                f"[kinematics] has corrections for {len(self.kappa)} segments, the robot "
+                f"has {model.n_segments}"
+            )
+        corrected = model.with_corrections(self.kappa, self.theta_c_rad)
+        return replace(corrected, correction_shape=self.correction_shape)
+
+
+def _kinematics(table: Any, n_segments: int) -> KinematicCorrections:
+    if not isinstance(table, Mapping):
+        raise BadValueError("[kinematics] must be a table")
+    bad = set(table) - {"kappa", "theta_c_deg", "correction_shape"}
+    if bad:
+        raise UnknownKeyError(
+            f"unknown key(s) in [kinematics]: {sorted(bad)} (known: kappa, theta_c_deg, "
+            "correction_shape; angles in degrees)"
+        )
+    out = []
+    for key in ("kappa", "theta_c_deg"):
+        v = table.get(key)
+        if v is None:
+            raise MissingKeyError(f"missing key {key!r} in [kinematics]")
+        vals = [v] * n_segments if isinstance(v, int | float) and not isinstance(v, bool) else v
+        if not isinstance(vals, list) or len(vals) != n_segments:
+            raise BadValueError(
+                f"[kinematics] {key} must be a number or a list of {n_segments} numbers, got {v!r}"
+            )
+        for i, x in enumerate(vals):
+            if isinstance(x, bool) or not isinstance(x, int | float):
+                raise BadValueError(f"[kinematics] {key}[{i}] must be a number, got {x!r}")
+        out.append(tuple(float(x) for x in vals))
+    shape = table.get("correction_shape", "dead_band")
+    return KinematicCorrections(out[0], tuple(math.radians(x) for x in out[1]), shape)
+
+
 _ENCODER_KEYS = {"pitch_m", "gear_ratio", "counts_per_rev", "zero_counts"}
 _LOAD_KEYS = {"gain_n_per_count", "offset_counts", "tare_n"}
 
@@ -177,6 +250,7 @@ class Calibration:
 
     encoder: EncoderScale = field(default_factory=EncoderScale)
     load_cells: LoadCellCalibration = field(default_factory=LoadCellCalibration)
+    kinematics: KinematicCorrections | None = None
 
     def __post_init__(self) -> None:
         if self.encoder.n_channels != self.load_cells.n_channels:
@@ -188,6 +262,10 @@ class Calibration:
     @property
     def n_channels(self) -> int:
         return self.encoder.n_channels
+
+    def apply_kinematics(self, model: Any) -> Any:
+        """``model`` with this file's ``[kinematics]`` corrections, or unchanged without."""
+        return model if self.kinematics is None else self.kinematics.apply(model)
 
     @classmethod
     def default(cls, n_segments: int = 3) -> Calibration:
@@ -201,8 +279,10 @@ class Calibration:
 
         [encoder]      pitch_m, gear_ratio, counts_per_rev, zero_counts (list)
         [load_cells]   gain_n_per_count, offset_counts, tare_n (number or list of 3n)
+        [kinematics]   kappa, theta_c_deg (number or list of n), correction_shape
+                       ("dead_band" or "smooth"; optional, default dead_band)
         """
-        unknown = set(data) - {"encoder", "load_cells"}
+        unknown = set(data) - {"encoder", "load_cells", "kinematics"}
         if unknown:
             raise UnknownKeyError(f"unknown calibration section(s): {sorted(unknown)}")
         n = CHANNELS_PER_SEGMENT * n_segments
@@ -221,7 +301,10 @@ class Calibration:
             for k in _LOAD_KEYS & set(lc):
                 v = lc[k]
                 lc[k] = (float(v),) * n if isinstance(v, int | float) else tuple(v)
-            return cls(EncoderScale(n_channels=n, **enc), LoadCellCalibration(n_channels=n, **lc))
+            kin = _kinematics(data["kinematics"], n_segments) if "kinematics" in data else None
+            return cls(
+                EncoderScale(n_channels=n, **enc), LoadCellCalibration(n_channels=n, **lc), kin
+            )
         except ConfigError:
             raise
         except (TypeError, ValueError) as exc:

@@ -120,6 +120,7 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
                 cal = Calibration.from_mapping(data, n)
             except ConfigError as exc:
                 raise LogFormatError(f"{rec.path}: recorded calibration.toml: {exc}") from exc
+        model = cal.apply_kinematics(model)  # [kinematics] corrections, as the live run did
         counts = rec.counts
         total = sum(counts.values())
         sinks: list[Sink] = list(o.sinks)

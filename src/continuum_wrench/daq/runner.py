@@ -192,6 +192,8 @@ class _Setup:
         else:
             self.calibration = Calibration.default(n)
             self.calibration_text = calibration_toml(self.calibration)
+        # a [kinematics] table of the calibration corrects the estimator's model (eqs. 25-26)
+        self.model = self.calibration.apply_kinematics(self.model)
         url = o.backend_url
         self.scenario: dict[str, Any] | None = None
         self.scenario_name: str | None = None
