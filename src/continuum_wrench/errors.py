@@ -17,11 +17,14 @@ generic callers can catch them the usual way::
     ├── ConfigError (ValueError)           a configuration / calibration / scenario file
     │   ├── UnknownKeyError                a key the schema does not know
     │   ├── MissingKeyError                a required key is absent
-    │   └── BadValueError                  wrong type, unit or value for a known key
+    │   ├── BadValueError                  wrong type, unit or value for a known key
+    │   └── KeyFileError                   a pre-shared key file: missing, malformed or too open
     ├── EstimationError                    the estimator cannot produce a wrench
+    ├── ConvergenceError                   a numerical solver (the Cosserat plant) did not converge
     ├── ProtocolError                      a frame or datagram that does not decode
     │   ├── FramingError                   serial framing (COBS) damaged
-    │   └── ChecksumError                  CRC mismatch
+    │   ├── ChecksumError                  CRC mismatch
+    │   └── AuthenticationError            a datagram whose HMAC tag does not verify
     ├── LinkBudgetError (ValueError)       configuration exceeds the link capacity
     ├── CommandError (ValueError)          an actuator command rejected by the limits
     ├── BackendError                       a device backend cannot do what was asked
@@ -93,8 +96,18 @@ class BadValueError(ConfigError):
     """A known key has the wrong type, unit or value."""
 
 
+class KeyFileError(ConfigError):
+    """A pre-shared key file that is missing, malformed, or readable by other users
+    (the message names the file and the fix, ``chmod 600 FILE``)."""
+
+
 class EstimationError(ContinuumWrenchError):
     """The estimator cannot produce a wrench for these inputs."""
+
+
+class ConvergenceError(ContinuumWrenchError):
+    """A numerical solver did not converge (e.g. the Cosserat plant's shooting method); no
+    result is returned rather than a wrong one."""
 
 
 class ProtocolError(ContinuumWrenchError):
@@ -107,6 +120,10 @@ class FramingError(ProtocolError):
 
 class ChecksumError(ProtocolError):
     """The CRC of a frame does not match its contents."""
+
+
+class AuthenticationError(ProtocolError):
+    """A datagram whose HMAC-SHA256 tag does not verify with the pre-shared key."""
 
 
 class LinkBudgetError(ContinuumWrenchError, ValueError):
