@@ -25,6 +25,7 @@ the simulated board (``sim_backend.devices.model``), not to this plant.
 Scenario tables (all optional)::
 
     [plant]
+    model = "arc"                  # or "cosserat": sim_backend.cosserat_plant, its own keys
     robot = "path/robot.toml"      # truth robot (default: Table II, corrected)
     corrected = true
     gravity = true
@@ -61,7 +62,7 @@ import math
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -69,6 +70,9 @@ from continuum_wrench import schema
 from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
+
+if TYPE_CHECKING:
+    from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
 
 _PLANT_KEYS = (
     "robot",
@@ -223,6 +227,24 @@ def truth_robot(
     )  # type: ignore[arg-type]
 
 
+def backbone_friction(
+    held: np.ndarray, tau: np.ndarray, dq: np.ndarray, coulomb_n: float, static_n: float
+) -> np.ndarray:
+    """Load-cell readings with backbone friction, shared by every truth plant.
+
+    ``held`` are the previous readings, ``tau`` the new true forces and ``dq`` the actuator
+    motion since then. Coulomb while sliding (opposing the motion: pushing, dq > 0, reads more
+    compression), stiction while at rest (the reading holds until the true force moves by
+    more than ``static_n``, then slips to within ``coulomb_n``).
+    """
+    moving = np.abs(dq) > 1e-10
+    sliding = tau + np.sign(dq) * coulomb_n
+    slip_hi = held - tau > static_n
+    slip_lo = tau - held > static_n
+    at_rest = np.where(slip_hi, tau + coulomb_n, np.where(slip_lo, tau - coulomb_n, held))
+    return np.where(moving, sliding, at_rest)
+
+
 class RobotPlant:
     """Actuator positions -> measured backbone forces of the truth robot (see module doc).
 
@@ -333,19 +355,9 @@ class RobotPlant:
             self._first = False
             return
         assert self._last_q is not None
-        dq = q - self._last_q
-        moving = np.abs(dq) > 1e-10
-        # pushing a backbone (dq > 0) against friction reads more compression
-        sliding = tau + np.sign(dq) * self.friction_coulomb_n
-        held = self._measured
-        slip_hi = held - tau > self.friction_static_n
-        slip_lo = tau - held > self.friction_static_n
-        at_rest = np.where(
-            slip_hi,
-            tau + self.friction_coulomb_n,
-            np.where(slip_lo, tau - self.friction_coulomb_n, held),
+        self._measured = backbone_friction(
+            self._measured, tau, q - self._last_q, self.friction_coulomb_n, self.friction_static_n
         )
-        self._measured = np.where(moving, sliding, at_rest)
 
     # ------------------------------------------------------------------ truth
     def truth(self) -> dict[str, Any]:
@@ -362,11 +374,26 @@ class RobotPlant:
             }
 
 
-def plant_from_scenario(n_segments: int, scenario: Mapping[str, Any] | None) -> RobotPlant:
-    """Build the truth plant from a scenario mapping (its ``[plant]`` and ``[[load]]``)."""
+def plant_from_scenario(
+    n_segments: int, scenario: Mapping[str, Any] | None
+) -> RobotPlant | CosseratPlant:
+    """Build the truth plant from a scenario mapping (its ``[plant]`` and ``[[load]]``).
+
+    ``[plant] model`` selects it: "arc" (default, this module's :class:`RobotPlant`) or
+    "cosserat" (``sim_backend.cosserat_plant``: Cosserat-rod statics, its own keys).
+    """
     scenario = scenario or {}
     table = scenario.get("plant", {})
     where = "scenario [plant]"
+    model = schema.string(table, "model", where, "arc") if isinstance(table, Mapping) else "arc"
+    if model == "cosserat":
+        from continuum_wrench.sim_backend.cosserat_plant import cosserat_plant_from_scenario
+
+        return cosserat_plant_from_scenario(n_segments, scenario)
+    if model != "arc":
+        raise BadValueError(f"{where}.model must be 'arc' or 'cosserat', got {model!r}")
+    if isinstance(table, Mapping):
+        table = {k: v for k, v in table.items() if k != "model"}
     schema.check_keys(table, where, (), _PLANT_KEYS)
     base = RobotModel.from_toml(table["robot"]) if "robot" in table else RobotModel.reference()
     if base.n_segments != n_segments:
@@ -412,6 +439,8 @@ def plant_from_scenario(n_segments: int, scenario: Mapping[str, Any] | None) -> 
     )
 
 
-def default_plant(n_segments: int = 3, scenario: Mapping[str, Any] | None = None) -> RobotPlant:
+def default_plant(
+    n_segments: int = 3, scenario: Mapping[str, Any] | None = None
+) -> RobotPlant | CosseratPlant:
     """Plant factory used by ``sim://`` and ``sim+serial://`` (see ``devices.protocol``)."""
     return plant_from_scenario(n_segments, scenario)

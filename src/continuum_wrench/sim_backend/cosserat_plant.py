@@ -1,0 +1,417 @@
+"""The Cosserat-rod truth plant of the simulated rig (``[plant] model = "cosserat"``).
+
+The same interface as :class:`~continuum_wrench.sim_backend.plant.RobotPlant` (``forces_n``,
+``truth``, ``set_loads``; the scenario's ``[[load]]`` tables and the same backbone friction),
+but the equilibrium comes from the static Cosserat model of ``sim_backend.cosserat`` instead
+of the estimator's own circular-arc model: the actuators hold their positions and the
+backbones deflect, stretch and twist under the load and gravity.
+
+A solve takes milliseconds (``benchmarks/bench_cosserat.py``), longer than a 1 kHz sample
+period, so by default a background thread re-solves whenever the actuator positions or the
+loads change (the latest request wins, at most one solve per ``update_period_s``) while
+``forces_n`` keeps returning the readings of the latest equilibrium at once. With
+``background = false`` the solve runs inline, at most once per update period of sample
+time (deterministic, for tests and studies). A solve that does not converge, even with
+continuation from the last equilibrium, raises :class:`ConvergenceError` (from the next
+``forces_n`` call when it happened in the background): the plant never streams a wrong
+equilibrium silently.
+
+Scenario keys (``[plant]``, all optional besides ``model``)::
+
+    model = "cosserat"
+    robot = "path/robot.toml"        # geometry (default Table II); corrections unused
+    gravity = true
+    gravity_m_s2 = [0.0, 0.0, -9.81]
+    density_kg_m3 = 6450.0           # masses as the arc plant's truth robot
+    spacer_disk_mass_kg = 0.15e-3
+    spacer_pitch_m = 5e-3
+    friction_coulomb_n = 2.94e-3
+    friction_static_n = 4.41e-3
+    update_period_s = 0.005
+    poisson_ratio = 0.33
+    steps_per_segment = 10
+    axial_stiffness_scale = 1.0
+    background = true
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from continuum_wrench import schema
+from continuum_wrench.constants import GRAM_FORCE_N
+from continuum_wrench.errors import BadValueError, ConvergenceError, InputError
+from continuum_wrench.estimation import RobotModel
+from continuum_wrench.sim_backend.cosserat import CosseratRobot, Equilibrium
+from continuum_wrench.sim_backend.plant import Load, backbone_friction, truth_robot
+
+_KEYS = (
+    "model",
+    "robot",
+    "gravity",
+    "gravity_m_s2",
+    "density_kg_m3",
+    "spacer_disk_mass_kg",
+    "spacer_pitch_m",
+    "friction_coulomb_n",
+    "friction_static_n",
+    "update_period_s",
+    "poisson_ratio",
+    "steps_per_segment",
+    "axial_stiffness_scale",
+    "background",
+)
+
+#: continuation: halve the step from the last equilibrium at most this many times
+_MAX_BISECTIONS = 8
+
+
+class CosseratPlant:
+    """Actuator positions -> measured backbone forces of the Cosserat robot (module doc).
+
+    Implements the ``Plant`` protocol of ``sim_backend.devices``, ``truth()`` and
+    ``set_loads()``. ``stats()`` reports the solves (count, failures, time, update rate).
+    """
+
+    def __init__(
+        self,
+        model: CosseratRobot,
+        loads: Sequence[Load] = (),
+        friction_coulomb_n: float = 0.3 * GRAM_FORCE_N,
+        friction_static_n: float = 0.45 * GRAM_FORCE_N,
+        update_period_s: float = 0.005,
+        background: bool = True,
+        gravity_m_s2: Sequence[float] = (0.0, 0.0, -9.81),
+    ) -> None:
+        if friction_static_n < friction_coulomb_n:
+            raise InputError("static friction must be at least the Coulomb friction")
+        if not (math.isfinite(update_period_s) and update_period_s >= 0.0):
+            raise InputError(f"update_period_s must be >= 0, got {update_period_s!r}")
+        self.model = model
+        self.loads = tuple(loads)
+        self.friction_coulomb_n = float(friction_coulomb_n)
+        self.friction_static_n = float(friction_static_n)
+        self.update_period_ns = int(update_period_s * 1e9)
+        self.background = bool(background)
+        self._gravity = tuple(float(x) for x in gravity_m_s2)
+        n = model.n_segments
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._seen_t_ns = 0
+        self._pending: tuple[int, np.ndarray, tuple[Any, ...]] | None = None
+        self._inflight = False
+        self._error: ConvergenceError | None = None
+        self._closed = False
+        self._thread: threading.Thread | None = None
+        self._solves = 0
+        self._failures = 0
+        self._solve_s = 0.0
+        self._solve_max_s = 0.0
+        self._first_solve_wall: float | None = None
+        self._last_solve_wall = 0.0
+        # the home pose (q = 0) with the loads active at t = 0, solved now (cold start)
+        q0 = np.zeros(3 * n)
+        eq = self._solve_to(q0, 0.0, None)
+        self._eq = eq
+        self._psi = eq.equivalent_psi()
+        self._solved_q = q0
+        self._solved_key = self._key(0.0)
+        self._solved_t_ns = 0
+        self._measured = eq.tau.copy()
+
+    # ------------------------------------------------------------------ loads
+    def _key(self, t_s: float) -> tuple[Any, ...]:
+        return (self.loads, tuple(load.scale(t_s) for load in self.loads))
+
+    def external_wrench(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """Sum of the loads at t_s for the tip pose (rot, pos), about the end-disk centre."""
+        total = np.zeros(6)
+        for load in self.loads:
+            total += load.wrench_on_end_disk(t_s, rot, pos)
+        return total
+
+    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
+        """Replace the external loads (``[[load]]`` tables); their times count from now."""
+        loads = [
+            Load.from_table(t, f"set_loads #{i + 1}", self._gravity) for i, t in enumerate(tables)
+        ]
+        with self._lock:
+            now_s = self._seen_t_ns * 1e-9
+            self.loads = tuple(
+                replace(ld, start_s=ld.start_s + now_s, end_s=ld.end_s + now_s) for ld in loads
+            )
+
+    # ------------------------------------------------------------------ solving
+    def _solve_to(self, q: np.ndarray, t_s: float, prev: Equilibrium | None) -> Equilibrium:
+        """The equilibrium at q and the loads at t_s, by continuation from ``prev``.
+
+        Newton from ``prev``; if it fails, the path from (prev.q, prev.wrench) to (q, loads)
+        is followed in steps, halved on failure up to ``_MAX_BISECTIONS`` times.
+        """
+        loads = self.loads
+
+        def target(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+            total = np.zeros(6)
+            for load in loads:
+                total += load.wrench_on_end_disk(t_s, rot, pos)
+            return total
+
+        started = time.perf_counter()
+        try:
+            try:
+                return self.model.solve(q, target, guess=prev)
+            except ConvergenceError:
+                if prev is None:
+                    prev = self.model.solve(np.zeros_like(q), None)
+            q_from = prev.q if prev.q is not None else np.zeros_like(q)
+            w_from = prev.wrench.copy()
+            lam, step, eq = 0.0, 0.5, prev
+            halvings = 0
+            while lam < 1.0:
+                nxt = min(1.0, lam + step)
+
+                def blended(rot: np.ndarray, pos: np.ndarray, a: float = nxt) -> np.ndarray:
+                    return (1.0 - a) * w_from + a * target(rot, pos)
+
+                try:
+                    eq = self.model.solve(q_from + nxt * (q - q_from), blended, guess=eq)
+                except ConvergenceError:
+                    halvings += 1
+                    if halvings > _MAX_BISECTIONS:
+                        raise
+                    step *= 0.5
+                    continue
+                lam = nxt
+            return self.model.solve(q, target, guess=eq)
+        finally:
+            dt = time.perf_counter() - started
+            self._solve_s += dt
+            self._solve_max_s = max(self._solve_max_s, dt)
+            self._solves += 1
+
+    def _store(self, eq: Equilibrium, q: np.ndarray, key: tuple[Any, ...], t_ns: int) -> None:
+        """Take a new equilibrium (lock held): friction from the actuator motion since the last."""
+        self._measured = backbone_friction(
+            self._measured,
+            eq.tau,
+            q - self._solved_q,
+            self.friction_coulomb_n,
+            self.friction_static_n,
+        )
+        self._eq = eq
+        self._psi = eq.equivalent_psi()
+        self._solved_q = q.copy()
+        self._solved_key = key
+        self._solved_t_ns = t_ns
+
+    def forces_n(self, t_ns: int, actuator_positions_m: np.ndarray) -> np.ndarray:
+        """Backbone forces (3n,) the load cells see, tau positive in compression."""
+        q = np.asarray(actuator_positions_m, dtype=float)
+        if q.shape != self._solved_q.shape or not np.all(np.isfinite(q)):
+            raise InputError(
+                f"actuator positions must be {self._solved_q.shape[0]} finite numbers, got {q!r}"
+            )
+        t_s = t_ns * 1e-9
+        with self._lock:
+            if self._error is not None:
+                raise self._error
+            self._seen_t_ns = t_ns
+            key = self._key(t_s)
+            if key == self._solved_key and np.array_equal(q, self._solved_q):
+                self._pending = None
+                return self._measured.copy()  # nothing moved or changed: stiction holds
+            if self.background:
+                self._pending = (t_ns, q.copy(), key)
+                if self._thread is None:
+                    self._thread = threading.Thread(
+                        target=self._worker, name="cosserat-plant", daemon=True
+                    )
+                    self._thread.start()
+                self._wake.notify()
+                return self._measured.copy()
+            if t_ns - self._solved_t_ns < self.update_period_ns:
+                return self._measured.copy()  # quasi-static: re-solve at the update rate
+            prev = self._eq
+        try:
+            eq = self._solve_to(q, t_s, prev)
+        except ConvergenceError:
+            with self._lock:
+                self._failures += 1
+            raise
+        with self._lock:
+            self._note_wall()
+            self._store(eq, q, key, t_ns)
+            return self._measured.copy()
+
+    def _note_wall(self) -> None:
+        now = time.monotonic()
+        if self._first_solve_wall is None:
+            self._first_solve_wall = now
+        self._last_solve_wall = now
+
+    def _worker(self) -> None:
+        period_s = self.update_period_ns * 1e-9
+        last = -math.inf
+        while True:
+            with self._wake:
+                while self._pending is None and not self._closed:
+                    self._wake.wait()
+                if self._closed:
+                    return
+                wait = last + period_s - time.monotonic()
+            if wait > 0.0:
+                time.sleep(wait)  # at most one solve per update period
+            with self._lock:
+                if self._pending is None:
+                    continue
+                t_ns, q, key = self._pending
+                self._pending = None
+                self._inflight = True
+                prev = self._eq
+            last = time.monotonic()
+            try:
+                eq = self._solve_to(q, t_ns * 1e-9, prev)
+            except ConvergenceError as exc:
+                with self._lock:
+                    self._failures += 1
+                    self._error = exc
+                    self._inflight = False
+                return
+            with self._lock:
+                self._note_wall()
+                self._store(eq, q, key, t_ns)
+                self._inflight = False
+
+    def wait_idle(self, timeout_s: float = 5.0) -> bool:
+        """Block until the background solver has no request left (True) or timeout (False).
+
+        Raises the solver's :class:`ConvergenceError` if it failed.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                if self._error is not None:
+                    raise self._error
+                if self._pending is None and not self._inflight:
+                    return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.0005)
+
+    def close(self) -> None:
+        """Stop the background solver (idempotent)."""
+        with self._wake:
+            self._closed = True
+            self._wake.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+
+    # ------------------------------------------------------------------ truth
+    def truth(self) -> dict[str, Any]:
+        """What the simulator knows and the estimator must not (keys as RobotPlant's).
+
+        ``psi`` is the equivalent-arc configuration of the solved shape
+        (:meth:`Equilibrium.equivalent_psi`).
+        """
+        with self._lock:
+            eq = self._eq
+            return {
+                "wrench": eq.wrench.copy(),
+                "psi": self._psi.copy(),
+                "tau_true_n": eq.tau.copy(),
+                "tau_measured_n": self._measured.copy(),
+                "tip_rotation": eq.tip_rot.copy(),
+                "tip_position_m": eq.tip_pos.copy(),
+            }
+
+    def equilibrium(self) -> Equilibrium:
+        """The latest solved equilibrium (shape, base wrench, solver counts)."""
+        with self._lock:
+            return self._eq
+
+    def stats(self) -> dict[str, float]:
+        """Solver counters: solves, failures, mean and max solve time, update rate reached."""
+        with self._lock:
+            span = (
+                self._last_solve_wall - self._first_solve_wall
+                if self._first_solve_wall is not None
+                else 0.0
+            )
+            return {
+                "solves": float(self._solves),
+                "failures": float(self._failures),
+                "solve_mean_ms": 1e3 * self._solve_s / max(self._solves, 1),
+                "solve_max_ms": 1e3 * self._solve_max_s,
+                "solve_rate_hz": self._solves / self._solve_s if self._solve_s > 0 else 0.0,
+                "active_span_s": span,
+            }
+
+
+def cosserat_plant_from_scenario(
+    n_segments: int, scenario: Mapping[str, Any] | None
+) -> CosseratPlant:
+    """Build the Cosserat truth plant from a scenario mapping (module doc for the keys)."""
+    scenario = scenario or {}
+    table = scenario.get("plant", {})
+    where = "scenario [plant] (model = 'cosserat')"
+    schema.check_keys(table, where, (), _KEYS)
+    base = RobotModel.from_toml(table["robot"]) if "robot" in table else RobotModel.reference()
+    if base.n_segments != n_segments:
+        raise BadValueError(
+            f"{where}: the truth robot has {base.n_segments} segments but the simulated board "
+            f"is configured for {n_segments}"
+        )
+    gravity_vec = schema.vector(table, "gravity_m_s2", where, 3, (0.0, 0.0, -9.81))
+    robot = truth_robot(
+        base,
+        corrected=False,
+        gravity=schema.boolean(table, "gravity", where, True),
+        gravity_m_s2=gravity_vec,
+        density_kg_m3=schema.number(table, "density_kg_m3", where, default=6450.0, lo=0.0, hi=3e4),
+        spacer_disk_mass_kg=schema.number(
+            table, "spacer_disk_mass_kg", where, default=0.15e-3, lo=0.0, hi=0.1
+        ),
+        spacer_pitch_m=schema.number(
+            table, "spacer_pitch_m", where, default=5e-3, lo=1e-4, hi=1.0, lo_open=True
+        ),
+    )
+    steps = schema.number(table, "steps_per_segment", where, default=10, lo=1, hi=1000)
+    if steps != int(steps):
+        raise BadValueError(f"{where}.steps_per_segment must be an integer, got {steps!r}")
+    model = CosseratRobot(
+        robot,
+        poisson_ratio=schema.number(table, "poisson_ratio", where, default=0.33, lo=0.0, hi=0.49),
+        steps_per_segment=int(steps),
+        axial_stiffness_scale=schema.number(
+            table, "axial_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
+        ),
+    )
+    raw_loads = scenario.get("load", [])
+    if not isinstance(raw_loads, list):
+        raise BadValueError("scenario: [[load]] must be an array of tables")
+    loads = [
+        Load.from_table(t, f"scenario [[load]] #{i + 1}", gravity_vec)
+        for i, t in enumerate(raw_loads)
+    ]
+    return CosseratPlant(
+        model,
+        loads,
+        friction_coulomb_n=schema.number(
+            table, "friction_coulomb_n", where, default=0.3 * GRAM_FORCE_N, lo=0.0, hi=10.0
+        ),
+        friction_static_n=schema.number(
+            table, "friction_static_n", where, default=0.45 * GRAM_FORCE_N, lo=0.0, hi=10.0
+        ),
+        update_period_s=schema.number(
+            table, "update_period_s", where, default=0.005, lo=0.0, hi=1.0
+        ),
+        background=schema.boolean(table, "background", where, True),
+        gravity_m_s2=gravity_vec,
+    )
