@@ -1,18 +1,30 @@
 """``sim://`` and ``sim+serial://``: the real CAN / serial drivers against simulated devices.
 
-The host side is the unchanged :class:`CanBackend` / :class:`SerialBackend`; opening the
-backend starts the device emulator (a thread with its own clock) on a private virtual
-CAN channel or behind a fresh pseudo-terminal, and closing it stops the emulator.
+The host side is the unchanged :class:`CanBackend` / :class:`SerialBackend`. Opening the
+backend starts the simulated board (a device emulator with its own clock) and closing it
+stops the board. Where the board runs:
+
+- by default in a child process (``board_process``), as a real board runs on its own
+  processor: CAN over python-can's ``udp_multicast`` bus on loopback (a private group and
+  port), serial behind the pseudo-terminal the child opens;
+- in this process (``process=0``, or automatically when ``plant_factory``,
+  ``record_samples`` or ``emulator_options`` ask for objects that live here): CAN over a
+  private python-can virtual channel, serial behind a pty, the emulator on ``.emulator``.
+
+Either way ``backend.simulator`` gives the truth and run-time loads (:class:`SimulatorHandle`).
 
 URL query keys: ``segments`` (n), ``seed``, ``scenario`` (path of a scenario TOML whose
 ``[device]`` and ``[faults]`` tables configure the emulator; the whole file goes to the
 plant factory), ``baud`` (sim+serial, default 1000000, also paces the simulated board),
-``fd`` (sim). Keyword options: ``plant_factory``, ``device_config``, ``faults``,
-``scenario`` (a mapping), ``config`` (BackendConfig), ``clock_ns``, ``record_samples``.
+``fd`` (sim), ``process`` (1 = child process, the default; 0 = this process). Keyword
+options: ``plant_factory``, ``device_config``, ``faults``, ``scenario`` (a mapping),
+``config`` (BackendConfig), ``clock_ns``, ``record_samples``, ``emulator_options``,
+``in_process``.
 """
 
 from __future__ import annotations
 
+import asyncio
 import time
 import tomllib
 import uuid
@@ -22,12 +34,24 @@ from typing import Any
 
 from continuum_wrench.actuation.backend import BackendConfig, ClockNs
 from continuum_wrench.actuation.can_backend import CanBackend
+from continuum_wrench.actuation.can_codec import (
+    ID_ACT_FEEDBACK,
+    ID_ACT_STATUS,
+    ID_DEVICE_FAULT,
+    ID_DEVICE_HEARTBEAT,
+    ID_LC_SAMPLE,
+)
 from continuum_wrench.actuation.serial_backend import SerialBackend
 from continuum_wrench.errors import (
     BackendStateError,
     BadValueError,
     ConfigError,
     UnknownKeyError,
+)
+from continuum_wrench.sim_backend.devices.board_process import (
+    BoardProcess,
+    enlarge_receive_buffer,
+    pick_multicast_endpoint,
 )
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
@@ -45,6 +69,20 @@ __all__ = [
     "sim_can_backend",
     "sim_serial_backend",
 ]
+
+
+#: frames the host takes from the shared multicast bus: what the board sends (a bus socket
+#: also receives its own frames; the filters drop them before they are decoded)
+_HOST_FILTERS = [
+    {"can_id": ID_DEVICE_FAULT, "can_mask": 0x7FF},
+    {"can_id": ID_DEVICE_HEARTBEAT, "can_mask": 0x7FF},
+    {"can_id": ID_LC_SAMPLE, "can_mask": 0x7F0},
+    {"can_id": ID_ACT_FEEDBACK, "can_mask": 0x7F0},
+    {"can_id": ID_ACT_STATUS, "can_mask": 0x7F0},
+]
+#: the board in its own process sleeps to each deadline with only a short spin: it has a
+#: core of its own, and a long spin would take CPU from the host on a 2-core machine
+CHILD_SPIN_S = 50e-6
 
 
 def load_scenario(path: str | Path) -> dict[str, Any]:
@@ -84,37 +122,63 @@ def build_model(
 class SimulatorHandle:
     """What a simulated rig offers beyond the wire protocol: its truth and its loads.
 
-    ``backend.simulator`` on every simulated backend. Real hardware has no such handle, so
-    code that needs it (an automatic bench run, the truth topic) checks for it.
+    ``backend.simulator`` on every simulated backend, whether the board runs in a child
+    process (the default) or in this one. Real hardware has no such handle, so code that
+    needs it (an automatic bench run, the truth topic) checks for it.
     """
 
     def __init__(self, backend: _SimMixin) -> None:
         self._backend = backend
 
-    def _plant(self) -> Any:
-        emu = self._backend.emulator
-        if emu is None:
-            raise BackendStateError("the simulated rig is not running: open the backend first")
-        return emu.model.plant
-
     def truth(self) -> Mapping[str, Any] | None:
-        """The plant's ground truth (``wrench``, ``psi``, ...), None before the first sample."""
+        """The plant's ground truth (``wrench``, ``psi``, ...), None before the first tick."""
+        board = self._backend.board
+        if board is not None:
+            return board.truth()
         emu = self._backend.emulator
-        fn = getattr(getattr(emu, "model", None), "plant", None)
-        get = getattr(fn, "truth", None)
+        get = getattr(getattr(getattr(emu, "model", None), "plant", None), "truth", None)
         return get() if callable(get) else None
 
     def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
-        """Replace the external loads now (scenario ``[[load]]`` tables; times count from now)."""
-        plant = self._plant()
-        setter = getattr(plant, "set_loads", None)
+        """Replace the external loads now (scenario ``[[load]]`` tables; times count from now).
+
+        Bad tables raise a typed error naming the key, and change nothing.
+        """
+        board = self._backend.board
+        if board is not None:
+            board.set_loads(tables)
+            return
+        emu = self._backend.emulator
+        if emu is None:
+            raise BackendStateError("the simulated rig is not running: open the backend first")
+        setter = getattr(emu.model.plant, "set_loads", None)
         if not callable(setter):
-            raise BackendStateError(f"the plant {type(plant).__name__} cannot change its loads")
-        setter(list(tables))
+            raise BackendStateError(
+                f"the plant {type(emu.model.plant).__name__} cannot change its loads"
+            )
+        setter([dict(t) for t in tables])
+
+    def inject(self, kind: str, *args: Any) -> None:
+        """Inject a board fault now (see ``DeviceModel.inject``)."""
+        self._call("inject", kind, *args)
+
+    def disconnect(self) -> None:
+        """Unplug the simulated board now."""
+        self._call("disconnect")
+
+    def _call(self, cmd: str, *args: Any) -> Any:
+        board = self._backend.board
+        if board is not None:
+            return board.call(cmd, *args)
+        emu = self._backend.emulator
+        if emu is None:
+            raise BackendStateError("the simulated rig is not running: open the backend first")
+        return getattr(emu, cmd)(*args)
 
 
 class _SimMixin:
     emulator: DeviceEmulator | None
+    board: BoardProcess | None
 
     @property
     def simulator(self) -> SimulatorHandle:
@@ -125,9 +189,23 @@ class _SimMixin:
         o = self._sim_options  # type: ignore[attr-defined]
         return build_model(self.config.n_segments, **o)  # type: ignore[attr-defined]
 
+    def _stop_board(self) -> None:
+        if self.emulator is not None:
+            self.emulator.stop()
+        if self.board is not None:
+            self.board.stop()
+            self.board = None
+
+
+def _in_process(in_process: bool | None, record: bool, emu: Mapping[str, Any], sim: Any) -> bool:
+    """Auto: the board runs in this process only when asked for something that needs it."""
+    if in_process is not None:
+        return in_process
+    return bool(record or emu or sim.get("plant_factory"))
+
 
 class SimCanBackend(_SimMixin, CanBackend):
-    """CanBackend on a private virtual channel with the simulated rig on it."""
+    """CanBackend with the simulated rig on a private bus (see the module docstring)."""
 
     def __init__(
         self,
@@ -137,30 +215,63 @@ class SimCanBackend(_SimMixin, CanBackend):
         fd: bool = False,
         record_samples: bool = False,
         emulator_options: Mapping[str, Any] | None = None,
+        in_process: bool | None = None,
         **sim_options: Any,
     ) -> None:
-        channel = f"sim-{uuid.uuid4().hex[:12]}"
-        super().__init__("virtual", channel, fd=fd, config=config, clock_ns=clock_ns)
-        self.url = f"sim://?channel={channel}"
         self._sim_options = sim_options
         self._record = record_samples
         self._emu_options = dict(emulator_options or {})
+        self.in_process = _in_process(in_process, record_samples, self._emu_options, sim_options)
+        if self.in_process:
+            channel = f"sim-{uuid.uuid4().hex[:12]}"
+            super().__init__("virtual", channel, fd=fd, config=config, clock_ns=clock_ns)
+            self.url = f"sim://?channel={channel}&process=0"
+        else:
+            group, port = pick_multicast_endpoint()
+            super().__init__(
+                "udp_multicast",
+                group,
+                fd=fd,
+                config=config,
+                clock_ns=clock_ns,
+                bus_kwargs={"port": port, "fd": fd, "can_filters": _HOST_FILTERS},
+            )
+            self.port = port
+            self.url = f"sim://?group={group}&port={port}"
         self.emulator: CanDeviceEmulator | None = None
+        self.board: BoardProcess | None = None
 
     async def _open_link(self) -> None:
-        model = self._model()
-        self.emulator = CanDeviceEmulator(
-            model, self.channel, fd=self.fd, record_samples=self._record, **self._emu_options
-        )
-        self.emulator.start()
-        await super()._open_link()
+        if self.in_process:
+            model = self._model()
+            self.emulator = CanDeviceEmulator(
+                model, self.channel, fd=self.fd, record_samples=self._record, **self._emu_options
+            )
+            self.emulator.start()
+        else:
+            self.board = BoardProcess(
+                "can",
+                self.config.n_segments,
+                self._sim_options,
+                {"spin_s": CHILD_SPIN_S},
+                channel=self.channel,
+                port=self.port,
+                fd=self.fd,
+            )
+            await asyncio.to_thread(self.board.start)
+        try:
+            await super()._open_link()
+        except BaseException:
+            self._stop_board()
+            raise
+        if not self.in_process:
+            enlarge_receive_buffer(self._bus)
 
     async def _close_link(self) -> None:
         try:
             await super()._close_link()
         finally:
-            if self.emulator is not None:
-                self.emulator.stop()
+            self._stop_board()
 
 
 class SimSerialBackend(_SimMixin, SerialBackend):
@@ -174,37 +285,50 @@ class SimSerialBackend(_SimMixin, SerialBackend):
         clock_ns: ClockNs = time.monotonic_ns,
         record_samples: bool = False,
         emulator_options: Mapping[str, Any] | None = None,
+        in_process: bool | None = None,
         **sim_options: Any,
     ) -> None:
         super().__init__("<pty>", baud=baud, config=config, clock_ns=clock_ns)
-        self.url = f"sim+serial://?baud={baud}"
         self._sim_options = sim_options
         self._record = record_samples
         self._emu_options = dict(emulator_options or {})
+        self.in_process = _in_process(in_process, record_samples, self._emu_options, sim_options)
+        self.url = f"sim+serial://?baud={baud}" + ("&process=0" if self.in_process else "")
         self.emulator: SerialDeviceEmulator | None = None
+        self.board: BoardProcess | None = None
 
     async def _open_link(self) -> None:
-        model = self._model()
-        self.emulator = SerialDeviceEmulator(
-            model, baud=self.baud, record_samples=self._record, **self._emu_options
-        )
-        self.port = self.emulator.path
-        self.emulator.start()
+        if self.in_process:
+            model = self._model()
+            self.emulator = SerialDeviceEmulator(
+                model, baud=self.baud, record_samples=self._record, **self._emu_options
+            )
+            self.port = self.emulator.path
+            self.emulator.start()
+        else:
+            self.board = BoardProcess(
+                "serial",
+                self.config.n_segments,
+                self._sim_options,
+                {"spin_s": CHILD_SPIN_S},
+                baud=self.baud,
+            )
+            info = await asyncio.to_thread(self.board.start)
+            self.port = info["path"]
         try:
             await super()._open_link()
         except BaseException:
-            self.emulator.stop()
+            self._stop_board()
             raise
 
     async def _close_link(self) -> None:
         try:
             await super()._close_link()
         finally:
-            if self.emulator is not None:
-                self.emulator.stop()
+            self._stop_board()
 
 
-_SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd"}
+_SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process"}
 
 
 def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[str, Any]:
@@ -224,6 +348,11 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
     DeviceConfig.from_mapping(scenario.get("device", {}), n_segments=n)
     if seed is not None:
         options.setdefault("seed", seed)
+    if "process" in query:
+        flag = query["process"].lower()
+        if flag not in ("0", "1", "true", "false", "yes", "no"):
+            raise BadValueError(f"{url}: process must be 0 or 1, got {query['process']!r}")
+        options.setdefault("in_process", flag in ("0", "false", "no"))
     if "config" not in options or options["config"] is None:
         options["config"] = BackendConfig(n_segments=n)
     return options

@@ -1,13 +1,27 @@
-"""The simulated rig as CAN nodes on python-can's in-process virtual bus."""
+"""The simulated rig as CAN nodes on a python-can bus.
+
+In-process (``sim://?process=0``) the bus is python-can's virtual bus; with the board in a
+child process (the default) it is python-can's ``udp_multicast`` bus on the loopback
+interface, the one python-can bus that crosses processes without a kernel module.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import threading
+from collections.abc import Mapping
+from typing import Any
 
 import can
 
-from continuum_wrench.actuation.can_codec import CanCodec, CanDecoder, CanFrame
+from continuum_wrench.actuation.can_codec import (
+    ID_ACT_SETPOINT,
+    ID_HOST_COMMAND,
+    ID_HOST_HEARTBEAT,
+    CanCodec,
+    CanDecoder,
+    CanFrame,
+)
 from continuum_wrench.actuation.messages import Message
 from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
 from continuum_wrench.sim_backend.devices.model import DeviceModel
@@ -16,7 +30,7 @@ __all__ = ["CanDeviceEmulator"]
 
 
 class CanDeviceEmulator(DeviceEmulator):
-    """Board + actuator nodes on ``can.Bus(interface="virtual", channel=channel)``.
+    """Board + actuator nodes on ``can.Bus(interface=interface, channel=channel)``.
 
     A corrupted frame on a real bus fails the CAN CRC and is destroyed by an error frame;
     so an injected corruption here means the frame never arrives (counted in
@@ -30,15 +44,23 @@ class CanDeviceEmulator(DeviceEmulator):
         *,
         id_offset: int = 0,
         fd: bool = False,
+        interface: str = "virtual",
+        bus_kwargs: Mapping[str, Any] | None = None,
         **kwargs: object,
     ) -> None:
         super().__init__(model, **kwargs)  # type: ignore[arg-type]
         self.channel = channel
         self.codec = CanCodec(model.config.n_segments, id_offset=id_offset, fd=fd)
         self.decoder = CanDecoder(self.codec)
-        self._bus: can.BusABC | None = can.Bus(
-            interface="virtual", channel=channel, receive_own_messages=False
+        opts: dict[str, Any] = {"receive_own_messages": False}
+        opts.update(bus_kwargs or {})
+        #: frames the board takes: the host's (a udp_multicast socket also receives the
+        #: board's own frames; python-can's filters would end a ``recv(timeout=0)`` drain
+        #: at the first of them, so the ids are checked here)
+        self.host_ids = frozenset(
+            base + id_offset for base in (ID_HOST_COMMAND, ID_HOST_HEARTBEAT, ID_ACT_SETPOINT)
         )
+        self._bus: can.BusABC | None = can.Bus(interface=interface, channel=channel, **opts)
         self._bus_lock = threading.Lock()
 
     def _receive(self) -> list[Message]:
@@ -46,8 +68,9 @@ class CanDeviceEmulator(DeviceEmulator):
         out: list[Message] = []
         if bus is None:
             return out
+        ids = self.host_ids
         while (m := bus.recv(timeout=0)) is not None:
-            if m.is_error_frame or m.is_remote_frame:
+            if m.is_error_frame or m.is_remote_frame or m.arbitration_id not in ids:
                 continue
             out += self.decoder.feed(CanFrame(m.arbitration_id, bytes(m.data), m.is_fd))
         self.stats.decode_errors = self.decoder.stats.errors

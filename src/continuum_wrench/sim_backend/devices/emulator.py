@@ -15,6 +15,7 @@ from __future__ import annotations
 import abc
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,8 +51,11 @@ class DeviceEmulator(abc.ABC):
         spin_s: float = 150e-6,
         max_catch_up_s: float = 0.5,
         record_samples: bool = False,
+        on_tick: Callable[[int], None] | None = None,
     ) -> None:
         self.model = model
+        #: called at the end of every tick with its time (e.g. to publish the plant's truth)
+        self.on_tick = on_tick
         self.faults: FaultPlan = model.faults
         self.stats = EmulatorStats()
         self.period_ns = int(model.config.sample_period_s * 1e9)
@@ -153,6 +157,8 @@ class DeviceEmulator(abc.ABC):
             for msg in out:
                 self._emit(msg)
             self._flush()
+            if self.on_tick is not None:
+                self.on_tick(t_ns)
             k += 1
 
     def _do_disconnect(self) -> None:

@@ -1,0 +1,461 @@
+"""The simulated board in a child process: its own interpreter, its own GIL, its own core.
+
+``sim://`` and ``sim+serial://`` run the device emulator here by default, as a real rig's
+board runs on its own processor: the board's 1 kHz tick (plant, 12-bit load cells, frame
+encoding) then never competes with the acquisition loop for the interpreter lock. The host
+side is unchanged and talks to it over a real transport that crosses processes:
+
+- CAN: python-can's ``udp_multicast`` bus on the loopback interface (a private group and
+  port per board, receive buffers enlarged so a stalled reader does not lose frames);
+- serial: the pseudo-terminal the board opens (its slave path comes back at start-up).
+
+What a real rig cannot offer travels beside the wire: the plant's truth through a small
+shared-memory block the board rewrites after every tick (a sequence lock, no round trip per
+read), and run-time commands (``set_loads``, fault injection) through a pipe with an
+acknowledgement, so a bad load table raises in the caller.
+
+Children are forked by a small fork server of our own (one per host process, started with
+``python -m`` on first use, single-threaded, the heavy imports preloaded), not by
+``multiprocessing``: its ``spawn`` and ``forkserver`` methods re-import the user's main
+script in every child (a script without a ``__main__`` guard would run again), and a plain
+``fork`` of the multi-threaded host is unsafe. A board exits when its host goes away (its
+control socket closes), the server when the host process does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import mmap
+import os
+import pickle
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from continuum_wrench.errors import (
+    BackendStateError,
+    BackendUnavailableError,
+    ContinuumWrenchError,
+    DisconnectedError,
+)
+
+__all__ = ["TRUTH_KEYS", "BoardProcess", "pick_multicast_endpoint"]
+
+#: the truth entries carried through shared memory: (key, shape for n segments)
+TRUTH_KEYS: tuple[tuple[str, Any], ...] = (
+    ("wrench", lambda n: (6,)),
+    ("psi", lambda n: (2 * n,)),
+    ("tau_true_n", lambda n: (3 * n,)),
+    ("tau_measured_n", lambda n: (3 * n,)),
+    ("tip_rotation", lambda n: (3, 3)),
+    ("tip_position_m", lambda n: (3,)),
+)
+#: socket receive buffer asked for on both ends of the multicast bus (capped by rmem_max)
+RCVBUF_BYTES = 4 * 1024 * 1024
+START_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 5.0
+CALL_TIMEOUT_S = 5.0
+
+#: the largest request the fork server takes (a pickled scenario; seqpacket keeps bounds)
+MAX_REQUEST_BYTES = 1 << 20
+
+
+class _ForkServer:
+    """``python -m ...board_process --serve FD``: forks one board per request (module doc)."""
+
+    def __init__(self) -> None:
+        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        env = dict(os.environ)
+        src = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+        env["PYTHONPATH"] = os.pathsep.join([src, *sys.path])
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", __name__, "--serve", str(theirs.fileno())],
+                pass_fds=[theirs.fileno()],
+                stdin=subprocess.DEVNULL,
+                env=env,
+            )
+        finally:
+            theirs.close()
+        self.sock = mine
+        self.lock = threading.Lock()
+
+    def fork(self, spec: Mapping[str, Any], fds: Sequence[int]) -> int:
+        """Ask for a board child with these file descriptors; returns its pid."""
+        data = pickle.dumps(dict(spec))
+        if len(data) > MAX_REQUEST_BYTES:
+            raise BackendUnavailableError(
+                f"the simulated board's options are too large ({len(data)} bytes pickled)"
+            )
+        with self.lock:
+            socket.send_fds(self.sock, [data], list(fds))
+            reply = self.sock.recv(64)
+        if not reply:
+            raise BackendUnavailableError("the simulated-board fork server exited")
+        return int(reply.decode())
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+
+_server_lock = threading.Lock()
+_server: _ForkServer | None = None
+
+
+def _fork_server() -> _ForkServer:
+    global _server
+    with _server_lock:
+        if _server is None or not _server.alive:
+            _server = _ForkServer()
+        return _server
+
+
+def _serve_forks(fd: int) -> None:
+    """The fork server's loop (a single-threaded process: forking it is safe)."""
+    import continuum_wrench.sim_backend.devices.backends
+    import continuum_wrench.sim_backend.devices.can_device
+    import continuum_wrench.sim_backend.devices.serial_device
+    import continuum_wrench.sim_backend.plant  # noqa: F401
+
+    signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # children are reaped by the kernel
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the host decides when boards stop
+    sock = socket.socket(fileno=fd)
+    while True:
+        try:
+            data, fds, _flags, _addr = socket.recv_fds(sock, MAX_REQUEST_BYTES, 4)
+        except OSError:
+            return
+        if not data:
+            return  # the host is gone
+        pid = os.fork()
+        if pid == 0:  # the board
+            code = 0
+            try:
+                sock.close()
+                signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+                spec = pickle.loads(data)
+                _serve(Connection(fds[0]), fds[1], spec)
+            except BaseException:
+                code = 1
+            finally:
+                os._exit(code)
+        for f in fds:
+            os.close(f)
+        sock.send(str(pid).encode())
+
+
+def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
+    out, offset = [], 2  # [0] sequence lock, [1] 1.0 once a truth was written
+    for key, shape_of in TRUTH_KEYS:
+        shape = shape_of(n_segments)
+        size = int(np.prod(shape))
+        out.append((key, shape, offset, offset + size))
+        offset += size
+    return out
+
+
+def _truth_size(n_segments: int) -> int:
+    return _layout(n_segments)[-1][3]
+
+
+def pick_multicast_endpoint() -> tuple[str, int]:
+    """A private (group, port) for one board: administratively scoped 239.255.0.0/16."""
+    rnd = random.SystemRandom()
+    group = f"239.255.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}"
+    return group, rnd.randrange(20000, 60000)
+
+
+def enlarge_receive_buffer(bus: Any) -> None:
+    """Ask for :data:`RCVBUF_BYTES` on a udp_multicast bus's socket (best effort)."""
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if isinstance(sock, socket.socket):
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+
+
+# ---------------------------------------------------------------------- the child side
+class _TruthWriter:
+    """Copies the plant's truth into shared memory after every tick (sequence lock)."""
+
+    def __init__(self, buf: np.ndarray, plant: Any, n_segments: int) -> None:
+        self.buf = buf
+        self.get = getattr(plant, "truth", None)
+        self.layout = _layout(n_segments)
+
+    def __call__(self, _t_ns: int) -> None:
+        if not callable(self.get):
+            return
+        truth = self.get()
+        b = self.buf
+        b[0] += 1.0  # odd: writing
+        for key, _shape, lo, hi in self.layout:
+            value = truth.get(key)
+            if value is not None:
+                b[lo:hi] = np.ravel(value)
+        b[1] = 1.0
+        b[0] += 1.0  # even: consistent
+
+
+def _serve(conn: Connection, truth_fd: int, spec: Mapping[str, Any]) -> None:
+    """Board entry point: build it, report ready, serve commands until told to stop."""
+    from continuum_wrench.sim_backend.devices.backends import build_model
+
+    n = int(spec["n_segments"])
+    shm = mmap.mmap(truth_fd, _truth_size(n) * 8)
+    os.close(truth_fd)
+    emulator: Any = None
+    try:
+        try:
+            model = build_model(n, **spec["sim_options"])
+            buf = np.ndarray((_truth_size(n),), dtype=np.float64, buffer=shm)
+            options = dict(spec["emulator_options"])
+            options.setdefault("on_tick", _TruthWriter(buf, model.plant, n))
+            if spec["kind"] == "can":
+                from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
+
+                emulator = CanDeviceEmulator(
+                    model,
+                    spec["channel"],
+                    fd=spec["fd"],
+                    interface="udp_multicast",
+                    bus_kwargs={"port": spec["port"], "fd": spec["fd"]},
+                    **options,
+                )
+                enlarge_receive_buffer(emulator._bus)
+                info: dict[str, Any] = {}
+            else:
+                from continuum_wrench.sim_backend.devices.serial_device import (
+                    SerialDeviceEmulator,
+                )
+
+                emulator = SerialDeviceEmulator(model, baud=spec["baud"], **options)
+                info = {"path": emulator.path}
+            emulator.start()
+        except ContinuumWrenchError as exc:
+            conn.send(("error", exc))
+            return
+        except Exception as exc:  # anything else: report it typed, by name
+            conn.send(("error", BackendUnavailableError(f"simulated board: {exc!r}")))
+            return
+        conn.send(("ready", info))
+        while True:
+            try:
+                if not conn.poll(0.2):
+                    if emulator.error is not None:
+                        return  # the board thread died: the host sees a silent board
+                    continue
+                cmd, args = conn.recv()
+            except (EOFError, OSError):
+                return  # the parent is gone
+            if cmd == "stop":
+                emulator.stop()
+                emulator = None
+                with contextlib.suppress(OSError):
+                    conn.send(("ok", None))
+                return
+            try:
+                if cmd == "set_loads":
+                    setter = getattr(model.plant, "set_loads", None)
+                    if not callable(setter):
+                        raise BackendStateError(
+                            f"the plant {type(model.plant).__name__} cannot change its loads"
+                        )
+                    setter(args[0])
+                    result: Any = None
+                elif cmd in ("inject", "disconnect", "drop_samples"):
+                    result = getattr(emulator, cmd)(*args)
+                elif cmd == "stats":
+                    result = dict(vars(emulator.stats))
+                else:
+                    raise BackendStateError(f"simulated board: unknown command {cmd!r}")
+            except ContinuumWrenchError as exc:
+                conn.send(("error", exc))
+            except Exception as exc:
+                conn.send(("error", BackendStateError(f"simulated board: {exc!r}")))
+            else:
+                conn.send(("ok", result))
+    finally:
+        if emulator is not None:
+            with contextlib.suppress(Exception):
+                emulator.stop()
+        conn.close()
+
+
+# ---------------------------------------------------------------------- the host side
+class BoardProcess:
+    """Start, talk to and stop a simulated board in a child process (see module doc)."""
+
+    def __init__(
+        self,
+        kind: str,
+        n_segments: int,
+        sim_options: Mapping[str, Any],
+        emulator_options: Mapping[str, Any] | None = None,
+        *,
+        channel: str = "",
+        port: int = 0,
+        fd: bool = False,
+        baud: int | None = None,
+    ) -> None:
+        if kind not in ("can", "serial"):
+            raise BackendStateError(f"unknown board transport {kind!r}")
+        self.kind = kind
+        self.n_segments = n_segments
+        self._spec = {
+            "kind": kind,
+            "n_segments": n_segments,
+            "sim_options": dict(sim_options),
+            "emulator_options": dict(emulator_options or {}),
+            "channel": channel,
+            "port": port,
+            "fd": fd,
+            "baud": baud,
+        }
+        self._pid: int | None = None
+        self._conn: Connection | None = None
+        self._mm: mmap.mmap | None = None
+        self._buf: np.ndarray | None = None
+        self._lock = threading.Lock()
+        self.info: dict[str, Any] = {}
+
+    # -------------------------------------------------------------- lifecycle
+    def start(self) -> dict[str, Any]:
+        """Start the board and wait until it runs; returns what it reported."""
+        size = _truth_size(self.n_segments) * 8
+        memfd = os.memfd_create("continuum-wrench-truth")
+        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            os.ftruncate(memfd, size)
+            self._mm = mmap.mmap(memfd, size)
+            self._buf = np.ndarray((size // 8,), dtype=np.float64, buffer=self._mm)
+            self._pid = _fork_server().fork(self._spec, [theirs.fileno(), memfd])
+        except (OSError, BackendUnavailableError) as exc:
+            mine.close()
+            self._release()
+            raise BackendUnavailableError(
+                f"cannot start the simulated board process ({exc}); use process=0 to run "
+                "it in this process"
+            ) from exc
+        finally:
+            theirs.close()
+            os.close(memfd)
+        conn = Connection(mine.detach())
+        self._conn = conn
+        try:
+            ready = conn.poll(START_TIMEOUT_S)
+            status, payload = conn.recv() if ready else ("timeout", None)
+        except (EOFError, OSError) as exc:
+            self.stop()
+            raise BackendUnavailableError(
+                "the simulated board process died while starting; run with process=0 "
+                "to see its error in this process"
+            ) from exc
+        if status == "timeout":
+            self.stop()
+            raise BackendUnavailableError(
+                f"the simulated board process did not start within {START_TIMEOUT_S:.0f} s"
+            )
+        if status != "ready":
+            self.stop()
+            raise payload
+        self.info = dict(payload)
+        return self.info
+
+    def stop(self) -> None:
+        """Stop the board (idempotent): a polite request, then SIGTERM, then SIGKILL."""
+        conn, pid = self._conn, self._pid
+        self._conn = self._pid = None
+        answered = False
+        if conn is not None:
+            with contextlib.suppress(OSError, EOFError):
+                conn.send(("stop", ()))
+                if conn.poll(STOP_TIMEOUT_S):
+                    conn.recv()
+                    answered = True
+            conn.close()
+        if pid is not None and not answered:
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    break
+                time.sleep(0.1)
+        self._release()
+
+    def _release(self) -> None:
+        self._buf = None
+        if self._mm is not None:
+            with contextlib.suppress(Exception):
+                self._mm.close()
+            self._mm = None
+
+    @property
+    def alive(self) -> bool:
+        return self._conn is not None
+
+    @property
+    def pid(self) -> int | None:
+        """Process id of the board (None when stopped)."""
+        return self._pid
+
+    # -------------------------------------------------------------- beside the wire
+    def truth(self) -> dict[str, Any] | None:
+        """The latest truth the board published, None before its first tick."""
+        buf = self._buf
+        if buf is None:
+            return None
+        for _ in range(1000):
+            s1 = buf[0]
+            if s1 % 2.0:
+                time.sleep(0)
+                continue
+            data = buf.copy()
+            if buf[0] == s1:
+                break
+        else:
+            return None
+        if data[1] != 1.0:
+            return None
+        out: dict[str, Any] = {}
+        for key, shape, lo, hi in _layout(self.n_segments):
+            out[key] = data[lo:hi].reshape(shape)
+        return out
+
+    def call(self, cmd: str, *args: Any) -> Any:
+        """Run a command in the child and return its result (its typed error is raised)."""
+        with self._lock:
+            conn = self._conn
+            if conn is None:
+                raise DisconnectedError("the simulated board process is not running")
+            try:
+                conn.send((cmd, args))
+                if not conn.poll(CALL_TIMEOUT_S):
+                    raise DisconnectedError(
+                        f"the simulated board did not answer {cmd!r} in {CALL_TIMEOUT_S:.0f} s"
+                    )
+                status, payload = conn.recv()
+            except (EOFError, OSError) as exc:
+                raise DisconnectedError(f"the simulated board process is gone ({exc})") from exc
+        if status == "error":
+            raise payload
+        return payload
+
+    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
+        self.call("set_loads", [dict(t) for t in tables])
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--serve":
+        _serve_forks(int(sys.argv[2]))
+    else:
+        sys.exit("usage: python -m continuum_wrench.sim_backend.devices.board_process --serve FD")

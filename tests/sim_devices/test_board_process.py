@@ -1,0 +1,121 @@
+"""The simulated board in its own process (the default of sim:// and sim+serial://)."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from continuum_wrench.actuation.registry import open_backend
+from continuum_wrench.errors import BadValueError, UnknownKeyError
+
+SRC = str(Path(__file__).resolve().parents[2] / "src")
+G0 = 9.80665
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie of the fork server is reaped by the kernel (SIGCHLD ignored)
+    return True
+
+
+@pytest.mark.parametrize("url", ["sim://", "sim+serial://"])
+def test_the_board_runs_in_another_process_and_stops_with_the_backend(url):
+    async def main():
+        async with open_backend(url) as b:
+            assert b.emulator is None and b.board is not None
+            pid = b.board.pid
+            assert pid is not None and pid != os.getpid() and _alive(pid)
+            first = await b.read_sample()
+            for _ in range(300):
+                last = await b.read_sample()
+            assert b.stats.gaps == 0 and last.seq - first.seq == 300
+            truth = b.simulator.truth()
+            assert truth is not None and truth["psi"].shape == (6,)
+            b.simulator.set_loads([{"kind": "weight", "mass_g": 10.0, "direction": [0, 1, 0]}])
+            for _ in range(20):
+                await b.read_sample()
+            assert np.allclose(b.simulator.truth()["wrench"][:3], [0.0, 10e-3 * G0, 0.0])
+            with pytest.raises(UnknownKeyError, match="mass_kg"):
+                b.simulator.set_loads([{"kind": "weight", "mass_kg": 0.01}])
+        return pid
+
+    pid = asyncio.run(main())
+    for _ in range(50):
+        if not _alive(pid):
+            break
+        time.sleep(0.1)
+    assert not _alive(pid)
+
+
+def test_process_query_key_is_checked_and_process_0_runs_in_this_process():
+    with pytest.raises(BadValueError, match="process"):
+        open_backend("sim://?process=maybe")
+
+    async def main():
+        async with open_backend("sim://?process=0") as b:
+            assert b.board is None and b.emulator is not None
+            await b.read_sample()
+
+    asyncio.run(main())
+
+
+def test_a_script_without_a_main_guard_is_not_run_again_in_the_board(tmp_path):
+    """multiprocessing's spawn/forkserver would re-import the script in the child."""
+    marker = tmp_path / "runs.txt"
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import asyncio\n"
+        "from continuum_wrench.actuation.registry import open_backend\n"
+        f"open({str(marker)!r}, 'a').write('run\\n')\n"
+        "async def main():\n"
+        "    async with open_backend('sim://') as b:\n"
+        "        for _ in range(50):\n"
+        "            await b.read_sample()\n"
+        "asyncio.run(main())\n"
+    )
+    env = dict(os.environ, PYTHONPATH=SRC)
+    subprocess.run([sys.executable, str(script)], check=True, timeout=120, env=env)
+    assert marker.read_text() == "run\n"
+
+
+def test_the_board_exits_when_its_host_is_killed(tmp_path):
+    pid_file = tmp_path / "pid"
+    script = tmp_path / "host.py"
+    script.write_text(
+        "import asyncio, time\n"
+        "from continuum_wrench.actuation.registry import open_backend\n"
+        "async def main():\n"
+        "    async with open_backend('sim+serial://') as b:\n"
+        f"        open({str(pid_file)!r}, 'w').write(str(b.board.pid))\n"
+        "        while True:\n"
+        "            await b.read_sample()\n"
+        "asyncio.run(main())\n"
+    )
+    env = dict(os.environ, PYTHONPATH=SRC)
+    host = subprocess.Popen([sys.executable, str(script)], env=env)
+    try:
+        for _ in range(300):
+            if pid_file.exists() and pid_file.read_text():
+                break
+            time.sleep(0.1)
+        board = int(pid_file.read_text())
+        assert _alive(board)
+    finally:
+        host.send_signal(signal.SIGKILL)
+        host.wait(30)
+    for _ in range(100):
+        if not _alive(board):
+            break
+        time.sleep(0.1)
+    assert not _alive(board)
