@@ -48,3 +48,44 @@ EVENTS = [
     {"level": "warn", "code": "supervisor.gap", "text": "sample gap of 2"},
     {"level": "error", "code": "recording.stopped", "text": "disk full"},
 ]
+
+
+def teleop_cycle(i: int) -> dict[str, dict[str, Any]]:
+    """Records of the teleoperation topics (published every 100 cycles in the round trip)."""
+    s = math.sin(i * 1e-3)
+    counters = {
+        name: (i * (k + 3)) % 997
+        for k, name in enumerate(
+            (
+                "accepted",
+                "malformed",
+                "forged",
+                "ended_session",
+                "foreign_session",
+                "replayed",
+                "stale",
+                "invalid",
+                "feedback_sent",
+                "refused_position",
+                "refused_force",
+                "refused_limits",
+            )
+        )
+    }
+    return {
+        "/teleop/target": {
+            "position_m": [0.01 * s, -0.002, 0.11],
+            "orientation_wxyz": [math.cos(0.1 * s), math.sin(0.1 * s), 0.0, 0.0],
+        },
+        "/teleop/tip": {"position_m": [0.0101, -0.0021, 0.1099], "orientation_wxyz": [1, 0, 0, 0]},
+        "/teleop/feedback": {"force_n": [0.1 * s, 0.0, -0.2], "torque_nm": [0.0, 1e-3, 0.0]},
+        "/teleop/status": {
+            "state": i % 5,
+            "coupled": i % 2 == 0,
+            "deadman": i % 3 == 0,
+            "session": 0xFEDCBA9876543210,
+            "command_seq": i,
+            "command_age_ns": -1 if i == 0 else 1500 + i,
+            **counters,
+        },
+    }

@@ -18,7 +18,7 @@ from continuum_wrench.logging import (
 )
 from continuum_wrench.logging.mcap_io import MAX_CHUNK_SIZE
 
-from .records import EVENTS, cycle
+from .records import EVENTS, cycle, teleop_cycle
 
 INFO = RecordingInfo(
     robot_config_toml="[robot]\nn_segments = 3\nlength_m = [0.1, 0.1, 0.1]\n",
@@ -43,6 +43,9 @@ def _write(path, n=300, **kw):
                 ev = EVENTS[(i // 100) % len(EVENTS)]
                 rec.publish("/events", stamp, ev)
                 expected.append(("/events", stamp, ev))
+                for topic, record in teleop_cycle(i).items():
+                    rec.publish(topic, stamp, record)
+                    expected.append((topic, stamp, record))
     return expected
 
 
@@ -207,4 +210,4 @@ def test_fast_replay_decoders_agree_with_the_generic_ros2_decoder(tmp_path):
     _write(path, n=200)
     with Recording(path) as fast, Recording(path, fast_decode=False) as generic:
         a, b = list(fast.iter()), list(generic.iter())
-    assert a == b and len(a) == 200 * 7 + 2
+    assert a == b and len(a) == 200 * 7 + 2 + 2 * len(teleop_cycle(0))

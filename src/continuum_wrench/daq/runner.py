@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import inspect
 import json
 import signal
 import sys
 import time
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -87,6 +88,10 @@ class RunOptions:
     signals: bool = True  # install SIGINT/SIGTERM handlers (main thread only)
     supervisor: Supervisor | None = None  # default: Supervisor() (50 ms stale rule)
     switch_interval_s: float = SWITCH_INTERVAL_S  # sys.setswitchinterval during the run
+    #: called with the service once the backend is open (and enabled for --psi-deg), just
+    #: before the loop starts; awaited if it returns an awaitable (teleop attaches its
+    #: controller and link here, ``move`` starts its move)
+    on_start: Callable[[AcquisitionService], Any] | None = None
 
 
 def _is_sim(url: str) -> bool:
@@ -351,6 +356,10 @@ async def _run(o: RunOptions) -> dict[str, Any]:
                     installed.append(sig)
         if setup.psi_rad is not None:
             await backend.enable()
+        if o.on_start is not None:
+            started = o.on_start(service)
+            if inspect.isawaitable(started):
+                await started
         run_task = asyncio.create_task(service.run(None))
         watch = asyncio.create_task(_stop_after(service, stamps, o.duration_s))
         move_task = None

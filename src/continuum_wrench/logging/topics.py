@@ -117,6 +117,59 @@ int64 published_ns
 uint32 seq""",
 )
 
+POSE_STAMPED_MSGDEF = _msgdef(
+    """std_msgs/Header header
+geometry_msgs/Pose pose""",
+    _HEADER,
+    _TIME,
+    """MSG: geometry_msgs/Pose
+Point position
+Quaternion orientation""",
+    """MSG: geometry_msgs/Point
+float64 x
+float64 y
+float64 z""",
+    """MSG: geometry_msgs/Quaternion
+float64 x
+float64 y
+float64 z
+float64 w""",
+)
+
+#: drop categories of the master link, in /teleop/status (teleop.link.DROP_CATEGORIES)
+TELEOP_COUNTERS = (
+    "accepted",
+    "malformed",
+    "forged",
+    "ended_session",
+    "foreign_session",
+    "replayed",
+    "stale",
+    "invalid",
+    "feedback_sent",
+    "refused_position",
+    "refused_force",
+    "refused_limits",
+)
+
+TELEOP_STATUS_MSGDEF = _msgdef(
+    """# Teleoperation supervisor state and master-link counters (continuum_wrench.teleop).
+# state: 0 DISABLED, 1 ARMED, 2 ENGAGED, 3 HOLD, 4 FAULT; coupled: master motion moves the tip
+# command_age_ns: loop time minus the newest accepted command's arrival (-1: none)
+# counters (cumulative): accepted datagrams, drops per category, feedback sent, refusals
+std_msgs/Header header
+uint8 state
+bool coupled
+bool deadman
+uint64 session
+uint64 command_seq
+int64 command_age_ns
+"""
+    + "\n".join(f"uint64 {name}" for name in TELEOP_COUNTERS),
+    _HEADER,
+    _TIME,
+)
+
 #: Event level names and their rcl_interfaces/msg/Log numbers.
 LOG_LEVELS: dict[str, int] = {"debug": 10, "info": 20, "warn": 30, "error": 40, "fatal": 50}
 _LEVEL_NAMES = {v: k for k, v in LOG_LEVELS.items()}
@@ -280,6 +333,35 @@ def _enc_timing(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, An
     }
 
 
+def _enc_pose(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
+    p = _floats(_key(r, "position_m", topic), topic, "position_m", 3)
+    q = _floats(_key(r, "orientation_wxyz", topic), topic, "orientation_wxyz", 4)
+    return {
+        "header": _header(stamp_ns),
+        "pose": {
+            "position": {"x": p[0], "y": p[1], "z": p[2]},
+            "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]},
+        },
+    }
+
+
+def _enc_teleop_status(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
+    u64 = (0, 2**64 - 1)
+    i64 = (-(2**63), 2**63 - 1)
+    msg: dict[str, Any] = {
+        "header": _header(stamp_ns),
+        "state": _int(_key(r, "state", topic), topic, "state", 0, 255),
+        "coupled": bool(_key(r, "coupled", topic)),
+        "deadman": bool(_key(r, "deadman", topic)),
+        "session": _int(_key(r, "session", topic), topic, "session", *u64),
+        "command_seq": _int(_key(r, "command_seq", topic), topic, "command_seq", *u64),
+        "command_age_ns": _int(_key(r, "command_age_ns", topic), topic, "command_age_ns", *i64),
+    }
+    for name in TELEOP_COUNTERS:
+        msg[name] = _int(_key(r, name, topic), topic, name, *u64)
+    return msg
+
+
 # --- decoders: decoded ROS 2 message -> record ----------------------------------------------
 
 
@@ -316,6 +398,18 @@ def _dec_event(m: Any) -> dict[str, Any]:
 
 def _dec_timing(m: Any) -> dict[str, Any]:
     return {"arrival_ns": m.arrival_ns, "published_ns": m.published_ns, "seq": m.seq}
+
+
+def _dec_pose(m: Any) -> dict[str, Any]:
+    p, q = m.pose.position, m.pose.orientation
+    return {"position_m": [p.x, p.y, p.z], "orientation_wxyz": [q.w, q.x, q.y, q.z]}
+
+
+def _dec_teleop_status(m: Any) -> dict[str, Any]:
+    keys = ("state", "coupled", "deadman", "session", "command_seq", "command_age_ns")
+    out = {k: getattr(m, k) for k in (*keys, *TELEOP_COUNTERS)}
+    out["coupled"], out["deadman"] = bool(m.coupled), bool(m.deadman)
+    return out
 
 
 @dataclass(frozen=True)
@@ -412,6 +506,50 @@ TOPICS: dict[str, TopicSpec] = {
             _enc_timing,
             _dec_timing,
             "per-cycle latency: sample arrival and estimate publication, monotonic ns",
+        ),
+        _spec(
+            "/teleop/target",
+            "geometry_msgs/msg/PoseStamped",
+            POSE_STAMPED_MSGDEF,
+            ("position_m", "orientation_wxyz"),
+            _enc_pose,
+            _dec_pose,
+            "teleoperation: the tip pose the master commands, {b1} (m; quaternion w x y z)",
+        ),
+        _spec(
+            "/teleop/tip",
+            "geometry_msgs/msg/PoseStamped",
+            POSE_STAMPED_MSGDEF,
+            ("position_m", "orientation_wxyz"),
+            _enc_pose,
+            _dec_pose,
+            "teleoperation: the tip pose from the measured actuator positions, {b1}",
+        ),
+        _spec(
+            "/teleop/feedback",
+            "geometry_msgs/msg/WrenchStamped",
+            WRENCH_STAMPED_MSGDEF,
+            ("force_n", "torque_nm"),
+            _enc_wrench,
+            _dec_wrench,
+            "teleoperation: the force feedback sent to the master (master frame), N and N m",
+        ),
+        _spec(
+            "/teleop/status",
+            "continuum_wrench_msgs/msg/TeleopStatus",
+            TELEOP_STATUS_MSGDEF,
+            (
+                "state",
+                "coupled",
+                "deadman",
+                "session",
+                "command_seq",
+                "command_age_ns",
+                *TELEOP_COUNTERS,
+            ),
+            _enc_teleop_status,
+            _dec_teleop_status,
+            "teleoperation: supervisor state, newest command, link drop and refusal counters",
         ),
     )
 }
