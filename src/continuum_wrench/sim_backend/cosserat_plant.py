@@ -13,8 +13,8 @@ loads change (the latest request wins, at most one solve per ``update_period_s``
 ``background = false`` the solve runs inline, at most once per update period of sample
 time (deterministic, for tests and studies). A solve that does not converge, even with
 continuation from the last equilibrium, raises :class:`ConvergenceError` (from the next
-``forces_n`` call when it happened in the background): the plant never streams a wrong
-equilibrium silently.
+``forces_n`` call when it happened in the background) and stays latched: the plant never
+streams a wrong equilibrium silently.
 
 Scenario keys (``[plant]``, all optional besides ``model``)::
 
@@ -241,9 +241,10 @@ class CosseratPlant:
             prev = self._eq
         try:
             eq = self._solve_to(q, t_s, prev)
-        except ConvergenceError:
+        except ConvergenceError as exc:
             with self._lock:
                 self._failures += 1
+                self._error = exc  # latched, as in the background
             raise
         with self._lock:
             self._note_wall()
