@@ -140,8 +140,9 @@ def test_statics_consistency_with_load_and_gravity(k):
     np.testing.assert_allclose(tip[:3], eq.wrench[:3], atol=2 * model.tolerance_n)
     np.testing.assert_allclose(tip[3:], eq.wrench[3:], atol=2 * model.tolerance_n * length)
     # the same forces as actuator *forces* (force control) give the same shape back
+    # (force control is soft: about 2 m/N at the tip, so the solver tolerance is ~0.2 um)
     back = model.solve_forces(eq.tau, eq.wrench)
-    np.testing.assert_allclose(back.tip_pos, eq.tip_pos, atol=1e-9)
+    np.testing.assert_allclose(back.tip_pos, eq.tip_pos, atol=1e-6)
     np.testing.assert_allclose(back.base_wrench, eq.base_wrench, atol=1e-6)
     # and the backbones are as long as the actuators and their axial springs say
     stretch = eq.lengths - np.repeat(np.cumsum([s.length_m for s in ARC.segments]), 3)

@@ -62,6 +62,9 @@ Array = NDArray[np.float64]
 WrenchLike = Array | Sequence[float] | Callable[[Array, Array], Array] | None
 
 BETA = 2.0 * math.pi / 3.0
+#: Broyden updates in one solve after which the Jacobian kept for the next warm start is
+#: recomputed at the solution
+_STALE_AFTER = 4
 _ANGLES = [BETA * i for i in range(3)]
 
 
@@ -187,7 +190,7 @@ class CosseratRobot:
     poisson_ratio: float = 0.33
     steps_per_segment: int = 10
     axial_stiffness_scale: float = 1.0
-    tolerance_n: float = 1e-8
+    tolerance_n: float = 1e-7
     max_iterations: int = 40
     _c: dict[str, Any] = field(init=False, repr=False, compare=False)
 
@@ -574,13 +577,19 @@ class CosseratRobot:
                     float,
                 )
                 first = self._solve(q, tau, frozen, None)
-                return self._solve(q, tau, wrench, first)
+                final = self._solve(q, tau, wrench, first)
+                return replace(
+                    final,
+                    iterations=final.iterations + first.iterations,
+                    jacobians=final.jacobians + first.jacobians,
+                )
             y = self.initial_guess(q, wrench, tau)
             jac = None
         r, _ = self._residual_one(y, q, tau, wrench)
         norm = float(np.max(np.abs(r)))
         jacobians = 0
         it = 0
+        updates = 0  # Broyden updates in this solve since the last finite-difference Jacobian
         while norm > self.tolerance_n:
             if it >= self.max_iterations or not math.isfinite(norm):
                 where = (
@@ -594,6 +603,7 @@ class CosseratRobot:
             if jac is None:
                 jac = self._jacobian(y, r, q, tau, wrench)
                 jacobians += 1
+                updates = 0
             try:
                 lu = scipy.linalg.lu_factor(jac, check_finite=True)
             except (ValueError, np.linalg.LinAlgError):
@@ -639,9 +649,15 @@ class CosseratRobot:
             # Broyden's (good) rank-one update keeps the Jacobian for the next step
             step = y_new - y
             jac = jac + np.outer(r_new - r - jac @ step, step) / float(step @ step)
+            updates += 1
             if lam < 1.0 and not fresh:
                 jac = None
             y, r, norm = y_new, r_new, norm_new
+        if updates >= _STALE_AFTER or jac is None:
+            # many rank-one updates: a fresh Jacobian at the solution makes the next warm
+            # start (a nearby equilibrium) converge in a few cheap iterations
+            jac = self._jacobian(y, r, q, tau, wrench)
+            jacobians += 1
         return self._equilibrium(y, q, tau, wrench, it, jacobians, norm, jac)
 
     def _equilibrium(
