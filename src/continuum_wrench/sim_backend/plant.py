@@ -51,6 +51,9 @@ Scenario tables (all optional)::
     point_m = [0.0, 0.0, 0.1]       # a point of the contact plane
     normal = [0.0, 0.0, -1.0]       # outward normal of the surface (toward the probe)
 
+    [[load]]                        # a palpation dome: see sim_backend.tissue
+    kind = "tissue"
+
     [[load]]
     kind = "wrench"                 # a fixed wrench on the end disk, {b1}
     wrench = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]
@@ -115,8 +118,13 @@ class Load:
     def from_table(table: Mapping[str, Any], where: str, gravity: Sequence[float]) -> Load:
         """A load from a ``[[load]]`` table; unknown keys and bad values rejected by name."""
         kind = table.get("kind")
+        if kind == "tissue":  # the palpation dome: sim_backend.tissue (same interface)
+            from continuum_wrench.sim_backend.tissue import TissueLoad
+
+            return TissueLoad.from_table(table, where)  # type: ignore[return-value]
         if kind not in _LOAD_KEYS:
-            raise BadValueError(f"{where}.kind must be one of {sorted(_LOAD_KEYS)}, got {kind!r}")
+            kinds = sorted([*_LOAD_KEYS, "tissue"])
+            raise BadValueError(f"{where}.kind must be one of {kinds}, got {kind!r}")
         schema.check_keys(table, where, ("kind",), _TIME_KEYS[1:] + _LOAD_KEYS[kind])
         start = schema.number(table, "start_s", where, default=0.0, lo=0.0)
         end = schema.number(table, "end_s", where, default=math.inf, lo=start)
