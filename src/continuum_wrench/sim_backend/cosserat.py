@@ -181,6 +181,9 @@ class CosseratRobot:
         steps_per_segment: RK4 steps per segment.
         axial_stiffness_scale: multiplies every E A (a large value gives the inextensible
             limit in which the unloaded shape is the circular-arc model's).
+        torsional_stiffness_scale: multiplies the composite G J (the torsional stiffness of
+            a real multi-backbone robot depends on how the disks hold the secondaries; the
+            default, the sum of the tubes' G J, is the soft end).
         tolerance_n: convergence when every scaled residual is below this (N; moments
             divided by the robot length, lengths times the backbone's E A / l0).
         max_iterations: Newton iterations before :class:`ConvergenceError`.
@@ -190,6 +193,7 @@ class CosseratRobot:
     poisson_ratio: float = 0.33
     steps_per_segment: int = 10
     axial_stiffness_scale: float = 1.0
+    torsional_stiffness_scale: float = 1.0
     tolerance_n: float = 1e-7
     max_iterations: int = 40
     _c: dict[str, Any] = field(init=False, repr=False, compare=False)
@@ -204,6 +208,13 @@ class CosseratRobot:
         if not (math.isfinite(self.axial_stiffness_scale) and self.axial_stiffness_scale > 0):
             raise InputError(
                 f"axial_stiffness_scale must be positive, got {self.axial_stiffness_scale!r}"
+            )
+        if not (
+            math.isfinite(self.torsional_stiffness_scale) and self.torsional_stiffness_scale > 0
+        ):
+            raise InputError(
+                "torsional_stiffness_scale must be positive, "
+                f"got {self.torsional_stiffness_scale!r}"
             )
         if not (math.isfinite(self.tolerance_n) and self.tolerance_n > 0):
             raise InputError(f"tolerance_n must be positive, got {self.tolerance_n!r}")
@@ -224,7 +235,7 @@ class CosseratRobot:
         ]
         lengths = [s.length_m for s in segs]
         ei_sum = [ei[k] + 3.0 * sum(ei[k:]) for k in range(n)]
-        gj_sum = [v / (1.0 + self.poisson_ratio) for v in ei_sum]
+        gj_sum = [v * self.torsional_stiffness_scale / (1.0 + self.poisson_ratio) for v in ei_sum]
         path = list(np.cumsum(lengths))
         r = self.robot.pitch_radius_m
         g = tuple(float(x) for x in self.robot.gravity_m_s2)
@@ -706,3 +717,56 @@ class CosseratRobot:
         y = np.concatenate([bw[:3], self._bending_unknowns(bw[3:], ta)])
         tr = self._integrate(y, ta)
         return np.array([*tr.tip_n, *tr.tip_m], float)
+
+
+#: continuation: halve the step from the last equilibrium at most this many times
+MAX_BISECTIONS = 10
+
+
+def solve_by_continuation(
+    model: CosseratRobot,
+    q: Any,
+    wrench: WrenchLike,
+    start: Equilibrium | None = None,
+) -> Equilibrium:
+    """:meth:`CosseratRobot.solve`, falling back to continuation from ``start``.
+
+    Newton from ``start`` (or cold); if that fails, the straight path from
+    (start.q, start.wrench) to (q, wrench) is followed in steps, each warm-started from the
+    last, the step halved on failure up to :data:`MAX_BISECTIONS` times (then
+    :class:`ConvergenceError`). Without ``start`` the path begins at the unloaded robot.
+    """
+    qa = np.asarray(q, dtype=float)
+    try:
+        return model.solve(qa, wrench, guess=start)
+    except ConvergenceError:
+        if start is None or start.q is None:
+            start = model.solve(np.zeros_like(qa) if start is None else qa, None)
+    q_from = start.q if start.q is not None else np.zeros_like(qa)
+    w_from = start.wrench.copy()
+    target = wrench
+
+    def full(rot: Array, pos: Array) -> Array:
+        if target is None:
+            return np.zeros(6)
+        if callable(target):
+            return np.asarray(target(rot, pos), float)
+        return np.asarray(target, float)
+
+    lam, step, eq, halvings = 0.0, 0.5, start, 0
+    while lam < 1.0:
+        nxt = min(1.0, lam + step)
+
+        def blended(rot: Array, pos: Array, a: float = nxt) -> Array:
+            return (1.0 - a) * w_from + a * full(rot, pos)
+
+        try:
+            eq = model.solve(q_from + nxt * (qa - q_from), blended, guess=eq)
+        except ConvergenceError:
+            halvings += 1
+            if halvings > MAX_BISECTIONS:
+                raise
+            step *= 0.5
+            continue
+        lam = nxt
+    return model.solve(qa, wrench, guess=eq)

@@ -31,6 +31,7 @@ Scenario keys (``[plant]``, all optional besides ``model``)::
     poisson_ratio = 0.33
     steps_per_segment = 10
     axial_stiffness_scale = 1.0
+    torsional_stiffness_scale = 1.0
     background = true
 """
 
@@ -49,7 +50,11 @@ from continuum_wrench import schema
 from continuum_wrench.constants import GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, ConvergenceError, InputError
 from continuum_wrench.estimation import RobotModel
-from continuum_wrench.sim_backend.cosserat import CosseratRobot, Equilibrium
+from continuum_wrench.sim_backend.cosserat import (
+    CosseratRobot,
+    Equilibrium,
+    solve_by_continuation,
+)
 from continuum_wrench.sim_backend.plant import Load, backbone_friction, truth_robot
 
 _KEYS = (
@@ -66,11 +71,9 @@ _KEYS = (
     "poisson_ratio",
     "steps_per_segment",
     "axial_stiffness_scale",
+    "torsional_stiffness_scale",
     "background",
 )
-
-#: continuation: halve the step from the last equilibrium at most this many times
-_MAX_BISECTIONS = 8
 
 
 class CosseratPlant:
@@ -152,8 +155,7 @@ class CosseratPlant:
     def _solve_to(self, q: np.ndarray, t_s: float, prev: Equilibrium | None) -> Equilibrium:
         """The equilibrium at q and the loads at t_s, by continuation from ``prev``.
 
-        Newton from ``prev``; if it fails, the path from (prev.q, prev.wrench) to (q, loads)
-        is followed in steps, halved on failure up to ``_MAX_BISECTIONS`` times.
+        See :func:`~continuum_wrench.sim_backend.cosserat.solve_by_continuation`.
         """
         loads = self.loads
 
@@ -165,31 +167,7 @@ class CosseratPlant:
 
         started = time.perf_counter()
         try:
-            try:
-                return self.model.solve(q, target, guess=prev)
-            except ConvergenceError:
-                if prev is None:
-                    prev = self.model.solve(np.zeros_like(q), None)
-            q_from = prev.q if prev.q is not None else np.zeros_like(q)
-            w_from = prev.wrench.copy()
-            lam, step, eq = 0.0, 0.5, prev
-            halvings = 0
-            while lam < 1.0:
-                nxt = min(1.0, lam + step)
-
-                def blended(rot: np.ndarray, pos: np.ndarray, a: float = nxt) -> np.ndarray:
-                    return (1.0 - a) * w_from + a * target(rot, pos)
-
-                try:
-                    eq = self.model.solve(q_from + nxt * (q - q_from), blended, guess=eq)
-                except ConvergenceError:
-                    halvings += 1
-                    if halvings > _MAX_BISECTIONS:
-                        raise
-                    step *= 0.5
-                    continue
-                lam = nxt
-            return self.model.solve(q, target, guess=eq)
+            return solve_by_continuation(self.model, q, target, prev)
         finally:
             dt = time.perf_counter() - started
             self._solve_s += dt
@@ -392,6 +370,9 @@ def cosserat_plant_from_scenario(
         steps_per_segment=int(steps),
         axial_stiffness_scale=schema.number(
             table, "axial_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
+        ),
+        torsional_stiffness_scale=schema.number(
+            table, "torsional_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
         ),
     )
     raw_loads = scenario.get("load", [])

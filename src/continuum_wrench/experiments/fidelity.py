@@ -1,0 +1,665 @@
+"""Fidelity study: the paper's estimator against a model-independent truth (issue 7).
+
+The truth is the static Cosserat-rod model of ``sim_backend.cosserat`` (composite
+cross-section; ``docs/cosserat.md``), not the circular-arc and energy model the estimator
+is derived from (Xu & Simaan, IEEE T-RO 2010). Two parts:
+
+1. **Grid.** ``n_configs`` configurations (seeded: bends uniform in 10-80 deg, bending planes
+   uniform) and, at each, ``loads_per_config`` calibration weights (mass uniform in 0 ..
+   ``max_load_g``, direction uniform on the sphere) at the tip of a ``probe_length_m`` probe,
+   so the moments are those of the probe. The actuators hold q = J(psi) of the ideal model
+   (eq. 10) and the Cosserat robot deflects. The estimator sees q and the true backbone forces
+   (no load-cell noise or friction: only the model-form error) and estimates with eq. (17),
+   ideal (``RobotModel.reference()``) and corrected (``reference(corrected=True)``, Table II's
+   kappa, theta_c). Errors are reported *tared* (the bench's way: minus the estimate of the
+   unloaded robot at the same q) and *raw*. "Explained by eq. (22)" is the fraction of error
+   components within the tight per-component bound ``component_bound(e)`` for a load-cell
+   error e (default 0.5 gram-force, the paper's A/D resolution).
+2. **Bench.** The Experiment I default plan (Table III configurations, 15/25/35/45 g at a 25 mm
+   probe, pulled along -z) against the Cosserat *plant* with its friction, statically: move
+   there, tare, hang each weight, read the forces, estimate. Ideal, corrected, and with a
+   calibration (kappa_t, theta_tc by ``estimation.calibration.fit_calibration``) fitted on
+   other configurations of the same robot (``calibration_configs``, seeded) when that module
+   is available.
+
+Outputs (``write_study``): ``fidelity.csv``, ``bench.csv``, ``summary.json``, ``report.md``
+and PNG maps of the errors over the workspace and histograms.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from continuum_wrench.constants import G0, GRAM_FORCE_N
+from continuum_wrench.errors import InputError
+from continuum_wrench.estimation import RobotModel
+from continuum_wrench.sim_backend.cosserat import CosseratRobot, solve_by_continuation
+from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
+from continuum_wrench.sim_backend.plant import Load, truth_robot
+
+#: The paper's reported errors over all components (Experiment I).
+PAPER = {
+    "force_mean_g": -0.35,
+    "force_std_g": 0.94,
+    "moment_mean_mnm": 0.11,
+    "moment_std_mnm": 1.70,
+}
+
+#: Experiment I, the default plan of ``experiments.bench`` (Table III, 15-45 g, 25 mm, -z).
+BENCH_CONFIGS_DEG = (
+    ("C1", (60.0, -45.0, 30.0, 0.0, 10.0, 150.0)),
+    ("C2", (50.0, 90.0, 75.0, 30.0, 10.0, 60.0)),
+    ("C3", (60.0, -150.0, 60.0, 45.0, 10.0, 60.0)),
+)
+BENCH_LOADS_G = (15.0, 25.0, 35.0, 45.0)
+BENCH_DIRECTION = (0.0, 0.0, -1.0)
+
+MODELS = ("ideal", "corrected")
+#: estimator condition (kappa_1 of the scaled J_nx^T) up to which a pose counts as well
+#: conditioned in the statistics (the reference robot's median is about 240)
+WELL_CONDITIONED = 1e3
+_SCALE = np.array([1e3 / G0] * 3 + [1e3] * 3)  # N, N m -> g, mN m
+
+
+@dataclass(frozen=True)
+class FidelityOptions:
+    """Grid size and physics of the study (defaults run in about a minute on 2 cores)."""
+
+    n_configs: int = 40
+    loads_per_config: int = 8
+    max_load_g: float = 50.0
+    probe_length_m: float = 0.025
+    gravity: bool = True
+    seed: int = 0
+    tau_error_n: float = 0.5 * GRAM_FORCE_N
+    steps_per_segment: int = 10
+    axial_stiffness_scale: float = 1.0
+    torsional_stiffness_scale: float = 1.0
+    bench: bool = True
+    calibration_configs: int = 6
+
+    def __post_init__(self) -> None:
+        for name in ("n_configs", "loads_per_config", "steps_per_segment"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise InputError(f"{name} must be a positive integer, got {v!r}")
+        if not (isinstance(self.calibration_configs, int) and self.calibration_configs >= 2):
+            raise InputError(f"calibration_configs must be >= 2, got {self.calibration_configs!r}")
+        for name, lo, hi in (
+            ("max_load_g", 0.0, 5000.0),
+            ("probe_length_m", 0.0, 1.0),
+            ("tau_error_n", 0.0, 100.0),
+            ("axial_stiffness_scale", 1e-3, 1e6),
+            ("torsional_stiffness_scale", 1e-3, 1e6),
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise InputError(f"{name} must be in [{lo:g}, {hi:g}], got {v!r}")
+
+    @classmethod
+    def quick(cls, **kw: Any) -> FidelityOptions:
+        """A small grid for tests and a first look (seconds)."""
+        kw.setdefault("n_configs", 6)
+        kw.setdefault("loads_per_config", 3)
+        kw.setdefault("calibration_configs", 3)
+        return cls(**kw)
+
+
+def _psi(bends_deg: Sequence[float], deltas_deg: Sequence[float]) -> np.ndarray:
+    psi = np.empty(2 * len(bends_deg))
+    psi[0::2] = np.pi / 2 - np.radians(bends_deg)
+    psi[1::2] = np.radians(deltas_deg)
+    return psi
+
+
+def _random_configs(rng: np.random.Generator, n: int, lo: float = 10.0, hi: float = 80.0) -> Any:
+    return [_psi(rng.uniform(lo, hi, 3), rng.uniform(-180.0, 180.0, 3)) for _ in range(n)]
+
+
+def _unit_vectors(rng: np.random.Generator, n: int) -> np.ndarray:
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _truth_model(o: FidelityOptions) -> CosseratRobot:
+    robot = truth_robot(corrected=False, gravity=o.gravity)
+    return CosseratRobot(
+        robot,
+        steps_per_segment=o.steps_per_segment,
+        axial_stiffness_scale=o.axial_stiffness_scale,
+        torsional_stiffness_scale=o.torsional_stiffness_scale,
+    )
+
+
+def _estimators() -> dict[str, RobotModel]:
+    return {"ideal": RobotModel.reference(), "corrected": RobotModel.reference(corrected=True)}
+
+
+def _loose(model: RobotModel) -> RobotModel:
+    """The same model with bend limits wide enough for any pose a deflected robot reaches."""
+    from dataclasses import replace
+
+    return replace(
+        model, segments=tuple(replace(s, bend_limit_rad=math.pi * 0.99) for s in model.segments)
+    )
+
+
+def _estimate(model: RobotModel, q: np.ndarray, tau: np.ndarray) -> Any:
+    psi = model.configuration(q)
+    return model.estimate_wrench(psi, tau, tau_error_n=None), psi
+
+
+def _stats(err: np.ndarray) -> dict[str, float]:
+    """Statistics over all components of (N, 3) errors in display units."""
+    flat = err.reshape(-1)
+    norms = np.linalg.norm(err, axis=-1)
+    return {
+        "mean": float(np.mean(flat)),
+        "std": float(np.std(flat, ddof=1)) if flat.size > 1 else 0.0,
+        "rms": float(np.sqrt(np.mean(flat**2))),
+        "median_abs": float(np.median(np.abs(flat))),
+        "max_abs": float(np.max(np.abs(flat))),
+        "norm_median": float(np.median(norms)),
+        "norm_p95": float(np.percentile(norms, 95)),
+    }
+
+
+# ---------------------------------------------------------------------- grid
+def run_grid(o: FidelityOptions, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Part 1: the estimators against the Cosserat truth over the grid (module doc)."""
+    rng = np.random.default_rng(o.seed)
+    truth = _truth_model(o)
+    est = {k: _loose(m) for k, m in _estimators().items()}
+    ideal = est["ideal"]
+    e_tau = o.tau_error_n
+    rows: list[dict[str, Any]] = []
+    per_config: list[dict[str, Any]] = []
+    configs = _random_configs(rng, o.n_configs)
+    failures = 0
+    t0 = time.perf_counter()
+    for c, psi in enumerate(configs):
+        if progress is not None:
+            progress(f"grid: configuration {c + 1}/{len(configs)}")
+        q = ideal.joint_values(psi)
+        base = truth.solve(q)
+        tare = {k: _estimate(m, q, base.tau)[0].wrench for k, m in est.items()}
+        masses = rng.uniform(0.0, o.max_load_g, o.loads_per_config)
+        dirs = _unit_vectors(rng, o.loads_per_config)
+        cfg_err = {k: [] for k in MODELS}
+        for mass, d in zip(masses, dirs, strict=True):
+            load = Load(
+                "weight", mass_g=float(mass), direction=tuple(d), probe_length_m=o.probe_length_m
+            )
+
+            def wrench(rot: np.ndarray, pos: np.ndarray, ld: Load = load) -> np.ndarray:
+                return ld.wrench_on_end_disk(0.0, rot, pos)
+
+            eq = solve_by_continuation(truth, q, wrench, base)
+            row: dict[str, Any] = {
+                "config": c,
+                "psi_deg": np.degrees(psi),
+                "mass_g": float(mass),
+                "direction": d,
+                "applied": eq.wrench * _SCALE,
+                "tip_m": eq.tip_pos,
+                "tip_arc_m": ideal.tip_pose(psi)[1],
+            }
+            for k, m in est.items():
+                res, _ = _estimate(m, q, eq.tau)
+                raw = (res.wrench - eq.wrench) * _SCALE
+                tared = (res.wrench - tare[k] - eq.wrench) * _SCALE
+                # the tared estimate differences two estimates: bound sqrt(2) e per channel
+                bound = res.component_bound(e_tau) * _SCALE
+                row[f"{k}_tared"] = tared
+                row[f"{k}_raw"] = raw
+                row[f"{k}_bound"] = bound
+                row[f"{k}_condition"] = float(res.condition)
+                cfg_err[k].append(tared)
+            rows.append(row)
+        per_config.append(
+            {
+                "config": c,
+                "psi_deg": np.degrees(psi),
+                "tip_m": base.tip_pos,
+                **{
+                    f"{k}_force_rms_g": float(np.sqrt(np.mean(np.array(cfg_err[k])[:, :3] ** 2)))
+                    for k in MODELS
+                },
+                **{
+                    f"{k}_moment_rms_mnm": float(np.sqrt(np.mean(np.array(cfg_err[k])[:, 3:] ** 2)))
+                    for k in MODELS
+                },
+            }
+        )
+    elapsed = time.perf_counter() - t0
+    summary: dict[str, Any] = {"n_configs": len(configs), "n_loads": len(rows)}
+    for k in MODELS:
+        tared = np.array([r[f"{k}_tared"] for r in rows])
+        raw = np.array([r[f"{k}_raw"] for r in rows])
+        bound = np.array([r[f"{k}_bound"] for r in rows])
+        summary[k] = {
+            "tared_force_g": _stats(tared[:, :3]),
+            "tared_moment_mnm": _stats(tared[:, 3:]),
+            "raw_force_g": _stats(raw[:, :3]),
+            "raw_moment_mnm": _stats(raw[:, 3:]),
+            # fraction of error components the eq. (22) bound for e per load cell covers
+            "within_eq22_tared": float(np.mean(np.abs(tared) <= bound)),
+            "within_eq22_raw": float(np.mean(np.abs(raw) <= bound)),
+            "condition_median": float(np.median([r[f"{k}_condition"] for r in rows])),
+        }
+        cond = np.array([r[f"{k}_condition"] for r in rows])
+        good = cond <= WELL_CONDITIONED
+        summary[k]["well_conditioned_fraction"] = float(np.mean(good))
+        if np.any(good):
+            summary[k]["tared_force_g_well_conditioned"] = _stats(tared[good, :3])
+            summary[k]["tared_moment_mnm_well_conditioned"] = _stats(tared[good, 3:])
+    summary["tau_error_g"] = e_tau / GRAM_FORCE_N
+    summary["elapsed_s"] = elapsed
+    summary["failures"] = failures
+    return {"rows": rows, "per_config": per_config, "summary": summary}
+
+
+# ---------------------------------------------------------------------- bench
+def _bench_plant(o: FidelityOptions) -> CosseratPlant:
+    scenario = {
+        "plant": {
+            "model": "cosserat",
+            "gravity": o.gravity,
+            "background": False,
+            "update_period_s": 0.0,
+            "steps_per_segment": o.steps_per_segment,
+            "axial_stiffness_scale": o.axial_stiffness_scale,
+            "torsional_stiffness_scale": o.torsional_stiffness_scale,
+        }
+    }
+    from continuum_wrench.sim_backend.plant import plant_from_scenario
+
+    plant = plant_from_scenario(3, scenario)
+    assert isinstance(plant, CosseratPlant)
+    return plant
+
+
+def _bench_steps(
+    o: FidelityOptions,
+    configs: Sequence[tuple[str, Sequence[float]]],
+    loads_g: Sequence[float],
+    progress: Callable[[str], None] | None,
+) -> list[dict[str, Any]]:
+    """Run the plan on the Cosserat plant: per load, tare and loaded (q, forces, truth)."""
+    plant = _bench_plant(o)
+    ideal = _loose(RobotModel.reference())
+    t_ns = 0
+    q_now = np.zeros(9)
+    steps: list[dict[str, Any]] = []
+    for name, psi_deg in configs:
+        if progress is not None:
+            progress(f"bench: {name}")
+        q_goal = ideal.joint_values(np.radians(psi_deg))
+        for k in range(1, 41):  # move there in 40 steps of 5 ms (friction sees the motion)
+            t_ns += 5_000_000
+            plant.forces_n(t_ns, q_now + (q_goal - q_now) * k / 40)
+        q_now = q_goal.copy()
+        plant.set_loads([])
+        t_ns += 500_000_000
+        tare = plant.forces_n(t_ns, q_now).copy()
+        for mass in loads_g:
+            plant.set_loads(
+                [
+                    {
+                        "kind": "weight",
+                        "mass_g": float(mass),
+                        "direction": list(BENCH_DIRECTION),
+                        "probe_length_m": o.probe_length_m,
+                    }
+                ]
+            )
+            t_ns += 500_000_000
+            loaded = plant.forces_n(t_ns, q_now).copy()
+            truth = plant.truth()
+            steps.append(
+                {
+                    "config": name,
+                    "psi_deg": tuple(psi_deg),
+                    "load_g": float(mass),
+                    "q": q_now.copy(),
+                    "tau_tare": tare,
+                    "tau_load": loaded,
+                    "applied": truth["wrench"].copy(),
+                }
+            )
+        plant.set_loads([])
+    plant.close()
+    return steps
+
+
+def _calibration(
+    o: FidelityOptions, progress: Callable[[str], None] | None
+) -> tuple[RobotModel | None, str, Any]:
+    """Kinematic corrections fitted on other configurations, or (None, reason, None)."""
+    try:
+        from continuum_wrench.estimation import calibration as cal
+    except ImportError as exc:
+        return None, f"not available: continuum_wrench.estimation.calibration ({exc})", None
+    rng = np.random.default_rng(o.seed + 1000)
+    configs = [
+        (f"K{i + 1}", tuple(np.degrees(p).round(3).tolist()))
+        for i, p in enumerate(_random_configs(rng, o.calibration_configs, 20.0, 75.0))
+    ]
+    steps = _bench_steps(o, configs, BENCH_LOADS_G, progress)
+    samples = [
+        cal.BenchSample(
+            config=s["config"],
+            load_g=s["load_g"],
+            positions_tare_m=s["q"],
+            counts_tare=s["tau_tare"],
+            positions_load_m=s["q"],
+            counts_load=s["tau_load"],
+            applied_wrench=s["applied"],
+        )
+        for s in steps
+    ]
+    try:
+        fit = cal.fit_calibration(
+            RobotModel.reference(), samples, 1.0, 0.0, fit=("kappa", "theta_c")
+        )
+        model = cal.fitted_model(RobotModel.reference(), fit)
+    except Exception as exc:  # another engineer's module: report, never crash the study
+        return (
+            None,
+            f"not available: the calibration fit failed ({type(exc).__name__}: {exc})",
+            None,
+        )
+    info = {
+        "configs": [c for c, _ in configs],
+        "psi_deg": [list(p) for _, p in configs],
+        "kappa": fit.kappa.tolist(),
+        "theta_c_deg": np.degrees(fit.theta_c_rad).tolist(),
+        "residual_std": fit.residual_std,
+        "success": fit.success,
+    }
+    return model, "fitted", info
+
+
+def run_bench(o: FidelityOptions, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Part 2: Experiment I's default plan against the Cosserat plant (module doc)."""
+    steps = _bench_steps(o, BENCH_CONFIGS_DEG, BENCH_LOADS_G, progress)
+    models: dict[str, RobotModel | None] = dict(_estimators())
+    cal_model, cal_status, cal_info = _calibration(o, progress)
+    models["calibrated"] = cal_model
+    rows = []
+    for s in steps:
+        row = {k: s[k] for k in ("config", "psi_deg", "load_g")}
+        row["applied"] = s["applied"] * _SCALE
+        for k, m in models.items():
+            if m is None:
+                continue
+            lm = _loose(m)
+            w_load, _ = _estimate(lm, s["q"], s["tau_load"])
+            w_tare, _ = _estimate(lm, s["q"], s["tau_tare"])
+            sensed = (w_load.wrench - w_tare.wrench) * _SCALE
+            row[f"{k}_sensed"] = sensed
+            row[f"{k}_error"] = sensed - row["applied"]
+        rows.append(row)
+    summary: dict[str, Any] = {"calibration": cal_status, "calibration_fit": cal_info}
+    for k, m in models.items():
+        if m is None:
+            continue
+        err = np.array([r[f"{k}_error"] for r in rows])
+        summary[k] = {"force_g": _stats(err[:, :3]), "moment_mnm": _stats(err[:, 3:])}
+    return {"rows": rows, "summary": summary}
+
+
+# ---------------------------------------------------------------------- outputs
+def _fmt(v: Any) -> str:
+    return f"{float(v):.6g}"
+
+
+def _write_grid_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    comp = ("fx_g", "fy_g", "fz_g", "mx_mnm", "my_mnm", "mz_mnm")
+    head = ["config", *[f"psi{i + 1}_deg" for i in range(6)], "mass_g", "dir_x", "dir_y", "dir_z"]
+    head += [f"applied_{c}" for c in comp]
+    for k in MODELS:
+        for kind in ("tared", "raw", "bound"):
+            head += [f"{k}_{kind}_{c}" for c in comp]
+        head.append(f"{k}_condition")
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        for r in rows:
+            line = [
+                r["config"],
+                *map(_fmt, r["psi_deg"]),
+                _fmt(r["mass_g"]),
+                *map(_fmt, r["direction"]),
+            ]
+            line += list(map(_fmt, r["applied"]))
+            for k in MODELS:
+                for kind in ("tared", "raw", "bound"):
+                    line += list(map(_fmt, r[f"{k}_{kind}"]))
+                line.append(_fmt(r[f"{k}_condition"]))
+            w.writerow(line)
+
+
+def _write_bench_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    comp = ("fx_g", "fy_g", "fz_g", "mx_mnm", "my_mnm", "mz_mnm")
+    keys = [k for k in ("ideal", "corrected", "calibrated") if rows and f"{k}_sensed" in rows[0]]
+    head = ["config", "load_g", *[f"applied_{c}" for c in comp]]
+    for k in keys:
+        head += [f"{k}_sensed_{c}" for c in comp] + [f"{k}_error_{c}" for c in comp]
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        for r in rows:
+            line = [r["config"], _fmt(r["load_g"]), *map(_fmt, r["applied"])]
+            for k in keys:
+                line += list(map(_fmt, r[f"{k}_sensed"])) + list(map(_fmt, r[f"{k}_error"]))
+            w.writerow(line)
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot_maps(path: Path, per_config: Sequence[dict[str, Any]], what: str, unit: str) -> Path:
+    """Tip positions of the configurations (top and side view) coloured by the RMS error."""
+    plt = _pyplot()
+    tips = np.array([c["tip_m"] for c in per_config]) * 1e3
+    fig, axes = plt.subplots(2, 2, figsize=(9.0, 7.6), dpi=110)
+    vals = {k: np.array([c[f"{k}_{what}"] for c in per_config]) for k in MODELS}
+    vmax = max(float(np.max(v)) for v in vals.values()) or 1.0
+    for col, k in enumerate(MODELS):
+        for row, (i, j, label) in enumerate(((0, 1, "y"), (0, 2, "z"))):
+            ax = axes[row, col]
+            x = tips[:, i] if row == 0 else np.hypot(tips[:, 0], tips[:, 1])
+            sc = ax.scatter(x, tips[:, j], c=vals[k], cmap="viridis", vmin=0.0, vmax=vmax, s=40)
+            ax.set_xlabel("tip x [mm]" if row == 0 else "tip radius [mm]")
+            ax.set_ylabel(f"tip {label} [mm]")
+            ax.set_title(f"{k} estimator")
+            ax.set_aspect("equal", adjustable="datalim")
+            fig.colorbar(sc, ax=ax, label=f"RMS {unit}")
+    fig.suptitle(f"tared {what.split('_')[0]} error over the workspace (Cosserat truth)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _plot_histograms(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.8), dpi=110)
+    for k in MODELS:
+        err = np.array([r[f"{k}_tared"] for r in rows])
+        axes[0].hist(err[:, :3].ravel(), bins=40, alpha=0.6, label=k)
+        axes[1].hist(err[:, 3:].ravel(), bins=40, alpha=0.6, label=k)
+    axes[0].set_xlabel("force error per component [g]")
+    axes[1].set_xlabel("moment error per component [mN m]")
+    for ax in axes:
+        ax.set_ylabel("count")
+        ax.legend()
+    fig.suptitle("tared estimation errors against the Cosserat truth")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _row_md(name: str, s: dict[str, float]) -> str:
+    return (
+        f"| {name} | {s['mean']:+.2f} | {s['std']:.2f} | {s['median_abs']:.2f} | "
+        f"{s['rms']:.2f} | {s['max_abs']:.2f} |"
+    )
+
+
+def report_markdown(o: FidelityOptions, grid: dict[str, Any], bench: dict[str, Any] | None) -> str:
+    """The study's report (Markdown)."""
+    gs = grid["summary"]
+    lines = [
+        "# Fidelity study: the paper's estimator against a Cosserat-rod truth",
+        "",
+        "Truth: static Cosserat model of the Table II robot (composite cross-section, "
+        "`docs/cosserat.md`), NiTi axial compliance"
+        + (f" x{1 / o.axial_stiffness_scale:g}" if o.axial_stiffness_scale != 1.0 else "")
+        + f", torsional stiffness x{o.torsional_stiffness_scale:g} of the tubes' G J"
+        + f", gravity {'on (realistic masses)' if o.gravity else 'off'}, "
+        f"{o.steps_per_segment} RK4 steps per segment. Estimator: eq. (17), ideal "
+        "(`RobotModel.reference()`) and corrected (Table II kappa, theta_c), at the "
+        "configuration its own model gives for the actuator positions.",
+        "",
+        f"## Grid: {gs['n_configs']} configurations x {o.loads_per_config} loads",
+        "",
+        f"Bends 10-80 deg, any bending plane (seed {o.seed}); weights 0-{o.max_load_g:g} g in "
+        f"random directions at a {o.probe_length_m * 1e3:g} mm probe. Errors over all "
+        "components. *Tared*: minus the estimate of the unloaded robot at the same actuator "
+        "positions (what a bench does); *raw*: the estimate itself. No load-cell noise or "
+        "friction here: only the model-form error.",
+        "",
+        "| | mean | std | median abs | RMS | max abs |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k in MODELS:
+        s = gs[k]
+        lines.append(_row_md(f"{k}, tared force [g]", s["tared_force_g"]))
+        lines.append(_row_md(f"{k}, tared moment [mN m]", s["tared_moment_mnm"]))
+    for k in MODELS:
+        s = gs[k]
+        if "tared_force_g_well_conditioned" in s:
+            share = 100 * s["well_conditioned_fraction"]
+            tag = f"{k}, condition <= {WELL_CONDITIONED:g} ({share:.0f} %)"
+            lines.append(_row_md(f"{tag}, tared force [g]", s["tared_force_g_well_conditioned"]))
+            lines.append(
+                _row_md(f"{tag}, tared moment [mN m]", s["tared_moment_mnm_well_conditioned"])
+            )
+    for k in MODELS:
+        s = gs[k]
+        lines.append(_row_md(f"{k}, raw force [g]", s["raw_force_g"]))
+        lines.append(_row_md(f"{k}, raw moment [mN m]", s["raw_moment_mnm"]))
+    lines += [
+        f"| paper (Experiment I), force [g] | {PAPER['force_mean_g']:+.2f} | "
+        f"{PAPER['force_std_g']:.2f} | | | |",
+        f"| paper (Experiment I), moment [mN m] | {PAPER['moment_mean_mnm']:+.2f} | "
+        f"{PAPER['moment_std_mnm']:.2f} | | | |",
+        "",
+        f"Fraction of error components within the eq. (22) per-component bound for a "
+        f"load-cell error of {gs['tau_error_g']:.2g} g: "
+        + ", ".join(
+            f"{k} {100 * gs[k]['within_eq22_tared']:.0f} % tared / "
+            f"{100 * gs[k]['within_eq22_raw']:.0f} % raw"
+            for k in MODELS
+        )
+        + ". The bound describes load-cell error; the rest is model error it does not cover.",
+        "",
+        "![force error map](map_force_error.png)",
+        "",
+        "![moment error map](map_moment_error.png)",
+        "",
+        "![histograms](error_histograms.png)",
+        "",
+    ]
+    if bench is not None:
+        bs = bench["summary"]
+        lines += [
+            "## Bench: Experiment I default plan on the Cosserat plant",
+            "",
+            "C1-C3 of Table III, 15/25/35/45 g pulled along -z at the probe tip; the plant with "
+            "its backbone friction; sensed = loaded - tare estimate (`bench.csv`).",
+            "",
+            "| | mean | std | median abs | RMS | max abs |",
+            "|---|---|---|---|---|---|",
+        ]
+        for k in ("ideal", "corrected", "calibrated"):
+            if k in bs:
+                lines.append(_row_md(f"{k}, force [g]", bs[k]["force_g"]))
+                lines.append(_row_md(f"{k}, moment [mN m]", bs[k]["moment_mnm"]))
+        lines.append("")
+        if bs["calibration"] == "fitted":
+            info = bs["calibration_fit"]
+            lines.append(
+                f"Calibration: kappa_t, theta_tc fitted (`estimation.calibration`) on "
+                f"{len(info['configs'])} other configurations x 4 weights: kappa = "
+                + ", ".join(f"{v:.3f}" for v in info["kappa"])
+                + "; theta_c = "
+                + ", ".join(f"{v:.2f}" for v in info["theta_c_deg"])
+                + " deg."
+            )
+        else:
+            lines.append(f"Calibration: {bs['calibration']}.")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def write_study(
+    o: FidelityOptions, out: Path, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Run both parts and write CSV, JSON, Markdown and PNGs to ``out``; the summary."""
+    grid = run_grid(o, progress)
+    bench = run_bench(o, progress) if o.bench else None
+    out.mkdir(parents=True, exist_ok=True)
+    _write_grid_csv(out / "fidelity.csv", grid["rows"])
+    files = {"grid_csv": out / "fidelity.csv"}
+    if bench is not None:
+        _write_bench_csv(out / "bench.csv", bench["rows"])
+        files["bench_csv"] = out / "bench.csv"
+    files["force_map_png"] = _plot_maps(
+        out / "map_force_error.png", grid["per_config"], "force_rms_g", "force error [g]"
+    )
+    files["moment_map_png"] = _plot_maps(
+        out / "map_moment_error.png", grid["per_config"], "moment_rms_mnm", "moment error [mN m]"
+    )
+    files["histogram_png"] = _plot_histograms(out / "error_histograms.png", grid["rows"])
+    (out / "report.md").write_text(report_markdown(o, grid, bench), encoding="utf-8")
+    files["report"] = out / "report.md"
+    summary = {
+        "options": asdict(o),
+        "grid": grid["summary"],
+        "bench": None if bench is None else bench["summary"],
+        "paper": PAPER,
+        "files": {k: str(v) for k, v in files.items()},
+    }
+    (out / "summary.json").write_text(
+        json.dumps(summary, indent=2, default=_jsonable) + "\n", encoding="utf-8"
+    )
+    return summary
