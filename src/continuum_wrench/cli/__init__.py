@@ -26,6 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.run",
     "continuum_wrench.cli.replay",
     "continuum_wrench.cli.bench",
+    "continuum_wrench.cli.study",
 )
 
 EXIT_OK = 0

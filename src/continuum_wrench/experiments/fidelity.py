@@ -479,13 +479,19 @@ def _plot_maps(path: Path, per_config: Sequence[dict[str, Any]], what: str, unit
     plt = _pyplot()
     tips = np.array([c["tip_m"] for c in per_config]) * 1e3
     fig, axes = plt.subplots(2, 2, figsize=(9.0, 7.6), dpi=110)
+    from matplotlib.colors import LogNorm
+
     vals = {k: np.array([c[f"{k}_{what}"] for c in per_config]) for k in MODELS}
-    vmax = max(float(np.max(v)) for v in vals.values()) or 1.0
+    vmax = max(float(np.max(v)) for v in vals.values())
+    vmin = max(min(float(np.min(v)) for v in vals.values()), 1e-3)
+    norm = LogNorm(vmin=vmin, vmax=max(vmax, 10 * vmin))  # outliers near singular poses
     for col, k in enumerate(MODELS):
         for row, (i, j, label) in enumerate(((0, 1, "y"), (0, 2, "z"))):
             ax = axes[row, col]
             x = tips[:, i] if row == 0 else np.hypot(tips[:, 0], tips[:, 1])
-            sc = ax.scatter(x, tips[:, j], c=vals[k], cmap="viridis", vmin=0.0, vmax=vmax, s=40)
+            sc = ax.scatter(
+                x, tips[:, j], c=np.maximum(vals[k], vmin), cmap="viridis", norm=norm, s=40
+            )
             ax.set_xlabel("tip x [mm]" if row == 0 else "tip radius [mm]")
             ax.set_ylabel(f"tip {label} [mm]")
             ax.set_title(f"{k} estimator")

@@ -1,0 +1,65 @@
+"""``continuum-wrench study fidelity``: outputs, statistics and argument errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from continuum_wrench.cli import main
+from continuum_wrench.errors import InputError
+from continuum_wrench.experiments.fidelity import FidelityOptions, run_grid
+
+
+def test_quick_study_writes_every_output(tmp_path, capsys):
+    out = tmp_path / "fid"
+    rc = main(["study", "fidelity", "--quick", "--configs", "3", "--loads-per-config", "2",
+               "--out", str(out), "--json"])  # fmt: skip
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    names = ["fidelity.csv", "bench.csv", "summary.json", "report.md"]
+    names += ["map_force_error.png", "map_moment_error.png", "error_histograms.png"]
+    for name in names:
+        assert (out / name).stat().st_size > 0, name
+    rows = list(csv.DictReader((out / "fidelity.csv").open()))
+    assert len(rows) == summary["grid"]["n_loads"] == 6
+    bench = list(csv.DictReader((out / "bench.csv").open()))
+    assert len(bench) == 12  # 3 configurations x 4 weights
+    # the applied load is the weight: |f| = m g within rounding
+    for r in bench:
+        f = np.array([float(r[f"applied_{c}"]) for c in ("fx_g", "fy_g", "fz_g")])
+        assert np.linalg.norm(f) == pytest.approx(float(r["load_g"]), rel=1e-6)
+    report = (out / "report.md").read_text()
+    assert "0.94" in report and "1.70" in report  # the paper's numbers side by side
+    stats = summary["grid"]["ideal"]["tared_force_g"]
+    assert stats["std"] > 0 and np.isfinite(stats["rms"])
+
+
+def test_the_grid_measures_model_error_not_noise():
+    """An inextensible, torsion-stiff truth without gravity is close to the arc model: the
+    ideal estimator's errors shrink, so the study measures what the truth adds."""
+    soft = run_grid(FidelityOptions.quick(n_configs=3, loads_per_config=2, gravity=False))
+    stiff = run_grid(
+        FidelityOptions.quick(
+            n_configs=3,
+            loads_per_config=2,
+            gravity=False,
+            axial_stiffness_scale=1e4,
+            torsional_stiffness_scale=1e3,
+        )
+    )
+    e_soft = soft["summary"]["ideal"]["tared_force_g"]["rms"]
+    e_stiff = stiff["summary"]["ideal"]["tared_force_g"]["rms"]
+    assert e_stiff < e_soft
+
+
+def test_bad_arguments():
+    with pytest.raises(InputError, match="n_configs"):
+        FidelityOptions(n_configs=0)
+    with pytest.raises(InputError, match="max_load_g"):
+        FidelityOptions(max_load_g=-1.0)
+    with pytest.raises(SystemExit) as exc:
+        main(["study", "fidelity", "--configs", "0"])
+    assert exc.value.code == 2
