@@ -34,6 +34,7 @@ from continuum_wrench.actuation.lifecycle import Event, LifecycleState, next_sta
 from continuum_wrench.actuation.limits import CommandLimits, MotionState, check_setpoints
 from continuum_wrench.actuation.link_budget import LinkBudget, LinkRates, check_budget
 from continuum_wrench.actuation.messages import (
+    ADC_MAX,
     CHANNELS_PER_SEGMENT,
     SEQ_MODULUS,
     ActuatorFeedback,
@@ -114,6 +115,8 @@ class Sample:
     forces_n: np.ndarray  # (3n,) float, tau positive in compression
     status: np.ndarray  # (3n,) uint8, ChannelStatus bits (board bits + host STUCK)
     lost: int  # samples missing in the sequence just before this one
+    #: indices of the channels with an ADC fault (at 0 / 4095 counts, or flagged by the board)
+    saturated_channels: tuple[int, ...]
 
     @property
     def saturated(self) -> np.ndarray:
@@ -187,8 +190,8 @@ class Backend(abc.ABC):
         self._queue: asyncio.Queue[Sample | BackendError] | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._last_seq: int | None = None
-        self._last_counts = np.full(self._n, -1, dtype=np.int64)
-        self._run = np.zeros(self._n, dtype=np.int64)
+        self._last_counts: tuple[int, ...] = (-1,) * self._n
+        self._run = [0] * self._n
         self._disconnected: DisconnectedError | None = None
         self._hb_missing = False
         self._samples_since_hb = 0
@@ -487,14 +490,21 @@ class Backend(abc.ABC):
                 self.stats.gaps += 1
                 self.stats.lost_samples += lost
         self._last_seq = m.seq
-        counts = np.fromiter(m.counts, dtype=np.int64, count=self._n)
-        same = counts == self._last_counts
-        self._run = np.where(same, self._run + 1, 0)
-        self._last_counts = counts
-        status = np.fromiter(m.status, dtype=np.uint8, count=self._n)
-        status |= np.where(counts == 0, 1, 0).astype(np.uint8)
-        status |= np.where(counts == 4095, 2, 0).astype(np.uint8)
-        status |= np.where(self._run >= self.config.stuck_window - 1, 4, 0).astype(np.uint8)
+        # plain Python on 3n small ints: an order of magnitude cheaper than numpy here
+        raw = m.counts
+        last, run = self._last_counts, self._run
+        stuck_after = self.config.stuck_window - 1
+        flags = list(m.status)
+        for i, c in enumerate(raw):
+            r = run[i] + 1 if c == last[i] else 0
+            run[i] = r
+            if c == 0:
+                flags[i] |= 1
+            elif c == ADC_MAX:
+                flags[i] |= 2
+            if r >= stuck_after:
+                flags[i] |= 4
+        self._last_counts = raw
         self.stats.samples += 1
         self._samples_since_hb += 1
         q = self._queue
@@ -510,7 +520,16 @@ class Backend(abc.ABC):
             self.stats.lost_samples += self._overflow
             lost += self._overflow
             self._overflow = 0
-        sample = Sample(now, m.seq, counts, self.calibration.load_cells.to_n(counts), status, lost)
+        counts = np.array(raw, dtype=np.int64)
+        sample = Sample(
+            now,
+            m.seq,
+            counts,
+            self.calibration.load_cells.to_n(counts),
+            np.array(flags, dtype=np.uint8),
+            lost,
+            tuple(i for i, f in enumerate(flags) if f & 3),
+        )
         q.put_nowait(sample)
 
     def _put(self, item: BackendError) -> None:

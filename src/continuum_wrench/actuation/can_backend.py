@@ -18,6 +18,10 @@ from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
 __all__ = ["CanBackend"]
 
 
+#: most frames taken from the bus in one loop callback (the rest wait for the next one)
+DRAIN_MAX_FRAMES = 256
+
+
 class CanBackend(Backend):
     """A rig on a CAN bus (``can://socketcan/can0``, ``can://virtual/<channel>``)."""
 
@@ -44,6 +48,9 @@ class CanBackend(Backend):
         self._bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
         self._reader: can.AsyncBufferedReader | None = None
+        self._fd = -1
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._rx_error: DisconnectedError | None = None
 
     def _budget(self) -> LinkBudget:
         return can_budget(
@@ -55,6 +62,7 @@ class CanBackend(Backend):
 
     async def _open_link(self) -> None:
         self.decoder = CanDecoder(self.codec)
+        self._rx_error = None
         kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
         if self.interface != "virtual":
             kwargs["bitrate"] = self.bitrate
@@ -74,9 +82,44 @@ class CanBackend(Backend):
                 f"{self.url}: cannot open the bus ({exc}); {hint}"
             ) from exc
         self._reader = can.AsyncBufferedReader()
-        self._notifier = can.Notifier(self._bus, [self._reader], loop=asyncio.get_running_loop())
+        fd = -1
+        with contextlib.suppress(NotImplementedError):
+            fd = self._bus.fileno()
+        if fd >= 0:
+            # a bus with a file descriptor is drained from the loop itself, every frame that
+            # is waiting at once (a Notifier hands over one frame per loop iteration)
+            loop = asyncio.get_running_loop()
+            loop.add_reader(fd, self._drain)
+            self._fd, self._loop = fd, loop
+        else:
+            self._notifier = can.Notifier(
+                self._bus, [self._reader], loop=asyncio.get_running_loop()
+            )
+
+    def _drain(self) -> None:
+        bus, reader = self._bus, self._reader
+        if bus is None or reader is None:
+            return
+        q = reader.buffer
+        try:
+            for _ in range(DRAIN_MAX_FRAMES):
+                m = bus.recv(0)
+                if m is None:
+                    break
+                q.put_nowait(m)
+        except (can.CanError, OSError) as exc:
+            self._stop_reader()
+            self._rx_error = DisconnectedError(f"{self.url}: receive failed: {exc}")
+            q.put_nowait(None)  # wake the receiver
+
+    def _stop_reader(self) -> None:
+        if self._fd >= 0 and self._loop is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(self._fd)
+        self._fd, self._loop = -1, None
 
     async def _close_link(self) -> None:
+        self._stop_reader()
         if self._notifier is not None:
             self._notifier.stop()
             self._notifier = None
@@ -106,15 +149,19 @@ class CanBackend(Backend):
         if reader is None:
             raise DisconnectedError(f"{self.url}: bus is closed")
         q = reader.buffer
-        raw: list[can.Message] = []
+        raw: list[can.Message | None] = []
         if q.empty():
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(timeout_s):
                     raw.append(await q.get())
         while not q.empty():
             raw.append(q.get_nowait())
+        if self._rx_error is not None:
+            raise self._rx_error
         out: list[Message] = []
         for m in raw:
+            if m is None:
+                continue
             if m.is_error_frame or m.is_remote_frame or m.is_extended_id:
                 self.decoder.stats.foreign += 1
                 continue

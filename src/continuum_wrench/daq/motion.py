@@ -92,9 +92,22 @@ def plan_move(
     acceleration_max_m_s2: float,
     duration_s: float | None = None,
     margin: float = 0.8,
+    *,
+    speed_m_s: float | None = None,
+    position_limits: Any = None,
+    q_offset: Array | None = None,
 ) -> Trajectory:
     """Plan a move that keeps every actuator within ``margin`` of the velocity and
-    acceleration limits; a requested ``duration_s`` that is too short is refused."""
+    acceleration limits; a requested ``duration_s`` that is too short is refused.
+
+    ``speed_m_s`` instead of a duration: the peak actuator speed of the move (at most
+    ``margin`` x the velocity limit). The goal must lie within every segment's bend limit
+    (``check_psi``; the bend-vector path stays within it on the way). With
+    ``position_limits`` (``actuation.limits.CommandLimits``) every actuator's path, plus the
+    faded ``q_offset``, must stay inside its position window; CommandError otherwise.
+    """
+    if duration_s is not None and speed_m_s is not None:
+        raise InputError("give a move duration or a speed, not both")
     a = model.check_psi(psi_start)
     b = model.check_psi(psi_goal)
     if a.shape != b.shape or a.ndim != 1:
@@ -110,6 +123,17 @@ def plan_move(
     t_v = PEAK_VELOCITY * worst / (margin * velocity_max_m_s)
     t_a = math.sqrt(PEAK_ACCELERATION * worst / (margin * acceleration_max_m_s2))
     t_min = max(t_v, t_a)
+    if position_limits is not None:
+        _check_window(q, s, position_limits, q_offset)
+    if speed_m_s is not None:
+        if not (math.isfinite(speed_m_s) and speed_m_s > 0):
+            raise InputError(f"speed must be a positive number of m/s: {speed_m_s}")
+        if speed_m_s > margin * velocity_max_m_s * (1 + 1e-9):
+            raise CommandError(
+                f"a peak actuator speed of {speed_m_s:g} m/s exceeds {margin:g} x the velocity "
+                f"limit ({margin * velocity_max_m_s:g} m/s)"
+            )
+        t_min = max(PEAK_VELOCITY * worst / speed_m_s, t_a)
     if duration_s is None:
         duration = max(t_min, 0.05 if worst > 0 else 0.0)
     else:
@@ -123,3 +147,18 @@ def plan_move(
             )
         duration = duration_s
     return Trajectory(model, a, b, duration)
+
+
+def _check_window(q: Array, s: Array, limits: Any, q_offset: Array | None) -> None:
+    """CommandError if the sampled actuator path (with the fading offset) leaves a window."""
+    path = q if q_offset is None else q + (1.0 - quintic(s)[0])[:, None] * q_offset
+    lo = np.asarray(limits.position_min_m)
+    hi = np.asarray(limits.position_max_m)
+    bad = (path < lo) | (path > hi)
+    if np.any(bad):
+        k = int(np.argwhere(bad)[0][1])
+        reach = float(path[:, k].min() if np.any(path[:, k] < lo[k]) else path[:, k].max())
+        raise CommandError(
+            f"the move would take actuator {k} to {reach:.6g} m, outside its position window "
+            f"[{lo[k]:.6g}, {hi[k]:.6g}] m"
+        )

@@ -317,6 +317,7 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             sinks.append(QueuedSink(rec, o.queue_size, name="mcap", on_error=on_sink_error))
         if o.view or o.save_view_path is not None:
             from continuum_wrench.logging import RerunSink
+            from continuum_wrench.logging.rerun_sink import VIEW_TOPICS
 
             view = (
                 RerunSink("save", o.save_view_path)
@@ -325,7 +326,11 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             )
             if o.view:
                 print(f"Rerun view: open a viewer on {view.url}", file=sys.stderr)
-            sinks.append(QueuedSink(view, o.queue_size, name="rerun", on_error=on_sink_error))
+            sinks.append(
+                QueuedSink(
+                    view, o.queue_size, name="rerun", on_error=on_sink_error, topics=VIEW_TOPICS
+                )
+            )
         for i, extra in enumerate(o.extra_sinks):
             sinks.append(QueuedSink(extra, o.queue_size, name=f"extra{i}", on_error=on_sink_error))
         backend = setup.open_backend(o)

@@ -155,9 +155,13 @@ class AcquisitionService:
         self._controller = controller
         self._motion_active = False
 
-    async def move_to(self, psi: np.ndarray, duration_s: float | None = None) -> None:
+    async def move_to(
+        self, psi: np.ndarray, duration_s: float | None = None, speed_m_s: float | None = None
+    ) -> None:
         """Move to configuration ``psi`` along a smooth trajectory; returns at the end.
 
+        ``duration_s`` or ``speed_m_s`` (peak actuator speed); the goal must be within the
+        bend limits and the path within the actuator windows (``daq.motion.plan_move``).
         Needs motion enabled (``backend.enable()``); refused while the supervisor holds.
         """
         if self.supervisor.holding:
@@ -168,6 +172,7 @@ class AcquisitionService:
         start = self.estimator(start_q, np.zeros(self.model.n_joints)).psi  # cached psi
         limits = self.backend.config.limits
         assert limits is not None
+        offset = start_q - self.model.joint_values(start)
         traj = plan_move(
             self.model,
             start,
@@ -175,8 +180,10 @@ class AcquisitionService:
             limits.velocity_max_m_s,
             limits.acceleration_max_m_s2,
             duration_s,
+            speed_m_s=speed_m_s,
+            position_limits=limits,
+            q_offset=offset,
         )
-        offset = start_q - self.model.joint_values(start)
         if np.any(offset):
             traj = replace(traj, q_offset=offset)
         loop = asyncio.get_running_loop()
@@ -257,7 +264,7 @@ class AcquisitionService:
         )
         est = self.estimator(positions, sample.forces_n)
         self.last = est
-        saturated = np.flatnonzero(sample.saturated).tolist()
+        saturated = list(sample.saturated_channels)
         events = self.supervisor.observe_sample(
             sample.stamp_ns,
             sample.seq,

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.data_stream import ReadDataStream
-from mcap.records import Attachment, Channel, Metadata, Schema
+from mcap.records import Attachment, Channel, MessageIndex, Metadata, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType
 from mcap.writer import Writer as _McapWriter
@@ -125,6 +125,70 @@ class _UnbufferedFile:
             os.close(fd)
 
 
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, publish
+_MESSAGE_OPCODE = 0x05
+
+
+class _FastMessages:
+    """Appends Message records to the writer's open chunk without building records.
+
+    mcap's ``Writer.add_message`` builds a ``Message`` object and writes it field by field
+    (about half of the recorder's cost per message). This does the same bookkeeping (file
+    statistics, chunk time range, per-channel message index) and packs the record with one
+    ``struct.pack``; the bytes are identical (a test writes a file both ways). It reaches
+    into the writer's private state, so :meth:`attach` checks that state is the one it
+    knows and returns None (the public path is used) for an mcap that differs.
+    """
+
+    def __init__(self, writer: Any, stats: Any, chunk: Any, finalize: Callable[[], None]):
+        self.writer = writer
+        self.stats = stats
+        self.chunk = chunk
+        self.finalize = finalize
+
+    @staticmethod
+    def attach(writer: Any) -> _FastMessages | None:
+        stats = getattr(writer, "_Writer__statistics", None)
+        chunk = getattr(writer, "_Writer__chunk_builder", None)
+        finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
+        rw = getattr(chunk, "record_writer", None)
+        needed = (
+            hasattr(stats, "channel_message_counts")
+            and hasattr(stats, "message_count")
+            and hasattr(chunk, "message_indices")
+            and hasattr(chunk, "num_messages")
+            and isinstance(getattr(rw, "_buffer", None), io.BytesIO)
+            and callable(finalize)
+        )
+        return _FastMessages(writer, stats, chunk, finalize) if needed else None
+
+    def add(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
+        st, cb = self.stats, self.chunk
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(
+            _MESSAGE_HEADER.pack(
+                _MESSAGE_OPCODE, 22 + len(data), channel_id, sequence, log_time, log_time
+            )
+        )
+        buf.write(data)
+        self.finalize()
+
+
 class _File:
     """One open MCAP file of a recording."""
 
@@ -132,9 +196,17 @@ class _File:
         self.path = path
         self.stream = _UnbufferedFile(path)
         self.writer = _McapWriter(self.stream, chunk_size=chunk_size, compression=compression)
+        self._fast = _FastMessages.attach(self.writer)
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.first_stamp_ns: int | None = None
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
+        """``Writer.add_message`` with publish time = log time, through the fast path."""
+        if self._fast is not None:
+            self._fast.add(channel_id, log_time, data, sequence)
+        else:
+            self.writer.add_message(channel_id, log_time, data, log_time, sequence)
 
 
 class McapRecorder:
@@ -368,7 +440,7 @@ class McapRecorder:
         if f.first_stamp_ns is None:
             f.first_stamp_ns = stamp_ns
         cid = self._channel(f, topic)
-        f.writer.add_message(cid, stamp_ns, data, stamp_ns, self._counts[topic] & 0xFFFFFFFF)
+        f.add_message(cid, stamp_ns, data, self._counts[topic] & 0xFFFFFFFF)
         self._counts[topic] += 1
         if f.stream.writes != self._chunk_writes:  # the writer just emitted a chunk
             self._chunk_writes = f.stream.writes

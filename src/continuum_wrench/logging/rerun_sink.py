@@ -90,6 +90,7 @@ class RerunSink:
         self.mode = mode
         self.path = Path(path) if path is not None else None
         self._period_ns = int(1e9 / rate_hz)
+        self._last_in: dict[str, int] = {}
         self._shape_period_ns = int(1e9 / shape_rate_hz)
         self._batch_ns = int(batch_s * 1e9)
         self._arrow = float(arrow_m_per_n)
@@ -129,6 +130,11 @@ class RerunSink:
         handler = _HANDLERS.get(topic)
         if handler is None:
             return
+        if topic in _SERIES_TOPICS:  # decimate before any work is done on the record
+            last = self._last_in.get(topic)
+            if last is not None and stamp_ns - last < self._period_ns:
+                return
+            self._last_in[topic] = stamp_ns
         if self._t0 is None:
             self._t0 = stamp_ns
             self._last_send = stamp_ns
@@ -293,6 +299,11 @@ _HANDLERS = {
     "/events": RerunSink._on_event,
     "/robot/shape": RerunSink._on_shape,
 }
+
+#: Topics shown as time series, decimated to ``rate_hz`` as they arrive.
+_SERIES_TOPICS = frozenset(
+    ("/wrench/estimate", "/wrench/estimate/quality", "/backbone/state", "/sim/truth/wrench")
+)
 
 #: Topics the live view shows; everything else is ignored.
 VIEW_TOPICS: frozenset[str] = frozenset(_HANDLERS)

@@ -1,8 +1,9 @@
 """The Sink interface, a threaded bounded-queue wrapper, and a fan-out of several sinks.
 
 A sink receives ``publish(topic, stamp_ns, record)`` calls and is closed once. The service
-never calls a slow sink directly: ``QueuedSink`` puts each record into a bounded queue
-(``put_nowait``) and a worker thread feeds the inner sink. A full queue drops the record
+never calls a slow sink directly: ``QueuedSink`` appends each record to a bounded queue
+(no lock, no wake-up per record) and a worker thread feeds the inner sink in batches a few
+milliseconds apart. A full queue drops the record
 and counts it per topic; an inner sink that raises is counted (``errors``, ``last_error``)
 and keeps receiving records, except after a ``RecordingStoppedError``, which marks the sink
 failed: later records are dropped (and counted) without calling it again. Nothing is ever
@@ -11,10 +12,9 @@ lost silently: ``stats()`` reports every record as written, dropped or errored.
 
 from __future__ import annotations
 
-import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -41,10 +41,15 @@ ErrorCallback = Callable[[str, BaseException], None]
 class QueuedSink:
     """Runs ``inner`` in its own thread behind a queue of at most ``maxsize`` records.
 
-    ``publish`` never blocks; call it from one thread (the service loop). ``close(timeout)``
-    lets the worker drain what is queued, closes the inner sink and joins the thread;
-    records still queued when the timeout expires (an inner sink that blocks) are counted
-    as dropped.
+    ``publish`` never blocks and takes no lock: it appends to a deque (or counts a drop when
+    ``maxsize`` records wait). Call it from one thread (the service loop). The worker wakes
+    every ``drain_period_s`` and writes everything waiting, letting other threads in every
+    ``yield_every`` records: at 1 kHz a queue that woke its worker for every record would
+    hand the interpreter lock back and forth thousands of times a second and delay the
+    loop. ``topics``, if given, is the set of topics the inner sink wants; others are not
+    queued at all (and not counted). ``close(timeout)`` lets the worker drain what is
+    queued, closes the inner sink and joins the thread; records still queued when the
+    timeout expires (an inner sink that blocks) are counted as dropped.
     """
 
     def __init__(
@@ -54,12 +59,22 @@ class QueuedSink:
         *,
         name: str | None = None,
         on_error: ErrorCallback | None = None,
+        topics: Iterable[str] | None = None,
+        drain_period_s: float = 0.005,
+        yield_every: int = 16,
     ) -> None:
         if maxsize < 1:
             raise InputError(f"maxsize must be >= 1, got {maxsize}")
+        if not drain_period_s > 0:
+            raise InputError(f"drain_period_s must be > 0, got {drain_period_s}")
         self.inner = inner
         self.name = name or type(inner).__name__
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize)
+        self.maxsize = maxsize
+        self.topics = None if topics is None else frozenset(topics)
+        self._items: deque[tuple[str, int, Mapping[str, Any]]] = deque()
+        self._period = float(drain_period_s)
+        self._yield_every = max(1, int(yield_every))
+        self._wake = threading.Event()
         self._on_error = on_error
         self._lock = threading.Lock()
         self._published: Counter[str] = Counter()
@@ -72,19 +87,19 @@ class QueuedSink:
         self._failed: BaseException | None = None
         self._closing = False
         self._closed = False
+        self._abandoned = False
         self._thread = threading.Thread(target=self._run, name=f"sink-{self.name}", daemon=True)
         self._thread.start()
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         """Queue one record; a full queue or a closed/failed sink counts a drop."""
+        if self.topics is not None and topic not in self.topics:
+            return
         self._published[topic] += 1
-        if self._closing or self._failed is not None:
+        if self._closing or self._failed is not None or len(self._items) >= self.maxsize:
             self._dropped[topic] += 1
             return
-        try:
-            self._queue.put_nowait((topic, stamp_ns, record))
-        except queue.Full:
-            self._dropped[topic] += 1
+        self._items.append((topic, stamp_ns, record))
 
     @property
     def failed(self) -> BaseException | None:
@@ -105,7 +120,7 @@ class QueuedSink:
                 "errors": self._errors,
                 "last_error": None if self._last_error is None else repr(self._last_error),
                 "failed": None if self._failed is None else str(self._failed),
-                "queued": self._queue.qsize(),
+                "queued": len(self._items),
             }
 
     def close(self, timeout: float | None = 5.0) -> None:
@@ -114,30 +129,20 @@ class QueuedSink:
             return
         self._closed = True
         self._closing = True
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            try:
-                self._queue.put(_STOP, timeout=0.05)
-                break
-            except queue.Full:
-                if deadline is not None and time.monotonic() > deadline:
-                    break
-                if not self._thread.is_alive():
-                    break
-        remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
-        self._thread.join(remaining)
+        self._wake.set()
+        self._thread.join(timeout)
         if self._thread.is_alive():
             self._abandon()
 
     def _abandon(self) -> None:
         """The inner sink is stuck: count whatever is still queued as dropped."""
+        self._abandoned = True
         while True:
             try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
+                topic = self._items.popleft()[0]
+            except IndexError:
                 return
-            if item is not _STOP:
-                self._dropped[item[0]] += 1
+            self._dropped[topic] += 1
 
     def _report(self, exc: BaseException, first_of_kind: bool) -> None:
         if self._on_error is not None and first_of_kind:
@@ -147,32 +152,45 @@ class QueuedSink:
                 pass
 
     def _run(self) -> None:
-        get = self._queue.get
+        items = self._items
         inner = self.inner
+        every = self._yield_every
         while True:
-            item = get()
-            if item is _STOP:
+            stopping = self._wake.wait(self._period)
+            n = written = 0
+            while items and not self._abandoned:
+                try:
+                    topic, stamp_ns, record = items.popleft()
+                except IndexError:
+                    break
+                n += 1
+                if n % every == 0:
+                    time.sleep(0)  # let the loop thread take the interpreter lock
+                if self._failed is not None:
+                    with self._lock:
+                        self._dropped_worker[topic] += 1
+                    continue
+                try:
+                    inner.publish(topic, stamp_ns, record)
+                except Exception as exc:
+                    with self._lock:
+                        self._errors += 1
+                        self._last_error = exc
+                        first = type(exc) not in self._error_types
+                        self._error_types.add(type(exc))
+                        if isinstance(exc, RecordingStoppedError):
+                            self._failed = exc
+                            first = True
+                    self._report(exc, first)
+                else:
+                    written += 1
+            if written:
+                with self._lock:
+                    self._written += written
+            if stopping or self._abandoned:
                 break
-            topic, stamp_ns, record = item
-            if self._failed is not None:
-                with self._lock:
-                    self._dropped_worker[topic] += 1
-                continue
-            try:
-                inner.publish(topic, stamp_ns, record)
-            except Exception as exc:
-                with self._lock:
-                    self._errors += 1
-                    self._last_error = exc
-                    first = type(exc) not in self._error_types
-                    self._error_types.add(type(exc))
-                    if isinstance(exc, RecordingStoppedError):
-                        self._failed = exc
-                        first = True
-                self._report(exc, first)
-            else:
-                with self._lock:
-                    self._written += 1
+        if self._abandoned:
+            return
         try:
             inner.close()
         except Exception as exc:
