@@ -1,0 +1,70 @@
+"""``continuum-wrench master``: the reference master device for the teleop link.
+
+Plays a scripted tip trajectory (``--script FILE``, TOML; see docs/teleop.md) or takes
+keyboard input (``--keyboard``: a/d s/w f/r move -+x -+y -+z, space toggles the deadman,
+c the clutch, q quits), sends authenticated commands to the robot's teleop service and
+prints the force it receives. ``--json`` prints the summary (commands sent, feedback
+received and its rate, drops) at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from continuum_wrench.cli._common import positive_float
+
+EPILOG = (
+    "example: continuum-wrench master --connect 127.0.0.1:47010 --key teleop.key "
+    "--script circle.toml"
+)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "master",
+        help="reference teleop master: play a script or use the keyboard, print the force",
+        description=__doc__,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--connect", required=True, metavar="HOST:PORT", help="the teleop service")
+    p.add_argument("--key", required=True, type=Path, metavar="FILE", help="pre-shared key")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--script", type=Path, metavar="FILE", help="scripted trajectory (TOML)")
+    src.add_argument("--keyboard", action="store_true", help="keyboard master (TWIST mode)")
+    p.add_argument(
+        "--speed",
+        type=positive_float,
+        default=5.0,
+        metavar="MM_S",
+        help="keyboard master speed, mm/s (default 5)",
+    )
+    p.add_argument("--quiet", action="store_true", help="do not print the force lines")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON at the end")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from continuum_wrench.teleop.client import MasterClient
+    from continuum_wrench.teleop.config import parse_address
+    from continuum_wrench.teleop.master import play_keyboard, play_script
+    from continuum_wrench.teleop.protocol import load_key
+    from continuum_wrench.teleop.script import MasterScript
+
+    key = load_key(args.key)
+    address = parse_address(args.connect, "--connect")
+    out = None if args.quiet else sys.stdout
+    with MasterClient(address, key) as client:
+        if args.script is not None:
+            summary = play_script(client, MasterScript.from_toml(args.script), out=out)
+        else:
+            summary = play_keyboard(client, speed_m_s=args.speed * 1e-3, out=out or sys.stdout)
+    summary.pop("feedback_log", None)
+    if args.json:
+        print(json.dumps(summary))
+    return 0

@@ -1,0 +1,132 @@
+"""``continuum-wrench move``: run the service, move to a configuration, exit.
+
+The move is the service's ``move_to`` (quintic bend-vector trajectory, ``daq.motion``): the
+goal must lie within the bend limits, every actuator stays inside its position window and
+within the velocity and acceleration limits. ``--duration`` fixes the time (refused if it
+is too short); ``--speed`` fixes the peak actuator speed instead. A real rig needs
+``--enable-motion``. Prints one JSON line (goal, duration, samples, faults) and exits 0 when
+the move completed, 2 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from continuum_wrench.cli._common import float_list, positive_float
+
+EPILOG = "example: continuum-wrench move --backend sim:// --psi-deg 70,-45,60,0,50,150 --speed 5"
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "move",
+        help="move the robot to a configuration (smooth, within the limits) and exit",
+        description=__doc__,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--backend", default="sim://", metavar="URL", help="default: sim://")
+    p.add_argument(
+        "--psi-deg",
+        type=float_list,
+        required=True,
+        metavar="LIST",
+        help="goal configuration: theta_tL,delta_t per segment, degrees (90 = straight)",
+    )
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--duration", type=positive_float, metavar="S", help="move duration, s")
+    how.add_argument(
+        "--speed",
+        type=positive_float,
+        metavar="MM_S",
+        help="peak actuator speed, mm/s (at most 0.8 x the velocity limit)",
+    )
+    p.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default: Table II)")
+    p.add_argument("--calibration", type=Path, metavar="FILE", help="calibration TOML")
+    p.add_argument("--record", type=Path, metavar="OUT.mcap", help="record the move")
+    p.add_argument("--scenario", metavar="FILE|demo", help="simulation scenario (sim:// only)")
+    p.add_argument(
+        "--enable-motion", action="store_true", help="required to move a real (non-sim) rig"
+    )
+    p.add_argument(
+        "--stale-after-s",
+        type=positive_float,
+        metavar="S",
+        help="hold motion after a sample gap this long (default 0.05 s)",
+    )
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+    import json
+
+    import numpy as np
+
+    from continuum_wrench.actuation.lifecycle import LifecycleState
+    from continuum_wrench.daq.runner import RunOptions, _is_sim, run_service
+    from continuum_wrench.daq.service import AcquisitionService
+    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
+    from continuum_wrench.errors import InputError, SafetyError
+
+    if not (_is_sim(args.backend) or args.enable_motion):
+        raise SafetyError(f"moving a real rig ({args.backend}) needs --enable-motion")
+    result: dict[str, Any] = {"error": None, "done": False}
+    speed = args.speed * 1e-3 if args.speed is not None else None
+
+    async def mover(service: AcquisitionService, psi: np.ndarray) -> None:
+        try:
+            await service.move_to(psi, args.duration, speed)
+            result["done"] = True
+        except Exception as exc:  # reported in the JSON line and the exit status
+            result["error"] = f"{type(exc).__name__}: {exc}"
+        finally:
+            service.stop()
+
+    async def on_start(service: AcquisitionService) -> None:
+        n = service.model.n_segments
+        if len(args.psi_deg) != 2 * n:
+            raise InputError(
+                f"--psi-deg needs {2 * n} values (theta_tL, delta_t per segment) for this "
+                f"{n}-segment robot, got {len(args.psi_deg)}"
+            )
+        psi = np.radians(np.asarray(args.psi_deg, dtype=float))
+        service.model.check_psi(psi)  # bend limits, before enabling anything
+        if service.backend.state is not LifecycleState.ENABLED:
+            await service.backend.enable()
+        result["task"] = asyncio.get_running_loop().create_task(mover(service, psi))
+
+    supervisor = None
+    if args.stale_after_s is not None:
+        supervisor = Supervisor(SupervisorConfig(stale_after_s=args.stale_after_s))
+    options = RunOptions(
+        backend_url=args.backend,
+        config_path=args.config,
+        calibration_path=args.calibration,
+        record_path=args.record,
+        scenario=args.scenario,
+        enable_motion=args.enable_motion,
+        supervisor=supervisor,
+        on_start=on_start,
+    )
+
+    async def main() -> dict[str, Any]:
+        summary = await run_service(options)
+        task = result.pop("task", None)
+        if task is not None:
+            await asyncio.gather(task, return_exceptions=True)
+        return summary
+
+    summary = asyncio.run(main())
+    line = {
+        "psi_deg": args.psi_deg,
+        "done": result["done"],
+        "error": result["error"],
+        "samples": summary["samples"],
+        "faults": summary["faults"],
+        "hold_reasons": summary["hold_reasons"],
+    }
+    print(json.dumps(line))
+    return 0 if result["done"] else 2

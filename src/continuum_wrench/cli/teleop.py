@@ -1,0 +1,110 @@
+"""``continuum-wrench teleop``: the acquisition service driven by a master over the network.
+
+Runs the service (as ``continuum-wrench run``: recording, view, supervision, stats) with
+the master link on ``--listen`` (UDP, 127.0.0.1:47010 by default; HMAC-SHA256 with the
+pre-shared ``--key`` file, which must be mode 600) and the task-space teleop controller.
+Motion needs the local enable (``--enable``, or ``enable`` typed on the console) AND the
+master's deadman press. Console commands (one per line on stdin, when it is a terminal or
+with ``--console``): enable, disable, reset, accept (a second master session), status.
+``--psi-deg`` moves to a start configuration first. Limits, scaling and filters come from
+``--teleop-config`` (TOML, docs/teleop.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from continuum_wrench.cli._common import float_list, positive_float
+
+EPILOG = (
+    "example: continuum-wrench teleop --backend sim:// --key teleop.key --enable "
+    "--psi-deg 70,-45,60,0,50,150 --record teleop.mcap"
+)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "teleop",
+        help="run the service under a teleop master (UDP, HMAC), with force feedback",
+        description=__doc__,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--backend", default="sim://", metavar="URL", help="default: sim://")
+    p.add_argument("--key", required=True, type=Path, metavar="FILE", help="pre-shared key")
+    p.add_argument(
+        "--listen",
+        metavar="HOST:PORT",
+        help="UDP address of the master link (default 127.0.0.1:47010 or the config's)",
+    )
+    p.add_argument("--enable", action="store_true", help="give the local enable at start")
+    p.add_argument("--console", action="store_true", help="read operator commands on stdin")
+    p.add_argument("--teleop-config", type=Path, metavar="FILE", help="teleop TOML")
+    p.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default: Table II)")
+    p.add_argument("--calibration", type=Path, metavar="FILE", help="calibration TOML")
+    p.add_argument("--record", type=Path, metavar="OUT.mcap", help="record an MCAP file")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--view", action="store_true", help="serve a live Rerun view")
+    view.add_argument("--save-view", type=Path, metavar="VIEW.rrd", help="write a Rerun file")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds")
+    p.add_argument("--scenario", metavar="FILE|demo", help="simulation scenario (sim:// only)")
+    p.add_argument("--stats-json", type=Path, metavar="FILE", help="write the run summary")
+    p.add_argument(
+        "--psi-deg", type=float_list, metavar="LIST", help="move to this configuration first"
+    )
+    p.add_argument("--move-duration", type=positive_float, metavar="S", help="that move's time")
+    p.add_argument(
+        "--stale-after-s",
+        type=positive_float,
+        metavar="S",
+        help="hold motion after a sample gap this long (default 0.05 s)",
+    )
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+    import json
+
+    from continuum_wrench.daq.runner import RunOptions, write_stats
+    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
+    from continuum_wrench.teleop.config import TeleopConfig
+    from continuum_wrench.teleop.protocol import load_key
+    from continuum_wrench.teleop.runner import TeleopOptions, run_teleop
+
+    load_key(args.key)  # a bad key file fails before the rig is opened
+    config = TeleopConfig.from_toml(args.teleop_config) if args.teleop_config else TeleopConfig()
+    supervisor = None
+    if args.stale_after_s is not None:
+        supervisor = Supervisor(SupervisorConfig(stale_after_s=args.stale_after_s))
+    run_options = RunOptions(
+        backend_url=args.backend,
+        config_path=args.config,
+        calibration_path=args.calibration,
+        record_path=args.record,
+        view=args.view,
+        save_view_path=args.save_view,
+        duration_s=args.duration,
+        scenario=args.scenario,
+        psi_deg=args.psi_deg,
+        move_duration_s=args.move_duration,
+        enable_motion=args.enable,
+        supervisor=supervisor,
+    )
+    options = TeleopOptions(
+        run=run_options,
+        key_path=args.key,
+        config=config,
+        listen=args.listen,
+        enable=args.enable,
+        console=True if args.console else None,
+    )
+    summary = asyncio.run(run_teleop(options))
+    if args.stats_json is not None:
+        write_stats(args.stats_json, summary)
+    brief = {k: summary[k] for k in ("samples", "gaps", "faults", "latency_us", "move_error")}
+    brief["teleop"] = summary.get("teleop")
+    print(json.dumps(brief, default=str))
+    return 0

@@ -1,0 +1,185 @@
+"""The reference master (``continuum-wrench master``): a scripted trajectory or the keyboard.
+
+Both send commands at a fixed rate with absolute deadlines (``time.sleep`` to each one),
+read the robot's feedback between commands and print the force received (grams-force and
+newtons) about ten times a second. They return a summary: commands sent, feedback
+datagrams received and their rate, the master-side drop counts, and the feedback log if
+asked for (tests compare it with the simulator's truth).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from typing import Any, TextIO
+
+from continuum_wrench.constants import G0
+from continuum_wrench.errors import InputError
+from continuum_wrench.teleop.client import MasterClient
+from continuum_wrench.teleop.protocol import Buttons, Feedback, Mode
+from continuum_wrench.teleop.script import MasterScript
+
+__all__ = ["KEYMAP", "keyboard_twist", "play_keyboard", "play_script"]
+
+PRINT_PERIOD_S = 0.1
+
+#: key -> (axis, sign) of the keyboard master's twist (master frame)
+KEYMAP: dict[str, tuple[int, float]] = {
+    "d": (0, +1.0),
+    "a": (0, -1.0),
+    "w": (1, +1.0),
+    "s": (1, -1.0),
+    "r": (2, +1.0),
+    "f": (2, -1.0),
+}
+
+
+def _force_line(fb: Feedback) -> str:
+    f = fb.force_n
+    g = [v / G0 * 1e3 for v in f]
+    n = math.sqrt(sum(v * v for v in f))
+    coupled = "coupled" if fb.flags & 2 else "       "
+    return (
+        f"F = [{g[0]:+7.2f} {g[1]:+7.2f} {g[2]:+7.2f}] g  |F| = {n:.4f} N  "
+        f"state {fb.state}  {coupled}  ack {fb.ack_seq}"
+    )
+
+
+class _Printer:
+    def __init__(self, out: TextIO | None, clock: Callable[[], float]) -> None:
+        self.out = out
+        self.clock = clock
+        self.last = -math.inf
+
+    def __call__(self, fb: Feedback | None) -> None:
+        if self.out is None or fb is None:
+            return
+        now = self.clock()
+        if now - self.last >= PRINT_PERIOD_S:
+            self.last = now
+            self.out.write(_force_line(fb) + "\n")
+            self.out.flush()
+
+
+def _summary(client: MasterClient, sent: int, elapsed_s: float, log: list[Any]) -> dict[str, Any]:
+    fb = client.latest
+    return {
+        "session": f"{client.session:016x}",
+        "commands_sent": sent,
+        "feedback_received": client.received,
+        "feedback_rate_hz": client.received / elapsed_s if elapsed_s > 0 else 0.0,
+        "feedback_drops": {k: v for k, v in client.counts.items() if k != "accepted"},
+        "last_force_n": list(fb.force_n) if fb else None,
+        "last_state": fb.state if fb else None,
+        "duration_s": elapsed_s,
+        "feedback_log": log,
+    }
+
+
+def play_script(
+    client: MasterClient,
+    script: MasterScript,
+    *,
+    out: TextIO | None = sys.stdout,
+    keep_log: bool = False,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+    stop: Callable[[], bool] = lambda: False,
+) -> dict[str, Any]:
+    """Play ``script`` at its rate; returns the summary (module doc).
+
+    With ``keep_log`` the summary's ``feedback_log`` lists (script time s, command seq,
+    Feedback) for every valid feedback datagram received.
+    """
+    period = 1.0 / script.rate_hz
+    t0 = clock()
+    k = 0
+    sent = 0
+    log: list[Any] = []
+    show = _Printer(out, clock)
+    while not stop():
+        t = k * period
+        cmd = script.at(t)
+        if cmd is None:
+            break
+        mode, buttons, values = cmd
+        seq = client.send(mode, buttons, values)
+        sent += 1
+        k += 1
+        deadline = t0 + k * period
+        while True:
+            fb = client.poll()
+            if fb is not None:
+                if keep_log:
+                    log.append((clock() - t0, seq, fb))
+                show(fb)
+            wait = deadline - clock()
+            if wait <= 0:
+                break
+            sleep(min(wait, 0.5e-3))
+    return _summary(client, sent, clock() - t0, log)
+
+
+def keyboard_twist(keys: str, speed_m_s: float) -> list[float]:
+    """The twist (6 values + 0) for the keys held in this period (KEYMAP)."""
+    v = [0.0] * 7
+    for ch in keys:
+        if ch in KEYMAP:
+            axis, sign = KEYMAP[ch]
+            v[axis] = sign * speed_m_s
+    return v
+
+
+def play_keyboard(
+    client: MasterClient,
+    *,
+    speed_m_s: float = 0.005,
+    rate_hz: float = 200.0,
+    stdin: TextIO = sys.stdin,
+    out: TextIO = sys.stdout,
+) -> dict[str, Any]:
+    """Keyboard master (TWIST mode): a/d, s/w, f/r move -x/+x, -y/+y, -z/+z at
+    ``speed_m_s`` while held; space toggles the deadman; c toggles the clutch; q quits.
+
+    Needs a terminal (raw mode through termios).
+    """
+    import select
+    import termios
+    import tty
+
+    if not stdin.isatty():
+        raise InputError("--keyboard needs an interactive terminal; use --script FILE otherwise")
+    fd = stdin.fileno()
+    old = termios.tcgetattr(fd)
+    deadman = clutch = False
+    period = 1.0 / rate_hz
+    hold_s = 0.15  # a key counts as held this long after its last repeat
+    held: dict[str, float] = {}
+    sent = 0
+    t0 = time.monotonic()
+    show = _Printer(out, time.monotonic)
+    out.write("keyboard master: space = deadman, c = clutch, a/d s/w f/r = -+x -+y -+z, q = quit\n")
+    try:
+        tty.setcbreak(fd)
+        while True:
+            now = time.monotonic()
+            while select.select([fd], [], [], 0)[0]:
+                ch = stdin.read(1)
+                if ch == "q":
+                    return _summary(client, sent, now - t0, [])
+                if ch == " ":
+                    deadman = not deadman
+                elif ch == "c":
+                    clutch = not clutch
+                else:
+                    held[ch] = now
+            keys = "".join(k for k, t in held.items() if now - t < hold_s)
+            buttons = (Buttons.DEADMAN if deadman else 0) | (Buttons.CLUTCH if clutch else 0)
+            client.send(Mode.TWIST, buttons, keyboard_twist(keys, speed_m_s))
+            sent += 1
+            show(client.poll())
+            time.sleep(max(0.0, period - (time.monotonic() - now)))
+    finally:
+        termios.tcsetattr(fd, termios.TCSADRAIN, old)

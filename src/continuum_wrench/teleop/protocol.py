@@ -1,0 +1,225 @@
+"""The master link's datagram format (docs/teleop.md): fixed header, payload, HMAC-SHA256 tag.
+
+Every datagram, in both directions, is::
+
+    header  32 bytes  magic "CWT1", version u8, type u8, payload length u16,
+                      session id u64, sequence u64, send time i64 (ns, sender's CLOCK_REALTIME)
+    payload 60 bytes  COMMAND (master -> robot) or FEEDBACK (robot -> master)
+    tag     32 bytes  HMAC-SHA256(key, header + payload)
+
+All integers and floats are little-endian; floats are IEEE 754 binary64. A receiver checks
+the length and the four constant header fields (magic, version, type, payload length),
+then the tag with a constant-time compare, and only then reads any other field
+(:func:`open_datagram`). Nothing here reads a clock or a socket: the link (``teleop.link``)
+and the client pass times in.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import hmac
+import math
+import os
+import stat
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+from continuum_wrench.errors import AuthenticationError, KeyFileError, ProtocolError
+
+__all__ = [
+    "DATAGRAM_SIZE",
+    "KEY_MIN_BYTES",
+    "Buttons",
+    "Command",
+    "Feedback",
+    "Mode",
+    "MsgType",
+    "encode_command",
+    "encode_feedback",
+    "load_key",
+    "open_datagram",
+    "write_key",
+]
+
+MAGIC = b"CWT1"
+VERSION = 1
+HEADER = struct.Struct("<4sBBHQQq")  # magic, version, type, payload length, session, seq, t
+COMMAND_PAYLOAD = struct.Struct("<BBH7d")  # mode, buttons, reserved, 7 values
+FEEDBACK_PAYLOAD = struct.Struct("<QBBH6d")  # ack seq, state, flags, reserved, wrench
+TAG_SIZE = 32
+PAYLOAD_SIZE = 60
+DATAGRAM_SIZE = HEADER.size + PAYLOAD_SIZE + TAG_SIZE  # 124 bytes
+KEY_MIN_BYTES = 32
+assert COMMAND_PAYLOAD.size == PAYLOAD_SIZE == FEEDBACK_PAYLOAD.size
+
+
+class MsgType(enum.IntEnum):
+    COMMAND = 1  # master -> robot
+    FEEDBACK = 2  # robot -> master
+
+
+class Mode(enum.IntEnum):
+    POSE = 0  # values = master position x, y, z (m) and orientation quaternion w, x, y, z
+    TWIST = 1  # values = linear velocity (m/s), angular velocity (rad/s), 0
+
+
+class Buttons(enum.IntFlag):
+    DEADMAN = 1  # the operator's hand is on the master: motion may follow
+    CLUTCH = 2  # pressed: master decoupled (reposition the hand); released: coupled again
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """An authenticated master command (SI, master frame)."""
+
+    session: int
+    seq: int
+    send_ns: int  # sender's CLOCK_REALTIME
+    mode: int
+    buttons: int
+    values: tuple[float, float, float, float, float, float, float]
+
+    @property
+    def deadman(self) -> bool:
+        return bool(self.buttons & Buttons.DEADMAN)
+
+    @property
+    def clutch(self) -> bool:
+        return bool(self.buttons & Buttons.CLUTCH)
+
+
+@dataclass(frozen=True, slots=True)
+class Feedback:
+    """An authenticated feedback message (robot -> master, base frame mapped to master)."""
+
+    session: int
+    seq: int
+    send_ns: int
+    ack_seq: int  # the newest command sequence the robot accepted
+    state: int  # teleop state (teleop.safety.State value)
+    flags: int  # bit 0 estimate valid, bit 1 coupled (motion follows), bit 2 fault latched
+    force_n: tuple[float, float, float]
+    torque_nm: tuple[float, float, float]
+
+
+FLAG_VALID = 1
+FLAG_COUPLED = 2
+FLAG_FAULT = 4
+
+
+def _seal(key: bytes, body: bytes) -> bytes:
+    return body + hmac.new(key, body, hashlib.sha256).digest()
+
+
+def encode_command(
+    key: bytes,
+    session: int,
+    seq: int,
+    send_ns: int,
+    mode: int,
+    buttons: int,
+    values: tuple[float, ...] | list[float],
+) -> bytes:
+    """One COMMAND datagram (``values``: 7 floats, see :class:`Mode`)."""
+    if len(values) != 7:
+        raise ProtocolError(f"a command carries 7 values, got {len(values)}")
+    header = HEADER.pack(MAGIC, VERSION, MsgType.COMMAND, PAYLOAD_SIZE, session, seq, send_ns)
+    payload = COMMAND_PAYLOAD.pack(int(mode), int(buttons), 0, *map(float, values))
+    return _seal(key, header + payload)
+
+
+def encode_feedback(
+    key: bytes,
+    session: int,
+    seq: int,
+    send_ns: int,
+    ack_seq: int,
+    state: int,
+    flags: int,
+    wrench: tuple[float, ...] | list[float],
+) -> bytes:
+    """One FEEDBACK datagram (``wrench``: force N then torque N m, master frame)."""
+    header = HEADER.pack(MAGIC, VERSION, MsgType.FEEDBACK, PAYLOAD_SIZE, session, seq, send_ns)
+    payload = FEEDBACK_PAYLOAD.pack(ack_seq, state, flags, 0, *map(float, wrench))
+    return _seal(key, header + payload)
+
+
+def open_datagram(key: bytes, data: bytes, expect: MsgType) -> Command | Feedback:
+    """Check length, fixed header fields and the tag (constant time); then decode.
+
+    Raises ProtocolError (malformed: wrong size, magic, version, type or length field) or
+    AuthenticationError (the tag does not verify). No other field is read before the tag
+    has been verified.
+    """
+    if len(data) != DATAGRAM_SIZE:
+        raise ProtocolError(f"datagram of {len(data)} bytes, expected {DATAGRAM_SIZE}")
+    if (
+        data[0:4] != MAGIC
+        or data[4] != VERSION
+        or data[5] != expect
+        or data[6:8] != PAYLOAD_SIZE.to_bytes(2, "little")
+    ):
+        raise ProtocolError("datagram header: wrong magic, version, type or payload length")
+    body = data[:-TAG_SIZE]
+    tag = hmac.new(key, body, hashlib.sha256).digest()
+    if not hmac.compare_digest(tag, data[-TAG_SIZE:]):
+        raise AuthenticationError("datagram tag does not verify")
+    _, _, _, _, session, seq, send_ns = HEADER.unpack_from(body, 0)
+    if expect is MsgType.COMMAND:
+        mode, buttons, _, *vals = COMMAND_PAYLOAD.unpack_from(body, HEADER.size)
+        return Command(session, seq, send_ns, mode, buttons, tuple(vals))  # type: ignore[arg-type]
+    ack, state, flags, _, *w = FEEDBACK_PAYLOAD.unpack_from(body, HEADER.size)
+    return Feedback(session, seq, send_ns, ack, state, flags, tuple(w[:3]), tuple(w[3:]))  # type: ignore[arg-type]
+
+
+def load_key(path: str | Path) -> bytes:
+    """The pre-shared key: hex text (at least 64 hex digits = 32 bytes) in a file that only
+    its owner may read (mode 600 or stricter); KeyFileError names the file and the fix."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError as exc:
+        raise KeyFileError(f"key file {p}: {exc.strerror or exc}") from exc
+    if not stat.S_ISREG(st.st_mode):
+        raise KeyFileError(f"key file {p} is not a regular file")
+    if st.st_mode & 0o077:
+        raise KeyFileError(
+            f"key file {p} is readable or writable by other users (mode "
+            f"{stat.S_IMODE(st.st_mode):03o}); restrict it with: chmod 600 {p}"
+        )
+    try:
+        text = p.read_text(encoding="ascii").strip()
+        key = bytes.fromhex(text)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise KeyFileError(
+            f"key file {p} must hold the key as hex digits (e.g. from: openssl rand -hex 32)"
+        ) from exc
+    if len(key) < KEY_MIN_BYTES:
+        raise KeyFileError(
+            f"key file {p} holds a {len(key)}-byte key; at least {KEY_MIN_BYTES} bytes "
+            f"({2 * KEY_MIN_BYTES} hex digits) are required"
+        )
+    return key
+
+
+def write_key(path: str | Path, key: bytes | None = None) -> bytes:
+    """Create a key file (mode 600) with ``key`` or 32 fresh random bytes; returns the key."""
+    key = os.urandom(KEY_MIN_BYTES) if key is None else key
+    if len(key) < KEY_MIN_BYTES:
+        raise KeyFileError(f"a key needs at least {KEY_MIN_BYTES} bytes, got {len(key)}")
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as fh:
+            fh.write(key.hex() + "\n")
+        os.chmod(p, 0o600)
+    except OSError as exc:
+        raise KeyFileError(f"cannot write key file {p}: {exc}") from exc
+    return key
+
+
+def finite(values: tuple[float, ...]) -> bool:
+    """All values finite (a helper for command validation)."""
+    return all(math.isfinite(v) for v in values)

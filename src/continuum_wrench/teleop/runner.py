@@ -1,0 +1,185 @@
+"""``continuum-wrench teleop``: the acquisition service with the master link and controller.
+
+:func:`run_teleop` runs ``daq.runner.run_service`` (recording, view, signals, shutdown order)
+and, through its ``on_start`` hook, binds the UDP endpoint in the service's event loop,
+attaches the :class:`~continuum_wrench.teleop.controller.TeleopController` and, with
+``enable``, gives the local enable. The operator's actions (:class:`TeleopSession`:
+``enable``, ``disable``, ``reset``, ``accept``, ``status``) are also read from the console
+(one word per line on stdin) when stdin is a terminal or ``console=True``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import sys
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from continuum_wrench.actuation.lifecycle import LifecycleState
+from continuum_wrench.daq.runner import RunOptions, run_service
+from continuum_wrench.daq.service import AcquisitionService
+from continuum_wrench.errors import ContinuumWrenchError, SafetyError
+from continuum_wrench.teleop.config import TeleopConfig
+from continuum_wrench.teleop.controller import TeleopController
+from continuum_wrench.teleop.link import MasterLink
+from continuum_wrench.teleop.protocol import load_key
+
+__all__ = ["CONSOLE_COMMANDS", "TeleopOptions", "TeleopSession", "run_teleop"]
+
+CONSOLE_COMMANDS = ("enable", "disable", "reset", "accept", "status")
+
+
+@dataclass
+class TeleopOptions:
+    """``continuum-wrench teleop``: the service options plus the master link's."""
+
+    run: RunOptions
+    key_path: Path
+    config: TeleopConfig = field(default_factory=TeleopConfig)
+    listen: str | None = None  # default: config.link.listen (127.0.0.1:47010)
+    enable: bool = False  # the local enable at start (else: console ``enable``)
+    console: bool | None = None  # None: when stdin is a terminal
+    #: called once the link and controller exist (tests drive the session from here)
+    on_ready: Callable[[TeleopSession], Any] | None = None
+
+
+class TeleopSession:
+    """The running teleop service: link, controller, service, and the operator's actions."""
+
+    def __init__(
+        self, service: AcquisitionService, link: MasterLink, controller: TeleopController
+    ) -> None:
+        self.service = service
+        self.link = link
+        self.controller = controller
+
+    async def enable(self) -> None:
+        """Local enable: motion enabled on the backend, teleop ARMED (deadman press engages)."""
+        backend = self.service.backend
+        if self.service.supervisor.holding:
+            raise SafetyError(
+                f"motion is held ({', '.join(self.service.supervisor.reasons)}); reset first"
+            )
+        if backend.state is not LifecycleState.ENABLED:
+            await backend.enable()
+        self.controller.enable()
+        self._event("TELEOP_LOCAL_ENABLE", "local enable given by the operator")
+
+    def disable(self) -> None:
+        """Withdraw the local enable (the setpoints come to rest)."""
+        self.controller.disable()
+        self._event("TELEOP_LOCAL_DISABLE", "local enable withdrawn by the operator")
+
+    async def reset(self) -> None:
+        """Explicit reset: the service's hold, a latched device fault, the teleop fault.
+        Motion stays disabled until ``enable``."""
+        svc = self.service
+        svc._publish_event(svc.supervisor.reset(svc.clock()))
+        if svc.backend.state is LifecycleState.FAULT:
+            await svc.backend.reset_fault()
+        self.controller.reset()
+
+    def accept(self) -> bool:
+        """Accept the refused second session (it replaces the active one; re-arm needed)."""
+        ok = self.controller.accept_pending_session()
+        if ok:
+            self._event("LINK_SESSION_ACCEPTED", "the operator accepted the pending session")
+        return ok
+
+    def status(self) -> dict[str, Any]:
+        c = self.controller
+        return {
+            "state": c.state.name,
+            "local_enable": c.local_enable,
+            "session": f"{c.receiver.session:016x}" if c.receiver.session else None,
+            "pending_session": (
+                f"{c.receiver.pending[0].session:016x}" if c.receiver.pending else None
+            ),
+            "listen": "%s:%d" % self.link.address,
+            "counters": c.counters(),
+            "service_holding": self.service.supervisor.holding,
+        }
+
+    async def command(self, word: str) -> str:
+        """One console command; returns the reply line."""
+        word = word.strip().lower()
+        try:
+            if word == "enable":
+                await self.enable()
+            elif word == "disable":
+                self.disable()
+            elif word == "reset":
+                await self.reset()
+            elif word == "accept":
+                if not self.accept():
+                    return "no pending session"
+            elif word == "status":
+                return json.dumps(self.status())
+            elif word:
+                return f"unknown command {word!r}; one of: {', '.join(CONSOLE_COMMANDS)}"
+            else:
+                return ""
+        except ContinuumWrenchError as exc:
+            return f"{word}: {exc}"
+        return f"{word}: ok ({self.controller.state.name} next cycle)"
+
+    def _event(self, code: str, text: str) -> None:
+        svc = self.service
+        svc._publish_event(svc.supervisor.info(svc.clock(), code, text))
+
+
+def _console(session: TeleopSession, loop: asyncio.AbstractEventLoop) -> None:
+    """Read console commands in a daemon thread; run them on the loop."""
+
+    def reply(fut: Any) -> None:
+        text = fut.result()
+        if text:
+            print(text, file=sys.stderr, flush=True)
+
+    def worker() -> None:
+        for line in sys.stdin:
+            fut = asyncio.run_coroutine_threadsafe(session.command(line), loop)
+            fut.add_done_callback(reply)
+
+    threading.Thread(target=worker, name="teleop-console", daemon=True).start()
+
+
+async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
+    """Run the teleop service until ``run.duration_s`` or a signal; returns the summary."""
+    key = load_key(o.key_path)  # refuse a bad key file before anything starts
+    holder: dict[str, TeleopSession] = {}
+
+    async def on_start(service: AcquisitionService) -> None:
+        link = await MasterLink.open(key, o.config.link, o.config.safety, o.listen)
+        limits = service.backend.config.limits
+        assert limits is not None
+        ctl = TeleopController(service.model, limits, key, link.receiver, link.send, o.config)
+        service.attach_controller(ctl)
+        session = holder["s"] = TeleopSession(service, link, ctl)
+        session._event("TELEOP_LISTEN", "master link on %s:%d" % link.address)
+        if o.enable:
+            await session.enable()
+        console = sys.stdin.isatty() if o.console is None else o.console
+        if console:
+            _console(session, asyncio.get_running_loop())
+        if o.on_ready is not None:
+            o.on_ready(session)
+
+    run = replace(o.run, on_start=on_start, enable_motion=o.run.enable_motion or o.enable)
+    try:
+        summary = await run_service(run)
+    finally:
+        if "s" in holder:
+            holder["s"].link.close()
+    if "s" in holder:
+        s = holder["s"]
+        summary["teleop"] = {
+            **s.status(),
+            "feedback_sent": s.controller.feedback_sent,
+            "socket_errors": s.link.socket_errors[0],
+        }
+    return summary

@@ -1,0 +1,196 @@
+"""The teleoperation safety supervisor: a state machine as data plus pure rules (DESIGN.md ex. 4).
+
+States and events are Enums; :data:`TRANSITIONS` lists the next state for every
+(state, event) pair and :func:`next_state` only looks it up. The controller turns what it
+sees each cycle into events (:func:`cycle_events`, pure), folds them through
+:func:`next_state`, and publishes every transition as an event on ``/events``.
+
+========  ==================================================================================
+DISABLED  no local enable (the service operator's ``--enable`` / console ``enable``)
+ARMED     locally enabled; waits for a deadman *press* (released -> pressed) in fresh,
+          valid commands. The network alone never leaves ARMED: a session that starts
+          with the deadman already held, or a held deadman when the operator enables,
+          must be released and pressed again.
+ENGAGED   coupled: master motion moves the tip
+HOLD      enabled, deadman held, but no fresh valid command for ``command_timeout_s``:
+          the setpoints decelerate to rest within the actuator limits and stay there; a
+          fresh command resumes
+FAULT     latched (backbone force hard limit, a service hold); only RESET leaves it, to
+          DISABLED (the local enable must be given again)
+========  ==================================================================================
+
+Rules that refuse a command without changing the state (also events, see the controller):
+non-finite or out-of-range commands are rejected whole (:func:`check_command`); steps that
+would increase a backbone force above the soft limit are refused, retreats pass
+(:func:`force_increasing`); more than ``hard_limit_samples`` consecutive samples above the
+hard limit is a fault (:func:`hard_limit_run`).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from continuum_wrench.teleop.config import SafetyConfig
+from continuum_wrench.teleop.protocol import Command, Mode
+
+__all__ = [
+    "TRANSITIONS",
+    "Event",
+    "State",
+    "check_command",
+    "cycle_events",
+    "force_increasing",
+    "hard_limit_run",
+    "next_state",
+    "run_events",
+]
+
+
+class State(enum.IntEnum):
+    DISABLED = 0
+    ARMED = 1
+    ENGAGED = 2
+    HOLD = 3
+    FAULT = 4
+
+
+class Event(enum.Enum):
+    ENABLE = "enable"  # local enable present (and motion enabled on the backend)
+    DISABLE = "disable"  # local enable withdrawn or backend motion disabled
+    DEADMAN_PRESS = "deadman_press"  # fresh valid command, deadman released -> pressed
+    DEADMAN_RELEASE = "deadman_release"  # fresh valid command with the deadman released
+    COMMAND = "command"  # fresh valid command, deadman held (no edge)
+    TIMEOUT = "timeout"  # no fresh valid command for command_timeout_s
+    LINK_LOST = "link_lost"  # no valid datagram for link_timeout_s: session ended
+    FAULT = "fault"  # hard force limit, service hold
+    RESET = "reset"  # explicit operator reset
+
+
+S, E = State, Event
+
+#: (state, event) -> next state, for every pair (a test checks the table is complete).
+TRANSITIONS: dict[tuple[State, Event], State] = {
+    **{(S.DISABLED, e): S.DISABLED for e in E},
+    (S.DISABLED, E.ENABLE): S.ARMED,
+    (S.DISABLED, E.FAULT): S.FAULT,
+    **{(S.ARMED, e): S.ARMED for e in E},
+    (S.ARMED, E.DISABLE): S.DISABLED,
+    (S.ARMED, E.DEADMAN_PRESS): S.ENGAGED,
+    (S.ARMED, E.FAULT): S.FAULT,
+    **{(S.ENGAGED, e): S.ENGAGED for e in E},
+    (S.ENGAGED, E.DISABLE): S.DISABLED,
+    (S.ENGAGED, E.DEADMAN_RELEASE): S.ARMED,
+    (S.ENGAGED, E.TIMEOUT): S.HOLD,
+    (S.ENGAGED, E.LINK_LOST): S.ARMED,
+    (S.ENGAGED, E.FAULT): S.FAULT,
+    **{(S.HOLD, e): S.HOLD for e in E},
+    (S.HOLD, E.DISABLE): S.DISABLED,
+    (S.HOLD, E.DEADMAN_PRESS): S.ENGAGED,
+    (S.HOLD, E.DEADMAN_RELEASE): S.ARMED,
+    (S.HOLD, E.COMMAND): S.ENGAGED,
+    (S.HOLD, E.LINK_LOST): S.ARMED,
+    (S.HOLD, E.FAULT): S.FAULT,
+    **{(S.FAULT, e): S.FAULT for e in E},
+    (S.FAULT, E.RESET): S.DISABLED,
+}
+
+
+def next_state(state: State, event: Event) -> State:
+    """The supervisor's transition function: a table lookup."""
+    return TRANSITIONS[(state, event)]
+
+
+def run_events(state: State, events: Iterable[Event]) -> State:
+    """Fold a cycle's events through :func:`next_state`."""
+    for ev in events:
+        state = next_state(state, ev)
+    return state
+
+
+def cycle_events(
+    *,
+    fault: bool,
+    enabled: bool,
+    link_lost: bool,
+    fresh: bool,
+    deadman: bool,
+    previous_deadman: bool,
+    reset: bool = False,
+) -> list[Event]:
+    """The events of one cycle, in priority order (pure).
+
+    ``fresh``: the newest valid command was received within ``command_timeout_s``;
+    ``deadman``: its deadman bit; ``previous_deadman``: the bit of the valid command before
+    it in the session when it is new this cycle (True at a session's start: a press must
+    be seen), else its own bit. Without a fresh command the cycle is a TIMEOUT.
+    """
+    out: list[Event] = []
+    if reset:
+        out.append(E.RESET)
+    if fault:
+        out.append(E.FAULT)
+    out.append(E.ENABLE if enabled else E.DISABLE)
+    if link_lost:
+        out.append(E.LINK_LOST)
+    if not fresh:
+        out.append(E.TIMEOUT)
+    elif not deadman:
+        out.append(E.DEADMAN_RELEASE)
+    elif not previous_deadman:
+        out.append(E.DEADMAN_PRESS)
+    else:
+        out.append(E.COMMAND)
+    return out
+
+
+def check_command(cmd: Command, cfg: SafetyConfig) -> str | None:
+    """Why a command is rejected whole (non-finite, unknown mode, out of range), or None."""
+    v = cmd.values
+    if not all(math.isfinite(x) for x in v):
+        return "non-finite value"
+    if cmd.buttons & ~3:
+        return f"unknown button bits 0x{cmd.buttons:02x}"
+    if cmd.mode == Mode.POSE:
+        p = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+        if p > cfg.max_master_position_m:
+            return f"master position {p:.3g} m beyond {cfg.max_master_position_m:g} m"
+        qn = math.sqrt(v[3] ** 2 + v[4] ** 2 + v[5] ** 2 + v[6] ** 2)
+        if abs(qn - 1.0) > cfg.quaternion_tolerance:
+            return f"orientation quaternion of norm {qn:.4g}, not 1"
+        return None
+    if cmd.mode == Mode.TWIST:
+        s = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+        w = math.sqrt(v[3] ** 2 + v[4] ** 2 + v[5] ** 2)
+        if s > cfg.max_master_speed_m_s:
+            return f"twist speed {s:.3g} m/s beyond {cfg.max_master_speed_m_s:g} m/s"
+        if w > cfg.max_master_rate_rad_s:
+            return f"twist rate {w:.3g} rad/s beyond {cfg.max_master_rate_rad_s:g} rad/s"
+        if v[6] != 0.0:
+            return "twist command with a non-zero 7th value"
+        return None
+    return f"unknown mode {cmd.mode}"
+
+
+def force_increasing(
+    forces_n: np.ndarray | Sequence[float], step_m: np.ndarray | Sequence[float], soft_n: float
+) -> list[int]:
+    """Backbones above the soft limit whose force the actuator step would increase.
+
+    A backbone's axial force grows when its actuator pushes further in the direction of
+    its load (compression, tau > 0, grows with dq > 0; tension with dq < 0): the axial
+    stiffness E A / L (about 0.2 N per micrometre for segment 1) dominates the change.
+    A step is a retreat for backbone i when dq_i tau_i <= 0.
+    """
+    tau = np.asarray(forces_n, dtype=float)
+    dq = np.asarray(step_m, dtype=float)
+    over = np.abs(tau) > soft_n
+    return np.flatnonzero(over & (dq * tau > 0.0)).tolist()
+
+
+def hard_limit_run(run: int, forces_n: np.ndarray | Sequence[float], hard_n: float) -> int:
+    """Consecutive samples with some |tau_i| above the hard limit (0 when none is)."""
+    return run + 1 if bool(np.any(np.abs(np.asarray(forces_n)) > hard_n)) else 0
