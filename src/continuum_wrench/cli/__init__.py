@@ -27,6 +27,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.replay",
     "continuum_wrench.cli.bench",
     "continuum_wrench.cli.study",
+    "continuum_wrench.cli.calibrate",
     "continuum_wrench.cli.move",
     "continuum_wrench.cli.teleop",
     "continuum_wrench.cli.master",

@@ -1,0 +1,294 @@
+"""Calibration fitting on bench data: kinematic corrections and load-cell gain / offset (pure).
+
+The paper corrects the kinematics with kappa_t and theta_tc per segment (eqs. 25-26, as
+read in MODEL.md) fitted to experiments; this module fits them, and per-channel load-cell
+gain and offset errors, or any subset, by nonlinear least squares
+(``scipy.optimize.least_squares``) on calibration-weight data (Experiment I).
+
+Each :class:`BenchSample` is one known load: the mean actuator positions q and raw ADC
+counts over a no-load (tare) window and over the loaded window at the same configuration,
+and the applied wrench W_a (SI, {b1}, about the end-disk centre). For parameters x:
+
+    forces  tau(c) = (c - o_i) g_i,  g_i = g0_i (1 + dg_i),  o_i = o0_i + do_i
+    psi     = model_x.configuration(q)            (inverse of eq. 25 with kappa_t, theta_tc)
+    W(q, c) = eqs. (16)/(17) of model_x at psi with tau(c)
+
+Residuals (in grams-force and mN m, the paper's units, so both kinds weigh alike):
+tared, W(q_load, c_load) - W(q_tare, c_tare) - W_a, in which load-cell offsets cancel; with
+``offset`` in the fitted set, absolute: W(q_load, c_load) - W_a and W(q_tare, c_tare) - 0
+(offsets are then observable, but only as far as the model explains the unloaded forces:
+gravity and preload it does not model bias them).
+
+Uncertainties: covariance s^2 (J^T J)^-1 at the solution, s^2 = SSR / (m - p) (the residual
+variance), standard deviations its diagonal's square roots.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from continuum_wrench.errors import EstimationError, InputError, ShapeError
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "PARAMETER_GROUPS",
+    "BenchSample",
+    "CalibrationFit",
+    "fit_calibration",
+    "fitted_model",
+    "sensed_wrenches",
+]
+
+G0 = 9.80665  # standard gravity (constants.G0; estimation imports nothing but errors)
+#: gram-force in newtons and mN m in N m: residual units
+_SCALE = np.array([1e3 / G0] * 3 + [1e3] * 3)
+
+#: parameter groups that can be fitted
+PARAMETER_GROUPS = ("kappa", "theta_c", "gain", "offset")
+
+
+@dataclass(frozen=True)
+class BenchSample:
+    """One known load at one configuration (means over the tare and load windows)."""
+
+    config: str
+    load_g: float
+    positions_tare_m: Array  # (3n,)
+    counts_tare: Array  # (3n,) mean raw ADC counts
+    positions_load_m: Array  # (3n,)
+    counts_load: Array  # (3n,)
+    applied_wrench: Array  # (6,) N, N m on the robot, {b1}, about the end-disk centre
+
+
+@dataclass(frozen=True)
+class CalibrationFit:
+    """Result of :func:`fit_calibration` (SI; theta_c in rad)."""
+
+    kappa: Array  # (n,)
+    theta_c_rad: Array  # (n,)
+    gain_n_per_count: Array  # (3n,)
+    offset_counts: Array  # (3n,)
+    correction_shape: str
+    fitted: tuple[str, ...]  # the parameter groups fitted
+    names: tuple[str, ...]  # one per fitted parameter, e.g. "kappa_1", "gain_4"
+    values: Array  # fitted parameter values (kappa; theta_c in rad; gain in N/count; ...)
+    std: Array  # one-sigma uncertainties of values
+    covariance: Array
+    residual_std: float  # s, in the residual units (g and mN m)
+    n_residuals: int
+    cost: float
+    success: bool
+    message: str
+    fit_configs: tuple[str, ...] = field(default=())
+
+    def uncertainty(self, name: str) -> float:
+        """The one-sigma uncertainty of a fitted parameter by name (e.g. ``kappa_2``)."""
+        try:
+            return float(self.std[self.names.index(name)])
+        except ValueError:
+            raise InputError(f"{name!r} was not fitted (fitted: {', '.join(self.names)})") from None
+
+
+def _stack(samples: Sequence[BenchSample], n_joints: int) -> tuple[Array, ...]:
+    if not samples:
+        raise InputError("calibration needs at least one bench sample")
+    arrs = []
+    for name in ("positions_tare_m", "counts_tare", "positions_load_m", "counts_load"):
+        a = np.array([np.asarray(getattr(s, name), float) for s in samples])
+        if a.shape != (len(samples), n_joints) or not np.all(np.isfinite(a)):
+            raise ShapeError(f"bench samples: {name} must be {n_joints} finite values each")
+        arrs.append(a)
+    w = np.array([np.asarray(s.applied_wrench, float) for s in samples])
+    if w.shape != (len(samples), 6) or not np.all(np.isfinite(w)):
+        raise ShapeError("bench samples: applied_wrench must be 6 finite values each")
+    arrs.append(w)
+    return tuple(arrs)
+
+
+def _estimate(model: Any, q: Array, tau: Array) -> Array:
+    """Wrench estimates (N, 6) at actuator positions q (N, 3n) for forces tau (N, 3n)."""
+    from dataclasses import replace
+
+    loose = replace(
+        model, segments=tuple(replace(s, bend_limit_rad=math.pi) for s in model.segments)
+    )
+    psi = loose.configuration(q)
+    return np.asarray(loose.estimate_wrench_batch(psi, tau).wrench)
+
+
+def sensed_wrenches(
+    model: Any,
+    samples: Sequence[BenchSample],
+    gain_n_per_count: Any,
+    offset_counts: Any,
+    tared: bool = True,
+) -> Array:
+    """Sensed wrench (N, 6) of each sample with this model and load-cell calibration.
+
+    Tared (the bench's way): load-window estimate minus tare-window estimate; else the
+    load-window estimate alone.
+    """
+    n = model.n_joints
+    qt, ct, ql, cl, _ = _stack(samples, n)
+    g = np.broadcast_to(np.asarray(gain_n_per_count, float), (n,))
+    o = np.broadcast_to(np.asarray(offset_counts, float), (n,))
+    w_load = _estimate(model, ql, (cl - o) * g)
+    if not tared:
+        return w_load
+    return w_load - _estimate(model, qt, (ct - o) * g)
+
+
+def fit_calibration(
+    model: Any,
+    samples: Sequence[BenchSample],
+    gain_n_per_count: Any,
+    offset_counts: Any,
+    fit: Sequence[str] = ("kappa", "theta_c", "gain"),
+    correction_shape: str = "smooth",
+) -> CalibrationFit:
+    """Fit the chosen parameter groups (:data:`PARAMETER_GROUPS`) to ``samples``.
+
+    ``model`` gives the start (its own corrections if it is corrected, else kappa = 1 and
+    theta_c = 1 deg) and everything not fitted; ``gain_n_per_count`` / ``offset_counts``
+    (per channel) are the load-cell calibration the counts were taken with and the start
+    of the gain and offset fit. ``correction_shape`` is "smooth" (no dead band; the
+    simulated truth robot's) or "dead_band" (MODEL.md's reading of eq. 25).
+    """
+    groups = tuple(dict.fromkeys(fit))
+    bad = [g for g in groups if g not in PARAMETER_GROUPS]
+    if bad or not groups:
+        raise InputError(
+            f"unknown parameter group(s) {bad or '(none)'}; choose from "
+            f"{', '.join(PARAMETER_GROUPS)}"
+        )
+    if correction_shape not in ("smooth", "dead_band"):
+        raise InputError(f"correction_shape must be 'smooth' or 'dead_band': {correction_shape!r}")
+    from scipy.optimize import least_squares
+
+    nseg, n = model.n_segments, model.n_joints
+    qt, ct, ql, cl, wa = _stack(samples, n)
+    g0 = np.array(np.broadcast_to(np.asarray(gain_n_per_count, float), (n,)))
+    o0 = np.array(np.broadcast_to(np.asarray(offset_counts, float), (n,)))
+    if model.corrected:
+        k0 = np.array([s.kappa for s in model.segments])
+        tc0 = np.array([s.theta_c_rad for s in model.segments])
+    else:
+        k0, tc0 = np.ones(nseg), np.full(nseg, math.radians(1.0))
+    tared = "offset" not in groups
+    names: list[str] = []
+    x0: list[float] = []
+    lo: list[float] = []
+    hi: list[float] = []
+    for grp in groups:
+        if grp == "kappa":
+            names += [f"kappa_{t + 1}" for t in range(nseg)]
+            x0 += k0.tolist()
+            lo += [0.5] * nseg
+            hi += [2.0] * nseg
+        elif grp == "theta_c":
+            names += [f"theta_c_{t + 1}" for t in range(nseg)]
+            x0 += tc0.tolist()
+            lo += [-math.radians(45.0)] * nseg
+            hi += [math.radians(45.0)] * nseg
+        elif grp == "gain":
+            names += [f"gain_{i + 1}" for i in range(n)]
+            x0 += [0.0] * n  # relative change dg_i; reported as N/count below
+            lo += [-0.5] * n
+            hi += [0.5] * n
+        else:
+            names += [f"offset_{i + 1}" for i in range(n)]
+            x0 += [0.0] * n  # counts added to o0
+            lo += [-500.0] * n
+            hi += [500.0] * n
+
+    def unpack(x: Array) -> tuple[Array, Array, Array, Array]:
+        k, tc, g, o = k0.copy(), tc0.copy(), g0.copy(), o0.copy()
+        i = 0
+        for grp in groups:
+            m = nseg if grp in ("kappa", "theta_c") else n
+            part = x[i : i + m]
+            if grp == "kappa":
+                k = part.copy()
+            elif grp == "theta_c":
+                tc = part.copy()
+            elif grp == "gain":
+                g = g0 * (1.0 + part)
+            else:
+                o = o0 + part
+            i += m
+        return k, tc, g, o
+
+    from dataclasses import replace
+
+    def corrected(k: Array, tc: Array) -> Any:
+        if "kappa" not in groups and "theta_c" not in groups and not model.corrected:
+            return model
+        return replace(model.with_corrections(k, tc), correction_shape=correction_shape)
+
+    def residuals(x: Array) -> Array:
+        k, tc, g, o = unpack(x)
+        m = corrected(k, tc)
+        w_load = _estimate(m, ql, (cl - o) * g)
+        if tared:
+            r = (w_load - _estimate(m, qt, (ct - o) * g) - wa) * _SCALE
+        else:
+            r = np.concatenate([w_load - wa, _estimate(m, qt, (ct - o) * g)]) * _SCALE
+        return r.ravel()
+
+    x_start = np.clip(np.array(x0), np.array(lo) + 1e-12, np.array(hi) - 1e-12)
+    try:
+        sol = least_squares(residuals, x_start, bounds=(lo, hi), x_scale="jac", method="trf")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise EstimationError(f"calibration fit failed: {exc}") from exc
+    m_res, p = sol.fun.size, sol.x.size
+    dof = max(m_res - p, 1)
+    s2 = float(2.0 * sol.cost / dof)
+    jtj = sol.jac.T @ sol.jac
+    cov = s2 * np.linalg.pinv(jtj)
+    k, tc, g, o = unpack(sol.x)
+    values = sol.x.copy()
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    i = 0
+    for grp in groups:  # report gains in N/count (dg -> g0 (1 + dg))
+        m = nseg if grp in ("kappa", "theta_c") else n
+        if grp == "gain":
+            values[i : i + m] = g0 * (1.0 + sol.x[i : i + m])
+            std[i : i + m] = np.abs(g0) * std[i : i + m]
+        elif grp == "offset":
+            values[i : i + m] = o0 + sol.x[i : i + m]
+        i += m
+    return CalibrationFit(
+        kappa=k,
+        theta_c_rad=tc,
+        gain_n_per_count=g,
+        offset_counts=o,
+        correction_shape=correction_shape,
+        fitted=groups,
+        names=tuple(names),
+        values=values,
+        std=std,
+        covariance=cov,
+        residual_std=math.sqrt(s2),
+        n_residuals=m_res,
+        cost=float(sol.cost),
+        success=bool(sol.success),
+        message=str(sol.message),
+        fit_configs=tuple(dict.fromkeys(s.config for s in samples)),
+    )
+
+
+def fitted_model(model: Any, fit: CalibrationFit) -> Any:
+    """``model`` with the fitted corrections (unchanged if they were not fitted)."""
+    from dataclasses import replace
+
+    if "kappa" not in fit.fitted and "theta_c" not in fit.fitted and not model.corrected:
+        return model
+    corrected = model.with_corrections(fit.kappa, fit.theta_c_rad)
+    return replace(corrected, correction_shape=fit.correction_shape)

@@ -1,0 +1,381 @@
+"""An experiment session: backend + acquisition service + MCAP recording + sample windows.
+
+Composed as ``daq.runner`` composes ``continuum-wrench run`` (same model, calibration and
+recording attachments, so the file replays), but driven by an experiment script instead
+of a duration: ``async with Session(options) as s:`` opens everything and runs the
+service loop in a task; ``await s.move_to(psi)``, ``await s.window(n)`` (means over the
+next n samples), ``s.event(code, text)`` (an ``/events`` record), ``s.set_loads(...)`` (a
+simulated rig only). Leaving the block stops the loop, disables motion, finishes the
+recording and closes the backend.
+
+Without a calibration file, a simulated rig whose scenario ``[device]`` table sets
+``counts_per_n`` / ``offset_counts`` is read with exactly that nominal gain and offset.
+
+Windows count samples, not wall time, so a loop running behind (the in-process simulator
+competes for the GIL) still averages the requested span of samples.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import numpy as np
+
+from continuum_wrench.actuation.backend import Backend, BackendConfig
+from continuum_wrench.actuation.registry import open_backend
+from continuum_wrench.actuation.units import Calibration, LoadCellCalibration
+from continuum_wrench.daq.runner import calibration_toml, load_scenario_text
+from continuum_wrench.daq.service import AcquisitionService
+from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
+from continuum_wrench.errors import BackendStateError, InputError, SafetyError
+from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo
+
+__all__ = ["Session", "SessionOptions", "Window", "is_simulated"]
+
+
+def is_simulated(url: str) -> bool:
+    """True for the simulated rigs (``sim://``, ``sim+serial://``)."""
+    return urlsplit(url).scheme in ("sim", "sim+serial")
+
+
+@dataclass
+class SessionOptions:
+    """What an experiment session needs (paths for files; SI)."""
+
+    backend_url: str = "sim://"
+    config_path: Path | None = None
+    calibration_path: Path | None = None
+    record_path: Path | None = None
+    scenario: str | Path | Mapping[str, Any] | None = None  # sim only
+    enable_motion: bool = False  # required to move a real rig
+    stale_after_s: float = 0.5
+    attachments: Mapping[str, str] = field(default_factory=dict)
+    run_params: Mapping[str, Any] = field(default_factory=dict)
+    backend_options: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Window:
+    """Means over a window of samples (SI)."""
+
+    n: int
+    positions_m: np.ndarray  # (3n,)
+    counts: np.ndarray  # (3n,) raw ADC counts
+    forces_n: np.ndarray  # (3n,)
+    wrench: np.ndarray  # (6,) estimate (force N, moment N m)
+    wrench_std: np.ndarray  # (6,) sample standard deviation over the window
+    truth_wrench: np.ndarray | None  # (6,) the simulator's applied wrench, or None
+    psi: np.ndarray  # (2n,) mean estimated configuration
+    chi: float
+    valid_fraction: float
+    start_ns: int
+    end_ns: int
+
+
+class _Collector:
+    """In-loop sink: keeps the newest sample and, while a window is open, accumulates it."""
+
+    def __init__(self) -> None:
+        self._open: dict[str, list[Any]] | None = None
+        self._want = 0
+        self._done: asyncio.Future[dict[str, list[Any]]] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._current: dict[str, Any] = {}
+        self.samples = 0
+
+    def start(self, n: int) -> asyncio.Future[dict[str, list[Any]]]:
+        self._loop = asyncio.get_running_loop()
+        self._done = self._loop.create_future()
+        self._open = {k: [] for k in ("pos", "counts", "forces", "w", "truth", "psi", "chi", "ok")}
+        self._open["stamps"] = []
+        self._want = n
+        return self._done
+
+    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        cur = self._current
+        if topic == "/loadcell/raw":
+            cur.clear()
+            cur["counts"] = record["counts"]
+        elif topic == "/backbone/state":
+            cur["pos"], cur["forces"] = record["position"], record["effort"]
+        elif topic == "/robot/configuration":
+            cur["psi"] = record["psi_rad"]
+        elif topic == "/wrench/estimate":
+            cur["w"] = (*record["force_n"], *record["torque_nm"])
+        elif topic == "/wrench/estimate/quality":
+            cur["chi"], cur["ok"] = record["chi"], record["valid"]
+        elif topic == "/sim/truth/wrench":
+            cur["truth"] = (*record["force_n"], *record["torque_nm"])
+        elif topic == "/timing":
+            self.samples += 1
+            win = self._open
+            if win is None or "w" not in cur:
+                return
+            for k in ("pos", "counts", "forces", "w", "psi", "chi", "ok"):
+                win[k].append(cur[k])
+            win["truth"].append(cur.get("truth"))
+            win["stamps"].append(stamp_ns)
+            if len(win["w"]) >= self._want and self._done is not None:
+                self._open = None
+                if not self._done.done():
+                    self._done.set_result(win)
+
+    def close(self) -> None:
+        return None
+
+
+class Session:
+    """See the module doc. Use as ``async with Session(options) as session``."""
+
+    def __init__(self, options: SessionOptions) -> None:
+        from continuum_wrench.estimation import RobotModel
+
+        o = self.options = options
+        if o.config_path is not None:
+            base = RobotModel.from_toml(o.config_path)
+            self.robot_text = Path(o.config_path).read_text(encoding="utf-8")
+        else:
+            base = RobotModel.reference()
+            self.robot_text = (
+                resources.files("continuum_wrench.data")
+                .joinpath("reference_robot.toml")
+                .read_text(encoding="utf-8")
+            )
+        n = base.n_segments
+        if o.calibration_path is not None:
+            self.calibration = Calibration.from_toml(o.calibration_path, n)
+            self.calibration_text = Path(o.calibration_path).read_text(encoding="utf-8")
+        else:
+            self.calibration = Calibration.default(n)
+            self.calibration_text = calibration_toml(self.calibration)
+        self.base_model = base
+        self._scenario_source = o.scenario
+        self.model = self.calibration.apply_kinematics(base)  # as the service does
+        self.simulated = is_simulated(o.backend_url)
+        self.scenario: dict[str, Any] | None = None
+        self.scenario_text: str | None = None
+        if o.scenario is not None:
+            if not self.simulated:
+                raise InputError(
+                    f"a scenario needs a simulated backend (sim://), not {o.backend_url}"
+                )
+            if isinstance(o.scenario, Mapping):
+                self.scenario = dict(o.scenario)
+            else:
+                import tomllib
+
+                _, self.scenario_text = load_scenario_text(o.scenario)
+                try:
+                    self.scenario = tomllib.loads(self.scenario_text)
+                except tomllib.TOMLDecodeError as exc:
+                    raise InputError(f"scenario {o.scenario}: {exc}") from exc
+        dev = (self.scenario or {}).get("device", {})
+        if o.calibration_path is None and isinstance(dev, Mapping) and "counts_per_n" in dev:
+            # the nominal calibration of the simulated board as its [device] table sets it
+            cpn = float(dev["counts_per_n"])
+            off = float(dev.get("offset_counts", LoadCellCalibration.NOMINAL_OFFSET_COUNTS))
+            self.calibration = replace(
+                self.calibration,
+                load_cells=LoadCellCalibration(
+                    n_channels=3 * n,
+                    gain_n_per_count=(1.0 / cpn,) * (3 * n),
+                    offset_counts=(off,) * (3 * n),
+                ),
+            )
+            self.calibration_text = calibration_toml(self.calibration)
+        if not self.simulated and not o.enable_motion:
+            raise SafetyError(
+                f"an experiment moves the robot: a real rig ({o.backend_url}) needs --enable-motion"
+            )
+        self.backend: Backend | None = None
+        self.service: AcquisitionService | None = None
+        self._sinks: list[QueuedSink] = []
+        self._collector = _Collector()
+        self._task: asyncio.Task[Any] | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    async def __aenter__(self) -> Session:
+        o = self.options
+        if o.record_path is not None:
+            attachments = dict(o.attachments)
+            if self.scenario_text:
+                attachments["scenario.toml"] = self.scenario_text
+            info = RecordingInfo(
+                robot_config_toml=self.robot_text,
+                calibration_toml=self.calibration_text,
+                run_params={
+                    "backend": o.backend_url,
+                    "config": str(o.config_path) if o.config_path else "reference",
+                    "calibration": str(o.calibration_path) if o.calibration_path else "default",
+                    **dict(o.run_params),
+                },
+            )
+            rec = McapRecorder(o.record_path, metadata=info, attachments=attachments or None)
+            self._sinks.append(QueuedSink(rec, 50_000, name="mcap"))
+        options = dict(o.backend_options)
+        options.setdefault(
+            "config", BackendConfig(n_segments=self.model.n_segments, calibration=self.calibration)
+        )
+        if self.scenario is not None:
+            options["scenario"] = self.scenario
+        try:
+            self.backend = open_backend(o.backend_url, **options)
+            await self.backend.open()
+        except BaseException:
+            await asyncio.to_thread(self._close_sinks)
+            raise
+        truth = None
+        if self.simulated:
+            handle = self.backend.simulator  # type: ignore[attr-defined]
+            truth = handle.truth
+        self.service = AcquisitionService(
+            self.backend,
+            self.model,
+            [*self._sinks, self._collector],
+            supervisor=Supervisor(SupervisorConfig(stale_after_s=o.stale_after_s)),
+            truth=truth,
+        )
+        await self.backend.enable()
+        self._task = asyncio.create_task(self.service.run(None))
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        try:
+            if self.service is not None:
+                self.service.stop()
+            if self._task is not None:
+                with contextlib.suppress(Exception):
+                    await self._task
+        finally:
+            await asyncio.to_thread(self._close_sinks)
+            if self.backend is not None:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(self.backend.close(), 5.0)
+
+    def _close_sinks(self) -> None:
+        for s in self._sinks:
+            s.close(5.0)
+
+    # ------------------------------------------------------------------ actions
+    def _svc(self) -> AcquisitionService:
+        if self.service is None or self._task is None:
+            raise BackendStateError("the session is not open")
+        if self._task.done():
+            exc = self._task.exception()
+            raise BackendStateError(f"the acquisition loop stopped ({exc or 'no error'})")
+        return self.service
+
+    async def move_to(self, psi: np.ndarray, duration_s: float | None = None) -> None:
+        """A planned configuration move (the service's ``move_to``)."""
+        await self._svc().move_to(np.asarray(psi, float), duration_s)
+
+    async def wait_samples(self, n: int) -> None:
+        """Let ``n`` samples pass (settling)."""
+        self._svc()
+        target = self._collector.samples + max(0, int(n))
+        while self._collector.samples < target:
+            self._svc()
+            await asyncio.sleep(0.005)
+
+    async def window(self, n: int) -> Window:
+        """Means over the next ``n`` samples."""
+        self._svc()
+        fut = self._collector.start(max(1, int(n)))
+        while not fut.done():
+            self._svc()
+            await asyncio.wait([fut], timeout=0.05)
+        win = fut.result()
+        w = np.array(win["w"], float)
+        truths = [t for t in win["truth"] if t is not None]
+        return Window(
+            n=len(w),
+            positions_m=np.mean(np.array(win["pos"], float), axis=0),
+            counts=np.mean(np.array(win["counts"], float), axis=0),
+            forces_n=np.mean(np.array(win["forces"], float), axis=0),
+            wrench=w.mean(axis=0),
+            wrench_std=w.std(axis=0, ddof=1) if len(w) > 1 else np.zeros(6),
+            truth_wrench=np.mean(np.array(truths, float), axis=0) if truths else None,
+            psi=np.mean(np.array(win["psi"], float), axis=0),
+            chi=float(np.mean(win["chi"])),
+            valid_fraction=float(np.mean(np.array(win["ok"], bool))),
+            start_ns=int(win["stamps"][0]),
+            end_ns=int(win["stamps"][-1]),
+        )
+
+    async def wait_steady(
+        self, n: int = 50, tol_n: float = 0.004, timeout_samples: int = 20_000
+    ) -> Window:
+        """Windows of ``n`` samples until two in a row agree on every backbone force within
+        ``tol_n`` (a swinging weight or a moving actuator settles); the last window."""
+        prev = await self.window(n)
+        used = n
+        while used < timeout_samples:
+            cur = await self.window(n)
+            used += n
+            if np.max(np.abs(cur.forces_n - prev.forces_n)) <= tol_n:
+                return cur
+            prev = cur
+        self.event("NOT_STEADY", f"forces still changing after {used} samples", "warn")
+        return prev
+
+    def sim_force_bias(self, win: Window) -> np.ndarray | None:
+        """Measured minus simulated load-cell forces (3n,) at a steady window (sim only)."""
+        t = self.truth()
+        if t is None or "tau_measured_n" not in t:
+            return None
+        return win.forces_n - np.asarray(t["tau_measured_n"], float)
+
+    async def wait_sim_follow(
+        self, bias: np.ndarray | None, n: int = 25, timeout_samples: int = 20_000
+    ) -> None:
+        """Simulated rig: wait until the sample stream shows what the simulator's load cells
+        read now (the board may run in another process, behind the truth), up to the
+        board's gain error (1 %) and 0.5 gram-force per channel."""
+        if bias is None:
+            return
+        used = 0
+        while used < timeout_samples:
+            win = await self.window(n)
+            used += n
+            t = self.truth()
+            if t is None:
+                return
+            meas = np.asarray(t["tau_measured_n"], float)
+            if np.all(np.abs(win.forces_n - meas - bias) <= 5e-3 + 0.01 * np.abs(meas)):
+                return
+        self.event("SIM_LAG", f"samples do not follow the simulator after {used}", "warn")
+
+    def event(self, code: str, text: str, level: str = "info") -> None:
+        """Publish an ``/events`` record (recorded with the run)."""
+        svc = self._svc()
+        record = {"level": level, "code": code, "text": text}
+        stamp = svc.clock()
+        for s in self._sinks:
+            s.publish("/events", stamp, record)
+
+    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
+        """Replace the simulated rig's external loads (``[[load]]`` tables), now."""
+        if not self.simulated or self.backend is None:
+            raise BackendStateError("loads can only be set on a simulated rig")
+        self.backend.simulator.set_loads(tables)  # type: ignore[attr-defined]
+
+    def truth(self) -> Mapping[str, Any] | None:
+        """The simulator's ground truth (None on a real rig)."""
+        if not self.simulated or self.backend is None:
+            return None
+        return self.backend.simulator.truth()  # type: ignore[attr-defined]
+
+
+def progress_line(text: str, enabled: bool) -> None:
+    """Overwrite one status line on stderr (when enabled)."""
+    if enabled:
+        sys.stderr.write("\r" + text + "\x1b[K")
+        sys.stderr.flush()
