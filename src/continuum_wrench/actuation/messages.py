@@ -112,6 +112,8 @@ def _check_len(name: str, values: tuple[object, ...]) -> int:
 
 
 def _check_ints(name: str, values: tuple[int, ...], lo: int, hi: int) -> None:
+    if all(type(v) is int for v in values) and lo <= min(values) and max(values) <= hi:
+        return  # the common case, at C speed; the loop below names the culprit
     for k, v in enumerate(values):
         if not isinstance(v, int):
             raise OutOfRangeError(f"{name}[{k}] must be an int, got {v!r}")

@@ -28,6 +28,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.bench",
     "continuum_wrench.cli.study",
     "continuum_wrench.cli.calibrate",
+    "continuum_wrench.cli.palpate",
     "continuum_wrench.cli.move",
     "continuum_wrench.cli.teleop",
     "continuum_wrench.cli.master",
@@ -63,6 +64,7 @@ _LIST_OPTIONS = (
     "--x-range-deg",
     "--y-range-deg",
     "--theta-range-deg",
+    "--start-psi-deg",
 )
 
 

@@ -114,7 +114,8 @@ class Estimator:
             self._key = key
         psi, w0, sens, valid, cond, fb, mb, chi, ok = self._cached  # type: ignore[misc]
         tau = np.asarray(forces_n, dtype=np.float64)
-        if tau.shape != (sens.shape[1],) or not np.all(np.isfinite(tau)):
+        # tau . tau is inf or nan exactly when some entry is (forces are far below 1e150 N)
+        if tau.shape != (sens.shape[1],) or not math.isfinite(tau.dot(tau)):
             raise InputError(f"forces_n must be {sens.shape[1]} finite values, got {tau!r}")
         w = w0 + sens @ tau
         return CycleEstimate(psi, w[:3], w[3:], valid, cond, fb, mb, chi, ok)

@@ -1,7 +1,7 @@
 """Hand-written little-endian CDR decoders (replay topics) and encoders (per-sample topics).
 
-Replay reads ``/loadcell/raw``, ``/backbone/state`` and ``/robot/configuration`` at many
-times real time; mcap_ros2's generic decoder builds objects per field and is the bottleneck.
+Replay reads ``/loadcell/raw``, ``/backbone/state``, ``/robot/configuration`` and the
+wrenches at many times real time; mcap_ros2's generic decoder builds objects per field and is the bottleneck.
 These decoders return the topic's record directly and are used only when the file's
 message definition is byte-for-byte this package's (tests check they agree with the generic
 decoder). Any inconsistency raises (struct.error, ValueError), which the reader turns into
@@ -78,9 +78,18 @@ def _array(data: bytes, pos: int, code: str, size: int) -> tuple[list[Any], int]
     return list(struct.unpack_from(f"<{count}{code}", data, pos)), end
 
 
+_last_names: list[Any] = [b"", []]  # raw bytes and list of the last name sequence seen
+
+
 def joint_state(data: bytes) -> tuple[list[str], list[float], list[float], list[float]]:
     pos = _skip_header(data)
-    names, pos = _strings(data, pos)
+    raw, cached = _last_names
+    start = _align(pos, 4)
+    if raw and data[start : start + len(raw)] == raw:  # the same names as last time
+        names, pos = list(cached), start + len(raw)
+    else:
+        names, pos = _strings(data, pos)
+        _last_names[:] = [bytes(data[start:pos]), list(names)]
     position, pos = _array(data, pos, "d", 8)
     velocity, pos = _array(data, pos, "d", 8)
     effort, pos = _array(data, pos, "d", 8)
@@ -105,8 +114,21 @@ def loadcell_raw(data: bytes) -> dict[str, Any]:
     return {"seq": seq, "counts": counts, "status": status}
 
 
+_WRENCH = struct.Struct("<6d")
+
+
+def wrench_stamped(data: bytes) -> dict[str, Any]:
+    pos = _align(_skip_header(data), 8)
+    if pos + 48 > len(data):
+        raise ValueError("wrench overruns the message")
+    w = _WRENCH.unpack_from(data, pos)
+    return {"force_n": list(w[:3]), "torque_nm": list(w[3:])}
+
+
 #: topic -> decoder from CDR bytes to the record (valid for this package's msgdefs only).
 FAST_DECODERS: dict[str, Callable[[bytes], dict[str, Any]]] = {
+    "/wrench/estimate": wrench_stamped,
+    "/sim/truth/wrench": wrench_stamped,
     "/backbone/state": backbone_state,
     "/robot/configuration": configuration,
     "/loadcell/raw": loadcell_raw,

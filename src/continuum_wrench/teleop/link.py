@@ -66,7 +66,10 @@ class Received:
 
 
 class DropLog:
-    """Rate-limited reports of drops: at most one per category per interval (first at once)."""
+    """Rate-limited reports of drops: at most one per category per interval (first at once).
+
+    Code ``LINK_DROP``, or ``TELEOP_REFUSED_INVALID`` for authentic commands that the safety
+    rules rejected whole; the text says how many since the last report and why."""
 
     def __init__(self, interval_ns: int) -> None:
         self.interval_ns = interval_ns
@@ -87,10 +90,12 @@ class DropLog:
             if last is not None and now_ns - last < self.interval_ns:
                 continue
             why = self._why.pop(cat, "")
+            # authentic commands rejected whole are refusals of the safety rules
+            code = "TELEOP_REFUSED_INVALID" if cat == "invalid" else "LINK_DROP"
             out.append(
                 (
                     "warn",
-                    "LINK_DROP",
+                    code,
                     f"{n} datagram(s) dropped: {cat}" + (f" (last: {why})" if why else ""),
                 )
             )

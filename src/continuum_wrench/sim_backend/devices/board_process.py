@@ -25,6 +25,7 @@ control socket closes), the server when the host process does.
 from __future__ import annotations
 
 import contextlib
+import math
 import mmap
 import os
 import pickle
@@ -158,7 +159,7 @@ def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
     out, offset = [], 2  # [0] sequence lock, [1] 1.0 once a truth was written
     for key, shape_of in TRUTH_KEYS:
         shape = shape_of(n_segments)
-        size = int(np.prod(shape))
+        size = math.prod(shape)
         out.append((key, shape, offset, offset + size))
         offset += size
     return out
@@ -321,6 +322,7 @@ class BoardProcess:
             "fd": fd,
             "baud": baud,
         }
+        self._layout = _layout(n_segments)
         self._pid: int | None = None
         self._conn: Connection | None = None
         self._mm: mmap.mmap | None = None
@@ -427,7 +429,7 @@ class BoardProcess:
         if data[1] != 1.0:
             return None
         out: dict[str, Any] = {}
-        for key, shape, lo, hi in _layout(self.n_segments):
+        for key, shape, lo, hi in self._layout:
             out[key] = data[lo:hi].reshape(shape)
         return out
 
