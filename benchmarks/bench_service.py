@@ -1,11 +1,12 @@
 """The acquisition service at 1 kHz on ``sim://`` with recording and ``--save-view`` on.
 
-Measures sample gaps, sample-to-estimate latency (p50/p99/max), process CPU fraction, sink
-drops, then replays the recording with ``--speed max`` (x real time, bit-exactness).
-Baseline measured in the same run: the simulated backend alone (samples read and dropped,
-no estimate, no sinks) for its CPU fraction, which the service cannot go below in-process.
+Measures sample gaps, sample-to-estimate latency (p50/p99/max), the service process's CPU
+fraction, the simulated board's CPU (its own process), sink drops, then replays the
+recording with ``--speed max`` (x real time, bit-exactness), without and with ``--out``.
+Baseline measured in the same run: the backend alone (samples read and dropped, no
+estimate, no sinks), the floor of the service's CPU on this link.
 
-    .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--switch-interval 5e-3]
+    .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--backend sim://]
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -41,6 +44,41 @@ async def _backend_only(url: str, seconds: float, switch_interval_s: float) -> d
     return {"samples": n, "cpu_fraction": cpu / wall}
 
 
+def _descendant_cpu_s() -> float:
+    """CPU seconds used so far by the simulated boards (children of the fork server)."""
+    from continuum_wrench.sim_backend.devices import board_process
+
+    server = board_process._server
+    if server is None:
+        return 0.0
+    total, tck = 0.0, os.sysconf("SC_CLK_TCK")
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == server.proc.pid:  # ppid
+            total += (int(fields[11]) + int(fields[12])) / tck
+    return total
+
+
+def _board_cpu_during(seconds: float) -> dict[str, float]:
+    """Sample the boards' CPU from 1 s into the run until 0.5 s before its end."""
+    out: dict[str, float] = {}
+
+    def sample() -> None:
+        time.sleep(1.0)
+        c0, t0 = _descendant_cpu_s(), time.monotonic()
+        time.sleep(max(0.5, seconds - 1.5))
+        out["board_cpu_fraction"] = (_descendant_cpu_s() - c0) / (time.monotonic() - t0)
+
+    threading.Thread(target=sample, daemon=True).start()
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
@@ -51,6 +89,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         rec, view = Path(d) / "bench.mcap", Path(d) / "bench.rrd"
         base = asyncio.run(_backend_only(args.backend, args.baseline_seconds, args.switch_interval))
+        board = _board_cpu_during(args.seconds)
         s = asyncio.run(
             run_service(
                 RunOptions(
@@ -64,6 +103,7 @@ def main() -> None:
                 )
             )
         )
+        r0 = replay(ReplayOptions(rec, progress=False))
         r = replay(ReplayOptions(rec, out_path=Path(d) / "re.mcap", progress=False))
         out = {
             "backend": args.backend,
@@ -81,8 +121,12 @@ def main() -> None:
             "backend_close": s["backend_close"],
             "mcap_bytes": rec.stat().st_size,
             "rrd_bytes": view.stat().st_size,
+            "board_cpu_fraction": board.get("board_cpu_fraction"),
             "baseline_backend_only": base,
             "replay": {
+                k: r0[k] for k in ("samples", "bit_exact", "compared", "elapsed_s", "x_real_time")
+            },
+            "replay_with_out": {
                 k: r[k] for k in ("samples", "bit_exact", "compared", "elapsed_s", "x_real_time")
             },
         }
