@@ -99,7 +99,7 @@ class TeleopSession:
             "pending_session": (
                 f"{c.receiver.pending[0].session:016x}" if c.receiver.pending else None
             ),
-            "listen": "%s:%d" % self.link.address,
+            "listen": "{}:{}".format(*self.link.address),
             "counters": c.counters(),
             "service_holding": self.service.supervisor.holding,
         }
@@ -160,7 +160,7 @@ async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
         ctl = TeleopController(service.model, limits, key, link.receiver, link.send, o.config)
         service.attach_controller(ctl)
         session = holder["s"] = TeleopSession(service, link, ctl)
-        session._event("TELEOP_LISTEN", "master link on %s:%d" % link.address)
+        session._event("TELEOP_LISTEN", "master link on {}:{}".format(*link.address))
         if o.enable:
             await session.enable()
         console = sys.stdin.isatty() if o.console is None else o.console

@@ -163,7 +163,8 @@ class MasterScript:
         start = np.zeros(3)
         t0 = 0.0
         for ph in self.phases:
-            if t_s < t0 + ph.duration_s or ph is self.phases[-1] and t_s <= t0 + ph.duration_s:
+            last = ph is self.phases[-1]
+            if t_s < t0 + ph.duration_s or (last and t_s <= t0 + ph.duration_s):
                 t = t_s - t0
                 if ph.kind == "twist":
                     return (
