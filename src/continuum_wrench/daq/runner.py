@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import inspect
 import json
 import signal
@@ -276,9 +277,14 @@ async def run_service(options: RunOptions) -> dict[str, Any]:
     """Run the acquisition service as ``continuum-wrench run`` does; returns the summary."""
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(options.switch_interval_s)
+    # the objects built so far (model, codecs, rerun, numpy) live for the whole run: freeze
+    # them out of the cyclic collector so that its full passes stay short during the loop
+    gc.collect()
+    gc.freeze()
     try:
         return await _run(options)
     finally:
+        gc.unfreeze()
         sys.setswitchinterval(old_switch)
 
 
