@@ -28,9 +28,9 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--start-psi-deg",
         type=float_list,
-        default=[60.0, -45.0, 30.0, 0.0, 10.0, 150.0],
+        default=[50.0, 0.0, 50.0, 90.0, 50.0, 180.0],
         metavar="LIST",
-        help="IK seed for the first point (default C1 of Table III)",
+        help="IK seed for the first point (default: the pose the default dome is placed for)",
     )
     p.add_argument("--dry-run", action="store_true", help="plan only: reachability, paths, chi")
     p.add_argument("--enable-motion", action="store_true", help="allow moving a real rig")

@@ -83,8 +83,8 @@ __all__ = [
 
 DEFAULT_SCAN_TOML = """\
 # Experiment II (Xu & Simaan 2010): palpation of a 50 x 40 x 16 mm prostate model at 0.5 mm
-# depth. The dome is placed where the probe of the Table II robot in the Table III
-# configuration C1 meets its apex along the dome axis.
+# depth. The dome is placed where the probe of the Table II robot at
+# psi = [50, 0, 50, 90, 50, 180] deg meets its apex along the dome axis.
 [palpation]
 probe_length_m = 0.025
 depth_m = 0.0005
@@ -96,18 +96,35 @@ path_speed_m_s = 0.01
 contact_force_g = 2.0
 curvature_max_1_m = 500.0
 path_step_m = 0.001
-grid = [5, 4]
-grid_fraction = 0.4
+# a 5 x 3 grid over the lobe the robot reaches with the probe along the normal
+# (`palpate --dry-run` with grid = [nx, ny] shows the reachable part of the dome)
+points_m = [
+    [-0.01, -0.008],
+    [-0.01, -0.0055],
+    [-0.01, -0.003],
+    [-0.005, -0.003],
+    [-0.005, -0.0055],
+    [-0.005, -0.008],
+    [0.0, -0.008],
+    [0.0, -0.0055],
+    [0.0, -0.003],
+    [0.005, -0.003],
+    [0.005, -0.0055],
+    [0.005, -0.008],
+    [0.01, -0.008],
+    [0.01, -0.0055],
+    [0.01, -0.003],
+]
 settle_s = 0.2
 window_s = 0.2
 
 [tissue]
-center_m = [0.0604, 0.0127, 0.1311]
-axis = [-0.067, 0.149, -0.987]
-x_axis = [1.0, 0.0, 0.0]
+center_m = [0.0415, -0.0518, 0.1332]
+axis = [0.1152, 0.4924, -0.8627]
+x_axis = [0.0, 1.0, 0.0]
 size_m = [0.050, 0.040, 0.016]
 stiffness_n_m = 150.0
-nodule_center_m = [0.0, 0.0]
+nodule_center_m = [0.005, -0.006]
 nodule_radius_m = 0.004
 nodule_stiffness_n_m = 300.0
 """
@@ -268,7 +285,10 @@ class PointPlan:
 def _ik(
     model: Any, plan: PalpationPlan, tip: np.ndarray, axis: np.ndarray, psi0: np.ndarray
 ) -> Any:
-    return solve_probe_ik(model, tip, axis, plan.probe_length_m, psi0, position_tol_m=2e-6)
+    return solve_probe_ik(
+        model, tip, axis, plan.probe_length_m, psi0, position_tol_m=2e-6, restarts=2,
+        max_iterations=150,
+    )  # fmt: skip
 
 
 def plan_scan(model: Any, plan: PalpationPlan, psi_start: np.ndarray) -> list[PointPlan]:
@@ -386,7 +406,7 @@ class PalpationOptions:
     enable_motion: bool = False
     progress: bool | None = None
     plots: bool = True
-    start_psi_deg: Sequence[float] = (60.0, -45.0, 30.0, 0.0, 10.0, 150.0)
+    start_psi_deg: Sequence[float] = (50.0, 0.0, 50.0, 90.0, 50.0, 180.0)
     dry_run: bool = False
 
 
