@@ -122,3 +122,34 @@ def test_a_stopped_recording_marks_the_sink_failed_and_later_records_are_dropped
     assert s["written"] == 4 and s["errors"] == 1 and s["dropped"] == 15
     assert s["failed"] == "disk full" and isinstance(q.failed, RecordingStoppedError)
     assert len(errors) == 1
+
+
+class Collecting:
+    def __init__(self) -> None:
+        self.got: list[tuple[str, int]] = []
+        self.threads: set[str] = set()
+
+    def publish(self, topic, stamp_ns, record):
+        self.got.append((topic, stamp_ns))
+        self.threads.add(threading.current_thread().name)
+
+    def close(self):
+        pass
+
+
+def test_topic_filter_and_batched_drain_keep_order_and_account_for_everything():
+    inner = Collecting()
+    q = QueuedSink(inner, maxsize=100_000, topics={"/a", "/b"}, drain_period_s=0.002)
+    sent = []
+    for i in range(5000):
+        topic = ("/a", "/b", "/c")[i % 3]
+        q.publish(topic, i, {})
+        if topic != "/c":
+            sent.append((topic, i))
+    q.close(5)
+    s = q.stats()
+    assert inner.got == sent  # in order, nothing of /c
+    assert s["published"] == s["written"] == len(sent) and s["dropped"] == 0
+    assert inner.threads == {f"sink-{q.name}"}  # written by the worker, not the caller
+    with pytest.raises(InputError):
+        QueuedSink(inner, drain_period_s=0)
