@@ -119,3 +119,20 @@ def test_the_board_exits_when_its_host_is_killed(tmp_path):
             break
         time.sleep(0.1)
     assert not _alive(board)
+
+
+def test_plant_query_selects_the_cosserat_truth():
+    with pytest.raises(BadValueError, match="plant must be one of"):
+        open_backend("sim://?plant=rod")
+
+    async def main():
+        async with open_backend("sim://?plant=cosserat&process=0") as b:
+            assert type(b.emulator.model.plant).__name__ == "CosseratPlant"
+            for _ in range(100):
+                await b.read_sample()
+            return b.simulator.truth()
+
+    truth = asyncio.run(main())
+    # straight and unloaded: gravity pulls the backbones, each segment's three alike
+    tau = truth["tau_true_n"]
+    assert np.all(np.isfinite(tau)) and np.allclose(tau.reshape(3, 3).std(axis=1), 0, atol=1e-6)

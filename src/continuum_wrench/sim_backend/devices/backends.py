@@ -16,7 +16,9 @@ Either way ``backend.simulator`` gives the truth and run-time loads (:class:`Sim
 URL query keys: ``segments`` (n), ``seed``, ``scenario`` (path of a scenario TOML whose
 ``[device]`` and ``[faults]`` tables configure the emulator; the whole file goes to the
 plant factory), ``baud`` (sim+serial, default 1000000, also paces the simulated board),
-``fd`` (sim), ``process`` (1 = child process, the default; 0 = this process). Keyword
+``fd`` (sim), ``process`` (1 = child process, the default; 0 = this process), ``plant``
+(``arc``, the quasi-static default, or ``cosserat``: sets the scenario's ``[plant] model``;
+docs/cosserat.md). Keyword
 options: ``plant_factory``, ``device_config``, ``faults``, ``scenario`` (a mapping),
 ``config`` (BackendConfig), ``clock_ns``, ``record_samples``, ``emulator_options``,
 ``in_process``.
@@ -80,6 +82,8 @@ _HOST_FILTERS = [
     {"can_id": ID_ACT_FEEDBACK, "can_mask": 0x7F0},
     {"can_id": ID_ACT_STATUS, "can_mask": 0x7F0},
 ]
+#: truth plants ``plant=`` selects (the scenario's ``[plant] model``)
+PLANT_MODELS = ("arc", "cosserat")
 #: the board in its own process sleeps to each deadline with only a short spin: it has a
 #: core of its own, and a long spin would take CPU from the host on a 2-core machine
 CHILD_SPIN_S = 50e-6
@@ -328,7 +332,7 @@ class SimSerialBackend(_SimMixin, SerialBackend):
             self._stop_board()
 
 
-_SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process"}
+_SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process", "plant"}
 
 
 def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[str, Any]:
@@ -342,6 +346,15 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
         raise BadValueError(f"{url}: {exc}") from exc
     if "scenario" in query and "scenario" not in options:
         options["scenario"] = load_scenario(query["scenario"])
+    if "plant" in query:
+        kind = query["plant"]
+        if kind not in PLANT_MODELS:
+            raise BadValueError(
+                f"{url}: plant must be one of {', '.join(PLANT_MODELS)}, got {kind!r}"
+            )
+        scenario = dict(options.get("scenario") or {})
+        scenario["plant"] = {**dict(scenario.get("plant") or {}), "model": kind}
+        options["scenario"] = scenario
     scenario = options.get("scenario") or {}
     # Validate the tables this layer owns now, not at open(): unknown keys fail early.
     FaultPlan.from_mapping(scenario.get("faults", {}))
