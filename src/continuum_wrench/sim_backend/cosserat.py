@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -62,6 +63,27 @@ Array = NDArray[np.float64]
 WrenchLike = Array | Sequence[float] | Callable[[Array, Array], Array] | None
 
 BETA = 2.0 * math.pi / 3.0
+_HOOKS = threading.local()
+
+
+@contextlib.contextmanager
+def pause_between_integrations(fn: Callable[[], None]) -> Any:
+    """Call ``fn`` before every integration of solves in this thread (e.g. a short sleep
+    that lets the simulated board's sample thread take the GIL)."""
+    old = getattr(_HOOKS, "pause", None)
+    _HOOKS.pause = fn
+    try:
+        yield
+    finally:
+        _HOOKS.pause = old
+
+
+def _pause() -> None:
+    fn = getattr(_HOOKS, "pause", None)
+    if fn is not None:
+        fn()
+
+
 #: Broyden updates in one solve after which the Jacobian kept for the next warm start is
 #: recomputed at the solution
 _STALE_AFTER = 4
@@ -446,6 +468,7 @@ class CosseratRobot:
         c = self._c
         ls = c["total"]
         tau = tau_fixed if q is None else y[6:]
+        _pause()
         tr = self._integrate(y[:6], tau)  # type: ignore[arg-type]
         w = self._tip_wrench(wrench, tr, None)
         res = np.empty_like(y)
@@ -465,6 +488,7 @@ class CosseratRobot:
         step = 1e-6 * np.maximum(1.0, np.abs(y))
         ys = np.repeat(y[:, None], m, axis=1)
         ys[np.arange(m), np.arange(m)] += step
+        _pause()
         rs = self._residual_batch(ys, q, tau_fixed, wrench)
         return (rs - r0[:, None]) / step[None, :]
 

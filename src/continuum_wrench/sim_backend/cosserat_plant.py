@@ -53,9 +53,19 @@ from continuum_wrench.estimation import RobotModel
 from continuum_wrench.sim_backend.cosserat import (
     CosseratRobot,
     Equilibrium,
+    pause_between_integrations,
     solve_by_continuation,
 )
 from continuum_wrench.sim_backend.plant import Load, backbone_friction, truth_robot
+
+#: the background solver sleeps this long before each integration (about 0.5-1 ms of
+#: work) so that the board's sample thread gets the GIL
+_YIELD_S = 2e-4
+
+
+def _yield_gil() -> None:
+    time.sleep(_YIELD_S)
+
 
 _KEYS = (
     "model",
@@ -256,7 +266,8 @@ class CosseratPlant:
                 prev = self._eq
             last = time.monotonic()
             try:
-                eq = self._solve_to(q, t_ns * 1e-9, prev)
+                with pause_between_integrations(_yield_gil):
+                    eq = self._solve_to(q, t_ns * 1e-9, prev)
             except ConvergenceError as exc:
                 with self._lock:
                     self._failures += 1
