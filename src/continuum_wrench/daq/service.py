@@ -118,7 +118,7 @@ class AcquisitionService:
         supervisor: Supervisor | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
         truth: Callable[[], Mapping[str, Any] | None] | None = None,
-        shape_every: int = 33,
+        shape_every: int = 50,
         status: Callable[[str], None] | None = None,
         status_period_s: float = 0.5,
     ) -> None:
@@ -143,6 +143,8 @@ class AcquisitionService:
         self._last_status_ns = 0
         self._status_count = 0
         self._controller: Controller | None = None
+        self._shape_key = b""
+        self._shape: tuple[Any, Any, Any] = (None, None, None)
         self._motion_active = False
 
     # ------------------------------------------------------------------ control
@@ -301,12 +303,17 @@ class AcquisitionService:
                 w = np.asarray(truth["wrench"], dtype=float)
                 pub("/sim/truth/wrench", stamp, {"force_n": w[:3], "torque_nm": w[3:]})
         if st.samples % self.shape_every == 1:
-            rots, ends = self.model.disk_frames(est.psi)
+            key = est.psi.tobytes()
+            if key != self._shape_key:  # the robot at rest keeps its shape
+                rots, ends = self.model.disk_frames(est.psi)
+                self._shape = (self.model.backbone_curve(est.psi, 12), ends, rots)
+                self._shape_key = key
+            points, ends, rots = self._shape
             pub(
                 "/robot/shape",
                 stamp,
                 {
-                    "points": self.model.backbone_curve(est.psi, 12),
+                    "points": points,
                     "disk_positions": ends,
                     "disk_rotations": rots,
                     "force_n": est.force_n,
