@@ -1,10 +1,10 @@
 """End to end: the service on the simulated rig, recording, replay, view, shutdown, sinks.
 
-The simulated rig runs in this process and competes with the loop for the GIL (the whole
-process can use about one core), so the runs are short, the device samples at 500 Hz and
-the scenario relaxes the watchdogs (device host-heartbeat timeout and the supervisor's
-stale rule 2 s instead of 50 ms): a VM stall of a few tens of ms must not abort the move
-these tests rely on. Nothing here asserts on wall-clock time.
+The simulated board runs in its own process (the sim:// default), but CI machines are small
+and busy, so the runs are short, the device samples at 500 Hz and the scenario relaxes the
+watchdogs (device host-heartbeat timeout and the supervisor's stale rule 2 s instead of
+50 ms): a VM stall of a few tens of ms must not abort the move these tests rely on.
+Nothing here asserts on wall-clock time.
 
 Accuracy test (``test_weight_step_matches_the_truth``): the truth plant has gravity and
 friction; its kinematics are the ideal ones (``corrected = false``) because the
