@@ -217,7 +217,7 @@ def run_grid(o: FidelityOptions, progress: Callable[[str], None] | None = None) 
                 res, _ = _estimate(m, q, eq.tau)
                 raw = (res.wrench - eq.wrench) * _SCALE
                 tared = (res.wrench - tare[k] - eq.wrench) * _SCALE
-                # the tared estimate differences two estimates: bound sqrt(2) e per channel
+                # eq. (22) per component for e on each load cell of the loaded reading
                 bound = res.component_bound(e_tau) * _SCALE
                 row[f"{k}_tared"] = tared
                 row[f"{k}_raw"] = raw
