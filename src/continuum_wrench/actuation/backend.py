@@ -447,11 +447,19 @@ class Backend(abc.ABC):
             except DisconnectedError as exc:
                 self._disconnect(exc)
                 return
-            now = self._clock()
-            for m in msgs:
-                self._handle(m, now)
-            self._sync_decoder_stats()
-            self._check_heartbeat(now)
+            self._deliver(msgs)
+
+    def _deliver(self, msgs: list[Message]) -> None:
+        """Handle messages that arrived together (one stamp), then watch the heartbeat.
+
+        Drivers whose bytes arrive through a loop callback call this from the callback
+        directly (one hand-over less per sample); their ``_receive`` then only waits.
+        """
+        now = self._clock()
+        for m in msgs:
+            self._handle(m, now)
+        self._sync_decoder_stats()
+        self._check_heartbeat(now)
 
     def _sync_decoder_stats(self) -> None:
         for k, v in self._decoder_errors().items():

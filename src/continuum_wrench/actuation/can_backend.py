@@ -100,17 +100,19 @@ class CanBackend(Backend):
         bus, reader = self._bus, self._reader
         if bus is None or reader is None:
             return
-        q = reader.buffer
+        raw: list[can.Message] = []
         try:
             for _ in range(DRAIN_MAX_FRAMES):
                 m = bus.recv(0)
                 if m is None:
                     break
-                q.put_nowait(m)
+                raw.append(m)
         except (can.CanError, OSError) as exc:
             self._stop_reader()
             self._rx_error = DisconnectedError(f"{self.url}: receive failed: {exc}")
-            q.put_nowait(None)  # wake the receiver
+            reader.buffer.put_nowait(None)  # wake the receiver, which raises it
+        if raw:  # decoded and handled here: no hand-over to the receiver task
+            self._deliver(self._decode(raw))
 
     def _stop_reader(self) -> None:
         if self._fd >= 0 and self._loop is not None:
@@ -158,10 +160,11 @@ class CanBackend(Backend):
             raw.append(q.get_nowait())
         if self._rx_error is not None:
             raise self._rx_error
+        return self._decode([m for m in raw if m is not None])
+
+    def _decode(self, raw: list[can.Message]) -> list[Message]:
         out: list[Message] = []
         for m in raw:
-            if m is None:
-                continue
             if m.is_error_frame or m.is_remote_frame or m.is_extended_id:
                 self.decoder.stats.foreign += 1
                 continue

@@ -54,6 +54,8 @@ class SerialBackend(Backend):
         asyncio.get_running_loop().add_reader(ser.fileno(), self._on_readable)
 
     def _on_readable(self) -> None:
+        # bytes are decoded and handled right here, in the loop's reader callback: no
+        # queue hand-over to a receiver task per chunk
         ser, q = self._ser, self._chunks
         if ser is None or q is None:
             return
@@ -64,7 +66,7 @@ class SerialBackend(Backend):
             q.put_nowait(DisconnectedError(f"{self.url}: read failed: {exc}"))
             return
         if data:
-            q.put_nowait(data)
+            self._deliver(self.deframer.feed(data))
 
     def _drop_reader(self) -> None:
         if self._ser is not None:
@@ -91,19 +93,11 @@ class SerialBackend(Backend):
         q = self._chunks
         if q is None:
             raise DisconnectedError(f"{self.url}: port is closed")
-        chunks: list[bytes | DisconnectedError] = []
-        if q.empty():
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(timeout_s):
-                    chunks.append(await q.get())
-        while not q.empty():
-            chunks.append(q.get_nowait())
-        out: list[Message] = []
-        for c in chunks:
-            if isinstance(c, DisconnectedError):
-                raise c
-            out += self.deframer.feed(c)
-        return out
+        # messages are delivered by _on_readable; this only waits for a failure of the port
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout_s):
+                raise await q.get()
+        return []
 
     def _decoder_errors(self) -> dict[str, int]:
         s = self.deframer.stats
