@@ -100,10 +100,10 @@ psi_deg = [60.0, -150.0, 60.0, 45.0, 10.0, 60.0]
 #: The simulated rig of a bench run when no scenario is given: the board's load cells read
 #: 100 counts/N (+-20 N, 1 g per count) instead of 200: on the simulated truth robot the
 #: Table III configurations need up to 11 N in a backbone (C3: s1b2), beyond +-10 N. The
-#: board's host-heartbeat watchdog is 0.5 s instead of 50 ms: on a small CI machine the
+#: board's host-heartbeat watchdog is 2 s instead of 50 ms: on a small CI machine the
 #: host can stall for longer than 50 ms, which would fault the board mid-run.
 DEFAULT_SIM_SCENARIO: dict[str, Any] = {
-    "device": {"counts_per_n": 100.0, "host_heartbeat_timeout_s": 0.5}
+    "device": {"counts_per_n": 100.0, "host_heartbeat_timeout_s": 2.0}
 }
 
 _BENCH_OPT = (

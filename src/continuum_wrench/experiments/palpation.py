@@ -27,16 +27,17 @@ Plan (TOML, units in key names)::
     [palpation]
     probe_length_m = 0.025
     depth_m = 0.0005
-    standoff_m = 0.003
-    approach_limit_m = 0.003      # give up beyond the nominal surface by this much
-    retract_m = 0.005
-    approach_speed_m_s = 0.002
+    standoff_m = 0.004
+    approach_limit_m = 0.006      # give up beyond the nominal surface by this much
+    retract_m = 0.008
+    approach_speed_m_s = 0.003
     path_speed_m_s = 0.01
     contact_force_g = 2.0
-    curvature_max_1_m = 500.0     # path smoothing bound (1 / minimum radius)
+    curvature_max_1_m = 1000.0    # path smoothing bound (1 / minimum radius)
     path_step_m = 0.001
-    grid = [5, 4]                 # points along the footprint's x and y
-    grid_fraction = 0.4           # of the semi-axes covered by the grid
+    grid = [5, 4]                 # points along the footprint's x and y, or
+    grid_fraction = 0.4           # (of the semi-axes covered by the grid)
+    points_m = [[x, y], ...]      # explicit footprint points (tissue frame)
     settle_s = 0.2
     window_s = 0.2
 
@@ -88,13 +89,13 @@ DEFAULT_SCAN_TOML = """\
 [palpation]
 probe_length_m = 0.025
 depth_m = 0.0005
-standoff_m = 0.003
-approach_limit_m = 0.003
-retract_m = 0.005
-approach_speed_m_s = 0.002
+standoff_m = 0.004
+approach_limit_m = 0.006
+retract_m = 0.008
+approach_speed_m_s = 0.003
 path_speed_m_s = 0.01
 contact_force_g = 2.0
-curvature_max_1_m = 500.0
+curvature_max_1_m = 1000.0
 path_step_m = 0.001
 # a 5 x 3 grid over the lobe the robot reaches with the probe along the normal
 # (`palpate --dry-run` with grid = [nx, ny] shows the reachable part of the dome)
@@ -158,13 +159,13 @@ class PalpationPlan:
     points_xy_m: np.ndarray  # (m, 2) footprint points in the tissue frame, in scan order
     probe_length_m: float = 0.025
     depth_m: float = 0.5e-3
-    standoff_m: float = 3e-3
-    approach_limit_m: float = 3e-3
-    retract_m: float = 5e-3
-    approach_speed_m_s: float = 2e-3
+    standoff_m: float = 4e-3
+    approach_limit_m: float = 6e-3
+    retract_m: float = 8e-3
+    approach_speed_m_s: float = 3e-3
     path_speed_m_s: float = 0.01
     contact_force_n: float = 2.0e-3 * G0
-    curvature_max_1_m: float = 500.0
+    curvature_max_1_m: float = 1000.0
     path_step_m: float = 1e-3
     settle_s: float = 0.2
     window_s: float = 0.2
@@ -231,13 +232,13 @@ def parse_scan_plan(
         points_xy_m=pts,
         probe_length_m=num("probe_length_m", 0.025, 0.0, 1.0),
         depth_m=num("depth_m", 0.5e-3, 0.0, 0.01),
-        standoff_m=num("standoff_m", 3e-3, 0.0, 0.05),
-        approach_limit_m=num("approach_limit_m", 3e-3, 0.0, 0.02),
-        retract_m=num("retract_m", 5e-3, 0.0, 0.05),
-        approach_speed_m_s=num("approach_speed_m_s", 2e-3, 0.0, 0.05),
+        standoff_m=num("standoff_m", 4e-3, 0.0, 0.05),
+        approach_limit_m=num("approach_limit_m", 6e-3, 0.0, 0.02),
+        retract_m=num("retract_m", 8e-3, 0.0, 0.05),
+        approach_speed_m_s=num("approach_speed_m_s", 3e-3, 0.0, 0.05),
         path_speed_m_s=num("path_speed_m_s", 0.01, 0.0, 0.2),
         contact_force_n=num("contact_force_g", 2.0, 0.0, 1000.0) * 1e-3 * G0,
-        curvature_max_1_m=num("curvature_max_1_m", 500.0, 0.0, 1e5),
+        curvature_max_1_m=num("curvature_max_1_m", 1000.0, 0.0, 1e5),
         path_step_m=num("path_step_m", 1e-3, 0.0, 0.05),
         settle_s=schema.number(p, "settle_s", where, default=0.2, lo=0.0, hi=60.0),
         window_s=num("window_s", 0.2, 0.0, 60.0),
@@ -466,6 +467,8 @@ async def _palpate_point(session: Session, plan: PalpationPlan, pp: PointPlan) -
     )
     if not ctrl.stopped:
         res.note = "no contact within the approach limit"
+        await session.move_to(pp.psi_standoff, plan.move_duration_s)
+        await session.wait_samples(plan.samples(plan.settle_s))
         return res
     res.contact = True
     await session.wait_samples(plan.samples(plan.settle_s))
@@ -493,6 +496,7 @@ async def _palpate_point(session: Session, plan: PalpationPlan, pp: PointPlan) -
     res.stiffness_n_m = dfn / depth if depth > 0 else math.nan
     res.chi = deep.chi
     await session.move_to(pp.psi_standoff, plan.move_duration_s)
+    await session.wait_samples(plan.samples(plan.settle_s))
     return res
 
 

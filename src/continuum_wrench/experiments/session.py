@@ -221,8 +221,15 @@ class Session:
             rec = McapRecorder(o.record_path, metadata=info, attachments=attachments or None)
             self._sinks.append(QueuedSink(rec, 50_000, name="mcap"))
         options = dict(o.backend_options)
+        # a simulated rig shares this small machine: tolerate host stalls of up to 2 s
+        tolerance = (
+            {"sample_timeout_s": 2.0, "device_heartbeat_timeout_s": 2.0} if self.simulated else {}
+        )
         options.setdefault(
-            "config", BackendConfig(n_segments=self.model.n_segments, calibration=self.calibration)
+            "config",
+            BackendConfig(
+                n_segments=self.model.n_segments, calibration=self.calibration, **tolerance
+            ),
         )
         if self.scenario is not None:
             options["scenario"] = self.scenario
@@ -240,7 +247,9 @@ class Session:
             self.backend,
             self.model,
             [*self._sinks, self._collector],
-            supervisor=Supervisor(SupervisorConfig(stale_after_s=o.stale_after_s)),
+            supervisor=Supervisor(
+                SupervisorConfig(stale_after_s=max(o.stale_after_s, 2.0 * self.simulated))
+            ),
             truth=truth,
         )
         await self.backend.enable()

@@ -1,0 +1,137 @@
+"""End to end on the simulated rig: bench run -> results, report, MCAP -> calibrate -> replay,
+and palpate. Small plans (few loads and points) to keep CI short; the board runs in this
+process (process=0)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from continuum_wrench.actuation.units import Calibration
+from continuum_wrench.cli import main
+from continuum_wrench.experiments.report import COLUMNS, read_results
+from continuum_wrench.logging import open_recording
+
+URL = "sim://?process=0"
+PLAN = """
+[bench]
+loads_g = [20.0, 40.0]
+move_duration_s = 2.0
+settle_s = 0.2
+load_settle_s = 0.1
+window_s = 0.15
+[[config]]
+name = "K1"
+psi_deg = [65.0, 0.0, 55.0, 90.0, 45.0, 30.0]
+[[config]]
+name = "C1"
+psi_deg = [60.0, -45.0, 30.0, 0.0, 10.0, 150.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def bench_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    plan = out / "plan.toml"
+    plan.write_text(PLAN)
+    assert main(["bench", "run", "--plan", str(plan), "--backend", URL, "--out", str(out)]) == 0
+    return out
+
+
+def test_bench_outputs(bench_dir):
+    with open(bench_dir / "results.csv") as f:
+        header = next(csv.reader(f))
+    assert tuple(header) == COLUMNS
+    rows = read_results(bench_dir / "results.csv")
+    assert [(r.config, r.load_g) for r in rows] == [("K1", 20), ("K1", 40), ("C1", 20), ("C1", 40)]
+    for r in rows:  # the simulator's truth: the weight pulls along -z
+        assert r.applied[2] == pytest.approx(-r.load_g, abs=1e-6)
+    # 20 g more pulls the sensed force down; at C1 ideal kinematics err by ~10 % only
+    assert rows[1].sensed[2] < rows[0].sensed[2]
+    assert -26.0 < rows[3].sensed[2] - rows[2].sensed[2] < -14.0
+    for name in ("report.md", "sensed_vs_applied.png", "error_histogram.png", "steps.csv"):
+        assert (bench_dir / name).stat().st_size > 0
+    assert "Table III" in (bench_dir / "report.md").read_text()
+    with open_recording(bench_dir / "bench.mcap") as rec:
+        codes = [r["code"] for _, _, r in rec.iter(topics=("/events",))]
+        assert "bench_plan.toml" in rec.attachments
+    assert codes.count("BENCH_STEP") == 4 and "BENCH_DONE" in codes
+
+
+def test_calibrate_then_replay(bench_dir, tmp_path, capsys):
+    cal = tmp_path / "cal.toml"
+    args = ["calibrate", "--from", str(bench_dir), "--out", str(cal), "--holdout", "C1"]
+    assert main([*args, "--fit", "kinematics", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["held_out_configs"] == ["C1"]
+    before = summary["before"]["held_out"]["force"]["rms_g"]
+    after = summary["after"]["held_out"]["force"]["rms_g"]
+    assert after < before
+    parsed = Calibration.from_toml(cal)
+    assert parsed.kinematics is not None and parsed.kinematics.correction_shape == "smooth"
+    mcap = bench_dir / "bench.mcap"
+    assert main(["replay", str(mcap), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["compared"] > 0 and rep["bit_exact"] == rep["compared"]
+    out = tmp_path / "re.mcap"
+    assert main(["replay", str(mcap), "--calibration", str(cal), "--out", str(out), "--json"]) == 0
+    rep2 = json.loads(capsys.readouterr().out)
+    assert rep2["samples"] == rep["samples"] and rep2["bit_exact"] < rep2["compared"]
+    with open_recording(out) as rec:
+        assert "[kinematics]" in rec.info.calibration_toml
+
+
+SCAN = """
+[palpation]
+points_m = [[-0.010, -0.008], [0.005, -0.0055], [0.0, -0.008]]
+settle_s = 0.1
+window_s = 0.1
+move_duration_s = 0.5
+[tissue]
+center_m = [0.0415, -0.0518, 0.1332]
+axis = [0.1152, 0.4924, -0.8627]
+x_axis = [0.0, 1.0, 0.0]
+stiffness_n_m = 150.0
+nodule_center_m = [0.005, -0.0055]
+nodule_radius_m = 0.003
+nodule_stiffness_n_m = 400.0
+"""
+
+
+TRUE_CAL = """
+[kinematics]
+kappa = [1.076, 1.075, 1.132]
+theta_c_deg = [7.2, 7.3, 12.7]
+correction_shape = "smooth"
+[load_cells]
+gain_n_per_count = 0.01
+"""
+
+
+def test_palpate_finds_the_nodule(tmp_path, capsys):
+    plan = tmp_path / "scan.toml"
+    plan.write_text(SCAN)
+    cal = tmp_path / "cal.toml"  # a calibrated robot: the truth's corrections (Table II)
+    cal.write_text(TRUE_CAL)
+    out = tmp_path / "palp"
+    args = ["palpate", "--plan", str(plan), "--backend", URL, "--out", str(out), "--json"]
+    args += ["--calibration", str(cal)]
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["reachable"] == 3 and summary["measured"] >= 2
+    with open(out / "stiffness_map.csv") as f:
+        rows = list(csv.DictReader(f))
+    k = np.array([float(r["stiffness_n_m"]) for r in rows])
+    true_k = np.array([float(r["true_stiffness_n_m"]) for r in rows])
+    assert int(np.nanargmax(k)) == 1  # the point over the nodule
+    assert np.isfinite(k[1])
+    finite = np.isfinite(k)
+    assert np.all(k[finite] <= k[1])
+    if np.isfinite(k[0]):  # plain tissue, far from the nodule
+        assert k[0] == pytest.approx(true_k[0], rel=0.5)
+    assert summary["over_nodule"] is True
+    for name in ("stiffness_map.png", "chi_map.png", "palpation.mcap"):
+        assert (out / name).stat().st_size > 0
