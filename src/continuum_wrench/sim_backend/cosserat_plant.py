@@ -56,7 +56,13 @@ from continuum_wrench.sim_backend.cosserat import (
     pause_between_integrations,
     solve_by_continuation,
 )
-from continuum_wrench.sim_backend.plant import Load, backbone_friction, truth_robot
+from continuum_wrench.sim_backend.plant import (
+    Load,
+    backbone_friction,
+    plant_timing_and_friction,
+    scenario_loads,
+    truth_robot,
+)
 
 #: the background solver sleeps this long before each integration (about 0.5-1 ms of
 #: work) so that the board's sample thread gets the GIL
@@ -386,25 +392,10 @@ def cosserat_plant_from_scenario(
             table, "torsional_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
         ),
     )
-    raw_loads = scenario.get("load", [])
-    if not isinstance(raw_loads, list):
-        raise BadValueError("scenario: [[load]] must be an array of tables")
-    loads = [
-        Load.from_table(t, f"scenario [[load]] #{i + 1}", gravity_vec)
-        for i, t in enumerate(raw_loads)
-    ]
     return CosseratPlant(
         model,
-        loads,
-        friction_coulomb_n=schema.number(
-            table, "friction_coulomb_n", where, default=0.3 * GRAM_FORCE_N, lo=0.0, hi=10.0
-        ),
-        friction_static_n=schema.number(
-            table, "friction_static_n", where, default=0.45 * GRAM_FORCE_N, lo=0.0, hi=10.0
-        ),
-        update_period_s=schema.number(
-            table, "update_period_s", where, default=0.005, lo=0.0, hi=1.0
-        ),
+        scenario_loads(scenario, gravity_vec),
         background=schema.boolean(table, "background", where, True),
         gravity_m_s2=gravity_vec,
+        **plant_timing_and_friction(table, where),
     )

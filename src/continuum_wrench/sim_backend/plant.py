@@ -382,6 +382,31 @@ class RobotPlant:
             }
 
 
+def scenario_loads(scenario: Mapping[str, Any], gravity_m_s2: Sequence[float]) -> list[Load]:
+    """The scenario's ``[[load]]`` tables as loads (bad tables rejected by name)."""
+    raw = scenario.get("load", [])
+    if not isinstance(raw, list):
+        raise BadValueError("scenario: [[load]] must be an array of tables")
+    return [
+        Load.from_table(t, f"scenario [[load]] #{i + 1}", gravity_m_s2) for i, t in enumerate(raw)
+    ]
+
+
+def plant_timing_and_friction(table: Mapping[str, Any], where: str) -> dict[str, float]:
+    """The ``[plant]`` keys every truth plant shares: backbone friction and update period."""
+    return {
+        "friction_coulomb_n": schema.number(
+            table, "friction_coulomb_n", where, default=0.3 * GRAM_FORCE_N, lo=0.0, hi=10.0
+        ),
+        "friction_static_n": schema.number(
+            table, "friction_static_n", where, default=0.45 * GRAM_FORCE_N, lo=0.0, hi=10.0
+        ),
+        "update_period_s": schema.number(
+            table, "update_period_s", where, default=0.005, lo=0.0, hi=1.0
+        ),
+    }
+
+
 def plant_from_scenario(
     n_segments: int, scenario: Mapping[str, Any] | None
 ) -> RobotPlant | CosseratPlant:
@@ -423,26 +448,11 @@ def plant_from_scenario(
             table, "spacer_pitch_m", where, default=5e-3, lo=1e-4, hi=1.0, lo_open=True
         ),
     )
-    raw_loads = scenario.get("load", [])
-    if not isinstance(raw_loads, list):
-        raise BadValueError("scenario: [[load]] must be an array of tables")
-    loads = [
-        Load.from_table(t, f"scenario [[load]] #{i + 1}", gravity_vec)
-        for i, t in enumerate(raw_loads)
-    ]
     return RobotPlant(
         robot,
-        loads,
-        friction_coulomb_n=schema.number(
-            table, "friction_coulomb_n", where, default=0.3 * GRAM_FORCE_N, lo=0.0, hi=10.0
-        ),
-        friction_static_n=schema.number(
-            table, "friction_static_n", where, default=0.45 * GRAM_FORCE_N, lo=0.0, hi=10.0
-        ),
+        scenario_loads(scenario, gravity_vec),
         preload_stiffness=schema.boolean(table, "preload_stiffness", where, True),
-        update_period_s=schema.number(
-            table, "update_period_s", where, default=0.005, lo=0.0, hi=1.0
-        ),
+        **plant_timing_and_friction(table, where),
         gravity_m_s2=gravity_vec,
     )
 
