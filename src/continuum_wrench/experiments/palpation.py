@@ -374,11 +374,23 @@ class _Stream:
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.q, axis=0), axis=1))])
         self.s = s / s[-1] if s[-1] > 0 else np.linspace(0.0, 1.0, len(s))
 
+    #: with a stop condition, keep watching it this long after the last setpoint (the
+    #: samples, and so the contact, can lag the commands on a loaded machine)
+    grace_ns = 1_500_000_000
+
     def step(self, inp: ControlInput) -> ControlOutput:
-        if self.hold is not None:
+        if self.done:
             return ControlOutput(setpoints_m=self.hold)
         if self.t0 is None:
             self.t0 = inp.now_ns
+        if self.hold is not None:  # path finished: watch the stop condition in the grace time
+            if self.stop is not None and self.stop(inp):
+                self.stopped = True
+                self.hold = np.asarray(inp.positions_m, float).copy()
+                self.done = True
+            elif inp.now_ns - self.t0 > self.duration_ns + self.grace_ns:
+                self.done = True
+            return ControlOutput(setpoints_m=self.hold)
         tau = min(1.0, (inp.now_ns - self.t0) / self.duration_ns)
         u = tau**3 * (10 - 15 * tau + 6 * tau * tau)
         q = np.array([np.interp(u, self.s, self.q[:, j]) for j in range(self.q.shape[1])])
@@ -389,8 +401,8 @@ class _Stream:
             self.done = True
             return ControlOutput(setpoints_m=self.hold)
         if tau >= 1.0:
-            self.done = True
             self.hold = q
+            self.done = self.stop is None
         return ControlOutput(setpoints_m=q)
 
 
