@@ -114,7 +114,12 @@ class MasterClient:
     # ------------------------------------------------------------------ receiving
     def poll(self) -> Feedback | None:
         """Read every pending datagram; returns the newest valid feedback (or None)."""
-        newest = None
+        valid = self.poll_all()
+        return valid[-1] if valid else None
+
+    def poll_all(self) -> list[Feedback]:
+        """Read every pending datagram; returns the valid feedback messages, oldest first."""
+        out: list[Feedback] = []
         while True:
             try:
                 data, _ = self.sock.recvfrom(DATAGRAM_SIZE + 64)
@@ -124,8 +129,8 @@ class MasterClient:
                 break
             fb = self._accept(data)
             if fb is not None:
-                newest = fb
-        return newest
+                out.append(fb)
+        return out
 
     def _accept(self, data: bytes) -> Feedback | None:
         try:

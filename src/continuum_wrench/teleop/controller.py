@@ -160,6 +160,8 @@ class TeleopController:
         self._fb_last_ns = 0
         self.feedback_sent = 0
         self._cycles = 0
+        #: arrival stamp of the newest sample the controller has seen (loop progress)
+        self.last_stamp_ns = 0
         #: receive stamp of the command behind this cycle's setpoints (benchmarks)
         self.setpoint_command_recv_ns: int | None = None
         self.refused: dict[str, int] = {"position": 0, "force": 0, "limits": 0}
@@ -187,6 +189,7 @@ class TeleopController:
     def step(self, inp: ControlInput) -> ControlOutput:
         """One control cycle (module doc)."""
         now = inp.now_ns
+        self.last_stamp_ns = inp.stamp_ns
         self._cycles += 1
         dt = 1e-3 if self._last_now is None else min(max((now - self._last_now) * 1e-9, 1e-6), 0.05)
         self._last_now = now

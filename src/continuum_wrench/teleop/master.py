@@ -108,17 +108,14 @@ def play_script(
         seq = client.send(mode, buttons, values)
         sent += 1
         k += 1
-        deadline = t0 + k * period
-        while True:
-            fb = client.poll()
-            if fb is not None:
-                if keep_log:
-                    log.append((clock() - t0, seq, fb))
-                show(fb)
-            wait = deadline - clock()
-            if wait <= 0:
-                break
-            sleep(min(wait, 0.5e-3))
+        # every feedback datagram waits in the socket buffer: read them once per command
+        for fb in client.poll_all():
+            if keep_log:
+                log.append((clock() - t0, seq, fb))
+            show(fb)
+        wait = t0 + k * period - clock()
+        if wait > 0:
+            sleep(wait)
     return _summary(client, sent, clock() - t0, log)
 
 

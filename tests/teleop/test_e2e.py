@@ -1,0 +1,278 @@
+"""End to end on the simulated rig: a scripted master over UDP, the service, the recording.
+
+The simulated rig runs in this process and competes with the loop for the GIL, so (as in
+tests/service) the device samples at 500 Hz, its host-heartbeat watchdog and the
+supervisor's stale rule are relaxed to 2 s, and so are the master link's rules (command
+timeout 5 s instead of 20 ms, staleness 5 s, link timeout 10 s): on a loaded 2-core
+machine the loop was measured up to 1.7 s behind the wall clock, and a datagram counts as
+received when the loop reads it. The strict rules are measured in cycles in
+test_controller.py and test_link.py. Nothing asserts on wall-clock time.
+
+Tracking is measured as *path* error: the distance of every recorded tip position (from
+the measured actuator positions, and the plant's own truth) to the commanded path (the
+recorded targets), which does not depend on how far the loop runs behind; and the rest
+error at the end of the final hold. Tolerances (documented in docs/teleop.md): 0.3 mm of
+path error (a lag of 1 mm along a 3 mm circle cuts 0.17 mm; the actuators' 5 um backlash),
+0.1 mm at rest.
+
+Force feedback: the truth plant has no gravity and ideal kinematics (the estimator's
+model), so the wrench the master receives is the estimate of the scenario's load plus the
+estimator's bias at the pose (load-cell gain and offset errors on the elastic forces of
+the bent backbones, stiction). A wrench is hung at rest and the CHANGE of the force the
+master receives is compared with the truth, within the eq. (22) bound scaled as in
+tests/service (stiction 2 x 0.45 g per cell instead of 0.5 g), plus 3 sigma of the cells'
+0.5 % gain error on the step, plus 4 standard errors of the means.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from continuum_wrench.daq.runner import RunOptions
+from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
+from continuum_wrench.logging import open_recording
+from continuum_wrench.teleop.client import MasterClient
+from continuum_wrench.teleop.config import TeleopConfig
+from continuum_wrench.teleop.master import play_script
+from continuum_wrench.teleop.protocol import encode_command, write_key
+from continuum_wrench.teleop.runner import TeleopOptions, run_teleop
+from continuum_wrench.teleop.safety import State
+from continuum_wrench.teleop.script import MasterScript
+
+G0 = 9.80665
+PSI_DEG = [70.0, -45.0, 60.0, 0.0, 50.0, 150.0]
+LOAD = [0.12, -0.06, 0.04, 0.0, 0.0, 0.0]  # N on the end disk, {b1}
+FRICTION_STATIC_N = 0.45e-3 * G0
+TAU_ERROR_N = 0.5e-3 * G0
+SCENARIO = {
+    "plant": {"corrected": False, "gravity": False},
+    "device": {"host_heartbeat_timeout_s": 2.0, "sample_period_s": 0.002},
+}
+CONFIG = TeleopConfig.from_mapping(
+    {
+        "link": {"listen": "127.0.0.1:0", "link_timeout_s": 10.0, "staleness_limit_s": 5.0},
+        "safety": {"command_timeout_s": 5.0},
+    }
+)
+R_MASTER = 0.006  # master circle radius; the tip's is position_scale x this = 3 mm
+CIRCLE_S = 3.0
+PHASES = [
+    {"kind": "idle", "duration_s": 0.2},
+    {"kind": "hold", "duration_s": 0.3},
+    {"kind": "circle", "radius_m": R_MASTER, "period_s": CIRCLE_S, "turns": 1.0},
+    {"kind": "hold", "duration_s": 30.0},  # ended by the loop's progress (see circle())
+]
+CIRCLE_END = 0.5 + CIRCLE_S
+REST_S = 1.0  # at rest this long (in sample time) before the wrench is hung
+AFTER_S = 1.0  # ... and this long after
+
+
+def _run(tmp_path: Path, phases, during=None, stop=None):
+    """Run teleop with a master thread playing ``phases``; ``during(session, client, res)``
+    runs in another thread once the master has started; ``stop(session, res)`` ends the
+    script early."""
+    key_path = tmp_path / "teleop.key"
+    key = write_key(key_path)
+    script = MasterScript.from_mapping({"rate_hz": 200.0, "phase": phases})
+    res: dict = {}
+    truth: list = []
+
+    def on_ready(session):
+        backend = session.service.backend
+
+        def master():
+            # wait for the start move to finish (the controller runs only after it)
+            while session.service._trajectory is None and session.service.stats.samples < 5:
+                time.sleep(0.01)
+            while session.service._trajectory is not None:
+                time.sleep(0.01)
+            with MasterClient(session.link.address, key) as client:
+                res["t0"] = time.monotonic()
+                res["t0_ns"] = time.monotonic_ns()
+                res["session_id"] = client.session
+                if during is not None:
+                    threading.Thread(
+                        target=during, args=(session, client, res), daemon=True
+                    ).start()
+                res["master"] = play_script(
+                    client,
+                    script,
+                    out=None,
+                    keep_log=True,
+                    stop=(lambda: stop(session, res)) if stop is not None else (lambda: False),
+                )
+            res["state"] = session.controller.state
+            session.service.stop()
+
+        def sampler():
+            while "master" not in res:
+                t = backend.simulator.truth()
+                if t is not None and "t0" in res:
+                    truth.append((time.monotonic() - res["t0"], t))
+                time.sleep(0.02)
+
+        threading.Thread(target=master, daemon=True).start()
+        threading.Thread(target=sampler, daemon=True).start()
+        res["session"] = session
+
+    run = RunOptions(
+        backend_url="sim://",
+        scenario=SCENARIO,
+        duration_s=60.0,
+        psi_deg=PSI_DEG,
+        move_duration_s=1.2,
+        record_path=tmp_path / "teleop.mcap",
+        supervisor=Supervisor(SupervisorConfig(stale_after_s=2.0)),
+        signals=False,
+        status=False,
+    )
+    opts = TeleopOptions(run=run, key_path=key_path, config=CONFIG, enable=True, on_ready=on_ready)
+    summary = asyncio.run(run_teleop(opts))
+    return summary, res, truth, key
+
+
+def _path_error(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance of each point to the polyline ``path``."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    out = []
+    for p in points:
+        t = np.clip(
+            np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30),
+            0,
+            1,
+        )
+        out.append(np.min(np.linalg.norm(a + t[:, None] * ab - p, axis=1)))
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def circle(tmp_path_factory):
+    """One run: engage, circle, rest, hang a wrench, rest. The loop may run behind the wall
+    clock on a loaded machine, so the load is hung and the run ended by the cycles the
+    controller has done, not by the master's clock."""
+    tmp = tmp_path_factory.mktemp("circle")
+
+    def hang(session, client, res):
+        """Hang the wrench once the loop's own estimate has been at rest for REST_S of
+        samples (within 1 g; the loop may lag the wall clock and the commanded motion)."""
+        ctl, svc = session.controller, session.service
+        ref, since = None, 0
+        while True:
+            f, c = np.array(svc.last.force_n), ctl._cycles
+            if (
+                ref is None
+                or np.abs(f - ref).max() > 1e-2
+                or time.monotonic() - res["t0"] < CIRCLE_END
+            ):
+                ref, since = f, c
+            elif c - since >= REST_S * 500:
+                break
+            time.sleep(0.002)
+        res["f0"] = np.array(session.service.last.force_n)
+        session.service.backend.simulator.set_loads([{"kind": "wrench", "wrench": LOAD}])
+        res["load_cycle"] = ctl._cycles
+
+    def stop(session, res):
+        """After the loop has seen the load (its estimate moved by half of it), AFTER_S more
+        of samples."""
+        if "load_cycle" not in res:
+            return False
+        c = session.controller._cycles
+        if "seen_cycle" not in res:
+            moved = np.linalg.norm(np.array(session.service.last.force_n) - res["f0"])
+            if moved > 0.5 * np.linalg.norm(LOAD[:3]):
+                res["seen_cycle"] = c
+            return False
+        return c > res["seen_cycle"] + AFTER_S * 500
+
+    summary, res, truth, _key = _run(tmp, PHASES, during=hang, stop=stop)
+    with open_recording(tmp / "teleop.mcap") as rec:
+        topics = (
+            "/teleop/target",
+            "/teleop/tip",
+            "/teleop/status",
+            "/events",
+            "/teleop/feedback",
+            "/sim/truth/wrench",
+            "/wrench/estimate/quality",
+        )
+        data = {t: [(s, r) for _t, s, r in rec.iter(topics=[t])] for t in topics}
+        # file order: each cycle publishes its /teleop/feedback before its backbone forces
+        pairs, fb = [], None
+        for topic, _s, r in rec.iter(topics=["/teleop/feedback", "/backbone/state"]):
+            if topic == "/teleop/feedback":
+                fb = r["force_n"]
+            elif fb is not None:
+                pairs.append((fb, r["effort"]))
+                fb = None
+        data["pairs"] = pairs
+    return summary, res, truth, data
+
+
+def test_circle_is_followed_and_recorded(circle):
+    summary, res, truth, data = circle
+    assert summary["faults"] == 0 and not summary["holding"], summary["hold_reasons"]
+    assert res["state"] is State.ENGAGED
+    codes = [r["code"] for _s, r in data["/events"]]
+    assert "TELEOP_ENGAGED" in codes and "LINK_SESSION" in codes
+    assert "TELEOP_HOLD" not in codes and "TELEOP_FAULT" not in codes
+    target = np.array([r["position_m"] for _s, r in data["/teleop/target"]])
+    tip = np.array([r["position_m"] for _s, r in data["/teleop/tip"]])
+    # the commanded path is the scaled master circle
+    center = target[0] - np.array([0.5 * R_MASTER, 0.0, 0.0])
+    radii = np.linalg.norm((target - center)[:, :2], axis=1)
+    assert np.allclose(radii, 0.5 * R_MASTER, atol=1e-9) and np.ptp(target[:, 2]) < 1e-12
+    assert np.ptp(target[:, 0]) > 0.99 * 2 * 0.5 * R_MASTER  # the whole circle was commanded
+    err = _path_error(tip, target)
+    assert err.max() < 0.3e-3, err.max()
+    # the plant's own tip (truth) followed the same path, and covered it
+    tt = np.array([t["tip_position_m"] for s, t in truth if 0.6 < s < CIRCLE_END + 0.5])
+    terr = _path_error(tt, target)
+    assert terr.max() < 0.3e-3, terr.max()
+    print(f"path error: tip {err.max() * 1e3:.3f} mm, truth tip {terr.max() * 1e3:.3f} mm")
+    ang = np.unwrap(np.arctan2(tt[:, 1] - center[1], tt[:, 0] - center[0]))
+    assert np.ptp(ang) > 1.9 * np.pi
+    # at rest at the end: on the final target
+    assert np.linalg.norm(tip[-1] - target[-1]) < 0.1e-3
+    assert np.linalg.norm(truth[-1][1]["tip_position_m"] - target[-1]) < 0.1e-3
+    states = [r["state"] for _s, r in data["/teleop/status"]]
+    assert State.ENGAGED in states and data["/teleop/feedback"]
+
+
+def test_force_received_by_the_master_matches_the_truth(circle):
+    _summary, res, _truth, data = circle
+    sent = data["/teleop/feedback"]  # every feedback datagram, stamped with its sample
+    # what the master received is exactly what the loop sent (feedback seq = send order)
+    log = res["master"]["feedback_log"]
+    assert len(log) > 0.5 * len(sent)  # the master stops listening when its script ends
+    for _t, _seq, fb in log:
+        assert list(fb.force_n) == list(sent[fb.seq - 1][1]["force_n"])
+    fb = np.array([f for f, _tau in data["pairs"]])  # per cycle: feedback sent, forces
+    tau = np.array([t for _f, t in data["pairs"]])
+    # the load is hung at rest, at once: the largest jump of the backbone forces dates it
+    # (the loop may run far behind the wall clock, so no clock can)
+    rest = len(tau) - int(AFTER_S * 500) - 300
+    k = rest + int(np.argmax(np.linalg.norm(np.diff(tau[rest:], axis=0), axis=1))) + 1
+    before, after = fb[k - 275 : k - 25], fb[k + 150 :]
+    assert len(after) > 150 and len(before) == 250, (len(before), len(after))
+    assert np.allclose(_truth[-1][1]["wrench"], LOAD, atol=1e-12)  # the plant's truth
+    step = after.mean(axis=0) - before.mean(axis=0)
+    err_n = float(np.linalg.norm(step - np.array(LOAD[:3])))
+    quality = [r for _s, r in data["/wrench/estimate/quality"]]
+    bound_n = float(np.mean([q["force_bound_n"] for q in quality[-300:]]))
+    se = np.hypot(
+        before.std(axis=0) / np.sqrt(len(before)), after.std(axis=0) / np.sqrt(len(after))
+    )
+    tol_n = bound_n * 2 * FRICTION_STATIC_N / TAU_ERROR_N + 3 * 0.005 * np.linalg.norm(LOAD[:3])
+    tol_n += 4 * float(se.max())
+    assert err_n < tol_n, (step, err_n / G0 * 1e3, tol_n / G0 * 1e3)
+    print(f"feedback step error {err_n / G0 * 1e3:.2f} g (tolerance {tol_n / G0 * 1e3:.2f} g)")
+    m = res["master"]
+    assert all(v == 0 for v in m["feedback_drops"].values())
