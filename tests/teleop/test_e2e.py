@@ -40,7 +40,7 @@ from continuum_wrench.logging import open_recording
 from continuum_wrench.teleop.client import MasterClient
 from continuum_wrench.teleop.config import TeleopConfig
 from continuum_wrench.teleop.master import play_script
-from continuum_wrench.teleop.protocol import encode_command, write_key
+from continuum_wrench.teleop.protocol import encode_command, load_key, write_key
 from continuum_wrench.teleop.runner import TeleopOptions, run_teleop
 from continuum_wrench.teleop.safety import State
 from continuum_wrench.teleop.script import MasterScript
@@ -73,12 +73,15 @@ REST_S = 1.0  # at rest this long (in sample time) before the wrench is hung
 AFTER_S = 1.0  # ... and this long after
 
 
-def _run(tmp_path: Path, phases, during=None, stop=None):
+def _run(tmp_path: Path, phases, during=None, stop=None, key_path=None):
     """Run teleop with a master thread playing ``phases``; ``during(session, client, res)``
     runs in another thread once the master has started; ``stop(session, res)`` ends the
     script early."""
-    key_path = tmp_path / "teleop.key"
-    key = write_key(key_path)
+    if key_path is None:
+        key_path = tmp_path / "teleop.key"
+        key = write_key(key_path)
+    else:
+        key = load_key(key_path)
     script = MasterScript.from_mapping({"rate_hz": 200.0, "phase": phases})
     res: dict = {}
     truth: list = []
@@ -120,6 +123,7 @@ def _run(tmp_path: Path, phases, during=None, stop=None):
         threading.Thread(target=master, daemon=True).start()
         threading.Thread(target=sampler, daemon=True).start()
         res["session"] = session
+        res["loop"] = asyncio.get_running_loop()
 
     run = RunOptions(
         backend_url="sim://",
@@ -276,3 +280,101 @@ def test_force_received_by_the_master_matches_the_truth(circle):
     print(f"feedback step error {err_n / G0 * 1e3:.2f} g (tolerance {tol_n / G0 * 1e3:.2f} g)")
     m = res["master"]
     assert all(v == 0 for v in m["feedback_drops"].values())
+
+
+N_EACH = 2_500  # x 4 categories = 1e4 datagrams
+
+
+def test_ten_thousand_bad_datagrams_and_a_second_session_cause_no_motion(tmp_path):
+    rng = np.random.default_rng(7)
+
+    def attack(session, client, res):
+        ctl = session.controller
+        while ctl.state is not State.ENGAGED:
+            time.sleep(0.01)
+        time.sleep(0.3)
+        backend = session.service.backend
+        q0 = np.array(backend.device.positions_m)
+        c0 = dict(ctl.receiver.counts)
+        sock = client.sock  # any socket will do; the robot sees a datagram from somewhere
+        target = session.link.address
+        key = res["key"]
+        now = time.time_ns
+        sent = dict.fromkeys(("forged", "replayed", "stale", "malformed"), 0)
+        for i in range(N_EACH):
+            bogus = bytes(rng.integers(0, 256, 32, dtype=np.uint8))
+            old_seq = int(rng.integers(1, max(2, client.seq - 50)))
+            batch = {
+                "forged": encode_command(
+                    bogus, client.session, 10**9 + i, now(), 0, 1, [0.05, 0, 0, 1, 0, 0, 0]
+                ),
+                "replayed": encode_command(
+                    key, client.session, old_seq, now(), 0, 1, [0.05, 0, 0, 1, 0, 0, 0]
+                ),
+                "stale": encode_command(
+                    key,
+                    client.session,
+                    10**9 + i,
+                    now() - 100 * 10**9,
+                    0,
+                    1,
+                    [0.05, 0, 0, 1, 0, 0, 0],
+                ),
+                "malformed": bytes(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8)),
+            }
+            for cat, d in batch.items():
+                sock.sendto(d, target)
+                sent[cat] += 1
+            if i % 25 == 24:
+                time.sleep(0.005)  # about 20k datagrams/s: within the socket buffer
+        # a second master with the right key
+        with MasterClient(target, key) as other:
+            for k in range(40):
+                other.send_pose([0.05, 0.0, 0.0], deadman=k % 2 == 1)
+                time.sleep(0.005)
+            time.sleep(0.5)
+            res["q1"] = np.array(backend.device.positions_m)
+            res["counts"] = {k: ctl.receiver.counts[k] - c0.get(k, 0) for k in ctl.receiver.counts}
+            res["sent"] = sent
+            res["pending"] = ctl.receiver.pending[0].session if ctl.receiver.pending else None
+            res["other"] = other.session
+            res["state_before_accept"] = ctl.state
+            fut = asyncio.run_coroutine_threadsafe(session.command("accept"), res["loop"])
+            res["accept_reply"] = fut.result(timeout=10)
+            for _ in range(100):  # the new session, deadman held: must not engage
+                other.send_pose([0.05, 0.0, 0.0], deadman=True)
+                time.sleep(0.005)
+            res["state_after_accept"] = ctl.state
+            res["session_after_accept"] = ctl.receiver.session
+        res["q0"] = q0
+        res["done"] = True
+
+    def during(session, client, res):
+        res["key"] = key_holder["key"]
+        attack(session, client, res)
+
+    key_holder: dict = {}
+    key_path = tmp_path / "teleop.key"
+    key_holder["key"] = write_key(key_path)
+    phases = [{"kind": "idle", "duration_s": 0.2}, {"kind": "hold", "duration_s": 60.0}]
+    summary, res, _truth, _key = _run(
+        tmp_path, phases, during=during, stop=lambda s, r: "done" in r, key_path=key_path
+    )
+    assert res.get("done"), res
+    # no motion, no crash, no fault
+    assert np.abs(res["q1"] - res["q0"]).max() < 2e-6
+    assert summary["faults"] == 0 and not summary["holding"]
+    counts, sent = res["counts"], res["sent"]
+    print("drops:", {k: counts[k] for k in sent}, "foreign:", counts["foreign_session"])
+    for cat, n in sent.items():  # every one counted in its category (a few may be lost
+        assert 0.95 * n <= counts[cat] <= n, (cat, counts[cat], n)  # by the kernel)
+    # the second session was refused while the first was active, then accepted
+    assert counts["foreign_session"] >= 35 and res["pending"] == res["other"]
+    assert res["state_before_accept"] is State.ENGAGED
+    assert res["accept_reply"].startswith("accept: ok")
+    assert res["session_after_accept"] == res["other"]
+    assert res["state_after_accept"] is State.ARMED  # re-arm needs a deadman press
+    with open_recording(tmp_path / "teleop.mcap") as rec:
+        codes = [r["code"] for _t, _s, r in rec.iter(topics=["/events"])]
+    assert "LINK_SESSION_REFUSED" in codes and "LINK_SESSION_ACCEPTED" in codes
+    assert 0 < codes.count("LINK_DROP") < 40  # rate-limited: one per category per second

@@ -23,14 +23,15 @@ plus the clock offset; its minimum over the session (allowed to grow by
 ``staleness_limit_s`` is stale. So only the drift between the clocks matters during a
 session, not their offset. Timeouts use the receiver's monotonic clock.
 
-The receiver reads no clock: the asyncio endpoint (:class:`MasterLink`) stamps each
-datagram with ``time.monotonic_ns()`` and ``time.time_ns()`` when it arrives.
+The receiver reads no clock: the endpoint in the event loop (:class:`MasterLink`) stamps
+each datagram with ``time.monotonic_ns()`` and ``time.time_ns()`` when it reads it.
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -227,26 +228,26 @@ class LinkReceiver:
         return out
 
 
-class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, receiver: LinkReceiver, errors: list[int]) -> None:
-        self.receiver = receiver
-        self.errors = errors
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.receiver.receive(data, addr, time.monotonic_ns(), time.time_ns())
-
-    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
-        self.errors[0] += 1
-
-
 class MasterLink:
-    """The UDP endpoint in the service's event loop (bound to 127.0.0.1 by default)."""
+    """The UDP endpoint in the service's event loop (bound to 127.0.0.1 by default).
 
-    def __init__(self, receiver: LinkReceiver, transport: asyncio.DatagramTransport) -> None:
+    A non-blocking socket watched with ``loop.add_reader``; each readiness drains up to
+    ``DRAIN_MAX`` datagrams (asyncio's datagram transport reads one per loop iteration,
+    which a flood, or a master faster than the loop, would overflow). The receive buffer
+    is enlarged to absorb bursts.
+    """
+
+    DRAIN_MAX = 512
+    RCVBUF_BYTES = 1 << 20
+
+    def __init__(self, receiver: LinkReceiver, sock: socket.socket) -> None:
         self.receiver = receiver
-        self.transport = transport
+        self.sock = sock
         self.socket_errors = [0]
         self.sent = 0
+        self.send_dropped = 0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._address: tuple[str, int] = ("", 0)
 
     @classmethod
     async def open(
@@ -255,30 +256,56 @@ class MasterLink:
         """Bind ``listen`` (default ``link.listen``) and start receiving."""
         host, port = parse_address(listen or link.listen, "listen address")
         receiver = LinkReceiver(key, link, safety)
-        errors = [0]
-        loop = asyncio.get_running_loop()
         try:
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Protocol(receiver, errors), local_addr=(host, port)
-            )
+            info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+            sock = socket.socket(info[0], socket.SOCK_DGRAM)
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cls.RCVBUF_BYTES)
+                sock.setblocking(False)
+                sock.bind(info[4])
+            except OSError:
+                sock.close()
+                raise
         except OSError as exc:
             raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
-        self = cls(receiver, transport)
-        self.socket_errors = errors
+        self = cls(receiver, sock)
+        self._address = sock.getsockname()[:2]
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(sock.fileno(), self._drain)
         return self
+
+    def _drain(self) -> None:
+        rx, sock = self.receiver, self.sock
+        for _ in range(self.DRAIN_MAX):
+            try:
+                data, addr = sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable reported on the socket
+                self.socket_errors[0] += 1
+                return
+            rx.receive(data, addr, time.monotonic_ns(), time.time_ns())
 
     @property
     def address(self) -> tuple[str, int]:
         """The bound (host, port)."""
-        return self.transport.get_extra_info("sockname")[:2]
+        return self._address
 
     def send(self, data: bytes, addr: Any) -> None:
-        """Send one datagram (non-blocking; a full socket buffer drops it)."""
-        self.transport.sendto(data, addr)
-        self.sent += 1
+        """Send one datagram (non-blocking; a full socket buffer drops it, counted)."""
+        try:
+            self.sock.sendto(data, addr)
+            self.sent += 1
+        except (BlockingIOError, InterruptedError):
+            self.send_dropped += 1
+        except OSError:
+            self.socket_errors[0] += 1
 
     def close(self) -> None:
-        self.transport.close()
+        if self._loop is not None:
+            self._loop.remove_reader(self.sock.fileno())
+            self._loop = None
+        self.sock.close()
 
 
 #: what the controller needs to send feedback: (datagram, address) -> None
