@@ -1,0 +1,178 @@
+"""``continuum-wrench teleop``, ``master`` and ``move`` from the command line."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from continuum_wrench.cli import main
+from continuum_wrench.teleop.protocol import write_key
+
+RELAXED_SCENARIO = """\
+[plant]
+corrected = false
+gravity = false
+
+[device]
+host_heartbeat_timeout_s = 2.0
+sample_period_s = 0.002
+"""
+
+RELAXED_TELEOP = """\
+[link]
+staleness_limit_s = 5.0
+link_timeout_s = 10.0
+
+[safety]
+command_timeout_s = 5.0
+"""
+
+SCRIPT = """\
+rate_hz = 200.0
+
+[[phase]]
+kind = "idle"            # the service starts and moves to its start pose meanwhile
+duration_s = 4.0
+
+[[phase]]
+kind = "hold"
+duration_s = 0.5
+
+[[phase]]
+kind = "circle"
+radius_m = 0.004
+period_s = 1.5
+
+[[phase]]
+kind = "hold"
+duration_s = 0.5
+"""
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_key_file_readable_by_others_is_refused(tmp_path, capsys):
+    key = tmp_path / "open.key"
+    write_key(key)
+    os.chmod(key, 0o644)
+    rc = main(["teleop", "--backend", "sim://", "--key", str(key)])
+    err = capsys.readouterr().err
+    assert rc == 2 and str(key) in err and "chmod 600" in err
+    rc = main(["master", "--connect", "127.0.0.1:1", "--key", str(key), "--keyboard"])
+    assert rc == 2 and "chmod 600" in capsys.readouterr().err
+
+
+def test_master_needs_a_script_or_the_keyboard(tmp_path, capsys):
+    key = tmp_path / "k.key"
+    write_key(key)
+    with pytest.raises(SystemExit) as info:
+        main(["master", "--connect", "127.0.0.1:1", "--key", str(key)])
+    assert info.value.code == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[phase]]\nkind = "circle"\nradius_mm = 4\nperiod_s = 1\n')
+    rc = main(["master", "--connect", "127.0.0.1:1", "--key", str(key), "--script", str(bad)])
+    assert rc == 2 and "radius_mm" in capsys.readouterr().err
+
+
+def test_move_runs_the_service_moves_and_exits(tmp_path, capsys):
+    scen = tmp_path / "relaxed.toml"
+    scen.write_text(RELAXED_SCENARIO)
+    psi = "70,-45,60,0,50,150"
+    common = ["move", "--backend", "sim://", "--scenario", str(scen), "--stale-after-s", "2"]
+    rc = main([*common, "--psi-deg", psi, "--speed", "8", "--record", str(tmp_path / "m.mcap")])
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and line["done"] and line["faults"] == 0, line
+    assert (tmp_path / "m.mcap").stat().st_size > 0
+    # too fast for the actuators: refused, not clipped
+    rc = main([*common, "--psi-deg", psi, "--speed", "50"])
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 2 and not line["done"] and "velocity limit" in line["error"]
+    # outside the bend limits: refused before anything moves
+    rc = main([*common, "--psi-deg", "-10,0,90,0,90,0"])
+    assert rc == 2 and "bend limit" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*common, "--psi-deg", psi, "--speed", "5", "--duration", "2"])
+
+
+def test_teleop_service_and_reference_master(tmp_path, capsys):
+    key = tmp_path / "teleop.key"
+    write_key(key)
+    (tmp_path / "relaxed.toml").write_text(RELAXED_SCENARIO)
+    (tmp_path / "teleop.toml").write_text(RELAXED_TELEOP)
+    (tmp_path / "circle.toml").write_text(SCRIPT)
+    port = _free_port()
+    service = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "continuum_wrench",
+            "teleop",
+            "--backend",
+            "sim://",
+            "--key",
+            str(key),
+            "--listen",
+            f"127.0.0.1:{port}",
+            "--enable",
+            "--psi-deg",
+            "70,-45,60,0,50,150",
+            "--move-duration",
+            "1.0",
+            "--duration",
+            "9",
+            "--scenario",
+            str(tmp_path / "relaxed.toml"),
+            "--teleop-config",
+            str(tmp_path / "teleop.toml"),
+            "--stale-after-s",
+            "2",
+            "--record",
+            str(tmp_path / "t.mcap"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        rc = main(
+            [
+                "master",
+                "--connect",
+                f"127.0.0.1:{port}",
+                "--key",
+                str(key),
+                "--script",
+                str(tmp_path / "circle.toml"),
+                "--json",
+            ]
+        )
+        out = capsys.readouterr().out.strip().splitlines()
+        out_s, err_s = service.communicate(timeout=60)
+    finally:
+        if service.poll() is None:
+            service.kill()
+    assert rc == 0
+    summary = json.loads(out[-1])
+    force_lines = [ln for ln in out if ln.startswith("F = [")]
+    assert force_lines and any("coupled" in ln for ln in force_lines)
+    assert summary["feedback_received"] > 100 and summary["last_state"] == 2  # ENGAGED
+    assert service.returncode == 0, err_s
+    brief = json.loads(out_s.strip().splitlines()[-1])
+    assert brief["faults"] == 0 and brief["teleop"]["counters"]["accepted"] > 300
+    from continuum_wrench.logging import open_recording
+
+    with open_recording(tmp_path / "t.mcap") as rec:
+        counts = rec.counts
+        codes = [r["code"] for _t, _s, r in rec.iter(topics=["/events"])]
+    assert counts["/teleop/target"] > 100 and counts["/teleop/feedback"] > 100
+    assert "TELEOP_ENGAGED" in codes and "TELEOP_LOCAL_ENABLE" in codes
