@@ -52,8 +52,9 @@ def test_a_session_starting_with_the_deadman_held_must_release_and_press():
     assert h.ctl.state is State.ENGAGED
 
 
-def test_circle_is_followed_and_setpoints_respect_the_limits():
-    h = Harness()
+@pytest.mark.parametrize("control_rate_hz", [0.0, 250.0])
+def test_circle_is_followed_and_setpoints_respect_the_limits(control_rate_hz):
+    h = Harness(TeleopConfig.from_mapping({"motion": {"control_rate_hz": control_rate_hz}}))
     h.engage()
     anchor = h.tip()
     r, period = 0.01, 2.0  # master circle; the tip follows at position_scale 0.5
@@ -76,8 +77,11 @@ def test_circle_is_followed_and_setpoints_respect_the_limits():
     assert max(errs) < 1.3 * speed / h.cfg.motion.gain_per_s, max(errs)
     assert h.ctl.state is State.ENGAGED
     assert_within_limits(h.setpoints)
-    v = np.diff([q for _t, q in h.setpoints], axis=0) / 1e-3
+    t = np.array([t for t, _q in h.setpoints]) * 1e-9
+    v = np.diff([q for _t, q in h.setpoints], axis=0) / np.diff(t)[:, None]
     assert np.abs(v).max() <= h.cfg.motion.limit_margin * h.limits.velocity_max_m_s * (1 + 1e-6)
+    if control_rate_hz:  # one setpoint per motion update
+        assert np.allclose(np.diff(t), 1.0 / control_rate_hz)
 
 
 def test_command_timeout_holds_after_20_ms_and_decelerates_within_the_limits():

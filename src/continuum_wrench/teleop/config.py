@@ -77,6 +77,7 @@ class MotionConfig:
     position_margin_m: float = 2.0e-4  # stay this far inside each actuator's window
     limit_margin: float = 0.8  # fraction of the actuator velocity/acceleration limits used
     max_lead_m: float = 0.005  # twist mode: target at most this far ahead of the tip
+    control_rate_hz: float = 0.0  # motion updates; 0: the link's setpoint rate (250 Hz)
 
     def master_rotation(self) -> np.ndarray:
         """Rotation matrix of the master frame in {b1} (Rz Ry Rx of the Euler angles)."""
@@ -186,6 +187,7 @@ def _motion(t: Mapping[str, Any], where: str) -> MotionConfig:
         "position_margin_m": (0.0, 0.01),
         "limit_margin": (0.05, 1.0),
         "max_lead_m": (1e-6, 1.0),
+        "control_rate_hz": (0.0, 1e5),
     }
     schema.check_keys(t, where, (), ("master_rotation_deg", *ranges))
     rot = schema.vector(t, "master_rotation_deg", where, 3, d.master_rotation_deg)

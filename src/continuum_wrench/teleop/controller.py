@@ -73,7 +73,6 @@ from continuum_wrench.teleop.safety import (
 __all__ = ["TeleopController"]
 
 STATUS_EVERY = 10  # cycles between /teleop/status records (and every transition)
-POSE_RECORD_EVERY = 2  # cycles between /teleop/target and /teleop/tip records
 
 
 @dataclass
@@ -92,6 +91,9 @@ class TeleopController:
     the asyncio endpoint); ``send(datagram, addr)`` sends feedback. ``limits`` are the
     backend's command limits. ``realtime_ns`` stamps feedback (CLOCK_REALTIME, the
     protocol's send time); everything else runs on the loop's clock (``inp.now_ns``).
+    The motion (steps 3) runs at ``[motion] control_rate_hz``, or ``control_rate_hz`` given
+    here (the runner passes the link's setpoint rate: faster setpoints are not sent), or
+    every cycle; supervision and force feedback run every cycle.
     """
 
     def __init__(
@@ -104,6 +106,7 @@ class TeleopController:
         config: TeleopConfig | None = None,
         *,
         realtime_ns: Callable[[], int] = time.time_ns,
+        control_rate_hz: float | None = None,
     ) -> None:
         self.model = model
         self.kin = FastKinematics(model)
@@ -130,6 +133,9 @@ class TeleopController:
         self._timeout_ns = int(s.command_timeout_s * 1e9)
         self._link_timeout_ns = int(self.cfg.link.link_timeout_s * 1e9)
         self._fb_period_ns = int(1e9 / f.rate_hz) if f.rate_hz > 0 else 0
+        rate = m.control_rate_hz or control_rate_hz or 0.0
+        self._ctl_period_ns = int(1e9 / rate) if rate > 0 else 0  # 0: every cycle
+        self._last_motion_ns: int | None = None
         # supervisor state
         self.state = State.DISABLED
         self.local_enable = False
@@ -267,22 +273,34 @@ class TeleopController:
             and latest.cmd.deadman
             and not latest.cmd.clutch
         )
-        psi_c = self._psi(self._u)
-        psi_e = bend_floor(psi_c, math.radians(self.cfg.motion.min_bend_deg))
-        rc, pc, jac = self.kin.pose_and_jacobian(psi_e, jacobian=coupled)
-        if not np.array_equal(psi_e, psi_c):
-            rc, pc, _ = self.kin.pose_and_jacobian(psi_c, jacobian=False)
-        if coupled:
-            assert latest is not None
-            self._update_target(latest.cmd, pc, rc, dt)
-        self._coupled = coupled
-        setpoints = self._motion(inp, coupled, pc, rc, psi_e, jac, dt, events)
-        if setpoints is not None and latest is not None:
-            self.setpoint_command_recv_ns = latest.recv_ns
-        if self.state in (State.ENGAGED, State.HOLD) and self._cycles % POSE_RECORD_EVERY == 0:
-            rm, pm, _ = self.kin.pose_and_jacobian(inp.estimate.psi, jacobian=False)
-            records.append(("/teleop/target", _pose(self._target_p, self._target_r)))
-            records.append(("/teleop/tip", _pose(pm, rm)))
+        setpoints = None
+        period = self._ctl_period_ns
+        if (
+            period == 0
+            or self._last_motion_ns is None
+            or now - self._last_motion_ns >= 0.9 * period
+            or coupled != self._coupled
+        ):
+            mdt = dt
+            if period and self._last_motion_ns is not None:
+                mdt = min(max((now - self._last_motion_ns) * 1e-9, 1e-6), 0.05)
+            self._last_motion_ns = now
+            psi_c = self._psi(self._u)
+            psi_e = bend_floor(psi_c, math.radians(self.cfg.motion.min_bend_deg))
+            rc, pc, jac = self.kin.pose_and_jacobian(psi_e, jacobian=coupled)
+            if not np.array_equal(psi_e, psi_c):
+                rc, pc, _ = self.kin.pose_and_jacobian(psi_c, jacobian=False)
+            if coupled:
+                assert latest is not None
+                self._update_target(latest.cmd, pc, rc, mdt)
+            self._coupled = coupled
+            setpoints = self._motion(inp, coupled, pc, rc, psi_e, jac, mdt, events)
+            if setpoints is not None and latest is not None:
+                self.setpoint_command_recv_ns = latest.recv_ns
+            if self.state in (State.ENGAGED, State.HOLD):
+                rm, pm, _ = self.kin.pose_and_jacobian(inp.estimate.psi, jacobian=False)
+                records.append(("/teleop/target", _pose(self._target_p, self._target_r)))
+                records.append(("/teleop/tip", _pose(pm, rm)))
         # force feedback
         fb = self._feedback(inp, coupled, dt, latest)
         if fb is not None:
@@ -365,6 +383,7 @@ class TeleopController:
         m = self.cfg.motion
         refusing: dict[str, str] = {}
         udot_des = np.zeros_like(self._u)
+        q_des = None  # joint values of the desired step, when computed
         if coupled:
             ep = self._target_p - pc
             er = rotation_log(self._target_r @ rc.T)
@@ -390,10 +409,12 @@ class TeleopController:
                 cand[over] *= (self._bend_lim[over] / phi[over])[:, None]
                 udot_des = (cand - self._u) / dt
             q_cand = self._joint(cand)
+            q_des = q_cand
             if np.any((q_cand < self._lo) | (q_cand > self._hi)):
                 bad = np.flatnonzero((q_cand < self._lo) | (q_cand > self._hi)).tolist()
                 refusing["TELEOP_REFUSED_POSITION"] = f"actuator(s) {bad} at the position window"
                 udot_des[:] = 0.0
+                q_des = None
             else:
                 inc = force_increasing(
                     inp.forces_n, q_cand - self._q, self.cfg.safety.force_soft_limit_n
@@ -404,7 +425,8 @@ class TeleopController:
                         f"{self.cfg.safety.force_soft_limit_n:g} N; retreat only"
                     )
                     udot_des[:] = 0.0
-        out = self._limited_step(udot_des, dt, refusing)
+                    q_des = None
+        out = self._limited_step(udot_des, dt, refusing, q_des)
         self._episodes(refusing, events)
         moving = bool(np.any(np.abs(self._v) > 1e-9))
         if out is None:
@@ -417,10 +439,15 @@ class TeleopController:
         return self.kin.joint_values(self._psi(u)) + self._q_off
 
     def _limited_step(
-        self, udot_des: np.ndarray, dt: float, refusing: dict[str, str]
+        self,
+        udot_des: np.ndarray,
+        dt: float,
+        refusing: dict[str, str],
+        q_des: np.ndarray | None = None,
     ) -> tuple[np.ndarray, bool] | None:
         """Blend toward the desired rate within the velocity/acceleration limits."""
-        q_des = self._joint(self._u + udot_des * dt)
+        if q_des is None:
+            q_des = self._joint(self._u + udot_des * dt)
         v_des = (q_des - self._q) / dt
         dv = v_des - self._v
         beta = 1.0
@@ -437,7 +464,7 @@ class TeleopController:
         for _ in range(12):
             udot = self._udot + beta * (udot_des - self._udot)
             u = self._u + udot * dt
-            q = self._joint(u)
+            q = q_des if beta == 1.0 else self._joint(u)
             try:
                 check_setpoints(self.limits, q, prev, dt)
             except CommandError:

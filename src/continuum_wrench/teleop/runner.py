@@ -157,7 +157,16 @@ async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
         link = await MasterLink.open(key, o.config.link, o.config.safety, o.listen)
         limits = service.backend.config.limits
         assert limits is not None
-        ctl = TeleopController(service.model, limits, key, link.receiver, link.send, o.config)
+        rates = service.backend.config.rates
+        ctl = TeleopController(
+            service.model,
+            limits,
+            key,
+            link.receiver,
+            link.send,
+            o.config,
+            control_rate_hz=rates.setpoint_rate_hz if rates is not None else None,
+        )
         service.attach_controller(ctl)
         session = holder["s"] = TeleopSession(service, link, ctl)
         session._event("TELEOP_LISTEN", "master link on {}:{}".format(*link.address))
