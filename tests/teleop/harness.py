@@ -89,7 +89,7 @@ class Harness:
 
             est = replace(est, valid=False)
         inp = ControlInput(
-            self.now, self.now, self.k, self.q.copy(), tau, est, self.holding, self.enabled
+            self.now, self.now, self.k % 65536, self.q.copy(), tau, est, self.holding, self.enabled
         )
         out = self.ctl.step(inp)
         self.outs.append(out)

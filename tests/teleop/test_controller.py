@@ -369,3 +369,17 @@ def test_every_transition_is_an_event_and_a_status_record():
     assert codes.count("TELEOP_HOLD") == 1
     topics = [t for out in h.outs for t, _r in out.records]
     assert "/teleop/status" in topics and "/teleop/target" in topics and "/teleop/tip" in topics
+
+
+def test_the_sample_sequence_wrapping_does_not_restart_the_motion():
+    h = Harness()
+    h.k = 65536 - 300  # the board's 16-bit sequence wraps while the tip moves
+    h.engage()
+    for i in range(600):
+        h.pose((2e-5 * i, 0.0, 0.0))
+        h.cycle()
+        if h.k % 65536 == 0:
+            anchor = h.ctl._anchor
+    assert h.ctl._anchor is anchor  # not re-anchored at the wrap
+    assert_within_limits(h.setpoints)
+    assert h.ctl.state is State.ENGAGED

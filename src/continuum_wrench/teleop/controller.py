@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench.actuation.limits import CommandLimits, MotionState, check_setpoints
+from continuum_wrench.actuation.messages import SEQ_MODULUS
 from continuum_wrench.daq.control import ControlInput, ControlOutput
 from continuum_wrench.daq.motion import bend_vectors
 from continuum_wrench.errors import CommandError
@@ -260,7 +261,7 @@ class TeleopController:
         if (
             not inp.enabled
             or inp.holding
-            or inp.seq != self._last_seq + 1
+            or (inp.seq - self._last_seq) % SEQ_MODULUS != 1
             or (self.state in (State.DISABLED, State.ARMED) and not np.any(self._v))
         ):
             self._init = False
