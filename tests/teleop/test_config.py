@@ -60,3 +60,16 @@ def test_addresses():
     assert parse_address("[::1]:5") == ("::1", 5)
     with pytest.raises(BadValueError):
         parse_address("127.0.0.1:99999")
+
+
+def test_keyboard_master_keys_and_terminal():
+    import io
+
+    from continuum_wrench.errors import InputError
+    from continuum_wrench.teleop.master import keyboard_twist, play_keyboard
+
+    assert keyboard_twist("dw", 0.005) == [0.005, 0.005, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert keyboard_twist("af", 0.002) == [-0.002, 0.0, -0.002, 0.0, 0.0, 0.0, 0.0]
+    assert keyboard_twist("xyz", 0.002) == [0.0] * 7
+    with pytest.raises(InputError, match="terminal"):
+        play_keyboard(None, stdin=io.StringIO(""))  # type: ignore[arg-type]

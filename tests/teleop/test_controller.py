@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from continuum_wrench.actuation.limits import CommandLimits
 from continuum_wrench.teleop.config import TeleopConfig
@@ -383,3 +385,34 @@ def test_the_sample_sequence_wrapping_does_not_restart_the_motion():
     assert h.ctl._anchor is anchor  # not re-anchored at the wrap
     assert_within_limits(h.setpoints)
     assert h.ctl.state is State.ENGAGED
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-0.03, 0.03),
+            st.floats(-0.03, 0.03),
+            st.floats(-0.03, 0.03),
+            st.booleans(),
+            st.booleans(),
+            st.integers(1, 40),
+        ),
+        min_size=1,
+        max_size=8,
+    )
+)
+def test_any_master_behaviour_keeps_every_setpoint_within_the_limits(segments):
+    """Random jumps, deadman and clutch toggles and silences: rate, window, bend limits."""
+    h = Harness(TeleopConfig.from_mapping({"motion": {"control_rate_hz": 500.0}}))
+    h.engage()
+    for x, y, z, deadman, clutch, n in segments:
+        for i in range(n * 5):
+            if i < n * 4:  # then a silence of n cycles
+                h.pose((x, y, z), deadman=deadman, clutch=clutch)
+            h.cycle()
+    assert_within_limits(h.setpoints)
+    limit = np.array([s.bend_limit_rad for s in MODEL.segments])
+    for _t, q in h.setpoints:
+        psi = MODEL.configuration(q)
+        assert np.all(np.pi / 2 - psi[0::2] <= limit + 1e-9)
