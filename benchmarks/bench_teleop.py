@@ -62,6 +62,7 @@ def _brief(summary: dict[str, Any]) -> dict[str, Any]:
         "loop_latency_us": summary["latency_us"],
         "cpu_fraction": summary["cpu_fraction"],
         "sink_drops": summary["sink_drops"],
+        "hold_reasons": summary["hold_reasons"],
     }
 
 
