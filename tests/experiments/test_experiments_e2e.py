@@ -135,3 +135,33 @@ def test_palpate_finds_the_nodule(tmp_path, capsys):
     assert summary["over_nodule"] is True
     for name in ("stiffness_map.png", "chi_map.png", "palpation.mcap"):
         assert (out / name).stat().st_size > 0
+
+
+RESEAT_PLAN = """
+[bench]
+loads_g = [15.0, 45.0]
+move_duration_s = 2.0
+settle_s = 0.2
+load_settle_s = 0.1
+window_s = 0.3
+[[config]]
+name = "C1"
+psi_deg = [60.0, -45.0, 30.0, 0.0, 10.0, 150.0]
+"""
+
+
+def test_reseated_windows_cancel_backbone_friction(tmp_path):
+    """With the truth's corrections as calibration only friction, noise and the cells' gain
+    errors are left; stiction (up to 0.45 gram-force per backbone, before and after) would
+    be worth about a gram. Reseating before every window cancels it (bench.py _reseat)."""
+    plan, cal, out = tmp_path / "plan.toml", tmp_path / "cal.toml", tmp_path / "b"
+    plan.write_text(RESEAT_PLAN)
+    cal.write_text(TRUE_CAL)
+    args = ["bench", "run", "--plan", str(plan), "--backend", URL, "--out", str(out)]
+    assert main([*args, "--calibration", str(cal)]) == 0
+    rows = read_results(out / "results.csv")
+    assert len(rows) == 2
+    for r in rows:
+        err = np.subtract(r.sensed, r.applied)
+        assert np.abs(err[:3]).max() < 0.5, err  # grams
+        assert np.abs(err[3:]).max() < 0.3, err  # mN m

@@ -334,6 +334,13 @@ class Backend(abc.ABC):
         return self.calibration
 
     # ---------------------------------------------------------------- motion
+    @property
+    def last_setpoints_m(self) -> tuple[float, ...] | None:
+        """The last setpoints the command limits accepted (the pose at ``enable()`` until
+        the first one); None before motion was ever enabled. A move that follows another
+        starts here, not at the measured positions, which lag the commands."""
+        return None if self._motion is None else self._motion.positions_m
+
     async def enable(self) -> None:
         """Enable motion (one explicit call); waits until the board reports ENABLED."""
         if self._state is LifecycleState.FAULT:

@@ -170,7 +170,12 @@ class AcquisitionService:
             raise SafetyError(f"motion is held ({', '.join(self.supervisor.reasons)}); reset first")
         if self.backend.state is not LifecycleState.ENABLED:
             raise SafetyError("motion is not enabled: call backend.enable() first")
-        start_q = np.array(self.backend.device.positions_m or (0.0,) * self.model.n_joints)
+        # from the last accepted setpoints: the measured positions lag them, and a step
+        # from one to the other at the start would break the velocity/acceleration limits
+        last = getattr(self.backend, "last_setpoints_m", None)
+        start_q = np.array(
+            last or self.backend.device.positions_m or (0.0,) * self.model.n_joints, dtype=float
+        )
         start = self.estimator(start_q, np.zeros(self.model.n_joints)).psi  # cached psi
         limits = self.backend.config.limits
         assert limits is not None

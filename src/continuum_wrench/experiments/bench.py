@@ -20,6 +20,8 @@ The plan (TOML, units in key names; the default is the paper's Table III experim
     settle_s = 0.5                 # after a move
     load_settle_s = 0.3            # after a load is applied
     window_s = 0.5                 # averaging window (counted in samples at 1 kHz)
+    reseat_deg = 1.0               # before every window: bend by this much and come back
+    reseat_duration_s = 0.3        # each half of that move (0 deg: no reseat)
 
     [[config]]
     name = "C1"
@@ -116,6 +118,8 @@ _BENCH_OPT = (
     "load_settle_s",
     "window_s",
     "sample_rate_hz",
+    "reseat_deg",
+    "reseat_duration_s",
 )
 _CONFIG_KEYS = ("name", "psi_deg")
 _CONFIG_OPT = ("loads_g", "direction", "pulley_m")
@@ -144,6 +148,8 @@ class BenchPlan:
     window_s: float = 0.5
     sample_rate_hz: float = 1000.0
     text: str = ""
+    reseat_deg: float = 1.0
+    reseat_duration_s: float = 0.3
 
     def samples(self, seconds: float) -> int:
         return max(1, round(seconds * self.sample_rate_hz))
@@ -193,6 +199,10 @@ def parse_plan(data: Mapping[str, Any], source: str = "bench plan", text: str = 
     lsettle = schema.number(b, "load_settle_s", where, default=0.3, lo=0.0, hi=600.0)
     window = schema.number(b, "window_s", where, default=0.5, lo=0.001, hi=600.0)
     rate = schema.number(b, "sample_rate_hz", where, default=1000.0, lo=1.0, hi=1e5)
+    reseat = schema.number(b, "reseat_deg", where, default=1.0, lo=0.0, hi=10.0)
+    reseat_s = schema.number(
+        b, "reseat_duration_s", where, default=0.3, lo=0.0, hi=60.0, lo_open=True
+    )
     raw = data["config"]
     if not isinstance(raw, list) or not raw:
         raise BadValueError(f"{source}: [[config]] must be a non-empty array of tables")
@@ -212,7 +222,16 @@ def parse_plan(data: Mapping[str, Any], source: str = "bench plan", text: str = 
         d, p = _direction(t, cw, direction)
         configs.append(BenchConfig(name, psi_t, _loads(t, cw, loads), d, p))
     return BenchPlan(
-        tuple(configs), probe, None if move < 0 else move, settle, lsettle, window, rate, text
+        tuple(configs),
+        probe,
+        None if move < 0 else move,
+        settle,
+        lsettle,
+        window,
+        rate,
+        text,
+        reseat,
+        reseat_s,
     )
 
 
@@ -295,6 +314,29 @@ def _operator_prompt(text: str) -> None:
     sys.stdin.readline()
 
 
+async def _reseat(session: Session, model: Any, psi: np.ndarray, plan: BenchPlan) -> None:
+    """Bend every segment by ``reseat_deg`` and come back, then settle.
+
+    Backbone friction makes each load-cell reading depend on how the robot came to rest
+    (stiction holds whatever the reading was when the backbone stopped). Arriving at the
+    configuration along the same short path before the tare window and before every load
+    window leaves every backbone in the same friction state, sliding the same way, so the
+    friction offset is the same in both windows and cancels in sensed = load - tare, as a
+    bench operator cancels hysteresis by always approaching from one side.
+    """
+    if plan.reseat_deg <= 0.0:
+        return
+    step = np.zeros_like(psi)
+    step[0::2] = math.radians(plan.reseat_deg)
+    away = psi + step
+    limits = np.array([seg.bend_limit_rad for seg in model.segments])
+    if np.any(away[0::2] > limits):
+        away = psi - step  # near a bend limit: come from the other side (the same every time)
+    await session.move_to(away, plan.reseat_duration_s)
+    await session.move_to(psi, plan.reseat_duration_s)
+    await session.wait_samples(plan.samples(plan.settle_s))
+
+
 async def run_bench(o: BenchOptions) -> dict[str, Any]:
     """Run the plan; write the outputs into ``o.out_dir``; return a summary."""
     plan = o.plan
@@ -333,6 +375,7 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
                 session.set_loads([])
             await session.move_to(psi, plan.move_duration_s)
             await session.wait_samples(plan.samples(plan.settle_s))
+            await _reseat(session, model, psi, plan)
             steady = await session.wait_steady()
             bias = session.sim_force_bias(steady)
             tare = await session.window(plan.samples(plan.window_s))
@@ -368,6 +411,7 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
                 session.event("BENCH_LOAD", f"config {cfg.name}: {mass:g} g applied")
                 await session.wait_sim_follow(bias)
                 await session.wait_samples(plan.samples(plan.load_settle_s))
+                await _reseat(session, model, psi, plan)
                 await session.wait_steady()
                 win = await session.window(plan.samples(plan.window_s))
                 sensed = win.wrench - tare.wrench
