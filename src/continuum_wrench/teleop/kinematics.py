@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dgesdd as _gesdd
 
 Array = NDArray[np.float64]
 
@@ -114,7 +115,9 @@ def dls(j: Array, xdot: Array, damping: float, threshold: float) -> tuple[Array,
     the solution is the exact (pseudo-)inverse away from singularities and bounded at them.
     Returns the solution and sigma_min.
     """
-    u, sig, vt = np.linalg.svd(j, full_matrices=False)
+    u, sig, vt, info = _gesdd(j, full_matrices=0)  # LAPACK directly: 10 us against 16
+    if info != 0:
+        u, sig, vt = np.linalg.svd(j, full_matrices=False)
     smin = float(sig[-1])
     lam2 = damping * damping * (1.0 - (smin / threshold) ** 2) if smin < threshold else 0.0
     gain = (
