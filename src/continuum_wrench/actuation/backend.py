@@ -117,6 +117,9 @@ class Sample:
     lost: int  # samples missing in the sequence just before this one
     #: indices of the channels with an ADC fault (at 0 / 4095 counts, or flagged by the board)
     saturated_channels: tuple[int, ...]
+    #: the actuator positions the host knew when the sample arrived (None before the first
+    #: feedback): a loop that runs behind pairs each sample with its own positions
+    positions_m: tuple[float, ...] | None = None
 
     @property
     def saturated(self) -> np.ndarray:
@@ -544,6 +547,7 @@ class Backend(abc.ABC):
             np.array(flags, dtype=np.uint8),
             lost,
             tuple(i for i, f in enumerate(flags) if f & 3),
+            self.device.positions_m,
         )
         q.put_nowait(sample)
 

@@ -267,7 +267,10 @@ class AcquisitionService:
             st.gaps += 1
             st.lost_samples += sample.lost
         positions = np.asarray(
-            self.backend.device.positions_m or (0.0,) * self.model.n_joints, dtype=np.float64
+            getattr(sample, "positions_m", None)
+            or self.backend.device.positions_m
+            or (0.0,) * self.model.n_joints,
+            dtype=np.float64,
         )
         est = self.estimator(positions, sample.forces_n)
         self.last = est

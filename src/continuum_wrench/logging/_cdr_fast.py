@@ -1,10 +1,10 @@
 """Hand-written little-endian CDR decoders (replay topics) and encoders (per-sample topics).
 
 Replay reads ``/loadcell/raw``, ``/backbone/state``, ``/robot/configuration`` and the
-wrenches at many times real time; mcap_ros2's generic decoder builds objects per field and is the bottleneck.
-These decoders return the topic's record directly and are used only when the file's
-message definition is byte-for-byte this package's (tests check they agree with the generic
-decoder). Any inconsistency raises (struct.error, ValueError), which the reader turns into
+wrenches at many times real time; mcap_ros2's generic decoder builds objects per field and
+is the bottleneck. These decoders return the topic's record directly and are used only
+when the file's message definition is byte-for-byte this package's (tests check they agree
+with the generic decoder). Any inconsistency raises (struct.error, ValueError), which the reader turns into
 a LogFormatError.
 
 The encoders turn the message dict the topic table builds (``check_record``) into the bytes
