@@ -4,8 +4,8 @@ Replay reads ``/loadcell/raw``, ``/backbone/state``, ``/robot/configuration`` an
 wrenches at many times real time; mcap_ros2's generic decoder builds objects per field and
 is the bottleneck. These decoders return the topic's record directly and are used only
 when the file's message definition is byte-for-byte this package's (tests check they agree
-with the generic decoder). Any inconsistency raises (struct.error, ValueError), which the reader turns into
-a LogFormatError.
+with the generic decoder). Any inconsistency raises (struct.error, ValueError), which the
+reader turns into a LogFormatError.
 
 The encoders turn the message dict the topic table builds (``check_record``) into the bytes
 mcap_ros2's generic encoder writes for it (XCDR1 little-endian: header ``00 01 00 00``,
