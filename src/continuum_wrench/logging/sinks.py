@@ -32,6 +32,11 @@ class Sink(Protocol):
 
 _STOP = object()
 
+#: how long a sink worker sleeps every ``yield_every`` records. ``time.sleep(0)`` releases
+#: the interpreter lock but the worker, still on the CPU, takes it back before a waiting
+#: loop thread is scheduled; a short real sleep hands it over.
+YIELD_S = 0.0
+
 #: Called from the worker thread as ``on_error(sink_name, error)`` on the first error of
 #: each exception type and on the error that stops a sink. Use
 #: ``loop.call_soon_threadsafe`` inside it to reach an asyncio loop.
@@ -165,7 +170,7 @@ class QueuedSink:
                     break
                 n += 1
                 if n % every == 0:
-                    time.sleep(0)  # let the loop thread take the interpreter lock
+                    time.sleep(YIELD_S)  # let the loop thread take the interpreter lock
                 if self._failed is not None:
                     with self._lock:
                         self._dropped_worker[topic] += 1
