@@ -32,9 +32,10 @@ class Sink(Protocol):
 
 _STOP = object()
 
-#: how long a sink worker sleeps every ``yield_every`` records. ``time.sleep(0)`` releases
-#: the interpreter lock but the worker, still on the CPU, takes it back before a waiting
-#: loop thread is scheduled; a short real sleep hands it over.
+#: how long a sink worker sleeps every ``yield_every`` records (releasing the interpreter
+#: lock). Measured on the 2-core VM with sim://, recording and view: 0 (a bare release)
+#: gave a loop latency p99 of 7-12 ms, a real 20 us sleep 24-29 ms (the worker then runs
+#: longer and more often behind the loop).
 YIELD_S = 0.0
 
 #: Called from the worker thread as ``on_error(sink_name, error)`` on the first error of
