@@ -46,9 +46,9 @@ async def _backend_only(url: str, seconds: float, switch_interval_s: float) -> d
 
 def _descendant_cpu_s() -> float:
     """CPU seconds used so far by the simulated boards (children of the fork server)."""
-    from continuum_wrench.sim_backend.devices import board_process
+    from continuum_wrench._children import server_pid
 
-    server = board_process._server
+    server = server_pid()
     if server is None:
         return 0.0
     total, tck = 0.0, os.sysconf("SC_CLK_TCK")
@@ -60,7 +60,7 @@ def _descendant_cpu_s() -> float:
                 fields = f.read().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        if int(fields[1]) == server.proc.pid:  # ppid
+        if int(fields[1]) == server:  # ppid
             total += (int(fields[11]) + int(fields[12])) / tck
     return total
 

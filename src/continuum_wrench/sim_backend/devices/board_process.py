@@ -14,12 +14,9 @@ shared-memory block the board rewrites after every tick (a sequence lock, no rou
 read), and run-time commands (``set_loads``, fault injection) through a pipe with an
 acknowledgement, so a bad load table raises in the caller.
 
-Children are forked by a small fork server of our own (one per host process, started with
-``python -m`` on first use, single-threaded, the heavy imports preloaded), not by
-``multiprocessing``: its ``spawn`` and ``forkserver`` methods re-import the user's main
-script in every child (a script without a ``__main__`` guard would run again), and a plain
-``fork`` of the multi-threaded host is unsafe. A board exits when its host goes away (its
-control socket closes), the server when the host process does.
+Boards are children of ``continuum_wrench._children`` (a fork server of our own, not
+``multiprocessing``: see there why). A board exits when its host goes away (its control
+socket closes), the server when the host process does.
 """
 
 from __future__ import annotations
@@ -28,12 +25,9 @@ import contextlib
 import math
 import mmap
 import os
-import pickle
 import random
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -42,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from continuum_wrench._children import fork_child
 from continuum_wrench.errors import (
     BackendStateError,
     BackendUnavailableError,
@@ -62,97 +57,11 @@ TRUTH_KEYS: tuple[tuple[str, Any], ...] = (
 )
 #: socket receive buffer asked for on both ends of the multicast bus (capped by rmem_max)
 RCVBUF_BYTES = 4 * 1024 * 1024
+#: the board's entry point in a child of ``continuum_wrench._children``
+BOARD_ENTRY = f"{__name__}:_board_child"
 START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 CALL_TIMEOUT_S = 5.0
-
-#: the largest request the fork server takes (a pickled scenario; seqpacket keeps bounds)
-MAX_REQUEST_BYTES = 1 << 20
-
-
-class _ForkServer:
-    """``python -m ...board_process --serve FD``: forks one board per request (module doc)."""
-
-    def __init__(self) -> None:
-        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        env = dict(os.environ)
-        src = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
-        env["PYTHONPATH"] = os.pathsep.join([src, *sys.path])
-        try:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-m", __name__, "--serve", str(theirs.fileno())],
-                pass_fds=[theirs.fileno()],
-                stdin=subprocess.DEVNULL,
-                env=env,
-            )
-        finally:
-            theirs.close()
-        self.sock = mine
-        self.lock = threading.Lock()
-
-    def fork(self, spec: Mapping[str, Any], fds: Sequence[int]) -> int:
-        """Ask for a board child with these file descriptors; returns its pid."""
-        data = pickle.dumps(dict(spec))
-        if len(data) > MAX_REQUEST_BYTES:
-            raise BackendUnavailableError(
-                f"the simulated board's options are too large ({len(data)} bytes pickled)"
-            )
-        with self.lock:
-            socket.send_fds(self.sock, [data], list(fds))
-            reply = self.sock.recv(64)
-        if not reply:
-            raise BackendUnavailableError("the simulated-board fork server exited")
-        return int(reply.decode())
-
-    @property
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-
-_server_lock = threading.Lock()
-_server: _ForkServer | None = None
-
-
-def _fork_server() -> _ForkServer:
-    global _server
-    with _server_lock:
-        if _server is None or not _server.alive:
-            _server = _ForkServer()
-        return _server
-
-
-def _serve_forks(fd: int) -> None:
-    """The fork server's loop (a single-threaded process: forking it is safe)."""
-    import continuum_wrench.sim_backend.devices.backends
-    import continuum_wrench.sim_backend.devices.can_device
-    import continuum_wrench.sim_backend.devices.serial_device
-    import continuum_wrench.sim_backend.plant  # noqa: F401
-
-    signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # children are reaped by the kernel
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the host decides when boards stop
-    sock = socket.socket(fileno=fd)
-    while True:
-        try:
-            data, fds, _flags, _addr = socket.recv_fds(sock, MAX_REQUEST_BYTES, 4)
-        except OSError:
-            return
-        if not data:
-            return  # the host is gone
-        pid = os.fork()
-        if pid == 0:  # the board
-            code = 0
-            try:
-                sock.close()
-                signal.signal(signal.SIGCHLD, signal.SIG_DFL)
-                spec = pickle.loads(data)
-                _serve(Connection(fds[0]), fds[1], spec)
-            except BaseException:
-                code = 1
-            finally:
-                os._exit(code)
-        for f in fds:
-            os.close(f)
-        sock.send(str(pid).encode())
 
 
 def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
@@ -207,8 +116,12 @@ class _TruthWriter:
         b[0] += 1.0  # even: consistent
 
 
+def _board_child(conn: Connection, fds: list[int], spec: Mapping[str, Any]) -> None:
+    """Board entry point (``_children``): build it, report ready, serve until stopped."""
+    _serve(conn, fds[0], spec)
+
+
 def _serve(conn: Connection, truth_fd: int, spec: Mapping[str, Any]) -> None:
-    """Board entry point: build it, report ready, serve commands until told to stop."""
     from continuum_wrench.sim_backend.devices.backends import build_model
 
     n = int(spec["n_segments"])
@@ -340,7 +253,7 @@ class BoardProcess:
             os.ftruncate(memfd, size)
             self._mm = mmap.mmap(memfd, size)
             self._buf = np.ndarray((size // 8,), dtype=np.float64, buffer=self._mm)
-            self._pid = _fork_server().fork(self._spec, [theirs.fileno(), memfd])
+            self._pid = fork_child(BOARD_ENTRY, self._spec, [theirs.fileno(), memfd])
         except (OSError, BackendUnavailableError) as exc:
             mine.close()
             self._release()
@@ -454,10 +367,3 @@ class BoardProcess:
 
     def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
         self.call("set_loads", [dict(t) for t in tables])
-
-
-if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "--serve":
-        _serve_forks(int(sys.argv[2]))
-    else:
-        sys.exit("usage: python -m continuum_wrench.sim_backend.devices.board_process --serve FD")
