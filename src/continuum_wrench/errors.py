@@ -35,7 +35,8 @@ generic callers can catch them the usual way::
     │   └── DisconnectedError              the link went away
     ├── RecordingError                     a log file cannot be written or read
     │   ├── LogFormatError (ValueError)    malformed / truncated / wrong-schema log file
-    │   └── RecordingStoppedError          recording stopped for good (disk full, write error)
+    │   ├── RecordingStoppedError          recording stopped for good (disk full, write error)
+    │   └── ChildSinkError                 a sink in a child process died or stopped answering
     ├── SafetyError                        the supervisor refused or faulted
     └── DependencyMissingError (ImportError)  an optional part is not installed
 """
@@ -169,6 +170,10 @@ class LogFormatError(RecordingError, ValueError):
 class RecordingStoppedError(RecordingError):
     """A recording stopped for good (full disk, write error); data written before stays
     readable. The service turns it into an event and holds motion."""
+
+
+class ChildSinkError(RecordingError):
+    """A sink running in a child process (the live view) died or stopped answering."""
 
 
 class SafetyError(ContinuumWrenchError):

@@ -1,6 +1,6 @@
 """End to end on the simulated rig: bench run -> results, report, MCAP -> calibrate -> replay,
 and palpate. Small plans (few loads and points) to keep CI short; the board runs in this
-process (process=0)."""
+process (the sim:// default)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from continuum_wrench.cli import main
 from continuum_wrench.experiments.report import COLUMNS, read_results
 from continuum_wrench.logging import open_recording
 
-URL = "sim://?process=0"
+URL = "sim://"
 PLAN = """
 [bench]
 loads_g = [20.0, 40.0]

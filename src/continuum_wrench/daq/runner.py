@@ -322,13 +322,13 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             rec = McapRecorder(o.record_path, metadata=info, attachments=attachments)
             sinks.append(QueuedSink(rec, o.queue_size, name="mcap", on_error=on_sink_error))
         if o.view or o.save_view_path is not None:
-            from continuum_wrench.logging import RerunSink
-            from continuum_wrench.logging.rerun_sink import VIEW_TOPICS
+            from continuum_wrench.logging.rerun_sink import VIEW_TOPICS, rerun_view_in_child
 
+            # in a child process: the Rerun SDK holds the interpreter lock for ms per batch
             view = (
-                RerunSink("save", o.save_view_path)
+                rerun_view_in_child("save", o.save_view_path)
                 if o.save_view_path is not None
-                else RerunSink("serve")
+                else rerun_view_in_child("serve")
             )
             if o.view:
                 print(f"Rerun view: open a viewer on {view.url}", file=sys.stderr)

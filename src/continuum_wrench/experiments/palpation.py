@@ -371,6 +371,9 @@ class _Stream:
         self.done = False
         self.stopped = False
         self.hold: np.ndarray | None = None
+        #: the last setpoint sent: a stop holds there (the measured positions lag the
+        #: commands, and jumping back to them would break the acceleration limit)
+        self.last_q = np.asarray(start_q, float).copy()
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.q, axis=0), axis=1))])
         self.s = s / s[-1] if s[-1] > 0 else np.linspace(0.0, 1.0, len(s))
 
@@ -386,7 +389,6 @@ class _Stream:
         if self.hold is not None:  # path finished: watch the stop condition in the grace time
             if self.stop is not None and self.stop(inp):
                 self.stopped = True
-                self.hold = np.asarray(inp.positions_m, float).copy()
                 self.done = True
             elif inp.now_ns - self.t0 > self.duration_ns + self.grace_ns:
                 self.done = True
@@ -397,9 +399,10 @@ class _Stream:
         q = q + (1.0 - u) * self.offset
         if self.stop is not None and self.stop(inp):
             self.stopped = True
-            self.hold = np.asarray(inp.positions_m, float).copy()
+            self.hold = self.last_q.copy()
             self.done = True
             return ControlOutput(setpoints_m=self.hold)
+        self.last_q = q
         if tau >= 1.0:
             self.hold = q
             self.done = self.stop is None
@@ -439,7 +442,9 @@ async def _stream(
 ) -> _Stream:
     svc = session.service
     assert svc is not None and session.backend is not None
-    start = np.asarray(session.backend.device.positions_m, float)
+    # from the last accepted setpoints, not the (lagging) measured positions
+    last = session.backend.last_setpoints_m
+    start = np.asarray(last or session.backend.device.positions_m, float)
     ctrl = _Stream(q_path, duration_s, start, stop)
     svc.attach_controller(ctrl)
     try:

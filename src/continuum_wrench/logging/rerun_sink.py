@@ -305,6 +305,36 @@ _SERIES_TOPICS = frozenset(
     ("/wrench/estimate", "/wrench/estimate/quality", "/backbone/state", "/sim/truth/wrench")
 )
 
+
+def rerun_view_in_child(
+    mode: str = "save",
+    path: str | Path | None = None,
+    rate_hz: float = 30.0,
+    shape_rate_hz: float = 10.0,
+    **kwargs: Any,
+) -> Any:
+    """A :class:`RerunSink` in a child process (``logging.process_sink``), as the service
+    runs it: the SDK then never holds the loop's interpreter lock. Records are thinned
+    to the view's own rates before they cross; ``.url`` and ``.path`` as on the sink."""
+    from continuum_wrench.logging.process_sink import ChildProcessSink
+
+    series = 1.0 / rate_hz
+    sink = ChildProcessSink(
+        f"{__name__}:RerunSink",
+        {
+            "mode": mode,
+            "path": None if path is None else str(path),
+            "rate_hz": rate_hz,
+            "shape_rate_hz": shape_rate_hz,
+            **kwargs,
+        },
+        topics=VIEW_TOPICS,
+        min_period_s={**dict.fromkeys(_SERIES_TOPICS, series), "/robot/shape": 1.0 / shape_rate_hz},
+    )
+    sink.url = sink.info.get("url")  # type: ignore[attr-defined]
+    return sink
+
+
 #: Topics the live view shows; everything else is ignored.
 VIEW_TOPICS: frozenset[str] = frozenset(_HANDLERS)
 

@@ -130,15 +130,31 @@ class QueuedSink:
             }
 
     def close(self, timeout: float | None = 5.0) -> None:
-        """Drain, close the inner sink and join the worker (at most ``timeout`` s)."""
+        """Drain, close the inner sink and join the worker.
+
+        Waits as long as the worker makes progress; after ``timeout`` s without any, what
+        is still queued is counted as dropped and the worker is left behind."""
         if self._closed:
             return
         self._closed = True
         self._closing = True
         self._wake.set()
-        self._thread.join(timeout)
-        if self._thread.is_alive():
-            self._abandon()
+        # a worker that is still writing a backlog is waited for; one that has written
+        # nothing for ``timeout`` seconds is stuck (a blocked inner sink) and is abandoned
+        progress, last = self._progress(), time.monotonic()
+        while True:
+            self._thread.join(0.2 if timeout is None else min(0.2, timeout))
+            if not self._thread.is_alive():
+                return
+            now = time.monotonic()
+            if self._progress() != progress:
+                progress, last = self._progress(), now
+            elif timeout is not None and now - last >= timeout:
+                break
+        self._abandon()
+
+    def _progress(self) -> tuple[int, int]:
+        return self._written + self._errors, len(self._items)
 
     def _abandon(self) -> None:
         """The inner sink is stuck: count whatever is still queued as dropped."""

@@ -1,0 +1,222 @@
+"""A sink that runs another sink in a child process, fed with decimated records.
+
+The Rerun SDK holds the interpreter lock while it builds and sends its columns (measured:
+about 12 ms per quarter-second batch, up to 40 ms), which delays the acquisition loop of
+the same process by as much. ``ChildProcessSink`` runs the inner sink (built in the child
+from ``factory`` and ``kwargs``) in a child of ``continuum_wrench._children``, with its own
+interpreter. Records are thinned before they cross: only ``topics``, and per topic at most
+one record per ``min_period_s`` (what a display at tens of Hz needs), batched every
+``batch_s``. Put it behind a :class:`~continuum_wrench.logging.QueuedSink` like any sink:
+``publish`` pickles and writes to a pipe, which blocks while the child is behind.
+
+Errors: a record the inner sink refuses comes back as a ``BadRecordError`` on a later
+``publish``; a child that dies or stops answering raises ``ChildSinkError`` (the queue
+wrapper counts them; the loop never sees them).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Iterable, Mapping
+from multiprocessing.connection import Connection
+from typing import Any
+
+from continuum_wrench._children import fork_child
+from continuum_wrench.errors import BadRecordError, ChildSinkError, InputError
+
+__all__ = ["ChildProcessSink"]
+
+ENTRY = f"{__name__}:_child_main"
+START_TIMEOUT_S = 60.0  # the child imports the viewer SDK and warms it up
+CLOSE_TIMEOUT_S = 30.0  # the child flushes the .rrd file
+
+
+class ChildProcessSink:
+    """Runs ``factory(**kwargs)`` in a child process (see the module docstring)."""
+
+    def __init__(
+        self,
+        factory: str,
+        kwargs: Mapping[str, Any] | None = None,
+        *,
+        topics: Iterable[str] | None = None,
+        min_period_s: Mapping[str, float] | None = None,
+        batch_s: float = 0.02,
+    ) -> None:
+        if ":" not in factory:
+            raise InputError(f"factory must be 'module:callable', got {factory!r}")
+        if not batch_s > 0:
+            raise InputError(f"batch_s must be > 0, got {batch_s}")
+        self.factory = factory
+        self.topics = None if topics is None else frozenset(topics)
+        self._min_ns = {t: int(p * 1e9) for t, p in (min_period_s or {}).items()}
+        self._last: dict[str, int] = {}
+        self._batch: list[tuple[str, int, Mapping[str, Any]]] = []
+        self._batch_ns = int(batch_s * 1e9)
+        self._batch_t0: int | None = None
+        self._lock = threading.Lock()
+        self._closed = False
+        self.sent = 0
+        self.thinned = 0
+        self.child_stats: dict[str, Any] = {}
+        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            self.pid: int | None = fork_child(
+                ENTRY, {"factory": factory, "kwargs": dict(kwargs or {})}, [theirs.fileno()]
+            )
+        except BaseException:
+            mine.close()
+            raise
+        finally:
+            theirs.close()
+        self._conn: Connection | None = Connection(mine.detach())
+        self.info: dict[str, Any] = self._wait_ready()
+
+    def _wait_ready(self) -> dict[str, Any]:
+        conn = self._conn
+        assert conn is not None
+        try:
+            if not conn.poll(START_TIMEOUT_S):
+                raise ChildSinkError(
+                    f"{self.factory} did not start in a child within {START_TIMEOUT_S:.0f} s"
+                )
+            status, payload = conn.recv()
+        except (EOFError, OSError) as exc:
+            self._kill()
+            raise ChildSinkError(f"the child running {self.factory} died at start") from exc
+        except ChildSinkError:
+            self._kill()
+            raise
+        if status != "ready":
+            self._kill()
+            raise payload  # the child's typed error (e.g. the viewer SDK is missing)
+        return dict(payload)
+
+    # -- Sink -------------------------------------------------------------------------------
+    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        """Thin, batch and (every ``batch_s`` of log time) send to the child."""
+        if self.topics is not None and topic not in self.topics:
+            return
+        period = self._min_ns.get(topic)
+        if period:
+            last = self._last.get(topic)
+            if last is not None and stamp_ns - last < period:
+                self.thinned += 1
+                return
+            self._last[topic] = stamp_ns
+        self._batch.append((topic, stamp_ns, record))
+        if self._batch_t0 is None:
+            self._batch_t0 = stamp_ns
+        elif stamp_ns - self._batch_t0 >= self._batch_ns:
+            self._flush()
+
+    def _flush(self) -> None:
+        batch, self._batch, self._batch_t0 = self._batch, [], None
+        if not batch:
+            return
+        conn = self._conn
+        if conn is None:
+            raise ChildSinkError(f"the child running {self.factory} is closed")
+        errors: list[str] = []
+        try:
+            while conn.poll(0):  # what the child reported since the last batch
+                status, payload = conn.recv()
+                if status == "errors":
+                    errors += payload
+            conn.send(("batch", batch))
+        except (EOFError, OSError) as exc:
+            self._conn = None
+            self._kill()
+            raise ChildSinkError(f"the child running {self.factory} is gone ({exc})") from exc
+        self.sent += len(batch)
+        if errors:
+            raise BadRecordError(f"{self.factory} refused {len(errors)} record(s): {errors[0]}")
+
+    def close(self) -> None:
+        """Send what is batched, let the child close its sink, and wait for it."""
+        if self._closed:
+            return
+        self._closed = True
+        conn = self._conn
+        try:
+            with contextlib.suppress(ChildSinkError, BadRecordError):
+                self._flush()
+            if conn is not None:
+                conn.send(("close", None))
+                deadline = time.monotonic() + CLOSE_TIMEOUT_S
+                while conn.poll(max(0.0, deadline - time.monotonic())):
+                    status, payload = conn.recv()
+                    if status == "closed":
+                        self.child_stats = dict(payload)
+                        break
+                else:
+                    raise ChildSinkError(
+                        f"the child running {self.factory} did not close within "
+                        f"{CLOSE_TIMEOUT_S:.0f} s"
+                    )
+        except (EOFError, OSError) as exc:
+            raise ChildSinkError(f"the child running {self.factory} died at close") from exc
+        finally:
+            self._conn = None
+            if conn is not None:
+                conn.close()
+            self.pid = None
+
+    def stats(self) -> dict[str, Any]:
+        return {"sent": self.sent, "thinned": self.thinned, **self.child_stats}
+
+    def _kill(self) -> None:
+        pid, self.pid = self.pid, None
+        if pid is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _child_main(conn: Connection, _fds: list[int], spec: Mapping[str, Any]) -> None:
+    """In the child: build the sink, say ready, publish batches until told to close."""
+    from continuum_wrench.errors import ContinuumWrenchError
+
+    try:
+        mod_name, _, attr = str(spec["factory"]).partition(":")
+        sink = getattr(importlib.import_module(mod_name), attr)(**spec["kwargs"])
+    except ContinuumWrenchError as exc:
+        conn.send(("error", exc))
+        return
+    except Exception as exc:
+        conn.send(("error", ChildSinkError(f"{spec['factory']}: {exc!r}")))
+        return
+    info = {k: getattr(sink, k) for k in ("url", "mode") if hasattr(sink, k)}
+    info["path"] = str(getattr(sink, "path", "") or "")
+    conn.send(("ready", info))
+    try:
+        while True:
+            try:
+                kind, payload = conn.recv()
+            except (EOFError, OSError):
+                return  # the host is gone: close what we can
+            if kind == "close":
+                break
+            errors: list[str] = []
+            for topic, stamp_ns, record in payload:
+                try:
+                    sink.publish(topic, stamp_ns, record)
+                except Exception as exc:
+                    errors.append(f"{topic}: {exc}")
+            if errors:
+                with contextlib.suppress(OSError):
+                    conn.send(("errors", errors[:10]))
+    finally:
+        stats: dict[str, Any] = {}
+        try:
+            sink.close()
+            stats = dict(sink.stats()) if hasattr(sink, "stats") else {}
+        except Exception as exc:
+            stats = {"close_error": repr(exc)}
+        with contextlib.suppress(OSError):
+            conn.send(("closed", stats))
