@@ -1,0 +1,65 @@
+"""ChildProcessSink: a real sink (the MCAP recorder) in a child process, thinning, errors."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from continuum_wrench.errors import BadRecordError, ChildSinkError, InputError
+from continuum_wrench.logging import open_recording
+from continuum_wrench.logging.process_sink import ChildProcessSink
+
+RECORDER = "continuum_wrench.logging.mcap_io:McapRecorder"
+
+
+def _wrench(k: int) -> dict:
+    return {"force_n": [0.001 * k, 0.0, 0.0], "torque_nm": [0.0, 0.0, 0.0]}
+
+
+def test_records_cross_thinned_and_the_file_is_complete(tmp_path):
+    path = tmp_path / "child.mcap"
+    sink = ChildProcessSink(
+        RECORDER,
+        {"path": str(path)},
+        topics={"/wrench/estimate", "/events"},
+        min_period_s={"/wrench/estimate": 0.01},
+        batch_s=0.005,
+    )
+    assert sink.pid is not None and sink.pid != os.getpid()
+    for k in range(1000):  # 1 kHz for 1 s
+        stamp = 1_000_000_000 + k * 1_000_000
+        sink.publish("/wrench/estimate", stamp, _wrench(k))
+        sink.publish("/timing", stamp, {"arrival_ns": stamp, "published_ns": stamp, "seq": k})
+    sink.publish("/events", 2_000_000_000, {"level": "info", "code": "X", "text": "done"})
+    sink.close()
+    with open_recording(path) as rec:
+        assert rec.complete
+        counts = rec.counts
+        forces = [r["force_n"][0] for _t, _s, r in rec.iter(topics=["/wrench/estimate"])]
+    assert counts.get("/timing", 0) == 0  # not a topic of this sink: never sent
+    assert counts["/wrench/estimate"] == 100 == sink.sent - 1  # one per 10 ms, plus the event
+    assert sink.thinned == 900
+    assert forces[:3] == pytest.approx([0.0, 0.01, 0.02])
+
+
+def test_a_refused_record_comes_back_as_a_typed_error(tmp_path):
+    sink = ChildProcessSink(RECORDER, {"path": str(tmp_path / "bad.mcap")}, batch_s=0.001)
+    sink.publish("/wrench/estimate", 1_000, {"force_n": [1.0]})  # wrong length
+    with pytest.raises(BadRecordError, match="refused"):
+        for k in range(200):  # the error arrives with a later batch
+            sink.publish("/wrench/estimate", 2_000_000 * (k + 1), _wrench(k))
+            if k % 20 == 0:
+                import time
+
+                time.sleep(0.05)
+    sink.close()
+
+
+def test_bad_factories_fail_at_construction(tmp_path):
+    with pytest.raises(InputError):
+        ChildProcessSink("no-colon")
+    with pytest.raises(ChildSinkError, match="nosuchmodule"):
+        ChildProcessSink("nosuchmodule:Sink")
+    with pytest.raises(InputError):  # the recorder's own typed error, raised in the child
+        ChildProcessSink(RECORDER, {"path": str(tmp_path / "x.mcap"), "chunk_size": -1})
