@@ -48,11 +48,12 @@ class QueuedSink:
     """Runs ``inner`` in its own thread behind a queue of at most ``maxsize`` records.
 
     ``publish`` never blocks and takes no lock: it appends to a deque (or counts a drop when
-    ``maxsize`` records wait). Call it from one thread (the service loop). The worker wakes
-    every ``drain_period_s`` and writes everything waiting, letting other threads in every
-    ``yield_every`` records: at 1 kHz a queue that woke its worker for every record would
-    hand the interpreter lock back and forth thousands of times a second and delay the
-    loop. ``topics``, if given, is the set of topics the inner sink wants; others are not
+    ``maxsize`` records wait). Call it from one thread (the service loop). The worker
+    sleeps while there is nothing to do; the first record after that wakes it, and it
+    waits ``drain_period_s`` for a batch to gather, then writes everything waiting, letting
+    other threads in every ``yield_every`` records: at 1 kHz a queue that woke its worker
+    for every record would hand the interpreter lock back and forth thousands of times a
+    second and delay the loop. ``topics``, if given, is the set of topics the inner sink wants; others are not
     queued at all (and not counted). ``close(timeout)`` lets the worker drain what is
     queued, closes the inner sink and joins the thread; records still queued when the
     timeout expires (an inner sink that blocks) are counted as dropped.
@@ -80,7 +81,8 @@ class QueuedSink:
         self._items: deque[tuple[str, int, Mapping[str, Any]]] = deque()
         self._period = float(drain_period_s)
         self._yield_every = max(1, int(yield_every))
-        self._wake = threading.Event()
+        self._kick = threading.Event()  # set by publish() when the worker idles, and by close()
+        self._idle = False
         self._on_error = on_error
         self._lock = threading.Lock()
         self._published: Counter[str] = Counter()
@@ -106,6 +108,9 @@ class QueuedSink:
             self._dropped[topic] += 1
             return
         self._items.append((topic, stamp_ns, record))
+        if self._idle:  # the worker sleeps until there is work: wake it (once)
+            self._idle = False
+            self._kick.set()
 
     @property
     def failed(self) -> BaseException | None:
@@ -138,7 +143,7 @@ class QueuedSink:
             return
         self._closed = True
         self._closing = True
-        self._wake.set()
+        self._kick.set()
         # a worker that is still writing a backlog is waited for; one that has written
         # nothing for ``timeout`` seconds is stuck (a blocked inner sink) and is abandoned
         progress, last = self._progress(), time.monotonic()
@@ -178,7 +183,15 @@ class QueuedSink:
         inner = self.inner
         every = self._yield_every
         while True:
-            stopping = self._wake.wait(self._period)
+            if not items and not self._closing:
+                # idle: sleep until publish() or close() kicks (no polling while idle)
+                self._idle = True
+                if not items and not self._closing:
+                    self._kick.wait()
+                self._idle = False
+                self._kick.clear()
+                if not self._closing:
+                    time.sleep(self._period)  # let a batch gather
             n = written = 0
             while items and not self._abandoned:
                 try:
@@ -209,7 +222,7 @@ class QueuedSink:
             if written:
                 with self._lock:
                     self._written += written
-            if stopping or self._abandoned:
+            if self._abandoned or (self._closing and not items):
                 break
         if self._abandoned:
             return
