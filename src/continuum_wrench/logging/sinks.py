@@ -53,8 +53,8 @@ class QueuedSink:
     waits ``drain_period_s`` for a batch to gather, then writes everything waiting, letting
     other threads in every ``yield_every`` records: at 1 kHz a queue that woke its worker
     for every record would hand the interpreter lock back and forth thousands of times a
-    second and delay the loop. ``topics``, if given, is the set of topics the inner sink wants; others are not
-    queued at all (and not counted). ``close(timeout)`` lets the worker drain what is
+    second and delay the loop. ``topics``, if given, is the set of topics the inner sink
+    wants; others are not queued at all (and not counted). ``close(timeout)`` lets the worker drain what is
     queued, closes the inner sink and joins the thread; records still queued when the
     timeout expires (an inner sink that blocks) are counted as dropped.
     """
