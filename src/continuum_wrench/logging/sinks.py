@@ -54,9 +54,10 @@ class QueuedSink:
     other threads in every ``yield_every`` records: at 1 kHz a queue that woke its worker
     for every record would hand the interpreter lock back and forth thousands of times a
     second and delay the loop. ``topics``, if given, is the set of topics the inner sink
-    wants; others are not queued at all (and not counted). ``close(timeout)`` lets the worker drain what is
-    queued, closes the inner sink and joins the thread; records still queued when the
-    timeout expires (an inner sink that blocks) are counted as dropped.
+    wants; others are not queued at all (and not counted). ``close(timeout)`` lets the
+    worker drain what is queued (for as long as it makes progress), closes the inner sink
+    and joins the thread; records still queued when a stuck inner sink has made no
+    progress for ``timeout`` are counted as dropped.
     """
 
     def __init__(
