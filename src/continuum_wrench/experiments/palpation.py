@@ -454,6 +454,7 @@ async def _stream(
                 raise BadValueError(f"motion held ({', '.join(svc.supervisor.reasons)})")
             await asyncio.sleep(0.005)
         await session.wait_samples(5)
+        await session.wait_arrived()  # the actuators lag the commands
     finally:
         svc.attach_controller(None)
     return ctrl

@@ -41,6 +41,10 @@ from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo
 __all__ = ["Session", "SessionOptions", "Window", "is_simulated"]
 
 
+#: actuators within this of their last setpoint count as arrived (16 encoder counts)
+SETTLED_M = 2e-6
+
+
 def is_simulated(url: str) -> bool:
     """True for the simulated rigs (``sim://``, ``sim+serial://``)."""
     return urlsplit(url).scheme in ("sim", "sim+serial")
@@ -283,8 +287,30 @@ class Session:
         return self.service
 
     async def move_to(self, psi: np.ndarray, duration_s: float | None = None) -> None:
-        """A planned configuration move (the service's ``move_to``)."""
+        """A planned configuration move (the service's ``move_to``), then :meth:`wait_arrived`."""
         await self._svc().move_to(np.asarray(psi, float), duration_s)
+        await self.wait_arrived()
+
+    async def wait_arrived(self, tol_m: float = SETTLED_M, max_samples: int = 3000) -> None:
+        """Wait until the samples show the actuators at their last setpoints.
+
+        A move ends when its last setpoint is sent; the actuators follow a little later,
+        and on a busy host the samples being processed can be older still. A window taken
+        before this would average a robot still moving.
+        """
+        assert self.backend is not None
+        target = self.backend.last_setpoints_m
+        if target is None:
+            return
+        goal = np.asarray(target, float)
+        waited = 0
+        while waited < max_samples:
+            pos = self.backend.device.positions_m
+            if pos is not None and float(np.max(np.abs(np.asarray(pos) - goal))) <= tol_m:
+                return
+            await self.wait_samples(5)
+            waited += 5
+        self.event("NOT_ARRIVED", f"actuators not within {tol_m * 1e6:.1f} um of the setpoints")
 
     async def wait_samples(self, n: int) -> None:
         """Let ``n`` samples pass (settling)."""
