@@ -1,5 +1,6 @@
-"""Simulated devices: a CAN node set on python-can's virtual bus and a serial board behind
-a real pseudo-terminal, both driven by one :class:`DeviceModel` (actuators with velocity /
+"""Simulated devices: a CAN node set on a python-can bus (``udp_multicast`` when the board
+runs in its own process, the default; ``virtual`` in this one) and a serial board behind a
+real pseudo-terminal, both driven by one :class:`DeviceModel` (actuators with velocity /
 acceleration limits, backlash, following-error fault and host-heartbeat watchdog; 12-bit
 load cells with noise, gain/offset errors, drift and saturation) and a :class:`Plant` that
 maps actuator positions to backbone forces.
