@@ -24,6 +24,7 @@ import socket
 import subprocess
 import sys
 import threading
+import traceback
 from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
@@ -63,6 +64,7 @@ class _ForkServer:
             theirs.close()
         self.sock = mine
         self.lock = threading.Lock()
+        self.broken = False
 
     def fork(self, entry: str, spec: Mapping[str, Any], fds: Sequence[int]) -> int:
         data = pickle.dumps((entry, dict(spec)))
@@ -73,15 +75,25 @@ class _ForkServer:
         if not 1 <= len(fds) <= MAX_FDS:
             raise BackendUnavailableError(f"a child takes 1 to {MAX_FDS} file descriptors")
         with self.lock:
-            socket.send_fds(self.sock, [data], list(fds))
-            reply = self.sock.recv(64)
+            try:
+                socket.send_fds(self.sock, [data], list(fds))
+                reply = self.sock.recv(64)
+            except OSError as exc:
+                self.broken = True
+                raise BackendUnavailableError(
+                    f"the child-process fork server failed: {exc}"
+                ) from exc
+            except BaseException:
+                self.broken = True  # interrupted mid-request: its reply would go to the next
+                raise
         if not reply:
+            self.broken = True
             raise BackendUnavailableError("the child-process fork server exited")
         return int(reply.decode())
 
     @property
     def alive(self) -> bool:
-        return self.proc.poll() is None
+        return not self.broken and self.proc.poll() is None
 
 
 _server_lock = threading.Lock()
@@ -114,13 +126,13 @@ def _run_child(entry: str, conn_fd: int, fds: list[int], spec: dict[str, Any]) -
 
 def _serve(fd: int) -> None:
     """The server's loop (a single-threaded process: forking it is safe)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the host decides when children stop
     for name in PRELOAD:
         try:
             importlib.import_module(name)
         except ImportError:  # a child that needs it reports the error itself
             pass
     signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # children are reaped by the kernel
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the host decides when children stop
     sock = socket.socket(fileno=fd)
     while True:
         try:
@@ -139,6 +151,7 @@ def _serve(fd: int) -> None:
                 entry, spec = pickle.loads(data)
                 _run_child(entry, fds[0], list(fds[1:]), spec)
             except BaseException:
+                traceback.print_exc()  # the host sees a closed connection; say why here
                 code = 1
             finally:
                 os._exit(code)

@@ -76,8 +76,12 @@ def test_close_with_a_stuck_sink_returns_and_counts_what_was_queued():
     assert inner.entered.wait(5)
     q.close(timeout=0.2)
     s = q.stats()
-    assert s["dropped"] == 19 and s["written"] == 0
+    # the 19 queued and the one stuck inside the inner sink: every record accounted for
+    assert s["dropped"] == 20 and s["written"] == 0
     inner.release.set()
+    q._thread.join(5)  # the stuck publish returns: it stays counted once, as dropped
+    s = q.stats()
+    assert s["written"] + s["errors"] + s["dropped"] == s["published"] == 20
 
 
 def test_failing_sink_does_not_lose_the_other_sinks_data(tmp_path):

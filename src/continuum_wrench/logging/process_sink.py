@@ -88,13 +88,17 @@ class ChildProcessSink:
                 )
             status, payload = conn.recv()
         except (EOFError, OSError) as exc:
-            self._kill()
+            self.pid = None  # exited (EOF): do not signal a pid that may be reused
+            conn.close()
+            self._conn = None
             raise ChildSinkError(f"the child running {self.factory} died at start") from exc
         except ChildSinkError:
             self._kill()
             raise
         if status != "ready":
-            self._kill()
+            self.pid = None  # it reported and returned: it exits by itself
+            conn.close()
+            self._conn = None
             raise payload  # the child's typed error (e.g. the viewer SDK is missing)
         return dict(payload)
 
@@ -103,6 +107,8 @@ class ChildProcessSink:
         """Thin, batch and (every ``batch_s`` of log time) send to the child."""
         if self.topics is not None and topic not in self.topics:
             return
+        if self._batch_t0 is not None and stamp_ns - self._batch_t0 >= self._batch_ns:
+            self._flush()  # due, whether or not this record passes the thinning
         period = self._min_ns.get(topic)
         if period:
             last = self._last.get(topic)
@@ -113,8 +119,6 @@ class ChildProcessSink:
         self._batch.append((topic, stamp_ns, record))
         if self._batch_t0 is None:
             self._batch_t0 = stamp_ns
-        elif stamp_ns - self._batch_t0 >= self._batch_ns:
-            self._flush()
 
     def _flush(self) -> None:
         batch, self._batch, self._batch_t0 = self._batch, [], None
@@ -132,7 +136,8 @@ class ChildProcessSink:
             conn.send(("batch", batch))
         except (EOFError, OSError) as exc:
             self._conn = None
-            self._kill()
+            conn.close()
+            self.pid = None  # it has exited (EOF): its pid may already be someone else's
             raise ChildSinkError(f"the child running {self.factory} is gone ({exc})") from exc
         self.sent += len(batch)
         if errors:
@@ -156,6 +161,7 @@ class ChildProcessSink:
                         self.child_stats = dict(payload)
                         break
                 else:
+                    self._kill()  # alive but stuck in its close: do not leave it behind
                     raise ChildSinkError(
                         f"the child running {self.factory} did not close within "
                         f"{CLOSE_TIMEOUT_S:.0f} s"

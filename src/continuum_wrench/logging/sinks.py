@@ -89,6 +89,8 @@ class QueuedSink:
         self._published: Counter[str] = Counter()
         self._dropped: Counter[str] = Counter()  # by the publishing thread only
         self._dropped_worker: Counter[str] = Counter()  # by the worker thread only
+        self._dropped_abandoned: Counter[str] = Counter()  # by close() only
+        self._in_flight: str | None = None  # topic of the record inside inner.publish
         self._written = 0
         self._errors = 0
         self._error_types: set[type] = set()
@@ -122,7 +124,7 @@ class QueuedSink:
         """published/written/dropped/errors counts, last error text, queue depth."""
         with self._lock:
             published = dict(self._published)
-            dropped = dict(self._dropped + self._dropped_worker)
+            dropped = dict(self._dropped + self._dropped_worker + self._dropped_abandoned)
             return {
                 "name": self.name,
                 "published": sum(published.values()),
@@ -163,14 +165,20 @@ class QueuedSink:
         return self._written + self._errors, len(self._items)
 
     def _abandon(self) -> None:
-        """The inner sink is stuck: count whatever is still queued as dropped."""
+        """The inner sink is stuck: count whatever is still queued, and the record stuck
+        inside it, as dropped (on the closing thread: a counter of its own)."""
         self._abandoned = True
-        while True:
-            try:
-                topic = self._items.popleft()[0]
-            except IndexError:
-                return
-            self._dropped[topic] += 1
+        with self._lock:
+            stuck = self._in_flight
+            if stuck is not None:
+                self._dropped_abandoned[stuck] += 1
+                self._in_flight = None
+            while True:
+                try:
+                    topic = self._items.popleft()[0]
+                except IndexError:
+                    return
+                self._dropped_abandoned[topic] += 1
 
     def _report(self, exc: BaseException, first_of_kind: bool) -> None:
         if self._on_error is not None and first_of_kind:
@@ -193,7 +201,7 @@ class QueuedSink:
                 self._kick.clear()
                 if not self._closing:
                     time.sleep(self._period)  # let a batch gather
-            n = written = 0
+            n = 0
             while items and not self._abandoned:
                 try:
                     topic, stamp_ns, record = items.popleft()
@@ -206,10 +214,14 @@ class QueuedSink:
                     with self._lock:
                         self._dropped_worker[topic] += 1
                     continue
+                self._in_flight = topic
                 try:
                     inner.publish(topic, stamp_ns, record)
                 except Exception as exc:
                     with self._lock:
+                        if self._in_flight is None:  # close() counted it as dropped
+                            continue
+                        self._in_flight = None
                         self._errors += 1
                         self._last_error = exc
                         first = type(exc) not in self._error_types
@@ -219,15 +231,21 @@ class QueuedSink:
                             first = True
                     self._report(exc, first)
                 else:
-                    written += 1
-            if written:
-                with self._lock:
-                    self._written += written
+                    with self._lock:  # exactly one of this and _abandon() counts it
+                        if self._in_flight is not None:
+                            self._in_flight = None
+                            self._written += 1
             if self._abandoned or (self._closing and not items):
                 break
-        if self._abandoned:
-            return
-        try:
+        # a record published while close() ran (another thread) is counted, not stranded
+        while items:
+            try:
+                topic = items.popleft()[0]
+            except IndexError:
+                break
+            with self._lock:
+                self._dropped_worker[topic] += 1
+        try:  # also after an abandonment, if the stuck sink came back: finish its file
             inner.close()
         except Exception as exc:
             with self._lock:

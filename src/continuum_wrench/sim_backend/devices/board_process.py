@@ -288,17 +288,22 @@ class BoardProcess:
 
     def stop(self) -> None:
         """Stop the board (idempotent): a polite request, then SIGTERM, then SIGKILL."""
-        conn, pid = self._conn, self._pid
-        self._conn = self._pid = None
-        answered = False
+        with self._lock:
+            conn, pid = self._conn, self._pid
+            self._conn = self._pid = None
+        answered = gone = False
         if conn is not None:
-            with contextlib.suppress(OSError, EOFError):
+            try:
                 conn.send(("stop", ()))
                 if conn.poll(STOP_TIMEOUT_S):
                     conn.recv()
                     answered = True
+            except (EOFError, OSError):
+                gone = True  # the board has exited: its pid may already be someone else's
             conn.close()
-        if pid is not None and not answered:
+        else:
+            gone = True
+        if pid is not None and not answered and not gone:
             for sig in (signal.SIGTERM, signal.SIGKILL):
                 try:
                     os.kill(pid, sig)
@@ -355,6 +360,9 @@ class BoardProcess:
             try:
                 conn.send((cmd, args))
                 if not conn.poll(CALL_TIMEOUT_S):
+                    # a late answer would be taken for the next call's: the link is broken
+                    self._conn = None
+                    conn.close()
                     raise DisconnectedError(
                         f"the simulated board did not answer {cmd!r} in {CALL_TIMEOUT_S:.0f} s"
                     )
