@@ -112,3 +112,23 @@ def out_dir(path: Path) -> Path:
     except OSError as exc:
         raise InputError(f"cannot create output directory {path}: {exc}") from exc
     return path
+
+
+def add_stale_after_arg(parser: argparse.ArgumentParser) -> None:
+    """``--stale-after-s S``: the supervisor's stale-sample rule (``supervisor_from``)."""
+    parser.add_argument(
+        "--stale-after-s",
+        type=positive_float,
+        metavar="S",
+        help="hold motion after a sample gap this long (default 0.05 s, the device "
+        "heartbeat timeout; a busy small machine may stall longer)",
+    )
+
+
+def supervisor_from(args: argparse.Namespace) -> Any:
+    """The service supervisor ``--stale-after-s`` asks for, or None for the default one."""
+    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
+
+    if getattr(args, "stale_after_s", None) is None:
+        return None
+    return Supervisor(SupervisorConfig(stale_after_s=args.stale_after_s))

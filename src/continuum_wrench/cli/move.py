@@ -14,7 +14,12 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import float_list, positive_float
+from continuum_wrench.cli._common import (
+    add_stale_after_arg,
+    float_list,
+    positive_float,
+    supervisor_from,
+)
 
 EPILOG = "example: continuum-wrench move --backend sim:// --psi-deg 70,-45,60,0,50,150 --speed 5"
 
@@ -50,12 +55,7 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--enable-motion", action="store_true", help="required to move a real (non-sim) rig"
     )
-    p.add_argument(
-        "--stale-after-s",
-        type=positive_float,
-        metavar="S",
-        help="hold motion after a sample gap this long (default 0.05 s)",
-    )
+    add_stale_after_arg(p)
     p.set_defaults(handler=run)
 
 
@@ -68,7 +68,6 @@ def run(args: argparse.Namespace) -> int:
     from continuum_wrench.actuation.lifecycle import LifecycleState
     from continuum_wrench.daq.runner import RunOptions, _is_sim, run_service
     from continuum_wrench.daq.service import AcquisitionService
-    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
     from continuum_wrench.errors import InputError, SafetyError
 
     if not (_is_sim(args.backend) or args.enable_motion):
@@ -98,9 +97,7 @@ def run(args: argparse.Namespace) -> int:
             await service.backend.enable()
         result["task"] = asyncio.get_running_loop().create_task(mover(service, psi))
 
-    supervisor = None
-    if args.stale_after_s is not None:
-        supervisor = Supervisor(SupervisorConfig(stale_after_s=args.stale_after_s))
+    supervisor = supervisor_from(args)
     options = RunOptions(
         backend_url=args.backend,
         config_path=args.config,

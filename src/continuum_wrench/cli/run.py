@@ -6,7 +6,12 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import float_list, positive_float
+from continuum_wrench.cli._common import (
+    add_stale_after_arg,
+    float_list,
+    positive_float,
+    supervisor_from,
+)
 
 
 def register(sub: Any) -> None:
@@ -48,13 +53,7 @@ def register(sub: Any) -> None:
         action="store_true",
         help="allow --psi-deg to move a real rig (always allowed in simulation)",
     )
-    p.add_argument(
-        "--stale-after-s",
-        type=positive_float,
-        metavar="S",
-        help="hold motion after a sample gap this long (default 0.05 s, the device "
-        "heartbeat timeout; the in-process simulator may stall longer on a small machine)",
-    )
+    add_stale_after_arg(p)
     p.set_defaults(handler=run)
 
 
@@ -63,11 +62,8 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from continuum_wrench.daq.runner import RunOptions, run_service
-    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 
-    supervisor = None
-    if args.stale_after_s is not None:
-        supervisor = Supervisor(SupervisorConfig(stale_after_s=args.stale_after_s))
+    supervisor = supervisor_from(args)
 
     options = RunOptions(
         backend_url=args.backend,

@@ -16,7 +16,12 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import float_list, positive_float
+from continuum_wrench.cli._common import (
+    add_stale_after_arg,
+    float_list,
+    positive_float,
+    supervisor_from,
+)
 
 EPILOG = (
     "example: continuum-wrench teleop --backend sim:// --key teleop.key --enable "
@@ -55,12 +60,7 @@ def register(sub: Any) -> None:
         "--psi-deg", type=float_list, metavar="LIST", help="move to this configuration first"
     )
     p.add_argument("--move-duration", type=positive_float, metavar="S", help="that move's time")
-    p.add_argument(
-        "--stale-after-s",
-        type=positive_float,
-        metavar="S",
-        help="hold motion after a sample gap this long (default 0.05 s)",
-    )
+    add_stale_after_arg(p)
     p.set_defaults(handler=run)
 
 
@@ -69,16 +69,13 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from continuum_wrench.daq.runner import RunOptions, write_stats
-    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
     from continuum_wrench.teleop.config import TeleopConfig
     from continuum_wrench.teleop.protocol import load_key
     from continuum_wrench.teleop.runner import TeleopOptions, run_teleop
 
     load_key(args.key)  # a bad key file fails before the rig is opened
     config = TeleopConfig.from_toml(args.teleop_config) if args.teleop_config else TeleopConfig()
-    supervisor = None
-    if args.stale_after_s is not None:
-        supervisor = Supervisor(SupervisorConfig(stale_after_s=args.stale_after_s))
+    supervisor = supervisor_from(args)
     run_options = RunOptions(
         backend_url=args.backend,
         config_path=args.config,
