@@ -49,7 +49,6 @@ import numpy as np
 from continuum_wrench import schema
 from continuum_wrench.constants import GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, ConvergenceError, InputError
-from continuum_wrench.estimation import RobotModel
 from continuum_wrench.sim_backend.cosserat import (
     CosseratRobot,
     Equilibrium,
@@ -61,7 +60,7 @@ from continuum_wrench.sim_backend.plant import (
     backbone_friction,
     plant_timing_and_friction,
     scenario_loads,
-    truth_robot,
+    scenario_truth_robot,
 )
 
 #: the background solver sleeps this long before each integration (about 0.5-1 ms of
@@ -358,26 +357,7 @@ def cosserat_plant_from_scenario(
     table = scenario.get("plant", {})
     where = "scenario [plant] (model = 'cosserat')"
     schema.check_keys(table, where, (), _KEYS)
-    base = RobotModel.from_toml(table["robot"]) if "robot" in table else RobotModel.reference()
-    if base.n_segments != n_segments:
-        raise BadValueError(
-            f"{where}: the truth robot has {base.n_segments} segments but the simulated board "
-            f"is configured for {n_segments}"
-        )
-    gravity_vec = schema.vector(table, "gravity_m_s2", where, 3, (0.0, 0.0, -9.81))
-    robot = truth_robot(
-        base,
-        corrected=False,
-        gravity=schema.boolean(table, "gravity", where, True),
-        gravity_m_s2=gravity_vec,
-        density_kg_m3=schema.number(table, "density_kg_m3", where, default=6450.0, lo=0.0, hi=3e4),
-        spacer_disk_mass_kg=schema.number(
-            table, "spacer_disk_mass_kg", where, default=0.15e-3, lo=0.0, hi=0.1
-        ),
-        spacer_pitch_m=schema.number(
-            table, "spacer_pitch_m", where, default=5e-3, lo=1e-4, hi=1.0, lo_open=True
-        ),
-    )
+    robot, gravity_vec = scenario_truth_robot(table, where, n_segments, corrected=False)
     steps = schema.number(table, "steps_per_segment", where, default=10, lo=1, hi=1000)
     if steps != int(steps):
         raise BadValueError(f"{where}.steps_per_segment must be an integer, got {steps!r}")

@@ -407,6 +407,33 @@ def plant_timing_and_friction(table: Mapping[str, Any], where: str) -> dict[str,
     }
 
 
+def scenario_truth_robot(
+    table: Mapping[str, Any], where: str, n_segments: int, *, corrected: bool
+) -> tuple[RobotModel, tuple[float, ...]]:
+    """The truth robot and gravity of a ``[plant]`` table (keys shared by both plants)."""
+    base = RobotModel.from_toml(table["robot"]) if "robot" in table else RobotModel.reference()
+    if base.n_segments != n_segments:
+        raise BadValueError(
+            f"{where}: the truth robot has {base.n_segments} segments but the simulated board "
+            f"is configured for {n_segments}"
+        )
+    gravity_vec = schema.vector(table, "gravity_m_s2", where, 3, (0.0, 0.0, -9.81))
+    robot = truth_robot(
+        base,
+        corrected=corrected,
+        gravity=schema.boolean(table, "gravity", where, True),
+        gravity_m_s2=gravity_vec,
+        density_kg_m3=schema.number(table, "density_kg_m3", where, default=6450.0, lo=0.0, hi=3e4),
+        spacer_disk_mass_kg=schema.number(
+            table, "spacer_disk_mass_kg", where, default=0.15e-3, lo=0.0, hi=0.1
+        ),
+        spacer_pitch_m=schema.number(
+            table, "spacer_pitch_m", where, default=5e-3, lo=1e-4, hi=1.0, lo_open=True
+        ),
+    )
+    return robot, gravity_vec
+
+
 def plant_from_scenario(
     n_segments: int, scenario: Mapping[str, Any] | None
 ) -> RobotPlant | CosseratPlant:
@@ -428,25 +455,8 @@ def plant_from_scenario(
     if isinstance(table, Mapping):
         table = {k: v for k, v in table.items() if k != "model"}
     schema.check_keys(table, where, (), _PLANT_KEYS)
-    base = RobotModel.from_toml(table["robot"]) if "robot" in table else RobotModel.reference()
-    if base.n_segments != n_segments:
-        raise BadValueError(
-            f"{where}: the truth robot has {base.n_segments} segments but the simulated board "
-            f"is configured for {n_segments}"
-        )
-    gravity_vec = schema.vector(table, "gravity_m_s2", where, 3, (0.0, 0.0, -9.81))
-    robot = truth_robot(
-        base,
-        corrected=schema.boolean(table, "corrected", where, True),
-        gravity=schema.boolean(table, "gravity", where, True),
-        gravity_m_s2=gravity_vec,
-        density_kg_m3=schema.number(table, "density_kg_m3", where, default=6450.0, lo=0.0, hi=3e4),
-        spacer_disk_mass_kg=schema.number(
-            table, "spacer_disk_mass_kg", where, default=0.15e-3, lo=0.0, hi=0.1
-        ),
-        spacer_pitch_m=schema.number(
-            table, "spacer_pitch_m", where, default=5e-3, lo=1e-4, hi=1.0, lo_open=True
-        ),
+    robot, gravity_vec = scenario_truth_robot(
+        table, where, n_segments, corrected=schema.boolean(table, "corrected", where, True)
     )
     return RobotPlant(
         robot,
