@@ -186,6 +186,7 @@ def test_chunks_are_flushed_by_log_time_even_at_low_rates(tmp_path):
     rec = McapRecorder(path, INFO, flush_interval_s=0.5)
     for i in range(30):  # 10 Hz for 3 s: never fills a chunk
         rec.publish("/events", T0 + i * 100_000_000, EVENTS[0])
+    rec.wait_written()  # the file thread has handed the finished chunks to the OS
     # without close(): what is on disk now is what a crash would leave
     with open_recording(path) as r:
         assert r.truncated

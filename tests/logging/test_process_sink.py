@@ -25,6 +25,7 @@ def test_records_cross_thinned_and_the_file_is_complete(tmp_path):
         topics={"/wrench/estimate", "/events"},
         min_period_s={"/wrench/estimate": 0.01},
         batch_s=0.005,
+        max_batches=10_000,  # this test publishes 1 s of records at once: keep them all
     )
     assert sink.pid is not None and sink.pid != os.getpid()
     for k in range(1000):  # 1 kHz for 1 s
@@ -41,6 +42,19 @@ def test_records_cross_thinned_and_the_file_is_complete(tmp_path):
     assert counts["/wrench/estimate"] == 100 == sink.sent - 1  # one per 10 ms, plus the event
     assert sink.thinned == 900
     assert forces[:3] == pytest.approx([0.0, 0.01, 0.02])
+
+
+def test_a_child_behind_costs_counted_drops_never_a_wait(tmp_path):
+    path = tmp_path / "behind.mcap"
+    sink = ChildProcessSink(RECORDER, {"path": str(path)}, batch_s=0.001, max_batches=2)
+    for k in range(3000):  # far faster than the child takes them; publish never waits
+        sink.publish("/wrench/estimate", 1_000_000_000 + k * 1_000_000, _wrench(k))
+    sink.close()
+    with open_recording(path) as rec:
+        n = rec.counts.get("/wrench/estimate", 0)
+    assert sink.dropped > 0 and n == sink.sent
+    assert sink.sent + sink.dropped == 3000
+    assert sink.stats()["dropped"] == sink.dropped
 
 
 def test_a_refused_record_comes_back_as_a_typed_error(tmp_path):

@@ -7,7 +7,14 @@ import threading
 import pytest
 
 from continuum_wrench.errors import InputError, RecordingStoppedError
-from continuum_wrench.logging import FanOut, McapRecorder, QueuedSink, Sink, open_recording
+from continuum_wrench.logging import (
+    FanOut,
+    IdleTimeSink,
+    McapRecorder,
+    QueuedSink,
+    Sink,
+    open_recording,
+)
 
 from .records import cycle
 
@@ -157,3 +164,102 @@ def test_topic_filter_and_batched_drain_keep_order_and_account_for_everything():
     assert inner.threads == {f"sink-{q.name}"}  # written by the worker, not the caller
     with pytest.raises(InputError):
         QueuedSink(inner, drain_period_s=0)
+
+
+# -------------------------------------------------------------------------- IdleTimeSink
+class Slow:
+    """Takes ``cost_s`` of the caller's time per record (an encoder), remembers the thread."""
+
+    def __init__(self, cost_s: float = 0.0) -> None:
+        self.cost_s, self.got, self.threads, self.closed = cost_s, [], set(), False
+        self.congested = False
+
+    def publish(self, topic, stamp_ns, record):
+        import time
+
+        end = time.perf_counter() + self.cost_s
+        while time.perf_counter() < end:
+            pass
+        self.got.append((topic, stamp_ns))
+        self.threads.add(threading.current_thread().name)
+
+    def close(self):
+        self.closed = True
+
+
+def test_idle_time_sink_works_only_when_given_time_and_within_the_budget():
+    inner = Slow(cost_s=0.001)
+    s = IdleTimeSink(inner, maxsize=1000, topics={"/timing"})
+    for i in range(50):
+        s.publish("/timing", i, {})
+        s.publish("/wrench/estimate", i, {})  # not one of its topics: not queued, not counted
+    assert inner.got == [] and s.pending == 50  # nothing runs in publish()
+    n = s.run_pending(0.0045)  # about 4-5 records' worth; always at least one
+    assert 1 <= n <= 6 and len(inner.got) == n
+    assert s.run_pending(0.0) == 1  # a zero budget still makes progress
+    s.close()
+    assert inner.closed and [t for _, t in inner.got] == list(range(50))  # in order, all
+    assert inner.threads == {threading.current_thread().name}  # the caller's own thread
+    st = s.stats()
+    assert st["published"] == 50 and st["written"] == 50 and st["dropped"] == 0
+
+
+def test_idle_time_sink_counts_drops_when_full_or_when_the_inner_sink_is_congested():
+    inner = Slow()
+    s = IdleTimeSink(inner, maxsize=10)
+    for i in range(25):
+        s.publish("/timing", i, {})
+    inner.congested = True  # e.g. the recorder's disk thread is far behind
+    s.run_pending(0.001)
+    inner.congested = False
+    for i in range(5):
+        s.publish("/timing", 100 + i, {})
+    s.close()
+    st = s.stats()
+    assert st["published"] == 30
+    assert st["dropped"] == st["dropped_by_topic"]["/timing"] == 15 + 10  # full, congested
+    assert st["written"] == 5 and [t for _, t in inner.got] == [100, 101, 102, 103, 104]
+
+
+def test_idle_time_sink_errors_are_counted_and_a_stopped_recording_fails_it():
+    errors = []
+    s = IdleTimeSink(
+        Raising(RecordingStoppedError("disk full"), every=5),
+        1000,
+        on_error=lambda n, e: errors.append((n, e)),
+        name="mcap",
+    )
+    for i in range(20):
+        s.publish("/timing", i, {})
+    s.run_pending(None)
+    s.publish("/timing", 99, {})  # after the failure: dropped at once
+    s.close()
+    st = s.stats()
+    assert st["written"] == 4 and st["errors"] == 1 and st["dropped"] == 16
+    assert st["failed"] == "disk full" and isinstance(s.failed, RecordingStoppedError)
+    assert [n for n, _ in errors] == ["mcap"]
+
+    other = IdleTimeSink(
+        Raising(ValueError("bad"), every=2), 100, on_error=lambda n, e: errors.append((n, e))
+    )
+    for i in range(10):
+        other.publish("/timing", i, {})
+    other.close()
+    st = other.stats()
+    assert st["written"] == 5 and st["errors"] == 5 and st["failed"] is None
+    assert len(errors) == 2  # reported once per kind of error
+
+
+def test_idle_time_sink_drives_a_real_recorder_whose_writes_run_in_their_own_thread(tmp_path):
+    path = tmp_path / "idle.mcap"
+    rec = McapRecorder(path, chunk_size=4096)
+    s = IdleTimeSink(rec, 100_000, name="mcap")
+    for k in range(300):
+        stamp = 1_000_000_000 + k * 1_000_000
+        for topic, record in cycle(k, stamp).items():
+            s.publish(topic, stamp, record)
+        s.run_pending(0.0003)
+    s.close()
+    assert s.stats()["dropped"] == 0 and s.stats()["errors"] == 0
+    with open_recording(path) as r:
+        assert r.complete and set(r.counts.values()) == {300}

@@ -322,6 +322,12 @@ class Backend(abc.ABC):
             raise item
         return item
 
+    @property
+    def pending_samples(self) -> int:
+        """Samples received and not yet taken by :meth:`read_sample`."""
+        q = self._queue
+        return 0 if q is None else q.qsize()
+
     async def samples(self) -> AsyncIterator[Sample]:
         """Iterate over samples until the backend is closed (errors propagate)."""
         while self._state is not LifecycleState.CLOSED:

@@ -44,7 +44,7 @@ from continuum_wrench.errors import (
     RecordingStoppedError,
     SafetyError,
 )
-from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo, Sink
+from continuum_wrench.logging import IdleTimeSink, McapRecorder, QueuedSink, RecordingInfo, Sink
 
 __all__ = [
     "RunOptions",
@@ -310,7 +310,7 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             )
 
     holds: list[asyncio.Task[None]] = []
-    sinks: list[QueuedSink] = []
+    sinks: list[QueuedSink | IdleTimeSink] = []
     try:
         if o.record_path is not None:
             attachments = {"scenario.toml": setup.scenario_text} if setup.scenario_text else None
@@ -320,7 +320,9 @@ async def _run(o: RunOptions) -> dict[str, Any]:
                 run_params=setup.run_params(o),
             )
             rec = McapRecorder(o.record_path, metadata=info, attachments=attachments)
-            sinks.append(QueuedSink(rec, o.queue_size, name="mcap", on_error=on_sink_error))
+            # in the loop's own time after each cycle (its file writes in a thread of its
+            # own): a worker thread would fight the loop for the interpreter lock
+            sinks.append(IdleTimeSink(rec, o.queue_size, name="mcap", on_error=on_sink_error))
         if o.view or o.save_view_path is not None:
             from continuum_wrench.logging.rerun_sink import VIEW_TOPICS, rerun_view_in_child
 
@@ -332,8 +334,9 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             )
             if o.view:
                 print(f"Rerun view: open a viewer on {view.url}", file=sys.stderr)
+            # thinned and pickled in the loop's own time; a sender thread writes the pipe
             sinks.append(
-                QueuedSink(
+                IdleTimeSink(
                     view, o.queue_size, name="rerun", on_error=on_sink_error, topics=VIEW_TOPICS
                 )
             )
@@ -445,6 +448,6 @@ async def _stop_after(
     service.stop()
 
 
-def _close_sinks(sinks: Sequence[QueuedSink]) -> None:
+def _close_sinks(sinks: Sequence[QueuedSink | IdleTimeSink]) -> None:
     for s in sinks:
         s.close(SINK_CLOSE_TIMEOUT_S)

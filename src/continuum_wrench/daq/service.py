@@ -4,8 +4,11 @@ Each sample (1 kHz by default): counts -> forces (the backend's calibration) -> 
 the actuator positions -> wrench estimate with validity and the eq. (22) bound (the pure
 :class:`~continuum_wrench.daq.pipeline.Estimator`, the same one replay uses) ->
 supervision -> motion setpoint (if a move is active and nothing holds) -> publish to the
-sinks. Sinks sit behind bounded queues in their own threads (``continuum_wrench.logging``)
-so a slow or failing sink never delays the loop; the loop only calls ``publish``.
+sinks. Sinks sit behind bounded queues (``continuum_wrench.logging``) so a slow or failing
+sink never delays the loop: ``QueuedSink`` in a thread of its own, or ``IdleTimeSink``, which
+the loop gives a slice of its time after each cycle's estimate is published (the recorder and
+the view in ``continuum-wrench run``: a busy worker thread would fight the loop for the
+interpreter lock).
 
 Timing per cycle: latency = clock when the estimate was published - the sample's arrival
 stamp (the backend stamps a sample once, when it is complete).
@@ -40,6 +43,13 @@ from continuum_wrench.errors import (
     HeartbeatTimeoutError,
     SafetyError,
 )
+
+#: time given to each in-loop sink after a cycle when no sample waits / when samples wait
+#: (the recorder needs about 60 us per 1 kHz cycle: either keeps up with room to spare)
+SINK_SLICE_S = 300e-6
+SINK_SLICE_BUSY_S = 120e-6
+#: while samples wait, in-loop sinks run only once this many records are queued for them
+SINK_BACKLOG_RECORDS = 2000
 
 
 class Sink(Protocol):
@@ -126,6 +136,8 @@ class AcquisitionService:
         self.model = model
         self.estimator = Estimator(model)
         self.sinks = list(sinks)
+        #: sinks that work in the loop's own time, after each cycle (``IdleTimeSink``)
+        self._idle_sinks = [s for s in self.sinks if callable(getattr(s, "run_pending", None))]
         self.supervisor = supervisor or Supervisor()
         self.clock = clock_ns
         self.truth = truth
@@ -241,11 +253,15 @@ class AcquisitionService:
                 except (DeviceFaultError, HeartbeatTimeoutError) as exc:
                     self._fault("DEVICE_FAULT", str(exc))
                     await self._hold_motion()
+                    if self._idle_sinks:  # the event is written now, not at the next sample
+                        self._run_idle_sinks()
                     continue
                 except BackendError as exc:
                     self._fault("BACKEND_ERROR", str(exc))
                     break
                 await self._cycle(sample)
+                if self._idle_sinks:
+                    self._run_idle_sinks()
                 # a backlog of queued samples must not starve the other tasks (heartbeat,
                 # receive, the caller's moves): yield once per cycle
                 await asyncio.sleep(0)
@@ -410,6 +426,15 @@ class AcquisitionService:
             self._publish_event(ev)
 
     # ------------------------------------------------------------------ publishing
+    def _run_idle_sinks(self) -> None:
+        """Give the in-loop sinks a slice of time; while samples wait, only a backlog."""
+        behind = self.backend.pending_samples > 0
+        for sink in self._idle_sinks:
+            if not behind:
+                sink.run_pending(SINK_SLICE_S)
+            elif sink.pending > SINK_BACKLOG_RECORDS:  # catching up, but keep it bounded
+                sink.run_pending(SINK_SLICE_BUSY_S)
+
     def _publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         for sink in self.sinks:
             sink.publish(topic, stamp_ns, record)

@@ -17,7 +17,7 @@ from continuum_wrench.logging.mcap_io import (
     recording_files,
 )
 from continuum_wrench.logging.recover import RecoverReport, recover
-from continuum_wrench.logging.sinks import FanOut, QueuedSink, Sink
+from continuum_wrench.logging.sinks import FanOut, IdleTimeSink, QueuedSink, Sink
 from continuum_wrench.logging.topics import (
     DISPLAY_TOPICS,
     LOG_LEVELS,
@@ -34,6 +34,7 @@ __all__ = [
     "REPLAY_TOPICS",
     "TOPICS",
     "FanOut",
+    "IdleTimeSink",
     "McapRecorder",
     "QueuedSink",
     "RawMessage",

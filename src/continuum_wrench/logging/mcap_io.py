@@ -24,9 +24,10 @@ import io
 import json
 import os
 import struct
+import threading
 import time
 import zlib
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,36 +94,97 @@ class RecordingInfo:
         }
 
 
-class _UnbufferedFile:
-    """A write-only file that hands every write to the OS at once (no Python buffer).
+#: bytes a recorder may have waiting for its file thread before it drops records instead
+#: (about half a minute of a 1 kHz recording: a disk that stalls that long is failing)
+MAX_WRITE_BACKLOG_BYTES = 16 * 1024 * 1024
 
-    Short writes are retried until the data is written or the OS raises (ENOSPC, EFBIG...).
+
+class _BackgroundFile:
+    """A write-only file whose bytes a thread of its own hands to the OS, in order.
+
+    ``write`` queues the bytes and returns at once, so the thread that records (the
+    acquisition loop, through ``IdleTimeSink``) never waits for the disk. Short writes are
+    retried. The first OS error (ENOSPC, EFBIG, EIO...) stops the thread: nothing after it
+    is written, and the next ``write``/``flush``/``close`` raises it. ``backlog`` is the
+    number of bytes still waiting.
     """
 
     def __init__(self, path: Path) -> None:
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._pos = 0
         self.writes = 0
+        self.backlog = 0
+        self._queue: deque[bytes] = deque()
+        self._cv = threading.Condition()
+        self._error: OSError | None = None
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="mcap-file", daemon=True)
+        self._thread.start()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise self._error
 
     def write(self, data: bytes) -> int:
-        view = memoryview(data)
-        while view:
-            n = os.write(self._fd, view)
-            self._pos += n
-            view = view[n:]
+        self._raise()
+        b = bytes(data)
+        with self._cv:
+            self._queue.append(b)
+            self.backlog += len(b)
+            self._cv.notify()
+        self._pos += len(b)
         self.writes += 1
-        return len(data)
+        return len(b)
+
+    def _run(self) -> None:
+        fd = self._fd
+        while True:
+            with self._cv:
+                while not self._queue and not self._closing:
+                    self._cv.wait()
+                if not self._queue:
+                    return
+                data = self._queue.popleft()
+            try:
+                view = memoryview(data)
+                while view:
+                    n = os.write(fd, view)
+                    view = view[n:]
+            except OSError as exc:
+                self._error = exc
+                with self._cv:
+                    self._queue.clear()
+                    self.backlog = 0
+                return
+            with self._cv:
+                self.backlog -= len(data)
+                self._cv.notify_all()
 
     def tell(self) -> int:
+        """Bytes accepted so far (the file's size once the thread has caught up)."""
         return self._pos
 
     def flush(self) -> None:
-        """Nothing to do: every write() went to the file descriptor already (os.write)."""
+        """Raise the error that stopped the writes, if any (the thread writes by itself)."""
+        self._raise()
+
+    def drain(self, timeout_s: float | None = None) -> None:
+        """Wait until every queued byte is written (or the writes stopped)."""
+        with self._cv:
+            self._cv.wait_for(lambda: not self._queue or self._error is not None, timeout_s)
+        self._raise()
 
     def close(self) -> None:
-        if self._fd >= 0:
-            fd, self._fd = self._fd, -1
-            os.close(fd)
+        """Write what is queued, stop the thread and close the file; raises a write error."""
+        if self._fd < 0:
+            return
+        with self._cv:
+            self._closing = True
+            self._cv.notify_all()
+        self._thread.join()
+        fd, self._fd = self._fd, -1
+        os.close(fd)
+        self._raise()
 
 
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, publish
@@ -194,7 +256,7 @@ class _File:
 
     def __init__(self, path: Path, chunk_size: int, compression: CompressionType) -> None:
         self.path = path
-        self.stream = _UnbufferedFile(path)
+        self.stream = _BackgroundFile(path)
         self.writer = _McapWriter(self.stream, chunk_size=chunk_size, compression=compression)
         self._fast = _FastMessages.attach(self.writer)
         self.schemas: dict[str, int] = {}
@@ -212,7 +274,8 @@ class _File:
 class McapRecorder:
     """Sink that records the topic table's topics into an MCAP file (ROS 2 encoding).
 
-    Not thread-safe: run it behind a ``QueuedSink`` (one worker thread). ``rotate_bytes`` /
+    Not thread-safe: call it from one thread (``IdleTimeSink`` in the loop, or a
+    ``QueuedSink`` worker); its file writes run in a thread of their own. ``rotate_bytes`` /
     ``rotate_s`` start a new self-contained file (``out_0001.mcap``, ``out_0002.mcap``, ...)
     when the current one reaches that size or spans that much log time. ``topics`` limits
     what is recorded (default: every table topic). Display-only topics (``/robot/shape``)
@@ -289,6 +352,12 @@ class McapRecorder:
         return list(self._paths)
 
     @property
+    def congested(self) -> bool:
+        """True while more than MAX_WRITE_BACKLOG_BYTES wait for the disk (drop, don't queue)."""
+        f = self._file
+        return f is not None and f.stream.backlog > MAX_WRITE_BACKLOG_BYTES
+
+    @property
     def failed(self) -> RecordingStoppedError | None:
         """The error that stopped the recording, or None."""
         return self._failed
@@ -313,8 +382,13 @@ class McapRecorder:
             raise BadRecordError(f"record for {topic} does not encode: {exc}") from exc
         self._guard(self._write, topic, stamp_ns, data)
 
+    def wait_written(self, timeout_s: float | None = 5.0) -> None:
+        """Block until the file thread has handed every finished chunk to the OS."""
+        if self._failed is None and not self._closed and self._file is not None:
+            self._guard(self._file.stream.drain, timeout_s)
+
     def flush(self) -> None:
-        """Finish the chunk in progress and hand it to the OS."""
+        """Finish the chunk in progress and hand it to the file thread."""
         if self._failed is None and not self._closed and self._file is not None:
             self._guard(self._file.writer.flush)
             self._chunk_t0 = None

@@ -6,8 +6,11 @@ the same process by as much. ``ChildProcessSink`` runs the inner sink (built in 
 from ``factory`` and ``kwargs``) in a child of ``continuum_wrench._children``, with its own
 interpreter. Records are thinned before they cross: only ``topics``, and per topic at most
 one record per ``min_period_s`` (what a display at tens of Hz needs), batched every
-``batch_s``. Put it behind a :class:`~continuum_wrench.logging.QueuedSink` like any sink:
-``publish`` pickles and writes to a pipe, which blocks while the child is behind.
+``batch_s``. ``publish`` never blocks: a batch is pickled in the caller and handed to a
+sender thread, whose only work is the pipe write (the interpreter lock is released while
+it writes); while the child is behind, at most ``max_batches`` wait and later ones are
+dropped and counted (``dropped``). So it can run in the acquisition loop's own time
+(:class:`~continuum_wrench.logging.IdleTimeSink`) as well as behind a ``QueuedSink``.
 
 Errors: a record the inner sink refuses comes back as a ``BadRecordError`` on a later
 ``publish``; a child that dies or stops answering raises ``ChildSinkError`` (the queue
@@ -23,8 +26,10 @@ import signal
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Mapping
 from multiprocessing.connection import Connection
+from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from continuum_wrench._children import fork_child
@@ -48,6 +53,7 @@ class ChildProcessSink:
         topics: Iterable[str] | None = None,
         min_period_s: Mapping[str, float] | None = None,
         batch_s: float = 0.02,
+        max_batches: int = 64,
     ) -> None:
         if ":" not in factory:
             raise InputError(f"factory must be 'module:callable', got {factory!r}")
@@ -64,6 +70,13 @@ class ChildProcessSink:
         self._closed = False
         self.sent = 0
         self.thinned = 0
+        self.dropped = 0
+        self._max_batches = max(1, int(max_batches))
+        self._outbox: deque[tuple[bytes, int]] = deque()
+        self._wake = threading.Event()
+        self._send_error: BaseException | None = None
+        self._draining = False  # close() has handed over its last batch
+        self._sender: threading.Thread | None = None
         self.child_stats: dict[str, Any] = {}
         mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
@@ -77,6 +90,29 @@ class ChildProcessSink:
             theirs.close()
         self._conn: Connection | None = Connection(mine.detach())
         self.info: dict[str, Any] = self._wait_ready()
+        self._sender = threading.Thread(target=self._send_loop, name="sink-child-send", daemon=True)
+        self._sender.start()
+
+    def _send_loop(self) -> None:
+        """The sender thread: write the pickled batches, in order, until closed."""
+        outbox = self._outbox
+        while True:
+            while outbox:
+                data, n = outbox[0]
+                conn = self._conn
+                if conn is None or self._send_error is not None:
+                    return
+                try:
+                    conn.send_bytes(data)
+                except (EOFError, OSError) as exc:
+                    self._send_error = exc
+                    return
+                outbox.popleft()
+                self.sent += n
+            if self._draining and not outbox:
+                return
+            self._wake.wait(0.5)
+            self._wake.clear()
 
     def _wait_ready(self) -> dict[str, Any]:
         conn = self._conn
@@ -129,17 +165,20 @@ class ChildProcessSink:
             raise ChildSinkError(f"the child running {self.factory} is closed")
         errors: list[str] = []
         try:
+            if self._send_error is not None:
+                raise self._send_error
             while conn.poll(0):  # what the child reported since the last batch
                 status, payload = conn.recv()
                 if status == "errors":
                     errors += payload
-            conn.send(("batch", batch))
         except (EOFError, OSError) as exc:
-            self._conn = None
-            conn.close()
-            self.pid = None  # it has exited (EOF): its pid may already be someone else's
+            self._gone()
             raise ChildSinkError(f"the child running {self.factory} is gone ({exc})") from exc
-        self.sent += len(batch)
+        if len(self._outbox) >= self._max_batches:
+            self.dropped += len(batch)  # the child is behind: counted, never waited for
+        else:
+            self._outbox.append((bytes(ForkingPickler.dumps(("batch", batch))), len(batch)))
+            self._wake.set()
         if errors:
             raise BadRecordError(f"{self.factory} refused {len(errors)} record(s): {errors[0]}")
 
@@ -152,7 +191,19 @@ class ChildProcessSink:
         try:
             with contextlib.suppress(ChildSinkError, BadRecordError):
                 self._flush()
-            if conn is not None:
+            self._draining = True
+            self._wake.set()
+            if self._sender is not None:  # the batches already handed over go first
+                self._sender.join(CLOSE_TIMEOUT_S)
+                if self._sender.is_alive():
+                    self._kill()
+                    raise ChildSinkError(
+                        f"the child running {self.factory} took no batch for "
+                        f"{CLOSE_TIMEOUT_S:.0f} s"
+                    )
+            self.dropped += sum(n for _, n in self._outbox)
+            self._outbox.clear()
+            if conn is not None and self._send_error is None:
                 conn.send(("close", None))
                 deadline = time.monotonic() + CLOSE_TIMEOUT_S
                 while conn.poll(max(0.0, deadline - time.monotonic())):
@@ -175,7 +226,18 @@ class ChildProcessSink:
             self.pid = None
 
     def stats(self) -> dict[str, Any]:
-        return {"sent": self.sent, "thinned": self.thinned, **self.child_stats}
+        return {
+            **self.child_stats,
+            "sent": self.sent,
+            "thinned": self.thinned,
+            "dropped": self.dropped,
+        }
+
+    def _gone(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            conn.close()
+        self.pid = None  # it has exited (EOF): its pid may already be someone else's
 
     def _kill(self) -> None:
         pid, self.pid = self.pid, None

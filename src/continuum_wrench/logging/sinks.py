@@ -254,6 +254,139 @@ class QueuedSink:
             self._report(exc, True)
 
 
+class IdleTimeSink:
+    """Runs ``inner`` in the publishing thread, in the slices of time it gives away.
+
+    ``publish`` appends to a bounded deque exactly as :class:`QueuedSink` does (a full queue
+    drops the record and counts it per topic). Nothing runs until the owner calls
+    :meth:`run_pending` with a time budget: the acquisition loop does, after each cycle's
+    estimate is published (so the work never sits between a sample and its estimate). A
+    worker thread would compete with the loop for the interpreter lock: measured on the
+    2-core VM, a worker holding the lock 25 us per record raised the loop's latency p99
+    from 1.0 to 4.5 ms whatever the switch interval. The inner sink must therefore never
+    block (the MCAP recorder hands its file writes to a thread of its own); an inner sink
+    that reports ``congested`` gets its records dropped and counted instead. Errors are
+    counted as in :class:`QueuedSink` (``RecordingStoppedError`` fails the sink) and
+    reported through ``on_error`` from the calling thread. ``close()`` writes what is still
+    queued (no budget) and closes the inner sink.
+    """
+
+    def __init__(
+        self,
+        inner: Sink,
+        maxsize: int = 10_000,
+        *,
+        name: str | None = None,
+        on_error: ErrorCallback | None = None,
+        topics: Iterable[str] | None = None,
+    ) -> None:
+        if maxsize < 1:
+            raise InputError(f"maxsize must be >= 1, got {maxsize}")
+        self.inner = inner
+        self.name = name or type(inner).__name__
+        self.maxsize = maxsize
+        self.topics = None if topics is None else frozenset(topics)
+        self._items: deque[tuple[str, int, Mapping[str, Any]]] = deque()
+        self._on_error = on_error
+        self._published: Counter[str] = Counter()
+        self._dropped: Counter[str] = Counter()
+        self._written = 0
+        self._errors = 0
+        self._error_types: set[type] = set()
+        self._last_error: BaseException | None = None
+        self._failed: BaseException | None = None
+        self._closed = False
+
+    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
+        """Queue one record; a full queue or a closed/failed sink counts a drop."""
+        if self.topics is not None and topic not in self.topics:
+            return
+        self._published[topic] += 1
+        if self._closed or self._failed is not None or len(self._items) >= self.maxsize:
+            self._dropped[topic] += 1
+            return
+        self._items.append((topic, stamp_ns, record))
+
+    @property
+    def pending(self) -> int:
+        """Records queued and not yet handed to the inner sink."""
+        return len(self._items)
+
+    @property
+    def failed(self) -> BaseException | None:
+        """The error that stopped the inner sink for good, or None."""
+        return self._failed
+
+    def run_pending(self, budget_s: float | None) -> int:
+        """Hand queued records to the inner sink for at most ``budget_s`` (None: all).
+
+        Returns how many records it took off the queue (written, dropped or errored)."""
+        items, inner = self._items, self.inner
+        end = None if budget_s is None else time.perf_counter_ns() + int(budget_s * 1e9)
+        n = 0
+        while items:
+            if end is not None and n and time.perf_counter_ns() >= end:
+                break
+            topic, stamp_ns, record = items.popleft()
+            n += 1
+            if self._failed is not None or getattr(inner, "congested", False):
+                self._dropped[topic] += 1
+                continue
+            try:
+                inner.publish(topic, stamp_ns, record)
+            except Exception as exc:
+                self._error(exc)
+            else:
+                self._written += 1
+        return n
+
+    def _error(self, exc: BaseException) -> None:
+        self._errors += 1
+        self._last_error = exc
+        first = type(exc) not in self._error_types
+        self._error_types.add(type(exc))
+        if isinstance(exc, RecordingStoppedError):
+            self._failed = exc
+            first = True
+        if self._on_error is not None and first:
+            try:
+                self._on_error(self.name, exc)
+            except Exception:  # a broken callback must not break the caller
+                pass
+
+    def close(self, timeout: float | None = None) -> None:
+        """Write what is queued, then close the inner sink (idempotent).
+
+        ``timeout`` is accepted for symmetry with :class:`QueuedSink`; the inner sink never
+        blocks, so there is nothing to give up on."""
+        if self._closed:
+            return
+        self._closed = True
+        self.run_pending(None)
+        try:
+            self.inner.close()
+        except Exception as exc:
+            self._error(exc)
+
+    def stats(self) -> dict[str, Any]:
+        """published/written/dropped/errors counts, last error text, queue depth."""
+        dropped = Counter(self._dropped)
+        inner_stats = getattr(self.inner, "stats", None)
+        extra = inner_stats() if callable(inner_stats) else {}
+        inner_dropped = int(extra.get("dropped", 0)) if isinstance(extra, dict) else 0
+        return {
+            "name": self.name,
+            "published": sum(self._published.values()),
+            "written": self._written,
+            "dropped": sum(dropped.values()) + inner_dropped,
+            "dropped_by_topic": dict(dropped),
+            "errors": self._errors,
+            "last_error": None if self._last_error is None else repr(self._last_error),
+            "failed": None if self._failed is None else str(self._failed),
+            "queued": len(self._items),
+        }
+
+
 class FanOut:
     """Publishes every record to several sinks (normally ``QueuedSink`` instances)."""
 
@@ -267,7 +400,7 @@ class FanOut:
     def close(self, timeout: float | None = 5.0) -> None:
         """Close every sink, each within ``timeout`` s if it supports one."""
         for sink in self.sinks:
-            if isinstance(sink, QueuedSink):
+            if isinstance(sink, (QueuedSink, IdleTimeSink)):
                 sink.close(timeout)
             else:
                 sink.close()
@@ -279,4 +412,6 @@ class FanOut:
     @property
     def dropped(self) -> int:
         """Total records dropped across the queued sinks."""
-        return sum(s.stats()["dropped"] for s in self.sinks if isinstance(s, QueuedSink))
+        return sum(
+            s.stats()["dropped"] for s in self.sinks if isinstance(s, (QueuedSink, IdleTimeSink))
+        )
