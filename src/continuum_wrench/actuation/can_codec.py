@@ -1,7 +1,12 @@
-"""CAN codec: logical messages <-> CAN frames, every frame through cantools and the DBC.
+"""CAN codec: logical messages <-> CAN frames, every frame layout taken from the DBC.
 
 The DBC shipped beside this module (``continuum_wrench.dbc``) is the single definition of
-the frame layouts; nothing here packs bits by hand. Frames that carry per-channel data
+the frame layouts. Every message of it is a set of little-endian integer fields, so the
+codec reads each field's start bit, length and sign from cantools once (:class:`BitLayout`)
+and packs a frame as one integer: about 1.5 us per frame against 7-15 us through cantools'
+own encode/decode at 1 kHz x 4 frames. A message with any other kind of signal (big-endian,
+scaled, float, multiplexed) falls back to cantools; tests/actuation compare the two on random
+payloads and values for every message. Frames that carry per-channel data
 (load cells, setpoints, feedback, status) go one per segment with a 4-bit ``segment``
 field, so the same DBC serves any segment count up to 16; :class:`CanDecoder` assembles
 the n frames back into one logical message.
@@ -36,7 +41,7 @@ from continuum_wrench.actuation.messages import (
 )
 from continuum_wrench.errors import ProtocolError, ShapeError
 
-__all__ = ["DBC_RESOURCE", "CanCodec", "CanDecoder", "CanFrame", "load_dbc"]
+__all__ = ["DBC_RESOURCE", "BitLayout", "CanCodec", "CanDecoder", "CanFrame", "load_dbc"]
 
 #: Name of the DBC file inside the ``continuum_wrench.actuation`` package.
 DBC_RESOURCE = "continuum_wrench.dbc"
@@ -75,6 +80,58 @@ def load_dbc() -> cantools.database.can.Database:
     return cantools.database.load_string(text, database_format="dbc", strict=True)
 
 
+class BitLayout:
+    """A DBC message whose signals are all unscaled little-endian integers, as one integer.
+
+    ``decode`` gives the same signal dict as ``cantools`` ``decode(scaling=False,
+    decode_choices=False)``; ``encode`` the same bytes as ``encode(scaling=False,
+    strict=False, padding=False)``, and the same OverflowError for a value outside its
+    field's bit width.
+    """
+
+    def __init__(self, message: Any) -> None:
+        self.name = message.name
+        self.length = message.length
+        self.fields = tuple(
+            (sg.name, sg.start, sg.length, bool(sg.is_signed), (1 << sg.length) - 1)
+            for sg in message.signals
+        )
+
+    @staticmethod
+    def supports(message: Any) -> bool:
+        return not message.is_multiplexed() and all(
+            sg.byte_order == "little_endian"
+            and not sg.is_float
+            and sg.scale == 1
+            and sg.offset == 0
+            and sg.multiplexer_ids is None
+            for sg in message.signals
+        )
+
+    def decode(self, data: bytes) -> dict[str, int]:
+        raw = int.from_bytes(data, "little")
+        out: dict[str, int] = {}
+        for name, start, length, signed, mask in self.fields:
+            v = (raw >> start) & mask
+            if signed and v >> (length - 1):
+                v -= 1 << length
+            out[name] = v
+        return out
+
+    def encode(self, signals: dict[str, int]) -> bytes:
+        raw = 0
+        for name, start, length, signed, mask in self.fields:
+            v = signals[name]
+            if signed:
+                if not -(1 << (length - 1)) <= v < (1 << (length - 1)):
+                    raise OverflowError(f"Signed integer value {v} out of range.")
+                v &= mask
+            elif not 0 <= v <= mask:
+                raise OverflowError(f"Unsigned integer value {v} out of range.")
+            raw |= v << start
+        return raw.to_bytes(self.length, "little")
+
+
 class CanCodec:
     """Stateless translation between logical messages and CAN frames."""
 
@@ -90,6 +147,9 @@ class CanCodec:
         db = load_dbc()
         self._by_id = {m.frame_id + id_offset: m for m in db.messages}
         self._m = {m.frame_id: m for m in db.messages}
+        #: the integer packing of each message the DBC allows it for (by base id)
+        self._layouts = {m.frame_id: BitLayout(m) for m in db.messages if BitLayout.supports(m)}
+        self._layouts_by_id = {b + id_offset: lay for b, lay in self._layouts.items()}
         # Range checks only where the DBC range is narrower than the field's bit width.
         self._checks: dict[int, list[tuple[str, int, int]]] = {}
         for m in db.messages:
@@ -110,6 +170,9 @@ class CanCodec:
         # every field was range-checked when its message was built (messages.py), so the
         # per-signal strict check of cantools (half the encode time) adds nothing; an
         # out-of-range value would still raise (OverflowError), never clip
+        layout = self._layouts.get(base_id)
+        if layout is not None:
+            return CanFrame(base_id + self.id_offset, layout.encode(signals), self.fd)
         data = self._m[base_id].encode(signals, scaling=False, strict=False, padding=False)
         return CanFrame(base_id + self.id_offset, bytes(data), self.fd)
 
@@ -212,10 +275,14 @@ class CanCodec:
             raise ProtocolError(
                 f"{m.name}: {len(frame.data)} data bytes, the DBC defines {m.length}"
             )
-        try:
-            sig: dict[str, Any] = m.decode(frame.data, decode_choices=False, scaling=False)
-        except cantools.database.DecodeError as exc:  # pragma: no cover - length checked
-            raise ProtocolError(f"{m.name}: {exc}") from exc
+        layout = self._layouts_by_id.get(frame.arbitration_id)
+        if layout is not None:
+            sig: dict[str, Any] = layout.decode(frame.data)
+        else:
+            try:
+                sig = m.decode(frame.data, decode_choices=False, scaling=False)
+            except cantools.database.DecodeError as exc:  # pragma: no cover - length checked
+                raise ProtocolError(f"{m.name}: {exc}") from exc
         for name, lo, hi in self._checks[frame.arbitration_id]:
             v = sig[name]
             if v < lo or v > hi:

@@ -34,6 +34,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import can
+
 from continuum_wrench.actuation.backend import BackendConfig, ClockNs
 from continuum_wrench.actuation.can_backend import CanBackend
 from continuum_wrench.actuation.can_codec import (
@@ -46,6 +48,7 @@ from continuum_wrench.actuation.can_codec import (
 from continuum_wrench.actuation.serial_backend import SerialBackend
 from continuum_wrench.errors import (
     BackendStateError,
+    BackendUnavailableError,
     BadValueError,
     ConfigError,
     UnknownKeyError,
@@ -53,7 +56,8 @@ from continuum_wrench.errors import (
 from continuum_wrench.sim_backend.devices.board_process import (
     BoardProcess,
     enlarge_receive_buffer,
-    pick_multicast_endpoint,
+    make_send_only,
+    pick_multicast_pair,
 )
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
@@ -231,7 +235,7 @@ class SimCanBackend(_SimMixin, CanBackend):
             super().__init__("virtual", channel, fd=fd, config=config, clock_ns=clock_ns)
             self.url = f"sim://?channel={channel}&process=0"
         else:
-            group, port = pick_multicast_endpoint()
+            (group, port), (self._down_group, self._down_port) = pick_multicast_pair()
             super().__init__(
                 "udp_multicast",
                 group,
@@ -260,6 +264,8 @@ class SimCanBackend(_SimMixin, CanBackend):
                 {"spin_s": CHILD_SPIN_S},
                 channel=self.channel,
                 port=self.port,
+                rx_channel=self._down_group,
+                rx_port=self._down_port,
                 fd=self.fd,
             )
             await asyncio.to_thread(self.board.start)
@@ -270,6 +276,20 @@ class SimCanBackend(_SimMixin, CanBackend):
             raise
         if not self.in_process:
             enlarge_receive_buffer(self._bus)
+            # the host sends on the board's group, from a socket that receives nothing
+            try:
+                self._tx_bus = can.Bus(
+                    interface="udp_multicast",
+                    channel=self._down_group,
+                    port=self._down_port,
+                    fd=self.fd,
+                )
+            except (can.CanError, OSError) as exc:
+                await self._close_link()
+                raise BackendUnavailableError(
+                    f"{self.url}: cannot open the host-to-board bus ({exc})"
+                ) from exc
+            make_send_only(self._tx_bus)
 
     async def _close_link(self) -> None:
         try:

@@ -44,7 +44,13 @@ from continuum_wrench.errors import (
     DisconnectedError,
 )
 
-__all__ = ["TRUTH_KEYS", "BoardProcess", "pick_multicast_endpoint"]
+__all__ = [
+    "TRUTH_KEYS",
+    "BoardProcess",
+    "make_send_only",
+    "pick_multicast_endpoint",
+    "pick_multicast_pair",
+]
 
 #: the truth entries carried through shared memory: (key, shape for n segments)
 TRUTH_KEYS: tuple[tuple[str, Any], ...] = (
@@ -83,6 +89,42 @@ def pick_multicast_endpoint() -> tuple[str, int]:
     rnd = random.SystemRandom()
     group = f"239.255.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}"
     return group, rnd.randrange(20000, 60000)
+
+
+def pick_multicast_pair() -> tuple[tuple[str, int], tuple[str, int]]:
+    """Two private endpoints: (board -> host, host -> board), distinct groups and ports.
+
+    On one multicast group every member also receives its own frames (the loopback copy):
+    the board would read and discard the four frames it sends per tick, and each send would
+    be delivered twice. One group per direction, each sent to by a socket that is not a
+    member (:func:`make_send_only`), delivers every frame once, to the other end only.
+    """
+    up = pick_multicast_endpoint()
+    down = pick_multicast_endpoint()
+    while down[0] == up[0] or down[1] == up[1]:
+        down = pick_multicast_endpoint()
+    return up, down
+
+
+def make_send_only(bus: Any) -> None:
+    """Stop a udp_multicast bus's socket from receiving (it stays able to send).
+
+    Leaves the group python-can joined and, on Linux, turns off IP_MULTICAST_ALL (which
+    would deliver other sockets' groups on the same port). Best effort: a socket that still
+    receives only fills its buffer, nobody reads it.
+    """
+    mc = getattr(bus, "_multicast", None)
+    sock = getattr(mc, "_socket", None)
+    group = getattr(mc, "group", None)
+    if not isinstance(sock, socket.socket) or not isinstance(group, str):
+        return
+    with contextlib.suppress(OSError):
+        request = socket.inet_aton(group) + socket.inet_aton("0.0.0.0")
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, request)
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
+    with contextlib.suppress(OSError):
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
 
 
 def enlarge_receive_buffer(bus: Any) -> None:
@@ -137,15 +179,22 @@ def _serve(conn: Connection, truth_fd: int, spec: Mapping[str, Any]) -> None:
             if spec["kind"] == "can":
                 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 
+                # it listens on the host's group and sends to its own (pick_multicast_pair)
                 emulator = CanDeviceEmulator(
                     model,
-                    spec["channel"],
+                    spec["rx_channel"],
                     fd=spec["fd"],
                     interface="udp_multicast",
-                    bus_kwargs={"port": spec["port"], "fd": spec["fd"]},
+                    bus_kwargs={"port": spec["rx_port"], "fd": spec["fd"]},
+                    tx_bus_kwargs={
+                        "channel": spec["channel"],
+                        "port": spec["port"],
+                        "fd": spec["fd"],
+                    },
                     **options,
                 )
                 enlarge_receive_buffer(emulator._bus)
+                make_send_only(emulator._tx_bus)
                 info: dict[str, Any] = {}
             else:
                 from continuum_wrench.sim_backend.devices.serial_device import (
@@ -218,6 +267,8 @@ class BoardProcess:
         *,
         channel: str = "",
         port: int = 0,
+        rx_channel: str = "",
+        rx_port: int = 0,
         fd: bool = False,
         baud: int | None = None,
     ) -> None:
@@ -230,8 +281,10 @@ class BoardProcess:
             "n_segments": n_segments,
             "sim_options": dict(sim_options),
             "emulator_options": dict(emulator_options or {}),
-            "channel": channel,
+            "channel": channel,  # the board sends here (the host listens)
             "port": port,
+            "rx_channel": rx_channel,  # the board listens here (the host sends)
+            "rx_port": rx_port,
             "fd": fd,
             "baud": baud,
         }

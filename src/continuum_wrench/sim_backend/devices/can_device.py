@@ -46,6 +46,7 @@ class CanDeviceEmulator(DeviceEmulator):
         fd: bool = False,
         interface: str = "virtual",
         bus_kwargs: Mapping[str, Any] | None = None,
+        tx_bus_kwargs: Mapping[str, Any] | None = None,
         **kwargs: object,
     ) -> None:
         super().__init__(model, **kwargs)  # type: ignore[arg-type]
@@ -61,6 +62,16 @@ class CanDeviceEmulator(DeviceEmulator):
             base + id_offset for base in (ID_HOST_COMMAND, ID_HOST_HEARTBEAT, ID_ACT_SETPOINT)
         )
         self._bus: can.BusABC | None = can.Bus(interface=interface, channel=channel, **opts)
+        #: a second bus object to send on (``tx_bus_kwargs``: its channel and options), for
+        #: a transport whose directions are separate sockets; else frames go on ``_bus``
+        self._tx_bus: can.BusABC | None = None
+        if tx_bus_kwargs is not None:
+            tx = {"receive_own_messages": False, **tx_bus_kwargs}
+            try:
+                self._tx_bus = can.Bus(interface=interface, **tx)
+            except BaseException:
+                self._bus.shutdown()
+                raise
         self._bus_lock = threading.Lock()
 
     def _receive(self) -> list[Message]:
@@ -77,7 +88,7 @@ class CanDeviceEmulator(DeviceEmulator):
         return out
 
     def _send(self, msg: Message) -> bool:
-        bus = self._bus
+        bus = self._tx_bus or self._bus
         if bus is None:
             return False
         ok = True
@@ -101,6 +112,8 @@ class CanDeviceEmulator(DeviceEmulator):
     def _close_transport(self) -> None:
         with self._bus_lock:
             bus, self._bus = self._bus, None
-        if bus is not None:
-            with contextlib.suppress(Exception):
-                bus.shutdown()
+            tx, self._tx_bus = self._tx_bus, None
+        for b in (tx, bus):
+            if b is not None:
+                with contextlib.suppress(Exception):
+                    b.shutdown()
