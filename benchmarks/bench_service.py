@@ -1,6 +1,8 @@
 """The acquisition service at 1 kHz on ``sim://`` with recording and ``--save-view`` on.
 
-Measures sample gaps, sample-to-estimate latency (p50/p99/max), the service process's CPU
+Measures sample gaps, sample-to-estimate latency (p50/p99/max; ``wire_latency_us`` from the
+bus's receive time of the sample's last frame, so with the wait before the loop read it),
+the service process's CPU
 fraction, the simulated board's CPU (its own process), sink drops, then replays the
 recording with ``--speed max`` (x real time, bit-exactness), without and with ``--out``.
 Baseline measured in the same run: the backend alone (samples read and dropped, no
@@ -116,6 +118,7 @@ def main() -> None:
             "faults": s["faults"],
             "hold_reasons": s["hold_reasons"],
             "latency_us": s["latency_us"],
+            "wire_latency_us": s.get("wire_latency_us"),
             "cpu_fraction": s["cpu_fraction"],
             "sink_drops": s["sink_drops"],
             "backend_close": s["backend_close"],

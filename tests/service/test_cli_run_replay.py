@@ -30,6 +30,7 @@ def test_run_with_the_packaged_demo_scenario_then_replay_it(tmp_path, capsys):
     for key in ("samples", "gaps", "latency_us", "cpu_s", "sink_drops"):
         assert key in summary
     assert set(summary["latency_us"]) >= {"p50", "p99", "max"}
+    assert summary["wire_latency_us"] is None  # a serial byte stream has no frame stamps
     with open_recording(rec) as r:
         assert "mass_g = 25.0" in r.attachments["scenario.toml"].decode()
         assert r.info.run_params["scenario"] == "demo"

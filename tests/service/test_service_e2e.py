@@ -117,6 +117,12 @@ def test_every_topic_is_recorded_once_per_sample(weighed):
     assert summary["samples"] > 1000
     assert summary["sink_drops"] == 0
     assert json.loads(stats.read_text())["samples"] == summary["samples"]
+    wire = summary["wire_latency_us"]
+    if url == "sim://":  # CAN frames carry the bus's receive time; the wait is included
+        assert set(wire) >= {"p50", "p99", "max"}
+        assert wire["p50"] >= summary["latency_us"]["p50"]
+    else:
+        assert wire is None
     with open_recording(rec) as r:
         assert r.complete
         counts = r.counts

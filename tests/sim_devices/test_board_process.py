@@ -168,3 +168,23 @@ def test_each_direction_has_its_own_group_and_a_sender_hears_nothing_of_its_own(
     finally:
         for b in buses:
             b.shutdown()
+
+
+@pytest.mark.parametrize("url", ["sim://", "sim://?process=0", "sim+serial://"])
+def test_samples_carry_the_links_receive_time_on_the_host_clock(url):
+    async def main():
+        b = open_backend(url)
+        await b.open()
+        try:
+            return [await b.read_sample() for _ in range(50)]
+        finally:
+            await b.close()
+
+    samples = asyncio.run(main())
+    if url.startswith("sim+serial"):
+        assert all(s.wire_ns is None for s in samples)  # a byte stream has no frame stamps
+        return
+    waits = [s.stamp_ns - s.wire_ns for s in samples]
+    # the monotonic clock, as stamp_ns (not the wall clock python-can stamps with)
+    assert all(0 <= w < 1_000_000_000 for w in waits)
+    assert sorted(s.wire_ns for s in samples) == [s.wire_ns for s in samples]

@@ -120,6 +120,10 @@ class Sample:
     #: the actuator positions the host knew when the sample arrived (None before the first
     #: feedback): a loop that runs behind pairs each sample with its own positions
     positions_m: tuple[float, ...] | None = None
+    #: host monotonic clock when the sample's last frame reached this host (the link's
+    #: receive timestamp: the kernel's for a CAN socket), None if the link cannot tell.
+    #: ``stamp_ns`` - ``wire_ns`` is the time the sample waited before the host read it
+    wire_ns: int | None = None
 
     @property
     def saturated(self) -> np.ndarray:
@@ -187,6 +191,7 @@ class Backend(abc.ABC):
         self.stats = LinkStats()
         self.device = DeviceStatus()
         self._n = CHANNELS_PER_SEGMENT * self.config.n_segments
+        self._wire_ns: int | None = None  # set by _deliver for the sample being handled
         self._reset_stream()
 
     def _reset_stream(self) -> None:
@@ -463,17 +468,27 @@ class Backend(abc.ABC):
             except DisconnectedError as exc:
                 self._disconnect(exc)
                 return
-            self._deliver(msgs)
+            self._deliver(msgs, self._received_wire_ns())
 
-    def _deliver(self, msgs: list[Message]) -> None:
+    def _received_wire_ns(self) -> list[int | None] | None:
+        """Per message of the last ``_receive``, its frames' receive time (None: unknown)."""
+        return None
+
+    def _deliver(self, msgs: list[Message], wire_ns: Sequence[int | None] | None = None) -> None:
         """Handle messages that arrived together (one stamp), then watch the heartbeat.
 
         Drivers whose bytes arrive through a loop callback call this from the callback
         directly (one hand-over less per sample); their ``_receive`` then only waits.
+        ``wire_ns`` (one per message, host monotonic clock) is when each message's last
+        frame reached the host, for links that timestamp their frames.
         """
         now = self._clock()
-        for m in msgs:
+        for i, m in enumerate(msgs):
+            if wire_ns is not None and isinstance(m, LoadCellSample):
+                w = wire_ns[i]
+                self._wire_ns = None if w is None else min(w, now)
             self._handle(m, now)
+        self._wire_ns = None
         self._sync_decoder_stats()
         self._check_heartbeat(now)
 
@@ -554,6 +569,7 @@ class Backend(abc.ABC):
             lost,
             tuple(i for i, f in enumerate(flags) if f & 3),
             self.device.positions_m,
+            self._wire_ns,
         )
         q.put_nowait(sample)
 

@@ -54,6 +54,7 @@ class CanBackend(Backend):
         self._fd = -1
         self._loop: asyncio.AbstractEventLoop | None = None
         self._rx_error: DisconnectedError | None = None
+        self._wire: list[int | None] | None = None  # of the last _receive's messages
 
     def _budget(self) -> LinkBudget:
         return can_budget(
@@ -115,7 +116,9 @@ class CanBackend(Backend):
             self._rx_error = DisconnectedError(f"{self.url}: receive failed: {exc}")
             reader.buffer.put_nowait(None)  # wake the receiver, which raises it
         if raw:  # decoded and handled here: no hand-over to the receiver task
-            self._deliver(self._decode(raw))
+            wire: list[int | None] = []
+            msgs = self._decode(raw, wire)
+            self._deliver(msgs, wire)
 
     def _stop_reader(self) -> None:
         if self._fd >= 0 and self._loop is not None:
@@ -166,15 +169,30 @@ class CanBackend(Backend):
             raw.append(q.get_nowait())
         if self._rx_error is not None:
             raise self._rx_error
-        return self._decode([m for m in raw if m is not None])
+        self._wire = []
+        return self._decode([m for m in raw if m is not None], self._wire)
 
-    def _decode(self, raw: list[can.Message]) -> list[Message]:
+    def _received_wire_ns(self) -> list[int | None] | None:
+        wire, self._wire = self._wire, None
+        return wire
+
+    def _decode(
+        self, raw: list[can.Message], wire_ns: list[int | None] | None = None
+    ) -> list[Message]:
+        """Messages completed by these frames; ``wire_ns`` gets, per message, the bus's
+        receive time of its last frame on the monotonic clock (python-can stamps frames on
+        the wall clock: the kernel's receive time on socket buses)."""
         out: list[Message] = []
+        offset = time.time_ns() - time.monotonic_ns()
         for m in raw:
             if m.is_error_frame or m.is_remote_frame or m.is_extended_id:
                 self.decoder.stats.foreign += 1
                 continue
-            out += self.decoder.feed(CanFrame(m.arbitration_id, bytes(m.data), m.is_fd))
+            got = self.decoder.feed(CanFrame(m.arbitration_id, bytes(m.data), m.is_fd))
+            if got:
+                out += got
+                if wire_ns is not None:
+                    wire_ns += [int(m.timestamp * 1e9) - offset if m.timestamp else None] * len(got)
         return out
 
     def _decoder_errors(self) -> dict[str, int]:

@@ -44,12 +44,18 @@ from continuum_wrench.errors import (
     SafetyError,
 )
 
-#: time given to each in-loop sink after a cycle when no sample waits / when samples wait
-#: (the recorder needs about 60 us per 1 kHz cycle: either keeps up with room to spare)
-SINK_SLICE_S = 300e-6
-SINK_SLICE_BUSY_S = 120e-6
+#: time given to each in-loop sink after a cycle: when no sample waits, or, while samples
+#: wait, only to a sink with more than SINK_BACKLOG_RECORDS queued. The recorder needs about
+#: 60 us per 1 kHz cycle, so it keeps up with room to spare; measured on the 2-core VM with
+#: recording and view (12 s runs, 3 each): 120 us gave a wire-to-estimate p99 of 3.1-3.4 ms,
+#: 300 us 3.6-4.5 ms (a sample that arrives during the slice waits for its end)
+SINK_SLICE_S = 120e-6
 #: while samples wait, in-loop sinks run only once this many records are queued for them
 SINK_BACKLOG_RECORDS = 2000
+#: while samples wait, the loop yields to the other tasks once per this many cycles, not
+#: after every one (a loop iteration per sample slows the catch-up after a stall; measured:
+#: wire-to-estimate p99 3.1-3.7 ms against 3.4-4.3 ms when yielding after every cycle)
+BACKLOG_CYCLES_PER_YIELD = 4
 
 
 class Sink(Protocol):
@@ -80,19 +86,15 @@ class RunStats:
     stopped_ns: int = 0
     cpu_s: float = 0.0
     latencies_ns: array = field(default_factory=lambda: array("q"))
+    #: estimate published - the sample's last frame at the host (links that stamp frames)
+    wire_latencies_ns: array = field(default_factory=lambda: array("q"))
     sink_drops: int = 0
     sink_errors: int = 0
     holding: bool = False
     hold_reasons: list[str] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
-        lat = (
-            np.frombuffer(self.latencies_ns, dtype=np.int64) / 1e3
-            if self.latencies_ns
-            else np.zeros(0)
-        )
         wall = max((self.stopped_ns - self.started_ns) * 1e-9, 1e-9)
-        pct = (lambda q: float(np.percentile(lat, q))) if lat.size else (lambda q: math.nan)
         return {
             "samples": self.samples,
             "gaps": self.gaps,
@@ -101,12 +103,12 @@ class RunStats:
             "events": self.events,
             "duration_s": wall,
             "rate_hz": self.samples / wall,
-            "latency_us": {
-                "p50": pct(50),
-                "p99": pct(99),
-                "max": pct(100),
-                "mean": float(lat.mean()) if lat.size else math.nan,
-            },
+            "latency_us": _percentiles_us(self.latencies_ns),
+            # from the link's receive time of the sample's last frame (CAN: the kernel's),
+            # so it includes the wait before the loop read it; absent on a link without
+            "wire_latency_us": (
+                _percentiles_us(self.wire_latencies_ns) if self.wire_latencies_ns else None
+            ),
             "cpu_s": self.cpu_s,
             "cpu_fraction": self.cpu_s / wall,
             "sink_drops": self.sink_drops,
@@ -114,6 +116,17 @@ class RunStats:
             "holding": self.holding,
             "hold_reasons": self.hold_reasons,
         }
+
+
+def _percentiles_us(values_ns: array) -> dict[str, float]:
+    lat = np.frombuffer(values_ns, dtype=np.int64) / 1e3 if values_ns else np.zeros(0)
+    pct = (lambda q: float(np.percentile(lat, q))) if lat.size else (lambda q: math.nan)
+    return {
+        "p50": pct(50),
+        "p99": pct(99),
+        "max": pct(100),
+        "mean": float(lat.mean()) if lat.size else math.nan,
+    }
 
 
 class AcquisitionService:
@@ -241,6 +254,7 @@ class AcquisitionService:
                 st.started_ns, "START", f"acquisition started on {self.backend.url}"
             )
         )
+        since_yield = 0
         try:
             while not self._stop.is_set():
                 if deadline is not None and self.clock() >= deadline:
@@ -263,8 +277,12 @@ class AcquisitionService:
                 if self._idle_sinks:
                     self._run_idle_sinks()
                 # a backlog of queued samples must not starve the other tasks (heartbeat,
-                # receive, the caller's moves): yield once per cycle
-                await asyncio.sleep(0)
+                # receive, the caller's moves): yield once per cycle, or, while samples
+                # wait, every few cycles (a loop iteration per sample slows the catch-up)
+                since_yield += 1
+                if since_yield >= BACKLOG_CYCLES_PER_YIELD or not self.backend.pending_samples:
+                    since_yield = 0
+                    await asyncio.sleep(0)
         finally:
             await self._hold_motion()
             st.stopped_ns = self.clock()
@@ -348,6 +366,9 @@ class AcquisitionService:
             self._publish_event(ev)
         done = self.clock()
         st.latencies_ns.append(done - stamp)
+        wire = sample.wire_ns
+        if wire is not None:
+            st.wire_latencies_ns.append(done - wire)
         pub("/timing", stamp, {"arrival_ns": stamp, "published_ns": done, "seq": sample.seq})
         if self.status is not None and done - self._last_status_ns >= self.status_period_ns:
             self._status_line(done)
@@ -433,7 +454,7 @@ class AcquisitionService:
             if not behind:
                 sink.run_pending(SINK_SLICE_S)
             elif sink.pending > SINK_BACKLOG_RECORDS:  # catching up, but keep it bounded
-                sink.run_pending(SINK_SLICE_BUSY_S)
+                sink.run_pending(SINK_SLICE_S)
 
     def _publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         for sink in self.sinks:
