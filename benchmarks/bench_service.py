@@ -121,6 +121,10 @@ def main() -> None:
             "wire_latency_us": s.get("wire_latency_us"),
             "cpu_fraction": s["cpu_fraction"],
             "sink_drops": s["sink_drops"],
+            "sinks": {
+                x["name"]: {k: x[k] for k in ("published", "written", "dropped")}
+                for x in s["sinks"]
+            },
             "backend_close": s["backend_close"],
             "mcap_bytes": rec.stat().st_size,
             "rrd_bytes": view.stat().st_size,

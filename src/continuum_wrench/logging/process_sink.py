@@ -53,7 +53,7 @@ class ChildProcessSink:
         topics: Iterable[str] | None = None,
         min_period_s: Mapping[str, float] | None = None,
         batch_s: float = 0.02,
-        max_batches: int = 64,
+        max_batches: int = 512,
     ) -> None:
         if ":" not in factory:
             raise InputError(f"factory must be 'module:callable', got {factory!r}")
