@@ -212,3 +212,33 @@ def test_fast_replay_decoders_agree_with_the_generic_ros2_decoder(tmp_path):
     with Recording(path) as fast, Recording(path, fast_decode=False) as generic:
         a, b = list(fast.iter()), list(generic.iter())
     assert a == b and len(a) == 200 * 7 + 2 + 2 * len(teleop_cycle(0))
+
+
+def test_a_failing_file_thread_stops_the_recording_at_the_next_publish(tmp_path):
+    import os
+    import threading
+
+    from continuum_wrench.errors import RecordingStoppedError
+
+    path = tmp_path / "broken.mcap"
+    rec = McapRecorder(path, INFO, chunk_size=1024)
+    stream = rec._file.stream
+    os.close(stream._fd)  # the disk goes away under the file thread: EBADF on its next write
+    stream._fd = os.open(os.devnull, os.O_RDONLY)  # a descriptor that refuses writes
+    waited = threading.Event()
+
+    def wait():
+        try:
+            stream.drain(None)  # must wake on the error, not wait forever
+        except OSError:
+            pass
+        waited.set()
+
+    with pytest.raises(RecordingStoppedError, match="errno"):
+        for i in range(2000):  # chunks fill, the thread fails, a later publish raises
+            rec.publish("/events", T0 + i * 1_000_000, EVENTS[0])
+    t = threading.Thread(target=wait, daemon=True)
+    t.start()
+    assert waited.wait(10)
+    assert rec.failed is not None and rec.stats()["failed"]
+    rec.close()

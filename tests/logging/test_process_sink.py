@@ -77,3 +77,23 @@ def test_bad_factories_fail_at_construction(tmp_path):
         ChildProcessSink("nosuchmodule:Sink")
     with pytest.raises(InputError):  # the recorder's own typed error, raised in the child
         ChildProcessSink(RECORDER, {"path": str(tmp_path / "x.mcap"), "chunk_size": -1})
+
+
+def test_records_for_a_child_that_died_are_counted_as_dropped(tmp_path):
+    import signal
+    import time
+
+    sink = ChildProcessSink(RECORDER, {"path": str(tmp_path / "dead.mcap")}, batch_s=0.001)
+    errors = 0
+    for k in range(400):
+        if k == 100:
+            os.kill(sink.pid, signal.SIGKILL)
+            time.sleep(0.2)
+        try:
+            sink.publish("/wrench/estimate", 1_000_000_000 + k * 1_000_000, _wrench(k))
+        except ChildSinkError:
+            errors += 1
+    sink.close()  # the death was reported by publish(); close only counts what is left
+    assert errors >= 1
+    # every record publish() took is either sent or counted as dropped
+    assert sink.sent + sink.dropped == 400 and sink.dropped > 0

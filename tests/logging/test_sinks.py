@@ -263,3 +263,39 @@ def test_idle_time_sink_drives_a_real_recorder_whose_writes_run_in_their_own_thr
     assert s.stats()["dropped"] == 0 and s.stats()["errors"] == 0
     with open_recording(path) as r:
         assert r.complete and set(r.counts.values()) == {300}
+
+
+class DropsHalf:
+    """Accepts every record and then keeps only every other one (a viewer falling behind)."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def publish(self, topic, stamp_ns, record):
+        self.n += 1
+
+    def stats(self):
+        return {"dropped": self.n // 2}
+
+    def close(self):
+        pass
+
+
+def test_idle_time_sink_counts_what_its_inner_sink_dropped_once_and_as_dropped():
+    s = IdleTimeSink(DropsHalf(), 100)
+    for i in range(10):
+        s.publish("/timing", i, {})
+    s.close()
+    st = s.stats()
+    assert st["published"] == 10 and st["dropped_by_inner"] == 5
+    assert st["written"] == 5 and st["dropped"] == 5
+    assert st["written"] + st["errors"] + st["dropped"] == st["published"]
+
+
+def test_idle_time_sink_counts_records_published_while_it_closes():
+    s = IdleTimeSink(Slow(), 100)
+    s.publish("/timing", 0, {})
+    s.close()
+    s.publish("/timing", 1, {})  # after close: counted as dropped at once
+    st = s.stats()
+    assert st["published"] == 2 and st["written"] == 1 and st["dropped"] == 1

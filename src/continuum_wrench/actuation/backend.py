@@ -66,6 +66,8 @@ from continuum_wrench.errors import (
 __all__ = ["Backend", "BackendConfig", "DeviceStatus", "LinkStats", "Sample"]
 
 ClockNs = Callable[[], int]
+#: a link's receive stamp older than this, or in the future, is not taken as the sample's
+WIRE_STAMP_WINDOW_NS = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -486,7 +488,10 @@ class Backend(abc.ABC):
         for i, m in enumerate(msgs):
             if wire_ns is not None and isinstance(m, LoadCellSample):
                 w = wire_ns[i]
-                self._wire_ns = None if w is None else min(w, now)
+                # a stamp from another clock (hardware, boot-relative) or a stepped wall
+                # clock is no receive time of this sample: rather none than a wrong one
+                ok = w is not None and now - WIRE_STAMP_WINDOW_NS <= w <= now
+                self._wire_ns = w if ok else None
             self._handle(m, now)
         self._wire_ns = None
         self._sync_decoder_stats()

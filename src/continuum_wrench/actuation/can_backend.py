@@ -183,6 +183,8 @@ class CanBackend(Backend):
         receive time of its last frame on the monotonic clock (python-can stamps frames on
         the wall clock: the kernel's receive time on socket buses)."""
         out: list[Message] = []
+        if self._clock is not time.monotonic_ns:  # stamps only on the clock they convert to
+            wire_ns = None
         offset = time.time_ns() - time.monotonic_ns()
         for m in raw:
             if m.is_error_frame or m.is_remote_frame or m.is_extended_id:

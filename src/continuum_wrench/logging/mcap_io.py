@@ -20,6 +20,7 @@ were published. Any malformed input is a ``LogFormatError`` naming the problem.
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import json
 import os
@@ -97,6 +98,8 @@ class RecordingInfo:
 #: bytes a recorder may have waiting for its file thread before it drops records instead
 #: (about half a minute of a 1 kHz recording: a disk that stalls that long is failing)
 MAX_WRITE_BACKLOG_BYTES = 16 * 1024 * 1024
+#: how long closing a recording waits for a disk that takes no data at all
+CLOSE_TIMEOUT_S = 30.0
 
 
 class _BackgroundFile:
@@ -114,6 +117,7 @@ class _BackgroundFile:
         self._pos = 0
         self.writes = 0
         self.backlog = 0
+        self.unwritten = 0  # bytes accepted that never reached the file (after an error)
         self._queue: deque[bytes] = deque()
         self._cv = threading.Condition()
         self._error: OSError | None = None
@@ -125,13 +129,21 @@ class _BackgroundFile:
         if self._error is not None:
             raise self._error
 
+    @property
+    def error(self) -> OSError | None:
+        """The error that stopped the writes, or None."""
+        return self._error
+
     def write(self, data: bytes) -> int:
         self._raise()
         b = bytes(data)
         with self._cv:
-            self._queue.append(b)
-            self.backlog += len(b)
-            self._cv.notify()
+            if self._error is None:  # else stopped meanwhile: counted in ``unwritten``
+                self._queue.append(b)
+                self.backlog += len(b)
+                self._cv.notify()
+            else:
+                self.unwritten += len(b)
         self._pos += len(b)
         self.writes += 1
         return len(b)
@@ -144,19 +156,23 @@ class _BackgroundFile:
                     self._cv.wait()
                 if not self._queue:
                     return
-                data = self._queue.popleft()
+                data = self._queue[0]
             try:
                 view = memoryview(data)
                 while view:
                     n = os.write(fd, view)
                     view = view[n:]
-            except OSError as exc:
-                self._error = exc
+            except BaseException as exc:
+                err = exc if isinstance(exc, OSError) else OSError(f"file thread: {exc!r}")
                 with self._cv:
+                    self._error = err
+                    self.unwritten += self.backlog  # never reaches the disk: reported
                     self._queue.clear()
                     self.backlog = 0
+                    self._cv.notify_all()
                 return
             with self._cv:
+                self._queue.popleft()
                 self.backlog -= len(data)
                 self._cv.notify_all()
 
@@ -169,19 +185,36 @@ class _BackgroundFile:
         self._raise()
 
     def drain(self, timeout_s: float | None = None) -> None:
-        """Wait until every queued byte is written (or the writes stopped)."""
+        """Wait until every queued byte has been handed to the OS (or the writes stopped)."""
         with self._cv:
-            self._cv.wait_for(lambda: not self._queue or self._error is not None, timeout_s)
+            self._cv.wait_for(lambda: self.backlog == 0 or self._error is not None, timeout_s)
         self._raise()
 
-    def close(self) -> None:
-        """Write what is queued, stop the thread and close the file; raises a write error."""
+    def close(self, timeout_s: float = CLOSE_TIMEOUT_S) -> None:
+        """Write what is queued, stop the thread and close the file; raises a write error.
+
+        A disk that takes nothing for ``timeout_s`` is an error (ETIMEDOUT): the thread is
+        left behind with its file descriptor rather than hang the caller."""
         if self._fd < 0:
             return
         with self._cv:
             self._closing = True
             self._cv.notify_all()
-        self._thread.join()
+        deadline = time.monotonic() + timeout_s
+        last = self.backlog
+        while True:
+            self._thread.join(0.5)
+            if not self._thread.is_alive():
+                break
+            now = time.monotonic()
+            if self.backlog != last:  # still writing: wait on
+                last, deadline = self.backlog, now + timeout_s
+            elif now >= deadline:
+                self._fd = -1
+                self._error = self._error or OSError(
+                    errno.ETIMEDOUT, f"the disk took no data for {timeout_s:.0f} s"
+                )
+                self._raise()
         fd, self._fd = self._fd, -1
         os.close(fd)
         self._raise()
@@ -337,6 +370,7 @@ class McapRecorder:
         self._bad_records = 0
         self._paths: list[Path] = []
         self._bytes_closed = 0
+        self._unwritten_closed = 0
         self._failed: RecordingStoppedError | None = None
         self._closed = False
         self._chunk_t0: int | None = None
@@ -368,6 +402,9 @@ class McapRecorder:
             raise self._failed
         if self._closed:
             raise RecordingError(f"recorder for {self._base} is closed")
+        f = self._file
+        if f is not None and f.stream.error is not None:  # seen now, not at the next chunk
+            self._guard(f.stream.flush)
         if topic not in self._topics:
             if topic in DISPLAY_TOPICS or topic in TOPICS:
                 self._skipped[topic] += 1
@@ -411,6 +448,9 @@ class McapRecorder:
             "skipped": dict(self._skipped),
             "bad_records": self._bad_records,
             "bytes": self._bytes_closed + current,
+            # accepted but never on disk: what the file thread held when a write failed
+            "unwritten_bytes": self._unwritten_closed
+            + (self._file.stream.unwritten if self._file is not None else 0),
             "files": [str(p) for p in self._paths],
             "failed": str(self._failed) if self._failed is not None else None,
         }
@@ -471,6 +511,7 @@ class McapRecorder:
         assert self._file is not None
         self._file.writer.finish()
         self._bytes_closed += self._file.stream.tell()
+        self._unwritten_closed += self._file.stream.unwritten
         self._file.stream.close()
 
     def _encoder(self, s: TopicSpec) -> Callable[[Any], bytes]:

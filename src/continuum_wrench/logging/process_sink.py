@@ -98,7 +98,10 @@ class ChildProcessSink:
         outbox = self._outbox
         while True:
             while outbox:
-                data, n = outbox[0]
+                try:
+                    data, n = outbox[0]
+                except IndexError:  # emptied by the caller (the child is gone)
+                    break
                 conn = self._conn
                 if conn is None or self._send_error is not None:
                     return
@@ -107,7 +110,8 @@ class ChildProcessSink:
                 except (EOFError, OSError) as exc:
                     self._send_error = exc
                     return
-                outbox.popleft()
+                with contextlib.suppress(IndexError):
+                    outbox.popleft()
                 self.sent += n
             if self._draining and not outbox:
                 return
@@ -143,18 +147,21 @@ class ChildProcessSink:
         """Thin, batch and (every ``batch_s`` of log time) send to the child."""
         if self.topics is not None and topic not in self.topics:
             return
-        if self._batch_t0 is not None and stamp_ns - self._batch_t0 >= self._batch_ns:
-            self._flush()  # due, whether or not this record passes the thinning
+        # due, whether or not this record passes the thinning; flushed after it is batched,
+        # so that a failing flush counts it with its batch instead of losing it
+        due = self._batch_t0 is not None and stamp_ns - self._batch_t0 >= self._batch_ns
         period = self._min_ns.get(topic)
-        if period:
-            last = self._last.get(topic)
-            if last is not None and stamp_ns - last < period:
-                self.thinned += 1
-                return
-            self._last[topic] = stamp_ns
-        self._batch.append((topic, stamp_ns, record))
-        if self._batch_t0 is None:
-            self._batch_t0 = stamp_ns
+        last = self._last.get(topic) if period else None
+        if period and last is not None and stamp_ns - last < period:
+            self.thinned += 1
+        else:
+            if period:
+                self._last[topic] = stamp_ns
+            self._batch.append((topic, stamp_ns, record))
+            if self._batch_t0 is None:
+                self._batch_t0 = stamp_ns
+        if due:
+            self._flush()
 
     def _flush(self) -> None:
         batch, self._batch, self._batch_t0 = self._batch, [], None
@@ -162,6 +169,7 @@ class ChildProcessSink:
             return
         conn = self._conn
         if conn is None:
+            self.dropped += len(batch)  # accepted by publish(): counted, not lost silently
             raise ChildSinkError(f"the child running {self.factory} is closed")
         errors: list[str] = []
         try:
@@ -172,6 +180,8 @@ class ChildProcessSink:
                 if status == "errors":
                     errors += payload
         except (EOFError, OSError) as exc:
+            self.dropped += len(batch) + sum(n for _, n in self._outbox)
+            self._outbox.clear()
             self._gone()
             raise ChildSinkError(f"the child running {self.factory} is gone ({exc})") from exc
         if len(self._outbox) >= self._max_batches:
@@ -201,8 +211,6 @@ class ChildProcessSink:
                         f"the child running {self.factory} took no batch for "
                         f"{CLOSE_TIMEOUT_S:.0f} s"
                     )
-            self.dropped += sum(n for _, n in self._outbox)
-            self._outbox.clear()
             if conn is not None and self._send_error is None:
                 conn.send(("close", None))
                 deadline = time.monotonic() + CLOSE_TIMEOUT_S
@@ -220,6 +228,10 @@ class ChildProcessSink:
         except (EOFError, OSError) as exc:
             raise ChildSinkError(f"the child running {self.factory} died at close") from exc
         finally:
+            # batches never handed over (the child was gone or stuck) are counted
+            self.dropped += sum(n for _, n in self._outbox) + len(self._batch)
+            self._outbox.clear()
+            self._batch = []
             self._conn = None
             if conn is not None:
                 conn.close()

@@ -289,20 +289,22 @@ class IdleTimeSink:
         self._items: deque[tuple[str, int, Mapping[str, Any]]] = deque()
         self._on_error = on_error
         self._published: Counter[str] = Counter()
-        self._dropped: Counter[str] = Counter()
+        self._dropped: Counter[str] = Counter()  # by the publishing thread only
+        self._dropped_run: Counter[str] = Counter()  # by run_pending / close
         self._written = 0
         self._errors = 0
         self._error_types: set[type] = set()
         self._last_error: BaseException | None = None
         self._failed: BaseException | None = None
         self._closed = False
+        self._closing = False
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         """Queue one record; a full queue or a closed/failed sink counts a drop."""
         if self.topics is not None and topic not in self.topics:
             return
         self._published[topic] += 1
-        if self._closed or self._failed is not None or len(self._items) >= self.maxsize:
+        if self._closing or self._failed is not None or len(self._items) >= self.maxsize:
             self._dropped[topic] += 1
             return
         self._items.append((topic, stamp_ns, record))
@@ -329,8 +331,11 @@ class IdleTimeSink:
                 break
             topic, stamp_ns, record = items.popleft()
             n += 1
-            if self._failed is not None or getattr(inner, "congested", False):
-                self._dropped[topic] += 1
+            # at close a congested inner sink is waited for (its close drains it), not dropped
+            if self._failed is not None or (
+                not self._closing and getattr(inner, "congested", False)
+            ):
+                self._dropped_run[topic] += 1
                 continue
             try:
                 inner.publish(topic, stamp_ns, record)
@@ -362,24 +367,36 @@ class IdleTimeSink:
         if self._closed:
             return
         self._closed = True
+        self._closing = True  # from now on publish() counts drops
         self.run_pending(None)
         try:
             self.inner.close()
         except Exception as exc:
             self._error(exc)
+        # a record published by another thread while this ran is counted, not stranded
+        while True:
+            try:
+                topic = self._items.popleft()[0]
+            except IndexError:
+                break
+            self._dropped_run[topic] += 1
 
     def stats(self) -> dict[str, Any]:
         """published/written/dropped/errors counts, last error text, queue depth."""
-        dropped = Counter(self._dropped)
+        dropped = self._dropped + self._dropped_run
+        # an inner sink that drops what it accepted (a viewer child that fell behind) says
+        # so in its own stats: those records count as dropped, not written
         inner_stats = getattr(self.inner, "stats", None)
         extra = inner_stats() if callable(inner_stats) else {}
         inner_dropped = int(extra.get("dropped", 0)) if isinstance(extra, dict) else 0
+        inner_dropped = min(inner_dropped, self._written)
         return {
             "name": self.name,
             "published": sum(self._published.values()),
-            "written": self._written,
+            "written": self._written - inner_dropped,
             "dropped": sum(dropped.values()) + inner_dropped,
             "dropped_by_topic": dict(dropped),
+            "dropped_by_inner": inner_dropped,
             "errors": self._errors,
             "last_error": None if self._last_error is None else repr(self._last_error),
             "failed": None if self._failed is None else str(self._failed),

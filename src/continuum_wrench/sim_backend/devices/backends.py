@@ -284,11 +284,13 @@ class SimCanBackend(_SimMixin, CanBackend):
                     port=self._down_port,
                     fd=self.fd,
                 )
-            except (can.CanError, OSError) as exc:
-                await self._close_link()
-                raise BackendUnavailableError(
-                    f"{self.url}: cannot open the host-to-board bus ({exc})"
-                ) from exc
+            except BaseException as exc:
+                await self._close_link()  # the receive bus, its reader and the board
+                if isinstance(exc, (can.CanError, OSError, ValueError)):
+                    raise BackendUnavailableError(
+                        f"{self.url}: cannot open the host-to-board bus ({exc})"
+                    ) from exc
+                raise
             make_send_only(self._tx_bus)
 
     async def _close_link(self) -> None:

@@ -28,6 +28,7 @@ import os
 import random
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -121,8 +122,9 @@ def make_send_only(bus: Any) -> None:
     with contextlib.suppress(OSError):
         request = socket.inet_aton(group) + socket.inet_aton("0.0.0.0")
         sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, request)
-    with contextlib.suppress(OSError):
-        sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
+    if sys.platform.startswith("linux"):  # IP_MULTICAST_ALL (49): not in socket on 3.11
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
     with contextlib.suppress(OSError):
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
 
