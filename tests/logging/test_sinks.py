@@ -299,3 +299,17 @@ def test_idle_time_sink_counts_records_published_while_it_closes():
     s.publish("/timing", 1, {})  # after close: counted as dropped at once
     st = s.stats()
     assert st["published"] == 2 and st["written"] == 1 and st["dropped"] == 1
+
+
+def test_idle_time_sink_keeps_up_with_what_arrived_even_without_time_to_spare():
+    inner = Slow()
+    s = IdleTimeSink(inner, 10_000)
+    for i in range(30):
+        s.publish("/timing", i, {})
+    assert s.run_pending(0.0, keep_up=64) == 30  # all that arrived since the last turn
+    for i in range(100):
+        s.publish("/timing", 100 + i, {})
+    assert s.run_pending(0.0, keep_up=64) == 64  # capped: no unbounded burst
+    assert s.run_pending(0.0, keep_up=64) == 1  # nothing new since: one, as without keep_up
+    s.close()
+    assert len(inner.got) == 130

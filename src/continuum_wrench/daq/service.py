@@ -50,8 +50,13 @@ from continuum_wrench.errors import (
 #: recording and view (12 s runs, 3 each): 120 us gave a wire-to-estimate p99 of 3.1-3.4 ms,
 #: 300 us 3.6-4.5 ms (a sample that arrives during the slice waits for its end)
 SINK_SLICE_S = 120e-6
-#: while samples wait, in-loop sinks run only once this many records are queued for them
+#: while samples wait, in-loop sinks run only once this many records are queued for them,
+#: and then only for as many records as arrived since their last turn (at most
+#: SINK_KEEP_UP_RECORDS): the queue stops growing. Without that floor a loop that stayed
+#: behind for seconds on a slow VM let the recorder's queue fill (10,238 records dropped
+#: in one 60 s run)
 SINK_BACKLOG_RECORDS = 2000
+SINK_KEEP_UP_RECORDS = 64
 #: while samples wait, the loop yields to the other tasks once per this many cycles, not
 #: after every one (a loop iteration per sample slows the catch-up after a stall; measured:
 #: wire-to-estimate p99 3.1-3.7 ms against 3.4-4.3 ms when yielding after every cycle)
@@ -452,9 +457,10 @@ class AcquisitionService:
         behind = self.backend.pending_samples > 0
         for sink in self._idle_sinks:
             if not behind:
-                sink.run_pending(SINK_SLICE_S)
-            elif sink.pending > SINK_BACKLOG_RECORDS:  # catching up, but keep it bounded
-                sink.run_pending(SINK_SLICE_S)
+                sink.run_pending(SINK_SLICE_S, SINK_KEEP_UP_RECORDS)
+            elif sink.pending > SINK_BACKLOG_RECORDS:
+                # catching up: no time to spare, but the queue must not grow (and drop)
+                sink.run_pending(0.0, SINK_KEEP_UP_RECORDS)
 
     def _publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         for sink in self.sinks:

@@ -298,6 +298,7 @@ class IdleTimeSink:
         self._failed: BaseException | None = None
         self._closed = False
         self._closing = False
+        self._new = 0  # records queued since the last run_pending
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         """Queue one record; a full queue or a closed/failed sink counts a drop."""
@@ -308,6 +309,7 @@ class IdleTimeSink:
             self._dropped[topic] += 1
             return
         self._items.append((topic, stamp_ns, record))
+        self._new += 1
 
     @property
     def pending(self) -> int:
@@ -319,15 +321,20 @@ class IdleTimeSink:
         """The error that stopped the inner sink for good, or None."""
         return self._failed
 
-    def run_pending(self, budget_s: float | None) -> int:
+    def run_pending(self, budget_s: float | None, keep_up: int = 0) -> int:
         """Hand queued records to the inner sink for at most ``budget_s`` (None: all).
 
-        Returns how many records it took off the queue (written, dropped or errored)."""
+        At least one record, and with ``keep_up`` at least as many as were queued since the
+        last call (but no more than ``keep_up``): a caller with no time to spare still keeps
+        the queue from growing. Returns how many records it took off the queue (written,
+        dropped or errored)."""
         items, inner = self._items, self.inner
+        need = max(1, min(self._new, keep_up))
+        self._new = 0
         end = None if budget_s is None else time.perf_counter_ns() + int(budget_s * 1e9)
         n = 0
         while items:
-            if end is not None and n and time.perf_counter_ns() >= end:
+            if end is not None and n >= need and time.perf_counter_ns() >= end:
                 break
             topic, stamp_ns, record = items.popleft()
             n += 1
