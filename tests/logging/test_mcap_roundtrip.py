@@ -226,12 +226,13 @@ def test_a_failing_file_thread_stops_the_recording_at_the_next_publish(tmp_path)
     os.close(stream._fd)  # the disk goes away under the file thread: EBADF on its next write
     stream._fd = os.open(os.devnull, os.O_RDONLY)  # a descriptor that refuses writes
     waited = threading.Event()
+    raised: list[OSError] = []
 
     def wait():
         try:
             stream.drain(None)  # must wake on the error, not wait forever
-        except OSError:
-            pass
+        except OSError as exc:
+            raised.append(exc)
         waited.set()
 
     with pytest.raises(RecordingStoppedError, match="errno"):
@@ -239,6 +240,6 @@ def test_a_failing_file_thread_stops_the_recording_at_the_next_publish(tmp_path)
             rec.publish("/events", T0 + i * 1_000_000, EVENTS[0])
     t = threading.Thread(target=wait, daemon=True)
     t.start()
-    assert waited.wait(10)
+    assert waited.wait(10) and len(raised) == 1  # woke, and with the write error
     assert rec.failed is not None and rec.stats()["failed"]
     rec.close()

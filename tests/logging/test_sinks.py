@@ -194,8 +194,8 @@ def test_idle_time_sink_works_only_when_given_time_and_within_the_budget():
         s.publish("/timing", i, {})
         s.publish("/wrench/estimate", i, {})  # not one of its topics: not queued, not counted
     assert inner.got == [] and s.pending == 50  # nothing runs in publish()
-    n = s.run_pending(0.0045)  # about 4-5 records' worth; always at least one
-    assert 1 <= n <= 6 and len(inner.got) == n
+    n = s.run_pending(0.0045)  # each record takes >= 1 ms: the budget stops it by the 5th
+    assert 1 <= n <= 5 and len(inner.got) == n and s.pending == 50 - n
     assert s.run_pending(0.0) == 1  # a zero budget still makes progress
     s.close()
     assert inner.closed and [t for _, t in inner.got] == list(range(50))  # in order, all

@@ -44,7 +44,87 @@ YIELD_S = 0.0
 ErrorCallback = Callable[[str, BaseException], None]
 
 
-class QueuedSink:
+class _BoundedQueue:
+    """What both queue wrappers share: the bounded deque in front of ``inner``, its per-topic
+    counters, the error bookkeeping (``RecordingStoppedError`` fails the sink for good) and
+    the ``stats()`` layout. Subclasses decide who feeds the inner sink and when."""
+
+    def __init__(
+        self,
+        inner: Sink,
+        maxsize: int,
+        name: str | None,
+        on_error: ErrorCallback | None,
+        topics: Iterable[str] | None,
+    ) -> None:
+        if maxsize < 1:
+            raise InputError(f"maxsize must be >= 1, got {maxsize}")
+        self.inner = inner
+        self.name = name or type(inner).__name__
+        self.maxsize = maxsize
+        self.topics = None if topics is None else frozenset(topics)
+        self._items: deque[tuple[str, int, Mapping[str, Any]]] = deque()
+        self._on_error = on_error
+        self._published: Counter[str] = Counter()
+        self._dropped: Counter[str] = Counter()  # by the publishing thread only
+        self._written = 0
+        self._errors = 0
+        self._error_types: set[type] = set()
+        self._last_error: BaseException | None = None
+        self._failed: BaseException | None = None
+        self._closing = False
+        self._closed = False
+
+    def _accept(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> bool:
+        """Queue one record (True); a full queue or a closed/failed sink counts a drop."""
+        if self.topics is not None and topic not in self.topics:
+            return False
+        self._published[topic] += 1
+        if self._closing or self._failed is not None or len(self._items) >= self.maxsize:
+            self._dropped[topic] += 1
+            return False
+        self._items.append((topic, stamp_ns, record))
+        return True
+
+    @property
+    def failed(self) -> BaseException | None:
+        """The error that stopped the inner sink for good, or None."""
+        return self._failed
+
+    def _count_error(self, exc: BaseException) -> bool:
+        """Count an error of the inner sink; True if ``on_error`` should hear of it."""
+        self._errors += 1
+        self._last_error = exc
+        first = type(exc) not in self._error_types
+        self._error_types.add(type(exc))
+        if isinstance(exc, RecordingStoppedError):
+            self._failed = exc
+            first = True
+        return first
+
+    def _report(self, exc: BaseException, first_of_kind: bool) -> None:
+        if self._on_error is not None and first_of_kind:
+            try:
+                self._on_error(self.name, exc)
+            except Exception:  # a broken callback must not break the caller or the worker
+                pass
+
+    def _stats(self, dropped: Counter[str], written: int, **extra: Any) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "published": sum(self._published.values()),
+            "written": written,
+            "dropped": sum(dropped.values()) + int(extra.get("dropped_by_inner", 0)),
+            "dropped_by_topic": dict(dropped),
+            **extra,
+            "errors": self._errors,
+            "last_error": None if self._last_error is None else repr(self._last_error),
+            "failed": None if self._failed is None else str(self._failed),
+            "queued": len(self._items),
+        }
+
+
+class QueuedSink(_BoundedQueue):
     """Runs ``inner`` in its own thread behind a queue of at most ``maxsize`` records.
 
     ``publish`` never blocks and takes no lock: it appends to a deque (or counts a drop when
@@ -71,71 +151,32 @@ class QueuedSink:
         drain_period_s: float = 0.005,
         yield_every: int = 16,
     ) -> None:
-        if maxsize < 1:
-            raise InputError(f"maxsize must be >= 1, got {maxsize}")
         if not drain_period_s > 0:
             raise InputError(f"drain_period_s must be > 0, got {drain_period_s}")
-        self.inner = inner
-        self.name = name or type(inner).__name__
-        self.maxsize = maxsize
-        self.topics = None if topics is None else frozenset(topics)
-        self._items: deque[tuple[str, int, Mapping[str, Any]]] = deque()
+        super().__init__(inner, maxsize, name, on_error, topics)
         self._period = float(drain_period_s)
         self._yield_every = max(1, int(yield_every))
         self._kick = threading.Event()  # set by publish() when the worker idles, and by close()
         self._idle = False
-        self._on_error = on_error
         self._lock = threading.Lock()
-        self._published: Counter[str] = Counter()
-        self._dropped: Counter[str] = Counter()  # by the publishing thread only
         self._dropped_worker: Counter[str] = Counter()  # by the worker thread only
         self._dropped_abandoned: Counter[str] = Counter()  # by close() only
         self._in_flight: str | None = None  # topic of the record inside inner.publish
-        self._written = 0
-        self._errors = 0
-        self._error_types: set[type] = set()
-        self._last_error: BaseException | None = None
-        self._failed: BaseException | None = None
-        self._closing = False
-        self._closed = False
         self._abandoned = False
         self._thread = threading.Thread(target=self._run, name=f"sink-{self.name}", daemon=True)
         self._thread.start()
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         """Queue one record; a full queue or a closed/failed sink counts a drop."""
-        if self.topics is not None and topic not in self.topics:
-            return
-        self._published[topic] += 1
-        if self._closing or self._failed is not None or len(self._items) >= self.maxsize:
-            self._dropped[topic] += 1
-            return
-        self._items.append((topic, stamp_ns, record))
-        if self._idle:  # the worker sleeps until there is work: wake it (once)
-            self._idle = False
+        if self._accept(topic, stamp_ns, record) and self._idle:
+            self._idle = False  # the worker sleeps until there is work: wake it (once)
             self._kick.set()
-
-    @property
-    def failed(self) -> BaseException | None:
-        """The error that stopped the inner sink for good, or None."""
-        return self._failed
 
     def stats(self) -> dict[str, Any]:
         """published/written/dropped/errors counts, last error text, queue depth."""
         with self._lock:
-            published = dict(self._published)
-            dropped = dict(self._dropped + self._dropped_worker + self._dropped_abandoned)
-            return {
-                "name": self.name,
-                "published": sum(published.values()),
-                "written": self._written,
-                "dropped": sum(dropped.values()),
-                "dropped_by_topic": dropped,
-                "errors": self._errors,
-                "last_error": None if self._last_error is None else repr(self._last_error),
-                "failed": None if self._failed is None else str(self._failed),
-                "queued": len(self._items),
-            }
+            dropped = self._dropped + self._dropped_worker + self._dropped_abandoned
+            return self._stats(dropped, self._written)
 
     def close(self, timeout: float | None = 5.0) -> None:
         """Drain, close the inner sink and join the worker.
@@ -180,13 +221,6 @@ class QueuedSink:
                     return
                 self._dropped_abandoned[topic] += 1
 
-    def _report(self, exc: BaseException, first_of_kind: bool) -> None:
-        if self._on_error is not None and first_of_kind:
-            try:
-                self._on_error(self.name, exc)
-            except Exception:  # a broken callback must not kill the worker
-                pass
-
     def _run(self) -> None:
         items = self._items
         inner = self.inner
@@ -222,13 +256,7 @@ class QueuedSink:
                         if self._in_flight is None:  # close() counted it as dropped
                             continue
                         self._in_flight = None
-                        self._errors += 1
-                        self._last_error = exc
-                        first = type(exc) not in self._error_types
-                        self._error_types.add(type(exc))
-                        if isinstance(exc, RecordingStoppedError):
-                            self._failed = exc
-                            first = True
+                        first = self._count_error(exc)
                     self._report(exc, first)
                 else:
                     with self._lock:  # exactly one of this and _abandon() counts it
@@ -254,7 +282,7 @@ class QueuedSink:
             self._report(exc, True)
 
 
-class IdleTimeSink:
+class IdleTimeSink(_BoundedQueue):
     """Runs ``inner`` in the publishing thread, in the slices of time it gives away.
 
     ``publish`` appends to a bounded deque exactly as :class:`QueuedSink` does (a full queue
@@ -280,46 +308,19 @@ class IdleTimeSink:
         on_error: ErrorCallback | None = None,
         topics: Iterable[str] | None = None,
     ) -> None:
-        if maxsize < 1:
-            raise InputError(f"maxsize must be >= 1, got {maxsize}")
-        self.inner = inner
-        self.name = name or type(inner).__name__
-        self.maxsize = maxsize
-        self.topics = None if topics is None else frozenset(topics)
-        self._items: deque[tuple[str, int, Mapping[str, Any]]] = deque()
-        self._on_error = on_error
-        self._published: Counter[str] = Counter()
-        self._dropped: Counter[str] = Counter()  # by the publishing thread only
+        super().__init__(inner, maxsize, name, on_error, topics)
         self._dropped_run: Counter[str] = Counter()  # by run_pending / close
-        self._written = 0
-        self._errors = 0
-        self._error_types: set[type] = set()
-        self._last_error: BaseException | None = None
-        self._failed: BaseException | None = None
-        self._closed = False
-        self._closing = False
         self._new = 0  # records queued since the last run_pending
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         """Queue one record; a full queue or a closed/failed sink counts a drop."""
-        if self.topics is not None and topic not in self.topics:
-            return
-        self._published[topic] += 1
-        if self._closing or self._failed is not None or len(self._items) >= self.maxsize:
-            self._dropped[topic] += 1
-            return
-        self._items.append((topic, stamp_ns, record))
-        self._new += 1
+        if self._accept(topic, stamp_ns, record):
+            self._new += 1
 
     @property
     def pending(self) -> int:
         """Records queued and not yet handed to the inner sink."""
         return len(self._items)
-
-    @property
-    def failed(self) -> BaseException | None:
-        """The error that stopped the inner sink for good, or None."""
-        return self._failed
 
     def run_pending(self, budget_s: float | None, keep_up: int = 0) -> int:
         """Hand queued records to the inner sink for at most ``budget_s`` (None: all).
@@ -353,18 +354,7 @@ class IdleTimeSink:
         return n
 
     def _error(self, exc: BaseException) -> None:
-        self._errors += 1
-        self._last_error = exc
-        first = type(exc) not in self._error_types
-        self._error_types.add(type(exc))
-        if isinstance(exc, RecordingStoppedError):
-            self._failed = exc
-            first = True
-        if self._on_error is not None and first:
-            try:
-                self._on_error(self.name, exc)
-            except Exception:  # a broken callback must not break the caller
-                pass
+        self._report(exc, self._count_error(exc))
 
     def close(self, timeout: float | None = None) -> None:
         """Write what is queued, then close the inner sink (idempotent).
@@ -397,18 +387,7 @@ class IdleTimeSink:
         extra = inner_stats() if callable(inner_stats) else {}
         inner_dropped = int(extra.get("dropped", 0)) if isinstance(extra, dict) else 0
         inner_dropped = min(inner_dropped, self._written)
-        return {
-            "name": self.name,
-            "published": sum(self._published.values()),
-            "written": self._written - inner_dropped,
-            "dropped": sum(dropped.values()) + inner_dropped,
-            "dropped_by_topic": dict(dropped),
-            "dropped_by_inner": inner_dropped,
-            "errors": self._errors,
-            "last_error": None if self._last_error is None else repr(self._last_error),
-            "failed": None if self._failed is None else str(self._failed),
-            "queued": len(self._items),
-        }
+        return self._stats(dropped, self._written - inner_dropped, dropped_by_inner=inner_dropped)
 
 
 class FanOut:
