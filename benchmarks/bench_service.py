@@ -8,7 +8,7 @@ recording with ``--speed max`` (x real time, bit-exactness), without and with ``
 Baseline measured in the same run: the backend alone (samples read and dropped, no
 estimate, no sinks), the floor of the service's CPU on this link.
 
-    .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--backend sim://]
+    .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--backend sim://] [--cpu auto]
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import threading
 import time
 from pathlib import Path
 
+from continuum_wrench._cpu import parse_cpu
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.daq.replay import ReplayOptions, replay
 from continuum_wrench.daq.runner import RunOptions, run_service
@@ -87,6 +88,7 @@ def main() -> None:
     ap.add_argument("--backend", default="sim://")
     ap.add_argument("--switch-interval", type=float, default=5e-3)
     ap.add_argument("--baseline-seconds", type=float, default=5.0)
+    ap.add_argument("--cpu", default="auto", help="the run's loop CPU: auto, none or N")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         rec, view = Path(d) / "bench.mcap", Path(d) / "bench.rrd"
@@ -102,6 +104,7 @@ def main() -> None:
                     status=False,
                     signals=False,
                     switch_interval_s=args.switch_interval,
+                    loop_cpu=parse_cpu(args.cpu),
                 )
             )
         )
@@ -111,6 +114,7 @@ def main() -> None:
             "backend": args.backend,
             "seconds": args.seconds,
             "switch_interval_s": args.switch_interval,
+            "loop_cpu": s["loop_cpu"],
             "samples": s["samples"],
             "rate_hz": s["rate_hz"],
             "gaps": s["gaps"],

@@ -80,6 +80,7 @@ PER_SAMPLE = (
 )
 
 SRC = str(Path(__file__).resolve().parents[2] / "src")
+CPUS_AT_IMPORT = os.sched_getaffinity(0)  # before any run has pinned this thread
 
 
 def _supervisor() -> Supervisor:
@@ -149,6 +150,13 @@ def test_every_topic_is_recorded_once_per_sample(weighed):
     assert {t: plain[t] for t in PER_SAMPLE} == {t: counts[t] for t in PER_SAMPLE}
     assert first.schema.name == "geometry_msgs/msg/WrenchStamped"
     assert first.decoded_message.header.frame_id == "base"
+
+
+def test_the_loop_ran_on_a_cpu_of_its_own_and_the_process_got_its_cpus_back(weighed):
+    _url, summary, *_ = weighed
+    want = max(CPUS_AT_IMPORT) if len(CPUS_AT_IMPORT) >= 2 else None
+    assert summary["loop_cpu"] == want
+    assert os.sched_getaffinity(0) == CPUS_AT_IMPORT  # the pinned thread got them back
 
 
 def test_weight_step_matches_the_truth(weighed):

@@ -42,6 +42,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def cpu_arg(text: str) -> str | int | None:
+    """argparse type for ``--cpu``: auto, none or a CPU number (``_cpu.parse_cpu``)."""
+    from continuum_wrench._cpu import parse_cpu
+    from continuum_wrench.errors import BadValueError
+
+    try:
+        return parse_cpu(text)
+    except BadValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def non_negative_float(text: str) -> float:
     """argparse type: a finite number >= 0."""
     try:

@@ -8,6 +8,7 @@ from typing import Any
 
 from continuum_wrench.cli._common import (
     add_stale_after_arg,
+    cpu_arg,
     float_list,
     positive_float,
     supervisor_from,
@@ -53,6 +54,14 @@ def register(sub: Any) -> None:
         action="store_true",
         help="allow --psi-deg to move a real rig (always allowed in simulation)",
     )
+    p.add_argument(
+        "--cpu",
+        type=cpu_arg,
+        default="auto",
+        metavar="auto|none|N",
+        help="pin the loop's thread to a CPU of its own, helpers (simulated board, view) "
+        "to the others; auto (default): the highest-numbered CPU when there are two or more",
+    )
     add_stale_after_arg(p)
     p.set_defaults(handler=run)
 
@@ -79,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         move_duration_s=args.move_duration,
         enable_motion=args.enable_motion,
         supervisor=supervisor,
+        loop_cpu=args.cpu,
     )
     summary = asyncio.run(run_service(options))
     brief = {

@@ -32,6 +32,7 @@ from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
+from continuum_wrench._cpu import check_cpu, place_loop
 from continuum_wrench.actuation.backend import Backend, BackendConfig
 from continuum_wrench.actuation.registry import open_backend, parse_query
 from continuum_wrench.actuation.units import Calibration
@@ -89,6 +90,9 @@ class RunOptions:
     signals: bool = True  # install SIGINT/SIGTERM handlers (main thread only)
     supervisor: Supervisor | None = None  # default: Supervisor() (50 ms stale rule)
     switch_interval_s: float = SWITCH_INTERVAL_S  # sys.setswitchinterval during the run
+    #: the loop thread's CPU (``_cpu.place_loop``): "auto" (a CPU of its own when there are
+    #: two or more; the board and view children go to the others), a CPU number, or None
+    loop_cpu: str | int | None = "auto"
     #: called with the service once the backend is open (and enabled for --psi-deg), just
     #: before the loop starts; awaited if it returns an awaitable (teleop attaches its
     #: controller and link here, ``move`` starts its move)
@@ -181,6 +185,7 @@ class _Setup:
     def __init__(self, o: RunOptions) -> None:
         from continuum_wrench.estimation import RobotModel
 
+        check_cpu(o.loop_cpu)  # a CPU that cannot be had fails before anything is opened
         if o.config_path is not None:
             self.model = RobotModel.from_toml(o.config_path)
             self.robot_text = Path(o.config_path).read_text(encoding="utf-8")
@@ -362,7 +367,10 @@ async def _run(o: RunOptions) -> dict[str, Any]:
     installed: list[int] = []
     move_error: str | None = None
     backend_close = "not closed"
+    placement = contextlib.ExitStack()
     try:
+        pinned = placement.enter_context(place_loop(o.loop_cpu))
+        service.stats.loop_cpu = None if pinned is None else pinned.loop_cpu
         if o.signals:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
@@ -397,6 +405,7 @@ async def _run(o: RunOptions) -> dict[str, Any]:
         # the loop's finally has disabled motion; now finish the recording, then the link
         await asyncio.to_thread(_close_sinks, sinks)
         backend_close = await _close_backend(backend)
+        placement.close()  # every thread and helper back where it was
 
     st = service.stats
     sink_stats = [s.stats() for s in sinks]

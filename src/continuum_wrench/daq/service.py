@@ -97,6 +97,7 @@ class RunStats:
     sink_errors: int = 0
     holding: bool = False
     hold_reasons: list[str] = field(default_factory=list)
+    loop_cpu: int | None = None  # the CPU the loop thread was pinned to (runner), or None
 
     def summary(self) -> dict[str, Any]:
         wall = max((self.stopped_ns - self.started_ns) * 1e-9, 1e-9)
@@ -120,6 +121,7 @@ class RunStats:
             "sink_errors": self.sink_errors,
             "holding": self.holding,
             "hold_reasons": self.hold_reasons,
+            "loop_cpu": self.loop_cpu,
         }
 
 
