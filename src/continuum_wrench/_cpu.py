@@ -11,9 +11,14 @@ the device interrupts. It does nothing with fewer than two CPUs, or where the pl
 no affinity calls (macOS, Windows), or when the kernel refuses (a restricted container);
 an explicit CPU number that cannot be had is an error instead.
 
-Threads that the loop's thread starts during the run inherit its CPU. :meth:`restore`
-gives every thread of this process, and the fork server with its remaining children, the
-affinity it had before (a new thread gets the loop thread's old one).
+The process's other threads (the recorder's file writer, the view's pipe sender) are left
+where the scheduler puts them: moving them to the helper CPUs too measured worse (p99
+0.67-0.92 ms against 0.65-0.82 ms, and more stale-sample holds), as one of them holding
+the interpreter lock waited there behind the board. A sink thread started during the run
+takes the loop thread's old affinity (:func:`leave_loop_cpu`); any other thread the loop's
+thread starts inherits its CPU. :meth:`restore` gives every thread of this process, and the
+fork server with its remaining children, the affinity it had before (one started during
+the run: the loop thread's old one).
 
 Measured on the 2-core VM (benchmarks/bench_service.py setup, 40 s runs on ``sim://``
 with recording and view): sample-to-estimate p99 0.68-0.85 ms pinned against
@@ -29,7 +34,14 @@ from collections.abc import Iterable, Iterator
 
 from continuum_wrench.errors import BadValueError
 
-__all__ = ["CpuPlacement", "check_cpu", "helper_cpus", "parse_cpu", "place_loop"]
+__all__ = [
+    "CpuPlacement",
+    "check_cpu",
+    "helper_cpus",
+    "leave_loop_cpu",
+    "parse_cpu",
+    "place_loop",
+]
 
 _active: CpuPlacement | None = None
 _lock = threading.Lock()
@@ -172,6 +184,16 @@ class CpuPlacement:
             for pid in [server, *_children_of(server)]:
                 for tid in _threads(pid):
                     _set(tid, self._saved_helpers.get(tid, self._loop_mask))
+
+
+def leave_loop_cpu() -> None:
+    """Called first thing by a helper thread (a sink's writer or sender): while a run has
+    pinned its loop, give the calling thread the affinity the loop thread had before. One
+    started from the loop's thread would otherwise be held on the loop's CPU, and preempt
+    the loop there."""
+    p = _active
+    if p is not None and threading.get_native_id() != p._loop_tid:
+        _set(0, p._loop_mask)
 
 
 def helper_cpus() -> frozenset[int] | None:

@@ -10,11 +10,19 @@ import asyncio
 import os
 import re
 import threading
+import time
 
 import pytest
 
 from continuum_wrench import _children
-from continuum_wrench._cpu import _children_of, check_cpu, helper_cpus, parse_cpu, place_loop
+from continuum_wrench._cpu import (
+    _children_of,
+    check_cpu,
+    helper_cpus,
+    leave_loop_cpu,
+    parse_cpu,
+    place_loop,
+)
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.cli import main
 from continuum_wrench.errors import BadValueError
@@ -61,6 +69,10 @@ def _board_threads_affinity() -> dict[int, frozenset[int]]:
 
 @needs_two
 def test_the_loop_thread_gets_a_cpu_and_the_board_the_others_then_all_is_restored():
+    release = threading.Event()
+    waiting = threading.Thread(target=release.wait)
+    waiting.start()
+
     async def scenario() -> None:
         first = open_backend("sim://")
         await first.open()  # a board (and fork server) that exists before the placement
@@ -79,6 +91,15 @@ def test_the_loop_thread_gets_a_cpu_and_the_board_the_others_then_all_is_restore
                 t.start()
                 t.join()
                 assert seen == [{loop_cpu}]
+                # a helper thread (a sink's writer) leaves the loop's CPU for all of them
+                t = threading.Thread(
+                    target=lambda: (leave_loop_cpu(), seen.append(os.sched_getaffinity(0)))
+                )
+                t.start()
+                t.join()
+                assert seen[1] == ALLOWED
+                # a thread that was there before is left where it was
+                assert os.sched_getaffinity(waiting.native_id) == ALLOWED
                 # the board that was there, and one started now, run on the other CPUs
                 second = open_backend("sim://")
                 await second.open()
@@ -91,12 +112,17 @@ def test_the_loop_thread_gets_a_cpu_and_the_board_the_others_then_all_is_restore
                 finally:
                     await second.close()
             assert os.sched_getaffinity(0) == ALLOWED
+            assert os.sched_getaffinity(waiting.native_id) == ALLOWED
             assert helper_cpus() is None
             assert set(_board_threads_affinity().values()) == {ALLOWED}
         finally:
             await first.close()
 
-    asyncio.run(scenario())
+    try:
+        asyncio.run(scenario())
+    finally:
+        release.set()
+        waiting.join()
 
 
 @needs_two
@@ -123,3 +149,22 @@ def test_cli_rejects_a_bad_cpu_before_opening_anything(capsys):
         bad = max(ALLOWED) + 1
         assert main(["run", "--cpu", str(bad), "--duration", "1"]) == 2
         assert f"loop CPU {bad} is not one this process may use" in capsys.readouterr().err
+
+
+@needs_two
+def test_a_recording_started_during_the_run_does_not_write_from_the_loop_cpu(tmp_path):
+    from continuum_wrench.logging import McapRecorder
+
+    with place_loop("auto") as placement:
+        assert placement is not None
+        rec = McapRecorder(tmp_path / "r.mcap")
+        try:
+            writers = [t for t in threading.enumerate() if t.name == "mcap-file"]
+            assert writers
+            for t in writers:  # the thread moves itself first thing: give it a moment
+                deadline = time.monotonic() + 5
+                while os.sched_getaffinity(t.native_id) != ALLOWED:
+                    assert time.monotonic() < deadline, os.sched_getaffinity(t.native_id)
+                    time.sleep(0.01)
+        finally:
+            rec.close()

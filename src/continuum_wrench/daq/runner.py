@@ -382,6 +382,11 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             started = o.on_start(service)
             if inspect.isawaitable(started):
                 await started
+        # what the set-up built (backend, codecs, sinks, modules imported on the way) lives
+        # for the whole run: out of the collector's full passes too (the first such pass,
+        # 10-30 ms on the 2-core VM, had stalled the loop mid-run)
+        gc.collect()
+        gc.freeze()
         run_task = asyncio.create_task(service.run(None))
         watch = asyncio.create_task(_stop_after(service, stamps, o.duration_s))
         move_task = None

@@ -44,6 +44,7 @@ from mcap.writer import Writer as _McapWriter
 # functions, but hide the chunk flush and the per-schema encoder this recorder needs.
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
+from continuum_wrench._cpu import leave_loop_cpu
 from continuum_wrench.errors import (
     BadRecordError,
     LogFormatError,
@@ -149,6 +150,7 @@ class _BackgroundFile:
         return len(b)
 
     def _run(self) -> None:
+        leave_loop_cpu()
         fd = self._fd
         while True:
             with self._cv:

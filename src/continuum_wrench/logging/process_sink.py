@@ -33,6 +33,7 @@ from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from continuum_wrench._children import fork_child
+from continuum_wrench._cpu import leave_loop_cpu
 from continuum_wrench.errors import BadRecordError, ChildSinkError, InputError
 
 __all__ = ["ChildProcessSink"]
@@ -95,6 +96,7 @@ class ChildProcessSink:
 
     def _send_loop(self) -> None:
         """The sender thread: write the pickled batches, in order, until closed."""
+        leave_loop_cpu()
         outbox = self._outbox
         while True:
             while outbox:

@@ -18,6 +18,7 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
+from continuum_wrench._cpu import leave_loop_cpu
 from continuum_wrench.errors import InputError, RecordingStoppedError
 
 
@@ -222,6 +223,7 @@ class QueuedSink(_BoundedQueue):
                 self._dropped_abandoned[topic] += 1
 
     def _run(self) -> None:
+        leave_loop_cpu()
         items = self._items
         inner = self.inner
         every = self._yield_every
