@@ -347,6 +347,11 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             )
         for i, extra in enumerate(o.extra_sinks):
             sinks.append(QueuedSink(extra, o.queue_size, name=f"extra{i}", on_error=on_sink_error))
+        # what the set-up built (sinks, codecs, modules imported on the way) lives for the
+        # whole run: out of the collector's full passes too (the first such pass, 10-30 ms
+        # on the 2-core VM, had stalled the loop mid-run). Before the board starts sending.
+        gc.collect()
+        gc.freeze()
         backend = setup.open_backend(o)
         await backend.open()
     except BaseException:
@@ -382,11 +387,7 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             started = o.on_start(service)
             if inspect.isawaitable(started):
                 await started
-        # what the set-up built (backend, codecs, sinks, modules imported on the way) lives
-        # for the whole run: out of the collector's full passes too (the first such pass,
-        # 10-30 ms on the 2-core VM, had stalled the loop mid-run)
-        gc.collect()
-        gc.freeze()
+        gc.freeze()  # and what opening the link built (no collection: the board is sending)
         run_task = asyncio.create_task(service.run(None))
         watch = asyncio.create_task(_stop_after(service, stamps, o.duration_s))
         move_task = None
