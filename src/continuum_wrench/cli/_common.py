@@ -125,6 +125,18 @@ def out_dir(path: Path) -> Path:
     return path
 
 
+def add_cpu_arg(parser: argparse.ArgumentParser) -> None:
+    """``--cpu auto|none|N``: the loop thread's CPU (``RunOptions.loop_cpu``)."""
+    parser.add_argument(
+        "--cpu",
+        type=cpu_arg,
+        default="auto",
+        metavar="auto|none|N",
+        help="pin the loop's thread to a CPU of its own, helpers (simulated board, view) "
+        "to the others; auto (default): the highest-numbered CPU when there are two or more",
+    )
+
+
 def add_stale_after_arg(parser: argparse.ArgumentParser) -> None:
     """``--stale-after-s S``: the supervisor's stale-sample rule (``supervisor_from``)."""
     parser.add_argument(

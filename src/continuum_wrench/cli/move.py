@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from continuum_wrench.cli._common import (
+    add_cpu_arg,
     add_stale_after_arg,
     float_list,
     positive_float,
@@ -55,6 +56,7 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--enable-motion", action="store_true", help="required to move a real (non-sim) rig"
     )
+    add_cpu_arg(p)
     add_stale_after_arg(p)
     p.set_defaults(handler=run)
 
@@ -107,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         enable_motion=args.enable_motion,
         supervisor=supervisor,
         on_start=on_start,
+        loop_cpu=args.cpu,
     )
 
     async def main() -> dict[str, Any]:

@@ -7,8 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from continuum_wrench.cli._common import (
+    add_cpu_arg,
     add_stale_after_arg,
-    cpu_arg,
     float_list,
     positive_float,
     supervisor_from,
@@ -54,14 +54,7 @@ def register(sub: Any) -> None:
         action="store_true",
         help="allow --psi-deg to move a real rig (always allowed in simulation)",
     )
-    p.add_argument(
-        "--cpu",
-        type=cpu_arg,
-        default="auto",
-        metavar="auto|none|N",
-        help="pin the loop's thread to a CPU of its own, helpers (simulated board, view) "
-        "to the others; auto (default): the highest-numbered CPU when there are two or more",
-    )
+    add_cpu_arg(p)
     add_stale_after_arg(p)
     p.set_defaults(handler=run)
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from continuum_wrench.cli._common import (
+    add_cpu_arg,
     add_stale_after_arg,
     float_list,
     positive_float,
@@ -60,6 +61,7 @@ def register(sub: Any) -> None:
         "--psi-deg", type=float_list, metavar="LIST", help="move to this configuration first"
     )
     p.add_argument("--move-duration", type=positive_float, metavar="S", help="that move's time")
+    add_cpu_arg(p)
     add_stale_after_arg(p)
     p.set_defaults(handler=run)
 
@@ -89,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         move_duration_s=args.move_duration,
         enable_motion=args.enable,
         supervisor=supervisor,
+        loop_cpu=args.cpu,
     )
     options = TeleopOptions(
         run=run_options,
