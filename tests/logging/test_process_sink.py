@@ -97,3 +97,28 @@ def test_records_for_a_child_that_died_are_counted_as_dropped(tmp_path):
     assert errors >= 1
     # every record publish() took is either sent or counted as dropped
     assert sink.sent + sink.dropped == 400 and sink.dropped > 0
+
+
+def test_a_best_effort_child_runs_at_the_niceness_asked_for(tmp_path):
+    with pytest.raises(InputError, match="nice"):
+        ChildProcessSink(RECORDER, {"path": str(tmp_path / "n.mcap")}, nice=20)
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    sink = ChildProcessSink(RECORDER, {"path": str(tmp_path / "n.mcap")}, nice=7)
+    try:
+        assert sink.pid is not None
+        # the child set it before it said ready
+        assert os.getpriority(os.PRIO_PROCESS, sink.pid) == min(19, base + 7)
+    finally:
+        sink.close()
+    assert os.getpriority(os.PRIO_PROCESS, 0) == base  # this process is left as it was
+
+
+def test_the_view_child_is_niced(tmp_path):
+    from continuum_wrench.logging.rerun_sink import VIEW_NICE, rerun_view_in_child
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    view = rerun_view_in_child("save", tmp_path / "v.rrd")
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, view.pid) == min(19, base + VIEW_NICE)
+    finally:
+        view.close()

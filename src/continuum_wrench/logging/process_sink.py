@@ -55,11 +55,14 @@ class ChildProcessSink:
         min_period_s: Mapping[str, float] | None = None,
         batch_s: float = 0.02,
         max_batches: int = 512,
+        nice: int = 0,
     ) -> None:
         if ":" not in factory:
             raise InputError(f"factory must be 'module:callable', got {factory!r}")
         if not batch_s > 0:
             raise InputError(f"batch_s must be > 0, got {batch_s}")
+        if not 0 <= nice <= 19:
+            raise InputError(f"nice must be in [0, 19], got {nice}")
         self.factory = factory
         self.topics = None if topics is None else frozenset(topics)
         self._min_ns = {t: int(p * 1e9) for t, p in (min_period_s or {}).items()}
@@ -82,7 +85,9 @@ class ChildProcessSink:
         mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             self.pid: int | None = fork_child(
-                ENTRY, {"factory": factory, "kwargs": dict(kwargs or {})}, [theirs.fileno()]
+                ENTRY,
+                {"factory": factory, "kwargs": dict(kwargs or {}), "nice": int(nice)},
+                [theirs.fileno()],
             )
         except BaseException:
             mine.close()
@@ -264,6 +269,9 @@ def _child_main(conn: Connection, _fds: list[int], spec: Mapping[str, Any]) -> N
     """In the child: build the sink, say ready, publish batches until told to close."""
     from continuum_wrench.errors import ContinuumWrenchError
 
+    if spec.get("nice"):  # best effort: it yields its CPU to the board and the host's threads
+        with contextlib.suppress(OSError):
+            os.nice(int(spec["nice"]))
     try:
         mod_name, _, attr = str(spec["factory"]).partition(":")
         sink = getattr(importlib.import_module(mod_name), attr)(**spec["kwargs"])

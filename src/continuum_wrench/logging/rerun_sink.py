@@ -306,6 +306,11 @@ _SERIES_TOPICS = frozenset(
 )
 
 
+#: The view's child runs at this niceness: a display is best effort, and on a small machine
+#: it shares its CPU with the simulated board (``_cpu``), which must not wait behind it.
+VIEW_NICE = 10
+
+
 def rerun_view_in_child(
     mode: str = "save",
     path: str | Path | None = None,
@@ -330,6 +335,7 @@ def rerun_view_in_child(
         },
         topics=VIEW_TOPICS,
         min_period_s={**dict.fromkeys(_SERIES_TOPICS, series), "/robot/shape": 1.0 / shape_rate_hz},
+        nice=VIEW_NICE,
     )
     sink.url = sink.info.get("url")  # type: ignore[attr-defined]
     return sink
