@@ -55,6 +55,36 @@ def test_move_respects_limits_and_is_smooth():
     assert traj.done(traj.duration_s) and not traj.done(0.5 * traj.duration_s)
 
 
+class _CountingModel:
+    """The reference model's joint map, optionally bent by a term quadratic in psi,
+    counting how often it is evaluated."""
+
+    def __init__(self, bend: float = 0.0) -> None:
+        self.bend, self.calls = bend, 0
+
+    def joint_values(self, psi):
+        self.calls += 1
+        q = MODEL.joint_values(psi)
+        return q + self.bend * np.repeat(np.asarray(psi)[..., 0::2] - np.pi / 2, 3, -1) ** 2
+
+    def __getattr__(self, name):
+        return getattr(MODEL, name)
+
+
+@pytest.mark.parametrize("bend", [0.0, 1e-4])
+def test_setpoints_follow_the_joint_map_exactly_linear_or_not(bend):
+    model = _CountingModel(bend)
+    traj = plan_move(model, STRAIGHT, GOAL, 0.02, 2.0)
+    before = model.calls
+    t = np.linspace(-0.1, traj.duration_s + 0.1, 97)
+    q = np.array([traj.setpoints_at(x) for x in t])
+    want = np.array([model.joint_values(traj.psi_at(x)) for x in t])
+    np.testing.assert_allclose(q, want, rtol=0, atol=1e-15)
+    # a map linear in the bend vectors (eq. 10) is not evaluated per call; a bent one is
+    per_call = (model.calls - before - len(t)) / len(t)
+    assert per_call == (0 if bend == 0.0 else 1)
+
+
 def test_too_short_move_is_refused():
     with pytest.raises(CommandError, match="needs at least"):
         plan_move(MODEL, STRAIGHT, GOAL, 0.02, 2.0, duration_s=0.01)

@@ -13,7 +13,7 @@ respects the configured limits (or the one asked for, if longer).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,11 @@ Array = NDArray[np.float64]
 
 PEAK_VELOCITY = 1.875  # max ds/dtau of the quintic
 PEAK_ACCELERATION = 10.0 / math.sqrt(3.0)  # max d2s/dtau2 of the quintic (5.7735)
+#: a trajectory checks its joint path for linearity in s at this many points, to this
+#: tolerance (round-off: 1e-18 m measured on Table II moves); a map that bends the path
+#: (a calibration-corrected one) is evaluated at every call instead
+LINE_CHECK_POINTS = 33
+LINE_TOLERANCE_M = 1e-12
 
 
 def bend_vectors(psi: Array) -> Array:
@@ -65,19 +70,46 @@ class Trajectory:
     #: mode): faded out along the move so that the first setpoint is where the actuators are
     q_offset: Array | None = None
 
+    #: (q_start, q_goal - q_start) when the joint map is linear in the bend vectors along
+    #: this path (the ideal and coupled maps, eqs. 2/10, are): q(t) is then exactly
+    #: q_start + s(t) (q_goal - q_start), with no joint map per call (set in __post_init__)
+    _line: tuple[Array, Array] | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        s = np.linspace(0.0, 1.0, LINE_CHECK_POINTS)
+        q = self.model.joint_values(self._psi_path(s))
+        dq = q[-1] - q[0]
+        if np.max(np.abs(q - (q[0] + s[:, None] * dq))) <= LINE_TOLERANCE_M:
+            object.__setattr__(self, "_line", (q[0], dq))
+
+    def _psi_path(self, s: Array) -> Array:
+        """Configurations (len(s), 2n) at path parameters s in [0, 1]."""
+        u0, u1 = bend_vectors(self.psi_start), bend_vectors(self.psi_goal)
+        u = u0 + s[:, None, None] * (u1 - u0)
+        return psi_from_bend_vectors(u, np.broadcast_to(self.psi_goal[1::2], u.shape[:-1]))
+
+    def _s(self, t_s: float) -> float:
+        """The quintic s(t / T) (scalar math: this runs once per loop cycle in a move)."""
+        tau = min(max(t_s / self.duration_s, 0.0), 1.0) if self.duration_s > 0 else 1.0
+        return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+
     def psi_at(self, t_s: float) -> Array:
         """Configuration at time t_s after the start (held at the ends)."""
-        s, _, _ = quintic(t_s / self.duration_s if self.duration_s > 0 else 1.0)
+        s = self._s(t_s)
         u0, u1 = bend_vectors(self.psi_start), bend_vectors(self.psi_goal)
-        u = u0 + float(s) * (u1 - u0)
+        u = u0 + s * (u1 - u0)
         return psi_from_bend_vectors(u, self.psi_goal[1::2])
 
     def setpoints_at(self, t_s: float) -> Array:
         """Actuator setpoints q (3n,) in metres at time t_s (eq. 10 joint map)."""
-        q = self.model.joint_values(self.psi_at(t_s))
+        s = self._s(t_s)
+        if self._line is not None:
+            q0, dq = self._line
+            q = q0 + s * dq
+        else:
+            q = self.model.joint_values(self.psi_at(t_s))
         if self.q_offset is not None:
-            s, _, _ = quintic(t_s / self.duration_s if self.duration_s > 0 else 1.0)
-            q = q + (1.0 - float(s)) * self.q_offset
+            q = q + (1.0 - s) * self.q_offset
         return q
 
     def done(self, t_s: float) -> bool:
