@@ -115,6 +115,27 @@ def test_enable_move_disable(url):
     np.testing.assert_allclose(moved, target, atol=2e-6)
 
 
+def test_setpoint_due_says_when_write_setpoints_sends(url):
+    async def body():
+        async with open_backend(url, **sim_options(url)) as b:
+            await b.enable()
+            period_ns = int(1e9 / b.config.rates.setpoint_rate_hz)
+            start = np.array(b.device.positions_m or (0.0,) * 9)
+            t0 = (await b.read_sample()).stamp_ns
+            assert b.setpoint_due(t0)  # nothing sent yet
+            assert await b.write_setpoints(start, t_ns=t0)
+            for frac, due in ((0.5, False), (0.89, False), (0.91, True)):
+                t = t0 + int(frac * period_ns)
+                assert b.setpoint_due(t) is due
+            # write_setpoints agrees: skipped inside the period, sent after it
+            assert not await b.write_setpoints(start, t_ns=t0 + period_ns // 2)
+            assert await b.write_setpoints(start, t_ns=t0 + period_ns)
+            assert not b.setpoint_due(t0 + period_ns + period_ns // 2)
+            await b.disable()
+
+    run(body())
+
+
 def test_watchdog_disables_motion_until_reset(url):
     async def body():
         async with open_backend(url, **sim_options(url)) as b:

@@ -398,6 +398,20 @@ class Backend(abc.ABC):
         self._hb_missing = False
         self._transition(Event.RESET)
 
+    def setpoint_due(self, t_ns: int | None = None) -> bool:
+        """Whether :meth:`write_setpoints` at ``t_ns`` (default now) would send: the first
+        setpoint, or 0.9 periods of ``config.rates.setpoint_rate_hz`` after the last sent
+        one. A caller whose setpoints cost something to compute (a planned move) skips the
+        cycles in between."""
+        assert self.config.rates is not None
+        rate = self.config.rates.setpoint_rate_hz
+        if rate <= 0:
+            raise BackendStateError("setpoint_rate_hz is 0: this link carries no setpoints")
+        if not self._sent_any:
+            return True
+        t = self._clock() if t_ns is None else int(t_ns)
+        return (t - self._last_cmd_ns) / 1e9 >= 0.9 / rate
+
     async def write_setpoints(
         self, positions_m: Sequence[float] | np.ndarray, *, t_ns: int | None = None
     ) -> bool:
@@ -418,11 +432,8 @@ class Backend(abc.ABC):
         t = self._clock() if t_ns is None else int(t_ns)
         dt = (t - self._last_cmd_ns) / 1e9
         limits = self.config.limits
-        assert limits is not None and self.config.rates is not None
-        rate = self.config.rates.setpoint_rate_hz
-        if rate <= 0:
-            raise BackendStateError("setpoint_rate_hz is 0: this link carries no setpoints")
-        if self._sent_any and dt < 0.9 / rate:
+        assert limits is not None
+        if not self.setpoint_due(t):
             check_setpoints(limits, positions_m)  # still reject bad values at once
             self.stats.setpoints_skipped += 1
             return False

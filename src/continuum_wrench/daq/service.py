@@ -389,8 +389,10 @@ class AcquisitionService:
             self._finish_move(SafetyError("move aborted: motion held or disabled"))
             return
         try:
-            # the command time is the trajectory time: the limits see the planned rates
-            await self.backend.write_setpoints(traj.setpoints_at(t), t_ns=now)
+            # the command time is the trajectory time: the limits see the planned rates;
+            # between the link's setpoint slots the trajectory (checked when planned) waits
+            if self.backend.setpoint_due(now) or traj.done(t):
+                await self.backend.write_setpoints(traj.setpoints_at(t), t_ns=now)
         except (CommandError, BackendError) as exc:
             self._fault("SETPOINT_REFUSED", str(exc))
             await self._hold_motion()
