@@ -184,7 +184,9 @@ def _run(
         for s in sinks:
             s.publish(topic, stamp, record)
 
-    wanted = (RAW, STATE, ESTIMATE, *COPIED)
+    # the copied topics only matter to a sink (decoding the truth alone is a quarter of a
+    # bare replay's reading)
+    wanted = (RAW, STATE, ESTIMATE, *(COPIED if sinks else ()))
     for topic, stamp, record in rec.iter(topics=wanted):
         done += 1
         last_stamp = stamp
