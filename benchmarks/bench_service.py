@@ -82,6 +82,26 @@ def _board_cpu_during(seconds: float) -> dict[str, float]:
     return out
 
 
+def _machine_ms() -> float:
+    """Median time of a fixed pure-Python workload: how fast this machine was just now.
+
+    Measured before and after the run, it tells a slow run on a slowed-down (shared) VM
+    from a slow run of the code."""
+
+    def work() -> int:
+        acc = 0
+        for i in range(50_000):
+            acc = (acc + i * i) % 1_000_003
+        return acc
+
+    times = []
+    for _ in range(7):
+        t0 = time.perf_counter()
+        work()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return sorted(times)[len(times) // 2]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
@@ -92,6 +112,7 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         rec, view = Path(d) / "bench.mcap", Path(d) / "bench.rrd"
+        machine_before = _machine_ms()
         base = asyncio.run(_backend_only(args.backend, args.baseline_seconds, args.switch_interval))
         board = _board_cpu_during(args.seconds)
         s = asyncio.run(
@@ -108,6 +129,7 @@ def main() -> None:
                 )
             )
         )
+        machine_after = _machine_ms()
         r0 = replay(ReplayOptions(rec, progress=False))
         r = replay(ReplayOptions(rec, out_path=Path(d) / "re.mcap", progress=False))
         out = {
@@ -134,6 +156,7 @@ def main() -> None:
             "rrd_bytes": view.stat().st_size,
             "board_cpu_fraction": board.get("board_cpu_fraction"),
             "baseline_backend_only": base,
+            "machine_ms_before_after": [round(machine_before, 2), round(machine_after, 2)],
             "replay": {
                 k: r0[k] for k in ("samples", "bit_exact", "compared", "elapsed_s", "x_real_time")
             },
