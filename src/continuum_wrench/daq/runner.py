@@ -409,9 +409,11 @@ async def _run(o: RunOptions) -> dict[str, Any]:
         if show_status:
             sys.stderr.write("\n")
         # the loop's finally has disabled motion; now finish the recording, then the link
-        await asyncio.to_thread(_close_sinks, sinks)
-        backend_close = await _close_backend(backend)
-        placement.close()  # every thread and helper back where it was
+        try:
+            await asyncio.to_thread(_close_sinks, sinks)
+            backend_close = await _close_backend(backend)
+        finally:
+            placement.close()  # every thread and helper back where it was
 
     st = service.stats
     sink_stats = [s.stats() for s in sinks]
