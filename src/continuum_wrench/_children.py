@@ -16,7 +16,6 @@ does (its socket closes).
 
 from __future__ import annotations
 
-import contextlib
 import importlib
 import os
 import pickle
@@ -30,7 +29,7 @@ from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
-from continuum_wrench._cpu import helper_cpus
+from continuum_wrench._cpu import place_new_helper
 from continuum_wrench.errors import BackendUnavailableError
 
 __all__ = ["PRELOAD", "fork_child"]
@@ -116,10 +115,7 @@ def fork_child(entry: str, spec: Mapping[str, Any], fds: Sequence[int]) -> int:
     with _server_lock:
         if _server is None or not _server.alive:
             _server = _ForkServer()
-            helpers = helper_cpus()
-            if helpers is not None:  # a run has pinned its loop: keep the children off it
-                with contextlib.suppress(OSError):
-                    os.sched_setaffinity(_server.proc.pid, helpers)
+            place_new_helper(_server.proc.pid)  # a pinned run: keep the children off its CPU
         server = _server
     return server.fork(entry, spec, fds)
 

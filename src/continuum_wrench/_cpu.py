@@ -13,16 +13,16 @@ an explicit CPU number that cannot be had is an error instead.
 
 The process's other threads (the recorder's file writer, the view's pipe sender) are left
 where the scheduler puts them: moving them to the helper CPUs too measured worse (p99
-0.67-0.92 ms against 0.65-0.82 ms, and more stale-sample holds), as one of them holding
+665/917/799 us against 688/647/817 us, three interleaved pairs), as one of them holding
 the interpreter lock waited there behind the board. A sink thread started during the run
 takes the loop thread's old affinity (:func:`leave_loop_cpu`); any other thread the loop's
 thread starts inherits its CPU. :meth:`restore` gives every thread of this process, and the
 fork server with its remaining children, the affinity it had before (one started during
 the run: the loop thread's old one).
 
-Measured on the 2-core VM (benchmarks/bench_service.py setup, 40 s runs on ``sim://``
-with recording and view): sample-to-estimate p99 0.68-0.85 ms pinned against
-0.99-1.02 ms not pinned.
+Measured on the 2-core VM (benchmarks/bench_service.py, 60 s on ``sim://`` with recording
+and view, three interleaved pairs): sample-to-estimate p99 617/619/697 us pinned against
+1063/1055/910 us not pinned.
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ __all__ = [
     "leave_loop_cpu",
     "parse_cpu",
     "place_loop",
+    "place_new_helper",
 ]
 
 _active: CpuPlacement | None = None
@@ -77,6 +78,8 @@ def check_cpu(cpu: str | int | None) -> str | int | None:
     cpu = parse_cpu(cpu)
     if not isinstance(cpu, int):
         return cpu
+    if _active is not None:
+        raise BadValueError(f"loop CPU {cpu}: another run in this process has pinned its loop")
     if not _affinity_calls():
         raise BadValueError(f"loop CPU {cpu}: this platform cannot pin threads")
     allowed = _allowed()
@@ -197,10 +200,19 @@ def leave_loop_cpu() -> None:
 
 
 def helper_cpus() -> frozenset[int] | None:
-    """The CPUs of the helpers while a placement is active (``_children`` moves a new
-    fork server there), else None."""
+    """The CPUs of the helpers while a placement is active, else None."""
     p = _active
     return None if p is None else p.helpers
+
+
+def place_new_helper(pid: int) -> None:
+    """A helper process started now (``_children``'s fork server): to the helper CPUs
+    while a run is pinned; under the placement's lock, so a run that is ending puts it
+    back (its restore scans the server) or never moves it."""
+    with _lock:
+        p = _active
+        if p is not None:
+            _set(pid, p.helpers)
 
 
 @contextlib.contextmanager
@@ -231,6 +243,9 @@ def place_loop(cpu: str | int | None = "auto") -> Iterator[CpuPlacement | None]:
             except OSError as exc:
                 placement.restore()
                 refused = exc
+            except BaseException:
+                placement.restore()
+                raise
             else:
                 _active = placement
     if busy or refused is not None:
@@ -242,6 +257,6 @@ def place_loop(cpu: str | int | None = "auto") -> Iterator[CpuPlacement | None]:
     try:
         yield placement
     finally:
-        with _lock:
+        with _lock:  # a fork server started meanwhile is placed under the same lock
             _active = None
-        placement.restore()
+            placement.restore()

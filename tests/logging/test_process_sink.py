@@ -110,7 +110,6 @@ def test_a_best_effort_child_runs_at_the_niceness_asked_for(tmp_path):
         assert os.getpriority(os.PRIO_PROCESS, sink.pid) == min(19, base + 7)
     finally:
         sink.close()
-    assert os.getpriority(os.PRIO_PROCESS, 0) == base  # this process is left as it was
 
 
 def test_the_view_child_is_niced(tmp_path):

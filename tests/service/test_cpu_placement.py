@@ -58,12 +58,20 @@ def test_a_cpu_the_process_may_not_use_is_refused_with_the_allowed_ones():
 
 
 def _board_threads_affinity() -> dict[int, frozenset[int]]:
+    """Affinity of every thread of the fork server and its children (ones exiting skipped)."""
     server = _children.server_pid()
     assert server is not None
     out = {}
     for pid in [server, *_children_of(server)]:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            out[int(tid)] = frozenset(os.sched_getaffinity(int(tid)))
+        try:
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                out[int(tid)] = frozenset(os.sched_getaffinity(int(tid)))
+            except OSError:
+                continue
     return out
 
 
@@ -140,15 +148,30 @@ def test_none_pins_nothing_and_a_second_placement_in_the_process_stays_unpinned(
     assert os.sched_getaffinity(0) == ALLOWED
 
 
-def test_cli_rejects_a_bad_cpu_before_opening_anything(capsys):
+def test_cli_rejects_a_bad_cpu_before_opening_anything(tmp_path, capsys):
+    rec = tmp_path / "never.mcap"
     with pytest.raises(SystemExit) as exc:  # argparse's usage error
-        main(["run", "--cpu", "two", "--duration", "1"])
+        main(["run", "--cpu", "two", "--duration", "1", "--record", str(rec)])
     assert exc.value.code == 2
     assert "argument --cpu: loop CPU: 'two' is not a CPU number" in capsys.readouterr().err
     if AFFINITY:
         bad = max(ALLOWED) + 1
-        assert main(["run", "--cpu", str(bad), "--duration", "1"]) == 2
+        assert main(["run", "--cpu", str(bad), "--duration", "1", "--record", str(rec)]) == 2
         assert f"loop CPU {bad} is not one this process may use" in capsys.readouterr().err
+    assert not rec.exists()  # refused before the recording (or anything) was opened
+
+
+@needs_two
+def test_an_explicit_cpu_while_another_run_is_pinned_is_refused_before_opening(tmp_path):
+    from continuum_wrench.daq.runner import RunOptions, run_service
+
+    rec = tmp_path / "never.mcap"
+    with place_loop("auto"):
+        with pytest.raises(BadValueError, match="another run in this process"):
+            asyncio.run(
+                run_service(RunOptions(duration_s=1, record_path=rec, status=False, loop_cpu=0))
+            )
+    assert not rec.exists()
 
 
 @needs_two

@@ -80,7 +80,8 @@ PER_SAMPLE = (
 )
 
 SRC = str(Path(__file__).resolve().parents[2] / "src")
-CPUS_AT_IMPORT = os.sched_getaffinity(0)  # before any run has pinned this thread
+# before any run has pinned this thread (None: no affinity calls on this platform)
+CPUS_AT_IMPORT = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
 
 
 def _supervisor() -> Supervisor:
@@ -154,6 +155,9 @@ def test_every_topic_is_recorded_once_per_sample(weighed):
 
 def test_the_loop_ran_on_a_cpu_of_its_own_and_the_process_got_its_cpus_back(weighed):
     _url, summary, *_ = weighed
+    if CPUS_AT_IMPORT is None:
+        assert summary["loop_cpu"] is None
+        return
     want = max(CPUS_AT_IMPORT) if len(CPUS_AT_IMPORT) >= 2 else None
     assert summary["loop_cpu"] == want
     assert os.sched_getaffinity(0) == CPUS_AT_IMPORT  # the pinned thread got them back
@@ -398,3 +402,26 @@ def test_a_recording_write_error_is_an_event_and_holds_motion(tmp_path):
     fixed = tmp_path / "fixed.mcap"
     report = recover(rec, fixed)
     assert report.total_messages > 0
+
+
+def test_a_short_move_ends_on_the_goal_whatever_the_setpoint_slot():
+    """The last setpoint of a move goes out even between the link's 250 Hz slots: after
+    the shortest move the limits allow, the encoders read the goal's counts."""
+    from continuum_wrench.estimation import RobotModel
+
+    goal_deg = [88.0, -45.0, 89.0, 0.0, 88.5, 150.0]
+    seen: dict = {}
+
+    def on_start(service):
+        async def watch() -> None:
+            await asyncio.sleep(1.5)  # the move takes about 0.05 s
+            seen["positions_m"] = service.backend.device.positions_m
+            seen["encoder"] = service.backend.calibration.encoder
+
+        seen["task"] = asyncio.get_running_loop().create_task(watch())
+
+    summary = _run(backend_url="sim://", duration_s=2.0, psi_deg=goal_deg, on_start=on_start)
+    assert summary["move_error"] is None
+    enc = seen["encoder"]
+    goal_q = RobotModel.reference().joint_values(np.radians(goal_deg))
+    assert enc.to_counts(seen["positions_m"]) == enc.to_counts(goal_q)

@@ -131,6 +131,11 @@ def test_setpoint_due_says_when_write_setpoints_sends(url):
             assert not await b.write_setpoints(start, t_ns=t0 + period_ns // 2)
             assert await b.write_setpoints(start, t_ns=t0 + period_ns)
             assert not b.setpoint_due(t0 + period_ns + period_ns // 2)
+            # a move's goal goes out whatever the slot
+            sent = b.stats.setpoints_sent
+            t = t0 + period_ns + period_ns // 4
+            assert await b.write_setpoints(start, t_ns=t, final=True)
+            assert b.stats.setpoints_sent == sent + 1
             await b.disable()
 
     run(body())

@@ -413,7 +413,11 @@ class Backend(abc.ABC):
         return (t - self._last_cmd_ns) / 1e9 >= 0.9 / rate
 
     async def write_setpoints(
-        self, positions_m: Sequence[float] | np.ndarray, *, t_ns: int | None = None
+        self,
+        positions_m: Sequence[float] | np.ndarray,
+        *,
+        t_ns: int | None = None,
+        final: bool = False,
     ) -> bool:
         """Command every actuator's position (metres); checked against the limits.
 
@@ -422,6 +426,7 @@ class Backend(abc.ABC):
         was checked for that rate): a call sooner than 0.9 periods after the last sent
         setpoint is validated but not sent, and returns False. The velocity and
         acceleration limits apply between sent setpoints, over the time between them.
+        ``final`` (a move's last setpoint, its goal) is sent even inside the period.
         """
         if self._state is not LifecycleState.ENABLED:
             if self._state is LifecycleState.FAULT:
@@ -433,7 +438,7 @@ class Backend(abc.ABC):
         dt = (t - self._last_cmd_ns) / 1e9
         limits = self.config.limits
         assert limits is not None
-        if not self.setpoint_due(t):
+        if not final and not self.setpoint_due(t):
             check_setpoints(limits, positions_m)  # still reject bad values at once
             self.stats.setpoints_skipped += 1
             return False

@@ -390,9 +390,11 @@ class AcquisitionService:
             return
         try:
             # the command time is the trajectory time: the limits see the planned rates;
-            # between the link's setpoint slots the trajectory (checked when planned) waits
-            if self.backend.setpoint_due(now) or traj.done(t):
-                await self.backend.write_setpoints(traj.setpoints_at(t), t_ns=now)
+            # between the link's setpoint slots the trajectory (checked when planned) waits,
+            # and its goal is sent whatever the slot
+            done = traj.done(t)
+            if done or self.backend.setpoint_due(now):
+                await self.backend.write_setpoints(traj.setpoints_at(t), t_ns=now, final=done)
         except (CommandError, BackendError) as exc:
             self._fault("SETPOINT_REFUSED", str(exc))
             await self._hold_motion()
