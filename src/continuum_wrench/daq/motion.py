@@ -95,10 +95,7 @@ class Trajectory:
 
     def psi_at(self, t_s: float) -> Array:
         """Configuration at time t_s after the start (held at the ends)."""
-        s = self._s(t_s)
-        u0, u1 = bend_vectors(self.psi_start), bend_vectors(self.psi_goal)
-        u = u0 + s * (u1 - u0)
-        return psi_from_bend_vectors(u, self.psi_goal[1::2])
+        return self._psi_path(np.array([self._s(t_s)]))[0]
 
     def setpoints_at(self, t_s: float) -> Array:
         """Actuator setpoints q (3n,) in metres at time t_s (eq. 10 joint map)."""
