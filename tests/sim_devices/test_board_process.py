@@ -138,36 +138,21 @@ def test_plant_query_selects_the_cosserat_truth():
     assert np.all(np.isfinite(tau)) and np.allclose(tau.reshape(3, 3).std(axis=1), 0, atol=1e-6)
 
 
-def test_each_direction_has_its_own_group_and_a_sender_hears_nothing_of_its_own():
-    import can
+def test_the_boards_bus_is_a_unix_socket_pair_with_no_address():
+    import socket
 
-    from continuum_wrench.sim_backend.devices.board_process import (
-        make_send_only,
-        pick_multicast_pair,
-    )
+    async def main():
+        async with open_backend("sim://") as b:
+            await b.read_sample()
+            sock = socket.socket(fileno=os.dup(b._bus.fileno()))
+            try:
+                return sock.family, sock.type, sock.getsockname(), sock.getpeername()
+            finally:
+                sock.close()
 
-    (up_group, up_port), (down_group, down_port) = pick_multicast_pair()
-    assert up_group != down_group and up_port != down_port
-    host_rx = can.Bus(interface="udp_multicast", channel=up_group, port=up_port)
-    board_tx = can.Bus(interface="udp_multicast", channel=up_group, port=up_port)
-    board_rx = can.Bus(interface="udp_multicast", channel=down_group, port=down_port)
-    host_tx = can.Bus(interface="udp_multicast", channel=down_group, port=down_port)
-    buses = (host_rx, board_tx, board_rx, host_tx)
-    try:
-        make_send_only(board_tx)
-        make_send_only(host_tx)
-        board_tx.send(can.Message(arbitration_id=0x100, data=b"\x01" * 8, is_extended_id=False))
-        host_tx.send(can.Message(arbitration_id=0x700, data=b"\x07", is_extended_id=False))
-        got_host = host_rx.recv(2.0)
-        got_board = board_rx.recv(2.0)
-        assert got_host is not None and got_host.arbitration_id == 0x100
-        assert got_board is not None and got_board.arbitration_id == 0x700
-        time.sleep(0.05)
-        # no loopback copies: neither sender, nor either receiver, has anything more
-        assert all(b.recv(0) is None for b in buses)
-    finally:
-        for b in buses:
-            b.shutdown()
+    family, kind, name, peer = asyncio.run(main())
+    assert family == socket.AF_UNIX and kind == socket.SOCK_SEQPACKET
+    assert name in ("", b"") and peer in ("", b"")  # unnamed: no path anyone could open
 
 
 @pytest.mark.parametrize("url", ["sim://", "sim://?process=0", "sim+serial://"])

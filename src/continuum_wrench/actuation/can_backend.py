@@ -46,9 +46,6 @@ class CanBackend(Backend):
         self.url = f"can://{interface}/{channel}"
         self._bus_kwargs = dict(bus_kwargs or {})
         self._bus: can.BusABC | None = None
-        #: where frames are sent, if not on ``_bus`` (a bus whose two directions are two
-        #: sockets, as the simulated rig's multicast pair is); closed with the link
-        self._tx_bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
         self._reader: can.AsyncBufferedReader | None = None
         self._fd = -1
@@ -131,15 +128,12 @@ class CanBackend(Backend):
         if self._notifier is not None:
             self._notifier.stop()
             self._notifier = None
-        if self._tx_bus is not None:
-            self._tx_bus.shutdown()
-            self._tx_bus = None
         if self._bus is not None:
             self._bus.shutdown()
             self._bus = None
 
     async def _send(self, msg: Message) -> None:
-        bus = self._tx_bus or self._bus
+        bus = self._bus
         if bus is None:
             raise DisconnectedError(f"{self.url}: bus is closed")
         for f in self.codec.encode(msg):

@@ -5,8 +5,9 @@ backend starts the simulated board (a device emulator with its own clock) and cl
 stops the board. Where the board runs:
 
 - by default in a child process (``board_process``), as a real board runs on its own
-  processor: CAN over python-can's ``udp_multicast`` bus on loopback (a private group and
-  port), serial behind the pseudo-terminal the child opens;
+  processor: CAN over an ``AF_UNIX`` socket pair (python-can interface ``socketpair``,
+  ``actuation.socketpair_bus``: no address, reachable by the two processes only), serial
+  behind the pseudo-terminal the child opens;
 - in this process (``process=0``, or automatically when ``plant_factory``,
   ``record_samples`` or ``emulator_options`` ask for objects that live here): CAN over a
   private python-can virtual channel, serial behind a pty, the emulator on ``.emulator``.
@@ -27,6 +28,8 @@ options: ``plant_factory``, ``device_config``, ``faults``, ``scenario`` (a mappi
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import os
 import time
 import tomllib
 import uuid
@@ -34,18 +37,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import can
-
 from continuum_wrench.actuation.backend import BackendConfig, ClockNs
 from continuum_wrench.actuation.can_backend import CanBackend
-from continuum_wrench.actuation.can_codec import (
-    ID_ACT_FEEDBACK,
-    ID_ACT_STATUS,
-    ID_DEVICE_FAULT,
-    ID_DEVICE_HEARTBEAT,
-    ID_LC_SAMPLE,
-)
 from continuum_wrench.actuation.serial_backend import SerialBackend
+from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
+from continuum_wrench.actuation.socketpair_bus import socket_pair
 from continuum_wrench.errors import (
     BackendStateError,
     BackendUnavailableError,
@@ -53,12 +49,7 @@ from continuum_wrench.errors import (
     ConfigError,
     UnknownKeyError,
 )
-from continuum_wrench.sim_backend.devices.board_process import (
-    BoardProcess,
-    enlarge_receive_buffer,
-    make_send_only,
-    pick_multicast_pair,
-)
+from continuum_wrench.sim_backend.devices.board_process import BoardProcess
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
@@ -77,15 +68,6 @@ __all__ = [
 ]
 
 
-#: frames the host takes from the shared multicast bus: what the board sends (a bus socket
-#: also receives its own frames; the filters drop them before they are decoded)
-_HOST_FILTERS = [
-    {"can_id": ID_DEVICE_FAULT, "can_mask": 0x7FF},
-    {"can_id": ID_DEVICE_HEARTBEAT, "can_mask": 0x7FF},
-    {"can_id": ID_LC_SAMPLE, "can_mask": 0x7F0},
-    {"can_id": ID_ACT_FEEDBACK, "can_mask": 0x7F0},
-    {"can_id": ID_ACT_STATUS, "can_mask": 0x7F0},
-]
 #: truth plants ``plant=`` selects (the scenario's ``[plant] model``)
 PLANT_MODELS = ("arc", "cosserat")
 #: the board in its own process sleeps to each deadline with only a short spin: it has a
@@ -235,17 +217,12 @@ class SimCanBackend(_SimMixin, CanBackend):
             super().__init__("virtual", channel, fd=fd, config=config, clock_ns=clock_ns)
             self.url = f"sim://?channel={channel}&process=0"
         else:
-            (group, port), (self._down_group, self._down_port) = pick_multicast_pair()
+            # one AF_UNIX socket pair is the bus: this end for the host, the other for the
+            # board's process (socketpair_bus: reachable by these two processes only)
             super().__init__(
-                "udp_multicast",
-                group,
-                fd=fd,
-                config=config,
-                clock_ns=clock_ns,
-                bus_kwargs={"port": port, "fd": fd, "can_filters": _HOST_FILTERS},
+                SOCKETPAIR, "-1", fd=fd, config=config, clock_ns=clock_ns, bus_kwargs={"fd": fd}
             )
-            self.port = port
-            self.url = f"sim://?group={group}&port={port}"
+            self.url = "sim://"
         self.emulator: CanDeviceEmulator | None = None
         self.board: BoardProcess | None = None
 
@@ -257,41 +234,31 @@ class SimCanBackend(_SimMixin, CanBackend):
             )
             self.emulator.start()
         else:
-            self.board = BoardProcess(
-                "can",
-                self.config.n_segments,
-                self._sim_options,
-                {"spin_s": CHILD_SPIN_S},
-                channel=self.channel,
-                port=self.port,
-                rx_channel=self._down_group,
-                rx_port=self._down_port,
-                fd=self.fd,
-            )
-            await asyncio.to_thread(self.board.start)
+            host_end, board_end = socket_pair()
+            self.channel = str(host_end.detach())  # the host's bus owns it from here on
+            try:
+                self.board = BoardProcess(
+                    "can",
+                    self.config.n_segments,
+                    self._sim_options,
+                    {"spin_s": CHILD_SPIN_S},
+                    bus_fd=board_end.fileno(),
+                    fd=self.fd,
+                )
+                await asyncio.to_thread(self.board.start)
+            except BaseException:
+                os.close(int(self.channel))
+                raise
+            finally:
+                board_end.close()  # the board's process has its own copy
         try:
             await super()._open_link()
         except BaseException:
+            if not self.in_process and self._bus is None:
+                with contextlib.suppress(OSError):
+                    os.close(int(self.channel))
             self._stop_board()
             raise
-        if not self.in_process:
-            enlarge_receive_buffer(self._bus)
-            # the host sends on the board's group, from a socket that receives nothing
-            try:
-                self._tx_bus = can.Bus(
-                    interface="udp_multicast",
-                    channel=self._down_group,
-                    port=self._down_port,
-                    fd=self.fd,
-                )
-            except BaseException as exc:
-                await self._close_link()  # the receive bus, its reader and the board
-                if isinstance(exc, (can.CanError, OSError, ValueError)):
-                    raise BackendUnavailableError(
-                        f"{self.url}: cannot open the host-to-board bus ({exc})"
-                    ) from exc
-                raise
-            make_send_only(self._tx_bus)
 
     async def _close_link(self) -> None:
         try:

@@ -5,8 +5,9 @@ board runs on its own processor: the board's 1 kHz tick (plant, 12-bit load cell
 encoding) then never competes with the acquisition loop for the interpreter lock. The host
 side is unchanged and talks to it over a real transport that crosses processes:
 
-- CAN: python-can's ``udp_multicast`` bus on the loopback interface (a private group and
-  port per board, receive buffers enlarged so a stalled reader does not lose frames);
+- CAN: one end of the host's ``AF_UNIX`` socket pair, passed to the child as a descriptor
+  (python-can interface ``socketpair``, ``actuation.socketpair_bus``): no address, no path,
+  reachable by the host and the board only;
 - serial: the pseudo-terminal the board opens (its slave path comes back at start-up).
 
 What a real rig cannot offer travels beside the wire: the plant's truth through a small
@@ -25,10 +26,8 @@ import contextlib
 import math
 import mmap
 import os
-import random
 import signal
 import socket
-import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench._children import fork_child
+from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
 from continuum_wrench.errors import (
     BackendStateError,
     BackendUnavailableError,
@@ -48,9 +48,6 @@ from continuum_wrench.errors import (
 __all__ = [
     "TRUTH_KEYS",
     "BoardProcess",
-    "make_send_only",
-    "pick_multicast_endpoint",
-    "pick_multicast_pair",
 ]
 
 #: the truth entries carried through shared memory: (key, shape for n segments)
@@ -62,8 +59,6 @@ TRUTH_KEYS: tuple[tuple[str, Any], ...] = (
     ("tip_rotation", lambda n: (3, 3)),
     ("tip_position_m", lambda n: (3,)),
 )
-#: socket receive buffer asked for on both ends of the multicast bus (capped by rmem_max)
-RCVBUF_BYTES = 4 * 1024 * 1024
 #: the board's entry point in a child of ``continuum_wrench._children``
 BOARD_ENTRY = f"{__name__}:_board_child"
 START_TIMEOUT_S = 30.0
@@ -83,58 +78,6 @@ def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
 
 def _truth_size(n_segments: int) -> int:
     return _layout(n_segments)[-1][3]
-
-
-def pick_multicast_endpoint() -> tuple[str, int]:
-    """A private (group, port) for one board: administratively scoped 239.255.0.0/16."""
-    rnd = random.SystemRandom()
-    group = f"239.255.{rnd.randrange(1, 255)}.{rnd.randrange(1, 255)}"
-    return group, rnd.randrange(20000, 60000)
-
-
-def pick_multicast_pair() -> tuple[tuple[str, int], tuple[str, int]]:
-    """Two private endpoints: (board -> host, host -> board), distinct groups and ports.
-
-    On one multicast group every member also receives its own frames (the loopback copy):
-    the board would read and discard the four frames it sends per tick, and each send would
-    be delivered twice. One group per direction, each sent to by a socket that is not a
-    member (:func:`make_send_only`), delivers every frame once, to the other end only.
-    """
-    up = pick_multicast_endpoint()
-    down = pick_multicast_endpoint()
-    while down[0] == up[0] or down[1] == up[1]:
-        down = pick_multicast_endpoint()
-    return up, down
-
-
-def make_send_only(bus: Any) -> None:
-    """Stop a udp_multicast bus's socket from receiving (it stays able to send).
-
-    Leaves the group python-can joined and, on Linux, turns off IP_MULTICAST_ALL (which
-    would deliver other sockets' groups on the same port). Best effort: a socket that still
-    receives only fills its buffer, nobody reads it.
-    """
-    mc = getattr(bus, "_multicast", None)
-    sock = getattr(mc, "_socket", None)
-    group = getattr(mc, "group", None)
-    if not isinstance(sock, socket.socket) or not isinstance(group, str):
-        return
-    with contextlib.suppress(OSError):
-        request = socket.inet_aton(group) + socket.inet_aton("0.0.0.0")
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, request)
-    if sys.platform.startswith("linux"):  # IP_MULTICAST_ALL (49): not in socket on 3.11
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
-    with contextlib.suppress(OSError):
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-
-
-def enlarge_receive_buffer(bus: Any) -> None:
-    """Ask for :data:`RCVBUF_BYTES` on a udp_multicast bus's socket (best effort)."""
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if isinstance(sock, socket.socket):
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
 
 
 # ---------------------------------------------------------------------- the child side
@@ -162,10 +105,10 @@ class _TruthWriter:
 
 def _board_child(conn: Connection, fds: list[int], spec: Mapping[str, Any]) -> None:
     """Board entry point (``_children``): build it, report ready, serve until stopped."""
-    _serve(conn, fds[0], spec)
+    _serve(conn, fds[0], fds[1] if len(fds) > 1 else -1, spec)
 
 
-def _serve(conn: Connection, truth_fd: int, spec: Mapping[str, Any]) -> None:
+def _serve(conn: Connection, truth_fd: int, bus_fd: int, spec: Mapping[str, Any]) -> None:
     from continuum_wrench.sim_backend.devices.backends import build_model
 
     n = int(spec["n_segments"])
@@ -181,22 +124,16 @@ def _serve(conn: Connection, truth_fd: int, spec: Mapping[str, Any]) -> None:
             if spec["kind"] == "can":
                 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 
-                # it listens on the host's group and sends to its own (pick_multicast_pair)
+                # the board's end of the host's socket pair is its bus (socketpair_bus)
                 emulator = CanDeviceEmulator(
                     model,
-                    spec["rx_channel"],
+                    str(bus_fd),
                     fd=spec["fd"],
-                    interface="udp_multicast",
-                    bus_kwargs={"port": spec["rx_port"], "fd": spec["fd"]},
-                    tx_bus_kwargs={
-                        "channel": spec["channel"],
-                        "port": spec["port"],
-                        "fd": spec["fd"],
-                    },
+                    interface=SOCKETPAIR,
+                    bus_kwargs={"fd": spec["fd"]},
                     **options,
                 )
-                enlarge_receive_buffer(emulator._bus)
-                make_send_only(emulator._tx_bus)
+                bus_fd = -1  # the bus owns it
                 info: dict[str, Any] = {}
             else:
                 from continuum_wrench.sim_backend.devices.serial_device import (
@@ -253,6 +190,9 @@ def _serve(conn: Connection, truth_fd: int, spec: Mapping[str, Any]) -> None:
         if emulator is not None:
             with contextlib.suppress(Exception):
                 emulator.stop()
+        if bus_fd >= 0:
+            with contextlib.suppress(OSError):
+                os.close(bus_fd)
         conn.close()
 
 
@@ -267,10 +207,7 @@ class BoardProcess:
         sim_options: Mapping[str, Any],
         emulator_options: Mapping[str, Any] | None = None,
         *,
-        channel: str = "",
-        port: int = 0,
-        rx_channel: str = "",
-        rx_port: int = 0,
+        bus_fd: int = -1,
         fd: bool = False,
         baud: int | None = None,
     ) -> None:
@@ -283,13 +220,12 @@ class BoardProcess:
             "n_segments": n_segments,
             "sim_options": dict(sim_options),
             "emulator_options": dict(emulator_options or {}),
-            "channel": channel,  # the board sends here (the host listens)
-            "port": port,
-            "rx_channel": rx_channel,  # the board listens here (the host sends)
-            "rx_port": rx_port,
             "fd": fd,
             "baud": baud,
         }
+        if kind == "can" and bus_fd < 0:
+            raise BackendStateError("a CAN board needs its end of the bus (bus_fd)")
+        self._bus_fd = bus_fd
         self._layout = _layout(n_segments)
         self._pid: int | None = None
         self._conn: Connection | None = None
@@ -308,7 +244,8 @@ class BoardProcess:
             os.ftruncate(memfd, size)
             self._mm = mmap.mmap(memfd, size)
             self._buf = np.ndarray((size // 8,), dtype=np.float64, buffer=self._mm)
-            self._pid = fork_child(BOARD_ENTRY, self._spec, [theirs.fileno(), memfd])
+            fds = [theirs.fileno(), memfd] + ([self._bus_fd] if self._bus_fd >= 0 else [])
+            self._pid = fork_child(BOARD_ENTRY, self._spec, fds)
         except (OSError, BackendUnavailableError) as exc:
             mine.close()
             self._release()

@@ -1,13 +1,15 @@
 """The simulated rig as CAN nodes on a python-can bus.
 
 In-process (``sim://?process=0``) the bus is python-can's virtual bus; with the board in a
-child process (the default) it is python-can's ``udp_multicast`` bus on the loopback
-interface, the one python-can bus that crosses processes without a kernel module.
+child process (the default) it is the board's end of the host's ``AF_UNIX`` socket pair
+(python-can interface ``socketpair``, ``actuation.socketpair_bus``), reachable by the two
+processes only.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import threading
 from collections.abc import Mapping
 from typing import Any
@@ -28,6 +30,9 @@ from continuum_wrench.sim_backend.devices.model import DeviceModel
 
 __all__ = ["CanDeviceEmulator"]
 
+#: a bus error that means the host closed its end (socketpair_bus): the board goes quiet
+_PEER_GONE = frozenset((errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN))
+
 
 class CanDeviceEmulator(DeviceEmulator):
     """Board + actuator nodes on ``can.Bus(interface=interface, channel=channel)``.
@@ -46,7 +51,6 @@ class CanDeviceEmulator(DeviceEmulator):
         fd: bool = False,
         interface: str = "virtual",
         bus_kwargs: Mapping[str, Any] | None = None,
-        tx_bus_kwargs: Mapping[str, Any] | None = None,
         **kwargs: object,
     ) -> None:
         super().__init__(model, **kwargs)  # type: ignore[arg-type]
@@ -55,23 +59,12 @@ class CanDeviceEmulator(DeviceEmulator):
         self.decoder = CanDecoder(self.codec)
         opts: dict[str, Any] = {"receive_own_messages": False}
         opts.update(bus_kwargs or {})
-        #: frames the board takes: the host's (a udp_multicast socket also receives the
-        #: board's own frames; python-can's filters would end a ``recv(timeout=0)`` drain
-        #: at the first of them, so the ids are checked here)
+        #: frames the board takes: the host's (the ids are checked here: python-can's
+        #: filters would end a ``recv(timeout=0)`` drain at the first other frame)
         self.host_ids = frozenset(
             base + id_offset for base in (ID_HOST_COMMAND, ID_HOST_HEARTBEAT, ID_ACT_SETPOINT)
         )
         self._bus: can.BusABC | None = can.Bus(interface=interface, channel=channel, **opts)
-        #: a second bus object to send on (``tx_bus_kwargs``: its channel and options), for
-        #: a transport whose directions are separate sockets; else frames go on ``_bus``
-        self._tx_bus: can.BusABC | None = None
-        if tx_bus_kwargs is not None:
-            tx = {"receive_own_messages": False, **tx_bus_kwargs}
-            try:
-                self._tx_bus = can.Bus(interface=interface, **tx)
-            except BaseException:
-                self._bus.shutdown()
-                raise
         self._bus_lock = threading.Lock()
 
     def _receive(self) -> list[Message]:
@@ -80,15 +73,20 @@ class CanDeviceEmulator(DeviceEmulator):
         if bus is None:
             return out
         ids = self.host_ids
-        while (m := bus.recv(timeout=0)) is not None:
-            if m.is_error_frame or m.is_remote_frame or m.arbitration_id not in ids:
-                continue
-            out += self.decoder.feed(CanFrame(m.arbitration_id, bytes(m.data), m.is_fd))
+        try:
+            while (m := bus.recv(timeout=0)) is not None:
+                if m.is_error_frame or m.is_remote_frame or m.arbitration_id not in ids:
+                    continue
+                out += self.decoder.feed(CanFrame(m.arbitration_id, bytes(m.data), m.is_fd))
+        except can.CanOperationError as exc:
+            if exc.error_code not in _PEER_GONE:
+                raise
+            self._close_transport()  # the host closed the bus: a board with nobody to talk to
         self.stats.decode_errors = self.decoder.stats.errors
         return out
 
     def _send(self, msg: Message) -> bool:
-        bus = self._tx_bus or self._bus
+        bus = self._bus
         if bus is None:
             return False
         ok = True
@@ -98,22 +96,27 @@ class CanDeviceEmulator(DeviceEmulator):
                 self.stats.corrupted += 1
                 ok = False
                 continue
-            bus.send(
-                can.Message(
-                    arbitration_id=f.arbitration_id,
-                    data=f.data,
-                    is_extended_id=False,
-                    is_fd=f.is_fd,
-                    bitrate_switch=f.is_fd,
-                )
+            frame = can.Message(
+                arbitration_id=f.arbitration_id,
+                data=f.data,
+                is_extended_id=False,
+                is_fd=f.is_fd,
+                bitrate_switch=f.is_fd,
             )
+            try:  # a board never waits for its host: a host that stops reading loses frames
+                bus.send(frame, timeout=0)
+            except can.CanOperationError as exc:
+                if exc.error_code in _PEER_GONE:
+                    self._close_transport()
+                elif exc.error_code != errno.EAGAIN:
+                    raise
+                self.stats.tx_overruns += 1
+                return False
         return ok
 
     def _close_transport(self) -> None:
         with self._bus_lock:
             bus, self._bus = self._bus, None
-            tx, self._tx_bus = self._tx_bus, None
-        for b in (tx, bus):
-            if b is not None:
-                with contextlib.suppress(Exception):
-                    b.shutdown()
+        if bus is not None:
+            with contextlib.suppress(Exception):
+                bus.shutdown()

@@ -1,0 +1,249 @@
+"""A python-can bus over one end of a Unix socket pair: a bus only its two processes reach.
+
+The simulated rig with its board in a child process needs a CAN bus that crosses processes.
+python-can's ``udp_multicast`` bus does, but it binds ``("", port)`` and joins its group on
+every interface: the simulated bus was on the machine's network, and a datagram from another
+host was taken as board traffic. This bus is an ``AF_UNIX`` ``SOCK_SEQPACKET`` socket pair
+(:func:`socket_pair`): it has no address and no path, so nothing but the two processes that
+hold its ends can send to it or read from it, not even another process of the same user.
+
+Each datagram is one frame in the layout of Linux SocketCAN (``struct can_frame``, 16 bytes,
+or ``struct canfd_frame``, 72 bytes; ``<linux/can.h>``), so the frames are those a SocketCAN
+raw socket carries. Frames are stamped by the kernel when they are sent (``SO_TIMESTAMPNS``,
+the wall clock, as python-can's socket buses stamp: the time the frame was on the "wire"). The pair keeps boundaries and order and
+never loses a frame; a peer that stops reading fills its 4 MiB buffer (about 10,000 frames,
+2.5 s of the simulated board's traffic) and then ``send`` times out with
+:class:`can.CanOperationError`. A peer that closes its end ends the bus: ``recv`` and ``send`` raise
+:class:`can.CanOperationError` with ``error_code`` ``errno.EPIPE``.
+
+Registered with python-can as interface ``socketpair`` (entry point ``can.interface``):
+``can.Bus(interface="socketpair", channel=fd)`` with ``fd`` one end of :func:`socket_pair`,
+whose ownership passes to the bus.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import select
+import socket
+import struct
+import sys
+import time
+from typing import Any
+
+import can
+
+__all__ = ["INTERFACE", "SocketPairBus", "socket_pair"]
+
+#: python-can interface name (the ``can.interface`` entry point in pyproject.toml)
+INTERFACE = "socketpair"
+#: send and receive buffer asked for on each end (capped by the kernel's wmem/rmem_max)
+BUFFER_BYTES = 4 * 1024 * 1024
+
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_MASK = 0x1FFFFFFF
+CANFD_BRS = 0x01
+CANFD_ESI = 0x02
+CANFD_FDF = 0x04
+#: ``struct can_frame`` and ``struct canfd_frame`` (native byte order, as the kernel's)
+CAN_FRAME = struct.Struct("=IB3x8s")
+CANFD_FRAME = struct.Struct("=IBBxx64s")
+#: the payload lengths a CAN FD frame may have (ISO 11898-1 DLC 0..15)
+FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
+#: Linux's SO_TIMESTAMPNS / SCM_TIMESTAMPNS (not exported by the socket module on 3.11)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@ll")
+_ANC_BUFSIZE = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def socket_pair() -> tuple[socket.socket, socket.socket]:
+    """A connected ``AF_UNIX`` ``SOCK_SEQPACKET`` pair with enlarged buffers (one bus)."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    for s in (a, b):
+        for opt in (socket.SO_SNDBUF, socket.SO_RCVBUF):
+            with contextlib.suppress(OSError):
+                s.setsockopt(socket.SOL_SOCKET, opt, BUFFER_BYTES)
+        _stamp_on_send(s)  # before the first frame: each is stamped when it is sent
+    return a, b
+
+
+def _stamp_on_send(sock: socket.socket) -> None:
+    """Ask for kernel stamps (Linux stamps a Unix datagram when it is sent to a socket that
+    asks for them; a frame queued before that would be stamped when read)."""
+    if sys.platform.startswith("linux"):
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+
+
+def encode_frame(msg: can.Message) -> bytes:
+    """The SocketCAN bytes of ``msg`` (``struct can_frame`` or ``struct canfd_frame``)."""
+    can_id = msg.arbitration_id
+    if msg.is_extended_id:
+        can_id = (can_id & CAN_EFF_MASK) | CAN_EFF_FLAG
+    if msg.is_remote_frame:
+        can_id |= CAN_RTR_FLAG
+    if msg.is_error_frame:
+        can_id |= CAN_ERR_FLAG
+    data = bytes(msg.data)
+    if msg.is_fd:
+        if len(data) not in FD_LENGTHS:
+            raise can.CanOperationError(f"a CAN FD frame cannot carry {len(data)} bytes")
+        flags = CANFD_FDF | (CANFD_BRS if msg.bitrate_switch else 0)
+        flags |= CANFD_ESI if msg.error_state_indicator else 0
+        return CANFD_FRAME.pack(can_id, len(data), flags, data)
+    if len(data) > 8:
+        raise can.CanOperationError(f"a classic CAN frame cannot carry {len(data)} bytes")
+    return CAN_FRAME.pack(can_id, len(data), data)
+
+
+def decode_frame(raw: bytes, timestamp: float, channel: Any = None) -> can.Message | None:
+    """The message of one datagram, or None if it is not a well-formed SocketCAN frame."""
+    if len(raw) == CAN_FRAME.size:
+        can_id, length, data = CAN_FRAME.unpack(raw)
+        flags, fd = 0, False
+        if length > 8:
+            return None
+    elif len(raw) == CANFD_FRAME.size:
+        can_id, length, flags, data = CANFD_FRAME.unpack(raw)
+        fd = True
+        if length not in FD_LENGTHS:
+            return None
+    else:
+        return None
+    extended = bool(can_id & CAN_EFF_FLAG)
+    arbitration_id = can_id & (CAN_EFF_MASK if extended else 0x7FF)
+    if not extended and can_id & CAN_EFF_MASK & ~0x7FF:
+        return None  # an 11-bit id with bits above it set
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=arbitration_id,
+        is_extended_id=extended,
+        is_remote_frame=bool(can_id & CAN_RTR_FLAG),
+        is_error_frame=bool(can_id & CAN_ERR_FLAG),
+        is_fd=fd,
+        bitrate_switch=bool(flags & CANFD_BRS),
+        error_state_indicator=bool(flags & CANFD_ESI),
+        dlc=length,
+        data=data[:length],
+        channel=channel,
+        check=False,
+    )
+
+
+class SocketPairBus(can.BusABC):
+    """One end of a :func:`socket_pair` as a python-can bus (see the module docstring).
+
+    ``channel`` is the end's file descriptor (an int, or its decimal text); the bus owns it
+    from then on and closes it on :meth:`shutdown`. Anything but a connected ``AF_UNIX``
+    ``SOCK_SEQPACKET`` socket is refused, so this bus can never be opened on a network
+    socket. ``fd`` (bool) says whether the bus may send CAN FD frames. Datagrams that are
+    not SocketCAN frames are counted in ``malformed`` and skipped.
+    """
+
+    def __init__(
+        self,
+        channel: Any = None,
+        can_filters: can.typechecking.CanFilters | None = None,
+        *,
+        fd: bool = False,
+        receive_own_messages: bool = False,
+        **kwargs: object,
+    ) -> None:
+        if receive_own_messages:
+            raise can.CanInterfaceNotImplementedError(
+                "a socket pair does not echo a node's own frames"
+            )
+        try:
+            fileno = int(channel)
+        except (TypeError, ValueError) as exc:
+            raise can.CanInitializationError(
+                f"socketpair: channel must be a file descriptor, not {channel!r}"
+            ) from exc
+        try:
+            sock = socket.socket(fileno=fileno)
+        except OSError as exc:
+            raise can.CanInitializationError(f"socketpair: fd {fileno}: {exc}") from exc
+        if sock.family != socket.AF_UNIX or sock.type != socket.SOCK_SEQPACKET:
+            sock.detach()  # not ours to close
+            raise can.CanInitializationError(
+                f"socketpair: fd {fileno} is not an AF_UNIX SOCK_SEQPACKET socket"
+            )
+        sock.setblocking(False)
+        _stamp_on_send(sock)
+        self._sock = sock
+        self.fd_enabled = fd
+        self.malformed = 0
+        self.channel_info = f"socketpair fd {fileno}"
+        self.channel = fileno
+        super().__init__(channel=fileno, can_filters=can_filters, **kwargs)
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        while True:
+            try:
+                raw, anc, _flags, _addr = self._sock.recvmsg(CANFD_FRAME.size + 1, _ANC_BUFSIZE)
+            except BlockingIOError:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return None, False
+                if not self._wait(select.POLLIN, left):
+                    return None, False
+                continue
+            except OSError as exc:
+                raise can.CanOperationError(f"socketpair: receive failed: {exc}") from exc
+            if not raw:
+                raise can.CanOperationError(
+                    "socketpair: the peer closed the bus", error_code=errno.EPIPE
+                )
+            stamp = 0.0
+            for level, kind, data in anc:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                    sec, nsec = _TIMESPEC.unpack(data[: _TIMESPEC.size])
+                    stamp = sec + nsec * 1e-9
+            msg = decode_frame(raw, stamp or time.time(), self.channel)
+            if msg is None:
+                self.malformed += 1
+                continue
+            return msg, False
+
+    def _wait(self, events: int, timeout_s: float | None) -> bool:
+        poller = select.poll()
+        poller.register(self._sock.fileno(), events | select.POLLHUP)
+        return bool(poller.poll(None if timeout_s is None else max(0, int(timeout_s * 1e3))))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send one frame; waits up to ``timeout`` s (None: for ever) for buffer space."""
+        if msg.is_fd and not self.fd_enabled:
+            raise can.CanOperationError("socketpair: CAN FD frame on a classic bus")
+        data = encode_frame(msg)
+        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        while True:
+            try:
+                self._sock.send(data)
+                return
+            except BlockingIOError:
+                left = None if deadline is None else deadline - time.monotonic()
+                if (left is not None and left <= 0) or not self._wait(select.POLLOUT, left):
+                    raise can.CanOperationError(
+                        "socketpair: the peer's receive buffer is full (it stopped reading)",
+                        error_code=errno.EAGAIN,
+                    ) from None
+            except OSError as exc:
+                raise can.CanOperationError(
+                    f"socketpair: send failed: {exc}", error_code=exc.errno
+                ) from exc
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        with contextlib.suppress(OSError):
+            self._sock.close()
+
+    @staticmethod
+    def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
+        return []  # a pair is made by its owner, never found
+
