@@ -10,8 +10,8 @@ hold its ends can send to it or read from it, not even another process of the sa
 Each datagram is one frame in the layout of Linux SocketCAN (``struct can_frame``, 16 bytes,
 or ``struct canfd_frame``, 72 bytes; ``<linux/can.h>``), so the frames are those a SocketCAN
 raw socket carries. Frames are stamped by the kernel when they are sent (``SO_TIMESTAMPNS``,
-the wall clock, as python-can's socket buses stamp: the time the frame was on the "wire"). The pair keeps boundaries and order and
-never loses a frame; a peer that stops reading fills its 4 MiB buffer (about 10,000 frames,
+on the wall clock, as python-can's socket buses stamp). The pair keeps boundaries and order
+and never loses a frame; a peer that stops reading fills its 4 MiB buffer (about 10,000 frames,
 2.5 s of the simulated board's traffic) and then ``send`` times out with
 :class:`can.CanOperationError`. A peer that closes its end ends the bus: ``recv`` and ``send`` raise
 :class:`can.CanOperationError` with ``error_code`` ``errno.EPIPE``.
