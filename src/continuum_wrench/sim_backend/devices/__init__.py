@@ -1,4 +1,4 @@
-"""Simulated devices: a CAN node set on a python-can bus (``udp_multicast`` when the board
+"""Simulated devices: a CAN node set on a python-can bus (``socketpair`` when the board
 runs in its own process, the default; ``virtual`` in this one) and a serial board behind a
 real pseudo-terminal, both driven by one :class:`DeviceModel` (actuators with velocity /
 acceleration limits, backlash, following-error fault and host-heartbeat watchdog; 12-bit
