@@ -15,6 +15,10 @@ before any field of a dropped datagram is used:
 8. ``invalid``: authentic and fresh but rejected whole by the safety rules
    (non-finite, out of range, unknown mode: :func:`teleop.safety.check_command`)
 
+Every datagram ends in exactly one of :attr:`LinkReceiver.counts` (``accepted`` or one drop
+category), whatever it holds; :meth:`LinkReceiver.receive` never raises, so nothing escapes
+the event loop's reader as a traceback.
+
 Clocks (docs/teleop.md): the send time is the sender's CLOCK_REALTIME. A session's first
 datagram must agree with the receiver's CLOCK_REALTIME within the tolerance (this bounds
 replays of recorded sessions). Within a session, d = t_receive - t_send is the one-way delay
@@ -135,19 +139,40 @@ class LinkReceiver:
         return category
 
     def receive(self, data: bytes, addr: Any, mono_ns: int, real_ns: int) -> str:
-        """Decide on one datagram; returns ``accepted`` or the drop category."""
+        """Decide on one datagram; returns ``accepted`` or the drop category.
+
+        Total: whatever the datagram holds, exactly one counter of :attr:`counts` grows by
+        one and nothing is raised. An error that escaped the checks (a bug) drops the
+        datagram, as ``malformed`` before the tag has verified and as ``invalid`` after
+        (with the error in the drop report), and never makes it the newest command.
+        """
         try:
             cmd = open_datagram(self.key, data, MsgType.COMMAND)
         except AuthenticationError:
             return self._drop("forged")
         except ProtocolError as exc:
             return self._drop("malformed", str(exc))
-        assert isinstance(cmd, Command)
+        except Exception as exc:  # not a bytes-like datagram: still one counter, no traceback
+            return self._drop("malformed", f"undecodable ({type(exc).__name__}: {exc})")
+        if not isinstance(cmd, Command):  # open_datagram(COMMAND) decodes only commands
+            return self._drop("malformed", "not a command")
+        try:
+            category, why = self._decide(cmd, addr, mono_ns, real_ns)
+        except Exception as exc:  # defensive: a bug in the checks must not escape the loop
+            category, why = "invalid", f"check failed ({type(exc).__name__}: {exc})"
+        if category != "accepted":
+            return self._drop(category, why)
+        self.counts["accepted"] += 1
+        self.latest = Received(cmd, mono_ns, addr)
+        return "accepted"
+
+    def _decide(self, cmd: Command, addr: Any, mono_ns: int, real_ns: int) -> tuple[str, str]:
+        """(category, why) of an authentic command; updates the session, counts nothing."""
         if cmd.session in self._ended:
-            return self._drop("ended_session")
+            return "ended_session", ""
         if self.session is None or cmd.session != self.session:
             if abs(real_ns - cmd.send_ns) > self._tolerance_ns:
-                return self._drop("stale", "session start outside the clock tolerance")
+                return "stale", "session start outside the clock tolerance"
             if self.session is not None:
                 if self.pending is None or self.pending[0].session != cmd.session:
                     self.notices.append(
@@ -160,25 +185,23 @@ class LinkReceiver:
                     )
                 if self.pending is None or cmd.seq > self.pending[0].seq:
                     self.pending = (cmd, addr, mono_ns, real_ns)
-                return self._drop("foreign_session")
+                return "foreign_session", ""
             self._start(cmd, addr, real_ns, "started")
         elif cmd.seq <= self._last_seq:
-            return self._drop("replayed")
+            return "replayed", ""
         else:
             delay = real_ns - cmd.send_ns
             best = self._best_delay_ns + int(self._drift * (real_ns - self._best_at_ns))
             if delay - best > self._stale_ns:
-                return self._drop("stale", f"{(delay - best) * 1e-6:.1f} ms late")
+                return "stale", f"{(delay - best) * 1e-6:.1f} ms late"
             if delay < best:
                 self._best_delay_ns, self._best_at_ns = delay, real_ns
         self._last_seq = cmd.seq
         self.last_valid_ns = mono_ns
         why = check_command(cmd, self.safety)
         if why is not None:
-            return self._drop("invalid", why)
-        self.counts["accepted"] += 1
-        self.latest = Received(cmd, mono_ns, addr)
-        return "accepted"
+            return "invalid", why
+        return "accepted", ""
 
     def _start(self, cmd: Command, addr: Any, real_ns: int, how: str) -> None:
         self.session = cmd.session
@@ -284,7 +307,7 @@ class MasterLink:
             except OSError:  # e.g. ICMP port unreachable reported on the socket
                 self.socket_errors[0] += 1
                 return
-            rx.receive(data, addr, time.monotonic_ns(), time.time_ns())
+            rx.receive(data, addr, time.monotonic_ns(), time.time_ns())  # total: never raises
 
     @property
     def address(self) -> tuple[str, int]:

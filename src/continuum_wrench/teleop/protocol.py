@@ -30,6 +30,7 @@ from continuum_wrench.errors import AuthenticationError, KeyFileError, ProtocolE
 
 __all__ = [
     "DATAGRAM_SIZE",
+    "KEY_FILE_MODE",
     "KEY_MIN_BYTES",
     "Buttons",
     "Command",
@@ -52,6 +53,7 @@ TAG_SIZE = 32
 PAYLOAD_SIZE = 60
 DATAGRAM_SIZE = HEADER.size + PAYLOAD_SIZE + TAG_SIZE  # 124 bytes
 KEY_MIN_BYTES = 32
+KEY_FILE_MODE = 0o600  # the only mode a key file may have (docs/teleop.md)
 assert COMMAND_PAYLOAD.size == PAYLOAD_SIZE == FEEDBACK_PAYLOAD.size
 
 
@@ -161,7 +163,7 @@ def open_datagram(key: bytes, data: bytes, expect: MsgType) -> Command | Feedbac
         or data[5] != expect
         or data[6:8] != PAYLOAD_SIZE.to_bytes(2, "little")
     ):
-        raise ProtocolError("datagram header: wrong magic, version, type or payload length")
+        raise ProtocolError(_header_fault(bytes(data[:8]), expect))
     body = data[:-TAG_SIZE]
     tag = hmac.new(key, body, hashlib.sha256).digest()
     if not hmac.compare_digest(tag, data[-TAG_SIZE:]):
@@ -174,9 +176,25 @@ def open_datagram(key: bytes, data: bytes, expect: MsgType) -> Command | Feedbac
     return Feedback(session, seq, send_ns, ack, state, flags, tuple(w[:3]), tuple(w[3:]))  # type: ignore[arg-type]
 
 
+def _header_fault(head: bytes, expect: MsgType) -> str:
+    """Which constant header field is wrong (these fields may be read before the tag)."""
+    wrong = []
+    if head[0:4] != MAGIC:
+        wrong.append(f"magic {head[0:4]!r} (expected {MAGIC!r})")
+    if head[4] != VERSION:
+        wrong.append(f"version {head[4]} (expected {VERSION})")
+    if head[5] != expect:
+        wrong.append(f"type {head[5]} (expected {int(expect)}, {expect.name})")
+    length = int.from_bytes(head[6:8], "little")
+    if length != PAYLOAD_SIZE:
+        wrong.append(f"payload length {length} (expected {PAYLOAD_SIZE})")
+    return "datagram header: wrong " + ", ".join(wrong)
+
+
 def load_key(path: str | Path) -> bytes:
-    """The pre-shared key: hex text (at least 64 hex digits = 32 bytes) in a file that only
-    its owner may read (mode 600 or stricter); KeyFileError names the file and the fix."""
+    """The pre-shared key: hex text (at least 64 hex digits = 32 bytes) in a regular file of
+    mode 600 exactly (owner read and write, nobody else; docs/teleop.md). Any other mode,
+    0400 included, is a KeyFileError whose one line names the file, its mode and the fix."""
     p = Path(path)
     try:
         st = p.stat()
@@ -184,10 +202,12 @@ def load_key(path: str | Path) -> bytes:
         raise KeyFileError(f"key file {p}: {exc.strerror or exc}") from exc
     if not stat.S_ISREG(st.st_mode):
         raise KeyFileError(f"key file {p} is not a regular file")
-    if st.st_mode & 0o077:
+    mode = stat.S_IMODE(st.st_mode)
+    if mode != KEY_FILE_MODE:
+        why = " (other users may read or write it)" if mode & 0o077 else ""
         raise KeyFileError(
-            f"key file {p} is readable or writable by other users (mode "
-            f"{stat.S_IMODE(st.st_mode):03o}); restrict it with: chmod 600 {p}"
+            f"key file {p} has mode {mode:04o}{why}; only {KEY_FILE_MODE:04o} is allowed, "
+            f"fix it with: chmod 600 {p}"
         )
     try:
         text = p.read_text(encoding="ascii").strip()

@@ -148,29 +148,40 @@ def cycle_events(
 
 
 def check_command(cmd: Command, cfg: SafetyConfig) -> str | None:
-    """Why a command is rejected whole (non-finite, unknown mode, out of range), or None."""
+    """Why a command is rejected whole (non-finite, unknown mode, out of range), or None.
+
+    Total over every float a datagram can carry: NaN (any payload) and +-inf are rejected
+    first; magnitudes are ``math.hypot`` (no overflow: 1e308 gives inf or a finite norm,
+    never an OverflowError, and no underflow for subnormals). A limit itself is inside:
+    |p| <= max_master_position_m, |v| <= max_master_speed_m_s, |w| <= max_master_rate_rad_s
+    and 1 - quaternion_tolerance <= |q| <= 1 + quaternion_tolerance (the two bounds as
+    computed in binary64) pass; the next float beyond each is rejected.
+    """
     v = cmd.values
+    if len(v) != 7:
+        return f"{len(v)} values, expected 7"
     if not all(math.isfinite(x) for x in v):
         return "non-finite value"
     if cmd.buttons & ~3:
         return f"unknown button bits 0x{cmd.buttons:02x}"
     if cmd.mode == Mode.POSE:
-        p = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-        if p > cfg.max_master_position_m:
+        p = math.hypot(v[0], v[1], v[2])
+        if not p <= cfg.max_master_position_m:
             return f"master position {p:.3g} m beyond {cfg.max_master_position_m:g} m"
-        qn = math.sqrt(v[3] ** 2 + v[4] ** 2 + v[5] ** 2 + v[6] ** 2)
-        if abs(qn - 1.0) > cfg.quaternion_tolerance:
-            return f"orientation quaternion of norm {qn:.4g}, not 1"
+        qn = math.hypot(v[3], v[4], v[5], v[6])
+        tol = cfg.quaternion_tolerance
+        if not 1.0 - tol <= qn <= 1.0 + tol:
+            return f"orientation quaternion of norm {qn:.4g}, not 1 (tolerance {tol:g})"
         return None
     if cmd.mode == Mode.TWIST:
-        s = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-        w = math.sqrt(v[3] ** 2 + v[4] ** 2 + v[5] ** 2)
-        if s > cfg.max_master_speed_m_s:
+        s = math.hypot(v[0], v[1], v[2])
+        w = math.hypot(v[3], v[4], v[5])
+        if not s <= cfg.max_master_speed_m_s:
             return f"twist speed {s:.3g} m/s beyond {cfg.max_master_speed_m_s:g} m/s"
-        if w > cfg.max_master_rate_rad_s:
+        if not w <= cfg.max_master_rate_rad_s:
             return f"twist rate {w:.3g} rad/s beyond {cfg.max_master_rate_rad_s:g} rad/s"
         if v[6] != 0.0:
-            return "twist command with a non-zero 7th value"
+            return f"twist command with a non-zero 7th value ({v[6]:.3g})"
         return None
     return f"unknown mode {cmd.mode}"
 
