@@ -123,6 +123,24 @@ def _parse_toml(text: str, what: str) -> dict[str, Any]:
         raise BadValueError(f"{what}: {exc}") from exc
 
 
+def _validate_scenario(
+    scenario: Mapping[str, Any], url: str, o: RunOptions, n_segments: int, name: str | None
+) -> dict[str, Any]:
+    """The whole scenario checked before anything opens or starts (a typed error naming the
+    file, table and key): ``sim_backend.scenario``, imported only for a simulated rig."""
+    from continuum_wrench.sim_backend.scenario import validate_scenario
+
+    config = o.backend_options.get("config")
+    plant = parse_query(urlsplit(url).query).get("plant")
+    return validate_scenario(
+        scenario,
+        config.n_segments if config is not None else n_segments,
+        name=None if name == "<mapping>" else name,
+        plant=o.backend_options.get("plant_factory") is None,
+        plant_model=plant if plant in ("arc", "cosserat") else None,
+    )
+
+
 def _shift_loads(scenario: Mapping[str, Any], offset_s: float) -> dict[str, Any]:
     """A copy of ``scenario`` with every load's start_s/end_s moved by ``offset_s``."""
     out = dict(scenario)
@@ -226,6 +244,9 @@ class _Setup:
             else:
                 self.scenario_name, self.scenario_text = load_scenario_text(o_scenario)
                 self.scenario = _parse_toml(self.scenario_text, f"scenario {o_scenario}")
+            self.scenario = _validate_scenario(
+                self.scenario, url, o, self.model.n_segments, self.scenario_name
+            )
         self.url = url
         #: the origin of scenario times (monotonic ns; the plant runs on this clock)
         self.t0_ns = time.monotonic_ns()

@@ -349,11 +349,8 @@ class CosseratPlant:
             }
 
 
-def cosserat_plant_from_scenario(
-    n_segments: int, scenario: Mapping[str, Any] | None
-) -> CosseratPlant:
-    """Build the Cosserat truth plant from a scenario mapping (module doc for the keys)."""
-    scenario = scenario or {}
+def cosserat_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """The checked ``[plant]`` (model = "cosserat") and ``[[load]]`` values of a scenario."""
     table = scenario.get("plant", {})
     where = "scenario [plant] (model = 'cosserat')"
     schema.check_keys(table, where, (), _KEYS)
@@ -361,21 +358,32 @@ def cosserat_plant_from_scenario(
     steps = schema.number(table, "steps_per_segment", where, default=10, lo=1, hi=1000)
     if steps != int(steps):
         raise BadValueError(f"{where}.steps_per_segment must be an integer, got {steps!r}")
-    model = CosseratRobot(
-        robot,
-        poisson_ratio=schema.number(table, "poisson_ratio", where, default=0.33, lo=0.0, hi=0.49),
-        steps_per_segment=int(steps),
-        axial_stiffness_scale=schema.number(
-            table, "axial_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
-        ),
-        torsional_stiffness_scale=schema.number(
-            table, "torsional_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
-        ),
-    )
-    return CosseratPlant(
-        model,
-        scenario_loads(scenario, gravity_vec),
-        background=schema.boolean(table, "background", where, True),
-        gravity_m_s2=gravity_vec,
+    return {
+        "robot": {
+            "robot": robot,
+            "poisson_ratio": schema.number(
+                table, "poisson_ratio", where, default=0.33, lo=0.0, hi=0.49
+            ),
+            "steps_per_segment": int(steps),
+            "axial_stiffness_scale": schema.number(
+                table, "axial_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
+            ),
+            "torsional_stiffness_scale": schema.number(
+                table, "torsional_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
+            ),
+        },
+        "loads": scenario_loads(scenario, gravity_vec),
+        "background": schema.boolean(table, "background", where, True),
+        "gravity_m_s2": gravity_vec,
         **plant_timing_and_friction(table, where),
-    )
+    }
+
+
+def cosserat_plant_from_scenario(
+    n_segments: int, scenario: Mapping[str, Any] | None
+) -> CosseratPlant:
+    """Build the Cosserat truth plant from a scenario mapping (module doc for the keys)."""
+    opts = cosserat_options(n_segments, scenario or {})
+    robot = opts.pop("robot")
+    model = CosseratRobot(robot.pop("robot"), **robot)
+    return CosseratPlant(model, opts.pop("loads"), **opts)

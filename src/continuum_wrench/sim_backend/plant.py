@@ -394,7 +394,7 @@ def scenario_loads(scenario: Mapping[str, Any], gravity_m_s2: Sequence[float]) -
 
 def plant_timing_and_friction(table: Mapping[str, Any], where: str) -> dict[str, float]:
     """The ``[plant]`` keys every truth plant shares: backbone friction and update period."""
-    return {
+    out = {
         "friction_coulomb_n": schema.number(
             table, "friction_coulomb_n", where, default=0.3 * GRAM_FORCE_N, lo=0.0, hi=10.0
         ),
@@ -405,6 +405,12 @@ def plant_timing_and_friction(table: Mapping[str, Any], where: str) -> dict[str,
             table, "update_period_s", where, default=0.005, lo=0.0, hi=1.0
         ),
     }
+    if out["friction_static_n"] < out["friction_coulomb_n"]:
+        raise BadValueError(
+            f"{where}.friction_static_n = {out['friction_static_n']:g} must be at least "
+            f"friction_coulomb_n = {out['friction_coulomb_n']:g}"
+        )
+    return out
 
 
 def scenario_truth_robot(
@@ -434,6 +440,48 @@ def scenario_truth_robot(
     return robot, gravity_vec
 
 
+def _plant_table(scenario: Mapping[str, Any]) -> tuple[str, Mapping[str, Any], str]:
+    """The truth plant's kind, its ``[plant]`` table and the name errors use for it."""
+    table = scenario.get("plant", {})
+    where = "scenario [plant]"
+    if not isinstance(table, Mapping):
+        raise BadValueError(f"{where} must be a table, got {type(table).__name__}")
+    model = schema.string(table, "model", where, "arc")
+    if model not in ("arc", "cosserat"):
+        raise BadValueError(f"{where}.model must be 'arc' or 'cosserat', got {model!r}")
+    return model, table, where
+
+
+def _arc_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """The arguments of :class:`RobotPlant` for a scenario (every key checked by name)."""
+    _, table, where = _plant_table(scenario)
+    table = {k: v for k, v in table.items() if k != "model"}
+    schema.check_keys(table, where, (), _PLANT_KEYS)
+    robot, gravity_vec = scenario_truth_robot(
+        table, where, n_segments, corrected=schema.boolean(table, "corrected", where, True)
+    )
+    timing = plant_timing_and_friction(table, where)
+    return {
+        "robot": robot,
+        "loads": scenario_loads(scenario, gravity_vec),
+        "preload_stiffness": schema.boolean(table, "preload_stiffness", where, True),
+        **timing,
+        "gravity_m_s2": gravity_vec,
+    }
+
+
+def check_plant_scenario(n_segments: int, scenario: Mapping[str, Any]) -> None:
+    """Validate the tables of a scenario the default truth plants read (``[plant]`` and
+    ``[[load]]``) without building the plant: a typed error naming the key otherwise."""
+    model, _, _ = _plant_table(scenario)
+    if model == "cosserat":
+        from continuum_wrench.sim_backend.cosserat_plant import cosserat_options
+
+        cosserat_options(n_segments, scenario)
+    else:
+        _arc_options(n_segments, scenario)
+
+
 def plant_from_scenario(
     n_segments: int, scenario: Mapping[str, Any] | None
 ) -> RobotPlant | CosseratPlant:
@@ -443,28 +491,13 @@ def plant_from_scenario(
     "cosserat" (``sim_backend.cosserat_plant``: Cosserat-rod statics, its own keys).
     """
     scenario = scenario or {}
-    table = scenario.get("plant", {})
-    where = "scenario [plant]"
-    model = schema.string(table, "model", where, "arc") if isinstance(table, Mapping) else "arc"
+    model, _, _ = _plant_table(scenario)
     if model == "cosserat":
         from continuum_wrench.sim_backend.cosserat_plant import cosserat_plant_from_scenario
 
         return cosserat_plant_from_scenario(n_segments, scenario)
-    if model != "arc":
-        raise BadValueError(f"{where}.model must be 'arc' or 'cosserat', got {model!r}")
-    if isinstance(table, Mapping):
-        table = {k: v for k, v in table.items() if k != "model"}
-    schema.check_keys(table, where, (), _PLANT_KEYS)
-    robot, gravity_vec = scenario_truth_robot(
-        table, where, n_segments, corrected=schema.boolean(table, "corrected", where, True)
-    )
-    return RobotPlant(
-        robot,
-        scenario_loads(scenario, gravity_vec),
-        preload_stiffness=schema.boolean(table, "preload_stiffness", where, True),
-        **plant_timing_and_friction(table, where),
-        gravity_m_s2=gravity_vec,
-    )
+    opts = _arc_options(n_segments, scenario)
+    return RobotPlant(opts.pop("robot"), opts.pop("loads"), **opts)
 
 
 def default_plant(

@@ -36,6 +36,7 @@ import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from continuum_wrench.actuation.backend import BackendConfig, ClockNs
 from continuum_wrench.actuation.can_backend import CanBackend
@@ -44,7 +45,6 @@ from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
 from continuum_wrench.actuation.socketpair_bus import socket_pair
 from continuum_wrench.errors import (
     BackendStateError,
-    BackendUnavailableError,
     BadValueError,
     ConfigError,
     UnknownKeyError,
@@ -75,15 +75,23 @@ PLANT_MODELS = ("arc", "cosserat")
 CHILD_SPIN_S = 50e-6
 
 
-def load_scenario(path: str | Path) -> dict[str, Any]:
-    """Parse a scenario TOML file."""
+def load_scenario(
+    path: str | Path, n_segments: int | None = None, *, plant: bool = True
+) -> dict[str, Any]:
+    """Parse a scenario TOML file; with ``n_segments``, validate it for a board of that size
+    (``sim_backend.scenario.validate_scenario``: every table, key and index, by name)."""
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            data = tomllib.load(f)
     except OSError as exc:
         raise ConfigError(f"cannot read scenario {path}: {exc}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise BadValueError(f"scenario {path}: {exc}") from exc
+    if n_segments is not None:
+        from continuum_wrench.sim_backend.scenario import validate_scenario
+
+        validate_scenario(data, n_segments, name=str(path), plant=plant)
+    return data
 
 
 def build_model(
@@ -97,13 +105,22 @@ def build_model(
 ) -> DeviceModel:
     """A device model with its plant, from explicit objects and / or a scenario mapping."""
     scenario = dict(scenario or {})
+    if plant_factory is None:
+        from continuum_wrench.sim_backend.scenario import check_tables
+
+        try:
+            check_tables(scenario)
+        except ConfigError as exc:
+            raise type(exc)(f"scenario: {exc}") from exc
     if device_config is None:
         overrides: dict[str, Any] = {"n_segments": n_segments}
         if seed is not None:
             overrides["seed"] = seed
         device_config = DeviceConfig.from_mapping(scenario.get("device", {}), **overrides)
     if faults is None:
-        faults = FaultPlan.from_mapping(scenario.get("faults", {}))
+        faults = FaultPlan.from_mapping(
+            scenario.get("faults", {}), n_channels=device_config.n_channels
+        )
     factory = plant_factory or default_plant_factory()
     plant = factory(n_segments=device_config.n_segments, scenario=scenario or None)
     return DeviceModel(device_config, plant, faults)
@@ -324,7 +341,24 @@ class SimSerialBackend(_SimMixin, SerialBackend):
 _SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process", "plant"}
 
 
+def _check_url(url: str) -> None:
+    """``sim://`` / ``sim+serial://`` with nothing between ``//`` and ``?``: a URL such as
+    ``sim:``, ``sim:/`` or ``sim://x`` is a typo, not the default rig."""
+    parts = urlsplit(url)
+    if (
+        not url.lower().startswith(f"{parts.scheme}://")
+        or parts.netloc
+        or parts.path
+        or parts.fragment
+    ):
+        raise BadValueError(
+            f"malformed simulator URL {url!r}: write {parts.scheme}:// with options after "
+            f"'?' only (e.g. {parts.scheme}://?segments=3)"
+        )
+
+
 def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[str, Any]:
+    _check_url(url)
     unknown = set(query) - _SIM_KEYS
     if unknown:
         raise UnknownKeyError(f"{url}: unknown URL query key(s) {sorted(unknown)}")
@@ -333,8 +367,17 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
         seed = int(query["seed"]) if "seed" in query else None
     except ValueError as exc:
         raise BadValueError(f"{url}: {exc}") from exc
+    if not 1 <= n <= 16:
+        raise BadValueError(f"{url}: segments must be 1..16, got {n}")
+    if seed is not None and seed < 0:
+        raise BadValueError(f"{url}: seed must be >= 0, got {seed}")
+    config = options.get("config")
+    if config is not None:
+        n = config.n_segments  # the board the host expects (the robot's segment count)
+    scenario_name: str | None = None
     if "scenario" in query and "scenario" not in options:
-        options["scenario"] = load_scenario(query["scenario"])
+        scenario_name = query["scenario"]
+        options["scenario"] = load_scenario(scenario_name)
     if "plant" in query:
         kind = query["plant"]
         if kind not in PLANT_MODELS:
@@ -344,10 +387,16 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
         scenario = dict(options.get("scenario") or {})
         scenario["plant"] = {**dict(scenario.get("plant") or {}), "model": kind}
         options["scenario"] = scenario
-    scenario = options.get("scenario") or {}
-    # Validate the tables this layer owns now, not at open(): unknown keys fail early.
-    FaultPlan.from_mapping(scenario.get("faults", {}))
-    DeviceConfig.from_mapping(scenario.get("device", {}), n_segments=n)
+    # Validate the whole scenario now, not at open() in the board's process: a bad table,
+    # key or index fails before anything starts (sim_backend.scenario)
+    from continuum_wrench.sim_backend.scenario import validate_scenario
+
+    validate_scenario(
+        options.get("scenario") or {},
+        n,
+        name=scenario_name,
+        plant=options.get("plant_factory") is None,
+    )
     if seed is not None:
         options.setdefault("seed", seed)
     if "process" in query:

@@ -12,8 +12,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from continuum_wrench import schema
 from continuum_wrench.actuation.messages import FaultCode
-from continuum_wrench.errors import BadValueError, UnknownKeyError
+from continuum_wrench.errors import BadValueError
 
 __all__ = ["FaultPlan"]
 
@@ -50,20 +51,143 @@ class FaultPlan:
         except ValueError as exc:
             raise BadValueError(f"faults.actuator_fault_code: {exc}") from exc
 
+    def check_channels(self, n_channels: int, where: str = "[faults]") -> None:
+        """Every channel and actuator index of the plan exists on a board of ``n_channels``."""
+        for key in ("stuck_channels", "saturated_channels"):
+            for i, c in enumerate(getattr(self, key)):
+                if not 0 <= c < n_channels:
+                    raise BadValueError(
+                        f"{where} {key}[{i}] = {c}: no such load-cell channel (0..{n_channels - 1})"
+                    )
+        k = self.actuator_fault_index
+        if not 0 <= k < n_channels:
+            raise BadValueError(
+                f"{where} actuator_fault_index = {k}: no such actuator (0..{n_channels - 1})"
+            )
+
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> FaultPlan:
-        """From a scenario's ``[faults]`` table; unknown keys are rejected by name."""
-        names = {f.name for f in fields(cls)}
-        unknown = set(data) - names
-        if unknown:
-            raise UnknownKeyError(f"unknown key(s) in [faults]: {sorted(unknown)}")
-        kw = dict(data)
-        if isinstance(kw.get("actuator_fault_code"), str):
-            try:
-                kw["actuator_fault_code"] = FaultCode[kw["actuator_fault_code"].upper()]
-            except KeyError as exc:
-                raise BadValueError(f"faults.actuator_fault_code: unknown {exc}") from exc
+    def from_mapping(
+        cls, data: Mapping[str, Any], n_channels: int | None = None, where: str = "[faults]"
+    ) -> FaultPlan:
+        """From a scenario's ``[faults]`` table, strictly: unknown keys, wrong types, times
+        < 0, rates outside [0, 1], indices of channels or actuators the board of
+        ``n_channels`` does not have, and settings that have no effect (a time without the
+        channels it applies to, an actuator fault without its time) are rejected by name.
+        """
+        if not isinstance(data, Mapping):
+            raise BadValueError(f"{where} must be a table, got {type(data).__name__}")
+        schema.check_keys(data, where, (), tuple(f.name for f in fields(cls)))
+        kw: dict[str, Any] = {}
+        for key in ("drop_rate", "corrupt_byte_rate"):
+            if key in data:
+                kw[key] = _num(data, key, where, 0.0, 1.0, "a probability")
+        for key in (
+            "stuck_at_s",
+            "saturated_at_s",
+            "heartbeat_gap_at_s",
+            "actuator_fault_at_s",
+            "disconnect_at_s",
+        ):
+            if key in data:
+                kw[key] = _num(data, key, where, 0.0, math.inf, "a time >= 0 s")
+        if "heartbeat_gap_s" in data:
+            v = data["heartbeat_gap_s"]
+            if v == math.inf and not isinstance(v, bool):
+                kw["heartbeat_gap_s"] = math.inf  # missing for good
+            else:
+                kw["heartbeat_gap_s"] = _num(
+                    data,
+                    "heartbeat_gap_s",
+                    where,
+                    0.0,
+                    math.inf,
+                    "a duration > 0 s (or inf)",
+                    lo_open=True,
+                )
+        for key in ("stuck_channels", "saturated_channels"):
+            if key in data:
+                kw[key] = _index_list(data[key], key, where)
+        for key in ("actuator_fault_index", "seed"):
+            if key in data:
+                kw[key] = _int(data[key], key, where)
+        if "actuator_fault_code" in data:
+            kw["actuator_fault_code"] = _code(data["actuator_fault_code"], where)
+        for when, what in (
+            ("stuck_at_s", "stuck_channels"),
+            ("saturated_at_s", "saturated_channels"),
+        ):
+            if when in data and not kw.get(what):
+                raise BadValueError(f"{where} {when} has no effect without {what}")
+        for key, when in (
+            ("heartbeat_gap_s", "heartbeat_gap_at_s"),
+            ("actuator_fault_index", "actuator_fault_at_s"),
+            ("actuator_fault_code", "actuator_fault_at_s"),
+        ):
+            if key in data and when not in data:
+                raise BadValueError(f"{where} {key} has no effect without {when}")
+        if "seed" in data and not ("drop_rate" in kw or "corrupt_byte_rate" in kw):
+            raise BadValueError(
+                f"{where} seed has no effect without drop_rate or corrupt_byte_rate"
+            )
+        plan = cls(**kw)
+        if n_channels is not None:
+            plan.check_channels(n_channels, where)
+        return plan
+
+
+def _num(
+    data: Mapping[str, Any],
+    key: str,
+    where: str,
+    lo: float,
+    hi: float,
+    what: str,
+    lo_open: bool = False,
+) -> float:
+    v = data[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise BadValueError(f"{where} {key} = {v!r}: must be {what}")
+    v = float(v)
+    if not math.isfinite(v) or (v <= lo if lo_open else v < lo) or v > hi:
+        raise BadValueError(f"{where} {key} = {v!r}: must be {what}")
+    return v
+
+
+def _int(v: Any, key: str, where: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**63:
+        raise BadValueError(f"{where} {key} = {v!r}: must be an integer >= 0")
+    return v
+
+
+def _index_list(v: Any, key: str, where: str) -> tuple[int, ...]:
+    if not isinstance(v, list):
+        raise BadValueError(f"{where} {key} = {v!r}: must be a list of channel numbers")
+    out = []
+    for i, c in enumerate(v):
+        if isinstance(c, bool) or not isinstance(c, int):
+            raise BadValueError(f"{where} {key}[{i}] = {c!r}: must be a channel number")
+        if c < 0:
+            raise BadValueError(f"{where} {key}[{i}] = {c}: no such load-cell channel")
+        out.append(c)
+    if len(set(out)) != len(out):
+        raise BadValueError(f"{where} {key} = {v!r}: a channel is listed twice")
+    return tuple(out)
+
+
+def _code(v: Any, where: str) -> FaultCode:
+    names = ", ".join(c.name for c in FaultCode if c is not FaultCode.NONE)
+    if isinstance(v, str):
         try:
-            return cls(**kw)
-        except TypeError as exc:
-            raise BadValueError(f"[faults]: {exc}") from exc
+            code = FaultCode[v.upper()]
+        except KeyError:
+            code = None
+    elif isinstance(v, int) and not isinstance(v, bool):
+        try:
+            code = FaultCode(v)
+        except ValueError:
+            code = None
+    else:
+        code = None
+    if code is None or code is FaultCode.NONE:
+        raise BadValueError(f"{where} actuator_fault_code = {v!r}: must be one of {names}")
+    return code

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from continuum_wrench import schema
 from continuum_wrench.actuation.messages import (
     ADC_MAX,
     CHANNELS_PER_SEGMENT,
@@ -50,7 +51,7 @@ from continuum_wrench.actuation.messages import (
 )
 from continuum_wrench.actuation.units import EncoderScale
 from continuum_wrench.constants import GRAM_FORCE_N
-from continuum_wrench.errors import BadValueError, ShapeError, UnknownKeyError
+from continuum_wrench.errors import BadValueError, ShapeError
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
 from continuum_wrench.sim_backend.devices.protocol import Plant
 
@@ -107,16 +108,67 @@ class DeviceConfig:
         return EncoderScale(self.n_channels, self.pitch_m, self.gear_ratio, self.counts_per_rev)
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], **overrides: Any) -> DeviceConfig:
-        """From a scenario's ``[device]`` table; unknown keys are rejected by name."""
-        names = {f.name for f in fields(cls)}
-        unknown = set(data) - names
-        if unknown:
-            raise UnknownKeyError(f"unknown key(s) in [device]: {sorted(unknown)}")
+    def from_mapping(
+        cls, data: Mapping[str, Any], where: str = "[device]", **overrides: Any
+    ) -> DeviceConfig:
+        """From a scenario's ``[device]`` table; unknown keys, wrong types and values outside
+        the plausible range are rejected by name. ``overrides`` (the URL's ``segments``)
+        win; a table ``n_segments`` that disagrees with them would do nothing and is refused.
+        """
+        if not isinstance(data, Mapping):
+            raise BadValueError(f"{where} must be a table, got {type(data).__name__}")
+        schema.check_keys(data, where, (), tuple(f.name for f in fields(cls)))
+        kw: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in _DEVICE_INTS:
+                lo, hi = _DEVICE_INTS[key]
+                if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                    raise BadValueError(
+                        f"{where} {key} = {value!r}: must be an integer in [{lo}, {hi}]"
+                    )
+                kw[key] = value
+            else:
+                lo, hi, lo_open = _DEVICE_FLOATS[key]
+                kw[key] = schema.number(data, key, where, lo=lo, hi=hi, lo_open=lo_open)
+        n = overrides.get("n_segments")
+        if n is not None and "n_segments" in kw and kw["n_segments"] != n:
+            raise BadValueError(
+                f"{where} n_segments = {kw['n_segments']} does nothing: the board has {n} "
+                "segments (the URL's segments=, or the robot's)"
+            )
         try:
-            return cls(**{**dict(data), **overrides})
+            return cls(**{**kw, **overrides})
         except TypeError as exc:
-            raise BadValueError(f"[device]: {exc}") from exc
+            raise BadValueError(f"{where}: {exc}") from exc
+
+
+#: [device] integer keys -> (lo, hi)
+_DEVICE_INTS: dict[str, tuple[int, int]] = {
+    "n_segments": (1, 16),
+    "feedback_every": (1, 10_000),
+    "status_every": (1, 10_000),
+    "heartbeat_every": (1, 10_000),
+    "seed": (0, 2**63 - 1),
+}
+#: [device] number keys -> (lo, hi, lo_open)
+_DEVICE_FLOATS: dict[str, tuple[float, float, bool]] = {
+    "sample_period_s": (0.0, 1.0, True),
+    "host_heartbeat_timeout_s": (0.0, 3600.0, True),
+    "counts_per_n": (0.0, 1e6, True),
+    "offset_counts": (0.0, float(ADC_MAX), False),
+    "noise_n": (0.0, 100.0, False),
+    "gain_error_std": (0.0, 1.0, False),
+    "offset_error_std_counts": (0.0, float(ADC_MAX), False),
+    "drift_std_counts_per_s": (0.0, 1e3, False),
+    "pitch_m": (0.0, 1.0, True),
+    "gear_ratio": (0.0, 1e4, True),
+    "counts_per_rev": (0.0, 1e9, True),
+    "velocity_max_m_s": (0.0, 10.0, True),
+    "acceleration_max_m_s2": (0.0, 1e4, True),
+    "backlash_m": (0.0, 0.01, False),
+    "following_error_max_m": (0.0, 1.0, True),
+    "travel_m": (0.0, 1.0, True),
+}
 
 
 @dataclass
@@ -149,6 +201,7 @@ class DeviceModel:
         self.plant = plant
         self.faults = faults or FaultPlan()
         n = config.n_channels
+        self.faults.check_channels(n)
         self.n = n
         self.encoder = config.encoder
         rng = np.random.default_rng(config.seed)
