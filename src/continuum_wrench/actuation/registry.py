@@ -18,6 +18,7 @@ BackendUnavailableError naming the fix.
 from __future__ import annotations
 
 import importlib
+import math
 from collections.abc import Callable
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
@@ -25,7 +26,7 @@ from urllib.parse import parse_qs, urlsplit
 from continuum_wrench.actuation.backend import Backend, BackendConfig
 from continuum_wrench.errors import BackendUnavailableError, BadValueError
 
-__all__ = ["SCHEMES", "open_backend", "parse_query", "register_scheme"]
+__all__ = ["SCHEMES", "open_backend", "parse_query", "register_scheme", "url_segments"]
 
 BackendFactory = Callable[..., Backend]
 
@@ -47,10 +48,31 @@ def parse_query(query: str) -> dict[str, str]:
 
 
 def _int(q: dict[str, str], key: str, default: int) -> int:
+    if key not in q:
+        return default
+    text = q.pop(key)
     try:
-        return int(float(q.pop(key))) if key in q else default
+        value = float(text)
     except ValueError as exc:
-        raise BadValueError(f"URL query {key}={q.get(key)!r} is not a number") from exc
+        raise BadValueError(f"URL query {key}={text!r} is not a number") from exc
+    if not math.isfinite(value) or value < 0 or value != int(value):
+        raise BadValueError(f"URL query {key}={text!r} must be a whole number >= 0")
+    return int(value)
+
+
+def url_segments(url: str, default: int = 3) -> int:
+    """The ``segments`` query value of a backend URL (a typed error naming it if bad)."""
+    q = parse_query(urlsplit(url).query)
+    try:
+        return _int(q, "segments", default)
+    except BadValueError as exc:
+        raise BadValueError(f"{url}: {exc}") from exc
+
+
+def _check_slashes(url: str, scheme: str) -> None:
+    """``scheme://...``: ``sim:``, ``sim:/`` or ``serial:/dev/x`` are typos, not defaults."""
+    if not url.lower().startswith(f"{scheme}://"):
+        raise BadValueError(f"malformed backend URL {url!r}: it must start with {scheme}://")
 
 
 def _bool(q: dict[str, str], key: str) -> bool:
@@ -72,9 +94,13 @@ def _reject_unknown(url: str, q: dict[str, str]) -> None:
 
 def open_backend(url: str, **options: Any) -> Backend:
     """The backend for ``url`` (not yet opened: ``async with open_backend(url) as b``)."""
+    if not isinstance(url, str) or not url:
+        raise BadValueError(f"a backend URL is needed (e.g. sim://), got {url!r}")
     parts = urlsplit(url)
     scheme = parts.scheme
     q = parse_query(parts.query)
+    if scheme in ("can", "serial") or scheme in SCHEMES:
+        _check_slashes(url, scheme)
     if scheme == "can":
         from continuum_wrench.actuation.can_backend import CanBackend
 
@@ -98,6 +124,10 @@ def open_backend(url: str, **options: Any) -> Backend:
         from continuum_wrench.actuation.serial_backend import SerialBackend
 
         port = parts.path
+        if parts.netloc:
+            raise BadValueError(
+                f"malformed serial URL {url!r}: the port is a path, e.g. serial:///dev/ttyACM0"
+            )
         if not port:
             raise BackendUnavailableError(f"{url}: name the port, e.g. serial:///dev/ttyACM0")
         config = _config(q, options)

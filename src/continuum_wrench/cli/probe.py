@@ -58,11 +58,11 @@ async def probe(
     import numpy as np
 
     from continuum_wrench.actuation.backend import BackendConfig
-    from continuum_wrench.actuation.registry import open_backend, parse_query
+    from continuum_wrench.actuation.registry import open_backend, url_segments
     from continuum_wrench.actuation.units import Calibration
     from continuum_wrench.errors import BackendError
 
-    n_segments = int(parse_query(url.partition("?")[2]).get("segments", 3))
+    n_segments = url_segments(url)
     cal = Calibration.from_toml(calibration, n_segments) if calibration else None
     backend = open_backend(
         url, config=BackendConfig(n_segments=n_segments, calibration=cal), **backend_options
