@@ -20,6 +20,7 @@ import enum
 import hashlib
 import hmac
 import math
+import operator
 import os
 import stat
 import struct
@@ -127,9 +128,35 @@ def encode_command(
     """One COMMAND datagram (``values``: 7 floats, see :class:`Mode`)."""
     if len(values) != 7:
         raise ProtocolError(f"a command carries 7 values, got {len(values)}")
+    mode, buttons = int(mode), int(buttons)
+    _fields(session=session, seq=seq, send_ns=send_ns, mode=mode, buttons=buttons)
     header = HEADER.pack(MAGIC, VERSION, MsgType.COMMAND, PAYLOAD_SIZE, session, seq, send_ns)
-    payload = COMMAND_PAYLOAD.pack(int(mode), int(buttons), 0, *map(float, values))
+    payload = COMMAND_PAYLOAD.pack(mode, buttons, 0, *map(float, values))
     return _seal(key, header + payload)
+
+
+_RANGES = {
+    "session": (0, 2**64 - 1),
+    "seq": (0, 2**64 - 1),
+    "ack_seq": (0, 2**64 - 1),
+    "send_ns": (-(2**63), 2**63 - 1),
+    "mode": (0, 255),
+    "buttons": (0, 255),
+    "state": (0, 255),
+    "flags": (0, 255),
+}
+
+
+def _fields(**fields: int) -> None:
+    """ProtocolError naming an integer field that does not fit its slot of the datagram."""
+    for name, value in fields.items():
+        lo, hi = _RANGES[name]
+        try:
+            ok = lo <= operator.index(value) <= hi
+        except TypeError:
+            ok = False
+        if not ok:
+            raise ProtocolError(f"datagram field {name} = {value!r}: not an integer in {lo}..{hi}")
 
 
 def encode_feedback(
@@ -143,6 +170,9 @@ def encode_feedback(
     wrench: tuple[float, ...] | list[float],
 ) -> bytes:
     """One FEEDBACK datagram (``wrench``: force N then torque N m, master frame)."""
+    if len(wrench) != 6:
+        raise ProtocolError(f"a feedback message carries 6 values, got {len(wrench)}")
+    _fields(session=session, seq=seq, send_ns=send_ns, ack_seq=ack_seq, state=state, flags=flags)
     header = HEADER.pack(MAGIC, VERSION, MsgType.FEEDBACK, PAYLOAD_SIZE, session, seq, send_ns)
     payload = FEEDBACK_PAYLOAD.pack(ack_seq, state, flags, 0, *map(float, wrench))
     return _seal(key, header + payload)

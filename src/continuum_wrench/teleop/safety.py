@@ -194,14 +194,21 @@ def force_increasing(
     A backbone's axial force grows when its actuator pushes further in the direction of
     its load (compression, tau > 0, grows with dq > 0; tension with dq < 0): the axial
     stiffness E A / L (about 0.2 N per micrometre for segment 1) dominates the change.
-    A step is a retreat for backbone i when dq_i tau_i <= 0.
+    A step is a retreat for backbone i when dq_i tau_i <= 0, decided on the signs (no
+    overflow or underflow of the product). Fail-safe: a non-finite force is above the
+    limit and any non-zero step of its actuator (or a NaN step) counts as an increase.
     """
     tau = np.asarray(forces_n, dtype=float)
     dq = np.asarray(step_m, dtype=float)
-    over = np.abs(tau) > soft_n
-    return np.flatnonzero(over & (dq * tau > 0.0)).tolist()
+    over = ~(np.abs(tau) <= soft_n)  # NaN is over
+    with np.errstate(invalid="ignore"):
+        pushes = np.sign(dq) * np.sign(tau) > 0.0
+    unknown = (np.isnan(tau) & (dq != 0.0)) | np.isnan(dq)
+    return np.flatnonzero(over & (pushes | unknown)).tolist()
 
 
 def hard_limit_run(run: int, forces_n: np.ndarray | Sequence[float], hard_n: float) -> int:
-    """Consecutive samples with some |tau_i| above the hard limit (0 when none is)."""
-    return run + 1 if bool(np.any(np.abs(np.asarray(forces_n)) > hard_n)) else 0
+    """Consecutive samples with some |tau_i| above the hard limit (0 when none is); a
+    non-finite force counts as above it (fail-safe)."""
+    over = ~(np.abs(np.asarray(forces_n, dtype=float)) <= hard_n)
+    return run + 1 if bool(np.any(over)) else 0
