@@ -175,3 +175,49 @@ def test_move_starts_where_the_actuators_are():
     np.testing.assert_allclose(
         traj.setpoints_at(traj.duration_s), MODEL.joint_values(GOAL), atol=1e-12
     )
+
+
+def test_stuck_cell_latches_until_a_tare_and_a_reset_alone_keeps_the_hold():
+    sup = Supervisor(SupervisorConfig(warmup_samples=0))
+    assert sup.observe_sample(0, 0, 0, True, []) == [] and sup.sensors_ok
+    ev = sup.observe_sample(1_000_000, 30, 0, True, [], stuck_channels=(3,))
+    assert [e.code for e in ev] == ["LOAD_CELL_STUCK"] and sup.holding and not sup.sensors_ok
+    assert "[3]" in ev[0].text and "25 samples" in ev[0].text and "seq 6..30" in ev[0].text
+    # still stuck: no second event; recovered: still latched, estimate still untrusted
+    assert sup.observe_sample(2_000_000, 31, 0, True, [], stuck_channels=(3,)) == []
+    assert sup.observe_sample(3_000_000, 32, 0, True, []) == [] and not sup.sensors_ok
+    kept = sup.reset(4_000_000)
+    assert "hold kept" in kept.text and sup.holding and sup.reasons == ["LOAD_CELL_STUCK"]
+    cleared = sup.tared(5_000_000)
+    assert cleared is not None and cleared.code == "STUCK_CLEARED" and sup.sensors_ok
+    assert sup.holding  # the tare clears the latch, the reset the hold
+    assert sup.observe_sample(6_000_000, 33, 0, True, []) == [] and sup.sensors_ok
+    done = sup.reset(7_000_000)
+    assert "hold cleared" in done.text and not sup.holding
+    assert sup.tared(8_000_000) is None  # nothing latched: nothing to say
+
+
+def test_saturation_makes_the_estimate_untrusted_only_while_saturated():
+    sup = Supervisor(SupervisorConfig(warmup_samples=0))
+    ev = sup.observe_sample(0, 0, 0, True, (4,))
+    assert [e.code for e in ev] == ["SATURATION"] and not sup.sensors_ok and sup.holding
+    sup.observe_sample(1_000_000, 1, 0, True, ())
+    assert sup.sensors_ok and sup.holding  # the hold stays until reset
+    assert "hold cleared" in sup.reset(2_000_000).text
+
+
+def test_overrun_holds_on_the_first_sample_older_than_the_budget_once_per_hold():
+    sup = Supervisor(SupervisorConfig(warmup_samples=2, overrun_budget_s=0.020))
+    ms = 1_000_000
+    # warm-up: a backlog after connecting is not an overrun
+    assert sup.observe_sample(0, 0, 0, True, [], now_ns=500 * ms) == []
+    assert sup.observe_sample(1 * ms, 1, 0, True, [], now_ns=500 * ms) == []
+    assert sup.observe_sample(2 * ms, 2, 0, True, [], now_ns=22 * ms) == []  # 20 ms: in budget
+    ev = sup.observe_sample(3 * ms, 3, 0, True, [], now_ns=23 * ms + 1)
+    assert [e.code for e in ev] == ["LOOP_OVERRUN"] and sup.holding
+    assert "20.0 ms old" in ev[0].text and "budget 20 ms" in ev[0].text
+    assert sup.observe_sample(4 * ms, 4, 0, True, [], now_ns=60 * ms) == []  # one per hold
+    sup.reset(61 * ms)
+    again = sup.observe_sample(5 * ms, 5, 0, True, [], now_ns=62 * ms)
+    assert [e.code for e in again] == ["LOOP_OVERRUN"]
+    assert sup.observe_sample(6 * ms, 6, 0, True, []) == []  # no loop clock: no rule

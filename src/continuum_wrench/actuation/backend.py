@@ -126,6 +126,9 @@ class Sample:
     #: receive timestamp: the kernel's for a CAN socket), None if the link cannot tell.
     #: ``stamp_ns`` - ``wire_ns`` is the time the sample waited before the host read it
     wire_ns: int | None = None
+    #: indices of the channels flagged STUCK (``stuck_window`` equal counts) and not at an
+    #: ADC rail (a saturated channel is constant by nature: ``saturated_channels``)
+    stuck_channels: tuple[int, ...] = ()
 
     @property
     def saturated(self) -> np.ndarray:
@@ -341,7 +344,10 @@ class Backend(abc.ABC):
             yield await self.read_sample()
 
     async def tare(self, n_samples: int = 200) -> Calibration:
-        """Average ``n_samples`` samples and make them read 0 N (returns the new calibration)."""
+        """Average ``n_samples`` samples and make them read 0 N (returns the new calibration).
+
+        It reads the samples itself: not while a service loop reads this backend (use
+        ``AcquisitionService.tare``, which also clears a stuck-cell latch)."""
         acc = np.zeros(self._n)
         for _ in range(n_samples):
             acc += (await self.read_sample()).counts
@@ -555,15 +561,19 @@ class Backend(abc.ABC):
         last, run = self._last_counts, self._run
         stuck_after = self.config.stuck_window - 1
         flags = list(m.status)
+        flagged = any(flags)
         for i, c in enumerate(raw):
             r = run[i] + 1 if c == last[i] else 0
             run[i] = r
             if c == 0:
                 flags[i] |= 1
+                flagged = True
             elif c == ADC_MAX:
                 flags[i] |= 2
+                flagged = True
             if r >= stuck_after:
                 flags[i] |= 4
+                flagged = True
         self._last_counts = raw
         self.stats.samples += 1
         self._samples_since_hb += 1
@@ -581,6 +591,13 @@ class Backend(abc.ABC):
             lost += self._overflow
             self._overflow = 0
         counts = np.array(raw, dtype=np.int64)
+        # the flag tuples are built only for a sample that has a flag (the empty tuple is
+        # shared): nothing per sample on a healthy stream
+        saturated: tuple[int, ...] = ()
+        stuck: tuple[int, ...] = ()
+        if flagged:
+            saturated = tuple(i for i, f in enumerate(flags) if f & 3)
+            stuck = tuple(i for i, f in enumerate(flags) if f & 4 and not f & 3)
         sample = Sample(
             now,
             m.seq,
@@ -588,9 +605,10 @@ class Backend(abc.ABC):
             self.calibration.load_cells.to_n(counts),
             np.array(flags, dtype=np.uint8),
             lost,
-            tuple(i for i, f in enumerate(flags) if f & 3),
+            saturated,
             self.device.positions_m,
             self._wire_ns,
+            stuck,
         )
         q.put_nowait(sample)
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from continuum_wrench.actuation.backend import Backend
 from continuum_wrench.actuation.lifecycle import LifecycleState
+from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import EVENT_LEVELS, ControlInput, Controller, ControlOutput
 from continuum_wrench.daq.motion import Trajectory, plan_move
@@ -38,9 +39,11 @@ from continuum_wrench.daq.supervisor import Level, Supervisor, SupervisorEvent
 from continuum_wrench.errors import (
     BackendError,
     CommandError,
+    ContinuumWrenchError,
     DeviceFaultError,
     DisconnectedError,
     HeartbeatTimeoutError,
+    InputError,
     SafetyError,
 )
 
@@ -178,6 +181,13 @@ class AcquisitionService:
         self._shape_key = b""
         self._shape: tuple[Any, Any, Any] = (None, None, None)
         self._motion_active = False
+        self.supervisor.stuck_window = backend.config.stuck_window
+        self._running = False
+        self._tare_acc: np.ndarray | None = None  # counts summed while a tare runs
+        self._tare_n = 0
+        self._tare_taken = 0
+        self._tare_first_seq = 0
+        self._tare_done: asyncio.Future[Calibration] | None = None
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -196,10 +206,13 @@ class AcquisitionService:
 
         ``duration_s`` or ``speed_m_s`` (peak actuator speed); the goal must be within the
         bend limits and the path within the actuator windows (``daq.motion.plan_move``).
-        Needs motion enabled (``backend.enable()``); refused while the supervisor holds.
+        Needs motion enabled (``backend.enable()``); refused while the supervisor holds
+        and while a tare runs.
         """
         if self.supervisor.holding:
             raise SafetyError(f"motion is held ({', '.join(self.supervisor.reasons)}); reset first")
+        if self._tare_acc is not None:
+            raise SafetyError("a tare is running: move after it")
         if self.backend.state is not LifecycleState.ENABLED:
             raise SafetyError("motion is not enabled: call backend.enable() first")
         # from the last accepted setpoints: the measured positions lag them, and a step
@@ -238,6 +251,82 @@ class AcquisitionService:
         )
         await self._move_done
 
+    async def tare(self, n_samples: int = 200) -> Calibration:
+        """Re-zero the load cells on the next ``n_samples`` samples the loop reads.
+
+        The mean counts of those samples read 0 N from then on (the backend's calibration
+        gets a new ``tare_n``; the robot must be unloaded and at rest). Published as a
+        ``TARE`` event with the mean counts and the old and new ``tare_n``. A tare is what
+        clears a stuck load cell's latch (``LOAD_CELL_STUCK``); the hold then needs a
+        reset, as every hold. Refused (SafetyError) while a planned move runs, while
+        another tare runs or when the loop is not running, and it fails, changing nothing,
+        if a channel is stuck or saturated in the window. Returns the new calibration.
+        """
+        if n_samples < 1:
+            raise InputError(f"a tare needs at least 1 sample, got {n_samples}")
+        if not self._running:
+            raise SafetyError("cannot tare: the acquisition loop is not running")
+        if self._trajectory is not None:
+            raise SafetyError("cannot tare during a move: wait for its end")
+        if self._tare_acc is not None:
+            raise SafetyError("a tare is already running")
+        self._tare_acc = np.zeros(self.backend.n_channels)
+        self._tare_n, self._tare_taken = int(n_samples), 0
+        self._tare_done = asyncio.get_running_loop().create_future()
+        return await self._tare_done
+
+    def _tare_step(self, sample: Any) -> list[SupervisorEvent]:
+        """One sample of a running tare; at its end the new calibration and the events."""
+        acc, fut = self._tare_acc, self._tare_done
+        assert acc is not None and fut is not None
+        bad = sample.stuck_channels or sample.saturated_channels
+        if bad:
+            self._end_tare()
+            what = "stuck" if sample.stuck_channels else "saturated"
+            err = SafetyError(f"tare failed: load cell(s) {list(bad)} {what} (seq {sample.seq})")
+            if not fut.done():
+                fut.set_exception(err)
+            return [SupervisorEvent(self.clock(), Level.WARNING, "TARE_FAILED", str(err))]
+        if self._tare_taken == 0:
+            self._tare_first_seq = sample.seq
+        acc += sample.counts
+        self._tare_taken += 1
+        if self._tare_taken < self._tare_n:
+            return []
+        mean = acc / self._tare_n
+        n = self._tare_n
+        self._end_tare()
+        backend = self.backend
+        old = backend.calibration
+        try:
+            lc = old.load_cells.tared(mean)
+        except ContinuumWrenchError as exc:
+            if not fut.done():
+                fut.set_exception(exc)
+            return [SupervisorEvent(self.clock(), Level.WARNING, "TARE_FAILED", str(exc))]
+        backend.calibration = replace(old, load_cells=lc)
+        now = self.clock()
+        was = np.round(old.load_cells.tare_n, 6).tolist()
+        out = [
+            self.supervisor.info(
+                now,
+                "TARE",
+                f"load cells re-zeroed on {n} samples (seq {self._tare_first_seq}..{sample.seq})"
+                f": mean counts {np.round(mean, 2).tolist()}, "
+                f"tare_n {np.round(lc.tare_n, 6).tolist()} N (was {was} N)",
+            )
+        ]
+        cleared = self.supervisor.tared(now)
+        if cleared is not None:
+            out.append(cleared)
+        if not fut.done():
+            fut.set_result(backend.calibration)
+        return out
+
+    def _end_tare(self) -> None:
+        self._tare_acc = None
+        self._tare_taken = 0
+
     # ------------------------------------------------------------------ the loop
     async def run(self, duration_s: float | None = None) -> RunStats:
         """Read, estimate, supervise and publish until stopped or ``duration_s`` elapsed.
@@ -262,6 +351,7 @@ class AcquisitionService:
             )
         )
         since_yield = 0
+        self._running = True
         try:
             while not self._stop.is_set():
                 if deadline is not None and self.clock() >= deadline:
@@ -291,12 +381,16 @@ class AcquisitionService:
                     since_yield = 0
                     await asyncio.sleep(0)
         finally:
+            self._running = False
             await self._hold_motion()
             st.stopped_ns = self.clock()
             st.cpu_s = time.process_time() - cpu0
             self._publish_event(self.supervisor.info(st.stopped_ns, "STOP", "acquisition stopped"))
             if self._move_done is not None and not self._move_done.done():
                 self._move_done.set_exception(SafetyError("the loop stopped during a move"))
+            if self._tare_done is not None and not self._tare_done.done():
+                self._end_tare()
+                self._tare_done.set_exception(SafetyError("the loop stopped during a tare"))
             st.holding = self.supervisor.holding
             st.hold_reasons = list(self.supervisor.reasons)
         return st
@@ -314,20 +408,30 @@ class AcquisitionService:
             dtype=np.float64,
         )
         est = self.estimator(positions, sample.forces_n)
-        self.last = est
-        saturated = list(sample.saturated_channels)
-        events = self.supervisor.observe_sample(
+        sup = self.supervisor
+        events = sup.observe_sample(
             sample.stamp_ns,
             sample.seq,
             sample.lost,
             est.valid,
-            saturated,
+            sample.saturated_channels,
             # planned moves do not use the estimate (a move out of a singular pose must stay
             # possible); motion that feeds back the wrench (teleoperation) will set this
             motion_active=self._motion_active,
+            stuck_channels=sample.stuck_channels,
+            # the loop's clock before any setpoint of this cycle, for the overrun rule; not
+            # for the samples queued before the loop started (no loop was behind them)
+            now_ns=self.clock() if sample.stamp_ns >= st.started_ns else None,
         )
-        if events and self.supervisor.holding:
+        if not sup.sensors_ok and est.valid:
+            # a stuck (latched until re-tare) or saturated load cell: the estimate is
+            # published, and given to the controller, as invalid
+            est = replace(est, valid=False)
+        self.last = est
+        if events and sup.holding:
             await self._hold_motion()
+        if self._tare_acc is not None:
+            events.extend(self._tare_step(sample))
         if self._trajectory is not None:
             await self._motion_step()
         elif self._controller is not None:
