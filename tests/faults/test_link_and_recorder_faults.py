@@ -1,0 +1,528 @@
+"""The fault table of docs/protocol.md, row by row, each bound measured on the simulated rig.
+
+Rows: lost heartbeats both ways, a closed CAN bus and an unplugged serial port, garbled
+frames, a following error and an actuator fault, a full disk and a killed recorder.
+
+Every bound is measured on the board's side of the link, never with the host's wall clock:
+in the board's sample sequence numbers and the board's own tick times (the emulator's
+``on_tick`` hook sees every tick with its time and the model's state), or in counts. The
+measured figures are printed (``pytest -s``) as ``FAULT-ROW <name>: ...`` lines.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import replace
+from typing import Any, NamedTuple
+
+import numpy as np
+import pytest
+
+from continuum_wrench.actuation.can_backend import CanBackend
+from continuum_wrench.actuation.lifecycle import LifecycleState
+from continuum_wrench.actuation.messages import (
+    SEQ_MODULUS,
+    ActuatorSetpoints,
+    ActuatorState,
+    DeviceState,
+    FaultCode,
+)
+from continuum_wrench.actuation.registry import open_backend
+from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
+from continuum_wrench.actuation.socketpair_bus import socket_pair
+from continuum_wrench.errors import (
+    DeviceFaultError,
+    DisconnectedError,
+    HeartbeatTimeoutError,
+)
+from continuum_wrench.sim_backend.devices.backends import build_model
+from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
+from continuum_wrench.sim_backend.devices.faults import FaultPlan
+from tests.sim_devices.sim_devices_kit import IDEAL, SpringPlant, run
+
+SIM = ["sim://", "sim+serial://"]
+PERIOD_NS = 1_000_000  # the board's sample period (DeviceConfig default, 1 kHz)
+HOST_HB_TIMEOUT_NS = 50_000_000  # DeviceConfig.host_heartbeat_timeout_s
+#: BackendConfig.device_heartbeat_timeout_s in samples (the host counts samples, not time)
+DEVICE_HB_LIMIT = 50
+#: docs/protocol.md: timeout 50 + heartbeat period 10 + margin 5 samples from the injection
+HEARTBEAT_BOUND = 65
+
+
+def report(row: str, **figures: Any) -> None:
+    print(f"FAULT-ROW {row}: " + ", ".join(f"{k}={v}" for k, v in figures.items()))
+
+
+def backend(url: str, **kw: Any):
+    kw.setdefault("plant_factory", SpringPlant)
+    kw.setdefault("device_config", IDEAL)
+    return open_backend(url, **kw)
+
+
+def dseq(a: int, b: int) -> int:
+    """Samples from seq b to seq a (mod 2**16)."""
+    return (a - b) % SEQ_MODULUS
+
+
+class Tick(NamedTuple):
+    """One board tick, seen at its end (``TickLog``)."""
+
+    seq: int  # the seq of the sample this tick sent
+    t_ns: int  # the tick's time on the board's clock
+    state: DeviceState
+    fault: FaultCode
+    host_hb_ns: int | None  # board time at which it last heard the host's heartbeat
+    hb: int  # the board's heartbeat counter: it advances with each heartbeat it sends
+    err_m: float  # largest |setpoint - position| of the actuators
+
+
+class TickLog:
+    """``on_tick`` hook of the in-process board: one :class:`Tick` per tick."""
+
+    def __init__(self) -> None:
+        self.model: Any = None
+        self.rows: list[Tick] = []
+
+    def __call__(self, t_ns: int) -> None:
+        m = self.model
+        if m is None:
+            return
+        err = float(np.max(np.abs(m.target_m - m.motor_m)))
+        seq = (m.seq - 1) % SEQ_MODULUS
+        self.rows.append(Tick(seq, t_ns, m.state, m.fault, m._last_host_hb_ns, m._hb_counter, err))
+
+    def find(self, predicate) -> Tick | None:
+        return next((r for r in list(self.rows) if predicate(r)), None)
+
+    async def wait(self, b, predicate, limit: int = 3000) -> Tick:
+        """The first tick with ``predicate``, reading samples (board time) until it is there."""
+        for _ in range(limit):
+            row = self.find(predicate)
+            if row is not None:
+                return row
+            await b.read_sample()
+        raise AssertionError(f"no such tick within {limit} samples")
+
+
+def logged_backend(url: str, **kw: Any):
+    """An in-process board (``emulator_options``) whose ticks are logged."""
+    log = TickLog()
+    b = backend(url, emulator_options={"on_tick": log}, **kw)
+    return b, log
+
+
+async def read_until_error(b, error: type[BaseException], limit: int = 5000) -> list[int]:
+    """Seqs of the samples read before ``error`` was raised (fails after ``limit``)."""
+    seqs: list[int] = []
+    with pytest.raises(error):
+        for _ in range(limit):
+            seqs.append((await b.read_sample()).seq)
+    return seqs
+
+
+# ====================================================================== heartbeats
+@pytest.mark.parametrize("url", SIM)
+def test_board_watchdog_host_heartbeat_lost(url):
+    """The host stops sending heartbeats while motion is enabled: the board latches
+    HOST_HEARTBEAT_LOST within 50 ms + 1 tick of board time after the last one it heard,
+    and the host raises DeviceFaultError on the read after the board's last good sample."""
+
+    async def body():
+        b, log = logged_backend(url)
+        async with b:
+            log.model = model = b.emulator.model
+            await b.enable()
+            for _ in range(20):
+                await b.read_sample()
+            b.suspend_heartbeat(3600.0)  # the host's heartbeat task goes quiet
+            seqs = await read_until_error(b, DeviceFaultError)
+            latch = await log.wait(b, lambda r: r.state is DeviceState.FAULT)
+            assert latch.fault is FaultCode.HOST_HEARTBEAT_LOST
+            assert latch.host_hb_ns is not None
+            prev = log.find(lambda r: r.seq == dseq(latch.seq, 1))
+            assert prev is not None and prev.state is DeviceState.ENABLED
+            silent_ns = latch.t_ns - latch.host_hb_ns
+            # detection bound, in board time: the first tick past the 50 ms timeout (one
+            # tick, 1 ms, after it; more only if the simulated board itself stalled and
+            # skipped ticks, which a real board does not)
+            assert prev.t_ns - latch.host_hb_ns <= HOST_HB_TIMEOUT_NS < silent_ns
+            tick_ns = latch.t_ns - prev.t_ns
+            if tick_ns == PERIOD_NS:
+                assert silent_ns <= HOST_HB_TIMEOUT_NS + PERIOD_NS
+            # the host: the read after the last sample before the latching tick raised
+            assert dseq(latch.seq, seqs[-1]) == 1
+            assert b.state is LifecycleState.FAULT
+            assert model.counters.watchdog_trips == 1
+            # latched: the board hears the host again and stays in FAULT
+            b.suspend_heartbeat(0.0)
+            back = await log.wait(
+                b, lambda r: r.host_hb_ns is not None and r.host_hb_ns > latch.t_ns
+            )
+            await log.wait(b, lambda r: dseq(r.seq, back.seq) == 100)
+            assert model.state is DeviceState.FAULT and b.state is LifecycleState.FAULT
+            assert b.device.fault is FaultCode.HOST_HEARTBEAT_LOST
+            with pytest.raises(DeviceFaultError, match="reset_fault"):
+                await b.enable()  # refused by the host while latched
+            # cleared by FAULT_RESET (board DISABLED), then an explicit ENABLE
+            await b.reset_fault()
+            assert model.state is DeviceState.DISABLED and b.state is LifecycleState.CONNECTED
+            await b.enable()
+            assert model.state is DeviceState.ENABLED
+            report(
+                f"host heartbeat lost ({url})",
+                silent_board_ms=silent_ns / 1e6,
+                latch_tick_after_ms=tick_ns / 1e6,
+                bound_ms=(HOST_HB_TIMEOUT_NS + PERIOD_NS) / 1e6,
+                host_samples_after_latch=dseq(latch.seq, seqs[-1]) - 1,
+            )
+
+    run(body())
+
+
+@pytest.mark.parametrize("url", SIM)
+def test_board_refuses_enable_without_a_recent_host_heartbeat(url):
+    """ENABLE is refused (the board stays DISABLED) when the host's last heartbeat is older
+    than the watchdog's 50 ms; the host's enable() then times out with a typed error."""
+
+    async def body():
+        b, log = logged_backend(url)
+        async with b:
+            log.model = model = b.emulator.model
+            await b.read_sample()
+            b.suspend_heartbeat(3600.0)
+            # until the board has not heard the host for longer than its watchdog time
+            quiet = await log.wait(
+                b,
+                lambda r: (
+                    r.host_hb_ns is not None
+                    and r.t_ns - r.host_hb_ns > HOST_HB_TIMEOUT_NS + 5 * PERIOD_NS
+                ),
+            )
+            with pytest.raises(HeartbeatTimeoutError, match="did not reach"):
+                await b.enable()
+            assert model.state is DeviceState.DISABLED
+            assert b.state is LifecycleState.CONNECTED
+            b.suspend_heartbeat(0.0)
+            await log.wait(b, lambda r: r.host_hb_ns is not None and r.host_hb_ns > quiet.t_ns)
+            await b.enable()
+            assert model.state is DeviceState.ENABLED
+
+    run(body())
+
+
+def _last_heartbeat_before(log: TickLog, seq: int) -> int:
+    """Seq of the sample after which the board last sent a heartbeat, at or before seq."""
+    rows = [r for r in list(log.rows) if dseq(seq, r.seq) < 1000]
+    sent = [r2.seq for r1, r2 in itertools.pairwise(rows) if r2.hb != r1.hb]
+    return min(sent, key=lambda s: dseq(seq, s))
+
+
+@pytest.mark.parametrize("url", SIM)
+def test_host_watch_device_heartbeat_lost(url):
+    """The board stops sending heartbeats (samples go on): the host raises
+    HeartbeatTimeoutError after more than 50 samples without one (never sooner) and within
+    65 samples of the injection; sensing goes on; latched on the host until reset_fault()
+    once the board's heartbeat is back."""
+
+    async def body():
+        b, log = logged_backend(url)
+        async with b:
+            log.model = model = b.emulator.model
+            for _ in range(20):
+                await b.read_sample()
+            b.emulator.inject("heartbeat_gap", 0.3)
+            seqs = await read_until_error(b, HeartbeatTimeoutError)
+            start = model.injection_log[-1][0]
+            after_hb = dseq(seqs[-1], _last_heartbeat_before(log, seqs[-1]))
+            after_injection = dseq(seqs[-1], start) + 1
+            assert DEVICE_HB_LIMIT < after_hb <= HEARTBEAT_BOUND
+            assert after_injection <= HEARTBEAT_BOUND
+            assert b.state is LifecycleState.FAULT and b.stats.heartbeat_timeouts == 1
+            hb0 = b.device.heartbeat_ns
+            for _ in range(3000):  # sensing goes on until the board's heartbeat is back
+                await b.read_sample()
+                if b.device.heartbeat_ns != hb0:
+                    break
+            assert b.device.heartbeat_ns != hb0
+            assert b.state is LifecycleState.FAULT  # latched on the host until reset
+            await b.reset_fault()
+            assert b.state is LifecycleState.CONNECTED
+            for _ in range(200):  # the cause is gone: no new fault
+                await b.read_sample()
+            assert b.state is LifecycleState.CONNECTED and b.stats.heartbeat_timeouts == 1
+            report(
+                f"device heartbeat lost ({url})",
+                samples_after_last_heartbeat=after_hb,
+                samples_after_injection=after_injection,
+                bound=f"{DEVICE_HB_LIMIT} < n <= {HEARTBEAT_BOUND}",
+            )
+
+    run(body())
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Backend.reset_fault() after a device-heartbeat timeout returns at once on the "
+    "stale DISABLED state of the last heartbeat heard before the loss, without any proof "
+    "that the board is back; the next sample trips the watch again",
+)
+@pytest.mark.parametrize("url", SIM)
+def test_reset_after_a_heartbeat_loss_waits_for_a_heartbeat(url):
+    async def body():
+        async with backend(url) as b:
+            await b.read_sample()
+            b.emulator.inject("heartbeat_gap", float("inf"))
+            await read_until_error(b, HeartbeatTimeoutError)
+            hb0 = b.device.heartbeat_ns
+            try:
+                await b.reset_fault()
+            except DeviceFaultError:  # refused: also right (the board stays silent)
+                return
+            # accepted: then only on a heartbeat the board sent after the reset
+            assert b.device.heartbeat_ns != hb0
+
+    run(body())
+
+
+# ====================================================================== closed bus / unplug
+async def _socketpair_rig():
+    """The sim:// link with the board in this process: CanBackend and CanDeviceEmulator on
+    the two ends of one AF_UNIX socket pair (socketpair_bus), so that the board's model is
+    at hand. The default sim:// runs the same emulator on the same bus in a child process."""
+    host_end, board_end = socket_pair()
+    model = build_model(3, plant_factory=SpringPlant, device_config=IDEAL)
+    emu = CanDeviceEmulator(
+        model, str(board_end.detach()), interface=SOCKETPAIR, record_samples=True
+    )
+    b = CanBackend(SOCKETPAIR, str(host_end.detach()))
+    emu.start()
+    return b, emu
+
+
+def test_closed_can_bus_is_disconnected_after_the_last_sample():
+    """The board's end of the bus closes (bus off, cable cut): every sample the board put on
+    the bus is still read, then DisconnectedError, on every read from then on; the link
+    cannot be reset, only closed and opened again."""
+
+    async def body():
+        b, emu = await _socketpair_rig()
+        try:
+            await b.open()
+            seqs = [(await b.read_sample()).seq for _ in range(50)]
+            emu.disconnect()
+            seqs += await read_until_error(b, DisconnectedError)
+            assert emu.disconnected.is_set()
+            sent = emu.sent_samples
+            last_sent = (emu.model.seq - 1) % SEQ_MODULUS
+            assert seqs[-1] == last_sent  # nothing the board sent is lost
+            assert set(seqs) <= set(sent) and max(sent) == last_sent
+            with pytest.raises(DisconnectedError):  # every read from then on
+                await b.read_sample()
+            assert b.state is LifecycleState.FAULT
+            with pytest.raises(DisconnectedError):
+                await b.reset_fault()
+            report(
+                "closed CAN bus (socketpair)",
+                samples_lost_at_close=dseq(last_sent, seqs[-1]),
+                error="DisconnectedError on the read after the last sample",
+            )
+        finally:
+            await b.close()
+            emu.stop()
+
+    run(body(), timeout_s=30)
+
+
+def test_closed_can_bus_with_the_board_in_its_own_process():
+    """The default sim:// (board in a child process): its bus end closes, the host's read
+    raises DisconnectedError within a few samples of the request, not a heartbeat timeout."""
+
+    async def body():
+        async with open_backend("sim://") as b:
+            assert b.board is not None  # the default: a child process
+            for _ in range(50):
+                await b.read_sample()
+            b.simulator.disconnect()  # returns once the board has the request
+            seqs = await read_until_error(b, DisconnectedError, limit=200)
+            assert b.stats.heartbeat_timeouts == 0
+            report("closed CAN bus (board process)", samples_read_after_request=len(seqs))
+            assert len(seqs) <= 20
+
+    run(body(), timeout_s=30)
+
+
+def test_unplugged_serial_port_is_disconnected_never_a_hang():
+    """The serial board is unplugged (its pty closes): the host reads what reached the
+    port, then DisconnectedError; no sample it reads is one the board did not send."""
+
+    async def body():
+        async with backend("sim+serial://", record_samples=True) as b:
+            emu = b.emulator
+            seqs = [(await b.read_sample()).seq for _ in range(50)]
+            emu.disconnect()
+            seqs += await read_until_error(b, DisconnectedError, limit=500)
+            assert emu.disconnected.is_set()
+            last_sent = (emu.model.seq - 1) % SEQ_MODULUS
+            assert set(seqs) <= set(emu.sent_samples)
+            lost = dseq(last_sent, seqs[-1])  # bytes in the board's buffer and the pty
+            with pytest.raises(DisconnectedError):
+                await b.read_sample()
+            assert b.state is LifecycleState.FAULT
+            report("unplugged serial", samples_lost_at_unplug=lost)
+            assert lost <= 20
+
+    run(body(), timeout_s=30)
+
+
+# ====================================================================== garbled frames
+@pytest.mark.parametrize("url", SIM)
+def test_garbled_frames_are_never_accepted(url):
+    """Bytes corrupted on the way (serial: per byte; CAN: the frame is destroyed by the bus
+    CRC): 0 samples accepted that the board did not send intact, every loss reported on the
+    very next sample, and the damage counted (serial: CRC/framing; CAN: incomplete groups)."""
+
+    async def body():
+        faults = FaultPlan(corrupt_byte_rate=2e-3, seed=11)
+        async with backend(url, faults=faults, record_samples=True) as b:
+            got, errors = [], 0
+            while len(got) < 2000:
+                try:
+                    got.append(await b.read_sample())
+                except (DeviceFaultError, HeartbeatTimeoutError):
+                    errors += 1  # a lost heartbeat or status frame may fault: counted
+            sent = b.emulator.sent_samples
+            false_accepts = sum(1 for s in got if sent.get(s.seq) != tuple(s.counts.tolist()))
+            assert false_accepts == 0
+            # every gap is reported on the next received sample, exactly
+            for p, s in itertools.pairwise(got):
+                assert s.lost == dseq(s.seq, p.seq) - 1
+            span = dseq(got[-1].seq, got[0].seq) + 1
+            missing = span - len(got)
+            assert sum(s.lost for s in got[1:]) == missing > 0
+            st, emu = b.stats, b.emulator.stats
+            assert emu.corrupted > 0
+            if url == "sim+serial://":
+                assert st.checksum_errors + st.framing_errors > 0
+            else:  # destroyed on the bus: nothing damaged arrives
+                assert st.frame_errors == 0 and st.incomplete > 0
+            report(
+                f"garbled frames ({url})",
+                samples=len(got),
+                false_accepts=false_accepts,
+                corrupted_frames_board=emu.corrupted,
+                checksum_errors=st.checksum_errors,
+                framing_errors=st.framing_errors,
+                protocol_errors=st.protocol_errors,
+                incomplete=st.incomplete,
+                gaps=st.gaps,
+                lost_samples=missing,
+                faults_raised=errors,
+            )
+
+    run(body())
+
+
+# ====================================================================== actuator faults
+@pytest.mark.parametrize("url", SIM)
+def test_following_error_latches_on_the_tick_it_exceeds(url):
+    """An actuator that cannot follow (1 mm/s drive) behind a legal 15 mm/s ramp: the board
+    latches FOLLOWING_ERROR on the first tick the error exceeds 1 mm, disables every
+    actuator, and the host raises before that tick's sample; latched until reset."""
+
+    async def body():
+        cfg = replace(IDEAL, velocity_max_m_s=1e-3)
+        b, log = logged_backend(url, device_config=cfg)
+        async with b:
+            log.model = model = b.emulator.model
+            latches: list[tuple[int, FaultCode, int | None, float]] = []
+            latch = model._latch
+
+            def spy(code, actuator):  # the error that triggered the latch, as it was
+                err = float(np.max(np.abs(model.target_m - model.motor_m)))
+                latches.append((model.seq, code, actuator, err))
+                return latch(code, actuator)
+
+            model._latch = spy
+            await b.enable()
+            t0 = b._clock()
+            x = v = 0.0
+            pos = [0.0] * 9
+            seqs: list[int] = []
+            with pytest.raises(DeviceFaultError, match="FOLLOWING_ERROR on actuator 4"):
+                for k in range(1, 5000):
+                    seqs.append((await b.read_sample()).seq)
+                    if k % 4:
+                        continue
+                    v = min(v + 1.0 * 0.004, 0.015)  # 1 m/s^2 up to 15 mm/s, 250 Hz
+                    x += v * 0.004
+                    pos[4] = x
+                    await b.write_setpoints(pos, t_ns=t0 + k * 1_000_000)
+            seq_latch, code, actuator, err = latches[0]
+            assert code is FaultCode.FOLLOWING_ERROR and actuator == 4
+            before = log.find(lambda r: r.seq == dseq(seq_latch, 1))
+            assert before is not None
+            assert before.state is DeviceState.ENABLED and before.err_m <= 1e-3  # not yet
+            assert err > 1e-3  # ... and latched on the very tick it exceeded
+            assert dseq(seq_latch, seqs[-1]) == 1  # host: before that tick's sample
+            assert model.actuator_states[4] is ActuatorState.FAULT
+            assert model.state is DeviceState.FAULT and b.state is LifecycleState.FAULT
+            with pytest.raises(DeviceFaultError):
+                await b.write_setpoints(pos)  # refused on the host
+            await b.reset_fault()
+            await b.enable()
+            assert model.state is DeviceState.ENABLED
+            report(
+                f"following error ({url})",
+                ticks_after_exceeding=0,
+                error_at_latch_mm=round(err * 1e3, 4),
+                error_tick_before_mm=round(before.err_m * 1e3, 4),
+                host_samples_after_latch=dseq(seq_latch, seqs[-1]) - 1,
+            )
+
+    run(body())
+
+
+@pytest.mark.parametrize("url", SIM)
+def test_actuator_fault_from_the_fault_plan(url):
+    """FaultPlan actuator_fault_*: a DRIVER fault of actuator 4 at 0.5 s of board time is
+    reported before the first affected sample; motion is disabled and latched: enable and
+    setpoints are refused until reset_fault() (the board ignores setpoints meanwhile)."""
+
+    async def body():
+        plan = FaultPlan(
+            actuator_fault_at_s=0.5, actuator_fault_index=4, actuator_fault_code=FaultCode.DRIVER
+        )
+        async with backend(url, faults=plan) as b:
+            model = b.emulator.model
+            await b.enable()
+            seqs = await read_until_error(b, DeviceFaultError)
+            start, kind = model.injection_log[-1]
+            assert kind == "actuator_fault"
+            assert dseq(start, seqs[-1]) == 1  # the read before the first affected sample
+            assert model.state is DeviceState.FAULT and b.state is LifecycleState.FAULT
+            assert model.actuator_states[4] is ActuatorState.FAULT
+            assert model.actuator_faults[4] is FaultCode.DRIVER
+            for _ in range(3000):  # an ACT_STATUS (100 Hz) tells the host which one
+                if b.device.actuator_faults and b.device.actuator_faults[4] is FaultCode.DRIVER:
+                    break
+                await b.read_sample()
+            assert b.device.actuator_faults[4] is FaultCode.DRIVER
+            assert b.device.actuator_states[4] is ActuatorState.FAULT
+            with pytest.raises(DeviceFaultError):
+                await b.enable()
+            with pytest.raises(DeviceFaultError):
+                await b.write_setpoints([0.0] * 9)
+            before = model.counters.ignored_setpoints
+            await b._send(ActuatorSetpoints((100,) * 9))  # past the host's checks
+            for _ in range(3000):  # until the board has taken it (its counter)
+                if model.counters.ignored_setpoints > before:
+                    break
+                await b.read_sample()
+            assert model.counters.ignored_setpoints == before + 1
+            assert np.all(model.motor_m == 0.0)
+            await b.reset_fault()
+            await b.enable()
+            assert b.state is LifecycleState.ENABLED
+            report(f"actuator fault ({url})", samples_after_fault=dseq(start, seqs[-1]) - 1)
+
+    run(body())
