@@ -3,7 +3,8 @@
 The simulated board runs in its own process (the sim:// default), but CI machines are small
 and busy, so the runs are short, the device samples at 500 Hz and the scenario relaxes the
 watchdogs (device host-heartbeat timeout and the supervisor's stale rule 2 s instead of
-50 ms): a VM stall of a few tens of ms must not abort the move these tests rely on.
+50 ms, its loop-overrun budget 2 s instead of 20 ms): a VM stall of a few tens of ms must
+not abort the move these tests rely on.
 Nothing here asserts on wall-clock time.
 
 Accuracy test (``test_weight_step_matches_the_truth``): the truth plant has gravity and
@@ -85,7 +86,9 @@ CPUS_AT_IMPORT = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") els
 
 
 def _supervisor() -> Supervisor:
-    return Supervisor(SupervisorConfig(stale_after_s=2.0))
+    # the loop-overrun budget too: a loop that falls behind for a moment on a busy CI
+    # machine must not abort the move these tests rely on (tests/daq measures the rules)
+    return Supervisor(SupervisorConfig(stale_after_s=2.0, overrun_budget_s=2.0))
 
 
 def _run(**kw) -> dict:

@@ -507,6 +507,10 @@ class Backend(abc.ABC):
         frame reached the host, for links that timestamp their frames.
         """
         now = self._clock()
+        # one stamp per message, or none at all (a driver that could not stamp this batch,
+        # e.g. a CAN bus with an injected clock, may hand over an empty list)
+        if wire_ns is not None and len(wire_ns) != len(msgs):
+            wire_ns = None
         for i, m in enumerate(msgs):
             if wire_ns is not None and isinstance(m, LoadCellSample):
                 w = wire_ns[i]
