@@ -49,6 +49,7 @@ class Tap:
     def __init__(self) -> None:
         self.seqs: list[int] = []
         self.stamps: list[int] = []
+        self.forces: list[np.ndarray] = []
         self.counts: list[np.ndarray] = []
         self.valid: list[bool] = []
         self.events: list[tuple[int, str, str]] = []  # (index of the last sample, code, text)
@@ -60,6 +61,8 @@ class Tap:
             self.seqs.append(int(record["seq"]))
             self.stamps.append(stamp_ns)
             self.counts.append(np.array(record["counts"]))
+        elif topic == "/backbone/state":
+            self.forces.append(np.asarray(record["effort"], dtype=float))
         elif topic == "/wrench/estimate/quality":
             self.valid.append(bool(record["valid"]))
             if self.on_sample is not None:
@@ -433,3 +436,46 @@ def test_a_loop_that_falls_behind_holds_within_the_budget(slow_cost_ms):
     assert behind_ms <= budget_ms / (slow_cost_ms - 1.0) + 1
     assert stats.samples == 601
     print(f"\noverrun ({slow_cost_ms} ms cycles): held {behind_ms} samples after the first late")
+
+
+# ------------------------------------------------------------------ over-force
+
+
+def test_a_backbone_force_over_the_teleop_hard_limit_holds_after_hard_limit_samples():
+    """Row "over-force": the service itself has no force rule; the teleop controller (the
+    service's control hook) faults after ``hard_limit_samples`` (3) consecutive samples with
+    a backbone force over ``force_hard_limit_n``, and the service latches a hold. The limit
+    is set 0.05 N above the forces at rest here, and a 20 g weight is hung on the probe."""
+    from dataclasses import replace
+
+    from continuum_wrench.teleop.config import TeleopConfig
+    from continuum_wrench.teleop.controller import TeleopController
+    from continuum_wrench.teleop.link import LinkReceiver
+
+    key = bytes(range(32))
+
+    async def script(svc, b, tap):
+        n = tap.n
+        await tap.until(lambda: tap.n > n + 50)
+        limit = float(np.abs(np.array(tap.forces[n:])).max()) + 0.05
+        base = TeleopConfig()
+        cfg = replace(base, safety=replace(base.safety, force_hard_limit_n=limit))
+        rx = LinkReceiver(key, cfg.link, cfg.safety)
+        svc.attach_controller(TeleopController(MODEL, b.config.limits, key, rx, None, cfg))
+        b.simulator.set_loads(
+            [{"kind": "weight", "mass_g": 20.0, "direction": [1.0, 0.0, 0.0],
+              "probe_length_m": 0.025}]
+        )  # fmt: skip
+        await tap.until(lambda: "TELEOP_FORCE_HARD_LIMIT" in tap.codes())
+        return limit, cfg.safety.hard_limit_samples, b.state
+
+    svc, tap, (limit, samples, state) = _run(script)
+    idx, text = tap.event("TELEOP_FORCE_HARD_LIMIT")
+    trigger = idx + 1  # a controller's fault is published within its cycle, before its sample
+    over = np.abs(np.array(tap.forces)).max(axis=1) > limit
+    first = next(i for i in range(len(over) - samples + 1) if over[i : i + samples].all())
+    assert trigger == first + samples - 1  # the 3rd consecutive sample over the limit
+    assert f"for {samples} samples" in text
+    assert svc.supervisor.holding and "TELEOP_FORCE_HARD_LIMIT" in svc.supervisor.reasons
+    assert state is not LifecycleState.ENABLED
+    print(f"\nover-force: held on sample {trigger - first + 1} over the limit: {text}")
