@@ -11,10 +11,18 @@ measured figures are printed (``pytest -s``) as ``FAULT-ROW <name>: ...`` lines.
 
 from __future__ import annotations
 
+import errno
 import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 from typing import Any, NamedTuple
 
+import can
 import numpy as np
 import pytest
 
@@ -35,9 +43,12 @@ from continuum_wrench.errors import (
     DisconnectedError,
     HeartbeatTimeoutError,
 )
+from continuum_wrench.logging import open_recording, recover
 from continuum_wrench.sim_backend.devices.backends import build_model
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
+from continuum_wrench.sim_backend.devices.model import DeviceConfig
+from tests.faults.service_child import Collector
 from tests.sim_devices.sim_devices_kit import IDEAL, SpringPlant, run
 
 SIM = ["sim://", "sim+serial://"]
@@ -111,12 +122,18 @@ def logged_backend(url: str, **kw: Any):
     return b, log
 
 
-async def read_until_error(b, error: type[BaseException], limit: int = 5000) -> list[int]:
-    """Seqs of the samples read before ``error`` was raised (fails after ``limit``)."""
+async def read_until_error(
+    b, error: type[BaseException], limit: int = 5000, samples: list | None = None
+) -> list[int]:
+    """Seqs of the samples read before ``error`` was raised (fails after ``limit``); the
+    samples themselves go to ``samples`` if given."""
     seqs: list[int] = []
     with pytest.raises(error):
         for _ in range(limit):
-            seqs.append((await b.read_sample()).seq)
+            s = await b.read_sample()
+            seqs.append(s.seq)
+            if samples is not None:
+                samples.append(s)
     return seqs
 
 
@@ -231,12 +248,17 @@ def test_host_watch_device_heartbeat_lost(url):
             for _ in range(20):
                 await b.read_sample()
             b.emulator.inject("heartbeat_gap", 0.3)
-            seqs = await read_until_error(b, HeartbeatTimeoutError)
+            got: list = []
+            seqs = await read_until_error(b, HeartbeatTimeoutError, samples=got)
             start = model.injection_log[-1][0]
             after_hb = dseq(seqs[-1], _last_heartbeat_before(log, seqs[-1]))
             after_injection = dseq(seqs[-1], start) + 1
-            assert DEVICE_HB_LIMIT < after_hb <= HEARTBEAT_BOUND
-            assert after_injection <= HEARTBEAT_BOUND
+            # the watch runs once per batch of messages handled together (one stamp): the
+            # error follows the batch that holds the 51st sample without a heartbeat (a
+            # batch of more than one sample: the host had stalled and caught up)
+            batch = sum(1 for x in got if x.stamp_ns == got[-1].stamp_ns)
+            assert after_hb - batch < DEVICE_HB_LIMIT + 1 <= after_hb
+            assert after_injection <= HEARTBEAT_BOUND + batch - 1
             assert b.state is LifecycleState.FAULT and b.stats.heartbeat_timeouts == 1
             hb0 = b.device.heartbeat_ns
             for _ in range(3000):  # sensing goes on until the board's heartbeat is back
@@ -254,6 +276,7 @@ def test_host_watch_device_heartbeat_lost(url):
                 f"device heartbeat lost ({url})",
                 samples_after_last_heartbeat=after_hb,
                 samples_after_injection=after_injection,
+                last_batch=batch,
                 bound=f"{DEVICE_HB_LIMIT} < n <= {HEARTBEAT_BOUND}",
             )
 
@@ -300,9 +323,11 @@ async def _socketpair_rig():
 
 
 def test_closed_can_bus_is_disconnected_after_the_last_sample():
-    """The board's end of the bus closes (bus off, cable cut): every sample the board put on
-    the bus is still read, then DisconnectedError, on every read from then on; the link
-    cannot be reset, only closed and opened again."""
+    """The board's end of the bus closes (bus off, cable cut): the samples the board put on
+    the bus are read (all of them, but for the frames still queued when the close comes as
+    a reset: test_a_reset_bus_still_delivers_the_frames_queued_before_it), then
+    DisconnectedError, on every read from then on; the link cannot be reset, only closed
+    and opened again."""
 
     async def body():
         b, emu = await _socketpair_rig()
@@ -314,8 +339,9 @@ def test_closed_can_bus_is_disconnected_after_the_last_sample():
             assert emu.disconnected.is_set()
             sent = emu.sent_samples
             last_sent = (emu.model.seq - 1) % SEQ_MODULUS
-            assert seqs[-1] == last_sent  # nothing the board sent is lost
             assert set(seqs) <= set(sent) and max(sent) == last_sent
+            lost = dseq(last_sent, seqs[-1])  # sent, and still queued at the close
+            assert lost <= 2
             with pytest.raises(DisconnectedError):  # every read from then on
                 await b.read_sample()
             assert b.state is LifecycleState.FAULT
@@ -323,14 +349,73 @@ def test_closed_can_bus_is_disconnected_after_the_last_sample():
                 await b.reset_fault()
             report(
                 "closed CAN bus (socketpair)",
-                samples_lost_at_close=dseq(last_sent, seqs[-1]),
-                error="DisconnectedError on the read after the last sample",
+                samples_lost_at_close=lost,
+                error=type(exc_of(b)).__name__,
             )
         finally:
             await b.close()
             emu.stop()
 
     run(body(), timeout_s=30)
+
+
+def exc_of(b) -> BaseException | None:
+    return b._disconnected
+
+
+def _bus_pair() -> tuple[Any, Any]:
+    a, c = socket_pair()
+    return (
+        can.Bus(interface=SOCKETPAIR, channel=str(a.detach())),
+        can.Bus(interface=SOCKETPAIR, channel=str(c.detach())),
+    )
+
+
+def _frame(k: int) -> can.Message:
+    return can.Message(arbitration_id=0x100, data=bytes([k] * 8), is_extended_id=False)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="socketpair_bus.SocketPairBus._recv_internal raises on ECONNRESET (the peer closed "
+    "with frames of ours unread) while the peer's last frames are still queued: they are lost",
+)
+def test_a_reset_bus_still_delivers_the_frames_queued_before_it():
+    board, host = _bus_pair()
+    try:
+        host.send(_frame(0xAA))  # a host heartbeat the board never reads
+        for k in range(3):  # the board's last frames, queued at the host
+            board.send(_frame(k))
+        board.shutdown()  # the board closes with the host's frame unread
+        got = []
+        with pytest.raises(can.CanOperationError):
+            for _ in range(10):
+                m = host.recv(timeout=1.0)
+                if m is not None:
+                    got.append(m.data[0])
+        assert got == [0, 1, 2]
+    finally:
+        host.shutdown()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="socketpair_bus.SocketPairBus._recv_internal raises CanOperationError without an "
+    "error_code for ECONNRESET (the host closed with the board's frames unread), so "
+    "CanDeviceEmulator._receive does not take it for 'the host closed the bus' and re-raises: "
+    "the board thread dies with a traceback instead of going quiet",
+)
+def test_a_bus_closed_by_the_host_is_reported_as_peer_gone_to_the_board():
+    board, host = _bus_pair()
+    try:
+        board.send(_frame(1))  # the board's frame, unread when the host closes
+        host.shutdown()
+        with pytest.raises(can.CanOperationError) as info:
+            board.recv(timeout=1.0)
+        # what CanDeviceEmulator takes for "the host closed the bus" (can_device._PEER_GONE)
+        assert info.value.error_code in (errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN)
+    finally:
+        board.shutdown()
 
 
 def test_closed_can_bus_with_the_board_in_its_own_process():
@@ -526,3 +611,239 @@ def test_actuator_fault_from_the_fault_plan(url):
             report(f"actuator fault ({url})", samples_after_fault=dseq(start, seqs[-1]) - 1)
 
     run(body())
+
+
+# ====================================================================== the service's reactions
+def _service_run(**kw: Any) -> dict[str, Any]:
+    from continuum_wrench.daq.runner import RunOptions, run_service
+    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
+
+    kw.setdefault("status", False)
+    kw.setdefault("signals", False)
+    kw.setdefault("loop_cpu", None)
+    # a stall of the shared test machine is not what these runs are about
+    kw.setdefault("supervisor", Supervisor(SupervisorConfig(stale_after_s=2.0)))
+    return run(run_service(RunOptions(**kw)), timeout_s=60)
+
+
+def _samples_between(col_or_rows: Any, code: str, text: str = "") -> tuple[list[int], list[int]]:
+    """Sample seqs published before and after the first event ``code`` (whose text has
+    ``text``, for a ``Collector``)."""
+    if isinstance(col_or_rows, Collector):
+        rows = col_or_rows.rows
+        i = next(k for k, r in enumerate(rows) if r == ("e", code) and text in col_or_rows.texts[k])
+    else:
+        rows, i = col_or_rows, col_or_rows.index(("e", code))
+    return [v for k, v in rows[:i] if k == "s"], [v for k, v in rows[i:] if k == "s"]
+
+
+def test_service_holds_on_an_actuator_fault_and_keeps_sensing():
+    """The loop's reaction to a device fault: a DEVICE_FAULT event between the last good
+    sample and the first affected one, motion held (latched until the operator's reset),
+    and samples keep coming."""
+    col = Collector()
+    seen: dict[str, Any] = {}
+
+    async def on_start(service) -> None:
+        seen["backend"] = service.backend
+        await service.backend.enable()
+
+    plan = FaultPlan(actuator_fault_at_s=0.5, actuator_fault_index=2)
+    # the board's watchdog relaxed: a stall of the shared machine must not fault first
+    device = DeviceConfig(host_heartbeat_timeout_s=2.0)
+    summary = _service_run(
+        backend_url="sim://",
+        backend_options={"in_process": True, "faults": plan, "device_config": device},
+        duration_s=1.2,
+        extra_sinks=[col],
+        on_start=on_start,
+    )
+    start, kind = seen["backend"].emulator.model.injection_log[-1]
+    assert kind == "actuator_fault"
+    before, after = _samples_between(col, "DEVICE_FAULT", "DRIVER")
+    assert before[-1] == dseq(start, 1)  # the event comes right after the last good sample
+    assert after and after[0] == start and len(after) >= 100  # sensing goes on
+    assert summary["holding"] and "DEVICE_FAULT" in summary["hold_reasons"]
+    report("service: actuator fault", event_after_seq=before[-1], samples_after=len(after))
+
+
+def _disconnect_scenario(tmp_path: Path) -> Path:
+    p = tmp_path / "disconnect.toml"
+    p.write_text("[faults]\ndisconnect_at_s = 0.3\n")
+    return p
+
+
+def test_service_stops_on_a_disconnect_with_an_event():
+    """The loop's reaction to a closed bus: a DISCONNECTED event after the last sample the
+    board sent, the loop ends (nothing more can come), the motion hold is latched."""
+    col = Collector()
+    summary = _service_run(
+        backend_url="sim://",
+        scenario={"faults": {"disconnect_at_s": 0.3}},
+        duration_s=3.0,
+        extra_sinks=[col],
+    )
+    before, after = _samples_between(col.rows, "DISCONNECTED")
+    assert before and after == []
+    codes = [v for k, v in col.rows if k == "e"]
+    assert codes[-2:] == ["DISCONNECTED", "STOP"]
+    assert summary["holding"] and "DISCONNECTED" in summary["hold_reasons"]
+    # the run ended with the link, long before its --duration (counted in samples)
+    assert summary["samples"] == len(before) < 3000
+    report("service: disconnect", samples_before=len(before), samples_after=len(after))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="cli/run.py run() returns 0 when the run ended because the link went away "
+    "(DISCONNECTED): a run that lost its rig part way reports success",
+)
+def test_cli_run_that_lost_its_link_does_not_exit_0(tmp_path, capsys):
+    from continuum_wrench.cli import main
+
+    scenario = _disconnect_scenario(tmp_path)
+    stats = tmp_path / "stats.json"
+    code = main(
+        ["run", "--backend", "sim://", "--scenario", str(scenario), "--duration", "3",
+         "--cpu", "none", "--stale-after-s", "2", "--stats-json", str(stats)]
+    )  # fmt: skip
+    summary = json.loads(stats.read_text())
+    assert "DISCONNECTED" in summary["hold_reasons"]  # the run did lose its link
+    assert code != 0
+    assert "error" in capsys.readouterr().err
+
+
+# ====================================================================== recorder faults
+CHILD_SCRIPT = Path(__file__).with_name("service_child.py")
+RECORDER = "continuum_wrench.logging.mcap_io:McapRecorder"
+#: a chunk closes after at most flush_interval_s = 0.5 s of log time (McapRecorder): what a
+#: failing or killed recorder can lose is the chunk in progress and the one being written
+CHUNK_SAMPLES = 500
+
+
+def _file_seqs(path: Path) -> tuple[list[int], list[str]]:
+    with open_recording(path) as rec:
+        seqs = [int(r["seq"]) for _t, _l, r in rec.iter(topics=["/loadcell/raw"])]
+        codes = [str(r["code"]) for _t, _l, r in rec.iter(topics=["/events"])]
+    return seqs, codes
+
+
+def test_full_disk_is_an_event_the_loop_goes_on_and_the_file_stays_readable(tmp_path):
+    """The recorder's file hits a file-size limit (EFBIG, as ENOSPC on a full disk) part way
+    through a run of the service: a RECORDING_FAILED event and a latched hold, the loop runs
+    to its end, the exit is clean, and the file holds exactly the first records published,
+    readable and recoverable, up to at most two chunks before the failure was reported."""
+    raw, limit = tmp_path / "full.mcap", 200_000
+    env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
+    proc = subprocess.run(
+        [sys.executable, str(CHILD_SCRIPT), str(raw), str(limit), "2.0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    summary, rows = out["summary"], [tuple(r) for r in out["rows"]]
+    mcap = next(s for s in summary["sinks"] if s["name"] == "mcap")
+    extra = next(s for s in summary["sinks"] if s["name"] == "extra0")
+    assert extra["dropped"] == 0  # the witness saw everything the service published
+    assert mcap["failed"] and "errno 27" in mcap["failed"]
+    assert mcap["written"] + mcap["errors"] + mcap["dropped"] == mcap["published"]
+    assert [c for k, c in rows if k == "e"].count("RECORDING_FAILED") == 1
+    before, after = _samples_between(rows, "RECORDING_FAILED")
+    assert len(after) >= 100  # the loop went on
+    assert [c for k, c in rows if k == "e"][-1] == "STOP"
+    assert summary["holding"] and "RECORDING_FAILED" in summary["hold_reasons"]
+    assert summary["samples"] == len(before) + len(after)
+    # the file: exactly the first records published, nothing lost or changed before its end
+    assert raw.stat().st_size <= limit
+    seqs, codes = _file_seqs(raw)
+    all_seqs = before + after
+    assert seqs and seqs == all_seqs[: len(seqs)]
+    all_codes = [c for k, c in rows if k == "e"]
+    assert codes == all_codes[: len(codes)] and "RECORDING_FAILED" not in codes
+    lost = len(before) - len(seqs)  # published before the event, not in the file
+    assert 0 <= lost <= 2 * CHUNK_SAMPLES
+    report_ = recover(raw, tmp_path / "fixed.mcap")
+    assert not report_.was_complete
+    assert report_.messages["/loadcell/raw"] == len(seqs)
+    report(
+        "full disk",
+        samples_in_file=len(seqs),
+        samples_before_event=len(before),
+        samples_lost=lost,
+        samples_after_event=len(after),
+        hold=summary["hold_reasons"],
+    )
+
+
+class _KillingSink:
+    """Wraps the recorder's sink; SIGKILLs its child process at the ``at``-th sample of
+    the stream and notes at which sample of that same stream ``publish`` first raised."""
+
+    def __init__(self, inner: Any, at: int) -> None:
+        self.inner, self.at = inner, at
+        self.pid = inner.pid
+        self.samples = 0
+        self.raised_at: int | None = None
+
+    def publish(self, topic: str, stamp_ns: int, record: Any) -> None:
+        if topic == "/loadcell/raw":
+            self.samples += 1
+            if self.samples == self.at:
+                os.kill(self.pid, signal.SIGKILL)
+        try:
+            self.inner.publish(topic, stamp_ns, record)
+        except Exception:
+            if self.raised_at is None:
+                self.raised_at = self.samples
+            raise
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_killed_recorder_process_is_an_event_the_loop_goes_on_and_the_file_recovers(tmp_path):
+    """The MCAP recorder in a child process (ChildProcessSink) is killed mid-run: its sink
+    raises ChildSinkError within one batch (20 ms of samples, plus the time the death takes
+    to show), a SINK_ERROR event, the loop runs to its end, and the killed file recovers to
+    exactly the first records published, up to at most two chunks before the kill."""
+    from continuum_wrench.logging.process_sink import ChildProcessSink
+
+    path = tmp_path / "child.mcap"
+    child = ChildProcessSink(RECORDER, {"path": str(path)}, topics={"/loadcell/raw", "/events"})
+    assert child.pid is not None
+    killer = _KillingSink(child, at=700)
+    col = Collector()
+    summary = _service_run(backend_url="sim://", duration_s=2.0, extra_sinks=[killer, col])
+    assert killer.raised_at is not None
+    detected_after = killer.raised_at - killer.at  # samples of the recorder's own stream
+    assert 0 <= detected_after <= CHUNK_SAMPLES
+    rows = col.rows
+    codes = [c for k, c in rows if k == "e"]
+    assert codes.count("SINK_ERROR") == 1 and codes[-1] == "STOP"
+    before, after = _samples_between(rows, "SINK_ERROR")
+    assert len(before) >= killer.at and len(after) >= 100  # the loop went on
+    by_name = {s["name"]: s for s in summary["sinks"]}
+    assert by_name["extra0"]["errors"] >= 1 and by_name["extra1"]["dropped"] == 0
+    # the file of the killed recorder: recover keeps every complete chunk
+    fixed = tmp_path / "fixed.mcap"
+    rep = recover(path, fixed)
+    assert not rep.was_complete
+    seqs, file_codes = _file_seqs(fixed)
+    all_seqs = before + after
+    assert seqs and seqs == all_seqs[: len(seqs)]
+    assert file_codes == codes[: len(file_codes)]
+    lost = killer.at - len(seqs)  # published before the kill, not in the file
+    assert lost <= 2 * CHUNK_SAMPLES
+    report(
+        "killed recorder process",
+        samples_in_file=len(seqs),
+        killed_at_sample=killer.at,
+        samples_lost=lost,
+        sink_raised_after_samples=detected_after,
+        samples_after_event=len(after),
+        hold=summary["hold_reasons"],
+    )
