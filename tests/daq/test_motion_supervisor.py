@@ -221,3 +221,9 @@ def test_overrun_holds_on_the_first_sample_older_than_the_budget_once_per_hold()
     again = sup.observe_sample(5 * ms, 5, 0, True, [], now_ns=62 * ms)
     assert [e.code for e in again] == ["LOOP_OVERRUN"]
     assert sup.observe_sample(6 * ms, 6, 0, True, []) == []  # no loop clock: no rule
+    sup.reset(7 * ms)
+    gap = sup.observe_sample(8 * ms, 9, 2, True, [], now_ns=9 * ms)
+    assert [e.code for e in gap] == ["SAMPLE_GAP"]
+    # held already: the samples that waited behind the hold's disable add no reason
+    assert sup.observe_sample(9 * ms, 10, 0, True, [], now_ns=40 * ms) == []
+    assert sup.reasons == ["SAMPLE_GAP"]

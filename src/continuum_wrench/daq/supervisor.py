@@ -39,7 +39,8 @@ sample older than the budget: motion goes on at most the budget plus one cycle a
 loop starts to fall behind. It measures the queue wait in the host (the loop slower than
 the stream), not the stalls before arrival, which are the stale rule's (``stale_after_s``).
 A late cycle of a few ms (the 2-core VM shows several a minute) stays far below it.
-One event per hold (re-armed by reset), with the measured age and the budget.
+One event per hold, with the measured age and the budget; not evaluated while motion is
+already held (the hold's own disable makes the next samples wait), re-armed by reset.
 
 A stuck channel (its counts unchanged for the backend's ``stuck_window`` samples, status
 bit STUCK, not at an ADC rail: a saturated channel is constant by nature and is the
@@ -174,6 +175,7 @@ class Supervisor:
         if (
             now_ns is not None
             and warm
+            and not self.holding  # already held (disabling motion itself makes samples wait)
             and now_ns - stamp_ns > self.config.overrun_budget_s * 1e9
             and not self._overrun_reported
         ):
