@@ -11,6 +11,7 @@ the move completed, 2 otherwise.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from continuum_wrench.cli._common import (
     add_stale_after_arg,
     float_list,
     positive_float,
+    seconds,
     supervisor_from,
 )
 
@@ -42,7 +44,7 @@ def register(sub: Any) -> None:
         help="goal configuration: theta_tL,delta_t per segment, degrees (90 = straight)",
     )
     how = p.add_mutually_exclusive_group()
-    how.add_argument("--duration", type=positive_float, metavar="S", help="move duration, s")
+    how.add_argument("--duration", type=seconds, metavar="S", help="move duration, s")
     how.add_argument(
         "--speed",
         type=positive_float,
@@ -70,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from continuum_wrench.actuation.lifecycle import LifecycleState
     from continuum_wrench.daq.runner import RunOptions, _is_sim, run_service
     from continuum_wrench.daq.service import AcquisitionService
-    from continuum_wrench.errors import InputError, SafetyError
+    from continuum_wrench.errors import SafetyError
 
     if not (_is_sim(args.backend) or args.enable_motion):
         raise SafetyError(f"moving a real rig ({args.backend}) needs --enable-motion")
@@ -87,14 +89,9 @@ def run(args: argparse.Namespace) -> int:
             service.stop()
 
     async def on_start(service: AcquisitionService) -> None:
-        n = service.model.n_segments
-        if len(args.psi_deg) != 2 * n:
-            raise InputError(
-                f"--psi-deg needs {2 * n} values (theta_tL, delta_t per segment) for this "
-                f"{n}-segment robot, got {len(args.psi_deg)}"
-            )
+        # length, bend limits and actuator windows were checked before anything opened
+        # (RunOptions.goal_psi_deg); the model is the same
         psi = np.radians(np.asarray(args.psi_deg, dtype=float))
-        service.model.check_psi(psi)  # bend limits, before enabling anything
         if service.backend.state is not LifecycleState.ENABLED:
             await service.backend.enable()
         result["task"] = asyncio.get_running_loop().create_task(mover(service, psi))
@@ -110,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         supervisor=supervisor,
         on_start=on_start,
         loop_cpu=args.cpu,
+        goal_psi_deg=args.psi_deg,
     )
 
     async def main() -> dict[str, Any]:
@@ -129,4 +127,11 @@ def run(args: argparse.Namespace) -> int:
         "hold_reasons": summary["hold_reasons"],
     }
     print(json.dumps(line))
-    return 0 if result["done"] else 2
+    if result["done"]:
+        return 0
+    # the reason on stderr too, one line, as every refusal of the command line
+    reason = result["error"] or "the move did not complete"
+    if summary["hold_reasons"]:
+        reason += f" (held: {', '.join(map(str, summary['hold_reasons']))})"
+    print(f"continuum-wrench move: error: {' '.join(reason.split())}", file=sys.stderr)
+    return 2

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -10,7 +11,7 @@ from continuum_wrench.cli._common import (
     add_cpu_arg,
     add_stale_after_arg,
     float_list,
-    positive_float,
+    seconds,
     supervisor_from,
 )
 
@@ -33,7 +34,7 @@ def register(sub: Any) -> None:
         "--view", action="store_true", help="serve a live Rerun view on 127.0.0.1:9876"
     )
     view.add_argument("--save-view", type=Path, metavar="VIEW.rrd", help="write a Rerun file")
-    p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds")
+    p.add_argument("--duration", type=seconds, metavar="S", help="stop after S seconds")
     p.add_argument(
         "--scenario",
         metavar="FILE|demo",
@@ -46,9 +47,7 @@ def register(sub: Any) -> None:
         metavar="LIST",
         help="move to this configuration first (theta_tL,delta_t per segment, degrees)",
     )
-    p.add_argument(
-        "--move-duration", type=positive_float, metavar="S", help="duration of that move"
-    )
+    p.add_argument("--move-duration", type=seconds, metavar="S", help="duration of that move")
     p.add_argument(
         "--enable-motion",
         action="store_true",
@@ -89,4 +88,11 @@ def run(args: argparse.Namespace) -> int:
         for k in ("samples", "gaps", "faults", "latency_us", "cpu_fraction", "sink_drops")
     }
     print(json.dumps(brief, default=str))
+    error = summary.get("move_error")
+    if error and error != "CancelledError":  # cancelled: the run ended before the move did
+        # the move --psi-deg asked for was refused or failed: not a success (issue 14)
+        print(
+            f"continuum-wrench run: error: the move to --psi-deg failed: {error}", file=sys.stderr
+        )
+        return 2
     return 0

@@ -34,6 +34,7 @@ import numpy as np
 
 from continuum_wrench._cpu import check_cpu, place_loop
 from continuum_wrench.actuation.backend import Backend, BackendConfig
+from continuum_wrench.actuation.limits import CommandLimits
 from continuum_wrench.actuation.registry import open_backend, parse_query
 from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.daq.service import AcquisitionService, tty_status
@@ -42,6 +43,7 @@ from continuum_wrench.errors import (
     BadValueError,
     ConfigError,
     InputError,
+    OutOfRangeError,
     RecordingStoppedError,
     SafetyError,
 )
@@ -50,6 +52,7 @@ from continuum_wrench.logging import IdleTimeSink, McapRecorder, QueuedSink, Rec
 __all__ = [
     "RunOptions",
     "calibration_toml",
+    "check_goal",
     "load_scenario_text",
     "run_service",
     "write_stats",
@@ -97,6 +100,9 @@ class RunOptions:
     #: before the loop starts; awaited if it returns an awaitable (teleop attaches its
     #: controller and link here, ``move`` starts its move)
     on_start: Callable[[AcquisitionService], Any] | None = None
+    #: a goal (degrees) that ``on_start`` will move to: checked like ``psi_deg`` (length,
+    #: bend limits, actuator windows) before anything opens, but not moved to by the runner
+    goal_psi_deg: Sequence[float] | None = None
 
 
 def _is_sim(url: str) -> bool:
@@ -121,6 +127,37 @@ def _parse_toml(text: str, what: str) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise BadValueError(f"{what}: {exc}") from exc
+
+
+def check_goal(model: Any, psi_deg: Sequence[float], limits: CommandLimits) -> np.ndarray:
+    """A goal configuration (``--psi-deg``, degrees) as radians, refused before anything
+    opens when it has the wrong length, lies outside a segment's bend limit or puts an
+    actuator outside its position window (an error naming ``--psi-deg`` and the limit)."""
+    n = model.n_segments
+    if len(psi_deg) != 2 * n:
+        raise InputError(
+            f"--psi-deg needs {2 * n} values (theta_tL, delta_t per segment) for "
+            f"this {n}-segment robot, got {len(psi_deg)}"
+        )
+    psi = np.radians(np.asarray(psi_deg, dtype=float))
+    try:
+        model.check_psi(psi)
+    except OutOfRangeError as exc:
+        raise OutOfRangeError(f"--psi-deg {_deg_list(psi_deg)}: {exc}") from exc
+    q = np.asarray(model.joint_values(psi), dtype=float)
+    lo, hi = np.asarray(limits.position_min_m), np.asarray(limits.position_max_m)
+    bad = (q < lo) | (q > hi)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise OutOfRangeError(
+            f"--psi-deg {_deg_list(psi_deg)}: actuator {k} would be at {q[k]:.6g} m, outside "
+            f"its position window [{lo[k]:.6g}, {hi[k]:.6g}] m"
+        )
+    return psi
+
+
+def _deg_list(values: Sequence[float]) -> str:
+    return ",".join(f"{v:g}" for v in values)
 
 
 def _validate_scenario(
@@ -252,16 +289,19 @@ class _Setup:
         self.t0_ns = time.monotonic_ns()
         self.psi_rad: np.ndarray | None = None
         if o.psi_deg is not None:
-            if len(o.psi_deg) != 2 * n:
-                raise InputError(
-                    f"--psi-deg needs {2 * n} values (theta_tL, delta_t per segment) for "
-                    f"this {n}-segment robot, got {len(o.psi_deg)}"
-                )
+            self.psi_rad = check_goal(self.model, o.psi_deg, self._limits(o))
             if not (_is_sim(url) or o.enable_motion):
                 raise SafetyError(
                     f"moving a real rig ({url}) needs --enable-motion as well as --psi-deg"
                 )
-            self.psi_rad = np.radians(np.asarray(o.psi_deg, dtype=float))
+        if o.goal_psi_deg is not None:
+            check_goal(self.model, o.goal_psi_deg, self._limits(o))
+
+    def _limits(self, o: RunOptions) -> CommandLimits:
+        config = o.backend_options.get("config")
+        if config is not None and config.limits is not None:
+            return config.limits
+        return BackendConfig(n_segments=self.model.n_segments).limits  # type: ignore[return-value]
 
     def run_params(self, o: RunOptions) -> dict[str, Any]:
         return {
