@@ -12,6 +12,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from continuum_wrench import __version__
 from continuum_wrench.errors import ContinuumWrenchError
@@ -39,7 +40,11 @@ EXIT_ERROR = 2
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with exit status 2 and a one-line message (its default, made explicit)."""
+    """argparse with exit status 2 and a one-line message naming the argument (no usage
+    block: ``--help`` shows that), as every other refusal of the command line."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_ERROR, f"{self.prog}: error: {' '.join(message.split())}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

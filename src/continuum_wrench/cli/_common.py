@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,15 +32,71 @@ def float_list(text: str) -> list[float]:
     return out
 
 
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return value
+#: the longest time any command's seconds argument takes (about 115 days): beyond it a
+#: duration is a typo, and ns arithmetic on it would overflow
+MAX_SECONDS = 1e7
+
+
+def number_type(
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    *,
+    lo_open: bool = False,
+    integer: bool = False,
+    what: str = "",
+) -> Callable[[str], float]:
+    """An argparse type for one number: finite, in [lo, hi] (``(lo, hi]`` with ``lo_open``),
+    a whole number with ``integer``. Every numeric option of the command line goes through
+    it, so NaN, inf, negative or huge durations, rates and speeds are refused alike:
+    argparse names the option (``argument --seconds: '-1' must be ...``), exit status 2.
+    """
+    if integer:
+        kind = "a whole number"
+    else:
+        kind = "a number"
+    if lo == -math.inf and hi == math.inf:
+        rule = f"must be a finite {kind.removeprefix('a ')}"
+    elif lo_open and lo == 0 and hi == math.inf:
+        rule = f"must be a positive {kind.removeprefix('a ')}"
+    elif lo == 0 and hi == math.inf:
+        rule = f"must be a non-negative {kind.removeprefix('a ')}"
+    elif hi == math.inf:
+        rule = f"must be {kind} {'>' if lo_open else '>='} {lo:g}"
+    elif lo == -math.inf:
+        rule = f"must be {kind} <= {hi:g}"
+    else:
+        rule = f"must be {kind} in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+    if what:
+        rule += f" ({what})"
+
+    def parse(text: str) -> float:
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{text!r} is not finite: it {rule}")
+        below = value <= lo if lo_open else value < lo
+        if below or value > hi:
+            raise argparse.ArgumentTypeError(f"{text!r} {rule}")
+        return value
+
+    parse.__name__ = "integer" if integer else "number"
+    return parse
+
+
+#: argparse type: a finite number > 0
+positive_float = number_type(0.0, lo_open=True)
+#: argparse type: a finite number >= 0
+non_negative_float = number_type(0.0)
+#: argparse type: any finite number
+finite_float = number_type()
+#: argparse type: a duration in seconds, 0 < S <= MAX_SECONDS
+seconds = number_type(0.0, MAX_SECONDS, lo_open=True, what="seconds")
+#: argparse type: a whole number >= 1
+positive_int: Callable[[str], int] = number_type(1, integer=True)  # type: ignore[assignment]
+#: argparse type: a whole number >= 0 (seeds)
+non_negative_int: Callable[[str], int] = number_type(0, integer=True)  # type: ignore[assignment]
 
 
 def cpu_arg(text: str) -> str | int | None:
@@ -53,22 +110,17 @@ def cpu_arg(text: str) -> str | int | None:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def non_negative_float(text: str) -> float:
-    """argparse type: a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a non-negative number")
-    return value
+#: the most points of one grid axis (``index map``/``design``)
+MAX_GRID = 2001
 
 
 def grid(text: str) -> tuple[float, float, int]:
     """argparse type: 'lo,hi,n' -> (lo, hi, n)."""
     values = float_list(text)
-    if len(values) != 3 or values[2] < 2 or values[2] != int(values[2]):
-        raise argparse.ArgumentTypeError(f"expected LO,HI,N with N >= 2 points, got {text!r}")
+    if len(values) != 3 or not 2 <= values[2] <= MAX_GRID or values[2] != int(values[2]):
+        raise argparse.ArgumentTypeError(
+            f"expected LO,HI,N with 2 <= N <= {MAX_GRID} points, got {text!r}"
+        )
     return values[0], values[1], int(values[2])
 
 
@@ -141,7 +193,7 @@ def add_stale_after_arg(parser: argparse.ArgumentParser) -> None:
     """``--stale-after-s S``: the supervisor's stale-sample rule (``supervisor_from``)."""
     parser.add_argument(
         "--stale-after-s",
-        type=positive_float,
+        type=seconds,
         metavar="S",
         help="hold motion after a sample gap this long (default 0.05 s, the device "
         "heartbeat timeout; a busy small machine may stall longer)",

@@ -11,6 +11,7 @@ import numpy as np
 
 from continuum_wrench.cli._common import (
     add_model_args,
+    finite_float,
     float_list,
     grid,
     load_model,
@@ -88,7 +89,7 @@ def register(sub: Any) -> None:
         help="pitch radius r in metres (default 3e-3)",
     )
     ds.add_argument("--theta-range-deg", type=grid, default=(0.0, 89.0, 90), metavar="LO,HI,N")
-    ds.add_argument("--delta-deg", type=float, default=0.0)
+    ds.add_argument("--delta-deg", type=finite_float, default=0.0)
     ds.add_argument("--length-unit", type=positive_float, default=1e-3, metavar="M")
     ds.add_argument("--out", type=Path, default=Path("index_design"), metavar="DIR")
     ds.add_argument("--json", action="store_true", help="print a JSON summary")

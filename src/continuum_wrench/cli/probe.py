@@ -13,6 +13,8 @@ import json
 import math
 from typing import Any
 
+from continuum_wrench.cli._common import seconds
+
 EPILOG = "example: continuum-wrench probe --backend sim+serial:// --seconds 2 --json"
 
 
@@ -24,7 +26,7 @@ def register(subparsers: Any) -> None:
         epilog=EPILOG,
     )
     p.add_argument("--backend", required=True, metavar="URL", help="backend URL (sim://, ...)")
-    p.add_argument("--seconds", type=float, default=2.0, help="how long to read (default 2)")
+    p.add_argument("--seconds", type=seconds, default=2.0, help="how long to read (default 2)")
     p.add_argument("--calibration", metavar="TOML", help="load-cell / encoder calibration file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(

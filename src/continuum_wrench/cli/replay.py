@@ -10,15 +10,9 @@ from typing import Any
 def _speed(text: str) -> float | None:
     if text == "max":
         return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--speed is a factor (e.g. 1) or 'max', not {text!r}"
-        ) from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError("--speed must be > 0")
-    return value
+    from continuum_wrench.cli._common import number_type
+
+    return number_type(0.0, 1e6, lo_open=True, what="a factor of real time, or 'max'")(text)
 
 
 def register(sub: Any) -> None:

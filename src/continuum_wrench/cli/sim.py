@@ -12,20 +12,26 @@ import sys
 import threading
 from typing import Any
 
+from continuum_wrench.cli._common import non_negative_int, number_type, seconds
+
+#: argparse types of ``sim serve``: the board's segment count and its line rate
+segments = number_type(1, 16, integer=True, what="segments of the simulated board")
+baud = number_type(300, 100_000_000, integer=True, what="bits per second")
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser("sim", help="simulated hardware", description=__doc__)
     sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
     s = sub.add_parser("serve", help="serve the simulated board behind a pseudo-terminal")
     s.add_argument("--serial", action="store_true", required=True, help="serve over a pty")
-    s.add_argument("--baud", type=int, default=1_000_000, help="paced output rate (8N1)")
-    s.add_argument("--segments", type=int, default=3)
+    s.add_argument("--baud", type=baud, default=1_000_000, help="paced output rate (8N1)")
+    s.add_argument("--segments", type=segments, default=3)
     s.add_argument("--scenario", metavar="TOML", help="scenario file ([device], [faults], plant)")
-    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--seed", type=non_negative_int, default=None)
     s.add_argument(
         "--plant", metavar="MODULE:FACTORY", help="plant factory (default: the robot plant)"
     )
-    s.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    s.add_argument("--seconds", type=seconds, default=None, help="stop after this long")
     s.set_defaults(handler=serve)
     p.set_defaults(handler=lambda a: (p.print_help(), 2)[1])
 

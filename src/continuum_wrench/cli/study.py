@@ -7,17 +7,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import out_dir, positive_float, print_json
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
-    return value
+from continuum_wrench.cli._common import (
+    non_negative_int,
+    out_dir,
+    positive_float,
+    positive_int,
+    print_json,
+)
 
 
 def register(sub: Any) -> None:
@@ -32,16 +28,16 @@ def register(sub: Any) -> None:
         "Cosserat plant. Writes fidelity.csv, bench.csv, summary.json, report.md and PNGs.",
     )
     f.add_argument("--out", type=Path, default=Path("fidelity"), metavar="DIR")
-    f.add_argument("--configs", type=_positive_int, default=None, metavar="N",
+    f.add_argument("--configs", type=positive_int, default=None, metavar="N",
                    help="configurations in the grid (default 40; 6 with --quick)")  # fmt: skip
-    f.add_argument("--loads-per-config", type=_positive_int, default=None, metavar="M",
+    f.add_argument("--loads-per-config", type=positive_int, default=None, metavar="M",
                    help="probe loads per configuration (default 8; 3 with --quick)")  # fmt: skip
     f.add_argument("--max-load-g", type=positive_float, default=50.0, metavar="G")
     f.add_argument("--probe-length-m", type=positive_float, default=0.025, metavar="M")
-    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--seed", type=non_negative_int, default=0)
     f.add_argument("--no-gravity", action="store_true", help="truth without gravity")
     f.add_argument("--no-bench", action="store_true", help="skip the Experiment I bench part")
-    f.add_argument("--steps-per-segment", type=_positive_int, default=10, metavar="K")
+    f.add_argument("--steps-per-segment", type=positive_int, default=10, metavar="K")
     f.add_argument("--axial-stiffness-scale", type=positive_float, default=1.0, metavar="S",
                    help="multiplies the backbones' E A (large: inextensible)")  # fmt: skip
     f.add_argument("--torsional-stiffness-scale", type=positive_float, default=1.0,
