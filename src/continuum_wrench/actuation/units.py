@@ -235,13 +235,84 @@ def _kinematics(table: Any, n_segments: int) -> KinematicCorrections:
         for i, x in enumerate(vals):
             if isinstance(x, bool) or not isinstance(x, int | float):
                 raise BadValueError(f"[kinematics] {key}[{i}] must be a number, got {x!r}")
+            if not math.isfinite(_as_float(x)):
+                raise BadValueError(f"[kinematics] {key}[{i}] must be finite, got {x!r}")
         out.append(tuple(float(x) for x in vals))
     shape = table.get("correction_shape", "dead_band")
+    if not isinstance(shape, str):
+        raise BadValueError(f"[kinematics] correction_shape must be a string, got {shape!r}")
     return KinematicCorrections(out[0], tuple(math.radians(x) for x in out[1]), shape)
 
 
 _ENCODER_KEYS = {"pitch_m", "gear_ratio", "counts_per_rev", "zero_counts"}
 _LOAD_KEYS = {"gain_n_per_count", "offset_counts", "tare_n"}
+#: plausible ranges (lo exclusive) of the [encoder] numbers
+_ENCODER_RANGES = {"pitch_m": (0.0, 1.0), "gear_ratio": (0.0, 1e4), "counts_per_rev": (0.0, 1e9)}
+#: plausible ranges of the [load_cells] values, per channel
+_LOAD_RANGES = {
+    "gain_n_per_count": (-1e3, 1e3),
+    "offset_counts": (-1e6, 1e6),
+    "tare_n": (-1e4, 1e4),
+}
+
+
+def _as_float(v: float) -> float:
+    """float(v); an integer too large for a float is infinite (then refused as such)."""
+    try:
+        return float(v)
+    except OverflowError:
+        return math.inf
+
+
+def _number(section: str, key: str, v: Any, lo: float, hi: float) -> float:
+    """A finite number in (lo, hi] for ``[section] key``; the message names both."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise BadValueError(f"calibration [{section}] {key} must be a number, got {v!r}")
+    x = _as_float(v)
+    if not (math.isfinite(x) and lo < x <= hi):
+        raise BadValueError(f"calibration [{section}] {key} = {v!r} is outside ({lo:g}, {hi:g}]")
+    return x
+
+
+def _numbers(
+    section: str,
+    key: str,
+    v: Any,
+    n: int,
+    lo: float,
+    hi: float,
+    *,
+    integer: bool = False,
+    scalar: bool = True,
+) -> tuple[float, ...]:
+    """A number (``scalar``: the same for every channel) or a list of ``n``, each finite
+    and in [lo, hi]; a wrong type, length or value names the key and the index."""
+    kind = "an integer" if integer else "a number"
+    if scalar and not isinstance(v, list):
+        values, name = [v], key
+    elif isinstance(v, list):
+        if len(v) != n:
+            raise BadValueError(
+                f"calibration [{section}] {key} has {len(v)} values for {n} channels"
+            )
+        values, name = v, None
+    else:
+        raise BadValueError(
+            f"calibration [{section}] {key} must be a list of {n} numbers, got {v!r}"
+        )
+    out = []
+    for i, x in enumerate(values):
+        where = name or f"{key}[{i}]"
+        ok_type = isinstance(x, int) if integer else isinstance(x, int | float)
+        if isinstance(x, bool) or not ok_type:
+            raise BadValueError(f"calibration [{section}] {where} must be {kind}, got {x!r}")
+        f = _as_float(x)
+        if not (math.isfinite(f) and lo <= f <= hi):
+            raise BadValueError(
+                f"calibration [{section}] {where} = {x!r} is outside [{lo:g}, {hi:g}]"
+            )
+        out.append(f)
+    return tuple(out) * n if name is not None else tuple(out)
 
 
 @dataclass(frozen=True)
@@ -282,26 +353,53 @@ class Calibration:
         [kinematics]   kappa, theta_c_deg (number or list of n), correction_shape
                        ("dead_band" or "smooth"; optional, default dead_band)
         """
+        if not isinstance(data, Mapping):
+            raise BadValueError(f"a calibration must be a table, got {type(data).__name__}")
         unknown = set(data) - {"encoder", "load_cells", "kinematics"}
         if unknown:
             raise UnknownKeyError(f"unknown calibration section(s): {sorted(unknown)}")
+        if not isinstance(n_segments, int) or not 1 <= n_segments <= 16:
+            raise BadValueError(f"calibration for {n_segments!r} segments: must be 1..16")
         n = CHANNELS_PER_SEGMENT * n_segments
-        enc = dict(data.get("encoder", {}))
-        lc = dict(data.get("load_cells", {}))
-        for section, keys, allowed in (
-            ("encoder", enc, _ENCODER_KEYS),
-            ("load_cells", lc, _LOAD_KEYS),
-        ):
-            bad = set(keys) - allowed
+        tables = []
+        for section, allowed in (("encoder", _ENCODER_KEYS), ("load_cells", _LOAD_KEYS)):
+            table = data.get(section, {})
+            if not isinstance(table, Mapping):
+                raise BadValueError(f"calibration [{section}] must be a table, got {table!r}")
+            bad = set(table) - allowed
             if bad:
                 raise UnknownKeyError(f"unknown key(s) in [{section}]: {sorted(bad)}")
+            tables.append(table)
+        enc_t, lc_t = tables
+        enc: dict[str, Any] = {}
+        for key, (lo, hi) in _ENCODER_RANGES.items():
+            if key in enc_t:
+                enc[key] = _number("encoder", key, enc_t[key], lo, hi)
+        if "zero_counts" in enc_t:
+            enc["zero_counts"] = tuple(
+                int(v)
+                for v in _numbers(
+                    "encoder",
+                    "zero_counts",
+                    enc_t["zero_counts"],
+                    n,
+                    POSITION_MIN_COUNTS,
+                    POSITION_MAX_COUNTS,
+                    integer=True,
+                    scalar=False,
+                )
+            )
+        lc: dict[str, Any] = {}
+        for key, (lo, hi) in _LOAD_RANGES.items():
+            if key in lc_t:
+                lc[key] = _numbers("load_cells", key, lc_t[key], n, lo, hi)
+        for i, g in enumerate(lc.get("gain_n_per_count", ())):
+            if g == 0.0:
+                raise BadValueError(
+                    f"calibration [load_cells] gain_n_per_count[{i}] = 0: must be non-zero"
+                )
+        kin = _kinematics(data["kinematics"], n_segments) if "kinematics" in data else None
         try:
-            if "zero_counts" in enc:
-                enc["zero_counts"] = tuple(int(v) for v in enc["zero_counts"])
-            for k in _LOAD_KEYS & set(lc):
-                v = lc[k]
-                lc[k] = (float(v),) * n if isinstance(v, int | float) else tuple(v)
-            kin = _kinematics(data["kinematics"], n_segments) if "kinematics" in data else None
             return cls(
                 EncoderScale(n_channels=n, **enc), LoadCellCalibration(n_channels=n, **lc), kin
             )
