@@ -26,6 +26,10 @@ from continuum_wrench.estimation import statics as _statics
 from continuum_wrench.estimation._validate import as_array, broadcast_lead
 from continuum_wrench.estimation.kinematics import BETA, THETA_0, Array, Params
 
+#: the most segments a robot file may have: the rig's wire protocol and the acquisition
+#: service (``actuation.backend.BackendConfig``) take 1..16; larger files are refused at load
+MAX_SEGMENTS = 16
+
 _ROBOT_KEYS = ("pitch_radius_m",)
 _ROBOT_OPT = ("name", "gravity_m_s2", "use_corrections")
 _EST_OPT = ("max_condition", "tau_error_n")
@@ -183,6 +187,11 @@ class RobotModel:
         segs = data["segment"]
         if not isinstance(segs, list) or not segs:
             raise BadValueError(f"{source}: [[segment]] must be a non-empty array of tables")
+        if len(segs) > MAX_SEGMENTS:
+            raise BadValueError(
+                f"{source}: [[segment]] has {len(segs)} tables; a robot has at most "
+                f"{MAX_SEGMENTS} segments (the rig's protocol and the service's cap)"
+            )
         segments = tuple(
             Segment.from_table(t, f"{source} [[segment]] #{i + 1}") for i, t in enumerate(segs)
         )
