@@ -27,6 +27,7 @@ import os
 import struct
 import threading
 import time
+import warnings
 import zlib
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -965,12 +966,7 @@ class Recording:
         if fast is not None and bytes(schema.data) == s.msgdef.encode():
             dec = fast
         else:
-            try:
-                generic = generate_dynamic(schema.name, schema.data.decode())[schema.name]
-            except Exception as exc:
-                raise LogFormatError(
-                    f"{self.path}: schema {schema.name!r} of {ch.topic} does not parse: {exc}"
-                ) from exc
+            generic = self._parse_schema(ch, schema)
             to_record = s.decode
 
             def dec(data: bytes) -> dict[str, Any]:
@@ -978,6 +974,24 @@ class Recording:
 
         self._decoders[ch.id] = dec
         return dec
+
+    def _parse_schema(self, ch: Channel, schema: Schema) -> Callable[[bytes], Any]:
+        """The dependency's decoder for a stored msgdef; a msgdef that does not parse is a
+        LogFormatError, and what the parser prints or warns on the way (mcap_ros2's vendored
+        rosidl parser prints ``Error with: ...`` to stderr) goes into that one message
+        instead of reaching the user's terminal as a second line."""
+        captured = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(captured), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return generate_dynamic(schema.name, schema.data.decode())[schema.name]
+        except Exception as exc:
+            said = " ".join(captured.getvalue().split())
+            detail = " ".join(f"{type(exc).__name__}: {exc}".split())
+            raise LogFormatError(
+                f"{self.path}: schema {schema.name!r} of {ch.topic} does not parse: {detail}"
+                + (f" (parser said: {said[:200]})" if said else "")
+            ) from exc
 
 
 def open_recording(path: str | Path, require: Sequence[str] = ()) -> Recording:
