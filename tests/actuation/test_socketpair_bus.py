@@ -221,3 +221,42 @@ def test_every_classic_frame_round_trips_through_the_bytes(cid, data, ext, eid):
     assert struct.unpack_from("=I", raw)[0] & 0x1FFFFFFF == m.arbitration_id
     r = decode_frame(raw, 2.0)
     assert r is not None and r.equals(m, check_channel=False)
+
+
+def _frame(k: int) -> can.Message:
+    return can.Message(arbitration_id=0x100, data=bytes([k] * 8), is_extended_id=False)
+
+
+def test_a_peer_that_closes_with_frames_unread_still_delivers_its_last_frames():
+    """The kernel reports ECONNRESET once, ahead of what the peer sent last: read it all."""
+    a, b = socket_pair()
+    host = can.Bus(interface=INTERFACE, channel=a.detach())
+    board = can.Bus(interface=INTERFACE, channel=b.detach())
+    try:
+        host.send(_frame(0xAA))  # a host frame the board never reads
+        for k in range(3):
+            board.send(_frame(k))
+        board.shutdown()
+        got = []
+        with pytest.raises(can.CanOperationError) as end:
+            for _ in range(10):
+                m = host.recv(timeout=1.0)
+                if m is not None:
+                    got.append(m.data[0])
+        assert got == [0, 1, 2] and end.value.error_code == errno.EPIPE
+    finally:
+        host.shutdown()
+
+
+def test_a_host_that_closes_with_frames_unread_is_a_closed_bus_to_the_board():
+    a, b = socket_pair()
+    host = can.Bus(interface=INTERFACE, channel=a.detach())
+    board = can.Bus(interface=INTERFACE, channel=b.detach())
+    try:
+        board.send(_frame(1))  # unread when the host closes
+        host.shutdown()
+        with pytest.raises(can.CanOperationError) as end:
+            board.recv(timeout=1.0)
+        assert end.value.error_code == errno.EPIPE  # what the emulator takes for "host gone"
+    finally:
+        board.shutdown()

@@ -175,6 +175,7 @@ class SocketPairBus(can.BusABC):
         self._sock = sock
         self.fd_enabled = fd
         self.malformed = 0
+        self._peer_reset = False
         self.channel_info = f"socketpair fd {fileno}"
         self.channel = fileno
         super().__init__(channel=fileno, can_filters=can_filters, **kwargs)
@@ -188,18 +189,25 @@ class SocketPairBus(can.BusABC):
             try:
                 raw, anc, _flags, _addr = self._sock.recvmsg(CANFD_FRAME.size + 1, _ANC_BUFSIZE)
             except BlockingIOError:
+                if self._peer_reset:  # the peer is gone and everything it sent was read
+                    raise self._gone() from None
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
                     return None, False
                 if not self._wait(select.POLLIN, left):
                     return None, False
                 continue
+            except ConnectionResetError:
+                # the peer closed with frames of ours unread: the kernel reports that once,
+                # before the frames the peer sent last; those are still read, then the end
+                self._peer_reset = True
+                continue
             except OSError as exc:
-                raise can.CanOperationError(f"socketpair: receive failed: {exc}") from exc
-            if not raw:
                 raise can.CanOperationError(
-                    "socketpair: the peer closed the bus", error_code=errno.EPIPE
-                )
+                    f"socketpair: receive failed: {exc}", error_code=exc.errno
+                ) from exc
+            if not raw:
+                raise self._gone()
             stamp = 0.0
             for level, kind, data in anc:
                 if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
@@ -210,6 +218,10 @@ class SocketPairBus(can.BusABC):
                 self.malformed += 1
                 continue
             return msg, False
+
+    @staticmethod
+    def _gone() -> can.CanOperationError:
+        return can.CanOperationError("socketpair: the peer closed the bus", error_code=errno.EPIPE)
 
     def _wait(self, events: int, timeout_s: float | None) -> bool:
         poller = select.poll()
