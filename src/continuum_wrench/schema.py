@@ -21,19 +21,49 @@ _NUMBER = (int, float)
 
 
 def load_toml(path: str | Path, what: str) -> dict[str, Any]:
-    """Read a TOML file; a missing or unparsable file is a ConfigError naming it."""
+    """Read a TOML file; a missing, unreadable or unparsable file is a ConfigError naming it
+    (also for what tomllib raises besides TOMLDecodeError: text that is not UTF-8, an
+    integer of more than 4300 digits, nesting too deep for the parser)."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        raw = p.read_bytes()
     except FileNotFoundError as exc:
         raise ConfigError(f"{what} file not found: {p}") from exc
     except IsADirectoryError as exc:
         raise ConfigError(f"{what} path is a directory, not a file: {p}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{what} file {p} is not valid TOML: {exc}") from exc
     except OSError as exc:
         raise ConfigError(f"{what} file {p} cannot be read: {exc}") from exc
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{what} file {p} is not valid TOML: not UTF-8 text ({exc})") from exc
+    return loads_toml(text, f"{what} file {p}")
+
+
+def loads_toml(text: str, what: str) -> dict[str, Any]:
+    """Parse TOML text; anything the parser refuses is a BadValueError naming ``what``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise BadValueError(f"{what} is not valid TOML: {exc}") from exc
+    except RecursionError as exc:
+        raise BadValueError(f"{what} is not valid TOML: nested too deeply") from exc
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise BadValueError(f"{what} is not valid TOML: {exc}") from exc
+
+
+def show(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for one-line error messages."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _float(value: int | float) -> float:
+    """float(value); an integer too large for a binary64 is infinite (refused as such)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
 
 
 def _unit_hint(key: str, known: list[str]) -> str:
@@ -80,10 +110,10 @@ def number(
         return float(default)
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, _NUMBER):
-        raise BadValueError(f"{where}.{key} must be a number, got {value!r}")
-    value = float(value)
+        raise BadValueError(f"{where}.{key} must be a number, got {show(value)}")
+    value = _float(value)
     if not math.isfinite(value):
-        raise BadValueError(f"{where}.{key} must be finite, got {value!r}")
+        raise BadValueError(f"{where}.{key} must be finite, got {show(value)}")
     below = value <= lo if lo_open else value < lo
     if below or value > hi:
         span = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
@@ -96,7 +126,7 @@ def boolean(table: Mapping[str, Any], key: str, where: str, default: bool) -> bo
     """A boolean from ``table[key]``."""
     value = table.get(key, default)
     if not isinstance(value, bool):
-        raise BadValueError(f"{where}.{key} must be true or false, got {value!r}")
+        raise BadValueError(f"{where}.{key} must be true or false, got {show(value)}")
     return value
 
 
@@ -104,7 +134,7 @@ def string(table: Mapping[str, Any], key: str, where: str, default: str) -> str:
     """A string from ``table[key]``."""
     value = table.get(key, default)
     if not isinstance(value, str):
-        raise BadValueError(f"{where}.{key} must be a string, got {value!r}")
+        raise BadValueError(f"{where}.{key} must be a string, got {show(value)}")
     return value
 
 
@@ -114,10 +144,14 @@ def vector(
     """A list of ``length`` finite numbers from ``table[key]``."""
     value = table.get(key, list(default))
     if not isinstance(value, list) or len(value) != length:
-        raise BadValueError(f"{where}.{key} must be a list of {length} numbers, got {value!r}")
+        raise BadValueError(f"{where}.{key} must be a list of {length} numbers, got {show(value)}")
     out = []
     for i, item in enumerate(value):
-        if isinstance(item, bool) or not isinstance(item, _NUMBER) or not math.isfinite(item):
-            raise BadValueError(f"{where}.{key}[{i}] must be a finite number, got {item!r}")
+        if (
+            isinstance(item, bool)
+            or not isinstance(item, _NUMBER)
+            or not math.isfinite(_float(item))
+        ):
+            raise BadValueError(f"{where}.{key}[{i}] must be a finite number, got {show(item)}")
         out.append(float(item))
     return tuple(out)

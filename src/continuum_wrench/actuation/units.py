@@ -17,7 +17,6 @@ them to the estimator's robot model (:meth:`Calibration.apply_kinematics`).
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -25,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from continuum_wrench import schema
 from continuum_wrench.actuation.messages import (
     ADC_MAX,
     CHANNELS_PER_SEGMENT,
@@ -411,11 +411,4 @@ class Calibration:
     @classmethod
     def from_toml(cls, path: str | Path, n_segments: int = 3) -> Calibration:
         """Load a calibration TOML file (see :meth:`from_mapping` for the schema)."""
-        try:
-            with open(path, "rb") as f:
-                data = tomllib.load(f)
-        except OSError as exc:
-            raise ConfigError(f"cannot read calibration file {path}: {exc}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise BadValueError(f"calibration file {path}: {exc}") from exc
-        return cls.from_mapping(data, n_segments)
+        return cls.from_mapping(schema.load_toml(path, "calibration"), n_segments)

@@ -22,7 +22,6 @@ import json
 import signal
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -40,7 +39,6 @@ from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.daq.service import AcquisitionService, tty_status
 from continuum_wrench.daq.supervisor import Supervisor
 from continuum_wrench.errors import (
-    BadValueError,
     ConfigError,
     InputError,
     OutOfRangeError,
@@ -117,16 +115,15 @@ def load_scenario_text(scenario: str | Path) -> tuple[str, str]:
         return name, res.read_text(encoding="utf-8")
     try:
         return name, Path(scenario).read_text(encoding="utf-8")
-    except OSError as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         known = ", ".join(sorted(PACKAGED_SCENARIOS))
         raise ConfigError(f"cannot read scenario {scenario} ({exc}); packaged: {known}") from exc
 
 
 def _parse_toml(text: str, what: str) -> dict[str, Any]:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise BadValueError(f"{what}: {exc}") from exc
+    from continuum_wrench import schema
+
+    return schema.loads_toml(text, what)
 
 
 def check_goal(model: Any, psi_deg: Sequence[float], limits: CommandLimits) -> np.ndarray:

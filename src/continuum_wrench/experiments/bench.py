@@ -241,12 +241,9 @@ def load_plan(path: str | Path | None) -> BenchPlan:
         return parse_plan(tomllib.loads(DEFAULT_PLAN_TOML), "default bench plan", DEFAULT_PLAN_TOML)
     try:
         text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"cannot read bench plan {path}: {exc}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise BadValueError(f"bench plan {path} is not valid TOML: {exc}") from exc
+    data = schema.loads_toml(text, f"bench plan {path}")
     return parse_plan(data, f"bench plan {path}", text)
 
 

@@ -255,12 +255,9 @@ def load_scan_plan(path: str | Path | None) -> PalpationPlan:
         )
     try:
         text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"cannot read scan plan {path}: {exc}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise BadValueError(f"scan plan {path} is not valid TOML: {exc}") from exc
+    data = schema.loads_toml(text, f"scan plan {path}")
     return parse_scan_plan(data, f"scan plan {path}", text)
 
 

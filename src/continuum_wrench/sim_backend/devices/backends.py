@@ -31,13 +31,13 @@ import asyncio
 import contextlib
 import os
 import time
-import tomllib
 import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+from continuum_wrench import schema
 from continuum_wrench.actuation.backend import BackendConfig, ClockNs
 from continuum_wrench.actuation.can_backend import CanBackend
 from continuum_wrench.actuation.serial_backend import SerialBackend
@@ -80,13 +80,7 @@ def load_scenario(
 ) -> dict[str, Any]:
     """Parse a scenario TOML file; with ``n_segments``, validate it for a board of that size
     (``sim_backend.scenario.validate_scenario``: every table, key and index, by name)."""
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except OSError as exc:
-        raise ConfigError(f"cannot read scenario {path}: {exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise BadValueError(f"scenario {path}: {exc}") from exc
+    data = schema.load_toml(path, "scenario")
     if n_segments is not None:
         from continuum_wrench.sim_backend.scenario import validate_scenario
 
