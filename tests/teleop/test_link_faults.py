@@ -70,7 +70,7 @@ def test_stale_bound_is_the_staleness_limit_plus_the_drift_allowance(elapsed_s):
 
     bound = smallest_rejected(accepts, 0, 10**9)
     limit = int(CFG.link.staleness_limit_s * 1e9) + int(CFG.link.clock_drift_ppm * 1e-6 * e)
-    assert bound == limit + 1  # 50.000001 ms, 50.200001 ms, 52.000001 ms
+    assert bound == limit + 1  # 50_000_001, 50_200_000, 52_000_000 ns (allowance floored)
     print(f"stale after {elapsed_s:g} s: rejected from {bound} ns late")
 
 
