@@ -117,12 +117,14 @@ class Load:
     @staticmethod
     def from_table(table: Mapping[str, Any], where: str, gravity: Sequence[float]) -> Load:
         """A load from a ``[[load]]`` table; unknown keys and bad values rejected by name."""
+        if not isinstance(table, Mapping):
+            raise BadValueError(f"{where} must be a table, got {schema.show(table)}")
         kind = table.get("kind")
         if kind == "tissue":  # the palpation dome: sim_backend.tissue (same interface)
             from continuum_wrench.sim_backend.tissue import TissueLoad
 
             return TissueLoad.from_table(table, where)  # type: ignore[return-value]
-        if kind not in _LOAD_KEYS:
+        if not isinstance(kind, str) or kind not in _LOAD_KEYS:
             kinds = sorted([*_LOAD_KEYS, "tissue"])
             raise BadValueError(f"{where}.kind must be one of {kinds}, got {kind!r}")
         schema.check_keys(table, where, ("kind",), _TIME_KEYS[1:] + _LOAD_KEYS[kind])

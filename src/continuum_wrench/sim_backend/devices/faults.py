@@ -16,7 +16,10 @@ from continuum_wrench import schema
 from continuum_wrench.actuation.messages import FaultCode
 from continuum_wrench.errors import BadValueError
 
-__all__ = ["FaultPlan"]
+__all__ = ["MAX_TIME_S", "FaultPlan"]
+
+#: the latest fault time a scenario may give (about 115 days; ns arithmetic stays exact)
+MAX_TIME_S = 1e7
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,9 @@ class FaultPlan:
             "disconnect_at_s",
         ):
             if key in data:
-                kw[key] = _num(data, key, where, 0.0, math.inf, "a time >= 0 s")
+                kw[key] = _num(
+                    data, key, where, 0.0, MAX_TIME_S, f"a time in [0, {MAX_TIME_S:g}] s"
+                )
         if "heartbeat_gap_s" in data:
             v = data["heartbeat_gap_s"]
             if v == math.inf and not isinstance(v, bool):
@@ -100,8 +105,8 @@ class FaultPlan:
                     "heartbeat_gap_s",
                     where,
                     0.0,
-                    math.inf,
-                    "a duration > 0 s (or inf)",
+                    MAX_TIME_S,
+                    f"a duration in (0, {MAX_TIME_S:g}] s, or inf",
                     lo_open=True,
                 )
         for key in ("stuck_channels", "saturated_channels"):
