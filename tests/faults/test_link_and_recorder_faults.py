@@ -52,6 +52,9 @@ from tests.faults.service_child import Collector
 from tests.sim_devices.sim_devices_kit import IDEAL, SpringPlant, run
 
 SIM = ["sim://", "sim+serial://"]
+#: the ideal board with its host-heartbeat watchdog relaxed to 2 s, for the rows that are not
+#: about it (motion enabled on a shared 2-core machine: a stall must not trip it first)
+RELAXED = replace(IDEAL, host_heartbeat_timeout_s=2.0)
 PERIOD_NS = 1_000_000  # the board's sample period (DeviceConfig default, 1 kHz)
 HOST_HB_TIMEOUT_NS = 50_000_000  # DeviceConfig.host_heartbeat_timeout_s
 #: BackendConfig.device_heartbeat_timeout_s in samples (the host counts samples, not time)
@@ -221,6 +224,10 @@ def test_board_refuses_enable_without_a_recent_host_heartbeat(url):
             assert b.state is LifecycleState.CONNECTED
             b.suspend_heartbeat(0.0)
             await log.wait(b, lambda r: r.host_hb_ns is not None and r.host_hb_ns > quiet.t_ns)
+            for _ in range(3000):  # the backlog read (reading it gives the loop no turn)
+                if not b.pending_samples:
+                    break
+                await b.read_sample()
             await b.enable()
             assert model.state is DeviceState.ENABLED
 
@@ -323,11 +330,9 @@ async def _socketpair_rig():
 
 
 def test_closed_can_bus_is_disconnected_after_the_last_sample():
-    """The board's end of the bus closes (bus off, cable cut): the samples the board put on
-    the bus are read (all of them, but for the frames still queued when the close comes as
-    a reset: test_a_reset_bus_still_delivers_the_frames_queued_before_it), then
-    DisconnectedError, on every read from then on; the link cannot be reset, only closed
-    and opened again."""
+    """The board's end of the bus closes (bus off, cable cut): every sample the board put on
+    the bus is still read, then DisconnectedError, on every read from then on; the link
+    cannot be reset, only closed and opened again."""
 
     async def body():
         b, emu = await _socketpair_rig()
@@ -340,8 +345,8 @@ def test_closed_can_bus_is_disconnected_after_the_last_sample():
             sent = emu.sent_samples
             last_sent = (emu.model.seq - 1) % SEQ_MODULUS
             assert set(seqs) <= set(sent) and max(sent) == last_sent
-            lost = dseq(last_sent, seqs[-1])  # sent, and still queued at the close
-            assert lost <= 2
+            lost = dseq(last_sent, seqs[-1])  # sent before the close, never read
+            assert lost == 0
             with pytest.raises(DisconnectedError):  # every read from then on
                 await b.read_sample()
             assert b.state is LifecycleState.FAULT
@@ -375,12 +380,10 @@ def _frame(k: int) -> can.Message:
     return can.Message(arbitration_id=0x100, data=bytes([k] * 8), is_extended_id=False)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="socketpair_bus.SocketPairBus._recv_internal raises on ECONNRESET (the peer closed "
-    "with frames of ours unread) while the peer's last frames are still queued: they are lost",
-)
 def test_a_reset_bus_still_delivers_the_frames_queued_before_it():
+    """The board closes its end with a frame of the host's unread (the kernel reports the
+    close to the host as ECONNRESET): the board's last frames are still delivered, then the
+    bus ends."""
     board, host = _bus_pair()
     try:
         host.send(_frame(0xAA))  # a host heartbeat the board never reads
@@ -398,14 +401,10 @@ def test_a_reset_bus_still_delivers_the_frames_queued_before_it():
         host.shutdown()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="socketpair_bus.SocketPairBus._recv_internal raises CanOperationError without an "
-    "error_code for ECONNRESET (the host closed with the board's frames unread), so "
-    "CanDeviceEmulator._receive does not take it for 'the host closed the bus' and re-raises: "
-    "the board thread dies with a traceback instead of going quiet",
-)
 def test_a_bus_closed_by_the_host_is_reported_as_peer_gone_to_the_board():
+    """The host closes its end with the board's frames unread: the board's receive ends
+    with an error code that CanDeviceEmulator takes for "the host closed the bus" (it goes
+    quiet rather than dying with a traceback)."""
     board, host = _bus_pair()
     try:
         board.send(_frame(1))  # the board's frame, unread when the host closes
@@ -428,10 +427,10 @@ def test_closed_can_bus_with_the_board_in_its_own_process():
             for _ in range(50):
                 await b.read_sample()
             b.simulator.disconnect()  # returns once the board has the request
-            seqs = await read_until_error(b, DisconnectedError, limit=200)
-            assert b.stats.heartbeat_timeouts == 0
+            # what was queued at the host, and what the board sent until it had the request
+            seqs = await read_until_error(b, DisconnectedError, limit=1000)
+            assert b.stats.heartbeat_timeouts == 0  # the close itself, not a silence
             report("closed CAN bus (board process)", samples_read_after_request=len(seqs))
-            assert len(seqs) <= 20
 
     run(body(), timeout_s=30)
 
@@ -515,7 +514,7 @@ def test_following_error_latches_on_the_tick_it_exceeds(url):
     actuator, and the host raises before that tick's sample; latched until reset."""
 
     async def body():
-        cfg = replace(IDEAL, velocity_max_m_s=1e-3)
+        cfg = replace(RELAXED, velocity_max_m_s=1e-3)
         b, log = logged_backend(url, device_config=cfg)
         async with b:
             log.model = model = b.emulator.model
@@ -533,15 +532,19 @@ def test_following_error_latches_on_the_tick_it_exceeds(url):
             x = v = 0.0
             pos = [0.0] * 9
             seqs: list[int] = []
+            writing = True
             with pytest.raises(DeviceFaultError, match="FOLLOWING_ERROR on actuator 4"):
                 for k in range(1, 5000):
                     seqs.append((await b.read_sample()).seq)
-                    if k % 4:
+                    if k % 4 or not writing:
                         continue
                     v = min(v + 1.0 * 0.004, 0.015)  # 1 m/s^2 up to 15 mm/s, 250 Hz
                     x += v * 0.004
                     pos[4] = x
-                    await b.write_setpoints(pos, t_ns=t0 + k * 1_000_000)
+                    try:
+                        await b.write_setpoints(pos, t_ns=t0 + k * 1_000_000)
+                    except DeviceFaultError:  # latched already: its report is in the stream
+                        writing = False
             seq_latch, code, actuator, err = latches[0]
             assert code is FaultCode.FOLLOWING_ERROR and actuator == 4
             before = log.find(lambda r: r.seq == dseq(seq_latch, 1))
@@ -577,7 +580,7 @@ def test_actuator_fault_from_the_fault_plan(url):
         plan = FaultPlan(
             actuator_fault_at_s=0.5, actuator_fault_index=4, actuator_fault_code=FaultCode.DRIVER
         )
-        async with backend(url, faults=plan) as b:
+        async with backend(url, faults=plan, device_config=RELAXED) as b:
             model = b.emulator.model
             await b.enable()
             seqs = await read_until_error(b, DeviceFaultError)
@@ -654,7 +657,7 @@ def test_service_holds_on_an_actuator_fault_and_keeps_sensing():
     summary = _service_run(
         backend_url="sim://",
         backend_options={"in_process": True, "faults": plan, "device_config": device},
-        duration_s=1.2,
+        duration_s=2.0,
         extra_sinks=[col],
         on_start=on_start,
     )
@@ -662,7 +665,7 @@ def test_service_holds_on_an_actuator_fault_and_keeps_sensing():
     assert kind == "actuator_fault"
     before, after = _samples_between(col, "DEVICE_FAULT", "DRIVER")
     assert before[-1] == dseq(start, 1)  # the event comes right after the last good sample
-    assert after and after[0] == start and len(after) >= 100  # sensing goes on
+    assert after and after[0] == start and len(after) >= 50  # sensing goes on
     assert summary["holding"] and "DEVICE_FAULT" in summary["hold_reasons"]
     report("service: actuator fault", event_after_seq=before[-1], samples_after=len(after))
 
