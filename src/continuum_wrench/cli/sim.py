@@ -41,7 +41,11 @@ def serve(args: argparse.Namespace) -> int:
     from continuum_wrench.sim_backend.devices.backends import build_model, load_scenario
     from continuum_wrench.sim_backend.devices.serial_device import SerialDeviceEmulator
 
-    scenario = load_scenario(args.scenario) if args.scenario else None
+    scenario = (
+        load_scenario(args.scenario, args.segments, plant=args.plant is None)
+        if args.scenario
+        else None
+    )
     factory = load_factory(args.plant) if args.plant else None
     model = build_model(args.segments, plant_factory=factory, scenario=scenario, seed=args.seed)
     emu = SerialDeviceEmulator(model, baud=args.baud)

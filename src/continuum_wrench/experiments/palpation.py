@@ -531,10 +531,15 @@ async def run_palpation(o: PalpationOptions) -> dict[str, Any]:
         elif scenario is not None:
             from continuum_wrench.daq.runner import load_scenario_text
 
-            base = tomllib.loads(load_scenario_text(scenario)[1])
+            base = schema.loads_toml(load_scenario_text(scenario)[1], f"scenario {scenario}")
         tissue_load = {"kind": "tissue", "probe_length_m": plan.probe_length_m}
         tissue_load.update(plan.tissue_table)
-        scenario = {**base, "load": [*base.get("load", []), tissue_load]}
+        loads = base.get("load", [])
+        if not isinstance(loads, list):
+            raise BadValueError(
+                f"scenario {scenario}: [load] must be an array of tables ([[load]])"
+            )
+        scenario = {**base, "load": [*loads, tissue_load]}
     session = Session(
         SessionOptions(
             backend_url=o.backend_url,
