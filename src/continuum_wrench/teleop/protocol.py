@@ -128,10 +128,9 @@ def encode_command(
     """One COMMAND datagram (``values``: 7 floats, see :class:`Mode`)."""
     if len(values) != 7:
         raise ProtocolError(f"a command carries 7 values, got {len(values)}")
-    mode, buttons = int(mode), int(buttons)
     _fields(session=session, seq=seq, send_ns=send_ns, mode=mode, buttons=buttons)
     header = HEADER.pack(MAGIC, VERSION, MsgType.COMMAND, PAYLOAD_SIZE, session, seq, send_ns)
-    payload = COMMAND_PAYLOAD.pack(mode, buttons, 0, *map(float, values))
+    payload = COMMAND_PAYLOAD.pack(int(mode), int(buttons), 0, *map(float, values))
     return _seal(key, header + payload)
 
 
