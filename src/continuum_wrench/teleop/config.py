@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench import schema
-from continuum_wrench.errors import BadValueError, ConfigError
+from continuum_wrench.errors import BadValueError
 
 __all__ = [
     "FeedbackConfig",
@@ -27,8 +27,6 @@ __all__ = [
     "MotionConfig",
     "SafetyConfig",
     "TeleopConfig",
-    "check_integers",
-    "load_toml",
     "parse_address",
 ]
 
@@ -135,56 +133,18 @@ class TeleopConfig:
     @classmethod
     def from_toml(cls, path: str | Path) -> TeleopConfig:
         """Read a teleop TOML file (docs/teleop.md)."""
-        return cls.from_mapping(load_toml(path, "teleop config"), str(path))
+        return cls.from_mapping(schema.load_toml(path, "teleop config"), str(path))
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "teleop config") -> TeleopConfig:
         """From parsed TOML; unknown tables/keys and bad values are rejected by name."""
         schema.check_keys(data, source, (), ("link", "motion", "safety", "feedback"))
-        for name, table in data.items():
-            check_integers(table, f"{source} [{name}]")
         return cls(
             link=_link(data.get("link", {}), f"{source} [link]"),
             motion=_motion(data.get("motion", {}), f"{source} [motion]"),
             safety=_safety(data.get("safety", {}), f"{source} [safety]"),
             feedback=_feedback(data.get("feedback", {}), f"{source} [feedback]"),
         )
-
-
-def load_toml(path: str | Path, what: str) -> dict[str, Any]:
-    """``schema.load_toml`` plus what tomllib raises besides TOMLDecodeError: a ConfigError
-    naming the file for non-UTF-8 text, an integer of more than 4300 digits (ValueError)
-    and nesting too deep for the parser (RecursionError)."""
-    try:
-        return schema.load_toml(path, what)
-    except ConfigError:
-        raise
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{what} file {path} is not valid TOML: not UTF-8 text ({exc})") from exc
-    except ValueError as exc:
-        raise ConfigError(f"{what} file {path} is not valid TOML: {exc}") from exc
-    except RecursionError as exc:
-        raise ConfigError(f"{what} file {path} is not valid TOML: nested too deeply") from exc
-
-
-INT64 = (-(2**63), 2**63 - 1)  # TOML integers are 64-bit
-
-
-def check_integers(value: Any, where: str) -> None:
-    """Integers outside TOML's 64-bit range (tomllib accepts them; float() would overflow)
-    are a BadValueError naming the key."""
-    if isinstance(value, Mapping):
-        for k, v in value.items():
-            check_integers(v, f"{where}.{k}")
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            check_integers(v, f"{where}[{i}]")
-    elif isinstance(value, int) and not isinstance(value, bool):
-        if not INT64[0] <= value <= INT64[1]:
-            raise BadValueError(
-                f"{where} = {'-' if value < 0 else ''}2**{value.bit_length() - 1}..: an integer "
-                "outside TOML's 64-bit range"
-            )
 
 
 def _numbers(

@@ -47,7 +47,6 @@ import numpy as np
 
 from continuum_wrench import schema
 from continuum_wrench.errors import BadValueError
-from continuum_wrench.teleop.config import check_integers, load_toml
 from continuum_wrench.teleop.protocol import Buttons, Mode
 
 __all__ = ["MasterScript", "Phase"]
@@ -101,13 +100,12 @@ class MasterScript:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> MasterScript:
-        return cls.from_mapping(load_toml(path, "master script"), str(path))
+        return cls.from_mapping(schema.load_toml(path, "master script"), str(path))
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "master script") -> MasterScript:
         """Parse a script; unknown keys and bad values are rejected by name."""
         schema.check_keys(data, source, ("phase",), ("rate_hz",))
-        check_integers(data, source)
         rate = schema.number(data, "rate_hz", source, default=500.0, lo=1.0, hi=1e4)
         raw = data["phase"]
         if not isinstance(raw, list) or not raw:
