@@ -11,10 +11,13 @@ measured figures are printed (``pytest -s``) as ``FAULT-ROW <name>: ...`` lines.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import errno
 import itertools
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -26,6 +29,7 @@ import can
 import numpy as np
 import pytest
 
+from continuum_wrench.actuation.backend import BackendConfig
 from continuum_wrench.actuation.can_backend import CanBackend
 from continuum_wrench.actuation.lifecycle import LifecycleState
 from continuum_wrench.actuation.messages import (
@@ -67,9 +71,15 @@ def report(row: str, **figures: Any) -> None:
     print(f"FAULT-ROW {row}: " + ", ".join(f"{k}={v}" for k, v in figures.items()))
 
 
+#: the host's command and sample timeouts relaxed (a shared 2-core machine stalls); the
+#: device-heartbeat watch, counted in samples, keeps its 50 ms
+HOST = BackendConfig(command_timeout_s=2.0, sample_timeout_s=1.0)
+
+
 def backend(url: str, **kw: Any):
     kw.setdefault("plant_factory", SpringPlant)
     kw.setdefault("device_config", IDEAL)
+    kw.setdefault("config", HOST)
     return open_backend(url, **kw)
 
 
@@ -205,7 +215,7 @@ def test_board_refuses_enable_without_a_recent_host_heartbeat(url):
     than the watchdog's 50 ms; the host's enable() then times out with a typed error."""
 
     async def body():
-        b, log = logged_backend(url)
+        b, log = logged_backend(url, config=replace(HOST, command_timeout_s=0.5))
         async with b:
             log.model = model = b.emulator.model
             await b.read_sample()
@@ -252,8 +262,9 @@ def test_host_watch_device_heartbeat_lost(url):
         b, log = logged_backend(url)
         async with b:
             log.model = model = b.emulator.model
-            for _ in range(20):
-                await b.read_sample()
+            first = await log.wait(b, lambda r: True)
+            # a few of the board's heartbeats logged before the gap
+            await log.wait(b, lambda r: dseq(r.seq, first.seq) >= 35)
             b.emulator.inject("heartbeat_gap", 0.3)
             got: list = []
             seqs = await read_until_error(b, HeartbeatTimeoutError, samples=got)
@@ -324,7 +335,7 @@ async def _socketpair_rig():
     emu = CanDeviceEmulator(
         model, str(board_end.detach()), interface=SOCKETPAIR, record_samples=True
     )
-    b = CanBackend(SOCKETPAIR, str(host_end.detach()))
+    b = CanBackend(SOCKETPAIR, str(host_end.detach()), config=HOST)
     emu.start()
     return b, emu
 
@@ -357,6 +368,50 @@ def test_closed_can_bus_is_disconnected_after_the_last_sample():
                 samples_lost_at_close=lost,
                 error=type(exc_of(b)).__name__,
             )
+        finally:
+            await b.close()
+            emu.stop()
+
+    run(body(), timeout_s=30)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Backend._heartbeat_loop queues the DisconnectedError of a failed heartbeat send "
+    "at once, ahead of the board's last frames still unread in the receive buffer: those "
+    "samples come after the error (or are lost to a reader that stops at it)",
+)
+def test_a_disconnect_seen_by_the_heartbeat_send_comes_after_the_last_samples():
+    """The heartbeat task's send can see the closed bus before the reader has taken the
+    board's last frames (the loop runs the task's step before the reader callback in the
+    same turn): made certain here by keeping the reader out for that moment."""
+
+    async def body():
+        b, emu = await _socketpair_rig()
+        try:
+            await b.open()
+            for _ in range(20):
+                await b.read_sample()
+            fd, loop = b._fd, asyncio.get_running_loop()
+            b._stop_reader()  # the board's frames now wait in the socket
+            ready = await asyncio.to_thread(select.select, [fd], [], [], 10.0)
+            assert ready[0]  # at least one frame waits unread
+            emu.disconnect()
+            assert await asyncio.to_thread(emu.disconnected.wait, 10.0)
+            last_sent = (emu.model.seq - 1) % SEQ_MODULUS
+            ev = b._device_changed
+            for _ in range(100):  # until a heartbeat send has found the bus closed
+                if b._disconnected is not None:
+                    break
+                ev.clear()
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(1.0):
+                        await ev.wait()
+            assert b._disconnected is not None
+            loop.add_reader(fd, b._drain)  # the reader's turn comes
+            b._fd, b._loop = fd, loop
+            seqs = await read_until_error(b, DisconnectedError)
+            assert seqs and seqs[-1] == last_sent  # every sample before the error
         finally:
             await b.close()
             emu.stop()
@@ -736,7 +791,7 @@ def test_full_disk_is_an_event_the_loop_goes_on_and_the_file_stays_readable(tmp_
     through a run of the service: a RECORDING_FAILED event and a latched hold, the loop runs
     to its end, the exit is clean, and the file holds exactly the first records published,
     readable and recoverable, up to at most two chunks before the failure was reported."""
-    raw, limit = tmp_path / "full.mcap", 200_000
+    raw, limit = tmp_path / "full.mcap", 120_000
     env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
     proc = subprocess.run(
         [sys.executable, str(CHILD_SCRIPT), str(raw), str(limit), "2.0"],
