@@ -30,14 +30,20 @@ measures them on the simulated rig):
 | LOAD_CELL_STUCK | the STUCK flag: 24th frozen (25 equal)    | invalid (latch)  | tare + reset |
 
 Every one of them holds motion (the service disables it on the board) with one event.
+The backbone force limit is the teleop controller's (``TELEOP_FORCE_HARD_LIMIT`` after
+``hard_limit_samples`` = 3 samples over it, through the service's control hook: a fault,
+so a hold until reset).
 
 The loop-overrun rule (motion commanded from old data: a loop that falls behind keeps
 moving) compares, on every sample, the loop's clock when it supervises the sample (before
 any setpoint of that cycle) with the sample's arrival stamp. It holds on the first sample
 older than ``overrun_budget_s`` (default 20 ms), so no setpoint is ever computed from a
-sample older than the budget: motion goes on at most the budget plus one cycle after the
-loop starts to fall behind. It measures the queue wait in the host (the loop slower than
-the stream), not the stalls before arrival, which are the stale rule's (``stale_after_s``).
+sample older than the budget. A loop that loses d ms on every 1 ms sample holds
+budget / d samples after it starts to fall behind (measured: 40 at d = 0.5 ms, 10 at
+d = 2 ms); a loop that stops for longer than the budget, on the first sample after it.
+It measures the queue wait in the host (the loop slower than the stream), not the stalls
+before arrival, which are the stale rule's (``stale_after_s``); the service does not give
+it the samples queued before its loop started.
 A late cycle of a few ms (the 2-core VM shows several a minute) stays far below it.
 One event per hold, with the measured age and the budget; not evaluated while motion is
 already held (the hold's own disable makes the next samples wait), re-armed by reset.
