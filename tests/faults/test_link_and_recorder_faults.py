@@ -29,15 +29,17 @@ import can
 import numpy as np
 import pytest
 
-from continuum_wrench.actuation.backend import BackendConfig
+from continuum_wrench.actuation.backend import Backend, BackendConfig
 from continuum_wrench.actuation.can_backend import CanBackend
 from continuum_wrench.actuation.lifecycle import LifecycleState
 from continuum_wrench.actuation.messages import (
     SEQ_MODULUS,
     ActuatorSetpoints,
     ActuatorState,
+    DeviceHeartbeat,
     DeviceState,
     FaultCode,
+    LoadCellSample,
 )
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
@@ -301,6 +303,55 @@ def test_host_watch_device_heartbeat_lost(url):
     run(body())
 
 
+class _NoLink(Backend):
+    """The Backend base with no link under it: messages are handed to ``_deliver``."""
+
+    url = "nolink://"
+
+    async def _open_link(self) -> None: ...
+
+    async def _close_link(self) -> None: ...
+
+    async def _send(self, msg) -> None: ...
+
+    async def _receive(self, timeout_s: float) -> list:
+        await asyncio.sleep(timeout_s)
+        return []
+
+    def _decoder_errors(self) -> dict[str, int]:
+        return {}
+
+    def _budget(self):
+        from continuum_wrench.actuation.link_budget import can_budget
+
+        return can_budget(self.config.rates)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Backend._check_heartbeat runs once per batch handed to _deliver: after a host "
+    "stall (a batch of many samples) the HeartbeatTimeoutError comes after the whole batch, "
+    "not after the 51st sample without a heartbeat (65-sample bound exceeded)",
+)
+def test_device_heartbeat_watch_is_in_stream_order_within_a_batch():
+    async def body():
+        b = _NoLink(HOST)
+        b._queue = asyncio.Queue(4096)
+        b._device_changed = asyncio.Event()
+        b._state = LifecycleState.CONNECTED
+        b._deliver([DeviceHeartbeat(0, DeviceState.DISABLED, FaultCode.NONE)])
+        # 80 samples arrive together (the host stalled, the board went on, no heartbeat)
+        b._deliver([LoadCellSample(k, (2048,) * 9, (0,) * 9) for k in range(1, 81)])
+        n = 0
+        with pytest.raises(HeartbeatTimeoutError):
+            for _ in range(100):
+                await b.read_sample(timeout_s=0.01)
+                n += 1
+        assert n == DEVICE_HB_LIMIT + 1  # right after the 51st sample without a heartbeat
+
+    run(body(), timeout_s=10)
+
+
 @pytest.mark.xfail(
     strict=True,
     reason="Backend.reset_fault() after a device-heartbeat timeout returns at once on the "
@@ -357,7 +408,12 @@ def test_closed_can_bus_is_disconnected_after_the_last_sample():
             last_sent = (emu.model.seq - 1) % SEQ_MODULUS
             assert set(seqs) <= set(sent) and max(sent) == last_sent
             lost = dseq(last_sent, seqs[-1])  # sent before the close, never read
-            assert lost == 0
+            if "send failed" in str(b._disconnected):
+                # the heartbeat's send saw the close first: the last frames can follow the
+                # error (test_a_disconnect_seen_by_the_heartbeat_send_comes_after_...)
+                assert lost <= 2
+            else:
+                assert lost == 0
             with pytest.raises(DisconnectedError):  # every read from then on
                 await b.read_sample()
             assert b.state is LifecycleState.FAULT
