@@ -47,6 +47,15 @@ def test_command_round_trip_and_layout():
     assert c.values == (1e-3, -2e-3, 0.5, 1.0, 0.0, 0.0, 0.0)
 
 
+def test_an_authentic_command_with_its_reserved_field_set_is_refused():
+    d = encode_command(KEY, 0xAB, 7, 123456789, 0, 1, [0.0] * 3 + [1.0, 0, 0, 0])
+    body = bytearray(d[:-32])
+    struct.pack_into("<H", body, 34, 0x0102)  # after the 32-byte header, mode and buttons
+    sealed = bytes(body) + hmac.new(KEY, bytes(body), hashlib.sha256).digest()
+    with pytest.raises(ProtocolError, match="reserved field is 0x0102"):
+        open_datagram(KEY, sealed, MsgType.COMMAND)
+
+
 def test_feedback_round_trip():
     d = encode_feedback(KEY, 5, 9, 42, 8, 2, 3, [0.1, -0.2, 0.3, 1e-3, 0.0, -1e-3])
     fb = open_datagram(KEY, d, MsgType.FEEDBACK)

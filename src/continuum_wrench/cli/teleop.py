@@ -20,7 +20,7 @@ from continuum_wrench.cli._common import (
     add_cpu_arg,
     add_stale_after_arg,
     float_list,
-    positive_float,
+    seconds,
     supervisor_from,
 )
 
@@ -54,13 +54,13 @@ def register(sub: Any) -> None:
     view = p.add_mutually_exclusive_group()
     view.add_argument("--view", action="store_true", help="serve a live Rerun view")
     view.add_argument("--save-view", type=Path, metavar="VIEW.rrd", help="write a Rerun file")
-    p.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds")
+    p.add_argument("--duration", type=seconds, metavar="S", help="stop after S seconds")
     p.add_argument("--scenario", metavar="FILE|demo", help="simulation scenario (sim:// only)")
     p.add_argument("--stats-json", type=Path, metavar="FILE", help="write the run summary")
     p.add_argument(
         "--psi-deg", type=float_list, metavar="LIST", help="move to this configuration first"
     )
-    p.add_argument("--move-duration", type=positive_float, metavar="S", help="that move's time")
+    p.add_argument("--move-duration", type=seconds, metavar="S", help="that move's time")
     add_cpu_arg(p)
     add_stale_after_arg(p)
     p.set_defaults(handler=run)

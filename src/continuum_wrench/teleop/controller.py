@@ -229,7 +229,7 @@ class TeleopController:
         fault_out = None
         fault = False
         if self._hard_run >= self.cfg.safety.hard_limit_samples and self.state is not State.FAULT:
-            over = np.flatnonzero(np.abs(inp.forces_n) > self.cfg.safety.force_hard_limit_n)
+            over = np.flatnonzero(~(np.abs(inp.forces_n) <= self.cfg.safety.force_hard_limit_n))
             self.fault_reason = (
                 f"backbone force above the hard limit {self.cfg.safety.force_hard_limit_n:g} N "
                 f"for {self._hard_run} samples (backbones {over.tolist()})"

@@ -199,7 +199,9 @@ def open_datagram(key: bytes, data: bytes, expect: MsgType) -> Command | Feedbac
         raise AuthenticationError("datagram tag does not verify")
     _, _, _, _, session, seq, send_ns = HEADER.unpack_from(body, 0)
     if expect is MsgType.COMMAND:
-        mode, buttons, _, *vals = COMMAND_PAYLOAD.unpack_from(body, HEADER.size)
+        mode, buttons, reserved, *vals = COMMAND_PAYLOAD.unpack_from(body, HEADER.size)
+        if reserved:  # authentic but not ours to read: a newer or broken master
+            raise ProtocolError(f"command reserved field is 0x{reserved:04x}, must be 0")
         return Command(session, seq, send_ns, mode, buttons, tuple(vals))  # type: ignore[arg-type]
     ack, state, flags, _, *w = FEEDBACK_PAYLOAD.unpack_from(body, HEADER.size)
     return Feedback(session, seq, send_ns, ack, state, flags, tuple(w[:3]), tuple(w[3:]))  # type: ignore[arg-type]
