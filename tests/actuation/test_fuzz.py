@@ -12,7 +12,7 @@ from __future__ import annotations
 import struct
 
 import pytest
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from continuum_wrench.actuation.can_codec import CanCodec, CanDecoder, CanFrame, load_dbc
@@ -316,37 +316,67 @@ def _lose(frames, lost):
     return [f for i, f in enumerate(frames) if i not in lost]
 
 
-# A2 and B0 lost: B1 and B2 restart the group, and C0 completes it
+# A2 and B0 lost: B1 and B2 restarted the group, and C0 completed it (fixed: in order only)
 MIXED = (
     [ActuatorSetpoints((k,) * 9) for k in (1, 2, 3)],
     {2, 3},
 )
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="CanDecoder assembles a setpoint/feedback/status group from any three segment "
-    "frames: after frame losses it emits a message mixing two that were sent (no key)",
+# A1, A2 and B0 lost: A0 B1 B2 is in order, and no key tells A from B
+MIXED_IN_ORDER = (
+    [ActuatorSetpoints((k,) * 9) for k in (1, 2, 3)],
+    {1, 2, 3},
 )
+
+
+def _three_in_a_row(msgs, lost: set[int]) -> bool:
+    """Whether three consecutive frames of one message type (one CAN id) were lost."""
+    for kind in {type(m) for m in msgs}:
+        mine = [3 * i + k for i, m in enumerate(msgs) if type(m) is kind for k in range(3)]
+        gone = [f in lost for f in mine]
+        if any(all(gone[j : j + 3]) for j in range(len(gone) - 2)):
+            return True
+    return False
+
+
+keyless = st.lists(
+    st.builds(ActuatorSetpoints, positions) | st.builds(ActuatorFeedback, positions),
+    min_size=2,
+    max_size=5,
+)
+
+
 @FUZZ
 @example(*MIXED)
-@given(
-    st.lists(
-        st.builds(ActuatorSetpoints, positions) | st.builds(ActuatorFeedback, positions),
-        min_size=2,
-        max_size=5,
-    ),
-    st.sets(st.integers(0, 14), max_size=6),
-)
+@given(keyless, st.sets(st.integers(0, 14), max_size=6))
 def test_can_frame_losses_never_make_a_message_that_was_not_sent(msgs, lost):
     """Frames lost on the bus (a receive FIFO overrun, a destroyed frame in the simulation):
-    whatever the decoder still assembles is one of the messages that were sent."""
+    whatever the decoder still assembles is one of the messages that were sent, unless
+    three frames of one id were lost in a row (next test)."""
+    assume(not _three_in_a_row(msgs, lost))
     codec = CanCodec(3)
     dec = CanDecoder(codec)
     frames = [f for m in msgs for f in codec.encode(m)]
     out = [m for f in _lose(frames, lost) for m in dec.feed(f)]
     for m in out:
         assert m in msgs
+    # every message none of whose frames was lost still arrives
+    whole = [m for i, m in enumerate(msgs) if not {3 * i, 3 * i + 1, 3 * i + 2} & lost]
+    assert [m for m in out if m in whole] == whole
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="ACT_SETPOINT / ACT_FEEDBACK / ACT_STATUS frames carry no message counter: when "
+    "the last two frames of one message and the first of the next are lost, the rest "
+    "completes a group in order (the DBC has no spare bits; needs CAN FD or a commit frame)",
+)
+def test_three_frames_lost_in_a_row_across_two_keyless_messages():
+    msgs, lost = MIXED_IN_ORDER
+    codec = CanCodec(3)
+    dec = CanDecoder(codec)
+    frames = [f for m in msgs for f in codec.encode(m)]
+    out = [m for f in _lose(frames, lost) for m in dec.feed(f)]
+    assert all(m in msgs for m in out)
 
 
 @st.composite

@@ -307,6 +307,7 @@ class CanCodec:
 class _Partial:
     key: int | None = None
     parts: dict[int, dict[str, int]] = field(default_factory=dict)
+    orphan: bool = False  # frames of a keyless group whose first frame was lost
 
 
 @dataclass
@@ -364,7 +365,20 @@ class CanDecoder:
         p = self._partial[base]
         key = sig["seq"] if base == ID_LC_SAMPLE else None
         seg = sig["segment"]
-        if p.parts and (key != p.key or seg in p.parts):
+        if key is None:
+            # a group without a key (setpoints, feedback, status) is taken only in the order
+            # it is sent, segment 0 first: after a lost frame, frames of two messages would
+            # otherwise complete one group (A0 A1 | B1 B2 | C0 made one of A, B and C)
+            if seg != len(p.parts):
+                lost_start = seg != 0
+                if p.parts or (lost_start and not p.orphan):
+                    self.stats.incomplete += 1  # once per group that cannot complete
+                p.parts = {}
+                p.orphan = lost_start
+                if lost_start:
+                    return None
+            p.orphan = False
+        elif p.parts and (key != p.key or seg in p.parts):
             self.stats.incomplete += 1
             p.parts = {}
         p.key = key
