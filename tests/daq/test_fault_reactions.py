@@ -407,10 +407,11 @@ class ScriptedBackend:
 def test_a_loop_that_falls_behind_holds_within_the_budget(slow_cost_ms):
     """Row "overrun loop", gradual: from sample 200 each cycle costs 1.5 (3) ms for a 1 ms
     stream, so every sample waits 0.5 (2) ms longer than the one before. The hold comes on
-    the first sample older than the 20 ms budget; no setpoint is sent from it or later."""
-    budget_ms = 20.0
+    the first sample older than the default budget (50 ms); no setpoint is sent from it or
+    later."""
+    sup = Supervisor()  # the default budget
+    budget_ms = sup.config.overrun_budget_s * 1e3
     b = ScriptedBackend(n_samples=600, slow_from=200, slow_cost_ns=int(slow_cost_ms * 1e6))
-    sup = Supervisor(SupervisorConfig(overrun_budget_s=budget_ms * 1e-3))
 
     async def main() -> Any:
         svc = AcquisitionService(b, MODEL, [], supervisor=sup, clock_ns=b.clock)  # type: ignore[arg-type]

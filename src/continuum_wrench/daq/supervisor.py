@@ -37,10 +37,14 @@ so a hold until reset).
 The loop-overrun rule (motion commanded from old data: a loop that falls behind keeps
 moving) compares, on every sample, the loop's clock when it supervises the sample (before
 any setpoint of that cycle) with the sample's arrival stamp. It holds on the first sample
-older than ``overrun_budget_s`` (default 20 ms), so no setpoint is ever computed from a
+older than ``overrun_budget_s`` (default 50 ms), so no setpoint is ever computed from a
 sample older than the budget. A loop that loses d ms on every 1 ms sample holds
-budget / d samples after it starts to fall behind (measured: 40 at d = 0.5 ms, 10 at
-d = 2 ms); a loop that stops for longer than the budget, on the first sample after it.
+budget / d samples after it starts to fall behind (measured with the default: 100 at
+d = 0.5 ms, 25 at d = 2 ms); a loop that stops for longer than the budget, on the first
+sample after it. The default is the device-heartbeat timeout (as ``stale_after_s``, and
+the board's watchdog): on the 2-core VM, quiet, the README demo's oldest sample was
+16.6 ms (10 s run; 2.5 ms during its move), so 20 ms would trip now and then; with one
+other busy process, 40-65 ms during the move (a hold, as it should be).
 It measures the queue wait in the host (the loop slower than the stream), not the stalls
 before arrival, which are the stale rule's (``stale_after_s``); the service does not give
 it the samples queued before its loop started.
@@ -95,8 +99,8 @@ class SupervisorConfig:
     invalid_after: int = 1
     warmup_samples: int = 50
     #: a sample older than this when the loop supervises it (loop clock - arrival stamp)
-    #: holds motion (LOOP_OVERRUN); 20 samples at 1 kHz. ``math.inf`` turns the rule off
-    overrun_budget_s: float = 0.020
+    #: holds motion (LOOP_OVERRUN); 50 samples at 1 kHz. ``math.inf`` turns the rule off
+    overrun_budget_s: float = 0.050
 
 
 @dataclass
