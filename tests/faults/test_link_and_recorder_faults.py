@@ -807,11 +807,6 @@ def test_service_stops_on_a_disconnect_with_an_event():
     report("service: disconnect", samples_before=len(before), samples_after=len(after))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cli/run.py run() returns 0 when the run ended because the link went away "
-    "(DISCONNECTED): a run that lost its rig part way reports success",
-)
 def test_cli_run_that_lost_its_link_does_not_exit_0(tmp_path, capsys):
     from continuum_wrench.cli import main
 
@@ -823,8 +818,10 @@ def test_cli_run_that_lost_its_link_does_not_exit_0(tmp_path, capsys):
     )  # fmt: skip
     summary = json.loads(stats.read_text())
     assert "DISCONNECTED" in summary["hold_reasons"]  # the run did lose its link
-    assert code != 0
-    assert "error" in capsys.readouterr().err
+    assert code == 3  # EXIT_FAILED: it ran and failed
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ended in a fault: DISCONNECTED" in err[0], err
+    assert summary["failure"] is not None and "DISCONNECTED" in summary["failure"]
 
 
 # ====================================================================== recorder faults

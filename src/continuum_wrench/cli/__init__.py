@@ -36,7 +36,11 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 EXIT_OK = 0
+#: a bad argument or file, or an operation refused before it started
 EXIT_ERROR = 2
+#: the operation ran and failed: a move aborted, the link lost, the board faulted, the
+#: recording failed (one line on stderr says which; ``failure`` in the run's stats)
+EXIT_FAILED = 3
 
 
 class _Parser(argparse.ArgumentParser):

@@ -70,9 +70,10 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from continuum_wrench.actuation.lifecycle import LifecycleState
+    from continuum_wrench.cli import EXIT_ERROR, EXIT_FAILED
     from continuum_wrench.daq.runner import RunOptions, _is_sim, run_service
     from continuum_wrench.daq.service import AcquisitionService
-    from continuum_wrench.errors import SafetyError
+    from continuum_wrench.errors import CommandError, ConfigError, InputError, SafetyError
 
     if not (_is_sim(args.backend) or args.enable_motion):
         raise SafetyError(f"moving a real rig ({args.backend}) needs --enable-motion")
@@ -85,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
             result["done"] = True
         except Exception as exc:  # reported in the JSON line and the exit status
             result["error"] = f"{type(exc).__name__}: {exc}"
+            # a move the limits refuse is a bad argument (2); one that failed, 3
+            result["refused"] = isinstance(exc, (CommandError, InputError, ConfigError))
         finally:
             service.stop()
 
@@ -127,11 +130,11 @@ def run(args: argparse.Namespace) -> int:
         "hold_reasons": summary["hold_reasons"],
     }
     print(json.dumps(line))
-    if result["done"]:
+    if result["done"] and not summary.get("failure"):
         return 0
     # the reason on stderr too, one line, as every refusal of the command line
-    reason = result["error"] or "the move did not complete"
+    reason = result["error"] or summary.get("failure") or "the move did not complete"
     if summary["hold_reasons"]:
         reason += f" (held: {', '.join(map(str, summary['hold_reasons']))})"
     print(f"continuum-wrench move: error: {' '.join(reason.split())}", file=sys.stderr)
-    return 2
+    return EXIT_ERROR if result.get("refused") else EXIT_FAILED

@@ -88,11 +88,10 @@ def run(args: argparse.Namespace) -> int:
         for k in ("samples", "gaps", "faults", "latency_us", "cpu_fraction", "sink_drops")
     }
     print(json.dumps(brief, default=str))
-    error = summary.get("move_error")
-    if error and error != "CancelledError":  # cancelled: the run ended before the move did
-        # the move --psi-deg asked for was refused or failed: not a success (issue 14)
-        print(
-            f"continuum-wrench run: error: the move to --psi-deg failed: {error}", file=sys.stderr
-        )
-        return 2
+    from continuum_wrench.cli import EXIT_FAILED
+
+    failure = summary.get("failure")
+    if failure:  # a run that failed is not a success (issue 14); the stats say the same
+        print(f"continuum-wrench run: error: {failure}", file=sys.stderr)
+        return EXIT_FAILED
     return 0

@@ -13,6 +13,7 @@ with ``--console``): enable, disable, reset, accept (a second master session), s
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -107,4 +108,10 @@ def run(args: argparse.Namespace) -> int:
     brief = {k: summary[k] for k in ("samples", "gaps", "faults", "latency_us", "move_error")}
     brief["teleop"] = summary.get("teleop")
     print(json.dumps(brief, default=str))
+    failure = summary.get("failure")
+    if failure:  # a session that ended in a fault is not a success
+        from continuum_wrench.cli import EXIT_FAILED
+
+        print(f"continuum-wrench teleop: error: {failure}", file=sys.stderr)
+        return EXIT_FAILED
     return 0

@@ -52,6 +52,7 @@ __all__ = [
     "calibration_toml",
     "check_goal",
     "load_scenario_text",
+    "run_failure",
     "run_service",
     "write_stats",
 ]
@@ -484,20 +485,58 @@ async def _run(o: RunOptions) -> dict[str, Any]:
     summary["backend"] = setup.url
     summary["record"] = str(o.record_path) if o.record_path else None
     summary["scenario_t0_ns"] = setup.t0_ns if setup.scenario is not None else None
+    summary["failure"] = run_failure(summary, stamps.first_failure)
     if o.stats_json_path is not None:
         write_stats(o.stats_json_path, summary)
     return summary
 
 
+#: events that mean the run failed, not only held motion: the link or the board is lost or
+#: faulted, the recording is incomplete, the load cells cannot be trusted, a requested
+#: operation failed (the command line exits 3 on them, ``EXIT_FAILED``)
+FAILURE_CODES = frozenset(
+    (
+        "DISCONNECTED",
+        "DEVICE_FAULT",
+        "BACKEND_ERROR",
+        "CONTROLLER_ERROR",
+        "RECORDING_FAILED",
+        "LOAD_CELL_STUCK",
+        "TARE_FAILED",
+    )
+)
+
+
+def run_failure(summary: Mapping[str, Any], first_failure: str | None = None) -> str | None:
+    """One line saying why a finished run failed, or None if it did not (issue 14: a run
+    whose move aborted or that ended in a fault must not look like a success)."""
+    error = summary.get("move_error")
+    if error and error != "CancelledError":  # cancelled: the run ended before the move did
+        return f"the move to --psi-deg failed: {' '.join(str(error).split())}"
+    failed = [c for c in summary.get("hold_reasons") or () if c in FAILURE_CODES]
+    if failed:
+        why = f" ({' '.join(first_failure.split())})" if first_failure else ""
+        return f"the run ended in a fault: {', '.join(failed)}{why}"
+    return None
+
+
 class _LastStamp:
-    """In-loop sink that remembers the newest sample stamp published (one assignment)."""
+    """In-loop sink that remembers the newest sample stamp published (one assignment) and
+    the text of the first event that makes the run a failure (:data:`FAILURE_CODES`)."""
 
     def __init__(self) -> None:
         self.stamp_ns = 0
+        self.first_failure: str | None = None
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         if topic == "/timing":
             self.stamp_ns = stamp_ns
+        elif (
+            topic == "/events"
+            and self.first_failure is None
+            and record.get("code") in FAILURE_CODES
+        ):
+            self.first_failure = f"{record['code']}: {record.get('text', '')}"
 
     def close(self) -> None:
         return None
