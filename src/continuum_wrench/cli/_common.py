@@ -195,8 +195,9 @@ def add_stale_after_arg(parser: argparse.ArgumentParser) -> None:
         "--stale-after-s",
         type=seconds,
         metavar="S",
-        help="hold motion after a sample gap this long (default 0.05 s, the device "
-        "heartbeat timeout; a busy small machine may stall longer)",
+        help="hold motion after a sample gap this long, or when the loop reads a sample "
+        "this old (default 0.05 s, the device heartbeat timeout; a busy small machine may "
+        "stall longer)",
     )
 
 

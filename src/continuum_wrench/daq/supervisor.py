@@ -37,7 +37,7 @@ so a hold until reset).
 The loop-overrun rule (motion commanded from old data: a loop that falls behind keeps
 moving) compares, on every sample, the loop's clock when it supervises the sample (before
 any setpoint of that cycle) with the sample's arrival stamp. It holds on the first sample
-older than ``overrun_budget_s`` (default 50 ms), so no setpoint is ever computed from a
+older than ``overrun_budget_s`` (default: ``stale_after_s``, 50 ms), so no setpoint is ever computed from a
 sample older than the budget. A loop that loses d ms on every 1 ms sample holds
 budget / d samples after it starts to fall behind (measured with the default: 100 at
 d = 0.5 ms, 25 at d = 2 ms); a loop that stops for longer than the budget, on the first
@@ -99,8 +99,14 @@ class SupervisorConfig:
     invalid_after: int = 1
     warmup_samples: int = 50
     #: a sample older than this when the loop supervises it (loop clock - arrival stamp)
-    #: holds motion (LOOP_OVERRUN); 50 samples at 1 kHz. ``math.inf`` turns the rule off
-    overrun_budget_s: float = 0.050
+    #: holds motion (LOOP_OVERRUN). None: ``stale_after_s`` (both rules bound how old the
+    #: data behind a setpoint may be: relaxing one, as ``--stale-after-s`` does, relaxes
+    #: both); ``math.inf`` turns the rule off
+    overrun_budget_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.overrun_budget_s is None:
+            self.overrun_budget_s = self.stale_after_s
 
 
 @dataclass
