@@ -378,3 +378,50 @@ def test_ten_thousand_bad_datagrams_and_a_second_session_cause_no_motion(tmp_pat
         codes = [r["code"] for _t, _s, r in rec.iter(topics=["/events"])]
     assert "LINK_SESSION_REFUSED" in codes and "LINK_SESSION_ACCEPTED" in codes
     assert 0 < codes.count("LINK_DROP") < 40  # rate-limited: one per category per second
+
+
+def test_a_stuck_cell_is_cleared_from_the_console_by_tare_and_reset(tmp_path):
+    """The operator's way out of LOAD_CELL_STUCK (latched until a re-tare)."""
+
+    def run_cmd(res, word):
+        fut = asyncio.run_coroutine_threadsafe(res["session"].command(word), res["loop"])
+        return fut.result(timeout=20)
+
+    def during(session, client, res):
+        svc = session.service
+        sup = svc.supervisor
+        try:
+            svc.backend.simulator.inject("stuck", 3)
+            for _ in range(1000):  # bounded wait for the latch (25 samples at 1 kHz)
+                if sup.stuck_latched:
+                    break
+                time.sleep(0.01)
+            res["latched"] = set(sup.stuck_latched)
+            res["reset_alone"] = run_cmd(res, "reset")
+            res["held_after_reset"] = sup.holding
+            res["local_enable_in_hold"] = session.controller.local_enable
+            res["tare_stuck"] = run_cmd(res, "tare")  # still stuck: fails, changes nothing
+            svc.backend.simulator.inject("clear")
+            res["tare"] = run_cmd(res, "tare")
+            res["latched_after_tare"] = set(sup.stuck_latched)
+            res["reset"] = run_cmd(res, "reset")
+            res["held_at_end"] = sup.holding
+        finally:
+            res["done"] = True
+
+    phases = [{"kind": "idle", "duration_s": 60.0}]
+    summary, res, _truth, _key = _run(
+        tmp_path, phases, during=during, stop=lambda s, r: "done" in r
+    )
+    assert res["latched"] == {3}
+    assert res["reset_alone"].startswith("reset: ok") and res["held_after_reset"]
+    assert res["local_enable_in_hold"] is False  # the hold withdrew it: a tare may run
+    assert res["tare_stuck"].startswith("tare: ") and "stuck" in res["tare_stuck"]
+    assert res["tare"].startswith("tare: ok") and res["latched_after_tare"] == set()
+    assert res["reset"].startswith("reset: ok") and res["held_at_end"] is False
+    with open_recording(tmp_path / "teleop.mcap") as rec:
+        codes = [r["code"] for _t, _s, r in rec.iter(topics=["/events"])]
+    for code in ("LOAD_CELL_STUCK", "TARE_FAILED", "TARE", "STUCK_CLEARED"):
+        assert code in codes, (code, codes)
+    assert codes.index("TARE") < codes.index("STUCK_CLEARED")
+    assert summary["samples"] > 0

@@ -4,8 +4,8 @@
 and, through its ``on_start`` hook, binds the UDP endpoint in the service's event loop,
 attaches the :class:`~continuum_wrench.teleop.controller.TeleopController` and, with
 ``enable``, gives the local enable. The operator's actions (:class:`TeleopSession`:
-``enable``, ``disable``, ``reset``, ``accept``, ``status``) are also read from the console
-(one word per line on stdin) when stdin is a terminal or ``console=True``.
+``enable``, ``disable``, ``reset``, ``tare``, ``accept``, ``status``) are also read from the
+console (one word per line on stdin) when stdin is a terminal or ``console=True``.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from continuum_wrench.teleop.protocol import load_key
 
 __all__ = ["CONSOLE_COMMANDS", "TeleopOptions", "TeleopSession", "run_teleop"]
 
-CONSOLE_COMMANDS = ("enable", "disable", "reset", "accept", "status")
+CONSOLE_COMMANDS = ("enable", "disable", "reset", "tare", "accept", "status")
 
 
 @dataclass
@@ -83,6 +83,16 @@ class TeleopSession:
             await svc.backend.reset_fault()
         self.controller.reset()
 
+    async def tare(self) -> None:
+        """Re-zero the load cells on the next samples (robot unloaded and at rest).
+
+        What clears a stuck load cell's latch (``LOAD_CELL_STUCK``); the hold then needs
+        ``reset``. Refused while the local enable is given (the master could move the
+        robot during the window)."""
+        if self.controller.local_enable:
+            raise SafetyError("withdraw the local enable (disable) before a tare")
+        await self.service.tare()
+
     def accept(self) -> bool:
         """Accept the refused second session (it replaces the active one; re-arm needed)."""
         ok = self.controller.accept_pending_session()
@@ -114,6 +124,8 @@ class TeleopSession:
                 self.disable()
             elif word == "reset":
                 await self.reset()
+            elif word == "tare":
+                await self.tare()
             elif word == "accept":
                 if not self.accept():
                     return "no pending session"
