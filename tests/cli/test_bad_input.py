@@ -165,3 +165,10 @@ def test_damaged_schema_text_gives_one_stderr_line(capsys, tmp_path, recording):
     assert main(["replay", str(bad), "--json"]) == 2
     line = _one_line(capsys)
     assert "does not parse" in line and "JointState" in line, line
+
+
+def test_a_backbone_force_past_any_backbones_strength_is_refused_not_a_nan_wrench(capsys):
+    tau = ",".join(["1e308"] + ["0"] * 8)
+    assert main(["estimate", "--psi-deg", "60,-45,30,0,10,150", "--tau-n", tau]) == 2
+    line = _one_line(capsys)
+    assert "--tau-n" in line and "1e+308" in line, line

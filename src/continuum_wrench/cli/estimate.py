@@ -53,6 +53,10 @@ def register(sub: Any) -> None:
     p.set_defaults(handler=run)
 
 
+#: the largest backbone force ``--tau-n`` takes (a NiTi backbone breaks far below it)
+MAX_BACKBONE_FORCE_N = 1e4
+
+
 def run(args: argparse.Namespace) -> int:
     model = load_model(args)
     psi = psi_rad(model, args.psi_deg)
@@ -60,6 +64,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--tau-n needs {model.n_joints} values, got {len(args.tau_n)}")
     if args.prior is not None and len(args.prior) != 6:
         raise InputError(f"--prior needs 6 values, got {len(args.prior)}")
+    big = [t for t in args.tau_n if abs(t) > MAX_BACKBONE_FORCE_N]
+    if big:  # past any backbone's strength; 1e308 would overflow to a NaN wrench
+        raise InputError(
+            f"--tau-n {big[0]:g} N is beyond {MAX_BACKBONE_FORCE_N:g} N (no backbone carries it)"
+        )
     res = model.estimate_wrench(
         psi, np.array(args.tau_n), prior=args.prior, tau_error_n=args.tau_error_n
     )
