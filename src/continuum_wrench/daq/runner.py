@@ -511,11 +511,13 @@ def run_failure(summary: Mapping[str, Any], first_failure: str | None = None) ->
     """One line saying why a finished run failed, or None if it did not (issue 14: a run
     whose move aborted or that ended in a fault must not look like a success)."""
     error = summary.get("move_error")
+    held = [str(c) for c in summary.get("hold_reasons") or ()]
+    failed = [c for c in held if c in FAILURE_CODES]
+    why = f" ({' '.join(first_failure.split())})" if first_failure else ""
     if error and error != "CancelledError":  # cancelled: the run ended before the move did
-        return f"the move to --psi-deg failed: {' '.join(str(error).split())}"
-    failed = [c for c in summary.get("hold_reasons") or () if c in FAILURE_CODES]
+        cause = why or (f" (held: {', '.join(held)})" if held else "")
+        return f"the move to --psi-deg failed: {' '.join(str(error).split())}{cause}"
     if failed:
-        why = f" ({' '.join(first_failure.split())})" if first_failure else ""
         return f"the run ended in a fault: {', '.join(failed)}{why}"
     return None
 
