@@ -38,6 +38,7 @@ generic callers can catch them the usual way::
     │   ├── RecordingStoppedError          recording stopped for good (disk full, write error)
     │   └── ChildSinkError                 a sink in a child process died or stopped answering
     ├── SafetyError                        the supervisor refused or faulted
+    │   └── MotionAbortedError             a started motion stopped by a hold or a fault
     └── DependencyMissingError (ImportError)  an optional part is not installed
 """
 
@@ -178,6 +179,10 @@ class ChildSinkError(RecordingError):
 
 class SafetyError(ContinuumWrenchError):
     """The safety supervisor refused a command or faulted."""
+
+
+class MotionAbortedError(SafetyError):
+    """A motion that had started was stopped by a hold or a fault (not a refusal)."""
 
 
 class DependencyMissingError(ContinuumWrenchError, ImportError):

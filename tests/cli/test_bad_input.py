@@ -172,3 +172,17 @@ def test_a_backbone_force_past_any_backbones_strength_is_refused_not_a_nan_wrenc
     assert main(["estimate", "--psi-deg", "60,-45,30,0,10,150", "--tau-n", tau]) == 2
     line = _one_line(capsys)
     assert "--tau-n" in line and "1e+308" in line, line
+
+
+def test_a_bench_run_that_a_fault_stops_exits_3_naming_the_fault(tmp_path, capsys):
+    """Ran and failed (3), not a bad argument (2): the board faults during the first move."""
+    scenario = tmp_path / "fault.toml"
+    scenario.write_text(
+        "[faults]\nactuator_fault_at_s = 1.0\nactuator_fault_index = 4\n"
+        'actuator_fault_code = "DRIVER"\n'
+    )
+    argv = ["bench", "run", "--backend", "sim://", "--scenario", str(scenario)]
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 3
+    line = _one_line(capsys)
+    # the injected DRIVER fault, or on a loaded machine the board's watchdog before it
+    assert "move aborted" in line and "fault" in line.lower(), line

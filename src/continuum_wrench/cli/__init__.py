@@ -15,7 +15,15 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from continuum_wrench import __version__
-from continuum_wrench.errors import ContinuumWrenchError
+from continuum_wrench.errors import (
+    ChildSinkError,
+    ContinuumWrenchError,
+    DeviceFaultError,
+    DisconnectedError,
+    HeartbeatTimeoutError,
+    MotionAbortedError,
+    RecordingStoppedError,
+)
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -41,6 +49,15 @@ EXIT_ERROR = 2
 #: the operation ran and failed: a move aborted, the link lost, the board faulted, the
 #: recording failed (one line on stderr says which; ``failure`` in the run's stats)
 EXIT_FAILED = 3
+#: errors that end an operation which had started (a bench, a palpation, a probe): EXIT_FAILED
+RUN_FAILURES: tuple[type[ContinuumWrenchError], ...] = (
+    DeviceFaultError,
+    DisconnectedError,
+    HeartbeatTimeoutError,
+    MotionAbortedError,
+    RecordingStoppedError,
+    ChildSinkError,
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -112,6 +129,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(handler(args) or EXIT_OK)
     except ContinuumWrenchError as exc:
         print(f"continuum-wrench {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+        return EXIT_FAILED if isinstance(exc, RUN_FAILURES) else EXIT_ERROR
     except KeyboardInterrupt:
         return 130

@@ -44,6 +44,7 @@ from continuum_wrench.errors import (
     DisconnectedError,
     HeartbeatTimeoutError,
     InputError,
+    MotionAbortedError,
     SafetyError,
 )
 
@@ -484,13 +485,25 @@ class AcquisitionService:
         if self.status is not None and done - self._last_status_ns >= self.status_period_ns:
             self._status_line(done)
 
+    def _why_stopped(self) -> str:
+        """What stopped motion, for the one line a failed move reports."""
+        held = ", ".join(self.supervisor.reasons)
+        if held:
+            return f"motion held ({held})"
+        b = self.backend
+        fault = b.device.last_fault
+        if b.state is LifecycleState.FAULT and fault is not None:
+            where = "" if fault.actuator == 255 else f" on actuator {fault.actuator}"
+            return f"the board faulted ({fault.fault.name}{where})"
+        return f"motion disabled (backend {b.state.name})"
+
     async def _motion_step(self) -> None:
         traj = self._trajectory
         assert traj is not None
         now = self.clock()
         t = (now - self._traj_t0) * 1e-9
         if self.supervisor.holding or self.backend.state is not LifecycleState.ENABLED:
-            self._finish_move(SafetyError("move aborted: motion held or disabled"))
+            self._finish_move(MotionAbortedError(f"move aborted: {self._why_stopped()}"))
             return
         try:
             # the command time is the trajectory time: the limits see the planned rates;

@@ -37,8 +37,8 @@ so a hold until reset).
 The loop-overrun rule (motion commanded from old data: a loop that falls behind keeps
 moving) compares, on every sample, the loop's clock when it supervises the sample (before
 any setpoint of that cycle) with the sample's arrival stamp. It holds on the first sample
-older than ``overrun_budget_s`` (default: ``stale_after_s``, 50 ms), so no setpoint is ever computed from a
-sample older than the budget. A loop that loses d ms on every 1 ms sample holds
+older than ``overrun_budget_s`` (default: ``stale_after_s``, 50 ms), so no setpoint is
+ever computed from a sample older than the budget. A loop that loses d ms on every 1 ms sample holds
 budget / d samples after it starts to fall behind (measured with the default: 100 at
 d = 0.5 ms, 25 at d = 2 ms); a loop that stops for longer than the budget, on the first
 sample after it. The default is the device-heartbeat timeout (as ``stale_after_s``, and
