@@ -21,6 +21,8 @@ import select
 import signal
 import subprocess
 import sys
+import time
+import uuid
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -36,6 +38,8 @@ from continuum_wrench.actuation.messages import (
     SEQ_MODULUS,
     ActuatorSetpoints,
     ActuatorState,
+    Command,
+    DeviceCommand,
     DeviceHeartbeat,
     DeviceState,
     FaultCode,
@@ -273,12 +277,12 @@ def test_host_watch_device_heartbeat_lost(url):
             start = model.injection_log[-1][0]
             after_hb = dseq(seqs[-1], _last_heartbeat_before(log, seqs[-1]))
             after_injection = dseq(seqs[-1], start) + 1
-            # the watch runs once per batch of messages handled together (one stamp): the
-            # error follows the batch that holds the 51st sample without a heartbeat (a
-            # batch of more than one sample: the host had stalled and caught up)
+            # the watch runs after every sample, also inside a batch of messages handled
+            # together (one stamp; more than one sample when the host had stalled and
+            # caught up): the error follows the 51st sample without a heartbeat
             batch = sum(1 for x in got if x.stamp_ns == got[-1].stamp_ns)
-            assert after_hb - batch < DEVICE_HB_LIMIT + 1 <= after_hb
-            assert after_injection <= HEARTBEAT_BOUND + batch - 1
+            assert after_hb == DEVICE_HB_LIMIT + 1
+            assert after_injection <= HEARTBEAT_BOUND
             assert b.state is LifecycleState.FAULT and b.stats.heartbeat_timeouts == 1
             hb0 = b.device.heartbeat_ns
             for _ in range(3000):  # sensing goes on until the board's heartbeat is back
@@ -327,13 +331,10 @@ class _NoLink(Backend):
         return can_budget(self.config.rates)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Backend._check_heartbeat runs once per batch handed to _deliver: after a host "
-    "stall (a batch of many samples) the HeartbeatTimeoutError comes after the whole batch, "
-    "not after the 51st sample without a heartbeat (65-sample bound exceeded)",
-)
 def test_device_heartbeat_watch_is_in_stream_order_within_a_batch():
+    """The watch runs after every sample, not once per batch: after a host stall (a batch
+    of many samples) the error still follows the 51st sample without a heartbeat."""
+
     async def body():
         b = _NoLink(HOST)
         b._queue = asyncio.Queue(4096)
@@ -348,18 +349,18 @@ def test_device_heartbeat_watch_is_in_stream_order_within_a_batch():
                 await b.read_sample(timeout_s=0.01)
                 n += 1
         assert n == DEVICE_HB_LIMIT + 1  # right after the 51st sample without a heartbeat
+        report("device heartbeat watch within a batch", samples_before_error=n, batch=80)
 
     run(body(), timeout_s=10)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Backend.reset_fault() after a device-heartbeat timeout returns at once on the "
-    "stale DISABLED state of the last heartbeat heard before the loss, without any proof "
-    "that the board is back; the next sample trips the watch again",
-)
 @pytest.mark.parametrize("url", SIM)
 def test_reset_after_a_heartbeat_loss_waits_for_a_heartbeat(url):
+    """reset_fault() after a device-heartbeat timeout does not trust the DISABLED cached
+    from the last heartbeat before the loss: it needs a heartbeat sent after the reset, and
+    with the board silent for good it is refused with a typed timeout naming what it waited
+    for (the fault stays latched)."""
+
     async def body():
         async with backend(url) as b:
             await b.read_sample()
@@ -368,12 +369,67 @@ def test_reset_after_a_heartbeat_loss_waits_for_a_heartbeat(url):
             hb0 = b.device.heartbeat_ns
             try:
                 await b.reset_fault()
+            except HeartbeatTimeoutError as exc:  # refused: the board stays silent
+                assert "no device heartbeat" in str(exc) and "FAULT_RESET" in str(exc)
+                assert b.state is LifecycleState.FAULT
+                report(f"reset after a heartbeat loss ({url})", refused=str(exc))
+                return
             except DeviceFaultError:  # refused: also right (the board stays silent)
                 return
-            # accepted: then only on a heartbeat the board sent after the reset
+            # accepted: then only on a heartbeat the board sent after the reset (the board
+            # answers a command with a heartbeat even while its periodic ones are off)
             assert b.device.heartbeat_ns != hb0
+            report(f"reset after a heartbeat loss ({url})", accepted="on a heartbeat after it")
 
     run(body())
+
+
+class _Answering(_NoLink):
+    """_NoLink whose board answers FAULT_RESET with one heartbeat in ``reply`` (None: the
+    board stays silent)."""
+
+    reply: DeviceState | None = None
+
+    async def _send(self, msg) -> None:
+        if isinstance(msg, DeviceCommand) and msg.command is Command.FAULT_RESET:
+            if self.reply is not None:
+                fault = FaultCode.NONE if self.reply is DeviceState.DISABLED else FaultCode.DRIVER
+                hb = DeviceHeartbeat(1, self.reply, fault)
+                asyncio.get_running_loop().call_soon(self._deliver, [hb])
+
+
+@pytest.mark.parametrize("reply", [None, DeviceState.FAULT, DeviceState.DISABLED])
+def test_reset_fault_takes_only_a_heartbeat_sent_after_it(reply):
+    """The host's cached state says DISABLED (the last heartbeat before a heartbeat loss):
+    reset_fault() still waits for a newer heartbeat. None within command_timeout_s: a typed
+    timeout naming what it waited for; one saying FAULT: DeviceFaultError (the cause is
+    still present); one saying DISABLED: reset. Only the last leaves FAULT."""
+
+    async def body():
+        b = _Answering(replace(HOST, command_timeout_s=0.05))
+        b.reply = reply
+        b._queue = asyncio.Queue(4096)
+        b._device_changed = asyncio.Event()
+        b._state = LifecycleState.CONNECTED
+        b._deliver([DeviceHeartbeat(0, DeviceState.DISABLED, FaultCode.NONE)])
+        b._deliver([LoadCellSample(k, (2048,) * 9, (0,) * 9) for k in range(1, 52)])
+        assert b.state is LifecycleState.FAULT and b.device.state is DeviceState.DISABLED
+        if reply is None:
+            with pytest.raises(HeartbeatTimeoutError) as info:
+                await b.reset_fault()
+            text = str(info.value)
+            assert "no device heartbeat within 0.05 s of FAULT_RESET" in text
+            assert "DISABLED" in text
+            report("reset with the board silent", error=text)
+        elif reply is DeviceState.FAULT:
+            with pytest.raises(DeviceFaultError, match="did not clear its fault"):
+                await b.reset_fault()
+        else:
+            await b.reset_fault()
+        want = LifecycleState.CONNECTED if reply is DeviceState.DISABLED else LifecycleState.FAULT
+        assert b.state is want
+
+    run(body(), timeout_s=10)
 
 
 # ====================================================================== closed bus / unplug
@@ -408,12 +464,10 @@ def test_closed_can_bus_is_disconnected_after_the_last_sample():
             last_sent = (emu.model.seq - 1) % SEQ_MODULUS
             assert set(seqs) <= set(sent) and max(sent) == last_sent
             lost = dseq(last_sent, seqs[-1])  # sent before the close, never read
-            if "send failed" in str(b._disconnected):
-                # the heartbeat's send saw the close first: the last frames can follow the
-                # error (test_a_disconnect_seen_by_the_heartbeat_send_comes_after_...)
-                assert lost <= 2
-            else:
-                assert lost == 0
+            # also when the heartbeat's send saw the close first: what the receive side
+            # still held is delivered before the error
+            # (test_a_disconnect_seen_by_the_heartbeat_send_comes_after_the_last_samples)
+            assert lost == 0
             with pytest.raises(DisconnectedError):  # every read from then on
                 await b.read_sample()
             assert b.state is LifecycleState.FAULT
@@ -423,6 +477,7 @@ def test_closed_can_bus_is_disconnected_after_the_last_sample():
                 "closed CAN bus (socketpair)",
                 samples_lost_at_close=lost,
                 error=type(exc_of(b)).__name__,
+                seen_by="send" if "send failed" in str(exc_of(b)) else "receive",
             )
         finally:
             await b.close()
@@ -431,12 +486,6 @@ def test_closed_can_bus_is_disconnected_after_the_last_sample():
     run(body(), timeout_s=30)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Backend._heartbeat_loop queues the DisconnectedError of a failed heartbeat send "
-    "at once, ahead of the board's last frames still unread in the receive buffer: those "
-    "samples come after the error (or are lost to a reader that stops at it)",
-)
 def test_a_disconnect_seen_by_the_heartbeat_send_comes_after_the_last_samples():
     """The heartbeat task's send can see the closed bus before the reader has taken the
     board's last frames (the loop runs the task's step before the reader callback in the
@@ -468,6 +517,12 @@ def test_a_disconnect_seen_by_the_heartbeat_send_comes_after_the_last_samples():
             b._fd, b._loop = fd, loop
             seqs = await read_until_error(b, DisconnectedError)
             assert seqs and seqs[-1] == last_sent  # every sample before the error
+            assert "send failed" in str(b._disconnected)  # the send side saw it first
+            report(
+                "disconnect seen by the heartbeat send",
+                samples_after_stop=len(seqs),
+                samples_lost=dseq(last_sent, seqs[-1]),
+            )
         finally:
             await b.close()
             emu.stop()
@@ -489,6 +544,88 @@ def _bus_pair() -> tuple[Any, Any]:
 
 def _frame(k: int) -> can.Message:
     return can.Message(arbitration_id=0x100, data=bytes([k] * 8), is_extended_id=False)
+
+
+def _sample_frames(b: CanBackend, seqs: range) -> list[can.Message]:
+    return [
+        can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False)
+        for k in seqs
+        for f in b.codec.encode(LoadCellSample(k, (2048,) * 9, (0,) * 9))
+    ]
+
+
+@pytest.mark.parametrize("injected", [False, True], ids=["monotonic clock", "injected clock"])
+def test_can_receive_stamps_are_one_per_message_or_none(injected):
+    """CanBackend's batches, from the receiver task (a bus without a file descriptor: the
+    notifier path) and from the loop's reader callback (socket buses): with the monotonic
+    clock one receive stamp per message; with an injected clock (the stamps convert to the
+    monotonic clock only) None, never a list shorter than the batch."""
+
+    def fake_clock() -> int:
+        return 0
+
+    clock = fake_clock if injected else time.monotonic_ns
+
+    def check(msgs: list, wire: list | None) -> None:
+        if injected:
+            assert wire is None
+        else:
+            assert wire is not None and len(wire) == len(msgs)
+
+    async def notifier_path() -> int:
+        channel = f"stamps-{uuid.uuid4().hex[:12]}"
+        board = can.Bus(interface="virtual", channel=channel)
+        b = CanBackend("virtual", channel, config=HOST, clock_ns=clock)
+        await b._open_link()
+        try:
+            assert b._notifier is not None  # no file descriptor: the receiver task's path
+            for m in _sample_frames(b, range(3)):
+                board.send(m)
+            got: list = []
+            for _ in range(100):  # until the three samples are decoded (frames trickle in)
+                msgs = await b._receive(1.0)
+                check(msgs, b._received_wire_ns())
+                got += msgs
+                if len(got) == 3:
+                    break
+            assert [m.seq for m in got] == [0, 1, 2]
+            return len(got)
+        finally:
+            await b._close_link()
+            board.shutdown()
+
+    async def reader_path() -> int:
+        host_end, board_end = socket_pair()
+        board = can.Bus(interface=SOCKETPAIR, channel=str(board_end.detach()))
+        b = CanBackend(SOCKETPAIR, str(host_end.detach()), config=HOST, clock_ns=clock)
+        batches: list[tuple[list, list | None]] = []
+        done = asyncio.Event()
+
+        def deliver(msgs, wire_ns=None):  # what _drain hands to the base
+            batches.append((list(msgs), wire_ns))
+            if sum(len(m) for m, _ in batches) >= 3:
+                done.set()
+
+        b._deliver = deliver  # type: ignore[method-assign]
+        await b._open_link()
+        try:
+            assert b._notifier is None  # a file descriptor: drained by the loop's callback
+            for m in _sample_frames(b, range(3)):
+                board.send(m)
+            async with asyncio.timeout(10.0):
+                await done.wait()
+            for msgs, wire in batches:
+                check(msgs, wire)
+            return sum(len(m) for m, _ in batches)
+        finally:
+            await b._close_link()
+            board.shutdown()
+
+    async def body():
+        assert await notifier_path() == 3
+        assert await reader_path() == 3
+
+    run(body(), timeout_s=30)
 
 
 def test_a_reset_bus_still_delivers_the_frames_queued_before_it():

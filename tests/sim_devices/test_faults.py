@@ -169,8 +169,12 @@ def test_serial_disconnect_never_hangs_a_read():
 
 
 def test_can_disconnect_never_hangs_a_read():
+    """The board in this process (``plant_factory``: ``?process=0``) on a python-can
+    ``virtual`` bus, which cannot tell a close: the silence is caught as a timeout."""
+
     async def body():
         async with backend("sim://") as b:
+            assert b.board is None
             await b.read_sample()
             b.emulator.disconnect()
             with pytest.raises(HeartbeatTimeoutError):
@@ -178,6 +182,30 @@ def test_can_disconnect_never_hangs_a_read():
                     await b.read_sample()
             with pytest.raises(HeartbeatTimeoutError):
                 await b.read_sample(timeout_s=0.05)
+
+    run(body(), timeout_s=20)
+
+
+def test_can_disconnect_with_the_board_in_its_own_process_is_a_disconnect():
+    """The default sim:// (board in its own process, a socket pair): the close itself is
+    seen, DisconnectedError after the samples the board sent and on every read from then
+    on, never a heartbeat timeout."""
+    import importlib.util
+
+    if importlib.util.find_spec("continuum_wrench.sim_backend.plant") is None:
+        pytest.skip("the robot plant is not installed")
+
+    async def body():
+        async with open_backend("sim://") as b:
+            assert b.board is not None
+            await b.read_sample()
+            b.simulator.disconnect()
+            with pytest.raises(DisconnectedError):
+                for _ in range(1000):
+                    await b.read_sample()
+            with pytest.raises(DisconnectedError):
+                await b.read_sample()
+            assert b.state is LifecycleState.FAULT and b.stats.heartbeat_timeouts == 0
 
     run(body(), timeout_s=20)
 

@@ -10,7 +10,8 @@ watching and fault latching. A driver implements only:
 - ``_send(msg)``: encode one logical message and write it;
 - ``_receive(timeout_s)``: wait up to ``timeout_s`` for bytes/frames and return the
   decoded messages (``[]`` on timeout; raise DisconnectedError when the link is gone);
-- ``_decoder_errors()``: the codec's drop counters; ``_budget()``: the link's load.
+- ``_decoder_errors()``: the codec's drop counters; ``_budget()``: the link's load;
+- ``_drain_receive()`` (optional): deliver at once what the receive side holds unread.
 
 Faults are reported in stream order: the read after the last good sample raises the
 typed error (DeviceFaultError, HeartbeatTimeoutError, DisconnectedError) once; reading
@@ -208,6 +209,11 @@ class Backend(abc.ABC):
         self._disconnected: DisconnectedError | None = None
         self._hb_missing = False
         self._samples_since_hb = 0
+        self._heartbeats = 0  # device heartbeats handled since open (reset_fault waits on it)
+        rates = self.config.rates
+        assert rates is not None
+        #: the device-heartbeat watch's limit, in samples (the board's clock)
+        self._hb_limit = math.ceil(self.config.device_heartbeat_timeout_s * rates.sample_rate_hz)
         self._overflow = 0
         self._opened_ns = 0
         self._device_changed: asyncio.Event | None = None
@@ -393,10 +399,27 @@ class Backend(abc.ABC):
         next_state(self._state, Event.RESET)
         if self._disconnected is not None:
             raise self._disconnected
+        # only a heartbeat sent after the reset proves the board's state: the cached one may
+        # be the last heard before a heartbeat loss
+        heard = self._heartbeats
         await self._send(DeviceCommand(Command.FAULT_RESET))
+        timeout = self.config.command_timeout_s
         try:
-            await self.wait_device_state(DeviceState.DISABLED)
-        except HeartbeatTimeoutError as exc:
+            await self._wait(
+                lambda: self._heartbeats > heard and self.device.state is DeviceState.DISABLED,
+                timeout,
+            )
+        except TimeoutError:
+            if self._heartbeats == heard:
+                raise HeartbeatTimeoutError(
+                    f"{self.url}: no device heartbeat within {timeout} s of FAULT_RESET "
+                    "(waited for one saying DISABLED); the board is silent, the fault stays "
+                    "latched"
+                ) from None
+            exc = HeartbeatTimeoutError(
+                f"{self.url}: device did not reach DISABLED within {timeout} s of FAULT_RESET "
+                f"(it reports {self.device.state})"
+            )
             raise DeviceFaultError(
                 f"{self.url}: the device did not clear its fault ({self.device.fault.name}); "
                 "its cause is still present"
@@ -499,18 +522,17 @@ class Backend(abc.ABC):
         return None
 
     def _deliver(self, msgs: list[Message], wire_ns: Sequence[int | None] | None = None) -> None:
-        """Handle messages that arrived together (one stamp), then watch the heartbeat.
+        """Handle messages that arrived together (one stamp), watching the heartbeat.
 
         Drivers whose bytes arrive through a loop callback call this from the callback
         directly (one hand-over less per sample); their ``_receive`` then only waits.
-        ``wire_ns`` (one per message, host monotonic clock) is when each message's last
-        frame reached the host, for links that timestamp their frames.
+        ``wire_ns`` is None (the link cannot stamp this batch) or holds one stamp per
+        message (host monotonic clock): when each message's last frame reached the host.
+        The device-heartbeat watch runs after every message, so that its error follows
+        the sample that exceeded the limit even inside a batch (after a host stall).
         """
         now = self._clock()
-        # one stamp per message, or none at all (a driver that could not stamp this batch,
-        # e.g. a CAN bus with an injected clock, may hand over an empty list)
-        if wire_ns is not None and len(wire_ns) != len(msgs):
-            wire_ns = None
+        hb_limit = self._hb_limit
         for i, m in enumerate(msgs):
             if wire_ns is not None and isinstance(m, LoadCellSample):
                 w = wire_ns[i]
@@ -519,9 +541,10 @@ class Backend(abc.ABC):
                 ok = w is not None and now - WIRE_STAMP_WINDOW_NS <= w <= now
                 self._wire_ns = w if ok else None
             self._handle(m, now)
+            if self._samples_since_hb > hb_limit and not self._hb_missing:
+                self._check_heartbeat(now)
         self._wire_ns = None
         self._sync_decoder_stats()
-        self._check_heartbeat(now)
 
     def _sync_decoder_stats(self) -> None:
         for k, v in self._decoder_errors().items():
@@ -632,6 +655,7 @@ class Backend(abc.ABC):
         if last is not None and now - last > self.config.device_heartbeat_timeout_s * 0.5e9:
             self.stats.late_heartbeats += 1
         self.device = replace(self.device, state=m.state, fault=m.fault, heartbeat_ns=now)
+        self._heartbeats += 1
         self._hb_missing = False
         self._samples_since_hb = 0
         if m.state is DeviceState.FAULT and self._state is not LifecycleState.FAULT:
@@ -646,13 +670,12 @@ class Backend(abc.ABC):
 
         Counting samples rather than host time keeps a stall of the host (a VM pause,
         the GIL) from looking like a silent board; a board that stops everything is
-        caught by the sample timeout of :meth:`read_sample` instead.
+        caught by the sample timeout of :meth:`read_sample` instead. Called by
+        :meth:`_deliver` after the sample that exceeds the limit.
         """
         if self._hb_missing or self._state is LifecycleState.CLOSED:
             return
-        rates = self.config.rates
-        assert rates is not None
-        limit = math.ceil(self.config.device_heartbeat_timeout_s * rates.sample_rate_hz)
+        limit = self._hb_limit
         if self._samples_since_hb > limit:
             self._hb_missing = True
             self.stats.heartbeat_timeouts += 1
@@ -679,6 +702,9 @@ class Backend(abc.ABC):
             self._device_changed.set()
 
     def _disconnect(self, exc: DisconnectedError) -> None:
+        """Report the end of the link once (the send and the receive side may both see it)."""
+        if self._disconnected is not None:
+            return
         self._disconnected = exc
         self._latch_fault()
         self._put(exc)
@@ -700,6 +726,9 @@ class Backend(abc.ABC):
             try:
                 await self._send(HostHeartbeat(counter))
             except DisconnectedError as exc:
+                # the send side can see the end first: the board's last messages, still
+                # in the receive buffer, come before the error (stream order)
+                self._drain_receive()
                 self._disconnect(exc)
                 return
             counter = (counter + 1) % 256
@@ -721,6 +750,12 @@ class Backend(abc.ABC):
     @abc.abstractmethod
     async def _receive(self, timeout_s: float) -> list[Message]:
         """Decoded messages that arrived within ``timeout_s`` ([] if none)."""
+
+    def _drain_receive(self) -> None:
+        """Hand to :meth:`_deliver`, without waiting, what the receive side already holds
+        (called when the send side found the link gone, before that is reported). Drivers
+        whose received data can wait unread override it; the default does nothing."""
+        return
 
     @abc.abstractmethod
     def _decoder_errors(self) -> dict[str, int]:

@@ -20,6 +20,10 @@ __all__ = ["CanBackend"]
 
 #: most frames taken from the bus in one loop callback (the rest wait for the next one)
 DRAIN_MAX_FRAMES = 256
+#: most such takes when the send side found the bus gone (64 x 256 frames: more than the
+#: socket pair's 4 MiB buffer holds), so that a bus that goes on receiving cannot keep the
+#: heartbeat task there
+DRAIN_MAX_BATCHES = 64
 
 
 class CanBackend(Backend):
@@ -97,10 +101,12 @@ class CanBackend(Backend):
                 self._bus, [self._reader], loop=asyncio.get_running_loop()
             )
 
-    def _drain(self) -> None:
+    def _drain(self) -> int:
+        """Take and deliver the frames waiting on the bus (at most DRAIN_MAX_FRAMES);
+        returns how many were taken."""
         bus, reader = self._bus, self._reader
         if bus is None or reader is None:
-            return
+            return 0
         raw: list[can.Message] = []
         try:
             for _ in range(DRAIN_MAX_FRAMES):
@@ -113,9 +119,37 @@ class CanBackend(Backend):
             self._rx_error = DisconnectedError(f"{self.url}: receive failed: {exc}")
             reader.buffer.put_nowait(None)  # wake the receiver, which raises it
         if raw:  # decoded and handled here: no hand-over to the receiver task
-            wire: list[int | None] = []
+            wire = self._new_wire()
             msgs = self._decode(raw, wire)
             self._deliver(msgs, wire)
+        return len(raw)
+
+    def _drain_receive(self) -> None:
+        if self._bus is None or self._reader is None:
+            return
+        if self._notifier is None:
+            # the bus is read from the loop (_drain): take everything it holds now, until it
+            # is empty or reports its end
+            for _ in range(DRAIN_MAX_BATCHES):
+                if self._drain() < DRAIN_MAX_FRAMES or self._rx_error is not None:
+                    return
+            return
+        # the notifier's thread reads the bus: what it has handed over waits in the reader
+        q = self._reader.buffer
+        raw: list[can.Message] = []
+        while not q.empty():
+            m = q.get_nowait()
+            if m is not None:
+                raw.append(m)
+        if raw:
+            wire = self._new_wire()
+            msgs = self._decode(raw, wire)
+            self._deliver(msgs, wire)
+
+    def _new_wire(self) -> list[int | None] | None:
+        """A list for the receive stamps of a batch, or None when they are not taken (an
+        injected clock: the stamps convert to the monotonic clock only)."""
+        return [] if self._clock is time.monotonic_ns else None
 
     def _stop_reader(self) -> None:
         if self._fd >= 0 and self._loop is not None:
@@ -163,7 +197,7 @@ class CanBackend(Backend):
             raw.append(q.get_nowait())
         if self._rx_error is not None:
             raise self._rx_error
-        self._wire = []
+        self._wire = self._new_wire()
         return self._decode([m for m in raw if m is not None], self._wire)
 
     def _received_wire_ns(self) -> list[int | None] | None:
@@ -173,12 +207,11 @@ class CanBackend(Backend):
     def _decode(
         self, raw: list[can.Message], wire_ns: list[int | None] | None = None
     ) -> list[Message]:
-        """Messages completed by these frames; ``wire_ns`` gets, per message, the bus's
-        receive time of its last frame on the monotonic clock (python-can stamps frames on
-        the wall clock: the kernel's receive time on socket buses)."""
+        """Messages completed by these frames; ``wire_ns`` (if not None, see
+        :meth:`_new_wire`) gets, per message, the bus's receive time of its last frame on the
+        monotonic clock (python-can stamps frames on the wall clock: the kernel's receive time
+        on socket buses)."""
         out: list[Message] = []
-        if self._clock is not time.monotonic_ns:  # stamps only on the clock they convert to
-            wire_ns = None
         offset = time.time_ns() - time.monotonic_ns()
         for m in raw:
             if m.is_error_frame or m.is_remote_frame or m.is_extended_id:

@@ -16,6 +16,9 @@ from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
 
 __all__ = ["SerialBackend"]
 
+#: most reads of the port when the send side found it gone (each takes all that waits)
+DRAIN_MAX_READS = 64
+
 
 class SerialBackend(Backend):
     """A bench controller board on a serial port (``serial:///dev/ttyACM0?baud=N``)."""
@@ -53,20 +56,37 @@ class SerialBackend(Backend):
         self._chunks = asyncio.Queue()
         asyncio.get_running_loop().add_reader(ser.fileno(), self._on_readable)
 
-    def _on_readable(self) -> None:
+    def _on_readable(self) -> int:
+        """Read and deliver what the port holds; returns the number of bytes read."""
         # bytes are decoded and handled right here, in the loop's reader callback: no
         # queue hand-over to a receiver task per chunk
         ser, q = self._ser, self._chunks
         if ser is None or q is None:
-            return
+            return 0
         try:
             data = ser.read(ser.in_waiting or 1)
         except (serial.SerialException, OSError) as exc:
             self._drop_reader()
             q.put_nowait(DisconnectedError(f"{self.url}: read failed: {exc}"))
-            return
+            return 0
         if data:
             self._deliver(self.deframer.feed(data))
+        return len(data)
+
+    def _drain_receive(self) -> None:
+        # what the port still holds (the board's last frames), until it is empty or fails;
+        # bounded: a board that goes on sending cannot keep the caller here
+        for _ in range(DRAIN_MAX_READS):
+            ser = self._ser
+            if ser is None:
+                return
+            try:
+                if not ser.in_waiting:
+                    return
+            except (serial.SerialException, OSError):
+                return
+            if not self._on_readable():
+                return
 
     def _drop_reader(self) -> None:
         if self._ser is not None:
