@@ -396,9 +396,13 @@ def test_a_recording_write_error_is_an_event_and_holds_motion(tmp_path):
     proc = subprocess.run(
         cmd, capture_output=True, env=env, timeout=120, preexec_fn=_limit_file_size
     )
-    assert proc.returncode == 0, proc.stderr.decode()
+    # the loop ran to the end, and the run says it failed: the recording is incomplete
+    assert proc.returncode == 3, proc.stderr.decode()
+    err = proc.stderr.decode().strip().splitlines()
+    assert len(err) == 1 and "RECORDING_FAILED" in err[0], err
     summary = json.loads(stats.read_text())
     assert "RECORDING_FAILED" in summary["hold_reasons"] and summary["faults"] >= 1
+    assert "RECORDING_FAILED" in summary["failure"]
     mcap = next(s for s in summary["sinks"] if s["name"] == "mcap")
     assert mcap["failed"] and mcap["dropped"] > 0  # counted, not silent
     # what reached the disk stays readable
