@@ -137,7 +137,7 @@ def _run(script, **kw) -> tuple[AcquisitionService, Tap, Any]:
 
 
 def test_a_stuck_cell_invalidates_holds_and_stays_latched_until_a_retare():
-    """Row "stuck load cell": the 24th frozen sample (25 equal counts) holds, the estimate
+    """Row "stuck load cell": the stuck_window-th equal sample (250) holds, the estimate
     is invalid from that sample on, recovery and a reset do not clear it; a tare does."""
 
     async def script(svc, b, tap):
@@ -179,9 +179,10 @@ def test_a_stuck_cell_invalidates_holds_and_stays_latched_until_a_retare():
     while c[idx - run] == c[idx]:
         run += 1
     since_inject = idx - r["injected_at"]  # includes the samples in flight at the inject
-    assert run == 25, (run, c[idx - 30 : idx + 1])  # stuck_window: 25 equal samples
-    assert since_inject >= 23  # 24 frozen samples after the last live one
-    assert f"[{CELL}]" in text and "25 samples" in text and "held" in text
+    window = BackendConfig().stuck_window
+    assert run == window, (run, c[idx - 30 : idx + 1])  # stuck_window equal samples
+    assert since_inject >= window - 2  # window - 1 frozen samples after the last live one
+    assert f"[{CELL}]" in text and f"{window} samples" in text and "held" in text
     assert not tap.valid[idx] and tap.valid[idx - 1]  # invalid from the detecting sample on
     assert r["state_after_hold"] is not LifecycleState.ENABLED  # motion disabled
     assert not any(r["valid_after_recovery"])  # recovered, still latched

@@ -178,7 +178,7 @@ def test_move_starts_where_the_actuators_are():
 
 
 def test_stuck_cell_latches_until_a_tare_and_a_reset_alone_keeps_the_hold():
-    sup = Supervisor(SupervisorConfig(warmup_samples=0))
+    sup = Supervisor(SupervisorConfig(warmup_samples=0), stuck_window=25)
     assert sup.observe_sample(0, 0, 0, True, []) == [] and sup.sensors_ok
     ev = sup.observe_sample(1_000_000, 30, 0, True, [], stuck_channels=(3,))
     assert [e.code for e in ev] == ["LOAD_CELL_STUCK"] and sup.holding and not sup.sensors_ok

@@ -24,7 +24,7 @@ from continuum_wrench.errors import (
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
 
 SIM = ["sim://", "sim+serial://"]
-STUCK_WINDOW = 25
+STUCK_WINDOW = BackendConfig().stuck_window
 # heartbeat timeout 50 samples + heartbeat period 10 + margin 5 (docs/protocol.md)
 HEARTBEAT_BOUND = 65
 
@@ -79,7 +79,7 @@ def test_stuck_channel_flagged_within_window(url):
         async with backend(url) as b:
             await b.read_sample()
             b.emulator.inject("stuck", 2)
-            s, _ = await read_until(b, lambda s: s.stuck[2], 500)
+            s, _ = await read_until(b, lambda s: s.stuck[2], 2 * STUCK_WINDOW + 100)
             start = b.emulator.model.injection_log[-1][0]
             assert (s.seq - start) % 65536 <= STUCK_WINDOW
             assert not s.stuck[[0, 1, 3, 4, 5, 6, 7, 8]].any()

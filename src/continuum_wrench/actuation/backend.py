@@ -84,7 +84,11 @@ class BackendConfig:
     sample_timeout_s: float = 0.100
     command_timeout_s: float = 0.500
     connect_timeout_s: float = 1.0
-    stuck_window: int = 25  # identical counts for this many samples -> STUCK
+    #: identical counts for this many samples -> STUCK. A live channel repeats its count
+    #: for a while when its noise is under one count: the simulated bench board (100
+    #: counts/N, 0.5 gf noise: 0.57 counts std) showed runs of 27 in 10 s, so 25 cried
+    #: wolf; 250 (0.25 s at 1 kHz) is below 1e-20 per sample for noise of 0.3 counts or more
+    stuck_window: int = 250
     queue_size: int = 4096
     poll_s: float = 0.005  # how often the receiver checks the heartbeat age when idle
 

@@ -27,7 +27,7 @@ measures them on the simulated rig):
 | STALE_SAMPLES   | the first sample after the silence        | unchanged        | reset        |
 | LOOP_OVERRUN    | the first sample older than the budget    | unchanged        | reset        |
 | SATURATION      | the saturated sample itself               | invalid while so | reset        |
-| LOAD_CELL_STUCK | the STUCK flag: 24th frozen (25 equal)    | invalid (latch)  | tare + reset |
+| LOAD_CELL_STUCK | the STUCK flag: ``stuck_window`` (250) equal | invalid (latch) | tare + reset |
 
 Every one of them holds motion (the service disables it on the board) with one event.
 The backbone force limit is the teleop controller's (``TELEOP_FORCE_HARD_LIMIT`` after
@@ -118,7 +118,7 @@ class Supervisor:
     reasons: list[str] = field(default_factory=list)
     #: samples of unchanged counts behind the STUCK flag (the backend's ``stuck_window``;
     #: the service sets it), for the event's text
-    stuck_window: int = 25
+    stuck_window: int = 250
     #: False while the load cells cannot be trusted (a stuck channel latched until re-tare,
     #: or a channel saturated on the last sample): the estimate is published invalid
     sensors_ok: bool = True
