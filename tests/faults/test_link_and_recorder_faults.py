@@ -500,7 +500,8 @@ def test_a_disconnect_seen_by_the_heartbeat_send_comes_after_the_last_samples():
             fd, loop = b._fd, asyncio.get_running_loop()
             b._stop_reader()  # the board's frames now wait in the socket
             ready = await asyncio.to_thread(select.select, [fd], [], [], 10.0)
-            assert ready[0]  # at least one frame waits unread
+            # at least one frame waits unread (else: say what the board was doing)
+            assert ready[0], f"no frame in 10 s: {emu.error!r}, {vars(emu.stats)}"
             emu.disconnect()
             assert await asyncio.to_thread(emu.disconnected.wait, 10.0)
             last_sent = (emu.model.seq - 1) % SEQ_MODULUS

@@ -402,7 +402,10 @@ def test_a_stuck_cell_is_cleared_from_the_console_by_tare_and_reset(tmp_path):
             res["local_enable_in_hold"] = session.controller.local_enable
             res["tare_stuck"] = run_cmd(res, "tare")  # still stuck: fails, changes nothing
             svc.backend.simulator.inject("clear")
-            res["tare"] = run_cmd(res, "tare")
+            for _ in range(20):  # samples already in flight may still show the cell frozen
+                res["tare"] = run_cmd(res, "tare")
+                if not res["tare"].startswith("tare: tare failed"):
+                    break
             res["latched_after_tare"] = set(sup.stuck_latched)
             res["reset"] = run_cmd(res, "reset")
             res["held_at_end"] = sup.holding
