@@ -15,7 +15,7 @@ from continuum_wrench.actuation.link_budget import LinkBudget, can_budget
 from continuum_wrench.actuation.messages import Message
 from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
 
-__all__ = ["CanBackend"]
+__all__ = ["CanBackend", "can_message"]
 
 
 #: most frames taken from the bus in one loop callback (the rest wait for the next one)
@@ -24,6 +24,17 @@ DRAIN_MAX_FRAMES = 256
 #: socket pair's 4 MiB buffer holds), so that a bus that goes on receiving cannot keep the
 #: heartbeat task there
 DRAIN_MAX_BATCHES = 64
+
+
+def can_message(f: CanFrame) -> can.Message:
+    """The python-can message of one of our frames (11-bit id; FD frames switch bit rate)."""
+    return can.Message(
+        arbitration_id=f.arbitration_id,
+        data=f.data,
+        is_extended_id=False,
+        is_fd=f.is_fd,
+        bitrate_switch=f.is_fd,
+    )
 
 
 class CanBackend(Backend):
@@ -171,15 +182,8 @@ class CanBackend(Backend):
         if bus is None:
             raise DisconnectedError(f"{self.url}: bus is closed")
         for f in self.codec.encode(msg):
-            frame = can.Message(
-                arbitration_id=f.arbitration_id,
-                data=f.data,
-                is_extended_id=False,
-                is_fd=f.is_fd,
-                bitrate_switch=f.is_fd,
-            )
             try:
-                bus.send(frame, timeout=0.01)
+                bus.send(can_message(f), timeout=0.01)
             except can.CanError as exc:
                 raise DisconnectedError(f"{self.url}: send failed: {exc}") from exc
 

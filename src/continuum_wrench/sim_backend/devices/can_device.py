@@ -16,6 +16,7 @@ from typing import Any
 
 import can
 
+from continuum_wrench.actuation.can_backend import can_message
 from continuum_wrench.actuation.can_codec import (
     ID_ACT_SETPOINT,
     ID_HOST_COMMAND,
@@ -96,15 +97,8 @@ class CanDeviceEmulator(DeviceEmulator):
                 self.stats.corrupted += 1
                 ok = False
                 continue
-            frame = can.Message(
-                arbitration_id=f.arbitration_id,
-                data=f.data,
-                is_extended_id=False,
-                is_fd=f.is_fd,
-                bitrate_switch=f.is_fd,
-            )
             try:  # a board never waits for its host: a host that stops reading loses frames
-                bus.send(frame, timeout=0)
+                bus.send(can_message(f), timeout=0)
             except can.CanOperationError as exc:
                 if exc.error_code in _PEER_GONE:
                     self._close_transport()
