@@ -186,3 +186,28 @@ def test_a_bench_run_that_a_fault_stops_exits_3_naming_the_fault(tmp_path, capsy
     line = _one_line(capsys)
     # the injected DRIVER fault, or on a loaded machine the board's watchdog before it
     assert "move aborted" in line and "fault" in line.lower(), line
+
+
+HUGE = "1" + "0" * 400  # a whole number too large for a float
+
+
+@pytest.mark.parametrize(
+    ("argv", "name"),
+    [
+        (["sim", "serve", "--serial", "--segments", HUGE], "--segments"),
+        (["sim", "serve", "--serial", "--baud", HUGE], "--baud"),
+    ],
+)
+def test_a_whole_number_too_large_for_a_float_is_refused_naming_the_option(capsys, argv, name):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    assert f"argument {name}" in _one_line(capsys)
+
+
+def test_a_scenario_number_too_large_for_a_float_is_refused_naming_the_key(tmp_path, capsys):
+    scenario = tmp_path / "big.toml"
+    scenario.write_text(f"[faults]\nheartbeat_gap_at_s = 1\nheartbeat_gap_s = {HUGE}\n")
+    assert main(["sim", "serve", "--serial", "--scenario", str(scenario), "--seconds", "1"]) == 2
+    line = _one_line(capsys)
+    assert "heartbeat_gap_s" in line and "401-digit" in line, line

@@ -74,7 +74,7 @@ def number_type(
             value = int(text) if integer else float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
-        if not math.isfinite(value):
+        if not integer and not math.isfinite(value):  # ints are exact (and may be huge)
             raise argparse.ArgumentTypeError(f"{text!r} is not finite: it {rule}")
         below = value <= lo if lo_open else value < lo
         if below or value > hi:

@@ -152,7 +152,12 @@ def _num(
     v = data[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise BadValueError(f"{where} {key} = {v!r}: must be {what}")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:  # a whole number too large for a float
+        raise BadValueError(
+            f"{where} {key} = a {len(str(v))}-digit number: must be {what}"
+        ) from None
     if not math.isfinite(v) or (v <= lo if lo_open else v < lo) or v > hi:
         raise BadValueError(f"{where} {key} = {v!r}: must be {what}")
     return v
