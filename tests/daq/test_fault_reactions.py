@@ -481,3 +481,32 @@ def test_a_backbone_force_over_the_teleop_hard_limit_holds_after_hard_limit_samp
     assert svc.supervisor.holding and "TELEOP_FORCE_HARD_LIMIT" in svc.supervisor.reasons
     assert state is not LifecycleState.ENABLED
     print(f"\nover-force: held on sample {trigger - first + 1} over the limit: {text}")
+
+
+def test_a_tare_needs_motion_disabled_and_a_cancelled_tare_changes_nothing():
+    """The cells are not zeroed while something could move the robot; a tare nobody waits
+    for any more leaves the calibration as it was and frees the service."""
+
+    async def script(svc, b, tap):
+        r: dict[str, Any] = {}
+        with pytest.raises(SafetyError, match="motion is enabled"):
+            await svc.tare(20)  # the harness enabled motion
+        await b.disable()
+        before = b.calibration
+        task = asyncio.create_task(svc.tare(10_000))  # ten seconds of samples
+        n = tap.n
+        await tap.until(lambda: tap.n > n + 20)
+        r["taring"] = svc.taring
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        n = tap.n
+        await tap.until(lambda: tap.n > n + 20)
+        r["taring_after"] = svc.taring
+        r["unchanged"] = b.calibration is before
+        r["tare"] = await svc.tare(20)  # the service is free again
+        return r
+
+    _svc, tap, r = _run(script, bend=False)
+    assert r["taring"] and not r["taring_after"] and r["unchanged"]
+    assert "TARE" in tap.codes()

@@ -485,15 +485,15 @@ async def _run(o: RunOptions) -> dict[str, Any]:
     summary["backend"] = setup.url
     summary["record"] = str(o.record_path) if o.record_path else None
     summary["scenario_t0_ns"] = setup.t0_ns if setup.scenario is not None else None
-    summary["failure"] = run_failure(summary, stamps.first_failure)
+    summary["failure"] = run_failure(summary, stamps.failure_texts)
     if o.stats_json_path is not None:
         write_stats(o.stats_json_path, summary)
     return summary
 
 
 #: events that mean the run failed, not only held motion: the link or the board is lost or
-#: faulted, the recording is incomplete, the load cells cannot be trusted, a requested
-#: operation failed (the command line exits 3 on them, ``EXIT_FAILED``)
+#: faulted, the recording is incomplete, the load cells cannot be trusted (the command
+#: line exits 3 on them, ``EXIT_FAILED``)
 FAILURE_CODES = frozenset(
     (
         "DISCONNECTED",
@@ -502,18 +502,21 @@ FAILURE_CODES = frozenset(
         "CONTROLLER_ERROR",
         "RECORDING_FAILED",
         "LOAD_CELL_STUCK",
-        "TARE_FAILED",
     )
 )
 
 
-def run_failure(summary: Mapping[str, Any], first_failure: str | None = None) -> str | None:
+def run_failure(
+    summary: Mapping[str, Any], texts: Mapping[str, str] | None = None
+) -> str | None:
     """One line saying why a finished run failed, or None if it did not (issue 14: a run
-    whose move aborted or that ended in a fault must not look like a success)."""
+    whose move aborted or that ended in a fault must not look like a success). ``texts``:
+    the last event text of each code, for the line."""
     error = summary.get("move_error")
     held = [str(c) for c in summary.get("hold_reasons") or ()]
     failed = [c for c in held if c in FAILURE_CODES]
-    why = f" ({' '.join(first_failure.split())})" if first_failure else ""
+    text = (texts or {}).get(failed[0]) if failed else None
+    why = f" ({failed[0]}: {' '.join(text.split())})" if text else ""
     if error and error != "CancelledError":  # cancelled: the run ended before the move did
         cause = why or (f" (held: {', '.join(held)})" if held else "")
         return f"the move to --psi-deg failed: {' '.join(str(error).split())}{cause}"
@@ -524,21 +527,17 @@ def run_failure(summary: Mapping[str, Any], first_failure: str | None = None) ->
 
 class _LastStamp:
     """In-loop sink that remembers the newest sample stamp published (one assignment) and
-    the text of the first event that makes the run a failure (:data:`FAILURE_CODES`)."""
+    the last text of each event that makes a run a failure (:data:`FAILURE_CODES`)."""
 
     def __init__(self) -> None:
         self.stamp_ns = 0
-        self.first_failure: str | None = None
+        self.failure_texts: dict[str, str] = {}
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         if topic == "/timing":
             self.stamp_ns = stamp_ns
-        elif (
-            topic == "/events"
-            and self.first_failure is None
-            and record.get("code") in FAILURE_CODES
-        ):
-            self.first_failure = f"{record['code']}: {record.get('text', '')}"
+        elif topic == "/events" and record.get("code") in FAILURE_CODES:
+            self.failure_texts[str(record["code"])] = str(record.get("text", ""))
 
     def close(self) -> None:
         return None

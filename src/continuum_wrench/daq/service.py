@@ -260,7 +260,8 @@ class AcquisitionService:
         ``TARE`` event with the mean counts and the old and new ``tare_n``. A tare is what
         clears a stuck load cell's latch (``LOAD_CELL_STUCK``); the hold then needs a
         reset, as every hold. Refused (SafetyError) while a planned move runs, while
-        another tare runs or when the loop is not running, and it fails, changing nothing,
+        another tare runs, while motion is enabled or when the loop is not running (and
+        ``enable`` of teleop waits for its end: ``taring``), and it fails, changing nothing,
         if a channel is stuck or saturated in the window. Returns the new calibration.
         """
         if n_samples < 1:
@@ -271,10 +272,23 @@ class AcquisitionService:
             raise SafetyError("cannot tare during a move: wait for its end")
         if self._tare_acc is not None:
             raise SafetyError("a tare is already running")
+        if self.backend.state is LifecycleState.ENABLED:
+            # a controller could move the robot while its cells are zeroed (a biased zero
+            # for the force limits): a tare needs motion disabled, and enable waits for it
+            raise SafetyError("cannot tare while motion is enabled: disable motion first")
         self._tare_acc = np.zeros(self.backend.n_channels)
         self._tare_n, self._tare_taken = int(n_samples), 0
         self._tare_done = asyncio.get_running_loop().create_future()
-        return await self._tare_done
+        try:
+            return await self._tare_done
+        except asyncio.CancelledError:  # nobody waits for it: it changes nothing
+            self._end_tare()
+            raise
+
+    @property
+    def taring(self) -> bool:
+        """True while a tare takes its samples (motion must not be enabled meanwhile)."""
+        return self._tare_acc is not None
 
     def _tare_step(self, sample: Any) -> list[SupervisorEvent]:
         """One sample of a running tare; at its end the new calibration and the events."""

@@ -60,6 +60,8 @@ class TeleopSession:
     async def enable(self) -> None:
         """Local enable: motion enabled on the backend, teleop ARMED (deadman press engages)."""
         backend = self.service.backend
+        if self.service.taring:
+            raise SafetyError("a tare is taking its samples: enable after it")
         if self.service.supervisor.holding:
             raise SafetyError(
                 f"motion is held ({', '.join(self.service.supervisor.reasons)}); reset first"
@@ -87,8 +89,8 @@ class TeleopSession:
         """Re-zero the load cells on the next samples (robot unloaded and at rest).
 
         What clears a stuck load cell's latch (``LOAD_CELL_STUCK``); the hold then needs
-        ``reset``. Refused while the local enable is given (the master could move the
-        robot during the window)."""
+        ``reset``. Refused while the local enable is given or motion is enabled (the master
+        could move the robot during the window); ``enable`` waits for its end."""
         if self.controller.local_enable:
             raise SafetyError("withdraw the local enable (disable) before a tare")
         await self.service.tare()
