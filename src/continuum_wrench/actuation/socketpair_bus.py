@@ -170,15 +170,19 @@ class SocketPairBus(can.BusABC):
             raise can.CanInitializationError(
                 f"socketpair: fd {fileno} is not an AF_UNIX SOCK_SEQPACKET socket"
             )
-        sock.setblocking(False)
-        _stamp_on_send(sock)
-        self._sock = sock
-        self.fd_enabled = fd
-        self.malformed = 0
-        self._peer_reset = False
-        self.channel_info = f"socketpair fd {fileno}"
-        self.channel = fileno
-        super().__init__(channel=fileno, can_filters=can_filters, **kwargs)
+        try:
+            sock.setblocking(False)
+            _stamp_on_send(sock)
+            self._sock = sock
+            self.fd_enabled = fd
+            self.malformed = 0
+            self._peer_reset = False
+            self.channel_info = f"socketpair fd {fileno}"
+            self.channel = fileno
+            super().__init__(channel=fileno, can_filters=can_filters, **kwargs)
+        except BaseException:
+            sock.detach()  # the bus owns the descriptor only once it exists
+            raise
 
     def fileno(self) -> int:
         return self._sock.fileno()
