@@ -173,3 +173,28 @@ def test_samples_carry_the_links_receive_time_on_the_host_clock(url):
     # the monotonic clock, as stamp_ns (not the wall clock python-can stamps with)
     assert all(0 <= w < 1_000_000_000 for w in waits)
     assert sorted(s.wire_ns for s in samples) == [s.wire_ns for s in samples]
+
+
+@pytest.mark.parametrize("url", ["sim://", "sim+serial://"])
+def test_an_open_cancelled_while_the_board_starts_leaves_no_board_running(url):
+    async def main():
+        b = open_backend(url)
+        task = asyncio.create_task(b.open())
+        for _ in range(20_000):  # bounded: until the board's process exists
+            if b.board is not None and b.board.pid is not None:
+                break
+            await asyncio.sleep(0.0005)
+        pid = b.board.pid if b.board is not None else None
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return pid, b.board
+
+    pid, board = asyncio.run(main())
+    assert pid is not None, "the board's process never started"
+    assert board is None  # stopped and released by the cancelled open
+    for _ in range(200):  # bounded: the stopped board exits
+        if not _alive(pid):
+            break
+        time.sleep(0.05)
+    assert not _alive(pid)

@@ -197,6 +197,20 @@ class _SimMixin:
             self.board.stop()
             self.board = None
 
+    async def _start_board(self, board: BoardProcess) -> dict[str, Any]:
+        """Start ``board`` in a thread; if that is cancelled (Ctrl-C while it starts) or
+        fails, wait for the thread (it may still be handing descriptors to the fork server)
+        and stop what it started, so that no board outlives an open that did not finish."""
+        self.board = board
+        start = asyncio.ensure_future(asyncio.to_thread(board.start))
+        try:
+            return await asyncio.shield(start)
+        except BaseException:
+            with contextlib.suppress(BaseException):
+                await asyncio.wait({start})
+            self._stop_board()
+            raise
+
 
 def _in_process(in_process: bool | None, record: bool, emu: Mapping[str, Any], sim: Any) -> bool:
     """Auto: the board runs in this process only when asked for something that needs it."""
@@ -248,7 +262,7 @@ class SimCanBackend(_SimMixin, CanBackend):
             host_end, board_end = socket_pair()
             self.channel = str(host_end.detach())  # the host's bus owns it from here on
             try:
-                self.board = BoardProcess(
+                board = BoardProcess(
                     "can",
                     self.config.n_segments,
                     self._sim_options,
@@ -256,7 +270,7 @@ class SimCanBackend(_SimMixin, CanBackend):
                     bus_fd=board_end.fileno(),
                     fd=self.fd,
                 )
-                await asyncio.to_thread(self.board.start)
+                await self._start_board(board)
             except BaseException:
                 os.close(int(self.channel))
                 raise
@@ -310,14 +324,14 @@ class SimSerialBackend(_SimMixin, SerialBackend):
             self.port = self.emulator.path
             self.emulator.start()
         else:
-            self.board = BoardProcess(
+            board = BoardProcess(
                 "serial",
                 self.config.n_segments,
                 self._sim_options,
                 {"spin_s": CHILD_SPIN_S},
                 baud=self.baud,
             )
-            info = await asyncio.to_thread(self.board.start)
+            info = await self._start_board(board)
             self.port = info["path"]
         try:
             await super()._open_link()
