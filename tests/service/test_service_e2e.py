@@ -427,7 +427,12 @@ def test_a_short_move_ends_on_the_goal_whatever_the_setpoint_slot():
 
         seen["task"] = asyncio.get_running_loop().create_task(watch())
 
-    summary = _run(backend_url="sim://", duration_s=2.0, psi_deg=goal_deg, on_start=on_start)
+    # the board's 50 ms watchdog is not under test here: a loaded CI machine tripped it
+    relaxed = {"device": {"host_heartbeat_timeout_s": 2.0}}
+    summary = _run(
+        backend_url="sim://", duration_s=2.0, psi_deg=goal_deg, on_start=on_start,
+        scenario=relaxed,
+    )  # fmt: skip
     assert summary["move_error"] is None
     enc = seen["encoder"]
     goal_q = RobotModel.reference().joint_values(np.radians(goal_deg))
