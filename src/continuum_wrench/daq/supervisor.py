@@ -128,7 +128,6 @@ class Supervisor:
     _invalid_run: int = 0
     _invalid_reported: bool = False
     _saturated_reported: bool = False
-    _overrun_reported: bool = False
     _seen: int = 0
     counts: dict[str, int] = field(default_factory=dict)
 
@@ -193,9 +192,7 @@ class Supervisor:
             and warm
             and not self.holding  # already held (disabling motion itself makes samples wait)
             and now_ns - stamp_ns > self.config.overrun_budget_s * 1e9
-            and not self._overrun_reported
         ):
-            self._overrun_reported = True
             age_ms = (now_ns - stamp_ns) * 1e-6
             out.append(
                 self._event(
@@ -290,7 +287,6 @@ class Supervisor:
         reasons = ", ".join(self.reasons) or "none"
         self._invalid_reported = False
         self._saturated_reported = False
-        self._overrun_reported = False
         if self.stuck_latched:
             self.holding = True
             self.reasons = [r for r in self.reasons if r in TARE_LATCHED] or ["LOAD_CELL_STUCK"]
