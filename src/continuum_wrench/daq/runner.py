@@ -365,13 +365,11 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             return
         if isinstance(exc, RecordingStoppedError):
             # the service's own fault path: event + latched hold + motion disabled
-            service._fault("RECORDING_FAILED", f"{name}: {exc}")
-            holds.append(loop.create_task(service._hold_motion()))
+            service.fault("RECORDING_FAILED", f"{name}: {exc}")
+            holds.append(loop.create_task(service.disable_motion()))
         else:
             service.stats.sink_errors += 1
-            service._publish_event(
-                service.supervisor.info(service.clock(), "SINK_ERROR", f"{name}: {exc!r}")
-            )
+            service.report("SINK_ERROR", f"{name}: {exc!r}")
 
     holds: list[asyncio.Task[None]] = []
     sinks: list[QueuedSink | IdleTimeSink] = []
@@ -506,9 +504,7 @@ FAILURE_CODES = frozenset(
 )
 
 
-def run_failure(
-    summary: Mapping[str, Any], texts: Mapping[str, str] | None = None
-) -> str | None:
+def run_failure(summary: Mapping[str, Any], texts: Mapping[str, str] | None = None) -> str | None:
     """One line saying why a finished run failed, or None if it did not (issue 14: a run
     whose move aborted or that ended in a fault must not look like a success). ``texts``:
     the last event text of each code, for the line."""

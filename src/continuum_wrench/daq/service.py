@@ -577,6 +577,38 @@ class AcquisitionService:
             else:
                 fut.set_exception(error)
 
+    # ------------------------------------------------------------------ public control
+    @property
+    def holding(self) -> bool:
+        """Whether the supervisor holds motion (a fault or an operator hold)."""
+        return self.supervisor.holding
+
+    @property
+    def hold_reasons(self) -> list[str]:
+        """The codes of the events that hold motion (empty when not holding)."""
+        return list(self.supervisor.reasons)
+
+    def report(self, code: str, text: str) -> None:
+        """Publish an informational event on ``/events`` (it does not hold)."""
+        self._publish_event(self.supervisor.info(self.clock(), code, text))
+
+    def fault(self, code: str, text: str) -> None:
+        """Report a fault: an ERROR event on ``/events`` that holds motion until reset."""
+        self._fault(code, text)
+
+    def reset(self) -> str:
+        """The operator's reset: clears the hold (a stuck cell stays latched until a re-tare).
+
+        Returns the event's text. Nothing else clears a hold: no fault resumes by itself.
+        """
+        ev = self.supervisor.reset(self.clock())
+        self._publish_event(ev)
+        return ev.text
+
+    async def disable_motion(self) -> None:
+        """Disable motion on the board (the safe state a hold leads to); idempotent."""
+        await self._hold_motion()
+
     async def _hold_motion(self) -> None:
         """Hold = disable motion on the board (safe state); idempotent."""
         if self.backend.state is LifecycleState.ENABLED:
