@@ -308,9 +308,10 @@ def _feedback(h):
 
 def test_force_feedback_scaled_rotated_filtered_clamped_and_zeroed_when_invalid():
     wrench = np.array([0.2, -0.1, 0.05, 0.0, 0.0, 0.0])
+    hung = {"on": False}  # hung after the engage (the engage tares what is there before)
 
     def forces(q):
-        return MODEL.backbone_forces(MODEL.configuration(q), wrench)
+        return MODEL.backbone_forces(MODEL.configuration(q), wrench if hung["on"] else 0 * wrench)
 
     cfg = TeleopConfig.from_mapping(
         {
@@ -321,10 +322,11 @@ def test_force_feedback_scaled_rotated_filtered_clamped_and_zeroed_when_invalid(
     valid = {"v": True}
     h = Harness(cfg, forces=forces, valid=lambda: valid["v"])
     h.engage()
+    hung["on"] = True
     for _ in range(150):
         h.pose()
         h.cycle()
-    fbs = [f for f in _feedback(h) if f.flags & 2]  # from the first coupled cycle on
+    fbs = [f for f in _feedback(h) if f.flags & 2][1:]  # from the first loaded cycle on
     assert all(isinstance(f, Feedback) and f.session == h.session for f in fbs)
     m = cfg.motion.master_rotation()
     want = 2.0 * (m.T @ wrench[:3])
@@ -339,13 +341,60 @@ def test_force_feedback_scaled_rotated_filtered_clamped_and_zeroed_when_invalid(
     # clamp
     cfg2 = TeleopConfig.from_mapping({"feedback": {"force_scale": 50.0, "max_force_n": 1.5}})
     h2 = Harness(cfg2, forces=forces)
+    hung["on"] = False
     h2.engage()
+    hung["on"] = True
     for _ in range(150):
         h2.pose()
         h2.cycle()
     f = np.array(_feedback(h2)[-1].force_n)
     assert np.linalg.norm(f) == pytest.approx(1.5)
     assert np.allclose(f / np.linalg.norm(f), wrench[:3] / np.linalg.norm(wrench[:3]))
+
+
+def test_the_feedback_is_tared_at_each_engage_not_at_hold_or_clutch():
+    """The wrench estimated at rest while ARMED reads zero after the press (an F/T tare):
+    a bias there before the engage is not felt, a load hung after it is, whole; a
+    HOLD -> ENGAGED (stale commands) and a clutch release keep the tare (the robot may
+    be touching something); a release and a new press re-tare; tare_window_s = 0 never."""
+    bias = np.array([0.05, 0.12, -0.16, 0.0, 0.0, 0.0])  # the users' 0.2 N at rest
+    load = np.array([0.0, -0.1, 0.0, 0.0, 0.0, 0.0])
+    on = {"load": False}
+
+    def forces(q):
+        w = bias + (load if on["load"] else 0.0)
+        return MODEL.backbone_forces(MODEL.configuration(q), w)
+
+    def settled(h, n=300, **kw):
+        for _ in range(n):
+            h.pose(**kw)
+            h.cycle()
+        return np.array(_feedback(h)[-1].force_n)
+
+    h = Harness(forces=forces)
+    h.ctl.enable()
+    settled(h, 200, deadman=False)  # ARMED at rest: the tare's window
+    h.pose(deadman=True)
+    h.cycle()
+    assert "TELEOP_TARE" in h.codes()
+    assert np.allclose(h.ctl.feedback_tare[:3], bias[:3], atol=1e-6)
+    assert np.linalg.norm(settled(h)) < 1e-6  # nothing touching: nothing felt
+    on["load"] = True
+    assert np.allclose(settled(h), load[:3], atol=1e-5)  # the load, whole
+    h.run(40)  # no commands: HOLD
+    assert h.ctl.state is State.HOLD
+    assert np.allclose(settled(h), load[:3], atol=1e-5)  # ENGAGED again, same tare
+    settled(h, 20, clutch=True)
+    assert np.allclose(settled(h), load[:3], atol=1e-5)  # clutch released, same tare
+    assert h.codes().count("TELEOP_TARE") == 1
+    settled(h, 200, deadman=False)  # released: ARMED with the load on
+    h.pose(deadman=True)
+    h.cycle()
+    assert h.codes().count("TELEOP_TARE") == 2
+    assert np.linalg.norm(settled(h)) < 1e-5  # the new press tares the load out
+    off = Harness(TeleopConfig.from_mapping({"feedback": {"tare_window_s": 0.0}}), forces=forces)
+    off.engage()
+    assert np.allclose(settled(off), (bias + load)[:3], atol=1e-5)
 
 
 def test_feedback_is_zero_when_not_coupled_and_sent_at_the_configured_rate():

@@ -121,6 +121,9 @@ class FeedbackConfig:
     max_torque_nm: float = 0.2  # clamp of |M| sent
     rate_hz: float = 0.0  # 0: every cycle
     hold_on_invalid_estimate: bool = True  # coupled motion counts as force-fed (daq.control)
+    #: at each engage (ARMED -> ENGAGED, a deadman press) the wrench estimated at rest just
+    #: before it reads zero, as an F/T sensor is tared; 0 disables the tare
+    tare_window_s: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -227,6 +230,7 @@ def _feedback(t: Mapping[str, Any], where: str) -> FeedbackConfig:
         "max_force_n": (0.0, 1e3),
         "max_torque_nm": (0.0, 1e3),
         "rate_hz": (0.0, 1e5),
+        "tare_window_s": (0.0, 60.0),
     }
     schema.check_keys(t, where, (), ("hold_on_invalid_estimate", *ranges))
     hold = schema.boolean(t, "hold_on_invalid_estimate", where, d.hold_on_invalid_estimate)

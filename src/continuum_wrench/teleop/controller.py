@@ -41,6 +41,7 @@ import numpy as np
 
 from continuum_wrench.actuation.limits import CommandLimits, MotionState, check_setpoints
 from continuum_wrench.actuation.messages import SEQ_MODULUS
+from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import ControlInput, ControlOutput
 from continuum_wrench.daq.motion import bend_vectors
 from continuum_wrench.errors import CommandError
@@ -74,6 +75,8 @@ from continuum_wrench.teleop.safety import (
 __all__ = ["TeleopController"]
 
 STATUS_EVERY = 10  # cycles between /teleop/status records (and every transition)
+#: states in which the controller commands nothing once the setpoints are at rest
+_IDLE = (State.DISABLED, State.ARMED, State.FAULT)
 
 
 @dataclass
@@ -163,6 +166,10 @@ class TeleopController:
         self._refusing: dict[str, int] = {}
         # feedback
         self._filt = np.zeros(6)
+        #: the tare subtracted from the feedback (master frame, scaled), set at each engage
+        self.feedback_tare = np.zeros(6)
+        self._bias = self.feedback_tare
+        self._rest: np.ndarray | None = None  # mean wrench while ARMED (the next tare)
         self._fb_seq = 0
         self._fb_last_ns = 0
         self.feedback_sent = 0
@@ -257,7 +264,8 @@ class TeleopController:
                 self._hard_run = 0
         # motion: (re)start from the measured positions whenever the controller did not
         # command the last sample (a planned move ran, motion was disabled) or is at rest
-        # without commanding (DISABLED, ARMED)
+        # without commanding (DISABLED, ARMED); done at the next motion update (an idle
+        # cycle only notes it: re-deriving the pose every cycle cost the loop ~100 us)
         if (
             not inp.enabled
             or inp.holding
@@ -266,14 +274,14 @@ class TeleopController:
         ):
             self._init = False
         self._last_seq = inp.seq
-        if not self._init:
-            self._initialise(inp)
         coupled = (
             self.state is State.ENGAGED
             and latest is not None
             and latest.cmd.deadman
             and not latest.cmd.clutch
         )
+        if old is State.ARMED and self.state is State.ENGAGED:
+            events.append(self._tare(coupled))
         setpoints = None
         period = self._ctl_period_ns
         if (
@@ -286,16 +294,26 @@ class TeleopController:
             if period and self._last_motion_ns is not None:
                 mdt = min(max((now - self._last_motion_ns) * 1e-9, 1e-6), 0.05)
             self._last_motion_ns = now
-            psi_c = self._psi(self._u)
-            psi_e = bend_floor(psi_c, math.radians(self.cfg.motion.min_bend_deg))
-            rc, pc, jac = self.kin.pose_and_jacobian(psi_e, jacobian=coupled)
-            if not np.array_equal(psi_e, psi_c):
-                rc, pc, _ = self.kin.pose_and_jacobian(psi_c, jacobian=False)
-            if coupled:
-                assert latest is not None
-                self._update_target(latest.cmd, pc, rc, mdt)
-            self._coupled = coupled
-            setpoints = self._motion(inp, coupled, pc, rc, psi_e, jac, mdt, events)
+            if self.state in _IDLE and not coupled and (not self._init or not np.any(self._v)):
+                # at rest and not commanding: no pose, no step (the board keeps its last
+                # setpoint; the start is re-derived when motion resumes); only a refusal
+                # episode still open is closed
+                self._init = False
+                self._coupled = False
+                self._episodes({}, events)
+            else:
+                if not self._init:
+                    self._initialise(inp)
+                psi_c = self._psi(self._u)
+                psi_e = bend_floor(psi_c, math.radians(self.cfg.motion.min_bend_deg))
+                rc, pc, jac = self.kin.pose_and_jacobian(psi_e, jacobian=coupled)
+                if not np.array_equal(psi_e, psi_c):
+                    rc, pc, _ = self.kin.pose_and_jacobian(psi_c, jacobian=False)
+                if coupled:
+                    assert latest is not None
+                    self._update_target(latest.cmd, pc, rc, mdt)
+                self._coupled = coupled
+                setpoints = self._motion(inp, coupled, pc, rc, psi_e, jac, mdt, events)
             if setpoints is not None and latest is not None:
                 self.setpoint_command_recv_ns = latest.recv_ns
             if self.state in (State.ENGAGED, State.HOLD):
@@ -499,15 +517,26 @@ class TeleopController:
     ) -> np.ndarray | None:
         f = self.cfg.feedback
         est = inp.estimate
-        if est.valid and coupled:
+        if est.valid and (coupled or self.state is State.ARMED):
             w = np.concatenate(
                 [
                     f.force_scale * (self._M.T @ est.force_n),
                     f.torque_scale * (self._M.T @ est.torque_nm),
                 ]
             )
+        else:
+            w = None
+        if w is not None and self.state is State.ARMED and f.tare_window_s > 0:
+            # the wrench at rest before a press: the tare of the next engage (_tare)
+            if self._rest is None:
+                self._rest = w.copy()
+            else:
+                self._rest = self._rest + (1.0 - math.exp(-dt / f.tare_window_s)) * (w - self._rest)
+        elif self.state is not State.ENGAGED:
+            self._rest = None
+        if w is not None and coupled:
             alpha = 1.0 - math.exp(-2.0 * math.pi * f.cutoff_hz * dt)
-            self._filt = self._filt + alpha * (w - self._filt)
+            self._filt = self._filt + alpha * (w - self._bias - self._filt)
         else:
             self._filt = np.zeros(6)
         out = self._filt.copy()
@@ -539,6 +568,24 @@ class TeleopController:
         self.send(data, latest.addr)
         self.feedback_sent += 1
         return out
+
+    def _tare(self, coupled: bool) -> tuple[str, str, str]:
+        """Tare the feedback at an engage (a deadman press from ARMED), as an F/T sensor is
+        tared: the wrench estimated at rest while ARMED (a mean over ``tare_window_s``)
+        reads zero until the next engage. Not at HOLD -> ENGAGED or a clutch release: the
+        robot may be touching something then."""
+        f = self.cfg.feedback
+        rest = self._rest if f.tare_window_s > 0 else None
+        self._bias = self.feedback_tare = np.zeros(6) if rest is None else rest.copy()
+        self._rest = None
+        g = np.round(self._bias[:3] / G0 * 1e3, 2).tolist()
+        why = "" if rest is not None else " (no valid estimate at rest: none subtracted)"
+        return (
+            "info",
+            "TELEOP_TARE",
+            f"feedback tared at engage: force {g} g, torque "
+            f"{np.round(self._bias[3:] * 1e3, 3).tolist()} mN m subtracted{why}",
+        )
 
     # ------------------------------------------------------------------ records
     def _transition_event(self, old: State, new: State, evs: list[Any]) -> tuple[str, str, str]:
