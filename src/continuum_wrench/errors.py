@@ -18,7 +18,8 @@ generic callers can catch them the usual way::
     │   ├── UnknownKeyError                a key the schema does not know
     │   ├── MissingKeyError                a required key is absent
     │   ├── BadValueError                  wrong type, unit or value for a known key
-    │   └── KeyFileError                   a pre-shared key file: missing, malformed or too open
+    │   ├── KeyFileError                   a pre-shared key file: missing, malformed or too open
+    │   └── CalibrationMismatchError       a calibration fitted for another robot or board
     ├── EstimationError                    the estimator cannot produce a wrench
     ├── ConvergenceError                   a numerical solver (the Cosserat plant) did not converge
     ├── ProtocolError                      a frame or datagram that does not decode
@@ -101,6 +102,12 @@ class BadValueError(ConfigError):
 class KeyFileError(ConfigError):
     """A pre-shared key file that is missing, malformed, or readable by other users
     (the message names the file and the fix, ``chmod 600 FILE``)."""
+
+
+class CalibrationMismatchError(ConfigError):
+    """A calibration file whose ``[identity]`` names another robot (model digest) or another
+    load-cell board (ID, counts per newton) than the one it is applied to; the message names
+    both sides and the way to apply it anyway (``--force``). A refusal: exit status 2."""
 
 
 class EstimationError(ContinuumWrenchError):

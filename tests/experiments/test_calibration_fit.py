@@ -48,8 +48,12 @@ def test_recovers_table_ii_corrections_within_uncertainty():
     offset = 2048 + 2 * rng.standard_normal(9)
     fit_s = _samples(truth, FIT, rng, gain, offset, 0.05, "K")
     held = _samples(truth, HELD, rng, gain, offset, 0.05, "C")
-    res = fit_calibration(IDEAL, fit_s, 1 / 200, 2048.0, ("kappa", "theta_c", "gain"))
-    assert res.success
+    # four configurations identify all 15 parameters; data_std: this data's error floor
+    # (0.05 counts of noise, residual std about 0.005 g), so the prior barely weighs
+    res = fit_calibration(
+        IDEAL, fit_s, 1 / 200, 2048.0, ("kappa", "theta_c", "gain"), data_std=0.01
+    )
+    assert res.success and res.rank == 15 and not res.at_bound
     true_k = [s.kappa for s in truth.segments]
     true_t = [s.theta_c_rad for s in truth.segments]
     for t in range(3):
@@ -80,6 +84,69 @@ def test_offsets_from_untared_residuals():
     res = fit_calibration(corrected, samples, 1 / 200, 2048.0, ("offset",))
     err = np.abs(res.offset_counts - offset)
     assert np.all(err <= np.maximum(4 * res.std, 0.05)), (err, res.std)
+
+
+NO_PRIOR = {"kappa": math.inf, "theta_c": math.inf, "gain": math.inf}
+
+
+@pytest.fixture(scope="module")
+def two_configs():
+    """The bench's case: C1, C2 fitted and C3 held out, 100 counts/N, 0.5 counts of noise;
+    the truth's mass is a model error that the gains can absorb on the fitted
+    configurations only."""
+    rng = np.random.default_rng(3)
+    truth = truth_robot()
+    gain = 100.0 * (1 + 0.005 * rng.standard_normal(9))
+    offset = 2048 + 2 * rng.standard_normal(9)
+    fit_s = _samples(truth, HELD[:2], rng, gain, offset, 0.5, "C")
+    held = _samples(truth, HELD[2:], rng, gain, offset, 0.5, "H")
+    wa = np.array([s.applied_wrench for s in held])
+    before = sensed_wrenches(IDEAL, held, 1 / 100, 2048.0) - wa
+    return fit_s, held, wa, before
+
+
+def _held_out_std(res, held, wa):
+    err = sensed_wrenches(fitted_model(IDEAL, res), held, res.gain_n_per_count, 2048.0) - wa
+    return np.std(err[:, :3]) * 1e3 / G0, np.std(err[:, 3:]) * 1e3  # g, mN m
+
+
+def test_unidentified_gains_are_held_by_the_prior_not_sent_to_a_bound(two_configs):
+    fit_s, held, wa, before = two_configs
+    f0, m0 = np.std(before[:, :3]) * 1e3 / G0, np.std(before[:, 3:]) * 1e3
+    groups = ("kappa", "theta_c", "gain")
+    free = fit_calibration(IDEAL, fit_s, 1 / 100, 2048.0, groups, prior_std=NO_PRIOR)
+    f_free, _ = _held_out_std(free, held, wa)
+    assert free.at_bound and f_free > f0  # the failure of the issue: bounds, held-out worse
+    res = fit_calibration(IDEAL, fit_s, 1 / 100, 2048.0, groups)
+    f1, m1 = _held_out_std(res, held, wa)
+    assert res.at_bound == () and res.rank < len(res.values)
+    assert f1 < 0.2 * f0 and m1 < 0.2 * m0 and f1 < 0.5, (f0, f1, m0, m1)
+    assert np.all(np.abs(res.gain_n_per_count * 100 - 1) < 0.02)  # within 2 prior sigmas
+    # the prior's std is reported per parameter, gains in N/count as the values
+    assert res.prior_std[res.names.index("gain_1")] == pytest.approx(0.01 / 100)
+    assert res.prior_std[res.names.index("theta_c_1")] == pytest.approx(math.radians(10))
+    corr = res.correlation
+    assert np.allclose(corr, corr.T) and np.allclose(np.diag(corr), 1.0)
+    assert np.all(np.abs(corr) <= 1.0 + 1e-9)
+
+
+def test_a_prior_pulls_toward_the_nominal_values(two_configs):
+    fit_s, _, _, _ = two_configs
+    tight = fit_calibration(IDEAL, fit_s, 1 / 100, 2048.0, ("kappa",), prior_std={"kappa": 1e-4})
+    loose = fit_calibration(IDEAL, fit_s, 1 / 100, 2048.0, ("kappa",), prior_std={"kappa": 10.0})
+    assert np.all(np.abs(tight.kappa - 1.0) < 0.5 * np.abs(loose.kappa - 1.0)), (
+        tight.kappa,
+        loose.kappa,
+    )
+
+
+def test_bad_prior_and_data_std():
+    with pytest.raises(InputError, match="prior_std for unknown"):
+        fit_calibration(IDEAL, [], 1 / 200, 2048.0, ("kappa",), prior_std={"kapa": 0.1})
+    with pytest.raises(InputError, match="fixes the group"):
+        fit_calibration(IDEAL, [], 1 / 200, 2048.0, ("kappa",), prior_std={"kappa": 0.0})
+    with pytest.raises(InputError, match="data_std"):
+        fit_calibration(IDEAL, [], 1 / 200, 2048.0, ("kappa",), data_std=-1.0)
 
 
 def test_bad_groups_and_data():

@@ -12,6 +12,13 @@ keys rejected by name; defaults describe the reference rig. An optional ``[kinem
 table carries fitted kinematic corrections (kappa_t, theta_tc of eqs. 25-26) so that one
 file holds everything ``continuum-wrench calibrate`` fits; the service and replay apply
 them to the estimator's robot model (:meth:`Calibration.apply_kinematics`).
+
+:class:`Calibration` owns the file both ways (:meth:`Calibration.from_toml`,
+:meth:`Calibration.to_toml`, :meth:`Calibration.save`). A fitted file also carries an
+``[identity]`` table (the robot model's digest, the load-cell board's ID and counts per
+newton, the fit's UTC date) and a ``[fit]`` table (what was fitted, uncertainties,
+correlations, held-out statistics); :meth:`Calibration.check_applies` refuses to apply it to
+another robot or board (:class:`~continuum_wrench.errors.CalibrationMismatchError`).
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -33,7 +40,9 @@ from continuum_wrench.actuation.messages import (
 )
 from continuum_wrench.errors import (
     BadValueError,
+    CalibrationMismatchError,
     ConfigError,
+    InputError,
     MissingKeyError,
     NonFiniteError,
     OutOfRangeError,
@@ -41,7 +50,16 @@ from continuum_wrench.errors import (
     UnknownKeyError,
 )
 
-__all__ = ["Calibration", "EncoderScale", "KinematicCorrections", "LoadCellCalibration"]
+__all__ = [
+    "BoardIdentity",
+    "Calibration",
+    "CalibrationIdentity",
+    "EncoderScale",
+    "FitRecord",
+    "HeldOutStats",
+    "KinematicCorrections",
+    "LoadCellCalibration",
+]
 
 
 def _finite(name: str, value: float) -> float:
@@ -213,6 +231,140 @@ class KinematicCorrections:
         return replace(corrected, correction_shape=self.correction_shape)
 
 
+class BoardIdentity(Protocol):
+    """What a board reports of itself (``actuation.messages.DeviceInfo`` has these)."""
+
+    @property
+    def board_id(self) -> int: ...
+
+    @property
+    def counts_per_n(self) -> float: ...
+
+
+def board_name(board_id: int) -> str:
+    """A board ID as people read it: ``0x5A1B``."""
+    return f"0x{int(board_id):04X}"
+
+
+#: relative tolerance on counts per newton when a board is compared with a calibration
+#: (the wire may carry it in single precision)
+COUNTS_PER_N_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class CalibrationIdentity:
+    """The ``[identity]`` table: what a calibration was fitted for, and when.
+
+    ``robot_digest``: ``RobotModel.digest()`` of the robot model; ``board_id`` and
+    ``counts_per_n``: the load-cell board as it reported itself (None: not known when the
+    fit was made); ``fitted_utc``: ISO 8601 UTC date of the fit.
+    """
+
+    robot_digest: str
+    fitted_utc: str
+    board_id: int | None = None
+    counts_per_n: float | None = None
+
+    def __post_init__(self) -> None:
+        d = self.robot_digest
+        if not (isinstance(d, str) and d and all(c in "0123456789abcdef" for c in d)):
+            raise BadValueError(
+                f"calibration [identity] robot_digest must be lower-case hex, got {d!r}"
+            )
+        if not isinstance(self.fitted_utc, str) or not self.fitted_utc:
+            raise BadValueError(
+                f"calibration [identity] fitted_utc must be an ISO 8601 date, got "
+                f"{self.fitted_utc!r}"
+            )
+        if (self.board_id is None) != (self.counts_per_n is None):
+            raise MissingKeyError(
+                "calibration [identity] needs both board_id and counts_per_n, or neither"
+            )
+        if self.board_id is not None and (
+            isinstance(self.board_id, bool)
+            or not isinstance(self.board_id, int)
+            or not 0 <= self.board_id < 2**32
+        ):
+            raise BadValueError(
+                f"calibration [identity] board_id must be an integer in [0, 2^32), got "
+                f"{self.board_id!r}"
+            )
+        if self.counts_per_n is not None:
+            c = self.counts_per_n
+            if isinstance(c, bool) or not isinstance(c, int | float):
+                raise BadValueError(
+                    f"calibration [identity] counts_per_n must be a number, got {c!r}"
+                )
+            if not (math.isfinite(_as_float(c)) and 0.0 < c <= 1e6):
+                raise BadValueError(
+                    f"calibration [identity] counts_per_n = {c!r} is outside (0, 1e+06]"
+                )
+            object.__setattr__(self, "counts_per_n", float(c))
+
+    def board_text(self) -> str:
+        """``board 0x5A1B at 100 counts/N`` (or that no board was recorded)."""
+        if self.board_id is None or self.counts_per_n is None:
+            return "no recorded board"
+        return f"board {board_name(self.board_id)} at {self.counts_per_n:g} counts/N"
+
+
+@dataclass(frozen=True)
+class HeldOutStats:
+    """Error statistics (sensed - applied) of one held-out configuration after the fit, or
+    of all of them (``config`` = ``"*"``): mean and std over the force components in grams,
+    over the moment components in mN m."""
+
+    config: str
+    force_std_g: float
+    force_mean_g: float
+    moment_std_mNm: float
+    moment_mean_mNm: float
+
+
+@dataclass(frozen=True)
+class FitRecord:
+    """The ``[fit]`` table: how the calibration was fitted (a record; nothing reads it back
+    into the conversions).
+
+    ``parameters``/``values``/``std``/``prior_std`` align (theta_c in degrees, gains in
+    N/count, offsets in counts; prior_std 0: no prior); ``correlation`` is their correlation
+    matrix; ``holdout`` the configurations kept out of the fit and ``holdout_stats`` one entry
+    per held-out configuration plus ``"*"`` for all of them; ``warnings`` what the fit's
+    checks found.
+    """
+
+    groups: tuple[str, ...]
+    parameters: tuple[str, ...] = ()
+    values: tuple[float, ...] = ()
+    std: tuple[float, ...] = ()
+    prior_std: tuple[float, ...] = ()
+    correlation: tuple[tuple[float, ...], ...] = ()
+    fitted_configs: tuple[str, ...] = ()
+    holdout: tuple[str, ...] = ()
+    holdout_stats: tuple[HeldOutStats, ...] = ()
+    residual_std: float = math.nan
+    rank: int = 0
+    condition: float = math.nan
+    warnings: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        p = len(self.parameters)
+        for name in ("values", "std", "prior_std"):
+            if len(getattr(self, name)) != p:
+                raise ShapeError(
+                    f"calibration [fit] {name} has {len(getattr(self, name))} values for "
+                    f"{p} parameters"
+                )
+        if self.correlation and (
+            len(self.correlation) != p or any(len(r) != p for r in self.correlation)
+        ):
+            raise ShapeError(f"calibration [fit] correlation must be {p} x {p}")
+
+    def held_out(self, config: str = "*") -> HeldOutStats | None:
+        """The statistics of one held-out configuration (``"*"``: all), if any."""
+        return next((h for h in self.holdout_stats if h.config == config), None)
+
+
 def _kinematics(table: Any, n_segments: int) -> KinematicCorrections:
     if not isinstance(table, Mapping):
         raise BadValueError("[kinematics] must be a table")
@@ -315,6 +467,141 @@ def _numbers(
     return tuple(out) * n if name is not None else tuple(out)
 
 
+_IDENTITY_KEYS = {"robot_digest", "board_id", "counts_per_n", "fitted_utc"}
+_FIT_KEYS = {
+    "groups",
+    "parameters",
+    "values",
+    "std",
+    "prior_std",
+    "correlation",
+    "fitted_configs",
+    "holdout",
+    "holdout_stats",
+    "residual_std",
+    "rank",
+    "condition",
+    "warnings",
+}
+_STATS_KEYS = ("config", "force_std_g", "force_mean_g", "moment_std_mNm", "moment_mean_mNm")
+
+
+def _identity(table: Any) -> CalibrationIdentity:
+    if not isinstance(table, Mapping):
+        raise BadValueError(f"calibration [identity] must be a table, got {table!r}")
+    bad = set(table) - _IDENTITY_KEYS
+    if bad:
+        raise UnknownKeyError(
+            f"unknown key(s) in [identity]: {sorted(bad)} (known: {sorted(_IDENTITY_KEYS)})"
+        )
+    for key in ("robot_digest", "fitted_utc"):
+        if key not in table:
+            raise MissingKeyError(f"missing key {key!r} in calibration [identity]")
+    return CalibrationIdentity(
+        table["robot_digest"],
+        table["fitted_utc"],
+        table.get("board_id"),
+        table.get("counts_per_n"),
+    )
+
+
+def _strings(where: str, v: Any) -> tuple[str, ...]:
+    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+        raise BadValueError(f"calibration {where} must be a list of strings, got {v!r}")
+    return tuple(v)
+
+
+def _floats(where: str, v: Any) -> tuple[float, ...]:
+    """Numbers (nan / inf allowed: an unidentified parameter's std)."""
+    if not isinstance(v, list):
+        raise BadValueError(f"calibration {where} must be a list of numbers, got {v!r}")
+    out = []
+    for i, x in enumerate(v):
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            raise BadValueError(f"calibration {where}[{i}] must be a number, got {x!r}")
+        out.append(_as_float(x))
+    return tuple(out)
+
+
+def _scalar(where: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise BadValueError(f"calibration {where} must be a number, got {v!r}")
+    return _as_float(v)
+
+
+def _fit(table: Any) -> FitRecord:
+    if not isinstance(table, Mapping):
+        raise BadValueError(f"calibration [fit] must be a table, got {table!r}")
+    bad = set(table) - _FIT_KEYS
+    if bad:
+        raise UnknownKeyError(
+            f"unknown key(s) in [fit]: {sorted(bad)} (known: {sorted(_FIT_KEYS)})"
+        )
+    if "groups" not in table:
+        raise MissingKeyError("missing key 'groups' in calibration [fit]")
+    kw: dict[str, Any] = {"groups": _strings("[fit] groups", table["groups"])}
+    for key in ("parameters", "fitted_configs", "holdout", "warnings"):
+        if key in table:
+            kw[key] = _strings(f"[fit] {key}", table[key])
+    for key in ("values", "std", "prior_std"):
+        if key in table:
+            kw[key] = _floats(f"[fit] {key}", table[key])
+    if "correlation" in table:
+        rows = table["correlation"]
+        if not isinstance(rows, list):
+            raise BadValueError(
+                f"calibration [fit] correlation must be a list of rows, got {rows!r}"
+            )
+        kw["correlation"] = tuple(_floats(f"[fit] correlation[{i}]", r) for i, r in enumerate(rows))
+    for key in ("residual_std", "condition"):
+        if key in table:
+            kw[key] = _scalar(f"[fit] {key}", table[key])
+    if "rank" in table:
+        r = table["rank"]
+        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+            raise BadValueError(f"calibration [fit] rank must be a whole number, got {r!r}")
+        kw["rank"] = r
+    if "holdout_stats" in table:
+        entries = table["holdout_stats"]
+        if not isinstance(entries, list):
+            raise BadValueError("calibration [[fit.holdout_stats]] must be an array of tables")
+        stats = []
+        for i, e in enumerate(entries):
+            where = f"[[fit.holdout_stats]] #{i + 1}"
+            if not isinstance(e, Mapping):
+                raise BadValueError(f"calibration {where} must be a table, got {e!r}")
+            extra = set(e) - set(_STATS_KEYS)
+            if extra:
+                raise UnknownKeyError(f"unknown key(s) in calibration {where}: {sorted(extra)}")
+            missing = [k for k in _STATS_KEYS if k not in e]
+            if missing:
+                raise MissingKeyError(f"missing key(s) {missing} in calibration {where}")
+            if not isinstance(e["config"], str):
+                raise BadValueError(f"calibration {where} config must be a string")
+            stats.append(
+                HeldOutStats(e["config"], *(_scalar(f"{where} {k}", e[k]) for k in _STATS_KEYS[1:]))
+            )
+        kw["holdout_stats"] = tuple(stats)
+    return FitRecord(**kw)
+
+
+def _toml_str(v: str) -> str:
+    return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _toml_floats(values: Sequence[float]) -> str:
+    return "[" + ", ".join(_toml_float(v) for v in values) + "]"
+
+
+def _toml_float(v: float) -> str:
+    x = float(v)
+    return "nan" if math.isnan(x) else repr(x)  # repr: bit-exact, 'inf' / '-inf' are TOML
+
+
+def _toml_strings(values: Sequence[str]) -> str:
+    return "[" + ", ".join(_toml_str(v) for v in values) + "]"
+
+
 @dataclass(frozen=True)
 class Calibration:
     """Everything needed to turn wire counts into SI and back, for one rig."""
@@ -322,6 +609,8 @@ class Calibration:
     encoder: EncoderScale = field(default_factory=EncoderScale)
     load_cells: LoadCellCalibration = field(default_factory=LoadCellCalibration)
     kinematics: KinematicCorrections | None = None
+    identity: CalibrationIdentity | None = None
+    fit: FitRecord | None = None
 
     def __post_init__(self) -> None:
         if self.encoder.n_channels != self.load_cells.n_channels:
@@ -352,10 +641,15 @@ class Calibration:
         [load_cells]   gain_n_per_count, offset_counts, tare_n (number or list of 3n)
         [kinematics]   kappa, theta_c_deg (number or list of n), correction_shape
                        ("dead_band" or "smooth"; optional, default dead_band)
+        [identity]     robot_digest, fitted_utc, board_id, counts_per_n (the last two
+                       together or not at all; the whole table optional)
+        [fit]          groups, parameters, values, std, prior_std, correlation,
+                       fitted_configs, holdout, [[fit.holdout_stats]], residual_std, rank,
+                       condition, warnings (a record of the fit; optional)
         """
         if not isinstance(data, Mapping):
             raise BadValueError(f"a calibration must be a table, got {type(data).__name__}")
-        unknown = set(data) - {"encoder", "load_cells", "kinematics"}
+        unknown = set(data) - {"encoder", "load_cells", "kinematics", "identity", "fit"}
         if unknown:
             raise UnknownKeyError(f"unknown calibration section(s): {sorted(unknown)}")
         if not isinstance(n_segments, int) or not 1 <= n_segments <= 16:
@@ -399,9 +693,15 @@ class Calibration:
                     f"calibration [load_cells] gain_n_per_count[{i}] = 0: must be non-zero"
                 )
         kin = _kinematics(data["kinematics"], n_segments) if "kinematics" in data else None
+        ident = _identity(data["identity"]) if "identity" in data else None
+        fit = _fit(data["fit"]) if "fit" in data else None
         try:
             return cls(
-                EncoderScale(n_channels=n, **enc), LoadCellCalibration(n_channels=n, **lc), kin
+                EncoderScale(n_channels=n, **enc),
+                LoadCellCalibration(n_channels=n, **lc),
+                kin,
+                ident,
+                fit,
             )
         except ConfigError:
             raise
@@ -412,3 +712,137 @@ class Calibration:
     def from_toml(cls, path: str | Path, n_segments: int = 3) -> Calibration:
         """Load a calibration TOML file (see :meth:`from_mapping` for the schema)."""
         return cls.from_mapping(schema.load_toml(path, "calibration"), n_segments)
+
+    def to_toml(self, header: str = "") -> str:
+        """The calibration file's text; :meth:`from_mapping` reads it back to the same
+        numbers (bits). ``header``: comment lines put first."""
+        e, lc = self.encoder, self.load_cells
+        lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+        if lines:
+            lines.append("")
+        ident = self.identity
+        if ident is not None:
+            lines += ["[identity]", f"robot_digest = {_toml_str(ident.robot_digest)}"]
+            if ident.board_id is not None and ident.counts_per_n is not None:
+                lines += [
+                    f"board_id = {int(ident.board_id)}  # {board_name(ident.board_id)}",
+                    f"counts_per_n = {_toml_float(ident.counts_per_n)}",
+                ]
+            lines += [f"fitted_utc = {_toml_str(ident.fitted_utc)}", ""]
+        lines += [
+            "[encoder]",
+            f"pitch_m = {_toml_float(e.pitch_m)}",
+            f"gear_ratio = {_toml_float(e.gear_ratio)}",
+            f"counts_per_rev = {_toml_float(e.counts_per_rev)}",
+            f"zero_counts = [{', '.join(str(int(z)) for z in e.zero_counts)}]",
+            "",
+            "[load_cells]",
+            f"gain_n_per_count = {_toml_floats(lc.gain_n_per_count)}",
+            f"offset_counts = {_toml_floats(lc.offset_counts)}",
+            f"tare_n = {_toml_floats(lc.tare_n)}",
+            "",
+        ]
+        kin = self.kinematics
+        if kin is not None:
+            lines += [
+                "[kinematics]",
+                f"kappa = {_toml_floats(kin.kappa)}",
+                f"theta_c_deg = {_toml_floats([math.degrees(t) for t in kin.theta_c_rad])}",
+                f"correction_shape = {_toml_str(kin.correction_shape)}",
+                "",
+            ]
+        fit = self.fit
+        if fit is not None:
+            lines += [
+                "[fit]",
+                f"groups = {_toml_strings(fit.groups)}",
+                f"parameters = {_toml_strings(fit.parameters)}",
+                f"values = {_toml_floats(fit.values)}",
+                f"std = {_toml_floats(fit.std)}",
+                f"prior_std = {_toml_floats(fit.prior_std)}",
+                "correlation = ["
+                + "".join(f"\n    {_toml_floats(r)}," for r in fit.correlation)
+                + ("\n]" if fit.correlation else "]"),
+                f"fitted_configs = {_toml_strings(fit.fitted_configs)}",
+                f"holdout = {_toml_strings(fit.holdout)}",
+                f"residual_std = {_toml_float(fit.residual_std)}",
+                f"rank = {int(fit.rank)}",
+                f"condition = {_toml_float(fit.condition)}",
+                f"warnings = {_toml_strings(fit.warnings)}",
+                "",
+            ]
+            for h in fit.holdout_stats:
+                lines += [
+                    "[[fit.holdout_stats]]",
+                    f"config = {_toml_str(h.config)}",
+                    *(f"{k} = {_toml_float(getattr(h, k))}" for k in _STATS_KEYS[1:]),
+                    "",
+                ]
+        return "\n".join(lines).rstrip("\n") + "\n"
+
+    def save(self, path: str | Path, header: str = "") -> None:
+        """Write :meth:`to_toml` to ``path`` (a failure names the file)."""
+        try:
+            Path(path).write_text(self.to_toml(header), encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"cannot write calibration {path}: {exc}") from exc
+
+    def check_applies(
+        self,
+        robot_digest: str,
+        device: BoardIdentity | None,
+        *,
+        force: bool = False,
+        source: str = "calibration",
+    ) -> list[str]:
+        """Check that this calibration was fitted for this robot and this board.
+
+        ``robot_digest``: ``RobotModel.digest()`` of the robot it is applied to; ``device``:
+        what the board reported (``backend.device_info``; None if it reported nothing);
+        ``source``: the file's name for messages. A mismatch raises
+        :class:`CalibrationMismatchError` naming both sides, unless ``force`` (then it is a
+        warning). Returns warnings: a file without ``[identity]`` (old or written by hand),
+        a board that reports no identity, a gain far from the board's counts per newton.
+        """
+        warnings: list[str] = []
+        ident = self.identity
+        if ident is None:
+            warnings.append(
+                f"calibration {source} has no [identity] table: not checked against this "
+                "robot and board (fit it with `continuum-wrench calibrate` to record them)"
+            )
+            if device is not None:
+                gains = np.abs(np.asarray(self.load_cells.gain_n_per_count, dtype=float))
+                cpn = 1.0 / float(np.median(gains))
+                if not 0.8 <= cpn / float(device.counts_per_n) <= 1.25:
+                    warnings.append(
+                        f"calibration {source} reads {cpn:g} counts/N; this board is "
+                        f"{board_name(device.board_id)} at {float(device.counts_per_n):g} "
+                        "counts/N"
+                    )
+            return warnings
+        problems: list[str] = []
+        if ident.robot_digest != robot_digest:
+            problems.append(f"for robot {ident.robot_digest}; this robot is {robot_digest}")
+        if ident.board_id is None or ident.counts_per_n is None:
+            warnings.append(
+                f"calibration {source} records no board identity: the board is not checked"
+            )
+        elif device is None:
+            warnings.append(
+                f"the board reports no identity: calibration {source} (fitted on "
+                f"{ident.board_text()}) is not checked against it"
+            )
+        elif int(device.board_id) != ident.board_id or not math.isclose(
+            float(device.counts_per_n), ident.counts_per_n, rel_tol=COUNTS_PER_N_RTOL
+        ):
+            problems.append(
+                f"on {ident.board_text()}; this board is {board_name(device.board_id)} at "
+                f"{float(device.counts_per_n):g} counts/N"
+            )
+        if problems:
+            text = f"calibration {source} was fitted " + "; and ".join(problems)
+            if not force:
+                raise CalibrationMismatchError(f"{text} (use --force to apply it anyway)")
+            warnings.append(f"{text} (applied anyway: --force)")
+        return warnings

@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import math
+import sys
 from pathlib import Path
 from typing import Any
+
+#: prior-std keys of --prior-std and their group (theta_c given in degrees)
+_PRIOR_KEYS = {"kappa": "kappa", "theta_c_deg": "theta_c", "gain": "gain", "offset": "offset"}
 
 
 def _names(text: str) -> list[str]:
@@ -14,15 +19,50 @@ def _names(text: str) -> list[str]:
     return items
 
 
+def _priors(text: str) -> dict[str, float]:
+    """``kappa=0.2,theta_c_deg=10,gain=0.01,offset=20`` (``none``: no prior) -> SI."""
+    out: dict[str, float] = {}
+    for item in _names(text):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in _PRIOR_KEYS:
+            raise argparse.ArgumentTypeError(
+                f"{item!r}: expected KEY=STD with KEY one of {', '.join(_PRIOR_KEYS)}"
+            )
+        v = value.strip().lower()
+        try:
+            std = math.inf if v in ("none", "inf") else float(v)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item!r}: {value!r} is not a number") from None
+        if not (std > 0 and (math.isfinite(std) or std == math.inf)):
+            raise argparse.ArgumentTypeError(f"{item!r}: a prior std must be > 0 (or none)")
+        out[_PRIOR_KEYS[key]] = math.radians(std) if key == "theta_c_deg" else std
+    return out
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return v
+
+
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "calibrate",
         help="fit kappa_t, theta_tc (eqs. 25-26) and load-cell gain/offset to bench data",
-        description="Nonlinear least squares on a bench run's data (its output directory or "
-        "bench.mcap): the kinematic corrections per segment and the per-channel load-cell "
-        "gain and offset, or a chosen subset. Reports parameter uncertainties and the "
-        "error statistics before and after, on the fitted and on held-out configurations, "
-        "and writes a calibration file that run, replay and bench accept (--calibration).",
+        description="Regularised nonlinear least squares on a bench run's data (its output "
+        "directory or bench.mcap): the kinematic corrections per segment and the per-channel "
+        "load-cell gain and offset, or a chosen subset, each with a prior about its nominal "
+        "value. Reports parameter uncertainties and correlations, how many parameter "
+        "directions the data identify, and the error statistics before and after, on the "
+        "fitted and on held-out configurations; warns when a parameter ends on a bound or "
+        "the held-out error rises (--strict: exit 3, no file). Writes a calibration file "
+        "that run, replay and bench accept (--calibration), with the robot and board it "
+        "was fitted for.",
     )
     p.add_argument("--from", dest="source", type=Path, required=True, metavar="DIR_or_MCAP")
     p.add_argument("--out", type=Path, required=True, metavar="cal.toml")
@@ -47,15 +87,38 @@ def register(sub: Any) -> None:
         default="smooth",
         help="correction shape of eq. 25 (default smooth: no dead band)",
     )
+    p.add_argument(
+        "--prior-std",
+        type=_priors,
+        default=None,
+        metavar="KEY=STD,...",
+        help="prior std about the nominal values, per group: kappa, theta_c_deg, gain "
+        "(relative), offset (counts); 'none' for no prior (default kappa=0.2, "
+        "theta_c_deg=10, gain=0.01, offset=20)",
+    )
+    p.add_argument(
+        "--data-std",
+        type=_positive,
+        default=None,
+        metavar="G",
+        help="error floor of the bench data in g and mN m that weighs the prior (default 0.1)",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a parameter on a bound or a held-out error that rose is an error (exit 3, "
+        "nothing written)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from continuum_wrench.cli import EXIT_FAILED
     from continuum_wrench.cli._common import print_json
-    from continuum_wrench.errors import InputError
+    from continuum_wrench.estimation.calibration import DEFAULT_DATA_STD
     from continuum_wrench.experiments.calibration_io import (
-        calibration_text,
+        fitted_calibration,
         load_bench_data,
         run_calibration,
     )
@@ -64,24 +127,47 @@ def run(args: argparse.Namespace) -> int:
     for g in args.fit:
         groups += ["kappa", "theta_c"] if g == "kinematics" else [g]
     data = load_bench_data(args.source)
-    fit, summary = run_calibration(data, groups, args.holdout, args.shape)
-    note = (
-        f"from {summary['source']}; fitted on {', '.join(summary['fitted_configs'])}"
-        f"; held out: {', '.join(summary['held_out_configs']) or 'none'}"
-    )
-    try:
-        args.out.write_text(calibration_text(data.calibration, fit, note), encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot write {args.out}: {exc}") from exc
-    summary["out"] = str(args.out)
+    data_std = DEFAULT_DATA_STD if args.data_std is None else args.data_std
+    fit, summary = run_calibration(data, groups, args.holdout, args.shape, args.prior_std, data_std)
+    failed = bool(args.strict and summary["warnings"])
+    if not failed:
+        note = (
+            f"Calibration fitted by `continuum-wrench calibrate` (Xu & Simaan 2010, eqs. 25-26)"
+            f"\nfrom {summary['source']}; fitted on {', '.join(summary['fitted_configs'])}"
+            f"; held out: {', '.join(summary['held_out_configs']) or 'none'}"
+        )
+        fitted_calibration(data.calibration, fit, summary).save(args.out, note)
+        summary["out"] = str(args.out)
+    else:
+        summary["out"] = None
+    for line in summary["warnings"]:
+        print(
+            f"continuum-wrench calibrate: {'error' if failed else 'warning'}: {line}",
+            file=sys.stderr,
+        )
+    for line in summary["notes"]:
+        print(f"continuum-wrench calibrate: note: {line}", file=sys.stderr)
     if args.json:
         print_json(summary)
-        return 0
+        return EXIT_FAILED if failed else 0
     print(f"fit {', '.join(summary['fit'])} ({summary['message']})")
+    print(
+        f"  {summary['rank']} of {summary['n_parameters']} directions identified by the data; "
+        f"condition {summary['condition'] or float('inf'):.3g}"
+    )
     for name, v in summary["parameters"].items():
         if name.startswith(("kappa", "theta_c")):
             unit = " deg" if name.startswith("theta_c") else ""
             print(f"  {name} = {v['value']:.5g} +- {v['std']:.2g}{unit}")
+    names, corr = summary["correlation"]["names"], summary["correlation"]["matrix"]
+    strong = [
+        f"{names[i]}/{names[j]} {corr[i][j]:+.2f}"
+        for i in range(len(names))
+        for j in range(i + 1, len(names))
+        if abs(corr[i][j]) >= 0.9
+    ]
+    if strong:
+        print(f"  strong correlations (|r| >= 0.9): {', '.join(strong)}")
     for when in ("before", "after"):
         for part in ("fitted", "held_out"):
             s = summary[when][part]
@@ -92,5 +178,8 @@ def run(args: argparse.Namespace) -> int:
                 f"{s['force']['mean_g']:+.3f} g; moment std {s['moment']['std_mNm']:.3f} mN m,"
                 f" mean {s['moment']['mean_mNm']:+.3f} mN m"
             )
+    if failed:
+        print("fit check failed (--strict): nothing written")
+        return EXIT_FAILED
     print(f"wrote {args.out}")
     return 0

@@ -19,14 +19,24 @@ tared, W(q_load, c_load) - W(q_tare, c_tare) - W_a, in which load-cell offsets c
 (offsets are then observable, but only as far as the model explains the unloaded forces:
 gravity and preload it does not model bias them).
 
-Uncertainties: covariance s^2 (J^T J)^-1 at the solution, s^2 = SSR / (m - p) (the residual
-variance), standard deviations its diagonal's square roots.
+Regularised (maximum a posteriori): bench data from a few configurations do not identify
+every parameter (load-cell gains trade against kappa_t; unregularised, the fit sends gains to
+their bounds and makes held-out configurations worse), so each parameter has a Gaussian prior
+about its nominal value (:data:`DEFAULT_PRIOR_STD`), added as residuals
+``sigma_d (x - x0) / sigma_p`` beside the data residuals, with ``sigma_d`` the data's error
+floor (:data:`DEFAULT_DATA_STD`). The data Jacobian scaled by the priors and by ``sigma_d``
+has ``rank`` singular values >= :data:`IDENTIFIABLE_SV`: the directions the data identify;
+the prior holds the others.
+
+Uncertainties: the posterior covariance s^2 (J_d^T J_d + sigma_d^2 diag(1 / sigma_p^2))^-1 at
+the solution, s^2 = max(SSR_d / (m - p), sigma_d^2) (the residual variance, not below the
+floor), standard deviations its diagonal's square roots, correlations from it.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,6 +48,8 @@ from continuum_wrench.errors import EstimationError, InputError, ShapeError
 Array = NDArray[np.float64]
 
 __all__ = [
+    "DEFAULT_DATA_STD",
+    "DEFAULT_PRIOR_STD",
     "PARAMETER_GROUPS",
     "BenchSample",
     "CalibrationFit",
@@ -87,6 +99,19 @@ class CalibrationFit:
     success: bool
     message: str
     fit_configs: tuple[str, ...] = field(default=())
+    prior_std: Array = field(default_factory=lambda: np.zeros(0))  # as values; inf: none
+    rank: int = 0  # directions the data identify (of len(values))
+    condition: float = math.nan  # of the data Jacobian (raw parameter units)
+    singular_values: Array = field(default_factory=lambda: np.zeros(0))  # prior-scaled
+    at_bound: tuple[str, ...] = ()  # parameters that ended on a bound
+
+    @property
+    def correlation(self) -> Array:
+        """The parameters' correlation matrix (from :attr:`covariance`)."""
+        d = np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c = self.covariance / np.outer(d, d)
+        return np.where(np.outer(d, d) > 0, c, 0.0)
 
     def uncertainty(self, name: str) -> float:
         """The one-sigma uncertainty of a fitted parameter by name (e.g. ``kappa_2``)."""
@@ -145,6 +170,52 @@ def sensed_wrenches(
     return w_load - _estimate(model, qt, (ct - o) * g)
 
 
+#: Prior standard deviations per parameter group, about the nominal values (the start):
+#: kappa_t 0.2 and theta_tc 10 deg (wide: Table II's corrections, 1.08-1.13 and 7-13 deg,
+#: are within 1 sigma of kappa 1 and 2 sigma of the 1 deg start), load-cell gain 1 %
+#: (relative; twice the board's 0.5 % tolerance), offset 20 counts. Measured on three
+#: simulated bench runs: held-out (C3) force std 0.10 g with these, 3-4 g without a prior.
+DEFAULT_PRIOR_STD: dict[str, float] = {
+    "kappa": 0.2,
+    "theta_c": math.radians(10.0),
+    "gain": 0.01,
+    "offset": 20.0,
+}
+#: The error floor of bench data that the model cannot explain (friction, noise, the
+#: truth's unmodelled mass), in the residual units (g and mN m): it weighs the prior
+#: against the data (MAP: data residuals / DATA_STD, prior residuals (x - x0) / prior std).
+DEFAULT_DATA_STD = 0.1
+#: A singular value of the prior-scaled, noise-scaled Jacobian below this is a direction
+#: the data do not identify (a one-prior-sigma step changes the fit by < 1/10 of the floor).
+IDENTIFIABLE_SV = 0.1
+
+_BOUNDS = {
+    "kappa": (0.5, 2.0),
+    "theta_c": (-math.radians(45.0), math.radians(45.0)),
+    "gain": (-0.5, 0.5),
+    "offset": (-500.0, 500.0),
+}
+
+
+def _prior_std(groups: Sequence[str], prior_std: Mapping[str, float] | None) -> dict[str, float]:
+    out = dict(DEFAULT_PRIOR_STD)
+    if prior_std is not None:
+        bad = [k for k in prior_std if k not in PARAMETER_GROUPS]
+        if bad:
+            raise InputError(
+                f"prior_std for unknown group(s) {bad}; choose from {', '.join(PARAMETER_GROUPS)}"
+            )
+        for k, v in prior_std.items():
+            v = float(v)
+            if not (math.isfinite(v) or v == math.inf) or v < 0:
+                raise InputError(f"prior_std[{k!r}] must be >= 0 (inf: no prior), got {v!r}")
+            out[k] = v
+    for g in groups:
+        if out[g] == 0:
+            raise InputError(f"prior_std[{g!r}] = 0 fixes the group: leave it out of fit instead")
+    return out
+
+
 def fit_calibration(
     model: Any,
     samples: Sequence[BenchSample],
@@ -152,6 +223,8 @@ def fit_calibration(
     offset_counts: Any,
     fit: Sequence[str] = ("kappa", "theta_c", "gain"),
     correction_shape: str = "smooth",
+    prior_std: Mapping[str, float] | None = None,
+    data_std: float = DEFAULT_DATA_STD,
 ) -> CalibrationFit:
     """Fit the chosen parameter groups (:data:`PARAMETER_GROUPS`) to ``samples``.
 
@@ -160,6 +233,12 @@ def fit_calibration(
     (per channel) are the load-cell calibration the counts were taken with and the start
     of the gain and offset fit. ``correction_shape`` is "smooth" (no dead band; the
     simulated truth robot's) or "dead_band" (MODEL.md's reading of eq. 25).
+
+    Regularised (maximum a posteriori): each parameter has a Gaussian prior about its start
+    with the group's std (:data:`DEFAULT_PRIOR_STD`, overridden by ``prior_std``; ``inf``:
+    none), weighed against data residuals of std ``data_std`` (g, mN m). A parameter the
+    data do not identify stays near its start instead of running to a bound; ``rank`` and
+    ``condition`` of the result say how many directions the data alone identify.
     """
     groups = tuple(dict.fromkeys(fit))
     bad = [g for g in groups if g not in PARAMETER_GROUPS]
@@ -170,6 +249,10 @@ def fit_calibration(
         )
     if correction_shape not in ("smooth", "dead_band"):
         raise InputError(f"correction_shape must be 'smooth' or 'dead_band': {correction_shape!r}")
+    sigma_d = float(data_std)
+    if not (math.isfinite(sigma_d) and sigma_d > 0):
+        raise InputError(f"data_std must be a positive number, got {data_std!r}")
+    priors = _prior_std(groups, prior_std)
     from scipy.optimize import least_squares
 
     nseg, n = model.n_segments, model.n_joints
@@ -186,27 +269,21 @@ def fit_calibration(
     x0: list[float] = []
     lo: list[float] = []
     hi: list[float] = []
+    sig: list[float] = []
     for grp in groups:
+        m = nseg if grp in ("kappa", "theta_c") else n
+        names += [f"{grp}_{i + 1}" for i in range(m)]
         if grp == "kappa":
-            names += [f"kappa_{t + 1}" for t in range(nseg)]
             x0 += k0.tolist()
-            lo += [0.5] * nseg
-            hi += [2.0] * nseg
         elif grp == "theta_c":
-            names += [f"theta_c_{t + 1}" for t in range(nseg)]
             x0 += tc0.tolist()
-            lo += [-math.radians(45.0)] * nseg
-            hi += [math.radians(45.0)] * nseg
-        elif grp == "gain":
-            names += [f"gain_{i + 1}" for i in range(n)]
-            x0 += [0.0] * n  # relative change dg_i; reported as N/count below
-            lo += [-0.5] * n
-            hi += [0.5] * n
         else:
-            names += [f"offset_{i + 1}" for i in range(n)]
-            x0 += [0.0] * n  # counts added to o0
-            lo += [-500.0] * n
-            hi += [500.0] * n
+            x0 += [0.0] * m  # gain: relative change dg_i; offset: counts added to o0
+        lo += [_BOUNDS[grp][0]] * m
+        hi += [_BOUNDS[grp][1]] * m
+        sig += [priors[grp]] * m
+    x_nom = np.array(x0)
+    w_prior = np.array([0.0 if math.isinf(v) else 1.0 / v for v in sig])
 
     def unpack(x: Array) -> tuple[Array, Array, Array, Array]:
         k, tc, g, o = k0.copy(), tc0.copy(), g0.copy(), o0.copy()
@@ -232,7 +309,7 @@ def fit_calibration(
             return model
         return replace(model.with_corrections(k, tc), correction_shape=correction_shape)
 
-    def residuals(x: Array) -> Array:
+    def data_residuals(x: Array) -> Array:
         k, tc, g, o = unpack(x)
         m = corrected(k, tc)
         w_load = _estimate(m, ql, (cl - o) * g)
@@ -242,25 +319,53 @@ def fit_calibration(
             r = np.concatenate([w_load - wa, _estimate(m, qt, (ct - o) * g)]) * _SCALE
         return r.ravel()
 
-    x_start = np.clip(np.array(x0), np.array(lo) + 1e-12, np.array(hi) - 1e-12)
+    def residuals(x: Array) -> Array:
+        # MAP in the data's units: prior rows sigma_d (x - x0) / sigma_p
+        return np.concatenate([data_residuals(x), sigma_d * w_prior * (x - x_nom)])
+
+    x_start = np.clip(x_nom, np.array(lo) + 1e-12, np.array(hi) - 1e-12)
     try:
         sol = least_squares(residuals, x_start, bounds=(lo, hi), x_scale="jac", method="trf")
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise EstimationError(f"calibration fit failed: {exc}") from exc
-    m_res, p = sol.fun.size, sol.x.size
+    p = sol.x.size
+    m_res = sol.fun.size - p
+    r_data = sol.fun[:m_res]
+    ssr = float(r_data @ r_data)
     dof = max(m_res - p, 1)
-    s2 = float(2.0 * sol.cost / dof)
-    jtj = sol.jac.T @ sol.jac
+    s2_data = ssr / dof
+    jac = np.asarray(sol.jac)
+    j_data = jac[:m_res]
+    # identifiability: the data Jacobian in prior sigmas per data sigma (no prior: the
+    # parameter's own bound span / 4 as its scale)
+    scale = np.array(
+        [v if not math.isinf(v) else (h - lw) / 4 for v, lw, h in zip(sig, lo, hi, strict=True)]
+    )
+    sv = np.linalg.svd(j_data * scale / sigma_d, compute_uv=False)
+    rank = int(np.sum(sv >= IDENTIFIABLE_SV))
+    sv_data = np.linalg.svd(j_data, compute_uv=False)
+    condition = float(sv_data[0] / sv_data[-1]) if sv_data[-1] > 0 else math.inf
+    # posterior covariance with the data noise max(s, data_std) (the floor is not beaten)
+    s2 = max(s2_data, sigma_d**2)
+    jtj = j_data.T @ j_data + np.diag((sigma_d * w_prior) ** 2)
     cov = s2 * np.linalg.pinv(jtj)
     k, tc, g, o = unpack(sol.x)
     values = sol.x.copy()
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    prior_out = np.array([v if not math.isinf(v) else math.inf for v in sig])
+    span = np.array(hi) - np.array(lo)
+    at_bound = tuple(
+        nm
+        for nm, x, lw, h, sp in zip(names, sol.x, lo, hi, span, strict=True)
+        if min(x - lw, h - x) <= 1e-3 * sp
+    )
     i = 0
     for grp in groups:  # report gains in N/count (dg -> g0 (1 + dg))
         m = nseg if grp in ("kappa", "theta_c") else n
         if grp == "gain":
             values[i : i + m] = g0 * (1.0 + sol.x[i : i + m])
             std[i : i + m] = np.abs(g0) * std[i : i + m]
+            prior_out[i : i + m] = np.abs(g0) * prior_out[i : i + m]
         elif grp == "offset":
             values[i : i + m] = o0 + sol.x[i : i + m]
         i += m
@@ -275,12 +380,17 @@ def fit_calibration(
         values=values,
         std=std,
         covariance=cov,
-        residual_std=math.sqrt(s2),
+        residual_std=math.sqrt(s2_data),
         n_residuals=m_res,
         cost=float(sol.cost),
         success=bool(sol.success),
         message=str(sol.message),
         fit_configs=tuple(dict.fromkeys(s.config for s in samples)),
+        prior_std=prior_out,
+        rank=rank,
+        condition=condition,
+        singular_values=sv,
+        at_bound=at_bound,
     )
 
 

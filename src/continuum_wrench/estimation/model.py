@@ -207,6 +207,37 @@ class RobotModel:
         )
         return replace(self, segments=segs, corrected=True)
 
+    def digest(self) -> str:
+        """A short hex digest of the robot's physical parameters (what a calibration is for).
+
+        SHA-256 (first 16 hex digits) of a canonical text of the pitch radius, gravity and,
+        per segment, length, diameters, Young's modulus, mass per length and bend limit,
+        each rounded to 9 significant digits: stable across runs and platforms, changed by
+        any parameter. Not included: the kinematic corrections kappa_t, theta_tc (eqs.
+        25-26; a calibration fits them), whether they are used, the name and the estimator
+        settings, so a model and its corrected copies share a digest.
+        """
+        import hashlib
+
+        def num(x: float) -> str:
+            v = float(x)
+            return "0" if v == 0.0 else f"{v:.9g}"
+
+        parts = [f"pitch_radius_m={num(self.pitch_radius_m)}"]
+        parts.append("gravity_m_s2=" + ",".join(num(g) for g in self.gravity_m_s2))
+        for i, s in enumerate(self.segments):
+            fields = (
+                s.length_m,
+                s.outer_diameter_m,
+                s.inner_diameter_m,
+                s.youngs_modulus_pa,
+                s.mass_per_length_kg_m,
+                s.bend_limit_rad,
+            )
+            parts.append(f"segment{i + 1}=" + ",".join(num(v) for v in fields))
+        text = "continuum-wrench robot v1;" + ";".join(parts)
+        return hashlib.sha256(text.encode("ascii")).hexdigest()[:16]
+
     # ------------------------------------------------------------------ basics
     @property
     def n_segments(self) -> int:

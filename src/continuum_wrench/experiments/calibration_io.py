@@ -1,18 +1,24 @@
 """``continuum-wrench calibrate``: bench data in, ``cal.toml`` and a fit report out.
 
 Bench data come from a bench run's recording (``bench.mcap``: its ``BENCH_STEP`` events
-carry each load's window means, its attachments the robot and the calibration the data
-were taken with) or from a bench output directory (its ``bench.mcap``). The fit itself is
-:func:`continuum_wrench.estimation.calibration.fit_calibration`; this module does the
-I/O: reading, splitting fitted / held-out configurations, statistics before and after,
-and writing the calibration file::
+carry each load's window means, a ``DEVICE_INFO`` event the load-cell board's identity, its
+attachments the robot and the calibration the data were taken with) or from a bench output
+directory (its ``bench.mcap``). The fit itself is
+:func:`continuum_wrench.estimation.calibration.fit_calibration` (regularised toward the
+nominal values); this module does the I/O: reading, splitting fitted / held-out
+configurations, statistics before and after, the fit's checks (a parameter on a bound, a
+held-out error that rose) and the calibration file (:func:`fitted_calibration`, written by
+``actuation.units.Calibration.to_toml``)::
 
+    [identity]       robot_digest, board_id, counts_per_n, fitted_utc
     [encoder]        (copied from the calibration the data were taken with)
     [load_cells]     gain_n_per_count, offset_counts (fitted or copied), tare_n
     [kinematics]     kappa, theta_c_deg, correction_shape
+    [fit]            what was fitted, values, std, prior std, correlations, held-out stats
 
-with the one-sigma uncertainties as comments. The service (``run --calibration``), replay
-and ``bench run`` read it (``actuation.units.Calibration.from_toml``).
+The service (``run --calibration``), replay and ``bench run`` read it
+(``actuation.units.Calibration.from_toml``) and check its identity
+(``Calibration.check_applies``).
 """
 
 from __future__ import annotations
@@ -20,17 +26,27 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from continuum_wrench.actuation.units import Calibration, KinematicCorrections
+from continuum_wrench.actuation.units import (
+    Calibration,
+    CalibrationIdentity,
+    FitRecord,
+    HeldOutStats,
+    KinematicCorrections,
+    LoadCellCalibration,
+    board_name,
+)
 from continuum_wrench.constants import G0
 from continuum_wrench.errors import ConfigError, InputError, LogFormatError
 from continuum_wrench.estimation.calibration import (
+    DEFAULT_DATA_STD,
     BenchSample,
     CalibrationFit,
     fit_calibration,
@@ -39,17 +55,38 @@ from continuum_wrench.estimation.calibration import (
 )
 from continuum_wrench.experiments.report import ResultRow, error_stats
 
-__all__ = ["BenchData", "calibration_text", "load_bench_data", "run_calibration"]
+__all__ = [
+    "DEVICE_INFO_EVENT",
+    "BenchData",
+    "RecordedBoard",
+    "fitted_calibration",
+    "load_bench_data",
+    "run_calibration",
+]
+
+#: the ``/events`` code whose text (JSON: board_id, counts_per_n, offset_counts) records
+#: what the load-cell board reported of itself after the backend opened
+DEVICE_INFO_EVENT = "DEVICE_INFO"
+
+
+@dataclass(frozen=True)
+class RecordedBoard:
+    """The load-cell board as a recording's ``DEVICE_INFO`` event gives it."""
+
+    board_id: int
+    counts_per_n: float
+    offset_counts: int = 0
 
 
 @dataclass(frozen=True)
 class BenchData:
-    """Bench samples with the robot model and calibration they were taken with."""
+    """Bench samples with the robot model, calibration and board they were taken with."""
 
     samples: tuple[BenchSample, ...]
     model: Any  # estimation.RobotModel (the recorded robot, without calibration corrections)
     calibration: Calibration
     source: str
+    device: RecordedBoard | None = None  # None: the recording names no board
 
 
 def _arr(d: dict[str, Any], key: str, where: str) -> np.ndarray:
@@ -58,6 +95,26 @@ def _arr(d: dict[str, Any], key: str, where: str) -> np.ndarray:
     except (KeyError, TypeError, ValueError) as exc:
         raise LogFormatError(f"{where}: BENCH_STEP event lacks a numeric {key!r}") from exc
     return a
+
+
+def _board(text: Any, where: str) -> RecordedBoard:
+    try:
+        d = json.loads(text)
+        board_id, cpn = d["board_id"], d["counts_per_n"]
+        off = d.get("offset_counts", 0)
+        ok = (
+            isinstance(board_id, int)
+            and not isinstance(board_id, bool)
+            and isinstance(cpn, int | float)
+            and math.isfinite(cpn)
+            and cpn > 0
+            and isinstance(off, int)
+        )
+    except (TypeError, ValueError, KeyError) as exc:
+        raise LogFormatError(f"{where}: a {DEVICE_INFO_EVENT} event is malformed: {exc}") from exc
+    if not ok:
+        raise LogFormatError(f"{where}: a {DEVICE_INFO_EVENT} event has bad values: {text!r}")
+    return RecordedBoard(int(board_id), float(cpn), int(off))
 
 
 def load_bench_data(path: str | Path) -> BenchData:
@@ -71,6 +128,7 @@ def load_bench_data(path: str | Path) -> BenchData:
     if not p.exists():
         raise InputError(f"no bench recording at {p} (give a bench output directory or MCAP)")
     samples: list[BenchSample] = []
+    boards: list[RecordedBoard] = []
     with open_recording(p, require=("/events",)) as rec:
         info = rec.info
         try:
@@ -79,6 +137,9 @@ def load_bench_data(path: str | Path) -> BenchData:
         except (tomllib.TOMLDecodeError, ConfigError) as exc:
             raise LogFormatError(f"{p}: recorded robot / calibration: {exc}") from exc
         for _, _, record in rec.iter(topics=("/events",)):
+            if record.get("code") == DEVICE_INFO_EVENT:
+                boards.append(_board(record.get("text"), str(p)))
+                continue
             if record.get("code") != "BENCH_STEP":
                 continue
             try:
@@ -98,7 +159,12 @@ def load_bench_data(path: str | Path) -> BenchData:
             )
     if not samples:
         raise LogFormatError(f"{p}: no BENCH_STEP events (is this a bench run's recording?)")
-    return BenchData(tuple(samples), model, cal, str(p))
+    if len(set(boards)) > 1:
+        raise LogFormatError(
+            f"{p}: {DEVICE_INFO_EVENT} events name different boards: "
+            + ", ".join(f"{board_name(b.board_id)} at {b.counts_per_n:g} counts/N" for b in boards)
+        )
+    return BenchData(tuple(samples), model, cal, str(p), boards[0] if boards else None)
 
 
 def _rows(samples: Sequence[BenchSample], sensed: np.ndarray) -> list[ResultRow]:
@@ -117,15 +183,48 @@ def _stats(model: Any, samples: Sequence[BenchSample], gain: Any, offset: Any) -
     return error_stats(_rows(samples, sensed_wrenches(model, samples, gain, offset)))
 
 
+def _fit_warnings(fit: CalibrationFit, before: Any, after: Any) -> list[str]:
+    """The fit's checks: convergence, parameters on a bound, held-out errors that rose."""
+    out: list[str] = []
+    if not fit.success:
+        out.append(f"the fit did not converge: {fit.message}")
+    if fit.at_bound:
+        out.append(
+            f"parameter(s) {', '.join(fit.at_bound)} ended on a bound: the data do not "
+            "determine them (fit fewer groups, or a tighter prior)"
+        )
+    if before is not None and after is not None:
+        for kind, unit, label in (("force", "g", "g"), ("moment", "mNm", "mN m")):
+            b, a = before[kind][f"std_{unit}"], after[kind][f"std_{unit}"]
+            if b is not None and a is not None and a > b:
+                out.append(
+                    f"the held-out {kind} error std rose from {b:.3f} to {a:.3f} {label}: the "
+                    "fit does not generalise (fit fewer groups, more configurations)"
+                )
+    return out
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
 def run_calibration(
     data: BenchData,
     fit: Sequence[str] = ("kappa", "theta_c", "gain"),
     holdout: Sequence[str] | None = None,
     correction_shape: str = "smooth",
+    prior_std: Mapping[str, float] | None = None,
+    data_std: float = DEFAULT_DATA_STD,
+    now: datetime | None = None,
 ) -> tuple[CalibrationFit, dict[str, Any]]:
     """Fit on the configurations not held out; statistics before / after on both sets.
 
     ``holdout`` None: the last configuration is held out when there are at least two.
+    ``prior_std`` / ``data_std``: see ``fit_calibration``. The summary's ``warnings`` are
+    the fit's checks (a parameter on a bound, a held-out error std that rose, no
+    convergence); ``notes`` what else a user should know (no board identity recorded);
+    ``identity`` what :func:`fitted_calibration` writes to ``[identity]`` (``now``: the
+    fit's date, default the current UTC time).
     """
     configs = list(dict.fromkeys(s.config for s in data.samples))
     if holdout is None:
@@ -144,21 +243,9 @@ def run_calibration(
     lc = data.calibration.load_cells
     gain0, off0 = np.array(lc.gain_n_per_count), np.array(lc.offset_counts)
     before = data.calibration.apply_kinematics(data.model)
-    result = fit_calibration(before, fit_s, gain0, off0, fit, correction_shape)
+    result = fit_calibration(before, fit_s, gain0, off0, fit, correction_shape, prior_std, data_std)
     after = fitted_model(data.model, result)
-    summary = {
-        "source": data.source,
-        "fitted_configs": [c for c in configs if c not in held],
-        "held_out_configs": held,
-        "fit": list(result.fitted),
-        "correction_shape": correction_shape,
-        "success": result.success,
-        "message": result.message,
-        "residual_std": result.residual_std,
-        "parameters": {
-            n: {"value": float(v), "std": float(s)}
-            for n, v, s in zip(result.names, _display(result), _display_std(result), strict=True)
-        },
+    stats = {
         "before": {
             "fitted": _stats(before, fit_s, gain0, off0),
             "held_out": _stats(before, held_s, gain0, off0),
@@ -168,73 +255,120 @@ def run_calibration(
             "held_out": _stats(after, held_s, result.gain_n_per_count, result.offset_counts),
         },
     }
+    warnings = _fit_warnings(result, stats["before"]["held_out"], stats["after"]["held_out"])
+    notes: list[str] = []
+    if data.device is None:
+        notes.append(
+            f"{data.source} names no load-cell board (no {DEVICE_INFO_EVENT} event): the "
+            "calibration records none, and applying it cannot check the board"
+        )
+    when = (now or datetime.now(UTC)).astimezone(UTC).replace(microsecond=0)
+    dev = data.device
+    summary = {
+        "source": data.source,
+        "fitted_configs": [c for c in configs if c not in held],
+        "held_out_configs": held,
+        "fit": list(result.fitted),
+        "correction_shape": correction_shape,
+        "success": result.success,
+        "message": result.message,
+        "residual_std": result.residual_std,
+        "data_std": float(data_std),
+        "parameters": {
+            n: {"value": float(v), "std": float(s), "prior_std": _finite_or_none(ps)}
+            for n, v, s, ps in zip(
+                result.names,
+                _display(result, result.values),
+                _display(result, result.std),
+                _display(result, result.prior_std),
+                strict=True,
+            )
+        },
+        "correlation": {
+            "names": list(result.names),
+            "matrix": np.round(result.correlation, 6).tolist(),
+        },
+        "rank": result.rank,
+        "n_parameters": len(result.values),
+        "condition": _finite_or_none(result.condition),
+        "at_bound": list(result.at_bound),
+        **stats,
+        "warnings": warnings,
+        "notes": notes,
+        "identity": {
+            "robot_digest": data.model.digest(),
+            "board_id": dev.board_id if dev else None,
+            "counts_per_n": dev.counts_per_n if dev else None,
+            "fitted_utc": when.isoformat().replace("+00:00", "Z"),
+        },
+    }
     return result, summary
 
 
-def _display(fit: CalibrationFit) -> list[float]:
+def _display(fit: CalibrationFit, values: Any) -> list[float]:
     """Values for people: theta_c in degrees, the rest as fitted."""
     return [
         math.degrees(v) if n.startswith("theta_c") else float(v)
-        for n, v in zip(fit.names, fit.values, strict=True)
+        for n, v in zip(fit.names, values, strict=True)
     ]
 
 
-def _display_std(fit: CalibrationFit) -> list[float]:
-    return [
-        math.degrees(s) if n.startswith("theta_c") else float(s)
-        for n, s in zip(fit.names, fit.std, strict=True)
-    ]
+def _held_out_stats(summary: Mapping[str, Any]) -> tuple[HeldOutStats, ...]:
+    st = summary["after"]["held_out"]
+    if st is None:
+        return ()
+
+    def one(name: str, s: Mapping[str, Any]) -> HeldOutStats:
+        f, m = s["force"], s["moment"]
+        return HeldOutStats(
+            name,
+            *(math.nan if v is None else float(v) for v in
+              (f["std_g"], f["mean_g"], m["std_mNm"], m["mean_mNm"])),
+        )  # fmt: skip
+
+    return (*(one(c, st["configs"][c]) for c in summary["held_out_configs"]), one("*", st))
 
 
-def _toml_list(values: Any) -> str:
-    return "[" + ", ".join(repr(float(v)) for v in values) + "]"
-
-
-def calibration_text(base: Calibration, fit: CalibrationFit, note: str = "") -> str:
-    """The ``cal.toml`` text for a fit (uncertainties as comments)."""
-    e, lc = base.encoder, base.load_cells
-    std = dict(zip(fit.names, fit.std, strict=True))
-
-    def sd(prefix: str, count: int, deg: bool = False) -> str:
-        vals = [std.get(f"{prefix}_{i + 1}") for i in range(count)]
-        if all(v is None for v in vals):
-            return "not fitted"
-        conv = [math.degrees(v) if deg else v for v in vals if v is not None]
-        return "1-sigma " + ", ".join(f"{v:.3g}" for v in conv)
-
-    n = len(fit.kappa)
-    kin_fitted = "kappa" in fit.fitted or "theta_c" in fit.fitted
-    lines = [
-        "# Calibration fitted by `continuum-wrench calibrate` (Xu & Simaan 2010, eqs. 25-26)",
-        *(f"# {line}" for line in note.splitlines() if line),
-        "",
-        "[encoder]",
-        f"pitch_m = {float(e.pitch_m)!r}",
-        f"gear_ratio = {float(e.gear_ratio)!r}",
-        f"counts_per_rev = {float(e.counts_per_rev)!r}",
-        f"zero_counts = [{', '.join(str(int(z)) for z in e.zero_counts)}]",
-        "",
-        "[load_cells]",
-        f"# gain: {sd('gain', len(fit.gain_n_per_count))}",
-        f"gain_n_per_count = {_toml_list(fit.gain_n_per_count)}",
-        f"# offset: {sd('offset', len(fit.offset_counts))}",
-        f"offset_counts = {_toml_list(fit.offset_counts)}",
-        f"tare_n = {_toml_list(lc.tare_n)}",
-        "",
-    ]
+def fitted_calibration(
+    base: Calibration, fit: CalibrationFit, summary: Mapping[str, Any]
+) -> Calibration:
+    """The calibration a fit gives: ``base`` (what the data were taken with) with the
+    fitted load cells and kinematics, ``[identity]`` and ``[fit]`` from ``summary``
+    (:func:`run_calibration`'s)."""
+    lc = base.load_cells
+    load_cells = LoadCellCalibration(
+        n_channels=lc.n_channels,
+        gain_n_per_count=tuple(map(float, fit.gain_n_per_count)),
+        offset_counts=tuple(map(float, fit.offset_counts)),
+        tare_n=lc.tare_n,
+    )
     kin = base.kinematics
-    if kin_fitted or kin is not None:
-        kappa = fit.kappa if kin_fitted else kin.kappa  # type: ignore[union-attr]
-        theta = fit.theta_c_rad if kin_fitted else kin.theta_c_rad  # type: ignore[union-attr]
-        shape = fit.correction_shape if kin_fitted else kin.correction_shape  # type: ignore[union-attr]
-        KinematicCorrections(tuple(map(float, kappa)), tuple(map(float, theta)), shape)
-        lines += [
-            "[kinematics]",
-            f"# kappa: {sd('kappa', n)}",
-            f"kappa = {_toml_list(kappa)}",
-            f"# theta_c: {sd('theta_c', n, deg=True)} deg",
-            f"theta_c_deg = {_toml_list([math.degrees(t) for t in theta])}",
-            f'correction_shape = "{shape}"',
-            "",
-        ]
-    return "\n".join(lines)
+    if "kappa" in fit.fitted or "theta_c" in fit.fitted:
+        kin = KinematicCorrections(
+            tuple(map(float, fit.kappa)), tuple(map(float, fit.theta_c_rad)), fit.correction_shape
+        )
+    ident = summary["identity"]
+    record = FitRecord(
+        groups=tuple(fit.fitted),
+        parameters=tuple(fit.names),
+        values=tuple(_display(fit, fit.values)),
+        std=tuple(_display(fit, fit.std)),
+        prior_std=tuple(_display(fit, fit.prior_std)),
+        correlation=tuple(tuple(round(float(v), 4) for v in row) for row in fit.correlation),
+        fitted_configs=tuple(summary["fitted_configs"]),
+        holdout=tuple(summary["held_out_configs"]),
+        holdout_stats=_held_out_stats(summary),
+        residual_std=float(fit.residual_std),
+        rank=int(fit.rank),
+        condition=float(fit.condition),
+        warnings=tuple(summary["warnings"]),
+    )
+    return replace(
+        base,
+        load_cells=load_cells,
+        kinematics=kin,
+        identity=CalibrationIdentity(
+            ident["robot_digest"], ident["fitted_utc"], ident["board_id"], ident["counts_per_n"]
+        ),
+        fit=record,
+    )
