@@ -165,7 +165,9 @@ def test_teleop_service_and_reference_master(tmp_path, capsys):
     summary = json.loads(out[-1])
     force_lines = [ln for ln in out if ln.startswith("F = [")]
     assert force_lines and any("coupled" in ln for ln in force_lines)
-    assert summary["feedback_received"] > 100 and summary["last_state"] == 2  # ENGAGED
+    assert summary["feedback_received"] > 100 and summary["engaged"]
+    assert not summary["fault_seen"] and "ENGAGED" in summary["states_seen_s"]
+    assert any(" ENGAGED " in ln for ln in force_lines)  # by name, not "state 2"
     assert service.returncode == 0, err_s
     brief = json.loads(out_s.strip().splitlines()[-1])
     assert brief["faults"] == 0 and brief["teleop"]["counters"]["accepted"] > 300
@@ -176,3 +178,48 @@ def test_teleop_service_and_reference_master(tmp_path, capsys):
         codes = [r["code"] for _t, _s, r in rec.iter(topics=["/events"])]
     assert counts["/teleop/target"] > 100 and counts["/teleop/feedback"] > 100
     assert "TELEOP_ENGAGED" in codes and "TELEOP_LOCAL_ENABLE" in codes
+
+
+def test_a_master_without_feedback_exits_3_naming_it(tmp_path, capsys):
+    """Nobody listens on the port: the master played its script, heard nothing: not a
+    success (it had exited 0)."""
+    key = tmp_path / "teleop.key"
+    write_key(key)
+    script = tmp_path / "s.toml"
+    script.write_text('rate_hz = 200.0\n[[phase]]\nkind = "hold"\nduration_s = 0.05\n')
+    port = _free_port()
+    rc = main(
+        ["master", "--connect", f"127.0.0.1:{port}", "--key", str(key), "--script", str(script)]
+    )
+    err = capsys.readouterr().err
+    assert rc == 3 and "no feedback from the robot" in err and f"127.0.0.1:{port}" in err
+
+
+def test_master_failure_names_a_fault_and_a_session_that_never_engaged():
+    from continuum_wrench.teleop.master import master_failure, state_name
+
+    ok = {
+        "feedback_received": 50,
+        "duration_s": 2.0,
+        "states_seen_s": {"ARMED": 0.0, "ENGAGED": 0.5},
+        "deadman_pressed": True,
+        "engaged": True,
+        "fault_seen": False,
+    }
+    assert master_failure(ok, "h:1") is None
+    fault = {**ok, "states_seen_s": {"ARMED": 0.0, "FAULT": 0.3}, "fault_seen": True}
+    assert "reported FAULT" in master_failure(fault, "h:1") and "FAULT at 0.3 s" in (
+        master_failure(fault, "h:1") or ""
+    )
+    never = {**ok, "states_seen_s": {"DISABLED": 0.0}, "engaged": False}
+    assert "never engaged" in (master_failure(never, "h:1") or "")
+    idle = {**never, "deadman_pressed": False}  # a script that never presses: not a failure
+    assert master_failure(idle, "h:1") is None
+    assert [state_name(v) for v in (0, 1, 2, 3, 4, 9)] == [
+        "DISABLED",
+        "ARMED",
+        "ENGAGED",
+        "HOLD",
+        "FAULT",
+        "UNKNOWN(9)",
+    ]

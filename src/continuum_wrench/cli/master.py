@@ -3,8 +3,11 @@
 Plays a scripted tip trajectory (``--script FILE``, TOML; see docs/teleop.md) or takes
 keyboard input (``--keyboard``: a/d s/w f/r move -+x -+y -+z, space toggles the deadman,
 c the clutch, q quits), sends authenticated commands to the robot's teleop service and
-prints the force it receives. ``--json`` prints the summary (commands sent, feedback
-received and its rate, drops) at the end.
+prints the force it receives and the robot's teleop state (DISABLED, ARMED, ENGAGED, HOLD,
+FAULT). ``--json`` prints the summary (commands sent, feedback received and its rate,
+drops, the states seen) at the end. Exit status 0 for a session that engaged (or never
+pressed the deadman) without a fault; 3, with one line on stderr saying why, when no
+feedback came, the robot reported a fault or it never engaged.
 """
 
 from __future__ import annotations
@@ -50,9 +53,10 @@ def run(args: argparse.Namespace) -> int:
     import json
     import sys
 
+    from continuum_wrench.cli import EXIT_FAILED
     from continuum_wrench.teleop.client import MasterClient
     from continuum_wrench.teleop.config import parse_address
-    from continuum_wrench.teleop.master import play_keyboard, play_script
+    from continuum_wrench.teleop.master import master_failure, play_keyboard, play_script
     from continuum_wrench.teleop.protocol import load_key
     from continuum_wrench.teleop.script import MasterScript
 
@@ -67,4 +71,8 @@ def run(args: argparse.Namespace) -> int:
     summary.pop("feedback_log", None)
     if args.json:
         print(json.dumps(summary))
+    failure = master_failure(summary, args.connect)
+    if failure is not None:
+        print(f"continuum-wrench master: error: {failure}", file=sys.stderr)
+        return EXIT_FAILED
     return 0

@@ -2,9 +2,12 @@
 
 Both send commands at a fixed rate with absolute deadlines (``time.sleep`` to each one),
 read the robot's feedback between commands and print the force received (grams-force and
-newtons) about ten times a second. They return a summary: commands sent, feedback
-datagrams received and their rate, the master-side drop counts, and the feedback log if
-asked for (tests compare it with the simulator's truth).
+newtons) and the robot's teleop state by name about ten times a second. They return a
+summary: commands sent, feedback datagrams received and their rate, the master-side drop
+counts, the states seen (in order of their first feedback, with the script time), whether
+the master was ever coupled and whether the robot reported a fault, and the feedback log
+if asked for (tests compare it with the simulator's truth). :func:`master_failure` says
+whether that session failed (the command line's exit status 3).
 """
 
 from __future__ import annotations
@@ -18,10 +21,18 @@ from typing import Any, TextIO
 from continuum_wrench.constants import G0
 from continuum_wrench.errors import InputError
 from continuum_wrench.teleop.client import MasterClient
-from continuum_wrench.teleop.protocol import Buttons, Feedback, Mode
+from continuum_wrench.teleop.protocol import FLAG_COUPLED, FLAG_FAULT, Buttons, Feedback, Mode
+from continuum_wrench.teleop.safety import State
 from continuum_wrench.teleop.script import MasterScript
 
-__all__ = ["KEYMAP", "keyboard_twist", "play_keyboard", "play_script"]
+__all__ = [
+    "KEYMAP",
+    "keyboard_twist",
+    "master_failure",
+    "play_keyboard",
+    "play_script",
+    "state_name",
+]
 
 PRINT_PERIOD_S = 0.1
 
@@ -36,25 +47,46 @@ KEYMAP: dict[str, tuple[int, float]] = {
 }
 
 
+def state_name(value: int) -> str:
+    """The teleop state's name (``teleop.safety.State``) of a feedback's state byte."""
+    try:
+        return State(value).name
+    except ValueError:
+        return f"UNKNOWN({value})"
+
+
 def _force_line(fb: Feedback) -> str:
     f = fb.force_n
     g = [v / G0 * 1e3 for v in f]
     n = math.sqrt(sum(v * v for v in f))
-    coupled = "coupled" if fb.flags & 2 else "       "
+    coupled = "coupled" if fb.flags & FLAG_COUPLED else "       "
     return (
         f"F = [{g[0]:+7.2f} {g[1]:+7.2f} {g[2]:+7.2f}] g  |F| = {n:.4f} N  "
-        f"state {fb.state}  {coupled}  ack {fb.ack_seq}"
+        f"{state_name(fb.state):8s}  {coupled}  ack {fb.ack_seq}"
     )
 
 
 class _Printer:
+    """Prints a force line every PRINT_PERIOD_S and notes what every feedback says."""
+
     def __init__(self, out: TextIO | None, clock: Callable[[], float]) -> None:
         self.out = out
         self.clock = clock
+        self.t0 = clock()
         self.last = -math.inf
+        self.states: dict[str, float] = {}  # state name -> script time of its first feedback
+        self.coupled = False
+        self.fault = False
 
     def __call__(self, fb: Feedback | None) -> None:
-        if self.out is None or fb is None:
+        if fb is None:
+            return
+        name = state_name(fb.state)
+        if name not in self.states:
+            self.states[name] = round(self.clock() - self.t0, 3)
+        self.coupled |= bool(fb.flags & FLAG_COUPLED)
+        self.fault |= bool(fb.flags & FLAG_FAULT) or fb.state == State.FAULT
+        if self.out is None:
             return
         now = self.clock()
         if now - self.last >= PRINT_PERIOD_S:
@@ -63,7 +95,14 @@ class _Printer:
             self.out.flush()
 
 
-def _summary(client: MasterClient, sent: int, elapsed_s: float, log: list[Any]) -> dict[str, Any]:
+def _summary(
+    client: MasterClient,
+    sent: int,
+    elapsed_s: float,
+    log: list[Any],
+    seen: _Printer,
+    pressed: bool,
+) -> dict[str, Any]:
     fb = client.latest
     return {
         "session": f"{client.session:016x}",
@@ -72,10 +111,38 @@ def _summary(client: MasterClient, sent: int, elapsed_s: float, log: list[Any]) 
         "feedback_rate_hz": client.received / elapsed_s if elapsed_s > 0 else 0.0,
         "feedback_drops": {k: v for k, v in client.counts.items() if k != "accepted"},
         "last_force_n": list(fb.force_n) if fb else None,
-        "last_state": fb.state if fb else None,
+        "last_state": state_name(fb.state) if fb else None,
+        "states_seen_s": dict(seen.states),
+        "deadman_pressed": pressed,
+        "engaged": seen.coupled,
+        "fault_seen": seen.fault,
         "duration_s": elapsed_s,
         "feedback_log": log,
     }
+
+
+def master_failure(summary: dict[str, Any], address: str) -> str | None:
+    """One line saying why a master session failed, or None: no feedback at all, the robot
+    reported a fault, or the deadman was pressed and the robot never coupled."""
+    secs = f"{summary['duration_s']:.1f} s"
+    if not summary["feedback_received"]:
+        return (
+            f"no feedback from the robot at {address} in {secs} of sending "
+            "(no teleop service listening there, or another key)"
+        )
+    seen = ", ".join(f"{k} at {v:g} s" for k, v in summary["states_seen_s"].items())
+    if summary["fault_seen"]:
+        return (
+            f"the robot reported FAULT (states seen: {seen}); its fault is latched until "
+            "`reset` on the teleop console"
+        )
+    if summary["deadman_pressed"] and not summary["engaged"]:
+        return (
+            f"the robot never engaged in {secs} with the deadman pressed (states seen: "
+            f"{seen}); it needs the local enable (--enable or `enable` on the console) and "
+            "a deadman press after a release"
+        )
+    return None
 
 
 def play_script(
@@ -99,12 +166,14 @@ def play_script(
     sent = 0
     log: list[Any] = []
     show = _Printer(out, clock)
+    pressed = False
     while not stop():
         t = k * period
         cmd = script.at(t)
         if cmd is None:
             break
         mode, buttons, values = cmd
+        pressed |= bool(buttons & Buttons.DEADMAN)
         seq = client.send(mode, buttons, values)
         sent += 1
         k += 1
@@ -116,7 +185,7 @@ def play_script(
         wait = t0 + k * period - clock()
         if wait > 0:
             sleep(wait)
-    return _summary(client, sent, clock() - t0, log)
+    return _summary(client, sent, clock() - t0, log, show, pressed)
 
 
 def keyboard_twist(keys: str, speed_m_s: float) -> list[float]:
@@ -150,7 +219,7 @@ def play_keyboard(
         raise InputError("--keyboard needs an interactive terminal; use --script FILE otherwise")
     fd = stdin.fileno()
     old = termios.tcgetattr(fd)
-    deadman = clutch = False
+    deadman = clutch = pressed = False
     period = 1.0 / rate_hz
     hold_s = 0.15  # a key counts as held this long after its last repeat
     held: dict[str, float] = {}
@@ -165,7 +234,7 @@ def play_keyboard(
             while select.select([fd], [], [], 0)[0]:
                 ch = stdin.read(1)
                 if ch == "q":
-                    return _summary(client, sent, now - t0, [])
+                    return _summary(client, sent, now - t0, [], show, pressed)
                 if ch == " ":
                     deadman = not deadman
                 elif ch == "c":
@@ -174,6 +243,7 @@ def play_keyboard(
                     held[ch] = now
             keys = "".join(k for k, t in held.items() if now - t < hold_s)
             buttons = (Buttons.DEADMAN if deadman else 0) | (Buttons.CLUTCH if clutch else 0)
+            pressed |= deadman
             client.send(Mode.TWIST, buttons, keyboard_twist(keys, speed_m_s))
             sent += 1
             show(client.poll())

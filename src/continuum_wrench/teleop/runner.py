@@ -62,10 +62,9 @@ class TeleopSession:
         backend = self.service.backend
         if self.service.taring:
             raise SafetyError("a tare is taking its samples: enable after it")
-        if self.service.supervisor.holding:
-            raise SafetyError(
-                f"motion is held ({', '.join(self.service.supervisor.reasons)}); reset first"
-            )
+        if self.service.holding:
+            held = ", ".join(self.service.hold_reasons)
+            raise SafetyError(f"motion is held ({held}); reset first")
         if backend.state is not LifecycleState.ENABLED:
             await backend.enable()
         self.controller.enable()
@@ -80,7 +79,7 @@ class TeleopSession:
         """Explicit reset: the service's hold, a latched device fault, the teleop fault.
         Motion stays disabled until ``enable``."""
         svc = self.service
-        svc._publish_event(svc.supervisor.reset(svc.clock()))
+        svc.reset()
         if svc.backend.state is LifecycleState.FAULT:
             await svc.backend.reset_fault()
         self.controller.reset()
@@ -113,7 +112,7 @@ class TeleopSession:
             ),
             "listen": "{}:{}".format(*self.link.address),
             "counters": c.counters(),
-            "service_holding": self.service.supervisor.holding,
+            "service_holding": self.service.holding,
         }
 
     async def command(self, word: str) -> str:
@@ -142,8 +141,7 @@ class TeleopSession:
         return f"{word}: ok ({self.controller.state.name} next cycle)"
 
     def _event(self, code: str, text: str) -> None:
-        svc = self.service
-        svc._publish_event(svc.supervisor.info(svc.clock(), code, text))
+        self.service.report(code, text)
 
 
 def _console(session: TeleopSession, loop: asyncio.AbstractEventLoop) -> None:
