@@ -582,7 +582,10 @@ def _fit(table: Any) -> FitRecord:
                 HeldOutStats(e["config"], *(_scalar(f"{where} {k}", e[k]) for k in _STATS_KEYS[1:]))
             )
         kw["holdout_stats"] = tuple(stats)
-    return FitRecord(**kw)
+    try:
+        return FitRecord(**kw)
+    except ShapeError as exc:
+        raise BadValueError(str(exc)) from exc
 
 
 def _toml_str(v: str) -> str:
