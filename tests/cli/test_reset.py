@@ -1,0 +1,111 @@
+"""``continuum-wrench reset`` end to end on a ``sim serve --serial`` board behind a real pty.
+
+The board latches an actuator fault (DRIVER) at its start (the scenario's [faults] plan);
+then: ``reset`` reports it (exit 3, naming ``--clear``), a move is refused, ``reset --clear``
+clears it (exit 0), ``reset`` finds nothing latched (exit 0) and a move runs (exit 0). The
+board samples at 500 Hz and its host-heartbeat watchdog is relaxed to 2 s: this tests the
+reset, not the watchdog, and the move's run must not trip it on a loaded CI machine (the
+board's 50 ms watchdog is tested in tests/sim_devices).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+SCENARIO = """\
+[device]
+host_heartbeat_timeout_s = 2.0
+sample_period_s = 0.002
+
+[faults]
+actuator_fault_at_s = 0.0
+actuator_fault_index = 4
+actuator_fault_code = "DRIVER"
+"""
+PSI = "70,-45,60,0,50,150"
+
+
+def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "continuum_wrench", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+@pytest.fixture
+def board(tmp_path):
+    """A simulated board behind a pty, with a fault latched at its start: its URL."""
+    scenario = tmp_path / "fault.toml"
+    scenario.write_text(SCENARIO)
+    cmd = [sys.executable, "-m", "continuum_wrench", "sim", "serve", "--serial"]
+    server = subprocess.Popen(
+        [*cmd, "--scenario", str(scenario), "--seconds", "120"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        path = server.stdout.readline().strip()
+        assert path.startswith("/dev/pts/"), server.stderr.read()
+        yield f"serial://{path}"
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+def test_reset_reports_clears_and_a_move_then_runs(board, tmp_path):
+    url = board
+    r = _cli("reset", "--backend", url, "--json")
+    assert r.returncode == 3, r.stderr
+    assert json.loads(r.stdout) == {"state": "FAULT", "fault": "DRIVER", "cleared": False}
+    assert f"continuum-wrench reset --backend {url} --clear" in r.stderr  # the fix, named
+    assert len(r.stderr.strip().splitlines()) == 1
+
+    r = _cli("run", "--backend", url, "--enable-motion", "--psi-deg", PSI, "--duration", "1")
+    assert r.returncode != 0 and "DRIVER" in r.stderr  # refused: the fault is latched
+
+    r = _cli("reset", "--backend", url)  # a refused run cleared nothing
+    assert r.returncode == 3 and "fault DRIVER latched" in r.stdout
+
+    r = _cli("reset", "--backend", url, "--clear", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == {"state": "DISABLED", "fault": "DRIVER", "cleared": True}
+
+    r = _cli("reset", "--backend", url)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == f"{url}: board DISABLED, no fault latched"
+    r = _cli("reset", "--backend", url, "--clear", "--json")  # nothing to clear: fine
+    assert r.returncode == 0 and json.loads(r.stdout)["fault"] is None
+
+    stats = tmp_path / "stats.json"
+    r = _cli(
+        "run",
+        "--backend",
+        url,
+        "--enable-motion",
+        "--psi-deg",
+        PSI,
+        "--move-duration",
+        "1",
+        "--duration",
+        "2",
+        "--stale-after-s",
+        "0.5",
+        "--stats-json",
+        str(stats),
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads(stats.read_text())
+    assert s["move_error"] is None and s["failure"] is None and s["faults"] == 0
+
+
+def test_reset_of_a_backend_that_cannot_be_opened_is_refused_with_2():
+    r = _cli("reset", "--backend", "serial:///dev/no-such-port")
+    assert r.returncode == 2 and "no-such-port" in r.stderr
