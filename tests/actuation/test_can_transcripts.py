@@ -14,10 +14,12 @@ from continuum_wrench.actuation.messages import (
     DeviceCommand,
     DeviceFault,
     DeviceHeartbeat,
+    DeviceInfo,
     DeviceState,
     FaultCode,
     HostHeartbeat,
     LoadCellSample,
+    SimClock,
 )
 from continuum_wrench.errors import ProtocolError, ShapeError
 
@@ -45,6 +47,9 @@ TRANSCRIPTS = [
     (HostHeartbeat(42), [(0x700, "2a")]),
     (DeviceHeartbeat(7, DeviceState.FAULT, FaultCode.HOST_HEARTBEAT_LOST), [(0x701, "070202")]),
     (DeviceFault(FaultCode.FOLLOWING_ERROR, 4), [(0x080, "0104")]),
+    # board id 0x51A00001 LE; 100 counts/N = 100000 counts/kN = 0x186A0 at bit 32; 2048 at 52
+    (DeviceInfo(0x51A00001, 100.0, 2048), [(0x702, "0100a051a0860180")]),
+    (SimClock(0x01020304), [(0x703, "04030201")]),
 ]
 
 
@@ -86,6 +91,8 @@ def test_dbc_ships_in_package_and_parses():
         "ACT_STATUS",
         "HOST_HEARTBEAT",
         "DEVICE_HEARTBEAT",
+        "DEVICE_INFO",
+        "SIM_CLOCK",
     }
     assert isinstance(db, cantools.database.can.Database)
 

@@ -201,6 +201,7 @@ def test_every_serial_type_with_a_random_payload_and_a_valid_crc(mtype, payload)
 def test_every_serial_type_with_a_payload_of_its_own_size(mtype, data):
     """Payloads of the right size for 9 channels: enumerations and ranges are checked."""
     sizes = {0x01: 30, 0x02: 37, 0x03: 37, 0x04: 19, 0x10: 1, 0x20: 1, 0x21: 3, 0x30: 2}
+    sizes |= {0x31: 10, 0x40: 4}  # DeviceInfo, SimClock
     payload = bytearray(data.draw(st.binary(min_size=sizes[mtype], max_size=sizes[mtype])))
     if mtype in (0x01,):
         struct.pack_into("<B", payload, 2, 9)  # the channel count byte

@@ -12,10 +12,12 @@ from continuum_wrench.actuation.messages import (
     DeviceCommand,
     DeviceFault,
     DeviceHeartbeat,
+    DeviceInfo,
     DeviceState,
     FaultCode,
     HostHeartbeat,
     LoadCellSample,
+    SimClock,
 )
 from continuum_wrench.actuation.serial_codec import (
     SerialCodec,
@@ -51,6 +53,9 @@ TRANSCRIPTS = [
     (HostHeartbeat(42), "0620012afc4300"),
     (DeviceHeartbeat(7, DeviceState.FAULT, FaultCode.HOST_HEARTBEAT_LOST), "082103070202eb8500"),
     (DeviceFault(FaultCode.FOLLOWING_ERROR, 4), "0730020104b5fc00"),
+    # type 0x31, 10 bytes: board id u32 LE, 100000 counts/kN u32 LE, 2048 u16 LE, then CRC
+    (DeviceInfo(0x51A00001, 100.0, 2048), "04310a0106a051a086010104089eda00"),
+    (SimClock(0x01020304), "0940040403020108e400"),
 ]
 
 

@@ -48,8 +48,9 @@ async def read_until(b, predicate, limit):
 def test_dropped_samples_reported_by_the_next_sample(url):
     async def body():
         async with backend(url) as b:
-            s = await b.read_sample()
-            first = (s.seq + 20) % 65536
+            await b.read_sample()
+            # 20 past the board's next sample (the host may still hold a backlog from open)
+            first = (b.emulator.seq + 20) % 65536
             b.emulator.drop_samples({first, first + 1, first + 2})
             s, _ = await read_until(b, lambda s: s.lost > 0, 200)
             assert s.seq == (first + 3) % 65536  # the very next sample: bound 1

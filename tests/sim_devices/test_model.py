@@ -107,10 +107,12 @@ def test_quantisation_noise_and_saturation():
     )
     t, out = step(m, 0, 2000)
     counts = np.array([o.counts for o in out if isinstance(o, LoadCellSample)])
-    expected = 2048 + 200 * plant.preload_n
+    assert m.config.counts_per_n == 100.0  # the one default of every command
+    expected = 2048 + 100 * plant.preload_n
     assert np.all(np.abs(counts.mean(axis=0) - expected) < 0.15)
     std = counts.std(axis=0)
-    assert np.all((std > 0.85) & (std < 1.15))  # 0.5 gf = 0.98 counts, plus quantisation
+    # 0.5 gf = 0.49 counts, plus quantisation (1/12 count^2): 0.57 counts
+    assert np.all((std > 0.48) & (std < 0.66))
     assert counts.dtype.kind == "i"
     plant.preload_n[0], plant.preload_n[1] = 50.0, -50.0
     _, out = step(m, t, 1)

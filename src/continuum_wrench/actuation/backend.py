@@ -13,6 +13,12 @@ watching and fault latching. A driver implements only:
 - ``_decoder_errors()``: the codec's drop counters; ``_budget()``: the link's load;
 - ``_drain_receive()`` (optional): deliver at once what the receive side holds unread.
 
+A simulated board can run on a virtual clock (``sim://?clock=virtual``): the driver calls
+:meth:`Backend._use_lockstep` and the base then grants the board its ticks (SIM_CLOCK
+messages, over the same codec and bus) as the samples are consumed, keeping it
+``LOCKSTEP_WINDOW`` ticks ahead of the reader; the host's clock is then the time of the
+last sample read, and every timeout that waits for the board counts in board ticks.
+
 Faults are reported in stream order: the read after the last good sample raises the
 typed error (DeviceFaultError, HeartbeatTimeoutError, DisconnectedError) once; reading
 then goes on (sensing is allowed in FAULT) except after a disconnect. Motion stays
@@ -38,6 +44,7 @@ from continuum_wrench.actuation.messages import (
     ADC_MAX,
     CHANNELS_PER_SEGMENT,
     SEQ_MODULUS,
+    U32_MODULUS,
     ActuatorFeedback,
     ActuatorSetpoints,
     ActuatorState,
@@ -47,13 +54,15 @@ from continuum_wrench.actuation.messages import (
     DeviceCommand,
     DeviceFault,
     DeviceHeartbeat,
+    DeviceInfo,
     DeviceState,
     FaultCode,
     HostHeartbeat,
     LoadCellSample,
     Message,
+    SimClock,
 )
-from continuum_wrench.actuation.units import Calibration
+from continuum_wrench.actuation.units import Calibration, LoadCellCalibration
 from continuum_wrench.errors import (
     BackendError,
     BackendStateError,
@@ -64,11 +73,21 @@ from continuum_wrench.errors import (
     ShapeError,
 )
 
-__all__ = ["Backend", "BackendConfig", "DeviceStatus", "LinkStats", "Sample"]
+__all__ = ["Backend", "BackendConfig", "DeviceStatus", "LinkStats", "Lockstep", "Sample"]
 
 ClockNs = Callable[[], int]
 #: a link's receive stamp older than this, or in the future, is not taken as the sample's
 WIRE_STAMP_WINDOW_NS = 1_000_000_000
+#: lockstep: ticks the board may run ahead of the last sample read (the pipeline depth;
+#: a setpoint computed from sample k is applied in tick k + LOCKSTEP_WINDOW, always)
+LOCKSTEP_WINDOW = 4
+#: lockstep: wall time a read waits for a sample before it grants one more tick (the
+#: granted ticks ran but a sample was lost); a board silent for longer is a fault
+LOCKSTEP_REGRANT_S = 1.0
+LOCKSTEP_SAMPLE_TIMEOUT_S = 30.0
+#: how long open() waits for the board's DEVICE_INFO after its first heartbeat (it comes at
+#: 10 Hz); a board without it keeps the calibration's (nominal) load-cell range
+DEVICE_INFO_WAIT_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -91,11 +110,16 @@ class BackendConfig:
     stuck_window: int = 250
     queue_size: int = 4096
     poll_s: float = 0.005  # how often the receiver checks the heartbeat age when idle
+    #: take the load cells' gain and offset from the board's DEVICE_INFO at open (its
+    #: nominal range) instead of the calibration's; None: when no calibration is given
+    board_range: bool | None = None
 
     def __post_init__(self) -> None:
         n = self.n_segments
         if not 1 <= n <= 16:
             raise ShapeError(f"n_segments = {n} outside [1, 16]")
+        if self.board_range is None:
+            object.__setattr__(self, "board_range", self.calibration is None)
         cal = self.calibration or Calibration.default(n)
         if cal.n_channels != CHANNELS_PER_SEGMENT * n:
             raise ShapeError(f"calibration has {cal.n_channels} channels for {n} segments")
@@ -185,6 +209,40 @@ class DeviceStatus:
     last_fault: DeviceFault | None = None
 
 
+class Lockstep:
+    """Host side of a board on a virtual clock (module doc): what was granted, received
+    and read, in board ticks (unwrapped from the 16-bit sample sequence)."""
+
+    def __init__(self, period_s: float, window: int = LOCKSTEP_WINDOW) -> None:
+        if window < 1:
+            raise ShapeError("the lockstep window must be >= 1 tick")
+        self.period_ns = round(period_s * 1e9)
+        self.window = window
+        #: host clock origin: tick 0's time (a monotonic reading, so stamps look alike)
+        self.origin_ns = time.monotonic_ns()
+        self.granted = -1  # highest tick granted
+        self.received = -1  # tick of the newest sample received
+        self.read = -1  # tick of the newest sample read (the host's "now")
+        self.regrants = 0  # ticks granted after a read waited LOCKSTEP_REGRANT_S
+        self._last_seq: int | None = None
+
+    def clock_ns(self) -> int:
+        """The host's time: that of the last sample read (tick 0 before any)."""
+        return self.origin_ns + max(self.read, 0) * self.period_ns
+
+    def receive(self, seq: int) -> int:
+        """Account for a received sample; returns its stamp (its tick's time)."""
+        if self._last_seq is None:
+            self.received = seq
+        else:
+            self.received += (seq - self._last_seq) % SEQ_MODULUS
+        self._last_seq = seq
+        return self.origin_ns + self.received * self.period_ns
+
+    def tick_of(self, stamp_ns: int) -> int:
+        return (stamp_ns - self.origin_ns) // self.period_ns
+
+
 class Backend(abc.ABC):
     """Async backend: open/close, read samples, write setpoints, enable/disable/reset."""
 
@@ -197,6 +255,8 @@ class Backend(abc.ABC):
         self.config = config or BackendConfig()
         self.calibration: Calibration = self.config.calibration  # type: ignore[assignment]
         self._clock = clock_ns
+        #: the virtual clock's bookkeeping when the board runs in lockstep, else None
+        self.lockstep: Lockstep | None = None
         self._state = LifecycleState.CLOSED
         self.stats = LinkStats()
         self.device = DeviceStatus()
@@ -225,6 +285,32 @@ class Backend(abc.ABC):
         self._motion: MotionState | None = None
         self._last_cmd_ns = 0
         self._sent_any = False
+        #: the board's identity and load-cell range (DEVICE_INFO), None until it reports
+        self.device_info: DeviceInfo | None = None
+
+    # ---------------------------------------------------------------- clock
+    def _use_lockstep(self, window: int = LOCKSTEP_WINDOW) -> None:
+        """Drivers of a board on a virtual clock call this before open (module doc)."""
+        assert self.config.rates is not None
+        self.lockstep = Lockstep(1.0 / self.config.rates.sample_rate_hz, window)
+        self._clock = self.lockstep.clock_ns
+
+    def clock_ns(self) -> int:
+        """The host's clock for this link: monotonic ns, or on a virtual clock the time of
+        the last sample read. Everything that runs on the link's time uses this."""
+        return self._clock()
+
+    @property
+    def clock(self) -> str:
+        """``"virtual"`` (lockstep with a simulated board) or ``"real"``."""
+        return "real" if self.lockstep is None else "virtual"
+
+    async def _grant(self, tick: int) -> None:
+        ls = self.lockstep
+        assert ls is not None
+        if tick > ls.granted:
+            ls.granted = tick
+            await self._send(SimClock(tick % U32_MODULUS))
 
     # ---------------------------------------------------------------- properties
     @property
@@ -255,6 +341,8 @@ class Backend(abc.ABC):
         self._reset_stream()
         self.stats = LinkStats()
         self.device = DeviceStatus()
+        if self.lockstep is not None:
+            self._use_lockstep(self.lockstep.window)  # a new board starts at tick 0
         await self._open_link()
         self._queue = asyncio.Queue(self.config.queue_size)
         self._device_changed = asyncio.Event()
@@ -278,6 +366,28 @@ class Backend(abc.ABC):
             raise BackendUnavailableError(
                 f"{self.url}: link went away while connecting: {exc}"
             ) from exc
+        if self.config.board_range and self.device_info is None:
+            # the board sends DEVICE_INFO at 10 Hz: the first may have gone before we listened
+            with contextlib.suppress(TimeoutError):
+                await self._wait(lambda: self.device_info is not None, DEVICE_INFO_WAIT_S)
+        info = self.device_info
+        if self.config.board_range and info is not None:
+            # the board says what its cells read: its nominal range, not an assumed one
+            n = self._n
+            lc = LoadCellCalibration(
+                n_channels=n,
+                gain_n_per_count=(1.0 / info.counts_per_n,) * n,
+                offset_counts=(float(info.offset_counts),) * n,
+            )
+            self.calibration = replace(self.calibration, load_cells=lc)
+            # the samples that came while connecting were converted with the old range
+            q = self._queue
+            assert q is not None
+            queued = [q.get_nowait() for _ in range(q.qsize())]
+            for item in queued:
+                if isinstance(item, Sample):
+                    item = replace(item, forces_n=lc.to_n(item.counts))
+                q.put_nowait(item)
 
     async def close(self) -> None:
         """Disable motion (best effort), stop the tasks and release the link."""
@@ -314,6 +424,8 @@ class Backend(abc.ABC):
         q = self._queue
         if self._state is LifecycleState.CLOSED or q is None:
             raise BackendStateError("cannot read: the backend is closed; open() it first")
+        if self.lockstep is not None:
+            return await self._read_lockstep(q, timeout_s)
         if q.empty():
             if self._disconnected is not None:
                 raise self._disconnected
@@ -340,6 +452,49 @@ class Backend(abc.ABC):
             item = q.get_nowait()
         if isinstance(item, BackendError):
             raise item
+        return item
+
+    async def _read_lockstep(
+        self, q: asyncio.Queue[Sample | BackendError], timeout_s: float | None
+    ) -> Sample:
+        """:meth:`read_sample` on a virtual clock: the read grants the board its next
+        tick; waiting for the board is no fault unless it is silent for
+        LOCKSTEP_SAMPLE_TIMEOUT_S of wall time (a slow board only makes time slower)."""
+        ls = self.lockstep
+        assert ls is not None
+        timeout = max(
+            self.config.sample_timeout_s if timeout_s is None else timeout_s,
+            LOCKSTEP_SAMPLE_TIMEOUT_S,
+        )
+        waited = 0.0
+        while q.empty():
+            if self._disconnected is not None:
+                raise self._disconnected
+            await self._grant(max(ls.received, ls.read) + 1)
+            try:
+                async with asyncio.timeout(LOCKSTEP_REGRANT_S):
+                    item = await q.get()
+                break
+            except TimeoutError:
+                waited += LOCKSTEP_REGRANT_S
+                if waited >= timeout:
+                    err = HeartbeatTimeoutError(
+                        f"no load-cell sample from {self.url} for {waited:.0f} s of wall time "
+                        f"on the virtual clock (last seq {self._last_seq}, tick {ls.granted} "
+                        "granted)"
+                    )
+                    self._latch_fault()
+                    self.stats.heartbeat_timeouts += 1
+                    raise err from None
+                if ls.received >= ls.granted:
+                    ls.regrants += 1  # the granted ticks ran; their samples were lost
+                    await self._grant(ls.granted + 1)
+        else:
+            item = q.get_nowait()
+        if isinstance(item, BackendError):
+            raise item
+        ls.read = max(ls.read, ls.tick_of(item.stamp_ns))
+        await self._grant(ls.read + ls.window)
         return item
 
     @property
@@ -499,6 +654,9 @@ class Backend(abc.ABC):
     async def _wait(self, predicate: Callable[[], bool], timeout_s: float) -> None:
         ev = self._device_changed
         assert ev is not None
+        if self.lockstep is not None:
+            await self._wait_lockstep(predicate, timeout_s, ev)
+            return
         deadline = time.monotonic() + timeout_s
         while not predicate():
             if self._disconnected is not None:
@@ -510,6 +668,37 @@ class Backend(abc.ABC):
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(remaining):
                     await ev.wait()
+
+    async def _wait_lockstep(
+        self, predicate: Callable[[], bool], timeout_s: float, ev: asyncio.Event
+    ) -> None:
+        """:meth:`_wait` on a virtual clock: grant one tick at a time until the predicate
+        holds, for at most ``timeout_s`` of board time (the samples of those ticks queue
+        for the reader)."""
+        ls = self.lockstep
+        assert ls is not None
+        ticks = math.ceil(timeout_s * 1e9 / ls.period_ns)
+        end = max(ls.received, ls.read) + ticks
+        silent = 0.0
+        while not predicate():
+            if self._disconnected is not None:
+                raise self._disconnected
+            if ls.received >= ls.granted:
+                if ls.received >= end:
+                    raise TimeoutError
+                await self._grant(ls.received + 1)
+            ev.clear()
+            try:
+                async with asyncio.timeout(LOCKSTEP_REGRANT_S):
+                    await ev.wait()
+                silent = 0.0
+            except TimeoutError:
+                silent += LOCKSTEP_REGRANT_S
+                if silent >= LOCKSTEP_SAMPLE_TIMEOUT_S:
+                    raise
+                if ls.received >= ls.granted - 1:
+                    ls.regrants += 1
+                    await self._grant(ls.granted + 1)
 
     # ---------------------------------------------------------------- receive side
     async def _rx_loop(self) -> None:
@@ -535,7 +724,10 @@ class Backend(abc.ABC):
         The device-heartbeat watch runs after every message, so that its error follows
         the sample that exceeded the limit even inside a batch (after a host stall).
         """
-        now = self._clock()
+        ls = self.lockstep
+        now = self._clock() if ls is None else ls.origin_ns + ls.received * ls.period_ns
+        if ls is not None:
+            wire_ns = None  # the link's receive stamps are wall time, not board time
         hb_limit = self._hb_limit
         for i, m in enumerate(msgs):
             if wire_ns is not None and isinstance(m, LoadCellSample):
@@ -577,9 +769,18 @@ class Backend(abc.ABC):
             )
         elif isinstance(m, ActuatorStatus):
             self.device = replace(self.device, actuator_states=m.states, actuator_faults=m.faults)
+        elif isinstance(m, DeviceInfo):
+            self.device_info = m
+            if self._device_changed is not None:
+                self._device_changed.set()
         # Host-to-device messages seen on a shared bus are ignored.
 
     def _on_sample(self, m: LoadCellSample, now: int) -> None:
+        ls = self.lockstep
+        if ls is not None:
+            now = ls.receive(m.seq)  # the stamp is the sample's tick on the board's clock
+            assert self._device_changed is not None
+            self._device_changed.set()  # a lockstep wait advances one tick at a time
         lost = 0
         if self._last_seq is not None:
             lost = (m.seq - self._last_seq - 1) % SEQ_MODULUS

@@ -35,9 +35,11 @@ from continuum_wrench.actuation.messages import (
     DeviceCommand,
     DeviceFault,
     DeviceHeartbeat,
+    DeviceInfo,
     HostHeartbeat,
     LoadCellSample,
     Message,
+    SimClock,
 )
 from continuum_wrench.errors import ProtocolError, ShapeError
 
@@ -55,6 +57,10 @@ ID_ACT_FEEDBACK = 0x280
 ID_ACT_STATUS = 0x300
 ID_HOST_HEARTBEAT = 0x700
 ID_DEVICE_HEARTBEAT = 0x701
+ID_DEVICE_INFO = 0x702
+ID_SIM_CLOCK = 0x703
+#: the highest base id of the DBC (the node offset must keep it within 11 bits)
+ID_LAST = ID_SIM_CLOCK
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,7 +144,7 @@ class CanCodec:
     def __init__(self, n_segments: int = 3, *, id_offset: int = 0, fd: bool = False) -> None:
         if not 1 <= n_segments <= MAX_SEGMENTS:
             raise ShapeError(f"n_segments = {n_segments} outside [1, {MAX_SEGMENTS}]")
-        if not 0 <= id_offset or id_offset + ID_DEVICE_HEARTBEAT >= 0x800:
+        if not 0 <= id_offset or id_offset + ID_LAST >= 0x800:
             raise ShapeError(f"id_offset {id_offset} puts frame ids outside 11 bits")
         self.n_segments = n_segments
         self.n_channels = CHANNELS_PER_SEGMENT * n_segments
@@ -255,6 +261,19 @@ class CanCodec:
             return [
                 self._frame(ID_DEVICE_FAULT, {"fault": int(msg.fault), "actuator": msg.actuator})
             ]
+        if isinstance(msg, DeviceInfo):
+            return [
+                self._frame(
+                    ID_DEVICE_INFO,
+                    {
+                        "board_id": msg.board_id,
+                        "counts_per_kn": msg.counts_per_kn,
+                        "offset_counts": msg.offset_counts,
+                    },
+                )
+            ]
+        if isinstance(msg, SimClock):
+            return [self._frame(ID_SIM_CLOCK, {"tick": msg.tick})]
         raise TypeError(f"not a protocol message: {msg!r}")
 
     # -- decoding -----------------------------------------------------------------------
@@ -300,6 +319,10 @@ class CanCodec:
             return DeviceCommand(s["command"])
         if base == ID_DEVICE_FAULT:
             return DeviceFault(s["fault"], s["actuator"])
+        if base == ID_DEVICE_INFO:
+            return DeviceInfo(s["board_id"], s["counts_per_kn"] / 1000.0, s["offset_counts"])
+        if base == ID_SIM_CLOCK:
+            return SimClock(s["tick"])
         return None
 
 

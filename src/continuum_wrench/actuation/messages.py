@@ -33,11 +33,13 @@ __all__ = [
     "DeviceCommand",
     "DeviceFault",
     "DeviceHeartbeat",
+    "DeviceInfo",
     "DeviceState",
     "FaultCode",
     "HostHeartbeat",
     "LoadCellSample",
     "Message",
+    "SimClock",
 ]
 
 #: Backbones (actuators, load cells) per segment.
@@ -53,6 +55,10 @@ POSITION_MIN_COUNTS = -(1 << 19)
 POSITION_MAX_COUNTS = (1 << 19) - 1
 #: Heartbeat counters wrap modulo 256.
 COUNTER_MODULUS = 256
+#: Board ids and lockstep tick counters are unsigned 32-bit on the wire.
+U32_MODULUS = 1 << 32
+#: Load-cell sensitivity travels in counts per kilonewton, a 20-bit field.
+COUNTS_PER_KN_MAX = (1 << 20) - 1
 
 
 class ChannelStatus(enum.IntFlag):
@@ -261,6 +267,54 @@ class DeviceFault:
             raise OutOfRangeError(f"actuator index {self.actuator} outside [0, 255]")
 
 
+@dataclass(frozen=True, slots=True)
+class DeviceInfo:
+    """The board's identity and the range of its load cells (sent at start and at 10 Hz).
+
+    ``counts_per_n`` and ``offset_counts`` are the A/D board's nominal sensitivity and
+    zero-load count: the host reads them instead of assuming them, and a calibration file
+    records them with ``board_id`` (a calibration fitted on another board is refused).
+    On the wire the sensitivity is an integer in counts per kilonewton (0.001 count/N).
+    """
+
+    board_id: int
+    counts_per_n: float
+    offset_counts: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.board_id < U32_MODULUS:
+            raise OutOfRangeError(f"board id {self.board_id} outside [0, 2**32 - 1]")
+        cpkn = round(float(self.counts_per_n) * 1000.0)
+        if not 0 < cpkn <= COUNTS_PER_KN_MAX:
+            raise OutOfRangeError(
+                f"counts_per_n = {self.counts_per_n} outside (0, {COUNTS_PER_KN_MAX / 1000}]"
+            )
+        object.__setattr__(self, "counts_per_n", cpkn / 1000.0)
+        _check_ints("offset_counts", (self.offset_counts,), 0, ADC_MAX)
+
+    @property
+    def counts_per_kn(self) -> int:
+        """The sensitivity as it travels on the wire (counts per kilonewton)."""
+        return round(self.counts_per_n * 1000.0)
+
+
+@dataclass(frozen=True, slots=True)
+class SimClock:
+    """Lockstep time grant (``sim://?clock=virtual``): run the ticks up to ``tick``.
+
+    Sent by the host after each sample it consumed; a simulated board in lockstep runs
+    tick k only once it holds a grant >= k, and applies the host messages that came
+    before that grant in the tick. A real board ignores the frame. ``tick`` counts modulo
+    2**32.
+    """
+
+    tick: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.tick < U32_MODULUS:
+            raise OutOfRangeError(f"clock tick {self.tick} outside [0, 2**32 - 1]")
+
+
 Message = (
     LoadCellSample
     | ActuatorSetpoints
@@ -270,4 +324,6 @@ Message = (
     | HostHeartbeat
     | DeviceHeartbeat
     | DeviceFault
+    | DeviceInfo
+    | SimClock
 )

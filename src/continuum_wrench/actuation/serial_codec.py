@@ -29,9 +29,11 @@ from continuum_wrench.actuation.messages import (
     DeviceCommand,
     DeviceFault,
     DeviceHeartbeat,
+    DeviceInfo,
     HostHeartbeat,
     LoadCellSample,
     Message,
+    SimClock,
 )
 from continuum_wrench.errors import (
     ChecksumError,
@@ -69,6 +71,8 @@ class MessageType:
     HOST_HEARTBEAT = 0x20
     DEVICE_HEARTBEAT = 0x21
     DEVICE_FAULT = 0x30
+    DEVICE_INFO = 0x31
+    SIM_CLOCK = 0x40
 
 
 def crc16_ccitt_false(data: bytes, crc: int = 0xFFFF) -> int:
@@ -114,6 +118,8 @@ def cobs_decode(data: bytes) -> bytes:
 
 
 _U16 = struct.Struct("<H")
+#: DEVICE_INFO payload: board id u32, counts per kilonewton u32, zero-load count u16
+_INFO = struct.Struct("<IIH")
 
 
 def _encode_payload(msg: Message) -> tuple[int, bytes]:
@@ -145,6 +151,12 @@ def _encode_payload(msg: Message) -> tuple[int, bytes]:
         )
     if isinstance(msg, DeviceFault):
         return MessageType.DEVICE_FAULT, struct.pack("<BB", int(msg.fault), msg.actuator)
+    if isinstance(msg, DeviceInfo):
+        return MessageType.DEVICE_INFO, _INFO.pack(
+            msg.board_id, msg.counts_per_kn, msg.offset_counts
+        )
+    if isinstance(msg, SimClock):
+        return MessageType.SIM_CLOCK, struct.pack("<I", msg.tick)
     raise TypeError(f"not a protocol message: {msg!r}")
 
 
@@ -181,6 +193,8 @@ def _decode_payload(mtype: int, payload: bytes) -> Message:
             MessageType.HOST_HEARTBEAT: 1,
             MessageType.DEVICE_HEARTBEAT: 3,
             MessageType.DEVICE_FAULT: 2,
+            MessageType.DEVICE_INFO: _INFO.size,
+            MessageType.SIM_CLOCK: 4,
         }
         if mtype not in fixed:
             raise ProtocolError(f"unknown message type {mtype:#04x}")
@@ -192,6 +206,11 @@ def _decode_payload(mtype: int, payload: bytes) -> Message:
             return HostHeartbeat(payload[0])
         if mtype == MessageType.DEVICE_HEARTBEAT:
             return DeviceHeartbeat(payload[0], payload[1], payload[2])
+        if mtype == MessageType.DEVICE_INFO:
+            board_id, cpkn, offset = _INFO.unpack(payload)
+            return DeviceInfo(board_id, cpkn / 1000.0, offset)
+        if mtype == MessageType.SIM_CLOCK:
+            return SimClock(struct.unpack("<I", payload)[0])
         return DeviceFault(payload[0], payload[1])
     except InputError as exc:
         # A value the message types reject (a count > 4095, an unknown enum ...).

@@ -19,10 +19,13 @@ URL query keys: ``segments`` (n), ``seed``, ``scenario`` (path of a scenario TOM
 plant factory), ``baud`` (sim+serial, default 1000000, also paces the simulated board),
 ``fd`` (sim), ``process`` (1 = child process, the default; 0 = this process), ``plant``
 (``arc``, the quasi-static default, or ``cosserat``: sets the scenario's ``[plant] model``;
-docs/cosserat.md). Keyword
-options: ``plant_factory``, ``device_config``, ``faults``, ``scenario`` (a mapping),
-``config`` (BackendConfig), ``clock_ns``, ``record_samples``, ``emulator_options``,
-``in_process``.
+docs/cosserat.md), ``clock`` (``real``: the board keeps its own 1 kHz; ``virtual``: the
+board runs in lockstep with the host, tick by tick as the host reads its samples, so that
+results do not depend on how busy the machine is; see ``emulator`` and
+``actuation.backend``). Keyword options: ``plant_factory``, ``device_config``,
+``faults``, ``scenario`` (a mapping), ``config`` (BackendConfig), ``clock_ns``,
+``record_samples``, ``emulator_options``, ``in_process``, ``clock`` (the default when the
+URL has none; otherwise the environment's ``CONTINUUM_WRENCH_SIM_CLOCK``, else ``real``).
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ from continuum_wrench.errors import (
 )
 from continuum_wrench.sim_backend.devices.board_process import BoardProcess
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
-from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
+from continuum_wrench.sim_backend.devices.emulator import CLOCKS, DeviceEmulator
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
 from continuum_wrench.sim_backend.devices.model import DeviceConfig, DeviceModel
 from continuum_wrench.sim_backend.devices.protocol import PlantFactory, default_plant_factory
@@ -73,6 +76,9 @@ PLANT_MODELS = ("arc", "cosserat")
 #: the board in its own process sleeps to each deadline with only a short spin: it has a
 #: core of its own, and a long spin would take CPU from the host on a 2-core machine
 CHILD_SPIN_S = 50e-6
+#: the environment variable that sets the simulator's default clock (the test suite sets
+#: ``virtual``; a URL's ``clock=`` and a command's own default win over it)
+CLOCK_ENV = "CONTINUUM_WRENCH_SIM_CLOCK"
 
 
 def load_scenario(
@@ -190,6 +196,16 @@ class _SimMixin:
         o = self._sim_options  # type: ignore[attr-defined]
         return build_model(self.config.n_segments, **o)  # type: ignore[attr-defined]
 
+    def _set_clock(self, clock: str) -> None:
+        if clock not in CLOCKS:
+            raise BadValueError(
+                f"simulator clock must be one of {', '.join(CLOCKS)}, got {clock!r}"
+            )
+        if clock == "virtual":
+            self._use_lockstep()  # type: ignore[attr-defined]
+            sep = "&" if "?" in self.url else "?"  # type: ignore[has-type]
+            self.url = f"{self.url}{sep}clock=virtual"  # type: ignore[has-type]
+
     def _stop_board(self) -> None:
         if self.emulator is not None:
             self.emulator.stop()
@@ -231,6 +247,7 @@ class SimCanBackend(_SimMixin, CanBackend):
         record_samples: bool = False,
         emulator_options: Mapping[str, Any] | None = None,
         in_process: bool | None = None,
+        clock: str = "real",
         **sim_options: Any,
     ) -> None:
         self._sim_options = sim_options
@@ -250,12 +267,17 @@ class SimCanBackend(_SimMixin, CanBackend):
             self.url = "sim://"
         self.emulator: CanDeviceEmulator | None = None
         self.board: BoardProcess | None = None
+        self._set_clock(clock)
 
     async def _open_link(self) -> None:
         if self.in_process:
             model = self._model()
             self.emulator = CanDeviceEmulator(
-                model, self.channel, fd=self.fd, record_samples=self._record, **self._emu_options
+                model,
+                self.channel,
+                fd=self.fd,
+                record_samples=self._record,
+                **{"clock": self.clock, **self._emu_options},
             )
             self.emulator.start()
         else:
@@ -266,7 +288,7 @@ class SimCanBackend(_SimMixin, CanBackend):
                     "can",
                     self.config.n_segments,
                     self._sim_options,
-                    {"spin_s": CHILD_SPIN_S},
+                    {"spin_s": CHILD_SPIN_S, "clock": self.clock},
                     bus_fd=board_end.fileno(),
                     fd=self.fd,
                 )
@@ -304,6 +326,7 @@ class SimSerialBackend(_SimMixin, SerialBackend):
         record_samples: bool = False,
         emulator_options: Mapping[str, Any] | None = None,
         in_process: bool | None = None,
+        clock: str = "real",
         **sim_options: Any,
     ) -> None:
         super().__init__("<pty>", baud=baud, config=config, clock_ns=clock_ns)
@@ -314,12 +337,16 @@ class SimSerialBackend(_SimMixin, SerialBackend):
         self.url = f"sim+serial://?baud={baud}" + ("&process=0" if self.in_process else "")
         self.emulator: SerialDeviceEmulator | None = None
         self.board: BoardProcess | None = None
+        self._set_clock(clock)
 
     async def _open_link(self) -> None:
         if self.in_process:
             model = self._model()
             self.emulator = SerialDeviceEmulator(
-                model, baud=self.baud, record_samples=self._record, **self._emu_options
+                model,
+                baud=self.baud,
+                record_samples=self._record,
+                **{"clock": self.clock, **self._emu_options},
             )
             self.port = self.emulator.path
             self.emulator.start()
@@ -328,7 +355,7 @@ class SimSerialBackend(_SimMixin, SerialBackend):
                 "serial",
                 self.config.n_segments,
                 self._sim_options,
-                {"spin_s": CHILD_SPIN_S},
+                {"spin_s": CHILD_SPIN_S, "clock": self.clock},
                 baud=self.baud,
             )
             info = await self._start_board(board)
@@ -346,7 +373,7 @@ class SimSerialBackend(_SimMixin, SerialBackend):
             self._stop_board()
 
 
-_SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process", "plant"}
+_SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process", "plant", "clock"}
 
 
 def _check_url(url: str) -> None:
@@ -412,6 +439,13 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
         if flag not in ("0", "1", "true", "false", "yes", "no"):
             raise BadValueError(f"{url}: process must be 0 or 1, got {query['process']!r}")
         options.setdefault("in_process", flag in ("0", "false", "no"))
+    if "clock" in query:
+        options["clock"] = query["clock"].lower()
+    elif options.get("clock") is None:
+        options["clock"] = os.environ.get(CLOCK_ENV, "real").strip().lower() or "real"
+    if options["clock"] not in CLOCKS:
+        where = f"{url}: clock" if "clock" in query else f"{CLOCK_ENV}"
+        raise BadValueError(f"{where} must be one of {', '.join(CLOCKS)}, got {options['clock']!r}")
     if "config" not in options or options["config"] is None:
         options["config"] = BackendConfig(n_segments=n)
     return options

@@ -21,6 +21,7 @@ from continuum_wrench.actuation.can_codec import (
     ID_ACT_SETPOINT,
     ID_HOST_COMMAND,
     ID_HOST_HEARTBEAT,
+    ID_SIM_CLOCK,
     CanCodec,
     CanDecoder,
     CanFrame,
@@ -63,19 +64,22 @@ class CanDeviceEmulator(DeviceEmulator):
         #: frames the board takes: the host's (the ids are checked here: python-can's
         #: filters would end a ``recv(timeout=0)`` drain at the first other frame)
         self.host_ids = frozenset(
-            base + id_offset for base in (ID_HOST_COMMAND, ID_HOST_HEARTBEAT, ID_ACT_SETPOINT)
+            base + id_offset
+            for base in (ID_HOST_COMMAND, ID_HOST_HEARTBEAT, ID_ACT_SETPOINT, ID_SIM_CLOCK)
         )
         self._bus: can.BusABC | None = can.Bus(interface=interface, channel=channel, **opts)
         self._bus_lock = threading.Lock()
 
-    def _receive(self) -> list[Message]:
+    def _receive(self, timeout_s: float = 0.0) -> list[Message]:
         bus = self._bus
         out: list[Message] = []
         if bus is None:
             return out
         ids = self.host_ids
+        wait = timeout_s
         try:
-            while (m := bus.recv(timeout=0)) is not None:
+            while (m := bus.recv(timeout=wait)) is not None:
+                wait = 0.0
                 if m.is_error_frame or m.is_remote_frame or m.arbitration_id not in ids:
                     continue
                 out += self.decoder.feed(CanFrame(m.arbitration_id, bytes(m.data), m.is_fd))

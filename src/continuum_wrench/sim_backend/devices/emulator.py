@@ -8,6 +8,19 @@ so a late host thread does not turn into sequence gaps. A stall longer than
 
 Transport faults (drop, corruption, disconnect) are applied here, on the way out; model
 faults are applied in :class:`DeviceModel`.
+
+Two clocks (``clock``):
+
+- ``"real"`` (the default): the pacing above. Ticks given up after a long stall are
+  counted in ``overruns`` and their sequence numbers are skipped, so the host sees the
+  gap instead of a silently slower board.
+- ``"virtual"``: lockstep with the host (``sim://?clock=virtual``). Tick k runs once the
+  host has granted it (a SIM_CLOCK message with a tick >= k, sent over the same bus and
+  codec as every other message); the host messages that arrived before that grant are
+  applied in that tick, those after it wait for the next. Tick k's time is
+  ``start + k * period`` whatever the wall clock says, so a run gives the same samples on
+  a quiet or a busy machine, and runs as fast as both sides can compute. A grant proves
+  the host alive to the board's watchdog, as a heartbeat does.
 """
 
 from __future__ import annotations
@@ -15,16 +28,23 @@ from __future__ import annotations
 import abc
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from continuum_wrench.actuation.messages import LoadCellSample, Message
+from continuum_wrench.actuation.messages import U32_MODULUS, LoadCellSample, Message, SimClock
+from continuum_wrench.errors import BadValueError
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
 from continuum_wrench.sim_backend.devices.model import DeviceModel
 
-__all__ = ["DeviceEmulator", "EmulatorStats"]
+__all__ = ["CLOCKS", "DeviceEmulator", "EmulatorStats"]
+
+#: the emulator's clocks (module doc)
+CLOCKS = ("real", "virtual")
+#: how long a lockstep board waits for input at a time before it checks for stop
+LOCKSTEP_POLL_S = 0.05
 
 
 @dataclass
@@ -39,6 +59,7 @@ class EmulatorStats:
     overruns: int = 0  # ticks skipped after a long stall
     late_ticks: int = 0  # ticks run more than one period late
     decode_errors: int = 0
+    grants: int = 0  # lockstep: SIM_CLOCK messages taken
 
 
 class DeviceEmulator(abc.ABC):
@@ -52,7 +73,12 @@ class DeviceEmulator(abc.ABC):
         max_catch_up_s: float = 0.5,
         record_samples: bool = False,
         on_tick: Callable[[int], None] | None = None,
+        clock: str = "real",
     ) -> None:
+        if clock not in CLOCKS:
+            raise BadValueError(f"emulator clock must be one of {CLOCKS}, got {clock!r}")
+        #: "real" (paced by the monotonic clock) or "virtual" (lockstep with the host)
+        self.clock = clock
         self.model = model
         #: called at the end of every tick with its time (e.g. to publish the plant's truth)
         self.on_tick = on_tick
@@ -107,7 +133,10 @@ class DeviceEmulator(abc.ABC):
     # ------------------------------------------------------------------ the loop
     def _run(self) -> None:
         try:
-            self._loop()
+            if self.clock == "virtual":
+                self._loop_lockstep()
+            else:
+                self._loop()
         except BaseException as exc:  # surfaced to tests / the server via .error
             self.error = exc
             raise
@@ -130,6 +159,7 @@ class DeviceEmulator(abc.ABC):
             elif now - deadline > self.max_catch_up_ns:
                 skipped = (now - deadline) // period
                 self.stats.overruns += int(skipped)
+                self.model.skip(int(skipped))  # the host sees the lost ticks as a gap
                 k += int(skipped)
                 deadline = start + k * period
             elif now - deadline > period:
@@ -153,6 +183,53 @@ class DeviceEmulator(abc.ABC):
             for msg in self._receive():
                 self.stats.messages_received += 1
                 out += self.model.handle(msg, max(t_ns, rx_ns))
+            out += self.model.tick(t_ns)
+            for msg in out:
+                self._emit(msg)
+            self._flush()
+            if self.on_tick is not None:
+                self.on_tick(t_ns)
+            k += 1
+
+    def _loop_lockstep(self) -> None:
+        """The virtual clock (module doc): tick k runs once the host granted it."""
+        period = self.period_ns
+        start = time.monotonic_ns()
+        self._start_ns = start
+        plan = self.faults
+        inbox: deque[Message] = deque()
+        granted = -1  # the highest tick granted (unwrapped)
+        k = 0
+        while not self._stop.is_set():
+            t_ns = start + k * period
+            if self.disconnected.is_set():
+                self._stop.wait(LOCKSTEP_POLL_S)
+                continue
+            if self._disconnect_req.is_set() or (
+                plan.disconnect_at_s is not None and t_ns - start >= plan.disconnect_at_s * 1e9
+            ):
+                self._do_disconnect()
+                continue
+            out: list[Message] = []
+            while granted < k and not self._stop.is_set():
+                if not inbox:
+                    inbox.extend(self._receive(LOCKSTEP_POLL_S))
+                    if self.disconnected.is_set():
+                        break
+                    continue
+                msg = inbox.popleft()
+                self.stats.messages_received += 1
+                if isinstance(msg, SimClock):
+                    self.stats.grants += 1
+                    # the tick counts modulo 2**32: take the grant nearest above the last
+                    ahead = (msg.tick - granted) % U32_MODULUS
+                    if ahead < U32_MODULUS // 2:
+                        granted += ahead
+                    self.model.note_host_alive(t_ns)
+                    continue
+                out += self.model.handle(msg, t_ns)
+            if granted < k:
+                continue  # stopped or unplugged while waiting
             out += self.model.tick(t_ns)
             for msg in out:
                 self._emit(msg)
@@ -197,8 +274,9 @@ class DeviceEmulator(abc.ABC):
 
     # ------------------------------------------------------------------ transport hooks
     @abc.abstractmethod
-    def _receive(self) -> list[Message]:
-        """Host messages that arrived since the last tick (non-blocking)."""
+    def _receive(self, timeout_s: float = 0.0) -> list[Message]:
+        """Host messages that arrived since the last tick; with ``timeout_s`` > 0 it waits
+        up to that long for the first one (the lockstep clock waits for its grant)."""
 
     @abc.abstractmethod
     def _send(self, msg: Message) -> bool:

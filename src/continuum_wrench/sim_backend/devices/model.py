@@ -14,7 +14,13 @@ for ``host_heartbeat_timeout_s`` latches HOST_HEARTBEAT_LOST.
 
 Load cells: ``counts = rint(offset + gain * force_n + drift * t + noise)`` clipped to
 0..4095, with per-channel gain and offset errors and drift rates drawn once from the seed,
-Gaussian noise (default 0.5 gram-force), saturation flags at 0 and 4095.
+Gaussian noise (default 0.5 gram-force), saturation flags at 0 and 4095. The nominal range
+is 100 counts/N (+-20 N, about 1 g per count: the Table III configurations need up to 11 N
+in a backbone), the same for every command; the board reports it with its id in a
+DEVICE_INFO message at its first tick and at 10 Hz, and the host reads it from there.
+
+Time: the plant sees the time since the board's first sample, so scenario times count
+from the first sample the host receives, whatever the board's start-up took.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from continuum_wrench.actuation.messages import (
     DeviceCommand,
     DeviceFault,
     DeviceHeartbeat,
+    DeviceInfo,
     DeviceState,
     FaultCode,
     HostHeartbeat,
@@ -67,9 +74,12 @@ class DeviceConfig:
     feedback_every: int = 4  # samples between actuator feedback messages (250 Hz)
     status_every: int = 10  # ... actuator status (100 Hz)
     heartbeat_every: int = 10  # ... device heartbeats (100 Hz)
+    info_every: int = 100  # ... board identity and load-cell range (10 Hz)
     host_heartbeat_timeout_s: float = 0.050
+    #: the id the board reports (DEVICE_INFO); a calibration records it
+    board_id: int = 0x51A0_0001
     # load cells
-    counts_per_n: float = 200.0
+    counts_per_n: float = 100.0
     offset_counts: float = 2048.0
     noise_n: float = 0.5 * GRAM_FORCE_N
     gain_error_std: float = 0.005  # relative
@@ -93,7 +103,7 @@ class DeviceConfig:
             v = getattr(self, f.name)
             if isinstance(v, float) and not math.isfinite(v):
                 raise BadValueError(f"device.{f.name} must be finite")
-        for name in ("feedback_every", "status_every", "heartbeat_every"):
+        for name in ("feedback_every", "status_every", "heartbeat_every", "info_every"):
             if getattr(self, name) < 1:
                 raise BadValueError(f"device.{name} must be >= 1")
         if self.sample_period_s <= 0:
@@ -148,6 +158,8 @@ _DEVICE_INTS: dict[str, tuple[int, int]] = {
     "feedback_every": (1, 10_000),
     "status_every": (1, 10_000),
     "heartbeat_every": (1, 10_000),
+    "info_every": (1, 100_000),
+    "board_id": (0, 2**32 - 1),
     "seed": (0, 2**63 - 1),
 }
 #: [device] number keys -> (lo, hi, lo_open)
@@ -415,7 +427,23 @@ class DeviceModel:
             out.append(ActuatorStatus(tuple(self.actuator_states), tuple(self.actuator_faults)))
         if k % cfg.heartbeat_every == 0 and self._heartbeat_on(t_ns):
             out.append(self._heartbeat())
+        if k == 1 or k % cfg.info_every == 0:
+            out.append(self.info())
         return out
+
+    def info(self) -> DeviceInfo:
+        """The board's identity and nominal load-cell range, as it reports them."""
+        cfg = self.config
+        return DeviceInfo(cfg.board_id, cfg.counts_per_n, round(cfg.offset_counts))
+
+    def skip(self, ticks: int) -> None:
+        """Ticks the board could not keep (a stall beyond its catch-up): their samples are
+        lost, so the sequence jumps and the host counts the gap."""
+        self.seq = (self.seq + ticks) % SEQ_MODULUS
+
+    def note_host_alive(self, t_ns: int) -> None:
+        """Lockstep: a time grant proves the host alive, as a heartbeat does."""
+        self._last_host_hb_ns = t_ns
 
     def _move(self, dt: float) -> None:
         """One step of a discrete bang-bang profile: |v| <= v_max, |dv| <= a_max dt.
@@ -438,7 +466,9 @@ class DeviceModel:
         self.velocity_m_s = np.where(arrive, 0.0, self.velocity_m_s)
 
     def _sample(self, t_ns: int) -> LoadCellSample:
-        forces = np.asarray(self.plant.forces_n(t_ns, self.load_m.copy()), dtype=float)
+        start = self._start_ns if self._start_ns is not None else t_ns
+        # plant time counts from the first sample (scenario times are relative to it)
+        forces = np.asarray(self.plant.forces_n(t_ns - start, self.load_m.copy()), dtype=float)
         if forces.shape != (self.n,):
             raise ShapeError(f"plant returned forces of shape {forces.shape}, expected ({self.n},)")
         self.last_forces_n = forces

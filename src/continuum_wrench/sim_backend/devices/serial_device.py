@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import threading
 import tty
 
@@ -43,15 +44,20 @@ class SerialDeviceEmulator(DeviceEmulator):
         self._slave: int | None = slave  # kept open so the pty survives host reconnects
         self.path = os.ttyname(slave)
         self.baud = baud
-        self._tx = bytearray()
+        # a delimiter first: a host that opens the port before the first frame is in step
+        # with it (an unsynchronised reader discards everything up to the first delimiter)
+        self._tx = bytearray(b"\x00")
         self._tx_limit = tx_buffer_bytes
         self._credit = 0.0
         self._fd_lock = threading.Lock()
 
-    def _receive(self) -> list[Message]:
+    def _receive(self, timeout_s: float = 0.0) -> list[Message]:
         fd = self._master
         if fd is None:
             return []
+        if timeout_s > 0:
+            with contextlib.suppress(OSError, ValueError):
+                select.select([fd], [], [], timeout_s)
         out: list[Message] = []
         while True:
             try:
@@ -59,6 +65,8 @@ class SerialDeviceEmulator(DeviceEmulator):
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # EIO: nobody has the slave open right now
+                if timeout_s > 0:
+                    self._stop.wait(timeout_s)  # a hung-up pty polls readable: do not spin
                 break
             if not data:
                 break
