@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from continuum_wrench.actuation.units import Calibration
-from continuum_wrench.cli import main
+from continuum_wrench.cli import EXIT_FAILED, main
+from continuum_wrench.errors import CalibrationMismatchError
+from continuum_wrench.estimation import RobotModel
 from continuum_wrench.experiments.report import COLUMNS, read_results
 from continuum_wrench.logging import open_recording
 
@@ -29,6 +32,9 @@ psi_deg = [65.0, 0.0, 55.0, 90.0, 45.0, 30.0]
 [[config]]
 name = "C1"
 psi_deg = [60.0, -45.0, 30.0, 0.0, 10.0, 150.0]
+[[config]]
+name = "C3"
+psi_deg = [60.0, -150.0, 60.0, 45.0, 10.0, 60.0]
 """
 
 
@@ -46,7 +52,14 @@ def test_bench_outputs(bench_dir):
         header = next(csv.reader(f))
     assert tuple(header) == COLUMNS
     rows = read_results(bench_dir / "results.csv")
-    assert [(r.config, r.load_g) for r in rows] == [("K1", 20), ("K1", 40), ("C1", 20), ("C1", 40)]
+    assert [(r.config, r.load_g) for r in rows] == [
+        ("K1", 20),
+        ("K1", 40),
+        ("C1", 20),
+        ("C1", 40),
+        ("C3", 20),
+        ("C3", 40),
+    ]
     for r in rows:  # the simulator's truth: the weight pulls along -z
         assert r.applied[2] == pytest.approx(-r.load_g, abs=1e-6)
     # 20 g more pulls the sensed force down; at C1 ideal kinematics err by ~10 % only
@@ -58,7 +71,7 @@ def test_bench_outputs(bench_dir):
     with open_recording(bench_dir / "bench.mcap") as rec:
         codes = [r["code"] for _, _, r in rec.iter(topics=("/events",))]
         assert "bench_plan.toml" in rec.attachments
-    assert codes.count("BENCH_STEP") == 4 and "BENCH_DONE" in codes
+    assert codes.count("BENCH_STEP") == 6 and "BENCH_DONE" in codes
 
 
 def test_calibrate_then_replay(bench_dir, tmp_path, capsys):
@@ -82,6 +95,44 @@ def test_calibrate_then_replay(bench_dir, tmp_path, capsys):
     assert rep2["samples"] == rep["samples"] and rep2["bit_exact"] < rep2["compared"]
     with open_recording(out) as rec:
         assert "[kinematics]" in rec.info.calibration_toml
+
+
+def test_default_calibration_generalises_and_knows_its_robot(bench_dir, tmp_path, capsys):
+    """The default fit (kappa, theta_c, gain; regularised) on K1 and C1 makes the held-out C3
+    better, within the target (force std <= 0.5 g, moment std <= 1.0 mN m), and the file
+    names the robot it was fitted for."""
+    cal = tmp_path / "cal.toml"
+    assert main(["calibrate", "--from", str(bench_dir), "--out", str(cal), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["held_out_configs"] == ["C3"] and summary["warnings"] == []
+    before, after = summary["before"]["held_out"], summary["after"]["held_out"]
+    assert after["force"]["std_g"] <= 0.5 and after["moment"]["std_mNm"] <= 1.0, after
+    assert after["force"]["std_g"] < before["force"]["std_g"]
+    assert summary["at_bound"] == [] and summary["rank"] < summary["n_parameters"]
+    names = summary["correlation"]["names"]
+    assert len(summary["correlation"]["matrix"]) == len(names) == summary["n_parameters"]
+    assert all(p["prior_std"] is not None for p in summary["parameters"].values())
+    parsed = Calibration.from_toml(cal)
+    assert parsed.identity is not None and parsed.fit is not None
+    assert parsed.identity.robot_digest == RobotModel.reference().digest()
+    assert parsed.fit.holdout == ("C3",)
+    assert parsed.fit.held_out("C3").force_std_g == pytest.approx(after["force"]["std_g"])
+    assert parsed.check_applies(RobotModel.reference().digest(), None, source=str(cal))
+    other = replace(RobotModel.reference(), pitch_radius_m=3.3e-3).digest()
+    with pytest.raises(CalibrationMismatchError, match="this robot is"):
+        parsed.check_applies(other, None, source=str(cal))
+
+
+def test_strict_fails_an_unregularised_fit_and_writes_nothing(bench_dir, tmp_path, capsys):
+    """Without a prior the gains alone absorb what the ideal kinematics get wrong on two
+    configurations: gains on their bounds and a worse held-out C3; --strict exits 3."""
+    cal = tmp_path / "cal.toml"
+    args = ["calibrate", "--from", str(bench_dir), "--out", str(cal), "--json", "--strict"]
+    assert main([*args, "--fit", "gain", "--prior-std", "gain=none"]) == EXIT_FAILED
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["warnings"] and summary["out"] is None and not cal.exists()
+    assert "continuum-wrench calibrate: error:" in captured.err
 
 
 TRUE_CAL = """

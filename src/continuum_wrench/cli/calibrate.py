@@ -160,14 +160,14 @@ def run(args: argparse.Namespace) -> int:
             unit = " deg" if name.startswith("theta_c") else ""
             print(f"  {name} = {v['value']:.5g} +- {v['std']:.2g}{unit}")
     names, corr = summary["correlation"]["names"], summary["correlation"]["matrix"]
-    strong = [
-        f"{names[i]}/{names[j]} {corr[i][j]:+.2f}"
-        for i in range(len(names))
-        for j in range(i + 1, len(names))
-        if abs(corr[i][j]) >= 0.9
-    ]
+    pairs = sorted(
+        ((corr[i][j], names[i], names[j]) for i in range(len(names)) for j in range(i)),
+        key=lambda t: -abs(t[0]),
+    )
+    strong = [f"{a}/{b} {r:+.2f}" for r, b, a in pairs if abs(r) >= 0.9]
     if strong:
-        print(f"  strong correlations (|r| >= 0.9): {', '.join(strong)}")
+        more = f" and {len(strong) - 5} more" if len(strong) > 5 else ""
+        print(f"  strong correlations (|r| >= 0.9): {', '.join(strong[:5])}{more}")
     for when in ("before", "after"):
         for part in ("fitted", "held_out"):
             s = summary[when][part]
