@@ -188,11 +188,11 @@ def test_a_master_without_feedback_exits_3_naming_it(tmp_path, capsys):
     script = tmp_path / "s.toml"
     script.write_text('rate_hz = 200.0\n[[phase]]\nkind = "hold"\nduration_s = 0.05\n')
     port = _free_port()
-    rc = main(
-        ["master", "--connect", f"127.0.0.1:{port}", "--key", str(key), "--script", str(script)]
-    )
+    args = ["--connect", f"127.0.0.1:{port}", "--key", str(key), "--script", str(script)]
+    rc = main(["master", *args, "--wait-armed-s", "0.2"])
     err = capsys.readouterr().err
     assert rc == 3 and "no feedback from the robot" in err and f"127.0.0.1:{port}" in err
+    assert "in 0.2 s" in err  # it waited --wait-armed-s for ARMED, then played nothing
 
 
 def test_master_failure_names_a_fault_and_a_session_that_never_engaged():
@@ -213,6 +213,10 @@ def test_master_failure_names_a_fault_and_a_session_that_never_engaged():
     )
     never = {**ok, "states_seen_s": {"DISABLED": 0.0}, "engaged": False}
     assert "never engaged" in (master_failure(never, "h:1") or "")
+    unarmed = {**never, "ready_s": None, "ready_timeout_s": 30.0}
+    assert "did not report ARMED within 30 s (states seen: DISABLED at 0 s)" in (
+        master_failure(unarmed, "h:1") or ""
+    )
     idle = {**never, "deadman_pressed": False}  # a script that never presses: not a failure
     assert master_failure(idle, "h:1") is None
     assert [state_name(v) for v in (0, 1, 2, 3, 4, 9)] == [

@@ -90,10 +90,8 @@ def _run(tmp_path: Path, phases, during=None, stop=None, key_path=None):
         backend = session.service.backend
 
         def master():
-            # wait for the start move to finish (the controller runs only after it)
-            while session.service._trajectory is None and session.service.stats.samples < 5:
-                time.sleep(0.01)
-            while session.service._trajectory is not None:
+            # wait for the start move and the local enable (ARMED: a press now engages)
+            while session.controller.state is not State.ARMED:
                 time.sleep(0.01)
             with MasterClient(session.link.address, key) as client:
                 res["t0"] = time.monotonic()

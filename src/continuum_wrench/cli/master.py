@@ -4,10 +4,11 @@ Plays a scripted tip trajectory (``--script FILE``, TOML; see docs/teleop.md) or
 keyboard input (``--keyboard``: a/d s/w f/r move -+x -+y -+z, space toggles the deadman,
 c the clutch, q quits), sends authenticated commands to the robot's teleop service and
 prints the force it receives and the robot's teleop state (DISABLED, ARMED, ENGAGED, HOLD,
-FAULT). ``--json`` prints the summary (commands sent, feedback received and its rate,
-drops, the states seen) at the end. Exit status 0 for a session that engaged (or never
-pressed the deadman) without a fault; 3, with one line on stderr saying why, when no
-feedback came, the robot reported a fault or it never engaged.
+FAULT). A script starts once the robot reports ARMED (``--wait-armed-s``; the deadman is
+released meanwhile). ``--json`` prints the summary (commands sent, feedback received and
+its rate, drops, the states seen) at the end. Exit status 0 for a session that engaged (or
+never pressed the deadman) without a fault; 3, with one line on stderr saying why, when no
+feedback came, the robot reported a fault, never reported ARMED or never engaged.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import positive_float
+from continuum_wrench.cli._common import non_negative_float, positive_float
 
 EPILOG = (
     "example: continuum-wrench master --connect 127.0.0.1:47010 --key teleop.key "
@@ -44,6 +45,14 @@ def register(sub: Any) -> None:
         metavar="MM_S",
         help="keyboard master speed, mm/s (default 5)",
     )
+    p.add_argument(
+        "--wait-armed-s",
+        type=non_negative_float,
+        default=30.0,
+        metavar="S",
+        help="--script: start it once the robot reports ARMED, waiting at most S seconds "
+        "(default 30; 0: start at once)",
+    )
     p.add_argument("--quiet", action="store_true", help="do not print the force lines")
     p.add_argument("--json", action="store_true", help="print the summary as JSON at the end")
     p.set_defaults(handler=run)
@@ -65,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     out = None if args.quiet else sys.stdout
     with MasterClient(address, key) as client:
         if args.script is not None:
-            summary = play_script(client, MasterScript.from_toml(args.script), out=out)
+            script = MasterScript.from_toml(args.script)
+            summary = play_script(client, script, out=out, ready_timeout_s=args.wait_armed_s)
         else:
             summary = play_keyboard(client, speed_m_s=args.speed * 1e-3, out=out or sys.stdout)
     summary.pop("feedback_log", None)

@@ -131,6 +131,12 @@ def master_failure(summary: dict[str, Any], address: str) -> str | None:
             "(no teleop service listening there, or another key)"
         )
     seen = ", ".join(f"{k} at {v:g} s" for k, v in summary["states_seen_s"].items())
+    if summary.get("ready_s", 0.0) is None and not summary["fault_seen"]:
+        return (
+            f"the robot at {address} did not report ARMED within "
+            f"{summary['ready_timeout_s']:g} s (states seen: {seen}); it needs the local "
+            "enable (--enable or `enable` on the teleop console)"
+        )
     if summary["fault_seen"]:
         return (
             f"the robot reported FAULT (states seen: {seen}); its fault is latched until "
@@ -154,18 +160,33 @@ def play_script(
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
     stop: Callable[[], bool] = lambda: False,
+    ready_timeout_s: float = 0.0,
 ) -> dict[str, Any]:
     """Play ``script`` at its rate; returns the summary (module doc).
 
-    With ``keep_log`` the summary's ``feedback_log`` lists (script time s, command seq,
-    Feedback) for every valid feedback datagram received.
+    With ``ready_timeout_s`` > 0 the script starts only once the robot reports ARMED (its
+    local enable given, its start move done: a press before that would not engage), for
+    at most that long, sending released-deadman commands meanwhile; the summary's
+    ``ready_s`` is how long that took (None: it never did, or it reported FAULT, and
+    nothing was played). With ``keep_log`` the summary's ``feedback_log`` lists (script
+    time s, command seq, Feedback) for every valid feedback datagram received.
     """
     period = 1.0 / script.rate_hz
-    t0 = clock()
-    k = 0
-    sent = 0
     log: list[Any] = []
     show = _Printer(out, clock)
+    sent = 0
+    ready_s: float | None = 0.0
+    if ready_timeout_s > 0:
+        sent, ready_s = _wait_armed(client, show, period, ready_timeout_s, clock, sleep, stop)
+        if ready_s is None:
+            summary = _summary(client, sent, clock() - show.t0, log, show, False)
+            return {**summary, "ready_s": None, "ready_timeout_s": ready_timeout_s}
+        if out is not None:
+            out.write(
+                f"robot ARMED after {ready_s:.2f} s: playing the script ({script.duration_s:g} s)\n"
+            )
+    t0 = clock()
+    k = 0
     pressed = False
     while not stop():
         t = k * period
@@ -185,7 +206,42 @@ def play_script(
         wait = t0 + k * period - clock()
         if wait > 0:
             sleep(wait)
-    return _summary(client, sent, clock() - t0, log, show, pressed)
+    summary = _summary(client, sent, clock() - t0, log, show, pressed)
+    return {**summary, "ready_s": ready_s, "ready_timeout_s": ready_timeout_s}
+
+
+def _wait_armed(
+    client: MasterClient,
+    show: _Printer,
+    period: float,
+    timeout_s: float,
+    clock: Callable[[], float],
+    sleep: Callable[[float], None],
+    stop: Callable[[], bool],
+) -> tuple[int, float | None]:
+    """Send released-deadman commands until a feedback says ARMED (commands sent, seconds
+    it took) or ``timeout_s`` passed or FAULT came (commands sent, None)."""
+    if show.out is not None:
+        show.out.write(
+            "waiting up to {:g} s for the robot at {}:{} to report ARMED (local enable "
+            "given, start move done)\n".format(timeout_s, *client.address)
+        )
+        show.out.flush()
+    t0 = clock()
+    sent = 0
+    while not stop() and clock() - t0 < timeout_s:
+        client.send_pose([0.0, 0.0, 0.0], deadman=False)
+        sent += 1
+        for fb in client.poll_all():
+            show(fb)
+            if fb.state == State.ARMED:
+                return sent, clock() - t0
+            if fb.state == State.FAULT:
+                return sent, None
+        wait = t0 + sent * period - clock()
+        if wait > 0:
+            sleep(wait)
+    return sent, None
 
 
 def keyboard_twist(keys: str, speed_m_s: float) -> list[float]:

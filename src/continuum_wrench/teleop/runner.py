@@ -1,11 +1,13 @@
 """``continuum-wrench teleop``: the acquisition service with the master link and controller.
 
 :func:`run_teleop` runs ``daq.runner.run_service`` (recording, view, signals, shutdown order)
-and, through its ``on_start`` hook, binds the UDP endpoint in the service's event loop,
-attaches the :class:`~continuum_wrench.teleop.controller.TeleopController` and, with
-``enable``, gives the local enable. The operator's actions (:class:`TeleopSession`:
-``enable``, ``disable``, ``reset``, ``tare``, ``accept``, ``status``) are also read from the
-console (one word per line on stdin) when stdin is a terminal or ``console=True``.
+and, through its ``on_start`` hook, binds the UDP endpoint in the service's event loop and
+attaches the :class:`~continuum_wrench.teleop.controller.TeleopController`; once the loop
+runs it enables motion, moves to the start configuration (``run.psi_deg``) and, with
+``enable``, gives the local enable (ARMED: the master's next deadman press engages). The
+operator's actions (:class:`TeleopSession`: ``enable``, ``disable``, ``reset``, ``tare``,
+``accept``, ``status``) are also read from the console (one word per line on stdin) when
+stdin is a terminal or ``console=True``.
 """
 
 from __future__ import annotations
@@ -18,9 +20,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
+
+import numpy as np
 
 from continuum_wrench.actuation.lifecycle import LifecycleState
-from continuum_wrench.daq.runner import RunOptions, run_service
+from continuum_wrench.daq.control import ControlInput, ControlOutput
+from continuum_wrench.daq.runner import RunOptions, run_failure, run_service
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.errors import ContinuumWrenchError, SafetyError
 from continuum_wrench.teleop.config import TeleopConfig
@@ -31,6 +37,11 @@ from continuum_wrench.teleop.protocol import load_key
 __all__ = ["CONSOLE_COMMANDS", "TeleopOptions", "TeleopSession", "run_teleop"]
 
 CONSOLE_COMMANDS = ("enable", "disable", "reset", "tare", "accept", "status")
+
+
+def is_simulated(url: str) -> bool:
+    """Whether ``url`` names a simulated rig (``sim://``, ``sim+serial://``)."""
+    return urlsplit(url).scheme in ("sim", "sim+serial")
 
 
 @dataclass
@@ -160,10 +171,54 @@ def _console(session: TeleopSession, loop: asyncio.AbstractEventLoop) -> None:
     threading.Thread(target=worker, name="teleop-console", daemon=True).start()
 
 
+class _FirstCycle:
+    """The controller as the service calls it, noting the loop's first cycle (``ran``)."""
+
+    def __init__(self, controller: TeleopController) -> None:
+        self.controller = controller
+        self.ran = asyncio.Event()
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        if not self.ran.is_set():
+            self.ran.set()
+        return self.controller.step(inp)
+
+
+async def _start(
+    session: TeleopSession, ran: asyncio.Event, o: TeleopOptions, result: dict[str, Any]
+) -> None:
+    """Once the loop runs: enable motion, the start move (``--psi-deg``), the local enable.
+
+    Not before the loop's first cycle: the loop's start blocks it for tens of ms on a busy
+    machine (measured: threadpoolctl's library scan in ``AcquisitionService.run``, 10 ms
+    on a quiet VM, over 30 ms loaded), and a board enabled meanwhile trips its 50 ms
+    host-heartbeat watchdog (HOST_HEARTBEAT_LOST at the start move). The local enable
+    comes after the move, so that a press during it cannot be lost.
+    """
+    service = session.service
+    await ran.wait()
+    try:
+        psi_deg = o.run.psi_deg
+        if psi_deg is not None:
+            if service.backend.state is not LifecycleState.ENABLED:
+                await service.backend.enable()
+            psi = np.radians(np.asarray(psi_deg, dtype=float))
+            await service.move_to(psi, o.run.move_duration_s)
+        if o.enable:
+            await session.enable()
+    except ContinuumWrenchError as exc:
+        result["move_error"] = " ".join(str(exc).split()) or type(exc).__name__
+        session._event("TELEOP_START_FAILED", f"start not completed: {result['move_error']}")
+
+
 async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
     """Run the teleop service until ``run.duration_s`` or a signal; returns the summary."""
     key = load_key(o.key_path)  # refuse a bad key file before anything starts
+    url = o.run.backend_url
+    if o.run.psi_deg is not None and not (is_simulated(url) or o.run.enable_motion or o.enable):
+        raise SafetyError(f"moving a real rig ({url}) needs --enable-motion as well as --psi-deg")
     holder: dict[str, TeleopSession] = {}
+    started: dict[str, Any] = {}
 
     async def on_start(service: AcquisitionService) -> None:
         link = await MasterLink.open(key, o.config.link, o.config.safety, o.listen)
@@ -179,23 +234,40 @@ async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
             o.config,
             control_rate_hz=rates.setpoint_rate_hz if rates is not None else None,
         )
-        service.attach_controller(ctl)
+        first = _FirstCycle(ctl)
+        service.attach_controller(first)
         session = holder["s"] = TeleopSession(service, link, ctl)
         session._event("TELEOP_LISTEN", "master link on {}:{}".format(*link.address))
-        if o.enable:
-            await session.enable()
+        started["task"] = asyncio.get_running_loop().create_task(
+            _start(session, first.ran, o, started)
+        )
         console = sys.stdin.isatty() if o.console is None else o.console
         if console:
             _console(session, asyncio.get_running_loop())
         if o.on_ready is not None:
             o.on_ready(session)
 
-    run = replace(o.run, on_start=on_start, enable_motion=o.run.enable_motion or o.enable)
+    # the runner checks the goal before anything opens; _start moves there
+    run = replace(
+        o.run,
+        on_start=on_start,
+        enable_motion=o.run.enable_motion or o.enable,
+        psi_deg=None,
+        goal_psi_deg=o.run.psi_deg,
+    )
     try:
         summary = await run_service(run)
     finally:
         if "s" in holder:
             holder["s"].link.close()
+        task = started.get("task")
+        if task is not None:
+            if not task.done():
+                task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+    if started.get("move_error") and not summary.get("move_error"):
+        summary["move_error"] = started["move_error"]
+        summary["failure"] = summary.get("failure") or run_failure(summary)
     if "s" in holder:
         s = holder["s"]
         summary["teleop"] = {
