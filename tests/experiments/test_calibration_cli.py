@@ -14,22 +14,26 @@ from continuum_wrench.actuation.units import Calibration, LoadCellCalibration
 from continuum_wrench.cli import main
 from continuum_wrench.errors import CalibrationMismatchError
 from continuum_wrench.estimation import RobotModel
-from continuum_wrench.experiments.calibration_io import DEVICE_INFO_EVENT, load_bench_data
+from continuum_wrench.experiments.calibration_io import (
+    DEVICE_INFO_EVENT,
+    load_bench_data,
+    run_calibration,
+)
 from continuum_wrench.logging import McapRecorder, RecordingInfo
 from continuum_wrench.sim_backend.plant import truth_robot
 
-from .test_calibration_fit import HELD, _samples
+from .test_calibration_fit import FIT, HELD, _samples
 from .test_calibration_identity import Board
 
 BOARD = {"board_id": 0x5A1B, "counts_per_n": 100.0, "offset_counts": 2048}
 
 
-def _record(path, boards):
+def _record(path, boards, configs=HELD):
     """A bench.mcap as ``bench run`` writes it: robot, calibration, DEVICE_INFO, BENCH_STEP."""
     rng = np.random.default_rng(11)
     gain = 100.0 * (1 + 0.005 * rng.standard_normal(9))
     offset = 2048 + 2 * rng.standard_normal(9)
-    samples = _samples(truth_robot(), HELD, rng, gain, offset, 0.5, "C")
+    samples = _samples(truth_robot(), configs, rng, gain, offset, 0.5, "C")
     robot = (
         resources.files("continuum_wrench.data")
         .joinpath("reference_robot.toml")
@@ -100,3 +104,18 @@ def test_bad_prior_option_is_named(tmp_path, capsys):
         main(["calibrate", "--from", str(mcap), "--out", "x", "--prior-std", "kapa=1"])
     assert info.value.code == 2
     assert "KEY one of kappa, theta_c_deg, gain, offset" in capsys.readouterr().err
+
+
+def test_cross_validation_leaves_each_fitted_configuration_out(tmp_path):
+    """Four configurations fitted (C1-C4), C5 held out: each left-out configuration is
+    predicted better than by the ideal kinematics."""
+    data = load_bench_data(_record(tmp_path / "bench.mcap", [BOARD], FIT + HELD[2:]))
+    _, summary = run_calibration(data, holdout=["C5"], cv=True)
+    loco = summary["cross_validation"]["left_out"]
+    assert list(loco) == ["C1", "C2", "C3", "C4"]
+    for c, r in loco.items():
+        assert r["after"]["force_std_g"] < 0.5 * r["before"]["force_std_g"], (c, r)
+        assert r["after"]["moment_std_mNm"] < 0.5 * r["before"]["moment_std_mNm"], (c, r)
+    assert not [w for w in summary["warnings"] if w.startswith("cross-validation")]
+    _, plain = run_calibration(data, holdout=["C5"])
+    assert plain["cross_validation"] is None

@@ -104,6 +104,12 @@ def register(sub: Any) -> None:
         help="error floor of the bench data in g and mN m that weighs the prior (default 0.1)",
     )
     p.add_argument(
+        "--cv",
+        action="store_true",
+        help="also cross-validate: leave each fitted configuration out in turn, refit, and "
+        "report its error before and after (a rise is a warning)",
+    )
+    p.add_argument(
         "--strict",
         action="store_true",
         help="a parameter on a bound or a held-out error that rose is an error (exit 3, "
@@ -128,7 +134,9 @@ def run(args: argparse.Namespace) -> int:
         groups += ["kappa", "theta_c"] if g == "kinematics" else [g]
     data = load_bench_data(args.source)
     data_std = DEFAULT_DATA_STD if args.data_std is None else args.data_std
-    fit, summary = run_calibration(data, groups, args.holdout, args.shape, args.prior_std, data_std)
+    fit, summary = run_calibration(
+        data, groups, args.holdout, args.shape, args.prior_std, data_std, cv=args.cv
+    )
     failed = bool(args.strict and summary["warnings"])
     if not failed:
         note = (
@@ -178,6 +186,12 @@ def run(args: argparse.Namespace) -> int:
                 f"{s['force']['mean_g']:+.3f} g; moment std {s['moment']['std_mNm']:.3f} mN m,"
                 f" mean {s['moment']['mean_mNm']:+.3f} mN m"
             )
+    for c, r in ((summary["cross_validation"] or {}).get("left_out") or {}).items():
+        b, a = r["before"], r["after"]
+        print(
+            f"  cv: {c} left out: force std {b['force_std_g']:.3f} -> {a['force_std_g']:.3f} g,"
+            f" moment std {b['moment_std_mNm']:.3f} -> {a['moment_std_mNm']:.3f} mN m"
+        )
     if failed:
         print("fit check failed (--strict): nothing written")
         return EXIT_FAILED

@@ -59,6 +59,7 @@ __all__ = [
     "DEVICE_INFO_EVENT",
     "BenchData",
     "RecordedBoard",
+    "cross_validate",
     "fitted_calibration",
     "load_bench_data",
     "run_calibration",
@@ -208,6 +209,40 @@ def _finite_or_none(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
+def _short(stats: Any) -> dict[str, Any]:
+    return {"force_std_g": stats["force"]["std_g"], "moment_std_mNm": stats["moment"]["std_mNm"]}
+
+
+def cross_validate(
+    data: BenchData,
+    samples: Sequence[BenchSample],
+    fit: Sequence[str],
+    correction_shape: str,
+    prior_std: Mapping[str, float] | None,
+    data_std: float,
+) -> dict[str, Any] | None:
+    """Leave-one-configuration-out over ``samples``: per configuration, the error std of
+    the fit on the others, before (the calibration the data were taken with) and after.
+    None with fewer than two configurations."""
+    configs = list(dict.fromkeys(s.config for s in samples))
+    if len(configs) < 2:
+        return None
+    lc = data.calibration.load_cells
+    gain0, off0 = np.array(lc.gain_n_per_count), np.array(lc.offset_counts)
+    start = data.calibration.apply_kinematics(data.model)
+    out: dict[str, Any] = {}
+    for c in configs:
+        train = [s for s in samples if s.config != c]
+        test = [s for s in samples if s.config == c]
+        res = fit_calibration(start, train, gain0, off0, fit, correction_shape, prior_std, data_std)
+        model = fitted_model(data.model, res)
+        out[c] = {
+            "before": _short(_stats(start, test, gain0, off0)),
+            "after": _short(_stats(model, test, res.gain_n_per_count, res.offset_counts)),
+        }
+    return {"left_out": out}
+
+
 def run_calibration(
     data: BenchData,
     fit: Sequence[str] = ("kappa", "theta_c", "gain"),
@@ -216,6 +251,7 @@ def run_calibration(
     prior_std: Mapping[str, float] | None = None,
     data_std: float = DEFAULT_DATA_STD,
     now: datetime | None = None,
+    cv: bool = False,
 ) -> tuple[CalibrationFit, dict[str, Any]]:
     """Fit on the configurations not held out; statistics before / after on both sets.
 
@@ -224,7 +260,9 @@ def run_calibration(
     the fit's checks (a parameter on a bound, a held-out error std that rose, no
     convergence); ``notes`` what else a user should know (no board identity recorded);
     ``identity`` what :func:`fitted_calibration` writes to ``[identity]`` (``now``: the
-    fit's date, default the current UTC time).
+    fit's date, default the current UTC time). ``cv``: also leave each fitted
+    configuration out in turn (:func:`cross_validate`, key ``cross_validation``); a
+    left-out configuration whose force or moment error std rose is a warning.
     """
     configs = list(dict.fromkeys(s.config for s in data.samples))
     if holdout is None:
@@ -256,6 +294,17 @@ def run_calibration(
         },
     }
     warnings = _fit_warnings(result, stats["before"]["held_out"], stats["after"]["held_out"])
+    loco = cross_validate(data, fit_s, fit, correction_shape, prior_std, data_std) if cv else None
+    for c, r in (loco or {}).get("left_out", {}).items():
+        for key, label in (
+            ("force_std_g", "force error std (g)"),
+            ("moment_std_mNm", "moment error std (mN m)"),
+        ):
+            b, a = r["before"][key], r["after"][key]
+            if b is not None and a is not None and a > b:
+                warnings.append(
+                    f"cross-validation: {c} left out, its {label} rose from {b:.3f} to {a:.3f}"
+                )
     notes: list[str] = []
     if data.device is None:
         notes.append(
@@ -293,6 +342,7 @@ def run_calibration(
         "condition": _finite_or_none(result.condition),
         "at_bound": list(result.at_bound),
         **stats,
+        "cross_validation": loco,
         "warnings": warnings,
         "notes": notes,
         "identity": {
