@@ -26,15 +26,15 @@ def test_the_documented_defaults_are_the_defaults():
 
 def test_the_documented_script_parses():
     text = DOC.read_text()
-    start = text.index("    rate_hz = 500.0")
+    start = text.index("    rate_hz = 200.0")  # the quick start's circle.toml (a heredoc)
     lines = []
     for line in text[start:].splitlines():
-        if not line.startswith("    "):
+        if not line.startswith("    ") or line.strip() == "EOF":
             break
         lines.append(line[4:])
     script = MasterScript.from_mapping(tomllib.loads("\n".join(lines)))
-    assert script.duration_s == pytest.approx(3.0 + 0.5 + 4.0 + 1.0)
-    _mode, buttons, values = script.at(3.5 + 2.0)  # half way round the circle
+    assert script.duration_s == pytest.approx(0.5 + 0.5 + 4.0 + 1.0)
+    _mode, buttons, values = script.at(1.0 + 2.0)  # half way round the circle
     assert buttons == 1 and values[0] == pytest.approx(-0.012)
 
 

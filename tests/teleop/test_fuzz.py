@@ -415,9 +415,7 @@ def authentic(draw: st.DrawFn) -> tuple[bytes, MsgType]:
         )
     w = draw(st.lists(any_float, min_size=6, max_size=6))
     st8 = st.integers(0, 255)
-    d = encode_feedback(
-        KEY, draw(u64), draw(u64), draw(i64), draw(u64), draw(st8), draw(st8), w
-    )
+    d = encode_feedback(KEY, draw(u64), draw(u64), draw(i64), draw(u64), draw(st8), draw(st8), w)
     return d, MsgType.FEEDBACK
 
 
@@ -547,8 +545,15 @@ value = scalar | st.lists(scalar, max_size=4) | st.dictionaries(ident, scalar, m
 
 def plausible(table: str, key: str) -> st.SearchStrategy:
     """Values of the right type for a known key, often near or beyond its range."""
-    default = getattr({"link": LinkConfig, "motion": MotionConfig, "safety": SafetyConfig,
-                       "feedback": FeedbackConfig}[table](), key)
+    default = getattr(
+        {
+            "link": LinkConfig,
+            "motion": MotionConfig,
+            "safety": SafetyConfig,
+            "feedback": FeedbackConfig,
+        }[table](),
+        key,
+    )
     if isinstance(default, bool):
         return st.booleans()
     if isinstance(default, str):
