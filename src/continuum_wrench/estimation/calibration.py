@@ -352,7 +352,7 @@ def fit_calibration(
     k, tc, g, o = unpack(sol.x)
     values = sol.x.copy()
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    prior_out = np.array([v if not math.isinf(v) else math.inf for v in sig])
+    prior_out = np.array(sig)  # inf: no prior
     span = np.array(hi) - np.array(lo)
     at_bound = tuple(
         nm
