@@ -532,8 +532,8 @@ class Backend(abc.ABC):
         """Enable motion (one explicit call); waits until the board reports ENABLED."""
         if self._state is LifecycleState.FAULT:
             raise DeviceFaultError(
-                f"{self.url}: a fault is latched ({self.device.fault.name}); "
-                "call reset_fault() before enable()"
+                f"{self.url}: a fault is latched ({self.device.fault.name}); clear it first "
+                f"with: continuum-wrench reset --backend {self.url} --clear"
             )
         next_state(self._state, Event.ENABLE)
         await self._send(DeviceCommand(Command.ENABLE))

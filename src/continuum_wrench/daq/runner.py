@@ -6,10 +6,19 @@ until ``duration_s`` or SIGINT/SIGTERM, then shuts down in order: motion disable
 loop's own ``finally``), sinks drained and closed (the recording finished), backend closed
 (with a timeout). It returns the run summary (``RunStats.summary()`` plus sink stats).
 
-Scenario times (``[[load]] start_s``/``end_s``) count from the start of the run (just
-before the backend is opened): the simulated plant is driven by the emulator's monotonic
-clock, so the runner shifts them by that clock's reading (``scenario_t0_ns`` in the
-summary and the recording's run parameters).
+Scenario times (``[[load]] start_s``/``end_s``) count from the simulated board's first
+sample (the plant's time starts there, whatever the board's start-up took);
+``scenario_t0_ns`` in the summary is that sample's stamp on the host.
+
+Clocks: ``run`` keeps real time on the simulator unless the URL says ``clock=virtual``
+(it is the live display); the summary and the recording's run parameters say which
+(``clock``). On real time the summary says when the loop ran below 95 % of the board's
+nominal rate (``rate_low``) and the command warns.
+
+A calibration file is checked against the robot and the board once the link is open
+(``Calibration.check_applies``): fitted for another robot or board it is refused
+(``force_calibration`` applies it anyway, with a warning). Without a file, the load
+cells' range is the one the board reports (DEVICE_INFO).
 """
 
 from __future__ import annotations
@@ -21,9 +30,8 @@ import inspect
 import json
 import signal
 import sys
-import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -33,7 +41,9 @@ import numpy as np
 
 from continuum_wrench._cpu import check_cpu, place_loop
 from continuum_wrench.actuation.backend import Backend, BackendConfig
+from continuum_wrench.actuation.lifecycle import LifecycleState
 from continuum_wrench.actuation.limits import CommandLimits
+from continuum_wrench.actuation.link_budget import LinkRates
 from continuum_wrench.actuation.registry import open_backend, parse_query
 from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.daq.service import AcquisitionService, tty_status
@@ -67,6 +77,8 @@ SWITCH_INTERVAL_S = 5e-3
 BACKEND_CLOSE_TIMEOUT_S = 5.0
 SINK_CLOSE_TIMEOUT_S = 5.0
 DURATION_GRACE_S = 5.0
+#: below this fraction of the board's nominal sample rate a real-time run warns
+RATE_LOW_FRACTION = 0.95
 
 
 @dataclass
@@ -102,6 +114,8 @@ class RunOptions:
     #: a goal (degrees) that ``on_start`` will move to: checked like ``psi_deg`` (length,
     #: bend limits, actuator windows) before anything opens, but not moved to by the runner
     goal_psi_deg: Sequence[float] | None = None
+    #: apply a calibration fitted for another robot or board (``--force``), with a warning
+    force_calibration: bool = False
 
 
 def _is_sim(url: str) -> bool:
@@ -174,22 +188,6 @@ def _validate_scenario(
         plant=o.backend_options.get("plant_factory") is None,
         plant_model=plant if plant in ("arc", "cosserat") else None,
     )
-
-
-def _shift_loads(scenario: Mapping[str, Any], offset_s: float) -> dict[str, Any]:
-    """A copy of ``scenario`` with every load's start_s/end_s moved by ``offset_s``."""
-    out = dict(scenario)
-    loads = scenario.get("load")
-    if isinstance(loads, list):
-        shifted = []
-        for table in loads:
-            t = dict(table)
-            t["start_s"] = float(t.get("start_s", 0.0)) + offset_s
-            if "end_s" in t:
-                t["end_s"] = float(t["end_s"]) + offset_s
-            shifted.append(t)
-        out["load"] = shifted
-    return out
 
 
 def _toml_list(values: Sequence[float] | Sequence[int]) -> str:
@@ -283,8 +281,7 @@ class _Setup:
                 self.scenario, url, o, self.model.n_segments, self.scenario_name
             )
         self.url = url
-        #: the origin of scenario times (monotonic ns; the plant runs on this clock)
-        self.t0_ns = time.monotonic_ns()
+        self.calibration_from_file = o.calibration_path is not None
         self.psi_rad: np.ndarray | None = None
         if o.psi_deg is not None:
             self.psi_rad = check_goal(self.model, o.psi_deg, self._limits(o))
@@ -310,17 +307,43 @@ class _Setup:
             "duration_s": o.duration_s,
             "psi_deg": list(o.psi_deg) if o.psi_deg is not None else None,
             "move_duration_s": o.move_duration_s,
-            "scenario_t0_ns": self.t0_ns if self.scenario is not None else None,
         }
 
     def open_backend(self, o: RunOptions) -> Backend:
         options = dict(o.backend_options)
-        options.setdefault(
-            "config", BackendConfig(n_segments=self.model.n_segments, calibration=self.calibration)
-        )
+        if options.get("config") is None:
+            # with a file, its load cells; without, the range the board reports
+            cal = self.calibration if self.calibration_from_file else None
+            n = self.model.n_segments
+            period = ((self.scenario or {}).get("device") or {}).get("sample_period_s")
+            # a simulated board set to another rate: the host expects that rate
+            rates = LinkRates(n_segments=n, sample_rate_hz=1.0 / period) if period else None
+            options["config"] = BackendConfig(n_segments=n, calibration=cal, rates=rates)
         if self.scenario is not None:
-            options["scenario"] = _shift_loads(self.scenario, self.t0_ns * 1e-9)
+            options["scenario"] = self.scenario
         return open_backend(self.url, **options)
+
+    def after_open(self, o: RunOptions, backend: Backend) -> list[str]:
+        """Check the calibration against this robot and board, take the board's range
+        when there is no file; returns the warnings (a mismatch raises)."""
+        warnings: list[str] = []
+        if self.calibration_from_file:
+            warnings += self.calibration.check_applies(
+                self.model.digest(),
+                backend.device_info,
+                force=o.force_calibration,
+                source=str(o.calibration_path),
+            )
+        else:
+            if backend.device_info is None:
+                warnings.append(
+                    f"{backend.url} reported no load-cell range (DEVICE_INFO): the nominal "
+                    f"{1.0 / self.calibration.load_cells.gain_n_per_count[0]:g} counts/N is "
+                    "assumed"
+                )
+            self.calibration = replace(self.calibration, load_cells=backend.calibration.load_cells)
+            self.calibration_text = calibration_toml(self.calibration)
+        return warnings
 
 
 def _truth_of(backend: Backend) -> Any:
@@ -373,18 +396,8 @@ async def _run(o: RunOptions) -> dict[str, Any]:
 
     holds: list[asyncio.Task[None]] = []
     sinks: list[QueuedSink | IdleTimeSink] = []
+    backend: Backend | None = None
     try:
-        if o.record_path is not None:
-            attachments = {"scenario.toml": setup.scenario_text} if setup.scenario_text else None
-            info = RecordingInfo(
-                robot_config_toml=setup.robot_text,
-                calibration_toml=setup.calibration_text,
-                run_params=setup.run_params(o),
-            )
-            rec = McapRecorder(o.record_path, metadata=info, attachments=attachments)
-            # in the loop's own time after each cycle (its file writes in a thread of its
-            # own): a worker thread would fight the loop for the interpreter lock
-            sinks.append(IdleTimeSink(rec, o.queue_size, name="mcap", on_error=on_sink_error))
         if o.view or o.save_view_path is not None:
             from continuum_wrench.logging.rerun_sink import VIEW_TOPICS, rerun_view_in_child
 
@@ -411,9 +424,27 @@ async def _run(o: RunOptions) -> dict[str, Any]:
         gc.freeze()
         backend = setup.open_backend(o)
         await backend.open()
+        # the calibration is checked against this board, and the recording says what the
+        # conversions use (the board's range when there is no file) and on which clock
+        for line in setup.after_open(o, backend):
+            print(f"continuum-wrench: warning: {line}", file=sys.stderr)
+        if o.record_path is not None:
+            attachments = {"scenario.toml": setup.scenario_text} if setup.scenario_text else None
+            params = {**setup.run_params(o), "clock": backend.clock}
+            info = RecordingInfo(
+                robot_config_toml=setup.robot_text,
+                calibration_toml=setup.calibration_text,
+                run_params=params,
+            )
+            rec = McapRecorder(o.record_path, metadata=info, attachments=attachments)
+            # in the loop's own time after each cycle (its file writes in a thread of its
+            # own): a worker thread would fight the loop for the interpreter lock
+            sinks.insert(0, IdleTimeSink(rec, o.queue_size, name="mcap", on_error=on_sink_error))
     except BaseException:
         for s in sinks:
             s.close(SINK_CLOSE_TIMEOUT_S)
+        if backend is not None and backend.state is not LifecycleState.CLOSED:
+            await _close_backend(backend)
         raise
 
     show_status = sys.stderr.isatty() if o.status is None else o.status
@@ -482,7 +513,26 @@ async def _run(o: RunOptions) -> dict[str, Any]:
     summary["backend_close"] = backend_close
     summary["backend"] = setup.url
     summary["record"] = str(o.record_path) if o.record_path else None
-    summary["scenario_t0_ns"] = setup.t0_ns if setup.scenario is not None else None
+    summary["scenario_t0_ns"] = stamps.first_ns if setup.scenario is not None else None
+    summary["clock"] = backend.clock
+    assert backend.config.rates is not None
+    nominal = backend.config.rates.sample_rate_hz
+    summary["nominal_rate_hz"] = nominal
+    # the rate the samples came at (their stamps), not samples / run time: the start-up and
+    # a hold at the end are not the board's rate
+    span_s = (stamps.stamp_ns - (stamps.first_ns or stamps.stamp_ns)) * 1e-9
+    rate = (st.samples - 1) / span_s if span_s >= 1.0 else None
+    summary["sample_rate_hz"] = rate
+    summary["rate_low"] = (
+        backend.clock == "real" and rate is not None and rate < RATE_LOW_FRACTION * nominal
+    )
+    if summary["rate_low"]:
+        print(
+            f"continuum-wrench: warning: samples came at {rate:.0f} Hz, below "
+            f"{RATE_LOW_FRACTION:.0%} of the board's {nominal:.0f} Hz ({summary['gaps']} gaps, "
+            f"{summary['lost_samples']} samples lost): the machine is too busy for real time",
+            file=sys.stderr,
+        )
     summary["failure"] = run_failure(summary, stamps.failure_texts)
     if o.stats_json_path is not None:
         write_stats(o.stats_json_path, summary)
@@ -527,11 +577,14 @@ class _LastStamp:
 
     def __init__(self) -> None:
         self.stamp_ns = 0
+        self.first_ns: int | None = None
         self.failure_texts: dict[str, str] = {}
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         if topic == "/timing":
             self.stamp_ns = stamp_ns
+            if self.first_ns is None:
+                self.first_ns = stamp_ns
         elif topic == "/events" and record.get("code") in FAILURE_CODES:
             self.failure_texts[str(record["code"])] = str(record.get("text", ""))
 

@@ -150,7 +150,7 @@ class AcquisitionService:
         sinks: Sequence[Sink] = (),
         *,
         supervisor: Supervisor | None = None,
-        clock_ns: Callable[[], int] = time.monotonic_ns,
+        clock_ns: Callable[[], int] | None = None,
         truth: Callable[[], Mapping[str, Any] | None] | None = None,
         shape_every: int = 50,
         status: Callable[[str], None] | None = None,
@@ -163,7 +163,8 @@ class AcquisitionService:
         #: sinks that work in the loop's own time, after each cycle (``IdleTimeSink``)
         self._idle_sinks = [s for s in self.sinks if callable(getattr(s, "run_pending", None))]
         self.supervisor = supervisor or Supervisor()
-        self.clock = clock_ns
+        #: the link's clock by default: monotonic, or a simulated board's virtual time
+        self.clock: Callable[[], int] = clock_ns or getattr(backend, "clock_ns", time.monotonic_ns)
         self.truth = truth
         self.shape_every = max(1, shape_every)
         self.status = status
