@@ -65,6 +65,7 @@ from continuum_wrench.teleop.protocol import (
     encode_feedback,
 )
 from continuum_wrench.teleop.safety import (
+    Event,
     State,
     cycle_events,
     force_increasing,
@@ -589,7 +590,13 @@ class TeleopController:
 
     # ------------------------------------------------------------------ records
     def _transition_event(self, old: State, new: State, evs: list[Any]) -> tuple[str, str, str]:
-        why = ", ".join(e.value for e in evs)
+        waits = {
+            Event.TIMEOUT: "timeout (no fresh valid command for "
+            f"{self.cfg.safety.command_timeout_s * 1e3:g} ms)",
+            Event.LINK_LOST: "link_lost (no valid datagram for "
+            f"{self.cfg.link.link_timeout_s:g} s, or the session replaced)",
+        }
+        why = ", ".join(waits.get(e, e.value) for e in evs)
         level = "info"
         if new is State.FAULT:
             level = "error"

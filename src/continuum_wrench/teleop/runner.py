@@ -37,6 +37,8 @@ from continuum_wrench.teleop.protocol import load_key
 __all__ = ["CONSOLE_COMMANDS", "TeleopOptions", "TeleopSession", "run_teleop"]
 
 CONSOLE_COMMANDS = ("enable", "disable", "reset", "tare", "accept", "status")
+#: samples the console's ``tare`` averages (the robot unloaded and at rest)
+TARE_SAMPLES = 200
 
 
 def is_simulated(url: str) -> bool:
@@ -72,7 +74,9 @@ class TeleopSession:
         """Local enable: motion enabled on the backend, teleop ARMED (deadman press engages)."""
         backend = self.service.backend
         if self.service.taring:
-            raise SafetyError("a tare is taking its samples: enable after it")
+            rates = self.service.backend.config.rates
+            span = f" ({TARE_SAMPLES / rates.sample_rate_hz:g} s of board time)" if rates else ""
+            raise SafetyError(f"a tare is taking its {TARE_SAMPLES} samples{span}: enable after it")
         if self.service.holding:
             held = ", ".join(self.service.hold_reasons)
             raise SafetyError(f"motion is held ({held}); reset first")
@@ -103,7 +107,7 @@ class TeleopSession:
         could move the robot during the window); ``enable`` waits for its end."""
         if self.controller.local_enable:
             raise SafetyError("withdraw the local enable (disable) before a tare")
-        await self.service.tare()
+        await self.service.tare(TARE_SAMPLES)
 
     def accept(self) -> bool:
         """Accept the refused second session (it replaces the active one; re-arm needed)."""
