@@ -16,6 +16,7 @@ from continuum_wrench.errors import CalibrationMismatchError
 from continuum_wrench.estimation import RobotModel
 from continuum_wrench.experiments.calibration_io import (
     DEVICE_INFO_EVENT,
+    RecordedBoard,
     load_bench_data,
     run_calibration,
 )
@@ -28,7 +29,7 @@ from .test_calibration_identity import Board
 BOARD = {"board_id": 0x5A1B, "counts_per_n": 100.0, "offset_counts": 2048}
 
 
-def _record(path, boards, configs=HELD):
+def _record(path, boards, configs=HELD, run_params=None):
     """A bench.mcap as ``bench run`` writes it: robot, calibration, DEVICE_INFO, BENCH_STEP."""
     rng = np.random.default_rng(11)
     gain = 100.0 * (1 + 0.005 * rng.standard_normal(9))
@@ -40,7 +41,8 @@ def _record(path, boards, configs=HELD):
         .read_text(encoding="utf-8")
     )
     cal = replace(Calibration.default(), load_cells=LoadCellCalibration(9, (0.01,) * 9))
-    rec = McapRecorder(path, metadata=RecordingInfo(robot, cal.to_toml()))
+    info = RecordingInfo(robot, cal.to_toml(), run_params=run_params or {})
+    rec = McapRecorder(path, metadata=info)
     t = 1
     for b in boards:
         rec.publish(
@@ -90,6 +92,13 @@ def test_a_recording_without_a_board_notes_it(tmp_path, capsys):
     assert "names no load-cell board" in err
     parsed = Calibration.from_toml(cal)
     assert parsed.identity is not None and parsed.identity.board_id is None
+
+
+def test_the_board_may_come_in_run_params(tmp_path):
+    mcap = _record(tmp_path / "bench.mcap", [], run_params={"device_info": BOARD})
+    assert load_bench_data(mcap).device == RecordedBoard(0x5A1B, 100.0, 2048)
+    both = _record(tmp_path / "b2.mcap", [BOARD], run_params={"device_info": BOARD})
+    assert load_bench_data(both).device == RecordedBoard(0x5A1B, 100.0, 2048)
 
 
 def test_two_boards_in_one_recording_are_refused(tmp_path, capsys):

@@ -1,7 +1,8 @@
 """``continuum-wrench calibrate``: bench data in, ``cal.toml`` and a fit report out.
 
 Bench data come from a bench run's recording (``bench.mcap``: its ``BENCH_STEP`` events
-carry each load's window means, a ``DEVICE_INFO`` event the load-cell board's identity, its
+carry each load's window means, a ``DEVICE_INFO`` event (or ``run_params["device_info"]``)
+the load-cell board's identity, its
 attachments the robot and the calibration the data were taken with) or from a bench output
 directory (its ``bench.mcap``). The fit itself is
 :func:`continuum_wrench.estimation.calibration.fit_calibration` (regularised toward the
@@ -57,6 +58,7 @@ from continuum_wrench.experiments.report import ResultRow, error_stats
 
 __all__ = [
     "DEVICE_INFO_EVENT",
+    "DEVICE_INFO_PARAM",
     "BenchData",
     "RecordedBoard",
     "cross_validate",
@@ -68,6 +70,8 @@ __all__ = [
 #: the ``/events`` code whose text (JSON: board_id, counts_per_n, offset_counts) records
 #: what the load-cell board reported of itself after the backend opened
 DEVICE_INFO_EVENT = "DEVICE_INFO"
+#: the recording's ``run_params`` key that may carry the same (a mapping)
+DEVICE_INFO_PARAM = "device_info"
 
 
 @dataclass(frozen=True)
@@ -137,6 +141,9 @@ def load_bench_data(path: str | Path) -> BenchData:
             cal = Calibration.from_mapping(tomllib.loads(info.calibration_toml), model.n_segments)
         except (tomllib.TOMLDecodeError, ConfigError) as exc:
             raise LogFormatError(f"{p}: recorded robot / calibration: {exc}") from exc
+        recorded = (info.run_params or {}).get(DEVICE_INFO_PARAM)
+        if recorded is not None:
+            boards.append(_board(json.dumps(recorded), f"{p} run_params"))
         for _, _, record in rec.iter(topics=("/events",)):
             if record.get("code") == DEVICE_INFO_EVENT:
                 boards.append(_board(record.get("text"), str(p)))
