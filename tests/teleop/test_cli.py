@@ -227,3 +227,45 @@ def test_master_failure_names_a_fault_and_a_session_that_never_engaged():
         "FAULT",
         "UNKNOWN(9)",
     ]
+
+
+def test_a_session_on_a_faulted_board_fails_on_both_ends(tmp_path, capsys):
+    """The board has a fault latched from its start: the teleop start fails (exit 3, the
+    line names the fault) and the master sees FAULT by name and exits 3 (both had exited 0
+    with the master printing "state 4")."""
+    key = tmp_path / "teleop.key"
+    write_key(key)
+    (tmp_path / "fault.toml").write_text(
+        RELAXED_SCENARIO
+        + "\n[faults]\nactuator_fault_at_s = 0.0\nactuator_fault_index = 4\n"
+        + 'actuator_fault_code = "DRIVER"\n'
+    )
+    (tmp_path / "circle.toml").write_text(SCRIPT)
+    port = _free_port()
+    service = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "continuum_wrench", "teleop", "--backend", "sim://"),
+            *("--key", str(key), "--listen", f"127.0.0.1:{port}", "--enable"),
+            *("--psi-deg", "70,-45,60,0,50,150", "--duration", "4"),
+            *("--scenario", str(tmp_path / "fault.toml")),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        args = ["--connect", f"127.0.0.1:{port}", "--key", str(key)]
+        rc = main(["master", *args, "--script", str(tmp_path / "circle.toml"), "--json"])
+        out, err = capsys.readouterr()
+        _out_s, err_s = service.communicate(timeout=60)
+    finally:
+        if service.poll() is None:
+            service.kill()
+    assert rc == 3 and "the robot reported FAULT" in err, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["fault_seen"] and not summary["engaged"] and summary["ready_s"] is None
+    assert any(" FAULT " in ln for ln in out.splitlines() if ln.startswith("F = ["))
+    assert service.returncode == 3, err_s
+    line = err_s.strip().splitlines()[-1]
+    assert "the teleop start failed" in line and "DRIVER" in line

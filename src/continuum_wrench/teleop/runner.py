@@ -26,7 +26,7 @@ import numpy as np
 
 from continuum_wrench.actuation.lifecycle import LifecycleState
 from continuum_wrench.daq.control import ControlInput, ControlOutput
-from continuum_wrench.daq.runner import RunOptions, run_failure, run_service
+from continuum_wrench.daq.runner import RunOptions, run_service
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.errors import ContinuumWrenchError, SafetyError
 from continuum_wrench.teleop.config import TeleopConfig
@@ -271,7 +271,10 @@ async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
             await asyncio.gather(task, return_exceptions=True)
     if started.get("move_error") and not summary.get("move_error"):
         summary["move_error"] = started["move_error"]
-        summary["failure"] = summary.get("failure") or run_failure(summary)
+        later = summary.get("failure")
+        summary["failure"] = f"the teleop start failed: {started['move_error']}" + (
+            f"; {later}" if later else ""
+        )
     if "s" in holder:
         s = holder["s"]
         summary["teleop"] = {
