@@ -99,14 +99,11 @@ name = "C3"
 psi_deg = [60.0, -150.0, 60.0, 45.0, 10.0, 60.0]
 """
 
-#: The simulated rig of a bench run when no scenario is given: the board's load cells read
-#: 100 counts/N (+-20 N, 1 g per count) instead of 200: on the simulated truth robot the
-#: Table III configurations need up to 11 N in a backbone (C3: s1b2), beyond +-10 N. The
-#: board's host-heartbeat watchdog is 2 s instead of 50 ms: on a small CI machine the
-#: host can stall for longer than 50 ms, which would fault the board mid-run.
-DEFAULT_SIM_SCENARIO: dict[str, Any] = {
-    "device": {"counts_per_n": 100.0, "host_heartbeat_timeout_s": 2.0}
-}
+#: The simulated rig of a bench run when no scenario is given: the board's own defaults,
+#: the same as every other command's (100 counts/N: +-20 N, enough for the 11 N the Table
+#: III configurations need in a backbone on the simulated truth robot). The run is on the
+#: virtual clock (experiments.session), so the board's 50 ms host watchdog needs no relief.
+DEFAULT_SIM_SCENARIO: dict[str, Any] = {}
 
 _BENCH_OPT = (
     "probe_length_m",

@@ -8,11 +8,15 @@ next n samples), ``s.event(code, text)`` (an ``/events`` record), ``s.set_loads(
 simulated rig only). Leaving the block stops the loop, disables motion, finishes the
 recording and closes the backend.
 
-Without a calibration file, a simulated rig whose scenario ``[device]`` table sets
-``counts_per_n`` / ``offset_counts`` is read with exactly that nominal gain and offset.
+Without a calibration file the load cells are read with the range the board reports
+(DEVICE_INFO); a calibration file is checked against the robot and the board once the
+link is open (``Calibration.check_applies``; ``force_calibration`` applies a mismatched
+one with a warning).
 
-Windows count samples, not wall time, so a loop running behind (the in-process simulator
-competes for the GIL) still averages the requested span of samples.
+The simulated rig runs on the virtual clock by default (``sim://?clock=virtual``: the
+board in lockstep with the host), so that an experiment gives the same numbers on a quiet
+or a busy machine and runs as fast as the two processes can compute; a URL with
+``clock=real`` keeps real time. Windows count samples, not wall time.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import numpy as np
 
 from continuum_wrench.actuation.backend import Backend, BackendConfig
 from continuum_wrench.actuation.registry import open_backend
-from continuum_wrench.actuation.units import Calibration, LoadCellCalibration
+from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.daq.runner import calibration_toml, load_scenario_text
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
@@ -64,6 +68,10 @@ class SessionOptions:
     attachments: Mapping[str, str] = field(default_factory=dict)
     run_params: Mapping[str, Any] = field(default_factory=dict)
     backend_options: Mapping[str, Any] = field(default_factory=dict)
+    #: apply a calibration fitted for another robot or board (``--force``), with a warning
+    force_calibration: bool = False
+    #: the simulator's clock when the URL names none (module doc)
+    sim_clock: str = "virtual"
 
 
 @dataclass(frozen=True)
@@ -181,20 +189,6 @@ class Session:
                     self.scenario = tomllib.loads(self.scenario_text)
                 except tomllib.TOMLDecodeError as exc:
                     raise InputError(f"scenario {o.scenario}: {exc}") from exc
-        dev = (self.scenario or {}).get("device", {})
-        if o.calibration_path is None and isinstance(dev, Mapping) and "counts_per_n" in dev:
-            # the nominal calibration of the simulated board as its [device] table sets it
-            cpn = float(dev["counts_per_n"])
-            off = float(dev.get("offset_counts", LoadCellCalibration.NOMINAL_OFFSET_COUNTS))
-            self.calibration = replace(
-                self.calibration,
-                load_cells=LoadCellCalibration(
-                    n_channels=3 * n,
-                    gain_n_per_count=(1.0 / cpn,) * (3 * n),
-                    offset_counts=(off,) * (3 * n),
-                ),
-            )
-            self.calibration_text = calibration_toml(self.calibration)
         if not self.simulated and not o.enable_motion:
             raise SafetyError(
                 f"an experiment moves the robot: a real rig ({o.backend_url}) needs --enable-motion"
@@ -204,44 +198,60 @@ class Session:
         self._sinks: list[QueuedSink] = []
         self._collector = _Collector()
         self._task: asyncio.Task[Any] | None = None
+        #: what the calibration check found when the session opened
+        self.warnings: list[str] = []
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> Session:
         o = self.options
-        if o.record_path is not None:
-            attachments = dict(o.attachments)
-            if self.scenario_text:
-                attachments["scenario.toml"] = self.scenario_text
-            info = RecordingInfo(
-                robot_config_toml=self.robot_text,
-                calibration_toml=self.calibration_text,
-                run_params={
-                    "backend": o.backend_url,
-                    "config": str(o.config_path) if o.config_path else "reference",
-                    "calibration": str(o.calibration_path) if o.calibration_path else "default",
-                    **dict(o.run_params),
-                },
-            )
-            rec = McapRecorder(o.record_path, metadata=info, attachments=attachments or None)
-            self._sinks.append(QueuedSink(rec, 50_000, name="mcap"))
         options = dict(o.backend_options)
-        # a simulated rig shares this small machine: tolerate host stalls of up to 2 s
+        # a simulated rig shares this small machine: on real time, tolerate host stalls of
+        # up to 2 s (on the virtual clock there are none to tolerate)
         tolerance = (
             {"sample_timeout_s": 2.0, "device_heartbeat_timeout_s": 2.0} if self.simulated else {}
         )
         options.setdefault(
             "config",
             BackendConfig(
-                n_segments=self.model.n_segments, calibration=self.calibration, **tolerance
+                n_segments=self.model.n_segments,
+                # with a file, its load cells; without, the range the board reports
+                calibration=self.calibration if o.calibration_path is not None else None,
+                **tolerance,
             ),
         )
+        if self.simulated:
+            options.setdefault("clock", o.sim_clock)
         if self.scenario is not None:
             options["scenario"] = self.scenario
+        self.backend = open_backend(o.backend_url, **options)
+        await self.backend.open()
         try:
-            self.backend = open_backend(o.backend_url, **options)
-            await self.backend.open()
+            self.warnings = self._check_calibration(self.backend)
+            for line in self.warnings:
+                print(f"continuum-wrench: warning: {line}", file=sys.stderr)
+            if o.record_path is not None:
+                attachments = dict(o.attachments)
+                if self.scenario_text:
+                    attachments["scenario.toml"] = self.scenario_text
+                info = RecordingInfo(
+                    robot_config_toml=self.robot_text,
+                    calibration_toml=self.calibration_text,
+                    run_params={
+                        "backend": o.backend_url,
+                        "config": str(o.config_path) if o.config_path else "reference",
+                        "calibration": (
+                            str(o.calibration_path) if o.calibration_path else "default"
+                        ),
+                        "clock": self.backend.clock,
+                        **dict(o.run_params),
+                    },
+                )
+                rec = McapRecorder(o.record_path, metadata=info, attachments=attachments or None)
+                self._sinks.append(QueuedSink(rec, 50_000, name="mcap"))
         except BaseException:
             await asyncio.to_thread(self._close_sinks)
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self.backend.close(), 5.0)
             raise
         truth = None
         if self.simulated:
@@ -259,6 +269,25 @@ class Session:
         await self.backend.enable()
         self._task = asyncio.create_task(self.service.run(None))
         return self
+
+    def _check_calibration(self, backend: Backend) -> list[str]:
+        o = self.options
+        if o.calibration_path is not None:
+            return self.calibration.check_applies(
+                self.base_model.digest(),
+                backend.device_info,
+                force=o.force_calibration,
+                source=str(o.calibration_path),
+            )
+        warnings = []
+        if backend.device_info is None:
+            warnings.append(
+                f"{backend.url} reported no load-cell range (DEVICE_INFO): the nominal "
+                f"{1.0 / self.calibration.load_cells.gain_n_per_count[0]:g} counts/N is assumed"
+            )
+        self.calibration = replace(self.calibration, load_cells=backend.calibration.load_cells)
+        self.calibration_text = calibration_toml(self.calibration)
+        return warnings
 
     async def __aexit__(self, *exc: object) -> None:
         try:
@@ -386,7 +415,15 @@ class Session:
             meas = np.asarray(t["tau_measured_n"], float)
             if np.all(np.abs(win.forces_n - meas - bias) <= 5e-3 + 0.01 * np.abs(meas)):
                 return
-        self.event("SIM_LAG", f"samples do not follow the simulator after {used}", "warn")
+        rate = 1.0
+        if self.backend is not None and self.backend.config.rates is not None:
+            rate = self.backend.config.rates.sample_rate_hz
+        self.event(
+            "SIM_LAG",
+            f"samples do not follow the simulator after {used} samples "
+            f"({used / rate:.1f} s of board time)",
+            "warn",
+        )
 
     def event(self, code: str, text: str, level: str = "info") -> None:
         """Publish an ``/events`` record (recorded with the run)."""
