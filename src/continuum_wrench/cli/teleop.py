@@ -5,9 +5,12 @@ the master link on ``--listen`` (UDP, 127.0.0.1:47010 by default; HMAC-SHA256 wi
 pre-shared ``--key`` file, which must be mode 600) and the task-space teleop controller.
 Motion needs the local enable (``--enable``, or ``enable`` typed on the console) AND the
 master's deadman press. Console commands (one per line on stdin, when it is a terminal or
-with ``--console``): enable, disable, reset, accept (a second master session), status.
-``--psi-deg`` moves to a start configuration first. Limits, scaling and filters come from
-``--teleop-config`` (TOML, docs/teleop.md).
+with ``--console``): enable, disable, reset, tare, accept (a second master session),
+status. ``--psi-deg`` moves to a start configuration first (once the loop runs; the local
+enable follows the move). The force fed back is tared at each engage. Limits, scaling and
+filters come from ``--teleop-config`` (TOML, docs/teleop.md). Exit status 0 for a session
+that ended cleanly, 3 for one that ended in a fault or whose start failed (one line on
+stderr names it), 2 for a bad argument or file.
 """
 
 from __future__ import annotations
