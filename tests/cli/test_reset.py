@@ -70,6 +70,8 @@ def test_reset_reports_clears_and_a_move_then_runs(board, tmp_path):
 
     r = _cli("run", "--backend", url, "--enable-motion", "--psi-deg", PSI, "--duration", "1")
     assert r.returncode != 0 and "DRIVER" in r.stderr  # refused: the fault is latched
+    assert f"continuum-wrench reset --backend {url}" in r.stderr  # ... naming the command
+    assert "--clear" in r.stderr and "reset_fault()" not in r.stderr
 
     r = _cli("reset", "--backend", url)  # a refused run cleared nothing
     assert r.returncode == 3 and "fault DRIVER latched" in r.stdout
