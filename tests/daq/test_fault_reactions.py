@@ -257,6 +257,7 @@ def test_saturation_holds_and_invalidates_the_estimate_while_saturated():
 # ------------------------------------------------------------------ gaps and stalls
 
 
+@pytest.mark.realtime
 def test_a_sample_gap_holds_on_the_first_sample_after_the_loss():
     async def script(svc, b, tap):
         start = b.emulator.seq + 20
@@ -275,6 +276,7 @@ def test_a_sample_gap_holds_on_the_first_sample_after_the_loss():
     print(f"\ngap: held on the first sample after the loss (seq {tap.seqs[idx]}): {text}")
 
 
+@pytest.mark.realtime
 def test_a_stall_before_arrival_holds_on_the_first_sample_after_it():
     """Row "stale samples": the host's receive stamps jump by 5 s (a stall of the host, by
     the backend's clock) after a known sample; the stale rule (2 s here) fires on the first

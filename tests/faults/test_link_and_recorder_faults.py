@@ -157,6 +157,7 @@ async def read_until_error(
 
 
 # ====================================================================== heartbeats
+@pytest.mark.realtime
 @pytest.mark.parametrize("url", SIM)
 def test_board_watchdog_host_heartbeat_lost(url):
     """The host stops sending heartbeats while motion is enabled: the board latches
@@ -197,7 +198,7 @@ def test_board_watchdog_host_heartbeat_lost(url):
             await log.wait(b, lambda r: dseq(r.seq, back.seq) == 100)
             assert model.state is DeviceState.FAULT and b.state is LifecycleState.FAULT
             assert b.device.fault is FaultCode.HOST_HEARTBEAT_LOST
-            with pytest.raises(DeviceFaultError, match="reset --backend .* --clear"):
+            with pytest.raises(DeviceFaultError, match=r"reset --backend .* --clear"):
                 await b.enable()  # refused by the host while latched
             # cleared by FAULT_RESET (board DISABLED), then an explicit ENABLE
             await b.reset_fault()
@@ -215,6 +216,7 @@ def test_board_watchdog_host_heartbeat_lost(url):
     run(body())
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("url", SIM)
 def test_board_refuses_enable_without_a_recent_host_heartbeat(url):
     """ENABLE is refused (the board stays DISABLED) when the host's last heartbeat is older

@@ -123,7 +123,9 @@ def test_every_topic_is_recorded_once_per_sample(weighed):
     assert summary["sink_drops"] == 0
     assert json.loads(stats.read_text())["samples"] == summary["samples"]
     wire = summary["wire_latency_us"]
-    if url == "sim://":  # CAN frames carry the bus's receive time; the wait is included
+    # CAN frames carry the bus's receive time (the wait is included); on the virtual clock a
+    # wall-clock receive time means nothing (tests/sim_devices checks it on real time)
+    if url == "sim://" and summary["clock"] == "real":
         assert set(wire) >= {"p50", "p99", "max"}
         assert wire["p50"] >= summary["latency_us"]["p50"]
     else:

@@ -155,6 +155,7 @@ def test_the_boards_bus_is_a_unix_socket_pair_with_no_address():
     assert name in ("", b"") and peer in ("", b"")  # unnamed: no path anyone could open
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("url", ["sim://", "sim://?process=0", "sim+serial://"])
 def test_samples_carry_the_links_receive_time_on_the_host_clock(url):
     async def main():

@@ -141,6 +141,7 @@ def test_setpoint_due_says_when_write_setpoints_sends(url):
     run(body())
 
 
+@pytest.mark.realtime
 def test_watchdog_disables_motion_until_reset(url):
     async def body():
         async with open_backend(url, **sim_options(url)) as b:

@@ -154,6 +154,7 @@ def test_actuator_fault_latched_until_reset(url):
     run(body())
 
 
+@pytest.mark.realtime
 def test_serial_disconnect_never_hangs_a_read():
     async def body():
         async with backend("sim+serial://") as b:
@@ -169,6 +170,7 @@ def test_serial_disconnect_never_hangs_a_read():
     run(body(), timeout_s=20)
 
 
+@pytest.mark.realtime
 def test_can_disconnect_never_hangs_a_read():
     """The board in this process (``plant_factory``: ``?process=0``) on a python-can
     ``virtual`` bus, which cannot tell a close: the silence is caught as a timeout."""

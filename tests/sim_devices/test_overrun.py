@@ -5,12 +5,14 @@ from __future__ import annotations
 import asyncio
 import itertools
 
+import pytest
 from sim_devices_kit import IDEAL, SpringPlant, run
 
 from continuum_wrench.actuation.backend import BackendConfig
 from continuum_wrench.actuation.registry import open_backend
 
 
+@pytest.mark.realtime
 def test_slow_reader_sees_the_loss():
     async def body():
         b = open_backend(

@@ -78,9 +78,11 @@ __all__ = ["Backend", "BackendConfig", "DeviceStatus", "LinkStats", "Lockstep", 
 ClockNs = Callable[[], int]
 #: a link's receive stamp older than this, or in the future, is not taken as the sample's
 WIRE_STAMP_WINDOW_NS = 1_000_000_000
-#: lockstep: ticks the board may run ahead of the last sample read (the pipeline depth;
-#: a setpoint computed from sample k is applied in tick k + LOCKSTEP_WINDOW, always)
-LOCKSTEP_WINDOW = 4
+#: lockstep: ticks the board may run ahead of the last sample read (the pipeline depth).
+#: Grants go out when the board is half a window ahead, so a setpoint computed from sample
+#: k acts between tick k + 1 + LOCKSTEP_WINDOW / 2 and k + LOCKSTEP_WINDOW, on a tick that
+#: depends on k alone (never on the machine's load)
+LOCKSTEP_WINDOW = 8
 #: lockstep: wall time a read waits for a sample before it grants one more tick (the
 #: granted ticks ran but a sample was lost); a board silent for longer is a fault
 LOCKSTEP_REGRANT_S = 1.0
@@ -494,7 +496,10 @@ class Backend(abc.ABC):
         if isinstance(item, BackendError):
             raise item
         ls.read = max(ls.read, ls.tick_of(item.stamp_ns))
-        await self._grant(ls.read + ls.window)
+        if ls.granted - ls.read <= ls.window // 2:
+            # in batches of half the window: half the grant traffic, and the schedule is
+            # still a function of the ticks read alone (so a run repeats tick for tick)
+            await self._grant(ls.read + ls.window)
         return item
 
     @property

@@ -8,7 +8,12 @@ import time
 
 import serial
 
-from continuum_wrench.actuation.backend import Backend, BackendConfig, ClockNs
+from continuum_wrench.actuation.backend import (
+    LOCKSTEP_SAMPLE_TIMEOUT_S,
+    Backend,
+    BackendConfig,
+    ClockNs,
+)
 from continuum_wrench.actuation.link_budget import LinkBudget, serial_budget
 from continuum_wrench.actuation.messages import Message
 from continuum_wrench.actuation.serial_codec import SerialCodec, SerialDeframer
@@ -18,6 +23,8 @@ __all__ = ["SerialBackend"]
 
 #: most reads of the port when the send side found it gone (each takes all that waits)
 DRAIN_MAX_READS = 64
+#: a write the port does not take within this is a link gone (real time)
+WRITE_TIMEOUT_S = 0.1
 
 
 class SerialBackend(Backend):
@@ -45,7 +52,11 @@ class SerialBackend(Backend):
     async def _open_link(self) -> None:
         self.deframer = SerialDeframer()
         try:
-            ser = serial.Serial(self.port, baudrate=self.baud, timeout=0, write_timeout=0.1)
+            # a board on a virtual clock may be slow without being gone: it only slows time
+            write_timeout = WRITE_TIMEOUT_S if self.lockstep is None else LOCKSTEP_SAMPLE_TIMEOUT_S
+            ser = serial.Serial(
+                self.port, baudrate=self.baud, timeout=0, write_timeout=write_timeout
+            )
         except (serial.SerialException, OSError, ValueError) as exc:
             raise BackendUnavailableError(
                 f"{self.url}: cannot open the port ({exc}); check the cable, the device "

@@ -45,6 +45,11 @@ def register(sub: Any) -> None:
         "--calibration", type=Path, metavar="cal.toml", help="load-cell + kinematics calibration"
     )
     run.add_argument(
+        "--force",
+        action="store_true",
+        help="apply a calibration fitted for another robot or board (warns instead of refusing)",
+    )
+    run.add_argument(
         "--scenario", metavar="FILE", help="simulated rig scenario ([plant], [device]; sim only)"
     )
     run.add_argument(
@@ -107,6 +112,7 @@ def run_bench(args: argparse.Namespace) -> int:
             out_dir=out_dir(args.out),
             config_path=args.config,
             calibration_path=args.calibration,
+            force_calibration=args.force,
             scenario=args.scenario,
             enable_motion=args.enable_motion,
         )

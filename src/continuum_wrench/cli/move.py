@@ -53,6 +53,11 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default: Table II)")
     p.add_argument("--calibration", type=Path, metavar="FILE", help="calibration TOML")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="apply a calibration fitted for another robot or board (warns instead of refusing)",
+    )
     p.add_argument("--record", type=Path, metavar="OUT.mcap", help="record the move")
     p.add_argument("--scenario", metavar="FILE|demo", help="simulation scenario (sim:// only)")
     p.add_argument(
@@ -104,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         backend_url=args.backend,
         config_path=args.config,
         calibration_path=args.calibration,
+        force_calibration=args.force,
         record_path=args.record,
         scenario=args.scenario,
         enable_motion=args.enable_motion,

@@ -25,6 +25,11 @@ def register(sub: Any) -> None:
     )
     p.add_argument("input", type=Path, metavar="IN.mcap")
     p.add_argument("--calibration", type=Path, metavar="FILE", help="a new calibration TOML")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="apply a calibration fitted for another robot or board than the recording's",
+    )
     p.add_argument("--config", type=Path, metavar="FILE", help="a new robot TOML")
     p.add_argument("--out", type=Path, metavar="RE.mcap", help="write the replayed topics")
     view = p.add_mutually_exclusive_group()
@@ -45,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         ReplayOptions(
             input_path=args.input,
             calibration_path=args.calibration,
+            force_calibration=args.force,
             config_path=args.config,
             out_path=args.out,
             view=args.view,

@@ -28,6 +28,11 @@ def register(sub: Any) -> None:
     p.add_argument("--backend", default="sim://", metavar="URL", help="default: sim://")
     p.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default: Table II)")
     p.add_argument("--calibration", type=Path, metavar="FILE", help="calibration TOML")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="apply a calibration fitted for another robot or board (warns instead of refusing)",
+    )
     p.add_argument("--record", type=Path, metavar="OUT.mcap", help="record an MCAP file")
     view = p.add_mutually_exclusive_group()
     view.add_argument(
@@ -70,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         backend_url=args.backend,
         config_path=args.config,
         calibration_path=args.calibration,
+        force_calibration=args.force,
         record_path=args.record,
         view=args.view,
         save_view_path=args.save_view,

@@ -56,6 +56,27 @@ class ReplayOptions:
     speed: float | None = None
     progress: bool | None = None  # None: only when stderr is a TTY
     sinks: Sequence[Sink] = field(default_factory=tuple)  # extra sinks (called directly)
+    #: apply a calibration fitted for another robot or board than the recording's
+    force_calibration: bool = False
+
+
+@dataclass(frozen=True)
+class _Board:
+    board_id: int
+    counts_per_n: float
+
+
+def _recorded_board(params: Any) -> _Board | None:
+    """The board a recording was made on (run parameter ``device_info``, written by ``run``
+    and the experiments since the board reports it: ``daq.runner.board_params``), else
+    None."""
+    dev = params.get("device_info") if isinstance(params, dict) else None
+    if not isinstance(dev, dict):
+        return None
+    bid, cpn = dev.get("board_id"), dev.get("counts_per_n")
+    if isinstance(bid, int) and isinstance(cpn, int | float) and not isinstance(bid, bool):
+        return _Board(bid, float(cpn))
+    return None
 
 
 def _toml(text: str, what: str, path: Path) -> dict[str, Any]:
@@ -113,6 +134,14 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
         if o.calibration_path is not None:
             cal = Calibration.from_toml(o.calibration_path, n)
             cal_text = Path(o.calibration_path).read_text(encoding="utf-8")
+            # the recording's robot and board (its run parameters): another's is refused
+            for line in cal.check_applies(
+                model.digest(),
+                _recorded_board(info.run_params),
+                force=o.force_calibration,
+                source=str(o.calibration_path),
+            ):
+                print(f"continuum-wrench: warning: {line}", file=sys.stderr)
         else:
             cal_text = info.calibration_toml
             data = _toml(cal_text, "calibration (calibration.toml)", rec.path)

@@ -346,6 +346,22 @@ class _Setup:
         return warnings
 
 
+def board_params(backend: Backend) -> dict[str, Any]:
+    """The board's identity as a recording's run parameters record it: ``device_info``
+    (``board_id``, ``counts_per_n``, ``offset_counts``), absent when the board reported
+    none. ``calibrate`` and ``replay`` check a calibration against it."""
+    info = backend.device_info
+    if info is None:
+        return {}
+    return {
+        "device_info": {
+            "board_id": info.board_id,
+            "counts_per_n": info.counts_per_n,
+            "offset_counts": info.offset_counts,
+        }
+    }
+
+
 def _truth_of(backend: Backend) -> Any:
     """A callable with the simulated plant's truth, or None for real hardware."""
     sim = getattr(backend, "simulator", None)
@@ -430,7 +446,7 @@ async def _run(o: RunOptions) -> dict[str, Any]:
             print(f"continuum-wrench: warning: {line}", file=sys.stderr)
         if o.record_path is not None:
             attachments = {"scenario.toml": setup.scenario_text} if setup.scenario_text else None
-            params = {**setup.run_params(o), "clock": backend.clock}
+            params = {**setup.run_params(o), "clock": backend.clock, **board_params(backend)}
             info = RecordingInfo(
                 robot_config_toml=setup.robot_text,
                 calibration_toml=setup.calibration_text,

@@ -253,6 +253,7 @@ class BenchOptions:
     out_dir: Path = Path("bench")
     config_path: Path | None = None
     calibration_path: Path | None = None
+    force_calibration: bool = False  # apply one fitted for another robot or board
     scenario: str | Path | Mapping[str, Any] | None = None
     enable_motion: bool = False
     progress: bool | None = None  # None: when stderr is a TTY
@@ -341,6 +342,7 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
         backend_url=o.backend_url,
         config_path=o.config_path,
         calibration_path=o.calibration_path,
+        force_calibration=o.force_calibration,
         record_path=mcap,
         scenario=o.scenario if o.scenario is not None or not _sim(o) else DEFAULT_SIM_SCENARIO,
         enable_motion=o.enable_motion,

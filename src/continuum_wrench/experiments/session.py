@@ -36,7 +36,7 @@ import numpy as np
 from continuum_wrench.actuation.backend import Backend, BackendConfig
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.actuation.units import Calibration
-from continuum_wrench.daq.runner import calibration_toml, load_scenario_text
+from continuum_wrench.daq.runner import board_params, calibration_toml, load_scenario_text
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import BackendStateError, InputError, SafetyError
@@ -243,6 +243,7 @@ class Session:
                             str(o.calibration_path) if o.calibration_path else "default"
                         ),
                         "clock": self.backend.clock,
+                        **board_params(self.backend),
                         **dict(o.run_params),
                     },
                 )
