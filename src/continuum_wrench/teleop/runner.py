@@ -211,6 +211,8 @@ async def _start(
         if o.enable:
             await session.enable()
     except ContinuumWrenchError as exc:
+        if service.stats.stopped_ns:  # the run ended first (--duration, a signal): no failure
+            return
         result["move_error"] = " ".join(str(exc).split()) or type(exc).__name__
         session._event("TELEOP_START_FAILED", f"start not completed: {result['move_error']}")
 
