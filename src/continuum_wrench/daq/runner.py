@@ -190,28 +190,10 @@ def _validate_scenario(
     )
 
 
-def _toml_list(values: Sequence[float] | Sequence[int]) -> str:
-    return "[" + ", ".join(repr(v) for v in values) + "]"
-
-
 def calibration_toml(cal: Calibration) -> str:
-    """TOML text that ``Calibration.from_mapping`` reads back to the same numbers (bits)."""
-    e, lc = cal.encoder, cal.load_cells
-    return "\n".join(
-        [
-            "[encoder]",
-            f"pitch_m = {float(e.pitch_m)!r}",
-            f"gear_ratio = {float(e.gear_ratio)!r}",
-            f"counts_per_rev = {float(e.counts_per_rev)!r}",
-            f"zero_counts = {_toml_list([int(z) for z in e.zero_counts])}",
-            "",
-            "[load_cells]",
-            f"gain_n_per_count = {_toml_list([float(g) for g in lc.gain_n_per_count])}",
-            f"offset_counts = {_toml_list([float(o) for o in lc.offset_counts])}",
-            f"tare_n = {_toml_list([float(t) for t in lc.tare_n])}",
-            "",
-        ]
-    )
+    """TOML text that ``Calibration.from_mapping`` reads back to the same numbers (bits):
+    ``Calibration.to_toml``, the format's one owner (kept here for existing callers)."""
+    return cal.to_toml()
 
 
 def write_stats(path: Path, summary: Mapping[str, Any]) -> None:
@@ -253,7 +235,7 @@ class _Setup:
             self.calibration_text = Path(o.calibration_path).read_text(encoding="utf-8")
         else:
             self.calibration = Calibration.default(n)
-            self.calibration_text = calibration_toml(self.calibration)
+            self.calibration_text = self.calibration.to_toml()
         # a [kinematics] table of the calibration corrects the estimator's model (eqs. 25-26)
         self.model = self.calibration.apply_kinematics(self.model)
         url = o.backend_url
@@ -342,7 +324,7 @@ class _Setup:
                     "assumed"
                 )
             self.calibration = replace(self.calibration, load_cells=backend.calibration.load_cells)
-            self.calibration_text = calibration_toml(self.calibration)
+            self.calibration_text = self.calibration.to_toml()
         return warnings
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from continuum_wrench.actuation.backend import Backend, BackendConfig
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.actuation.units import Calibration
-from continuum_wrench.daq.runner import board_params, calibration_toml, load_scenario_text
+from continuum_wrench.daq.runner import board_params, load_scenario_text
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import BackendStateError, InputError, SafetyError
@@ -167,7 +167,7 @@ class Session:
             self.calibration_text = Path(o.calibration_path).read_text(encoding="utf-8")
         else:
             self.calibration = Calibration.default(n)
-            self.calibration_text = calibration_toml(self.calibration)
+            self.calibration_text = self.calibration.to_toml()
         self.base_model = base
         self._scenario_source = o.scenario
         self.model = self.calibration.apply_kinematics(base)  # as the service does
@@ -287,7 +287,7 @@ class Session:
                 f"{1.0 / self.calibration.load_cells.gain_n_per_count[0]:g} counts/N is assumed"
             )
         self.calibration = replace(self.calibration, load_cells=backend.calibration.load_cells)
-        self.calibration_text = calibration_toml(self.calibration)
+        self.calibration_text = self.calibration.to_toml()
         return warnings
 
     async def __aexit__(self, *exc: object) -> None:
