@@ -181,7 +181,12 @@ def test_a_stuck_cell_invalidates_holds_and_stays_latched_until_a_retare():
     since_inject = idx - r["injected_at"]  # includes the samples in flight at the inject
     window = BackendConfig().stuck_window
     assert run == window, (run, c[idx - 30 : idx + 1])  # stuck_window equal samples
-    assert since_inject >= window - 2  # window - 1 frozen samples after the last live one
+    # window - 1 frozen samples after the last live one, less the live samples just before
+    # the inject that happened to read the same count (0.57 counts of noise repeats a count)
+    live_repeats = 0
+    while c[r["injected_at"] - 1 - live_repeats] == c[idx]:
+        live_repeats += 1
+    assert since_inject >= window - 2 - live_repeats, (since_inject, live_repeats)
     assert f"[{CELL}]" in text and f"{window} samples" in text and "held" in text
     assert not tap.valid[idx] and tap.valid[idx - 1]  # invalid from the detecting sample on
     assert r["state_after_hold"] is not LifecycleState.ENABLED  # motion disabled

@@ -215,11 +215,16 @@ class Lockstep:
     """Host side of a board on a virtual clock (module doc): what was granted, received
     and read, in board ticks (unwrapped from the 16-bit sample sequence)."""
 
-    def __init__(self, period_s: float, window: int = LOCKSTEP_WINDOW) -> None:
+    def __init__(self, period_s: float, window: int = LOCKSTEP_WINDOW, paced: bool = False) -> None:
         if window < 1:
             raise ShapeError("the lockstep window must be >= 1 tick")
         self.period_ns = round(period_s * 1e9)
         self.window = window
+        #: never faster than real time (a real-time factor of at most 1, as Gazebo's
+        #: ``real_time_factor``): for live use, where a person watches or teleoperates;
+        #: slower when the machine is busy, without a fault
+        self.paced = paced
+        self.wall0_ns: int | None = None  # wall time of the first grant (paced)
         #: host clock origin: tick 0's time (a monotonic reading, so stamps look alike)
         self.origin_ns = time.monotonic_ns()
         self.granted = -1  # highest tick granted
@@ -291,10 +296,11 @@ class Backend(abc.ABC):
         self.device_info: DeviceInfo | None = None
 
     # ---------------------------------------------------------------- clock
-    def _use_lockstep(self, window: int = LOCKSTEP_WINDOW) -> None:
-        """Drivers of a board on a virtual clock call this before open (module doc)."""
+    def _use_lockstep(self, window: int = LOCKSTEP_WINDOW, paced: bool = False) -> None:
+        """Drivers of a board on a virtual clock call this before open (module doc);
+        ``paced``: the board's time never runs ahead of the wall clock."""
         assert self.config.rates is not None
-        self.lockstep = Lockstep(1.0 / self.config.rates.sample_rate_hz, window)
+        self.lockstep = Lockstep(1.0 / self.config.rates.sample_rate_hz, window, paced)
         self._clock = self.lockstep.clock_ns
 
     def clock_ns(self) -> int:
@@ -304,13 +310,23 @@ class Backend(abc.ABC):
 
     @property
     def clock(self) -> str:
-        """``"virtual"`` (lockstep with a simulated board) or ``"real"``."""
-        return "real" if self.lockstep is None else "virtual"
+        """``"real"``, ``"virtual"`` (lockstep with a simulated board) or ``"paced"``
+        (lockstep, never faster than the wall clock)."""
+        if self.lockstep is None:
+            return "real"
+        return "paced" if self.lockstep.paced else "virtual"
 
     async def _grant(self, tick: int) -> None:
         ls = self.lockstep
         assert ls is not None
         if tick > ls.granted:
+            if ls.paced:
+                now = time.monotonic_ns()
+                if ls.wall0_ns is None:
+                    ls.wall0_ns = now
+                ahead_ns = tick * ls.period_ns - (now - ls.wall0_ns)
+                if ahead_ns > 0:
+                    await asyncio.sleep(ahead_ns * 1e-9)  # the board waits for the wall clock
             ls.granted = tick
             await self._send(SimClock(tick % U32_MODULUS))
 
@@ -344,7 +360,8 @@ class Backend(abc.ABC):
         self.stats = LinkStats()
         self.device = DeviceStatus()
         if self.lockstep is not None:
-            self._use_lockstep(self.lockstep.window)  # a new board starts at tick 0
+            # a new board starts at tick 0
+            self._use_lockstep(self.lockstep.window, self.lockstep.paced)
         await self._open_link()
         self._queue = asyncio.Queue(self.config.queue_size)
         self._device_changed = asyncio.Event()
@@ -582,7 +599,7 @@ class Backend(abc.ABC):
                 ) from None
             exc = HeartbeatTimeoutError(
                 f"{self.url}: device did not reach DISABLED within {timeout} s of FAULT_RESET "
-                f"(it reports {self.device.state})"
+                f"(its last heartbeat says {self._state_name()})"
             )
             raise DeviceFaultError(
                 f"{self.url}: the device did not clear its fault ({self.device.fault.name}); "
@@ -651,10 +668,14 @@ class Backend(abc.ABC):
             await self._wait(lambda: self.device.state in states, timeout)
         except TimeoutError:
             raise HeartbeatTimeoutError(
-                f"{self.url}: device did not reach {[s.name for s in states]} within "
-                f"{timeout} s (it reports {self.device.state})"
+                f"{self.url}: device did not reach {' or '.join(s.name for s in states)} "
+                f"within {timeout} s (its last heartbeat says {self._state_name()})"
             ) from None
         return self.device
+
+    def _state_name(self) -> str:
+        st = self.device.state
+        return "nothing yet" if st is None else st.name
 
     async def _wait(self, predicate: Callable[[], bool], timeout_s: float) -> None:
         ev = self._device_changed

@@ -522,7 +522,7 @@ async def _run(o: RunOptions) -> dict[str, Any]:
     rate = (st.samples - 1) / span_s if span_s >= 1.0 else None
     summary["sample_rate_hz"] = rate
     summary["rate_low"] = (
-        backend.clock == "real" and rate is not None and rate < RATE_LOW_FRACTION * nominal
+        backend.clock != "virtual" and rate is not None and rate < RATE_LOW_FRACTION * nominal
     )
     if summary["rate_low"]:
         print(

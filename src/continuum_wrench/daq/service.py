@@ -190,6 +190,11 @@ class AcquisitionService:
         self._tare_taken = 0
         self._tare_first_seq = 0
         self._tare_done: asyncio.Future[Calibration] | None = None
+        from threadpoolctl import ThreadpoolController
+
+        # the scan of the loaded BLAS/OpenMP libraries takes 10 ms quiet and over 30 ms on a
+        # loaded machine: done here, before motion can be enabled, not as the loop starts
+        self._threadpools = ThreadpoolController()
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -351,9 +356,9 @@ class AcquisitionService:
         gain nothing from a thread pool, and its spinning threads steal the core from the
         device and sink threads (measured: a 6x6 SVD went from 8 us to 650 us).
         """
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1):
+        # the libraries were scanned when the service was built (``_threadpools``): here the
+        # limit costs a fraction of a millisecond, with motion possibly enabled already
+        with self._threadpools.limit(limits=1):
             return await self._run(duration_s)
 
     async def _run(self, duration_s: float | None) -> RunStats:

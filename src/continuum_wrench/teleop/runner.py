@@ -254,12 +254,19 @@ async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
             o.on_ready(session)
 
     # the runner checks the goal before anything opens; _start moves there
+    backend_options = dict(o.run.backend_options)
+    if is_simulated(url):
+        # teleoperation is live: the simulated board's time keeps to the master's wall clock
+        # but in lockstep with the loop (clock=paced), so a stall of this machine slows the
+        # robot instead of faulting it (unless the URL itself says clock=)
+        backend_options.setdefault("clock", "paced")
     run = replace(
         o.run,
         on_start=on_start,
         enable_motion=o.run.enable_motion or o.enable,
         psi_deg=None,
         goal_psi_deg=o.run.psi_deg,
+        backend_options=backend_options,
     )
     try:
         summary = await run_service(run)

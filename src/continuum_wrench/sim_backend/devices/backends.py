@@ -21,7 +21,8 @@ plant factory), ``baud`` (sim+serial, default 1000000, also paces the simulated 
 (``arc``, the quasi-static default, or ``cosserat``: sets the scenario's ``[plant] model``;
 docs/cosserat.md), ``clock`` (``real``: the board keeps its own 1 kHz; ``virtual``: the
 board runs in lockstep with the host, tick by tick as the host reads its samples, so that
-results do not depend on how busy the machine is; see ``emulator`` and
+results do not depend on how busy the machine is; ``paced``: lockstep, but never faster
+than the wall clock, for live use such as teleoperation; see ``emulator`` and
 ``actuation.backend``). Keyword options: ``plant_factory``, ``device_config``,
 ``faults``, ``scenario`` (a mapping), ``config`` (BackendConfig), ``clock_ns``,
 ``record_samples``, ``emulator_options``, ``in_process``, ``clock`` (the default when the
@@ -201,10 +202,11 @@ class _SimMixin:
             raise BadValueError(
                 f"simulator clock must be one of {', '.join(CLOCKS)}, got {clock!r}"
             )
-        if clock == "virtual":
-            self._use_lockstep()  # type: ignore[attr-defined]
+        if clock != "real":
+            paced = clock == "paced"
+            self._use_lockstep(paced=paced)  # type: ignore[attr-defined]
             sep = "&" if "?" in self.url else "?"  # type: ignore[has-type]
-            self.url = f"{self.url}{sep}clock=virtual"  # type: ignore[has-type]
+            self.url = f"{self.url}{sep}clock={clock}"  # type: ignore[has-type]
 
     def _stop_board(self) -> None:
         if self.emulator is not None:

@@ -64,6 +64,8 @@ BOARD_ENTRY = f"{__name__}:_board_child"
 START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 CALL_TIMEOUT_S = 5.0
+#: reads of the truth block before the last consistent one is returned instead
+TRUTH_READ_TRIES = 8
 
 
 def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
@@ -232,6 +234,7 @@ class BoardProcess:
         self._mm: mmap.mmap | None = None
         self._buf: np.ndarray | None = None
         self._lock = threading.Lock()
+        self._last_truth: dict[str, Any] | None = None
         self.info: dict[str, Any] = {}
 
     # -------------------------------------------------------------- lifecycle
@@ -326,21 +329,23 @@ class BoardProcess:
         buf = self._buf
         if buf is None:
             return None
-        for _ in range(1000):
+        for _ in range(TRUTH_READ_TRIES):
             s1 = buf[0]
             if s1 % 2.0:
-                time.sleep(0)
                 continue
             data = buf.copy()
             if buf[0] == s1:
                 break
         else:
-            return None
+            # the board was preempted mid-write: the last consistent truth (one tick old)
+            # rather than a loop that waits for another process to be scheduled
+            return self._last_truth
         if data[1] != 1.0:
             return None
         out: dict[str, Any] = {}
         for key, shape, lo, hi in self._layout:
             out[key] = data[lo:hi].reshape(shape)
+        self._last_truth = out
         return out
 
     def call(self, cmd: str, *args: Any) -> Any:

@@ -41,8 +41,9 @@ from continuum_wrench.sim_backend.devices.model import DeviceModel
 
 __all__ = ["CLOCKS", "DeviceEmulator", "EmulatorStats"]
 
-#: the emulator's clocks (module doc)
-CLOCKS = ("real", "virtual")
+#: the clocks of a simulated board (module doc); ``paced`` is ``virtual`` on the board,
+#: the host holding its grants back to the wall clock
+CLOCKS = ("real", "virtual", "paced")
 #: how long a lockstep board waits for input at a time before it checks for stop
 LOCKSTEP_POLL_S = 0.05
 
@@ -133,7 +134,7 @@ class DeviceEmulator(abc.ABC):
     # ------------------------------------------------------------------ the loop
     def _run(self) -> None:
         try:
-            if self.clock == "virtual":
+            if self.clock != "real":
                 self._loop_lockstep()
             else:
                 self._loop()
