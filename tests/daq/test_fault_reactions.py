@@ -98,15 +98,18 @@ async def _session(
     script: Callable[[AcquisitionService, Any, Tap], Any],
     *,
     supervisor: dict[str, float] | None = None,
-    backend_clock: Callable[[], int] = time.monotonic_ns,
-    service_clock: Callable[[], int] = time.monotonic_ns,
+    backend_clock: Callable[[], int] | None = None,
+    service_clock: Callable[[], int] | None = None,
     bend: bool = True,
 ) -> tuple[AcquisitionService, Tap, Any]:
     """Open the in-process rig, enable motion, run the loop, (move to a bent pose,) run
     ``script``, stop. Returns the service, the tap and the script's result."""
     tap = Tap()
     cfg = SupervisorConfig(**{**RELAXED, **(supervisor or {})})
-    async with open_backend("sim://?process=0", scenario=LIGHT, clock_ns=backend_clock) as b:
+    # the link's own clock unless a test injects one (virtual time on the lockstep board);
+    # the service takes the backend's clock by default
+    clock = {} if backend_clock is None else {"clock_ns": backend_clock}
+    async with open_backend("sim://?process=0", scenario=LIGHT, **clock) as b:
         svc = AcquisitionService(
             b, MODEL, [tap], supervisor=Supervisor(cfg), clock_ns=service_clock
         )
@@ -316,6 +319,7 @@ def test_a_stall_before_arrival_holds_on_the_first_sample_after_it():
 # ------------------------------------------------------------------ the loop falls behind
 
 
+@pytest.mark.realtime
 def test_a_late_loop_holds_on_the_first_sample_older_than_the_budget_on_the_rig():
     """Row "overrun loop": from a known sample on, the loop's clock runs 5 s ahead of the
     stamps (a loop 5 s behind the stream); the rule (budget 1 s here) holds on the very

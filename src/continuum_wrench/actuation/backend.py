@@ -88,7 +88,8 @@ LOCKSTEP_WINDOW = 8
 LOCKSTEP_REGRANT_S = 1.0
 LOCKSTEP_SAMPLE_TIMEOUT_S = 30.0
 #: how long open() waits for the board's DEVICE_INFO after its first heartbeat (it comes at
-#: 10 Hz); a board without it keeps the calibration's (nominal) load-cell range
+#: 10 Hz): the host needs it for the board's range and to check a calibration file's board;
+#: a board without it keeps the calibration's (nominal) range, and the check only warns
 DEVICE_INFO_WAIT_S = 0.25
 
 
@@ -323,10 +324,15 @@ class Backend(abc.ABC):
             if ls.paced:
                 now = time.monotonic_ns()
                 if ls.wall0_ns is None:
-                    ls.wall0_ns = now
+                    # tick 0 is now: the paced clock reads the wall clock, less the lag of
+                    # the samples being read (about a window), and never ahead of it; after
+                    # a stall it catches up, as a real board's FIFO would
+                    ls.wall0_ns = ls.origin_ns = now
                 ahead_ns = tick * ls.period_ns - (now - ls.wall0_ns)
                 if ahead_ns > 0:
                     await asyncio.sleep(ahead_ns * 1e-9)  # the board waits for the wall clock
+                if tick <= ls.granted:  # another task granted it while this one slept
+                    return
             ls.granted = tick
             await self._send(SimClock(tick % U32_MODULUS))
 
@@ -385,7 +391,7 @@ class Backend(abc.ABC):
             raise BackendUnavailableError(
                 f"{self.url}: link went away while connecting: {exc}"
             ) from exc
-        if self.config.board_range and self.device_info is None:
+        if self.device_info is None:
             # the board sends DEVICE_INFO at 10 Hz: the first may have gone before we listened
             with contextlib.suppress(TimeoutError):
                 await self._wait(lambda: self.device_info is not None, DEVICE_INFO_WAIT_S)
@@ -417,6 +423,11 @@ class Backend(abc.ABC):
                 await self._send(DeviceCommand(Command.DISABLE))
         for t in self._tasks:
             t.cancel()
+        if self.lockstep is not None and self._queue is not None:
+            # a reader or a wait blocked on the lockstep board must not wait for its timeout
+            self._put(BackendStateError(f"{self.url}: the backend was closed"))
+            if self._device_changed is not None:
+                self._device_changed.set()
         # gather, not suppress: a cancellation of close() itself must still propagate
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
@@ -505,9 +516,12 @@ class Backend(abc.ABC):
                     self._latch_fault()
                     self.stats.heartbeat_timeouts += 1
                     raise err from None
-                if ls.received >= ls.granted:
-                    ls.regrants += 1  # the granted ticks ran; their samples were lost
-                    await self._grant(ls.granted + 1)
+                if self._state is LifecycleState.CLOSED:
+                    raise BackendStateError(f"{self.url}: closed during a read") from None
+                # a second of silence: the granted ticks ran and their samples were lost
+                # (dropped or damaged frames), or the board is slow; one more tick either way
+                ls.regrants += 1
+                await self._grant(ls.granted + 1)
         else:
             item = q.get_nowait()
         if isinstance(item, BackendError):
@@ -722,9 +736,10 @@ class Backend(abc.ABC):
                 silent += LOCKSTEP_REGRANT_S
                 if silent >= LOCKSTEP_SAMPLE_TIMEOUT_S:
                     raise
-                if ls.received >= ls.granted - 1:
-                    ls.regrants += 1
-                    await self._grant(ls.granted + 1)
+                if self._state is LifecycleState.CLOSED:
+                    raise BackendStateError(f"{self.url}: closed during a wait") from None
+                ls.regrants += 1  # lost samples (or a slow board): one more tick
+                await self._grant(ls.granted + 1)
 
     # ---------------------------------------------------------------- receive side
     async def _rx_loop(self) -> None:

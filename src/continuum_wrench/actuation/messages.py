@@ -20,10 +20,12 @@ from continuum_wrench.errors import OutOfRangeError, ShapeError
 __all__ = [
     "ADC_MAX",
     "CHANNELS_PER_SEGMENT",
+    "COUNTS_PER_KN_MAX",
     "MAX_SEGMENTS",
     "POSITION_MAX_COUNTS",
     "POSITION_MIN_COUNTS",
     "SEQ_MODULUS",
+    "U32_MODULUS",
     "ActuatorFeedback",
     "ActuatorSetpoints",
     "ActuatorState",

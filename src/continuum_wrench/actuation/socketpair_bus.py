@@ -262,4 +262,3 @@ class SocketPairBus(can.BusABC):
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
         return []  # a pair is made by its owner, never found
-

@@ -446,7 +446,7 @@ async def _run(o: RunOptions) -> dict[str, Any]:
         raise
 
     show_status = sys.stderr.isatty() if o.status is None else o.status
-    stamps = _LastStamp()
+    stamps = _LastStamp(o.duration_s)
     service = AcquisitionService(
         backend,
         setup.model,
@@ -455,6 +455,7 @@ async def _run(o: RunOptions) -> dict[str, Any]:
         truth=_truth_of(backend),
         status=tty_status if show_status else None,
     )
+    stamps.stop_with(service.stop)
     installed: list[int] = []
     move_error: str | None = None
     backend_close = "not closed"
@@ -573,16 +574,28 @@ class _LastStamp:
     """In-loop sink that remembers the newest sample stamp published (one assignment) and
     the last text of each event that makes a run a failure (:data:`FAILURE_CODES`)."""
 
-    def __init__(self) -> None:
+    def __init__(self, duration_s: float | None = None) -> None:
         self.stamp_ns = 0
         self.first_ns: int | None = None
         self.failure_texts: dict[str, str] = {}
+        self._span_ns = None if duration_s is None else int(duration_s * 1e9)
+        #: called once, in the cycle of the sample that completes ``duration_s``
+        self._stop: Callable[[], None] | None = None
+
+    def stop_with(self, stop: Callable[[], None]) -> None:
+        self._stop = stop
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         if topic == "/timing":
             self.stamp_ns = stamp_ns
             if self.first_ns is None:
                 self.first_ns = stamp_ns
+            span = self._span_ns
+            if span is not None and stamp_ns - self.first_ns >= span and self._stop is not None:
+                # the cycle of the sample that completes --duration is the last: the same
+                # sample on every run of a virtual-clock rig, whatever the machine's load
+                self._stop()
+                self._stop = None
         elif topic == "/events" and record.get("code") in FAILURE_CODES:
             self.failure_texts[str(record["code"])] = str(record.get("text", ""))
 
@@ -593,20 +606,15 @@ class _LastStamp:
 async def _stop_after(
     service: AcquisitionService, stamps: _LastStamp, duration_s: float | None
 ) -> None:
-    """Stop once samples spanning ``duration_s`` have been processed.
-
-    Counted in sample time, not wall time, so that a loop running behind (the in-process
-    simulator competes for the GIL) still processes and records every sample of the
-    requested span; a wall-clock limit of duration + DURATION_GRACE_S bounds it when
-    samples stop arriving.
-    """
+    """The bound of ``--duration`` when samples stop arriving: duration + DURATION_GRACE_S
+    on the link's clock. The run itself stops on the sample that completes the span
+    (``_LastStamp``), counted in sample time, so that a loop running behind still
+    processes and records every sample of the requested span."""
     if duration_s is None:
         return
-    t0 = service.clock()
-    end = t0 + int(duration_s * 1e9)
-    hard = end + int(DURATION_GRACE_S * 1e9)
-    while stamps.stamp_ns < end and service.clock() < hard:
-        await asyncio.sleep(0.01)
+    hard = service.clock() + int((duration_s + DURATION_GRACE_S) * 1e9)
+    while service.clock() < hard:
+        await asyncio.sleep(0.05)
     service.stop()
 
 

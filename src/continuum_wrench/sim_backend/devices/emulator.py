@@ -232,6 +232,10 @@ class DeviceEmulator(abc.ABC):
             if granted < k:
                 continue  # stopped or unplugged while waiting
             out += self.model.tick(t_ns)
+            # the sample last: when the host sees tick k's sample, it has every other message
+            # of tick k (a wait that grants one tick at a time then grants at the same tick
+            # on every run)
+            out.sort(key=lambda m: isinstance(m, LoadCellSample))
             for msg in out:
                 self._emit(msg)
             self._flush()

@@ -38,6 +38,7 @@ from continuum_wrench import schema
 from continuum_wrench.actuation.messages import (
     ADC_MAX,
     CHANNELS_PER_SEGMENT,
+    COUNTS_PER_KN_MAX,
     POSITION_MAX_COUNTS,
     POSITION_MIN_COUNTS,
     SEQ_MODULUS,
@@ -166,7 +167,8 @@ _DEVICE_INTS: dict[str, tuple[int, int]] = {
 _DEVICE_FLOATS: dict[str, tuple[float, float, bool]] = {
     "sample_period_s": (0.0, 1.0, True),
     "host_heartbeat_timeout_s": (0.0, 3600.0, True),
-    "counts_per_n": (0.0, 1e6, True),
+    # DEVICE_INFO carries it in counts per kN, a 20-bit field
+    "counts_per_n": (0.0, COUNTS_PER_KN_MAX / 1000.0, True),
     "offset_counts": (0.0, float(ADC_MAX), False),
     "noise_n": (0.0, 100.0, False),
     "gain_error_std": (0.0, 1.0, False),
