@@ -283,7 +283,11 @@ def test_host_watch_device_heartbeat_lost(url):
             # together (one stamp; more than one sample when the host had stalled and
             # caught up): the error follows the 51st sample without a heartbeat
             batch = sum(1 for x in got if x.stamp_ns == got[-1].stamp_ns)
-            assert after_hb == DEVICE_HB_LIMIT + 1
+            # a real-time board sends a tick's sample before its heartbeat, a lockstep one
+            # after it: the heartbeat's own tick then counts as the first sample without
+            # one, so the 51st sample is one tick earlier
+            own_tick = 0 if b.clock != "real" else 1
+            assert after_hb == DEVICE_HB_LIMIT + own_tick
             assert after_injection <= HEARTBEAT_BOUND
             assert b.state is LifecycleState.FAULT and b.stats.heartbeat_timeouts == 1
             hb0 = b.device.heartbeat_ns
