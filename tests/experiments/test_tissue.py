@@ -65,3 +65,21 @@ def test_bad_tables_named():
         Load.from_table({**TABLE, "stiffness_n_mm": 1.0}, "w", (0, 0, -9.81))
     with pytest.raises(BadValueError, match="nodule_center_m"):
         Load.from_table({**TABLE, "nodule_center_m": [0.5, 0.0]}, "w", (0, 0, -9.81))
+
+
+def test_penetration_and_clearance_are_the_contact_depth():
+    t = Tissue.from_table({k: v for k, v in TABLE.items() if k != "kind"}, "t")
+    p, n = t.surface_point([0.012, -0.01])
+    for d in (0.1e-3, 0.5e-3, 2e-3):
+        inside = p - d * n
+        assert t.penetration_m(inside) == pytest.approx(d, rel=2e-2)
+        assert float(t.clearance_m(inside)) == pytest.approx(-d, rel=2e-2)
+        f = t.contact_force(inside)
+        k = float(t.stiffness_at(t.to_local(inside)[:2]))
+        assert np.linalg.norm(f) == pytest.approx(k * t.penetration_m(inside), rel=1e-9)
+        outside = p + d * n
+        assert t.penetration_m(outside) == 0.0
+        assert float(t.clearance_m(outside)) == pytest.approx(d, rel=2e-2)
+    below = t.to_base([0.0, 0.0, -0.003])  # under the base plane, inside the footprint
+    assert float(t.clearance_m(below)) == pytest.approx(0.003)
+    assert t.clearance_m(np.stack([p + 1e-3 * n, p - 1e-3 * n])).shape == (2,)

@@ -14,9 +14,12 @@ def register(sub: Any) -> None:
         "palpate",
         help="Experiment II: palpate a tissue surface, map its stiffness and chi",
         description="Palpation points on the tissue's upper surface with their normals; 5-DOF "
-        "inverse kinematics (probe tip position, probe axis along the normal); approach, "
-        "probe 0.5 mm, stiffness = normal force / depth, retract; move between points along "
-        "a continuous-curvature smoothed path. Writes stiffness_map.csv/.png, chi_map.png, "
+        "inverse kinematics (probe tip position, probe axis along the normal); approach until "
+        "contact, press 0.5 mm past it (stiffness = normal-force increase / depth increase), "
+        "retract; move between points along a continuous-curvature smoothed path that keeps "
+        "clear of the tissue. A force above force_limit_g or a tip deeper than depth_m + "
+        "depth_tolerance_m past contact is a fault: motion holds, the scan stops, the outputs "
+        "are written and the exit status is 3. Writes stiffness_map.csv/.png, chi_map.png, "
         "palpation.json and palpation.mcap into --out.",
     )
     p.add_argument("--plan", type=Path, metavar="scan.toml", help="scan plan (default: built in)")
@@ -39,32 +42,72 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from continuum_wrench.cli import EXIT_FAILED
     from continuum_wrench.cli._common import out_dir, print_json
     from continuum_wrench.experiments.palpation import (
         PalpationOptions,
         load_scan_plan,
         run_palpation_sync,
+        uncalibrated_warning,
     )
 
-    summary = run_palpation_sync(
-        PalpationOptions(
-            plan=load_scan_plan(args.plan),
-            backend_url=args.backend,
-            out_dir=out_dir(args.out),
-            config_path=args.config,
-            calibration_path=args.calibration,
-            scenario=args.scenario,
-            enable_motion=args.enable_motion,
-            start_psi_deg=args.start_psi_deg,
-            dry_run=args.dry_run,
-        )
+    options = PalpationOptions(
+        plan=load_scan_plan(args.plan),
+        backend_url=args.backend,
+        out_dir=out_dir(args.out),
+        config_path=args.config,
+        calibration_path=args.calibration,
+        scenario=args.scenario,
+        enable_motion=args.enable_motion,
+        start_psi_deg=args.start_psi_deg,
+        dry_run=args.dry_run,
     )
+    warning = uncalibrated_warning(options)
+    if warning:  # before the scan: a user can still stop it
+        print(f"continuum-wrench palpate: warning: {warning}", file=sys.stderr)
+    summary = run_palpation_sync(options)
     if args.json:
         print_json(summary)
+    else:
+        _print_summary(summary, args.out)
+    fault = summary.get("fault")
+    if fault is None:
         return 0
+    print(f"continuum-wrench palpate: error: {fault_line(summary)}", file=sys.stderr)
+    return EXIT_FAILED
+
+
+def fault_line(summary: dict[str, Any]) -> str:
+    """The one line a faulted scan ends with: the point, the depth reached, the limits."""
+    f = summary["fault"]
+    rec = summary["results"][f["point"]]
+    x, y = rec["xy_mm"]
+    depth = f.get("max_depth_mm")
+    reached = "no contact yet" if depth is None else f"{depth:.3f} mm past contact"
+    force = f.get("max_force_g")
+    text = " ".join(str(f["text"]).split())
+    return (
+        f"point {f['point']} at ({x:.1f}, {y:.1f}) mm faulted [{f['code']}]: {text}; reached "
+        f"{reached} (limit {f['depth_limit_mm']:.3f} mm), "
+        + (f"{force:.1f} g" if force is not None else "no force")
+        + f" (limit {f['force_limit_g']:g} g); motion held, scan stopped, outputs in "
+        f"{summary['out']}"
+    )
+
+
+def _print_summary(summary: dict[str, Any], out: Path) -> None:
+    counts = ", ".join(f"{v} {k}" for k, v in summary["status_counts"].items())
     print(
         f"{summary['points']} points, {summary['reachable']} reachable, "
-        f"{summary['measured']} measured"
+        f"{summary['measured']} measured validly ({counts})"
+    )
+    cov = summary["coverage"]
+    print(
+        f"coverage: {cov['measured_area_mm2']:.0f} mm^2 measured, "
+        f"{cov['reachable_area_mm2']:.0f} mm^2 reachable of the "
+        f"{cov['footprint_area_mm2']:.0f} mm^2 footprint"
     )
     det = summary.get("detected")
     if det is not None:
@@ -75,5 +118,6 @@ def run(args: argparse.Namespace) -> int:
             f"{det['max_stiffness_n_m']:.0f} N/m; nodule at ({n[0] * 1e3:.1f}, {n[1] * 1e3:.1f})"
             f" mm: over the nodule: {summary.get('over_nodule')}"
         )
-    print(f"wrote {', '.join(summary['files'])} in {args.out}")
-    return 0
+    else:
+        print(f"no detection claimed: {summary['detection']['reason']}")
+    print(f"wrote {', '.join(summary['files'])} in {out}")

@@ -34,6 +34,7 @@ Scenario table (``[[load]]`` of ``sim_backend.plant``)::
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -83,9 +84,10 @@ class Tissue:
     nodule_radius_m: float = 0.005
     nodule_stiffness_n_m: float = 300.0
 
-    @property
+    @functools.cached_property
     def rotation(self) -> np.ndarray:
-        """Columns: the tissue frame's x, y, z axes in {b1}."""
+        """Columns: the tissue frame's x, y, z axes in {b1} (computed once: the plant asks
+        for it at every contact update)."""
         z = _unit(self.axis, "tissue axis")
         x = np.asarray(self.x_axis, float)
         x = x - np.dot(x, z) * z
@@ -133,20 +135,43 @@ class Tissue:
         nod = self.nodule_stiffness_n_m * np.exp(-rho2 / (2.0 * self.nodule_radius_m**2))
         return np.maximum(base + nod, 0.0)
 
-    def contact_force(self, tip_m: np.ndarray) -> np.ndarray:
-        """Force (3,) on the probe tip at ``tip_m`` ({b1}); zero outside the dome."""
+    def _penetration(self, tip_m: Any) -> tuple[float, np.ndarray, np.ndarray]:
+        """(depth, outward unit normal in {d}, tip in {d}) of a tip; depth <= 0 outside."""
         local = self.to_local(tip_m)
-        if local[2] < 0.0:
-            return np.zeros(3)
         s = self.semi_axes_m
         u = local / s
         f = float(np.sqrt(np.dot(u, u)))
-        if f >= 1.0 or f == 0.0:
-            return np.zeros(3)
+        if f == 0.0:
+            return 0.0, np.array([0.0, 0.0, 1.0]), local
         grad = (u / s) / f  # gradient of sqrt(F)
         gnorm = float(np.linalg.norm(grad))
-        depth = (1.0 - f) / gnorm
-        n_local = grad / gnorm
+        return (1.0 - f) / gnorm, grad / gnorm, local
+
+    def penetration_m(self, tip_m: Any) -> float:
+        """How deep the tip at ``tip_m`` ({b1}) is inside the dome along the surface normal
+        (first order, as :meth:`contact_force`); 0 outside the dome or below its base."""
+        depth, _, local = self._penetration(tip_m)
+        return max(depth, 0.0) if local[2] >= 0.0 else 0.0
+
+    def clearance_m(self, points_m: Any) -> np.ndarray:
+        """Distance (..., ) of points ({b1}, (..., 3)) from the dome, to first order
+        (negative inside; the same first-order distance as :meth:`penetration_m`, and the
+        base plane's distance below it)."""
+        local = self.to_local(points_m)
+        s = self.semi_axes_m
+        u = local / s
+        f = np.sqrt(np.sum(u * u, axis=-1))
+        f = np.where(f == 0.0, 1e-12, f)
+        grad = (u / s) / f[..., None]
+        d = -(1.0 - f) / np.linalg.norm(grad, axis=-1)
+        below = local[..., 2] < 0.0
+        return np.where(below, np.maximum(d, -local[..., 2]), d)
+
+    def contact_force(self, tip_m: np.ndarray) -> np.ndarray:
+        """Force (3,) on the probe tip at ``tip_m`` ({b1}); zero outside the dome."""
+        depth, n_local, local = self._penetration(tip_m)
+        if local[2] < 0.0 or depth <= 0.0 or not np.any(local):
+            return np.zeros(3)
         k = float(self.stiffness_at(local[:2]))
         return k * depth * (self.rotation @ n_local)
 
