@@ -82,13 +82,14 @@ def test_close_wakes_a_reader_waiting_on_the_board():
     async def body():
         b = open_backend("sim://?clock=virtual&process=0")
         await b.open()
-        b.emulator.drop_samples(set(range(0, 100_000)))  # nothing more arrives
-        while b.pending_samples:  # what came while opening
-            await b.read_sample()
+        b.emulator.stop()  # the board stops: nothing comes after what is in flight
         reader = asyncio.create_task(b.read_sample())
-        for _ in range(50):  # let the reader reach its wait (loop turns, not time)
+        for _ in range(500):  # loop turns, not time: take what was in flight
             await asyncio.sleep(0)
-        assert not reader.done()
+            if reader.done():
+                reader.result()  # a sample sent before the board stopped
+                reader = asyncio.create_task(b.read_sample())
+        assert not reader.done()  # it waits for a board that will not answer
         await b.close()
         with pytest.raises(BackendError):
             await reader
