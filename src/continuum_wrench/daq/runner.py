@@ -306,26 +306,43 @@ class _Setup:
         return open_backend(self.url, **options)
 
     def after_open(self, o: RunOptions, backend: Backend) -> list[str]:
-        """Check the calibration against this robot and board, take the board's range
-        when there is no file; returns the warnings (a mismatch raises)."""
-        warnings: list[str] = []
-        if self.calibration_from_file:
-            warnings += self.calibration.check_applies(
-                self.model.digest(),
-                backend.device_info,
-                force=o.force_calibration,
-                source=str(o.calibration_path),
-            )
-        else:
-            if backend.device_info is None:
-                warnings.append(
-                    f"{backend.url} reported no load-cell range (DEVICE_INFO): the nominal "
-                    f"{1.0 / self.calibration.load_cells.gain_n_per_count[0]:g} counts/N is "
-                    "assumed"
-                )
-            self.calibration = replace(self.calibration, load_cells=backend.calibration.load_cells)
+        """Check the calibration against this robot and board (``calibration_for``)."""
+        self.calibration, warnings = calibration_for(
+            self.calibration,
+            o.calibration_path,
+            self.model.digest(),
+            backend,
+            force=o.force_calibration,
+        )
+        if o.calibration_path is None:
             self.calibration_text = self.calibration.to_toml()
         return warnings
+
+
+def calibration_for(
+    calibration: Calibration,
+    path: Path | None,
+    robot_digest: str,
+    backend: Backend,
+    *,
+    force: bool = False,
+) -> tuple[Calibration, list[str]]:
+    """The calibration a run uses once its link is open, and the warnings to print.
+
+    A file (``path``) is checked against this robot and the board (``check_applies``: a
+    mismatch raises unless ``force``); without one, the load cells are read with the range
+    the board reported (the backend's), and a board that reported none is a warning."""
+    if path is not None:
+        return calibration, calibration.check_applies(
+            robot_digest, backend.device_info, force=force, source=str(path)
+        )
+    warnings = []
+    if backend.device_info is None:
+        warnings.append(
+            f"{backend.url} reported no load-cell range (DEVICE_INFO): the nominal "
+            f"{1.0 / calibration.load_cells.gain_n_per_count[0]:g} counts/N is assumed"
+        )
+    return replace(calibration, load_cells=backend.calibration.load_cells), warnings
 
 
 def board_params(backend: Backend) -> dict[str, Any]:

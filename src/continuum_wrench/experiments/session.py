@@ -25,7 +25,7 @@ import asyncio
 import contextlib
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -36,7 +36,7 @@ import numpy as np
 from continuum_wrench.actuation.backend import Backend, BackendConfig
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.actuation.units import Calibration
-from continuum_wrench.daq.runner import board_params, load_scenario_text
+from continuum_wrench.daq.runner import board_params, calibration_for, load_scenario_text
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import BackendStateError, InputError, SafetyError
@@ -273,21 +273,15 @@ class Session:
 
     def _check_calibration(self, backend: Backend) -> list[str]:
         o = self.options
-        if o.calibration_path is not None:
-            return self.calibration.check_applies(
-                self.base_model.digest(),
-                backend.device_info,
-                force=o.force_calibration,
-                source=str(o.calibration_path),
-            )
-        warnings = []
-        if backend.device_info is None:
-            warnings.append(
-                f"{backend.url} reported no load-cell range (DEVICE_INFO): the nominal "
-                f"{1.0 / self.calibration.load_cells.gain_n_per_count[0]:g} counts/N is assumed"
-            )
-        self.calibration = replace(self.calibration, load_cells=backend.calibration.load_cells)
-        self.calibration_text = self.calibration.to_toml()
+        self.calibration, warnings = calibration_for(
+            self.calibration,
+            o.calibration_path,
+            self.base_model.digest(),
+            backend,
+            force=o.force_calibration,
+        )
+        if o.calibration_path is None:
+            self.calibration_text = self.calibration.to_toml()
         return warnings
 
     async def __aexit__(self, *exc: object) -> None:
