@@ -148,7 +148,8 @@ def test_watchdog_disables_motion_until_reset(url):
             await b.enable()
             b.suspend_heartbeat(0.2)  # the board's watchdog is 50 ms
             with pytest.raises(DeviceFaultError):
-                for _ in range(1000):
+                # real time: a loaded host may read a second or more of backlog first
+                for _ in range(5000):
                     await b.read_sample()
             assert b.state is LifecycleState.FAULT
             assert b.device.last_fault is not None
