@@ -131,3 +131,18 @@ def test_detection_needs_three_valid_points_and_a_clear_outlier():
     # nor one within the readings' eq. (22) bounds
     loose = [_result([i * 0.004, 0], k, bound=80.0) for i, k in enumerate([150, 150, 150, 400])]
     assert detect(loose)[0] is None
+
+
+def test_a_point_that_senses_too_poorly_is_not_palpated():
+    """Near a singular pose the estimate means nothing (a run read 245 N in free space at
+    chi 5000): a point whose approach has chi > chi_max where contact can be (from the
+    registration tolerance to the needed travel) is refused, and a line that gets there
+    only past the needed travel ends early."""
+    (p,) = plan_scan(MODEL, _plan("points_m = [[0.0005, 0.0]]"), START)  # chi 4 at -1 mm
+    assert not p.reachable and "chi_max 2" in p.reason
+    (p,) = plan_scan(MODEL, _plan("points_m = [[0.0005, 0.0]]\nchi_max = 100.0"), START)
+    assert p.reachable and p.line_chi_max > 2.0
+    plan = _plan("points_m = [[0.0075, -0.00375]]")  # chi 0.7 at the surface, 18 at +5 mm
+    (p,) = plan_scan(MODEL, plan, START)
+    assert p.reachable and p.line_chi_max <= 2.0
+    assert plan.registration_tolerance_m + plan.depth_limit_m <= p.line_s[-1] < 5e-3

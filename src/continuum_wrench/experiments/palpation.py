@@ -11,7 +11,9 @@ joint-space line over the whole approach left the tip up to 2 mm off the normal,
 stiffness was read beside the planned point). Where the robot cannot go that far the line
 ends early, if it still reaches ``registration_tolerance_m`` + the depth limit. A pose is
 reached within the task's tolerances (``position_tolerance_m``, 0.1 mm, a fifth of the
-depth; ``axis_tolerance_deg``, 3 deg), not only when the solver converges to 2 um.
+depth; ``axis_tolerance_deg``, 3 deg), not only when the solver converges to 2 um, and
+only where the robot senses well enough: chi (eq. 23) at most ``chi_max`` (2.0) on the line
+from ``registration_tolerance_m`` before the surface to the travel the press may need.
 
 Moves between points never sweep the probe through the registered tissue (at least
 min(1 mm, standoff / 2) of clearance, checked along each move): a tip path S_i -> R_i ->
@@ -90,6 +92,7 @@ Plan (TOML, units in key names)::
     path_step_m = 0.001
     position_tolerance_m = 0.0001 # IK: a point is reachable within these
     axis_tolerance_deg = 3.0
+    chi_max = 2.0                 # and senses well enough (eq. 23) along its approach
     grid = [5, 4]                 # points along the footprint's x and y, over
     grid_fraction = 0.4           # this fraction of the semi-axes, or over
     grid_bounds_m = [[x0, x1], [y0, y1]]   # these footprint ranges, or
@@ -168,9 +171,10 @@ curvature_max_1_m = 1000.0
 path_step_m = 0.001
 position_tolerance_m = 0.0001
 axis_tolerance_deg = 3.0
+chi_max = 2.0
 # a 6 x 5 grid (3.5 x 3.75 mm) over the lobe the robot reaches with the probe along the
-# normal: 25 of its 30 points are reachable, within 2.7 mm of 85 % of the reachable part of
-# the footprint (about 390 mm^2, a quarter of it; docs/experiments.md)
+# normal and chi <= 2: 23 of its 30 points are reachable, within 2.7 mm of 84 % of that
+# part of the footprint (about 280 mm^2 of 1571; docs/experiments.md)
 grid = [6, 5]
 grid_bounds_m = [[-0.010, 0.0075], [-0.015, 0.0]]
 settle_s = 0.2
@@ -204,6 +208,7 @@ _PALP_OPT = (
     "path_step_m",
     "position_tolerance_m",
     "axis_tolerance_deg",
+    "chi_max",
     "grid",
     "grid_fraction",
     "grid_bounds_m",
@@ -237,6 +242,9 @@ MOVE_SLOWDOWN = 2.0
 NEAR_LEAD_M = 0.25e-3
 NEAR_LEAD_FRACTION = 0.4
 FAR_LEAD_M = 1.0e-3
+#: a force limit fault needs this many valid samples in a row over it (as the teleop
+#: controller's hard limit: one sample is not a force)
+FORCE_LIMIT_SAMPLES = 3
 #: pressing, the lead follows the stiffness seen (once STIFFNESS_LEAD_MIN_M past contact)
 STIFFNESS_LEAD_MIN_M = 0.05e-3
 PRESS_LEAD_MIN_M = 0.02e-3
@@ -298,6 +306,7 @@ class PalpationPlan:
     path_step_m: float = 1e-3
     position_tolerance_m: float = 1e-4
     axis_tolerance_rad: float = math.radians(3.0)
+    chi_max: float = 2.0
     settle_s: float = 0.2
     window_s: float = 0.2
     move_duration_s: float = 0.6
@@ -434,6 +443,7 @@ def parse_scan_plan(
         path_step_m=num("path_step_m", 1e-3, 0.0, 0.05),
         position_tolerance_m=num("position_tolerance_m", 1e-4, 0.0, 0.005),
         axis_tolerance_rad=math.radians(num("axis_tolerance_deg", 3.0, 0.0, 30.0)),
+        chi_max=num("chi_max", 2.0, 0.0, 1e3),
         settle_s=schema.number(p, "settle_s", where, default=0.2, lo=0.0, hi=60.0),
         window_s=num("window_s", 0.2, 0.0, 60.0),
         move_duration_s=num("move_duration_s", 0.6, 0.0, 60.0),
@@ -474,6 +484,7 @@ class PointPlan:
     line_s: np.ndarray | None = None
     line_psi: np.ndarray | None = None
     line_lateral_m: float = 0.0  # largest distance of the line's tip from the normal line
+    line_chi_max: float = math.nan  # the largest chi (eq. 23) along it
     position_error_m: float = math.nan  # IK's remaining errors (the larger of the 2 poses)
     axis_error_rad: float = math.nan
     path_psi: list[np.ndarray] = field(default_factory=list)  # from the previous point
@@ -567,9 +578,26 @@ def approach_line(
             return None, None, 0.0, why
         psi.append(r.psi)
         errors.append((r.position_error_m, r.axis_error_rad))
+    psi_arr = np.array(psi)
+    # sensing: chi (eq. 23) along the line where contact can be; past the needed travel
+    # the line may end where it gets too large (near a singular pose the estimate means
+    # nothing: 245 N was read in free space at chi 5000), before it the point is refused
+    chi = np.asarray(model.performance_index(psi_arr), float)
+    # where contact can be (from the registration tolerance in), not the free approach
+    bad = np.flatnonzero(~(chi <= plan.chi_max) & (s_all >= -plan.registration_tolerance_m))
+    if bad.size:
+        first = int(bad[0])
+        if first == 0 or s_all[first - 1] < needed_travel_m(plan):
+            why = (
+                f"chi {chi[first]:.2f} > chi_max {plan.chi_max:g} at {s_all[first] * 1e3:+.1f} "
+                "mm on the approach line (eq. 23: the sensed force errs too much there)"
+            )
+            return None, None, 0.0, why
+        s_all, psi_arr, errors = s_all[:first], psi_arr[:first], errors[:first]
+        chi = chi[:first]
+    pp.line_chi_max = float(chi[s_all >= -plan.registration_tolerance_m].max())
     pp.position_error_m = max(e[0] for e in errors)
     pp.axis_error_rad = max(e[1] for e in errors)
-    psi_arr = np.array(psi)
     q = model.joint_values(psi_arr)
     chord = q[-1] - q[0]
     t = (q - q[0]) @ chord
@@ -641,28 +669,43 @@ def plan_scan(model: Any, plan: PalpationPlan, psi_start: np.ndarray) -> list[Po
             (q for q in out if q.reachable), key=lambda q: float(np.linalg.norm(q.xy_m - xy))
         )
         seeds = [psi, *(q.psi_standoff for q in near[:1] if q.psi_standoff is not None), start]
-        r1, ok = _ik(model, plan, p + plan.standoff_m * n, -n, seeds)
-        pp.position_error_m, pp.axis_error_rad = r1.position_error_m, r1.axis_error_rad
-        if not ok:
-            pp.reason = r1.reason + _tolerance_text(plan)
-            out.append(pp)
-            continue
-        line_s, line_psi, lateral, why = approach_line(model, plan, pp, r1.psi)
-        if line_s is None or line_psi is None:
-            pp.reason = why
-            out.append(pp)
-            continue
-        pp.psi_standoff, pp.psi_far = r1.psi, line_psi[-1]
-        pp.line_s, pp.line_psi, pp.line_lateral_m = line_s, line_psi, lateral
-        why = _plan_way(model, plan, prev, pp, park)
+        why = _plan_point(model, plan, pp, seeds)
+        if not why:
+            why = _plan_way(model, plan, prev, pp, park)
         if why:
             pp.reason = why
             out.append(pp)
             continue
         pp.reachable = True
-        psi, prev = r1.psi, pp
+        assert pp.psi_standoff is not None
+        psi, prev = pp.psi_standoff, pp
         out.append(pp)
     return out
+
+
+def _plan_point(model: Any, plan: PalpationPlan, pp: PointPlan, seeds: Sequence[Any]) -> str:
+    """The standoff pose and the approach line, from each seed in turn (the redundant DOF
+    gives branches that differ in reach and in chi); "" when found, else the first reason."""
+    reasons: list[str] = []
+    tried: list[np.ndarray] = []
+    p, n = pp.surface_m, pp.normal
+    for seed in seeds:
+        if any(np.allclose(seed, t) for t in tried):
+            continue
+        tried.append(np.asarray(seed, float))
+        r1, ok = _ik(model, plan, p + plan.standoff_m * n, -n, [seed])
+        pp.position_error_m, pp.axis_error_rad = r1.position_error_m, r1.axis_error_rad
+        if not ok:
+            reasons.append(r1.reason + _tolerance_text(plan))
+            continue
+        line_s, line_psi, lateral, why = approach_line(model, plan, pp, r1.psi)
+        if line_s is None or line_psi is None:
+            reasons.append(why)
+            continue
+        pp.psi_standoff, pp.psi_far = r1.psi, line_psi[-1]
+        pp.line_s, pp.line_psi, pp.line_lateral_m = line_s, line_psi, lateral
+        return ""
+    return reasons[0] if reasons else "no seed for the inverse kinematics"
 
 
 def _plan_way(
@@ -867,6 +910,7 @@ class PressController:
         self._waited = 0
         self._invalid_run = 0
         self._progress_s, self._stalled = self.s_start, 0
+        self._over = 0  # samples in a row over the force limit
         self._run: list[tuple[float, np.ndarray, int, float]] = []
         self.f_tare: np.ndarray | None = None
         #: the moving baseline's normal force against the tare (0 until it is taken)
@@ -942,11 +986,14 @@ class PressController:
         if self.f_tare is not None:
             fn = float(np.dot(np.asarray(est.force_n) - self.f_tare, self.normal))
             fn -= self.baseline_offset_n
-            self.max_force_n = max(self.max_force_n, fn)
+            if est.valid:
+                self.max_force_n = max(self.max_force_n, fn)
             depth = s_obs - self.contact[0] if self.contact is not None else math.nan
             if self.contact is not None:
                 self.max_depth_m = max(self.max_depth_m, depth)
-            if fn > self.plan.force_limit_n:
+            over = fn > self.plan.force_limit_n and bool(est.valid)
+            self._over = self._over + 1 if over else 0
+            if self._over >= FORCE_LIMIT_SAMPLES:
                 return self._fail(
                     "PALPATE_FORCE_LIMIT",
                     f"normal force {fn / G0 * 1e3:.1f} g exceeds force_limit_g "
@@ -982,6 +1029,12 @@ class PressController:
         elif ph == "approach":
             self._approach(inp, est, fn, s_obs, arrived, events)
         elif ph in ("first", "press"):
+            if not est.valid:  # pressing blind: stand still, and give up if it lasts
+                self._invalid_run += 1
+                if self._invalid_run > INVALID_MAX_SAMPLES:
+                    self._give_up("invalid", "the estimate became invalid while pressing")
+                return ControlOutput(setpoints_m=self.q_cmd, events=events)
+            self._invalid_run = 0
             if self.s_cmd >= self.s_target:
                 w = self._collect(arrived, est, events)
                 if w is not None:
@@ -1105,14 +1158,21 @@ class PressController:
 
     def _reference(self, s_obs: float) -> tuple[float, float]:
         """(reference normal force, threshold) for contact: the moving baseline once taken;
-        before, the running mean of its samples once there are enough; until then (the
-        motion starts, the backbones break away from stiction: a gram-force or two) the
-        tare with FRICTION_ALLOWANCE_N more."""
+        before, the running mean of its samples once there are enough. Outside the near
+        zone until then (the first BASELINE_SETTLE_M of travel and BASELINE_MIN_SAMPLES
+        more) none is taken: the backbones break away from stiction and the moving force
+        differs from the tare by up to 5 gram-force at some poses (a tissue that near is a
+        registration error, and the force limit guards). Inside the zone without a
+        baseline (a short approach): the tare, FRICTION_ALLOWANCE_N more while settling."""
         if self.baseline is not None:
             return 0.0, self.threshold_n
-        if not self._baseline_done and len(self._moving) >= BASELINE_MIN_SAMPLES:
+        settling = s_obs < self.s_start + BASELINE_SETTLE_M
+        running = not self._baseline_done and len(self._moving) >= BASELINE_MIN_SAMPLES
+        if running:
             return self._moving_sum / len(self._moving), self.threshold_n
-        if self._baseline_done and s_obs >= self.s_start + BASELINE_SETTLE_M:
+        if not self._baseline_done and s_obs < -self.plan.registration_tolerance_m:
+            return 0.0, math.inf  # breaking away (the force limit still guards)
+        if self._baseline_done and not settling:
             return 0.0, self.threshold_n  # no baseline (a short approach): the tare's
         return 0.0, self.threshold_n + FRICTION_ALLOWANCE_N
 
