@@ -422,12 +422,7 @@ def test_a_short_move_ends_on_the_goal_whatever_the_setpoint_slot():
     seen: dict = {}
 
     def on_start(service):
-        async def watch() -> None:
-            await asyncio.sleep(1.5)  # the move takes about 0.05 s
-            seen["positions_m"] = service.backend.device.positions_m
-            seen["encoder"] = service.backend.calibration.encoder
-
-        seen["task"] = asyncio.get_running_loop().create_task(watch())
+        seen["service"] = service  # read after the run: the move takes about 0.05 s of 2 s
 
     # the board's 50 ms watchdog is not under test here: a loaded CI machine tripped it
     relaxed = {"device": {"host_heartbeat_timeout_s": 2.0}}
@@ -436,6 +431,7 @@ def test_a_short_move_ends_on_the_goal_whatever_the_setpoint_slot():
         scenario=relaxed,
     )  # fmt: skip
     assert summary["move_error"] is None
-    enc = seen["encoder"]
+    backend = seen["service"].backend  # the last actuator feedback it heard, at the run's end
+    enc = backend.calibration.encoder
     goal_q = RobotModel.reference().joint_values(np.radians(goal_deg))
-    assert enc.to_counts(seen["positions_m"]) == enc.to_counts(goal_q)
+    assert enc.to_counts(backend.device.positions_m) == enc.to_counts(goal_q)
