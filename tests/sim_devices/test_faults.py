@@ -189,6 +189,7 @@ def test_can_disconnect_never_hangs_a_read():
     run(body(), timeout_s=20)
 
 
+@pytest.mark.realtime
 def test_can_disconnect_with_the_board_in_its_own_process_is_a_disconnect():
     """The default sim:// (board in its own process, a socket pair): the close itself is
     seen, DisconnectedError after the samples the board sent and on every read from then

@@ -329,9 +329,13 @@ class BoardProcess:
         buf = self._buf
         if buf is None:
             return None
-        for _ in range(TRUTH_READ_TRIES):
+        # before a first consistent read there is nothing to fall back on: wait for one
+        tries = TRUTH_READ_TRIES if self._last_truth is not None else 1000
+        for _ in range(tries):
             s1 = buf[0]
             if s1 % 2.0:
+                if self._last_truth is None:
+                    time.sleep(0)
                 continue
             data = buf.copy()
             if buf[0] == s1:
