@@ -185,12 +185,16 @@ class DeviceEmulator(abc.ABC):
                 self.stats.messages_received += 1
                 out += self.model.handle(msg, max(t_ns, rx_ns))
             out += self.model.tick(t_ns)
-            for msg in out:
-                self._emit(msg)
-            self._flush()
-            if self.on_tick is not None:
-                self.on_tick(t_ns)
+            self._end_tick(out, t_ns)
             k += 1
+
+    def _end_tick(self, out: list[Message], t_ns: int) -> None:
+        """Put a tick's messages on the wire, flush, and publish its truth (both clocks)."""
+        for msg in out:
+            self._emit(msg)
+        self._flush()
+        if self.on_tick is not None:
+            self.on_tick(t_ns)
 
     def _loop_lockstep(self) -> None:
         """The virtual clock (module doc): tick k runs once the host granted it."""
@@ -236,11 +240,7 @@ class DeviceEmulator(abc.ABC):
             # of tick k (a wait that grants one tick at a time then grants at the same tick
             # on every run)
             out.sort(key=lambda m: isinstance(m, LoadCellSample))
-            for msg in out:
-                self._emit(msg)
-            self._flush()
-            if self.on_tick is not None:
-                self.on_tick(t_ns)
+            self._end_tick(out, t_ns)
             k += 1
 
     def _do_disconnect(self) -> None:
