@@ -64,12 +64,13 @@ BOARD_ENTRY = f"{__name__}:_board_child"
 START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 CALL_TIMEOUT_S = 5.0
-#: reads of the truth block before the last consistent one is returned instead
-TRUTH_READ_TRIES = 8
+#: reads of both truth slots before the last truth this host read is returned instead
+TRUTH_READ_TRIES = 1000
 
 
 def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
-    out, offset = [], 2  # [0] sequence lock, [1] 1.0 once a truth was written
+    """Where each truth key sits in one slot: [0] sequence lock, [1] generation (0: unwritten)."""
+    out, offset = [], 2
     for key, shape_of in TRUTH_KEYS:
         shape = shape_of(n_segments)
         size = math.prod(shape)
@@ -78,30 +79,44 @@ def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
     return out
 
 
-def _truth_size(n_segments: int) -> int:
+def _slot_size(n_segments: int) -> int:
     return _layout(n_segments)[-1][3]
+
+
+def _truth_size(n_segments: int) -> int:
+    """Two slots: the board writes them in turn, so one is always whole and at most a tick old."""
+    return 2 * _slot_size(n_segments)
 
 
 # ---------------------------------------------------------------------- the child side
 class _TruthWriter:
-    """Copies the plant's truth into shared memory after every tick (sequence lock)."""
+    """Copies the plant's truth into shared memory after every tick.
+
+    Two slots, written in turn, each under its own sequence lock and stamped with a
+    generation: a reader that finds the board preempted mid-write in one slot takes the
+    other, which is the tick before.
+    """
 
     def __init__(self, buf: np.ndarray, plant: Any, n_segments: int) -> None:
         self.buf = buf
         self.get = getattr(plant, "truth", None)
         self.layout = _layout(n_segments)
+        self.slot = _slot_size(n_segments)
+        self.generation = 0
 
     def __call__(self, _t_ns: int) -> None:
         if not callable(self.get):
             return
         truth = self.get()
-        b = self.buf
+        self.generation += 1
+        base = (self.generation % 2) * self.slot
+        b = self.buf[base : base + self.slot]
         b[0] += 1.0  # odd: writing
         for key, _shape, lo, hi in self.layout:
             value = truth.get(key)
             if value is not None:
                 b[lo:hi] = np.ravel(value)
-        b[1] = 1.0
+        b[1] = float(self.generation)
         b[0] += 1.0  # even: consistent
 
 
@@ -325,30 +340,32 @@ class BoardProcess:
 
     # -------------------------------------------------------------- beside the wire
     def truth(self) -> dict[str, Any] | None:
-        """The latest truth the board published, None before its first tick."""
+        """The latest truth the board published (at most one tick old), None before its first."""
         buf = self._buf
         if buf is None:
             return None
-        # before a first consistent read there is nothing to fall back on: wait for one
-        tries = TRUTH_READ_TRIES if self._last_truth is not None else 1000
-        for _ in range(tries):
-            s1 = buf[0]
-            if s1 % 2.0:
-                if self._last_truth is None:
-                    time.sleep(0)
-                continue
-            data = buf.copy()
-            if buf[0] == s1:
+        n = _slot_size(self.n_segments)
+        best: np.ndarray | None = None
+        started = False
+        for attempt in range(TRUTH_READ_TRIES):
+            for base in (0, n):
+                s1 = buf[base]
+                started = started or s1 != 0.0
+                if s1 % 2.0:
+                    continue  # the board is writing this slot: the other one is whole
+                data = buf[base : base + n].copy()
+                if buf[base] == s1 and data[1] > 0.0 and (best is None or data[1] > best[1]):
+                    best = data
+            if best is not None or not started:
                 break
-        else:
-            # the board was preempted mid-write: the last consistent truth (one tick old)
-            # rather than a loop that waits for another process to be scheduled
+            # lapped by the board in both slots (this reader was preempted): read again
+            if attempt:
+                time.sleep(0)
+        if best is None:
             return self._last_truth
-        if data[1] != 1.0:
-            return None
         out: dict[str, Any] = {}
         for key, shape, lo, hi in self._layout:
-            out[key] = data[lo:hi].reshape(shape)
+            out[key] = best[lo:hi].reshape(shape)
         self._last_truth = out
         return out
 
