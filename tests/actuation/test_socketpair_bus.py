@@ -61,11 +61,17 @@ def test_fd_frames_and_flags_round_trip(pair):
         can.Message(arbitration_id=0x1ABCDEF0, data=b"\x01\x02", is_extended_id=True),
         can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=0, is_extended_id=False),
         can.Message(
-            arbitration_id=0x321, data=bytes(range(64)), is_fd=True, bitrate_switch=True,
+            arbitration_id=0x321,
+            data=bytes(range(64)),
+            is_fd=True,
+            bitrate_switch=True,
             is_extended_id=False,
         ),
         can.Message(
-            arbitration_id=0x42, data=bytes(12), is_fd=True, error_state_indicator=True,
+            arbitration_id=0x42,
+            data=bytes(12),
+            is_fd=True,
+            error_state_indicator=True,
             is_extended_id=False,
         ),
     ]

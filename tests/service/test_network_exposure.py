@@ -19,9 +19,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.skipif(
-    not Path("/proc/net/udp").exists(), reason="needs Linux /proc/net"
-)
+pytestmark = pytest.mark.skipif(not Path("/proc/net/udp").exists(), reason="needs Linux /proc/net")
 
 TABLES = ("tcp", "tcp6", "udp", "udp6", "raw", "raw6")
 
