@@ -32,8 +32,9 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -73,7 +74,44 @@ from continuum_wrench.errors import (
     ShapeError,
 )
 
-__all__ = ["Backend", "BackendConfig", "DeviceStatus", "LinkStats", "Lockstep", "Sample"]
+__all__ = [
+    "Backend",
+    "BackendConfig",
+    "DeviceStatus",
+    "LinkStats",
+    "Lockstep",
+    "Sample",
+    "Simulated",
+    "SimulatorControl",
+    "simulator_of",
+]
+
+
+@runtime_checkable
+class SimulatorControl(Protocol):
+    """What a simulated rig offers beside the wire: its ground truth and its loads."""
+
+    def truth(self) -> Mapping[str, Any] | None:
+        """The plant's truth (``wrench``, ``psi``, ...), None before its first tick."""
+        ...
+
+    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
+        """Replace the external loads now (scenario ``[[load]]`` tables)."""
+        ...
+
+
+@runtime_checkable
+class Simulated(Protocol):
+    """The optional protocol of a backend whose devices are simulated (``sim://``)."""
+
+    @property
+    def simulator(self) -> SimulatorControl: ...
+
+
+def simulator_of(backend: object) -> SimulatorControl | None:
+    """The backend's simulator when it implements :class:`Simulated`, else None (hardware)."""
+    return backend.simulator if isinstance(backend, Simulated) else None
+
 
 ClockNs = Callable[[], int]
 #: a link's receive stamp older than this, or in the future, is not taken as the sample's

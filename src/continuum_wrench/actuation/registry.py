@@ -26,7 +26,15 @@ from urllib.parse import parse_qs, urlsplit
 from continuum_wrench.actuation.backend import Backend, BackendConfig
 from continuum_wrench.errors import BackendUnavailableError, BadValueError
 
-__all__ = ["SCHEMES", "open_backend", "parse_query", "register_scheme", "url_segments"]
+__all__ = [
+    "SCHEMES",
+    "SIMULATED_SCHEMES",
+    "is_simulated",
+    "open_backend",
+    "parse_query",
+    "register_scheme",
+    "url_segments",
+]
 
 BackendFactory = Callable[..., Backend]
 
@@ -37,9 +45,24 @@ SCHEMES: dict[str, BackendFactory | str] = {
 }
 
 
-def register_scheme(scheme: str, factory: BackendFactory | str) -> None:
-    """Add or replace a URL scheme; the factory gets ``(url, query, **options)``."""
+#: the schemes whose devices are simulated (registered with ``simulated=True``): a scenario
+#: applies to them, and moving them needs no ``--enable-motion``
+SIMULATED_SCHEMES: set[str] = {"sim", "sim+serial"}
+
+
+def register_scheme(scheme: str, factory: BackendFactory | str, *, simulated: bool = False) -> None:
+    """Add or replace a URL scheme; the factory gets ``(url, query, **options)``.
+    ``simulated``: its devices are simulated (its backends implement ``Simulated``)."""
     SCHEMES[scheme] = factory
+    if simulated:
+        SIMULATED_SCHEMES.add(scheme)
+    else:
+        SIMULATED_SCHEMES.discard(scheme)
+
+
+def is_simulated(url: str) -> bool:
+    """Whether ``url``'s scheme was registered as simulated (before any backend is built)."""
+    return isinstance(url, str) and urlsplit(url).scheme in SIMULATED_SCHEMES
 
 
 def parse_query(query: str) -> dict[str, str]:

@@ -75,12 +75,13 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from continuum_wrench.actuation.lifecycle import LifecycleState
+    from continuum_wrench.actuation.registry import is_simulated
     from continuum_wrench.cli import EXIT_ERROR, EXIT_FAILED
-    from continuum_wrench.daq.runner import RunOptions, _is_sim, run_service
+    from continuum_wrench.daq.runner import RunOptions, run_service
     from continuum_wrench.daq.service import AcquisitionService
     from continuum_wrench.errors import CommandError, ConfigError, InputError, SafetyError
 
-    if not (_is_sim(args.backend) or args.enable_motion):
+    if not (is_simulated(args.backend) or args.enable_motion):
         raise SafetyError(f"moving a real rig ({args.backend}) needs --enable-motion")
     result: dict[str, Any] = {"error": None, "done": False}
     speed = args.speed * 1e-3 if args.speed is not None else None

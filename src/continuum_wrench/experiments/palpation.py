@@ -1459,7 +1459,7 @@ async def run_palpation(o: PalpationOptions) -> dict[str, Any]:
         if isinstance(scenario, Mapping):
             base = dict(scenario)
         elif scenario is not None:
-            from continuum_wrench.daq.runner import load_scenario_text
+            from continuum_wrench.daq.rig import load_scenario_text
 
             base = schema.loads_toml(load_scenario_text(scenario)[1], f"scenario {scenario}")
         tissue_load = {"kind": "tissue", "probe_length_m": plan.probe_length_m}

@@ -26,21 +26,19 @@ import contextlib
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit
 
 import numpy as np
 
-from continuum_wrench.actuation.backend import Backend, BackendConfig
-from continuum_wrench.actuation.registry import open_backend
+from continuum_wrench.actuation.backend import Backend
 from continuum_wrench.actuation.units import Calibration
-from continuum_wrench.daq.runner import board_params, calibration_for, load_scenario_text
+from continuum_wrench.daq.rig import Rig, RigOptions
+from continuum_wrench.daq.rig import is_simulated as rig_is_simulated
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
-from continuum_wrench.errors import BackendStateError, InputError, SafetyError
-from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo
+from continuum_wrench.errors import BackendStateError, SafetyError
+from continuum_wrench.logging import QueuedSink
 
 __all__ = ["Session", "SessionOptions", "Window", "is_simulated"]
 
@@ -50,8 +48,8 @@ SETTLED_M = 2e-6
 
 
 def is_simulated(url: str) -> bool:
-    """True for the simulated rigs (``sim://``, ``sim+serial://``)."""
-    return urlsplit(url).scheme in ("sim", "sim+serial")
+    """True for the simulated rigs (``sim://``, ``sim+serial://``: ``registry.is_simulated``)."""
+    return rig_is_simulated(url)
 
 
 @dataclass
@@ -148,51 +146,32 @@ class Session:
     """See the module doc. Use as ``async with Session(options) as session``."""
 
     def __init__(self, options: SessionOptions) -> None:
-        from continuum_wrench.estimation import RobotModel
-
         o = self.options = options
-        if o.config_path is not None:
-            base = RobotModel.from_toml(o.config_path)
-            self.robot_text = Path(o.config_path).read_text(encoding="utf-8")
-        else:
-            base = RobotModel.reference()
-            self.robot_text = (
-                resources.files("continuum_wrench.data")
-                .joinpath("reference_robot.toml")
-                .read_text(encoding="utf-8")
+        # the rig loads and checks everything before anything opens (daq.rig)
+        self.rig = Rig(
+            RigOptions(
+                backend_url=o.backend_url,
+                config_path=o.config_path,
+                calibration_path=o.calibration_path,
+                scenario=o.scenario,
+                force_calibration=o.force_calibration,
+                enable_motion=o.enable_motion,
+                backend_options=o.backend_options,
+                sim_clock=o.sim_clock,
+                # on real time, a simulated rig tolerates host stalls of up to 2 s (on the
+                # virtual clock there are none to tolerate)
+                sim_stall_tolerance_s=2.0,
+                loop_cpu=None,
             )
-        n = base.n_segments
-        if o.calibration_path is not None:
-            self.calibration = Calibration.from_toml(o.calibration_path, n)
-            self.calibration_text = Path(o.calibration_path).read_text(encoding="utf-8")
-        else:
-            self.calibration = Calibration.default(n)
-            self.calibration_text = self.calibration.to_toml()
-        self.base_model = base
-        self._scenario_source = o.scenario
-        self.model = self.calibration.apply_kinematics(base)  # as the service does
-        self.simulated = is_simulated(o.backend_url)
-        self.scenario: dict[str, Any] | None = None
-        self.scenario_text: str | None = None
-        if o.scenario is not None:
-            if not self.simulated:
-                raise InputError(
-                    f"a scenario needs a simulated backend (sim://), not {o.backend_url}"
-                )
-            if isinstance(o.scenario, Mapping):
-                self.scenario = dict(o.scenario)
-            else:
-                import tomllib
-
-                _, self.scenario_text = load_scenario_text(o.scenario)
-                try:
-                    self.scenario = tomllib.loads(self.scenario_text)
-                except tomllib.TOMLDecodeError as exc:
-                    raise InputError(f"scenario {o.scenario}: {exc}") from exc
+        )
+        self.simulated = self.rig.simulated
         if not self.simulated and not o.enable_motion:
             raise SafetyError(
                 f"an experiment moves the robot: a real rig ({o.backend_url}) needs --enable-motion"
             )
+        self.base_model = self.rig.base_model
+        self.model = self.rig.model  # with the calibration's kinematic corrections
+        self.scenario = self.rig.scenario
         self.backend: Backend | None = None
         self.service: AcquisitionService | None = None
         self._sinks: list[QueuedSink] = []
@@ -201,88 +180,34 @@ class Session:
         #: what the calibration check found when the session opened
         self.warnings: list[str] = []
 
+    @property
+    def calibration(self) -> Calibration:
+        """The calibration in use (the board's range when there is no file, once open)."""
+        return self.rig.calibration
+
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> Session:
         o = self.options
-        options = dict(o.backend_options)
-        # a simulated rig shares this small machine: on real time, tolerate host stalls of
-        # up to 2 s (on the virtual clock there are none to tolerate)
-        tolerance = (
-            {"sample_timeout_s": 2.0, "device_heartbeat_timeout_s": 2.0} if self.simulated else {}
-        )
-        options.setdefault(
-            "config",
-            BackendConfig(
-                n_segments=self.model.n_segments,
-                # with a file, its load cells; without, the range the board reports
-                calibration=self.calibration if o.calibration_path is not None else None,
-                **tolerance,
-            ),
-        )
-        if self.simulated:
-            options.setdefault("clock", o.sim_clock)
-        if self.scenario is not None:
-            options["scenario"] = self.scenario
-        self.backend = open_backend(o.backend_url, **options)
-        await self.backend.open()
+        rig = self.rig
+        self.backend = await rig.open()
+        self.warnings = rig.warnings
         try:
-            self.warnings = self._check_calibration(self.backend)
-            for line in self.warnings:
-                print(f"continuum-wrench: warning: {line}", file=sys.stderr)
             if o.record_path is not None:
-                attachments = dict(o.attachments)
-                if self.scenario_text:
-                    attachments["scenario.toml"] = self.scenario_text
-                info = RecordingInfo(
-                    robot_config_toml=self.robot_text,
-                    calibration_toml=self.calibration_text,
-                    run_params={
-                        "backend": o.backend_url,
-                        "config": str(o.config_path) if o.config_path else "reference",
-                        "calibration": (
-                            str(o.calibration_path) if o.calibration_path else "default"
-                        ),
-                        "clock": self.backend.clock,
-                        **board_params(self.backend),
-                        **dict(o.run_params),
-                    },
-                )
-                rec = McapRecorder(o.record_path, metadata=info, attachments=attachments or None)
+                rec = rig.recorder(o.record_path, o.run_params, o.attachments)
                 self._sinks.append(QueuedSink(rec, 50_000, name="mcap"))
+            self.service = rig.service(
+                [*self._sinks, self._collector],
+                supervisor=Supervisor(
+                    SupervisorConfig(stale_after_s=max(o.stale_after_s, 2.0 * self.simulated))
+                ),
+            )
+            await self.backend.enable()
         except BaseException:
             await asyncio.to_thread(self._close_sinks)
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(self.backend.close(), 5.0)
+            await rig.close()
             raise
-        truth = None
-        if self.simulated:
-            handle = self.backend.simulator  # type: ignore[attr-defined]
-            truth = handle.truth
-        self.service = AcquisitionService(
-            self.backend,
-            self.model,
-            [*self._sinks, self._collector],
-            supervisor=Supervisor(
-                SupervisorConfig(stale_after_s=max(o.stale_after_s, 2.0 * self.simulated))
-            ),
-            truth=truth,
-        )
-        await self.backend.enable()
         self._task = asyncio.create_task(self.service.run(None))
         return self
-
-    def _check_calibration(self, backend: Backend) -> list[str]:
-        o = self.options
-        self.calibration, warnings = calibration_for(
-            self.calibration,
-            o.calibration_path,
-            self.base_model.digest(),
-            backend,
-            force=o.force_calibration,
-        )
-        if o.calibration_path is None:
-            self.calibration_text = self.calibration.to_toml()
-        return warnings
 
     async def __aexit__(self, *exc: object) -> None:
         try:
@@ -295,7 +220,7 @@ class Session:
             await asyncio.to_thread(self._close_sinks)
             if self.backend is not None:
                 with contextlib.suppress(Exception):
-                    await asyncio.wait_for(self.backend.close(), 5.0)
+                    await self.rig.close()
 
     def _close_sinks(self) -> None:
         for s in self._sinks:
@@ -430,15 +355,15 @@ class Session:
 
     def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
         """Replace the simulated rig's external loads (``[[load]]`` tables), now."""
-        if not self.simulated or self.backend is None:
+        sim = self.rig.simulator if self.backend is not None else None
+        if sim is None:
             raise BackendStateError("loads can only be set on a simulated rig")
-        self.backend.simulator.set_loads(tables)  # type: ignore[attr-defined]
+        sim.set_loads(tables)
 
     def truth(self) -> Mapping[str, Any] | None:
         """The simulator's ground truth (None on a real rig)."""
-        if not self.simulated or self.backend is None:
-            return None
-        return self.backend.simulator.truth()  # type: ignore[attr-defined]
+        sim = self.rig.simulator if self.backend is not None else None
+        return None if sim is None else sim.truth()
 
 
 def progress_line(text: str, enabled: bool) -> None:

@@ -20,12 +20,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit
 
 import numpy as np
 
 from continuum_wrench.actuation.lifecycle import LifecycleState
 from continuum_wrench.daq.control import ControlInput, ControlOutput
+from continuum_wrench.daq.rig import is_simulated as rig_is_simulated
 from continuum_wrench.daq.runner import RunOptions, run_service
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.errors import ContinuumWrenchError, SafetyError
@@ -42,8 +42,8 @@ TARE_SAMPLES = 200
 
 
 def is_simulated(url: str) -> bool:
-    """Whether ``url`` names a simulated rig (``sim://``, ``sim+serial://``)."""
-    return urlsplit(url).scheme in ("sim", "sim+serial")
+    """Whether ``url`` names a simulated rig (``registry.is_simulated``)."""
+    return rig_is_simulated(url)
 
 
 @dataclass
@@ -254,19 +254,16 @@ async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
             o.on_ready(session)
 
     # the runner checks the goal before anything opens; _start moves there
-    backend_options = dict(o.run.backend_options)
-    if is_simulated(url):
-        # teleoperation is live: the simulated board's time keeps to the master's wall clock
-        # but in lockstep with the loop (clock=paced), so a stall of this machine slows the
-        # robot instead of faulting it (unless the URL itself says clock=)
-        backend_options.setdefault("clock", "paced")
     run = replace(
         o.run,
         on_start=on_start,
         enable_motion=o.run.enable_motion or o.enable,
         psi_deg=None,
         goal_psi_deg=o.run.psi_deg,
-        backend_options=backend_options,
+        # teleoperation is live: the simulated board's time keeps to the master's wall clock
+        # but in lockstep with the loop (clock=paced), so a stall of this machine slows the
+        # robot instead of faulting it (unless the URL itself says clock=)
+        sim_clock=o.run.sim_clock or "paced",
     )
     try:
         summary = await run_service(run)

@@ -411,7 +411,8 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
     config = options.get("config")
     if config is not None:
         n = config.n_segments  # the board the host expects (the robot's segment count)
-    scenario_name: str | None = None
+    # the name of a scenario given as a mapping, for the errors (the rig passes it)
+    scenario_name: str | None = options.pop("scenario_name", None)
     if "scenario" in query and "scenario" not in options:
         scenario_name = query["scenario"]
         options["scenario"] = load_scenario(scenario_name)
