@@ -153,3 +153,21 @@ def test_a_calibration_for_another_board_is_refused_and_the_link_closed(tmp_path
 
     warnings = asyncio.run(forced())
     assert warnings and any("200" in w for w in warnings)
+
+
+def test_the_readme_rig_example_runs_as_written():
+    """README.md's library example of the rig, run in a fresh interpreter."""
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", readme, re.S) if "Rig(" in b]
+    assert len(blocks) == 1, "README.md has one python example of the rig"
+    done = subprocess.run(
+        [sys.executable, "-c", blocks[0]], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    samples, _, info = done.stdout.strip().partition(" ")
+    assert 495 <= int(samples) <= 505 and "counts_per_n" in info

@@ -29,6 +29,7 @@ import numpy as np
 
 from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.daq.pipeline import Estimator, estimate_records
+from continuum_wrench.daq.rig import load_calibration, load_robot
 from continuum_wrench.daq.service import configuration_names
 from continuum_wrench.errors import ConfigError, LogFormatError
 from continuum_wrench.logging import McapRecorder, RecordingInfo, Sink, open_recording
@@ -121,8 +122,7 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
     with open_recording(o.input_path, require=(RAW, STATE)) as rec:
         info = rec.info
         if o.config_path is not None:
-            model = RobotModel.from_toml(o.config_path)
-            robot_text = Path(o.config_path).read_text(encoding="utf-8")
+            model, robot_text = load_robot(o.config_path)  # as the rig loads it
         else:
             robot_text = info.robot_config_toml
             data = _toml(robot_text, "robot config (robot.toml)", rec.path)
@@ -132,8 +132,7 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
                 raise LogFormatError(f"{rec.path}: recorded robot.toml: {exc}") from exc
         n = model.n_segments
         if o.calibration_path is not None:
-            cal = Calibration.from_toml(o.calibration_path, n)
-            cal_text = Path(o.calibration_path).read_text(encoding="utf-8")
+            cal, cal_text = load_calibration(o.calibration_path, n)
             # the recording's robot and board (its run parameters): another's is refused
             for line in cal.check_applies(
                 model.digest(),

@@ -100,6 +100,8 @@ class _Collector:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._current: dict[str, Any] = {}
         self.samples = 0
+        #: the actuator positions of the newest processed sample (``/backbone/state``)
+        self.positions_m: Any = None
 
     def start(self, n: int) -> asyncio.Future[dict[str, list[Any]]]:
         self._loop = asyncio.get_running_loop()
@@ -116,6 +118,7 @@ class _Collector:
             cur["counts"] = record["counts"]
         elif topic == "/backbone/state":
             cur["pos"], cur["forces"] = record["position"], record["effort"]
+            self.positions_m = record["position"]
         elif topic == "/robot/configuration":
             cur["psi"] = record["psi_rad"]
         elif topic == "/wrench/estimate":
@@ -254,7 +257,8 @@ class Session:
         goal = np.asarray(target, float)
         waited = 0
         while waited < max_samples:
-            pos = self.backend.device.positions_m
+            # the positions of the samples the loop has processed, not the board's latest
+            pos = self._collector.positions_m
             if pos is not None and float(np.max(np.abs(np.asarray(pos) - goal))) <= tol_m:
                 return
             await self.wait_samples(5)
