@@ -165,3 +165,53 @@ def test_codec_checks_segment_count():
     with pytest.raises(ShapeError):
         SerialCodec(2).encode(ActuatorFeedback((0,) * 9))
     assert SerialCodec(3).encode(HostHeartbeat(0)) == encode_frame(HostHeartbeat(0))
+
+
+def test_a_port_that_takes_no_data_waits_in_the_loop_then_is_a_lost_link():
+    """A board that stops reading fills the port: the write waits in the event loop (the
+    other tasks run meanwhile; the sample reads are among them), and after the write
+    timeout the link is lost with a line that says for how long (``SerialBackend._send``,
+    the link layer's contract with ``Backend``)."""
+    import asyncio
+    import os
+    import tty
+
+    from continuum_wrench.actuation.messages import HostHeartbeat
+    from continuum_wrench.actuation.serial_backend import WRITE_TIMEOUT_S, SerialBackend
+    from continuum_wrench.errors import DisconnectedError
+
+    master, slave = os.openpty()
+    tty.setraw(master)  # nobody reads the master: the board is gone quiet
+
+    async def main() -> tuple[int, int]:
+        b = SerialBackend(os.ttyname(slave), baud=1_000_000)
+        await b._open_link()
+        ticks, sent, stop = 0, 0, False
+
+        async def other_task() -> None:
+            nonlocal ticks
+            while not stop:
+                ticks += 1
+                await asyncio.sleep(0)
+
+        task = asyncio.create_task(other_task())
+        await asyncio.sleep(0)
+        before = ticks
+        try:
+            with pytest.raises(DisconnectedError, match=f"took no data for {WRITE_TIMEOUT_S:g} s"):
+                for i in range(1_000_000):
+                    await b._send(HostHeartbeat(i % 256))
+                    sent += 1
+        finally:
+            stop = True
+            await task
+            await b._close_link()
+        return ticks - before, sent
+
+    try:
+        ticks, sent = asyncio.run(main())
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert sent > 100  # the port's buffer took these first
+    assert ticks > 100  # the loop ran other work while the write waited

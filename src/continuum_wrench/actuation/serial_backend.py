@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import time
 
 import serial
@@ -23,7 +24,8 @@ __all__ = ["SerialBackend"]
 
 #: most reads of the port when the send side found it gone (each takes all that waits)
 DRAIN_MAX_READS = 64
-#: a write the port does not take within this is a link gone (real time)
+#: a write the port does not take within this is a link gone (real time; the write waits
+#: in the event loop, not blocking it)
 WRITE_TIMEOUT_S = 0.1
 
 
@@ -45,18 +47,22 @@ class SerialBackend(Backend):
         self.url = f"serial://{port}?baud={baud}"
         self._ser: serial.Serial | None = None
         self._chunks: asyncio.Queue[bytes | DisconnectedError] | None = None
+        self._tx_lock = asyncio.Lock()
+        self._write_timeout_s = WRITE_TIMEOUT_S
 
     def _budget(self) -> LinkBudget:
         return serial_budget(self.config.rates, baud=self.baud)  # type: ignore[arg-type]
 
     async def _open_link(self) -> None:
         self.deframer = SerialDeframer()
+        self._tx_lock = asyncio.Lock()  # this event loop's
         try:
             # a board on a virtual clock may be slow without being gone: it only slows time
-            write_timeout = WRITE_TIMEOUT_S if self.lockstep is None else LOCKSTEP_SAMPLE_TIMEOUT_S
-            ser = serial.Serial(
-                self.port, baudrate=self.baud, timeout=0, write_timeout=write_timeout
+            self._write_timeout_s = (
+                WRITE_TIMEOUT_S if self.lockstep is None else LOCKSTEP_SAMPLE_TIMEOUT_S
             )
+            ser = serial.Serial(self.port, baudrate=self.baud, timeout=0, write_timeout=0)
+            os.set_blocking(ser.fileno(), False)  # writes wait in the event loop (``_send``)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise BackendUnavailableError(
                 f"{self.url}: cannot open the port ({exc}); check the cable, the device "
@@ -112,13 +118,38 @@ class SerialBackend(Backend):
             self._ser = None
 
     async def _send(self, msg: Message) -> None:
+        """Write one message; a port that takes no data waits in the event loop (other
+        tasks, the sample reads among them, go on), up to the write timeout."""
         ser = self._ser
         if ser is None:
             raise DisconnectedError(f"{self.url}: port is closed")
+        data = self.codec.encode(msg)
+        async with self._tx_lock:  # a message that waits keeps its place before the next
+            fd = ser.fileno()
+            while data:
+                try:
+                    n = os.write(fd, data)  # the port is non-blocking (pyserial opens it so)
+                except BlockingIOError:
+                    n = 0
+                except OSError as exc:
+                    raise DisconnectedError(f"{self.url}: write failed: {exc}") from exc
+                data = data[n:]
+                if data:
+                    await self._writable(fd)
+
+    async def _writable(self, fd: int) -> None:
+        loop = asyncio.get_running_loop()
+        ready = loop.create_future()
+        loop.add_writer(fd, lambda: ready.done() or ready.set_result(None))
         try:
-            ser.write(self.codec.encode(msg))
-        except (serial.SerialException, OSError) as exc:
-            raise DisconnectedError(f"{self.url}: write failed: {exc}") from exc
+            async with asyncio.timeout(self._write_timeout_s):
+                await ready
+        except TimeoutError:
+            raise DisconnectedError(
+                f"{self.url}: the port took no data for {self._write_timeout_s:g} s"
+            ) from None
+        finally:
+            loop.remove_writer(fd)
 
     async def _receive(self, timeout_s: float) -> list[Message]:
         q = self._chunks
