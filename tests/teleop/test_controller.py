@@ -465,3 +465,34 @@ def test_any_master_behaviour_keeps_every_setpoint_within_the_limits(segments):
     for _t, q in h.setpoints:
         psi = MODEL.configuration(q)
         assert np.all(np.pi / 2 - psi[0::2] <= limit + 1e-9)
+
+
+def test_command_age_is_measured_on_the_link_clock_when_the_loop_runs_on_another():
+    """On a simulated rig the loop's clock is the board's (paced: behind the wall clock by
+    up to a lockstep window). Commands are stamped on the link's monotonic clock, so their
+    age is measured there: a loop clock 8 ms behind must not make a command 8 ms younger."""
+    from continuum_wrench.teleop.controller import TeleopController
+
+    from .harness import KEY, LIMITS, MODEL
+
+    def first_hold(lag_ns: int) -> int:
+        h = Harness()
+        h.ctl = TeleopController(
+            MODEL,
+            LIMITS,
+            KEY,
+            h.rx,
+            lambda d, a: h.sent.append((d, a)),
+            h.cfg,
+            realtime_ns=lambda: h.now,
+            link_clock_ns=lambda: h.now + lag_ns,  # the link's clock; the loop's is h.now
+        )
+        h.engage()
+        h.now += lag_ns  # the datagram arrives on the link's clock
+        h.pose()
+        h.now -= lag_ns
+        states = [h.cycle() and h.ctl.state for _ in range(60)]
+        return states.index(State.HOLD)
+
+    timeout_cycles = round(Harness().cfg.safety.command_timeout_s * 1000)
+    assert first_hold(0) == first_hold(8_000_000) == timeout_cycles + 1

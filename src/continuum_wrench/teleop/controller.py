@@ -95,7 +95,8 @@ class TeleopController:
     ``receiver`` is the link's :class:`~continuum_wrench.teleop.link.LinkReceiver` (fed by
     the asyncio endpoint); ``send(datagram, addr)`` sends feedback. ``limits`` are the
     backend's command limits. ``realtime_ns`` stamps feedback (CLOCK_REALTIME, the
-    protocol's send time); everything else runs on the loop's clock (``inp.now_ns``).
+    protocol's send time); the link's timeouts run on ``link_clock_ns`` (the receive
+    stamps' clock), everything else on the loop's clock (``inp.now_ns``).
     The motion (steps 3) runs at ``[motion] control_rate_hz``, or ``control_rate_hz`` given
     here (the runner passes the link's setpoint rate: faster setpoints are not sent), or
     every cycle; supervision and force feedback run every cycle.
@@ -112,6 +113,7 @@ class TeleopController:
         *,
         realtime_ns: Callable[[], int] = time.time_ns,
         control_rate_hz: float | None = None,
+        link_clock_ns: Callable[[], int] | None = None,
     ) -> None:
         self.model = model
         self.kin = FastKinematics(model)
@@ -121,6 +123,12 @@ class TeleopController:
         self.send = send
         self.cfg = config or TeleopConfig()
         self.realtime_ns = realtime_ns
+        #: the clock of the link's receive stamps (``MasterLink``: ``time.monotonic_ns``);
+        #: command age and link timeout are measured on it. None: the loop's clock
+        #: (``inp.now_ns``), right when the loop runs on the same clock. On a simulated rig
+        #: the loop's clock is the board's (virtual or paced) and lags the wall clock by
+        #: up to a lockstep window: against receive stamps, commands would look younger.
+        self.link_clock_ns = link_clock_ns
         m, s, f = self.cfg.motion, self.cfg.safety, self.cfg.feedback
         self._M = m.master_rotation()
         self._w = np.array([1.0, 1.0, 1.0] + [m.orientation_weight_m_per_rad] * 3)
@@ -211,13 +219,14 @@ class TeleopController:
         events: list[tuple[str, str, str]] = []
         records: list[tuple[str, dict[str, Any]]] = []
         rx = self.receiver
+        link_now = now if self.link_clock_ns is None else self.link_clock_ns()
         link_lost = False
-        if rx.last_valid_ns is not None and now - rx.last_valid_ns > self._link_timeout_ns:
+        if rx.last_valid_ns is not None and link_now - rx.last_valid_ns > self._link_timeout_ns:
             rx.end_session(f"no valid datagram for {self.cfg.link.link_timeout_s:g} s")
             link_lost = True
-        events.extend(rx.poll(now))
+        events.extend(rx.poll(link_now))
         latest = rx.latest
-        fresh = latest is not None and now - latest.recv_ns <= self._timeout_ns
+        fresh = latest is not None and link_now - latest.recv_ns <= self._timeout_ns
         deadman = prev = False
         if latest is not None:
             cmd = latest.cmd
@@ -326,7 +335,7 @@ class TeleopController:
         if fb is not None:
             records.append(("/teleop/feedback", {"force_n": fb[:3], "torque_nm": fb[3:]}))
         if self.state is not old or self._cycles % STATUS_EVERY == 0:
-            records.append(("/teleop/status", self._status(now, latest, deadman)))
+            records.append(("/teleop/status", self._status(link_now, latest, deadman)))
         motion_active = coupled and self.cfg.feedback.hold_on_invalid_estimate
         return ControlOutput(
             setpoints_m=setpoints,

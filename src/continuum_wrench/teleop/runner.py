@@ -16,6 +16,7 @@ import asyncio
 import json
 import sys
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -239,6 +240,7 @@ async def run_teleop(o: TeleopOptions) -> dict[str, Any]:
             link.send,
             o.config,
             control_rate_hz=rates.setpoint_rate_hz if rates is not None else None,
+            link_clock_ns=time.monotonic_ns,  # MasterLink stamps datagrams with it
         )
         first = _FirstCycle(ctl)
         service.attach_controller(first)
