@@ -1,4 +1,9 @@
-"""Orchestration of ``continuum-wrench run``: backend + estimator + sinks + signals + stats.
+"""Orchestration of ``continuum-wrench run``: the rig + sinks + signals + stats.
+
+The rig (``daq.rig.Rig``, the one composition root) loads and checks the robot,
+calibration, scenario and URL, opens and closes the link, and builds the recorder and the
+service; this module adds what a run is: the view, the sinks' threads, signals, the move,
+``--duration`` and the summary.
 
 ``await run_service(RunOptions(...))`` opens the backend, optionally enables motion and
 moves to ``psi_deg``, runs the :class:`~continuum_wrench.daq.service.AcquisitionService`
@@ -40,6 +45,7 @@ from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.daq.rig import (
     PACKAGED_SCENARIOS,
     SWITCH_INTERVAL_S,
+    HostPolicy,
     Rig,
     RigOptions,
     board_params,
@@ -161,7 +167,9 @@ async def run_service(options: RunOptions) -> dict[str, Any]:
         return await _run(o, rig, policy, psi_rad)
 
 
-async def _run(o: RunOptions, rig: Rig, policy: Any, psi_rad: np.ndarray | None) -> dict[str, Any]:
+async def _run(
+    o: RunOptions, rig: Rig, policy: HostPolicy, psi_rad: np.ndarray | None
+) -> dict[str, Any]:
     loop = asyncio.get_running_loop()
     service: AcquisitionService | None = None
 
