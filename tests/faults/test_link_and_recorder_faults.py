@@ -198,8 +198,9 @@ def test_board_watchdog_host_heartbeat_lost(url):
             await log.wait(b, lambda r: dseq(r.seq, back.seq) == 100)
             assert model.state is DeviceState.FAULT and b.state is LifecycleState.FAULT
             assert b.device.fault is FaultCode.HOST_HEARTBEAT_LOST
-            with pytest.raises(DeviceFaultError, match=r"reset --backend .* --clear"):
-                await b.enable()  # refused by the host while latched
+            # refused by the host while latched, naming how this (simulated) board clears
+            with pytest.raises(DeviceFaultError, match=r"reset_fault\(\) on this backend"):
+                await b.enable()
             # cleared by FAULT_RESET (board DISABLED), then an explicit ENABLE
             await b.reset_fault()
             assert model.state is DeviceState.DISABLED and b.state is LifecycleState.CONNECTED

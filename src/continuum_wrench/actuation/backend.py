@@ -602,12 +602,16 @@ class Backend(abc.ABC):
         starts here, not at the measured positions, which lag the commands."""
         return None if self._motion is None else self._motion.positions_m
 
+    @property
+    def fault_hint(self) -> str:
+        """How a latched fault of this board is cleared (the end of the error's line)."""
+        return f"clear it first with: continuum-wrench reset --backend {self.url} --clear"
+
     async def enable(self) -> None:
         """Enable motion (one explicit call); waits until the board reports ENABLED."""
         if self._state is LifecycleState.FAULT:
             raise DeviceFaultError(
-                f"{self.url}: a fault is latched ({self.device.fault.name}); clear it first "
-                f"with: continuum-wrench reset --backend {self.url} --clear"
+                f"{self.url}: a fault is latched ({self.device.fault.name}); {self.fault_hint}"
             )
         next_state(self._state, Event.ENABLE)
         await self._send(DeviceCommand(Command.ENABLE))

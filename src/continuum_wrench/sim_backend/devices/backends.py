@@ -193,6 +193,14 @@ class _SimMixin:
         """Run-time access to the simulated rig's truth and loads."""
         return SimulatorHandle(self)
 
+    @property
+    def fault_hint(self) -> str:
+        """The simulated board lives with this backend: no other process can reach it."""
+        return (
+            "clear it first with reset_fault() on this backend (teleop: the console's "
+            "reset); the next run's simulated board starts without it"
+        )
+
     def _model(self) -> DeviceModel:
         o = self._sim_options  # type: ignore[attr-defined]
         return build_model(self.config.n_segments, **o)  # type: ignore[attr-defined]
