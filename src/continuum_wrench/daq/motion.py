@@ -49,10 +49,26 @@ def psi_from_bend_vectors(u: Array, delta_hint: Array) -> Array:
     return out
 
 
+def minimum_jerk(tau: Any) -> Any:
+    """The minimum-jerk profile s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5, tau in [0, 1].
+
+    The one place this polynomial is written: moves, teleop's scripted lines and the
+    palpation stream all time their paths with it. Scalar math on a float (it runs once
+    per loop cycle), elementwise on an array.
+    """
+    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+
+
+def minimum_jerk_at(t_s: float, duration_s: float) -> float:
+    """s(t / T) of :func:`minimum_jerk`, held at the ends (1 for a move of no duration)."""
+    tau = min(max(t_s / duration_s, 0.0), 1.0) if duration_s > 0 else 1.0
+    return minimum_jerk(tau)
+
+
 def quintic(tau: Array | float) -> tuple[Array, Array, Array]:
     """s, ds/dtau, d2s/dtau2 of the minimum-jerk profile, tau clipped to [0, 1]."""
     t = np.clip(tau, 0.0, 1.0)
-    s = t**3 * (10 - 15 * t + 6 * t**2)
+    s = minimum_jerk(t)
     ds = 30 * t**2 * (1 - t) ** 2
     dds = 60 * t * (1 - t) * (1 - 2 * t)
     return s, ds, dds
@@ -90,8 +106,7 @@ class Trajectory:
 
     def _s(self, t_s: float) -> float:
         """The quintic s(t / T) (scalar math: this runs once per loop cycle in a move)."""
-        tau = min(max(t_s / self.duration_s, 0.0), 1.0) if self.duration_s > 0 else 1.0
-        return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+        return minimum_jerk_at(t_s, self.duration_s)
 
     def psi_at(self, t_s: float) -> Array:
         """Configuration at time t_s after the start (held at the ends)."""

@@ -128,6 +128,7 @@ import numpy as np
 from continuum_wrench import schema
 from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import ControlInput, ControlOutput
+from continuum_wrench.daq.motion import minimum_jerk
 from continuum_wrench.errors import BadValueError, ConfigError, ContinuumWrenchError
 from continuum_wrench.estimation.ik import IKResult, probe_pose, solve_probe_ik
 from continuum_wrench.estimation.path_smoothing import smooth_path
@@ -814,7 +815,7 @@ class _Stream:
             self.t_ns += min(inp.now_ns - self._last_ns, int(MAX_STEP_S * 1e9))
         self._last_ns = inp.now_ns
         tau = min(1.0, self.t_ns / self.duration_ns)
-        u = tau**3 * (10 - 15 * tau + 6 * tau * tau)
+        u = minimum_jerk(tau)
         q = np.array([np.interp(u, self.s, self.q[:, j]) for j in range(self.q.shape[1])])
         q = q + (1.0 - u) * self.offset
         self.done = tau >= 1.0

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench import schema
+from continuum_wrench.daq.motion import minimum_jerk_at
 from continuum_wrench.errors import BadValueError
 from continuum_wrench.teleop.protocol import Buttons, Mode
 
@@ -83,8 +84,7 @@ class Phase:
             p[j] += self.radius_m * math.sin(a)
             return p
         if self.kind == "line":
-            tau = min(max(t / self.duration_s, 0.0), 1.0) if self.duration_s > 0 else 1.0
-            s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+            s = minimum_jerk_at(t, self.duration_s)
             return start + s * np.asarray(self.offset_m)
         return start.copy()
 
