@@ -24,7 +24,7 @@ import time
 from array import array
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -47,6 +47,7 @@ from continuum_wrench.errors import (
     MotionAbortedError,
     SafetyError,
 )
+from continuum_wrench.logging.sinks import Sink
 
 #: time given to each in-loop sink after a cycle: when no sample waits, or, while samples
 #: wait, only to a sink with more than SINK_BACKLOG_RECORDS queued. The recorder needs about
@@ -65,12 +66,6 @@ SINK_KEEP_UP_RECORDS = 64
 #: after every one (a loop iteration per sample slows the catch-up after a stall; measured:
 #: wire-to-estimate p99 3.1-3.7 ms against 3.4-4.3 ms when yielding after every cycle)
 BACKLOG_CYCLES_PER_YIELD = 4
-
-
-class Sink(Protocol):
-    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None: ...
-
-    def close(self) -> None: ...
 
 
 def backbone_names(n_segments: int) -> list[str]:
