@@ -152,8 +152,13 @@ class LoadCellSample:
 
 
 @dataclass(frozen=True, slots=True)
-class ActuatorSetpoints:
-    """Position setpoint of every actuator, in encoder counts."""
+class _ActuatorPositions:
+    """A position of every actuator, in encoder counts (signed 20-bit on the wire).
+
+    The shared body of :class:`ActuatorSetpoints` and :class:`ActuatorFeedback`: the two
+    stay distinct types (the codecs and the board tell them apart by type, and a setpoint
+    never equals a feedback of the same counts).
+    """
 
     positions_counts: tuple[int, ...]
 
@@ -169,20 +174,13 @@ class ActuatorSetpoints:
 
 
 @dataclass(frozen=True, slots=True)
-class ActuatorFeedback:
+class ActuatorSetpoints(_ActuatorPositions):
+    """Position setpoint of every actuator, in encoder counts."""
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorFeedback(_ActuatorPositions):
     """Measured position of every actuator, in encoder counts."""
-
-    positions_counts: tuple[int, ...]
-
-    def __post_init__(self) -> None:
-        _check_len("positions_counts", self.positions_counts)
-        _check_ints(
-            "positions_counts", self.positions_counts, POSITION_MIN_COUNTS, POSITION_MAX_COUNTS
-        )
-
-    @property
-    def n_segments(self) -> int:
-        return len(self.positions_counts) // CHANNELS_PER_SEGMENT
 
 
 @dataclass(frozen=True, slots=True)
