@@ -24,6 +24,11 @@ def load_toml(path: str | Path, what: str) -> dict[str, Any]:
     """Read a TOML file; a missing, unreadable or unparsable file is a ConfigError naming it
     (also for what tomllib raises besides TOMLDecodeError: text that is not UTF-8, an
     integer of more than 4300 digits, nesting too deep for the parser)."""
+    return read_toml(path, what)[0]
+
+
+def read_toml(path: str | Path, what: str) -> tuple[dict[str, Any], str]:
+    """:func:`load_toml` that also hands back the file's text (for a plan kept verbatim)."""
     p = Path(path)
     try:
         raw = p.read_bytes()
@@ -37,7 +42,7 @@ def load_toml(path: str | Path, what: str) -> dict[str, Any]:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{what} file {p} is not valid TOML: not UTF-8 text ({exc})") from exc
-    return loads_toml(text, f"{what} file {p}")
+    return loads_toml(text, f"{what} file {p}"), text
 
 
 def loads_toml(text: str, what: str) -> dict[str, Any]:

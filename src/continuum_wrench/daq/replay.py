@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import sys
 import time
-import tomllib
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from continuum_wrench import schema
 from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.daq.pipeline import Estimator, estimate_records
 from continuum_wrench.daq.rig import load_calibration, load_robot
@@ -84,9 +84,9 @@ def _toml(text: str, what: str, path: Path) -> dict[str, Any]:
     if not text.strip():
         raise LogFormatError(f"{path}: the recording carries no {what}; pass it explicitly")
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise LogFormatError(f"{path}: the recorded {what} is not valid TOML: {exc}") from exc
+        return schema.loads_toml(text, f"{path}: the recorded {what}")
+    except ConfigError as exc:
+        raise LogFormatError(str(exc)) from exc
 
 
 class _Progress:

@@ -148,11 +148,8 @@ class RobotModel:
     def reference(cls, corrected: bool = False) -> RobotModel:
         """The paper's Table II robot (SI, gravity off, ideal kinematics unless ``corrected``)."""
         text = resources.files("continuum_wrench.data").joinpath("reference_robot.toml")
-        import tomllib
-
-        model = cls.from_dict(
-            tomllib.loads(text.read_text(encoding="utf-8")), source="reference_robot.toml"
-        )
+        data = schema.loads_toml(text.read_text(encoding="utf-8"), "reference_robot.toml")
+        model = cls.from_dict(data, source="reference_robot.toml")
         return replace(model, corrected=corrected)
 
     @classmethod

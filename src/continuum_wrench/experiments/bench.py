@@ -43,7 +43,6 @@ import io
 import json
 import math
 import sys
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,7 +52,7 @@ import numpy as np
 
 from continuum_wrench import schema
 from continuum_wrench.constants import G0
-from continuum_wrench.errors import BadValueError, ConfigError
+from continuum_wrench.errors import BadValueError
 from continuum_wrench.estimation.calibration import BenchSample
 from continuum_wrench.experiments.report import (
     ResultRow,
@@ -235,12 +234,9 @@ def parse_plan(data: Mapping[str, Any], source: str = "bench plan", text: str = 
 def load_plan(path: str | Path | None) -> BenchPlan:
     """The plan at ``path``, or the paper's default plan (:data:`DEFAULT_PLAN_TOML`)."""
     if path is None:
-        return parse_plan(tomllib.loads(DEFAULT_PLAN_TOML), "default bench plan", DEFAULT_PLAN_TOML)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read bench plan {path}: {exc}") from exc
-    data = schema.loads_toml(text, f"bench plan {path}")
+        data = schema.loads_toml(DEFAULT_PLAN_TOML, "default bench plan")
+        return parse_plan(data, "default bench plan", DEFAULT_PLAN_TOML)
+    data, text = schema.read_toml(path, "bench plan")
     return parse_plan(data, f"bench plan {path}", text)
 
 

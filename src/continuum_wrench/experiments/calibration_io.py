@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
@@ -35,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from continuum_wrench import schema
 from continuum_wrench.actuation.units import (
     Calibration,
     CalibrationIdentity,
@@ -137,9 +137,11 @@ def load_bench_data(path: str | Path) -> BenchData:
     with open_recording(p, require=("/events",)) as rec:
         info = rec.info
         try:
-            model = RobotModel.from_dict(tomllib.loads(info.robot_config_toml), f"{p} robot.toml")
-            cal = Calibration.from_mapping(tomllib.loads(info.calibration_toml), model.n_segments)
-        except (tomllib.TOMLDecodeError, ConfigError) as exc:
+            robot = schema.loads_toml(info.robot_config_toml, f"{p} robot.toml")
+            model = RobotModel.from_dict(robot, f"{p} robot.toml")
+            calibration = schema.loads_toml(info.calibration_toml, f"{p} calibration.toml")
+            cal = Calibration.from_mapping(calibration, model.n_segments)
+        except ConfigError as exc:
             raise LogFormatError(f"{p}: recorded robot / calibration: {exc}") from exc
         recorded = (info.run_params or {}).get(DEVICE_INFO_PARAM)
         if recorded is not None:

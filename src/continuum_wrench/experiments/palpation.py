@@ -117,7 +117,6 @@ import io
 import json
 import math
 import sys
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -129,7 +128,7 @@ from continuum_wrench import schema
 from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import ControlInput, ControlOutput
 from continuum_wrench.daq.motion import minimum_jerk
-from continuum_wrench.errors import BadValueError, ConfigError, ContinuumWrenchError
+from continuum_wrench.errors import BadValueError, ContinuumWrenchError
 from continuum_wrench.estimation.ik import IKResult, probe_pose, solve_probe_ik
 from continuum_wrench.estimation.path_smoothing import smooth_path
 from continuum_wrench.experiments.session import (
@@ -456,14 +455,9 @@ def parse_scan_plan(
 def load_scan_plan(path: str | Path | None) -> PalpationPlan:
     """The plan at ``path`` or the default (:data:`DEFAULT_SCAN_TOML`)."""
     if path is None:
-        return parse_scan_plan(
-            tomllib.loads(DEFAULT_SCAN_TOML), "default scan plan", DEFAULT_SCAN_TOML
-        )
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read scan plan {path}: {exc}") from exc
-    data = schema.loads_toml(text, f"scan plan {path}")
+        data = schema.loads_toml(DEFAULT_SCAN_TOML, "default scan plan")
+        return parse_scan_plan(data, "default scan plan", DEFAULT_SCAN_TOML)
+    data, text = schema.read_toml(path, "scan plan")
     return parse_scan_plan(data, f"scan plan {path}", text)
 
 
