@@ -11,13 +11,14 @@ from __future__ import annotations
 import difflib
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from continuum_wrench.errors import BadValueError, ConfigError, MissingKeyError, UnknownKeyError
 
 _NUMBER = (int, float)
+T = TypeVar("T")
 
 
 def load_toml(path: str | Path, what: str) -> dict[str, Any]:
@@ -43,6 +44,22 @@ def read_toml(path: str | Path, what: str) -> tuple[dict[str, Any], str]:
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{what} file {p} is not valid TOML: not UTF-8 text ({exc})") from exc
     return loads_toml(text, f"{what} file {p}"), text
+
+
+def load_document(
+    path: str | Path | None,
+    what: str,
+    default_text: str,
+    parse: Callable[[dict[str, Any], str, str], T],
+) -> T:
+    """``parse(table, source, text)`` of the TOML file at ``path``, or of ``default_text``
+    when there is none: a plan (bench, scan) that keeps its own text. ``source`` names
+    where it came from, ``"{what} {path}"`` or ``"default {what}"``."""
+    if path is None:
+        source = f"default {what}"
+        return parse(loads_toml(default_text, source), source, default_text)
+    data, text = read_toml(path, what)
+    return parse(data, f"{what} {path}", text)
 
 
 def loads_toml(text: str, what: str) -> dict[str, Any]:

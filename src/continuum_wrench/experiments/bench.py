@@ -233,11 +233,7 @@ def parse_plan(data: Mapping[str, Any], source: str = "bench plan", text: str = 
 
 def load_plan(path: str | Path | None) -> BenchPlan:
     """The plan at ``path``, or the paper's default plan (:data:`DEFAULT_PLAN_TOML`)."""
-    if path is None:
-        data = schema.loads_toml(DEFAULT_PLAN_TOML, "default bench plan")
-        return parse_plan(data, "default bench plan", DEFAULT_PLAN_TOML)
-    data, text = schema.read_toml(path, "bench plan")
-    return parse_plan(data, f"bench plan {path}", text)
+    return schema.load_document(path, "bench plan", DEFAULT_PLAN_TOML, parse_plan)
 
 
 @dataclass

@@ -454,11 +454,7 @@ def parse_scan_plan(
 
 def load_scan_plan(path: str | Path | None) -> PalpationPlan:
     """The plan at ``path`` or the default (:data:`DEFAULT_SCAN_TOML`)."""
-    if path is None:
-        data = schema.loads_toml(DEFAULT_SCAN_TOML, "default scan plan")
-        return parse_scan_plan(data, "default scan plan", DEFAULT_SCAN_TOML)
-    data, text = schema.read_toml(path, "scan plan")
-    return parse_scan_plan(data, f"scan plan {path}", text)
+    return schema.load_document(path, "scan plan", DEFAULT_SCAN_TOML, parse_scan_plan)
 
 
 # ---------------------------------------------------------------------- planning (pure)
