@@ -42,6 +42,7 @@ import numpy as np
 from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import InputError
 from continuum_wrench.estimation import RobotModel
+from continuum_wrench.experiments.plots import pyplot
 from continuum_wrench.sim_backend.cosserat import CosseratRobot, solve_by_continuation
 from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
 from continuum_wrench.sim_backend.plant import Load, truth_robot
@@ -465,18 +466,9 @@ def _write_bench_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
             w.writerow(line)
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _plot_maps(path: Path, per_config: Sequence[dict[str, Any]], what: str, unit: str) -> Path:
     """Tip positions of the configurations (top and side view) coloured by the RMS error."""
-    plt = _pyplot()
+    plt = pyplot()
     tips = np.array([c["tip_m"] for c in per_config]) * 1e3
     fig, axes = plt.subplots(2, 2, figsize=(9.0, 7.6), dpi=110)
     from matplotlib.colors import LogNorm
@@ -505,7 +497,7 @@ def _plot_maps(path: Path, per_config: Sequence[dict[str, Any]], what: str, unit
 
 
 def _plot_histograms(path: Path, rows: Sequence[dict[str, Any]]) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.8), dpi=110)
     for k in MODELS:
         err = np.array([r[f"{k}_tared"] for r in rows])

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from continuum_wrench.experiments.plots import pyplot
 from continuum_wrench.experiments.report import FORCE_COMPONENTS, MOMENT_COMPONENTS, ResultRow
 
 __all__ = [
@@ -18,18 +18,9 @@ __all__ = [
 ]
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_sensed_vs_applied(rows: Sequence[ResultRow], path: Path) -> Path:
     """Sensed against applied, one panel per component (fx..fz in g, mx..mz in mN m)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(10, 6.4), dpi=100)
     applied = np.array([r.applied for r in rows])
     sensed = np.array([r.sensed for r in rows])
@@ -59,7 +50,7 @@ def plot_sensed_vs_applied(rows: Sequence[ResultRow], path: Path) -> Path:
 
 def plot_error_histogram(rows: Sequence[ResultRow], path: Path) -> Path:
     """Histograms of sensed - applied: force components (g) and moment components (mN m)."""
-    plt = _pyplot()
+    plt = pyplot()
     err = np.array([r.error for r in rows])
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), dpi=100)
     for ax, part, unit in ((axes[0], err[:, :3], "g"), (axes[1], err[:, 3:], "mN m")):
@@ -89,7 +80,7 @@ def plot_stiffness_map(
     title: str = "Palpation stiffness map",
 ) -> Path:
     """Stiffness at the palpation points over the dome's footprint (tissue frame, mm)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 5.2), dpi=100)
     ok = np.isfinite(stiffness_n_m)
     if np.count_nonzero(ok) >= 3:
@@ -126,7 +117,7 @@ def plot_chi_map(
     x_mm: np.ndarray, y_mm: np.ndarray, chi: np.ndarray, path: Path, outline_mm: tuple[float, float]
 ) -> Path:
     """The performance index chi (eq. 23) at every palpation point (as the paper's Fig. 3)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 5.2), dpi=100)
     ok = np.isfinite(chi)
     sc = ax.scatter(x_mm[ok], y_mm[ok], c=chi[ok], cmap="viridis", s=60, edgecolors="k")

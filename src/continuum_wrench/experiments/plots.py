@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from continuum_wrench.experiments.design import DesignChart, IndexMap
 
 
-def _pyplot():
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the headless Agg backend (imported on first use: the
+    package loads without matplotlib)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -25,7 +28,7 @@ def _axis_label(name: str) -> str:
 
 def plot_index_map(m: IndexMap, path: Path, title: str) -> Path:
     """Heat map of chi over the grid (as the paper's Fig. 4a)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=110)
     mesh = ax.pcolormesh(m.x_deg, m.y_deg, m.chi, shading="auto", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label=f"$\\chi$ (eq. 23, unit {m.length_unit_m:g} m)")
@@ -40,7 +43,7 @@ def plot_index_map(m: IndexMap, path: Path, title: str) -> Path:
 
 def plot_design_chart(c: DesignChart, path: Path, title: str) -> Path:
     """chi against theta_1L, one line per L/r (as the paper's Fig. 4b)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=110)
     for ratio, chi in zip(c.ratios, c.chi, strict=True):
         ax.plot(c.theta_deg, chi, label=f"L/r = {ratio:g}")
