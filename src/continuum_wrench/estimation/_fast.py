@@ -19,24 +19,42 @@ import math
 from collections.abc import Callable
 from itertools import chain
 from operator import itemgetter
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 from scipy.linalg import lapack
 
 from continuum_wrench.errors import NonFiniteError
-from continuum_wrench.estimation.kinematics import SERIES_EPS, THETA_0, Array
-
-if TYPE_CHECKING:
-    from continuum_wrench.estimation.model import RobotModel
+from continuum_wrench.estimation.kinematics import SERIES_EPS, THETA_0, Array, Params
 
 _C1, _S1 = math.cos(2 * math.pi / 3), math.sin(2 * math.pi / 3)
 _C2, _S2 = math.cos(4 * math.pi / 3), math.sin(4 * math.pi / 3)
 _dgetrf = lapack.dgetrf
 _dgetri = lapack.dgetri
 _dlange = lapack.dlange
-#: Condition numbers are capped here so that an exactly singular case stays finite.
-CONDITION_CAP = 1e16
+
+
+class _Model(Protocol):
+    """What this module reads of a :class:`continuum_wrench.estimation.model.RobotModel`.
+
+    Typed by shape: the model imports this module, so this module does not import it.
+    """
+
+    max_condition: float
+
+    @property
+    def segments(self) -> tuple[Any, ...]: ...
+
+    @property
+    def n_segments(self) -> int: ...
+
+    @property
+    def length_scale_m(self) -> float: ...
+
+    @property
+    def params(self) -> Params: ...
+
+    def check_psi(self, psi: Any) -> Array: ...
 
 
 class Consts(NamedTuple):
@@ -56,7 +74,7 @@ class Consts(NamedTuple):
     nq_pick: Callable[[list[Any]], tuple[Any, ...]]  # -J_nq^T entries from their sources
 
 
-def consts(model: RobotModel) -> Consts:
+def consts(model: _Model) -> Consts:
     """Constants of ``model`` for the assembly below."""
     p = model.params
     lim = [s.bend_limit_rad for s in model.segments]
@@ -87,7 +105,7 @@ def _nq_pattern(n: int) -> tuple[int, ...]:
     return tuple(out)
 
 
-def check_one(model: RobotModel, k: Consts, ps: list[float], ts: list[float]) -> None:
+def check_one(model: _Model, k: Consts, ps: list[float], ts: list[float]) -> None:
     """Finite and within the bend limits, in plain Python (raises the typed errors)."""
     try:
         total = math.fsum(ps) + math.fsum(ts)

@@ -23,8 +23,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from continuum_wrench.estimation._fast import CONDITION_CAP
 from continuum_wrench.estimation.kinematics import Array
+
+#: Condition numbers are capped here so that an exactly singular case stays finite.
+CONDITION_CAP = 1e16
 
 
 class EstimateResult:
