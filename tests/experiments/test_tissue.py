@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from continuum_wrench.errors import BadValueError, UnknownKeyError
-from continuum_wrench.sim_backend.plant import Load, plant_from_scenario
+from continuum_wrench.sim_backend.plant import Load
 from continuum_wrench.sim_backend.tissue import Tissue, TissueLoad
+from continuum_wrench.sim_backend.truth_plant import plant_from_scenario
 
 TABLE = {
     "kind": "tissue",

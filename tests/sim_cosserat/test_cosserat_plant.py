@@ -14,8 +14,8 @@ from continuum_wrench.sim_backend.plant import (
     Load,
     RobotPlant,
     backbone_friction,
-    plant_from_scenario,
 )
+from continuum_wrench.sim_backend.truth_plant import plant_from_scenario
 
 ARC = RobotModel.reference()
 PSI = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])

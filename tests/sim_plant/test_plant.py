@@ -13,9 +13,9 @@ from continuum_wrench.sim_backend.plant import (
     GRAM_FORCE_N,
     Load,
     RobotPlant,
-    default_plant,
     truth_robot,
 )
+from continuum_wrench.sim_backend.truth_plant import default_plant
 
 PSI = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])
 EST = RobotModel.reference()

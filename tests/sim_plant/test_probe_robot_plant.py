@@ -11,7 +11,7 @@ import pytest
 
 from continuum_wrench.cli.probe import probe
 from continuum_wrench.sim_backend.devices.model import DeviceConfig
-from continuum_wrench.sim_backend.plant import default_plant
+from continuum_wrench.sim_backend.truth_plant import default_plant
 
 IDEAL = DeviceConfig(gain_error_std=0.0, offset_error_std_counts=0.0, drift_std_counts_per_s=0.0)
 # noise 0.5 gf plus the 5 mN quantisation step, per sample

@@ -282,7 +282,7 @@ def _bench_plant(o: FidelityOptions) -> CosseratPlant:
             "torsional_stiffness_scale": o.torsional_stiffness_scale,
         }
     }
-    from continuum_wrench.sim_backend.plant import plant_from_scenario
+    from continuum_wrench.sim_backend.truth_plant import plant_from_scenario
 
     plant = plant_from_scenario(3, scenario)
     assert isinstance(plant, CosseratPlant)

@@ -26,6 +26,7 @@ Scenario tables (all optional)::
 
     [plant]
     model = "arc"                  # or "cosserat": sim_backend.cosserat_plant, its own keys
+                                   # (sim_backend.truth_plant picks one)
     robot = "path/robot.toml"      # truth robot (default: Table II, corrected)
     corrected = true
     gravity = true
@@ -65,7 +66,7 @@ import math
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -73,9 +74,6 @@ from continuum_wrench import schema
 from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
-
-if TYPE_CHECKING:
-    from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
 
 _PLANT_KEYS = (
     "robot",
@@ -442,7 +440,7 @@ def scenario_truth_robot(
     return robot, gravity_vec
 
 
-def _plant_table(scenario: Mapping[str, Any]) -> tuple[str, Mapping[str, Any], str]:
+def plant_table(scenario: Mapping[str, Any]) -> tuple[str, Mapping[str, Any], str]:
     """The truth plant's kind, its ``[plant]`` table and the name errors use for it."""
     table = scenario.get("plant", {})
     where = "scenario [plant]"
@@ -454,9 +452,9 @@ def _plant_table(scenario: Mapping[str, Any]) -> tuple[str, Mapping[str, Any], s
     return model, table, where
 
 
-def _arc_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]:
+def arc_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]:
     """The arguments of :class:`RobotPlant` for a scenario (every key checked by name)."""
-    _, table, where = _plant_table(scenario)
+    _, table, where = plant_table(scenario)
     table = {k: v for k, v in table.items() if k != "model"}
     schema.check_keys(table, where, (), _PLANT_KEYS)
     robot, gravity_vec = scenario_truth_robot(
@@ -470,40 +468,3 @@ def _arc_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]
         **timing,
         "gravity_m_s2": gravity_vec,
     }
-
-
-def check_plant_scenario(n_segments: int, scenario: Mapping[str, Any]) -> None:
-    """Validate the tables of a scenario the default truth plants read (``[plant]`` and
-    ``[[load]]``) without building the plant: a typed error naming the key otherwise."""
-    model, _, _ = _plant_table(scenario)
-    if model == "cosserat":
-        from continuum_wrench.sim_backend.cosserat_plant import cosserat_options
-
-        cosserat_options(n_segments, scenario)
-    else:
-        _arc_options(n_segments, scenario)
-
-
-def plant_from_scenario(
-    n_segments: int, scenario: Mapping[str, Any] | None
-) -> RobotPlant | CosseratPlant:
-    """Build the truth plant from a scenario mapping (its ``[plant]`` and ``[[load]]``).
-
-    ``[plant] model`` selects it: "arc" (default, this module's :class:`RobotPlant`) or
-    "cosserat" (``sim_backend.cosserat_plant``: Cosserat-rod statics, its own keys).
-    """
-    scenario = scenario or {}
-    model, _, _ = _plant_table(scenario)
-    if model == "cosserat":
-        from continuum_wrench.sim_backend.cosserat_plant import cosserat_plant_from_scenario
-
-        return cosserat_plant_from_scenario(n_segments, scenario)
-    opts = _arc_options(n_segments, scenario)
-    return RobotPlant(opts.pop("robot"), opts.pop("loads"), **opts)
-
-
-def default_plant(
-    n_segments: int = 3, scenario: Mapping[str, Any] | None = None
-) -> RobotPlant | CosseratPlant:
-    """Plant factory used by ``sim://`` and ``sim+serial://`` (see ``devices.protocol``)."""
-    return plant_from_scenario(n_segments, scenario)

@@ -72,7 +72,7 @@ def validate_scenario(
         device = DeviceConfig.from_mapping(scenario.get("device", {}), n_segments=n_segments)
         FaultPlan.from_mapping(scenario.get("faults", {}), n_channels=device.n_channels)
         if plant:
-            from continuum_wrench.sim_backend.plant import check_plant_scenario
+            from continuum_wrench.sim_backend.truth_plant import check_plant_scenario
 
             checked: Mapping[str, Any] = scenario
             if plant_model is not None:

@@ -11,7 +11,7 @@ segment count and an optional parsed scenario TOML::
 
     factory(n_segments=3, scenario=None) -> Plant
 
-The robot plant lives in ``continuum_wrench.sim_backend.plant:default_plant``.
+The robot plant lives in ``continuum_wrench.sim_backend.truth_plant:default_plant``.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from continuum_wrench.errors import BackendUnavailableError
 
 __all__ = ["DEFAULT_PLANT", "Plant", "PlantFactory", "PlantWithTruth", "default_plant_factory"]
 
-DEFAULT_PLANT = "continuum_wrench.sim_backend.plant:default_plant"
+DEFAULT_PLANT = "continuum_wrench.sim_backend.truth_plant:default_plant"
 
 
 @runtime_checkable
@@ -57,7 +57,7 @@ def default_plant_factory() -> PlantFactory:
         raise BackendUnavailableError(
             f"the simulated robot plant is not installed ({DEFAULT_PLANT} not found); "
             "pass plant_factory=... to the sim backend, or install a version of "
-            "continuum-wrench that ships sim_backend/plant.py"
+            "continuum-wrench that ships sim_backend/truth_plant.py"
         ) from exc
     try:
         return getattr(mod, attr)
