@@ -1,4 +1,5 @@
-"""Validation of a whole scenario (the TOML file behind ``--scenario`` / ``?scenario=``).
+"""Validation of a whole scenario (the TOML file behind ``--scenario`` / ``?scenario=``),
+and the device model built from one (:func:`build_model`, in this process or the board's).
 
 A scenario configures the simulated rig: ``[device]`` (``DeviceConfig``), ``[faults]``
 (``FaultPlan``), ``[plant]`` and ``[[load]]`` (the truth plant, ``sim_backend.plant``).
@@ -20,9 +21,10 @@ from typing import Any
 
 from continuum_wrench.errors import BadValueError, ConfigError, InputError, UnknownKeyError
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
-from continuum_wrench.sim_backend.devices.model import DeviceConfig
+from continuum_wrench.sim_backend.devices.model import DeviceConfig, DeviceModel
+from continuum_wrench.sim_backend.devices.protocol import PlantFactory, default_plant_factory
 
-__all__ = ["SCENARIO_TABLES", "check_tables", "validate_scenario"]
+__all__ = ["SCENARIO_TABLES", "build_model", "check_tables", "validate_scenario"]
 
 #: the top-level tables of a scenario for the default plant, and what each must be
 SCENARIO_TABLES: dict[str, str] = {
@@ -83,3 +85,34 @@ def validate_scenario(
         msg = str(exc).removeprefix("scenario ").removeprefix("scenario: ")
         raise type(exc)(prefix + msg) from exc
     return dict(scenario)
+
+
+def build_model(
+    n_segments: int,
+    *,
+    plant_factory: PlantFactory | None = None,
+    device_config: DeviceConfig | None = None,
+    faults: FaultPlan | None = None,
+    scenario: Mapping[str, Any] | None = None,
+    seed: int | None = None,
+) -> DeviceModel:
+    """A device model with its plant, from explicit objects and / or a scenario mapping
+    (the board's own process builds its model here too, from the same arguments)."""
+    scenario = dict(scenario or {})
+    if plant_factory is None:
+        try:
+            check_tables(scenario)
+        except ConfigError as exc:
+            raise type(exc)(f"scenario: {exc}") from exc
+    if device_config is None:
+        overrides: dict[str, Any] = {"n_segments": n_segments}
+        if seed is not None:
+            overrides["seed"] = seed
+        device_config = DeviceConfig.from_mapping(scenario.get("device", {}), **overrides)
+    if faults is None:
+        faults = FaultPlan.from_mapping(
+            scenario.get("faults", {}), n_channels=device_config.n_channels
+        )
+    factory = plant_factory or default_plant_factory()
+    plant = factory(n_segments=device_config.n_segments, scenario=scenario or None)
+    return DeviceModel(device_config, plant, faults)

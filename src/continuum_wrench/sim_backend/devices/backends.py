@@ -50,16 +50,14 @@ from continuum_wrench.actuation.socketpair_bus import socket_pair
 from continuum_wrench.errors import (
     BackendStateError,
     BadValueError,
-    ConfigError,
     UnknownKeyError,
 )
 from continuum_wrench.sim_backend.devices.board_process import BoardProcess
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 from continuum_wrench.sim_backend.devices.emulator import CLOCKS, DeviceEmulator
-from continuum_wrench.sim_backend.devices.faults import FaultPlan
-from continuum_wrench.sim_backend.devices.model import DeviceConfig, DeviceModel
-from continuum_wrench.sim_backend.devices.protocol import PlantFactory, default_plant_factory
+from continuum_wrench.sim_backend.devices.model import DeviceModel
 from continuum_wrench.sim_backend.devices.serial_device import SerialDeviceEmulator
+from continuum_wrench.sim_backend.scenario import build_model, validate_scenario
 
 __all__ = [
     "SimCanBackend",
@@ -89,42 +87,8 @@ def load_scenario(
     (``sim_backend.scenario.validate_scenario``: every table, key and index, by name)."""
     data = schema.load_toml(path, "scenario")
     if n_segments is not None:
-        from continuum_wrench.sim_backend.scenario import validate_scenario
-
         validate_scenario(data, n_segments, name=str(path), plant=plant)
     return data
-
-
-def build_model(
-    n_segments: int,
-    *,
-    plant_factory: PlantFactory | None = None,
-    device_config: DeviceConfig | None = None,
-    faults: FaultPlan | None = None,
-    scenario: Mapping[str, Any] | None = None,
-    seed: int | None = None,
-) -> DeviceModel:
-    """A device model with its plant, from explicit objects and / or a scenario mapping."""
-    scenario = dict(scenario or {})
-    if plant_factory is None:
-        from continuum_wrench.sim_backend.scenario import check_tables
-
-        try:
-            check_tables(scenario)
-        except ConfigError as exc:
-            raise type(exc)(f"scenario: {exc}") from exc
-    if device_config is None:
-        overrides: dict[str, Any] = {"n_segments": n_segments}
-        if seed is not None:
-            overrides["seed"] = seed
-        device_config = DeviceConfig.from_mapping(scenario.get("device", {}), **overrides)
-    if faults is None:
-        faults = FaultPlan.from_mapping(
-            scenario.get("faults", {}), n_channels=device_config.n_channels
-        )
-    factory = plant_factory or default_plant_factory()
-    plant = factory(n_segments=device_config.n_segments, scenario=scenario or None)
-    return DeviceModel(device_config, plant, faults)
 
 
 class SimulatorHandle:

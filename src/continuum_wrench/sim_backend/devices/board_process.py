@@ -44,6 +44,7 @@ from continuum_wrench.errors import (
     ContinuumWrenchError,
     DisconnectedError,
 )
+from continuum_wrench.sim_backend.scenario import build_model
 
 __all__ = [
     "TRUTH_KEYS",
@@ -126,8 +127,6 @@ def _board_child(conn: Connection, fds: list[int], spec: Mapping[str, Any]) -> N
 
 
 def _serve(conn: Connection, truth_fd: int, bus_fd: int, spec: Mapping[str, Any]) -> None:
-    from continuum_wrench.sim_backend.devices.backends import build_model
-
     n = int(spec["n_segments"])
     shm = mmap.mmap(truth_fd, _truth_size(n) * 8)
     os.close(truth_fd)
