@@ -149,8 +149,25 @@ class SimulatorHandle:
 
 
 class _SimMixin:
+    """What the CAN and the serial simulated backends share: the board's settings, where it
+    runs (this process or its own), its clock, and its start and stop around the link."""
+
     emulator: DeviceEmulator | None
     board: BoardProcess | None
+
+    def _init_sim(
+        self,
+        sim_options: dict[str, Any],
+        record_samples: bool,
+        emulator_options: Mapping[str, Any] | None,
+        in_process: bool | None,
+    ) -> None:
+        self._sim_options = sim_options
+        self._record = record_samples
+        self._emu_options = dict(emulator_options or {})
+        self.in_process = _in_process(in_process, record_samples, self._emu_options, sim_options)
+        self.emulator = None
+        self.board = None
 
     @property
     def simulator(self) -> SimulatorHandle:
@@ -178,6 +195,12 @@ class _SimMixin:
         if self.board is not None:
             self.board.stop()
             self.board = None
+
+    async def _close_link(self) -> None:
+        try:
+            await super()._close_link()  # type: ignore[misc]
+        finally:
+            self._stop_board()
 
     async def _start_board(self, board: BoardProcess) -> dict[str, Any]:
         """Start ``board`` in a thread; if that is cancelled (Ctrl-C while it starts) or
@@ -216,10 +239,7 @@ class SimCanBackend(_SimMixin, CanBackend):
         clock: str = "real",
         **sim_options: Any,
     ) -> None:
-        self._sim_options = sim_options
-        self._record = record_samples
-        self._emu_options = dict(emulator_options or {})
-        self.in_process = _in_process(in_process, record_samples, self._emu_options, sim_options)
+        self._init_sim(sim_options, record_samples, emulator_options, in_process)
         if self.in_process:
             channel = f"sim-{uuid.uuid4().hex[:12]}"
             super().__init__("virtual", channel, fd=fd, config=config, clock_ns=clock_ns)
@@ -231,8 +251,6 @@ class SimCanBackend(_SimMixin, CanBackend):
                 SOCKETPAIR, "-1", fd=fd, config=config, clock_ns=clock_ns, bus_kwargs={"fd": fd}
             )
             self.url = "sim://"
-        self.emulator: CanDeviceEmulator | None = None
-        self.board: BoardProcess | None = None
         self._set_clock(clock)
 
     async def _open_link(self) -> None:
@@ -273,12 +291,6 @@ class SimCanBackend(_SimMixin, CanBackend):
             self._stop_board()
             raise
 
-    async def _close_link(self) -> None:
-        try:
-            await super()._close_link()
-        finally:
-            self._stop_board()
-
 
 class SimSerialBackend(_SimMixin, SerialBackend):
     """SerialBackend on a pseudo-terminal with the simulated board behind it."""
@@ -296,13 +308,8 @@ class SimSerialBackend(_SimMixin, SerialBackend):
         **sim_options: Any,
     ) -> None:
         super().__init__("<pty>", baud=baud, config=config, clock_ns=clock_ns)
-        self._sim_options = sim_options
-        self._record = record_samples
-        self._emu_options = dict(emulator_options or {})
-        self.in_process = _in_process(in_process, record_samples, self._emu_options, sim_options)
+        self._init_sim(sim_options, record_samples, emulator_options, in_process)
         self.url = f"sim+serial://?baud={baud}" + ("&process=0" if self.in_process else "")
-        self.emulator: SerialDeviceEmulator | None = None
-        self.board: BoardProcess | None = None
         self._set_clock(clock)
 
     async def _open_link(self) -> None:
@@ -331,12 +338,6 @@ class SimSerialBackend(_SimMixin, SerialBackend):
         except BaseException:
             self._stop_board()
             raise
-
-    async def _close_link(self) -> None:
-        try:
-            await super()._close_link()
-        finally:
-            self._stop_board()
 
 
 _SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process", "plant", "clock"}
