@@ -74,6 +74,7 @@ from continuum_wrench import schema
 from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
+from continuum_wrench.sim_backend.load_window import TIME_KEYS, activity, time_window
 
 _PLANT_KEYS = (
     "robot",
@@ -93,7 +94,6 @@ _LOAD_KEYS = {
     "spring": ("stiffness_n_m", "point_m", "normal", "probe_length_m"),
     "wrench": ("wrench",),
 }
-_TIME_KEYS = ("kind", "start_s", "end_s", "ramp_s")
 
 
 @dataclass(frozen=True)
@@ -125,10 +125,8 @@ class Load:
         if not isinstance(kind, str) or kind not in _LOAD_KEYS:
             kinds = sorted([*_LOAD_KEYS, "tissue"])
             raise BadValueError(f"{where}.kind must be one of {kinds}, got {kind!r}")
-        schema.check_keys(table, where, ("kind",), _TIME_KEYS[1:] + _LOAD_KEYS[kind])
-        start = schema.number(table, "start_s", where, default=0.0, lo=0.0)
-        end = schema.number(table, "end_s", where, default=math.inf, lo=start)
-        ramp = schema.number(table, "ramp_s", where, default=0.0, lo=0.0, hi=3600.0)
+        schema.check_keys(table, where, ("kind",), TIME_KEYS + _LOAD_KEYS[kind])
+        start, end, ramp = time_window(table, where)
         probe = schema.number(
             table,
             "probe_length_m",
@@ -171,11 +169,7 @@ class Load:
 
     def scale(self, t_s: float) -> float:
         """0..1 activity at time t_s (linear ramp in after start_s)."""
-        if t_s < self.start_s or t_s >= self.end_s:
-            return 0.0
-        if self.ramp_s > 0.0:
-            return min(1.0, (t_s - self.start_s) / self.ramp_s)
-        return 1.0
+        return activity(t_s, self.start_s, self.end_s, self.ramp_s)
 
     def wrench_on_end_disk(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """The wrench (6,) this load applies on the robot, about the end-disk centre, {b1}."""

@@ -44,6 +44,7 @@ import numpy as np
 
 from continuum_wrench import schema
 from continuum_wrench.errors import BadValueError
+from continuum_wrench.sim_backend.load_window import TIME_KEYS, activity, time_window
 
 __all__ = ["TISSUE_KEYS", "Tissue", "TissueLoad"]
 
@@ -59,7 +60,6 @@ TISSUE_KEYS = (
     "nodule_stiffness_n_m",
     "probe_length_m",
 )
-_TIME_KEYS = ("start_s", "end_s", "ramp_s")
 
 
 def _unit(v: Any, where: str) -> np.ndarray:
@@ -215,21 +215,15 @@ class TissueLoad:
 
     @staticmethod
     def from_table(table: Mapping[str, Any], where: str) -> TissueLoad:
-        schema.check_keys(table, where, ("kind",), _TIME_KEYS + TISSUE_KEYS)
-        start = schema.number(table, "start_s", where, default=0.0, lo=0.0)
-        end = schema.number(table, "end_s", where, default=math.inf, lo=start)
-        ramp = schema.number(table, "ramp_s", where, default=0.0, lo=0.0, hi=3600.0)
+        schema.check_keys(table, where, ("kind",), TIME_KEYS + TISSUE_KEYS)
+        start, end, ramp = time_window(table, where)
         probe = schema.number(table, "probe_length_m", where, default=0.025, lo=0.0, hi=1.0)
-        body = {k: v for k, v in table.items() if k not in ("kind", "probe_length_m", *_TIME_KEYS)}
+        body = {k: v for k, v in table.items() if k not in ("kind", "probe_length_m", *TIME_KEYS)}
         return TissueLoad(Tissue.from_table(body, where), "tissue", start, end, ramp, probe)
 
     def scale(self, t_s: float) -> float:
         """0..1 activity at time t_s (linear ramp in after start_s)."""
-        if t_s < self.start_s or t_s >= self.end_s:
-            return 0.0
-        if self.ramp_s > 0.0:
-            return min(1.0, (t_s - self.start_s) / self.ramp_s)
-        return 1.0
+        return activity(t_s, self.start_s, self.end_s, self.ramp_s)
 
     def wrench_on_end_disk(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """The contact wrench (6,) on the robot about the end-disk centre, {b1}."""

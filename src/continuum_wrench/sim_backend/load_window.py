@@ -1,0 +1,33 @@
+"""When a scenario's ``[[load]]`` acts: its ``start_s`` / ``end_s`` / ``ramp_s`` keys and the
+0..1 activity they give, shared by every kind of load (``plant.Load``, ``tissue.TissueLoad``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from continuum_wrench import schema
+
+__all__ = ["TIME_KEYS", "activity", "time_window"]
+
+#: the optional keys of every ``[[load]]`` table that say when it acts
+TIME_KEYS = ("start_s", "end_s", "ramp_s")
+
+
+def time_window(table: Mapping[str, Any], where: str) -> tuple[float, float, float]:
+    """(start_s, end_s, ramp_s) of a ``[[load]]`` table, range-checked by name."""
+    start = schema.number(table, "start_s", where, default=0.0, lo=0.0)
+    end = schema.number(table, "end_s", where, default=math.inf, lo=start)
+    ramp = schema.number(table, "ramp_s", where, default=0.0, lo=0.0, hi=3600.0)
+    return start, end, ramp
+
+
+def activity(t_s: float, start_s: float, end_s: float, ramp_s: float) -> float:
+    """0..1 activity at time t_s (linear ramp in after start_s, off from end_s)."""
+    if t_s < start_s or t_s >= end_s:
+        return 0.0
+    if ramp_s > 0.0:
+        return min(1.0, (t_s - start_s) / ramp_s)
+    return 1.0
