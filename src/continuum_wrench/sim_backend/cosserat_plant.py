@@ -56,6 +56,7 @@ from continuum_wrench.sim_backend.cosserat import (
     solve_by_continuation,
 )
 from continuum_wrench.sim_backend.plant import (
+    SHARED_PLANT_KEYS,
     Load,
     backbone_friction,
     plant_timing_and_friction,
@@ -74,15 +75,7 @@ def _yield_gil() -> None:
 
 _KEYS = (
     "model",
-    "robot",
-    "gravity",
-    "gravity_m_s2",
-    "density_kg_m3",
-    "spacer_disk_mass_kg",
-    "spacer_pitch_m",
-    "friction_coulomb_n",
-    "friction_static_n",
-    "update_period_s",
+    *SHARED_PLANT_KEYS,
     "poisson_ratio",
     "steps_per_segment",
     "axial_stiffness_scale",

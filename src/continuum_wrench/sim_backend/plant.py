@@ -76,9 +76,10 @@ from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
 from continuum_wrench.sim_backend.load_window import TIME_KEYS, activity, time_window
 
-_PLANT_KEYS = (
+#: the ``[plant]`` keys every truth plant reads (:func:`scenario_truth_robot`,
+#: :func:`plant_timing_and_friction`); each plant adds its own
+SHARED_PLANT_KEYS = (
     "robot",
-    "corrected",
     "gravity",
     "gravity_m_s2",
     "density_kg_m3",
@@ -86,9 +87,9 @@ _PLANT_KEYS = (
     "spacer_pitch_m",
     "friction_coulomb_n",
     "friction_static_n",
-    "preload_stiffness",
     "update_period_s",
 )
+_PLANT_KEYS = (*SHARED_PLANT_KEYS, "corrected", "preload_stiffness")
 _LOAD_KEYS = {
     "weight": ("mass_g", "direction", "probe_length_m"),
     "spring": ("stiffness_n_m", "point_m", "normal", "probe_length_m"),
