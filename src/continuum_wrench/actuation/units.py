@@ -486,14 +486,18 @@ _FIT_KEYS = {
 _STATS_KEYS = ("config", "force_std_g", "force_mean_g", "moment_std_mNm", "moment_mean_mNm")
 
 
-def _identity(table: Any) -> CalibrationIdentity:
+def _section(table: Any, name: str, known: set[str]) -> Mapping[str, Any]:
+    """A calibration ``[name]`` table whose keys are all in ``known`` (typed errors)."""
     if not isinstance(table, Mapping):
-        raise BadValueError(f"calibration [identity] must be a table, got {table!r}")
-    bad = set(table) - _IDENTITY_KEYS
+        raise BadValueError(f"calibration [{name}] must be a table, got {table!r}")
+    bad = set(table) - known
     if bad:
-        raise UnknownKeyError(
-            f"unknown key(s) in [identity]: {sorted(bad)} (known: {sorted(_IDENTITY_KEYS)})"
-        )
+        raise UnknownKeyError(f"unknown key(s) in [{name}]: {sorted(bad)} (known: {sorted(known)})")
+    return table
+
+
+def _identity(table: Any) -> CalibrationIdentity:
+    table = _section(table, "identity", _IDENTITY_KEYS)
     for key in ("robot_digest", "fitted_utc"):
         if key not in table:
             raise MissingKeyError(f"missing key {key!r} in calibration [identity]")
@@ -530,13 +534,7 @@ def _scalar(where: str, v: Any) -> float:
 
 
 def _fit(table: Any) -> FitRecord:
-    if not isinstance(table, Mapping):
-        raise BadValueError(f"calibration [fit] must be a table, got {table!r}")
-    bad = set(table) - _FIT_KEYS
-    if bad:
-        raise UnknownKeyError(
-            f"unknown key(s) in [fit]: {sorted(bad)} (known: {sorted(_FIT_KEYS)})"
-        )
+    table = _section(table, "fit", _FIT_KEYS)
     if "groups" not in table:
         raise MissingKeyError("missing key 'groups' in calibration [fit]")
     kw: dict[str, Any] = {"groups": _strings("[fit] groups", table["groups"])}
