@@ -41,7 +41,6 @@ import math
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -59,9 +58,12 @@ from continuum_wrench.sim_backend.plant import (
     SHARED_PLANT_KEYS,
     Load,
     backbone_friction,
+    loads_wrench,
     plant_timing_and_friction,
+    run_time_loads,
     scenario_loads,
     scenario_truth_robot,
+    starting_at,
 )
 
 #: the background solver sleeps this long before each integration (about 0.5-1 ms of
@@ -143,21 +145,13 @@ class CosseratPlant:
 
     def external_wrench(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Sum of the loads at t_s for the tip pose (rot, pos), about the end-disk centre."""
-        total = np.zeros(6)
-        for load in self.loads:
-            total += load.wrench_on_end_disk(t_s, rot, pos)
-        return total
+        return loads_wrench(self.loads, t_s, rot, pos)
 
     def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
         """Replace the external loads (``[[load]]`` tables); their times count from now."""
-        loads = [
-            Load.from_table(t, f"set_loads #{i + 1}", self._gravity) for i, t in enumerate(tables)
-        ]
+        loads = run_time_loads(tables, self._gravity)
         with self._lock:
-            now_s = self._seen_t_ns * 1e-9
-            self.loads = tuple(
-                replace(ld, start_s=ld.start_s + now_s, end_s=ld.end_s + now_s) for ld in loads
-            )
+            self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
 
     # ------------------------------------------------------------------ solving
     def _solve_to(self, q: np.ndarray, t_s: float, prev: Equilibrium | None) -> Equilibrium:
@@ -168,10 +162,7 @@ class CosseratPlant:
         loads = self.loads
 
         def target(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
-            total = np.zeros(6)
-            for load in loads:
-                total += load.wrench_on_end_disk(t_s, rot, pos)
-            return total
+            return loads_wrench(loads, t_s, rot, pos)
 
         started = time.perf_counter()
         try:

@@ -300,14 +300,9 @@ class RobotPlant:
         plant), so ``[{"kind": "weight", "mass_g": 25}]`` hangs the weight at once. Bad
         tables raise before anything changes.
         """
-        loads = [
-            Load.from_table(t, f"set_loads #{i + 1}", self._gravity) for i, t in enumerate(tables)
-        ]
+        loads = run_time_loads(tables, self._gravity)
         with self._lock:
-            now_s = self._seen_t_ns * 1e-9
-            self.loads = tuple(
-                replace(ld, start_s=ld.start_s + now_s, end_s=ld.end_s + now_s) for ld in loads
-            )
+            self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
 
     # ------------------------------------------------------------------ physics
     def _configuration(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -318,10 +313,7 @@ class RobotPlant:
 
     def external_wrench(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Sum of the scenario's loads at t_s for the tip pose (rot, pos), about the end disk."""
-        total = np.zeros(6)
-        for load in self.loads:
-            total += load.wrench_on_end_disk(t_s, rot, pos)
-        return total
+        return loads_wrench(self.loads, t_s, rot, pos)
 
     def forces_n(self, t_ns: int, actuator_positions_m: np.ndarray) -> np.ndarray:
         """Backbone forces (3n,) the load cells see, tau positive in compression."""
@@ -385,6 +377,26 @@ def scenario_loads(scenario: Mapping[str, Any], gravity_m_s2: Sequence[float]) -
     return [
         Load.from_table(t, f"scenario [[load]] #{i + 1}", gravity_m_s2) for i, t in enumerate(raw)
     ]
+
+
+def run_time_loads(
+    tables: Sequence[Mapping[str, Any]], gravity_m_s2: Sequence[float]
+) -> list[Load]:
+    """The ``set_loads`` tables as loads (bad tables raise before anything changes)."""
+    return [Load.from_table(t, f"set_loads #{i + 1}", gravity_m_s2) for i, t in enumerate(tables)]
+
+
+def starting_at(loads: Sequence[Load], now_s: float) -> tuple[Load, ...]:
+    """``loads`` with their ``start_s`` / ``end_s`` counted from ``now_s``."""
+    return tuple(replace(ld, start_s=ld.start_s + now_s, end_s=ld.end_s + now_s) for ld in loads)
+
+
+def loads_wrench(loads: Sequence[Load], t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Sum of ``loads`` at t_s for the tip pose (rot, pos), about the end-disk centre, {b1}."""
+    total = np.zeros(6)
+    for load in loads:
+        total += load.wrench_on_end_disk(t_s, rot, pos)
+    return total
 
 
 def plant_timing_and_friction(table: Mapping[str, Any], where: str) -> dict[str, float]:
