@@ -105,21 +105,17 @@ def check_setpoints(
     if len(previous.positions_m) != n:
         raise CommandError(f"previous state has {len(previous.positions_m)} actuators")
     v = (x - np.asarray(previous.positions_m)) / dt_s
-    tol = 1e-9
-    vmax = limits.velocity_max_m_s * (1 + tol)
-    fast = np.abs(v) > vmax
-    if fast.any():
-        k = int(np.argmax(fast))
-        raise CommandError(
-            f"actuator {k}: velocity {v[k]:.6g} m/s exceeds {limits.velocity_max_m_s:.6g} m/s"
-        )
+    _check_bound(v, limits.velocity_max_m_s, "velocity", "m/s")
     a = (v - np.asarray(previous.velocities_m_s)) / dt_s
-    amax = limits.acceleration_max_m_s2 * (1 + tol)
-    hard = np.abs(a) > amax
-    if hard.any():
-        k = int(np.argmax(hard))
-        raise CommandError(
-            f"actuator {k}: acceleration {a[k]:.6g} m/s^2 exceeds "
-            f"{limits.acceleration_max_m_s2:.6g} m/s^2"
-        )
+    _check_bound(a, limits.acceleration_max_m_s2, "acceleration", "m/s^2")
     return MotionState(tuple(x.tolist()), tuple(v.tolist()))
+
+
+def _check_bound(values: np.ndarray, limit: float, what: str, unit: str) -> None:
+    """CommandError naming the first actuator whose |value| exceeds ``limit`` (1e-9 rel.)."""
+    over = np.abs(values) > limit * (1 + 1e-9)
+    if over.any():
+        k = int(np.argmax(over))
+        raise CommandError(
+            f"actuator {k}: {what} {values[k]:.6g} {unit} exceeds {limit:.6g} {unit}"
+        )
