@@ -10,7 +10,7 @@ from typing import Any
 
 from continuum_wrench import schema
 
-__all__ = ["TIME_KEYS", "activity", "time_window"]
+__all__ = ["TIME_KEYS", "TimedLoad", "time_window"]
 
 #: the optional keys of every ``[[load]]`` table that say when it acts
 TIME_KEYS = ("start_s", "end_s", "ramp_s")
@@ -24,10 +24,19 @@ def time_window(table: Mapping[str, Any], where: str) -> tuple[float, float, flo
     return start, end, ramp
 
 
-def activity(t_s: float, start_s: float, end_s: float, ramp_s: float) -> float:
-    """0..1 activity at time t_s (linear ramp in after start_s, off from end_s)."""
-    if t_s < start_s or t_s >= end_s:
-        return 0.0
-    if ramp_s > 0.0:
-        return min(1.0, (t_s - start_s) / ramp_s)
-    return 1.0
+class TimedLoad:
+    """What every load shares: its window (``start_s``, ``end_s``, ``ramp_s``, fields of the
+    dataclass that mixes this in) and the activity :meth:`scale` it gives."""
+
+    __slots__ = ()
+    start_s: float
+    end_s: float
+    ramp_s: float
+
+    def scale(self, t_s: float) -> float:
+        """0..1 activity at time t_s (linear ramp in after start_s, off from end_s)."""
+        if t_s < self.start_s or t_s >= self.end_s:
+            return 0.0
+        if self.ramp_s > 0.0:
+            return min(1.0, (t_s - self.start_s) / self.ramp_s)
+        return 1.0

@@ -74,7 +74,7 @@ from continuum_wrench import schema
 from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
-from continuum_wrench.sim_backend.load_window import TIME_KEYS, activity, time_window
+from continuum_wrench.sim_backend.load_window import TIME_KEYS, TimedLoad, time_window
 
 #: the ``[plant]`` keys every truth plant reads (:func:`scenario_truth_robot`,
 #: :func:`plant_timing_and_friction`); each plant adds its own
@@ -98,7 +98,7 @@ _LOAD_KEYS = {
 
 
 @dataclass(frozen=True)
-class Load:
+class Load(TimedLoad):
     """One external load of a scenario, active from start_s to end_s (ramped in ramp_s)."""
 
     kind: str
@@ -167,10 +167,6 @@ class Load:
             )
         w = schema.vector(table, "wrench", where, 6, (0.0,) * 6)
         return Load(kind, start, end, ramp, wrench=w)
-
-    def scale(self, t_s: float) -> float:
-        """0..1 activity at time t_s (linear ramp in after start_s)."""
-        return activity(t_s, self.start_s, self.end_s, self.ramp_s)
 
     def wrench_on_end_disk(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """The wrench (6,) this load applies on the robot, about the end-disk centre, {b1}."""

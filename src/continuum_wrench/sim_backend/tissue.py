@@ -44,7 +44,7 @@ import numpy as np
 
 from continuum_wrench import schema
 from continuum_wrench.errors import BadValueError
-from continuum_wrench.sim_backend.load_window import TIME_KEYS, activity, time_window
+from continuum_wrench.sim_backend.load_window import TIME_KEYS, TimedLoad, time_window
 
 __all__ = ["TISSUE_KEYS", "Tissue", "TissueLoad"]
 
@@ -203,7 +203,7 @@ class Tissue:
 
 
 @dataclass(frozen=True)
-class TissueLoad:
+class TissueLoad(TimedLoad):
     """A ``[[load]] kind = "tissue"`` of the plant's scenario (same interface as ``Load``)."""
 
     tissue: Tissue
@@ -220,10 +220,6 @@ class TissueLoad:
         probe = schema.number(table, "probe_length_m", where, default=0.025, lo=0.0, hi=1.0)
         body = {k: v for k, v in table.items() if k not in ("kind", "probe_length_m", *TIME_KEYS)}
         return TissueLoad(Tissue.from_table(body, where), "tissue", start, end, ramp, probe)
-
-    def scale(self, t_s: float) -> float:
-        """0..1 activity at time t_s (linear ramp in after start_s)."""
-        return activity(t_s, self.start_s, self.end_s, self.ramp_s)
 
     def wrench_on_end_disk(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """The contact wrench (6,) on the robot about the end-disk centre, {b1}."""
