@@ -117,7 +117,6 @@ import io
 import json
 import math
 import sys
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,7 +127,8 @@ import numpy as np
 from continuum_wrench import schema
 from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import ControlInput, ControlOutput
-from continuum_wrench.errors import BadValueError, ConfigError, ContinuumWrenchError
+from continuum_wrench.daq.motion import minimum_jerk
+from continuum_wrench.errors import BadValueError, ContinuumWrenchError
 from continuum_wrench.estimation.ik import IKResult, probe_pose, solve_probe_ik
 from continuum_wrench.estimation.path_smoothing import smooth_path
 from continuum_wrench.experiments.session import (
@@ -454,16 +454,7 @@ def parse_scan_plan(
 
 def load_scan_plan(path: str | Path | None) -> PalpationPlan:
     """The plan at ``path`` or the default (:data:`DEFAULT_SCAN_TOML`)."""
-    if path is None:
-        return parse_scan_plan(
-            tomllib.loads(DEFAULT_SCAN_TOML), "default scan plan", DEFAULT_SCAN_TOML
-        )
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read scan plan {path}: {exc}") from exc
-    data = schema.loads_toml(text, f"scan plan {path}")
-    return parse_scan_plan(data, f"scan plan {path}", text)
+    return schema.load_document(path, "scan plan", DEFAULT_SCAN_TOML, parse_scan_plan)
 
 
 # ---------------------------------------------------------------------- planning (pure)
@@ -814,7 +805,7 @@ class _Stream:
             self.t_ns += min(inp.now_ns - self._last_ns, int(MAX_STEP_S * 1e9))
         self._last_ns = inp.now_ns
         tau = min(1.0, self.t_ns / self.duration_ns)
-        u = tau**3 * (10 - 15 * tau + 6 * tau * tau)
+        u = minimum_jerk(tau)
         q = np.array([np.interp(u, self.s, self.q[:, j]) for j in range(self.q.shape[1])])
         q = q + (1.0 - u) * self.offset
         self.done = tau >= 1.0

@@ -26,6 +26,7 @@ Scenario tables (all optional)::
 
     [plant]
     model = "arc"                  # or "cosserat": sim_backend.cosserat_plant, its own keys
+                                   # (sim_backend.truth_plant picks one)
     robot = "path/robot.toml"      # truth robot (default: Table II, corrected)
     corrected = true
     gravity = true
@@ -65,7 +66,7 @@ import math
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -73,13 +74,12 @@ from continuum_wrench import schema
 from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
+from continuum_wrench.sim_backend.load_window import TIME_KEYS, TimedLoad, time_window
 
-if TYPE_CHECKING:
-    from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
-
-_PLANT_KEYS = (
+#: the ``[plant]`` keys every truth plant reads (:func:`scenario_truth_robot`,
+#: :func:`plant_timing_and_friction`); each plant adds its own
+SHARED_PLANT_KEYS = (
     "robot",
-    "corrected",
     "gravity",
     "gravity_m_s2",
     "density_kg_m3",
@@ -87,19 +87,18 @@ _PLANT_KEYS = (
     "spacer_pitch_m",
     "friction_coulomb_n",
     "friction_static_n",
-    "preload_stiffness",
     "update_period_s",
 )
+_PLANT_KEYS = (*SHARED_PLANT_KEYS, "corrected", "preload_stiffness")
 _LOAD_KEYS = {
     "weight": ("mass_g", "direction", "probe_length_m"),
     "spring": ("stiffness_n_m", "point_m", "normal", "probe_length_m"),
     "wrench": ("wrench",),
 }
-_TIME_KEYS = ("kind", "start_s", "end_s", "ramp_s")
 
 
 @dataclass(frozen=True)
-class Load:
+class Load(TimedLoad):
     """One external load of a scenario, active from start_s to end_s (ramped in ramp_s)."""
 
     kind: str
@@ -127,10 +126,8 @@ class Load:
         if not isinstance(kind, str) or kind not in _LOAD_KEYS:
             kinds = sorted([*_LOAD_KEYS, "tissue"])
             raise BadValueError(f"{where}.kind must be one of {kinds}, got {kind!r}")
-        schema.check_keys(table, where, ("kind",), _TIME_KEYS[1:] + _LOAD_KEYS[kind])
-        start = schema.number(table, "start_s", where, default=0.0, lo=0.0)
-        end = schema.number(table, "end_s", where, default=math.inf, lo=start)
-        ramp = schema.number(table, "ramp_s", where, default=0.0, lo=0.0, hi=3600.0)
+        schema.check_keys(table, where, ("kind",), TIME_KEYS + _LOAD_KEYS[kind])
+        start, end, ramp = time_window(table, where)
         probe = schema.number(
             table,
             "probe_length_m",
@@ -170,14 +167,6 @@ class Load:
             )
         w = schema.vector(table, "wrench", where, 6, (0.0,) * 6)
         return Load(kind, start, end, ramp, wrench=w)
-
-    def scale(self, t_s: float) -> float:
-        """0..1 activity at time t_s (linear ramp in after start_s)."""
-        if t_s < self.start_s or t_s >= self.end_s:
-            return 0.0
-        if self.ramp_s > 0.0:
-            return min(1.0, (t_s - self.start_s) / self.ramp_s)
-        return 1.0
 
     def wrench_on_end_disk(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """The wrench (6,) this load applies on the robot, about the end-disk centre, {b1}."""
@@ -307,14 +296,9 @@ class RobotPlant:
         plant), so ``[{"kind": "weight", "mass_g": 25}]`` hangs the weight at once. Bad
         tables raise before anything changes.
         """
-        loads = [
-            Load.from_table(t, f"set_loads #{i + 1}", self._gravity) for i, t in enumerate(tables)
-        ]
+        loads = run_time_loads(tables, self._gravity)
         with self._lock:
-            now_s = self._seen_t_ns * 1e-9
-            self.loads = tuple(
-                replace(ld, start_s=ld.start_s + now_s, end_s=ld.end_s + now_s) for ld in loads
-            )
+            self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
 
     # ------------------------------------------------------------------ physics
     def _configuration(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -325,10 +309,7 @@ class RobotPlant:
 
     def external_wrench(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Sum of the scenario's loads at t_s for the tip pose (rot, pos), about the end disk."""
-        total = np.zeros(6)
-        for load in self.loads:
-            total += load.wrench_on_end_disk(t_s, rot, pos)
-        return total
+        return loads_wrench(self.loads, t_s, rot, pos)
 
     def forces_n(self, t_ns: int, actuator_positions_m: np.ndarray) -> np.ndarray:
         """Backbone forces (3n,) the load cells see, tau positive in compression."""
@@ -394,6 +375,26 @@ def scenario_loads(scenario: Mapping[str, Any], gravity_m_s2: Sequence[float]) -
     ]
 
 
+def run_time_loads(
+    tables: Sequence[Mapping[str, Any]], gravity_m_s2: Sequence[float]
+) -> list[Load]:
+    """The ``set_loads`` tables as loads (bad tables raise before anything changes)."""
+    return [Load.from_table(t, f"set_loads #{i + 1}", gravity_m_s2) for i, t in enumerate(tables)]
+
+
+def starting_at(loads: Sequence[Load], now_s: float) -> tuple[Load, ...]:
+    """``loads`` with their ``start_s`` / ``end_s`` counted from ``now_s``."""
+    return tuple(replace(ld, start_s=ld.start_s + now_s, end_s=ld.end_s + now_s) for ld in loads)
+
+
+def loads_wrench(loads: Sequence[Load], t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Sum of ``loads`` at t_s for the tip pose (rot, pos), about the end-disk centre, {b1}."""
+    total = np.zeros(6)
+    for load in loads:
+        total += load.wrench_on_end_disk(t_s, rot, pos)
+    return total
+
+
 def plant_timing_and_friction(table: Mapping[str, Any], where: str) -> dict[str, float]:
     """The ``[plant]`` keys every truth plant shares: backbone friction and update period."""
     out = {
@@ -442,7 +443,7 @@ def scenario_truth_robot(
     return robot, gravity_vec
 
 
-def _plant_table(scenario: Mapping[str, Any]) -> tuple[str, Mapping[str, Any], str]:
+def plant_table(scenario: Mapping[str, Any]) -> tuple[str, Mapping[str, Any], str]:
     """The truth plant's kind, its ``[plant]`` table and the name errors use for it."""
     table = scenario.get("plant", {})
     where = "scenario [plant]"
@@ -454,9 +455,9 @@ def _plant_table(scenario: Mapping[str, Any]) -> tuple[str, Mapping[str, Any], s
     return model, table, where
 
 
-def _arc_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]:
+def arc_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]:
     """The arguments of :class:`RobotPlant` for a scenario (every key checked by name)."""
-    _, table, where = _plant_table(scenario)
+    _, table, where = plant_table(scenario)
     table = {k: v for k, v in table.items() if k != "model"}
     schema.check_keys(table, where, (), _PLANT_KEYS)
     robot, gravity_vec = scenario_truth_robot(
@@ -470,40 +471,3 @@ def _arc_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]
         **timing,
         "gravity_m_s2": gravity_vec,
     }
-
-
-def check_plant_scenario(n_segments: int, scenario: Mapping[str, Any]) -> None:
-    """Validate the tables of a scenario the default truth plants read (``[plant]`` and
-    ``[[load]]``) without building the plant: a typed error naming the key otherwise."""
-    model, _, _ = _plant_table(scenario)
-    if model == "cosserat":
-        from continuum_wrench.sim_backend.cosserat_plant import cosserat_options
-
-        cosserat_options(n_segments, scenario)
-    else:
-        _arc_options(n_segments, scenario)
-
-
-def plant_from_scenario(
-    n_segments: int, scenario: Mapping[str, Any] | None
-) -> RobotPlant | CosseratPlant:
-    """Build the truth plant from a scenario mapping (its ``[plant]`` and ``[[load]]``).
-
-    ``[plant] model`` selects it: "arc" (default, this module's :class:`RobotPlant`) or
-    "cosserat" (``sim_backend.cosserat_plant``: Cosserat-rod statics, its own keys).
-    """
-    scenario = scenario or {}
-    model, _, _ = _plant_table(scenario)
-    if model == "cosserat":
-        from continuum_wrench.sim_backend.cosserat_plant import cosserat_plant_from_scenario
-
-        return cosserat_plant_from_scenario(n_segments, scenario)
-    opts = _arc_options(n_segments, scenario)
-    return RobotPlant(opts.pop("robot"), opts.pop("loads"), **opts)
-
-
-def default_plant(
-    n_segments: int = 3, scenario: Mapping[str, Any] | None = None
-) -> RobotPlant | CosseratPlant:
-    """Plant factory used by ``sim://`` and ``sim+serial://`` (see ``devices.protocol``)."""
-    return plant_from_scenario(n_segments, scenario)

@@ -50,16 +50,14 @@ from continuum_wrench.actuation.socketpair_bus import socket_pair
 from continuum_wrench.errors import (
     BackendStateError,
     BadValueError,
-    ConfigError,
     UnknownKeyError,
 )
 from continuum_wrench.sim_backend.devices.board_process import BoardProcess
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 from continuum_wrench.sim_backend.devices.emulator import CLOCKS, DeviceEmulator
-from continuum_wrench.sim_backend.devices.faults import FaultPlan
-from continuum_wrench.sim_backend.devices.model import DeviceConfig, DeviceModel
-from continuum_wrench.sim_backend.devices.protocol import PlantFactory, default_plant_factory
+from continuum_wrench.sim_backend.devices.model import DeviceModel
 from continuum_wrench.sim_backend.devices.serial_device import SerialDeviceEmulator
+from continuum_wrench.sim_backend.scenario import build_model, validate_scenario
 
 __all__ = [
     "SimCanBackend",
@@ -89,42 +87,8 @@ def load_scenario(
     (``sim_backend.scenario.validate_scenario``: every table, key and index, by name)."""
     data = schema.load_toml(path, "scenario")
     if n_segments is not None:
-        from continuum_wrench.sim_backend.scenario import validate_scenario
-
         validate_scenario(data, n_segments, name=str(path), plant=plant)
     return data
-
-
-def build_model(
-    n_segments: int,
-    *,
-    plant_factory: PlantFactory | None = None,
-    device_config: DeviceConfig | None = None,
-    faults: FaultPlan | None = None,
-    scenario: Mapping[str, Any] | None = None,
-    seed: int | None = None,
-) -> DeviceModel:
-    """A device model with its plant, from explicit objects and / or a scenario mapping."""
-    scenario = dict(scenario or {})
-    if plant_factory is None:
-        from continuum_wrench.sim_backend.scenario import check_tables
-
-        try:
-            check_tables(scenario)
-        except ConfigError as exc:
-            raise type(exc)(f"scenario: {exc}") from exc
-    if device_config is None:
-        overrides: dict[str, Any] = {"n_segments": n_segments}
-        if seed is not None:
-            overrides["seed"] = seed
-        device_config = DeviceConfig.from_mapping(scenario.get("device", {}), **overrides)
-    if faults is None:
-        faults = FaultPlan.from_mapping(
-            scenario.get("faults", {}), n_channels=device_config.n_channels
-        )
-    factory = plant_factory or default_plant_factory()
-    plant = factory(n_segments=device_config.n_segments, scenario=scenario or None)
-    return DeviceModel(device_config, plant, faults)
 
 
 class SimulatorHandle:
@@ -185,8 +149,25 @@ class SimulatorHandle:
 
 
 class _SimMixin:
+    """What the CAN and the serial simulated backends share: the board's settings, where it
+    runs (this process or its own), its clock, and its start and stop around the link."""
+
     emulator: DeviceEmulator | None
     board: BoardProcess | None
+
+    def _init_sim(
+        self,
+        sim_options: dict[str, Any],
+        record_samples: bool,
+        emulator_options: Mapping[str, Any] | None,
+        in_process: bool | None,
+    ) -> None:
+        self._sim_options = sim_options
+        self._record = record_samples
+        self._emu_options = dict(emulator_options or {})
+        self.in_process = _in_process(in_process, record_samples, self._emu_options, sim_options)
+        self.emulator = None
+        self.board = None
 
     @property
     def simulator(self) -> SimulatorHandle:
@@ -222,6 +203,12 @@ class _SimMixin:
         if self.board is not None:
             self.board.stop()
             self.board = None
+
+    async def _close_link(self) -> None:
+        try:
+            await super()._close_link()  # type: ignore[misc]
+        finally:
+            self._stop_board()
 
     async def _start_board(self, board: BoardProcess) -> dict[str, Any]:
         """Start ``board`` in a thread; if that is cancelled (Ctrl-C while it starts) or
@@ -260,10 +247,7 @@ class SimCanBackend(_SimMixin, CanBackend):
         clock: str = "real",
         **sim_options: Any,
     ) -> None:
-        self._sim_options = sim_options
-        self._record = record_samples
-        self._emu_options = dict(emulator_options or {})
-        self.in_process = _in_process(in_process, record_samples, self._emu_options, sim_options)
+        self._init_sim(sim_options, record_samples, emulator_options, in_process)
         if self.in_process:
             channel = f"sim-{uuid.uuid4().hex[:12]}"
             super().__init__("virtual", channel, fd=fd, config=config, clock_ns=clock_ns)
@@ -275,8 +259,6 @@ class SimCanBackend(_SimMixin, CanBackend):
                 SOCKETPAIR, "-1", fd=fd, config=config, clock_ns=clock_ns, bus_kwargs={"fd": fd}
             )
             self.url = "sim://"
-        self.emulator: CanDeviceEmulator | None = None
-        self.board: BoardProcess | None = None
         self._set_clock(clock)
 
     async def _open_link(self) -> None:
@@ -317,12 +299,6 @@ class SimCanBackend(_SimMixin, CanBackend):
             self._stop_board()
             raise
 
-    async def _close_link(self) -> None:
-        try:
-            await super()._close_link()
-        finally:
-            self._stop_board()
-
 
 class SimSerialBackend(_SimMixin, SerialBackend):
     """SerialBackend on a pseudo-terminal with the simulated board behind it."""
@@ -340,13 +316,8 @@ class SimSerialBackend(_SimMixin, SerialBackend):
         **sim_options: Any,
     ) -> None:
         super().__init__("<pty>", baud=baud, config=config, clock_ns=clock_ns)
-        self._sim_options = sim_options
-        self._record = record_samples
-        self._emu_options = dict(emulator_options or {})
-        self.in_process = _in_process(in_process, record_samples, self._emu_options, sim_options)
+        self._init_sim(sim_options, record_samples, emulator_options, in_process)
         self.url = f"sim+serial://?baud={baud}" + ("&process=0" if self.in_process else "")
-        self.emulator: SerialDeviceEmulator | None = None
-        self.board: BoardProcess | None = None
         self._set_clock(clock)
 
     async def _open_link(self) -> None:
@@ -375,12 +346,6 @@ class SimSerialBackend(_SimMixin, SerialBackend):
         except BaseException:
             self._stop_board()
             raise
-
-    async def _close_link(self) -> None:
-        try:
-            await super()._close_link()
-        finally:
-            self._stop_board()
 
 
 _SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process", "plant", "clock"}
