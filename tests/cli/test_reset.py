@@ -2,10 +2,12 @@
 
 The board latches an actuator fault (DRIVER) at its start (the scenario's [faults] plan);
 then: ``reset`` reports it (exit 3, naming ``--clear``), a move is refused, ``reset --clear``
-clears it (exit 0), ``reset`` finds nothing latched (exit 0) and a move runs (exit 0). The
-board samples at 500 Hz and its host-heartbeat watchdog is relaxed to 2 s: this tests the
-reset, not the watchdog, and the move's run must not trip it on a loaded CI machine (the
-board's 50 ms watchdog is tested in tests/sim_devices).
+clears it (exit 0), ``reset`` finds nothing latched (exit 0) and a move runs (exit 0).
+
+The board runs on the host's clock (``sim serve --clock virtual``, the port opened with
+``?clock=virtual``): each command is a new host of the same board, and the run's move
+gives the same samples on a quiet or a loaded machine. Its watchdog is also relaxed to
+2 s and it samples at 500 Hz (the board's 50 ms watchdog is tested in tests/sim_devices).
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def board(tmp_path):
     scenario.write_text(SCENARIO)
     cmd = [sys.executable, "-m", "continuum_wrench", "sim", "serve", "--serial"]
     server = subprocess.Popen(
-        [*cmd, "--scenario", str(scenario), "--seconds", "120"],
+        [*cmd, "--scenario", str(scenario), "--seconds", "300", "--clock", "virtual"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -54,7 +56,7 @@ def board(tmp_path):
     try:
         path = server.stdout.readline().strip()
         assert path.startswith("/dev/pts/"), server.stderr.read()
-        yield f"serial://{path}"
+        yield f"serial://{path}?clock=virtual"
     finally:
         server.terminate()
         server.wait(timeout=10)
@@ -70,7 +72,9 @@ def test_reset_reports_clears_and_a_move_then_runs(board, tmp_path):
 
     r = _cli("run", "--backend", url, "--enable-motion", "--psi-deg", PSI, "--duration", "1")
     assert r.returncode != 0 and "DRIVER" in r.stderr  # refused: the fault is latched
-    assert f"continuum-wrench reset --backend {url}" in r.stderr  # ... naming the command
+    port = url.split("?")[0]
+    assert f"continuum-wrench reset --backend {port}?" in r.stderr  # ... naming the command
+    assert "clock=virtual" in r.stderr
     assert "--clear" in r.stderr and "reset_fault()" not in r.stderr
 
     r = _cli("reset", "--backend", url)  # a refused run cleared nothing

@@ -82,9 +82,12 @@ def test_sim_serve_serial_then_probe_over_the_real_port():
             "serve",
             "--serial",
             "--seconds",
-            "20",
+            "60",
             "--plant",
             "sim_devices_kit:SpringPlant",
+            # the board on the host's clock: the probe's report is tested, not the machine
+            "--clock",
+            "virtual",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -101,9 +104,9 @@ def test_sim_serve_serial_then_probe_over_the_real_port():
                 SCRIPT,
                 "probe",
                 "--backend",
-                f"serial://{path}",
+                f"serial://{path}?clock=virtual",
                 "--seconds",
-                "0.5",
+                "1.0",
                 "--json",
             ],
             capture_output=True,
@@ -113,8 +116,13 @@ def test_sim_serve_serial_then_probe_over_the_real_port():
             check=True,
         )
         r = json.loads(out.stdout)
-        assert r["samples"] > 100 and r["gaps"] == 0 and r["frame_errors"] == 0
+        assert r["samples"] > 20 and r["gaps"] == 0 and r["frame_errors"] == 0
         assert r["device_state"] == "DISABLED"
+        # a second host on the same board: its ticks count from 0 again (a new session)
+        again = subprocess.run(out.args, capture_output=True, text=True, env=env, timeout=30)
+        assert again.returncode == 0, again.stderr
+        r2 = json.loads(again.stdout)
+        assert r2["samples"] > 20 and r2["gaps"] == 0 and r2["frame_errors"] == 0
     finally:
         server.terminate()
         server.wait(timeout=10)

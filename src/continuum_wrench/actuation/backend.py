@@ -68,6 +68,7 @@ from continuum_wrench.errors import (
     BackendError,
     BackendStateError,
     BackendUnavailableError,
+    BadValueError,
     DeviceFaultError,
     DisconnectedError,
     HeartbeatTimeoutError,
@@ -75,6 +76,7 @@ from continuum_wrench.errors import (
 )
 
 __all__ = [
+    "SIM_CLOCKS",
     "Backend",
     "BackendConfig",
     "DeviceStatus",
@@ -85,6 +87,10 @@ __all__ = [
     "SimulatorControl",
     "simulator_of",
 ]
+
+
+#: the clocks a host can run a board on (``Backend.use_clock``; URL key ``clock``)
+SIM_CLOCKS = ("real", "virtual", "paced")
 
 
 @runtime_checkable
@@ -341,6 +347,16 @@ class Backend(abc.ABC):
         assert self.config.rates is not None
         self.lockstep = Lockstep(1.0 / self.config.rates.sample_rate_hz, window, paced)
         self._clock = self.lockstep.clock_ns
+
+    def use_clock(self, clock: str) -> None:
+        """Run on the board's clock (before open): ``real`` (the board keeps its own time;
+        nothing changes), ``virtual`` (the board runs in lockstep, tick by tick as this host
+        reads its samples: a simulated board served on its own, ``sim serve --clock
+        virtual``) or ``paced`` (lockstep, never ahead of the wall clock)."""
+        if clock not in SIM_CLOCKS:
+            raise BadValueError(f"clock must be one of {', '.join(SIM_CLOCKS)}, got {clock!r}")
+        if clock != "real":
+            self._use_lockstep(paced=clock == "paced")
 
     def clock_ns(self) -> int:
         """The host's clock for this link: monotonic ns, or on a virtual clock the time of

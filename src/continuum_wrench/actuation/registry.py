@@ -8,7 +8,9 @@
 ``sim+serial://``                           simulated board behind a pseudo-terminal
 ==========================================  ==============================================
 
-Common query keys: ``segments`` (n, default 3), ``node_offset`` (CAN id offset). The
+Common query keys: ``segments`` (n, default 3), ``node_offset`` (CAN id offset),
+``clock`` (``real``, the default; ``virtual`` or ``paced`` for a simulated board served
+on its own, ``sim serve --serial --clock virtual``: the host grants its ticks). The
 simulated schemes are provided by ``continuum_wrench.sim_backend`` and looked up lazily by
 name (this layer never imports the simulator); extra keyword arguments of
 :func:`open_backend` are passed to their factories. Unknown scheme or missing parts ->
@@ -115,6 +117,18 @@ def _reject_unknown(url: str, q: dict[str, str]) -> None:
         raise BadValueError(f"{url}: unknown URL query key(s) {sorted(q)}")
 
 
+def _on_clock(url: str, backend: Backend, clock: str) -> Backend:
+    """``clock=virtual|paced`` on a hardware URL: the board is a simulated one served on
+    its own (``sim serve --clock virtual``), run in lockstep by this host."""
+    try:
+        backend.use_clock(clock)
+    except BadValueError as exc:
+        raise BadValueError(f"{url}: {exc}") from exc
+    if clock != "real":
+        backend.url = f"{backend.url}{'&' if '?' in backend.url else '?'}clock={clock}"
+    return backend
+
+
 def open_backend(url: str, **options: Any) -> Backend:
     """The backend for ``url`` (not yet opened: ``async with open_backend(url) as b``)."""
     if not isinstance(url, str) or not url:
@@ -141,8 +155,9 @@ def open_backend(url: str, **options: Any) -> Backend:
             "data_bitrate": _int(q, "data_bitrate", 5_000_000),
             "id_offset": _int(q, "node_offset", 0),
         }
+        clock = q.pop("clock", "real").lower()
         _reject_unknown(url, q)
-        return CanBackend(interface, channel, config=config, **kw, **options)
+        return _on_clock(url, CanBackend(interface, channel, config=config, **kw, **options), clock)
     if scheme == "serial":
         from continuum_wrench.actuation.serial_backend import SerialBackend
 
@@ -155,8 +170,9 @@ def open_backend(url: str, **options: Any) -> Backend:
             raise BackendUnavailableError(f"{url}: name the port, e.g. serial:///dev/ttyACM0")
         config = _config(q, options)
         baud = _int(q, "baud", 1_000_000)
+        clock = q.pop("clock", "real").lower()
         _reject_unknown(url, q)
-        return SerialBackend(port, baud=baud, config=config, **options)
+        return _on_clock(url, SerialBackend(port, baud=baud, config=config, **options), clock)
     factory = SCHEMES.get(scheme)
     if factory is None:
         known = ", ".join(sorted({"can", "serial", *SCHEMES}))

@@ -31,6 +31,13 @@ def register(subparsers: Any) -> None:
     s.add_argument(
         "--plant", metavar="MODULE:FACTORY", help="plant factory (default: the robot plant)"
     )
+    s.add_argument(
+        "--clock",
+        choices=("real", "virtual", "paced"),
+        default="real",
+        help="real: the board keeps its own 1 kHz; virtual/paced: it runs tick by tick as "
+        "the host grants them (open the port with ?clock=virtual or ?clock=paced)",
+    )
     s.add_argument("--seconds", type=seconds, default=None, help="stop after this long")
     s.set_defaults(handler=serve)
     p.set_defaults(handler=lambda a: (p.print_help(), 2)[1])
@@ -48,14 +55,20 @@ def serve(args: argparse.Namespace) -> int:
     )
     factory = load_factory(args.plant) if args.plant else None
     model = build_model(args.segments, plant_factory=factory, scenario=scenario, seed=args.seed)
-    emu = SerialDeviceEmulator(model, baud=args.baud)
+    emu = SerialDeviceEmulator(model, baud=args.baud, clock=args.clock)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     emu.start()
     print(emu.path, flush=True)
+    query = f"?baud={args.baud}" + ("" if args.clock == "real" else f"&clock={args.clock}")
+    ticks = (
+        f"{1 / model.config.sample_period_s:g} Hz"
+        if args.clock == "real"
+        else f"{model.config.sample_period_s * 1e3:g} ms ticks as the host grants them"
+    )
     print(
-        f"simulated board: {args.segments} segments, {1 / model.config.sample_period_s:g} Hz, "
-        f"paced at {args.baud} baud; open serial://{emu.path}?baud={args.baud}",
+        f"simulated board: {args.segments} segments, {ticks}, paced at {args.baud} baud; "
+        f"open serial://{emu.path}{query}",
         file=sys.stderr,
         flush=True,
     )

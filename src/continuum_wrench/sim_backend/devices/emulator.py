@@ -20,7 +20,10 @@ Two clocks (``clock``):
   applied in that tick, those after it wait for the next. Tick k's time is
   ``start + k * period`` whatever the wall clock says, so a run gives the same samples on
   a quiet or a busy machine, and runs as fast as both sides can compute. A grant proves
-  the host alive to the board's watchdog, as a heartbeat does.
+  the host alive to the board's watchdog, as a heartbeat does. A host counts its ticks
+  from 0: a grant of tick 0 after others is a new host (a board served on its own,
+  ``sim serve --clock virtual``, outlives each host), and the board counts that host's
+  ticks from its own next tick, with the samples' sequence restarting at 0.
 """
 
 from __future__ import annotations
@@ -203,7 +206,8 @@ class DeviceEmulator(abc.ABC):
         self._start_ns = start
         plan = self.faults
         inbox: deque[Message] = deque()
-        granted = -1  # the highest tick granted (unwrapped)
+        granted = -1  # the highest tick granted (unwrapped, board ticks)
+        host_granted = -1  # the same in the host's count (from 0 for each host)
         k = 0
         while not self._stop.is_set():
             t_ns = start + k * period
@@ -226,9 +230,16 @@ class DeviceEmulator(abc.ABC):
                 self.stats.messages_received += 1
                 if isinstance(msg, SimClock):
                     self.stats.grants += 1
+                    if msg.tick == 0 and host_granted >= 0:
+                        # a new host (module doc): its tick 0 is this board's tick k
+                        host_granted = -1
+                        self.model.restart_sequence()
                     # the tick counts modulo 2**32: take the grant nearest above the last
-                    ahead = (msg.tick - granted) % U32_MODULUS
+                    ahead = (msg.tick - host_granted) % U32_MODULUS
                     if ahead < U32_MODULUS // 2:
+                        if host_granted < 0:
+                            granted = k - 1  # the host's tick 0 is the board's next tick
+                        host_granted += ahead
                         granted += ahead
                     self.model.note_host_alive(t_ns)
                     continue

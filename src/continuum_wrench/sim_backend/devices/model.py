@@ -443,6 +443,11 @@ class DeviceModel:
         lost, so the sequence jumps and the host counts the gap."""
         self.seq = (self.seq + ticks) % SEQ_MODULUS
 
+    def restart_sequence(self) -> None:
+        """Lockstep, a new host: its count of ticks starts at 0, and so do the samples'
+        sequence numbers (the board's time goes on)."""
+        self.seq = 0
+
     def note_host_alive(self, t_ns: int) -> None:
         """Lockstep: a time grant proves the host alive, as a heartbeat does."""
         self._last_host_hb_ns = t_ns
