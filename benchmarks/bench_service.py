@@ -23,10 +23,10 @@ import threading
 import time
 from pathlib import Path
 
-from continuum_wrench._cpu import parse_cpu
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.daq.replay import ReplayOptions, replay
 from continuum_wrench.daq.runner import RunOptions, run_service
+from continuum_wrench.host.cpu import parse_cpu
 
 
 async def _backend_only(url: str, seconds: float, switch_interval_s: float) -> dict:
@@ -49,7 +49,7 @@ async def _backend_only(url: str, seconds: float, switch_interval_s: float) -> d
 
 def _descendant_cpu_s() -> float:
     """CPU seconds used so far by the simulated boards (children of the fork server)."""
-    from continuum_wrench._children import server_pid
+    from continuum_wrench.host.children import server_pid
 
     server = server_pid()
     if server is None:

@@ -1,4 +1,4 @@
-"""The loop's CPU placement (``_cpu``): parsing, validation, pinning and restoring.
+"""The loop's CPU placement (``host.cpu``): parsing, validation, pinning and restoring.
 
 Pinning is checked on real threads and on the real simulated board's child process (its
 threads' affinity read back from the kernel).
@@ -14,18 +14,18 @@ import time
 
 import pytest
 
-from continuum_wrench import _children
-from continuum_wrench._cpu import (
-    _children_of,
+from continuum_wrench.actuation.registry import open_backend
+from continuum_wrench.cli import main
+from continuum_wrench.errors import BadValueError
+from continuum_wrench.host import children
+from continuum_wrench.host.cpu import (
     check_cpu,
+    children_of,
     helper_cpus,
     leave_loop_cpu,
     parse_cpu,
     place_loop,
 )
-from continuum_wrench.actuation.registry import open_backend
-from continuum_wrench.cli import main
-from continuum_wrench.errors import BadValueError
 
 AFFINITY = hasattr(os, "sched_getaffinity")
 ALLOWED = frozenset(os.sched_getaffinity(0)) if AFFINITY else frozenset()
@@ -59,10 +59,10 @@ def test_a_cpu_the_process_may_not_use_is_refused_with_the_allowed_ones():
 
 def _board_threads_affinity() -> dict[int, frozenset[int]]:
     """Affinity of every thread of the fork server and its children (ones exiting skipped)."""
-    server = _children.server_pid()
+    server = children.server_pid()
     assert server is not None
     out = {}
-    for pid in [server, *_children_of(server)]:
+    for pid in [server, *children_of(server)]:
         try:
             tids = os.listdir(f"/proc/{pid}/task")
         except OSError:
@@ -176,11 +176,12 @@ def test_an_explicit_cpu_while_another_run_is_pinned_is_refused_before_opening(t
 
 @needs_two
 def test_a_recording_started_during_the_run_does_not_write_from_the_loop_cpu(tmp_path):
-    from continuum_wrench.logging import McapRecorder
+    from continuum_wrench.daq.rig import Rig, RigOptions
 
+    rig = Rig(RigOptions())  # the rig wires the recorder's on_thread_start hook
     with place_loop("auto") as placement:
         assert placement is not None
-        rec = McapRecorder(tmp_path / "r.mcap")
+        rec = rig.recorder(tmp_path / "r.mcap")
         try:
             writers = [t for t in threading.enumerate() if t.name == "mcap-file"]
             assert writers

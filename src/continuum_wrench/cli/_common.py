@@ -100,9 +100,9 @@ non_negative_int: Callable[[str], int] = number_type(0, integer=True)  # type: i
 
 
 def cpu_arg(text: str) -> str | int | None:
-    """argparse type for ``--cpu``: auto, none or a CPU number (``_cpu.parse_cpu``)."""
-    from continuum_wrench._cpu import parse_cpu
+    """argparse type for ``--cpu``: auto, none or a CPU number (``host.cpu.parse_cpu``)."""
     from continuum_wrench.errors import BadValueError
+    from continuum_wrench.host.cpu import parse_cpu
 
     try:
         return parse_cpu(text)

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -39,7 +38,6 @@ from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
-from continuum_wrench._cpu import CpuPlacement, check_cpu, place_loop
 from continuum_wrench.actuation.backend import (
     Backend,
     BackendConfig,
@@ -54,11 +52,12 @@ from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor
 from continuum_wrench.errors import ConfigError, InputError, OutOfRangeError, SafetyError
+from continuum_wrench.host.cpu import check_cpu, leave_loop_cpu
+from continuum_wrench.host.policy import HostPolicy
 from continuum_wrench.logging import McapRecorder, RecordingInfo, Sink
 
 __all__ = [
     "PACKAGED_SCENARIOS",
-    "HostPolicy",
     "Rig",
     "RigOptions",
     "board_params",
@@ -99,7 +98,7 @@ class RigOptions:
     #: a simulated rig on real time shares this small machine with its board: sample and
     #: board-heartbeat timeouts of this many seconds (None: the backend's defaults)
     sim_stall_tolerance_s: float | None = None
-    #: the loop thread's CPU (``_cpu.place_loop``): "auto", a CPU number, or None
+    #: the loop thread's CPU (``host.cpu.place_loop``): "auto", a CPU number, or None
     loop_cpu: str | int | None = "auto"
     switch_interval_s: float = SWITCH_INTERVAL_S
 
@@ -212,41 +211,6 @@ def board_params(backend: Backend) -> dict[str, Any]:
             "offset_counts": info.offset_counts,
         }
     }
-
-
-class HostPolicy:
-    """The host's settings for a run: the thread switch interval, the cyclic collector,
-    the loop thread's CPU. Entered by :meth:`Rig.host_policy`; restored on exit."""
-
-    def __init__(self, switch_interval_s: float, loop_cpu: str | int | None) -> None:
-        self.switch_interval_s = switch_interval_s
-        self.loop_cpu = loop_cpu
-        self.placement: CpuPlacement | None = None
-        self._stack = contextlib.ExitStack()
-
-    def freeze(self, collect: bool = True) -> None:
-        """What was built so far lives for the whole run: out of the collector's full
-        passes (the first such pass, 10-30 ms on the 2-core VM, had stalled the loop
-        mid-run). ``collect=False`` once the board is sending (no pause then)."""
-        if collect:
-            gc.collect()
-        gc.freeze()
-
-    def place_loop(self) -> int | None:
-        """Put this (the loop's) thread on its CPU; returns the CPU or None."""
-        self.placement = self._stack.enter_context(place_loop(self.loop_cpu))
-        return None if self.placement is None else self.placement.loop_cpu
-
-    def __enter__(self) -> HostPolicy:
-        old = sys.getswitchinterval()
-        sys.setswitchinterval(self.switch_interval_s)
-        self._stack.callback(sys.setswitchinterval, old)
-        self._stack.callback(gc.unfreeze)
-        self.freeze()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stack.close()  # every thread and helper back where it was
 
 
 class Rig:
@@ -412,7 +376,9 @@ class Rig:
             calibration_toml=self.calibration_text,
             run_params=self.run_params(run_params),
         )
-        return McapRecorder(path, metadata=info, attachments=files or None)
+        return McapRecorder(
+            path, metadata=info, attachments=files or None, on_thread_start=leave_loop_cpu
+        )
 
     def service(
         self,

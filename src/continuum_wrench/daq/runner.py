@@ -50,6 +50,7 @@ from continuum_wrench.daq.rig import (
 from continuum_wrench.daq.service import AcquisitionService, tty_status
 from continuum_wrench.daq.supervisor import Supervisor
 from continuum_wrench.errors import InputError, RecordingStoppedError
+from continuum_wrench.host.cpu import leave_loop_cpu
 from continuum_wrench.logging import IdleTimeSink, QueuedSink, Sink
 
 __all__ = [
@@ -95,7 +96,7 @@ class RunOptions:
     signals: bool = True  # install SIGINT/SIGTERM handlers (main thread only)
     supervisor: Supervisor | None = None  # default: Supervisor() (50 ms stale rule)
     switch_interval_s: float = SWITCH_INTERVAL_S  # sys.setswitchinterval during the run
-    #: the loop thread's CPU (``_cpu.place_loop``): "auto" (a CPU of its own when there are
+    #: the loop thread's CPU (``host.cpu.place_loop``): "auto" (a CPU of its own when there are
     #: two or more; the board and view children go to the others), a CPU number, or None
     loop_cpu: str | int | None = "auto"
     #: called with the service once the backend is open (and enabled for --psi-deg), just
@@ -188,9 +189,9 @@ async def _run(o: RunOptions, rig: Rig, policy: Any, psi_rad: np.ndarray | None)
 
             # in a child process: the Rerun SDK holds the interpreter lock for ms per batch
             view = (
-                rerun_view_in_child("save", o.save_view_path)
+                rerun_view_in_child("save", o.save_view_path, on_thread_start=leave_loop_cpu)
                 if o.save_view_path is not None
-                else rerun_view_in_child("serve")
+                else rerun_view_in_child("serve", on_thread_start=leave_loop_cpu)
             )
             if o.view:
                 print(f"Rerun view: open a viewer on {view.url}", file=sys.stderr)
@@ -201,7 +202,15 @@ async def _run(o: RunOptions, rig: Rig, policy: Any, psi_rad: np.ndarray | None)
                 )
             )
         for i, extra in enumerate(o.extra_sinks):
-            sinks.append(QueuedSink(extra, o.queue_size, name=f"extra{i}", on_error=on_sink_error))
+            sinks.append(
+                QueuedSink(
+                    extra,
+                    o.queue_size,
+                    name=f"extra{i}",
+                    on_error=on_sink_error,
+                    on_thread_start=leave_loop_cpu,
+                )
+            )
         # what the set-up built (sinks, codecs, modules imported on the way) lives for the
         # whole run; before the board starts sending
         policy.freeze()

@@ -45,7 +45,6 @@ from mcap.writer import Writer as _McapWriter
 # functions, but hide the chunk flush and the per-schema encoder this recorder needs.
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
-from continuum_wrench._cpu import leave_loop_cpu
 from continuum_wrench.errors import (
     BadRecordError,
     LogFormatError,
@@ -114,7 +113,8 @@ class _BackgroundFile:
     number of bytes still waiting.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, on_thread_start: Callable[[], None] | None = None) -> None:
+        self._on_thread_start = on_thread_start
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._pos = 0
         self.writes = 0
@@ -151,7 +151,8 @@ class _BackgroundFile:
         return len(b)
 
     def _run(self) -> None:
-        leave_loop_cpu()
+        if self._on_thread_start is not None:
+            self._on_thread_start()
         fd = self._fd
         while True:
             with self._cv:
@@ -290,9 +291,15 @@ class _FastMessages:
 class _File:
     """One open MCAP file of a recording."""
 
-    def __init__(self, path: Path, chunk_size: int, compression: CompressionType) -> None:
+    def __init__(
+        self,
+        path: Path,
+        chunk_size: int,
+        compression: CompressionType,
+        on_thread_start: Callable[[], None] | None = None,
+    ) -> None:
         self.path = path
-        self.stream = _BackgroundFile(path)
+        self.stream = _BackgroundFile(path, on_thread_start)
         self.writer = _McapWriter(self.stream, chunk_size=chunk_size, compression=compression)
         self._fast = _FastMessages.attach(self.writer)
         self.schemas: dict[str, int] = {}
@@ -334,6 +341,7 @@ class McapRecorder:
         topics: Iterable[str] | None = None,
         on_error: Callable[[RecordingStoppedError], None] | None = None,
         fast_encode: bool = True,
+        on_thread_start: Callable[[], None] | None = None,
     ) -> None:
         if not 1024 <= chunk_size <= MAX_CHUNK_SIZE:
             raise BadRecordError(f"chunk_size must be in [1 KiB, 256 KiB], got {chunk_size}")
@@ -367,6 +375,7 @@ class McapRecorder:
         )
         self._on_error = on_error
         self._fast_encode = fast_encode
+        self._on_thread_start = on_thread_start
         self._encoders: dict[str, Callable[[Any], bytes]] = {}
         self._counts: Counter[str] = Counter()
         self._skipped: Counter[str] = Counter()
@@ -493,7 +502,7 @@ class McapRecorder:
 
     def _open_next(self) -> None:
         path = self._next_path()
-        f = _File(path, self._chunk_size, self._compression)
+        f = _File(path, self._chunk_size, self._compression, self._on_thread_start)
         self._file = f
         self._paths.append(path)
         f.writer.start(profile="ros2", library=f"continuum-wrench {self._info.software_version}")

@@ -3,7 +3,7 @@
 The Rerun SDK holds the interpreter lock while it builds and sends its columns (measured:
 about 12 ms per quarter-second batch, up to 40 ms), which delays the acquisition loop of
 the same process by as much. ``ChildProcessSink`` runs the inner sink (built in the child
-from ``factory`` and ``kwargs``) in a child of ``continuum_wrench._children``, with its own
+from ``factory`` and ``kwargs``) in a child of ``continuum_wrench.host.children``, with its own
 interpreter. Records are thinned before they cross: only ``topics``, and per topic at most
 one record per ``min_period_s`` (what a display at tens of Hz needs), batched every
 ``batch_s``. ``publish`` never blocks: a batch is pickled in the caller and handed to a
@@ -27,14 +27,13 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from multiprocessing.connection import Connection
 from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
-from continuum_wrench._children import fork_child
-from continuum_wrench._cpu import leave_loop_cpu
 from continuum_wrench.errors import BadRecordError, ChildSinkError, InputError
+from continuum_wrench.host.children import fork_child
 
 __all__ = ["ChildProcessSink"]
 
@@ -56,6 +55,7 @@ class ChildProcessSink:
         batch_s: float = 0.02,
         max_batches: int = 512,
         nice: int = 0,
+        on_thread_start: Callable[[], None] | None = None,
     ) -> None:
         if ":" not in factory:
             raise InputError(f"factory must be 'module:callable', got {factory!r}")
@@ -81,6 +81,7 @@ class ChildProcessSink:
         self._send_error: BaseException | None = None
         self._draining = False  # close() has handed over its last batch
         self._sender: threading.Thread | None = None
+        self._on_thread_start = on_thread_start
         self.child_stats: dict[str, Any] = {}
         mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
@@ -101,7 +102,8 @@ class ChildProcessSink:
 
     def _send_loop(self) -> None:
         """The sender thread: write the pickled batches, in order, until closed."""
-        leave_loop_cpu()
+        if self._on_thread_start is not None:
+            self._on_thread_start()
         outbox = self._outbox
         while True:
             while outbox:

@@ -24,7 +24,7 @@ Entities (the default blueprint lays them out): ``/force/components`` (Fx, Fy, F
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -307,7 +307,7 @@ _SERIES_TOPICS = frozenset(
 
 
 #: The view's child runs at this niceness: a display is best effort, and on a small machine
-#: it shares its CPU with the simulated board (``_cpu``), which must not wait behind it.
+#: it shares its CPU with the simulated board (``host.cpu``), which must not wait behind it.
 VIEW_NICE = 10
 
 
@@ -316,6 +316,7 @@ def rerun_view_in_child(
     path: str | Path | None = None,
     rate_hz: float = 30.0,
     shape_rate_hz: float = 10.0,
+    on_thread_start: Callable[[], None] | None = None,
     **kwargs: Any,
 ) -> Any:
     """A :class:`RerunSink` in a child process (``logging.process_sink``), as the service
@@ -336,6 +337,7 @@ def rerun_view_in_child(
         topics=VIEW_TOPICS,
         min_period_s={**dict.fromkeys(_SERIES_TOPICS, series), "/robot/shape": 1.0 / shape_rate_hz},
         nice=VIEW_NICE,
+        on_thread_start=on_thread_start,
     )
     sink.url = sink.info.get("url")  # type: ignore[attr-defined]
     return sink

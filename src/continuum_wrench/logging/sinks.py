@@ -18,7 +18,6 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
-from continuum_wrench._cpu import leave_loop_cpu
 from continuum_wrench.errors import InputError, RecordingStoppedError
 
 
@@ -151,6 +150,7 @@ class QueuedSink(_BoundedQueue):
         topics: Iterable[str] | None = None,
         drain_period_s: float = 0.005,
         yield_every: int = 16,
+        on_thread_start: Callable[[], None] | None = None,
     ) -> None:
         if not drain_period_s > 0:
             raise InputError(f"drain_period_s must be > 0, got {drain_period_s}")
@@ -164,6 +164,7 @@ class QueuedSink(_BoundedQueue):
         self._dropped_abandoned: Counter[str] = Counter()  # by close() only
         self._in_flight: str | None = None  # topic of the record inside inner.publish
         self._abandoned = False
+        self._on_thread_start = on_thread_start
         self._thread = threading.Thread(target=self._run, name=f"sink-{self.name}", daemon=True)
         self._thread.start()
 
@@ -223,7 +224,8 @@ class QueuedSink(_BoundedQueue):
                 self._dropped_abandoned[topic] += 1
 
     def _run(self) -> None:
-        leave_loop_cpu()
+        if self._on_thread_start is not None:
+            self._on_thread_start()
         items = self._items
         inner = self.inner
         every = self._yield_every

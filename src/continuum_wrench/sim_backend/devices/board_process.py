@@ -15,7 +15,7 @@ shared-memory block the board rewrites after every tick (a sequence lock, no rou
 read), and run-time commands (``set_loads``, fault injection) through a pipe with an
 acknowledgement, so a bad load table raises in the caller.
 
-Boards are children of ``continuum_wrench._children`` (a fork server of our own, not
+Boards are children of ``continuum_wrench.host.children`` (a fork server of our own, not
 ``multiprocessing``: see there why). A board exits when its host goes away (its control
 socket closes), the server when the host process does.
 """
@@ -36,7 +36,6 @@ from typing import Any
 
 import numpy as np
 
-from continuum_wrench._children import fork_child
 from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
 from continuum_wrench.errors import (
     BackendStateError,
@@ -44,6 +43,7 @@ from continuum_wrench.errors import (
     ContinuumWrenchError,
     DisconnectedError,
 )
+from continuum_wrench.host.children import fork_child
 
 __all__ = [
     "TRUTH_KEYS",
@@ -59,7 +59,7 @@ TRUTH_KEYS: tuple[tuple[str, Any], ...] = (
     ("tip_rotation", lambda n: (3, 3)),
     ("tip_position_m", lambda n: (3,)),
 )
-#: the board's entry point in a child of ``continuum_wrench._children``
+#: the board's entry point in a child of ``continuum_wrench.host.children``
 BOARD_ENTRY = f"{__name__}:_board_child"
 START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
@@ -121,7 +121,7 @@ class _TruthWriter:
 
 
 def _board_child(conn: Connection, fds: list[int], spec: Mapping[str, Any]) -> None:
-    """Board entry point (``_children``): build it, report ready, serve until stopped."""
+    """Board entry point (``host.children``): build it, report ready, serve until stopped."""
     _serve(conn, fds[0], fds[1] if len(fds) > 1 else -1, spec)
 
 

@@ -2,7 +2,7 @@
 
 On a machine with two or more usable CPUs, the service pins the thread that runs the loop
 to one CPU and moves the helper processes it started to the others. The helpers are the
-simulated board and the live view: every child of the fork server (``_children``), and the
+simulated board and the live view: every child of the fork server (:mod:`.children`), and the
 server itself, so that later children start there too. The loop then never waits behind
 them for its CPU, and its caches stay warm between samples.
 
@@ -12,17 +12,13 @@ no affinity calls (macOS, Windows), or when the kernel refuses (a restricted con
 an explicit CPU number that cannot be had is an error instead.
 
 The process's other threads (the recorder's file writer, the view's pipe sender) are left
-where the scheduler puts them: moving them to the helper CPUs too measured worse (p99
-665/917/799 us against 688/647/817 us, three interleaved pairs), as one of them holding
-the interpreter lock waited there behind the board. A sink thread started during the run
-takes the loop thread's old affinity (:func:`leave_loop_cpu`); any other thread the loop's
-thread starts inherits its CPU. :meth:`restore` gives every thread of this process, and the
-fork server with its remaining children, the affinity it had before (one started during
-the run: the loop thread's old one).
-
-Measured on the 2-core VM (benchmarks/bench_service.py, 60 s on ``sim://`` with recording
-and view, three interleaved pairs): sample-to-estimate p99 617/619/697 us pinned against
-1063/1055/910 us not pinned.
+where the scheduler puts them. A sink thread started during the run calls its
+``on_thread_start`` hook, which the rig sets to :func:`leave_loop_cpu`: it takes the loop
+thread's old affinity; any other thread the loop's thread starts inherits its CPU.
+:meth:`CpuPlacement.restore` gives every thread of this process, and the fork server with
+its remaining children, the affinity it had before (one started during the run: the loop
+thread's old one). The measured figures behind these choices are in docs/logging.md
+("The loop's CPU and the collector").
 """
 
 from __future__ import annotations
@@ -33,10 +29,12 @@ import threading
 from collections.abc import Iterable, Iterator
 
 from continuum_wrench.errors import BadValueError
+from continuum_wrench.host import children
 
 __all__ = [
     "CpuPlacement",
     "check_cpu",
+    "children_of",
     "helper_cpus",
     "leave_loop_cpu",
     "parse_cpu",
@@ -101,7 +99,7 @@ def _threads(pid: int) -> list[int]:
         return []
 
 
-def _children_of(pid: int) -> list[int]:
+def children_of(pid: int) -> list[int]:
     """Processes whose parent is ``pid`` (scanned from /proc)."""
     out: list[int] = []
     try:
@@ -161,12 +159,10 @@ class CpuPlacement:
 
     def move_helpers(self) -> None:
         """Move the fork server and all its children (every thread) to the helper CPUs."""
-        from continuum_wrench._children import server_pid
-
-        server = server_pid()
+        server = children.server_pid()
         if server is None:
             return
-        for pid in [server, *_children_of(server)]:
+        for pid in [server, *children_of(server)]:
             for tid in _threads(pid):
                 if tid not in self._saved_helpers:
                     mask = _get(tid)
@@ -180,11 +176,9 @@ class CpuPlacement:
         forked during the run: the loop thread's old affinity)."""
         for tid in _threads(os.getpid()):
             _set(tid, self._saved.get(tid, self._loop_mask))
-        from continuum_wrench._children import server_pid
-
-        server = server_pid()
+        server = children.server_pid()
         if server is not None:
-            for pid in [server, *_children_of(server)]:
+            for pid in [server, *children_of(server)]:
                 for tid in _threads(pid):
                     _set(tid, self._saved_helpers.get(tid, self._loop_mask))
 
@@ -206,7 +200,7 @@ def helper_cpus() -> frozenset[int] | None:
 
 
 def place_new_helper(pid: int) -> None:
-    """A helper process started now (``_children``'s fork server): to the helper CPUs
+    """A helper process started now (the fork server of :mod:`.children`): to the helper CPUs
     while a run is pinned; under the placement's lock, so a run that is ending puts it
     back (its restore scans the server) or never moves it."""
     with _lock:
@@ -260,3 +254,6 @@ def place_loop(cpu: str | int | None = "auto") -> Iterator[CpuPlacement | None]:
         with _lock:  # a fork server started meanwhile is placed under the same lock
             _active = None
             placement.restore()
+
+
+children.on_new_server(place_new_helper)  # a pinned run: keep new children off its CPU

@@ -25,14 +25,13 @@ import subprocess
 import sys
 import threading
 import traceback
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
-from continuum_wrench._cpu import place_new_helper
 from continuum_wrench.errors import BackendUnavailableError
 
-__all__ = ["PRELOAD", "fork_child"]
+__all__ = ["MAX_FDS", "MAX_REQUEST_BYTES", "PRELOAD", "fork_child", "on_new_server", "server_pid"]
 
 #: modules the server imports before it forks anything (names, not imports: the server is
 #: infrastructure below every layer; a child imports what it needs either way)
@@ -52,7 +51,7 @@ class _ForkServer:
     def __init__(self) -> None:
         mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         env = dict(os.environ)
-        src = os.path.dirname(os.path.dirname(__file__))
+        src = os.path.dirname(os.path.dirname(os.path.dirname(__file__)))  # .../src
         env["PYTHONPATH"] = os.pathsep.join([src, *sys.path])
         try:
             self.proc = subprocess.Popen(
@@ -99,6 +98,12 @@ class _ForkServer:
 
 _server_lock = threading.Lock()
 _server: _ForkServer | None = None
+_new_server_hooks: list[Callable[[int], None]] = []
+
+
+def on_new_server(hook: Callable[[int], None]) -> None:
+    """Call ``hook(pid)`` each time a fork server starts (``host.cpu`` places it)."""
+    _new_server_hooks.append(hook)
 
 
 def server_pid() -> int | None:
@@ -115,7 +120,8 @@ def fork_child(entry: str, spec: Mapping[str, Any], fds: Sequence[int]) -> int:
     with _server_lock:
         if _server is None or not _server.alive:
             _server = _ForkServer()
-            place_new_helper(_server.proc.pid)  # a pinned run: keep the children off its CPU
+            for hook in _new_server_hooks:
+                hook(_server.proc.pid)
         server = _server
     return server.fork(entry, spec, fds)
 
@@ -166,4 +172,4 @@ if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--serve":
         _serve(int(sys.argv[2]))
     else:
-        sys.exit("usage: python -m continuum_wrench._children --serve FD")
+        sys.exit("usage: python -m continuum_wrench.host.children --serve FD")
