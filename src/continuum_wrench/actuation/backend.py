@@ -129,6 +129,12 @@ LOCKSTEP_SAMPLE_TIMEOUT_S = 30.0
 #: 10 Hz): the host needs it for the board's range and to check a calibration file's board;
 #: a board without it keeps the calibration's (nominal) range, and the check only warns
 DEVICE_INFO_WAIT_S = 0.25
+# ChannelStatus bits as plain ints for the per-sample loop (an IntFlag operation is a
+# Python call each); the values are the flags' own, the wire format is unchanged
+_LOW = int(ChannelStatus.SATURATED_LOW)
+_HIGH = int(ChannelStatus.SATURATED_HIGH)
+_RAIL = int(ChannelStatus.SATURATED_LOW | ChannelStatus.SATURATED_HIGH)  # either bit
+_STUCK = int(ChannelStatus.STUCK)
 
 
 @dataclass(frozen=True)
@@ -877,13 +883,13 @@ class Backend(abc.ABC):
             r = run[i] + 1 if c == last[i] else 0
             run[i] = r
             if c == 0:
-                flags[i] |= 1
+                flags[i] |= _LOW
                 flagged = True
             elif c == ADC_MAX:
-                flags[i] |= 2
+                flags[i] |= _HIGH
                 flagged = True
             if r >= stuck_after:
-                flags[i] |= 4
+                flags[i] |= _STUCK
                 flagged = True
         self._last_counts = raw
         self.stats.samples += 1
@@ -907,8 +913,8 @@ class Backend(abc.ABC):
         saturated: tuple[int, ...] = ()
         stuck: tuple[int, ...] = ()
         if flagged:
-            saturated = tuple(i for i, f in enumerate(flags) if f & 3)
-            stuck = tuple(i for i, f in enumerate(flags) if f & 4 and not f & 3)
+            saturated = tuple(i for i, f in enumerate(flags) if f & _RAIL)
+            stuck = tuple(i for i, f in enumerate(flags) if f & _STUCK and not f & _RAIL)
         sample = Sample(
             now,
             m.seq,

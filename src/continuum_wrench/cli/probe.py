@@ -60,6 +60,7 @@ async def probe(
     import numpy as np
 
     from continuum_wrench.actuation.backend import BackendConfig
+    from continuum_wrench.actuation.messages import ChannelStatus
     from continuum_wrench.actuation.registry import open_backend, url_segments
     from continuum_wrench.actuation.units import Calibration
     from continuum_wrench.errors import BackendError
@@ -98,6 +99,7 @@ async def probe(
     f = np.array(forces) if n else np.zeros((0, backend.n_channels))
     st = np.array(flags) if n else np.zeros((0, backend.n_channels), dtype=np.uint8)
     span = (stamps[-1] - stamps[0]) / 1e9 if n > 1 else 0.0
+    rail = int(ChannelStatus.SATURATED_LOW | ChannelStatus.SATURATED_HIGH)  # either bit
     channels = []
     for k in range(backend.n_channels):
         col, fcol, scol = c[:, k], f[:, k], st[:, k]
@@ -114,8 +116,8 @@ async def probe(
                 "std_n": float(fcol.std()) if n else math.nan,
                 "min_n": float(fcol.min()) if n else math.nan,
                 "max_n": float(fcol.max()) if n else math.nan,
-                "saturated_samples": int(np.count_nonzero(scol & 3)),
-                "stuck": bool(n and scol[-1] & 4),
+                "saturated_samples": int(np.count_nonzero(scol & rail)),
+                "stuck": bool(n and scol[-1] & ChannelStatus.STUCK),
             }
         )
     return {
