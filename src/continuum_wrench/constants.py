@@ -1,5 +1,7 @@
 """Physical constants shared by every layer (SI)."""
 
+__all__ = ["G0", "GRAM_FORCE_N"]
+
 #: Standard gravity [m/s^2]: a gram-force is G0 * 1e-3 N.
 G0 = 9.80665
 

@@ -45,6 +45,46 @@ generic callers can catch them the usual way::
 
 from __future__ import annotations
 
+__all__ = [
+    "AuthenticationError",
+    "BackendError",
+    "BackendStateError",
+    "BackendUnavailableError",
+    "BadRecordError",
+    "BadValueError",
+    "CalibrationMismatchError",
+    "ChecksumError",
+    "ChildSinkError",
+    "CommandError",
+    "ConfigError",
+    "ContinuumWrenchError",
+    "ConvergenceError",
+    "DataFileError",
+    "DependencyMissingError",
+    "DeviceFaultError",
+    "DisconnectedError",
+    "EstimationError",
+    "FramingError",
+    "HeartbeatTimeoutError",
+    "InputError",
+    "KeyFileError",
+    "LinkBudgetError",
+    "LogFormatError",
+    "MissingKeyError",
+    "MotionAbortedError",
+    "NonFiniteError",
+    "OutOfRangeError",
+    "ProtocolError",
+    "RecordingError",
+    "RecordingStoppedError",
+    "SafetyError",
+    "ShapeError",
+    "UnknownKeyError",
+    "UnknownTopicError",
+    "UnreachableError",
+    "require",
+]
+
 
 class ContinuumWrenchError(Exception):
     """Root of every error raised on purpose by continuum_wrench."""

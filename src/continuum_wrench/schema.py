@@ -17,6 +17,17 @@ from typing import Any
 
 from continuum_wrench.errors import BadValueError, ConfigError, MissingKeyError, UnknownKeyError
 
+__all__ = [
+    "boolean",
+    "check_keys",
+    "load_toml",
+    "loads_toml",
+    "number",
+    "show",
+    "string",
+    "vector",
+]
+
 _NUMBER = (int, float)
 
 

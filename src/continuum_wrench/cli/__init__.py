@@ -25,6 +25,16 @@ from continuum_wrench.errors import (
     RecordingStoppedError,
 )
 
+__all__ = [
+    "COMMAND_MODULES",
+    "EXIT_ERROR",
+    "EXIT_FAILED",
+    "EXIT_OK",
+    "RUN_FAILURES",
+    "build_parser",
+    "main",
+]
+
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.index",

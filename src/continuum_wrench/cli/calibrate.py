@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+__all__ = ["register"]
+
 #: prior-std keys of --prior-std and their group (theta_c given in degrees)
 _PRIOR_KEYS = {"kappa": "kappa", "theta_c_deg": "theta_c", "gain": "gain", "offset": "offset"}
 

@@ -18,6 +18,8 @@ from continuum_wrench.cli._common import (
 from continuum_wrench.constants import G0
 from continuum_wrench.errors import InputError
 
+__all__ = ["register"]
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("estimate", help="one wrench estimate (eqs. 16/17), for scripts")

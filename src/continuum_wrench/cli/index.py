@@ -21,6 +21,8 @@ from continuum_wrench.cli._common import (
     psi_rad,
 )
 
+__all__ = ["register"]
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("index", help="performance index chi (eq. 23) and design charts")

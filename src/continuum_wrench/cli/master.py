@@ -19,6 +19,8 @@ from typing import Any
 
 from continuum_wrench.cli._common import non_negative_float, positive_float
 
+__all__ = ["register"]
+
 EPILOG = (
     "example: continuum-wrench master --connect 127.0.0.1:47010 --key teleop.key "
     "--script circle.toml"

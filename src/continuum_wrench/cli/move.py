@@ -24,6 +24,8 @@ from continuum_wrench.cli._common import (
     supervisor_from,
 )
 
+__all__ = ["register"]
+
 EPILOG = "example: continuum-wrench move --backend sim:// --psi-deg 70,-45,60,0,50,150 --speed 5"
 
 

@@ -8,6 +8,8 @@ from typing import Any
 
 from continuum_wrench.cli._common import float_list
 
+__all__ = ["register"]
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser(

@@ -15,6 +15,13 @@ from typing import Any
 
 from continuum_wrench.cli._common import seconds
 
+__all__ = [
+    "load_factory",
+    "main",
+    "probe",
+    "register",
+]
+
 EPILOG = "example: continuum-wrench probe --backend sim+serial:// --seconds 2 --json"
 
 

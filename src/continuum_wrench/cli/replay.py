@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+__all__ = ["register"]
+
 
 def _speed(text: str) -> float | None:
     if text == "max":

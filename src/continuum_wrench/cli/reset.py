@@ -16,6 +16,8 @@ import asyncio
 import json
 from typing import Any
 
+__all__ = ["register"]
+
 EPILOG = "example: continuum-wrench reset --backend serial:///dev/ttyACM0 --clear"
 
 

@@ -15,6 +15,8 @@ from continuum_wrench.cli._common import (
     supervisor_from,
 )
 
+__all__ = ["register"]
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser(

@@ -14,6 +14,8 @@ from typing import Any
 
 from continuum_wrench.cli._common import non_negative_int, number_type, seconds
 
+__all__ = ["register"]
+
 #: argparse types of ``sim serve``: the board's segment count and its line rate
 segments = number_type(1, 16, integer=True, what="segments of the simulated board")
 baud = number_type(300, 100_000_000, integer=True, what="bits per second")

@@ -15,6 +15,8 @@ from continuum_wrench.cli._common import (
     print_json,
 )
 
+__all__ = ["register"]
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("study", help="studies of the estimator against a Cosserat-rod truth")

@@ -28,6 +28,8 @@ from continuum_wrench.cli._common import (
     supervisor_from,
 )
 
+__all__ = ["register"]
+
 EPILOG = (
     "example: continuum-wrench teleop --backend sim:// --key teleop.key --enable "
     "--psi-deg 70,-45,60,0,50,150 --record teleop.mcap"

@@ -21,6 +21,18 @@ from numpy.typing import NDArray
 
 from continuum_wrench.errors import CommandError, InputError
 
+__all__ = [
+    "LINE_CHECK_POINTS",
+    "LINE_TOLERANCE_M",
+    "PEAK_ACCELERATION",
+    "PEAK_VELOCITY",
+    "Trajectory",
+    "bend_vectors",
+    "plan_move",
+    "psi_from_bend_vectors",
+    "quintic",
+]
+
 Array = NDArray[np.float64]
 
 PEAK_VELOCITY = 1.875  # max ds/dtau of the quintic

@@ -18,6 +18,8 @@ from numpy.typing import NDArray
 
 from continuum_wrench.errors import InputError, OutOfRangeError
 
+__all__ = ["CycleEstimate", "Estimator", "estimate_records"]
+
 Array = NDArray[np.float64]
 
 

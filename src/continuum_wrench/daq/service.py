@@ -48,6 +48,19 @@ from continuum_wrench.errors import (
     SafetyError,
 )
 
+__all__ = [
+    "BACKLOG_CYCLES_PER_YIELD",
+    "SINK_BACKLOG_RECORDS",
+    "SINK_KEEP_UP_RECORDS",
+    "SINK_SLICE_S",
+    "AcquisitionService",
+    "RunStats",
+    "Sink",
+    "backbone_names",
+    "configuration_names",
+    "tty_status",
+]
+
 #: time given to each in-loop sink after a cycle: when no sample waits, or, while samples
 #: wait, only to a sink with more than SINK_BACKLOG_RECORDS queued. The recorder needs about
 #: 60 us per 1 kHz cycle, so it keeps up with room to spare; measured on the 2-core VM with

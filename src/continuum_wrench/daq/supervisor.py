@@ -73,6 +73,14 @@ import enum
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+__all__ = [
+    "TARE_LATCHED",
+    "Level",
+    "Supervisor",
+    "SupervisorConfig",
+    "SupervisorEvent",
+]
+
 #: codes whose latch a reset alone does not clear (a re-tare must come first)
 TARE_LATCHED = ("LOAD_CELL_STUCK",)
 

@@ -24,6 +24,13 @@ from continuum_wrench.estimation.kinematics import (
     local_joint_values,
 )
 
+__all__ = [
+    "elastic_energy",
+    "elastic_gradient",
+    "gravity_energy",
+    "gravity_gradient",
+]
+
 
 def elastic_energy(theta: Array, delta: Array, p: Params) -> Array:
     """Sum over segments of eq. (14); shape (...)."""

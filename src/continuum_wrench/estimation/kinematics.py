@@ -17,6 +17,27 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "BETA",
+    "SERIES_EPS",
+    "THETA_0",
+    "Params",
+    "SegmentKinematics",
+    "Stack",
+    "coeff_abc",
+    "coeff_centroid",
+    "cross",
+    "effective_bend",
+    "inverse_effective_bend",
+    "jacobian_q",
+    "jacobian_x",
+    "joint_values",
+    "local_joint_values",
+    "segment_kinematics",
+    "split",
+    "stack_frames",
+]
+
 THETA_0 = np.pi / 2.0
 BETA = 2.0 * np.pi / 3.0
 SERIES_EPS = 1e-2

@@ -26,6 +26,8 @@ from continuum_wrench.estimation import statics as _statics
 from continuum_wrench.estimation._validate import as_array, broadcast_lead
 from continuum_wrench.estimation.kinematics import BETA, THETA_0, Array, Params
 
+__all__ = ["MAX_SEGMENTS", "RobotModel", "Segment"]
+
 #: the most segments a robot file may have: the rig's wire protocol and the acquisition
 #: service (``actuation.backend.BackendConfig``) take 1..16; larger files are refused at load
 MAX_SEGMENTS = 16

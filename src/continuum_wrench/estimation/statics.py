@@ -26,6 +26,17 @@ import numpy as np
 from continuum_wrench.estimation._fast import CONDITION_CAP
 from continuum_wrench.estimation.kinematics import Array
 
+__all__ = [
+    "EstimateResult",
+    "eq22_bounds",
+    "kappa1",
+    "matrix_system",
+    "sensitivity_in_unit",
+    "solve_small",
+    "solve_system",
+    "truncated_pinv",
+]
+
 
 class EstimateResult:
     """Result of :meth:`RobotModel.estimate_wrench` (eqs. 16/17, bound of eq. 22).

@@ -14,6 +14,15 @@ from numpy.typing import NDArray
 from continuum_wrench.errors import InputError
 from continuum_wrench.estimation import RobotModel, Segment
 
+__all__ = [
+    "DesignChart",
+    "IndexMap",
+    "design_chart",
+    "index_map",
+    "single_segment_robot",
+    "variable_index",
+]
+
 Array = NDArray[np.float64]
 
 

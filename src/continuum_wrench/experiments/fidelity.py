@@ -46,6 +46,20 @@ from continuum_wrench.sim_backend.cosserat import CosseratRobot, solve_by_contin
 from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
 from continuum_wrench.sim_backend.plant import Load, truth_robot
 
+__all__ = [
+    "BENCH_CONFIGS_DEG",
+    "BENCH_DIRECTION",
+    "BENCH_LOADS_G",
+    "MODELS",
+    "PAPER",
+    "WELL_CONDITIONED",
+    "FidelityOptions",
+    "report_markdown",
+    "run_bench",
+    "run_grid",
+    "write_study",
+]
+
 #: The paper's reported errors over all components (Experiment I).
 PAPER = {
     "force_mean_g": -0.35,

@@ -8,6 +8,8 @@ import numpy as np
 
 from continuum_wrench.experiments.design import DesignChart, IndexMap
 
+__all__ = ["finite_range", "plot_design_chart", "plot_index_map"]
+
 
 def _pyplot():
     import matplotlib

@@ -54,6 +54,22 @@ from continuum_wrench.errors import (
 from continuum_wrench.logging._cdr_fast import FAST_DECODERS, FAST_ENCODERS
 from continuum_wrench.logging.topics import DISPLAY_TOPICS, TOPICS, TopicSpec, check_record, spec
 
+__all__ = [
+    "CALIBRATION_ATTACHMENT",
+    "CLOSE_TIMEOUT_S",
+    "FORMAT_TAG",
+    "MAX_CHUNK_SIZE",
+    "MAX_WRITE_BACKLOG_BYTES",
+    "METADATA_NAME",
+    "ROBOT_CONFIG_ATTACHMENT",
+    "McapRecorder",
+    "RawMessage",
+    "Recording",
+    "RecordingInfo",
+    "open_recording",
+    "recording_files",
+]
+
 #: Name of the MCAP metadata record this package writes.
 METADATA_NAME = "continuum_wrench"
 #: Format tag in that metadata record (bump when the topic table changes incompatibly).

@@ -21,6 +21,8 @@ from mcap.writer import Writer as _McapWriter
 from continuum_wrench.errors import LogFormatError, RecordingError
 from continuum_wrench.logging.mcap_io import open_recording
 
+__all__ = ["RecoverReport", "recover"]
+
 
 @dataclass(frozen=True)
 class RecoverReport:

@@ -32,6 +32,17 @@ import numpy as np
 
 from continuum_wrench.errors import BadRecordError, InputError, require
 
+__all__ = [
+    "DEFAULT_URL",
+    "G0_M_S2",
+    "N_TO_G",
+    "VIEW_NICE",
+    "VIEW_TOPICS",
+    "RerunSink",
+    "default_blueprint",
+    "rerun_view_in_child",
+]
+
 #: Standard gravity, to show forces in grams-force as a bench user reads a weight.
 G0_M_S2 = 9.80665
 N_TO_G = 1000.0 / G0_M_S2

@@ -20,6 +20,15 @@ from typing import Any, Protocol, runtime_checkable
 
 from continuum_wrench.errors import InputError, RecordingStoppedError
 
+__all__ = [
+    "YIELD_S",
+    "ErrorCallback",
+    "FanOut",
+    "IdleTimeSink",
+    "QueuedSink",
+    "Sink",
+]
+
 
 @runtime_checkable
 class Sink(Protocol):

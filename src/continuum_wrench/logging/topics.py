@@ -18,6 +18,25 @@ from typing import Any
 
 from continuum_wrench.errors import BadRecordError, UnknownTopicError
 
+__all__ = [
+    "CYCLE_TIMING_MSGDEF",
+    "DISPLAY_TOPICS",
+    "ESTIMATE_QUALITY_MSGDEF",
+    "JOINT_STATE_MSGDEF",
+    "LOADCELL_RAW_MSGDEF",
+    "LOG_LEVELS",
+    "LOG_MSGDEF",
+    "POSE_STAMPED_MSGDEF",
+    "REPLAY_TOPICS",
+    "TELEOP_COUNTERS",
+    "TELEOP_STATUS_MSGDEF",
+    "TOPICS",
+    "WRENCH_STAMPED_MSGDEF",
+    "TopicSpec",
+    "check_record",
+    "spec",
+]
+
 _SEP = "=" * 80
 
 _TIME = """MSG: builtin_interfaces/Time

@@ -4,3 +4,5 @@ within one) and a pseudo-terminal, scenarios and fault injection; the board runs
 process by default (``devices.board_process``). ``sim://`` and ``sim+serial://`` backend
 URLs resolve to :mod:`continuum_wrench.sim_backend.devices.backends`.
 """
+
+__all__: list[str] = []  # import from the submodules (each has its ``__all__``)

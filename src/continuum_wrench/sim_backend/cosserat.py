@@ -57,6 +57,15 @@ from numpy.typing import NDArray
 from continuum_wrench.errors import ConvergenceError, InputError, NonFiniteError, ShapeError
 from continuum_wrench.estimation import RobotModel
 
+__all__ = [
+    "BETA",
+    "MAX_BISECTIONS",
+    "CosseratRobot",
+    "Equilibrium",
+    "pause_between_integrations",
+    "solve_by_continuation",
+]
+
 Array = NDArray[np.float64]
 
 #: An external tip wrench (6,) in {b1}, fixed or as a function of the tip pose (R, p).

@@ -63,6 +63,8 @@ from continuum_wrench.sim_backend.plant import (
     scenario_truth_robot,
 )
 
+__all__ = ["CosseratPlant", "cosserat_options", "cosserat_plant_from_scenario"]
+
 #: the background solver sleeps this long before each integration (about 0.5-1 ms of
 #: work) so that the board's sample thread gets the GIL
 _YIELD_S = 2e-4

@@ -77,6 +77,19 @@ from continuum_wrench.estimation import RobotModel
 if TYPE_CHECKING:
     from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
 
+__all__ = [
+    "Load",
+    "RobotPlant",
+    "backbone_friction",
+    "check_plant_scenario",
+    "default_plant",
+    "plant_from_scenario",
+    "plant_timing_and_friction",
+    "scenario_loads",
+    "scenario_truth_robot",
+    "truth_robot",
+]
+
 _PLANT_KEYS = (
     "robot",
     "corrected",
