@@ -7,7 +7,9 @@ and every name in every ``__all__`` exists.
 
 from __future__ import annotations
 
+import ast
 import importlib
+import importlib.util
 import pkgutil
 import subprocess
 import sys
@@ -18,6 +20,14 @@ import pytest
 import continuum_wrench
 
 SRC = Path(continuum_wrench.__file__).resolve().parent
+TESTS = Path(__file__).resolve().parent
+
+#: private modules that tests still reach into, each owned by another part of issue 16:
+#: the math kernels (estimation._fast) and the topic table (logging._cdr_fast)
+PRIVATE_IMPORTS_LEFT = {
+    ("continuum_wrench.estimation", "_fast"),
+    ("continuum_wrench.logging._cdr_fast", "FAST_ENCODERS"),
+}
 
 TOP_LEVEL = {
     "Backend",
@@ -181,6 +191,38 @@ def test_the_top_level_names_are_the_defining_modules_objects():
     assert set(continuum_wrench.__all__) <= set(dir(continuum_wrench))
     with pytest.raises(AttributeError, match="no_such_name"):
         continuum_wrench.no_such_name  # noqa: B018
+
+
+def _test_imports() -> set[tuple[str, str]]:
+    """(module, name) of every ``from continuum_wrench... import name`` in the tests."""
+    out: set[tuple[str, str]] = set()
+    for path in TESTS.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if (
+                isinstance(node, ast.ImportFrom)
+                and node.level == 0
+                and node.module is not None
+                and node.module.split(".")[0] == "continuum_wrench"
+            ):
+                out.update((node.module, a.name) for a in node.names)
+    return out
+
+
+def test_tests_import_only_public_names():
+    imports = _test_imports()
+    assert len(imports) > 100  # the scan found the tests
+    private = []
+    for module, name in sorted(imports - PRIVATE_IMPORTS_LEFT):
+        mod = importlib.import_module(module)
+        if name in getattr(mod, "__all__", ()):
+            continue
+        sub = f"{module}.{name}"
+        is_package = hasattr(mod, "__path__")
+        if is_package and not name.startswith("_") and importlib.util.find_spec(sub) is not None:
+            continue  # a public submodule
+        private.append(sub)
+    assert private == []
+    assert PRIVATE_IMPORTS_LEFT <= imports  # an entry no longer needed is taken out
 
 
 def test_importing_the_package_imports_none_of_its_modules():

@@ -16,12 +16,12 @@ from continuum_wrench.estimation.ik import IKResult, probe_pose
 from continuum_wrench.experiments.palpation import (
     DEFAULT_SCAN_TOML,
     PointResult,
-    _within,
     detect,
     min_clearance_m,
     parse_scan_plan,
     plan_scan,
     sweep_clearance,
+    within_tolerances,
 )
 
 MODEL = RobotModel.reference()
@@ -44,13 +44,14 @@ def _ik(pos_mm: float, axis_deg: float, converged: bool = False) -> IKResult:
 
 def test_reachable_within_the_task_tolerances():
     plan = _plan("points_m = [[0.0, -0.008]]")
-    assert _within(plan, _ik(0.061, 0.5))  # the "unreachable" point: 0.061 mm left
-    assert _within(plan, _ik(0.099, 2.9))
-    assert not _within(plan, _ik(0.2, 0.1))
-    assert not _within(plan, _ik(0.01, 4.0))
-    assert _within(plan, _ik(5.0, 10.0, converged=True))
+    # the "unreachable" point: 0.061 mm left
+    assert within_tolerances(plan, _ik(0.061, 0.5))
+    assert within_tolerances(plan, _ik(0.099, 2.9))
+    assert not within_tolerances(plan, _ik(0.2, 0.1))
+    assert not within_tolerances(plan, _ik(0.01, 4.0))
+    assert within_tolerances(plan, _ik(5.0, 10.0, converged=True))
     tight = _plan("points_m = [[0.0, -0.008]]\nposition_tolerance_m = 0.00005")
-    assert not _within(tight, _ik(0.061, 0.5))
+    assert not within_tolerances(tight, _ik(0.061, 0.5))
 
 
 def test_approach_line_follows_the_normal():

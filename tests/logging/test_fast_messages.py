@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from continuum_wrench.logging.mcap_io import _FastMessages
+from continuum_wrench.logging.mcap_io import FastMessages
 
 messages = st.lists(
     st.tuples(
@@ -28,7 +28,7 @@ def _write(msgs, fast: bool, chunk_size: int) -> bytes:
     w.start(profile="ros2", library="test")
     sid = w.register_schema("s", "ros2msg", b"int32 a")
     cids = [w.register_channel(f"/t{i}", "cdr", sid) for i in range(2)]
-    helper = _FastMessages.attach(w)
+    helper = FastMessages.attach(w)
     assert helper is not None  # the installed mcap is the one this path knows
     for ch, t, data, seq in msgs:
         if fast:

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from continuum_wrench.constants import GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, ConvergenceError, UnknownKeyError
 from continuum_wrench.estimation import RobotModel
 from continuum_wrench.sim_backend.cosserat import CosseratRobot
 from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
 from continuum_wrench.sim_backend.plant import (
-    GRAM_FORCE_N,
     Load,
     RobotPlant,
     backbone_friction,

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from continuum_wrench.constants import GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, UnknownKeyError
 from continuum_wrench.estimation import RobotModel
 from continuum_wrench.sim_backend.plant import (
-    GRAM_FORCE_N,
     Load,
     RobotPlant,
     default_plant,

@@ -19,7 +19,7 @@ from types import MappingProxyType
 
 from continuum_wrench.errors import BackendStateError
 
-__all__ = ["TRANSITIONS", "Event", "LifecycleState", "next_state"]
+__all__ = ["TRANSITIONS", "Event", "LifecycleState", "allowed_events", "next_state"]
 
 
 class LifecycleState(enum.Enum):

@@ -34,7 +34,16 @@ from typing import Any
 
 import can
 
-__all__ = ["INTERFACE", "SocketPairBus", "socket_pair"]
+__all__ = [
+    "CANFD_FRAME",
+    "CAN_FRAME",
+    "FD_LENGTHS",
+    "INTERFACE",
+    "SocketPairBus",
+    "decode_frame",
+    "encode_frame",
+    "socket_pair",
+]
 
 #: python-can interface name (the ``can.interface`` entry point in pyproject.toml)
 INTERFACE = "socketpair"

@@ -143,11 +143,19 @@ __all__ = [
     "DEFAULT_SCAN_TOML",
     "PalpationOptions",
     "PalpationPlan",
+    "PointPlan",
+    "PointResult",
     "PressController",
+    "detect",
     "load_scan_plan",
+    "min_clearance_m",
+    "parse_scan_plan",
     "plan_scan",
+    "point_result",
     "run_palpation",
     "run_palpation_sync",
+    "sweep_clearance",
+    "within_tolerances",
 ]
 
 DEFAULT_SCAN_TOML = """\
@@ -507,7 +515,7 @@ def _ik_once(
     )  # fmt: skip
 
 
-def _within(plan: PalpationPlan, r: IKResult) -> bool:
+def within_tolerances(plan: PalpationPlan, r: IKResult) -> bool:
     """Reachable for the task: converged, or left within the plan's tolerances."""
     return r.converged or (
         r.position_error_m <= plan.position_tolerance_m
@@ -523,7 +531,7 @@ def _ik(
     seeds: Sequence[np.ndarray],
 ) -> tuple[IKResult, bool]:
     """IK from each seed in turn until one meets the task; the best result and whether it
-    does (``_within``)."""
+    does (:func:`within_tolerances`)."""
     best: IKResult | None = None
     tried: list[np.ndarray] = []
     for seed in seeds:
@@ -531,7 +539,7 @@ def _ik(
             continue
         tried.append(seed)
         r = _ik_once(model, plan, tip, axis, seed)
-        if _within(plan, r):
+        if within_tolerances(plan, r):
             return r, True
         if best is None or (
             r.position_error_m + 0.05 * r.axis_error_rad

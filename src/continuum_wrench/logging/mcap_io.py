@@ -62,6 +62,7 @@ __all__ = [
     "MAX_WRITE_BACKLOG_BYTES",
     "METADATA_NAME",
     "ROBOT_CONFIG_ATTACHMENT",
+    "FastMessages",
     "McapRecorder",
     "RawMessage",
     "Recording",
@@ -244,7 +245,7 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, se
 _MESSAGE_OPCODE = 0x05
 
 
-class _FastMessages:
+class FastMessages:
     """Appends Message records to the writer's open chunk without building records.
 
     mcap's ``Writer.add_message`` builds a ``Message`` object and writes it field by field
@@ -262,7 +263,7 @@ class _FastMessages:
         self.finalize = finalize
 
     @staticmethod
-    def attach(writer: Any) -> _FastMessages | None:
+    def attach(writer: Any) -> FastMessages | None:
         stats = getattr(writer, "_Writer__statistics", None)
         chunk = getattr(writer, "_Writer__chunk_builder", None)
         finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
@@ -275,7 +276,7 @@ class _FastMessages:
             and isinstance(getattr(rw, "_buffer", None), io.BytesIO)
             and callable(finalize)
         )
-        return _FastMessages(writer, stats, chunk, finalize) if needed else None
+        return FastMessages(writer, stats, chunk, finalize) if needed else None
 
     def add(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
         st, cb = self.stats, self.chunk
@@ -317,7 +318,7 @@ class _File:
         self.path = path
         self.stream = _BackgroundFile(path, on_thread_start)
         self.writer = _McapWriter(self.stream, chunk_size=chunk_size, compression=compression)
-        self._fast = _FastMessages.attach(self.writer)
+        self._fast = FastMessages.attach(self.writer)
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.first_stamp_ns: int | None = None

@@ -22,6 +22,7 @@ __all__ = [
     "bend_floor",
     "dls",
     "jacobian_u",
+    "matrix_to_quat",
     "quat_to_matrix",
     "rotation_exp",
     "rotation_log",
