@@ -20,7 +20,7 @@ from continuum_wrench.actuation.messages import Message
 from continuum_wrench.actuation.serial_codec import SerialCodec, SerialDeframer
 from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
 
-__all__ = ["SerialBackend"]
+__all__ = ["WRITE_TIMEOUT_S", "SerialBackend"]
 
 #: most reads of the port when the send side found it gone (each takes all that waits)
 DRAIN_MAX_READS = 64

@@ -25,6 +25,18 @@ import numpy as np
 
 from continuum_wrench.estimation.kinematics import Array
 
+__all__ = [
+    "CONDITION_CAP",
+    "EstimateResult",
+    "eq22_bounds",
+    "kappa1",
+    "matrix_system",
+    "sensitivity_in_unit",
+    "solve_small",
+    "solve_system",
+    "truncated_pinv",
+]
+
 #: Condition numbers are capped here so that an exactly singular case stays finite.
 CONDITION_CAP = 1e16
 

@@ -9,6 +9,8 @@ import numpy as np
 
 from continuum_wrench.experiments.design import DesignChart, IndexMap
 
+__all__ = ["finite_range", "plot_design_chart", "plot_index_map"]
+
 
 def pyplot() -> Any:
     """``matplotlib.pyplot`` on the headless Agg backend (imported on first use: the

@@ -45,7 +45,6 @@ from mcap.writer import Writer as _McapWriter
 # functions, but hide the chunk flush and the per-schema encoder this recorder needs.
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
-from continuum_wrench._cpu import leave_loop_cpu
 from continuum_wrench.errors import (
     BadRecordError,
     LogFormatError,
@@ -54,6 +53,23 @@ from continuum_wrench.errors import (
 )
 from continuum_wrench.logging._cdr_fast import FAST_DECODERS, FAST_ENCODERS
 from continuum_wrench.logging.topics import DISPLAY_TOPICS, TOPICS, TopicSpec, check_record, spec
+
+__all__ = [
+    "CALIBRATION_ATTACHMENT",
+    "CLOSE_TIMEOUT_S",
+    "FORMAT_TAG",
+    "MAX_CHUNK_SIZE",
+    "MAX_WRITE_BACKLOG_BYTES",
+    "METADATA_NAME",
+    "ROBOT_CONFIG_ATTACHMENT",
+    "FastMessages",
+    "McapRecorder",
+    "RawMessage",
+    "Recording",
+    "RecordingInfo",
+    "open_recording",
+    "recording_files",
+]
 
 #: Name of the MCAP metadata record this package writes.
 METADATA_NAME = "continuum_wrench"
@@ -114,7 +130,8 @@ class _BackgroundFile:
     number of bytes still waiting.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, on_thread_start: Callable[[], None] | None = None) -> None:
+        self._on_thread_start = on_thread_start
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._pos = 0
         self.writes = 0
@@ -151,7 +168,8 @@ class _BackgroundFile:
         return len(b)
 
     def _run(self) -> None:
-        leave_loop_cpu()
+        if self._on_thread_start is not None:
+            self._on_thread_start()
         fd = self._fd
         while True:
             with self._cv:
@@ -227,7 +245,7 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, se
 _MESSAGE_OPCODE = 0x05
 
 
-class _FastMessages:
+class FastMessages:
     """Appends Message records to the writer's open chunk without building records.
 
     mcap's ``Writer.add_message`` builds a ``Message`` object and writes it field by field
@@ -245,7 +263,7 @@ class _FastMessages:
         self.finalize = finalize
 
     @staticmethod
-    def attach(writer: Any) -> _FastMessages | None:
+    def attach(writer: Any) -> FastMessages | None:
         stats = getattr(writer, "_Writer__statistics", None)
         chunk = getattr(writer, "_Writer__chunk_builder", None)
         finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
@@ -258,7 +276,7 @@ class _FastMessages:
             and isinstance(getattr(rw, "_buffer", None), io.BytesIO)
             and callable(finalize)
         )
-        return _FastMessages(writer, stats, chunk, finalize) if needed else None
+        return FastMessages(writer, stats, chunk, finalize) if needed else None
 
     def add(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
         st, cb = self.stats, self.chunk
@@ -290,11 +308,17 @@ class _FastMessages:
 class _File:
     """One open MCAP file of a recording."""
 
-    def __init__(self, path: Path, chunk_size: int, compression: CompressionType) -> None:
+    def __init__(
+        self,
+        path: Path,
+        chunk_size: int,
+        compression: CompressionType,
+        on_thread_start: Callable[[], None] | None = None,
+    ) -> None:
         self.path = path
-        self.stream = _BackgroundFile(path)
+        self.stream = _BackgroundFile(path, on_thread_start)
         self.writer = _McapWriter(self.stream, chunk_size=chunk_size, compression=compression)
-        self._fast = _FastMessages.attach(self.writer)
+        self._fast = FastMessages.attach(self.writer)
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.first_stamp_ns: int | None = None
@@ -334,6 +358,7 @@ class McapRecorder:
         topics: Iterable[str] | None = None,
         on_error: Callable[[RecordingStoppedError], None] | None = None,
         fast_encode: bool = True,
+        on_thread_start: Callable[[], None] | None = None,
     ) -> None:
         if not 1024 <= chunk_size <= MAX_CHUNK_SIZE:
             raise BadRecordError(f"chunk_size must be in [1 KiB, 256 KiB], got {chunk_size}")
@@ -367,6 +392,7 @@ class McapRecorder:
         )
         self._on_error = on_error
         self._fast_encode = fast_encode
+        self._on_thread_start = on_thread_start
         self._encoders: dict[str, Callable[[Any], bytes]] = {}
         self._counts: Counter[str] = Counter()
         self._skipped: Counter[str] = Counter()
@@ -493,7 +519,7 @@ class McapRecorder:
 
     def _open_next(self) -> None:
         path = self._next_path()
-        f = _File(path, self._chunk_size, self._compression)
+        f = _File(path, self._chunk_size, self._compression, self._on_thread_start)
         self._file = f
         self._paths.append(path)
         f.writer.start(profile="ros2", library=f"continuum-wrench {self._info.software_version}")

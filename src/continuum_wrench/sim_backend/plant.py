@@ -76,6 +76,22 @@ from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
 from continuum_wrench.sim_backend.load_window import TIME_KEYS, TimedLoad, time_window
 
+__all__ = [
+    "SHARED_PLANT_KEYS",
+    "Load",
+    "RobotPlant",
+    "arc_options",
+    "backbone_friction",
+    "loads_wrench",
+    "plant_table",
+    "plant_timing_and_friction",
+    "run_time_loads",
+    "scenario_loads",
+    "scenario_truth_robot",
+    "starting_at",
+    "truth_robot",
+]
+
 #: the ``[plant]`` keys every truth plant reads (:func:`scenario_truth_robot`,
 #: :func:`plant_timing_and_friction`); each plant adds its own
 SHARED_PLANT_KEYS = (
