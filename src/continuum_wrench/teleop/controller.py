@@ -56,7 +56,7 @@ from continuum_wrench.teleop.kinematics import (
     rotation_exp,
     rotation_log,
 )
-from continuum_wrench.teleop.link import DROP_CATEGORIES, FeedbackSend, LinkReceiver
+from continuum_wrench.teleop.link import DROP_CATEGORIES, FeedbackSend, LinkReceiver, Received
 from continuum_wrench.teleop.protocol import (
     FLAG_COUPLED,
     FLAG_FAULT,
@@ -210,7 +210,7 @@ class TeleopController:
 
     # ------------------------------------------------------------------ the cycle
     def step(self, inp: ControlInput) -> ControlOutput:
-        """One control cycle (module doc)."""
+        """One control cycle (module doc): link, safety, state machine, motion, feedback."""
         now = inp.now_ns
         self.last_stamp_ns = inp.stamp_ns
         self._cycles += 1
@@ -218,6 +218,35 @@ class TeleopController:
         self._last_now = now
         events: list[tuple[str, str, str]] = []
         records: list[tuple[str, dict[str, Any]]] = []
+        link_now, link_lost, latest, fresh = self._link_cycle(now, events)
+        deadman, prev, replaced = self._deadman_edge(latest)
+        fault_out, fault = self._safety(inp)
+        old = self._transition(inp, fault, link_lost or replaced, fresh, deadman, prev, events)
+        self._note_restart(inp)
+        coupled = (
+            self.state is State.ENGAGED
+            and latest is not None
+            and latest.cmd.deadman
+            and not latest.cmd.clutch
+        )
+        if old is State.ARMED and self.state is State.ENGAGED:
+            events.append(self._tare(coupled))
+        setpoints = self._motion_update(inp, dt, coupled, latest, events, records)
+        self._feedback_records(inp, coupled, dt, latest, link_now, deadman, old, records)
+        motion_active = coupled and self.cfg.feedback.hold_on_invalid_estimate
+        return ControlOutput(
+            setpoints_m=setpoints,
+            motion_active=motion_active,
+            events=events,
+            fault=fault_out,
+            records=records,
+        )
+
+    def _link_cycle(
+        self, now: int, events: list[tuple[str, str, str]]
+    ) -> tuple[int, bool, Received | None, bool]:
+        """Step 1 (link): end a session silent for ``link_timeout_s``, collect the link's
+        notices; (link clock now, link lost, newest command, command fresh)."""
         rx = self.receiver
         link_now = now if self.link_clock_ns is None else self.link_clock_ns()
         link_lost = False
@@ -227,35 +256,53 @@ class TeleopController:
         events.extend(rx.poll(link_now))
         latest = rx.latest
         fresh = latest is not None and link_now - latest.recv_ns <= self._timeout_ns
-        deadman = prev = False
-        if latest is not None:
-            cmd = latest.cmd
-            if cmd.session != self._session:
-                if self._session is not None:
-                    link_lost = True  # a replaced session re-arms like a lost link
-                self._session, self._cmd_seq, self._deadman_last = cmd.session, None, True
-            deadman = cmd.deadman
-            if cmd.seq != self._cmd_seq:
-                prev, self._deadman_last, self._cmd_seq = self._deadman_last, deadman, cmd.seq
-            else:
-                prev = deadman
-        # safety: hard force limit, service hold, then the table
-        self._hard_run = hard_limit_run(
-            self._hard_run, inp.forces_n, self.cfg.safety.force_hard_limit_n
-        )
-        fault_out = None
-        fault = False
+        return link_now, link_lost, latest, fresh
+
+    def _deadman_edge(self, latest: Received | None) -> tuple[bool, bool, bool]:
+        """The deadman now and at the previous command, and whether the session was
+        replaced (re-arms like a lost link); a repeated command keeps the edge closed."""
+        if latest is None:
+            return False, False, False
+        cmd = latest.cmd
+        replaced = False
+        if cmd.session != self._session:
+            replaced = self._session is not None
+            self._session, self._cmd_seq, self._deadman_last = cmd.session, None, True
+        deadman = cmd.deadman
+        if cmd.seq != self._cmd_seq:
+            prev, self._deadman_last, self._cmd_seq = self._deadman_last, deadman, cmd.seq
+        else:
+            prev = deadman
+        return deadman, prev, replaced
+
+    def _safety(self, inp: ControlInput) -> tuple[tuple[str, str] | None, bool]:
+        """Step 2 (safety): the backbone force hard limit, then the service hold;
+        (fault to report to the service, fault event this cycle)."""
+        hard = self.cfg.safety.force_hard_limit_n
+        self._hard_run = hard_limit_run(self._hard_run, inp.forces_n, hard)
         if self._hard_run >= self.cfg.safety.hard_limit_samples and self.state is not State.FAULT:
-            over = np.flatnonzero(~(np.abs(inp.forces_n) <= self.cfg.safety.force_hard_limit_n))
+            over = np.flatnonzero(~(np.abs(inp.forces_n) <= hard))
             self.fault_reason = (
-                f"backbone force above the hard limit {self.cfg.safety.force_hard_limit_n:g} N "
+                f"backbone force above the hard limit {hard:g} N "
                 f"for {self._hard_run} samples (backbones {over.tolist()})"
             )
-            fault_out = ("TELEOP_FORCE_HARD_LIMIT", self.fault_reason)
-            fault = True
-        elif inp.holding and self.state is not State.FAULT:
+            return ("TELEOP_FORCE_HARD_LIMIT", self.fault_reason), True
+        if inp.holding and self.state is not State.FAULT:
             self.fault_reason = "the service holds motion"
-            fault = True
+            return None, True
+        return None, False
+
+    def _transition(
+        self,
+        inp: ControlInput,
+        fault: bool,
+        link_lost: bool,
+        fresh: bool,
+        deadman: bool,
+        prev: bool,
+        events: list[tuple[str, str, str]],
+    ) -> State:
+        """The cycle's events through the transition table; the state before them."""
         evs = cycle_events(
             fault=fault,
             enabled=self.local_enable and inp.enabled and not inp.holding,
@@ -272,10 +319,13 @@ class TeleopController:
             events.append(self._transition_event(old, self.state, evs))
             if self.state is State.DISABLED and old is State.FAULT:
                 self._hard_run = 0
-        # motion: (re)start from the measured positions whenever the controller did not
-        # command the last sample (a planned move ran, motion was disabled) or is at rest
-        # without commanding (DISABLED, ARMED); done at the next motion update (an idle
-        # cycle only notes it: re-deriving the pose every cycle cost the loop ~100 us)
+        return old
+
+    def _note_restart(self, inp: ControlInput) -> None:
+        """(Re)start from the measured positions whenever the controller did not command
+        the last sample (a planned move ran, motion was disabled) or is at rest without
+        commanding (DISABLED, ARMED); done at the next motion update (an idle cycle only
+        notes it: re-deriving the pose every cycle cost the loop ~100 us)."""
         if (
             not inp.enabled
             or inp.holding
@@ -284,66 +334,90 @@ class TeleopController:
         ):
             self._init = False
         self._last_seq = inp.seq
-        coupled = (
-            self.state is State.ENGAGED
-            and latest is not None
-            and latest.cmd.deadman
-            and not latest.cmd.clutch
-        )
-        if old is State.ARMED and self.state is State.ENGAGED:
-            events.append(self._tare(coupled))
-        setpoints = None
+
+    def _motion_update(
+        self,
+        inp: ControlInput,
+        dt: float,
+        coupled: bool,
+        latest: Received | None,
+        events: list[tuple[str, str, str]],
+        records: list[tuple[str, dict[str, Any]]],
+    ) -> np.ndarray | None:
+        """Step 3 at the control rate (or at a coupling change): the setpoints, or None;
+        the target and tip records while ENGAGED or HOLD."""
+        now = inp.now_ns
         period = self._ctl_period_ns
-        if (
+        if not (
             period == 0
             or self._last_motion_ns is None
             or now - self._last_motion_ns >= 0.9 * period
             or coupled != self._coupled
         ):
-            mdt = dt
-            if period and self._last_motion_ns is not None:
-                mdt = min(max((now - self._last_motion_ns) * 1e-9, 1e-6), 0.05)
-            self._last_motion_ns = now
-            if self.state in _IDLE and not coupled and (not self._init or not np.any(self._v)):
-                # at rest and not commanding: no pose, no step (the board keeps its last
-                # setpoint; the start is re-derived when motion resumes); only a refusal
-                # episode still open is closed
-                self._init = False
-                self._coupled = False
-                self._episodes({}, events)
-            else:
-                if not self._init:
-                    self._initialise(inp)
-                psi_c = self._psi(self._u)
-                psi_e = bend_floor(psi_c, math.radians(self.cfg.motion.min_bend_deg))
-                rc, pc, jac = self.kin.pose_and_jacobian(psi_e, jacobian=coupled)
-                if not np.array_equal(psi_e, psi_c):
-                    rc, pc, _ = self.kin.pose_and_jacobian(psi_c, jacobian=False)
-                if coupled:
-                    assert latest is not None
-                    self._update_target(latest.cmd, pc, rc, mdt)
-                self._coupled = coupled
-                setpoints = self._motion(inp, coupled, pc, rc, psi_e, jac, mdt, events)
-            if setpoints is not None and latest is not None:
-                self.setpoint_command_recv_ns = latest.recv_ns
-            if self.state in (State.ENGAGED, State.HOLD):
-                rm, pm, _ = self.kin.pose_and_jacobian(inp.estimate.psi, jacobian=False)
-                records.append(("/teleop/target", _pose(self._target_p, self._target_r)))
-                records.append(("/teleop/tip", _pose(pm, rm)))
-        # force feedback
+            return None
+        mdt = dt
+        if period and self._last_motion_ns is not None:
+            mdt = min(max((now - self._last_motion_ns) * 1e-9, 1e-6), 0.05)
+        self._last_motion_ns = now
+        setpoints = None
+        if self.state in _IDLE and not coupled and (not self._init or not np.any(self._v)):
+            # at rest and not commanding: no pose, no step (the board keeps its last
+            # setpoint; the start is re-derived when motion resumes); only a refusal
+            # episode still open is closed
+            self._init = False
+            self._coupled = False
+            self._episodes({}, events)
+        else:
+            setpoints = self._move(inp, coupled, latest, mdt, events)
+        if setpoints is not None and latest is not None:
+            self.setpoint_command_recv_ns = latest.recv_ns
+        if self.state in (State.ENGAGED, State.HOLD):
+            rm, pm, _ = self.kin.pose_and_jacobian(inp.estimate.psi, jacobian=False)
+            records.append(("/teleop/target", _pose(self._target_p, self._target_r)))
+            records.append(("/teleop/tip", _pose(pm, rm)))
+        return setpoints
+
+    def _move(
+        self,
+        inp: ControlInput,
+        coupled: bool,
+        latest: Received | None,
+        mdt: float,
+        events: list[tuple[str, str, str]],
+    ) -> np.ndarray | None:
+        """The commanded pose (at the bend floor for the Jacobian), the target update
+        while coupled, then the limited step (:meth:`_motion`)."""
+        if not self._init:
+            self._initialise(inp)
+        psi_c = self._psi(self._u)
+        psi_e = bend_floor(psi_c, math.radians(self.cfg.motion.min_bend_deg))
+        rc, pc, jac = self.kin.pose_and_jacobian(psi_e, jacobian=coupled)
+        if not np.array_equal(psi_e, psi_c):
+            rc, pc, _ = self.kin.pose_and_jacobian(psi_c, jacobian=False)
+        if coupled:
+            assert latest is not None
+            self._update_target(latest.cmd, pc, rc, mdt)
+        self._coupled = coupled
+        return self._motion(inp, coupled, pc, rc, psi_e, jac, mdt, events)
+
+    def _feedback_records(
+        self,
+        inp: ControlInput,
+        coupled: bool,
+        dt: float,
+        latest: Received | None,
+        link_now: int,
+        deadman: bool,
+        old: State,
+        records: list[tuple[str, dict[str, Any]]],
+    ) -> None:
+        """Step 4 (force feedback) and its record; the status record every
+        ``STATUS_EVERY`` cycles and on every transition."""
         fb = self._feedback(inp, coupled, dt, latest)
         if fb is not None:
             records.append(("/teleop/feedback", {"force_n": fb[:3], "torque_nm": fb[3:]}))
         if self.state is not old or self._cycles % STATUS_EVERY == 0:
             records.append(("/teleop/status", self._status(link_now, latest, deadman)))
-        motion_active = coupled and self.cfg.feedback.hold_on_invalid_estimate
-        return ControlOutput(
-            setpoints_m=setpoints,
-            motion_active=motion_active,
-            events=events,
-            fault=fault_out,
-            records=records,
-        )
 
     # ------------------------------------------------------------------ motion
     def _initialise(self, inp: ControlInput) -> None:
