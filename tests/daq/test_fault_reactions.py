@@ -304,13 +304,20 @@ def test_a_stall_before_arrival_holds_on_the_first_sample_after_it():
         await tap.until(lambda: "STALE_SAMPLES" in tap.codes())
         return b.state
 
-    _svc, tap, state = _run(script, backend_clock=backend_clock, bend=False)
+    # the loop's overrun budget above the jump: samples stamped before it and processed
+    # after it are 5 s old by the loop's clock, which is the overrun rule's case, not this
+    svc, tap, state = _run(
+        script, backend_clock=backend_clock, bend=False, supervisor={"overrun_budget_s": 10.0}
+    )
     idx, text = tap.event("STALE_SAMPLES")
     # samples already stamped when the clock jumped are published before the first stale one
     assert skew["from_index"] < idx
     first_late = 1 + int(np.flatnonzero(np.diff(tap.stamps) > 2_000_000_000)[0])
     assert idx == first_late  # held on the first sample after the silence: 0 samples
-    assert text.startswith("no sample for 50") and "held" in text
+    assert text.startswith("no sample for 50"), tap.events
+    # it holds: named in the hold's reasons (the text says "held" only for the first hold:
+    # at the straight pose the estimate may already have held, ESTIMATE_INVALID)
+    assert "STALE_SAMPLES" in svc.supervisor.reasons and svc.supervisor.holding
     assert state is not LifecycleState.ENABLED
     assert tap.codes().count("STALE_SAMPLES") == 1 and "LOOP_OVERRUN" not in tap.codes()
     print(f"\nstale: held {idx - first_late} samples after the first late one: {text}")
