@@ -61,18 +61,27 @@ def test_the_same_samples_on_a_quiet_and_a_busy_machine(url):
 
 
 def test_lost_samples_do_not_stall_the_virtual_clock():
-    """Ten samples in a row dropped on the board's side: the host grants past them."""
+    """More samples in a row dropped on the board's side than the host grants ahead of a
+    read: the host grants past them, one tick at a time after a silence."""
 
     async def body():
         async with open_backend("sim://?clock=virtual&process=0") as b:
-            first = await b.read_sample()
-            b.emulator.drop_samples(set(range(first.seq + 20, first.seq + 30)))
-            seqs = [(await b.read_sample()).seq for _ in range(100)]
-            return first.seq, seqs, b.stats, b.lockstep.regrants
+            ls = b.lockstep
+            granted = ls.granted
+            while ls.granted == granted:  # up to a read that grants
+                await b.read_sample()
+            # from the first tick not granted yet (the board has not sent it) for longer than
+            # the window: every grant of the reads before the gap runs into it
+            lost = range(ls.granted + 1, ls.granted + ls.window + 2)
+            b.emulator.drop_samples(set(lost))
+            seqs = []
+            while not seqs or seqs[-1] < lost.stop + 10:
+                seqs.append((await b.read_sample()).seq)
+            return lost, seqs, b.stats, ls.regrants
 
-    first, seqs, stats, regrants = asyncio.run(asyncio.wait_for(body(), 60))
-    assert first + 20 not in seqs and first + 30 in seqs
-    assert stats.gaps == 1 and stats.lost_samples == 10
+    lost, seqs, stats, regrants = asyncio.run(asyncio.wait_for(body(), 60))
+    assert not set(lost) & set(seqs) and lost.stop in seqs
+    assert stats.gaps == 1 and stats.lost_samples == len(lost)
     assert regrants >= 1
 
 

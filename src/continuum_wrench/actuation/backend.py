@@ -81,8 +81,13 @@ WIRE_STAMP_WINDOW_NS = 1_000_000_000
 #: lockstep: ticks the board may run ahead of the last sample read (the pipeline depth).
 #: Grants go out when the board is half a window ahead, so a setpoint computed from sample
 #: k acts between tick k + 1 + LOCKSTEP_WINDOW / 2 and k + LOCKSTEP_WINDOW, on a tick that
-#: depends on k alone (never on the machine's load)
-LOCKSTEP_WINDOW = 8
+#: depends on k alone (never on the machine's load). On the virtual clock the window is
+#: wide: the board and the host then each work through half a window at a time, on their
+#: own cores, instead of handing the turn back and forth every few ticks (measured: 8
+#: ticks left both sides waiting on each other about half of the time)
+LOCKSTEP_WINDOW = 64
+#: the window on the paced clock (live use): a setpoint acts within 8 ms of board time
+PACED_LOCKSTEP_WINDOW = 8
 #: lockstep: wall time a read waits for a sample before it grants one more tick (the
 #: granted ticks ran but a sample was lost); a board silent for longer is a fault
 LOCKSTEP_REGRANT_S = 1.0
@@ -297,10 +302,13 @@ class Backend(abc.ABC):
         self.device_info: DeviceInfo | None = None
 
     # ---------------------------------------------------------------- clock
-    def _use_lockstep(self, window: int = LOCKSTEP_WINDOW, paced: bool = False) -> None:
+    def _use_lockstep(self, window: int | None = None, paced: bool = False) -> None:
         """Drivers of a board on a virtual clock call this before open (module doc);
-        ``paced``: the board's time never runs ahead of the wall clock."""
+        ``paced``: the board's time never runs ahead of the wall clock. ``window`` defaults
+        to LOCKSTEP_WINDOW, or PACED_LOCKSTEP_WINDOW when paced."""
         assert self.config.rates is not None
+        if window is None:
+            window = PACED_LOCKSTEP_WINDOW if paced else LOCKSTEP_WINDOW
         self.lockstep = Lockstep(1.0 / self.config.rates.sample_rate_hz, window, paced)
         self._clock = self.lockstep.clock_ns
 

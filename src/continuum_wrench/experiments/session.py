@@ -40,7 +40,7 @@ from continuum_wrench.daq.runner import board_params, calibration_for, load_scen
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import BackendStateError, InputError, SafetyError
-from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo
+from continuum_wrench.logging import IdleTimeSink, McapRecorder, RecordingInfo
 
 __all__ = ["Session", "SessionOptions", "Window", "is_simulated"]
 
@@ -195,7 +195,7 @@ class Session:
             )
         self.backend: Backend | None = None
         self.service: AcquisitionService | None = None
-        self._sinks: list[QueuedSink] = []
+        self._sinks: list[IdleTimeSink] = []
         self._collector = _Collector()
         self._task: asyncio.Task[Any] | None = None
         #: what the calibration check found when the session opened
@@ -248,7 +248,9 @@ class Session:
                     },
                 )
                 rec = McapRecorder(o.record_path, metadata=info, attachments=attachments or None)
-                self._sinks.append(QueuedSink(rec, 50_000, name="mcap"))
+                # in the loop's idle time, as ``run`` records: a worker thread would take the
+                # interpreter lock from the loop at every one of its system calls
+                self._sinks.append(IdleTimeSink(rec, 50_000, name="mcap"))
         except BaseException:
             await asyncio.to_thread(self._close_sinks)
             with contextlib.suppress(Exception):

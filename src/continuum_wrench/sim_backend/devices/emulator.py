@@ -230,7 +230,9 @@ class DeviceEmulator(abc.ABC):
                     ahead = (msg.tick - granted) % U32_MODULUS
                     if ahead < U32_MODULUS // 2:
                         granted += ahead
-                    self.model.note_host_alive(t_ns)
+                    # the host was alive to grant every tick up to ``granted``: a wide
+                    # window must not read as host silence between two grants
+                    self.model.note_host_alive(max(t_ns, start + granted * period))
                     continue
                 out += self.model.handle(msg, t_ns)
             if granted < k:
