@@ -381,10 +381,14 @@ class Backend(abc.ABC):
         self._device_changed = asyncio.Event()
         self._opened_ns = self._clock()
         self._transition(Event.OPEN)
-        self._tasks = [
-            asyncio.create_task(self._rx_loop(), name=f"rx {self.url}"),
-            asyncio.create_task(self._heartbeat_loop(), name=f"heartbeat {self.url}"),
-        ]
+        self._tasks = [asyncio.create_task(self._rx_loop(), name=f"rx {self.url}")]
+        if self.lockstep is None or self.lockstep.paced:
+            # on the virtual clock the grants are the host's heartbeats (the board's watchdog
+            # counts a grant as one): a heartbeat every 10 ms of wall time would only cost a
+            # send, and a wake-up of the board, each
+            self._tasks.append(
+                asyncio.create_task(self._heartbeat_loop(), name=f"heartbeat {self.url}")
+            )
         try:
             await self._wait(lambda: self.device.state is not None, self.config.connect_timeout_s)
         except TimeoutError:
