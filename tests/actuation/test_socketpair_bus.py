@@ -266,3 +266,53 @@ def test_a_host_that_closes_with_frames_unread_is_a_closed_bus_to_the_board():
         assert end.value.error_code == errno.EPIPE  # what the emulator takes for "host gone"
     finally:
         board.shutdown()
+
+
+def _wait_readable(bus: SocketPairBus) -> None:
+    import select
+
+    select.select([bus.fileno()], [], [], 1.0)
+
+
+def test_recv_waiting_takes_what_has_arrived_in_order_up_to_a_limit(pair):
+    host, board = pair
+    for i in range(10):
+        board.send(can.Message(arbitration_id=0x100 + i, data=bytes([i]), is_extended_id=False))
+    _wait_readable(host)
+    got: list[can.Message] = []
+    host.recv_waiting(got, 4)
+    host.recv_waiting(got, 100)
+    assert [m.arbitration_id for m in got] == [0x100 + i for i in range(10)]
+    assert [bytes(m.data) for m in got] == [bytes([i]) for i in range(10)]
+    more: list[can.Message] = []
+    host.recv_waiting(more, 100)  # nothing waits: returns at once, empty
+    assert more == []
+
+
+def test_recv_waiting_applies_the_filters(pair):
+    host, board = pair
+    host.set_filters([{"can_id": 0x200, "can_mask": 0x7F0}])
+    for cid in (0x100, 0x205, 0x300, 0x20F):
+        board.send(can.Message(arbitration_id=cid, data=b"", is_extended_id=False))
+    _wait_readable(host)
+    got: list[can.Message] = []
+    host.recv_waiting(got, 100)
+    assert [m.arbitration_id for m in got] == [0x205, 0x20F]
+
+
+def test_recv_waiting_keeps_the_frames_before_the_end_of_the_bus():
+    a, b = socket_pair()
+    host = can.Bus(interface=INTERFACE, channel=a.detach())
+    board = can.Bus(interface=INTERFACE, channel=b.detach())
+    try:
+        host.send(_frame(0xAA))  # unread by the board: its close resets the host's end
+        for k in range(3):
+            board.send(_frame(k))
+        board.shutdown()
+        got: list[can.Message] = []
+        with pytest.raises(can.CanOperationError) as end:
+            for _ in range(3):
+                host.recv_waiting(got, 100)
+        assert [m.data[0] for m in got] == [0, 1, 2] and end.value.error_code == errno.EPIPE
+    finally:
+        host.shutdown()

@@ -119,12 +119,17 @@ class CanBackend(Backend):
         if bus is None or reader is None:
             return 0
         raw: list[can.Message] = []
+        # a bus that can hand over everything waiting at once (socketpair_bus) does so
+        waiting = getattr(bus, "recv_waiting", None)
         try:
-            for _ in range(DRAIN_MAX_FRAMES):
-                m = bus.recv(0)
-                if m is None:
-                    break
-                raw.append(m)
+            if waiting is not None:
+                waiting(raw, DRAIN_MAX_FRAMES)
+            else:
+                for _ in range(DRAIN_MAX_FRAMES):
+                    m = bus.recv(0)
+                    if m is None:
+                        break
+                    raw.append(m)
         except (can.CanError, OSError) as exc:
             self._stop_reader()
             self._rx_error = DisconnectedError(f"{self.url}: receive failed: {exc}")

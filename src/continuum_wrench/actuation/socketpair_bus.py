@@ -132,6 +132,17 @@ def decode_frame(raw: bytes, timestamp: float, channel: Any = None) -> can.Messa
     )
 
 
+def _passes(msg: can.Message, filters: can.typechecking.CanFilters) -> bool:
+    """python-can's filter rule (``BusABC.set_filters``): some filter's id matches under its
+    mask, and its ``extended`` flag, if it has one, matches the frame's."""
+    for f in filters:
+        if "extended" in f and f["extended"] != msg.is_extended_id:  # type: ignore[typeddict-item]
+            continue
+        if (msg.arbitration_id ^ f["can_id"]) & f["can_mask"] == 0:
+            return True
+    return False
+
+
 class SocketPairBus(can.BusABC):
     """One end of a :func:`socket_pair` as a python-can bus (see the module docstring).
 
@@ -222,6 +233,20 @@ class SocketPairBus(can.BusABC):
                 self.malformed += 1
                 continue
             return msg, False
+
+    def recv_waiting(self, into: list[can.Message], max_frames: int) -> None:
+        """Append to ``into`` the frames already received that pass the filters, at most
+        ``max_frames``, without waiting: what ``recv(0)`` gives frame by frame, without its
+        per-frame call chain and debug logging. On an error the frames read before it are
+        in ``into``: they came first."""
+        stop = len(into) + max_frames
+        filters = self.filters
+        while len(into) < stop:
+            msg, _ = self._recv_internal(0.0)
+            if msg is None:
+                return
+            if not filters or _passes(msg, filters):
+                into.append(msg)
 
     @staticmethod
     def _gone() -> can.CanOperationError:
