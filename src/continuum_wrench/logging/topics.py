@@ -197,21 +197,35 @@ def _key(record: Mapping[str, Any], key: str, topic: str) -> Any:
         ) from None
 
 
+def _array_list(value: Any, kinds: str) -> list[Any] | None:
+    """A 1-D numpy array of one of these dtype kinds as a list (its ``tolist``: the same
+    Python numbers as converting each element, at a fraction of the cost), else None."""
+    dtype = getattr(value, "dtype", None)
+    if dtype is None or dtype.kind not in kinds or getattr(value, "ndim", None) != 1:
+        return None
+    out: list[Any] = value.tolist()
+    return out
+
+
 def _floats(value: Any, topic: str, key: str, length: int | None = None) -> list[float]:
-    try:
-        out = [float(v) for v in value]
-    except (TypeError, ValueError):
-        raise BadRecordError(f"{topic}.{key} must be a sequence of numbers") from None
+    out = _array_list(value, "f")
+    if out is None:
+        try:
+            out = [float(v) for v in value]
+        except (TypeError, ValueError):
+            raise BadRecordError(f"{topic}.{key} must be a sequence of numbers") from None
     if length is not None and len(out) != length:
         raise BadRecordError(f"{topic}.{key} must have {length} values, got {len(out)}")
     return out
 
 
 def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
-    try:
-        out = [int(v) for v in value]
-    except (TypeError, ValueError):
-        raise BadRecordError(f"{topic}.{key} must be a sequence of integers") from None
+    out = _array_list(value, "iu")
+    if out is None:
+        try:
+            out = [int(v) for v in value]
+        except (TypeError, ValueError):
+            raise BadRecordError(f"{topic}.{key} must be a sequence of integers") from None
     for v in out:
         if not lo <= v <= hi:
             raise BadRecordError(f"{topic}.{key} value {v} outside [{lo}, {hi}]")
