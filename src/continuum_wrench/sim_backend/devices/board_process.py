@@ -244,6 +244,7 @@ class BoardProcess:
             raise BackendStateError("a CAN board needs its end of the bus (bus_fd)")
         self._bus_fd = bus_fd
         self._layout = _layout(n_segments)
+        self._slot = _slot_size(n_segments)
         self._pid: int | None = None
         self._conn: Connection | None = None
         self._mm: mmap.mmap | None = None
@@ -344,7 +345,7 @@ class BoardProcess:
         buf = self._buf
         if buf is None:
             return None
-        n = _slot_size(self.n_segments)
+        n = self._slot
         best: np.ndarray | None = None
         started = False
         for attempt in range(TRUTH_READ_TRIES):

@@ -454,6 +454,8 @@ class DeviceModel:
         stops within the remaining distance e: v = a dt (sqrt(2|e|/(a dt^2) + 1/4) - 1/2).
         The last step snaps onto the target, stopping from at most 2 a dt.
         """
+        if not self.velocity_m_s.any() and np.array_equal(self.target_m, self.motor_m):
+            return  # at rest on the target: the step below would change nothing
         cfg = self.config
         e = self.target_m - self.motor_m
         vmax, amax = cfg.velocity_max_m_s, cfg.acceleration_max_m_s2
@@ -481,7 +483,9 @@ class DeviceModel:
             + self.drift_counts_per_s * t
             + self.noise_counts * self._rng.standard_normal(self.n)
         )
-        counts = np.clip(np.rint(np.nan_to_num(x, nan=0.0)), 0, ADC_MAX).astype(np.int64)
+        if not math.isfinite(x.sum()):  # a broken plant: NaN reads 0 counts, inf the rails
+            x = np.nan_to_num(x, nan=0.0)
+        counts = np.minimum(np.maximum(np.rint(x), 0), ADC_MAX).astype(np.int64)
         inj = self._injected
         for c in inj.stuck:
             if 0 <= c < self.n:
@@ -490,8 +494,9 @@ class DeviceModel:
             if 0 <= c < self.n:
                 counts[c] = ADC_MAX
         self._last_counts = counts
-        status = np.where(counts == 0, 1, 0) | np.where(counts == ADC_MAX, 2, 0)
-        s = LoadCellSample(self.seq, tuple(counts.tolist()), tuple(status.tolist()))
+        values = tuple(counts.tolist())
+        status = tuple(1 if c == 0 else 2 if c == ADC_MAX else 0 for c in values)
+        s = LoadCellSample(self.seq, values, status)
         self.seq = (self.seq + 1) % SEQ_MODULUS
         self.last_sample = s
         return s
