@@ -102,6 +102,17 @@ class _Collector:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._current: dict[str, Any] = {}
         self.samples = 0
+        #: (sample count, future) of the waits of :meth:`after`, resolved in publish
+        self._waits: list[tuple[int, asyncio.Future[None]]] = []
+
+    def after(self, n: int) -> asyncio.Future[None]:
+        """A future resolved once ``n`` more samples have been published."""
+        fut = asyncio.get_running_loop().create_future()
+        if n <= 0:
+            fut.set_result(None)
+        else:
+            self._waits.append((self.samples + n, fut))
+        return fut
 
     def start(self, n: int) -> asyncio.Future[dict[str, list[Any]]]:
         self._loop = asyncio.get_running_loop()
@@ -128,6 +139,8 @@ class _Collector:
             cur["truth"] = (*record["force_n"], *record["torque_nm"])
         elif topic == "/timing":
             self.samples += 1
+            if self._waits:
+                self._wake()
             win = self._open
             if win is None or "w" not in cur:
                 return
@@ -139,6 +152,17 @@ class _Collector:
                 self._open = None
                 if not self._done.done():
                     self._done.set_result(win)
+
+    def _wake(self) -> None:
+        waits, due = [], self.samples
+        for target, fut in self._waits:
+            if fut.done():
+                continue
+            if target <= due:
+                fut.set_result(None)
+            else:
+                waits.append((target, fut))
+        self._waits = waits
 
     def close(self) -> None:
         return None
@@ -339,12 +363,16 @@ class Session:
         self.event("NOT_ARRIVED", f"actuators not within {tol_m * 1e6:.1f} um of the setpoints")
 
     async def wait_samples(self, n: int) -> None:
-        """Let ``n`` samples pass (settling)."""
+        """Let ``n`` samples pass (settling); returns when the loop has published the n-th
+        (woken by it, not by polling: on the virtual clock a 5 ms poll let dozens more pass)."""
         self._svc()
-        target = self._collector.samples + max(0, int(n))
-        while self._collector.samples < target:
-            self._svc()
-            await asyncio.sleep(0.005)
+        fut = self._collector.after(max(0, int(n)))
+        try:
+            while not fut.done():
+                self._svc()
+                await asyncio.wait([fut], timeout=0.05)
+        finally:
+            fut.cancel()  # a cancelled wait leaves nothing behind in the collector
 
     async def window(self, n: int) -> Window:
         """Means over the next ``n`` samples."""
