@@ -81,11 +81,11 @@ WIRE_STAMP_WINDOW_NS = 1_000_000_000
 #: lockstep: ticks the board may run ahead of the last sample read (the pipeline depth).
 #: Grants go out when the board is half a window ahead, so a setpoint computed from sample
 #: k acts between tick k + 1 + LOCKSTEP_WINDOW / 2 and k + LOCKSTEP_WINDOW, on a tick that
-#: depends on k alone (never on the machine's load). On the virtual clock the window is
-#: wide: the board and the host then each work through half a window at a time, on their
-#: own cores, instead of handing the turn back and forth every few ticks (measured: 8
-#: ticks left both sides waiting on each other about half of the time)
-LOCKSTEP_WINDOW = 64
+#: depends on k alone (never on the machine's load). 16: a grant every 8 ticks (half the
+#: round trips, and board wake-ups, of 8) while a host message still acts within 16 ticks
+#: (a window of 64 made a setpoint or a fault reset lag its sample by up to 64 ticks, past
+#: the 20 samples that callers and tests allow for it)
+LOCKSTEP_WINDOW = 16
 #: the window on the paced clock (live use): a setpoint acts within 8 ms of board time
 PACED_LOCKSTEP_WINDOW = 8
 #: lockstep: wall time a read waits for a sample before it grants one more tick (the
