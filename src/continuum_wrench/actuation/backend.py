@@ -125,8 +125,13 @@ WIRE_STAMP_WINDOW_NS = 1_000_000_000
 #: lockstep: ticks the board may run ahead of the last sample read (the pipeline depth).
 #: Grants go out when the board is half a window ahead, so a setpoint computed from sample
 #: k acts between tick k + 1 + LOCKSTEP_WINDOW / 2 and k + LOCKSTEP_WINDOW, on a tick that
-#: depends on k alone (never on the machine's load)
-LOCKSTEP_WINDOW = 8
+#: depends on k alone (never on the machine's load). 16: a grant every 8 ticks (half the
+#: round trips, and board wake-ups, of 8) while a host message still acts within 16 ticks
+#: (a window of 64 made a setpoint or a fault reset lag its sample by up to 64 ticks, past
+#: the 20 samples that callers and tests allow for it)
+LOCKSTEP_WINDOW = 16
+#: the window on the paced clock (live use): a setpoint acts within 8 ms of board time
+PACED_LOCKSTEP_WINDOW = 8
 #: lockstep: wall time a read waits for a sample before it grants one more tick (the
 #: granted ticks ran but a sample was lost); a board silent for longer is a fault
 LOCKSTEP_REGRANT_S = 1.0
@@ -347,10 +352,13 @@ class Backend(abc.ABC):
         self.device_info: DeviceInfo | None = None
 
     # ---------------------------------------------------------------- clock
-    def _use_lockstep(self, window: int = LOCKSTEP_WINDOW, paced: bool = False) -> None:
+    def _use_lockstep(self, window: int | None = None, paced: bool = False) -> None:
         """Drivers of a board on a virtual clock call this before open (module doc);
-        ``paced``: the board's time never runs ahead of the wall clock."""
+        ``paced``: the board's time never runs ahead of the wall clock. ``window`` defaults
+        to LOCKSTEP_WINDOW, or PACED_LOCKSTEP_WINDOW when paced."""
         assert self.config.rates is not None
+        if window is None:
+            window = PACED_LOCKSTEP_WINDOW if paced else LOCKSTEP_WINDOW
         self.lockstep = Lockstep(1.0 / self.config.rates.sample_rate_hz, window, paced)
         self._clock = self.lockstep.clock_ns
 
@@ -433,10 +441,14 @@ class Backend(abc.ABC):
         self._device_changed = asyncio.Event()
         self._opened_ns = self._clock()
         self._transition(Event.OPEN)
-        self._tasks = [
-            asyncio.create_task(self._rx_loop(), name=f"rx {self.url}"),
-            asyncio.create_task(self._heartbeat_loop(), name=f"heartbeat {self.url}"),
-        ]
+        self._tasks = [asyncio.create_task(self._rx_loop(), name=f"rx {self.url}")]
+        if self.lockstep is None or self.lockstep.paced:
+            # on the virtual clock the grants are the host's heartbeats (the board's watchdog
+            # counts a grant as one): a heartbeat every 10 ms of wall time would only cost a
+            # send, and a wake-up of the board, each
+            self._tasks.append(
+                asyncio.create_task(self._heartbeat_loop(), name=f"heartbeat {self.url}")
+            )
         try:
             await self._wait(lambda: self.device.state is not None, self.config.connect_timeout_s)
         except TimeoutError:

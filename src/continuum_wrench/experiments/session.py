@@ -38,9 +38,9 @@ from continuum_wrench.daq.rig import is_simulated as rig_is_simulated
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import BackendStateError, SafetyError
-from continuum_wrench.logging import QueuedSink
+from continuum_wrench.logging import IdleTimeSink
 
-__all__ = ["Session", "SessionOptions", "Window", "is_simulated"]
+__all__ = ["SampleCollector", "Session", "SessionOptions", "Window", "is_simulated"]
 
 
 #: actuators within this of their last setpoint count as arrived (16 encoder counts)
@@ -90,7 +90,7 @@ class Window:
     end_ns: int
 
 
-class _Collector:
+class SampleCollector:
     """In-loop sink: keeps the newest sample and, while a window is open, accumulates it."""
 
     def __init__(self) -> None:
@@ -102,6 +102,17 @@ class _Collector:
         self.samples = 0
         #: the actuator positions of the newest processed sample (``/backbone/state``)
         self.positions_m: Any = None
+        #: (sample count, future) of the waits of :meth:`after`, resolved in publish
+        self._waits: list[tuple[int, asyncio.Future[None]]] = []
+
+    def after(self, n: int) -> asyncio.Future[None]:
+        """A future resolved once ``n`` more samples have been published."""
+        fut = asyncio.get_running_loop().create_future()
+        if n <= 0:
+            fut.set_result(None)
+        else:
+            self._waits.append((self.samples + n, fut))
+        return fut
 
     def start(self, n: int) -> asyncio.Future[dict[str, list[Any]]]:
         self._loop = asyncio.get_running_loop()
@@ -129,6 +140,8 @@ class _Collector:
             cur["truth"] = (*record["force_n"], *record["torque_nm"])
         elif topic == "/timing":
             self.samples += 1
+            if self._waits:
+                self._wake()
             win = self._open
             if win is None or "w" not in cur:
                 return
@@ -140,6 +153,17 @@ class _Collector:
                 self._open = None
                 if not self._done.done():
                     self._done.set_result(win)
+
+    def _wake(self) -> None:
+        waits, due = [], self.samples
+        for target, fut in self._waits:
+            if fut.done():
+                continue
+            if target <= due:
+                fut.set_result(None)
+            else:
+                waits.append((target, fut))
+        self._waits = waits
 
     def close(self) -> None:
         return None
@@ -177,8 +201,8 @@ class Session:
         self.scenario = self.rig.scenario
         self.backend: Backend | None = None
         self.service: AcquisitionService | None = None
-        self._sinks: list[QueuedSink] = []
-        self._collector = _Collector()
+        self._sinks: list[IdleTimeSink] = []
+        self._collector = SampleCollector()
         self._task: asyncio.Task[Any] | None = None
         #: what the calibration check found when the session opened
         self.warnings: list[str] = []
@@ -197,7 +221,9 @@ class Session:
         try:
             if o.record_path is not None:
                 rec = rig.recorder(o.record_path, o.run_params, o.attachments)
-                self._sinks.append(QueuedSink(rec, 50_000, name="mcap"))
+                # in the loop's idle time, as ``run`` records: a worker thread would take the
+                # interpreter lock from the loop at every one of its system calls
+                self._sinks.append(IdleTimeSink(rec, 50_000, name="mcap"))
             self.service = rig.service(
                 [*self._sinks, self._collector],
                 supervisor=Supervisor(
@@ -266,12 +292,16 @@ class Session:
         self.event("NOT_ARRIVED", f"actuators not within {tol_m * 1e6:.1f} um of the setpoints")
 
     async def wait_samples(self, n: int) -> None:
-        """Let ``n`` samples pass (settling)."""
+        """Let ``n`` samples pass (settling); returns when the loop has published the n-th
+        (woken by it, not by polling: on the virtual clock a 5 ms poll let dozens more pass)."""
         self._svc()
-        target = self._collector.samples + max(0, int(n))
-        while self._collector.samples < target:
-            self._svc()
-            await asyncio.sleep(0.005)
+        fut = self._collector.after(max(0, int(n)))
+        try:
+            while not fut.done():
+                self._svc()
+                await asyncio.wait([fut], timeout=0.05)
+        finally:
+            fut.cancel()  # a cancelled wait leaves nothing behind in the collector
 
     async def window(self, n: int) -> Window:
         """Means over the next ``n`` samples."""

@@ -241,7 +241,9 @@ class DeviceEmulator(abc.ABC):
                             granted = k - 1  # the host's tick 0 is the board's next tick
                         host_granted += ahead
                         granted += ahead
-                    self.model.note_host_alive(t_ns)
+                    # the host was alive to grant every tick up to ``granted``: a wide
+                    # window must not read as host silence between two grants
+                    self.model.note_host_alive(max(t_ns, start + granted * period))
                     continue
                 out += self.model.handle(msg, t_ns)
             if granted < k:
