@@ -13,6 +13,7 @@ import uuid
 
 import can
 import numpy as np
+from tests.waiting import async_wait_until
 
 from continuum_wrench.actuation.backend import BackendConfig
 from continuum_wrench.actuation.can_backend import CanBackend
@@ -60,7 +61,7 @@ def test_can_backend_transcript():
                     )
                 )
                 k += 1
-                await asyncio.sleep(0.002)
+                await asyncio.sleep(0.002)  # pacing: the device's heartbeat period
 
         task = asyncio.create_task(device())
         b = CanBackend("virtual", channel, config=CONFIG)
@@ -68,7 +69,10 @@ def test_can_backend_transcript():
             async with b:
                 await b.enable()
                 assert await b.write_setpoints(POSITIONS_M)
-                await asyncio.sleep(0.02)
+                await async_wait_until(
+                    lambda: sum(m.arbitration_id == 0x200 for m in seen) >= len(SETPOINT_FRAMES),
+                    "the device to receive the setpoint frames",
+                )
                 # and the other way: documented sample frames -> the documented values
                 # seq 9 << 10 -> byte 1 = 0x24; 2048 at bits 26, 38, 50 -> 0x20, 0x02, 0x20
                 for d in ("0024000020000220", "0124000020000220", "0224000020000220"):
@@ -117,7 +121,7 @@ def test_serial_backend_transcript():
                         state["s"] = 1
                 os.write(master, encode_frame(DeviceHeartbeat(k % 256, state["s"], 0)))
                 k += 1
-                await asyncio.sleep(0.002)
+                await asyncio.sleep(0.002)  # pacing: the device's heartbeat period
 
         task = asyncio.create_task(device())
         b = SerialBackend(path, baud=1_000_000, config=CONFIG)
@@ -125,7 +129,9 @@ def test_serial_backend_transcript():
             async with b:
                 await b.enable()
                 assert await b.write_setpoints(POSITIONS_M)
-                await asyncio.sleep(0.02)
+                await async_wait_until(
+                    lambda: SETPOINT_BYTES in received, "the device to receive the setpoints"
+                )
                 os.write(
                     master,
                     bytes.fromhex(

@@ -7,11 +7,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from tests.waiting import async_wait_until, wait_until
 
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.errors import BadValueError, UnknownKeyError
@@ -51,11 +51,7 @@ def test_the_board_runs_in_another_process_and_stops_with_the_backend(url):
         return pid
 
     pid = asyncio.run(main())
-    for _ in range(50):
-        if not _alive(pid):
-            break
-        time.sleep(0.1)
-    assert not _alive(pid)
+    wait_until(lambda: not _alive(pid), f"the board's process {pid} to exit after close()")
 
 
 def test_process_query_key_is_checked_and_process_0_runs_in_this_process():
@@ -105,20 +101,16 @@ def test_the_board_exits_when_its_host_is_killed(tmp_path):
     env = dict(os.environ, PYTHONPATH=SRC)
     host = subprocess.Popen([sys.executable, str(script)], env=env)
     try:
-        for _ in range(300):
-            if pid_file.exists() and pid_file.read_text():
-                break
-            time.sleep(0.1)
+        wait_until(
+            lambda: pid_file.exists() and pid_file.read_text(),
+            "the host script to write its board's pid",
+        )
         board = int(pid_file.read_text())
         assert _alive(board)
     finally:
         host.send_signal(signal.SIGKILL)
         host.wait(30)
-    for _ in range(100):
-        if not _alive(board):
-            break
-        time.sleep(0.1)
-    assert not _alive(board)
+    wait_until(lambda: not _alive(board), f"the board's process {board} to exit after its host")
 
 
 def test_plant_query_selects_the_cosserat_truth():
@@ -181,10 +173,11 @@ def test_an_open_cancelled_while_the_board_starts_leaves_no_board_running(url):
     async def main():
         b = open_backend(url)
         task = asyncio.create_task(b.open())
-        for _ in range(20_000):  # bounded: until the board's process exists
-            if b.board is not None and b.board.pid is not None:
-                break
-            await asyncio.sleep(0.0005)
+        await async_wait_until(
+            lambda: b.board is not None and b.board.pid is not None,
+            "the board's process to start",
+            poll_s=0.0005,
+        )
         pid = b.board.pid if b.board is not None else None
         task.cancel()
         with pytest.raises(asyncio.CancelledError):
@@ -194,8 +187,4 @@ def test_an_open_cancelled_while_the_board_starts_leaves_no_board_running(url):
     pid, board = asyncio.run(main())
     assert pid is not None, "the board's process never started"
     assert board is None  # stopped and released by the cancelled open
-    for _ in range(200):  # bounded: the stopped board exits
-        if not _alive(pid):
-            break
-        time.sleep(0.05)
-    assert not _alive(pid)
+    wait_until(lambda: not _alive(pid), f"the stopped board's process {pid} to exit")
