@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import os
-import time
 from dataclasses import replace
 
 import pytest
@@ -26,6 +25,7 @@ from continuum_wrench.errors import (
     UnknownKeyError,
 )
 from continuum_wrench.estimation import RobotModel
+from tests.waiting import wait_until
 
 
 @pytest.mark.parametrize(
@@ -49,6 +49,14 @@ from continuum_wrench.estimation import RobotModel
 def test_bad_urls_and_scenarios_fail_before_anything_opens(options, error, match):
     with pytest.raises(error, match=match):
         Rig(RigOptions(**options))  # raised by the constructor: no backend exists to open
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
 
 
 def test_a_goal_on_a_real_rig_needs_enable_motion():
@@ -134,10 +142,9 @@ def test_a_calibration_for_another_board_is_refused_and_the_link_closed(tmp_path
     rig = asyncio.run(main())
     assert rig.backend.state is LifecycleState.CLOSED and rig.backend.board is None
     assert pids and pids[0] is not None
-    with pytest.raises(ProcessLookupError):  # the board's process was stopped with the link
-        for _ in range(50):
-            os.kill(pids[0], 0)
-            time.sleep(0.1)
+    wait_until(  # the board's process was stopped with the link
+        lambda: not _alive(pids[0]), f"the board's process {pids[0]} to exit with the link"
+    )
 
     async def forced() -> list[str]:
         rig = Rig(

@@ -56,9 +56,8 @@ def main() -> None:
         next_t += period
         delay = next_t - time.monotonic_ns()
         if delay > 0:
-            time.sleep(delay / 1e9)
-    time.sleep(0.2)
-    sink.close(5.0)
+            time.sleep(delay / 1e9)  # pacing: records at 1 kHz, as the service does
+    sink.close(5.0)  # drains the queue: nothing to wait for before it
     print(json.dumps({"errors": errors, "stats": sink.stats(), "cycles": i}), flush=True)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 
 import pytest
 
@@ -61,12 +62,13 @@ def test_a_refused_record_comes_back_as_a_typed_error(tmp_path):
     sink = ChildProcessSink(RECORDER, {"path": str(tmp_path / "bad.mcap")}, batch_s=0.001)
     sink.publish("/wrench/estimate", 1_000, {"force_n": [1.0]})  # wrong length
     with pytest.raises(BadRecordError, match="refused"):
-        for k in range(200):  # the error arrives with a later batch
+        deadline = time.monotonic() + 60  # a bound against hanging, not a measurement
+        k = 0
+        while time.monotonic() < deadline:  # the error arrives with a later batch
             sink.publish("/wrench/estimate", 2_000_000 * (k + 1), _wrench(k))
-            if k % 20 == 0:
-                import time
-
-                time.sleep(0.05)
+            k += 1
+            time.sleep(0.001)  # the poll interval of this bounded wait
+        pytest.fail("publish() never raised the child's refusal within 60 s")
     sink.close()
 
 
@@ -81,22 +83,31 @@ def test_bad_factories_fail_at_construction(tmp_path):
 
 def test_records_for_a_child_that_died_are_counted_as_dropped(tmp_path):
     import signal
-    import time
 
     sink = ChildProcessSink(RECORDER, {"path": str(tmp_path / "dead.mcap")}, batch_s=0.001)
-    errors = 0
-    for k in range(400):
-        if k == 100:
-            os.kill(sink.pid, signal.SIGKILL)
-            time.sleep(0.2)
+    published = errors = 0
+
+    def publish() -> None:
+        nonlocal published, errors
+        k, published = published, published + 1
         try:
             sink.publish("/wrench/estimate", 1_000_000_000 + k * 1_000_000, _wrench(k))
         except ChildSinkError:
             errors += 1
+
+    for _ in range(100):
+        publish()
+    os.kill(sink.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 60  # a bound against hanging, not a measurement
+    while errors == 0:  # publish() reports the death once it sees it
+        assert time.monotonic() < deadline, "publish() never reported the killed child"
+        publish()
+        time.sleep(0.001)  # the poll interval of this bounded wait
+    for _ in range(100):  # and the records after it are counted as dropped
+        publish()
     sink.close()  # the death was reported by publish(); close only counts what is left
-    assert errors >= 1
     # every record publish() took is either sent or counted as dropped
-    assert sink.sent + sink.dropped == 400 and sink.dropped > 0
+    assert sink.sent + sink.dropped == published and sink.dropped >= 100
 
 
 def test_a_best_effort_child_runs_at_the_niceness_asked_for(tmp_path):

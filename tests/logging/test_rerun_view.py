@@ -12,6 +12,7 @@ import pytest
 
 from continuum_wrench.errors import BadRecordError, InputError
 from continuum_wrench.logging import QueuedSink
+from tests.waiting import wait_until
 
 from .records import cycle
 
@@ -166,7 +167,6 @@ def test_missing_rerun_fails_fast_naming_the_extra():
 def test_connect_streams_to_a_headless_receiver(tmp_path):
     import shutil
     import signal
-    import time
 
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     if not Path(exe).exists():
@@ -181,12 +181,7 @@ def test_connect_streams_to_a_headless_receiver(tmp_path):
         stderr=subprocess.DEVNULL,
     )
     try:
-        for _ in range(200):  # wait until the receiver listens (not a timing assertion)
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                time.sleep(0.05)
+        wait_until(lambda: _listens(port), f"the receiver to listen on port {port}", poll_s=0.05)
         sink = RerunSink("connect", url=f"rerun+http://127.0.0.1:{port}/proxy", rate_hz=50)
         for i in range(1000):
             stamp = T0 + i * 1_000_000
@@ -194,10 +189,11 @@ def test_connect_streams_to_a_headless_receiver(tmp_path):
                 "/wrench/estimate", stamp, {"force_n": [0, 0, 1e-3 * i], "torque_nm": [0, 0, 0]}
             )
         sink.close()
-        for _ in range(100):  # the receiver writes what it got; wait for the rows to land
-            if out.exists() and _rows(out, "/force/components") >= 50:
-                break
-            time.sleep(0.05)
+        wait_until(  # the receiver writes what it got
+            lambda: out.exists() and _rows(out, "/force/components") >= 50,
+            "the receiver to write 50 rows of /force/components",
+            poll_s=0.05,
+        )
     finally:
         recv.send_signal(signal.SIGINT)
         try:
@@ -206,6 +202,14 @@ def test_connect_streams_to_a_headless_receiver(tmp_path):
             recv.kill()
             recv.wait(5)
     assert _rows(out, "/force/components") == 50  # 1 s of 1 kHz decimated to 50 Hz
+
+
+def _listens(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+    except OSError:
+        return False
+    return True
 
 
 def _rows(path, entity):

@@ -10,7 +10,6 @@ import asyncio
 import os
 import re
 import threading
-import time
 
 import pytest
 
@@ -26,6 +25,7 @@ from continuum_wrench._cpu import (
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.cli import main
 from continuum_wrench.errors import BadValueError
+from tests.waiting import wait_until
 
 AFFINITY = hasattr(os, "sched_getaffinity")
 ALLOWED = frozenset(os.sched_getaffinity(0)) if AFFINITY else frozenset()
@@ -184,10 +184,10 @@ def test_a_recording_started_during_the_run_does_not_write_from_the_loop_cpu(tmp
         try:
             writers = [t for t in threading.enumerate() if t.name == "mcap-file"]
             assert writers
-            for t in writers:  # the thread moves itself first thing: give it a moment
-                deadline = time.monotonic() + 5
-                while os.sched_getaffinity(t.native_id) != ALLOWED:
-                    assert time.monotonic() < deadline, os.sched_getaffinity(t.native_id)
-                    time.sleep(0.01)
+            for t in writers:  # the thread moves itself first thing
+                wait_until(
+                    lambda t=t: os.sched_getaffinity(t.native_id) == ALLOWED,
+                    f"the writer thread to move to CPUs {sorted(ALLOWED)}",
+                )
         finally:
             rec.close()

@@ -23,7 +23,7 @@ def test_slow_reader_sees_the_loss():
         )
         async with b:
             await b.read_sample()
-            await asyncio.sleep(0.2)  # ~200 samples arrive, 16 fit
+            await asyncio.sleep(0.2)  # the stall under test: ~200 samples arrive, 16 fit
             got = [await b.read_sample() for _ in range(40)]
         return b, got
 
