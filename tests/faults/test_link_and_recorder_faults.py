@@ -326,7 +326,7 @@ class _NoLink(Backend):
     async def _send(self, msg) -> None: ...
 
     async def _receive(self, timeout_s: float) -> list:
-        await asyncio.sleep(timeout_s)
+        await asyncio.sleep(timeout_s)  # a link with nothing on it: the receive times out
         return []
 
     def _decoder_errors(self) -> dict[str, int]:
@@ -736,6 +736,7 @@ def test_garbled_frames_are_never_accepted(url):
                     got.append(await b.read_sample())
                 except (DeviceFaultError, HeartbeatTimeoutError):
                     errors += 1  # a lost heartbeat or status frame may fault: counted
+                    assert errors < 1000, f"{errors} faults for {len(got)} samples read"
             sent = b.emulator.sent_samples
             false_accepts = sum(1 for s in got if sent.get(s.seq) != tuple(s.counts.tolist()))
             assert false_accepts == 0

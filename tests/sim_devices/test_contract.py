@@ -89,7 +89,7 @@ def test_enable_move_disable(url):
             x = np.array(start, dtype=float)
             goal = np.array(start) + target
             last = None
-            while True:
+            for _ in range(100_000):  # bounded: 100 s of samples at 1 kHz
                 s = await b.read_sample()
                 if last is not None and s.stamp_ns - last < 4_000_000:
                     continue
@@ -101,6 +101,8 @@ def test_enable_move_disable(url):
                     last = s.stamp_ns
                 if np.all(x >= goal) and sent:
                     break
+            else:
+                raise AssertionError("the 5 mm/s ramp did not reach its goal in 100 000 samples")
             for _ in range(300):
                 await b.read_sample()
             moved = np.array(b.device.positions_m) - np.array(start)

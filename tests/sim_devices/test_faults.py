@@ -219,12 +219,14 @@ def test_corrupted_frames_never_become_wrong_samples(url):
     async def body():
         faults = FaultPlan(corrupt_byte_rate=2e-3, seed=3)
         async with backend(url, faults=faults, record_samples=True) as b:
-            got = []
+            got, faults_seen = [], 0
             while len(got) < 1500:
                 try:
                     got.append(await b.read_sample())
                 except DeviceFaultError:  # a corrupted command may be a (rare) fault
-                    continue
+                    faults_seen += 1
+                    assert faults_seen < 1000, f"{faults_seen} faults for {len(got)} samples read"
+
             sent = b.emulator.sent_samples
             for s in got:
                 assert s.seq in sent, "a sample the board never sent intact"
