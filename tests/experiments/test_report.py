@@ -85,8 +85,19 @@ def test_csv_round_trip_and_numpy_agreement(values):
 
 
 def test_markdown_has_table_and_stats():
-    text = report_markdown(_rows())
-    assert "Table III" in text and "| C2 | 15 |" in text and "std (ddof 1)" in text
+    """The table rows and the statistics are _rows()'s, by hand (as in test_statistics_by_hand:
+    force errors 1, 0, 0, 0, -1, 0, 0, 0, 2 g; moment errors 0, 0, 1, 0, 2, 0, 0, 0, -3 mN m)."""
+    text = report_markdown(_rows()).splitlines()
+    assert "## Applied and sensed wrench (as the paper's Table III)" in text
+    assert (
+        "| C2 | 15 | +0.00, +0.00, -15.00 | +0.00, +0.00, -13.00 | +0.00, +0.00, +0.00 "
+        "| +0.00, +0.00, -3.00 |" in text
+    )
+    assert "| | mean | std (ddof 1) | RMS | max abs | n |" in text
+    assert "| force (g) | 0.22 | 0.83 | 0.82 | 2.00 | 9 |" in text
+    assert "| moment (mN m) | 0.00 | 1.32 | 1.25 | 3.00 | 9 |" in text
+    assert "| mz (mN m) | -0.67 | 2.08 | 1.83 | 3.00 |" in text
+    assert "| C2 | 1 | 0.67 | 1.15 | -1.00 | 1.73 |" in text  # errors (0, 0, 2) g, (0, 0, -3)
 
 
 def test_missing_column_named():
@@ -107,13 +118,19 @@ def test_cli_json_and_exit_status(tmp_path, capsys):
     path.write_text(results_csv(_rows()))
     assert main(["bench", "report", str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("mean_g", "std_g"):
-        assert key in out["force"]
-    for key in ("mean_mNm", "std_mNm"):
-        assert key in out["moment"]
-    assert out["n_rows"] == 3
+    assert out == json.loads(json.dumps(error_stats(_rows())))  # the statistics, as JSON
+    fe = np.array([1, 0, 0, 0, -1, 0, 0, 0, 2.0])  # by hand, as in test_statistics_by_hand
+    assert out["n_rows"] == 3 and out["force"]["n"] == 9
+    assert out["force"]["mean_g"] == pytest.approx(fe.mean())
+    assert out["force"]["std_g"] == pytest.approx(fe.std(ddof=1))
+    assert out["moment"]["max_abs_mNm"] == 3.0
     assert main(["bench", "report", str(path)]) == 0
-    assert "force  error" in capsys.readouterr().out
+    text = capsys.readouterr().out.splitlines()
+    assert text[0] == "3 rows, 2 configuration(s)"
+    assert text[1] == "force  error: mean +0.222 g, std +0.833 g, RMS +0.816 g, max |e| +2.000 g"
+    assert text[2] == (
+        "moment error: mean +0.000 mN m, std +1.323 mN m, RMS +1.247 mN m, max |e| +3.000 mN m"
+    )
     path.write_text(HEADER + "\nC1,15,0,0,-15,0,0,0,0,0,,0,0,0\n")
     assert main(["bench", "report", str(path)]) == 2
     err = capsys.readouterr().err
