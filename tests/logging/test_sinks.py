@@ -49,8 +49,40 @@ class Raising:
         self.closed = True
 
 
+def _same(got, want) -> bool:
+    """Records compare equal, floats to 1e-9 relative (as an MCAP round trip keeps them)."""
+    if isinstance(want, dict):
+        return (
+            isinstance(got, dict)
+            and got.keys() == want.keys()
+            and all(_same(got[k], want[k]) for k in want)
+        )
+    if isinstance(want, list | tuple):
+        return len(got) == len(want) and all(_same(g, w) for g, w in zip(got, want, strict=True))
+    if isinstance(want, float):
+        return got == pytest.approx(want, rel=1e-9, abs=1e-15)
+    return got == want
+
+
+def _assert_holds_the_cycles(path, n: int) -> None:
+    """The recording at ``path`` holds exactly cycles 0..n-1 of ``records.cycle``, stamped
+    1 s + i ms, every record with the values that were published."""
+    seen = 0
+    with open_recording(path) as r:
+        assert set(r.counts.values()) == {n} and len(r.counts) == 7
+        for topic, stamp, record in r.iter():
+            i, rest = divmod(stamp - 1_000_000_000, 1_000_000)
+            assert rest == 0 and 0 <= i < n, (topic, stamp)
+            assert _same(record, cycle(i, stamp)[topic]), (topic, i, record)
+            seen += 1
+    assert seen == 7 * n
+
+
 def test_protocol():
-    assert isinstance(Blocking(), Sink)
+    assert isinstance(Blocking(), Sink) and not isinstance(object(), Sink)
+    for sink in (QueuedSink(Blocking(), 1), IdleTimeSink(Blocking(), 1), FanOut([])):
+        assert isinstance(sink, Sink)
+        sink.close()
     with pytest.raises(InputError):
         QueuedSink(Blocking(), 0)
 
@@ -115,8 +147,7 @@ def test_failing_sink_does_not_lose_the_other_sinks_data(tmp_path):
     assert len(errors) == 1 and errors[0][0] == "bad"  # reported once per error type
     assert sg["dropped"] == 0 and sg["written"] == 3500 and sg["errors"] == 0
     assert bad.inner.closed
-    with open_recording(path) as r:
-        assert all(n == 500 for n in r.counts.values()) and len(r.counts) == 7
+    _assert_holds_the_cycles(path, 500)
 
 
 def test_a_stopped_recording_marks_the_sink_failed_and_later_records_are_dropped():
@@ -262,7 +293,8 @@ def test_idle_time_sink_drives_a_real_recorder_whose_writes_run_in_their_own_thr
     s.close()
     assert s.stats()["dropped"] == 0 and s.stats()["errors"] == 0
     with open_recording(path) as r:
-        assert r.complete and set(r.counts.values()) == {300}
+        assert r.complete
+    _assert_holds_the_cycles(path, 300)
 
 
 class DropsHalf:
