@@ -44,6 +44,7 @@ from continuum_wrench.teleop.protocol import encode_command, load_key, write_key
 from continuum_wrench.teleop.runner import TeleopOptions, run_teleop
 from continuum_wrench.teleop.safety import State
 from continuum_wrench.teleop.script import MasterScript
+from tests.waiting import wait_until
 
 G0 = 9.80665
 PSI_DEG = [70.0, -45.0, 60.0, 0.0, 50.0, 150.0]
@@ -91,16 +92,30 @@ def _run(tmp_path: Path, phases, during=None, stop=None, key_path=None):
 
         def master():
             # wait for the start move and the local enable (ARMED: a press now engages)
-            while session.controller.state is not State.ARMED:
-                time.sleep(0.01)
+            try:
+                wait_until(
+                    lambda: session.controller.state is State.ARMED,
+                    "the controller to be ARMED (start move done, local enable)",
+                    timeout_s=120,
+                )
+            except AssertionError as e:
+                res["wait_error"] = str(e)
+                session.service.stop()
+                return
             with MasterClient(session.link.address, key) as client:
                 res["t0"] = time.monotonic()
                 res["t0_ns"] = time.monotonic_ns()
                 res["session_id"] = client.session
                 if during is not None:
-                    threading.Thread(
-                        target=during, args=(session, client, res), daemon=True
-                    ).start()
+
+                    def guarded():
+                        try:
+                            during(session, client, res)
+                        except AssertionError as e:  # a bounded wait in it timed out
+                            res["wait_error"] = str(e)
+                            session.service.stop()
+
+                    threading.Thread(target=guarded, daemon=True).start()
                 res["master"] = play_script(
                     client,
                     script,
@@ -112,11 +127,11 @@ def _run(tmp_path: Path, phases, during=None, stop=None, key_path=None):
             session.service.stop()
 
         def sampler():
-            while "master" not in res:
+            while "master" not in res and "wait_error" not in res:
                 t = backend.simulator.truth()
                 if t is not None and "t0" in res:
                     truth.append((time.monotonic() - res["t0"], t))
-                time.sleep(0.02)
+                time.sleep(0.02)  # the sampling period of the truth trace (no synchronisation)
 
         threading.Thread(target=master, daemon=True).start()
         threading.Thread(target=sampler, daemon=True).start()
@@ -136,6 +151,7 @@ def _run(tmp_path: Path, phases, during=None, stop=None, key_path=None):
     )
     opts = TeleopOptions(run=run, key_path=key_path, config=CONFIG, enable=True, on_ready=on_ready)
     summary = asyncio.run(run_teleop(opts))
+    assert "wait_error" not in res, res["wait_error"]
     return summary, res, truth, key
 
 
@@ -166,7 +182,10 @@ def circle(tmp_path_factory):
         samples (within 1 g; the loop may lag the wall clock and the commanded motion)."""
         ctl, svc = session.controller, session.service
         ref, since = None, 0
+        deadline = time.monotonic() + 180  # a bound against hanging, not a measurement
         while True:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out waiting for the estimate to rest {REST_S} s")
             f, c = np.array(svc.last.force_n), ctl._cycles
             if (
                 ref is None
@@ -176,7 +195,7 @@ def circle(tmp_path_factory):
                 ref, since = f, c
             elif c - since >= REST_S * 500:
                 break
-            time.sleep(0.002)
+            time.sleep(0.002)  # the poll interval of this bounded wait
         res["f0"] = np.array(session.service.last.force_n)
         session.service.backend.simulator.set_loads([{"kind": "wrench", "wrench": LOAD}])
         res["load_cycle"] = ctl._cycles
@@ -288,9 +307,9 @@ def test_ten_thousand_bad_datagrams_and_a_second_session_cause_no_motion(tmp_pat
 
     def attack(session, client, res):
         ctl = session.controller
-        while ctl.state is not State.ENGAGED:
-            time.sleep(0.01)
-        time.sleep(0.3)
+        wait_until(lambda: ctl.state is State.ENGAGED, "the controller to engage", timeout_s=120)
+        c_engaged = ctl._cycles  # settle for 150 loop cycles (0.3 s of samples at 500 Hz)
+        wait_until(lambda: ctl._cycles >= c_engaged + 150, "150 loop cycles after engaging")
         backend = session.service.backend
         q0 = np.array(backend.device.positions_m)
         c0 = dict(ctl.receiver.counts)
@@ -324,13 +343,24 @@ def test_ten_thousand_bad_datagrams_and_a_second_session_cause_no_motion(tmp_pat
                 sock.sendto(d, target)
                 sent[cat] += 1
             if i % 25 == 24:
-                time.sleep(0.005)  # about 20k datagrams/s: within the socket buffer
+                time.sleep(0.005)  # pacing: about 20k datagrams/s, within the socket buffer
         # a second master with the right key
         with MasterClient(target, key) as other:
             for k in range(40):
                 other.send_pose([0.05, 0.0, 0.0], deadman=k % 2 == 1)
-                time.sleep(0.005)
-            time.sleep(0.5)
+                time.sleep(0.005)  # pacing: a master's send rate
+            # the loop has read what was sent (the kernel may drop a few), then 250 more
+            # cycles (0.5 s of samples) in which anything it let through would move the robot
+            wait_until(
+                lambda: (
+                    ctl.receiver.counts.get("foreign_session", 0) - c0.get("foreign_session", 0)
+                    >= 35
+                    and bool(ctl.receiver.pending)
+                ),
+                "the loop to count the second master's datagrams as a pending foreign session",
+            )
+            c_read = ctl._cycles
+            wait_until(lambda: ctl._cycles >= c_read + 250, "250 loop cycles after the attack")
             res["q1"] = np.array(backend.device.positions_m)
             res["counts"] = {k: ctl.receiver.counts[k] - c0.get(k, 0) for k in ctl.receiver.counts}
             res["sent"] = sent
@@ -341,7 +371,9 @@ def test_ten_thousand_bad_datagrams_and_a_second_session_cause_no_motion(tmp_pat
             res["accept_reply"] = fut.result(timeout=10)
             for _ in range(100):  # the new session, deadman held: must not engage
                 other.send_pose([0.05, 0.0, 0.0], deadman=True)
-                time.sleep(0.005)
+                time.sleep(0.005)  # pacing: a master's send rate
+            c_sent = ctl._cycles  # the loop reads the last of them
+            wait_until(lambda: ctl._cycles >= c_sent + 50, "50 loop cycles after the poses")
             res["state_after_accept"] = ctl.state
             res["session_after_accept"] = ctl.receiver.session
         res["q0"] = q0
@@ -390,10 +422,7 @@ def test_a_stuck_cell_is_cleared_from_the_console_by_tare_and_reset(tmp_path):
         sup = svc.supervisor
         try:
             svc.backend.simulator.inject("stuck", 3)
-            for _ in range(1000):  # bounded wait for the latch (25 samples at 1 kHz)
-                if sup.stuck_latched:
-                    break
-                time.sleep(0.01)
+            wait_until(lambda: sup.stuck_latched, "LOAD_CELL_STUCK to latch (25 samples)")
             res["latched"] = set(sup.stuck_latched)
             res["reset_alone"] = run_cmd(res, "reset")
             res["held_after_reset"] = sup.holding
