@@ -60,6 +60,7 @@ def board(tmp_path):
         server.wait(timeout=10)
 
 
+@pytest.mark.slow
 def test_reset_reports_clears_and_a_move_then_runs(board, tmp_path):
     url = board
     r = _cli("reset", "--backend", url, "--json")

@@ -162,6 +162,7 @@ def test_a_calibration_for_another_board_is_refused_and_the_link_closed(tmp_path
     assert warnings and any("200" in w for w in warnings)
 
 
+@pytest.mark.slow
 def test_the_readme_rig_example_runs_as_written():
     """README.md's library example of the rig, run in a fresh interpreter."""
     import re

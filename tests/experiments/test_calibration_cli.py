@@ -115,6 +115,7 @@ def test_bad_prior_option_is_named(tmp_path, capsys):
     assert "KEY one of kappa, theta_c_deg, gain, offset" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cross_validation_leaves_each_fitted_configuration_out(tmp_path):
     """Four configurations fitted (C1-C4), C5 held out: each left-out configuration is
     predicted better than by the ideal kinematics."""

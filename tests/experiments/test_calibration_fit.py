@@ -110,6 +110,7 @@ def _held_out_std(res, held, wa):
     return np.std(err[:, :3]) * 1e3 / G0, np.std(err[:, 3:]) * 1e3  # g, mN m
 
 
+@pytest.mark.slow
 def test_unidentified_gains_are_held_by_the_prior_not_sent_to_a_bound(two_configs):
     fit_s, held, wa, before = two_configs
     f0, m0 = np.std(before[:, :3]) * 1e3 / G0, np.std(before[:, 3:]) * 1e3

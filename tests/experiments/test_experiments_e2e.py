@@ -47,6 +47,7 @@ def bench_dir(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_bench_outputs(bench_dir):
     with open(bench_dir / "results.csv") as f:
         header = next(csv.reader(f))
@@ -74,6 +75,7 @@ def test_bench_outputs(bench_dir):
     assert codes.count("BENCH_STEP") == 6 and "BENCH_DONE" in codes
 
 
+@pytest.mark.slow
 def test_calibrate_then_replay(bench_dir, tmp_path, capsys):
     cal = tmp_path / "cal.toml"
     args = ["calibrate", "--from", str(bench_dir), "--out", str(cal), "--holdout", "C1"]
@@ -97,6 +99,7 @@ def test_calibrate_then_replay(bench_dir, tmp_path, capsys):
         assert "[kinematics]" in rec.info.calibration_toml
 
 
+@pytest.mark.slow
 def test_default_calibration_generalises_and_knows_its_robot(bench_dir, tmp_path, capsys):
     """The default fit (kappa, theta_c, gain; regularised) on K1 and C1 makes the held-out C3
     better, within the target (force std <= 0.5 g, moment std <= 1.0 mN m), and the file
@@ -123,6 +126,7 @@ def test_default_calibration_generalises_and_knows_its_robot(bench_dir, tmp_path
         parsed.check_applies(other, None, source=str(cal))
 
 
+@pytest.mark.slow
 def test_strict_fails_an_unregularised_fit_and_writes_nothing(bench_dir, tmp_path, capsys):
     """Without a prior the gains alone absorb what the ideal kinematics get wrong on two
     configurations: gains on their bounds and a worse held-out C3; --strict exits 3."""
@@ -158,6 +162,7 @@ psi_deg = [60.0, -45.0, 30.0, 0.0, 10.0, 150.0]
 """
 
 
+@pytest.mark.slow
 def test_reseated_windows_cancel_backbone_friction(tmp_path):
     """With the truth's corrections as calibration only friction, noise and the cells' gain
     errors are left; stiction (up to 0.45 gram-force per backbone, before and after) would

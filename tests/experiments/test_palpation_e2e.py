@@ -125,6 +125,7 @@ def _check_bounds_and_readings(out, summary, scan: str) -> tuple[list[dict], np.
     return rows, true_k
 
 
+@pytest.mark.slow
 def test_palpate_finds_the_nodule(tmp_path, capsys):
     code, out = _palpate(tmp_path, SCAN)
     captured = capsys.readouterr()
@@ -161,6 +162,7 @@ def test_palpate_on_real_time_keeps_its_bounds(tmp_path, capsys):
         assert float(rows[1]["stiffness_n_m"]) > 2.5 * float(rows[0]["stiffness_n_m"])
 
 
+@pytest.mark.slow
 def test_force_limit_is_a_fault_exit_3_with_everything_written(tmp_path, capsys):
     code, out = _palpate(tmp_path, FAULT_SCAN)
     captured = capsys.readouterr()

@@ -991,6 +991,7 @@ def _file_seqs(path: Path) -> tuple[list[int], list[str]]:
     return seqs, codes
 
 
+@pytest.mark.slow
 def test_full_disk_is_an_event_the_loop_goes_on_and_the_file_stays_readable(tmp_path):
     """The recorder's file hits a file-size limit (EFBIG, as ENOSPC on a full disk) part way
     through a run of the service: a RECORDING_FAILED event and a latched hold, the loop runs

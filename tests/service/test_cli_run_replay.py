@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from continuum_wrench.cli import main
 from continuum_wrench.logging import open_recording
 
 
+@pytest.mark.slow
 def test_run_with_the_packaged_demo_scenario_then_replay_it(tmp_path, capsys):
     rec, stats, re = tmp_path / "demo.mcap", tmp_path / "stats.json", tmp_path / "re.mcap"
     code = main(

@@ -159,6 +159,7 @@ def _board_and_port(want: tuple[str, int]):
     return ready
 
 
+@pytest.mark.slow
 def test_a_run_with_a_live_view_listens_on_loopback_only(tmp_path):
     cmd = [
         sys.executable, "-m", "continuum_wrench", "run", "--backend", "sim://",
@@ -171,6 +172,7 @@ def test_a_run_with_a_live_view_listens_on_loopback_only(tmp_path):
     assert not {(dev, g) for dev, g in joined if dev != "lo"}, joined
 
 
+@pytest.mark.slow
 def test_a_teleop_run_listens_on_loopback_only(tmp_path):
     key = tmp_path / "teleop.key"
     key.write_text(os.urandom(32).hex() + "\n")

@@ -115,6 +115,7 @@ def weighed(request, tmp_path_factory):
     return request.param, summary, rec, view, stats
 
 
+@pytest.mark.slow
 def test_every_topic_is_recorded_once_per_sample(weighed):
     url, summary, rec, _view, stats = weighed
     assert summary["move_error"] is None, summary
@@ -158,6 +159,7 @@ def test_every_topic_is_recorded_once_per_sample(weighed):
     assert first.decoded_message.header.frame_id == "base"
 
 
+@pytest.mark.slow
 def test_the_loop_ran_on_a_cpu_of_its_own_and_the_process_got_its_cpus_back(weighed):
     _url, summary, *_ = weighed
     if CPUS_AT_IMPORT is None:
@@ -168,6 +170,7 @@ def test_the_loop_ran_on_a_cpu_of_its_own_and_the_process_got_its_cpus_back(weig
     assert os.sched_getaffinity(0) == CPUS_AT_IMPORT  # the pinned thread got them back
 
 
+@pytest.mark.slow
 def test_weight_step_matches_the_truth(weighed):
     """Change of the estimate when the weight is hung vs the applied force (module doc)."""
     _url, summary, rec, _view, _stats = weighed
@@ -208,6 +211,7 @@ def test_weight_step_matches_the_truth(weighed):
     assert np.percentile(scatter, 95) < bound.mean()
 
 
+@pytest.mark.slow
 def test_replay_is_bit_exact(weighed, tmp_path):
     _url, summary, rec, _view, _stats = weighed
     out = tmp_path / "re.mcap"
@@ -222,6 +226,7 @@ def test_replay_is_bit_exact(weighed, tmp_path):
         assert b.info.calibration_toml == a.info.calibration_toml
 
 
+@pytest.mark.slow
 def test_replay_with_another_calibration_changes_the_estimate(weighed, tmp_path):
     _url, _summary, rec, _view, _stats = weighed
     cal = tmp_path / "cal.toml"
@@ -230,6 +235,7 @@ def test_replay_with_another_calibration_changes_the_estimate(weighed, tmp_path)
     assert s["samples"] > 0 and s["bit_exact"] < s["compared"] and s["max_abs_diff"] > 0
 
 
+@pytest.mark.slow
 def test_saved_view_has_the_force_series_and_the_3d_robot(weighed):
     url, _summary, _rec, view, _stats = weighed
     if url != "sim://":
@@ -360,6 +366,7 @@ def test_sigterm_shuts_down_cleanly(tmp_path):
     assert json.loads(out.decode().strip().splitlines()[-1])["samples"] == summary["samples"]
 
 
+@pytest.mark.slow
 def test_recover_after_sigkill(tmp_path):
     rec, fixed = tmp_path / "run.mcap", tmp_path / "fixed.mcap"
     proc = _spawn(tmp_path, rec)
@@ -385,6 +392,7 @@ def _limit_file_size() -> None:
     resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))
 
 
+@pytest.mark.slow
 def test_a_recording_write_error_is_an_event_and_holds_motion(tmp_path):
     rec, stats = tmp_path / "run.mcap", tmp_path / "stats.json"
     scen = tmp_path / "light.toml"

@@ -13,6 +13,7 @@ from continuum_wrench.errors import InputError
 from continuum_wrench.experiments.fidelity import FidelityOptions, run_grid
 
 
+@pytest.mark.slow
 def test_quick_study_writes_every_output(tmp_path, capsys):
     out = tmp_path / "fid"
     rc = main(["study", "fidelity", "--quick", "--configs", "3", "--loads-per-config", "2",

@@ -30,6 +30,7 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.parametrize("url", ["sim://", "sim+serial://"])
+@pytest.mark.slow
 def test_the_board_runs_in_another_process_and_stops_with_the_backend(url):
     async def main():
         async with open_backend(url) as b:
@@ -66,6 +67,7 @@ def test_process_query_key_is_checked_and_process_0_runs_in_this_process():
     asyncio.run(main())
 
 
+@pytest.mark.slow
 def test_a_script_without_a_main_guard_is_not_run_again_in_the_board(tmp_path):
     """multiprocessing's spawn/forkserver would re-import the script in the child."""
     marker = tmp_path / "runs.txt"
@@ -85,6 +87,7 @@ def test_a_script_without_a_main_guard_is_not_run_again_in_the_board(tmp_path):
     assert marker.read_text() == "run\n"
 
 
+@pytest.mark.slow
 def test_the_board_exits_when_its_host_is_killed(tmp_path):
     pid_file = tmp_path / "pid"
     script = tmp_path / "host.py"

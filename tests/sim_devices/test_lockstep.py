@@ -43,6 +43,7 @@ async def _read(url: str, n: int = N) -> tuple[np.ndarray, list[int], str]:
 
 
 @pytest.mark.parametrize("url", ["sim://?clock=virtual", "sim+serial://?clock=virtual"])
+@pytest.mark.slow
 def test_the_same_samples_on_a_quiet_and_a_busy_machine(url):
     quiet, seqs, clock = asyncio.run(_read(url))
     busy_procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]

@@ -71,6 +71,7 @@ SCRIPT = (
 )
 
 
+@pytest.mark.slow
 def test_sim_serve_serial_then_probe_over_the_real_port():
     env = {**os.environ, "PYTHONPATH": str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     server = subprocess.Popen(
