@@ -343,7 +343,7 @@ def _wait_for_bytes(proc: subprocess.Popen, path: Path, n: int, timeout_s: float
             raise AssertionError(f"run exited early: {proc.communicate()}")
         if path.exists() and path.stat().st_size >= n:
             return
-        time.sleep(0.05)
+        time.sleep(0.05)  # the poll interval of this bounded wait
     proc.kill()
     raise AssertionError(f"{path} did not reach {n} bytes")
 
