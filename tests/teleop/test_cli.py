@@ -83,6 +83,7 @@ def test_master_needs_a_script_or_the_keyboard(tmp_path, capsys):
     assert rc == 2 and "radius_mm" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_move_runs_the_service_moves_and_exits(tmp_path, capsys):
     scen = tmp_path / "relaxed.toml"
     scen.write_text(RELAXED_SCENARIO)
@@ -103,6 +104,7 @@ def test_move_runs_the_service_moves_and_exits(tmp_path, capsys):
         main([*common, "--psi-deg", psi, "--speed", "5", "--duration", "2"])
 
 
+@pytest.mark.slow
 def test_teleop_service_and_reference_master(tmp_path, capsys):
     key = tmp_path / "teleop.key"
     write_key(key)
@@ -229,6 +231,7 @@ def test_master_failure_names_a_fault_and_a_session_that_never_engaged():
     ]
 
 
+@pytest.mark.slow
 def test_a_session_on_a_faulted_board_fails_on_both_ends(tmp_path, capsys):
     """The board has a fault latched from its start: the teleop start fails (exit 3, the
     line names the fault) and the master sees FAULT by name and exits 3 (both had exited 0

@@ -55,6 +55,7 @@ def test_a_session_starting_with_the_deadman_held_must_release_and_press():
 
 
 @pytest.mark.parametrize("control_rate_hz", [0.0, 250.0])
+@pytest.mark.slow
 def test_circle_is_followed_and_setpoints_respect_the_limits(control_rate_hz):
     h = Harness(TeleopConfig.from_mapping({"motion": {"control_rate_hz": control_rate_hz}}))
     h.engage()
@@ -151,6 +152,7 @@ def test_invalid_commands_are_rejected_whole_and_do_not_move():
     assert h.ctl.state is State.HOLD
 
 
+@pytest.mark.slow
 def test_positions_never_leave_the_windows_nor_the_bend_limits():
     narrow = CommandLimits.symmetric(9, stroke_m=2.6e-3)
     h = Harness(limits=narrow)
@@ -287,6 +289,7 @@ def test_twist_mode_moves_at_the_scaled_speed():
     assert abs(moved[0]) < 2e-4 and abs(moved[2]) < 2e-4
 
 
+@pytest.mark.slow
 def test_dls_moves_out_of_the_straight_pose_in_any_direction():
     for direction in ((1.0, 0.0), (0.0, 1.0), (-0.7, 0.7)):
         h = Harness(psi0_deg=[90.0, 0.0, 90.0, 0.0, 90.0, 0.0])
@@ -352,6 +355,7 @@ def test_force_feedback_scaled_rotated_filtered_clamped_and_zeroed_when_invalid(
     assert np.allclose(f / np.linalg.norm(f), wrench[:3] / np.linalg.norm(wrench[:3]))
 
 
+@pytest.mark.slow
 def test_the_feedback_is_tared_at_each_engage_not_at_hold_or_clutch():
     """The wrench estimated at rest while ARMED reads zero after the press (an F/T tare):
     a bias there before the engage is not felt, a load hung after it is, whole; a

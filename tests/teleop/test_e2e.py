@@ -237,6 +237,7 @@ def circle(tmp_path_factory):
     return summary, res, truth, data
 
 
+@pytest.mark.slow
 def test_circle_is_followed_and_recorded(circle):
     summary, res, truth, data = circle
     assert summary["faults"] == 0 and not summary["holding"], summary["hold_reasons"]
@@ -267,6 +268,7 @@ def test_circle_is_followed_and_recorded(circle):
     assert State.ENGAGED in states and data["/teleop/feedback"]
 
 
+@pytest.mark.slow
 def test_force_received_by_the_master_matches_the_truth(circle):
     _summary, res, _truth, data = circle
     sent = data["/teleop/feedback"]  # every feedback datagram, stamped with its sample
@@ -302,6 +304,7 @@ def test_force_received_by_the_master_matches_the_truth(circle):
 N_EACH = 2_500  # x 4 categories = 1e4 datagrams
 
 
+@pytest.mark.slow
 def test_ten_thousand_bad_datagrams_and_a_second_session_cause_no_motion(tmp_path):
     rng = np.random.default_rng(7)
 

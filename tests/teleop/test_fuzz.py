@@ -29,6 +29,7 @@ from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -163,6 +164,7 @@ def test_nan_payloads_survive_the_datagram():
     assert len({bits(v) for v in NANS}) == len(NANS)
 
 
+@pytest.mark.slow
 @settings_(1000)
 @given(edge_commands())
 def test_check_command_is_total_and_accepts_only_commands_within_the_limits(c):
@@ -215,6 +217,7 @@ def _counted_once(r: LinkReceiver, before: dict[str, int], verdict: str) -> None
     assert grew == {verdict: 1}, (verdict, grew)
 
 
+@pytest.mark.slow
 @settings_(300)
 @given(st.lists(edge_commands(), min_size=1, max_size=20))
 def test_every_edge_datagram_ends_in_exactly_one_counter(cmds):
@@ -236,6 +239,7 @@ def test_every_edge_datagram_ends_in_exactly_one_counter(cmds):
     assert sum(r.counts.values()) == len(cmds)
 
 
+@pytest.mark.slow
 @settings_(250)
 @given(st.lists(edge_commands(), min_size=1, max_size=3), st.integers(1, 30))
 def test_a_rejected_edge_command_moves_nothing(cmds, cycles_after):
@@ -460,6 +464,7 @@ def _flat(m):
         yield from v if isinstance(v, tuple) else (v,)
 
 
+@pytest.mark.slow
 @settings_(800)
 @given(authentic(), st.lists(mutation, min_size=1, max_size=4))
 def test_a_mutated_datagram_decodes_only_if_unchanged(original, ops):
@@ -672,6 +677,7 @@ PATH = Path(_DIR.name) / "teleop.toml"
 edits = st.lists(text_edit, min_size=1, max_size=3) | st.just([]) | st.just([]) | st.just([])
 
 
+@pytest.mark.slow
 @settings_(600)
 @given(teleop_docs(), edits)
 def test_any_teleop_toml_is_a_config_or_a_config_error_naming_the_fault(doc, edits):
