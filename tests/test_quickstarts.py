@@ -99,6 +99,7 @@ def test_the_extraction_reads_indented_and_fenced_blocks(tmp_path):
         quickstarts(tmp_path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("doc", "line", "script"), quickstarts(), ids=[f"{d}:{n}" for d, n, _s in quickstarts()]
 )
