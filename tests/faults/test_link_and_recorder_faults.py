@@ -326,7 +326,7 @@ class _NoLink(Backend):
     async def _send(self, msg) -> None: ...
 
     async def _receive(self, timeout_s: float) -> list:
-        await asyncio.sleep(timeout_s)
+        await asyncio.sleep(timeout_s)  # a link with nothing on it: the receive times out
         return []
 
     def _decoder_errors(self) -> dict[str, int]:
@@ -736,6 +736,7 @@ def test_garbled_frames_are_never_accepted(url):
                     got.append(await b.read_sample())
                 except (DeviceFaultError, HeartbeatTimeoutError):
                     errors += 1  # a lost heartbeat or status frame may fault: counted
+                    assert errors < 1000, f"{errors} faults for {len(got)} samples read"
             sent = b.emulator.sent_samples
             false_accepts = sum(1 for s in got if sent.get(s.seq) != tuple(s.counts.tolist()))
             assert false_accepts == 0
@@ -990,6 +991,7 @@ def _file_seqs(path: Path) -> tuple[list[int], list[str]]:
     return seqs, codes
 
 
+@pytest.mark.slow
 def test_full_disk_is_an_event_the_loop_goes_on_and_the_file_stays_readable(tmp_path):
     """The recorder's file hits a file-size limit (EFBIG, as ENOSPC on a full disk) part way
     through a run of the service: a RECORDING_FAILED event and a latched hold, the loop runs
