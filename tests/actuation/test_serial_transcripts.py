@@ -215,3 +215,115 @@ def test_a_port_that_takes_no_data_waits_in_the_loop_then_is_a_lost_link():
         os.close(slave)
     assert sent > 100  # the port's buffer took these first
     assert ticks > 100  # the loop ran other work while the write waited
+
+
+def _stalled_port():
+    """A pty whose master nobody reads until the test does (a board gone quiet)."""
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    os.set_blocking(master, False)
+    return master, slave
+
+
+def _drain(master: int) -> bytes:
+    import os
+
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except BlockingIOError:
+            return out
+        if not chunk:
+            return out
+        out += chunk
+
+
+def test_a_frame_cut_short_does_not_take_the_next_one_with_it():
+    """A send cancelled while part of its frame is on the wire (a move aborted while the
+    port was full): the next frame, a DISABLE, still decodes whole on the board's side,
+    because a delimiter goes before it."""
+    import asyncio
+    import os
+
+    from continuum_wrench.actuation.messages import Command, DeviceCommand, HostHeartbeat
+    from continuum_wrench.actuation.serial_backend import SerialBackend
+    from continuum_wrench.actuation.serial_codec import SerialDeframer
+
+    master, slave = _stalled_port()
+
+    async def main() -> bytes:
+        b = SerialBackend(os.ttyname(slave), baud=1_000_000)
+        await b._open_link()
+        wire = b""
+        try:
+            i = 0
+            while True:  # fill the port until a write has to wait
+                task = asyncio.create_task(b._send(HostHeartbeat(i % 256)))
+                i += 1
+                await asyncio.sleep(0)
+                if not task.done():
+                    break
+                task.result()
+            task.cancel()  # ... and abort it, part of its frame written
+            with pytest.raises(asyncio.CancelledError):
+                await task
+            wire += _drain(master)
+            await b._send(DeviceCommand(Command.DISABLE))
+            wire += _drain(master)
+        finally:
+            await b._close_link()
+        return wire
+
+    try:
+        wire = asyncio.run(main())
+    finally:
+        os.close(master)
+        os.close(slave)
+    board = SerialDeframer()
+    msgs = board.feed(wire)
+    assert msgs and msgs[-1] == DeviceCommand(Command.DISABLE)
+
+
+def test_closing_the_port_ends_a_write_that_waits():
+    """The link closed while a write waits for the port: the write ends at once with a
+    lost link (``DisconnectedError``), not at its timeout, and later sends say so too."""
+    import asyncio
+    import os
+
+    from continuum_wrench.actuation.messages import HostHeartbeat
+    from continuum_wrench.actuation.serial_backend import SerialBackend
+    from continuum_wrench.errors import DisconnectedError
+
+    master, slave = _stalled_port()
+
+    async def main() -> tuple[str, str]:
+        b = SerialBackend(os.ttyname(slave), baud=1_000_000)
+        await b._open_link()
+        b._write_timeout_s = 3600.0  # only the close can end the wait
+        i = 0
+        while True:
+            task = asyncio.create_task(b._send(HostHeartbeat(i % 256)))
+            i += 1
+            await asyncio.sleep(0)
+            if not task.done():
+                break
+        queued = asyncio.create_task(b._send(HostHeartbeat(0)))  # behind it, on the lock
+        await asyncio.sleep(0)
+        await b._close_link()
+        with pytest.raises(DisconnectedError) as waiting:
+            await task
+        with pytest.raises(DisconnectedError) as behind:
+            await queued
+        return str(waiting.value), str(behind.value)
+
+    try:
+        waiting, behind = asyncio.run(asyncio.wait_for(main(), 60))
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert "closed while a write waited" in waiting
+    assert "closed" in behind

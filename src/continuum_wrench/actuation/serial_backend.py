@@ -48,6 +48,8 @@ class SerialBackend(Backend):
         self._ser: serial.Serial | None = None
         self._chunks: asyncio.Queue[bytes | DisconnectedError] | None = None
         self._tx_lock = asyncio.Lock()
+        self._tx_closed: asyncio.Future[None] | None = None
+        self._tx_partial = False
         self._write_timeout_s = WRITE_TIMEOUT_S
 
     def _budget(self) -> LinkBudget:
@@ -56,6 +58,8 @@ class SerialBackend(Backend):
     async def _open_link(self) -> None:
         self.deframer = SerialDeframer()
         self._tx_lock = asyncio.Lock()  # this event loop's
+        self._tx_closed = asyncio.get_running_loop().create_future()
+        self._tx_partial = False
         try:
             # a board on a virtual clock may be slow without being gone: it only slows time
             self._write_timeout_s = (
@@ -112,44 +116,78 @@ class SerialBackend(Backend):
 
     async def _close_link(self) -> None:
         self._drop_reader()
+        closed = self._tx_closed
+        if closed is not None and not closed.done():
+            closed.set_result(None)  # a write that waits ends now, not at its timeout
         if self._ser is not None:
+            with contextlib.suppress(Exception):  # the waiting write's, before the fd goes
+                asyncio.get_running_loop().remove_writer(self._ser.fileno())
             with contextlib.suppress(serial.SerialException, OSError):
                 self._ser.close()
             self._ser = None
 
     async def _send(self, msg: Message) -> None:
         """Write one message; a port that takes no data waits in the event loop (other
-        tasks, the sample reads among them, go on), up to the write timeout."""
-        ser = self._ser
-        if ser is None:
-            raise DisconnectedError(f"{self.url}: port is closed")
+        tasks, the sample reads among them, go on), up to the write timeout.
+
+        A frame cut short (the sender cancelled, or the write timed out, with part of it
+        on the wire) is followed by a delimiter (0x00) before the next frame, so that the
+        board drops the part and reads the next frame whole: a DISABLE after an aborted
+        setpoint is not lost to a framing error."""
         data = self.codec.encode(msg)
         async with self._tx_lock:  # a message that waits keeps its place before the next
-            fd = ser.fileno()
-            while data:
-                try:
-                    n = os.write(fd, data)  # the port is non-blocking (pyserial opens it so)
-                except BlockingIOError:
-                    n = 0
-                except OSError as exc:
-                    raise DisconnectedError(f"{self.url}: write failed: {exc}") from exc
-                data = data[n:]
-                if data:
-                    await self._writable(fd)
+            ser = self._ser
+            if ser is None:
+                raise DisconnectedError(f"{self.url}: port is closed")
+            try:
+                fd = ser.fileno()
+            except (serial.SerialException, OSError) as exc:
+                raise DisconnectedError(f"{self.url}: port is closed ({exc})") from exc
+            if self._tx_partial:
+                data = b"\x00" + data
+            written = 0
+            try:
+                while data:
+                    try:
+                        n = os.write(fd, data)  # non-blocking (``_open_link``)
+                    except BlockingIOError:
+                        n = 0
+                    except OSError as exc:
+                        raise DisconnectedError(f"{self.url}: write failed: {exc}") from exc
+                    written += n
+                    data = data[n:]
+                    if data:
+                        await self._writable(ser, fd)
+            finally:
+                if data and written:
+                    self._tx_partial = True
+                elif not data:
+                    self._tx_partial = False
 
-    async def _writable(self, fd: int) -> None:
+    async def _writable(self, ser: serial.Serial, fd: int) -> None:
+        """Wait until the port takes data again; the link is lost at the write timeout or
+        when it is closed meanwhile."""
         loop = asyncio.get_running_loop()
         ready = loop.create_future()
+        closed = self._tx_closed
         loop.add_writer(fd, lambda: ready.done() or ready.set_result(None))
         try:
-            async with asyncio.timeout(self._write_timeout_s):
-                await ready
-        except TimeoutError:
+            waits = {ready} if closed is None else {ready, closed}
+            done, _ = await asyncio.wait(
+                waits, timeout=self._write_timeout_s, return_when=asyncio.FIRST_COMPLETED
+            )
+        finally:
+            if self._ser is ser:
+                with contextlib.suppress(Exception):
+                    loop.remove_writer(fd)
+            if not ready.done():
+                ready.cancel()
+        if self._ser is not ser or (closed is not None and closed in done):
+            raise DisconnectedError(f"{self.url}: the port was closed while a write waited")
+        if ready not in done:
             raise DisconnectedError(
                 f"{self.url}: the port took no data for {self._write_timeout_s:g} s"
-            ) from None
-        finally:
-            loop.remove_writer(fd)
+            )
 
     async def _receive(self, timeout_s: float) -> list[Message]:
         q = self._chunks
