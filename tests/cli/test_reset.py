@@ -116,3 +116,45 @@ def test_reset_reports_clears_and_a_move_then_runs(board, tmp_path):
 def test_reset_of_a_backend_that_cannot_be_opened_is_refused_with_2():
     r = _cli("reset", "--backend", "serial:///dev/no-such-port")
     assert r.returncode == 2 and "no-such-port" in r.stderr
+
+
+def test_a_host_that_dies_with_motion_enabled_leaves_a_latched_fault(tmp_path):
+    """A board on the host's clock stands still between hosts, so its watchdog cannot see
+    a host that died with motion enabled: the next host's first grant latches
+    HOST_HEARTBEAT_LOST, as a real board would have; ``reset --clear`` clears it."""
+    cmd = [sys.executable, "-m", "continuum_wrench", "sim", "serve", "--serial"]
+    server = subprocess.Popen(
+        [*cmd, "--seconds", "300", "--clock", "virtual"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        path = server.stdout.readline().strip()
+        assert path.startswith("/dev/pts/"), server.stderr.read()
+        url = f"serial://{path}?clock=virtual"
+        dies = (
+            "import asyncio, os\n"
+            "from continuum_wrench.actuation.registry import open_backend\n"
+            "async def main():\n"
+            f"    b = open_backend({url!r})\n"
+            "    await b.open()\n"
+            "    await b.enable()\n"
+            "    os._exit(0)  # gone without a word, motion enabled\n"
+            "asyncio.run(main())\n"
+        )
+        host = subprocess.run([sys.executable, "-c", dies], capture_output=True, text=True)
+        assert host.returncode == 0, host.stderr
+        r = _cli("reset", "--backend", url, "--json")
+        assert r.returncode == 3, r.stderr
+        assert json.loads(r.stdout) == {
+            "state": "FAULT",
+            "fault": "HOST_HEARTBEAT_LOST",
+            "cleared": False,
+        }
+        r = _cli("reset", "--backend", url, "--clear", "--json")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["cleared"] is True
+    finally:
+        server.terminate()
+        server.wait(timeout=10)

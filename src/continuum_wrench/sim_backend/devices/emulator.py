@@ -23,7 +23,8 @@ Two clocks (``clock``):
   the host alive to the board's watchdog, as a heartbeat does. A host counts its ticks
   from 0: a grant of tick 0 after others is a new host (a board served on its own,
   ``sim serve --clock virtual``, outlives each host), and the board counts that host's
-  ticks from its own next tick, with the samples' sequence restarting at 0.
+  ticks from its own next tick, with the samples' sequence restarting at 0; a board the
+  host before left ENABLED latches HOST_HEARTBEAT_LOST (that host is gone).
 """
 
 from __future__ import annotations
@@ -233,7 +234,7 @@ class DeviceEmulator(abc.ABC):
                     if msg.tick == 0 and host_granted >= 0:
                         # a new host (module doc): its tick 0 is this board's tick k
                         host_granted = -1
-                        self.model.restart_sequence()
+                        out += self.model.restart_sequence()
                     # the tick counts modulo 2**32: take the grant nearest above the last
                     ahead = (msg.tick - host_granted) % U32_MODULUS
                     if ahead < U32_MODULUS // 2:

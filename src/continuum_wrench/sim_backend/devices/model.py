@@ -443,10 +443,16 @@ class DeviceModel:
         lost, so the sequence jumps and the host counts the gap."""
         self.seq = (self.seq + ticks) % SEQ_MODULUS
 
-    def restart_sequence(self) -> None:
+    def restart_sequence(self) -> list[Message]:
         """Lockstep, a new host: its count of ticks starts at 0, and so do the samples'
-        sequence numbers (the board's time goes on)."""
+        sequence numbers (the board's time goes on). A board left ENABLED by the host
+        before has lost that host (its time stood still meanwhile, so its watchdog could
+        not see it): HOST_HEARTBEAT_LOST is latched, as a real board would have."""
         self.seq = 0
+        if self.state is DeviceState.ENABLED:
+            self.counters.watchdog_trips += 1
+            return self._latch(FaultCode.HOST_HEARTBEAT_LOST, None)
+        return []
 
     def note_host_alive(self, t_ns: int) -> None:
         """Lockstep: a time grant proves the host alive, as a heartbeat does."""
