@@ -306,8 +306,8 @@ class Rig:
         """Open the link; check the calibration against this robot and board (warnings
         printed on stderr and kept in ``warnings``). Closed again if the check fails."""
         o = self.options
-        await self.backend.open()
         try:
+            await self.backend.open()  # interrupted (Ctrl-C while the board starts): closed
             self.calibration, self.warnings = calibration_for(
                 self.calibration,
                 o.calibration_path,

@@ -233,7 +233,8 @@ class Session:
             await self.backend.enable()
         except BaseException:
             await asyncio.to_thread(self._close_sinks)
-            await rig.close()
+            with contextlib.suppress(Exception):  # the error that stopped the open is raised
+                await rig.close()
             raise
         self._task = asyncio.create_task(self.service.run(None))
         return self
