@@ -30,7 +30,7 @@ import asyncio
 import contextlib
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -101,6 +101,13 @@ class RigOptions:
     #: the loop thread's CPU (``host.cpu.place_loop``): "auto", a CPU number, or None
     loop_cpu: str | int | None = "auto"
     switch_interval_s: float = SWITCH_INTERVAL_S
+
+    @classmethod
+    def of(cls, options: Any, **overrides: Any) -> RigOptions:
+        """The rig a command's options describe (their fields of the same names: ``run``'s
+        ``RunOptions``, an experiment's ``SessionOptions``), with ``overrides``."""
+        named = {f.name: getattr(options, f.name) for f in fields(cls) if hasattr(options, f.name)}
+        return cls(**{**named, **overrides})
 
 
 def load_robot(config_path: Path | None) -> tuple[Any, str]:

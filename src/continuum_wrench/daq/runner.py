@@ -120,18 +120,7 @@ class RunOptions:
 
 def rig_options(o: RunOptions) -> RigOptions:
     """The rig a run is made of (``daq.rig``: the one composition root)."""
-    return RigOptions(
-        backend_url=o.backend_url,
-        config_path=o.config_path,
-        calibration_path=o.calibration_path,
-        scenario=o.scenario,
-        force_calibration=o.force_calibration,
-        enable_motion=o.enable_motion,
-        backend_options=o.backend_options,
-        sim_clock=o.sim_clock,
-        loop_cpu=o.loop_cpu,
-        switch_interval_s=o.switch_interval_s,
-    )
+    return RigOptions.of(o)
 
 
 def calibration_toml(cal: Calibration) -> str:

@@ -175,22 +175,9 @@ class Session:
     def __init__(self, options: SessionOptions) -> None:
         o = self.options = options
         # the rig loads and checks everything before anything opens (daq.rig)
-        self.rig = Rig(
-            RigOptions(
-                backend_url=o.backend_url,
-                config_path=o.config_path,
-                calibration_path=o.calibration_path,
-                scenario=o.scenario,
-                force_calibration=o.force_calibration,
-                enable_motion=o.enable_motion,
-                backend_options=o.backend_options,
-                sim_clock=o.sim_clock,
-                # on real time, a simulated rig tolerates host stalls of up to 2 s (on the
-                # virtual clock there are none to tolerate)
-                sim_stall_tolerance_s=2.0,
-                loop_cpu=None,
-            )
-        )
+        # on real time, a simulated rig tolerates host stalls of up to 2 s (on the virtual
+        # clock there are none to tolerate); an experiment does not pin the loop's CPU
+        self.rig = Rig(RigOptions.of(o, sim_stall_tolerance_s=2.0, loop_cpu=None))
         self.simulated = self.rig.simulated
         if not self.simulated and not o.enable_motion:
             raise SafetyError(
