@@ -12,9 +12,11 @@ gives the same samples on a quiet or a loaded machine. Its watchdog is also rela
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
 
 import pytest
 
@@ -41,14 +43,12 @@ def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
     )
 
 
-@pytest.fixture
-def board(tmp_path):
-    """A simulated board behind a pty, with a fault latched at its start: its URL."""
-    scenario = tmp_path / "fault.toml"
-    scenario.write_text(SCENARIO)
+@contextlib.contextmanager
+def _served_board(*args: str) -> Iterator[str]:
+    """``sim serve --serial --clock virtual`` behind a pty, with ``args``: its URL."""
     cmd = [sys.executable, "-m", "continuum_wrench", "sim", "serve", "--serial"]
     server = subprocess.Popen(
-        [*cmd, "--scenario", str(scenario), "--seconds", "300", "--clock", "virtual"],
+        [*cmd, *args, "--seconds", "300", "--clock", "virtual"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -60,6 +60,15 @@ def board(tmp_path):
     finally:
         server.terminate()
         server.wait(timeout=10)
+
+
+@pytest.fixture
+def board(tmp_path):
+    """A simulated board behind a pty, with a fault latched at its start: its URL."""
+    scenario = tmp_path / "fault.toml"
+    scenario.write_text(SCENARIO)
+    with _served_board("--scenario", str(scenario)) as url:
+        yield url
 
 
 @pytest.mark.slow
@@ -122,17 +131,7 @@ def test_a_host_that_dies_with_motion_enabled_leaves_a_latched_fault(tmp_path):
     """A board on the host's clock stands still between hosts, so its watchdog cannot see
     a host that died with motion enabled: the next host's first grant latches
     HOST_HEARTBEAT_LOST, as a real board would have; ``reset --clear`` clears it."""
-    cmd = [sys.executable, "-m", "continuum_wrench", "sim", "serve", "--serial"]
-    server = subprocess.Popen(
-        [*cmd, "--seconds", "300", "--clock", "virtual"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        path = server.stdout.readline().strip()
-        assert path.startswith("/dev/pts/"), server.stderr.read()
-        url = f"serial://{path}?clock=virtual"
+    with _served_board() as url:
         dies = (
             "import asyncio, os\n"
             "from continuum_wrench.actuation.registry import open_backend\n"
@@ -155,6 +154,3 @@ def test_a_host_that_dies_with_motion_enabled_leaves_a_latched_fault(tmp_path):
         r = _cli("reset", "--backend", url, "--clear", "--json")
         assert r.returncode == 0, r.stderr
         assert json.loads(r.stdout)["cleared"] is True
-    finally:
-        server.terminate()
-        server.wait(timeout=10)
