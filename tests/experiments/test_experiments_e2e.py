@@ -4,7 +4,9 @@ process (the sim:// default)."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
 from dataclasses import replace
 
@@ -17,6 +19,7 @@ from continuum_wrench.errors import CalibrationMismatchError
 from continuum_wrench.estimation import RobotModel
 from continuum_wrench.experiments.report import COLUMNS, read_results
 from continuum_wrench.logging import open_recording
+from tests.progress_lines import assert_progress, progress_lines
 
 URL = "sim://"
 PLAN = """
@@ -38,13 +41,30 @@ psi_deg = [60.0, -150.0, 60.0, 45.0, 10.0, 60.0]
 """
 
 
+#: the bench_dir run's stdout and stderr (not a terminal)
+BENCH_OUTPUT: dict[str, str] = {}
+
+
 @pytest.fixture(scope="module")
 def bench_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     plan = out / "plan.toml"
     plan.write_text(PLAN)
-    assert main(["bench", "run", "--plan", str(plan), "--backend", URL, "--out", str(out)]) == 0
+    stdout, stderr = io.StringIO(), io.StringIO()
+    args = ["bench", "run", "--plan", str(plan), "--backend", URL, "--out", str(out), "--json"]
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = main(args)
+    BENCH_OUTPUT.update(out=stdout.getvalue(), err=stderr.getvalue())
+    assert code == 0, BENCH_OUTPUT["err"]
     return out
+
+
+@pytest.mark.slow
+def test_bench_progress_goes_to_stderr_as_lines_with_an_eta(bench_dir):
+    err = BENCH_OUTPUT["err"]
+    assert_progress(err, "bench")
+    assert progress_lines(err, "bench")[0].startswith("bench: 1/6 loads")
+    assert json.loads(BENCH_OUTPUT["out"])["stats"]["n_rows"] == 6  # stdout: the JSON alone
 
 
 @pytest.mark.slow
@@ -79,8 +99,11 @@ def test_bench_outputs(bench_dir):
 def test_calibrate_then_replay(bench_dir, tmp_path, capsys):
     cal = tmp_path / "cal.toml"
     args = ["calibrate", "--from", str(bench_dir), "--out", str(cal), "--holdout", "C1"]
-    assert main([*args, "--fit", "kinematics", "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
+    assert main([*args, "--fit", "kinematics", "--json", "--cv"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert_progress(captured.err, "calibrate")
+    assert progress_lines(captured.err, "calibrate")[-1].startswith("calibrate: 3/3 fits")
     assert summary["held_out_configs"] == ["C1"]
     before = summary["before"]["held_out"]["force"]["rms_g"]
     after = summary["after"]["held_out"]["force"]["rms_g"]
@@ -89,7 +112,9 @@ def test_calibrate_then_replay(bench_dir, tmp_path, capsys):
     assert parsed.kinematics is not None and parsed.kinematics.correction_shape == "smooth"
     mcap = bench_dir / "bench.mcap"
     assert main(["replay", str(mcap), "--json"]) == 0
-    rep = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    rep = json.loads(captured.out)
+    assert_progress(captured.err, "replay")
     assert rep["compared"] > 0 and rep["bit_exact"] == rep["compared"]
     out = tmp_path / "re.mcap"
     assert main(["replay", str(mcap), "--calibration", str(cal), "--out", str(out), "--json"]) == 0
@@ -97,6 +122,30 @@ def test_calibrate_then_replay(bench_dir, tmp_path, capsys):
     assert rep2["samples"] == rep["samples"] and rep2["bit_exact"] < rep2["compared"]
     with open_recording(out) as rec:
         assert "[kinematics]" in rec.info.calibration_toml
+
+
+@pytest.mark.slow
+def test_quiet_prints_no_progress_and_the_same_json(bench_dir, tmp_path, capsys):
+    cal = tmp_path / "cal.toml"
+    args = ["calibrate", "--from", str(bench_dir), "--out", str(cal), "--json"]
+    assert main([*args, "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert progress_lines(captured.err, "calibrate") == []
+    quiet = json.loads(captured.out)
+    assert main(args) == 0
+    loud = json.loads(capsys.readouterr().out)
+    assert quiet["parameters"] == loud["parameters"]
+    assert main(["replay", str(bench_dir / "bench.mcap"), "--json", "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and json.loads(captured.out)["compared"] > 0
+    plan = tmp_path / "plan.toml"
+    one_load = PLAN.replace("[20.0, 40.0]", "[20.0]")
+    plan.write_text(one_load[: one_load.index('[[config]]\nname = "C1"')])  # K1, one load
+    out = tmp_path / "b"
+    bench = ["bench", "run", "--plan", str(plan), "--out", str(out), "--json", "--quiet"]
+    assert main(bench) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and json.loads(captured.out)["stats"]["n_rows"] == 1
 
 
 @pytest.mark.slow

@@ -19,6 +19,7 @@ from continuum_wrench.cli import EXIT_FAILED, main
 from continuum_wrench.experiments.palpation import parse_scan_plan
 from continuum_wrench.logging import open_recording
 from tests.experiments.test_experiments_e2e import TRUE_CAL, URL
+from tests.progress_lines import assert_progress, progress_lines
 
 TISSUE = """
 [tissue]
@@ -131,6 +132,8 @@ def test_palpate_finds_the_nodule(tmp_path, capsys):
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "no --calibration" not in captured.err
+    assert_progress(captured.err, "palpate")  # stderr is no terminal: lines with an ETA
+    assert progress_lines(captured.err, "palpate")[0].startswith("palpate: 1/3 points")
     summary = json.loads(captured.out)
     assert summary["fault"] is None and summary["calibrated"] is True
     rows, _ = _check_bounds_and_readings(out, summary, SCAN)
@@ -164,9 +167,10 @@ def test_palpate_on_real_time_keeps_its_bounds(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_force_limit_is_a_fault_exit_3_with_everything_written(tmp_path, capsys):
-    code, out = _palpate(tmp_path, FAULT_SCAN)
+    code, out = _palpate(tmp_path, FAULT_SCAN, extra=["--quiet"])
     captured = capsys.readouterr()
     assert code == EXIT_FAILED
+    assert progress_lines(captured.err, "palpate") == []  # --quiet: the error line only
     line = captured.err.strip().splitlines()[-1]
     assert line.startswith("continuum-wrench palpate: error: point 0 at (5.0, -5.5) mm faulted")
     assert "PALPATE_FORCE_LIMIT" in line and "limit 0.700 mm" in line and "(limit 12 g)" in line

@@ -11,6 +11,7 @@ import pytest
 from continuum_wrench.cli import main
 from continuum_wrench.errors import InputError
 from continuum_wrench.experiments.fidelity import FidelityOptions, run_grid
+from tests.progress_lines import assert_progress, progress_lines
 
 
 @pytest.mark.slow
@@ -19,7 +20,10 @@ def test_quick_study_writes_every_output(tmp_path, capsys):
     rc = main(["study", "fidelity", "--quick", "--configs", "3", "--loads-per-config", "2",
                "--out", str(out), "--json"])  # fmt: skip
     assert rc == 0
-    summary = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert_progress(captured.err, "study")  # 3 grid + 3 bench + 3 calibration configurations
+    assert progress_lines(captured.err, "study")[-1].startswith("study: 9/9 configurations")
     names = ["fidelity.csv", "bench.csv", "summary.json", "report.md"]
     names += ["map_force_error.png", "map_moment_error.png", "error_histograms.png"]
     for name in names:
@@ -36,6 +40,17 @@ def test_quick_study_writes_every_output(tmp_path, capsys):
     assert "0.94" in report and "1.70" in report  # the paper's numbers side by side
     stats = summary["grid"]["ideal"]["tared_force_g"]
     assert stats["std"] > 0 and np.isfinite(stats["rms"])
+
+
+def test_quiet_study_prints_no_progress(tmp_path, capsys):
+    args = ["study", "fidelity", "--quick", "--configs", "2", "--loads-per-config", "1",
+            "--no-bench", "--out", str(tmp_path), "--json"]  # fmt: skip
+    assert main([*args, "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and json.loads(captured.out)["grid"]["n_loads"] == 2
+    assert main(args) == 0
+    lines = progress_lines(capsys.readouterr().err, "study")
+    assert lines[0].startswith("study: 1/2 configurations (50 %)") and "ETA " in lines[0]
 
 
 def test_the_grid_measures_model_error_not_noise():

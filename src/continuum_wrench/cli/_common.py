@@ -177,6 +177,16 @@ def out_dir(path: Path) -> Path:
     return path
 
 
+def add_quiet_arg(parser: argparse.ArgumentParser) -> None:
+    """``--quiet``: no progress on stderr (``continuum_wrench.progress``); errors still are."""
+    parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress on stderr (by default a bar on a terminal, else a line every few "
+        "seconds with the ETA); errors and warnings are still printed",
+    )
+
+
 def add_cpu_arg(parser: argparse.ArgumentParser) -> None:
     """``--cpu auto|none|N``: the loop thread's CPU (``RunOptions.loop_cpu``)."""
     parser.add_argument(

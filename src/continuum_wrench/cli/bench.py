@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from continuum_wrench.cli._common import add_quiet_arg
+
 __all__ = ["register"]
 
 
@@ -58,6 +60,7 @@ def register(sub: Any) -> None:
         "--enable-motion", action="store_true", help="allow moving a real (non-simulated) rig"
     )
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_quiet_arg(run)
     run.set_defaults(handler=run_bench)
 
 
@@ -117,6 +120,7 @@ def run_bench(args: argparse.Namespace) -> int:
             force_calibration=args.force,
             scenario=args.scenario,
             enable_motion=args.enable_motion,
+            progress=not args.quiet,
         )
     )
     if args.json:

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from continuum_wrench.cli._common import add_quiet_arg
+
 __all__ = ["register"]
 
 #: prior-std keys of --prior-std and their group (theta_c given in degrees)
@@ -118,6 +120,7 @@ def register(sub: Any) -> None:
         "nothing written)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_quiet_arg(p)
     p.set_defaults(handler=run)
 
 
@@ -130,15 +133,25 @@ def run(args: argparse.Namespace) -> int:
         load_bench_data,
         run_calibration,
     )
+    from continuum_wrench.progress import Progress
 
     groups: list[str] = []
     for g in args.fit:
         groups += ["kappa", "theta_c"] if g == "kinematics" else [g]
-    data = load_bench_data(args.source)
-    data_std = DEFAULT_DATA_STD if args.data_std is None else args.data_std
-    fit, summary = run_calibration(
-        data, groups, args.holdout, args.shape, args.prior_std, data_std, cv=args.cv
-    )
+    with Progress("calibrate", unit="fits", quiet=args.quiet) as bar:
+        bar.note(f"reading {args.source}")
+        data = load_bench_data(args.source)
+        data_std = DEFAULT_DATA_STD if args.data_std is None else args.data_std
+        fit, summary = run_calibration(
+            data,
+            groups,
+            args.holdout,
+            args.shape,
+            args.prior_std,
+            data_std,
+            cv=args.cv,
+            progress=bar,
+        )
     failed = bool(args.strict and summary["warnings"])
     if not failed:
         note = (

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import float_list
+from continuum_wrench.cli._common import add_quiet_arg, float_list
 
 __all__ = ["register"]
 
@@ -40,6 +40,7 @@ def register(sub: Any) -> None:
     p.add_argument("--dry-run", action="store_true", help="plan only: reachability, paths, chi")
     p.add_argument("--enable-motion", action="store_true", help="allow moving a real rig")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_quiet_arg(p)
     p.set_defaults(handler=run)
 
 
@@ -65,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         enable_motion=args.enable_motion,
         start_psi_deg=args.start_psi_deg,
         dry_run=args.dry_run,
+        progress=not args.quiet,
     )
     warning = uncalibrated_warning(options)
     if warning:  # before the scan: a user can still stop it

@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from continuum_wrench.cli._common import add_quiet_arg
+
 __all__ = ["register"]
 
 
@@ -41,6 +43,7 @@ def register(sub: Any) -> None:
         "--speed", type=_speed, default=None, metavar="1|max", help="1 = real time; default max"
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_quiet_arg(p)
     p.set_defaults(handler=run)
 
 
@@ -58,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
             view=args.view,
             save_view_path=args.save_view,
             speed=args.speed,
+            progress=not args.quiet,
         )
     )
     if args.json:

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
 from continuum_wrench.cli._common import (
+    add_quiet_arg,
     non_negative_int,
     out_dir,
     positive_float,
@@ -48,12 +48,14 @@ def register(sub: Any) -> None:
                    help="load-cell error per channel for eq. (22) (default 0.5 g)")  # fmt: skip
     f.add_argument("--quick", action="store_true", help="a small grid (seconds)")
     f.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_quiet_arg(f)
     f.set_defaults(handler=run_fidelity)
 
 
 def run_fidelity(args: argparse.Namespace) -> int:
     from continuum_wrench.constants import GRAM_FORCE_N
     from continuum_wrench.experiments.fidelity import MODELS, PAPER, FidelityOptions, write_study
+    from continuum_wrench.progress import Progress
 
     kw: dict[str, Any] = {
         "max_load_g": args.max_load_g,
@@ -72,16 +74,8 @@ def run_fidelity(args: argparse.Namespace) -> int:
         kw["loads_per_config"] = args.loads_per_config
     opts = FidelityOptions.quick(**kw) if args.quick else FidelityOptions(**kw)
     out = out_dir(args.out)
-    tty = sys.stderr.isatty()
-
-    def progress(text: str) -> None:
-        if tty:
-            sys.stderr.write(f"\r\033[K{text}")
-            sys.stderr.flush()
-
-    summary = write_study(opts, out, progress)
-    if tty:
-        sys.stderr.write("\r\033[K")
+    with Progress("study", unit="configurations", quiet=args.quiet) as bar:
+        summary = write_study(opts, out, bar)
     if args.json:
         print_json(summary)
         return 0

@@ -33,6 +33,7 @@ from continuum_wrench.daq.rig import load_calibration, load_robot
 from continuum_wrench.daq.service import configuration_names
 from continuum_wrench.errors import ConfigError, LogFormatError
 from continuum_wrench.logging import McapRecorder, RecordingInfo, Sink, open_recording
+from continuum_wrench.progress import Progress
 
 __all__ = ["ReplayOptions", "replay"]
 
@@ -55,7 +56,7 @@ class ReplayOptions:
     view: bool = False
     save_view_path: Path | None = None
     speed: float | None = None
-    progress: bool | None = None  # None: only when stderr is a TTY
+    progress: bool = True  # on stderr (continuum_wrench.progress); False: silent
     sinks: Sequence[Sink] = field(default_factory=tuple)  # extra sinks (called directly)
     #: apply a calibration fitted for another robot or board than the recording's
     force_calibration: bool = False
@@ -87,32 +88,6 @@ def _toml(text: str, what: str, path: Path) -> dict[str, Any]:
         return schema.loads_toml(text, f"{path}: the recorded {what}")
     except ConfigError as exc:
         raise LogFormatError(str(exc)) from exc
-
-
-class _Progress:
-    """A one-line text bar on stderr, at most 5 updates per second."""
-
-    def __init__(self, total: int, enabled: bool) -> None:
-        self.total = max(total, 1)
-        self.enabled = enabled
-        self._last = 0.0
-
-    def update(self, done: int, force: bool = False) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if not force and now - self._last < 0.2:
-            return
-        self._last = now
-        frac = min(done / self.total, 1.0)
-        bar = "#" * int(frac * 40)
-        sys.stderr.write(f"\rreplay [{bar:<40s}] {frac * 100:5.1f} % ({done}/{self.total})")
-        sys.stderr.flush()
-
-    def finish(self) -> None:
-        if self.enabled:
-            self.update(self.total, force=True)
-            sys.stderr.write("\n")
 
 
 def replay(o: ReplayOptions) -> dict[str, Any]:
@@ -149,11 +124,10 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
             except ConfigError as exc:
                 raise LogFormatError(f"{rec.path}: recorded calibration.toml: {exc}") from exc
         model = cal.apply_kinematics(model)  # [kinematics] corrections, as the live run did
-        counts = rec.counts
-        total = sum(counts.values())
         sinks: list[Sink] = list(o.sinks)
-        progress = _Progress(total, sys.stderr.isatty() if o.progress is None else o.progress)
+        progress = Progress("replay", unit="messages", quiet=not o.progress)
         with contextlib.ExitStack() as stack:  # every sink opened is closed, in any case
+            stack.enter_context(progress)  # closed last: its last line after the sinks'
             for s in sinks:
                 stack.callback(s.close)
             if o.out_path is not None:
@@ -178,7 +152,6 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
                 stack.callback(view.close)
                 sinks.append(view)
             summary = _run(rec, model, cal, sinks, o.speed, progress)
-        progress.finish()
     summary["out"] = str(o.out_path) if o.out_path else None
     summary["calibration"] = str(o.calibration_path) if o.calibration_path else "recorded"
     summary["config"] = str(o.config_path) if o.config_path else "recorded"
@@ -191,7 +164,7 @@ def _run(
     cal: Calibration,
     sinks: Sequence[Sink],
     speed: float | None,
-    progress: _Progress,
+    progress: Progress,
 ) -> dict[str, Any]:
     estimator = Estimator(model)
     to_n = cal.load_cells.to_n
@@ -215,6 +188,7 @@ def _run(
     # the copied topics only matter to a sink (decoding the truth alone is a quarter of a
     # bare replay's reading)
     wanted = (RAW, STATE, ESTIMATE, *(COPIED if sinks else ()))
+    progress.set_total(sum(rec.counts.get(t, 0) for t in wanted))
     for topic, stamp, record in rec.iter(topics=wanted):
         done += 1
         last_stamp = stamp

@@ -60,7 +60,8 @@ from continuum_wrench.experiments.report import (
     report_markdown,
     results_csv,
 )
-from continuum_wrench.experiments.session import Session, SessionOptions, Window, progress_line
+from continuum_wrench.experiments.session import Session, SessionOptions, Window
+from continuum_wrench.progress import Progress
 
 __all__ = [
     "DEFAULT_PLAN_TOML",
@@ -248,7 +249,7 @@ class BenchOptions:
     force_calibration: bool = False  # apply one fitted for another robot or board
     scenario: str | Path | Mapping[str, Any] | None = None
     enable_motion: bool = False
-    progress: bool | None = None  # None: when stderr is a TTY
+    progress: bool = True  # on stderr (continuum_wrench.progress); False: silent
     prompt: Any = None  # real rig: callable(text) -> None that waits for the operator
     plots: bool = True
     backend_options: Mapping[str, Any] = field(default_factory=dict)
@@ -343,11 +344,11 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
         backend_options=o.backend_options,
     )
     session = Session(sopts)
-    show = sys.stderr.isatty() if o.progress is None else o.progress
     prompt = o.prompt or _operator_prompt
     total = sum(len(c.loads_g) for c in plan.configs)
     steps: list[_Step] = []
-    async with session:
+    bar = Progress("bench", total, unit="loads", quiet=not o.progress)
+    async with session, bar:
         model = session.model
         for ci, cfg in enumerate(plan.configs):
             psi = np.radians(np.asarray(cfg.psi_deg, float))
@@ -357,7 +358,7 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
                     f"{2 * model.n_segments}"
                 )
             model.check_psi(psi)
-            progress_line(f"bench: config {cfg.name} ({ci + 1}/{len(plan.configs)}) moving", show)
+            bar.note(f"config {cfg.name} ({ci + 1}/{len(plan.configs)}) moving")
             session.event("BENCH_MOVE", f"config {cfg.name}: psi = {list(cfg.psi_deg)} deg")
             if session.simulated:
                 session.set_loads([])
@@ -373,12 +374,7 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
             )
             for mass in cfg.loads_g:
                 direction = _load_direction(model, cfg, tare.psi, plan.probe_length_m)
-                done = len(steps)
-                progress_line(
-                    f"bench: config {cfg.name} ({ci + 1}/{len(plan.configs)}) load {mass:g} g "
-                    f"({done + 1}/{total})",
-                    show,
-                )
+                bar.note(f"config {cfg.name} ({ci + 1}/{len(plan.configs)}) load {mass:g} g")
                 if session.simulated:
                     session.set_loads(
                         [
@@ -391,11 +387,12 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
                         ]
                     )
                 else:
-                    await asyncio.to_thread(
-                        prompt,
-                        f"config {cfg.name}: hang {mass:g} g, pulling along "
-                        f"{np.round(direction, 3).tolist()} (base frame).",
-                    )
+                    with bar.paused():
+                        await asyncio.to_thread(
+                            prompt,
+                            f"config {cfg.name}: hang {mass:g} g, pulling along "
+                            f"{np.round(direction, 3).tolist()} (base frame).",
+                        )
                 session.event("BENCH_LOAD", f"config {cfg.name}: {mass:g} g applied")
                 await session.wait_sim_follow(bias)
                 await session.wait_samples(plan.samples(plan.load_settle_s))
@@ -422,15 +419,14 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
                 )
                 row = ResultRow(cfg.name, mass, _wrench_units(applied), _wrench_units(sensed))  # type: ignore[arg-type]
                 steps.append(_Step(sample, row, source, tare, win))
+                bar.update(len(steps))
                 session.event("BENCH_STEP", json.dumps(_step_record(steps[-1])))
             if session.simulated:
                 session.set_loads([])
             else:
-                await asyncio.to_thread(prompt, f"config {cfg.name} done: remove the weight.")
+                with bar.paused():
+                    await asyncio.to_thread(prompt, f"config {cfg.name} done: remove the weight.")
         session.event("BENCH_DONE", f"{len(steps)} loads in {len(plan.configs)} configurations")
-    progress_line("", show)
-    if show:
-        sys.stderr.write("\n")
     return write_outputs(o, session, steps)
 
 

@@ -55,6 +55,7 @@ from continuum_wrench.estimation.calibration import (
     sensed_wrenches,
 )
 from continuum_wrench.experiments.report import ResultRow, error_stats
+from continuum_wrench.progress import Progress
 
 __all__ = [
     "DEVICE_INFO_EVENT",
@@ -229,10 +230,11 @@ def cross_validate(
     correction_shape: str,
     prior_std: Mapping[str, float] | None,
     data_std: float,
+    progress: Progress | None = None,
 ) -> dict[str, Any] | None:
     """Leave-one-configuration-out over ``samples``: per configuration, the error std of
     the fit on the others, before (the calibration the data were taken with) and after.
-    None with fewer than two configurations."""
+    None with fewer than two configurations. ``progress`` advances by one per refit."""
     configs = list(dict.fromkeys(s.config for s in samples))
     if len(configs) < 2:
         return None
@@ -241,9 +243,13 @@ def cross_validate(
     start = data.calibration.apply_kinematics(data.model)
     out: dict[str, Any] = {}
     for c in configs:
+        if progress is not None:
+            progress.note(f"cross-validation: {c} left out")
         train = [s for s in samples if s.config != c]
         test = [s for s in samples if s.config == c]
         res = fit_calibration(start, train, gain0, off0, fit, correction_shape, prior_std, data_std)
+        if progress is not None:
+            progress.advance()
         model = fitted_model(data.model, res)
         out[c] = {
             "before": _short(_stats(start, test, gain0, off0)),
@@ -261,6 +267,7 @@ def run_calibration(
     data_std: float = DEFAULT_DATA_STD,
     now: datetime | None = None,
     cv: bool = False,
+    progress: Progress | None = None,
 ) -> tuple[CalibrationFit, dict[str, Any]]:
     """Fit on the configurations not held out; statistics before / after on both sets.
 
@@ -272,6 +279,7 @@ def run_calibration(
     fit's date, default the current UTC time). ``cv``: also leave each fitted
     configuration out in turn (:func:`cross_validate`, key ``cross_validation``); a
     left-out configuration whose force or moment error std rose is a warning.
+    ``progress`` counts the fits (one, and one per left-out configuration with ``cv``).
     """
     configs = list(dict.fromkeys(s.config for s in data.samples))
     if holdout is None:
@@ -290,7 +298,13 @@ def run_calibration(
     lc = data.calibration.load_cells
     gain0, off0 = np.array(lc.gain_n_per_count), np.array(lc.offset_counts)
     before = data.calibration.apply_kinematics(data.model)
+    if progress is not None:
+        n_cv = len(dict.fromkeys(s.config for s in fit_s)) if cv else 0
+        progress.set_total(1 + (n_cv if n_cv >= 2 else 0))
+        progress.note("fitting")
     result = fit_calibration(before, fit_s, gain0, off0, fit, correction_shape, prior_std, data_std)
+    if progress is not None:
+        progress.advance()
     after = fitted_model(data.model, result)
     stats = {
         "before": {
@@ -303,7 +317,11 @@ def run_calibration(
         },
     }
     warnings = _fit_warnings(result, stats["before"]["held_out"], stats["after"]["held_out"])
-    loco = cross_validate(data, fit_s, fit, correction_shape, prior_std, data_std) if cv else None
+    loco = (
+        cross_validate(data, fit_s, fit, correction_shape, prior_std, data_std, progress)
+        if cv
+        else None
+    )
     for c, r in (loco or {}).get("left_out", {}).items():
         for key, label in (
             ("force_std_g", "force error std (g)"),

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -386,10 +385,3 @@ class Session:
         """The simulator's ground truth (None on a real rig)."""
         sim = self.rig.simulator if self.backend is not None else None
         return None if sim is None else sim.truth()
-
-
-def progress_line(text: str, enabled: bool) -> None:
-    """Overwrite one status line on stderr (when enabled)."""
-    if enabled:
-        sys.stderr.write("\r" + text + "\x1b[K")
-        sys.stderr.flush()

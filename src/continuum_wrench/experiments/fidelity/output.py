@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench.experiments.fidelity.study import (
+    BENCH_CONFIGS_DEG,
     MODELS,
     PAPER,
     WELL_CONDITIONED,
@@ -22,6 +23,7 @@ from continuum_wrench.experiments.fidelity.study import (
     run_grid,
 )
 from continuum_wrench.experiments.plots import pyplot
+from continuum_wrench.progress import Progress
 
 __all__ = ["report_markdown", "write_study"]
 
@@ -235,10 +237,12 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def write_study(
-    o: FidelityOptions, out: Path, progress: Callable[[str], None] | None = None
-) -> dict[str, Any]:
-    """Run both parts and write CSV, JSON, Markdown and PNGs to ``out``; the summary."""
+def write_study(o: FidelityOptions, out: Path, progress: Progress | None = None) -> dict[str, Any]:
+    """Run both parts and write CSV, JSON, Markdown and PNGs to ``out``; the summary.
+    ``progress`` counts the configurations: the grid's, the bench's and its calibration's."""
+    if progress is not None:
+        bench_configs = len(BENCH_CONFIGS_DEG) + o.calibration_configs
+        progress.set_total(o.n_configs + (bench_configs if o.bench else 0))
     grid = run_grid(o, progress)
     bench = run_bench(o, progress) if o.bench else None
     out.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,6 +17,7 @@ import numpy as np
 from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import InputError
 from continuum_wrench.estimation import RobotModel
+from continuum_wrench.progress import Progress
 from continuum_wrench.sim_backend.cosserat import CosseratRobot, solve_by_continuation
 from continuum_wrench.sim_backend.cosserat_plant import CosseratPlant
 from continuum_wrench.sim_backend.plant import Load, truth_robot
@@ -161,7 +162,7 @@ def _stats(err: np.ndarray) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------- grid
-def run_grid(o: FidelityOptions, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_grid(o: FidelityOptions, progress: Progress | None = None) -> dict[str, Any]:
     """Part 1: the estimators against the Cosserat truth over the grid (module doc)."""
     rng = np.random.default_rng(o.seed)
     truth = _truth_model(o)
@@ -175,7 +176,7 @@ def run_grid(o: FidelityOptions, progress: Callable[[str], None] | None = None) 
     t0 = time.perf_counter()
     for c, psi in enumerate(configs):
         if progress is not None:
-            progress(f"grid: configuration {c + 1}/{len(configs)}")
+            progress.note(f"grid: configuration {c + 1}/{len(configs)}")
         q = ideal.joint_values(psi)
         base = truth.solve(q)
         tare = {k: _estimate(m, q, base.tau)[0].wrench for k, m in est.items()}
@@ -227,6 +228,8 @@ def run_grid(o: FidelityOptions, progress: Callable[[str], None] | None = None) 
                 },
             }
         )
+        if progress is not None:
+            progress.advance()
     elapsed = time.perf_counter() - t0
     summary: dict[str, Any] = {"n_configs": len(configs), "n_loads": len(rows)}
     for k in MODELS:
@@ -279,7 +282,7 @@ def _bench_steps(
     o: FidelityOptions,
     configs: Sequence[tuple[str, Sequence[float]]],
     loads_g: Sequence[float],
-    progress: Callable[[str], None] | None,
+    progress: Progress | None,
 ) -> list[dict[str, Any]]:
     """Run the plan on the Cosserat plant: per load, tare and loaded (q, forces, truth)."""
     plant = _bench_plant(o)
@@ -289,7 +292,7 @@ def _bench_steps(
     steps: list[dict[str, Any]] = []
     for name, psi_deg in configs:
         if progress is not None:
-            progress(f"bench: {name}")
+            progress.note(f"bench: {name}")
         q_goal = ideal.joint_values(np.radians(psi_deg))
         for k in range(1, 41):  # move there in 40 steps of 5 ms (friction sees the motion)
             t_ns += 5_000_000
@@ -324,12 +327,14 @@ def _bench_steps(
                 }
             )
         plant.set_loads([])
+        if progress is not None:
+            progress.advance()
     plant.close()
     return steps
 
 
 def _calibration(
-    o: FidelityOptions, progress: Callable[[str], None] | None
+    o: FidelityOptions, progress: Progress | None
 ) -> tuple[RobotModel | None, str, Any]:
     """Kinematic corrections fitted on other configurations, or (None, reason, None)."""
     try:
@@ -376,7 +381,7 @@ def _calibration(
     return model, "fitted", info
 
 
-def run_bench(o: FidelityOptions, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_bench(o: FidelityOptions, progress: Progress | None = None) -> dict[str, Any]:
     """Part 2: Experiment I's default plan against the Cosserat plant (module doc)."""
     steps = _bench_steps(o, BENCH_CONFIGS_DEG, BENCH_LOADS_G, progress)
     models: dict[str, RobotModel | None] = dict(_estimators())

@@ -631,7 +631,7 @@ class PalpationOptions:
     calibration_path: Path | None = None
     scenario: str | Path | Mapping[str, Any] | None = None  # [plant]/[device] for sim
     enable_motion: bool = False
-    progress: bool | None = None
+    progress: bool = True  # on stderr (continuum_wrench.progress); False: silent
     plots: bool = True
     start_psi_deg: Sequence[float] = (50.0, 0.0, 50.0, 90.0, 50.0, 180.0)
     dry_run: bool = False

@@ -7,7 +7,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -35,11 +34,8 @@ from continuum_wrench.experiments.palpation.results import (
     _nan_to_none,
     point_result,
 )
-from continuum_wrench.experiments.session import (
-    Session,
-    SessionOptions,
-    progress_line,
-)
+from continuum_wrench.experiments.session import Session, SessionOptions
+from continuum_wrench.progress import Progress
 
 __all__ = ["run_palpation", "run_palpation_sync", "uncalibrated_warning"]
 
@@ -175,16 +171,17 @@ async def run_palpation(o: PalpationOptions) -> dict[str, Any]:
         PointResult(p, status="not_run" if p.reachable else "unreachable", note=p.reason)
         for p in points
     ]
-    show = sys.stderr.isatty() if o.progress is None else o.progress
     fault: dict[str, Any] | None = None
     if not o.dry_run and any(p.reachable for p in points):
-        async with session:
+        bar = Progress("palpate", len(points), unit="points", quiet=not o.progress)
+        async with session, bar:
             first = True
             for k, pp in enumerate(points):
                 if not pp.reachable:
                     _event(session, "PALPATE_SKIP", f"point {k}: {pp.reason}", "warn")
+                    bar.advance(text=f"point {k + 1} unreachable")
                     continue
-                progress_line(f"palpate: point {k + 1}/{len(points)}", show)
+                bar.note(f"point {k + 1}/{len(points)}")
                 svc = session.service
                 assert svc is not None
                 try:
@@ -202,6 +199,7 @@ async def run_palpation(o: PalpationOptions) -> dict[str, Any]:
                     else:
                         _mark_faulted(results[k], "PALPATE_FAILED", f"{type(exc).__name__}: {exc}")
                 r = results[k]
+                bar.advance(text=f"point {k + 1}/{len(points)} {r.status}")
                 _event(session, "PALPATE_POINT", json.dumps(_event_record(r)))
                 if r.fault is not None:
                     fault = {
@@ -215,7 +213,6 @@ async def run_palpation(o: PalpationOptions) -> dict[str, Any]:
                     }
                     _event(session, "PALPATE_FAULT", r.fault[1], "error")
                     break
-        progress_line("", show)
     summary = write_outputs(o, plan, model, results)
     summary["fault"] = fault
     warn = uncalibrated_warning(o)
