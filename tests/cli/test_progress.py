@@ -134,3 +134,34 @@ def test_on_a_terminal_it_is_a_bar_with_count_rate_and_eta():
     assert "replay: reading" in text and "40/40" in text and "ETA" in text
     assert "messages/s" in text
     assert "elapsed" not in text  # not the plain-line form
+
+
+def test_a_command_draws_the_bar_on_a_terminal_stderr_and_keeps_stdout_json(tmp_path):
+    """``study`` in a child process, its stderr a pseudo-terminal, its stdout a pipe."""
+    import json
+    import subprocess
+    import sys
+
+    master, slave = pty.openpty()
+    args = ["study", "fidelity", "--quick", "--configs", "2", "--loads-per-config", "1",
+            "--no-bench", "--out", str(tmp_path), "--json"]  # fmt: skip
+    try:
+        child = subprocess.Popen(
+            [sys.executable, "-m", "continuum_wrench", *args],
+            stdout=subprocess.PIPE,
+            stderr=slave,
+            env={**os.environ, "COLUMNS": "120"},
+        )
+        os.close(slave)
+        chunks = []
+        while child.poll() is None:
+            chunks.append(_read_all(master, time.monotonic() + 1.0))
+        chunks.append(_read_all(master, time.monotonic() + 1.0))
+        out = child.stdout.read() if child.stdout else b""
+    finally:
+        os.close(master)
+    assert child.returncode == 0
+    assert json.loads(out)["grid"]["n_configs"] == 2  # stdout: the JSON, nothing else
+    text = b"".join(chunks).decode("utf-8", "replace")
+    assert "━" in text and "2/2" in text and "ETA" in text and "configurations/s" in text
+    assert "study: 1/2 configurations" not in text  # not the plain lines

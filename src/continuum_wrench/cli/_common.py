@@ -155,18 +155,10 @@ def psi_rad(model: Any, psi_deg: list[float]) -> np.ndarray:
 
 
 def print_json(obj: dict[str, Any]) -> None:
-    json.dump(obj, sys.stdout, indent=2, default=_jsonable)
+    from continuum_wrench.experiments.report import jsonable
+
+    json.dump(obj, sys.stdout, indent=2, default=jsonable)
     sys.stdout.write("\n")
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 def out_dir(path: Path) -> Path:
@@ -177,38 +169,170 @@ def out_dir(path: Path) -> Path:
     return path
 
 
-def add_quiet_arg(parser: argparse.ArgumentParser) -> None:
-    """``--quiet``: no progress on stderr (``continuum_wrench.progress``); errors still are."""
-    parser.add_argument(
+#: the options several commands share, by name: (flag, ``add_argument`` keywords). A
+#: command adds them with :func:`add_args`, changing a keyword where its text differs.
+SHARED_ARGS: dict[str, tuple[str, dict[str, Any]]] = {
+    "psi_deg": (
+        "--psi-deg",
+        {
+            "type": float_list,
+            "required": True,
+            "metavar": "LIST",
+            "help": "theta_1L,delta_1,... in degrees (theta_tL = 90 is straight)",
+        },
+    ),
+    "backend": ("--backend", {"default": "sim://", "metavar": "URL", "help": "default: sim://"}),
+    "config": (
+        "--config",
+        {"type": Path, "metavar": "FILE", "help": "robot TOML (default: Table II)"},
+    ),
+    "calibration": ("--calibration", {"type": Path, "metavar": "FILE", "help": "calibration TOML"}),
+    "force": (
+        "--force",
+        {
+            "action": "store_true",
+            "help": "apply a calibration fitted for another robot or board (warns instead of "
+            "refusing)",
+        },
+    ),
+    "record": ("--record", {"type": Path, "metavar": "OUT.mcap", "help": "record an MCAP file"}),
+    "duration": ("--duration", {"type": seconds, "metavar": "S", "help": "stop after S seconds"}),
+    "scenario": (
+        "--scenario",
+        {"metavar": "FILE|demo", "help": "simulation scenario (sim:// only)"},
+    ),
+    "stats_json": (
+        "--stats-json",
+        {"type": Path, "metavar": "FILE", "help": "write the run summary"},
+    ),
+    "move_duration": (
+        "--move-duration",
+        {"type": seconds, "metavar": "S", "help": "duration of that move"},
+    ),
+    "enable_motion": (
+        "--enable-motion",
+        {"action": "store_true", "help": "allow moving a real rig"},
+    ),
+    "json": ("--json", {"action": "store_true", "help": "print the summary as JSON"}),
+    #: no progress on stderr (``continuum_wrench.progress``); errors still are printed
+    "quiet": (
         "--quiet",
-        action="store_true",
-        help="no progress on stderr (by default a bar on a terminal, else a line every few "
-        "seconds with the ETA); errors and warnings are still printed",
-    )
-
-
-def add_cpu_arg(parser: argparse.ArgumentParser) -> None:
-    """``--cpu auto|none|N``: the loop thread's CPU (``RunOptions.loop_cpu``)."""
-    parser.add_argument(
+        {
+            "action": "store_true",
+            "help": "no progress on stderr (by default a bar on a terminal, else a line every "
+            "few seconds with the ETA); errors and warnings are still printed",
+        },
+    ),
+    #: the loop thread's CPU (``RunOptions.loop_cpu``)
+    "cpu": (
         "--cpu",
-        type=cpu_arg,
-        default="auto",
-        metavar="auto|none|N",
-        help="pin the loop's thread to a CPU of its own, helpers (simulated board, view) "
-        "to the others; auto (default): the highest-numbered CPU when there are two or more",
-    )
-
-
-def add_stale_after_arg(parser: argparse.ArgumentParser) -> None:
-    """``--stale-after-s S``: the supervisor's stale-sample rule (``supervisor_from``)."""
-    parser.add_argument(
+        {
+            "type": cpu_arg,
+            "default": "auto",
+            "metavar": "auto|none|N",
+            "help": "pin the loop's thread to a CPU of its own, helpers (simulated board, view) "
+            "to the others; auto (default): the highest-numbered CPU when there are two or more",
+        },
+    ),
+    #: the supervisor's stale-sample rule (``supervisor_from``)
+    "stale_after_s": (
         "--stale-after-s",
-        type=seconds,
-        metavar="S",
-        help="hold motion after a sample gap this long, or when the loop reads a sample "
-        "this old (default 0.05 s, the device heartbeat timeout; a busy small machine may "
-        "stall longer)",
+        {
+            "type": seconds,
+            "metavar": "S",
+            "help": "hold motion after a sample gap this long, or when the loop reads a sample "
+            "this old (default 0.05 s, the device heartbeat timeout; a busy small machine may "
+            "stall longer)",
+        },
+    ),
+}
+
+
+def add_args(parser: argparse.ArgumentParser, *names: str, **changes: dict[str, Any] | str) -> None:
+    """Add the :data:`SHARED_ARGS` ``names`` in order; ``name=TEXT`` changes one's help,
+    ``name={...}`` any of its keywords."""
+    unknown = set(changes) - set(names)
+    if unknown:
+        raise KeyError(f"changes for options not added: {sorted(unknown)}")
+    for name in names:
+        flag, kw = SHARED_ARGS[name]
+        change = changes.get(name, {})
+        parser.add_argument(
+            flag, **{**kw, **({"help": change} if isinstance(change, str) else change)}
+        )
+
+
+def doc_command(sub: Any, name: str, help: str, doc: str | None, epilog: str) -> Any:
+    """A sub-command whose description is its module's docstring (kept as written) with an
+    example as the epilog (``move``, ``reset``, ``teleop``, ``master``)."""
+    return sub.add_parser(
+        name,
+        help=help,
+        description=doc,
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+
+
+def add_view_args(parser: argparse.ArgumentParser, view_help: str) -> None:
+    """``--view`` or ``--save-view VIEW.rrd`` (one of them): the Rerun view."""
+    view = parser.add_mutually_exclusive_group()
+    view.add_argument("--view", action="store_true", help=view_help)
+    view.add_argument("--save-view", type=Path, metavar="VIEW.rrd", help="write a Rerun file")
+
+
+def run_options(args: argparse.Namespace, **fields: Any) -> Any:
+    """The service's ``RunOptions`` from the options ``run``, ``move`` and ``teleop`` share
+    (backend, robot files, recording, scenario, CPU, supervisor); ``fields`` the rest."""
+    from continuum_wrench.daq.runner import RunOptions
+
+    shared = {
+        "backend_url": args.backend,
+        "config_path": args.config,
+        "calibration_path": args.calibration,
+        "force_calibration": getattr(args, "force", False),
+        "record_path": args.record,
+        "scenario": args.scenario,
+        "enable_motion": getattr(args, "enable_motion", False),
+        "supervisor": supervisor_from(args),
+        "loop_cpu": args.cpu,
+    }
+    return RunOptions(**{**shared, **fields})
+
+
+def session_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """What ``run`` and ``teleop`` also pass: the view, the duration, the first move."""
+    return {
+        "view": args.view,
+        "save_view_path": args.save_view,
+        "duration_s": args.duration,
+        "psi_deg": args.psi_deg,
+        "move_duration_s": args.move_duration,
+    }
+
+
+def add_experiment_args(
+    parser: argparse.ArgumentParser, force: bool = False, **changes: dict[str, Any] | str
+) -> None:
+    """``bench run`` and ``palpate``'s rig options, in their order: --backend, --out, --config,
+    --calibration, [--force], --scenario (``changes`` as :func:`add_args`)."""
+    add_args(parser, "backend", backend="default sim://")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR")
+    names = ("config", "calibration", *(("force",) if force else ()), "scenario")
+    add_args(parser, *names, config="robot TOML (default Table II)", **changes)
+
+
+def experiment_options(args: argparse.Namespace) -> dict[str, Any]:
+    """What ``bench run`` and ``palpate`` pass alike to their options (``ExperimentOptions``)."""
+    return {
+        "backend_url": args.backend,
+        "out_dir": out_dir(args.out),
+        "config_path": args.config,
+        "calibration_path": args.calibration,
+        "scenario": args.scenario,
+        "enable_motion": args.enable_motion,
+        "progress": not args.quiet,
+    }
 
 
 def supervisor_from(args: argparse.Namespace) -> Any:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import add_quiet_arg
+from continuum_wrench.cli._common import add_args, add_experiment_args
 
 __all__ = ["register"]
 
@@ -42,25 +42,17 @@ def register(sub: Any) -> None:
     run.add_argument(
         "--plan", type=Path, metavar="plan.toml", help="bench plan (default: the paper's)"
     )
-    run.add_argument("--backend", default="sim://", metavar="URL", help="default sim://")
-    run.add_argument("--out", type=Path, required=True, metavar="DIR")
-    run.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default Table II)")
-    run.add_argument(
-        "--calibration", type=Path, metavar="cal.toml", help="load-cell + kinematics calibration"
+    add_experiment_args(
+        run,
+        calibration={"metavar": "cal.toml", "help": "load-cell + kinematics calibration"},
+        scenario={
+            "metavar": "FILE",
+            "help": "simulated rig scenario ([plant], [device]; sim only)",
+        },
+        force=True,
     )
-    run.add_argument(
-        "--force",
-        action="store_true",
-        help="apply a calibration fitted for another robot or board (warns instead of refusing)",
-    )
-    run.add_argument(
-        "--scenario", metavar="FILE", help="simulated rig scenario ([plant], [device]; sim only)"
-    )
-    run.add_argument(
-        "--enable-motion", action="store_true", help="allow moving a real (non-simulated) rig"
-    )
-    run.add_argument("--json", action="store_true", help="print the summary as JSON")
-    add_quiet_arg(run)
+    enable = "allow moving a real (non-simulated) rig"
+    add_args(run, "enable_motion", "json", "quiet", enable_motion=enable)
     run.set_defaults(handler=run_bench)
 
 
@@ -106,23 +98,13 @@ def _n(v: float | None) -> str:
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    from continuum_wrench.cli._common import out_dir, print_json
+    from continuum_wrench.cli._common import experiment_options, print_json
     from continuum_wrench.experiments.bench import BenchOptions, load_plan, run_bench_sync
 
-    plan = load_plan(args.plan)
-    summary = run_bench_sync(
-        BenchOptions(
-            plan=plan,
-            backend_url=args.backend,
-            out_dir=out_dir(args.out),
-            config_path=args.config,
-            calibration_path=args.calibration,
-            force_calibration=args.force,
-            scenario=args.scenario,
-            enable_motion=args.enable_motion,
-            progress=not args.quiet,
-        )
+    options = BenchOptions(
+        load_plan(args.plan), force_calibration=args.force, **experiment_options(args)
     )
+    summary = run_bench_sync(options)
     if args.json:
         print_json(summary)
     else:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import add_quiet_arg
+from continuum_wrench.cli._common import add_args
 
 __all__ = ["register"]
 
@@ -119,8 +119,7 @@ def register(sub: Any) -> None:
         help="a parameter on a bound or a held-out error that rose is an error (exit 3, "
         "nothing written)",
     )
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    add_quiet_arg(p)
+    add_args(p, "json", "quiet")
     p.set_defaults(handler=run)
 
 

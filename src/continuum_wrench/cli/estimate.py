@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench.cli._common import (
+    add_args,
     add_model_args,
     float_list,
     load_model,
@@ -23,13 +24,7 @@ __all__ = ["register"]
 
 def register(sub: Any) -> None:
     p = sub.add_parser("estimate", help="one wrench estimate (eqs. 16/17), for scripts")
-    p.add_argument(
-        "--psi-deg",
-        type=float_list,
-        required=True,
-        metavar="LIST",
-        help="theta_1L,delta_1,... in degrees (theta_tL = 90 is straight)",
-    )
+    add_args(p, "psi_deg")
     p.add_argument(
         "--tau-n",
         type=float_list,

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench.cli._common import (
+    add_args,
     add_model_args,
     finite_float,
     float_list,
@@ -29,13 +30,7 @@ def register(sub: Any) -> None:
     isub = p.add_subparsers(dest="index_command", metavar="WHAT", required=True)
 
     at = isub.add_parser("at", help="chi at one configuration")
-    at.add_argument(
-        "--psi-deg",
-        type=float_list,
-        required=True,
-        metavar="LIST",
-        help="theta_1L,delta_1,... in degrees (theta_tL = 90 is straight)",
-    )
+    add_args(at, "psi_deg")
     at.add_argument(
         "--length-unit",
         type=positive_float,
@@ -55,12 +50,8 @@ def register(sub: Any) -> None:
         help="single: Table II segment 1 alone (default); reference: Table II",
     )
     mp.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (overrides --robot)")
-    mp.add_argument(
-        "--psi-deg",
-        type=float_list,
-        metavar="LIST",
-        help="configuration for the variables not on the axes (default straight)",
-    )
+    rest = "configuration for the variables not on the axes (default straight)"
+    add_args(mp, "psi_deg", psi_deg={"required": False, "help": rest})
     mp.add_argument("--x", default="theta1", help="x variable (default theta1)")
     mp.add_argument("--y", default="delta1", help="y variable (default delta1)")
     mp.add_argument("--x-range-deg", type=grid, default=(0.0, 89.0, 90), metavar="LO,HI,N")

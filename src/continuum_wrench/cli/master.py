@@ -17,10 +17,11 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import non_negative_float, positive_float
+from continuum_wrench.cli._common import doc_command, non_negative_float, positive_float
 
 __all__ = ["register"]
 
+HELP = "reference teleop master: play a script or use the keyboard, print the force"
 EPILOG = (
     "example: continuum-wrench master --connect 127.0.0.1:47010 --key teleop.key "
     "--script circle.toml"
@@ -28,13 +29,7 @@ EPILOG = (
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "master",
-        help="reference teleop master: play a script or use the keyboard, print the force",
-        description=__doc__,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = doc_command(sub, "master", HELP, __doc__, EPILOG)
     p.add_argument("--connect", required=True, metavar="HOST:PORT", help="the teleop service")
     p.add_argument("--key", required=True, type=Path, metavar="FILE", help="pre-shared key")
     src = p.add_mutually_exclusive_group(required=True)

@@ -12,39 +12,27 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
 from continuum_wrench.cli._common import (
-    add_cpu_arg,
-    add_stale_after_arg,
-    float_list,
+    add_args,
+    doc_command,
     positive_float,
+    run_options,
     seconds,
-    supervisor_from,
 )
 
 __all__ = ["register"]
 
+HELP = "move the robot to a configuration (smooth, within the limits) and exit"
 EPILOG = "example: continuum-wrench move --backend sim:// --psi-deg 70,-45,60,0,50,150 --speed 5"
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "move",
-        help="move the robot to a configuration (smooth, within the limits) and exit",
-        description=__doc__,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--backend", default="sim://", metavar="URL", help="default: sim://")
-    p.add_argument(
-        "--psi-deg",
-        type=float_list,
-        required=True,
-        metavar="LIST",
-        help="goal configuration: theta_tL,delta_t per segment, degrees (90 = straight)",
-    )
+    p = doc_command(sub, "move", HELP, __doc__, EPILOG)
+    add_args(p, "backend")
+    goal = "goal configuration: theta_tL,delta_t per segment, degrees (90 = straight)"
+    add_args(p, "psi_deg", psi_deg=goal)
     how = p.add_mutually_exclusive_group()
     how.add_argument("--duration", type=seconds, metavar="S", help="move duration, s")
     how.add_argument(
@@ -53,20 +41,13 @@ def register(sub: Any) -> None:
         metavar="MM_S",
         help="peak actuator speed, mm/s (at most 0.8 x the velocity limit)",
     )
-    p.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default: Table II)")
-    p.add_argument("--calibration", type=Path, metavar="FILE", help="calibration TOML")
-    p.add_argument(
-        "--force",
-        action="store_true",
-        help="apply a calibration fitted for another robot or board (warns instead of refusing)",
+    add_args(
+        p,
+        *("config", "calibration", "force", "record", "scenario", "enable_motion"),
+        *("cpu", "stale_after_s"),
+        record="record the move",
+        enable_motion="required to move a real (non-sim) rig",
     )
-    p.add_argument("--record", type=Path, metavar="OUT.mcap", help="record the move")
-    p.add_argument("--scenario", metavar="FILE|demo", help="simulation scenario (sim:// only)")
-    p.add_argument(
-        "--enable-motion", action="store_true", help="required to move a real (non-sim) rig"
-    )
-    add_cpu_arg(p)
-    add_stale_after_arg(p)
     p.set_defaults(handler=run)
 
 
@@ -79,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from continuum_wrench.actuation.lifecycle import LifecycleState
     from continuum_wrench.actuation.registry import is_simulated
     from continuum_wrench.cli import EXIT_ERROR, EXIT_FAILED
-    from continuum_wrench.daq.runner import RunOptions, run_service
+    from continuum_wrench.daq.runner import run_service
     from continuum_wrench.daq.service import AcquisitionService
     from continuum_wrench.errors import CommandError, ConfigError, InputError, SafetyError
 
@@ -107,20 +88,7 @@ def run(args: argparse.Namespace) -> int:
             await service.backend.enable()
         result["task"] = asyncio.get_running_loop().create_task(mover(service, psi))
 
-    supervisor = supervisor_from(args)
-    options = RunOptions(
-        backend_url=args.backend,
-        config_path=args.config,
-        calibration_path=args.calibration,
-        force_calibration=args.force,
-        record_path=args.record,
-        scenario=args.scenario,
-        enable_motion=args.enable_motion,
-        supervisor=supervisor,
-        on_start=on_start,
-        loop_cpu=args.cpu,
-        goal_psi_deg=args.psi_deg,
-    )
+    options = run_options(args, on_start=on_start, goal_psi_deg=args.psi_deg)
 
     async def main() -> dict[str, Any]:
         summary = await run_service(options)

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import add_quiet_arg, float_list
+from continuum_wrench.cli._common import add_args, add_experiment_args, float_list
 
 __all__ = ["register"]
 
@@ -25,11 +25,11 @@ def register(sub: Any) -> None:
         "palpation.json and palpation.mcap into --out.",
     )
     p.add_argument("--plan", type=Path, metavar="scan.toml", help="scan plan (default: built in)")
-    p.add_argument("--backend", default="sim://", metavar="URL", help="default sim://")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR")
-    p.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default Table II)")
-    p.add_argument("--calibration", type=Path, metavar="cal.toml")
-    p.add_argument("--scenario", metavar="FILE", help="simulated rig scenario (sim only)")
+    add_experiment_args(
+        p,
+        calibration={"metavar": "cal.toml", "help": None},
+        scenario={"metavar": "FILE", "help": "simulated rig scenario (sim only)"},
+    )
     p.add_argument(
         "--start-psi-deg",
         type=float_list,
@@ -38,9 +38,7 @@ def register(sub: Any) -> None:
         help="IK seed for the first point (default: the pose the default dome is placed for)",
     )
     p.add_argument("--dry-run", action="store_true", help="plan only: reachability, paths, chi")
-    p.add_argument("--enable-motion", action="store_true", help="allow moving a real rig")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    add_quiet_arg(p)
+    add_args(p, "enable_motion", "json", "quiet")
     p.set_defaults(handler=run)
 
 
@@ -48,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from continuum_wrench.cli import EXIT_FAILED
-    from continuum_wrench.cli._common import out_dir, print_json
+    from continuum_wrench.cli._common import experiment_options, print_json
     from continuum_wrench.experiments.palpation import (
         PalpationOptions,
         load_scan_plan,
@@ -57,16 +55,10 @@ def run(args: argparse.Namespace) -> int:
     )
 
     options = PalpationOptions(
-        plan=load_scan_plan(args.plan),
-        backend_url=args.backend,
-        out_dir=out_dir(args.out),
-        config_path=args.config,
-        calibration_path=args.calibration,
-        scenario=args.scenario,
-        enable_motion=args.enable_motion,
+        load_scan_plan(args.plan),
+        **experiment_options(args),
         start_psi_deg=args.start_psi_deg,
         dry_run=args.dry_run,
-        progress=not args.quiet,
     )
     warning = uncalibrated_warning(options)
     if warning:  # before the scan: a user can still stop it

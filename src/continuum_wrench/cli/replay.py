@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import add_quiet_arg
+from continuum_wrench.cli._common import add_args, add_view_args
 
 __all__ = ["register"]
 
@@ -28,22 +28,21 @@ def register(sub: Any) -> None:
         "/wrench/estimate) or with new ones. Drives no hardware.",
     )
     p.add_argument("input", type=Path, metavar="IN.mcap")
-    p.add_argument("--calibration", type=Path, metavar="FILE", help="a new calibration TOML")
-    p.add_argument(
-        "--force",
-        action="store_true",
-        help="apply a calibration fitted for another robot or board than the recording's",
+    add_args(
+        p,
+        "calibration",
+        "force",
+        "config",
+        calibration="a new calibration TOML",
+        force="apply a calibration fitted for another robot or board than the recording's",
+        config="a new robot TOML",
     )
-    p.add_argument("--config", type=Path, metavar="FILE", help="a new robot TOML")
     p.add_argument("--out", type=Path, metavar="RE.mcap", help="write the replayed topics")
-    view = p.add_mutually_exclusive_group()
-    view.add_argument("--view", action="store_true", help="serve a live Rerun view")
-    view.add_argument("--save-view", type=Path, metavar="VIEW.rrd", help="write a Rerun file")
+    add_view_args(p, "serve a live Rerun view")
     p.add_argument(
         "--speed", type=_speed, default=None, metavar="1|max", help="1 = real time; default max"
     )
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    add_quiet_arg(p)
+    add_args(p, "json", "quiet")
     p.set_defaults(handler=run)
 
 

@@ -16,19 +16,16 @@ import asyncio
 import json
 from typing import Any
 
+from continuum_wrench.cli._common import doc_command
+
 __all__ = ["register"]
 
+HELP = "report a board's latched fault; --clear clears it"
 EPILOG = "example: continuum-wrench reset --backend serial:///dev/ttyACM0 --clear"
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "reset",
-        help="report a board's latched fault; --clear clears it",
-        description=__doc__,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = doc_command(subparsers, "reset", HELP, __doc__, EPILOG)
     p.add_argument("--backend", required=True, metavar="URL", help="backend URL")
     p.add_argument("--clear", action="store_true", help="send the fault reset and confirm it")
     p.add_argument("--json", action="store_true", help="print one JSON object")

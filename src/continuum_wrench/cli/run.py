@@ -4,16 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import (
-    add_cpu_arg,
-    add_stale_after_arg,
-    float_list,
-    seconds,
-    supervisor_from,
-)
+from continuum_wrench.cli._common import add_args, add_view_args
 
 __all__ = ["register"]
 
@@ -27,41 +20,25 @@ def register(sub: Any) -> None:
         "an MCAP recording and/or a Rerun view. Stops at --duration or on SIGINT/SIGTERM "
         "(motion disabled first, recording finished, exit status 0).",
     )
-    p.add_argument("--backend", default="sim://", metavar="URL", help="default: sim://")
-    p.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default: Table II)")
-    p.add_argument("--calibration", type=Path, metavar="FILE", help="calibration TOML")
-    p.add_argument(
-        "--force",
-        action="store_true",
-        help="apply a calibration fitted for another robot or board (warns instead of refusing)",
+    add_args(p, "backend", "config", "calibration", "force", "record")
+    add_view_args(p, "serve a live Rerun view on 127.0.0.1:9876")
+    add_args(
+        p,
+        "duration",
+        "scenario",
+        "stats_json",
+        scenario="simulation scenario TOML (weights, contacts); 'demo' = the packaged one",
     )
-    p.add_argument("--record", type=Path, metavar="OUT.mcap", help="record an MCAP file")
-    view = p.add_mutually_exclusive_group()
-    view.add_argument(
-        "--view", action="store_true", help="serve a live Rerun view on 127.0.0.1:9876"
+    first = "move to this configuration first (theta_tL,delta_t per segment, degrees)"
+    add_args(p, "psi_deg", psi_deg={"required": False, "help": first})
+    add_args(
+        p,
+        "move_duration",
+        "enable_motion",
+        "cpu",
+        "stale_after_s",
+        enable_motion="allow --psi-deg to move a real rig (always allowed in simulation)",
     )
-    view.add_argument("--save-view", type=Path, metavar="VIEW.rrd", help="write a Rerun file")
-    p.add_argument("--duration", type=seconds, metavar="S", help="stop after S seconds")
-    p.add_argument(
-        "--scenario",
-        metavar="FILE|demo",
-        help="simulation scenario TOML (weights, contacts); 'demo' = the packaged one",
-    )
-    p.add_argument("--stats-json", type=Path, metavar="FILE", help="write the run summary")
-    p.add_argument(
-        "--psi-deg",
-        type=float_list,
-        metavar="LIST",
-        help="move to this configuration first (theta_tL,delta_t per segment, degrees)",
-    )
-    p.add_argument("--move-duration", type=seconds, metavar="S", help="duration of that move")
-    p.add_argument(
-        "--enable-motion",
-        action="store_true",
-        help="allow --psi-deg to move a real rig (always allowed in simulation)",
-    )
-    add_cpu_arg(p)
-    add_stale_after_arg(p)
     p.set_defaults(handler=run)
 
 
@@ -69,27 +46,10 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import json
 
-    from continuum_wrench.daq.runner import RunOptions, run_service
+    from continuum_wrench.cli._common import run_options, session_fields
+    from continuum_wrench.daq.runner import run_service
 
-    supervisor = supervisor_from(args)
-
-    options = RunOptions(
-        backend_url=args.backend,
-        config_path=args.config,
-        calibration_path=args.calibration,
-        force_calibration=args.force,
-        record_path=args.record,
-        view=args.view,
-        save_view_path=args.save_view,
-        duration_s=args.duration,
-        scenario=args.scenario,
-        stats_json_path=args.stats_json,
-        psi_deg=args.psi_deg,
-        move_duration_s=args.move_duration,
-        enable_motion=args.enable_motion,
-        supervisor=supervisor,
-        loop_cpu=args.cpu,
-    )
+    options = run_options(args, **session_fields(args), stats_json_path=args.stats_json)
     summary = asyncio.run(run_service(options))
     brief = {
         k: summary[k]

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from continuum_wrench.cli._common import (
-    add_quiet_arg,
+    add_args,
     non_negative_int,
     out_dir,
     positive_float,
@@ -47,8 +47,7 @@ def register(sub: Any) -> None:
     f.add_argument("--tau-error-g", type=positive_float, default=0.5, metavar="G",
                    help="load-cell error per channel for eq. (22) (default 0.5 g)")  # fmt: skip
     f.add_argument("--quick", action="store_true", help="a small grid (seconds)")
-    f.add_argument("--json", action="store_true", help="print the summary as JSON")
-    add_quiet_arg(f)
+    add_args(f, "json", "quiet")
     f.set_defaults(handler=run_fidelity)
 
 

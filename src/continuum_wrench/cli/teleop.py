@@ -20,16 +20,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import (
-    add_cpu_arg,
-    add_stale_after_arg,
-    float_list,
-    seconds,
-    supervisor_from,
-)
+from continuum_wrench.cli._common import add_args, add_view_args, doc_command
 
 __all__ = ["register"]
 
+HELP = "run the service under a teleop master (UDP, HMAC), with force feedback"
 EPILOG = (
     "example: continuum-wrench teleop --backend sim:// --key teleop.key --enable "
     "--psi-deg 70,-45,60,0,50,150 --record teleop.mcap"
@@ -37,14 +32,8 @@ EPILOG = (
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "teleop",
-        help="run the service under a teleop master (UDP, HMAC), with force feedback",
-        description=__doc__,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--backend", default="sim://", metavar="URL", help="default: sim://")
+    p = doc_command(sub, "teleop", HELP, __doc__, EPILOG)
+    add_args(p, "backend")
     p.add_argument("--key", required=True, type=Path, metavar="FILE", help="pre-shared key")
     p.add_argument(
         "--listen",
@@ -54,21 +43,12 @@ def register(sub: Any) -> None:
     p.add_argument("--enable", action="store_true", help="give the local enable at start")
     p.add_argument("--console", action="store_true", help="read operator commands on stdin")
     p.add_argument("--teleop-config", type=Path, metavar="FILE", help="teleop TOML")
-    p.add_argument("--config", type=Path, metavar="FILE", help="robot TOML (default: Table II)")
-    p.add_argument("--calibration", type=Path, metavar="FILE", help="calibration TOML")
-    p.add_argument("--record", type=Path, metavar="OUT.mcap", help="record an MCAP file")
-    view = p.add_mutually_exclusive_group()
-    view.add_argument("--view", action="store_true", help="serve a live Rerun view")
-    view.add_argument("--save-view", type=Path, metavar="VIEW.rrd", help="write a Rerun file")
-    p.add_argument("--duration", type=seconds, metavar="S", help="stop after S seconds")
-    p.add_argument("--scenario", metavar="FILE|demo", help="simulation scenario (sim:// only)")
-    p.add_argument("--stats-json", type=Path, metavar="FILE", help="write the run summary")
-    p.add_argument(
-        "--psi-deg", type=float_list, metavar="LIST", help="move to this configuration first"
-    )
-    p.add_argument("--move-duration", type=seconds, metavar="S", help="that move's time")
-    add_cpu_arg(p)
-    add_stale_after_arg(p)
+    add_args(p, "config", "calibration", "record")
+    add_view_args(p, "serve a live Rerun view")
+    add_args(p, "duration", "scenario", "stats_json")
+    first = {"required": False, "help": "move to this configuration first"}
+    add_args(p, "psi_deg", psi_deg=first)
+    add_args(p, "move_duration", "cpu", "stale_after_s", move_duration="that move's time")
     p.set_defaults(handler=run)
 
 
@@ -76,31 +56,16 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import json
 
-    from continuum_wrench.daq.runner import RunOptions, write_stats
+    from continuum_wrench.cli._common import run_options, session_fields
+    from continuum_wrench.daq.runner import write_stats
     from continuum_wrench.teleop.config import TeleopConfig
     from continuum_wrench.teleop.protocol import load_key
     from continuum_wrench.teleop.runner import TeleopOptions, run_teleop
 
     load_key(args.key)  # a bad key file fails before the rig is opened
     config = TeleopConfig.from_toml(args.teleop_config) if args.teleop_config else TeleopConfig()
-    supervisor = supervisor_from(args)
-    run_options = RunOptions(
-        backend_url=args.backend,
-        config_path=args.config,
-        calibration_path=args.calibration,
-        record_path=args.record,
-        view=args.view,
-        save_view_path=args.save_view,
-        duration_s=args.duration,
-        scenario=args.scenario,
-        psi_deg=args.psi_deg,
-        move_duration_s=args.move_duration,
-        enable_motion=args.enable,
-        supervisor=supervisor,
-        loop_cpu=args.cpu,
-    )
     options = TeleopOptions(
-        run=run_options,
+        run=run_options(args, **session_fields(args), enable_motion=args.enable),
         key_path=args.key,
         config=config,
         listen=args.listen,

@@ -60,7 +60,12 @@ from continuum_wrench.experiments.report import (
     report_markdown,
     results_csv,
 )
-from continuum_wrench.experiments.session import Session, SessionOptions, Window
+from continuum_wrench.experiments.session import (
+    ExperimentOptions,
+    Session,
+    SessionOptions,
+    Window,
+)
 from continuum_wrench.progress import Progress
 
 __all__ = [
@@ -237,21 +242,14 @@ def load_plan(path: str | Path | None) -> BenchPlan:
     return schema.load_document(path, "bench plan", DEFAULT_PLAN_TOML, parse_plan)
 
 
-@dataclass
-class BenchOptions:
-    """``bench run`` arguments."""
+@dataclass(kw_only=True)
+class BenchOptions(ExperimentOptions):
+    """``bench run`` arguments (``plan`` may be given first, by position)."""
 
-    plan: BenchPlan
-    backend_url: str = "sim://"
+    plan: BenchPlan = field(kw_only=False)
     out_dir: Path = Path("bench")
-    config_path: Path | None = None
-    calibration_path: Path | None = None
     force_calibration: bool = False  # apply one fitted for another robot or board
-    scenario: str | Path | Mapping[str, Any] | None = None
-    enable_motion: bool = False
-    progress: bool = True  # on stderr (continuum_wrench.progress); False: silent
     prompt: Any = None  # real rig: callable(text) -> None that waits for the operator
-    plots: bool = True
     backend_options: Mapping[str, Any] = field(default_factory=dict)
 
 

@@ -35,6 +35,7 @@ __all__ = [
     "MOMENT_COMPONENTS",
     "ResultRow",
     "error_stats",
+    "jsonable",
     "parse_results",
     "read_results",
     "report_markdown",
@@ -307,3 +308,15 @@ def report_markdown(
                 f"{o[key]:+.3f} {unit} | {o['sigmas']:+.2f} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def jsonable(value: Any) -> Any:
+    """``json.dump(default=...)`` for the summaries: arrays and numpy scalars as numbers,
+    paths as text."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

@@ -39,7 +39,14 @@ from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import BackendStateError, SafetyError
 from continuum_wrench.logging import IdleTimeSink
 
-__all__ = ["SampleCollector", "Session", "SessionOptions", "Window", "is_simulated"]
+__all__ = [
+    "ExperimentOptions",
+    "SampleCollector",
+    "Session",
+    "SessionOptions",
+    "Window",
+    "is_simulated",
+]
 
 
 #: actuators within this of their last setpoint count as arrived (16 encoder counts)
@@ -49,6 +56,20 @@ SETTLED_M = 2e-6
 def is_simulated(url: str) -> bool:
     """True for the simulated rigs (``sim://``, ``sim+serial://``: ``registry.is_simulated``)."""
     return rig_is_simulated(url)
+
+
+@dataclass(kw_only=True)
+class ExperimentOptions:
+    """What ``bench run`` and ``palpate`` take alike: the rig, the robot, the outputs."""
+
+    backend_url: str = "sim://"
+    out_dir: Path = Path("experiment")
+    config_path: Path | None = None
+    calibration_path: Path | None = None
+    scenario: str | Path | Mapping[str, Any] | None = None  # [plant]/[device]; sim only
+    enable_motion: bool = False  # required to move a real rig
+    progress: bool = True  # on stderr (continuum_wrench.progress); False: silent
+    plots: bool = True
 
 
 @dataclass

@@ -26,29 +26,10 @@ Outputs (``write_study``): ``fidelity.csv``, ``bench.csv``, ``summary.json``, ``
 and PNG maps of the errors over the workspace and histograms.
 """
 
-from continuum_wrench.experiments.fidelity.output import report_markdown, write_study
-from continuum_wrench.experiments.fidelity.study import (
-    BENCH_CONFIGS_DEG,
-    BENCH_DIRECTION,
-    BENCH_LOADS_G,
-    MODELS,
-    PAPER,
-    WELL_CONDITIONED,
-    FidelityOptions,
-    run_bench,
-    run_grid,
-)
+from continuum_wrench.experiments.fidelity import output as _output
+from continuum_wrench.experiments.fidelity import study as _study
+from continuum_wrench.experiments.fidelity.output import *  # noqa: F403
+from continuum_wrench.experiments.fidelity.study import *  # noqa: F403
 
-__all__ = [
-    "BENCH_CONFIGS_DEG",
-    "BENCH_DIRECTION",
-    "BENCH_LOADS_G",
-    "MODELS",
-    "PAPER",
-    "WELL_CONDITIONED",
-    "FidelityOptions",
-    "report_markdown",
-    "run_bench",
-    "run_grid",
-    "write_study",
-]
+#: the two modules' public names, listed once there
+__all__ = [*_study.__all__, *_output.__all__]

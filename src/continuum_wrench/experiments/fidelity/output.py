@@ -23,6 +23,7 @@ from continuum_wrench.experiments.fidelity.study import (
     run_grid,
 )
 from continuum_wrench.experiments.plots import pyplot
+from continuum_wrench.experiments.report import jsonable
 from continuum_wrench.progress import Progress
 
 __all__ = ["report_markdown", "write_study"]
@@ -227,16 +228,6 @@ def report_markdown(o: FidelityOptions, grid: dict[str, Any], bench: dict[str, A
     return "\n".join(lines)
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
 def write_study(o: FidelityOptions, out: Path, progress: Progress | None = None) -> dict[str, Any]:
     """Run both parts and write CSV, JSON, Markdown and PNGs to ``out``; the summary.
     ``progress`` counts the configurations: the grid's, the bench's and its calibration's."""
@@ -268,6 +259,6 @@ def write_study(o: FidelityOptions, out: Path, progress: Progress | None = None)
         "files": {k: str(v) for k, v in files.items()},
     }
     (out / "summary.json").write_text(
-        json.dumps(summary, indent=2, default=_jsonable) + "\n", encoding="utf-8"
+        json.dumps(summary, indent=2, default=jsonable) + "\n", encoding="utf-8"
     )
     return summary

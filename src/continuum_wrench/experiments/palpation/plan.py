@@ -19,6 +19,7 @@ from continuum_wrench.constants import G0
 from continuum_wrench.errors import BadValueError
 from continuum_wrench.estimation.ik import IKResult, probe_pose, solve_probe_ik
 from continuum_wrench.estimation.path_smoothing import smooth_path
+from continuum_wrench.experiments.session import ExperimentOptions
 from continuum_wrench.sim_backend.tissue import TISSUE_KEYS, Tissue
 
 __all__ = [
@@ -620,18 +621,11 @@ def _plan_path(model: Any, plan: PalpationPlan, a: PointPlan, b: PointPlan) -> b
     return False
 
 
-@dataclass
-class PalpationOptions:
-    """``palpate`` arguments."""
+@dataclass(kw_only=True)
+class PalpationOptions(ExperimentOptions):
+    """``palpate`` arguments (``plan`` may be given first, by position)."""
 
-    plan: PalpationPlan
-    backend_url: str = "sim://"
+    plan: PalpationPlan = field(kw_only=False)
     out_dir: Path = Path("palpation")
-    config_path: Path | None = None
-    calibration_path: Path | None = None
-    scenario: str | Path | Mapping[str, Any] | None = None  # [plant]/[device] for sim
-    enable_motion: bool = False
-    progress: bool = True  # on stderr (continuum_wrench.progress); False: silent
-    plots: bool = True
     start_psi_deg: Sequence[float] = (50.0, 0.0, 50.0, 90.0, 50.0, 180.0)
     dry_run: bool = False
