@@ -86,3 +86,21 @@ def test_the_same_job_on_a_dask_local_cluster(logs: list[Path]) -> None:
     assert res["engine"] == "dask" and res["workers"] == 2 and res["failed"] == 0
     for row, p in zip(res["logs"], logs, strict=True):
         assert row["bit_exact"] == row["samples"] == _samples(p)
+
+
+def test_the_command_prints_one_table_and_exits_1_naming_a_failed_log(
+    logs: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    assert main(["replay", *map(str, logs), "--jobs", "2", "--json", "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["failed"] == 0 and out["workers"] == 2 and out["elapsed_s"] > 0
+    assert [r["bit_exact"] for r in out["logs"]] == [_samples(p) for p in logs]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n broken")
+    assert main(["replay", str(logs[0]), str(bad), "--quiet"]) == 1
+    cap = capsys.readouterr()
+    assert "2001" not in cap.err and cap.err.count("\n") == 1
+    assert f"1 of 2 logs failed; first: {bad}" in cap.err
+    assert str(logs[0]) in cap.out and "no truth recorded" in cap.out
