@@ -42,15 +42,40 @@ def _field_value(sg, valid: bool):
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
 def test_encode_matches_cantools_bytes_and_overflow(message, data):
-    signals = {sg.name: data.draw(_field_value(sg, True)) for sg in message.signals}
+    # a multiplexed message (segment M) carries its plain signals and one segment's
+    mux = [sg for sg in message.signals if sg.is_multiplexer]
+    chosen = data.draw(st.integers(0, 15)) if mux else None
+    present = [
+        sg for sg in message.signals if sg.multiplexer_ids is None or chosen in sg.multiplexer_ids
+    ]
+    signals = {sg.name: data.draw(_field_value(sg, True)) for sg in present}
+    if mux:
+        signals[mux[0].name] = chosen
     expected = message.encode(signals, scaling=False, strict=False, padding=False)
     assert BitLayout(message).encode(signals) == bytes(expected)
-    bad = data.draw(st.sampled_from(message.signals))
+    assert BitLayout(message).decode(bytes(expected)) == signals
+    bad = data.draw(st.sampled_from(present))
     signals[bad.name] = data.draw(_field_value(bad, False))
     with pytest.raises(OverflowError):
         message.encode(signals, scaling=False, strict=False, padding=False)
     with pytest.raises(OverflowError):
         BitLayout(message).encode(signals)
+
+
+def test_per_segment_messages_are_multiplexed_by_segment_with_channel_names():
+    # the frame of segment s carries channels 3s..3s+2 at the bits segment 0's carry
+    for message in MESSAGES:
+        if not message.is_multiplexed():
+            continue
+        layout = BitLayout(message)
+        assert layout.mux == ("segment", 0, 0xF)
+        assert sorted(layout.by_mux) == list(range(16))
+        base = [(start, length, signed) for _n, start, length, signed, _m in layout.by_mux[0]]
+        for s in range(16):
+            f = layout.by_mux[s]
+            assert [(start, length, signed) for _n, start, length, signed, _m in f] == base
+            names = [n for n, *_ in f if n not in ("segment", "seq")]
+            assert {int(n.rsplit("_", 1)[1]) // 3 for n in names} == {s}
 
 
 def test_the_fallback_still_goes_through_cantools():
@@ -64,4 +89,11 @@ def test_the_fallback_still_goes_through_cantools():
     assert [f.data for f in codec.encode(msg)] == [f.data for f in fast.encode(msg)]
     for f in fast.encode(msg):
         assert codec.decode_frame(f) == fast.decode_frame(f)
+    from continuum_wrench.actuation.can_codec import CanDecoder
+    from continuum_wrench.actuation.messages import ActuatorStatus
+
+    status = ActuatorStatus((0, 1, 2) * 3, (0, 0, 1, 0, 0, 3, 0, 0, 4))
+    slow = CanDecoder(codec)
+    assert [m for f in codec.encode(status) for m in slow.feed(f)] == [status]
+    assert [f.data for f in codec.encode(status)] == [f.data for f in fast.encode(status)]
     assert isinstance(load_dbc(), cantools.database.can.Database)

@@ -243,9 +243,9 @@ OUR_IDS = [m.frame_id for m in load_dbc().messages]
 DBC_LENGTH = {m.frame_id: m.length for m in load_dbc().messages}
 
 
-def _signal_mask(codec: CanCodec, arb_id: int) -> int:
+def _signal_mask(codec: CanCodec, arb_id: int, payload: bytes) -> int:
     mask = 0
-    for _name, start, length, _signed, _m in codec._layouts_by_id[arb_id].fields:
+    for _name, start, length, _signed, _m in codec._layouts_by_id[arb_id].fields_of(payload):
         mask |= ((1 << length) - 1) << start
     return mask
 
@@ -265,13 +265,13 @@ def test_every_can_id_with_a_random_payload_of_its_length(arb_id, data):
     single = codec.decode_single(frame)
     if single is not None:  # a whole message: it re-encodes to the bits the frame carried
         (again,) = codec.encode(single)
-        mask = _signal_mask(codec, arb_id)
+        mask = _signal_mask(codec, arb_id, payload)
         raw = int.from_bytes(payload, "little") & mask
         assert int.from_bytes(again.data, "little") == raw
         assert dec.feed(frame) == [single]
     else:  # one segment's frame: the same signals, re-encoded, give the same bits
         assert codec._frame(base, sig).data == bytes(
-            (int.from_bytes(payload, "little") & _signal_mask(codec, arb_id)).to_bytes(
+            (int.from_bytes(payload, "little") & _signal_mask(codec, arb_id, payload)).to_bytes(
                 len(payload), "little"
             )
         )

@@ -5,11 +5,12 @@ the frame layouts. Every message of it is a set of little-endian integer fields,
 codec reads each field's start bit, length and sign from cantools once (:class:`BitLayout`)
 and packs a frame as one integer: about 1.5 us per frame against 7-15 us through cantools'
 own encode/decode at 1 kHz x 4 frames. A message with any other kind of signal (big-endian,
-scaled, float, multiplexed) falls back to cantools; tests/actuation compare the two on random
-payloads and values for every message. Frames that carry per-channel data
+scaled, float, nested multiplexing) falls back to cantools; tests/actuation compare the two
+on random payloads and values for every message. Frames that carry per-channel data
 (load cells, setpoints, feedback, status) go one per segment with a 4-bit ``segment``
-field, so the same DBC serves any segment count up to 16; :class:`CanDecoder` assembles
-the n frames back into one logical message.
+field, the DBC's multiplexor: the frame of segment s carries the signals of channels
+k = 3s..3s+2, named by k (``counts_4``, ``state_7``), so the same DBC serves any segment
+count up to 16; :class:`CanDecoder` assembles the n frames back into one logical message.
 
 Classic CAN (8-byte frames, 1 Mbit/s) is the default. With ``fd=True`` the same frames
 are sent as CAN FD frames with bit-rate switching (the data phase at the FD data rate).
@@ -62,6 +63,15 @@ ID_SIM_CLOCK = 0x703
 #: the highest base id of the DBC (the node offset must keep it within 11 bits)
 ID_LAST = ID_SIM_CLOCK
 
+# Signal names of the per-segment messages, by channel k (the DBC multiplexes them by
+# segment: channel k's signals are present in the frames with segment = k // 3)
+_N_CH = CHANNELS_PER_SEGMENT * MAX_SEGMENTS
+_STATUS = tuple(f"status_{k}" for k in range(_N_CH))
+_COUNTS = tuple(f"counts_{k}" for k in range(_N_CH))
+_POSITION = tuple(f"position_{k}" for k in range(_N_CH))
+_STATE = tuple(f"state_{k}" for k in range(_N_CH))
+_FAULT = tuple(f"fault_{k}" for k in range(_N_CH))
+
 
 @dataclass(frozen=True, slots=True)
 class CanFrame:
@@ -89,35 +99,79 @@ def load_dbc() -> cantools.database.can.Database:
 class BitLayout:
     """A DBC message whose signals are all unscaled little-endian integers, as one integer.
 
+    A message may have one multiplexor (the per-segment messages: ``segment M``, each
+    channel's signals ``mN``): the fields of a frame are then the multiplexor's, the
+    signals without a multiplexer id, and those of the frame's multiplexer value.
+
     ``decode`` gives the same signal dict as ``cantools`` ``decode(scaling=False,
     decode_choices=False)``; ``encode`` the same bytes as ``encode(scaling=False,
     strict=False, padding=False)``, and the same OverflowError for a value outside its
-    field's bit width.
+    field's bit width. A multiplexer value the DBC does not define raises ProtocolError.
     """
 
     def __init__(self, message: Any) -> None:
         self.name = message.name
         self.length = message.length
-        self.fields = tuple(
-            (sg.name, sg.start, sg.length, bool(sg.is_signed), (1 << sg.length) - 1)
-            for sg in message.signals
-        )
+        sigs = message.signals
+        mux = [sg for sg in sigs if sg.is_multiplexer]
+
+        def fields(keep: Any) -> tuple[tuple[str, int, int, bool, int], ...]:
+            return tuple(
+                (sg.name, sg.start, sg.length, bool(sg.is_signed), (1 << sg.length) - 1)
+                for sg in sigs
+                if keep(sg)
+            )
+
+        #: the multiplexor's (name, start bit, mask), None for a plain message
+        self.mux: tuple[str, int, int] | None = None
+        #: fields of each multiplexer value (a plain message: only the key None)
+        self.by_mux: dict[int | None, tuple[tuple[str, int, int, bool, int], ...]] = {}
+        if not mux:
+            self.by_mux[None] = fields(lambda sg: True)
+        else:
+            m = mux[0]
+            self.mux = (m.name, m.start, (1 << m.length) - 1)
+            ids = sorted({i for sg in sigs for i in (sg.multiplexer_ids or ())})
+            for v in ids:
+                self.by_mux[v] = fields(
+                    lambda sg, v=v: sg.multiplexer_ids is None or v in sg.multiplexer_ids
+                )
+
+    @property
+    def fields(self) -> tuple[tuple[str, int, int, bool, int], ...]:
+        """(name, start bit, length, signed, mask) of a plain message's fields."""
+        return self.by_mux[None]
+
+    def fields_of(self, data: bytes) -> tuple[tuple[str, int, int, bool, int], ...]:
+        """The fields a frame with this payload carries."""
+        return self._fields(int.from_bytes(data, "little"))
+
+    def _fields(self, raw: int) -> tuple[tuple[str, int, int, bool, int], ...]:
+        if self.mux is None:
+            return self.by_mux[None]
+        name, start, mask = self.mux
+        got = self.by_mux.get((raw >> start) & mask)
+        if got is None:
+            raise ProtocolError(f"{self.name}: {name} = {(raw >> start) & mask} is not defined")
+        return got
 
     @staticmethod
     def supports(message: Any) -> bool:
-        return not message.is_multiplexed() and all(
+        muxes = [sg for sg in message.signals if sg.is_multiplexer]
+        return len(muxes) <= 1 and all(
             sg.byte_order == "little_endian"
             and not sg.is_float
             and sg.scale == 1
             and sg.offset == 0
-            and sg.multiplexer_ids is None
+            and (sg.multiplexer_ids is None or (muxes and sg.multiplexer_signal == muxes[0].name))
+            and not (sg.is_multiplexer and sg.multiplexer_ids is not None)
             for sg in message.signals
         )
 
     def decode(self, data: bytes) -> dict[str, int]:
         raw = int.from_bytes(data, "little")
         out: dict[str, int] = {}
-        for name, start, length, signed, mask in self.fields:
+        for name, start, length, signed, mask in self._fields(raw):
             v = (raw >> start) & mask
             if signed and v >> (length - 1):
                 v -= 1 << length
@@ -125,8 +179,19 @@ class BitLayout:
         return out
 
     def encode(self, signals: dict[str, int]) -> bytes:
+        if self.mux is None:
+            fields = self.by_mux[None]
+        else:
+            name, _, mask = self.mux
+            v = signals[name]
+            got = self.by_mux.get(v)
+            if got is None:
+                if not 0 <= v <= mask:
+                    raise OverflowError(f"Unsigned integer value {v} out of range.")
+                raise ProtocolError(f"{self.name}: {name} = {v} is not defined")
+            fields = got
         raw = 0
-        for name, start, length, signed, mask in self.fields:
+        for name, start, length, signed, mask in fields:
             v = signals[name]
             if signed:
                 if not -(1 << (length - 1)) <= v < (1 << (length - 1)):
@@ -156,20 +221,31 @@ class CanCodec:
         #: the integer packing of each message the DBC allows it for (by base id)
         self._layouts = {m.frame_id: BitLayout(m) for m in db.messages if BitLayout.supports(m)}
         self._layouts_by_id = {b + id_offset: lay for b, lay in self._layouts.items()}
-        # Range checks only where the DBC range is narrower than the field's bit width.
-        self._checks: dict[int, list[tuple[str, int, int]]] = {}
+        # Range checks only where the DBC range is narrower than the field's bit width, per
+        # multiplexer value of the per-segment messages (key None for a plain message)
+        self._checks: dict[int, tuple[str | None, dict[int | None, list[tuple[str, int, int]]]]]
+        self._checks = {}
         for m in db.messages:
-            checks = []
-            for sg in m.signals:
-                lo_bits = -(1 << (sg.length - 1)) if sg.is_signed else 0
-                hi_bits = (1 << (sg.length - 1)) - 1 if sg.is_signed else (1 << sg.length) - 1
-                lo = int(sg.minimum) if sg.minimum is not None else lo_bits
-                hi = int(sg.maximum) if sg.maximum is not None else hi_bits
-                if sg.name == "segment":
-                    hi = min(hi, n_segments - 1)
-                if lo > lo_bits or hi < hi_bits:
-                    checks.append((sg.name, lo, hi))
-            self._checks[m.frame_id + id_offset] = checks
+            mux = next((sg.name for sg in m.signals if sg.is_multiplexer), None)
+            ids: list[int | None] = sorted(
+                {i for sg in m.signals for i in (sg.multiplexer_ids or ())}
+            ) or [None]
+            per: dict[int | None, list[tuple[str, int, int]]] = {}
+            for v in ids:
+                checks = []
+                for sg in m.signals:
+                    if sg.multiplexer_ids is not None and v not in sg.multiplexer_ids:
+                        continue
+                    lo_bits = -(1 << (sg.length - 1)) if sg.is_signed else 0
+                    hi_bits = (1 << (sg.length - 1)) - 1 if sg.is_signed else (1 << sg.length) - 1
+                    lo = int(sg.minimum) if sg.minimum is not None else lo_bits
+                    hi = int(sg.maximum) if sg.maximum is not None else hi_bits
+                    if sg.name == "segment":
+                        hi = min(hi, n_segments - 1)
+                    if lo > lo_bits or hi < hi_bits:
+                        checks.append((sg.name, lo, hi))
+                per[v] = checks
+            self._checks[m.frame_id + id_offset] = (mux, per)
 
     # -- encoding -----------------------------------------------------------------------
     def _frame(self, base_id: int, signals: dict[str, int]) -> CanFrame:
@@ -192,60 +268,37 @@ class CanCodec:
         """The frames that carry ``msg``, in transmission order."""
         if isinstance(msg, LoadCellSample):
             self._check_n(msg.n_segments, "load-cell sample")
+            c, st, seq = msg.counts, msg.status, msg.seq
             out = []
             for s in range(self.n_segments):
-                k = CHANNELS_PER_SEGMENT * s
-                c, st = msg.counts, msg.status
-                out.append(
-                    self._frame(
-                        ID_LC_SAMPLE,
-                        {
-                            "segment": s,
-                            "status_0": st[k],
-                            "status_1": st[k + 1],
-                            "status_2": st[k + 2],
-                            "seq": msg.seq,
-                            "counts_0": c[k],
-                            "counts_1": c[k + 1],
-                            "counts_2": c[k + 2],
-                        },
-                    )
-                )
+                sig = {"segment": s, "seq": seq}
+                for k in range(CHANNELS_PER_SEGMENT * s, CHANNELS_PER_SEGMENT * (s + 1)):
+                    sig[_STATUS[k]] = st[k]
+                    sig[_COUNTS[k]] = c[k]
+                out.append(self._frame(ID_LC_SAMPLE, sig))
             return out
         if isinstance(msg, ActuatorSetpoints | ActuatorFeedback):
             self._check_n(msg.n_segments, type(msg).__name__)
             base = ID_ACT_SETPOINT if isinstance(msg, ActuatorSetpoints) else ID_ACT_FEEDBACK
             p = msg.positions_counts
-            return [
-                self._frame(
-                    base,
-                    {
-                        "segment": s,
-                        "position_0": p[3 * s],
-                        "position_1": p[3 * s + 1],
-                        "position_2": p[3 * s + 2],
-                    },
-                )
-                for s in range(self.n_segments)
-            ]
+            out = []
+            for s in range(self.n_segments):
+                sig = {"segment": s}
+                for k in range(CHANNELS_PER_SEGMENT * s, CHANNELS_PER_SEGMENT * (s + 1)):
+                    sig[_POSITION[k]] = p[k]
+                out.append(self._frame(base, sig))
+            return out
         if isinstance(msg, ActuatorStatus):
             self._check_n(msg.n_segments, "actuator status")
             a, f = msg.states, msg.faults
-            return [
-                self._frame(
-                    ID_ACT_STATUS,
-                    {
-                        "segment": s,
-                        "state_0": int(a[3 * s]),
-                        "state_1": int(a[3 * s + 1]),
-                        "state_2": int(a[3 * s + 2]),
-                        "fault_0": int(f[3 * s]),
-                        "fault_1": int(f[3 * s + 1]),
-                        "fault_2": int(f[3 * s + 2]),
-                    },
-                )
-                for s in range(self.n_segments)
-            ]
+            out = []
+            for s in range(self.n_segments):
+                sig = {"segment": s}
+                for k in range(CHANNELS_PER_SEGMENT * s, CHANNELS_PER_SEGMENT * (s + 1)):
+                    sig[_STATE[k]] = int(a[k])
+                    sig[_FAULT[k]] = int(f[k])
+                out.append(self._frame(ID_ACT_STATUS, sig))
+            return out
         if isinstance(msg, DeviceCommand):
             return [self._frame(ID_HOST_COMMAND, {"command": int(msg.command)})]
         if isinstance(msg, HostHeartbeat):
@@ -302,7 +355,8 @@ class CanCodec:
                 sig = m.decode(frame.data, decode_choices=False, scaling=False)
             except cantools.database.DecodeError as exc:  # pragma: no cover - length checked
                 raise ProtocolError(f"{m.name}: {exc}") from exc
-        for name, lo, hi in self._checks[frame.arbitration_id]:
+        mux, per = self._checks[frame.arbitration_id]
+        for name, lo, hi in per[sig[mux] if mux is not None else None]:
             v = sig[name]
             if v < lo or v > hi:
                 raise ProtocolError(f"{m.name}.{name} = {v} outside [{lo}, {hi}]")
@@ -408,17 +462,20 @@ class CanDecoder:
         p.parts[seg] = sig
         if len(p.parts) < codec.n_segments:
             return None
-        parts = [p.parts[s] for s in range(codec.n_segments)]
+        sig = {}
+        for q in p.parts.values():
+            sig.update(q)
         p.parts = {}
+        n = codec.n_channels
         if base == ID_LC_SAMPLE:
-            counts = tuple(q[f"counts_{i}"] for q in parts for i in range(3))
-            status = tuple(q[f"status_{i}"] for q in parts for i in range(3))
+            counts = tuple(sig[name] for name in _COUNTS[:n])
+            status = tuple(sig[name] for name in _STATUS[:n])
             return LoadCellSample(key if key is not None else 0, counts, status)
         if base == ID_ACT_STATUS:
-            states = tuple(q[f"state_{i}"] for q in parts for i in range(3))
-            faults = tuple(q[f"fault_{i}"] for q in parts for i in range(3))
+            states = tuple(sig[name] for name in _STATE[:n])
+            faults = tuple(sig[name] for name in _FAULT[:n])
             return ActuatorStatus(states, faults)
-        pos = tuple(q[f"position_{i}"] for q in parts for i in range(3))
+        pos = tuple(sig[name] for name in _POSITION[:n])
         if base == ID_ACT_SETPOINT:
             return ActuatorSetpoints(pos)
         return ActuatorFeedback(pos)
