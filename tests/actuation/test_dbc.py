@@ -11,13 +11,13 @@ from continuum_wrench.actuation.backend import BackendConfig
 from continuum_wrench.actuation.can_codec import DBC_RESOURCE, CanCodec, CanDecoder
 from continuum_wrench.actuation.link_budget import LinkRates
 from continuum_wrench.actuation.messages import (
-    BOARD,
     CHANNELS_PER_SEGMENT,
     MAX_SEGMENTS,
     ActuatorState,
     ActuatorStatus,
     ChannelStatus,
     Command,
+    DeviceFault,
     DeviceState,
     FaultCode,
     LoadCellSample,
@@ -145,7 +145,7 @@ def test_value_tables_are_the_code_enums(db):
     wire_status = {int(e): n for n, e in ChannelStatus.__members__.items() if int(e) < 4}
     expected = {
         ("DEVICE_FAULT", "fault"): faults,
-        ("DEVICE_FAULT", "actuator"): {BOARD: "BOARD"},
+        ("DEVICE_FAULT", "actuator"): {DeviceFault(FaultCode.DRIVER).actuator: "BOARD"},
         ("HOST_COMMAND", "command"): {int(e): e.name for e in Command},
         ("DEVICE_HEARTBEAT", "state"): {int(e): e.name for e in DeviceState},
         ("DEVICE_HEARTBEAT", "fault"): faults,

@@ -1,21 +1,28 @@
-"""CAN driver: python-can bus + the DBC codec. Raw I/O only; the base does the rest."""
+"""CAN driver: python-can bus + the DBC codec. Raw I/O only; the base does the rest.
+
+An optional frame tap (``on_frame=``, :meth:`CanBackend.tap_frames`) sees every frame in
+both directions as a :class:`~continuum_wrench.actuation.can_record.CanFrameRecord`
+(forensics: ``/can/rx`` and ``/can/tx``); without one the send and receive paths are the
+same as before (one attribute test per batch of frames).
+"""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
 import time
-from typing import Any
+from typing import Any, Literal
 
 import can
 
 from continuum_wrench.actuation.backend import Backend, BackendConfig, ClockNs
 from continuum_wrench.actuation.can_codec import CanCodec, CanDecoder, CanFrame
+from continuum_wrench.actuation.can_record import CanFrameRecord, FrameTap
 from continuum_wrench.actuation.link_budget import LinkBudget, can_budget
 from continuum_wrench.actuation.messages import Message
 from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
 
-__all__ = ["CanBackend", "can_message"]
+__all__ = ["CanBackend", "can_message", "frame_record"]
 
 
 #: most frames taken from the bus in one loop callback (the rest wait for the next one)
@@ -37,8 +44,29 @@ def can_message(f: CanFrame) -> can.Message:
     )
 
 
+def frame_record(
+    m: can.Message, direction: Literal["rx", "tx"], timestamp_ns: int, bus: str = "can"
+) -> CanFrameRecord:
+    """The tap's record of one python-can message."""
+    return CanFrameRecord(
+        timestamp_ns,
+        direction,
+        m.arbitration_id,
+        bool(m.is_extended_id),
+        bool(m.is_error_frame),
+        bool(m.is_remote_frame),
+        int(m.dlc),
+        bytes(m.data),
+        bool(m.is_fd),
+        bus,
+    )
+
+
 class CanBackend(Backend):
-    """A rig on a CAN bus (``can://socketcan/can0``, ``can://virtual/<channel>``)."""
+    """A rig on a CAN bus (``can://socketcan/can0``, ``can://virtual/<channel>``).
+
+    ``on_frame`` (or :meth:`tap_frames`) is called with every frame sent and received.
+    """
 
     def __init__(
         self,
@@ -52,8 +80,10 @@ class CanBackend(Backend):
         config: BackendConfig | None = None,
         clock_ns: ClockNs = time.monotonic_ns,
         bus_kwargs: dict[str, Any] | None = None,
+        on_frame: FrameTap | None = None,
     ) -> None:
         super().__init__(config, clock_ns=clock_ns)
+        self._tap: FrameTap | None = on_frame
         self.interface, self.channel = interface, channel
         self.bitrate, self.fd, self.data_bitrate = bitrate, fd, data_bitrate
         self.codec = CanCodec(self.config.n_segments, id_offset=id_offset, fd=fd)
@@ -67,6 +97,28 @@ class CanBackend(Backend):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._rx_error: DisconnectedError | None = None
         self._wire: list[int | None] | None = None  # of the last _receive's messages
+
+    def tap_frames(self, on_frame: FrameTap | None) -> None:
+        """Call ``on_frame`` with every frame from now on, both directions (None: stop).
+
+        A received frame carries python-can's receive stamp (the kernel's on a socket bus),
+        a sent one the system time it was handed to the bus, both in ns since the epoch.
+        Error, remote and foreign frames are passed on too. The callback runs on the event
+        loop's thread inside the receive and send paths: it must not block.
+        """
+        self._tap = on_frame
+
+    @property
+    def bus_name(self) -> str:
+        """The frames' ``frame_id``: the interface on socketcan (``can0``, as ros2_socketcan),
+        else the backend's URL (``sim://``, ``can://virtual/x``)."""
+        return self.channel if self.interface == "socketcan" else self.url
+
+    def _tap_rx(self, tap: FrameTap, raw: list[can.Message]) -> None:
+        bus = self.bus_name
+        for m in raw:
+            ts = m.timestamp
+            tap(frame_record(m, "rx", round(ts * 1e9) if ts else time.time_ns(), bus))
 
     def _budget(self) -> LinkBudget:
         return can_budget(
@@ -186,11 +238,16 @@ class CanBackend(Backend):
         bus = self._bus
         if bus is None:
             raise DisconnectedError(f"{self.url}: bus is closed")
+        tap = self._tap
         for f in self.codec.encode(msg):
+            m = can_message(f)
+            t = time.time_ns() if tap is not None else 0
             try:
-                bus.send(can_message(f), timeout=0.01)
+                bus.send(m, timeout=0.01)
             except can.CanError as exc:
                 raise DisconnectedError(f"{self.url}: send failed: {exc}") from exc
+            if tap is not None:
+                tap(frame_record(m, "tx", t, self.bus_name))
 
     async def _receive(self, timeout_s: float) -> list[Message]:
         reader = self._reader
@@ -220,6 +277,9 @@ class CanBackend(Backend):
         :meth:`_new_wire`) gets, per message, the bus's receive time of its last frame on the
         monotonic clock (python-can stamps frames on the wall clock: the kernel's receive time
         on socket buses)."""
+        tap = self._tap
+        if tap is not None:
+            self._tap_rx(tap, raw)
         out: list[Message] = []
         offset = time.time_ns() - time.monotonic_ns()
         for m in raw:

@@ -42,6 +42,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "continuum_wrench.cli.probe",
     "continuum_wrench.cli.sim",
     "continuum_wrench.cli.recover",
+    "continuum_wrench.cli.export_can",
     "continuum_wrench.cli.reset",
     "continuum_wrench.cli.run",
     "continuum_wrench.cli.replay",

@@ -1,0 +1,334 @@
+"""Raw CAN frames for forensics: the frame tap's record, ``/can/rx`` and ``/can/tx``, export.
+
+:class:`CanBackend` can hand every frame it sends or receives to a callback
+(``CanBackend(..., on_frame=cb)`` or ``backend.tap_frames(cb)``) as a
+:class:`CanFrameRecord`. A recording keeps them as ``can_msgs/msg/Frame``, the message
+ros2_socketcan publishes (ros-industrial ``can_msgs``: header, id, is_rtr, is_extended,
+is_error, dlc, ``uint8[8] data``), on :data:`RX_TOPIC` and :data:`TX_TOPIC`; the header
+stamp is the bus's time of the frame (python-can's receive stamp for rx, the time it was
+handed to the bus for tx, both on the system clock) and ``frame_id`` the bus's name.
+:func:`export_can` writes such a recording's frames to a Vector ASC or BLF log through
+python-can's writers.
+
+The record mapping :func:`encode_frame_message` takes and :func:`decode_frame_message`
+gives back follows the topic table's convention (``logging/topics.py``): the stamp travels
+beside it, the keys are :data:`FRAME_KEYS`. ``can_msgs/msg/Frame`` has no FD flag and eight
+data bytes: an FD frame is recorded as a classic one (this protocol's frames are at most
+eight bytes on CAN FD too), a longer payload is refused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from continuum_wrench.errors import BadRecordError, InputError, LogFormatError, RecordingError
+
+__all__ = [
+    "CAN_TOPICS",
+    "EXPORT_SUFFIXES",
+    "FRAME_KEYS",
+    "FRAME_MSGDEF",
+    "FRAME_SCHEMA",
+    "RX_TOPIC",
+    "TX_TOPIC",
+    "CanExportReport",
+    "CanFrameRecord",
+    "FrameTap",
+    "decode_frame_message",
+    "encode_frame_message",
+    "export_can",
+]
+
+#: Frames the host received.
+RX_TOPIC = "/can/rx"
+#: Frames the host sent.
+TX_TOPIC = "/can/tx"
+CAN_TOPICS: tuple[str, str] = (RX_TOPIC, TX_TOPIC)
+FRAME_SCHEMA = "can_msgs/msg/Frame"
+
+_SEP = "=" * 80
+#: ``can_msgs/msg/Frame`` (ros-industrial ros_canopen, as ros2_socketcan uses it) with its
+#: dependencies, the way ros2 bag embeds a definition
+FRAME_MSGDEF = f"""std_msgs/Header header
+uint32 id
+bool is_rtr
+bool is_extended
+bool is_error
+uint8 dlc
+uint8[8] data
+{_SEP}
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+{_SEP}
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+
+#: Keys of a frame record (the message's fields; ``frame_id`` is the bus's name).
+FRAME_KEYS: tuple[str, ...] = ("id", "is_rtr", "is_extended", "is_error", "dlc", "data", "frame_id")
+
+#: Output formats of :func:`export_can`, by file suffix (python-can writer class names).
+EXPORT_SUFFIXES: dict[str, str] = {".asc": "ASCWriter", ".blf": "BLFWriter"}
+
+_ID_11, _ID_29 = (1 << 11) - 1, (1 << 29) - 1
+
+
+@dataclass(frozen=True, slots=True)
+class CanFrameRecord:
+    """One frame as it was on the bus, in one direction (what the frame tap delivers).
+
+    ``timestamp_ns`` is on the system clock (ns since the epoch): python-can's stamp of a
+    received frame, the time a sent frame was handed to the bus.
+    """
+
+    timestamp_ns: int
+    direction: Literal["rx", "tx"]
+    arbitration_id: int
+    is_extended: bool
+    is_error: bool
+    is_remote: bool
+    dlc: int
+    data: bytes
+    is_fd: bool = False
+    #: the bus's name (``header.frame_id``; ros2_socketcan puts the interface there)
+    bus: str = "can"
+
+    @property
+    def topic(self) -> str:
+        """:data:`RX_TOPIC` or :data:`TX_TOPIC`."""
+        return RX_TOPIC if self.direction == "rx" else TX_TOPIC
+
+    def record(self) -> dict[str, Any]:
+        """The topic-table record (:data:`FRAME_KEYS`); the stamp is ``timestamp_ns``."""
+        return {
+            "id": self.arbitration_id,
+            "is_rtr": self.is_remote,
+            "is_extended": self.is_extended,
+            "is_error": self.is_error,
+            "dlc": self.dlc,
+            "data": self.data,
+            "frame_id": self.bus,
+        }
+
+    @classmethod
+    def from_record(cls, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> CanFrameRecord:
+        """The frame a record of ``topic`` (as :func:`decode_frame_message` gives) stands for."""
+        if topic not in CAN_TOPICS:
+            raise BadRecordError(f"{topic} is not a CAN frame topic ({', '.join(CAN_TOPICS)})")
+        m = encode_frame_message(topic, stamp_ns, record)  # validates every key
+        return cls(
+            timestamp_ns=int(stamp_ns),
+            direction="rx" if topic == RX_TOPIC else "tx",
+            arbitration_id=m["id"],
+            is_extended=m["is_extended"],
+            is_error=m["is_error"],
+            is_remote=m["is_rtr"],
+            dlc=m["dlc"],
+            data=bytes(record["data"]),
+            bus=m["header"]["frame_id"],
+        )
+
+    def to_can_message(self) -> Any:
+        """The python-can ``Message`` (``is_rx`` from the direction, time in seconds)."""
+        import can
+
+        return can.Message(
+            timestamp=self.timestamp_ns / 1e9,
+            arbitration_id=self.arbitration_id,
+            is_extended_id=self.is_extended,
+            is_remote_frame=self.is_remote,
+            is_error_frame=self.is_error,
+            dlc=self.dlc,
+            data=b"" if self.is_remote else self.data,
+            is_fd=self.is_fd,
+            is_rx=self.direction == "rx",
+        )
+
+
+#: The frame tap's callback: called on the event loop's thread for every frame, must not
+#: block (hand the record to a queue or a sink) and should not raise (it runs inside the
+#: backend's receive and send paths).
+FrameTap = Callable[[CanFrameRecord], None]
+
+
+def _field(record: Mapping[str, Any], key: str, topic: str) -> Any:
+    try:
+        return record[key]
+    except KeyError:
+        raise BadRecordError(f"record for {topic} lacks key {key!r}") from None
+    except TypeError:
+        raise BadRecordError(
+            f"record for {topic} must be a mapping, got {type(record).__name__}"
+        ) from None
+
+
+def _uint(value: Any, topic: str, key: str, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= hi:
+        raise BadRecordError(f"{topic}.{key} = {value!r} is not an integer in [0, {hi}]")
+    return int(value)
+
+
+def encode_frame_message(topic: str, stamp_ns: int, record: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``can_msgs/msg/Frame`` dict (for ``mcap_ros2``'s writer) of a frame record.
+
+    ``data`` is padded with zeros to the message's eight bytes (``dlc`` says how many
+    count); an id must fit 11 bits, or 29 when ``is_extended`` (or ``is_error``: the error
+    class bits); a remote frame carries no data. Raises BadRecordError otherwise.
+    """
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    if not -(2**31) <= sec < 2**31:
+        raise BadRecordError(f"stamp_ns {stamp_ns} does not fit a ROS 2 Time (int32 seconds)")
+    extended = bool(_field(record, "is_extended", topic))
+    error = bool(_field(record, "is_error", topic))
+    rtr = bool(_field(record, "is_rtr", topic))
+    ident = _uint(_field(record, "id", topic), topic, "id", _ID_29 if extended or error else _ID_11)
+    dlc = _uint(_field(record, "dlc", topic), topic, "dlc", 8)
+    raw = _field(record, "data", topic)
+    try:
+        data = bytes(raw)
+    except (TypeError, ValueError):
+        raise BadRecordError(f"{topic}.data must be bytes, got {type(raw).__name__}") from None
+    if len(data) > 8:
+        raise BadRecordError(
+            f"{topic}.data has {len(data)} bytes; can_msgs/msg/Frame carries at most 8"
+        )
+    if rtr and data:
+        raise BadRecordError(f"{topic}: a remote frame carries no data, got {len(data)} bytes")
+    if not rtr and len(data) != dlc:
+        raise BadRecordError(f"{topic}: dlc {dlc} for {len(data)} data bytes")
+    frame_id = _field(record, "frame_id", topic)
+    if not isinstance(frame_id, str):
+        raise BadRecordError(f"{topic}.frame_id must be a string, got {frame_id!r}")
+    return {
+        "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id},
+        "id": ident,
+        "is_rtr": rtr,
+        "is_extended": extended,
+        "is_error": error,
+        "dlc": dlc,
+        "data": data.ljust(8, b"\0"),
+    }
+
+
+def decode_frame_message(m: Any) -> dict[str, Any]:
+    """The frame record of a decoded ``can_msgs/msg/Frame`` (data cut to ``dlc`` bytes)."""
+    rtr = bool(m.is_rtr)
+    return {
+        "id": int(m.id),
+        "is_rtr": rtr,
+        "is_extended": bool(m.is_extended),
+        "is_error": bool(m.is_error),
+        "dlc": int(m.dlc),
+        "data": b"" if rtr else bytes(m.data)[: int(m.dlc)],
+        "frame_id": str(m.header.frame_id),
+    }
+
+
+def _stamp_ns(m: Any) -> int:
+    return int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+
+
+@dataclass(frozen=True)
+class CanExportReport:
+    """What :func:`export_can` wrote."""
+
+    in_path: Path
+    out_path: Path
+    rx_frames: int
+    tx_frames: int
+    first_stamp_ns: int
+    last_stamp_ns: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "in_path": str(self.in_path),
+            "out_path": str(self.out_path),
+            "rx_frames": self.rx_frames,
+            "tx_frames": self.tx_frames,
+            "first_stamp_ns": self.first_stamp_ns,
+            "last_stamp_ns": self.last_stamp_ns,
+        }
+
+
+def export_can(in_path: str | Path, out_path: str | Path) -> CanExportReport:
+    """Write the ``/can/rx`` and ``/can/tx`` frames of an MCAP recording to ``out_path``.
+
+    The format follows the suffix (:data:`EXPORT_SUFFIXES`: ``.asc`` Vector ASCII,
+    ``.blf`` Vector binary), through python-can's ``ASCWriter`` / ``BLFWriter``: every
+    frame with its header stamp, direction (``is_rx``), id, id type, remote and error
+    flags, dlc and data, in the file's log-time order. ASC stores times relative to the
+    first frame to the microsecond and its start date to the millisecond; BLF keeps
+    nanoseconds. Raises InputError for another suffix, RecordingError for a missing input,
+    LogFormatError for a file that is not a readable MCAP or holds no CAN frames (then no
+    output is left behind).
+    """
+    src, dst = Path(in_path), Path(out_path)
+    suffix = dst.suffix.lower()
+    if suffix not in EXPORT_SUFFIXES:
+        raise InputError(
+            f"{dst}: unknown CAN log format {suffix or '(no suffix)'!r}; "
+            f"use one of {', '.join(EXPORT_SUFFIXES)}"
+        )
+    if not src.is_file():
+        raise RecordingError(f"recording not found: {src}")
+    import can
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    writer_cls = getattr(can, EXPORT_SUFFIXES[suffix])
+    writer: Any = None
+    counts = {RX_TOPIC: 0, TX_TOPIC: 0}
+    first = last = 0
+    done = False
+    try:
+        with src.open("rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            summary = None
+            with contextlib.suppress(McapError):
+                summary = reader.get_summary()
+            if summary is not None and not {c.topic for c in summary.channels.values()} & set(
+                CAN_TOPICS
+            ):
+                raise LogFormatError(
+                    f"{src}: no CAN frames ({' or '.join(CAN_TOPICS)}); "
+                    "record them with run --record-can"
+                )
+            for schema, channel, _message, ros in reader.iter_decoded_messages(
+                topics=list(CAN_TOPICS), log_time_order=True
+            ):
+                if schema is None or schema.name != FRAME_SCHEMA:
+                    raise LogFormatError(
+                        f"{src}: {channel.topic} carries "
+                        f"{schema.name if schema else 'no schema'}, not {FRAME_SCHEMA}"
+                    )
+                stamp = _stamp_ns(ros)
+                rec = CanFrameRecord.from_record(channel.topic, stamp, decode_frame_message(ros))
+                if writer is None:
+                    writer = writer_cls(dst)
+                    first = stamp
+                writer.on_message_received(rec.to_can_message())
+                counts[channel.topic] += 1
+                last = stamp
+        if writer is None:
+            raise LogFormatError(
+                f"{src}: no CAN frames ({' or '.join(CAN_TOPICS)}); "
+                "record them with run --record-can"
+            )
+        done = True
+    except McapError as exc:
+        raise LogFormatError(f"{src} is not a readable MCAP file: {exc}") from exc
+    except BadRecordError as exc:
+        raise LogFormatError(f"{src}: a malformed CAN frame: {exc}") from exc
+    finally:
+        if writer is not None:
+            writer.stop()
+            if not done:
+                dst.unlink(missing_ok=True)
+    return CanExportReport(src, dst, counts[RX_TOPIC], counts[TX_TOPIC], first, last)
