@@ -23,7 +23,7 @@ import contextlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from continuum_wrench.errors import BadRecordError, InputError, LogFormatError, RecordingError
 
@@ -79,12 +79,12 @@ EXPORT_SUFFIXES: dict[str, str] = {".asc": "ASCWriter", ".blf": "BLFWriter"}
 _ID_11, _ID_29 = (1 << 11) - 1, (1 << 29) - 1
 
 
-@dataclass(frozen=True, slots=True)
-class CanFrameRecord:
+class CanFrameRecord(NamedTuple):
     """One frame as it was on the bus, in one direction (what the frame tap delivers).
 
     ``timestamp_ns`` is on the system clock (ns since the epoch): python-can's stamp of a
-    received frame, the time a sent frame was handed to the bus.
+    received frame, the time a sent frame was handed to the bus. A named tuple: the tap
+    builds one per frame in the receive path (about a quarter of a frozen dataclass's cost).
     """
 
     timestamp_ns: int
