@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from continuum_wrench.actuation.can_codec import BitLayout, CanCodec, load_dbc
+from continuum_wrench.errors import ProtocolError
 
 MESSAGES = load_dbc().messages
 
@@ -97,3 +98,31 @@ def test_the_fallback_still_goes_through_cantools():
     assert [m for f in codec.encode(status) for m in slow.feed(f)] == [status]
     assert [f.data for f in codec.encode(status)] == [f.data for f in fast.encode(status)]
     assert isinstance(load_dbc(), cantools.database.can.Database)
+
+
+SPARSE_MUX_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: A B
+BO_ 256 M: 2 A
+ SG_ sel M : 0|4@1+ (1,0) [0|15] "" B
+ SG_ x_0 m0 : 4|8@1+ (1,0) [0|255] "" B
+ SG_ x_1 m1 : 4|8@1- (1,0) [-128|127] "" B
+ SG_ tail : 12|4@1+ (1,0) [0|15] "" B
+"""
+
+
+def test_a_multiplexer_value_the_dbc_does_not_define():
+    (message,) = cantools.database.load_string(SPARSE_MUX_DBC, database_format="dbc").messages
+    layout = BitLayout(message)
+    assert BitLayout.supports(message) and sorted(layout.by_mux) == [0, 1]
+    for data in (bytes([0x10, 0x30]), bytes([0xF1, 0x3F])):  # sel 0 (x_0 = 1), sel 1 (x_1 = -1)
+        assert layout.decode(data) == message.decode(data, decode_choices=False, scaling=False)
+    with pytest.raises(cantools.database.DecodeError):
+        message.decode(bytes([0x02, 0]), decode_choices=False, scaling=False)
+    with pytest.raises(ProtocolError, match="sel = 2 is not defined"):
+        layout.decode(bytes([0x02, 0]))
+    with pytest.raises(ProtocolError, match="sel = 2 is not defined"):
+        layout.encode({"sel": 2, "tail": 0})
+    with pytest.raises(OverflowError):
+        layout.encode({"sel": 16, "tail": 0})
