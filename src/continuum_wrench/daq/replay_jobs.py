@@ -136,8 +136,13 @@ def _on_processes(
             if on_done:
                 on_done(k + 1, n)
         return out, "processes", 1
-    # forkserver: the workers do not inherit this process's threads or open files
-    ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
+    # forkserver: the workers do not inherit this process's threads or open files; the
+    # server imports the replay (numpy, scipy, mcap) once and every worker forks from it
+    if os.name == "posix":
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload([__name__])
+    else:
+        ctx = multiprocessing.get_context("spawn")
     results: list[dict[str, Any] | None] = [None] * n
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         futures = {pool.submit(_one, o): k for k, o in enumerate(per_log)}
