@@ -22,7 +22,6 @@ import numpy as np
 from mcap_ros2._dynamic import serialize_dynamic
 
 from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo, open_recording
-from continuum_wrench.logging._cdr_fast import FAST_ENCODERS
 from continuum_wrench.logging.topics import TOPICS, check_record
 
 NAMES = [f"s{s}b{b}" for s in (1, 2, 3) for b in (1, 2, 3)]
@@ -87,7 +86,7 @@ def bench_mcap(seconds: float, tmp: Path) -> dict:
         s.schema_name: serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
         for s in TOPICS.values()
     }
-    fast = {name: enc for name, (_, enc) in FAST_ENCODERS.items()}
+    fast = {s.schema_name: s.cdr_encode for s in TOPICS.values() if s.cdr_encode is not None}
     cdr_us = {}
     for label, table in (("generic", generic), ("fast", fast)):
         t = time.perf_counter()

@@ -23,10 +23,9 @@ SRC = Path(continuum_wrench.__file__).resolve().parent
 TESTS = Path(__file__).resolve().parent
 
 #: private modules that tests still reach into, each owned by another part of issue 16:
-#: the math kernels (estimation._fast) and the topic table (logging._cdr_fast)
+#: the math kernels (estimation._fast)
 PRIVATE_IMPORTS_LEFT = {
     ("continuum_wrench.estimation", "_fast"),
-    ("continuum_wrench.logging._cdr_fast", "FAST_ENCODERS"),
     # the palpation stream's profile against the one quintic (tests/daq/test_minimum_jerk)
     ("continuum_wrench.experiments.palpation", "_Stream"),
 }
@@ -88,26 +87,42 @@ SUBPACKAGES = {
         "place_loop",
     },
     "logging": {
+        "BackboneState",
+        "CycleTiming",
         "DISPLAY_TOPICS",
+        "EstimateQuality",
+        "Event",
         "FanOut",
         "IdleTimeSink",
         "LOG_LEVELS",
+        "LoadCellRaw",
         "McapRecorder",
         "QueuedSink",
+        "RECORD_TYPES",
         "REPLAY_TOPICS",
         "RawMessage",
         "Recording",
         "RecordingInfo",
         "RecoverReport",
         "RerunSink",
+        "RobotConfiguration",
+        "RobotShape",
+        "SimTruthWrench",
         "Sink",
         "TOPICS",
+        "TeleopFeedback",
+        "TeleopStatus",
+        "TeleopTarget",
+        "TeleopTip",
+        "TopicRecord",
         "TopicSpec",
+        "WrenchEstimate",
         "check_record",
         "open_recording",
         "recording_files",
         "recover",
         "spec",
+        "table",
     },
     "experiments.fidelity": {
         "BENCH_CONFIGS_DEG",
@@ -215,7 +230,7 @@ def test_the_top_level_names_are_the_defining_modules_objects():
     from continuum_wrench.daq.rig import Rig
     from continuum_wrench.errors import ContinuumWrenchError
     from continuum_wrench.estimation.model import RobotModel
-    from continuum_wrench.logging.mcap_io import open_recording
+    from continuum_wrench.logging.reader import open_recording
 
     assert continuum_wrench.Rig is Rig
     assert continuum_wrench.RobotModel is RobotModel

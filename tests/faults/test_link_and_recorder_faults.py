@@ -978,7 +978,7 @@ def test_cli_run_that_lost_its_link_does_not_exit_0(tmp_path, capsys):
 
 # ====================================================================== recorder faults
 CHILD_SCRIPT = Path(__file__).with_name("service_child.py")
-RECORDER = "continuum_wrench.logging.mcap_io:McapRecorder"
+RECORDER = "continuum_wrench.logging.recorder:McapRecorder"
 #: a chunk closes after at most flush_interval_s = 0.5 s of log time (McapRecorder): what a
 #: failing or killed recorder can lose is the chunk in progress and the one being written
 CHUNK_SAMPLES = 500

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import pytest
 from hypothesis import given, settings
@@ -12,7 +13,6 @@ from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
 from continuum_wrench.logging import McapRecorder, RecordingInfo, open_recording
-from continuum_wrench.logging._cdr_fast import FAST_ENCODERS
 from continuum_wrench.logging.topics import TOPICS, check_record
 
 from .records import EVENTS, cycle
@@ -83,8 +83,7 @@ def _generic(schema: str, msgdef: str):
 @pytest.mark.parametrize("topic", PER_SAMPLE)
 def test_every_per_sample_topic_has_a_fast_encoder_for_its_msgdef(topic):
     s = TOPICS[topic]
-    msgdef, _ = FAST_ENCODERS[s.schema_name]
-    assert msgdef == s.msgdef
+    assert s.cdr_encode is not None and s.msgdef
 
 
 @pytest.mark.parametrize("topic", PER_SAMPLE)
@@ -95,7 +94,7 @@ def test_fast_encoder_bytes_equal_generic(topic, data):
     record = data.draw(RECORDS[topic])
     stamp = data.draw(_stamp)
     msg = check_record(topic, stamp, record)
-    fast = FAST_ENCODERS[s.schema_name][1](msg)
+    fast = s.cdr_encode(msg)
     assert fast == _generic(s.schema_name, s.msgdef)(msg)
 
 
@@ -106,7 +105,7 @@ def test_fast_encoders_handle_other_frame_ids(frame_id):
         msg = check_record(topic, 7_000_000_123 + i, record)
         if "header" in msg:
             msg["header"]["frame_id"] = frame_id
-        fast = FAST_ENCODERS[s.schema_name][1](msg)
+        fast = s.cdr_encode(msg)
         assert fast == _generic(s.schema_name, s.msgdef)(msg), topic
 
 
@@ -140,8 +139,8 @@ def _same(a, b):
         return a == b or (math.isnan(a) and math.isnan(b))
     if isinstance(a, list | tuple):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, Mapping):
+        return set(a) == set(b) and all(_same(a[k], b[k]) for k in a)
     return a == b
 
 
@@ -180,6 +179,7 @@ def test_fast_written_file_reads_back_identically(tmp_path):
     assert len(got) == len(expected)
     for (t, ts, r), (et, ets, er) in zip(got, expected, strict=True):
         assert (t, ts) == (et, ets)
+        assert type(r) is TOPICS[t]  # the topic's typed record, from the fast decoder
         assert _same(r, {k: er[k] for k in r}), t
 
     with open(fast_path, "rb") as fh:
@@ -192,4 +192,6 @@ def test_fast_written_file_reads_back_identically(tmp_path):
         if et != "/timing" and et != "/events":
             assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == ets
             assert msg.header.frame_id == "base"
-        assert _same(TOPICS[et].decode(msg), {k: er[k] for k in TOPICS[et].decode(msg)}), et
+        back = TOPICS[et].from_message(msg)
+        assert type(back) is TOPICS[et]
+        assert _same(back, {k: er[k] for k in back}), et

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from continuum_wrench.logging.mcap_io import FastMessages
+from continuum_wrench.logging.fast_messages import FastMessages
 
 messages = st.lists(
     st.tuples(

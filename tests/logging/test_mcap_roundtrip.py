@@ -16,7 +16,7 @@ from continuum_wrench.logging import (
     open_recording,
     recording_files,
 )
-from continuum_wrench.logging.mcap_io import MAX_CHUNK_SIZE
+from continuum_wrench.logging.mcap_format import MAX_CHUNK_SIZE
 
 from .records import EVENTS, cycle, teleop_cycle
 
@@ -70,7 +70,7 @@ def test_every_topic_round_trips_bit_for_bit(tmp_path):
     assert len(got) == len(expected)
     for (t1, s1, r1), (t2, s2, r2) in zip(expected, got, strict=True):
         assert (t1, s1) == (t2, s2)
-        assert set(r2) == set(r1) == set(TOPICS[t1].keys)
+        assert set(r2) == set(r1) == set(TOPICS[t1].record_keys)
         for key in r1:
             assert _same(r1[key], r2[key]), (t1, key, r1[key], r2[key])
     assert info == INFO

@@ -11,7 +11,7 @@ from continuum_wrench.errors import BadRecordError, ChildSinkError, InputError
 from continuum_wrench.logging import open_recording
 from continuum_wrench.logging.process_sink import ChildProcessSink
 
-RECORDER = "continuum_wrench.logging.mcap_io:McapRecorder"
+RECORDER = "continuum_wrench.logging.recorder:McapRecorder"
 
 
 def _wrench(k: int) -> dict:

@@ -13,6 +13,7 @@ from continuum_wrench.logging import (
     McapRecorder,
     QueuedSink,
     Sink,
+    TopicRecord,
     open_recording,
 )
 
@@ -50,11 +51,12 @@ class Raising:
 
 
 def _same(got, want) -> bool:
-    """Records compare equal, floats to 1e-9 relative (as an MCAP round trip keeps them)."""
+    """Records compare equal, floats to 1e-9 relative (as an MCAP round trip keeps them); a
+    record read back is its topic's typed record, with the published keys."""
     if isinstance(want, dict):
         return (
-            isinstance(got, dict)
-            and got.keys() == want.keys()
+            isinstance(got, TopicRecord)
+            and set(got) == set(want)
             and all(_same(got[k], want[k]) for k in want)
         )
     if isinstance(want, list | tuple):

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from continuum_wrench.errors import InputError, OutOfRangeError
+from continuum_wrench.logging.topics import EstimateQuality, RobotConfiguration, WrenchEstimate
 
 __all__ = ["CycleEstimate", "Estimator", "estimate_records"]
 
@@ -40,21 +41,13 @@ class CycleEstimate:
 
 def estimate_records(
     est: CycleEstimate, configuration_names: list[str]
-) -> tuple[tuple[str, dict[str, Any]], ...]:
-    """The records one estimate publishes (live loop and replay alike), topic first."""
+) -> tuple[RobotConfiguration, WrenchEstimate, EstimateQuality]:
+    """The records one estimate publishes (live loop and replay alike), in publishing
+    order; each on its class's topic (``record.topic``)."""
     return (
-        ("/robot/configuration", {"name": configuration_names, "psi_rad": est.psi}),
-        ("/wrench/estimate", {"force_n": est.force_n, "torque_nm": est.torque_nm}),
-        (
-            "/wrench/estimate/quality",
-            {
-                "valid": est.valid,
-                "condition": est.condition,
-                "force_bound_n": est.force_bound_n,
-                "moment_bound_nm": est.moment_bound_nm,
-                "chi": est.chi,
-            },
-        ),
+        RobotConfiguration(configuration_names, est.psi),
+        WrenchEstimate(est.force_n, est.torque_nm),
+        EstimateQuality(est.valid, est.condition, est.force_bound_n, est.moment_bound_nm, est.chi),
     )
 
 

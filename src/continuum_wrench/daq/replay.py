@@ -32,16 +32,25 @@ from continuum_wrench.daq.pipeline import Estimator, estimate_records
 from continuum_wrench.daq.rig import load_calibration, load_robot
 from continuum_wrench.daq.service import configuration_names
 from continuum_wrench.errors import ConfigError, LogFormatError
-from continuum_wrench.logging import McapRecorder, RecordingInfo, Sink, open_recording
+from continuum_wrench.logging import (
+    BackboneState,
+    Event,
+    LoadCellRaw,
+    McapRecorder,
+    RecordingInfo,
+    SimTruthWrench,
+    Sink,
+    WrenchEstimate,
+    open_recording,
+)
 
 __all__ = ["ReplayOptions", "replay"]
 
-RAW = "/loadcell/raw"
-STATE = "/backbone/state"
-ESTIMATE = "/wrench/estimate"
-QUALITY = "/wrench/estimate/quality"
-CONFIG = "/robot/configuration"
-COPIED = ("/events", "/sim/truth/wrench")
+RAW = LoadCellRaw.topic
+STATE = BackboneState.topic
+ESTIMATE = WrenchEstimate.topic
+#: recorded topics a replay writes out as they are
+COPIED = (Event.topic, SimTruthWrench.topic)
 
 
 @dataclass
@@ -198,7 +207,7 @@ def _run(
     # Stamps are not unique (the host stamps a burst of samples with one clock reading),
     # so raw samples and states are paired in order: a state goes with the oldest pending
     # raw sample of the same stamp, and a recorded estimate with the oldest replayed one.
-    raws: deque[tuple[int, dict[str, Any]]] = deque()
+    raws: deque[tuple[int, LoadCellRaw]] = deque()
     replayed: deque[tuple[int, tuple[float, ...]]] = deque()
     cfg_names = configuration_names(model.n_segments)
     samples = compared = exact = unpaired = forces_equal = 0
@@ -208,7 +217,7 @@ def _run(
     t0 = time.monotonic()
     done = 0
 
-    def publish(topic: str, stamp: int, record: dict[str, Any]) -> None:
+    def publish(topic: str, stamp: int, record: Any) -> None:
         for s in sinks:
             s.publish(topic, stamp, record)
 
@@ -232,7 +241,7 @@ def _run(
                 replayed.popleft()
             if replayed and replayed[0][0] == stamp:
                 mine = replayed.popleft()[1]
-                theirs = (*record["force_n"], *record["torque_nm"])
+                theirs = (*record.force_n, *record.torque_nm)
                 compared += 1
                 if mine == tuple(theirs):
                     exact += 1
@@ -247,19 +256,15 @@ def _run(
                 unpaired += 1
                 continue
             raw = raws.popleft()[1]
-            positions = np.asarray(record["position"], dtype=np.float64)
-            forces = to_n(np.asarray(raw["counts"], dtype=np.int64))
-            if np.array_equal(forces, np.asarray(record["effort"], dtype=np.float64)):
+            positions = np.asarray(record.position, dtype=np.float64)
+            forces = to_n(np.asarray(raw.counts, dtype=np.int64))
+            if np.array_equal(forces, np.asarray(record.effort, dtype=np.float64)):
                 forces_equal += 1
             est = estimator(positions, forces)
             samples += 1
-            publish(
-                STATE,
-                stamp,
-                {"name": list(record["name"]), "position": positions, "effort": forces},
-            )
-            for est_topic, est_record in estimate_records(est, cfg_names):
-                publish(est_topic, stamp, est_record)
+            publish(STATE, stamp, BackboneState(list(record.name), positions, forces))
+            for est_record in estimate_records(est, cfg_names):
+                publish(est_record.topic, stamp, est_record)
             replayed.append((stamp, (*est.force_n.tolist(), *est.torque_nm.tolist())))
         else:
             publish(topic, stamp, record)

@@ -57,7 +57,7 @@ from continuum_wrench.daq.service import AcquisitionService, tty_status
 from continuum_wrench.daq.supervisor import Supervisor
 from continuum_wrench.errors import InputError, RecordingStoppedError
 from continuum_wrench.host.cpu import leave_loop_cpu
-from continuum_wrench.logging import IdleTimeSink, QueuedSink, Sink
+from continuum_wrench.logging import CycleTiming, Event, IdleTimeSink, QueuedSink, Sink
 
 __all__ = [
     "PACKAGED_SCENARIOS",
@@ -348,6 +348,9 @@ def run_failure(summary: Mapping[str, Any], texts: Mapping[str, str] | None = No
     return None
 
 
+_TIMING, _EVENTS = CycleTiming.topic, Event.topic
+
+
 class _LastStamp:
     """In-loop sink that remembers the newest sample stamp published (one assignment) and
     the last text of each event that makes a run a failure (:data:`FAILURE_CODES`)."""
@@ -364,7 +367,7 @@ class _LastStamp:
         self._stop = stop
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        if topic == "/timing":
+        if topic == _TIMING:
             self.stamp_ns = stamp_ns
             if self.first_ns is None:
                 self.first_ns = stamp_ns
@@ -374,7 +377,7 @@ class _LastStamp:
                 # sample on every run of a virtual-clock rig, whatever the machine's load
                 self._stop()
                 self._stop = None
-        elif topic == "/events" and record.get("code") in FAILURE_CODES:
+        elif topic == _EVENTS and record.get("code") in FAILURE_CODES:
             self.failure_texts[str(record["code"])] = str(record.get("text", ""))
 
     def close(self) -> None:

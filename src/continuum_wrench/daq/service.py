@@ -48,6 +48,14 @@ from continuum_wrench.errors import (
     SafetyError,
 )
 from continuum_wrench.logging.sinks import Sink
+from continuum_wrench.logging.topics import (
+    BackboneState,
+    CycleTiming,
+    Event,
+    LoadCellRaw,
+    RobotShape,
+    SimTruthWrench,
+)
 
 __all__ = [
     "BACKLOG_CYCLES_PER_YIELD",
@@ -467,23 +475,15 @@ class AcquisitionService:
             await self._control_step(sample, positions, est)
         stamp = sample.stamp_ns
         pub = self._publish
-        pub(
-            "/loadcell/raw",
-            stamp,
-            {"seq": sample.seq, "counts": sample.counts, "status": sample.status},
-        )
-        pub(
-            "/backbone/state",
-            stamp,
-            {"name": self._names, "position": positions, "effort": sample.forces_n},
-        )
-        for topic, record in estimate_records(est, self._cfg_names):
-            pub(topic, stamp, record)
+        pub(LoadCellRaw.topic, stamp, LoadCellRaw(sample.seq, sample.counts, sample.status))
+        pub(BackboneState.topic, stamp, BackboneState(self._names, positions, sample.forces_n))
+        for record in estimate_records(est, self._cfg_names):
+            pub(record.topic, stamp, record)
         if self.truth is not None:
             truth = self.truth()
             if truth is not None and "wrench" in truth:
                 w = np.asarray(truth["wrench"], dtype=float)
-                pub("/sim/truth/wrench", stamp, {"force_n": w[:3], "torque_nm": w[3:]})
+                pub(SimTruthWrench.topic, stamp, SimTruthWrench(w[:3], w[3:]))
         if st.samples % self.shape_every == 1:
             key = est.psi.tobytes()
             if key != self._shape_key:  # the robot at rest keeps its shape
@@ -492,15 +492,15 @@ class AcquisitionService:
                 self._shape_key = key
             points, ends, rots = self._shape
             pub(
-                "/robot/shape",
+                RobotShape.topic,
                 stamp,
-                {
-                    "points": points,
-                    "disk_positions": ends,
-                    "disk_rotations": rots,
-                    "force_n": est.force_n,
-                    "torque_nm": est.torque_nm,
-                },
+                RobotShape(
+                    points,
+                    disk_positions=ends,
+                    disk_rotations=rots,
+                    force_n=est.force_n,
+                    torque_nm=est.torque_nm,
+                ),
             )
         for ev in events:
             self._publish_event(ev)
@@ -509,7 +509,7 @@ class AcquisitionService:
         wire = sample.wire_ns
         if wire is not None:
             st.wire_latencies_ns.append(done - wire)
-        pub("/timing", stamp, {"arrival_ns": stamp, "published_ns": done, "seq": sample.seq})
+        pub(CycleTiming.topic, stamp, CycleTiming(stamp, done, sample.seq))
         if self.status is not None and done - self._last_status_ns >= self.status_period_ns:
             self._status_line(done)
 
@@ -645,15 +645,13 @@ class AcquisitionService:
                 # catching up: no time to spare, but the queue must not grow (and drop)
                 sink.run_pending(0.0, SINK_KEEP_UP_RECORDS)
 
-    def _publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
+    def _publish(self, topic: str, stamp_ns: int, record: Any) -> None:
         for sink in self.sinks:
             sink.publish(topic, stamp_ns, record)
 
     def _publish_event(self, ev: SupervisorEvent) -> None:
         self.stats.events += 1
-        self._publish(
-            "/events", ev.stamp_ns, {"level": ev.level.value, "code": ev.code, "text": ev.text}
-        )
+        self._publish(Event.topic, ev.stamp_ns, Event(ev.level.value, ev.code, ev.text))
 
     def _status_line(self, now_ns: int) -> None:
         assert self.status is not None

@@ -125,7 +125,7 @@ def _board(text: Any, where: str) -> RecordedBoard:
 def load_bench_data(path: str | Path) -> BenchData:
     """Read bench data from a bench output directory or its ``bench.mcap``."""
     from continuum_wrench.estimation import RobotModel
-    from continuum_wrench.logging import open_recording
+    from continuum_wrench.logging import Event, open_recording
 
     p = Path(path)
     if p.is_dir():
@@ -134,7 +134,7 @@ def load_bench_data(path: str | Path) -> BenchData:
         raise InputError(f"no bench recording at {p} (give a bench output directory or MCAP)")
     samples: list[BenchSample] = []
     boards: list[RecordedBoard] = []
-    with open_recording(p, require=("/events",)) as rec:
+    with open_recording(p, require=(Event.topic,)) as rec:
         info = rec.info
         try:
             robot = schema.loads_toml(info.robot_config_toml, f"{p} robot.toml")
@@ -146,7 +146,7 @@ def load_bench_data(path: str | Path) -> BenchData:
         recorded = (info.run_params or {}).get(DEVICE_INFO_PARAM)
         if recorded is not None:
             boards.append(_board(json.dumps(recorded), f"{p} run_params"))
-        for _, _, record in rec.iter(topics=("/events",)):
+        for _, _, record in rec.iter(topics=(Event.topic,)):
             if record.get("code") == DEVICE_INFO_EVENT:
                 boards.append(_board(record.get("text"), str(p)))
                 continue

@@ -38,7 +38,17 @@ from continuum_wrench.daq.rig import is_simulated as rig_is_simulated
 from continuum_wrench.daq.service import AcquisitionService
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import BackendStateError, SafetyError
-from continuum_wrench.logging import IdleTimeSink
+from continuum_wrench.logging import (
+    BackboneState,
+    CycleTiming,
+    EstimateQuality,
+    Event,
+    IdleTimeSink,
+    LoadCellRaw,
+    RobotConfiguration,
+    SimTruthWrench,
+    WrenchEstimate,
+)
 
 __all__ = ["SampleCollector", "Session", "SessionOptions", "Window", "is_simulated"]
 
@@ -90,6 +100,11 @@ class Window:
     end_ns: int
 
 
+_RAW, _STATE, _CONFIG = LoadCellRaw.topic, BackboneState.topic, RobotConfiguration.topic
+_ESTIMATE, _QUALITY = WrenchEstimate.topic, EstimateQuality.topic
+_TRUTH, _TIMING = SimTruthWrench.topic, CycleTiming.topic
+
+
 class SampleCollector:
     """In-loop sink: keeps the newest sample and, while a window is open, accumulates it."""
 
@@ -124,21 +139,21 @@ class SampleCollector:
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         cur = self._current
-        if topic == "/loadcell/raw":
+        if topic == _RAW:
             cur.clear()
             cur["counts"] = record["counts"]
-        elif topic == "/backbone/state":
+        elif topic == _STATE:
             cur["pos"], cur["forces"] = record["position"], record["effort"]
             self.positions_m = record["position"]
-        elif topic == "/robot/configuration":
+        elif topic == _CONFIG:
             cur["psi"] = record["psi_rad"]
-        elif topic == "/wrench/estimate":
+        elif topic == _ESTIMATE:
             cur["w"] = (*record["force_n"], *record["torque_nm"])
-        elif topic == "/wrench/estimate/quality":
+        elif topic == _QUALITY:
             cur["chi"], cur["ok"] = record["chi"], record["valid"]
-        elif topic == "/sim/truth/wrench":
+        elif topic == _TRUTH:
             cur["truth"] = (*record["force_n"], *record["torque_nm"])
-        elif topic == "/timing":
+        elif topic == _TIMING:
             self.samples += 1
             if self._waits:
                 self._wake()
@@ -370,10 +385,10 @@ class Session:
     def event(self, code: str, text: str, level: str = "info") -> None:
         """Publish an ``/events`` record (recorded with the run)."""
         svc = self._svc()
-        record = {"level": level, "code": code, "text": text}
+        record = Event(level, code, text)
         stamp = svc.clock()
         for s in self._sinks:
-            s.publish("/events", stamp, record)
+            s.publish(Event.topic, stamp, record)
 
     def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
         """Replace the simulated rig's external loads (``[[load]]`` tables), now."""

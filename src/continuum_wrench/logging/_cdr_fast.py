@@ -1,19 +1,20 @@
 """Hand-written little-endian CDR decoders (replay topics) and encoders (per-sample topics).
 
-Replay reads ``/loadcell/raw``, ``/backbone/state``, ``/robot/configuration`` and the
-wrenches at many times real time; mcap_ros2's generic decoder builds objects per field and
-is the bottleneck. These decoders return the topic's record directly and are used only
-when the file's message definition is byte-for-byte this package's (tests check they agree
-with the generic decoder). Any inconsistency raises (struct.error, ValueError), which the
-reader turns into a LogFormatError.
+Replay reads the raw load cells, the backbone state, the configuration and the wrenches at
+many times real time; mcap_ros2's generic decoder builds objects per field and is the
+bottleneck. These decoders return the field values of the topic's record directly, and the
+topic classes (:mod:`continuum_wrench.logging.topics`) use them only when the file's message
+definition is byte-for-byte this package's (tests check they agree with the generic
+decoder). Any inconsistency raises (struct.error, ValueError), which the reader turns into
+a LogFormatError.
 
-The encoders turn the message dict the topic table builds (``check_record``) into the bytes
+The encoders turn the message dict a topic class builds (``check_record``) into the bytes
 mcap_ros2's generic encoder writes for it (XCDR1 little-endian: header ``00 01 00 00``,
 alignment relative to byte 4, strings as uint32 length including the NUL, sequences as a
 uint32 count then the elements aligned to their size, no trailing padding). Each is one
 precompiled ``struct.Struct``; the parts that repeat (frame_id, joint names) are cached.
-The recorder uses them only for this package's message definitions, and the tests check
-they are byte-for-byte the generic encoder's output.
+Each topic class names the one written for its message definition (``cdr_encode``), and
+the tests check they are byte-for-byte the generic encoder's output.
 """
 
 from __future__ import annotations
@@ -21,14 +22,6 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 from typing import Any
-
-from continuum_wrench.logging.topics import (
-    CYCLE_TIMING_MSGDEF,
-    ESTIMATE_QUALITY_MSGDEF,
-    JOINT_STATE_MSGDEF,
-    LOADCELL_RAW_MSGDEF,
-    WRENCH_STAMPED_MSGDEF,
-)
 
 _U32 = struct.Struct("<I")
 _CDR_LE = b"\x00\x01\x00\x00"
@@ -96,43 +89,37 @@ def joint_state(data: bytes) -> tuple[list[str], list[float], list[float], list[
     return names, position, velocity, effort
 
 
-def backbone_state(data: bytes) -> dict[str, Any]:
+def backbone_state(data: bytes) -> tuple[list[str], list[float], list[float]]:
+    """JointState bytes -> (name, position, effort)."""
     names, position, _, effort = joint_state(data)
-    return {"name": names, "position": position, "effort": effort}
+    return names, position, effort
 
 
-def configuration(data: bytes) -> dict[str, Any]:
+def configuration(data: bytes) -> tuple[list[str], list[float]]:
+    """JointState bytes -> (name, position)."""
     names, position, _, _ = joint_state(data)
-    return {"name": names, "psi_rad": position}
+    return names, position
 
 
-def loadcell_raw(data: bytes) -> dict[str, Any]:
+def loadcell_raw(data: bytes) -> tuple[int, list[int], list[int]]:
+    """LoadCellRaw bytes -> (seq, counts, status)."""
     pos = _align(_skip_header(data), 4)
     (seq,) = _U32.unpack_from(data, pos)
     counts, pos = _array(data, pos + 4, "H", 2)
     status, pos = _array(data, pos, "B", 1)
-    return {"seq": seq, "counts": counts, "status": status}
+    return seq, counts, status
 
 
 _WRENCH = struct.Struct("<6d")
 
 
-def wrench_stamped(data: bytes) -> dict[str, Any]:
+def wrench_stamped(data: bytes) -> tuple[list[float], list[float]]:
+    """WrenchStamped bytes -> (force, torque)."""
     pos = _align(_skip_header(data), 8)
     if pos + 48 > len(data):
         raise ValueError("wrench overruns the message")
     w = _WRENCH.unpack_from(data, pos)
-    return {"force_n": list(w[:3]), "torque_nm": list(w[3:])}
-
-
-#: topic -> decoder from CDR bytes to the record (valid for this package's msgdefs only).
-FAST_DECODERS: dict[str, Callable[[bytes], dict[str, Any]]] = {
-    "/wrench/estimate": wrench_stamped,
-    "/sim/truth/wrench": wrench_stamped,
-    "/backbone/state": backbone_state,
-    "/robot/configuration": configuration,
-    "/loadcell/raw": loadcell_raw,
-}
+    return list(w[:3]), list(w[3:])
 
 
 # --- encoders: message dict (as built by topics.check_record) -> CDR bytes ----------------
@@ -330,14 +317,3 @@ def encode_loadcell_raw(msg: dict[str, Any]) -> bytes:
         len(status),
         *status,
     )
-
-
-#: schema name -> (the message definition the encoder was written for, encoder from the
-#: topic table's message dict to CDR bytes). Use only when the topic's msgdef is that text.
-FAST_ENCODERS: dict[str, tuple[str, Callable[[dict[str, Any]], bytes]]] = {
-    "geometry_msgs/msg/WrenchStamped": (WRENCH_STAMPED_MSGDEF, encode_wrench_stamped),
-    "sensor_msgs/msg/JointState": (JOINT_STATE_MSGDEF, encode_joint_state),
-    "continuum_wrench_msgs/msg/EstimateQuality": (ESTIMATE_QUALITY_MSGDEF, encode_estimate_quality),
-    "continuum_wrench_msgs/msg/LoadCellRaw": (LOADCELL_RAW_MSGDEF, encode_loadcell_raw),
-    "continuum_wrench_msgs/msg/CycleTiming": (CYCLE_TIMING_MSGDEF, encode_cycle_timing),
-}

@@ -19,7 +19,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as _McapWriter
 
 from continuum_wrench.errors import LogFormatError, RecordingError
-from continuum_wrench.logging.mcap_io import open_recording
+from continuum_wrench.logging.reader import open_recording
 
 __all__ = ["RecoverReport", "recover"]
 

@@ -24,13 +24,23 @@ Entities (the default blueprint lays them out): ``/force/components`` (Fx, Fy, F
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from continuum_wrench.errors import BadRecordError, InputError, require
+from continuum_wrench.logging.topics import (
+    RECORD_TYPES,
+    BackboneState,
+    EstimateQuality,
+    Event,
+    RobotShape,
+    SimTruthWrench,
+    TopicRecord,
+    WrenchEstimate,
+)
 
 __all__ = [
     "DEFAULT_URL",
@@ -134,13 +144,15 @@ class RerunSink:
 
     # -- Sink -------------------------------------------------------------------------------
 
-    def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
-        """Take one record; topics the view does not show are ignored."""
+    def publish(self, topic: str, stamp_ns: int, record: Any) -> None:
+        """Take one record (the topic's record, or a mapping with its keys); topics the
+        view does not show are ignored."""
         if self._closed:
             return
-        handler = _HANDLERS.get(topic)
-        if handler is None:
+        shown = _HANDLERS.get(topic)
+        if shown is None:
             return
+        cls, handler = shown
         if topic in _SERIES_TOPICS:  # decimate before any work is done on the record
             last = self._last_in.get(topic)
             if last is not None and stamp_ns - last < self._period_ns:
@@ -150,7 +162,7 @@ class RerunSink:
             self._t0 = stamp_ns
             self._last_send = stamp_ns
         try:
-            handler(self, stamp_ns, record)
+            handler(self, stamp_ns, record if type(record) is cls else cls.coerce(record))
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise BadRecordError(f"{topic} record cannot be shown: {exc!r}") from exc
         assert self._last_send is not None
@@ -222,47 +234,47 @@ class RerunSink:
             s.times.clear()
             s.rows.clear()
 
-    def _on_wrench(self, stamp_ns: int, r: Mapping[str, Any]) -> None:
-        f = [float(v) for v in r["force_n"]]
-        m = [float(v) for v in r["torque_nm"]]
+    def _on_wrench(self, stamp_ns: int, r: WrenchEstimate) -> None:
+        f = [float(v) for v in r.force_n]
+        m = [float(v) for v in r.torque_nm]
         if len(f) != 3 or len(m) != 3:
             raise ValueError("force_n and torque_nm need 3 values each")
         self._force_n = np.array(f)
         self._offer("/force/components", stamp_ns, [v * N_TO_G for v in f])
         self._offer("/moment/components", stamp_ns, [v * 1e3 for v in m])
 
-    def _on_quality(self, stamp_ns: int, r: Mapping[str, Any]) -> None:
-        fb = float(r["force_bound_n"]) * N_TO_G
-        mb = float(r["moment_bound_nm"]) * 1e3
+    def _on_quality(self, stamp_ns: int, r: EstimateQuality) -> None:
+        fb = float(r.force_bound_n) * N_TO_G
+        mb = float(r.moment_bound_nm) * 1e3
         self._offer("/force/bound", stamp_ns, [fb, -fb])
         self._offer("/moment/bound", stamp_ns, [mb, -mb])
-        self._offer("/quality/chi", stamp_ns, [float(r["chi"])])
+        self._offer("/quality/chi", stamp_ns, [float(r.chi)])
 
-    def _on_backbone(self, stamp_ns: int, r: Mapping[str, Any]) -> None:
-        effort = [float(v) for v in r["effort"]]
+    def _on_backbone(self, stamp_ns: int, r: BackboneState) -> None:
+        effort = [float(v) for v in r.effort]
         if self._backbone_width is None:
             self._backbone_width = len(effort)
-            names = [str(n) + " (N)" for n in r.get("name", [])] or None
+            names = [str(n) + " (N)" for n in r.name] or None
             if names is not None and len(names) == len(effort):
                 self._rec.log("/backbone/effort", self._rr.SeriesLines(names=names), static=True)
         self._offer("/backbone/effort", stamp_ns, effort)
 
-    def _on_truth(self, stamp_ns: int, r: Mapping[str, Any]) -> None:
-        f = [float(v) * N_TO_G for v in r["force_n"]]
+    def _on_truth(self, stamp_ns: int, r: SimTruthWrench) -> None:
+        f = [float(v) * N_TO_G for v in r.force_n]
         self._offer("/force/truth", stamp_ns, f)
 
-    def _on_event(self, stamp_ns: int, r: Mapping[str, Any]) -> None:
+    def _on_event(self, stamp_ns: int, r: Event) -> None:
         rr, rec = self._rr, self._rec
         rec.set_time("time", duration=self._time(stamp_ns))
-        level = _LEVELS.get(str(r.get("level", "info")), "INFO")
-        rec.log("/events", rr.TextLog(f"[{r.get('code', '')}] {r.get('text', '')}", level=level))
+        level = _LEVELS.get(str(r.level), "INFO")
+        rec.log(Event.topic, rr.TextLog(f"[{r.code}] {r.text}", level=level))
 
-    def _on_shape(self, stamp_ns: int, r: Mapping[str, Any]) -> None:
+    def _on_shape(self, stamp_ns: int, r: RobotShape) -> None:
         if self._last_shape is not None and stamp_ns - self._last_shape < self._shape_period_ns:
             return
         self._last_shape = stamp_ns
         rr, rec = self._rr, self._rec
-        pts = r["points"]
+        pts = r.points
         try:
             arr: np.ndarray | None = np.asarray(pts, dtype=np.float64)
         except ValueError:  # polylines of different lengths
@@ -278,7 +290,7 @@ class RerunSink:
                 raise ValueError(f"points must be (N, 3) polylines, got shape {s.shape}")
         tip = strips[0][-1]
         rot = np.eye(3)
-        frames = r.get("disk_frames")
+        frames = r.disk_frames
         if frames is not None and len(frames):
             last = np.asarray(frames[-1], dtype=np.float64)
             if last.shape != (4, 4):
@@ -302,19 +314,15 @@ class RerunSink:
         )
 
 
-_HANDLERS = {
-    "/wrench/estimate": RerunSink._on_wrench,
-    "/wrench/estimate/quality": RerunSink._on_quality,
-    "/backbone/state": RerunSink._on_backbone,
-    "/sim/truth/wrench": RerunSink._on_truth,
-    "/events": RerunSink._on_event,
-    "/robot/shape": RerunSink._on_shape,
+#: topic -> (its record class, the handler its class names: ``view``)
+_HANDLERS: dict[str, tuple[type[TopicRecord], Callable[..., None]]] = {
+    t: (cls, getattr(RerunSink, f"_on_{cls.view}"))
+    for t, cls in RECORD_TYPES.items()
+    if cls.view is not None
 }
 
 #: Topics shown as time series, decimated to ``rate_hz`` as they arrive.
-_SERIES_TOPICS = frozenset(
-    ("/wrench/estimate", "/wrench/estimate/quality", "/backbone/state", "/sim/truth/wrench")
-)
+_SERIES_TOPICS = frozenset(t for t, cls in RECORD_TYPES.items() if cls.view_series)
 
 
 #: The view's child runs at this niceness: a display is best effort, and on a small machine
@@ -346,7 +354,10 @@ def rerun_view_in_child(
             **kwargs,
         },
         topics=VIEW_TOPICS,
-        min_period_s={**dict.fromkeys(_SERIES_TOPICS, series), "/robot/shape": 1.0 / shape_rate_hz},
+        min_period_s={
+            **dict.fromkeys(_SERIES_TOPICS, series),
+            RobotShape.topic: 1.0 / shape_rate_hz,
+        },
         nice=VIEW_NICE,
         on_thread_start=on_thread_start,
     )
@@ -365,7 +376,7 @@ def default_blueprint() -> Any:
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial3DView(origin="/robot", name="robot and tip wrench"),
-                rrb.TextLogView(origin="/events", name="events"),
+                rrb.TextLogView(origin=Event.topic, name="events"),
                 row_shares=[3, 1],
             ),
             rrb.Vertical(

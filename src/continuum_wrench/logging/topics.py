@@ -1,22 +1,33 @@
-"""The one table of recorded topics: topic -> ROS 2 schema name, message definition, codec.
+"""The one table of topics: a typed, frozen record class per topic, carrying its spec.
 
-Every topic the service publishes is listed here once. Each entry says which ROS 2 message
-type carries it in an MCAP file (standard types where they exist, self-describing
-``continuum_wrench_msgs`` definitions otherwise), how a record (a plain mapping with units in
-its key names) becomes a message, and how a decoded message becomes the same record again.
+Every topic the service publishes is one class here (``WrenchEstimate``, ``LoadCellRaw``,
+...). The class is the topic's only definition: as class data it carries the topic name
+(``WrenchEstimate.topic``), the ROS 2 message type that carries it in an MCAP file
+(standard types where they exist, self-describing ``continuum_wrench_msgs`` definitions
+otherwise) with its message definition, how a record becomes that message (``message``,
+validating) and how a decoded message becomes the record again (``from_message``), the
+hand-written CDR codec for it (``cdr_encode``, ``cdr_fields``) and what the live view does
+with it (``view``). Everybody else (the service, the recorder, the reader, replay, the view,
+the experiment session) looks topics up in :data:`RECORD_TYPES` / :data:`TOPICS`, built by
+:func:`table` from those classes.
 
-Records are what sinks receive (``publish(topic, stamp_ns, record)``); the header stamp of a
-message is always the ``stamp_ns`` it was published with, so records carry no time of their
-own.
+A record is an instance: fields with units in their names, read as attributes
+(``r.force_n``) or, as a read-only mapping, by key (``r["force_n"]``). Sinks receive
+``publish(topic, stamp_ns, record)``; a plain mapping with the same keys is accepted
+wherever a record is (``coerce``). The header stamp of a message is always the
+``stamp_ns`` it was published with, so records carry no time of their own.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import MISSING, dataclass, fields
+from typing import Any, ClassVar, TypeAlias, TypeVar
+
+import numpy as np
 
 from continuum_wrench.errors import BadRecordError, UnknownTopicError
+from continuum_wrench.logging import _cdr_fast as cdr
 
 __all__ = [
     "CYCLE_TIMING_MSGDEF",
@@ -27,15 +38,34 @@ __all__ = [
     "LOG_LEVELS",
     "LOG_MSGDEF",
     "POSE_STAMPED_MSGDEF",
+    "RECORD_TYPES",
     "REPLAY_TOPICS",
     "TELEOP_COUNTERS",
     "TELEOP_STATUS_MSGDEF",
     "TOPICS",
     "WRENCH_STAMPED_MSGDEF",
+    "BackboneState",
+    "CycleTiming",
+    "EstimateQuality",
+    "Event",
+    "LoadCellRaw",
+    "RobotConfiguration",
+    "RobotShape",
+    "SimTruthWrench",
+    "TeleopFeedback",
+    "TeleopStatus",
+    "TeleopTarget",
+    "TeleopTip",
+    "TopicRecord",
     "TopicSpec",
+    "WrenchEstimate",
     "check_record",
     "spec",
+    "table",
 ]
+
+#: a vector field: a sequence of numbers or a 1-D numpy array
+Vector: TypeAlias = "Sequence[float] | np.ndarray"
 
 _SEP = "=" * 80
 
@@ -155,40 +185,6 @@ float64 z
 float64 w""",
 )
 
-#: drop categories of the master link, in /teleop/status (teleop.link.DROP_CATEGORIES)
-TELEOP_COUNTERS = (
-    "accepted",
-    "malformed",
-    "forged",
-    "ended_session",
-    "foreign_session",
-    "replayed",
-    "stale",
-    "invalid",
-    "feedback_sent",
-    "refused_position",
-    "refused_force",
-    "refused_limits",
-)
-
-TELEOP_STATUS_MSGDEF = _msgdef(
-    """# Teleoperation supervisor state and master-link counters (continuum_wrench.teleop).
-# state: 0 DISABLED, 1 ARMED, 2 ENGAGED, 3 HOLD, 4 FAULT; coupled: master motion moves the tip
-# command_age_ns: loop time minus the newest accepted command's arrival (-1: none)
-# counters (cumulative): accepted datagrams, drops per category, feedback sent, refusals
-std_msgs/Header header
-uint8 state
-bool coupled
-bool deadman
-uint64 session
-uint64 command_seq
-int64 command_age_ns
-"""
-    + "\n".join(f"uint64 {name}" for name in TELEOP_COUNTERS),
-    _HEADER,
-    _TIME,
-)
-
 #: Event level names and their rcl_interfaces/msg/Log numbers.
 LOG_LEVELS: dict[str, int] = {"debug": 10, "info": 20, "warn": 30, "error": 40, "fatal": 50}
 _LEVEL_NAMES = {v: k for k, v in LOG_LEVELS.items()}
@@ -203,17 +199,6 @@ def _stamp(stamp_ns: int) -> dict[str, int]:
 
 def _header(stamp_ns: int, frame_id: str = "base") -> dict[str, Any]:
     return {"stamp": _stamp(stamp_ns), "frame_id": frame_id}
-
-
-def _key(record: Mapping[str, Any], key: str, topic: str) -> Any:
-    try:
-        return record[key]
-    except KeyError:
-        raise BadRecordError(f"record for {topic} lacks key {key!r}") from None
-    except TypeError:
-        raise BadRecordError(
-            f"record for {topic} must be a mapping, got {type(record).__name__}"
-        ) from None
 
 
 def _array_list(value: Any, kinds: str) -> list[Any] | None:
@@ -276,329 +261,545 @@ def _strings(value: Any, topic: str, key: str) -> list[str]:
     return list(value)
 
 
-# --- encoders: (topic, stamp_ns, record) -> message dict ----------------------------------
+_I64 = (-(2**63), 2**63 - 1)
+_U64 = (0, 2**64 - 1)
+_U32 = (0, 0xFFFFFFFF)
+
+R = TypeVar("R", bound="TopicRecord")
 
 
-def _enc_wrench(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    f = _floats(_key(r, "force_n", topic), topic, "force_n", 3)
-    t = _floats(_key(r, "torque_nm", topic), topic, "torque_nm", 3)
-    return {
-        "header": _header(stamp_ns),
-        "wrench": {
-            "force": {"x": f[0], "y": f[1], "z": f[2]},
-            "torque": {"x": t[0], "y": t[1], "z": t[2]},
-        },
-    }
+class TopicRecord(Mapping[str, Any]):
+    """Base of the topic records: the topic's spec as class data, the fields as slots.
+
+    Subclasses are frozen ``slots`` dataclasses; :func:`table` fills in ``record_keys``
+    (the field names, which are the record's keys). ``message`` / ``from_message`` are
+    the record <-> ROS 2 message dict codec, ``cdr_encode`` the hand-written encoder of
+    that dict for ``msgdef`` and ``cdr_fields`` the hand-written decoder of its bytes to
+    the field values (None: the generic mcap_ros2 codec is used).
+    """
+
+    __slots__ = ()
+
+    topic: ClassVar[str]
+    schema_name: ClassVar[str] = ""
+    msgdef: ClassVar[str] = ""
+    doc: ClassVar[str] = ""
+    #: False for display-only topics (live views use them, recorders skip them)
+    recorded: ClassVar[bool] = True
+    #: the live view's handler (``RerunSink._on_<view>``), or None if it is not shown
+    view: ClassVar[str | None] = None
+    #: the view shows it as time series, decimated to its rate as the records arrive
+    view_series: ClassVar[bool] = False
+    record_keys: ClassVar[tuple[str, ...]] = ()
+    cdr_encode: ClassVar[Callable[[dict[str, Any]], bytes] | None] = None
+    cdr_fields: ClassVar[Callable[[bytes], tuple[Any, ...]] | None] = None
+    _keyset: ClassVar[frozenset[str]] = frozenset()
+    _required: ClassVar[frozenset[str]] = frozenset()
+
+    # -- read-only mapping view (``record["force_n"]``) ----------------------------------
+    def __getitem__(self, key: str) -> Any:
+        if key in self._keyset:
+            return getattr(self, key)
+        raise KeyError(key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.record_keys)
+
+    def __len__(self) -> int:
+        return len(self.record_keys)
+
+    # -- codec ----------------------------------------------------------------------------
+    @classmethod
+    def coerce(cls: type[R], record: Any) -> R:
+        """``record`` as this class: itself, or built from a mapping with the same keys
+        (BadRecordError names a missing key or a record that is no mapping)."""
+        if isinstance(record, cls):
+            return record
+        topic = cls.topic
+        if not isinstance(record, Mapping):
+            raise BadRecordError(
+                f"record for {topic} must be a mapping, got {type(record).__name__}"
+            )
+        values = {}
+        for k in cls.record_keys:
+            if k in record:
+                values[k] = record[k]
+            elif k in cls._required:
+                raise BadRecordError(f"record for {topic} lacks key {k!r}")
+        return cls(**values)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        """The ROS 2 message dict of record ``r`` (validated: BadRecordError)."""
+        raise NotImplementedError(f"{cls.__name__} is not recorded")
+
+    @classmethod
+    def from_message(cls: type[R], m: Any) -> R:
+        """The record of a message decoded by the generic (mcap_ros2) decoder."""
+        raise NotImplementedError(f"{cls.__name__} is not recorded")
 
 
-def _enc_quality(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    return {
-        "header": _header(stamp_ns),
-        "valid": bool(_key(r, "valid", topic)),
-        "condition": _float(_key(r, "condition", topic), topic, "condition"),
-        "force_bound_n": _float(_key(r, "force_bound_n", topic), topic, "force_bound_n"),
-        "moment_bound_nm": _float(_key(r, "moment_bound_nm", topic), topic, "moment_bound_nm"),
-        "chi": _float(_key(r, "chi", topic), topic, "chi"),
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class _Wrench(TopicRecord):
+    """A wrench, N and N m (geometry_msgs/msg/WrenchStamped, frame_id 'base')."""
+
+    force_n: Vector
+    torque_nm: Vector
+
+    schema_name = "geometry_msgs/msg/WrenchStamped"
+    msgdef = WRENCH_STAMPED_MSGDEF
+    cdr_encode = staticmethod(cdr.encode_wrench_stamped)
+    cdr_fields = staticmethod(cdr.wrench_stamped)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        f = _floats(r.force_n, topic, "force_n", 3)
+        t = _floats(r.torque_nm, topic, "torque_nm", 3)
+        return {
+            "header": _header(stamp_ns),
+            "wrench": {
+                "force": {"x": f[0], "y": f[1], "z": f[2]},
+                "torque": {"x": t[0], "y": t[1], "z": t[2]},
+            },
+        }
+
+    @classmethod
+    def from_message(cls: type[R], m: Any) -> R:
+        f, t = m.wrench.force, m.wrench.torque
+        return cls([f.x, f.y, f.z], [t.x, t.y, t.z])  # type: ignore[call-arg]
 
 
-def _enc_backbone(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    names = _strings(_key(r, "name", topic), topic, "name")
-    pos = _floats(_key(r, "position", topic), topic, "position", len(names))
-    eff = _floats(_key(r, "effort", topic), topic, "effort", len(names))
-    return {
-        "header": _header(stamp_ns),
-        "name": names,
-        "position": pos,
-        "velocity": [],
-        "effort": eff,
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class WrenchEstimate(_Wrench):
+    """The estimated tip wrench in the base frame, N and N m."""
+
+    topic = "/wrench/estimate"
+    doc = "estimated tip wrench in the base frame (frame_id 'base'), N and N m"
+    view = "wrench"
+    view_series = True
 
 
-def _enc_configuration(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    names = _strings(_key(r, "name", topic), topic, "name")
-    psi = _floats(_key(r, "psi_rad", topic), topic, "psi_rad", len(names))
-    return {
-        "header": _header(stamp_ns),
-        "name": names,
-        "position": psi,
-        "velocity": [],
-        "effort": [],
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class SimTruthWrench(_Wrench):
+    """Simulation only: the plant's true tip wrench, N and N m."""
+
+    topic = "/sim/truth/wrench"
+    doc = "simulation only: the plant's true tip wrench, N and N m"
+    view = "truth"
+    view_series = True
 
 
-def _enc_loadcell(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    counts = _ints(_key(r, "counts", topic), topic, "counts", 0, 0xFFFF)
-    status = _ints(_key(r, "status", topic), topic, "status", 0, 0xFF)
-    return {
-        "header": _header(stamp_ns),
-        "seq": _int(_key(r, "seq", topic), topic, "seq", 0, 0xFFFFFFFF),
-        "counts": counts,
-        "status": status,
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class TeleopFeedback(_Wrench):
+    """Teleoperation: the force feedback sent to the master (master frame), N and N m."""
+
+    topic = "/teleop/feedback"
+    doc = "teleoperation: the force feedback sent to the master (master frame), N and N m"
 
 
-def _enc_event(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    level = _key(r, "level", topic)
-    if level not in LOG_LEVELS:
-        raise BadRecordError(f"{topic}.level must be one of {sorted(LOG_LEVELS)}, got {level!r}")
-    code = _key(r, "code", topic)
-    text = _key(r, "text", topic)
-    if not isinstance(code, str) or not isinstance(text, str):
-        raise BadRecordError(f"{topic}.code and {topic}.text must be strings")
-    return {
-        "stamp": _stamp(stamp_ns),
-        "level": LOG_LEVELS[level],
-        "name": code,
-        "msg": text,
-        "file": "",
-        "function": "",
-        "line": 0,
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class EstimateQuality(TopicRecord):
+    """Validity, condition, eq. (22) error bounds and eq. (23) chi of one estimate."""
+
+    valid: bool
+    condition: float
+    force_bound_n: float
+    moment_bound_nm: float
+    chi: float
+
+    topic = "/wrench/estimate/quality"
+    schema_name = "continuum_wrench_msgs/msg/EstimateQuality"
+    msgdef = ESTIMATE_QUALITY_MSGDEF
+    doc = "validity, condition, eq. (22) error bounds and eq. (23) chi of each estimate"
+    view = "quality"
+    view_series = True
+    cdr_encode = staticmethod(cdr.encode_estimate_quality)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        return {
+            "header": _header(stamp_ns),
+            "valid": bool(r.valid),
+            "condition": _float(r.condition, topic, "condition"),
+            "force_bound_n": _float(r.force_bound_n, topic, "force_bound_n"),
+            "moment_bound_nm": _float(r.moment_bound_nm, topic, "moment_bound_nm"),
+            "chi": _float(r.chi, topic, "chi"),
+        }
+
+    @classmethod
+    def from_message(cls, m: Any) -> EstimateQuality:
+        return cls(bool(m.valid), m.condition, m.force_bound_n, m.moment_bound_nm, m.chi)
 
 
-def _enc_timing(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    i64 = (-(2**63), 2**63 - 1)
-    return {
-        "arrival_ns": _int(_key(r, "arrival_ns", topic), topic, "arrival_ns", *i64),
-        "published_ns": _int(_key(r, "published_ns", topic), topic, "published_ns", *i64),
-        "seq": _int(_key(r, "seq", topic), topic, "seq", 0, 0xFFFFFFFF),
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class BackboneState(TopicRecord):
+    """Per backbone (name s1b1, ...): actuator displacement (m), backbone force (N)."""
+
+    name: Sequence[str]
+    position: Vector
+    effort: Vector
+
+    topic = "/backbone/state"
+    schema_name = "sensor_msgs/msg/JointState"
+    msgdef = JOINT_STATE_MSGDEF
+    doc = (
+        "per backbone (name s1b1, ...): actuator displacement position in m, "
+        "backbone force effort in N"
+    )
+    view = "backbone"
+    view_series = True
+    cdr_encode = staticmethod(cdr.encode_joint_state)
+    cdr_fields = staticmethod(cdr.backbone_state)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        names = _strings(r.name, topic, "name")
+        return {
+            "header": _header(stamp_ns),
+            "name": names,
+            "position": _floats(r.position, topic, "position", len(names)),
+            "velocity": [],
+            "effort": _floats(r.effort, topic, "effort", len(names)),
+        }
+
+    @classmethod
+    def from_message(cls, m: Any) -> BackboneState:
+        return cls(list(m.name), list(m.position), list(m.effort))
 
 
-def _enc_pose(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    p = _floats(_key(r, "position_m", topic), topic, "position_m", 3)
-    q = _floats(_key(r, "orientation_wxyz", topic), topic, "orientation_wxyz", 4)
-    return {
-        "header": _header(stamp_ns),
-        "pose": {
-            "position": {"x": p[0], "y": p[1], "z": p[2]},
-            "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]},
-        },
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class RobotConfiguration(TopicRecord):
+    """The configuration psi (names theta1L, delta1, ...), rad."""
+
+    name: Sequence[str]
+    psi_rad: Vector
+
+    topic = "/robot/configuration"
+    schema_name = "sensor_msgs/msg/JointState"
+    msgdef = JOINT_STATE_MSGDEF
+    doc = "configuration psi (names theta1L, delta1, ...), position in rad"
+    cdr_encode = staticmethod(cdr.encode_joint_state)
+    cdr_fields = staticmethod(cdr.configuration)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        names = _strings(r.name, topic, "name")
+        return {
+            "header": _header(stamp_ns),
+            "name": names,
+            "position": _floats(r.psi_rad, topic, "psi_rad", len(names)),
+            "velocity": [],
+            "effort": [],
+        }
+
+    @classmethod
+    def from_message(cls, m: Any) -> RobotConfiguration:
+        return cls(list(m.name), list(m.position))
 
 
-def _enc_teleop_status(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    u64 = (0, 2**64 - 1)
-    i64 = (-(2**63), 2**63 - 1)
-    msg: dict[str, Any] = {
-        "header": _header(stamp_ns),
-        "state": _int(_key(r, "state", topic), topic, "state", 0, 255),
-        "coupled": bool(_key(r, "coupled", topic)),
-        "deadman": bool(_key(r, "deadman", topic)),
-        "session": _int(_key(r, "session", topic), topic, "session", *u64),
-        "command_seq": _int(_key(r, "command_seq", topic), topic, "command_seq", *u64),
-        "command_age_ns": _int(_key(r, "command_age_ns", topic), topic, "command_age_ns", *i64),
-    }
-    for name in TELEOP_COUNTERS:
-        msg[name] = _int(_key(r, name, topic), topic, name, *u64)
-    return msg
+@dataclass(frozen=True, slots=True, eq=False)
+class LoadCellRaw(TopicRecord):
+    """One raw load-cell board sample: sequence number, ADC counts, status flags."""
+
+    seq: int
+    counts: Sequence[int] | np.ndarray
+    status: Sequence[int] | np.ndarray
+
+    topic = "/loadcell/raw"
+    schema_name = "continuum_wrench_msgs/msg/LoadCellRaw"
+    msgdef = LOADCELL_RAW_MSGDEF
+    doc = "raw load-cell board sample: sequence number, ADC counts, status flags"
+    cdr_encode = staticmethod(cdr.encode_loadcell_raw)
+    cdr_fields = staticmethod(cdr.loadcell_raw)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        counts = _ints(r.counts, topic, "counts", 0, 0xFFFF)
+        status = _ints(r.status, topic, "status", 0, 0xFF)
+        return {
+            "header": _header(stamp_ns),
+            "seq": _int(r.seq, topic, "seq", *_U32),
+            "counts": counts,
+            "status": status,
+        }
+
+    @classmethod
+    def from_message(cls, m: Any) -> LoadCellRaw:
+        return cls(m.seq, list(m.counts), list(m.status))
 
 
-# --- decoders: decoded ROS 2 message -> record ----------------------------------------------
+@dataclass(frozen=True, slots=True, eq=False)
+class Event(TopicRecord):
+    """A service event: level (debug/info/warn/error/fatal), code and text."""
+
+    level: str
+    code: str
+    text: str
+
+    topic = "/events"
+    schema_name = "rcl_interfaces/msg/Log"
+    msgdef = LOG_MSGDEF
+    doc = "service events: level (debug/info/warn/error/fatal), code in Log.name, text in Log.msg"
+    view = "event"
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        level, code, text = r.level, r.code, r.text
+        if level not in LOG_LEVELS:
+            raise BadRecordError(
+                f"{topic}.level must be one of {sorted(LOG_LEVELS)}, got {level!r}"
+            )
+        if not isinstance(code, str) or not isinstance(text, str):
+            raise BadRecordError(f"{topic}.code and {topic}.text must be strings")
+        return {
+            "stamp": _stamp(stamp_ns),
+            "level": LOG_LEVELS[level],
+            "name": code,
+            "msg": text,
+            "file": "",
+            "function": "",
+            "line": 0,
+        }
+
+    @classmethod
+    def from_message(cls, m: Any) -> Event:
+        return cls(_LEVEL_NAMES.get(m.level, str(m.level)), m.name, m.msg)
 
 
-def _dec_wrench(m: Any) -> dict[str, Any]:
-    f, t = m.wrench.force, m.wrench.torque
-    return {"force_n": [f.x, f.y, f.z], "torque_nm": [t.x, t.y, t.z]}
+@dataclass(frozen=True, slots=True, eq=False)
+class CycleTiming(TopicRecord):
+    """Per-cycle latency: when the sample arrived and its estimate was published (ns)."""
+
+    arrival_ns: int
+    published_ns: int
+    seq: int
+
+    topic = "/timing"
+    schema_name = "continuum_wrench_msgs/msg/CycleTiming"
+    msgdef = CYCLE_TIMING_MSGDEF
+    doc = "per-cycle latency: sample arrival and estimate publication, monotonic ns"
+    cdr_encode = staticmethod(cdr.encode_cycle_timing)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        return {
+            "arrival_ns": _int(r.arrival_ns, topic, "arrival_ns", *_I64),
+            "published_ns": _int(r.published_ns, topic, "published_ns", *_I64),
+            "seq": _int(r.seq, topic, "seq", *_U32),
+        }
+
+    @classmethod
+    def from_message(cls, m: Any) -> CycleTiming:
+        return cls(m.arrival_ns, m.published_ns, m.seq)
 
 
-def _dec_quality(m: Any) -> dict[str, Any]:
-    return {
-        "valid": bool(m.valid),
-        "condition": m.condition,
-        "force_bound_n": m.force_bound_n,
-        "moment_bound_nm": m.moment_bound_nm,
-        "chi": m.chi,
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class _Pose(TopicRecord):
+    """A pose: position (m) and orientation quaternion w x y z."""
+
+    position_m: Vector
+    orientation_wxyz: Vector
+
+    schema_name = "geometry_msgs/msg/PoseStamped"
+    msgdef = POSE_STAMPED_MSGDEF
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        p = _floats(r.position_m, topic, "position_m", 3)
+        q = _floats(r.orientation_wxyz, topic, "orientation_wxyz", 4)
+        return {
+            "header": _header(stamp_ns),
+            "pose": {
+                "position": {"x": p[0], "y": p[1], "z": p[2]},
+                "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]},
+            },
+        }
+
+    @classmethod
+    def from_message(cls: type[R], m: Any) -> R:
+        p, q = m.pose.position, m.pose.orientation
+        return cls([p.x, p.y, p.z], [q.w, q.x, q.y, q.z])  # type: ignore[call-arg]
 
 
-def _dec_backbone(m: Any) -> dict[str, Any]:
-    return {"name": list(m.name), "position": list(m.position), "effort": list(m.effort)}
+@dataclass(frozen=True, slots=True, eq=False)
+class TeleopTarget(_Pose):
+    """Teleoperation: the tip pose the master commands, {b1}."""
+
+    topic = "/teleop/target"
+    doc = "teleoperation: the tip pose the master commands, {b1} (m; quaternion w x y z)"
 
 
-def _dec_configuration(m: Any) -> dict[str, Any]:
-    return {"name": list(m.name), "psi_rad": list(m.position)}
+@dataclass(frozen=True, slots=True, eq=False)
+class TeleopTip(_Pose):
+    """Teleoperation: the tip pose from the measured actuator positions, {b1}."""
+
+    topic = "/teleop/tip"
+    doc = "teleoperation: the tip pose from the measured actuator positions, {b1}"
 
 
-def _dec_loadcell(m: Any) -> dict[str, Any]:
-    return {"seq": m.seq, "counts": list(m.counts), "status": list(m.status)}
+#: TeleopStatus fields before its counters
+_TELEOP_STATE = ("state", "coupled", "deadman", "session", "command_seq", "command_age_ns")
 
 
-def _dec_event(m: Any) -> dict[str, Any]:
-    return {"level": _LEVEL_NAMES.get(m.level, str(m.level)), "code": m.name, "text": m.msg}
+@dataclass(frozen=True, slots=True, eq=False)
+class TeleopStatus(TopicRecord):
+    """Teleoperation supervisor state, newest command, link drop and refusal counters.
+
+    The counters after ``command_age_ns`` are cumulative: accepted datagrams, the master
+    link's drops per category (``teleop.link.DROP_CATEGORIES``), feedback sent, refusals.
+    """
+
+    state: int
+    coupled: bool
+    deadman: bool
+    session: int
+    command_seq: int
+    command_age_ns: int
+    accepted: int
+    malformed: int
+    forged: int
+    ended_session: int
+    foreign_session: int
+    replayed: int
+    stale: int
+    invalid: int
+    feedback_sent: int
+    refused_position: int
+    refused_force: int
+    refused_limits: int
+
+    topic = "/teleop/status"
+    schema_name = "continuum_wrench_msgs/msg/TeleopStatus"
+    doc = "teleoperation: supervisor state, newest command, link drop and refusal counters"
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        msg: dict[str, Any] = {
+            "header": _header(stamp_ns),
+            "state": _int(r.state, topic, "state", 0, 255),
+            "coupled": bool(r.coupled),
+            "deadman": bool(r.deadman),
+            "session": _int(r.session, topic, "session", *_U64),
+            "command_seq": _int(r.command_seq, topic, "command_seq", *_U64),
+            "command_age_ns": _int(r.command_age_ns, topic, "command_age_ns", *_I64),
+        }
+        for name in TELEOP_COUNTERS:
+            msg[name] = _int(getattr(r, name), topic, name, *_U64)
+        return msg
+
+    @classmethod
+    def from_message(cls, m: Any) -> TeleopStatus:
+        out = {k: getattr(m, k) for k in cls.record_keys}
+        out["coupled"], out["deadman"] = bool(m.coupled), bool(m.deadman)
+        return cls(**out)
 
 
-def _dec_timing(m: Any) -> dict[str, Any]:
-    return {"arrival_ns": m.arrival_ns, "published_ns": m.published_ns, "seq": m.seq}
+#: the counters of /teleop/status, in message order (TeleopStatus's last fields)
+TELEOP_COUNTERS: tuple[str, ...] = tuple(
+    f.name for f in fields(TeleopStatus) if f.name not in _TELEOP_STATE
+)
+
+TELEOP_STATUS_MSGDEF = _msgdef(
+    """# Teleoperation supervisor state and master-link counters (continuum_wrench.teleop).
+# state: 0 DISABLED, 1 ARMED, 2 ENGAGED, 3 HOLD, 4 FAULT; coupled: master motion moves the tip
+# command_age_ns: loop time minus the newest accepted command's arrival (-1: none)
+# counters (cumulative): accepted datagrams, drops per category, feedback sent, refusals
+std_msgs/Header header
+uint8 state
+bool coupled
+bool deadman
+uint64 session
+uint64 command_seq
+int64 command_age_ns
+"""
+    + "\n".join(f"uint64 {name}" for name in TELEOP_COUNTERS),
+    _HEADER,
+    _TIME,
+)
+TeleopStatus.msgdef = TELEOP_STATUS_MSGDEF
 
 
-def _dec_pose(m: Any) -> dict[str, Any]:
-    p, q = m.pose.position, m.pose.orientation
-    return {"position_m": [p.x, p.y, p.z], "orientation_wxyz": [q.w, q.x, q.y, q.z]}
+@dataclass(frozen=True, slots=True, eq=False)
+class RobotShape(TopicRecord):
+    """Display only (too large at the control rate to record): the robot's shape.
+
+    ``points``: (N, 3) centre line in m, or a list of such polylines (one per backbone);
+    ``disk_frames``: optional (K, 4, 4) homogeneous disk poses in the base frame, the last
+    one being the end disk; the service also sends the disk positions and rotations and
+    the estimate's wrench.
+    """
+
+    points: Any
+    disk_frames: Any = None
+    disk_positions: Any = None
+    disk_rotations: Any = None
+    force_n: Vector | None = None
+    torque_nm: Vector | None = None
+
+    topic = "/robot/shape"
+    doc = "display only: backbone centre lines and disk poses in the base frame, m"
+    recorded = False
+    view = "shape"
 
 
-def _dec_teleop_status(m: Any) -> dict[str, Any]:
-    keys = ("state", "coupled", "deadman", "session", "command_seq", "command_age_ns")
-    out = {k: getattr(m, k) for k in (*keys, *TELEOP_COUNTERS)}
-    out["coupled"], out["deadman"] = bool(m.coupled), bool(m.deadman)
+def table(*classes: type[TopicRecord]) -> dict[str, type[TopicRecord]]:
+    """The topic table of these record classes, by topic name (fills in their keys)."""
+    out: dict[str, type[TopicRecord]] = {}
+    for cls in classes:
+        if cls.topic in out:
+            raise ValueError(f"two record classes for {cls.topic}")
+        cls.record_keys = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+        cls._keyset = frozenset(cls.record_keys)
+        cls._required = frozenset(
+            f.name
+            for f in fields(cls)  # type: ignore[arg-type]
+            if f.default is MISSING and f.default_factory is MISSING
+        )
+        out[cls.topic] = cls
     return out
 
 
-@dataclass(frozen=True)
-class TopicSpec:
-    """One row of the topic table."""
+#: Every topic, recorded or display-only, by name: the one table.
+RECORD_TYPES: dict[str, type[TopicRecord]] = table(
+    WrenchEstimate,
+    EstimateQuality,
+    BackboneState,
+    LoadCellRaw,
+    RobotConfiguration,
+    Event,
+    SimTruthWrench,
+    CycleTiming,
+    TeleopTarget,
+    TeleopTip,
+    TeleopFeedback,
+    TeleopStatus,
+    RobotShape,
+)
 
-    topic: str
-    schema_name: str
-    msgdef: str
-    keys: tuple[str, ...]
-    encode: Callable[[str, int, Mapping[str, Any]], dict[str, Any]]
-    decode: Callable[[Any], dict[str, Any]]
-    doc: str
+#: A row of :data:`TOPICS`: a record class.
+TopicSpec: TypeAlias = type[TopicRecord]
 
-
-def _spec(topic: str, schema: str, msgdef: str, keys: Sequence[str], enc: Any, dec: Any, doc: str):
-    return TopicSpec(topic, schema, msgdef, tuple(keys), enc, dec, doc)
-
-
-#: Every recorded topic, by name.
-TOPICS: dict[str, TopicSpec] = {
-    s.topic: s
-    for s in (
-        _spec(
-            "/wrench/estimate",
-            "geometry_msgs/msg/WrenchStamped",
-            WRENCH_STAMPED_MSGDEF,
-            ("force_n", "torque_nm"),
-            _enc_wrench,
-            _dec_wrench,
-            "estimated tip wrench in the base frame (frame_id 'base'), N and N m",
-        ),
-        _spec(
-            "/wrench/estimate/quality",
-            "continuum_wrench_msgs/msg/EstimateQuality",
-            ESTIMATE_QUALITY_MSGDEF,
-            ("valid", "condition", "force_bound_n", "moment_bound_nm", "chi"),
-            _enc_quality,
-            _dec_quality,
-            "validity, condition, eq. (22) error bounds and eq. (23) chi of each estimate",
-        ),
-        _spec(
-            "/backbone/state",
-            "sensor_msgs/msg/JointState",
-            JOINT_STATE_MSGDEF,
-            ("name", "position", "effort"),
-            _enc_backbone,
-            _dec_backbone,
-            "per backbone (name s1b1, ...): actuator displacement position in m, "
-            "backbone force effort in N",
-        ),
-        _spec(
-            "/loadcell/raw",
-            "continuum_wrench_msgs/msg/LoadCellRaw",
-            LOADCELL_RAW_MSGDEF,
-            ("seq", "counts", "status"),
-            _enc_loadcell,
-            _dec_loadcell,
-            "raw load-cell board sample: sequence number, ADC counts, status flags",
-        ),
-        _spec(
-            "/robot/configuration",
-            "sensor_msgs/msg/JointState",
-            JOINT_STATE_MSGDEF,
-            ("name", "psi_rad"),
-            _enc_configuration,
-            _dec_configuration,
-            "configuration psi (names theta1L, delta1, ...), position in rad",
-        ),
-        _spec(
-            "/events",
-            "rcl_interfaces/msg/Log",
-            LOG_MSGDEF,
-            ("level", "code", "text"),
-            _enc_event,
-            _dec_event,
-            "service events: level (debug/info/warn/error/fatal), code in Log.name, "
-            "text in Log.msg",
-        ),
-        _spec(
-            "/sim/truth/wrench",
-            "geometry_msgs/msg/WrenchStamped",
-            WRENCH_STAMPED_MSGDEF,
-            ("force_n", "torque_nm"),
-            _enc_wrench,
-            _dec_wrench,
-            "simulation only: the plant's true tip wrench, N and N m",
-        ),
-        _spec(
-            "/timing",
-            "continuum_wrench_msgs/msg/CycleTiming",
-            CYCLE_TIMING_MSGDEF,
-            ("arrival_ns", "published_ns", "seq"),
-            _enc_timing,
-            _dec_timing,
-            "per-cycle latency: sample arrival and estimate publication, monotonic ns",
-        ),
-        _spec(
-            "/teleop/target",
-            "geometry_msgs/msg/PoseStamped",
-            POSE_STAMPED_MSGDEF,
-            ("position_m", "orientation_wxyz"),
-            _enc_pose,
-            _dec_pose,
-            "teleoperation: the tip pose the master commands, {b1} (m; quaternion w x y z)",
-        ),
-        _spec(
-            "/teleop/tip",
-            "geometry_msgs/msg/PoseStamped",
-            POSE_STAMPED_MSGDEF,
-            ("position_m", "orientation_wxyz"),
-            _enc_pose,
-            _dec_pose,
-            "teleoperation: the tip pose from the measured actuator positions, {b1}",
-        ),
-        _spec(
-            "/teleop/feedback",
-            "geometry_msgs/msg/WrenchStamped",
-            WRENCH_STAMPED_MSGDEF,
-            ("force_n", "torque_nm"),
-            _enc_wrench,
-            _dec_wrench,
-            "teleoperation: the force feedback sent to the master (master frame), N and N m",
-        ),
-        _spec(
-            "/teleop/status",
-            "continuum_wrench_msgs/msg/TeleopStatus",
-            TELEOP_STATUS_MSGDEF,
-            (
-                "state",
-                "coupled",
-                "deadman",
-                "session",
-                "command_seq",
-                "command_age_ns",
-                *TELEOP_COUNTERS,
-            ),
-            _enc_teleop_status,
-            _dec_teleop_status,
-            "teleoperation: supervisor state, newest command, link drop and refusal counters",
-        ),
-    )
-}
+#: Every recorded topic, by name (the table's rows a recorder stores, in table order).
+TOPICS: dict[str, TopicSpec] = {t: c for t, c in RECORD_TYPES.items() if c.recorded}
 
 #: Topics that live views use but recorders do not store (too large at the control rate).
-#: ``/robot/shape``: ``points`` (N, 3) centre line in m, or a list of such polylines (one per
-#: backbone); optional ``disk_frames`` (K, 4, 4) homogeneous disk poses in the base frame,
-#: the last one being the end disk.
-DISPLAY_TOPICS: frozenset[str] = frozenset({"/robot/shape"})
+DISPLAY_TOPICS: frozenset[str] = frozenset(t for t, c in RECORD_TYPES.items() if not c.recorded)
 
 #: The topics a file must contain for a replay to re-run the estimator.
-REPLAY_TOPICS: tuple[str, ...] = ("/loadcell/raw", "/backbone/state", "/robot/configuration")
+REPLAY_TOPICS: tuple[str, ...] = (LoadCellRaw.topic, BackboneState.topic, RobotConfiguration.topic)
 
 
 def spec(topic: str) -> TopicSpec:
-    """The table row of ``topic``; UnknownTopicError names the known topics otherwise."""
+    """The record class of recorded ``topic``; UnknownTopicError names the known topics."""
     try:
         return TOPICS[topic]
     except (KeyError, TypeError):
@@ -606,8 +807,10 @@ def spec(topic: str) -> TopicSpec:
         raise UnknownTopicError(f"unknown topic {topic!r}; known topics: {known}") from None
 
 
-def check_record(topic: str, stamp_ns: int, record: Mapping[str, Any]) -> dict[str, Any]:
-    """Encode ``record`` for ``topic`` (raises BadRecordError / UnknownTopicError)."""
+def check_record(topic: str, stamp_ns: int, record: Any) -> dict[str, Any]:
+    """The message dict of ``record`` for ``topic`` (raises BadRecordError /
+    UnknownTopicError); ``record`` is the topic's record or a mapping with its keys."""
     if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, int):
         raise BadRecordError(f"stamp_ns must be an int (ns), got {stamp_ns!r}")
-    return spec(topic).encode(topic, stamp_ns, record)
+    cls = spec(topic)
+    return cls.message(stamp_ns, cls.coerce(record))

@@ -35,7 +35,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -45,6 +45,13 @@ from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import ControlInput, ControlOutput
 from continuum_wrench.daq.motion import bend_vectors
 from continuum_wrench.errors import CommandError
+from continuum_wrench.logging.topics import (
+    TeleopFeedback,
+    TeleopStatus,
+    TeleopTarget,
+    TeleopTip,
+    TopicRecord,
+)
 from continuum_wrench.teleop.config import TeleopConfig
 from continuum_wrench.teleop.fastkin import FastKinematics
 from continuum_wrench.teleop.kinematics import (
@@ -217,7 +224,7 @@ class TeleopController:
         dt = 1e-3 if self._last_now is None else min(max((now - self._last_now) * 1e-9, 1e-6), 0.05)
         self._last_now = now
         events: list[tuple[str, str, str]] = []
-        records: list[tuple[str, dict[str, Any]]] = []
+        records: list[tuple[str, TopicRecord]] = []
         link_now, link_lost, latest, fresh = self._link_cycle(now, events)
         deadman, prev, replaced = self._deadman_edge(latest)
         fault_out, fault = self._safety(inp)
@@ -342,7 +349,7 @@ class TeleopController:
         coupled: bool,
         latest: Received | None,
         events: list[tuple[str, str, str]],
-        records: list[tuple[str, dict[str, Any]]],
+        records: list[tuple[str, TopicRecord]],
     ) -> np.ndarray | None:
         """Step 3 at the control rate (or at a coupling change): the setpoints, or None;
         the target and tip records while ENGAGED or HOLD."""
@@ -373,8 +380,10 @@ class TeleopController:
             self.setpoint_command_recv_ns = latest.recv_ns
         if self.state in (State.ENGAGED, State.HOLD):
             rm, pm, _ = self.kin.pose_and_jacobian(inp.estimate.psi, jacobian=False)
-            records.append(("/teleop/target", _pose(self._target_p, self._target_r)))
-            records.append(("/teleop/tip", _pose(pm, rm)))
+            records.append(
+                (TeleopTarget.topic, _pose(TeleopTarget, self._target_p, self._target_r))
+            )
+            records.append((TeleopTip.topic, _pose(TeleopTip, pm, rm)))
         return setpoints
 
     def _move(
@@ -409,15 +418,15 @@ class TeleopController:
         link_now: int,
         deadman: bool,
         old: State,
-        records: list[tuple[str, dict[str, Any]]],
+        records: list[tuple[str, TopicRecord]],
     ) -> None:
         """Step 4 (force feedback) and its record; the status record every
         ``STATUS_EVERY`` cycles and on every transition."""
         fb = self._feedback(inp, coupled, dt, latest)
         if fb is not None:
-            records.append(("/teleop/feedback", {"force_n": fb[:3], "torque_nm": fb[3:]}))
+            records.append((TeleopFeedback.topic, TeleopFeedback(fb[:3], fb[3:])))
         if self.state is not old or self._cycles % STATUS_EVERY == 0:
-            records.append(("/teleop/status", self._status(link_now, latest, deadman)))
+            records.append((TeleopStatus.topic, self._status(link_now, latest, deadman)))
 
     # ------------------------------------------------------------------ motion
     def _initialise(self, inp: ControlInput) -> None:
@@ -688,30 +697,30 @@ class TeleopController:
             level = "warn"
         return (level, f"TELEOP_{new.name}", f"teleop {old.name} -> {new.name} ({why})")
 
-    def _status(self, now: int, latest: Any, deadman: bool) -> dict[str, Any]:
+    def _status(self, now: int, latest: Any, deadman: bool) -> TeleopStatus:
         c = self.receiver.counts
-        rec: dict[str, Any] = {
-            "state": int(self.state),
-            "coupled": self._coupled,
-            "deadman": deadman,
-            "session": self.receiver.session or 0,
-            "command_seq": latest.cmd.seq if latest is not None else 0,
-            "command_age_ns": now - latest.recv_ns if latest is not None else -1,
-            "accepted": c["accepted"],
-            "feedback_sent": self.feedback_sent,
-            "refused_position": self.refused["position"],
-            "refused_force": self.refused["force"],
-            "refused_limits": self.refused["limits"],
-        }
-        for cat in DROP_CATEGORIES:
-            rec[cat] = c[cat]
-        return rec
+        return TeleopStatus(
+            state=int(self.state),
+            coupled=self._coupled,
+            deadman=deadman,
+            session=self.receiver.session or 0,
+            command_seq=latest.cmd.seq if latest is not None else 0,
+            command_age_ns=now - latest.recv_ns if latest is not None else -1,
+            feedback_sent=self.feedback_sent,
+            refused_position=self.refused["position"],
+            refused_force=self.refused["force"],
+            refused_limits=self.refused["limits"],
+            **{k: c[k] for k in ("accepted", *DROP_CATEGORIES)},
+        )
 
     def counters(self) -> dict[str, int]:
         """Link and refusal counters (``--stats-json``)."""
         return {**self.receiver.counts, **{f"refused_{k}": v for k, v in self.refused.items()}}
 
 
-def _pose(p: np.ndarray, r: np.ndarray) -> dict[str, Any]:
+P = TypeVar("P", TeleopTarget, TeleopTip)
+
+
+def _pose(cls: type[P], p: np.ndarray, r: np.ndarray) -> P:
     w, x, y, z = matrix_to_quat(r)
-    return {"position_m": [float(v) for v in p], "orientation_wxyz": [w, x, y, z]}
+    return cls([float(v) for v in p], [w, x, y, z])

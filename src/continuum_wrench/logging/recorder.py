@@ -1,0 +1,344 @@
+"""MCAP recording with ROS 2 (CDR) message encoding: :class:`McapRecorder`, a Sink.
+
+``publish(topic, stamp_ns, record)`` encodes the record with its topic class
+(:mod:`continuum_wrench.logging.topics`) and appends it to a chunked, zstd-compressed MCAP
+file that Foxglove, the ``mcap`` CLI and ROS 2 bag tools open without this package.
+Everything needed to replay the file travels in it (:mod:`continuum_wrench.logging.mcap_format`).
+
+Crash safety: the file is written unbuffered, and a chunk goes to the OS as soon as it holds
+``chunk_size`` bytes or spans ``flush_interval_s`` of log time, so a killed process loses at
+most the chunk in progress. A write error (disk full, ...) stops the recorder for good with a
+``RecordingStoppedError``; what was written before stays readable (``open_recording`` reads a
+file without summary up to its last complete chunk, ``recover`` rebuilds an indexed file).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType
+from mcap.writer import Writer as _McapWriter
+
+# mcap_ros2 builds its CDR codecs in _dynamic; its public Writer/DecoderFactory use the same
+# functions, but hide the chunk flush and the per-schema encoder this recorder needs.
+from mcap_ros2._dynamic import serialize_dynamic
+
+from continuum_wrench.errors import BadRecordError, RecordingError, RecordingStoppedError
+from continuum_wrench.logging.background_file import MAX_WRITE_BACKLOG_BYTES, BackgroundFile
+from continuum_wrench.logging.fast_messages import FastMessages
+from continuum_wrench.logging.mcap_format import (
+    CALIBRATION_ATTACHMENT,
+    MAX_CHUNK_SIZE,
+    METADATA_NAME,
+    ROBOT_CONFIG_ATTACHMENT,
+    RecordingInfo,
+)
+from continuum_wrench.logging.topics import DISPLAY_TOPICS, TOPICS, TopicSpec, spec
+
+__all__ = ["McapRecorder"]
+
+
+class _File:
+    """One open MCAP file of a recording."""
+
+    def __init__(
+        self,
+        path: Path,
+        chunk_size: int,
+        compression: CompressionType,
+        on_thread_start: Callable[[], None] | None = None,
+    ) -> None:
+        self.path = path
+        self.stream = BackgroundFile(path, on_thread_start)
+        self.writer = _McapWriter(self.stream, chunk_size=chunk_size, compression=compression)
+        self._fast = FastMessages.attach(self.writer)
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.first_stamp_ns: int | None = None
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
+        """``Writer.add_message`` with publish time = log time, through the fast path."""
+        if self._fast is not None:
+            self._fast.add(channel_id, log_time, data, sequence)
+        else:
+            self.writer.add_message(channel_id, log_time, data, log_time, sequence)
+
+
+class McapRecorder:
+    """Sink that records the topic table's topics into an MCAP file (ROS 2 encoding).
+
+    Not thread-safe: call it from one thread (``IdleTimeSink`` in the loop, or a
+    ``QueuedSink`` worker); its file writes run in a thread of their own. ``rotate_bytes`` /
+    ``rotate_s`` start a new self-contained file (``out_0001.mcap``, ``out_0002.mcap``, ...)
+    when the current one reaches that size or spans that much log time. ``topics`` limits
+    what is recorded (default: every table topic). Display-only topics (``/robot/shape``)
+    are skipped and counted. ``on_error`` is called once, from the publishing thread, with
+    the ``RecordingStoppedError`` that stopped the recording. ``fast_encode=False`` encodes
+    with mcap_ros2's generic CDR encoder instead of the hand-written ones (same bytes).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: RecordingInfo | None = None,
+        attachments: Mapping[str, bytes | str] | None = None,
+        *,
+        chunk_size: int = 128 * 1024,
+        flush_interval_s: float = 0.5,
+        rotate_bytes: int | None = None,
+        rotate_s: float | None = None,
+        compression: str = "zstd",
+        topics: Iterable[str] | None = None,
+        on_error: Callable[[RecordingStoppedError], None] | None = None,
+        fast_encode: bool = True,
+        on_thread_start: Callable[[], None] | None = None,
+    ) -> None:
+        if not 1024 <= chunk_size <= MAX_CHUNK_SIZE:
+            raise BadRecordError(f"chunk_size must be in [1 KiB, 256 KiB], got {chunk_size}")
+        if not flush_interval_s > 0:
+            raise BadRecordError(f"flush_interval_s must be > 0, got {flush_interval_s}")
+        if rotate_bytes is not None and rotate_bytes < 64 * 1024:
+            raise BadRecordError(f"rotate_bytes must be >= 64 KiB, got {rotate_bytes}")
+        if rotate_s is not None and not rotate_s > 0:
+            raise BadRecordError(f"rotate_s must be > 0, got {rotate_s}")
+        try:
+            self._compression = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[
+                compression
+            ]
+        except KeyError:
+            msg = f"compression must be 'zstd' or 'none', got {compression!r}"
+            raise BadRecordError(msg) from None
+        self._base = Path(path)
+        self._info = metadata if metadata is not None else RecordingInfo()
+        self._extra = {
+            k: (v.encode() if isinstance(v, str) else bytes(v))
+            for k, v in (attachments or {}).items()
+        }
+        self._meta = self._info.metadata_record(time.time_ns())
+        self._chunk_size = chunk_size
+        self._flush_ns = int(flush_interval_s * 1e9)
+        self._rotate_bytes = rotate_bytes
+        self._rotate_ns = int(rotate_s * 1e9) if rotate_s is not None else None
+        self._rotating = rotate_bytes is not None or rotate_s is not None
+        self._topics: dict[str, TopicSpec] = (
+            dict(TOPICS) if topics is None else {t: spec(t) for t in topics}
+        )
+        self._on_error = on_error
+        self._fast_encode = fast_encode
+        self._on_thread_start = on_thread_start
+        self._encoders: dict[str, Callable[[Any], bytes]] = {}
+        self._counts: Counter[str] = Counter()
+        self._skipped: Counter[str] = Counter()
+        self._bad_records = 0
+        self._paths: list[Path] = []
+        self._bytes_closed = 0
+        self._unwritten_closed = 0
+        self._failed: RecordingStoppedError | None = None
+        self._closed = False
+        self._chunk_t0: int | None = None
+        self._chunk_writes = 0
+        self._file: _File | None = None
+        self._guard(self._open_next)
+
+    # -- public -----------------------------------------------------------------------------
+
+    @property
+    def paths(self) -> list[Path]:
+        """Every file written so far (one unless rotating)."""
+        return list(self._paths)
+
+    @property
+    def congested(self) -> bool:
+        """True while more than MAX_WRITE_BACKLOG_BYTES wait for the disk (drop, don't queue)."""
+        f = self._file
+        return f is not None and f.stream.backlog > MAX_WRITE_BACKLOG_BYTES
+
+    @property
+    def failed(self) -> RecordingStoppedError | None:
+        """The error that stopped the recording, or None."""
+        return self._failed
+
+    def publish(self, topic: str, stamp_ns: int, record: Any) -> None:
+        """Encode and append one record (BadRecordError/UnknownTopicError leave the file fine).
+
+        ``record`` is the topic's record (``WrenchEstimate`` on ``WrenchEstimate.topic``,
+        ...) or a mapping with its keys."""
+        if self._failed is not None:
+            raise self._failed
+        if self._closed:
+            raise RecordingError(f"recorder for {self._base} is closed")
+        f = self._file
+        if f is not None and f.stream.error is not None:  # seen now, not at the next chunk
+            self._guard(f.stream.flush)
+        cls = self._topics.get(topic)
+        if cls is None:
+            if topic in DISPLAY_TOPICS or topic in TOPICS:
+                self._skipped[topic] += 1
+                return
+            spec(topic)  # raises UnknownTopicError
+            return
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, int):
+            raise BadRecordError(f"stamp_ns must be an int (ns), got {stamp_ns!r}")
+        msg = cls.message(stamp_ns, record if type(record) is cls else cls.coerce(record))
+        encoder = self._encoders.get(cls.schema_name) or self._encoder(cls)
+        try:
+            data = encoder(msg)
+        except Exception as exc:  # the CDR encoder raises plain errors on bad values
+            self._bad_records += 1
+            raise BadRecordError(f"record for {topic} does not encode: {exc}") from exc
+        self._guard(self._write, topic, stamp_ns, data)
+
+    def wait_written(self, timeout_s: float | None = 5.0) -> None:
+        """Block until the file thread has handed every finished chunk to the OS."""
+        if self._failed is None and not self._closed and self._file is not None:
+            self._guard(self._file.stream.drain, timeout_s)
+
+    def flush(self) -> None:
+        """Finish the chunk in progress and hand it to the file thread."""
+        if self._failed is None and not self._closed and self._file is not None:
+            self._guard(self._file.writer.flush)
+            self._chunk_t0 = None
+
+    def close(self) -> None:
+        """Write the summary and close the file (idempotent; a failed recorder just closes)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._file is not None and self._failed is None:
+            self._guard(self._finish_file)
+        elif self._file is not None:
+            self._file.stream.close()
+
+    def stats(self) -> dict[str, Any]:
+        """Counts per topic, bytes written, files, and the stopping error if any."""
+        current = self._file.stream.tell() if self._file is not None else 0
+        return {
+            "messages": dict(self._counts),
+            "skipped": dict(self._skipped),
+            "bad_records": self._bad_records,
+            "bytes": self._bytes_closed + current,
+            # accepted but never on disk: what the file thread held when a write failed
+            "unwritten_bytes": self._unwritten_closed
+            + (self._file.stream.unwritten if self._file is not None else 0),
+            "files": [str(p) for p in self._paths],
+            "failed": str(self._failed) if self._failed is not None else None,
+        }
+
+    def __enter__(self) -> McapRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals --------------------------------------------------------------------------
+
+    def _guard(self, fn: Callable[..., Any], *args: Any) -> Any:
+        try:
+            return fn(*args)
+        except OSError as exc:
+            path = self._file.path if self._file is not None else self._base
+            reason = exc.strerror or str(exc)
+            err = RecordingStoppedError(
+                f"recording to {path} stopped: {reason} (errno {exc.errno}); "
+                f"data written before stays readable ('continuum-wrench recover')"
+            )
+            err.__cause__ = exc
+            self._failed = err
+            if self._file is not None:
+                with contextlib.suppress(OSError):  # the file is already failing
+                    self._file.stream.close()
+            if self._on_error is not None:
+                self._on_error(err)
+            raise err from exc
+
+    def _next_path(self) -> Path:
+        if not self._rotating:
+            return self._base
+        n = len(self._paths) + 1
+        return self._base.with_name(f"{self._base.stem}_{n:04d}{self._base.suffix}")
+
+    def _open_next(self) -> None:
+        path = self._next_path()
+        f = _File(path, self._chunk_size, self._compression, self._on_thread_start)
+        self._file = f
+        self._paths.append(path)
+        f.writer.start(profile="ros2", library=f"continuum-wrench {self._info.software_version}")
+        f.writer.add_metadata(METADATA_NAME, self._meta)
+        now = time.time_ns()
+        if self._info.robot_config_toml:
+            data = self._info.robot_config_toml.encode()
+            f.writer.add_attachment(now, now, ROBOT_CONFIG_ATTACHMENT, "application/toml", data)
+        if self._info.calibration_toml:
+            data = self._info.calibration_toml.encode()
+            f.writer.add_attachment(now, now, CALIBRATION_ATTACHMENT, "application/toml", data)
+        for name, data in self._extra.items():
+            f.writer.add_attachment(now, now, name, "application/octet-stream", data)
+        self._chunk_t0 = None
+        self._chunk_writes = f.stream.writes
+
+    def _finish_file(self) -> None:
+        assert self._file is not None
+        self._file.writer.finish()
+        self._bytes_closed += self._file.stream.tell()
+        self._unwritten_closed += self._file.stream.unwritten
+        self._file.stream.close()
+
+    def _encoder(self, s: TopicSpec) -> Callable[[Any], bytes]:
+        """The CDR encoder of the topic's message dict: its class's hand-written one, or
+        mcap_ros2's generic one (``fast_encode=False``, or a class without one)."""
+        enc = self._encoders.get(s.schema_name)
+        if enc is None:
+            if self._fast_encode and s.cdr_encode is not None:
+                enc = s.cdr_encode
+            else:
+                enc = serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
+            self._encoders[s.schema_name] = enc
+        return enc
+
+    def _channel(self, f: _File, topic: str) -> int:
+        cid = f.channels.get(topic)
+        if cid is None:
+            s = spec(topic)
+            sid = f.schemas.get(s.schema_name)
+            if sid is None:
+                sid = f.writer.register_schema(
+                    s.schema_name, SchemaEncoding.ROS2, s.msgdef.encode()
+                )
+                f.schemas[s.schema_name] = sid
+            cid = f.writer.register_channel(topic, MessageEncoding.CDR, sid)
+            f.channels[topic] = cid
+        return cid
+
+    def _write(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        f = self._file
+        assert f is not None
+        if self._rotating and f.first_stamp_ns is not None:
+            too_big = self._rotate_bytes is not None and f.stream.tell() >= self._rotate_bytes
+            too_long = (
+                self._rotate_ns is not None and stamp_ns - f.first_stamp_ns >= self._rotate_ns
+            )
+            if too_big or too_long:
+                self._finish_file()
+                self._open_next()
+                f = self._file
+                assert f is not None
+        if f.first_stamp_ns is None:
+            f.first_stamp_ns = stamp_ns
+        cid = self._channel(f, topic)
+        f.add_message(cid, stamp_ns, data, self._counts[topic] & 0xFFFFFFFF)
+        self._counts[topic] += 1
+        if f.stream.writes != self._chunk_writes:  # the writer just emitted a chunk
+            self._chunk_writes = f.stream.writes
+            self._chunk_t0 = None
+        elif self._chunk_t0 is None:
+            self._chunk_t0 = stamp_ns
+        elif stamp_ns - self._chunk_t0 >= self._flush_ns:
+            f.writer.flush()
+            self._chunk_writes = f.stream.writes
+            self._chunk_t0 = None
