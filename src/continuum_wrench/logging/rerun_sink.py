@@ -316,13 +316,15 @@ class RerunSink:
 
 #: topic -> (its record class, the handler its class names: ``view``)
 _HANDLERS: dict[str, tuple[type[TopicRecord], Callable[..., None]]] = {
-    t: (cls, getattr(RerunSink, f"_on_{cls.view}"))
+    t: (cls, getattr(RerunSink, f"_on_{cls.view.handler}"))
     for t, cls in RECORD_TYPES.items()
     if cls.view is not None
 }
 
 #: Topics shown as time series, decimated to ``rate_hz`` as they arrive.
-_SERIES_TOPICS = frozenset(t for t, cls in RECORD_TYPES.items() if cls.view_series)
+_SERIES_TOPICS = frozenset(
+    t for t, cls in RECORD_TYPES.items() if cls.view is not None and cls.view.series
+)
 
 
 #: The view's child runs at this niceness: a display is best effort, and on a small machine

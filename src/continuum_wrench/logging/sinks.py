@@ -61,10 +61,11 @@ class _BoundedQueue:
     def __init__(
         self,
         inner: Sink,
-        maxsize: int,
-        name: str | None,
-        on_error: ErrorCallback | None,
-        topics: Iterable[str] | None,
+        maxsize: int = 10_000,
+        *,
+        name: str | None = None,
+        on_error: ErrorCallback | None = None,
+        topics: Iterable[str] | None = None,
     ) -> None:
         if maxsize < 1:
             raise InputError(f"maxsize must be >= 1, got {maxsize}")
@@ -76,6 +77,10 @@ class _BoundedQueue:
         self._on_error = on_error
         self._published: Counter[str] = Counter()
         self._dropped: Counter[str] = Counter()  # by the publishing thread only
+        #: by the side that takes records off the queue (QueuedSink's worker, IdleTimeSink's
+        #: run_pending and close), under ``_lock``
+        self._dropped_taken: Counter[str] = Counter()
+        self._lock = threading.Lock()
         self._written = 0
         self._errors = 0
         self._error_types: set[type] = set()
@@ -94,6 +99,17 @@ class _BoundedQueue:
             return False
         self._items.append((topic, stamp_ns, record))
         return True
+
+    def _drop_queued(self) -> None:
+        """Count what is still queued as dropped, emptying the queue (at the end: a record
+        published by another thread while closing is counted, not stranded)."""
+        while True:
+            try:
+                topic = self._items.popleft()[0]
+            except IndexError:
+                return
+            with self._lock:
+                self._dropped_taken[topic] += 1
 
     @property
     def failed(self) -> BaseException | None:
@@ -154,22 +170,20 @@ class QueuedSink(_BoundedQueue):
         inner: Sink,
         maxsize: int = 10_000,
         *,
-        name: str | None = None,
-        on_error: ErrorCallback | None = None,
-        topics: Iterable[str] | None = None,
         drain_period_s: float = 0.005,
         yield_every: int = 16,
         on_thread_start: Callable[[], None] | None = None,
+        name: str | None = None,
+        on_error: ErrorCallback | None = None,
+        topics: Iterable[str] | None = None,
     ) -> None:
         if not drain_period_s > 0:
             raise InputError(f"drain_period_s must be > 0, got {drain_period_s}")
-        super().__init__(inner, maxsize, name, on_error, topics)
+        super().__init__(inner, maxsize, name=name, on_error=on_error, topics=topics)
         self._period = float(drain_period_s)
         self._yield_every = max(1, int(yield_every))
         self._kick = threading.Event()  # set by publish() when the worker idles, and by close()
         self._idle = False
-        self._lock = threading.Lock()
-        self._dropped_worker: Counter[str] = Counter()  # by the worker thread only
         self._dropped_abandoned: Counter[str] = Counter()  # by close() only
         self._in_flight: str | None = None  # topic of the record inside inner.publish
         self._abandoned = False
@@ -186,7 +200,7 @@ class QueuedSink(_BoundedQueue):
     def stats(self) -> dict[str, Any]:
         """published/written/dropped/errors counts, last error text, queue depth."""
         with self._lock:
-            dropped = self._dropped + self._dropped_worker + self._dropped_abandoned
+            dropped = self._dropped + self._dropped_taken + self._dropped_abandoned
             return self._stats(dropped, self._written)
 
     def close(self, timeout: float | None = 5.0) -> None:
@@ -259,7 +273,7 @@ class QueuedSink(_BoundedQueue):
                     time.sleep(YIELD_S)  # let the loop thread take the interpreter lock
                 if self._failed is not None:
                     with self._lock:
-                        self._dropped_worker[topic] += 1
+                        self._dropped_taken[topic] += 1
                     continue
                 self._in_flight = topic
                 try:
@@ -278,14 +292,7 @@ class QueuedSink(_BoundedQueue):
                             self._written += 1
             if self._abandoned or (self._closing and not items):
                 break
-        # a record published while close() ran (another thread) is counted, not stranded
-        while items:
-            try:
-                topic = items.popleft()[0]
-            except IndexError:
-                break
-            with self._lock:
-                self._dropped_worker[topic] += 1
+        self._drop_queued()
         try:  # also after an abandonment, if the stuck sink came back: finish its file
             inner.close()
         except Exception as exc:
@@ -312,18 +319,8 @@ class IdleTimeSink(_BoundedQueue):
     queued (no budget) and closes the inner sink.
     """
 
-    def __init__(
-        self,
-        inner: Sink,
-        maxsize: int = 10_000,
-        *,
-        name: str | None = None,
-        on_error: ErrorCallback | None = None,
-        topics: Iterable[str] | None = None,
-    ) -> None:
-        super().__init__(inner, maxsize, name, on_error, topics)
-        self._dropped_run: Counter[str] = Counter()  # by run_pending / close
-        self._new = 0  # records queued since the last run_pending
+    #: records queued since the last run_pending (the constructor is the base class's)
+    _new = 0
 
     def publish(self, topic: str, stamp_ns: int, record: Mapping[str, Any]) -> None:
         """Queue one record; a full queue or a closed/failed sink counts a drop."""
@@ -356,7 +353,8 @@ class IdleTimeSink(_BoundedQueue):
             if self._failed is not None or (
                 not self._closing and getattr(inner, "congested", False)
             ):
-                self._dropped_run[topic] += 1
+                with self._lock:
+                    self._dropped_taken[topic] += 1
                 continue
             try:
                 inner.publish(topic, stamp_ns, record)
@@ -383,17 +381,12 @@ class IdleTimeSink(_BoundedQueue):
             self.inner.close()
         except Exception as exc:
             self._error(exc)
-        # a record published by another thread while this ran is counted, not stranded
-        while True:
-            try:
-                topic = self._items.popleft()[0]
-            except IndexError:
-                break
-            self._dropped_run[topic] += 1
+        self._drop_queued()
 
     def stats(self) -> dict[str, Any]:
         """published/written/dropped/errors counts, last error text, queue depth."""
-        dropped = self._dropped + self._dropped_run
+        with self._lock:
+            dropped = self._dropped + self._dropped_taken
         # an inner sink that drops what it accepted (a viewer child that fell behind) says
         # so in its own stats: those records count as dropped, not written
         inner_stats = getattr(self.inner, "stats", None)

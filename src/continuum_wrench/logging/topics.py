@@ -58,6 +58,7 @@ __all__ = [
     "TeleopTip",
     "TopicRecord",
     "TopicSpec",
+    "View",
     "WrenchEstimate",
     "check_record",
     "spec",
@@ -255,6 +256,16 @@ def _float(value: Any, topic: str, key: str) -> float:
         raise BadRecordError(f"{topic}.{key} must be a number, got {value!r}") from None
 
 
+def _xyz(v: Sequence[float]) -> dict[str, float]:
+    """A geometry_msgs Vector3 / Point dict (the first three values)."""
+    return {"x": v[0], "y": v[1], "z": v[2]}
+
+
+def _vector(m: Any) -> list[float]:
+    """The x, y, z of a decoded Vector3 / Point (or a quaternion's vector part)."""
+    return [m.x, m.y, m.z]
+
+
 def _strings(value: Any, topic: str, key: str) -> list[str]:
     if isinstance(value, str) or not all(isinstance(v, str) for v in value):
         raise BadRecordError(f"{topic}.{key} must be a list of strings")
@@ -266,6 +277,15 @@ _U64 = (0, 2**64 - 1)
 _U32 = (0, 0xFFFFFFFF)
 
 R = TypeVar("R", bound="TopicRecord")
+
+
+@dataclass(frozen=True, slots=True)
+class View:
+    """How the live view shows a topic: its handler (``RerunSink._on_<handler>``), and
+    whether as time series, decimated to the view's rate as the records arrive."""
+
+    handler: str
+    series: bool = False
 
 
 class TopicRecord(Mapping[str, Any]):
@@ -283,13 +303,12 @@ class TopicRecord(Mapping[str, Any]):
     topic: ClassVar[str]
     schema_name: ClassVar[str] = ""
     msgdef: ClassVar[str] = ""
+    #: what the topic carries (the first paragraph of the class docstring)
     doc: ClassVar[str] = ""
     #: False for display-only topics (live views use them, recorders skip them)
     recorded: ClassVar[bool] = True
-    #: the live view's handler (``RerunSink._on_<view>``), or None if it is not shown
-    view: ClassVar[str | None] = None
-    #: the view shows it as time series, decimated to its rate as the records arrive
-    view_series: ClassVar[bool] = False
+    #: what the live view does with it (None: not shown)
+    view: ClassVar[View | None] = None
     record_keys: ClassVar[tuple[str, ...]] = ()
     cdr_encode: ClassVar[Callable[[dict[str, Any]], bytes] | None] = None
     cdr_fields: ClassVar[Callable[[bytes], tuple[Any, ...]] | None] = None
@@ -356,28 +375,20 @@ class _Wrench(TopicRecord):
         topic = cls.topic
         f = _floats(r.force_n, topic, "force_n", 3)
         t = _floats(r.torque_nm, topic, "torque_nm", 3)
-        return {
-            "header": _header(stamp_ns),
-            "wrench": {
-                "force": {"x": f[0], "y": f[1], "z": f[2]},
-                "torque": {"x": t[0], "y": t[1], "z": t[2]},
-            },
-        }
+        return {"header": _header(stamp_ns), "wrench": {"force": _xyz(f), "torque": _xyz(t)}}
 
     @classmethod
     def from_message(cls: type[R], m: Any) -> R:
-        f, t = m.wrench.force, m.wrench.torque
-        return cls([f.x, f.y, f.z], [t.x, t.y, t.z])  # type: ignore[call-arg]
+        w = m.wrench
+        return cls(_vector(w.force), _vector(w.torque))  # type: ignore[call-arg]
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class WrenchEstimate(_Wrench):
-    """The estimated tip wrench in the base frame, N and N m."""
+    """The estimated tip wrench in the base frame (frame_id 'base'), N and N m."""
 
     topic = "/wrench/estimate"
-    doc = "estimated tip wrench in the base frame (frame_id 'base'), N and N m"
-    view = "wrench"
-    view_series = True
+    view = View("wrench", series=True)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -385,9 +396,7 @@ class SimTruthWrench(_Wrench):
     """Simulation only: the plant's true tip wrench, N and N m."""
 
     topic = "/sim/truth/wrench"
-    doc = "simulation only: the plant's true tip wrench, N and N m"
-    view = "truth"
-    view_series = True
+    view = View("truth", series=True)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -395,12 +404,11 @@ class TeleopFeedback(_Wrench):
     """Teleoperation: the force feedback sent to the master (master frame), N and N m."""
 
     topic = "/teleop/feedback"
-    doc = "teleoperation: the force feedback sent to the master (master frame), N and N m"
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class EstimateQuality(TopicRecord):
-    """Validity, condition, eq. (22) error bounds and eq. (23) chi of one estimate."""
+    """Validity, condition, eq. (22) error bounds and eq. (23) chi of each estimate."""
 
     valid: bool
     condition: float
@@ -411,9 +419,7 @@ class EstimateQuality(TopicRecord):
     topic = "/wrench/estimate/quality"
     schema_name = "continuum_wrench_msgs/msg/EstimateQuality"
     msgdef = ESTIMATE_QUALITY_MSGDEF
-    doc = "validity, condition, eq. (22) error bounds and eq. (23) chi of each estimate"
-    view = "quality"
-    view_series = True
+    view = View("quality", series=True)
     cdr_encode = staticmethod(cdr.encode_estimate_quality)
 
     @classmethod
@@ -433,37 +439,49 @@ class EstimateQuality(TopicRecord):
         return cls(bool(m.valid), m.condition, m.force_bound_n, m.moment_bound_nm, m.chi)
 
 
+class _JointState(TopicRecord):
+    """Named joint values in a sensor_msgs/msg/JointState (velocity empty)."""
+
+    __slots__ = ()
+
+    schema_name = "sensor_msgs/msg/JointState"
+    msgdef = JOINT_STATE_MSGDEF
+    cdr_encode = staticmethod(cdr.encode_joint_state)
+
+    @classmethod
+    def _joints(
+        cls, stamp_ns: int, names: Any, key: str, position: Any, effort: Any = None
+    ) -> dict[str, Any]:
+        """The message of ``names`` with their ``position`` (the record's ``key``) and,
+        if given, ``effort``; each the length of the names."""
+        topic = cls.topic
+        name = _strings(names, topic, "name")
+        n = len(name)
+        return {
+            "header": _header(stamp_ns),
+            "name": name,
+            "position": _floats(position, topic, key, n),
+            "velocity": [],
+            "effort": [] if effort is None else _floats(effort, topic, "effort", n),
+        }
+
+
 @dataclass(frozen=True, slots=True, eq=False)
-class BackboneState(TopicRecord):
-    """Per backbone (name s1b1, ...): actuator displacement (m), backbone force (N)."""
+class BackboneState(_JointState):
+    """Per backbone (name s1b1, ...): actuator displacement position in m, backbone force
+    effort in N."""
 
     name: Sequence[str]
     position: Vector
     effort: Vector
 
     topic = "/backbone/state"
-    schema_name = "sensor_msgs/msg/JointState"
-    msgdef = JOINT_STATE_MSGDEF
-    doc = (
-        "per backbone (name s1b1, ...): actuator displacement position in m, "
-        "backbone force effort in N"
-    )
-    view = "backbone"
-    view_series = True
-    cdr_encode = staticmethod(cdr.encode_joint_state)
+    view = View("backbone", series=True)
     cdr_fields = staticmethod(cdr.backbone_state)
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
-        topic = cls.topic
-        names = _strings(r.name, topic, "name")
-        return {
-            "header": _header(stamp_ns),
-            "name": names,
-            "position": _floats(r.position, topic, "position", len(names)),
-            "velocity": [],
-            "effort": _floats(r.effort, topic, "effort", len(names)),
-        }
+        return cls._joints(stamp_ns, r.name, "position", r.position, r.effort)
 
     @classmethod
     def from_message(cls, m: Any) -> BackboneState:
@@ -471,30 +489,18 @@ class BackboneState(TopicRecord):
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class RobotConfiguration(TopicRecord):
-    """The configuration psi (names theta1L, delta1, ...), rad."""
+class RobotConfiguration(_JointState):
+    """The configuration psi (names theta1L, delta1, ...), position in rad."""
 
     name: Sequence[str]
     psi_rad: Vector
 
     topic = "/robot/configuration"
-    schema_name = "sensor_msgs/msg/JointState"
-    msgdef = JOINT_STATE_MSGDEF
-    doc = "configuration psi (names theta1L, delta1, ...), position in rad"
-    cdr_encode = staticmethod(cdr.encode_joint_state)
     cdr_fields = staticmethod(cdr.configuration)
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
-        topic = cls.topic
-        names = _strings(r.name, topic, "name")
-        return {
-            "header": _header(stamp_ns),
-            "name": names,
-            "position": _floats(r.psi_rad, topic, "psi_rad", len(names)),
-            "velocity": [],
-            "effort": [],
-        }
+        return cls._joints(stamp_ns, r.name, "psi_rad", r.psi_rad)
 
     @classmethod
     def from_message(cls, m: Any) -> RobotConfiguration:
@@ -503,7 +509,7 @@ class RobotConfiguration(TopicRecord):
 
 @dataclass(frozen=True, slots=True, eq=False)
 class LoadCellRaw(TopicRecord):
-    """One raw load-cell board sample: sequence number, ADC counts, status flags."""
+    """A raw load-cell board sample: sequence number, ADC counts, status flags."""
 
     seq: int
     counts: Sequence[int] | np.ndarray
@@ -512,7 +518,6 @@ class LoadCellRaw(TopicRecord):
     topic = "/loadcell/raw"
     schema_name = "continuum_wrench_msgs/msg/LoadCellRaw"
     msgdef = LOADCELL_RAW_MSGDEF
-    doc = "raw load-cell board sample: sequence number, ADC counts, status flags"
     cdr_encode = staticmethod(cdr.encode_loadcell_raw)
     cdr_fields = staticmethod(cdr.loadcell_raw)
 
@@ -535,7 +540,8 @@ class LoadCellRaw(TopicRecord):
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Event(TopicRecord):
-    """A service event: level (debug/info/warn/error/fatal), code and text."""
+    """Service events: level (debug/info/warn/error/fatal), code in Log.name, text in
+    Log.msg."""
 
     level: str
     code: str
@@ -544,8 +550,7 @@ class Event(TopicRecord):
     topic = "/events"
     schema_name = "rcl_interfaces/msg/Log"
     msgdef = LOG_MSGDEF
-    doc = "service events: level (debug/info/warn/error/fatal), code in Log.name, text in Log.msg"
-    view = "event"
+    view = View("event")
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
@@ -574,7 +579,7 @@ class Event(TopicRecord):
 
 @dataclass(frozen=True, slots=True, eq=False)
 class CycleTiming(TopicRecord):
-    """Per-cycle latency: when the sample arrived and its estimate was published (ns)."""
+    """Per-cycle latency: sample arrival and estimate publication, monotonic ns."""
 
     arrival_ns: int
     published_ns: int
@@ -583,7 +588,6 @@ class CycleTiming(TopicRecord):
     topic = "/timing"
     schema_name = "continuum_wrench_msgs/msg/CycleTiming"
     msgdef = CYCLE_TIMING_MSGDEF
-    doc = "per-cycle latency: sample arrival and estimate publication, monotonic ns"
     cdr_encode = staticmethod(cdr.encode_cycle_timing)
 
     @classmethod
@@ -607,34 +611,28 @@ class _Pose(TopicRecord):
     position_m: Vector
     orientation_wxyz: Vector
 
-    schema_name = "geometry_msgs/msg/PoseStamped"
     msgdef = POSE_STAMPED_MSGDEF
+    schema_name = "geometry_msgs/msg/PoseStamped"
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
         topic = cls.topic
         p = _floats(r.position_m, topic, "position_m", 3)
         q = _floats(r.orientation_wxyz, topic, "orientation_wxyz", 4)
-        return {
-            "header": _header(stamp_ns),
-            "pose": {
-                "position": {"x": p[0], "y": p[1], "z": p[2]},
-                "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]},
-            },
-        }
+        pose = {"position": _xyz(p), "orientation": {**_xyz(q[1:]), "w": q[0]}}
+        return {"header": _header(stamp_ns), "pose": pose}
 
     @classmethod
     def from_message(cls: type[R], m: Any) -> R:
-        p, q = m.pose.position, m.pose.orientation
-        return cls([p.x, p.y, p.z], [q.w, q.x, q.y, q.z])  # type: ignore[call-arg]
+        q = m.pose.orientation
+        return cls(_vector(m.pose.position), [q.w, *_vector(q)])  # type: ignore[call-arg]
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class TeleopTarget(_Pose):
-    """Teleoperation: the tip pose the master commands, {b1}."""
+    """Teleoperation: the tip pose the master commands, {b1} (m; quaternion w x y z)."""
 
     topic = "/teleop/target"
-    doc = "teleoperation: the tip pose the master commands, {b1} (m; quaternion w x y z)"
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -642,7 +640,6 @@ class TeleopTip(_Pose):
     """Teleoperation: the tip pose from the measured actuator positions, {b1}."""
 
     topic = "/teleop/tip"
-    doc = "teleoperation: the tip pose from the measured actuator positions, {b1}"
 
 
 #: TeleopStatus fields before its counters
@@ -678,7 +675,6 @@ class TeleopStatus(TopicRecord):
 
     topic = "/teleop/status"
     schema_name = "continuum_wrench_msgs/msg/TeleopStatus"
-    doc = "teleoperation: supervisor state, newest command, link drop and refusal counters"
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
@@ -730,8 +726,9 @@ TeleopStatus.msgdef = TELEOP_STATUS_MSGDEF
 
 @dataclass(frozen=True, slots=True, eq=False)
 class RobotShape(TopicRecord):
-    """Display only (too large at the control rate to record): the robot's shape.
+    """Display only: backbone centre lines and disk poses in the base frame, m.
 
+    Too large at the control rate to record, so recorders skip it.
     ``points``: (N, 3) centre line in m, or a list of such polylines (one per backbone);
     ``disk_frames``: optional (K, 4, 4) homogeneous disk poses in the base frame, the last
     one being the end disk; the service also sends the disk positions and rotations and
@@ -746,9 +743,8 @@ class RobotShape(TopicRecord):
     torque_nm: Vector | None = None
 
     topic = "/robot/shape"
-    doc = "display only: backbone centre lines and disk poses in the base frame, m"
     recorded = False
-    view = "shape"
+    view = View("shape")
 
 
 def table(*classes: type[TopicRecord]) -> dict[str, type[TopicRecord]]:
@@ -757,6 +753,7 @@ def table(*classes: type[TopicRecord]) -> dict[str, type[TopicRecord]]:
     for cls in classes:
         if cls.topic in out:
             raise ValueError(f"two record classes for {cls.topic}")
+        cls.doc = " ".join((cls.__doc__ or "").split("\n\n")[0].split())
         cls.record_keys = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
         cls._keyset = frozenset(cls.record_keys)
         cls._required = frozenset(
