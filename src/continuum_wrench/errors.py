@@ -83,6 +83,7 @@ __all__ = [
     "UnknownTopicError",
     "UnreachableError",
     "require",
+    "unreadable",
 ]
 
 
@@ -246,3 +247,13 @@ def require(module: str, extra: str) -> object:
         raise DependencyMissingError(
             f"{module!r} is not installed; install it with: pip install 'continuum-wrench[{extra}]'"
         ) from exc
+
+
+def unreadable(exc: OSError, what: str, path: object) -> str:
+    """What to say when the ``what`` file at ``path`` cannot be opened (``exc``): missing,
+    a directory, or unreadable."""
+    if isinstance(exc, FileNotFoundError):
+        return f"{what} file not found: {path}"
+    if isinstance(exc, IsADirectoryError):
+        return f"{what} path is a directory, not a file: {path}"
+    return f"{what} file {path} cannot be read: {exc}"

@@ -15,7 +15,13 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-from continuum_wrench.errors import BadValueError, ConfigError, MissingKeyError, UnknownKeyError
+from continuum_wrench.errors import (
+    BadValueError,
+    ConfigError,
+    MissingKeyError,
+    UnknownKeyError,
+    unreadable,
+)
 
 __all__ = [
     "boolean",
@@ -44,12 +50,8 @@ def read_toml(path: str | Path, what: str) -> tuple[dict[str, Any], str]:
     p = Path(path)
     try:
         raw = p.read_bytes()
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{what} file not found: {p}") from exc
-    except IsADirectoryError as exc:
-        raise ConfigError(f"{what} path is a directory, not a file: {p}") from exc
     except OSError as exc:
-        raise ConfigError(f"{what} file {p} cannot be read: {exc}") from exc
+        raise ConfigError(unreadable(exc, what, p)) from exc
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -29,7 +29,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 # mcap_ros2 builds its CDR codecs in _dynamic (its public DecoderFactory uses the same)
 from mcap_ros2._dynamic import generate_dynamic
 
-from continuum_wrench.errors import LogFormatError, RecordingError
+from continuum_wrench.errors import LogFormatError, RecordingError, unreadable
 from continuum_wrench.logging.mcap_format import (
     CALIBRATION_ATTACHMENT,
     METADATA_NAME,
@@ -85,12 +85,8 @@ class Recording:
         try:
             self._fh = open(self.path, "rb")
             self._size = os.fstat(self._fh.fileno()).st_size
-        except FileNotFoundError as exc:
-            raise RecordingError(f"recording not found: {self.path}") from exc
-        except IsADirectoryError as exc:
-            raise RecordingError(f"recording path is a directory: {self.path}") from exc
         except OSError as exc:
-            raise RecordingError(f"cannot read recording {self.path}: {exc}") from exc
+            raise RecordingError(unreadable(exc, "recording", self.path)) from exc
         self.profile = ""
         self.library = ""
         self.metadata: dict[str, dict[str, str]] = {}
