@@ -94,20 +94,26 @@ def bench_mcap(seconds: float, tmp: Path) -> dict:
             table[name](m)
         cdr_us[label] = (time.perf_counter() - t) / msgs * 1e6
 
+    # the service publishes each topic's typed record (logging.topics), not a dict
+    typed_cycles = [{t: TOPICS[t].coerce(r) for t, r in c.items()} for c in cycles]
     write_us = {}
-    for label, fast_encode in (("generic", False), ("fast", True)):
+    for label, fast_encode, recs in (
+        ("generic", False, cycles),
+        ("fast", True, cycles),
+        ("typed", True, typed_cycles),
+    ):
         path = tmp / f"bench_{label}.mcap"
         rec = McapRecorder(
             path, RecordingInfo(robot_config_toml="[robot]\n" * 20), fast_encode=fast_encode
         )
         t = time.perf_counter()
-        for i, c in enumerate(cycles):
+        for i, c in enumerate(recs):
             stamp = 10**9 + i * 10**6
             for topic, r in c.items():
                 rec.publish(topic, stamp, r)
         rec.close()
         write_us[label] = (time.perf_counter() - t) / msgs * 1e6
-    size = path.stat().st_size
+    size = (tmp / "bench_fast.mcap").stat().st_size
 
     # queued: cost seen by the caller (put_nowait) with the recorder in its own thread
     path2 = tmp / "bench_q.mcap"
@@ -139,6 +145,8 @@ def bench_mcap(seconds: float, tmp: Path) -> dict:
         "mcap_write_generic_us_per_msg": round(write_us["generic"], 2),
         "mcap_write_us_per_msg": round(write_us["fast"], 2),
         "mcap_write_us_per_cycle": round(write_us["fast"] * len(cycles[0]), 1),
+        "mcap_write_typed_records_us_per_msg": round(write_us["typed"], 2),
+        "mcap_write_typed_records_us_per_cycle": round(write_us["typed"] * len(cycles[0]), 1),
         "mcap_write_generic_us_per_cycle": round(write_us["generic"] * len(cycles[0]), 1),
         "queued_publish_caller_us_per_msg": round(caller_us, 2),
         "queued_drops": q.stats()["dropped"],

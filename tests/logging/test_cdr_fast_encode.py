@@ -98,6 +98,19 @@ def test_fast_encoder_bytes_equal_generic(topic, data):
     assert fast == _generic(s.schema_name, s.msgdef)(msg)
 
 
+@pytest.mark.parametrize("topic", PER_SAMPLE)
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_record_packed_straight_to_cdr_equals_generic(topic, data):
+    """``cdr_pack`` (what the recorder uses: record -> bytes, no message dict) gives the
+    generic encoder's bytes of the record's message, for plain mappings and typed records."""
+    s = TOPICS[topic]
+    record = data.draw(RECORDS[topic])
+    stamp = data.draw(_stamp)
+    want = _generic(s.schema_name, s.msgdef)(check_record(topic, stamp, record))
+    assert s.cdr_pack(stamp, s.coerce(record)) == want
+
+
 @pytest.mark.parametrize("frame_id", ["", "b", "base", "tool0", "wörld_frame_é"])
 def test_fast_encoders_handle_other_frame_ids(frame_id):
     for i, (topic, record) in enumerate(cycle(3, 7_000_000_123).items()):

@@ -20,7 +20,7 @@ the tests check they are byte-for-byte the generic encoder's output.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 _U32 = struct.Struct("<I")
@@ -177,35 +177,54 @@ def _quality_body(rel: int) -> str:
     return f"?{_pad(rel + 1, 8)}x4d"
 
 
+def pack_wrench_stamped(
+    sec: int, nanosec: int, frame_id: str, f: Sequence[float], t: Sequence[float]
+) -> bytes:
+    """WrenchStamped bytes of a stamp, a frame and force / torque (3 floats each)."""
+    frame = _frame(frame_id)
+    return _stamped_struct("wrench", frame, _wrench_body).pack(
+        _CDR_LE, sec, nanosec, frame[0], f[0], f[1], f[2], t[0], t[1], t[2]
+    )
+
+
 def encode_wrench_stamped(msg: dict[str, Any]) -> bytes:
     h = msg["header"]
     st = h["stamp"]
-    frame = _frame(h["frame_id"])
     w = msg["wrench"]
     f, t = w["force"], w["torque"]
-    return _stamped_struct("wrench", frame, _wrench_body).pack(
-        _CDR_LE,
+    return pack_wrench_stamped(
         st["sec"],
         st["nanosec"],
-        frame[0],
-        f["x"],
-        f["y"],
-        f["z"],
-        t["x"],
-        t["y"],
-        t["z"],
+        h["frame_id"],
+        (f["x"], f["y"], f["z"]),
+        (t["x"], t["y"], t["z"]),
+    )
+
+
+def pack_estimate_quality(
+    sec: int,
+    nanosec: int,
+    frame_id: str,
+    valid: bool,
+    condition: float,
+    force_bound_n: float,
+    moment_bound_nm: float,
+    chi: float,
+) -> bytes:
+    """EstimateQuality bytes of a stamp, a frame and the quality's values."""
+    frame = _frame(frame_id)
+    return _stamped_struct("quality", frame, _quality_body).pack(
+        _CDR_LE, sec, nanosec, frame[0], valid, condition, force_bound_n, moment_bound_nm, chi
     )
 
 
 def encode_estimate_quality(msg: dict[str, Any]) -> bytes:
     h = msg["header"]
     st = h["stamp"]
-    frame = _frame(h["frame_id"])
-    return _stamped_struct("quality", frame, _quality_body).pack(
-        _CDR_LE,
+    return pack_estimate_quality(
         st["sec"],
         st["nanosec"],
-        frame[0],
+        h["frame_id"],
         bool(msg["valid"]),
         msg["condition"],
         msg["force_bound_n"],
@@ -215,6 +234,11 @@ def encode_estimate_quality(msg: dict[str, Any]) -> bytes:
 
 
 _TIMING = struct.Struct("<4sqqI")
+
+
+def pack_cycle_timing(arrival_ns: int, published_ns: int, seq: int) -> bytes:
+    """CycleTiming bytes."""
+    return _TIMING.pack(_CDR_LE, arrival_ns, published_ns, seq)
 
 
 def encode_cycle_timing(msg: dict[str, Any]) -> bytes:
@@ -262,37 +286,53 @@ def _joint_state_struct(
     return hit
 
 
-def encode_joint_state(msg: dict[str, Any]) -> bytes:
-    h = msg["header"]
-    st = h["stamp"]
-    pos, vel, eff = msg["position"], msg["velocity"], msg["effort"]
-    key = (h["frame_id"], tuple(msg["name"]), len(pos), len(vel), len(eff))
+def pack_joint_state(
+    sec: int,
+    nanosec: int,
+    frame_id: str,
+    names: Sequence[str],
+    pos: Sequence[float],
+    vel: Sequence[float],
+    eff: Sequence[float],
+) -> bytes:
+    """JointState bytes of a stamp, a frame, the names and their values."""
+    key = (frame_id, tuple(names), len(pos), len(vel), len(eff))
     hit = _JS_CACHE.get(key)
     if hit is None:
         hit = _joint_state_struct(*key)
     return hit[0].pack(
-        _CDR_LE,
+        _CDR_LE, sec, nanosec, hit[1], len(pos), *pos, len(vel), *vel, len(eff), *eff
+    )
+
+
+def encode_joint_state(msg: dict[str, Any]) -> bytes:
+    h = msg["header"]
+    st = h["stamp"]
+    return pack_joint_state(
         st["sec"],
         st["nanosec"],
-        hit[1],
-        len(pos),
-        *pos,
-        len(vel),
-        *vel,
-        len(eff),
-        *eff,
+        h["frame_id"],
+        msg["name"],
+        msg["position"],
+        msg["velocity"],
+        msg["effort"],
     )
 
 
 _LC_CACHE: dict[tuple[str, int, int], struct.Struct] = {}
 
 
-def encode_loadcell_raw(msg: dict[str, Any]) -> bytes:
-    h = msg["header"]
-    st = h["stamp"]
-    frame = _frame(h["frame_id"])
-    counts, status = msg["counts"], msg["status"]
-    key = (h["frame_id"], len(counts), len(status))
+def pack_loadcell_raw(
+    sec: int,
+    nanosec: int,
+    frame_id: str,
+    seq: int,
+    counts: Sequence[int],
+    status: Sequence[int],
+) -> bytes:
+    """LoadCellRaw bytes of a stamp, a frame, the sequence number, counts and status."""
+    frame = _frame(frame_id)
+    key = (frame_id, len(counts), len(status))
     s = _LC_CACHE.get(key)
     if s is None:
         rel = frame[1]
@@ -306,14 +346,12 @@ def encode_loadcell_raw(msg: dict[str, Any]) -> bytes:
         if len(_LC_CACHE) > 256:
             _LC_CACHE.clear()
         s = _LC_CACHE[key] = struct.Struct(fmt)
-    return s.pack(
-        _CDR_LE,
-        st["sec"],
-        st["nanosec"],
-        frame[0],
-        msg["seq"],
-        len(counts),
-        *counts,
-        len(status),
-        *status,
+    return s.pack(_CDR_LE, sec, nanosec, frame[0], seq, len(counts), *counts, len(status), *status)
+
+
+def encode_loadcell_raw(msg: dict[str, Any]) -> bytes:
+    h = msg["header"]
+    st = h["stamp"]
+    return pack_loadcell_raw(
+        st["sec"], st["nanosec"], h["frame_id"], msg["seq"], msg["counts"], msg["status"]
     )

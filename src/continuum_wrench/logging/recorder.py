@@ -132,7 +132,8 @@ class McapRecorder:
         self._on_error = on_error
         self._fast_encode = fast_encode
         self._on_thread_start = on_thread_start
-        self._encoders: dict[str, Callable[[Any], bytes]] = {}
+        self._encoders: dict[str, Callable[[int, Any], bytes]] = {}  # by topic
+        self._generic: dict[str, Callable[[Any], bytes]] = {}  # by schema name
         self._counts: Counter[str] = Counter()
         self._skipped: Counter[str] = Counter()
         self._bad_records = 0
@@ -185,10 +186,12 @@ class McapRecorder:
             return
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, int):
             raise BadRecordError(f"stamp_ns must be an int (ns), got {stamp_ns!r}")
-        msg = cls.message(stamp_ns, record if type(record) is cls else cls.coerce(record))
-        encoder = self._encoders.get(cls.schema_name) or self._encoder(cls)
+        r = record if type(record) is cls else cls.coerce(record)
+        encode = self._encoders.get(topic) or self._encoder(cls)
         try:
-            data = encoder(msg)
+            data = encode(stamp_ns, r)
+        except BadRecordError:  # a value the topic refuses: the record is not counted
+            raise
         except Exception as exc:  # the CDR encoder raises plain errors on bad values
             self._bad_records += 1
             raise BadRecordError(f"record for {topic} does not encode: {exc}") from exc
@@ -289,16 +292,25 @@ class McapRecorder:
         self._unwritten_closed += self._file.stream.unwritten
         self._file.stream.close()
 
-    def _encoder(self, s: TopicSpec) -> Callable[[Any], bytes]:
-        """The CDR encoder of the topic's message dict: its class's hand-written one, or
-        mcap_ros2's generic one (``fast_encode=False``, or a class without one)."""
-        enc = self._encoders.get(s.schema_name)
+    def _encoder(self, s: TopicSpec) -> Callable[[int, Any], bytes]:
+        """``(stamp_ns, record) -> CDR bytes`` for a topic: its class's hand-written
+        ``cdr_pack``, or the class's message dict through mcap_ros2's generic encoder
+        (``fast_encode=False``, or a class without one); the same bytes either way."""
+        enc = self._encoders.get(s.topic)
         if enc is None:
-            if self._fast_encode and s.cdr_encode is not None:
-                enc = s.cdr_encode
+            if self._fast_encode and s.cdr_pack is not None:
+                enc = s.cdr_pack
             else:
-                enc = serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
-            self._encoders[s.schema_name] = enc
+                generic = self._generic.get(s.schema_name)
+                if generic is None:
+                    generic = serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
+                    self._generic[s.schema_name] = generic
+                message = s.message
+
+                def enc(stamp_ns: int, r: Any) -> bytes:
+                    return generic(message(stamp_ns, r))
+
+            self._encoders[s.topic] = enc
         return enc
 
     def _channel(self, f: _File, topic: str) -> int:

@@ -191,14 +191,24 @@ LOG_LEVELS: dict[str, int] = {"debug": 10, "info": 20, "warn": 30, "error": 40, 
 _LEVEL_NAMES = {v: k for k, v in LOG_LEVELS.items()}
 
 
-def _stamp(stamp_ns: int) -> dict[str, int]:
+#: the frame of every stamped message
+FRAME_ID = "base"
+
+
+def _sec_nsec(stamp_ns: int) -> tuple[int, int]:
+    """A ROS 2 Time's (sec, nanosec) of ``stamp_ns`` (BadRecordError past int32 seconds)."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     if not -(2**31) <= sec < 2**31:
         raise BadRecordError(f"stamp_ns {stamp_ns} does not fit a ROS 2 Time (int32 seconds)")
+    return sec, nsec
+
+
+def _stamp(stamp_ns: int) -> dict[str, int]:
+    sec, nsec = _sec_nsec(stamp_ns)
     return {"sec": sec, "nanosec": nsec}
 
 
-def _header(stamp_ns: int, frame_id: str = "base") -> dict[str, Any]:
+def _header(stamp_ns: int, frame_id: str = FRAME_ID) -> dict[str, Any]:
     return {"stamp": _stamp(stamp_ns), "frame_id": frame_id}
 
 
@@ -294,7 +304,8 @@ class TopicRecord(Mapping[str, Any]):
     Subclasses are frozen ``slots`` dataclasses; :func:`table` fills in ``record_keys``
     (the field names, which are the record's keys). ``message`` / ``from_message`` are
     the record <-> ROS 2 message dict codec, ``cdr_encode`` the hand-written encoder of
-    that dict for ``msgdef`` and ``cdr_fields`` the hand-written decoder of its bytes to
+    that dict for ``msgdef``, ``cdr_pack`` the same bytes straight from a record (what the
+    recorder uses) and ``cdr_fields`` the hand-written decoder of its bytes to
     the field values (None: the generic mcap_ros2 codec is used).
     """
 
@@ -312,6 +323,9 @@ class TopicRecord(Mapping[str, Any]):
     record_keys: ClassVar[tuple[str, ...]] = ()
     cdr_encode: ClassVar[Callable[[dict[str, Any]], bytes] | None] = None
     cdr_fields: ClassVar[Callable[[bytes], tuple[Any, ...]] | None] = None
+    #: ``cdr_pack(stamp_ns, record) -> bytes``: validated as ``message``, then packed with
+    #: the bytes ``cdr_encode(message(stamp_ns, record))`` gives (a classmethod), or None
+    cdr_pack: ClassVar[Callable[[int, Any], bytes] | None] = None
     _keyset: ClassVar[frozenset[str]] = frozenset()
     _required: ClassVar[frozenset[str]] = frozenset()
 
@@ -371,11 +385,19 @@ class _Wrench(TopicRecord):
     cdr_fields = staticmethod(cdr.wrench_stamped)
 
     @classmethod
-    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+    def _checked(cls, r: Any) -> tuple[list[float], list[float]]:
         topic = cls.topic
-        f = _floats(r.force_n, topic, "force_n", 3)
-        t = _floats(r.torque_nm, topic, "torque_nm", 3)
+        return _floats(r.force_n, topic, "force_n", 3), _floats(r.torque_nm, topic, "torque_nm", 3)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        f, t = cls._checked(r)
         return {"header": _header(stamp_ns), "wrench": {"force": _xyz(f), "torque": _xyz(t)}}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        f, t = cls._checked(r)
+        return cdr.pack_wrench_stamped(*_sec_nsec(stamp_ns), FRAME_ID, f, t)
 
     @classmethod
     def from_message(cls: type[R], m: Any) -> R:
@@ -423,16 +445,25 @@ class EstimateQuality(TopicRecord):
     cdr_encode = staticmethod(cdr.encode_estimate_quality)
 
     @classmethod
-    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+    def _checked(cls, r: Any) -> tuple[bool, float, float, float, float]:
         topic = cls.topic
-        return {
-            "header": _header(stamp_ns),
-            "valid": bool(r.valid),
-            "condition": _float(r.condition, topic, "condition"),
-            "force_bound_n": _float(r.force_bound_n, topic, "force_bound_n"),
-            "moment_bound_nm": _float(r.moment_bound_nm, topic, "moment_bound_nm"),
-            "chi": _float(r.chi, topic, "chi"),
-        }
+        return (
+            bool(r.valid),
+            _float(r.condition, topic, "condition"),
+            _float(r.force_bound_n, topic, "force_bound_n"),
+            _float(r.moment_bound_nm, topic, "moment_bound_nm"),
+            _float(r.chi, topic, "chi"),
+        )
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        header = _header(stamp_ns)
+        return {"header": header, **dict(zip(cls.record_keys, cls._checked(r), strict=True))}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        sec, nsec = _sec_nsec(stamp_ns)
+        return cdr.pack_estimate_quality(sec, nsec, FRAME_ID, *cls._checked(r))
 
     @classmethod
     def from_message(cls, m: Any) -> EstimateQuality:
@@ -450,20 +481,30 @@ class _JointState(TopicRecord):
 
     @classmethod
     def _joints(
-        cls, stamp_ns: int, names: Any, key: str, position: Any, effort: Any = None
-    ) -> dict[str, Any]:
-        """The message of ``names`` with their ``position`` (the record's ``key``) and,
-        if given, ``effort``; each the length of the names."""
+        cls, names: Any, key: str, position: Any, effort: Any = None
+    ) -> tuple[list[str], list[float], list[float]]:
+        """``names`` with their ``position`` (the record's ``key``) and, if given,
+        ``effort``, checked: each the length of the names."""
         topic = cls.topic
         name = _strings(names, topic, "name")
         n = len(name)
-        return {
-            "header": _header(stamp_ns),
-            "name": name,
-            "position": _floats(position, topic, key, n),
-            "velocity": [],
-            "effort": [] if effort is None else _floats(effort, topic, "effort", n),
-        }
+        pos = _floats(position, topic, key, n)
+        return name, pos, [] if effort is None else _floats(effort, topic, "effort", n)
+
+    @classmethod
+    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+        raise NotImplementedError
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        name, pos, eff = cls._checked(r)
+        header = _header(stamp_ns)
+        return {"header": header, "name": name, "position": pos, "velocity": [], "effort": eff}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        name, pos, eff = cls._checked(r)
+        return cdr.pack_joint_state(*_sec_nsec(stamp_ns), FRAME_ID, name, pos, (), eff)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -480,8 +521,8 @@ class BackboneState(_JointState):
     cdr_fields = staticmethod(cdr.backbone_state)
 
     @classmethod
-    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
-        return cls._joints(stamp_ns, r.name, "position", r.position, r.effort)
+    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+        return cls._joints(r.name, "position", r.position, r.effort)
 
     @classmethod
     def from_message(cls, m: Any) -> BackboneState:
@@ -499,8 +540,8 @@ class RobotConfiguration(_JointState):
     cdr_fields = staticmethod(cdr.configuration)
 
     @classmethod
-    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
-        return cls._joints(stamp_ns, r.name, "psi_rad", r.psi_rad)
+    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+        return cls._joints(r.name, "psi_rad", r.psi_rad)
 
     @classmethod
     def from_message(cls, m: Any) -> RobotConfiguration:
@@ -522,16 +563,21 @@ class LoadCellRaw(TopicRecord):
     cdr_fields = staticmethod(cdr.loadcell_raw)
 
     @classmethod
-    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+    def _checked(cls, r: Any) -> tuple[int, list[int], list[int]]:
         topic = cls.topic
         counts = _ints(r.counts, topic, "counts", 0, 0xFFFF)
         status = _ints(r.status, topic, "status", 0, 0xFF)
-        return {
-            "header": _header(stamp_ns),
-            "seq": _int(r.seq, topic, "seq", *_U32),
-            "counts": counts,
-            "status": status,
-        }
+        return _int(r.seq, topic, "seq", *_U32), counts, status
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        seq, counts, status = cls._checked(r)
+        return {"header": _header(stamp_ns), "seq": seq, "counts": counts, "status": status}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        seq, counts, status = cls._checked(r)
+        return cdr.pack_loadcell_raw(*_sec_nsec(stamp_ns), FRAME_ID, seq, counts, status)
 
     @classmethod
     def from_message(cls, m: Any) -> LoadCellRaw:
@@ -591,13 +637,21 @@ class CycleTiming(TopicRecord):
     cdr_encode = staticmethod(cdr.encode_cycle_timing)
 
     @classmethod
-    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+    def _checked(cls, r: Any) -> tuple[int, int, int]:
         topic = cls.topic
-        return {
-            "arrival_ns": _int(r.arrival_ns, topic, "arrival_ns", *_I64),
-            "published_ns": _int(r.published_ns, topic, "published_ns", *_I64),
-            "seq": _int(r.seq, topic, "seq", *_U32),
-        }
+        return (
+            _int(r.arrival_ns, topic, "arrival_ns", *_I64),
+            _int(r.published_ns, topic, "published_ns", *_I64),
+            _int(r.seq, topic, "seq", *_U32),
+        )
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        return dict(zip(cls.record_keys, cls._checked(r), strict=True))
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        return cdr.pack_cycle_timing(*cls._checked(r))
 
     @classmethod
     def from_message(cls, m: Any) -> CycleTiming:
@@ -747,12 +801,39 @@ class RobotShape(TopicRecord):
     view = View("shape")
 
 
+def _fast_init(cls: type[TopicRecord]) -> None:
+    """Give a frozen slots record class an ``__init__`` that stores its fields through their
+    slot descriptors: the same signature and the same instance as the dataclass's own, at
+    about a quarter of its cost (which goes through ``object.__setattr__`` once per field).
+    The service builds seven records per 1 kHz cycle, so this keeps the loop as cheap as it
+    was with dicts."""
+    params, body, ns = [], [], {}
+    for i, f in enumerate(fields(cls)):  # type: ignore[arg-type]
+        if f.default is not MISSING:
+            ns[f"_d{i}"] = f.default
+            params.append(f"{f.name}=_d{i}")
+        elif f.default_factory is not MISSING:
+            raise TypeError(f"{cls.__name__}.{f.name}: records take no default factories")
+        else:
+            params.append(f.name)
+        ns[f"_s{i}"] = getattr(cls, f.name).__set__  # the slot's member descriptor
+        body.append(f"    _s{i}(self, {f.name})")
+    src = f"def __init__(self, {', '.join(params)}):\n" + "\n".join(body) + "\n"
+    exec(src, ns)  # generated from the field names, as dataclasses does
+    init = ns["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    init.__doc__ = cls.__init__.__doc__
+    cls.__init__ = init  # type: ignore[misc]
+
+
 def table(*classes: type[TopicRecord]) -> dict[str, type[TopicRecord]]:
-    """The topic table of these record classes, by topic name (fills in their keys)."""
+    """The topic table of these record classes, by topic name (fills in their keys and
+    their fast constructor)."""
     out: dict[str, type[TopicRecord]] = {}
     for cls in classes:
         if cls.topic in out:
             raise ValueError(f"two record classes for {cls.topic}")
+        _fast_init(cls)
         cls.doc = " ".join((cls.__doc__ or "").split("\n\n")[0].split())
         cls.record_keys = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
         cls._keyset = frozenset(cls.record_keys)
