@@ -187,18 +187,17 @@ def pack_wrench_stamped(
     )
 
 
-def encode_wrench_stamped(msg: dict[str, Any]) -> bytes:
+def _head(msg: dict[str, Any]) -> tuple[int, int, str]:
+    """(sec, nanosec, frame_id) of a stamped message dict."""
     h = msg["header"]
     st = h["stamp"]
+    return st["sec"], st["nanosec"], h["frame_id"]
+
+
+def encode_wrench_stamped(msg: dict[str, Any]) -> bytes:
     w = msg["wrench"]
     f, t = w["force"], w["torque"]
-    return pack_wrench_stamped(
-        st["sec"],
-        st["nanosec"],
-        h["frame_id"],
-        (f["x"], f["y"], f["z"]),
-        (t["x"], t["y"], t["z"]),
-    )
+    return pack_wrench_stamped(*_head(msg), (f["x"], f["y"], f["z"]), (t["x"], t["y"], t["z"]))
 
 
 def pack_estimate_quality(
@@ -219,12 +218,8 @@ def pack_estimate_quality(
 
 
 def encode_estimate_quality(msg: dict[str, Any]) -> bytes:
-    h = msg["header"]
-    st = h["stamp"]
     return pack_estimate_quality(
-        st["sec"],
-        st["nanosec"],
-        h["frame_id"],
+        *_head(msg),
         bool(msg["valid"]),
         msg["condition"],
         msg["force_bound_n"],
@@ -306,16 +301,8 @@ def pack_joint_state(
 
 
 def encode_joint_state(msg: dict[str, Any]) -> bytes:
-    h = msg["header"]
-    st = h["stamp"]
     return pack_joint_state(
-        st["sec"],
-        st["nanosec"],
-        h["frame_id"],
-        msg["name"],
-        msg["position"],
-        msg["velocity"],
-        msg["effort"],
+        *_head(msg), msg["name"], msg["position"], msg["velocity"], msg["effort"]
     )
 
 
@@ -350,8 +337,4 @@ def pack_loadcell_raw(
 
 
 def encode_loadcell_raw(msg: dict[str, Any]) -> bytes:
-    h = msg["header"]
-    st = h["stamp"]
-    return pack_loadcell_raw(
-        st["sec"], st["nanosec"], h["frame_id"], msg["seq"], msg["counts"], msg["status"]
-    )
+    return pack_loadcell_raw(*_head(msg), msg["seq"], msg["counts"], msg["status"])

@@ -76,7 +76,7 @@ class RawMessage:
     data: bytes
 
 
-class Recording:
+class Recording(contextlib.AbstractContextManager["Recording"]):
     """A recorded MCAP file opened for reading (see ``open_recording``)."""
 
     def __init__(self, path: str | Path, fast_decode: bool = True) -> None:
@@ -215,10 +215,7 @@ class Recording:
     def close(self) -> None:
         self._fh.close()
 
-    def __enter__(self) -> Recording:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, *exc: object) -> None:  # ``with`` closes it (__enter__: the base's)
         self.close()
 
     # -- internals --------------------------------------------------------------------------

@@ -212,35 +212,35 @@ def _header(stamp_ns: int, frame_id: str = FRAME_ID) -> dict[str, Any]:
     return {"stamp": _stamp(stamp_ns), "frame_id": frame_id}
 
 
-def _array_list(value: Any, kinds: str) -> list[Any] | None:
-    """A 1-D numpy array of one of these dtype kinds as a list (its ``tolist``: the same
-    Python numbers as converting each element, at a fraction of the cost), else None."""
+def _as_list(value: Any, kinds: str, convert: Callable[[Any], Any], what: str) -> list[Any]:
+    """``value`` as a list of Python numbers: a 1-D numpy array of one of these dtype kinds
+    through its ``tolist`` (the same numbers as converting each element, at a fraction of
+    the cost), anything else element by element (ValueError / TypeError: ``what``)."""
     dtype = getattr(value, "dtype", None)
-    if dtype is None or dtype.kind not in kinds or getattr(value, "ndim", None) != 1:
-        return None
-    out: list[Any] = value.tolist()
-    return out
+    if dtype is not None and dtype.kind in kinds and getattr(value, "ndim", None) == 1:
+        out: list[Any] = value.tolist()
+        return out
+    try:
+        return [convert(v) for v in value]
+    except (TypeError, ValueError):
+        raise ValueError(what) from None
 
 
 def _floats(value: Any, topic: str, key: str, length: int | None = None) -> list[float]:
-    out = _array_list(value, "f")
-    if out is None:
-        try:
-            out = [float(v) for v in value]
-        except (TypeError, ValueError):
-            raise BadRecordError(f"{topic}.{key} must be a sequence of numbers") from None
+    try:
+        out = _as_list(value, "f", float, "numbers")
+    except ValueError as exc:
+        raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
     if length is not None and len(out) != length:
         raise BadRecordError(f"{topic}.{key} must have {length} values, got {len(out)}")
     return out
 
 
 def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
-    out = _array_list(value, "iu")
-    if out is None:
-        try:
-            out = [int(v) for v in value]
-        except (TypeError, ValueError):
-            raise BadRecordError(f"{topic}.{key} must be a sequence of integers") from None
+    try:
+        out = _as_list(value, "iu", int, "integers")
+    except ValueError as exc:
+        raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
     for v in out:
         if not lo <= v <= hi:
             raise BadRecordError(f"{topic}.{key} value {v} outside [{lo}, {hi}]")
