@@ -1,6 +1,9 @@
-"""Sinks and sources of records: MCAP recorder and reader, recovery, Rerun live view.
+"""Sinks and sources of records: the topic records, MCAP recorder and reader, recovery,
+Rerun live view.
 
-Use ``from continuum_wrench.logging import X``. The Rerun sink is imported lazily
+Use ``from continuum_wrench.logging import X``. The topic table's public names
+(:mod:`continuum_wrench.logging.topics`: the record classes, ``TOPICS``, ``spec``, the
+message definitions) are this package's too. The Rerun sink is imported lazily
 (``RerunSink``) so that recording works without the ``view`` extra. See docs/logging.md.
 """
 
@@ -8,31 +11,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from continuum_wrench.logging.mcap_io import (
-    McapRecorder,
-    RawMessage,
-    Recording,
-    RecordingInfo,
-    open_recording,
-    recording_files,
-)
+from continuum_wrench.logging import topics as _topics
+from continuum_wrench.logging.mcap_format import RecordingInfo
+from continuum_wrench.logging.reader import RawMessage, Recording, open_recording, recording_files
+from continuum_wrench.logging.recorder import McapRecorder
 from continuum_wrench.logging.recover import RecoverReport, recover
 from continuum_wrench.logging.sinks import FanOut, IdleTimeSink, QueuedSink, Sink
-from continuum_wrench.logging.topics import (
-    DISPLAY_TOPICS,
-    LOG_LEVELS,
-    REPLAY_TOPICS,
-    TOPICS,
-    TopicSpec,
-    check_record,
-    spec,
-)
+from continuum_wrench.logging.topics import *  # noqa: F403 (its __all__, listed once)
 
 __all__ = [
-    "DISPLAY_TOPICS",
-    "LOG_LEVELS",
-    "REPLAY_TOPICS",
-    "TOPICS",
     "FanOut",
     "IdleTimeSink",
     "McapRecorder",
@@ -41,14 +28,12 @@ __all__ = [
     "Recording",
     "RecordingInfo",
     "RecoverReport",
-    "RerunSink",
+    "RerunSink",  # noqa: F405 (lazy: __getattr__)
     "Sink",
-    "TopicSpec",
-    "check_record",
     "open_recording",
     "recording_files",
     "recover",
-    "spec",
+    *_topics.__all__,
 ]
 
 

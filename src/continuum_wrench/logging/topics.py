@@ -1,22 +1,33 @@
-"""The one table of recorded topics: topic -> ROS 2 schema name, message definition, codec.
+"""The one table of topics: a typed, frozen record class per topic, carrying its spec.
 
-Every topic the service publishes is listed here once. Each entry says which ROS 2 message
-type carries it in an MCAP file (standard types where they exist, self-describing
-``continuum_wrench_msgs`` definitions otherwise), how a record (a plain mapping with units in
-its key names) becomes a message, and how a decoded message becomes the same record again.
+Every topic the service publishes is one class here (``WrenchEstimate``, ``LoadCellRaw``,
+...). The class is the topic's only definition: as class data it carries the topic name
+(``WrenchEstimate.topic``), the ROS 2 message type that carries it in an MCAP file
+(standard types where they exist, self-describing ``continuum_wrench_msgs`` definitions
+otherwise) with its message definition, how a record becomes that message (``message``,
+validating) and how a decoded message becomes the record again (``from_message``), the
+hand-written CDR codec for it (``cdr_encode``, ``cdr_fields``) and what the live view does
+with it (``view``). Everybody else (the service, the recorder, the reader, replay, the view,
+the experiment session) looks topics up in :data:`RECORD_TYPES` / :data:`TOPICS`, built by
+:func:`table` from those classes.
 
-Records are what sinks receive (``publish(topic, stamp_ns, record)``); the header stamp of a
-message is always the ``stamp_ns`` it was published with, so records carry no time of their
-own.
+A record is an instance: fields with units in their names, read as attributes
+(``r.force_n``) or, as a read-only mapping, by key (``r["force_n"]``). Sinks receive
+``publish(topic, stamp_ns, record)``; a plain mapping with the same keys is accepted
+wherever a record is (``coerce``). The header stamp of a message is always the
+``stamp_ns`` it was published with, so records carry no time of their own.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import MISSING, dataclass, fields
+from typing import Any, ClassVar, TypeAlias, TypeVar
+
+import numpy as np
 
 from continuum_wrench.errors import BadRecordError, UnknownTopicError
+from continuum_wrench.logging import _cdr_fast as cdr
 
 __all__ = [
     "CYCLE_TIMING_MSGDEF",
@@ -27,15 +38,35 @@ __all__ = [
     "LOG_LEVELS",
     "LOG_MSGDEF",
     "POSE_STAMPED_MSGDEF",
+    "RECORD_TYPES",
     "REPLAY_TOPICS",
     "TELEOP_COUNTERS",
     "TELEOP_STATUS_MSGDEF",
     "TOPICS",
     "WRENCH_STAMPED_MSGDEF",
+    "BackboneState",
+    "CycleTiming",
+    "EstimateQuality",
+    "Event",
+    "LoadCellRaw",
+    "RobotConfiguration",
+    "RobotShape",
+    "SimTruthWrench",
+    "TeleopFeedback",
+    "TeleopStatus",
+    "TeleopTarget",
+    "TeleopTip",
+    "TopicRecord",
     "TopicSpec",
+    "View",
+    "WrenchEstimate",
     "check_record",
     "spec",
+    "table",
 ]
+
+#: a vector field: a sequence of numbers or a 1-D numpy array
+Vector: TypeAlias = "Sequence[float] | np.ndarray"
 
 _SEP = "=" * 80
 
@@ -155,96 +186,61 @@ float64 z
 float64 w""",
 )
 
-#: drop categories of the master link, in /teleop/status (teleop.link.DROP_CATEGORIES)
-TELEOP_COUNTERS = (
-    "accepted",
-    "malformed",
-    "forged",
-    "ended_session",
-    "foreign_session",
-    "replayed",
-    "stale",
-    "invalid",
-    "feedback_sent",
-    "refused_position",
-    "refused_force",
-    "refused_limits",
-)
-
-TELEOP_STATUS_MSGDEF = _msgdef(
-    """# Teleoperation supervisor state and master-link counters (continuum_wrench.teleop).
-# state: 0 DISABLED, 1 ARMED, 2 ENGAGED, 3 HOLD, 4 FAULT; coupled: master motion moves the tip
-# command_age_ns: loop time minus the newest accepted command's arrival (-1: none)
-# counters (cumulative): accepted datagrams, drops per category, feedback sent, refusals
-std_msgs/Header header
-uint8 state
-bool coupled
-bool deadman
-uint64 session
-uint64 command_seq
-int64 command_age_ns
-"""
-    + "\n".join(f"uint64 {name}" for name in TELEOP_COUNTERS),
-    _HEADER,
-    _TIME,
-)
-
 #: Event level names and their rcl_interfaces/msg/Log numbers.
 LOG_LEVELS: dict[str, int] = {"debug": 10, "info": 20, "warn": 30, "error": 40, "fatal": 50}
 _LEVEL_NAMES = {v: k for k, v in LOG_LEVELS.items()}
 
 
-def _stamp(stamp_ns: int) -> dict[str, int]:
+#: the frame of every stamped message
+FRAME_ID = "base"
+
+
+def _sec_nsec(stamp_ns: int) -> tuple[int, int]:
+    """A ROS 2 Time's (sec, nanosec) of ``stamp_ns`` (BadRecordError past int32 seconds)."""
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     if not -(2**31) <= sec < 2**31:
         raise BadRecordError(f"stamp_ns {stamp_ns} does not fit a ROS 2 Time (int32 seconds)")
+    return sec, nsec
+
+
+def _stamp(stamp_ns: int) -> dict[str, int]:
+    sec, nsec = _sec_nsec(stamp_ns)
     return {"sec": sec, "nanosec": nsec}
 
 
-def _header(stamp_ns: int, frame_id: str = "base") -> dict[str, Any]:
+def _header(stamp_ns: int, frame_id: str = FRAME_ID) -> dict[str, Any]:
     return {"stamp": _stamp(stamp_ns), "frame_id": frame_id}
 
 
-def _key(record: Mapping[str, Any], key: str, topic: str) -> Any:
-    try:
-        return record[key]
-    except KeyError:
-        raise BadRecordError(f"record for {topic} lacks key {key!r}") from None
-    except TypeError:
-        raise BadRecordError(
-            f"record for {topic} must be a mapping, got {type(record).__name__}"
-        ) from None
-
-
-def _array_list(value: Any, kinds: str) -> list[Any] | None:
-    """A 1-D numpy array of one of these dtype kinds as a list (its ``tolist``: the same
-    Python numbers as converting each element, at a fraction of the cost), else None."""
+def _as_list(value: Any, kinds: str, convert: Callable[[Any], Any], what: str) -> list[Any]:
+    """``value`` as a list of Python numbers: a 1-D numpy array of one of these dtype kinds
+    through its ``tolist`` (the same numbers as converting each element, at a fraction of
+    the cost), anything else element by element (ValueError / TypeError: ``what``)."""
     dtype = getattr(value, "dtype", None)
-    if dtype is None or dtype.kind not in kinds or getattr(value, "ndim", None) != 1:
-        return None
-    out: list[Any] = value.tolist()
-    return out
+    if dtype is not None and dtype.kind in kinds and getattr(value, "ndim", None) == 1:
+        out: list[Any] = value.tolist()
+        return out
+    try:
+        return [convert(v) for v in value]
+    except (TypeError, ValueError):
+        raise ValueError(what) from None
 
 
 def _floats(value: Any, topic: str, key: str, length: int | None = None) -> list[float]:
-    out = _array_list(value, "f")
-    if out is None:
-        try:
-            out = [float(v) for v in value]
-        except (TypeError, ValueError):
-            raise BadRecordError(f"{topic}.{key} must be a sequence of numbers") from None
+    try:
+        out = _as_list(value, "f", float, "numbers")
+    except ValueError as exc:
+        raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
     if length is not None and len(out) != length:
         raise BadRecordError(f"{topic}.{key} must have {length} values, got {len(out)}")
     return out
 
 
 def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
-    out = _array_list(value, "iu")
-    if out is None:
-        try:
-            out = [int(v) for v in value]
-        except (TypeError, ValueError):
-            raise BadRecordError(f"{topic}.{key} must be a sequence of integers") from None
+    try:
+        out = _as_list(value, "iu", int, "integers")
+    except ValueError as exc:
+        raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
     for v in out:
         if not lo <= v <= hi:
             raise BadRecordError(f"{topic}.{key} value {v} outside [{lo}, {hi}]")
@@ -270,335 +266,618 @@ def _float(value: Any, topic: str, key: str) -> float:
         raise BadRecordError(f"{topic}.{key} must be a number, got {value!r}") from None
 
 
+def _xyz(v: Sequence[float]) -> dict[str, float]:
+    """A geometry_msgs Vector3 / Point dict (the first three values)."""
+    return {"x": v[0], "y": v[1], "z": v[2]}
+
+
+def _vector(m: Any) -> list[float]:
+    """The x, y, z of a decoded Vector3 / Point (or a quaternion's vector part)."""
+    return [m.x, m.y, m.z]
+
+
 def _strings(value: Any, topic: str, key: str) -> list[str]:
     if isinstance(value, str) or not all(isinstance(v, str) for v in value):
         raise BadRecordError(f"{topic}.{key} must be a list of strings")
     return list(value)
 
 
-# --- encoders: (topic, stamp_ns, record) -> message dict ----------------------------------
+_I64 = (-(2**63), 2**63 - 1)
+_U64 = (0, 2**64 - 1)
+_U32 = (0, 0xFFFFFFFF)
+
+R = TypeVar("R", bound="TopicRecord")
 
 
-def _enc_wrench(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    f = _floats(_key(r, "force_n", topic), topic, "force_n", 3)
-    t = _floats(_key(r, "torque_nm", topic), topic, "torque_nm", 3)
-    return {
-        "header": _header(stamp_ns),
-        "wrench": {
-            "force": {"x": f[0], "y": f[1], "z": f[2]},
-            "torque": {"x": t[0], "y": t[1], "z": t[2]},
-        },
-    }
+@dataclass(frozen=True, slots=True)
+class View:
+    """How the live view shows a topic: its handler (``RerunSink._on_<handler>``), and
+    whether as time series, decimated to the view's rate as the records arrive."""
+
+    handler: str
+    series: bool = False
 
 
-def _enc_quality(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    return {
-        "header": _header(stamp_ns),
-        "valid": bool(_key(r, "valid", topic)),
-        "condition": _float(_key(r, "condition", topic), topic, "condition"),
-        "force_bound_n": _float(_key(r, "force_bound_n", topic), topic, "force_bound_n"),
-        "moment_bound_nm": _float(_key(r, "moment_bound_nm", topic), topic, "moment_bound_nm"),
-        "chi": _float(_key(r, "chi", topic), topic, "chi"),
-    }
+class TopicRecord(Mapping[str, Any]):
+    """Base of the topic records: the topic's spec as class data, the fields as slots.
+
+    Subclasses are frozen ``slots`` dataclasses; :func:`table` fills in ``record_keys``
+    (the field names, which are the record's keys). ``message`` / ``from_message`` are
+    the record <-> ROS 2 message dict codec, ``cdr_encode`` the hand-written encoder of
+    that dict for ``msgdef``, ``cdr_pack`` the same bytes straight from a record (what the
+    recorder uses) and ``cdr_fields`` the hand-written decoder of its bytes to
+    the field values (None: the generic mcap_ros2 codec is used).
+    """
+
+    __slots__ = ()
+
+    topic: ClassVar[str]
+    schema_name: ClassVar[str] = ""
+    msgdef: ClassVar[str] = ""
+    #: what the topic carries (the first paragraph of the class docstring)
+    doc: ClassVar[str] = ""
+    #: False for display-only topics (live views use them, recorders skip them)
+    recorded: ClassVar[bool] = True
+    #: what the live view does with it (None: not shown)
+    view: ClassVar[View | None] = None
+    record_keys: ClassVar[tuple[str, ...]] = ()
+    cdr_encode: ClassVar[Callable[[dict[str, Any]], bytes] | None] = None
+    cdr_fields: ClassVar[Callable[[bytes], tuple[Any, ...]] | None] = None
+    #: ``cdr_pack(stamp_ns, record) -> bytes``: validated as ``message``, then packed with
+    #: the bytes ``cdr_encode(message(stamp_ns, record))`` gives (a classmethod), or None
+    cdr_pack: ClassVar[Callable[[int, Any], bytes] | None] = None
+    _keyset: ClassVar[frozenset[str]] = frozenset()
+    _required: ClassVar[frozenset[str]] = frozenset()
+
+    # -- read-only mapping view (``record["force_n"]``) ----------------------------------
+    def __getitem__(self, key: str) -> Any:
+        if key in self._keyset:
+            return getattr(self, key)
+        raise KeyError(key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.record_keys)
+
+    def __len__(self) -> int:
+        return len(self.record_keys)
+
+    # -- codec ----------------------------------------------------------------------------
+    @classmethod
+    def coerce(cls: type[R], record: Any) -> R:
+        """``record`` as this class: itself, or built from a mapping with the same keys
+        (BadRecordError names a missing key or a record that is no mapping)."""
+        if isinstance(record, cls):
+            return record
+        topic = cls.topic
+        if not isinstance(record, Mapping):
+            raise BadRecordError(
+                f"record for {topic} must be a mapping, got {type(record).__name__}"
+            )
+        values = {}
+        for k in cls.record_keys:
+            if k in record:
+                values[k] = record[k]
+            elif k in cls._required:
+                raise BadRecordError(f"record for {topic} lacks key {k!r}")
+        return cls(**values)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        """The ROS 2 message dict of record ``r`` (validated: BadRecordError)."""
+        raise NotImplementedError(f"{cls.__name__} is not recorded")
+
+    @classmethod
+    def from_message(cls: type[R], m: Any) -> R:
+        """The record of a message decoded by the generic (mcap_ros2) decoder."""
+        raise NotImplementedError(f"{cls.__name__} is not recorded")
 
 
-def _enc_backbone(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    names = _strings(_key(r, "name", topic), topic, "name")
-    pos = _floats(_key(r, "position", topic), topic, "position", len(names))
-    eff = _floats(_key(r, "effort", topic), topic, "effort", len(names))
-    return {
-        "header": _header(stamp_ns),
-        "name": names,
-        "position": pos,
-        "velocity": [],
-        "effort": eff,
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class _Wrench(TopicRecord):
+    """A wrench, N and N m (geometry_msgs/msg/WrenchStamped, frame_id 'base')."""
+
+    force_n: Vector
+    torque_nm: Vector
+
+    schema_name = "geometry_msgs/msg/WrenchStamped"
+    msgdef = WRENCH_STAMPED_MSGDEF
+    cdr_encode = staticmethod(cdr.encode_wrench_stamped)
+    cdr_fields = staticmethod(cdr.wrench_stamped)
+
+    @classmethod
+    def _checked(cls, r: Any) -> tuple[list[float], list[float]]:
+        topic = cls.topic
+        return _floats(r.force_n, topic, "force_n", 3), _floats(r.torque_nm, topic, "torque_nm", 3)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        f, t = cls._checked(r)
+        return {"header": _header(stamp_ns), "wrench": {"force": _xyz(f), "torque": _xyz(t)}}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        f, t = cls._checked(r)
+        return cdr.pack_wrench_stamped(*_sec_nsec(stamp_ns), FRAME_ID, f, t)
+
+    @classmethod
+    def from_message(cls: type[R], m: Any) -> R:
+        w = m.wrench
+        return cls(_vector(w.force), _vector(w.torque))  # type: ignore[call-arg]
 
 
-def _enc_configuration(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    names = _strings(_key(r, "name", topic), topic, "name")
-    psi = _floats(_key(r, "psi_rad", topic), topic, "psi_rad", len(names))
-    return {
-        "header": _header(stamp_ns),
-        "name": names,
-        "position": psi,
-        "velocity": [],
-        "effort": [],
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class WrenchEstimate(_Wrench):
+    """The estimated tip wrench in the base frame (frame_id 'base'), N and N m."""
+
+    topic = "/wrench/estimate"
+    view = View("wrench", series=True)
 
 
-def _enc_loadcell(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    counts = _ints(_key(r, "counts", topic), topic, "counts", 0, 0xFFFF)
-    status = _ints(_key(r, "status", topic), topic, "status", 0, 0xFF)
-    return {
-        "header": _header(stamp_ns),
-        "seq": _int(_key(r, "seq", topic), topic, "seq", 0, 0xFFFFFFFF),
-        "counts": counts,
-        "status": status,
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class SimTruthWrench(_Wrench):
+    """Simulation only: the plant's true tip wrench, N and N m."""
+
+    topic = "/sim/truth/wrench"
+    view = View("truth", series=True)
 
 
-def _enc_event(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    level = _key(r, "level", topic)
-    if level not in LOG_LEVELS:
-        raise BadRecordError(f"{topic}.level must be one of {sorted(LOG_LEVELS)}, got {level!r}")
-    code = _key(r, "code", topic)
-    text = _key(r, "text", topic)
-    if not isinstance(code, str) or not isinstance(text, str):
-        raise BadRecordError(f"{topic}.code and {topic}.text must be strings")
-    return {
-        "stamp": _stamp(stamp_ns),
-        "level": LOG_LEVELS[level],
-        "name": code,
-        "msg": text,
-        "file": "",
-        "function": "",
-        "line": 0,
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class TeleopFeedback(_Wrench):
+    """Teleoperation: the force feedback sent to the master (master frame), N and N m."""
+
+    topic = "/teleop/feedback"
 
 
-def _enc_timing(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    i64 = (-(2**63), 2**63 - 1)
-    return {
-        "arrival_ns": _int(_key(r, "arrival_ns", topic), topic, "arrival_ns", *i64),
-        "published_ns": _int(_key(r, "published_ns", topic), topic, "published_ns", *i64),
-        "seq": _int(_key(r, "seq", topic), topic, "seq", 0, 0xFFFFFFFF),
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class EstimateQuality(TopicRecord):
+    """Validity, condition, eq. (22) error bounds and eq. (23) chi of each estimate."""
+
+    valid: bool
+    condition: float
+    force_bound_n: float
+    moment_bound_nm: float
+    chi: float
+
+    topic = "/wrench/estimate/quality"
+    schema_name = "continuum_wrench_msgs/msg/EstimateQuality"
+    msgdef = ESTIMATE_QUALITY_MSGDEF
+    view = View("quality", series=True)
+    cdr_encode = staticmethod(cdr.encode_estimate_quality)
+
+    @classmethod
+    def _checked(cls, r: Any) -> tuple[bool, float, float, float, float]:
+        topic = cls.topic
+        return (
+            bool(r.valid),
+            _float(r.condition, topic, "condition"),
+            _float(r.force_bound_n, topic, "force_bound_n"),
+            _float(r.moment_bound_nm, topic, "moment_bound_nm"),
+            _float(r.chi, topic, "chi"),
+        )
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        header = _header(stamp_ns)
+        return {"header": header, **dict(zip(cls.record_keys, cls._checked(r), strict=True))}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        sec, nsec = _sec_nsec(stamp_ns)
+        return cdr.pack_estimate_quality(sec, nsec, FRAME_ID, *cls._checked(r))
+
+    @classmethod
+    def from_message(cls, m: Any) -> EstimateQuality:
+        return cls(bool(m.valid), m.condition, m.force_bound_n, m.moment_bound_nm, m.chi)
 
 
-def _enc_pose(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    p = _floats(_key(r, "position_m", topic), topic, "position_m", 3)
-    q = _floats(_key(r, "orientation_wxyz", topic), topic, "orientation_wxyz", 4)
-    return {
-        "header": _header(stamp_ns),
-        "pose": {
-            "position": {"x": p[0], "y": p[1], "z": p[2]},
-            "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]},
-        },
-    }
+class _JointState(TopicRecord):
+    """Named joint values in a sensor_msgs/msg/JointState (velocity empty)."""
+
+    __slots__ = ()
+
+    schema_name = "sensor_msgs/msg/JointState"
+    msgdef = JOINT_STATE_MSGDEF
+    cdr_encode = staticmethod(cdr.encode_joint_state)
+
+    @classmethod
+    def _joints(
+        cls, names: Any, key: str, position: Any, effort: Any = None
+    ) -> tuple[list[str], list[float], list[float]]:
+        """``names`` with their ``position`` (the record's ``key``) and, if given,
+        ``effort``, checked: each the length of the names."""
+        topic = cls.topic
+        name = _strings(names, topic, "name")
+        n = len(name)
+        pos = _floats(position, topic, key, n)
+        return name, pos, [] if effort is None else _floats(effort, topic, "effort", n)
+
+    @classmethod
+    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+        raise NotImplementedError
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        name, pos, eff = cls._checked(r)
+        header = _header(stamp_ns)
+        return {"header": header, "name": name, "position": pos, "velocity": [], "effort": eff}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        name, pos, eff = cls._checked(r)
+        return cdr.pack_joint_state(*_sec_nsec(stamp_ns), FRAME_ID, name, pos, (), eff)
 
 
-def _enc_teleop_status(topic: str, stamp_ns: int, r: Mapping[str, Any]) -> dict[str, Any]:
-    u64 = (0, 2**64 - 1)
-    i64 = (-(2**63), 2**63 - 1)
-    msg: dict[str, Any] = {
-        "header": _header(stamp_ns),
-        "state": _int(_key(r, "state", topic), topic, "state", 0, 255),
-        "coupled": bool(_key(r, "coupled", topic)),
-        "deadman": bool(_key(r, "deadman", topic)),
-        "session": _int(_key(r, "session", topic), topic, "session", *u64),
-        "command_seq": _int(_key(r, "command_seq", topic), topic, "command_seq", *u64),
-        "command_age_ns": _int(_key(r, "command_age_ns", topic), topic, "command_age_ns", *i64),
-    }
-    for name in TELEOP_COUNTERS:
-        msg[name] = _int(_key(r, name, topic), topic, name, *u64)
-    return msg
+@dataclass(frozen=True, slots=True, eq=False)
+class BackboneState(_JointState):
+    """Per backbone (name s1b1, ...): actuator displacement position in m, backbone force
+    effort in N."""
+
+    name: Sequence[str]
+    position: Vector
+    effort: Vector
+
+    topic = "/backbone/state"
+    view = View("backbone", series=True)
+    cdr_fields = staticmethod(cdr.backbone_state)
+
+    @classmethod
+    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+        return cls._joints(r.name, "position", r.position, r.effort)
+
+    @classmethod
+    def from_message(cls, m: Any) -> BackboneState:
+        return cls(list(m.name), list(m.position), list(m.effort))
 
 
-# --- decoders: decoded ROS 2 message -> record ----------------------------------------------
+@dataclass(frozen=True, slots=True, eq=False)
+class RobotConfiguration(_JointState):
+    """The configuration psi (names theta1L, delta1, ...), position in rad."""
+
+    name: Sequence[str]
+    psi_rad: Vector
+
+    topic = "/robot/configuration"
+    cdr_fields = staticmethod(cdr.configuration)
+
+    @classmethod
+    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+        return cls._joints(r.name, "psi_rad", r.psi_rad)
+
+    @classmethod
+    def from_message(cls, m: Any) -> RobotConfiguration:
+        return cls(list(m.name), list(m.position))
 
 
-def _dec_wrench(m: Any) -> dict[str, Any]:
-    f, t = m.wrench.force, m.wrench.torque
-    return {"force_n": [f.x, f.y, f.z], "torque_nm": [t.x, t.y, t.z]}
+@dataclass(frozen=True, slots=True, eq=False)
+class LoadCellRaw(TopicRecord):
+    """A raw load-cell board sample: sequence number, ADC counts, status flags."""
+
+    seq: int
+    counts: Sequence[int] | np.ndarray
+    status: Sequence[int] | np.ndarray
+
+    topic = "/loadcell/raw"
+    schema_name = "continuum_wrench_msgs/msg/LoadCellRaw"
+    msgdef = LOADCELL_RAW_MSGDEF
+    cdr_encode = staticmethod(cdr.encode_loadcell_raw)
+    cdr_fields = staticmethod(cdr.loadcell_raw)
+
+    @classmethod
+    def _checked(cls, r: Any) -> tuple[int, list[int], list[int]]:
+        topic = cls.topic
+        counts = _ints(r.counts, topic, "counts", 0, 0xFFFF)
+        status = _ints(r.status, topic, "status", 0, 0xFF)
+        return _int(r.seq, topic, "seq", *_U32), counts, status
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        seq, counts, status = cls._checked(r)
+        return {"header": _header(stamp_ns), "seq": seq, "counts": counts, "status": status}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        seq, counts, status = cls._checked(r)
+        return cdr.pack_loadcell_raw(*_sec_nsec(stamp_ns), FRAME_ID, seq, counts, status)
+
+    @classmethod
+    def from_message(cls, m: Any) -> LoadCellRaw:
+        return cls(m.seq, list(m.counts), list(m.status))
 
 
-def _dec_quality(m: Any) -> dict[str, Any]:
-    return {
-        "valid": bool(m.valid),
-        "condition": m.condition,
-        "force_bound_n": m.force_bound_n,
-        "moment_bound_nm": m.moment_bound_nm,
-        "chi": m.chi,
-    }
+@dataclass(frozen=True, slots=True, eq=False)
+class Event(TopicRecord):
+    """Service events: level (debug/info/warn/error/fatal), code in Log.name, text in
+    Log.msg."""
+
+    level: str
+    code: str
+    text: str
+
+    topic = "/events"
+    schema_name = "rcl_interfaces/msg/Log"
+    msgdef = LOG_MSGDEF
+    view = View("event")
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        level, code, text = r.level, r.code, r.text
+        if level not in LOG_LEVELS:
+            raise BadRecordError(
+                f"{topic}.level must be one of {sorted(LOG_LEVELS)}, got {level!r}"
+            )
+        if not isinstance(code, str) or not isinstance(text, str):
+            raise BadRecordError(f"{topic}.code and {topic}.text must be strings")
+        return {
+            "stamp": _stamp(stamp_ns),
+            "level": LOG_LEVELS[level],
+            "name": code,
+            "msg": text,
+            "file": "",
+            "function": "",
+            "line": 0,
+        }
+
+    @classmethod
+    def from_message(cls, m: Any) -> Event:
+        return cls(_LEVEL_NAMES.get(m.level, str(m.level)), m.name, m.msg)
 
 
-def _dec_backbone(m: Any) -> dict[str, Any]:
-    return {"name": list(m.name), "position": list(m.position), "effort": list(m.effort)}
+@dataclass(frozen=True, slots=True, eq=False)
+class CycleTiming(TopicRecord):
+    """Per-cycle latency: sample arrival and estimate publication, monotonic ns."""
+
+    arrival_ns: int
+    published_ns: int
+    seq: int
+
+    topic = "/timing"
+    schema_name = "continuum_wrench_msgs/msg/CycleTiming"
+    msgdef = CYCLE_TIMING_MSGDEF
+    cdr_encode = staticmethod(cdr.encode_cycle_timing)
+
+    @classmethod
+    def _checked(cls, r: Any) -> tuple[int, int, int]:
+        topic = cls.topic
+        return (
+            _int(r.arrival_ns, topic, "arrival_ns", *_I64),
+            _int(r.published_ns, topic, "published_ns", *_I64),
+            _int(r.seq, topic, "seq", *_U32),
+        )
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        return dict(zip(cls.record_keys, cls._checked(r), strict=True))
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        return cdr.pack_cycle_timing(*cls._checked(r))
+
+    @classmethod
+    def from_message(cls, m: Any) -> CycleTiming:
+        return cls(m.arrival_ns, m.published_ns, m.seq)
 
 
-def _dec_configuration(m: Any) -> dict[str, Any]:
-    return {"name": list(m.name), "psi_rad": list(m.position)}
+@dataclass(frozen=True, slots=True, eq=False)
+class _Pose(TopicRecord):
+    """A pose: position (m) and orientation quaternion w x y z."""
+
+    position_m: Vector
+    orientation_wxyz: Vector
+
+    msgdef = POSE_STAMPED_MSGDEF
+    schema_name = "geometry_msgs/msg/PoseStamped"
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        p = _floats(r.position_m, topic, "position_m", 3)
+        q = _floats(r.orientation_wxyz, topic, "orientation_wxyz", 4)
+        pose = {"position": _xyz(p), "orientation": {**_xyz(q[1:]), "w": q[0]}}
+        return {"header": _header(stamp_ns), "pose": pose}
+
+    @classmethod
+    def from_message(cls: type[R], m: Any) -> R:
+        q = m.pose.orientation
+        return cls(_vector(m.pose.position), [q.w, *_vector(q)])  # type: ignore[call-arg]
 
 
-def _dec_loadcell(m: Any) -> dict[str, Any]:
-    return {"seq": m.seq, "counts": list(m.counts), "status": list(m.status)}
+@dataclass(frozen=True, slots=True, eq=False)
+class TeleopTarget(_Pose):
+    """Teleoperation: the tip pose the master commands, {b1} (m; quaternion w x y z)."""
+
+    topic = "/teleop/target"
 
 
-def _dec_event(m: Any) -> dict[str, Any]:
-    return {"level": _LEVEL_NAMES.get(m.level, str(m.level)), "code": m.name, "text": m.msg}
+@dataclass(frozen=True, slots=True, eq=False)
+class TeleopTip(_Pose):
+    """Teleoperation: the tip pose from the measured actuator positions, {b1}."""
+
+    topic = "/teleop/tip"
 
 
-def _dec_timing(m: Any) -> dict[str, Any]:
-    return {"arrival_ns": m.arrival_ns, "published_ns": m.published_ns, "seq": m.seq}
+#: TeleopStatus fields before its counters
+_TELEOP_STATE = ("state", "coupled", "deadman", "session", "command_seq", "command_age_ns")
 
 
-def _dec_pose(m: Any) -> dict[str, Any]:
-    p, q = m.pose.position, m.pose.orientation
-    return {"position_m": [p.x, p.y, p.z], "orientation_wxyz": [q.w, q.x, q.y, q.z]}
+@dataclass(frozen=True, slots=True, eq=False)
+class TeleopStatus(TopicRecord):
+    """Teleoperation supervisor state, newest command, link drop and refusal counters.
+
+    The counters after ``command_age_ns`` are cumulative: accepted datagrams, the master
+    link's drops per category (``teleop.link.DROP_CATEGORIES``), feedback sent, refusals.
+    """
+
+    state: int
+    coupled: bool
+    deadman: bool
+    session: int
+    command_seq: int
+    command_age_ns: int
+    accepted: int
+    malformed: int
+    forged: int
+    ended_session: int
+    foreign_session: int
+    replayed: int
+    stale: int
+    invalid: int
+    feedback_sent: int
+    refused_position: int
+    refused_force: int
+    refused_limits: int
+
+    topic = "/teleop/status"
+    schema_name = "continuum_wrench_msgs/msg/TeleopStatus"
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        msg: dict[str, Any] = {
+            "header": _header(stamp_ns),
+            "state": _int(r.state, topic, "state", 0, 255),
+            "coupled": bool(r.coupled),
+            "deadman": bool(r.deadman),
+            "session": _int(r.session, topic, "session", *_U64),
+            "command_seq": _int(r.command_seq, topic, "command_seq", *_U64),
+            "command_age_ns": _int(r.command_age_ns, topic, "command_age_ns", *_I64),
+        }
+        for name in TELEOP_COUNTERS:
+            msg[name] = _int(getattr(r, name), topic, name, *_U64)
+        return msg
+
+    @classmethod
+    def from_message(cls, m: Any) -> TeleopStatus:
+        out = {k: getattr(m, k) for k in cls.record_keys}
+        out["coupled"], out["deadman"] = bool(m.coupled), bool(m.deadman)
+        return cls(**out)
 
 
-def _dec_teleop_status(m: Any) -> dict[str, Any]:
-    keys = ("state", "coupled", "deadman", "session", "command_seq", "command_age_ns")
-    out = {k: getattr(m, k) for k in (*keys, *TELEOP_COUNTERS)}
-    out["coupled"], out["deadman"] = bool(m.coupled), bool(m.deadman)
+#: the counters of /teleop/status, in message order (TeleopStatus's last fields)
+TELEOP_COUNTERS: tuple[str, ...] = tuple(
+    f.name for f in fields(TeleopStatus) if f.name not in _TELEOP_STATE
+)
+
+TELEOP_STATUS_MSGDEF = _msgdef(
+    """# Teleoperation supervisor state and master-link counters (continuum_wrench.teleop).
+# state: 0 DISABLED, 1 ARMED, 2 ENGAGED, 3 HOLD, 4 FAULT; coupled: master motion moves the tip
+# command_age_ns: loop time minus the newest accepted command's arrival (-1: none)
+# counters (cumulative): accepted datagrams, drops per category, feedback sent, refusals
+std_msgs/Header header
+uint8 state
+bool coupled
+bool deadman
+uint64 session
+uint64 command_seq
+int64 command_age_ns
+"""
+    + "\n".join(f"uint64 {name}" for name in TELEOP_COUNTERS),
+    _HEADER,
+    _TIME,
+)
+TeleopStatus.msgdef = TELEOP_STATUS_MSGDEF
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RobotShape(TopicRecord):
+    """Display only: backbone centre lines and disk poses in the base frame, m.
+
+    Too large at the control rate to record, so recorders skip it.
+    ``points``: (N, 3) centre line in m, or a list of such polylines (one per backbone);
+    ``disk_frames``: optional (K, 4, 4) homogeneous disk poses in the base frame, the last
+    one being the end disk; the service also sends the disk positions and rotations and
+    the estimate's wrench.
+    """
+
+    points: Any
+    disk_frames: Any = None
+    disk_positions: Any = None
+    disk_rotations: Any = None
+    force_n: Vector | None = None
+    torque_nm: Vector | None = None
+
+    topic = "/robot/shape"
+    recorded = False
+    view = View("shape")
+
+
+def _fast_init(cls: type[TopicRecord]) -> None:
+    """Give a frozen slots record class an ``__init__`` that stores its fields through their
+    slot descriptors: the same signature and the same instance as the dataclass's own, at
+    about a quarter of its cost (which goes through ``object.__setattr__`` once per field).
+    The service builds seven records per 1 kHz cycle, so this keeps the loop as cheap as it
+    was with dicts."""
+    params, body, ns = [], [], {}
+    for i, f in enumerate(fields(cls)):  # type: ignore[arg-type]
+        if f.default is not MISSING:
+            ns[f"_d{i}"] = f.default
+            params.append(f"{f.name}=_d{i}")
+        elif f.default_factory is not MISSING:
+            raise TypeError(f"{cls.__name__}.{f.name}: records take no default factories")
+        else:
+            params.append(f.name)
+        ns[f"_s{i}"] = getattr(cls, f.name).__set__  # the slot's member descriptor
+        body.append(f"    _s{i}(self, {f.name})")
+    src = f"def __init__(self, {', '.join(params)}):\n" + "\n".join(body) + "\n"
+    exec(src, ns)  # generated from the field names, as dataclasses does
+    init = ns["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    init.__doc__ = cls.__init__.__doc__
+    cls.__init__ = init  # type: ignore[misc]
+
+
+def table(*classes: type[TopicRecord]) -> dict[str, type[TopicRecord]]:
+    """The topic table of these record classes, by topic name (fills in their keys and
+    their fast constructor)."""
+    out: dict[str, type[TopicRecord]] = {}
+    for cls in classes:
+        if cls.topic in out:
+            raise ValueError(f"two record classes for {cls.topic}")
+        _fast_init(cls)
+        cls.doc = " ".join((cls.__doc__ or "").split("\n\n")[0].split())
+        cls.record_keys = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+        cls._keyset = frozenset(cls.record_keys)
+        cls._required = frozenset(
+            f.name
+            for f in fields(cls)  # type: ignore[arg-type]
+            if f.default is MISSING and f.default_factory is MISSING
+        )
+        out[cls.topic] = cls
     return out
 
 
-@dataclass(frozen=True)
-class TopicSpec:
-    """One row of the topic table."""
+#: Every topic, recorded or display-only, by name: the one table.
+RECORD_TYPES: dict[str, type[TopicRecord]] = table(
+    WrenchEstimate,
+    EstimateQuality,
+    BackboneState,
+    LoadCellRaw,
+    RobotConfiguration,
+    Event,
+    SimTruthWrench,
+    CycleTiming,
+    TeleopTarget,
+    TeleopTip,
+    TeleopFeedback,
+    TeleopStatus,
+    RobotShape,
+)
 
-    topic: str
-    schema_name: str
-    msgdef: str
-    keys: tuple[str, ...]
-    encode: Callable[[str, int, Mapping[str, Any]], dict[str, Any]]
-    decode: Callable[[Any], dict[str, Any]]
-    doc: str
+#: A row of :data:`TOPICS`: a record class.
+TopicSpec: TypeAlias = type[TopicRecord]
 
-
-def _spec(topic: str, schema: str, msgdef: str, keys: Sequence[str], enc: Any, dec: Any, doc: str):
-    return TopicSpec(topic, schema, msgdef, tuple(keys), enc, dec, doc)
-
-
-#: Every recorded topic, by name.
-TOPICS: dict[str, TopicSpec] = {
-    s.topic: s
-    for s in (
-        _spec(
-            "/wrench/estimate",
-            "geometry_msgs/msg/WrenchStamped",
-            WRENCH_STAMPED_MSGDEF,
-            ("force_n", "torque_nm"),
-            _enc_wrench,
-            _dec_wrench,
-            "estimated tip wrench in the base frame (frame_id 'base'), N and N m",
-        ),
-        _spec(
-            "/wrench/estimate/quality",
-            "continuum_wrench_msgs/msg/EstimateQuality",
-            ESTIMATE_QUALITY_MSGDEF,
-            ("valid", "condition", "force_bound_n", "moment_bound_nm", "chi"),
-            _enc_quality,
-            _dec_quality,
-            "validity, condition, eq. (22) error bounds and eq. (23) chi of each estimate",
-        ),
-        _spec(
-            "/backbone/state",
-            "sensor_msgs/msg/JointState",
-            JOINT_STATE_MSGDEF,
-            ("name", "position", "effort"),
-            _enc_backbone,
-            _dec_backbone,
-            "per backbone (name s1b1, ...): actuator displacement position in m, "
-            "backbone force effort in N",
-        ),
-        _spec(
-            "/loadcell/raw",
-            "continuum_wrench_msgs/msg/LoadCellRaw",
-            LOADCELL_RAW_MSGDEF,
-            ("seq", "counts", "status"),
-            _enc_loadcell,
-            _dec_loadcell,
-            "raw load-cell board sample: sequence number, ADC counts, status flags",
-        ),
-        _spec(
-            "/robot/configuration",
-            "sensor_msgs/msg/JointState",
-            JOINT_STATE_MSGDEF,
-            ("name", "psi_rad"),
-            _enc_configuration,
-            _dec_configuration,
-            "configuration psi (names theta1L, delta1, ...), position in rad",
-        ),
-        _spec(
-            "/events",
-            "rcl_interfaces/msg/Log",
-            LOG_MSGDEF,
-            ("level", "code", "text"),
-            _enc_event,
-            _dec_event,
-            "service events: level (debug/info/warn/error/fatal), code in Log.name, "
-            "text in Log.msg",
-        ),
-        _spec(
-            "/sim/truth/wrench",
-            "geometry_msgs/msg/WrenchStamped",
-            WRENCH_STAMPED_MSGDEF,
-            ("force_n", "torque_nm"),
-            _enc_wrench,
-            _dec_wrench,
-            "simulation only: the plant's true tip wrench, N and N m",
-        ),
-        _spec(
-            "/timing",
-            "continuum_wrench_msgs/msg/CycleTiming",
-            CYCLE_TIMING_MSGDEF,
-            ("arrival_ns", "published_ns", "seq"),
-            _enc_timing,
-            _dec_timing,
-            "per-cycle latency: sample arrival and estimate publication, monotonic ns",
-        ),
-        _spec(
-            "/teleop/target",
-            "geometry_msgs/msg/PoseStamped",
-            POSE_STAMPED_MSGDEF,
-            ("position_m", "orientation_wxyz"),
-            _enc_pose,
-            _dec_pose,
-            "teleoperation: the tip pose the master commands, {b1} (m; quaternion w x y z)",
-        ),
-        _spec(
-            "/teleop/tip",
-            "geometry_msgs/msg/PoseStamped",
-            POSE_STAMPED_MSGDEF,
-            ("position_m", "orientation_wxyz"),
-            _enc_pose,
-            _dec_pose,
-            "teleoperation: the tip pose from the measured actuator positions, {b1}",
-        ),
-        _spec(
-            "/teleop/feedback",
-            "geometry_msgs/msg/WrenchStamped",
-            WRENCH_STAMPED_MSGDEF,
-            ("force_n", "torque_nm"),
-            _enc_wrench,
-            _dec_wrench,
-            "teleoperation: the force feedback sent to the master (master frame), N and N m",
-        ),
-        _spec(
-            "/teleop/status",
-            "continuum_wrench_msgs/msg/TeleopStatus",
-            TELEOP_STATUS_MSGDEF,
-            (
-                "state",
-                "coupled",
-                "deadman",
-                "session",
-                "command_seq",
-                "command_age_ns",
-                *TELEOP_COUNTERS,
-            ),
-            _enc_teleop_status,
-            _dec_teleop_status,
-            "teleoperation: supervisor state, newest command, link drop and refusal counters",
-        ),
-    )
-}
+#: Every recorded topic, by name (the table's rows a recorder stores, in table order).
+TOPICS: dict[str, TopicSpec] = {t: c for t, c in RECORD_TYPES.items() if c.recorded}
 
 #: Topics that live views use but recorders do not store (too large at the control rate).
-#: ``/robot/shape``: ``points`` (N, 3) centre line in m, or a list of such polylines (one per
-#: backbone); optional ``disk_frames`` (K, 4, 4) homogeneous disk poses in the base frame,
-#: the last one being the end disk.
-DISPLAY_TOPICS: frozenset[str] = frozenset({"/robot/shape"})
+DISPLAY_TOPICS: frozenset[str] = frozenset(t for t, c in RECORD_TYPES.items() if not c.recorded)
 
 #: The topics a file must contain for a replay to re-run the estimator.
-REPLAY_TOPICS: tuple[str, ...] = ("/loadcell/raw", "/backbone/state", "/robot/configuration")
+REPLAY_TOPICS: tuple[str, ...] = (LoadCellRaw.topic, BackboneState.topic, RobotConfiguration.topic)
 
 
 def spec(topic: str) -> TopicSpec:
-    """The table row of ``topic``; UnknownTopicError names the known topics otherwise."""
+    """The record class of recorded ``topic``; UnknownTopicError names the known topics."""
     try:
         return TOPICS[topic]
     except (KeyError, TypeError):
@@ -606,8 +885,10 @@ def spec(topic: str) -> TopicSpec:
         raise UnknownTopicError(f"unknown topic {topic!r}; known topics: {known}") from None
 
 
-def check_record(topic: str, stamp_ns: int, record: Mapping[str, Any]) -> dict[str, Any]:
-    """Encode ``record`` for ``topic`` (raises BadRecordError / UnknownTopicError)."""
+def check_record(topic: str, stamp_ns: int, record: Any) -> dict[str, Any]:
+    """The message dict of ``record`` for ``topic`` (raises BadRecordError /
+    UnknownTopicError); ``record`` is the topic's record or a mapping with its keys."""
     if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, int):
         raise BadRecordError(f"stamp_ns must be an int (ns), got {stamp_ns!r}")
-    return spec(topic).encode(topic, stamp_ns, record)
+    cls = spec(topic)
+    return cls.message(stamp_ns, cls.coerce(record))
