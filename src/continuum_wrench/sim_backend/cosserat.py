@@ -56,6 +56,7 @@ from numpy.typing import NDArray
 
 from continuum_wrench.errors import ConvergenceError, InputError, NonFiniteError, ShapeError
 from continuum_wrench.estimation import RobotModel
+from continuum_wrench.sim_backend.disks import check_hole_fit, segment_torsion
 
 __all__ = [
     "BETA",
@@ -131,6 +132,64 @@ def _rhs(kc, r11, r12, r13, r21, r22, r23, r31, r32, r33, mm1, mm2, mm3, nn1, nn
         v3 + ux * b0 - uy * a0,
         v3 + ux * b1 - uy * a1,
         v3 + ux * b2 - uy * a2,
+    )
+
+
+def _rhs_helix(kc, r11, r12, r13, r21, r22, r23, r31, r32, r33, mm1, mm2, mm3, nn1, nn2, nn3):
+    """:func:`_rhs` with the helix terms of a twisted segment (``hole_fit`` given; module doc).
+
+    kc = (T_1..3, 1/EI, G J_eff, 1/EA, x_1..3,x, x_1..3,y, r^2), T_i the summed force of the
+    backbones at angle i. Backbone i's unit tangent in the body frame is
+    t_i = (-u_z x_i,y, u_z x_i,x, c_lin,i) / c_i with c_lin,i = v_3 + u_x x_i,y - u_y x_i,x and
+    c_i = sqrt(c_lin,i^2 + r^2 u_z^2) (its path-length rate: a helix). Its force adds
+    -tau x_i x t_i to the moment, so
+    E I u_x = m_x + sum T_i x_i,y cos a_i, E I u_y = m_y - sum T_i x_i,x cos a_i,
+    (G J_eff - r^2 sum T_i / c_i) u_z = m_z (the tension torque), cos a_i = c_lin,i / c_i,
+    and v_3 = 1 + (n_z + sum T_i cos a_i) / E A. The implicit cos a_i, c_i are resolved by
+    two fixed-point passes from cos a_i = c_i = 1 (their change is O((r u_z)^2 r u)).
+    """
+    t0, t1, t2, iei, gj, iea, a0, a1, a2, b0, b1, b2, r2 = kc
+    mx = r11 * mm1 + r21 * mm2 + r31 * mm3
+    my = r12 * mm1 + r22 * mm2 + r32 * mm3
+    mz = r13 * mm1 + r23 * mm2 + r33 * mm3
+    nz = r13 * nn1 + r23 * nn2 + r33 * nn3
+    w0 = w1 = w2 = 1.0  # T_i cos a_i / T_i
+    i0 = i1 = i2 = 1.0  # 1 / c_i
+    for _ in range(3):
+        f0, f1, f2 = t0 * w0, t1 * w1, t2 * w2
+        ux = (mx + f0 * b0 + f1 * b1 + f2 * b2) * iei
+        uy = (my - f0 * a0 - f1 * a1 - f2 * a2) * iei
+        uz = mz / (gj - r2 * (t0 * i0 + t1 * i1 + t2 * i2))
+        v3 = 1.0 + (nz + f0 + f1 + f2) * iea
+        rz2 = r2 * uz * uz
+        l0 = v3 + ux * b0 - uy * a0
+        l1 = v3 + ux * b1 - uy * a1
+        l2 = v3 + ux * b2 - uy * a2
+        c0 = (l0 * l0 + rz2) ** 0.5
+        c1 = (l1 * l1 + rz2) ** 0.5
+        c2 = (l2 * l2 + rz2) ** 0.5
+        i0, i1, i2 = 1.0 / c0, 1.0 / c1, 1.0 / c2
+        w0, w1, w2 = l0 * i0, l1 * i1, l2 * i2
+    dp1, dp2, dp3 = v3 * r13, v3 * r23, v3 * r33
+    return (
+        dp1,
+        dp2,
+        dp3,
+        r12 * uz - r13 * uy,
+        r13 * ux - r11 * uz,
+        r11 * uy - r12 * ux,
+        r22 * uz - r23 * uy,
+        r23 * ux - r21 * uz,
+        r21 * uy - r22 * ux,
+        r32 * uz - r33 * uy,
+        r33 * ux - r31 * uz,
+        r31 * uy - r32 * ux,
+        dp3 * nn2 - dp2 * nn3,
+        dp1 * nn3 - dp3 * nn1,
+        dp2 * nn1 - dp1 * nn2,
+        c0,
+        c1,
+        c2,
     )
 
 
@@ -218,6 +277,13 @@ class CosseratRobot:
         tolerance_n: convergence when every scaled residual is below this (N; moments
             divided by the robot length, lengths times the backbone's E A / l0).
         max_iterations: Newton iterations before :class:`ConvergenceError`.
+        hole_fit: None (default) keeps the first-order model of docs/cosserat.md
+            (composite G J, no helix terms). A value in [0, 1] selects the physically valid
+            model: the helix path length and tension torque of a twisted segment
+            (:func:`_rhs_helix`) and each segment's G J from the disk design
+            (``sim_backend.disks``: 0 loose holes, 1 tight), times
+            ``torsional_stiffness_scale``.
+        disk_pitch_m: the spacer-disk pitch h for ``hole_fit`` (m).
     """
 
     robot: RobotModel
@@ -227,6 +293,8 @@ class CosseratRobot:
     torsional_stiffness_scale: float = 1.0
     tolerance_n: float = 1e-7
     max_iterations: int = 40
+    hole_fit: float | None = None
+    disk_pitch_m: float = 5e-3
     _c: dict[str, Any] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -253,6 +321,8 @@ class CosseratRobot:
             raise InputError(
                 f"max_iterations must be a positive integer, got {self.max_iterations!r}"
             )
+        if self.hole_fit is not None:
+            check_hole_fit(self.hole_fit)
         segs = self.robot.segments
         n = len(segs)
         ei = [s.bending_stiffness_nm2 for s in segs]
@@ -266,13 +336,23 @@ class CosseratRobot:
         ]
         lengths = [s.length_m for s in segs]
         ei_sum = [ei[k] + 3.0 * sum(ei[k:]) for k in range(n)]
-        gj_sum = [v * self.torsional_stiffness_scale / (1.0 + self.poisson_ratio) for v in ei_sum]
+        if self.hole_fit is None:
+            gj_sum = [
+                v * self.torsional_stiffness_scale / (1.0 + self.poisson_ratio) for v in ei_sum
+            ]
+        else:
+            torsion = segment_torsion(
+                self.robot, self.hole_fit, self.disk_pitch_m, self.poisson_ratio
+            )
+            gj_sum = [t.effective * self.torsional_stiffness_scale for t in torsion]
         path = list(np.cumsum(lengths))
         r = self.robot.pitch_radius_m
         g = tuple(float(x) for x in self.robot.gravity_m_s2)
         gamma = [s.mass_per_length_kg_m for s in segs]
         c = {
             "n": n,
+            "helix": self.hole_fit is not None,
+            "r2": r * r,
             "L": lengths,
             "total": float(sum(lengths)),
             "iEI": [1.0 / v for v in ei_sum],
@@ -313,7 +393,7 @@ class CosseratRobot:
 
     @property
     def torsional_stiffness_nm2(self) -> tuple[float, ...]:
-        """Composite G J of every segment."""
+        """G J of every segment: the composite's, or from the disk design with ``hole_fit``."""
         return tuple(self._c["gj_sum"])
 
     @property
@@ -343,15 +423,21 @@ class CosseratRobot:
             one = np.ones(y.shape[1])
         ls = c["total"]
         sums = []
+        per_angle = []
         for k in range(n):
             sa = sb = st = 0.0
+            ti = [0.0, 0.0, 0.0]
             for t in range(k, n):  # the backbones passing through segment k
                 for i in range(3):
                     f = tl[3 * t + i]
                     sa = sa + f * a[i]
                     sb = sb + f * b[i]
                     st = st + f
+                    ti[i] = ti[i] + f
             sums.append((sa, sb, st))
+            per_angle.append(ti)
+        helix = c["helix"]
+        rhs = _rhs_helix if helix else _rhs
         n1, n2, n3 = yl[0], yl[1], yl[2]
         # y[3:6] is the backbones' bending moment K u(0) / l at the base; the cross-section's
         # total moment is that minus the secondaries' share (sum tau x_y, -sum tau x_x, 0)
@@ -372,7 +458,11 @@ class CosseratRobot:
             a0, a1, a2 = a
             b0, b1, b2 = b
 
-            kc = (sa, sb, st, iei, igj, iea, a0, a1, a2, b0, b1, b2)
+            if helix:
+                t0, t1, t2 = per_angle[k]
+                kc = (t0, t1, t2, iei, 1.0 / igj, iea, a0, a1, a2, b0, b1, b2, c["r2"])
+            else:
+                kc = (sa, sb, st, iei, igj, iea, a0, a1, a2, b0, b1, b2)
 
             x = [p1, p2, p3, r11, r12, r13, r21, r22, r23, r31, r32, r33, m1, m2, m3]
             x += [zero, zero, zero]
@@ -383,13 +473,13 @@ class CosseratRobot:
                 na = (n1 - g1 * s0, n2 - g2 * s0, n3 - g3 * s0)
                 nb = (na[0] - g1 * h2, na[1] - g2 * h2, na[2] - g3 * h2)
                 nc = (na[0] - g1 * h, na[1] - g2 * h, na[2] - g3 * h)
-                k1 = _rhs(kc, *x[3:15], *na)
+                k1 = rhs(kc, *x[3:15], *na)
                 xt = [xi + h2 * ki for xi, ki in zip(x, k1, strict=True)]
-                k2 = _rhs(kc, *xt[3:15], *nb)
+                k2 = rhs(kc, *xt[3:15], *nb)
                 xt = [xi + h2 * ki for xi, ki in zip(x, k2, strict=True)]
-                k3 = _rhs(kc, *xt[3:15], *nb)
+                k3 = rhs(kc, *xt[3:15], *nb)
                 xt = [xi + h * ki for xi, ki in zip(x, k3, strict=True)]
-                k4 = _rhs(kc, *xt[3:15], *nc)
+                k4 = rhs(kc, *xt[3:15], *nc)
                 x = [
                     xi + h6 * (q1 + 2.0 * (q2 + q3) + q4)
                     for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4, strict=True)

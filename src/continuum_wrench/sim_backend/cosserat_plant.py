@@ -32,7 +32,12 @@ Scenario keys (``[plant]``, all optional besides ``model``)::
     steps_per_segment = 10
     axial_stiffness_scale = 1.0
     torsional_stiffness_scale = 1.0
+    hole_fit = 0.5                   # optional, 0..1: the physically valid model (helix
+                                     # terms, G J from the disk design at spacer_pitch_m);
+                                     # absent: the first-order model (docs/cosserat.md)
     background = true
+
+The URL ``sim://?plant=cosserat&hole_fit=F`` sets ``hole_fit``.
 """
 
 from __future__ import annotations
@@ -66,7 +71,7 @@ from continuum_wrench.sim_backend.plant import (
     starting_at,
 )
 
-__all__ = ["CosseratPlant", "cosserat_options", "cosserat_plant_from_scenario"]
+__all__ = ["CosseratPlant", "cosserat_options", "cosserat_plant_from_scenario", "hole_fit_options"]
 
 #: the background solver sleeps this long before each integration (about 0.5-1 ms of
 #: work) so that the board's sample thread gets the GIL
@@ -84,6 +89,7 @@ _KEYS = (
     "steps_per_segment",
     "axial_stiffness_scale",
     "torsional_stiffness_scale",
+    "hole_fit",
     "background",
 )
 
@@ -357,11 +363,24 @@ def cosserat_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, 
             "torsional_stiffness_scale": schema.number(
                 table, "torsional_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
             ),
+            **hole_fit_options(table, where),
         },
         "loads": scenario_loads(scenario, gravity_vec),
         "background": schema.boolean(table, "background", where, True),
         "gravity_m_s2": gravity_vec,
         **plant_timing_and_friction(table, where),
+    }
+
+
+def hole_fit_options(table: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """``hole_fit`` (absent: None) and the disk pitch it uses (``spacer_pitch_m``)."""
+    if "hole_fit" not in table:
+        return {}
+    return {
+        "hole_fit": schema.number(table, "hole_fit", where, lo=0.0, hi=1.0),
+        "disk_pitch_m": schema.number(
+            table, "spacer_pitch_m", where, default=5e-3, lo=1e-4, hi=1.0, lo_open=True
+        ),
     }
 
 

@@ -19,7 +19,9 @@ URL query keys: ``segments`` (n), ``seed``, ``scenario`` (path of a scenario TOM
 plant factory), ``baud`` (sim+serial, default 1000000, also paces the simulated board),
 ``fd`` (sim), ``process`` (1 = child process, the default; 0 = this process), ``plant``
 (``arc``, the quasi-static default, or ``cosserat``: sets the scenario's ``[plant] model``;
-docs/cosserat.md), ``clock`` (``real``: the board keeps its own 1 kHz; ``virtual``: the
+docs/cosserat.md), ``hole_fit`` (0..1, with ``plant=cosserat``: the physically valid
+Cosserat model with the torsional stiffness of loose (0) to tight (1) disk holes; sets
+``[plant] hole_fit``), ``clock`` (``real``: the board keeps its own 1 kHz; ``virtual``: the
 board runs in lockstep with the host, tick by tick as the host reads its samples, so that
 results do not depend on how busy the machine is; ``paced``: lockstep, but never faster
 than the wall clock, for live use such as teleoperation; see ``emulator`` and
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import os
 import time
 import uuid
@@ -72,6 +75,8 @@ __all__ = [
 
 #: truth plants ``plant=`` selects (the scenario's ``[plant] model``)
 PLANT_MODELS = ("arc", "cosserat")
+#: the plants whose disks ``hole_fit=`` describes (docs/cosserat.md)
+HOLE_FIT_PLANTS = ("cosserat",)
 #: the board in its own process sleeps to each deadline with only a short spin: it has a
 #: core of its own, and a long spin would take CPU from the host on a 2-core machine
 CHILD_SPIN_S = 50e-6
@@ -348,7 +353,17 @@ class SimSerialBackend(_SimMixin, SerialBackend):
             raise
 
 
-_SIM_KEYS = {"segments", "seed", "scenario", "baud", "fd", "process", "plant", "clock"}
+_SIM_KEYS = {
+    "segments",
+    "seed",
+    "scenario",
+    "baud",
+    "fd",
+    "process",
+    "plant",
+    "hole_fit",
+    "clock",
+}
 
 
 def _check_url(url: str) -> None:
@@ -398,6 +413,8 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
         scenario = dict(options.get("scenario") or {})
         scenario["plant"] = {**dict(scenario.get("plant") or {}), "model": kind}
         options["scenario"] = scenario
+    if "hole_fit" in query:
+        options["scenario"] = _with_hole_fit(url, query["hole_fit"], options.get("scenario"))
     # Validate the whole scenario now, not at open() in the board's process: a bad table,
     # key or index fails before anything starts (sim_backend.scenario)
     from continuum_wrench.sim_backend.scenario import validate_scenario
@@ -425,6 +442,28 @@ def _common(url: str, query: dict[str, str], options: dict[str, Any]) -> dict[st
     if "config" not in options or options["config"] is None:
         options["config"] = BackendConfig(n_segments=n)
     return options
+
+
+def _with_hole_fit(url: str, text: str, scenario: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The scenario with ``[plant] hole_fit`` from the URL (a number in [0, 1], for the
+    plants that have disks: ``cosserat`` and ``rods``)."""
+    scenario = dict(scenario or {})
+    table = dict(scenario.get("plant") or {})
+    kind = table.get("model", "arc")
+    if kind not in HOLE_FIT_PLANTS:
+        raise BadValueError(
+            f"{url}: hole_fit needs plant={' or plant='.join(HOLE_FIT_PLANTS)}, "
+            f"the {kind!r} plant has no disk holes"
+        )
+    try:
+        fit = float(text)
+    except ValueError:
+        fit = math.nan
+    if not (math.isfinite(fit) and 0.0 <= fit <= 1.0):
+        raise BadValueError(f"{url}: hole_fit must be a number in [0, 1], got {text!r}")
+    table["hole_fit"] = fit
+    scenario["plant"] = table
+    return scenario
 
 
 def sim_can_backend(url: str, query: dict[str, str], **options: Any) -> SimCanBackend:
