@@ -32,7 +32,8 @@ def _twist(rot: np.ndarray) -> float:
 @pytest.mark.parametrize("fit", [0.0, 0.5, 1.0])
 def test_pure_torque_twists_by_tl_over_gj_and_backbones_become_helices(fit):
     """Force control with slack backbones: twist = T L / GJ_eff; each backbone is a helix of
-    length sqrt(L^2 + (r phi)^2)."""
+    length sqrt(L^2 + (r phi)^2) in loose holes, its spans S-bend in tight ones (6/5 of the
+    helix's excess length: sqrt(L^2 + (1 + hole_fit / 5) (r phi)^2))."""
     model = CosseratRobot(ONE, hole_fit=fit)
     gj = model.torsional_stiffness_nm2[0]
     torque = 0.5 * gj / L  # 0.5 rad
@@ -40,7 +41,8 @@ def test_pure_torque_twists_by_tl_over_gj_and_backbones_become_helices(fit):
     phi = _twist(eq.tip_rot)
     assert phi == pytest.approx(torque * L / gj, rel=1e-6)
     assert np.allclose(eq.tip_pos, [0, 0, L], atol=1e-12)
-    assert np.allclose(eq.lengths, math.hypot(L, R * phi), rtol=1e-9)
+    rho = R * math.sqrt(1.0 + fit / 5.0)
+    assert np.allclose(eq.lengths, math.hypot(L, rho * phi), rtol=1e-9)
 
 
 def test_first_order_model_has_no_helix():
@@ -53,8 +55,8 @@ def test_first_order_model_has_no_helix():
 @pytest.mark.parametrize("fit", [0.0, 1.0])
 def test_tension_torque_of_a_uniformly_twisted_segment(fit):
     """Displacement control at q = 0: the helix stretches the backbones, whose tension adds
-    3 |tau| r^2 / c to the torsional stiffness; the length law and the torque balance hold in
-    closed form for the uniform twist."""
+    3 |tau| rho^2 / c to the torsional stiffness (rho^2 = (1 + hole_fit / 5) r^2); the length
+    law and the torque balance hold in closed form for the uniform twist."""
     model = CosseratRobot(ONE, hole_fit=fit)
     gj = model.torsional_stiffness_nm2[0]
     torque = 1.0 * gj / L  # about 1 rad without the tension torque
@@ -66,11 +68,12 @@ def test_tension_torque_of_a_uniformly_twisted_segment(fit):
     # primary: v3 = 1 + 3 t cos(a) / EA; backbone path-length rate c = sqrt(cl^2 + (r phi/L)^2)
     uz = phi / L
     v3 = eq.tip_pos[2] / L
-    c = math.hypot(v3, R * uz)
+    rho2 = R * R * (1.0 + fit / 5.0)
+    c = math.hypot(v3, math.sqrt(rho2) * uz)
     assert v3 == pytest.approx(1.0 + 3.0 * t * (v3 / c) / EA, rel=1e-8)
     assert eq.lengths[0] == pytest.approx(L * c, rel=1e-8)
     assert eq.lengths[0] - L == pytest.approx(-t * L / EA, rel=1e-6)  # axial spring, q = 0
-    assert torque == pytest.approx((gj - 3.0 * t * R * R / c) * uz, rel=1e-6)
+    assert torque == pytest.approx((gj - 3.0 * t * rho2 / c) * uz, rel=1e-6)
     # the tension torque stiffens: less twist than T L / GJ_eff
     assert phi < 0.95 * torque * L / gj
 

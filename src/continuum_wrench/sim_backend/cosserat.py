@@ -63,6 +63,7 @@ __all__ = [
     "MAX_BISECTIONS",
     "CosseratRobot",
     "Equilibrium",
+    "integration_pause",
     "pause_between_integrations",
     "solve_by_continuation",
 ]
@@ -92,6 +93,12 @@ def _pause() -> None:
     fn = getattr(_HOOKS, "pause", None)
     if fn is not None:
         fn()
+
+
+def integration_pause() -> None:
+    """Call this thread's :func:`pause_between_integrations` hook, if any (for the solvers
+    of other truths, e.g. ``sim_backend.rods``)."""
+    _pause()
 
 
 #: Broyden updates in one solve after which the Jacobian kept for the next warm start is
@@ -138,13 +145,14 @@ def _rhs(kc, r11, r12, r13, r21, r22, r23, r31, r32, r33, mm1, mm2, mm3, nn1, nn
 def _rhs_helix(kc, r11, r12, r13, r21, r22, r23, r31, r32, r33, mm1, mm2, mm3, nn1, nn2, nn3):
     """:func:`_rhs` with the helix terms of a twisted segment (``hole_fit`` given; module doc).
 
-    kc = (T_1..3, 1/EI, G J_eff, 1/EA, x_1..3,x, x_1..3,y, r^2), T_i the summed force of the
+    kc = (T_1..3, 1/EI, G J_eff, 1/EA, x_1..3,x, x_1..3,y, rho^2), T_i the summed force of the
     backbones at angle i. Backbone i's unit tangent in the body frame is
     t_i = (-u_z x_i,y, u_z x_i,x, c_lin,i) / c_i with c_lin,i = v_3 + u_x x_i,y - u_y x_i,x and
-    c_i = sqrt(c_lin,i^2 + r^2 u_z^2) (its path-length rate: a helix). Its force adds
+    c_i = sqrt(c_lin,i^2 + rho^2 u_z^2) (its path-length rate: a helix for rho = r; tight holes
+    S-bend the spans between disks, rho^2 = (1 + hole_fit / 5) r^2). Its force adds
     -tau x_i x t_i to the moment, so
     E I u_x = m_x + sum T_i x_i,y cos a_i, E I u_y = m_y - sum T_i x_i,x cos a_i,
-    (G J_eff - r^2 sum T_i / c_i) u_z = m_z (the tension torque), cos a_i = c_lin,i / c_i,
+    (G J_eff - rho^2 sum T_i / c_i) u_z = m_z (the tension torque), cos a_i = c_lin,i / c_i,
     and v_3 = 1 + (n_z + sum T_i cos a_i) / E A. The implicit cos a_i, c_i are resolved by
     two fixed-point passes from cos a_i = c_i = 1 (their change is O((r u_z)^2 r u)).
     """
@@ -352,7 +360,9 @@ class CosseratRobot:
         c = {
             "n": n,
             "helix": self.hole_fit is not None,
-            "r2": r * r,
+            # r^2 of the helix terms; tight holes S-bend the spans, whose path is 6/5 of the
+            # helix's excess length (docs/cosserat.md): (1 + hole_fit / 5) r^2
+            "r2": r * r * (1.0 + (self.hole_fit or 0.0) / 5.0),
             "L": lengths,
             "total": float(sum(lengths)),
             "iEI": [1.0 / v for v in ei_sum],

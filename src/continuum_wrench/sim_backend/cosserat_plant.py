@@ -70,8 +70,16 @@ from continuum_wrench.sim_backend.plant import (
     scenario_truth_robot,
     starting_at,
 )
+from continuum_wrench.sim_backend.rods import RodsRobot
 
-__all__ = ["CosseratPlant", "cosserat_options", "cosserat_plant_from_scenario", "hole_fit_options"]
+__all__ = [
+    "CosseratPlant",
+    "cosserat_options",
+    "cosserat_plant_from_scenario",
+    "hole_fit_options",
+    "rods_options",
+    "rods_plant_from_scenario",
+]
 
 #: the background solver sleeps this long before each integration (about 0.5-1 ms of
 #: work) so that the board's sample thread gets the GIL
@@ -103,7 +111,7 @@ class CosseratPlant:
 
     def __init__(
         self,
-        model: CosseratRobot,
+        model: CosseratRobot | RodsRobot,
         loads: Sequence[Load] = (),
         friction_coulomb_n: float = 0.3 * GRAM_FORCE_N,
         friction_static_n: float = 0.45 * GRAM_FORCE_N,
@@ -391,4 +399,64 @@ def cosserat_plant_from_scenario(
     opts = cosserat_options(n_segments, scenario or {})
     robot = opts.pop("robot")
     model = CosseratRobot(robot.pop("robot"), **robot)
+    return CosseratPlant(model, opts.pop("loads"), **opts)
+
+
+_ROD_KEYS = (
+    "model",
+    *SHARED_PLANT_KEYS,
+    "poisson_ratio",
+    "steps_per_span",
+    "axial_stiffness_scale",
+    "hole_fit",
+    "background",
+)
+
+
+def rods_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """The checked ``[plant]`` (model = "rods") and ``[[load]]`` values of a scenario.
+
+    Keys as the Cosserat plant's but ``steps_per_span`` (RK4 steps between two disks,
+    default 4) instead of ``steps_per_segment`` and no ``torsional_stiffness_scale`` (the
+    rods' torsion follows from the tubes and the disks). The disks sit at
+    ``spacer_pitch_m``; their holes are tight (``hole_fit`` may only be 1).
+    """
+    table = scenario.get("plant", {})
+    where = "scenario [plant] (model = 'rods')"
+    schema.check_keys(table, where, (), _ROD_KEYS)
+    robot, gravity_vec = scenario_truth_robot(table, where, n_segments, corrected=False)
+    steps = schema.number(table, "steps_per_span", where, default=4, lo=1, hi=100)
+    if steps != int(steps):
+        raise BadValueError(f"{where}.steps_per_span must be an integer, got {steps!r}")
+    if "hole_fit" in table and schema.number(table, "hole_fit", where, lo=0.0, hi=1.0) != 1.0:
+        raise BadValueError(
+            f"{where}.hole_fit = {table['hole_fit']!r}: the rods truth models tight holes "
+            "(position, tangent and spin held at every disk), hole_fit = 1"
+        )
+    return {
+        "robot": {
+            "robot": robot,
+            "disk_pitch_m": schema.number(
+                table, "spacer_pitch_m", where, default=5e-3, lo=1e-4, hi=1.0, lo_open=True
+            ),
+            "poisson_ratio": schema.number(
+                table, "poisson_ratio", where, default=0.33, lo=0.0, hi=0.49
+            ),
+            "steps_per_span": int(steps),
+            "axial_stiffness_scale": schema.number(
+                table, "axial_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
+            ),
+        },
+        "loads": scenario_loads(scenario, gravity_vec),
+        "background": schema.boolean(table, "background", where, True),
+        "gravity_m_s2": gravity_vec,
+        **plant_timing_and_friction(table, where),
+    }
+
+
+def rods_plant_from_scenario(n_segments: int, scenario: Mapping[str, Any] | None) -> CosseratPlant:
+    """The plant of :class:`CosseratPlant` on the rods truth (``sim_backend.rods``)."""
+    opts = rods_options(n_segments, scenario or {})
+    robot = opts.pop("robot")
+    model = RodsRobot(robot.pop("robot"), **robot)
     return CosseratPlant(model, opts.pop("loads"), **opts)

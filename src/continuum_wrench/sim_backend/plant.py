@@ -25,7 +25,7 @@ the simulated board (``sim_backend.devices.model``), not to this plant.
 Scenario tables (all optional)::
 
     [plant]
-    model = "arc"                  # or "cosserat": sim_backend.cosserat_plant, its own keys
+    model = "arc"                  # or "cosserat" / "rods": sim_backend.cosserat_plant
                                    # (sim_backend.truth_plant picks one)
     robot = "path/robot.toml"      # truth robot (default: Table II, corrected)
     corrected = true
@@ -466,8 +466,8 @@ def plant_table(scenario: Mapping[str, Any]) -> tuple[str, Mapping[str, Any], st
     if not isinstance(table, Mapping):
         raise BadValueError(f"{where} must be a table, got {type(table).__name__}")
     model = schema.string(table, "model", where, "arc")
-    if model not in ("arc", "cosserat"):
-        raise BadValueError(f"{where}.model must be 'arc' or 'cosserat', got {model!r}")
+    if model not in ("arc", "cosserat", "rods"):
+        raise BadValueError(f"{where}.model must be 'arc', 'cosserat' or 'rods', got {model!r}")
     return model, table, where
 
 

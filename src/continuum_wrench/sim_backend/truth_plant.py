@@ -1,5 +1,6 @@
 """The truth plant a scenario selects: ``[plant] model`` = "arc" (:mod:`.plant`, the
-default) or "cosserat" (:mod:`.cosserat_plant`, Cosserat-rod statics, its own keys).
+default), "cosserat" (:mod:`.cosserat_plant`, Cosserat-rod statics, its own keys) or "rods"
+(:mod:`.rods` in the same plant: every backbone its own rod, discrete disks).
 
 This module sits above both plants (the Cosserat plant reuses the arc plant's loads,
 friction and truth robot), so that neither imports the other's factory. The Cosserat
@@ -27,6 +28,10 @@ def check_plant_scenario(n_segments: int, scenario: Mapping[str, Any]) -> None:
         from continuum_wrench.sim_backend.cosserat_plant import cosserat_options
 
         cosserat_options(n_segments, scenario)
+    elif model == "rods":
+        from continuum_wrench.sim_backend.cosserat_plant import rods_options
+
+        rods_options(n_segments, scenario)
     else:
         arc_options(n_segments, scenario)
 
@@ -36,8 +41,9 @@ def plant_from_scenario(
 ) -> RobotPlant | CosseratPlant:
     """Build the truth plant from a scenario mapping (its ``[plant]`` and ``[[load]]``).
 
-    ``[plant] model`` selects it: "arc" (default, :class:`.plant.RobotPlant`) or
-    "cosserat" (``sim_backend.cosserat_plant``: Cosserat-rod statics, its own keys).
+    ``[plant] model`` selects it: "arc" (default, :class:`.plant.RobotPlant`),
+    "cosserat" (``sim_backend.cosserat_plant``: Cosserat-rod statics, its own keys) or
+    "rods" (the same plant on ``sim_backend.rods``: every backbone its own rod).
     """
     scenario = scenario or {}
     model, _, _ = plant_table(scenario)
@@ -45,6 +51,10 @@ def plant_from_scenario(
         from continuum_wrench.sim_backend.cosserat_plant import cosserat_plant_from_scenario
 
         return cosserat_plant_from_scenario(n_segments, scenario)
+    if model == "rods":
+        from continuum_wrench.sim_backend.cosserat_plant import rods_plant_from_scenario
+
+        return rods_plant_from_scenario(n_segments, scenario)
     opts = arc_options(n_segments, scenario)
     return RobotPlant(opts.pop("robot"), opts.pop("loads"), **opts)
 

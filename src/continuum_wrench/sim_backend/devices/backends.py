@@ -18,13 +18,14 @@ URL query keys: ``segments`` (n), ``seed``, ``scenario`` (path of a scenario TOM
 ``[device]`` and ``[faults]`` tables configure the emulator; the whole file goes to the
 plant factory), ``baud`` (sim+serial, default 1000000, also paces the simulated board),
 ``fd`` (sim), ``process`` (1 = child process, the default; 0 = this process), ``plant``
-(``arc``, the quasi-static default, or ``cosserat``: sets the scenario's ``[plant] model``;
-docs/cosserat.md), ``hole_fit`` (0..1, with ``plant=cosserat``: the physically valid
-Cosserat model with the torsional stiffness of loose (0) to tight (1) disk holes; sets
-``[plant] hole_fit``), ``clock`` (``real``: the board keeps its own 1 kHz; ``virtual``: the
-board runs in lockstep with the host, tick by tick as the host reads its samples, so that
-results do not depend on how busy the machine is; ``paced``: lockstep, but never faster
-than the wall clock, for live use such as teleoperation; see ``emulator`` and
+(``arc``, the quasi-static default, ``cosserat`` or ``rods``: sets the scenario's ``[plant]
+model``; docs/cosserat.md), ``hole_fit`` (0..1, with ``plant=cosserat``: the physically
+valid Cosserat model with the torsional stiffness of loose (0) to tight (1) disk holes;
+``plant=rods`` has tight holes, 1; sets ``[plant] hole_fit``), ``clock`` (``real``: the
+board keeps its own 1 kHz; ``virtual``: the board runs in lockstep with the host, tick by
+tick as the host reads its samples, so that results do not depend on how busy the machine
+is; ``paced``: lockstep, but never faster than the wall clock, for live use such as
+teleoperation; see ``emulator`` and
 ``actuation.backend``). Keyword options: ``plant_factory``, ``device_config``,
 ``faults``, ``scenario`` (a mapping), ``config`` (BackendConfig), ``clock_ns``,
 ``record_samples``, ``emulator_options``, ``in_process``, ``clock`` (the default when the
@@ -74,9 +75,9 @@ __all__ = [
 
 
 #: truth plants ``plant=`` selects (the scenario's ``[plant] model``)
-PLANT_MODELS = ("arc", "cosserat")
+PLANT_MODELS = ("arc", "cosserat", "rods")
 #: the plants whose disks ``hole_fit=`` describes (docs/cosserat.md)
-HOLE_FIT_PLANTS = ("cosserat",)
+HOLE_FIT_PLANTS = ("cosserat", "rods")
 #: the board in its own process sleeps to each deadline with only a short spin: it has a
 #: core of its own, and a long spin would take CPU from the host on a 2-core machine
 CHILD_SPIN_S = 50e-6
