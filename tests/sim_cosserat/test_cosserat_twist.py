@@ -29,20 +29,41 @@ def _twist(rot: np.ndarray) -> float:
     return math.atan2(rot[1, 0], rot[0, 0])
 
 
+def _uniform_twist(fit: float, tau: float, uz: float) -> dict[str, float]:
+    """Closed form of one segment's uniform twist u_z with backbone forces tau (docs):
+    c = sqrt(v3^2 + rho^2 u_z^2), W = G J_a u_z^2 / (2 c^2), v3 = 1 + 3 (tau + W) v3 / (c EA),
+    torque = (G J_p + 3 (G J_a - rho^2 (tau + W)) / c) u_z."""
+    (t,) = segment_torsion(ONE, fit, 5e-3)
+    gj_p, gj_a = t.central + fit * t.s_bend, fit * t.secondaries / 3.0
+    rho2 = R * R * (1.0 + fit / 5.0)
+    v3 = 1.0
+    for _ in range(50):
+        c = math.sqrt(v3 * v3 + rho2 * uz * uz)
+        w = 0.5 * gj_a * uz * uz / (c * c)
+        v3 = 1.0 + 3.0 * (tau + w) * (v3 / c) / EA
+    torque = (gj_p + 3.0 * (gj_a - rho2 * (tau + w)) / c) * uz
+    return {"c": c, "v3": v3, "w": w, "torque": torque}
+
+
 @pytest.mark.parametrize("fit", [0.0, 0.5, 1.0])
 def test_pure_torque_twists_by_tl_over_gj_and_backbones_become_helices(fit):
-    """Force control with slack backbones: twist = T L / GJ_eff; each backbone is a helix of
-    length sqrt(L^2 + (r phi)^2) in loose holes, its spans S-bend in tight ones (6/5 of the
-    helix's excess length: sqrt(L^2 + (1 + hole_fit / 5) (r phi)^2))."""
+    """Force control with slack backbones: twist about T L / GJ_eff; each backbone is a helix
+    of length sqrt(L^2 + (r phi)^2) in loose holes, its spans S-bend in tight ones (6/5 of the
+    helix's excess length: rho^2 = (1 + hole_fit / 5) r^2), and the closed form of the
+    uniform twist holds (the secondaries' own-arc torsion and configurational force)."""
     model = CosseratRobot(ONE, hole_fit=fit)
     gj = model.torsional_stiffness_nm2[0]
     torque = 0.5 * gj / L  # 0.5 rad
     eq = model.solve_forces(np.zeros(3), [0, 0, 0, 0, 0, torque])
     phi = _twist(eq.tip_rot)
-    assert phi == pytest.approx(torque * L / gj, rel=1e-6)
-    assert np.allclose(eq.tip_pos, [0, 0, L], atol=1e-12)
-    rho = R * math.sqrt(1.0 + fit / 5.0)
-    assert np.allclose(eq.lengths, math.hypot(L, rho * phi), rtol=1e-9)
+    assert phi == pytest.approx(torque * L / gj, rel=5e-3)
+    form = _uniform_twist(fit, 0.0, phi / L)
+    assert form["torque"] == pytest.approx(torque, rel=1e-7)
+    assert np.allclose(eq.tip_pos, [0, 0, L * form["v3"]], rtol=0, atol=1e-12)
+    assert np.allclose(eq.lengths, L * form["c"], rtol=1e-9)
+    if fit == 0.0:
+        rho = R
+        assert np.allclose(eq.lengths, math.hypot(L, rho * phi), rtol=1e-9)
 
 
 def test_first_order_model_has_no_helix():
@@ -65,15 +86,11 @@ def test_tension_torque_of_a_uniformly_twisted_segment(fit):
     tau = eq.tau
     assert np.all(tau < 0) and np.ptp(tau) < 1e-9 * abs(tau[0])  # equal tensions
     t = tau[0]
-    # primary: v3 = 1 + 3 t cos(a) / EA; backbone path-length rate c = sqrt(cl^2 + (r phi/L)^2)
-    uz = phi / L
-    v3 = eq.tip_pos[2] / L
-    rho2 = R * R * (1.0 + fit / 5.0)
-    c = math.hypot(v3, math.sqrt(rho2) * uz)
-    assert v3 == pytest.approx(1.0 + 3.0 * t * (v3 / c) / EA, rel=1e-8)
-    assert eq.lengths[0] == pytest.approx(L * c, rel=1e-8)
+    form = _uniform_twist(fit, t, phi / L)
+    assert eq.tip_pos[2] == pytest.approx(L * form["v3"], rel=1e-9)
+    assert eq.lengths[0] == pytest.approx(L * form["c"], rel=1e-8)
     assert eq.lengths[0] - L == pytest.approx(-t * L / EA, rel=1e-6)  # axial spring, q = 0
-    assert torque == pytest.approx((gj - 3.0 * t * rho2 / c) * uz, rel=1e-6)
+    assert torque == pytest.approx(form["torque"], rel=1e-6)
     # the tension torque stiffens: less twist than T L / GJ_eff
     assert phi < 0.95 * torque * L / gj
 
@@ -98,14 +115,17 @@ def test_torsional_stiffness_from_the_disk_design_table_ii():
     assert model.torsional_stiffness_nm2 == pytest.approx([2 * t.effective for t in tight])
 
 
-def test_untwisted_equilibrium_is_the_first_order_models():
-    """Unloaded, gravity off: no twist, so the helix terms vanish and hole_fit changes
-    nothing (the first-order model is exact for an untwisted robot)."""
+def test_untwisted_equilibrium_is_near_the_first_order_models():
+    """Unloaded, gravity off, no twist: the helix terms vanish; what is left is the
+    secondaries' bending on their own arcs (stiffness E I_b / c_i and the configurational
+    force E I_b u^2 / 2, at most 0.2 N at C1), which moves the tip by micrometres."""
     q = TABLE_II.joint_values(np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0]))
     old = CosseratRobot(TABLE_II).solve(q)
     new = CosseratRobot(TABLE_II, hole_fit=1.0).solve(q)
-    assert np.allclose(new.tau, old.tau, atol=1e-6)
-    assert np.allclose(new.tip_pos, old.tip_pos, atol=1e-9)
+    ei = [s.bending_stiffness_nm2 for s in TABLE_II.segments]
+    bound = 0.5 * max(ei) * (math.radians(60.0) / TABLE_II.segments[0].length_m) ** 2
+    assert 1e-3 < np.abs(new.tau - old.tau).max() < 1.2 * bound
+    assert np.linalg.norm(new.tip_pos - old.tip_pos) < 20e-6
 
 
 @pytest.mark.parametrize("bad", [-0.1, 1.5, math.nan, "tight"])

@@ -102,12 +102,17 @@ def test_tight_holes_give_the_disk_design_torsional_stiffness(seg3):
     twist = math.atan2(eq.tip_rot[1, 0], eq.tip_rot[0, 0])
     assert twist == pytest.approx(torque * L / gj, rel=1e-3)
     # displacement control: the S-bent spans lengthen the backbones by 6/5 of a helix's
+    # (with a helix's excess alone the composite would be 17 % low). The first span's S-bend
+    # meets the straight backbone behind the base plate: its end moment 6 E I r u_z / h
+    # gives the load cell a configurational force (up to 18 E I r^2 u_z^2 / h^2, 6 mN here)
+    # that the continuous composite smears out
     eq = seg3.solve(np.zeros(3), [0, 0, 0, 0, 0, torque])
     comp = CosseratRobot(SEG3, hole_fit=1.0).solve(np.zeros(3), [0, 0, 0, 0, 0, torque])
     assert np.all(eq.tau < 0)
-    chains = seg3._c["chains"]
-    axial = np.array([-seg3.span_states(eq)["wrench"][ch[0], 2] for ch in chains])
-    assert axial == pytest.approx(comp.tau, rel=0.02)  # past the base plate; the cell adds W
+    ei = SEG3.segments[0].bending_stiffness_nm2
+    end = 18 * ei * R_PITCH**2 * (twist / L) ** 2 / 5e-3**2
+    assert np.abs(eq.tau - comp.tau).max() < end
+    assert eq.tau == pytest.approx(comp.tau, rel=0.04)
 
 
 def test_compliance_is_symmetric_at_a_bent_pose():
@@ -131,9 +136,8 @@ def test_compliance_is_symmetric_at_a_bent_pose():
 @pytest.mark.parametrize("direction", [(0.0, 0.0, -1.0), (0.0, -1.0, 0.0)])
 def test_cross_check_with_the_composite_at_hole_fit_1(direction):
     """Table II robot at C1, gravity, 45 g at the 25 mm probe: tip within 0.1 mm and
-    0.5 deg; load-cell forces within 1.5 % of the largest (measured 1.05-1.28 %: the
-    backbones' bending energy at O(E I_b u^2), which the composite lumps; docs/cosserat.md),
-    the axial forces past the base plate within 1 %."""
+    0.5 deg, load-cell forces within 1 % of the largest (measured 0.05-0.10 %); past the
+    base plate each backbone carries its configurational force W > 0 on top."""
     robot = truth_robot(corrected=False, gravity=True)
     rods = RodsRobot(robot)
     comp = CosseratRobot(robot, hole_fit=1.0)
@@ -149,10 +153,9 @@ def test_cross_check_with_the_composite_at_hole_fit_1(direction):
     cos = (np.trace(er.tip_rot.T @ ec.tip_rot) - 1) / 2
     assert math.degrees(math.acos(min(1.0, cos))) < 0.5
     scale = np.abs(ec.tau).max()
-    assert np.abs(er.tau - ec.tau).max() < 0.015 * scale
+    assert np.abs(er.tau - ec.tau).max() < 0.01 * scale
     st = rods.span_states(er)
     axial = np.array([-st["wrench"][ch[0], 2] for ch in rods._c["chains"]])
-    assert np.abs(axial - ec.tau).max() < 0.01 * scale
     assert np.all(axial - er.tau > 0)  # the configurational force W = m^T K^-1 m / 2
 
 

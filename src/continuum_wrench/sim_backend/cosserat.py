@@ -143,31 +143,44 @@ def _rhs(kc, r11, r12, r13, r21, r22, r23, r31, r32, r33, mm1, mm2, mm3, nn1, nn
 
 
 def _rhs_helix(kc, r11, r12, r13, r21, r22, r23, r31, r32, r33, mm1, mm2, mm3, nn1, nn2, nn3):
-    """:func:`_rhs` with the helix terms of a twisted segment (``hole_fit`` given; module doc).
+    """:func:`_rhs` for the physically valid model (``hole_fit`` given; docs/cosserat.md).
 
-    kc = (T_1..3, 1/EI, G J_eff, 1/EA, x_1..3,x, x_1..3,y, rho^2), T_i the summed force of the
-    backbones at angle i. Backbone i's unit tangent in the body frame is
-    t_i = (-u_z x_i,y, u_z x_i,x, c_lin,i) / c_i with c_lin,i = v_3 + u_x x_i,y - u_y x_i,x and
-    c_i = sqrt(c_lin,i^2 + rho^2 u_z^2) (its path-length rate: a helix for rho = r; tight holes
-    S-bend the spans between disks, rho^2 = (1 + hole_fit / 5) r^2). Its force adds
-    -tau x_i x t_i to the moment, so
-    E I u_x = m_x + sum T_i x_i,y cos a_i, E I u_y = m_y - sum T_i x_i,x cos a_i,
-    (G J_eff - rho^2 sum T_i / c_i) u_z = m_z (the tension torque), cos a_i = c_lin,i / c_i,
-    and v_3 = 1 + (n_z + sum T_i cos a_i) / E A. The implicit cos a_i, c_i are resolved by
-    two fixed-point passes from cos a_i = c_i = 1 (their change is O((r u_z)^2 r u)).
+    kc = (T_1..3, E I_p, E I_a, G J_p, G J_a, 1/EA, x_1..3,x, x_1..3,y, rho^2): T_i the
+    summed force of the backbones at angle i; E I_p the central backbone's, E I_a the sum
+    over the secondaries at one angle; G J_p the central backbone's plus the holes' S-bend
+    term, G J_a the secondaries' (at one angle) that the holes make turn with the disks.
+
+    Backbone i's unit tangent in the body frame is t_i = (-u_z x_i,y, u_z x_i,x, l_i) / c_i
+    with l_i = v_3 + u_x x_i,y - u_y x_i,x and c_i = sqrt(l_i^2 + rho^2 u_z^2), its
+    path-length rate (a helix for rho = r; tight holes S-bend the spans between disks,
+    rho^2 = (1 + hole_fit / 5) r^2). The secondaries bend and twist with the disks on their
+    own arcs, curvature u / c_i per their own length, so their energy per length of the
+    primary is u^T K_a u / (2 c_i): their stiffness is K_a / c_i and, as c_i depends on the
+    shape, each adds W_i = u^T K_a u / (2 c_i^2) to its force (the configurational force
+    of a rod sliding through the disks). With F_i = T_i + W_i:
+
+        (E I_p + sum E I_a / c_i) u_x = m_x + sum F_i x_i,y cos a_i     (u_y: -x_i,x)
+        (G J_p + sum (G J_a - rho^2 F_i) / c_i) u_z = m_z             (the tension torque)
+        v_3 = 1 + (n_z + sum F_i cos a_i) / E A,   cos a_i = l_i / c_i
+
+    The implicit c_i, cos a_i and W_i are resolved by fixed-point passes from c_i = 1,
+    W_i = 0 (their change is O((r u)^2)).
     """
-    t0, t1, t2, iei, gj, iea, a0, a1, a2, b0, b1, b2, r2 = kc
+    t0, t1, t2, ei_p, ei_a, gj_p, gj_a, iea, a0, a1, a2, b0, b1, b2, r2 = kc
     mx = r11 * mm1 + r21 * mm2 + r31 * mm3
     my = r12 * mm1 + r22 * mm2 + r32 * mm3
     mz = r13 * mm1 + r23 * mm2 + r33 * mm3
     nz = r13 * nn1 + r23 * nn2 + r33 * nn3
-    w0 = w1 = w2 = 1.0  # T_i cos a_i / T_i
+    w0 = w1 = w2 = 1.0  # cos a_i
     i0 = i1 = i2 = 1.0  # 1 / c_i
+    e0 = e1 = e2 = 0.0  # W_i
     for _ in range(3):
-        f0, f1, f2 = t0 * w0, t1 * w1, t2 * w2
-        ux = (mx + f0 * b0 + f1 * b1 + f2 * b2) * iei
-        uy = (my - f0 * a0 - f1 * a1 - f2 * a2) * iei
-        uz = mz / (gj - r2 * (t0 * i0 + t1 * i1 + t2 * i2))
+        g0, g1, g2 = t0 + e0, t1 + e1, t2 + e2
+        f0, f1, f2 = g0 * w0, g1 * w1, g2 * w2
+        ei = ei_p + ei_a * (i0 + i1 + i2)
+        ux = (mx + f0 * b0 + f1 * b1 + f2 * b2) / ei
+        uy = (my - f0 * a0 - f1 * a1 - f2 * a2) / ei
+        uz = mz / (gj_p + (gj_a - r2 * g0) * i0 + (gj_a - r2 * g1) * i1 + (gj_a - r2 * g2) * i2)
         v3 = 1.0 + (nz + f0 + f1 + f2) * iea
         rz2 = r2 * uz * uz
         l0 = v3 + ux * b0 - uy * a0
@@ -178,6 +191,8 @@ def _rhs_helix(kc, r11, r12, r13, r21, r22, r23, r31, r32, r33, mm1, mm2, mm3, n
         c2 = (l2 * l2 + rz2) ** 0.5
         i0, i1, i2 = 1.0 / c0, 1.0 / c1, 1.0 / c2
         w0, w1, w2 = l0 * i0, l1 * i1, l2 * i2
+        energy = 0.5 * (ei_a * (ux * ux + uy * uy) + gj_a * uz * uz)
+        e0, e1, e2 = energy * i0 * i0, energy * i1 * i1, energy * i2 * i2
     dp1, dp2, dp3 = v3 * r13, v3 * r23, v3 * r33
     return (
         dp1,
@@ -287,8 +302,9 @@ class CosseratRobot:
         max_iterations: Newton iterations before :class:`ConvergenceError`.
         hole_fit: None (default) keeps the first-order model of docs/cosserat.md
             (composite G J, no helix terms). A value in [0, 1] selects the physically valid
-            model: the helix path length and tension torque of a twisted segment
-            (:func:`_rhs_helix`) and each segment's G J from the disk design
+            model: the helix path length and tension torque of a twisted segment, the
+            secondaries' bending on their own arcs (:func:`_rhs_helix`) and each
+            segment's G J from the disk design
             (``sim_backend.disks``: 0 loose holes, 1 tight), times
             ``torsional_stiffness_scale``.
         disk_pitch_m: the spacer-disk pitch h for ``hole_fit`` (m).
@@ -344,6 +360,7 @@ class CosseratRobot:
         ]
         lengths = [s.length_m for s in segs]
         ei_sum = [ei[k] + 3.0 * sum(ei[k:]) for k in range(n)]
+        split: list[tuple[float, float, float, float]] | None = None
         if self.hole_fit is None:
             gj_sum = [
                 v * self.torsional_stiffness_scale / (1.0 + self.poisson_ratio) for v in ei_sum
@@ -353,6 +370,17 @@ class CosseratRobot:
                 self.robot, self.hole_fit, self.disk_pitch_m, self.poisson_ratio
             )
             gj_sum = [t.effective * self.torsional_stiffness_scale for t in torsion]
+            fit, scale = float(self.hole_fit), self.torsional_stiffness_scale
+            # (E I_p, E I_a, G J_p, G J_a) of _rhs_helix: per angle, the secondaries' share
+            split = [
+                (
+                    ei[k],
+                    sum(ei[k:]),
+                    (t.central + fit * t.s_bend) * scale,
+                    fit * t.secondaries / 3.0 * scale,
+                )
+                for k, t in enumerate(torsion)
+            ]
         path = list(np.cumsum(lengths))
         r = self.robot.pitch_radius_m
         g = tuple(float(x) for x in self.robot.gravity_m_s2)
@@ -360,6 +388,7 @@ class CosseratRobot:
         c = {
             "n": n,
             "helix": self.hole_fit is not None,
+            "split": split,
             # r^2 of the helix terms; tight holes S-bend the spans, whose path is 6/5 of the
             # helix's excess length (docs/cosserat.md): (1 + hole_fit / 5) r^2
             "r2": r * r * (1.0 + (self.hole_fit or 0.0) / 5.0),
@@ -470,7 +499,7 @@ class CosseratRobot:
 
             if helix:
                 t0, t1, t2 = per_angle[k]
-                kc = (t0, t1, t2, iei, 1.0 / igj, iea, a0, a1, a2, b0, b1, b2, c["r2"])
+                kc = (t0, t1, t2, *c["split"][k], iea, a0, a1, a2, b0, b1, b2, c["r2"])
             else:
                 kc = (sa, sb, st, iei, igj, iea, a0, a1, a2, b0, b1, b2)
 
