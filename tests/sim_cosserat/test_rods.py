@@ -17,6 +17,7 @@ from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.errors import (
     BadValueError,
     ConvergenceError,
+    InputError,
     NonFiniteError,
     ShapeError,
     UnknownKeyError,
@@ -159,6 +160,40 @@ def test_cross_check_with_the_composite_at_hole_fit_1(direction):
     assert np.all(axial - er.tau > 0)  # the configurational force W = m^T K^-1 m / 2
 
 
+def test_loose_holes_closed_forms_and_torsion():
+    """Loose holes (position only): the cantilever is beam theory; a straight segment's
+    torsional stiffness lies between the composite's hole_fit 0 (the central backbone
+    alone, the long-segment limit) and the composite G J: x0.33, 0.35, 0.41 for segments 1-3
+    alone, the issue's x0.26-0.41 for free secondaries, because the spans next to the
+    clamped end disk and the guided base must bend from the disk normal onto the helix."""
+    for k, ratio in enumerate([0.326, 0.352, 0.406]):
+        one = replace(TABLE_II, segments=TABLE_II.segments[k : k + 1])
+        length = one.segments[0].length_m
+        ei = one.segments[0].bending_stiffness_nm2
+        rods = RodsRobot(one, hole_fit=0.0)
+        if k == 2:
+            eq = rods.solve_forces(np.zeros(3), [0.01, 0, 0, 0, 0, 0])
+            assert eq.tip_pos[0] == pytest.approx(0.01 * length**3 / (12 * ei), rel=1e-3)
+        gj_comp = CosseratRobot(one).torsional_stiffness_nm2[0]
+        gj_free = CosseratRobot(one, hole_fit=0.0).torsional_stiffness_nm2[0]
+        torque = 0.01 * gj_comp / length
+        eq = rods.solve_forces(np.zeros(3), [0, 0, 0, 0, 0, torque])
+        gj = torque * length / math.atan2(eq.tip_rot[1, 0], eq.tip_rot[0, 0])
+        assert gj_free < gj < gj_comp
+        assert gj / gj_comp == pytest.approx(ratio, abs=0.005)
+
+
+def test_loose_holes_bent_unloaded_agree_with_the_composite_at_hole_fit_0():
+    rods = RodsRobot(SEG3, hole_fit=0.0)
+    comp = CosseratRobot(SEG3, hole_fit=0.0)
+    psi = np.radians([50.0, 90.0])
+    psi[0] = np.pi / 2 - psi[0]
+    q = SEG3.joint_values(psi)
+    er, ec = rods.solve(q), comp.solve(q)
+    assert np.linalg.norm(er.tip_pos - ec.tip_pos) < 10e-6
+    assert np.abs(er.tau - ec.tau).max() < 0.01 * np.abs(ec.tau).max()
+
+
 def test_bad_inputs_and_non_convergence_are_typed_errors(seg3):
     with pytest.raises(ShapeError):
         seg3.solve(np.zeros(4))
@@ -169,6 +204,8 @@ def test_bad_inputs_and_non_convergence_are_typed_errors(seg3):
     stiff = RodsRobot(SEG3, max_iterations=1)
     with pytest.raises(ConvergenceError):
         stiff.solve(np.array([2e-3, -1e-3, -1e-3]), [0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="hole_fit"):
+        RodsRobot(SEG3, hole_fit=0.5)
 
 
 def test_rods_plant_from_scenario_and_its_keys():
@@ -194,6 +231,7 @@ def test_rods_plant_from_scenario_and_its_keys():
         ({"model": "rods", "steps_per_segment": 4}, UnknownKeyError, "steps_per_segment"),
         ({"model": "rods", "steps_per_span": 2.5}, BadValueError, "steps_per_span"),
         ({"model": "rods", "hole_fit": 0.5}, BadValueError, "hole_fit"),
+        ({"model": "rods", "hole_fit": -1}, BadValueError, "hole_fit"),
     ]:
         with pytest.raises(error, match=name):
             plant_from_scenario(3, {"plant": table})
@@ -202,6 +240,9 @@ def test_rods_plant_from_scenario_and_its_keys():
 def test_plant_query_selects_the_rods_truth():
     with pytest.raises(BadValueError, match="hole_fit"):
         open_backend("sim://?plant=rods&hole_fit=0.5")
+    loose = plant_from_scenario(3, {"plant": {"model": "rods", "hole_fit": 0, "background": False}})
+    assert loose.model.hole_fit == 0.0
+    loose.close()
 
     async def main():
         async with open_backend("sim://?plant=rods&hole_fit=1&process=0") as b:

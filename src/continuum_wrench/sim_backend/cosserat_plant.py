@@ -419,7 +419,7 @@ def rods_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]
     Keys as the Cosserat plant's but ``steps_per_span`` (RK4 steps between two disks,
     default 4) instead of ``steps_per_segment`` and no ``torsional_stiffness_scale`` (the
     rods' torsion follows from the tubes and the disks). The disks sit at
-    ``spacer_pitch_m``; their holes are tight (``hole_fit`` may only be 1).
+    ``spacer_pitch_m``; their holes are tight (``hole_fit`` 1, the default) or loose (0).
     """
     table = scenario.get("plant", {})
     where = "scenario [plant] (model = 'rods')"
@@ -428,10 +428,11 @@ def rods_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]
     steps = schema.number(table, "steps_per_span", where, default=4, lo=1, hi=100)
     if steps != int(steps):
         raise BadValueError(f"{where}.steps_per_span must be an integer, got {steps!r}")
-    if "hole_fit" in table and schema.number(table, "hole_fit", where, lo=0.0, hi=1.0) != 1.0:
+    fit = schema.number(table, "hole_fit", where, default=1.0, lo=0.0, hi=1.0)
+    if fit not in (0.0, 1.0):
         raise BadValueError(
-            f"{where}.hole_fit = {table['hole_fit']!r}: the rods truth models tight holes "
-            "(position, tangent and spin held at every disk), hole_fit = 1"
+            f"{where}.hole_fit = {table['hole_fit']!r}: the rods truth has tight holes "
+            "(1: position, tangent and spin held at every disk) or loose ones (0: position)"
         )
     return {
         "robot": {
@@ -446,6 +447,7 @@ def rods_options(n_segments: int, scenario: Mapping[str, Any]) -> dict[str, Any]
             "axial_stiffness_scale": schema.number(
                 table, "axial_stiffness_scale", where, default=1.0, lo=1e-3, hi=1e6
             ),
+            "hole_fit": fit,
         },
         "loads": scenario_loads(scenario, gravity_vec),
         "background": schema.boolean(table, "background", where, True),

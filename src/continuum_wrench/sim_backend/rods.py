@@ -10,9 +10,12 @@ and tendon robots and of Orekhov & Simaan; docs/cosserat.md, "The rods truth"):
   disk of its segment; consecutive primaries meet at the end disks;
 - secondary (t, i) passes through the hole at x_i = r [cos (i-1) beta, sin (i-1) beta, 0] of
   the base plate and of every disk of segments 1..t and is clamped to the end disk of t.
-  The holes are tight: at each disk the backbone is at the hole, along the disk normal and
-  turns with the disk (position, tangent and spin: ``hole_fit = 1`` of the composite), but
-  slides without friction, so the hole's force on it is normal to the disk's axis. It is
+  Tight holes (``hole_fit = 1``, the default): at each disk the backbone is at the hole,
+  along the disk normal and turns with the disk (position, tangent and spin), but slides
+  without friction, so the hole's force on it is normal to the disk's axis, with the
+  configurational (Eshelby) force of a rod sliding through a clamp. Loose holes
+  (``hole_fit = 0``): only the position is held; the rod runs on continuously (frame and
+  moment), guided along the base plate's normal and free to spin there. A secondary is
   inextensible between the holes; its axial compliance is the actuator-side spring of the
   composite (assumption 6): its path length is l0_t + q_ti - tau_ti l0_t / (E A)_t;
 - gravity is the composite's gamma_k g per length of the primary (the disks' and the
@@ -46,6 +49,9 @@ from continuum_wrench.sim_backend.cosserat import BETA, Equilibrium, WrenchLike,
 __all__ = ["RodsRobot"]
 
 Array = NDArray[np.float64]
+#: the inputs of one span's shot: start disk position (3) and rotation (3), start wrench
+#: (6), arc length (1), own start frame (3, loose holes)
+_SLOTS = 16
 
 
 def _hat(u: Array) -> Array:
@@ -102,19 +108,23 @@ class _State:
     rot: Array  # (D + 1, 3, 3)
     wrench: Array  # (S, 6) internal wrench [n; m] at every span's start, in {b1}
     ell: Array  # (S_sec,) secondary span arc lengths
-
-    def copy(self) -> _State:
-        return _State(self.pos.copy(), self.rot.copy(), self.wrench.copy(), self.ell.copy())
+    srot: Array  # (S_free, 3, 3) loose holes: each span's start frame in its start disk's
 
     def pack(self) -> Array:
         return np.concatenate(
-            [self.pos.ravel(), self.rot.ravel(), self.wrench.ravel(), self.ell.ravel()]
+            [
+                self.pos.ravel(),
+                self.rot.ravel(),
+                self.wrench.ravel(),
+                self.ell.ravel(),
+                self.srot.ravel(),
+            ]
         )
 
 
 @dataclass(frozen=True)
 class RodsRobot:
-    """Every backbone of ``robot`` its own Cosserat rod, coupled by tight disk holes.
+    """Every backbone of ``robot`` its own Cosserat rod, coupled by disk holes.
 
     The same interface as :class:`~continuum_wrench.sim_backend.cosserat.CosseratRobot`
     (``solve``, ``n_segments``; :func:`~continuum_wrench.sim_backend.cosserat.
@@ -129,6 +139,7 @@ class RodsRobot:
         tolerance: convergence when the largest scaled residual is below this (positions in
             m times 1e4, angles in rad times 10, forces in N, moments in N m times 100).
         max_iterations: Newton iterations per solve before :class:`ConvergenceError`.
+        hole_fit: 1 tight holes (position, tangent and spin held), 0 loose (position).
     """
 
     robot: RobotModel
@@ -138,6 +149,7 @@ class RodsRobot:
     axial_stiffness_scale: float = 1.0
     tolerance: float = 1e-7
     max_iterations: int = 25
+    hole_fit: float = 1.0
     _c: dict[str, Any] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -152,6 +164,10 @@ class RodsRobot:
         if not (math.isfinite(self.axial_stiffness_scale) and self.axial_stiffness_scale > 0):
             raise InputError(
                 f"axial_stiffness_scale must be positive, got {self.axial_stiffness_scale!r}"
+            )
+        if self.hole_fit not in (0.0, 1.0):
+            raise InputError(
+                f"hole_fit must be 0 (loose holes) or 1 (tight holes), got {self.hole_fit!r}"
             )
         segs = self.robot.segments
         n = len(segs)
@@ -215,8 +231,17 @@ class RodsRobot:
         end_inc = scipy.sparse.csr_matrix(
             (np.ones(n_spans), (spans.end, np.arange(n_spans))), shape=(n_disks + 1, n_spans)
         )[1:]
-        n_unknowns = 6 * n_disks + 6 * n_spans + n_sec
+        loose = self.hole_fit == 0.0
+        free = secondary & loose  # spans whose start frame is their own (loose holes)
+        free_index = np.full(n_spans, -1)
+        free_index[free] = np.arange(int(free.sum()))
+        n_free = int(free.sum())
+        n_unknowns = 6 * n_disks + 6 * n_spans + n_sec + 3 * n_free
         c = {
+            "loose": loose,
+            "free": free,
+            "free_index": free_index,
+            "S_free": n_free,
             "n": n,
             "D": n_disks,
             "S": n_spans,
@@ -275,13 +300,16 @@ class RodsRobot:
             pos[a + 1 : b + 1, 2] = z0 + np.arange(1, b - a + 1) * c["lengths"][k] / (b - a)
         rot = np.repeat(np.eye(3)[None], d + 1, axis=0)
         ell = (pos[sp.end, 2] - pos[sp.start, 2])[sp.secondary]
-        return _State(pos, rot, np.zeros((c["S"], 6)), ell)
+        srot = np.repeat(np.eye(3)[None], c["S_free"], axis=0)
+        return _State(pos, rot, np.zeros((c["S"], 6)), ell, srot)
 
-    def _apply(self, st: _State, dx: Array) -> tuple[Array, Array, Array, Array]:
+    def _apply(self, st: _State, dx: Array) -> tuple[Array, Array, Array, Array, Array]:
         """The state moved by dx (m, B): disk poses (D+1, 3, B) and (B, D+1, 3, 3), span
-        wrenches (S, 6, B) and secondary lengths (S_sec, B). Row 0 (base plate) fixed."""
+        wrenches (S, 6, B), secondary lengths (S_sec, B) and the loose spans' start frames
+        in their disks' (B, S_free, 3, 3). Row 0 (base plate) fixed."""
         c = self._c
         d, s, b = c["D"], c["S"], dx.shape[1]
+        n_sec = c["S_sec"]
         o = 0
         dp = dx[o : o + 3 * d].reshape(d, 3, b)
         o += 3 * d
@@ -289,17 +317,31 @@ class RodsRobot:
         o += 3 * d
         dw = dx[o : o + 6 * s].reshape(s, 6, b)
         o += 6 * s
-        dl = dx[o:]
+        dl = dx[o : o + n_sec]
+        o += n_sec
+        dphi = dx[o:].reshape(c["S_free"], 3, b)
+        srot = st.srot[None] @ _expm(np.moveaxis(dphi, 2, 0))
         pos = np.concatenate([np.zeros((1, 3, b)), st.pos[1:, :, None] + dp], axis=0)
         rinc = _expm(np.moveaxis(dth, 2, 0))  # (B, D, 3, 3)
         rot = np.concatenate(
             [np.broadcast_to(np.eye(3), (b, 1, 3, 3)), st.rot[None, 1:] @ rinc], axis=1
         )
-        return pos, rot, st.wrench[:, :, None] + dw, st.ell[:, None] + dl
+        return pos, rot, st.wrench[:, :, None] + dw, st.ell[:, None] + dl, srot
+
+    def _start_frames(self, rot: Array, srot: Array) -> Array:
+        """(B, S, 3, 3) every span's start frame: its start disk's, or for a loose hole's
+        span its own (disk frame times srot)."""
+        c = self._c
+        sp: _Spans = c["spans"]
+        r0 = rot[:, sp.start]
+        if c["S_free"]:
+            r0 = r0.copy()
+            r0[:, c["free"]] = r0[:, c["free"]] @ srot
+        return r0
 
     # ------------------------------------------------------------------ integration
     def _shoot(
-        self, pos: Array, rot: Array, wrench: Array, ell: Array, g_scale: float
+        self, pos: Array, rot: Array, wrench: Array, ell: Array, srot: Array, g_scale: float
     ) -> tuple[Array, Array, Array, Array]:
         """Integrate every span (S, B lanes) from its start disk; the end p, R, n, m."""
         integration_pause()
@@ -307,8 +349,9 @@ class RodsRobot:
         sp: _Spans = c["spans"]
         s_n = c["S"]
         b = pos.shape[2]
-        r0 = rot[:, sp.start]  # (B, S, 3, 3)
-        p0 = np.moveaxis(pos[sp.start], 2, 0) + np.einsum("bsij,sj->bsi", r0, sp.offset)
+        rs = rot[:, sp.start]  # (B, S, 3, 3)
+        p0 = np.moveaxis(pos[sp.start], 2, 0) + np.einsum("bsij,sj->bsi", rs, sp.offset)
+        r0 = self._start_frames(rot, srot)
         n = np.moveaxis(wrench[:, :3], 2, 0)  # (B, S, 3)
         m = np.moveaxis(wrench[:, 3:], 2, 0)
         length = np.broadcast_to(sp.length[None, :], (b, s_n)).copy()
@@ -352,9 +395,10 @@ class RodsRobot:
         control: str = "q",
     ) -> Array:
         """Scaled residuals (m, B) of the states st + dx (module doc)."""
-        pos, rot, w, ell = self._apply(st, dx)
-        ends = self._shoot(pos, rot, w, ell, g_scale)
-        return self._assemble(pos, rot, w, ell, ends, q, wrench, control)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged trial: rejected
+            pos, rot, w, ell, srot = self._apply(st, dx)
+            ends = self._shoot(pos, rot, w, ell, srot, g_scale)
+            return self._assemble(pos, rot, w, ell, srot, ends, q, wrench, control)
 
     def _assemble(
         self,
@@ -362,6 +406,7 @@ class RodsRobot:
         rot: Array,
         w: Array,
         ell: Array,
+        srot: Array,
         ends: tuple[Array, Array, Array, Array],
         q: Array,
         wrench: WrenchLike,
@@ -404,7 +449,8 @@ class RodsRobot:
         # The bending and torsion energy density at both ends of every span (the rod's
         # frame is its hole's at both): a frictionless sliding clamp carries the
         # configurational (Eshelby) force [n . t] = W_before - W_after
-        lb0 = np.einsum("bsji,bsj->bsi", rs, m0)
+        r0 = self._start_frames(rot, srot)
+        lb0 = np.einsum("bsji,bsj->bsi", r0, m0)
         w0 = 0.5 * np.einsum("bsi,bsi->bs", sp.ik * lb0, lb0)
         lb1 = np.einsum("bsji,bsj->bsi", r1, m1)
         w1 = 0.5 * np.einsum("bsi,bsi->bs", sp.ik * lb1, lb1)
@@ -422,6 +468,21 @@ class RodsRobot:
             path = ell[sp.sec_index[chain]].sum(axis=0)
             law = path - c["l0"][bb] - q[bb] + tau / c["k_axial"][bb]
             cont[:, sp.sec_index[chain[0]]] = law * c["k_axial"][bb]
+        # loose holes: the rod is continuous through them (frame and moment), its base end
+        # is guided along the base plate's normal and free to spin
+        extra = np.empty((b, c["S_free"], 3))
+        if c["S_free"]:
+            fi = c["free_index"]
+            for chain in c["chains"]:
+                e_rot[:, chain[:-1]] = _vee_skew(
+                    np.swapaxes(r1[:, chain[:-1]], -1, -2) @ r0[:, chain[1:]]
+                )
+                extra[:, fi[chain[1:]]] = 100.0 * (m0[:, chain[1:]] - m1[:, chain[:-1]])
+                base = chain[0]
+                t0 = r0[:, base, :, 2]
+                extra[:, fi[base], 0] = 10.0 * t0[:, 0]
+                extra[:, fi[base], 1] = 10.0 * t0[:, 1]
+                extra[:, fi[base], 2] = 100.0 * np.einsum("bj,bj->b", m0[:, base], t0)
         res = np.concatenate(
             [
                 (force * 1.0).reshape(b, -1),
@@ -429,6 +490,7 @@ class RodsRobot:
                 (e_pos * 1e4).reshape(b, -1),
                 (e_rot * 10.0).reshape(b, -1),
                 cont,
+                extra.reshape(b, -1),
             ],
             axis=1,
         )
@@ -463,43 +525,49 @@ class RodsRobot:
                 np.full(3 * d, 1e-7),
                 np.tile([1e-6, 1e-6, 1e-6, 1e-8, 1e-8, 1e-8], s),
                 np.full(c["S_sec"], 1e-9),
+                np.full(3 * c["S_free"], 1e-7),
             ]
         )
 
     def _inputs(self) -> Array:
-        """(S, 13) the unknowns each span's shot depends on: its start disk's position and
-        rotation (-1 for the base plate), its start wrench and its arc length (-1: none)."""
+        """(S, 16) the unknowns each span's shot depends on: its start disk's position and
+        rotation (-1 for the base plate), its start wrench, its arc length and its own start
+        frame (loose holes) (-1: none)."""
         c = self._c
         sp: _Spans = c["spans"]
         d, s_n = c["D"], c["S"]
-        out = np.full((s_n, 13), -1)
+        out = np.full((s_n, _SLOTS), -1)
         has = sp.start >= 1
         k = np.arange(3)
         out[has, 0:3] = 3 * (sp.start[has, None] - 1) + k
         out[has, 3:6] = 3 * d + 3 * (sp.start[has, None] - 1) + k
         out[:, 6:12] = 6 * d + 6 * np.arange(s_n)[:, None] + np.arange(6)
         out[sp.secondary, 12] = 6 * d + 6 * s_n + sp.sec_index[sp.secondary]
+        free = c["free"]
+        out[free, 13:16] = 6 * d + 6 * s_n + c["S_sec"] + 3 * c["free_index"][free, None] + k
         return out
 
     def _shoot_perturbed(
         self, st: _State, g_scale: float
     ) -> tuple[tuple[Array, Array, Array, Array], Array]:
-        """Every span shot at the state and with each of its 13 inputs moved by its
-        difference step: ends (14, S, ...) (index 0 unperturbed) and the steps (m,)."""
+        """Every span shot at the state and with each of its 16 inputs moved by its
+        difference step: ends (17, S, ...) (index 0 unperturbed) and the steps (m,)."""
         c = self._c
         m, d, s_n = c["m"], c["D"], c["S"]
         steps = self._fd_steps()
-        dx = np.zeros((m, 14))
+        dx = np.zeros((m, _SLOTS + 1))
+        o = 6 * d + 6 * s_n + c["S_sec"]
         blocks = [
-            *[np.arange(3 * j + k, 3 * d, 3) for j, k in ((0, 0), (0, 1), (0, 2))],
+            *[np.arange(k, 3 * d, 3) for k in range(3)],
             *[3 * d + np.arange(k, 3 * d, 3) for k in range(3)],
             *[6 * d + np.arange(k, 6 * s_n, 6) for k in range(6)],
             6 * d + 6 * s_n + np.arange(c["S_sec"]),
+            *[o + np.arange(k, 3 * c["S_free"], 3) for k in range(3)],
         ]
         for j, cols in enumerate(blocks):
             dx[cols, j + 1] = steps[cols]
-        pos, rot, w, ell = self._apply(st, dx)
-        return self._shoot(pos, rot, w, ell, g_scale), steps
+        pos, rot, w, ell, srot = self._apply(st, dx)
+        return self._shoot(pos, rot, w, ell, srot, g_scale), steps
 
     def _grouped(
         self,
@@ -516,14 +584,17 @@ class RodsRobot:
         the one input of it that moved, or the unperturbed one)."""
         c = self._c
         m, s_n = c["m"], c["S"]
-        inputs = self._inputs()
-        which = np.zeros(m, int)  # column -> its input slot + 1 in the spans it feeds
-        owner: list[list[int]] = [[] for _ in range(m)]
-        for j in range(13):
-            valid = inputs[:, j] >= 0
-            which[inputs[valid, j]] = j + 1
-            for sp_i in np.flatnonzero(valid):
-                owner[inputs[sp_i, j]].append(int(sp_i))
+        if "owners" not in c:
+            inputs = self._inputs()
+            which = np.zeros(m, int)  # column -> its input slot + 1 in the spans it feeds
+            owner: list[list[int]] = [[] for _ in range(m)]
+            for j in range(_SLOTS):
+                valid = inputs[:, j] >= 0
+                which[inputs[valid, j]] = j + 1
+                for sp_i in np.flatnonzero(valid):
+                    owner[inputs[sp_i, j]].append(int(sp_i))
+            c["owners"] = (which, owner)
+        which, owner = c["owners"]
         g_n = len(groups)
         dx = np.zeros((m, g_n))
         sel = np.zeros((g_n, s_n), int)
@@ -534,8 +605,8 @@ class RodsRobot:
                     sel[g, sp_i] = which[col]
         span = np.arange(s_n)[None, :]
         ends = tuple(x[sel, span] for x in shot)
-        pos, rot, w, ell = self._apply(st, dx)
-        return self._assemble(pos, rot, w, ell, ends, q, wrench, control)  # type: ignore[arg-type]
+        pos, rot, w, ell, srot = self._apply(st, dx)
+        return self._assemble(pos, rot, w, ell, srot, ends, q, wrench, control)  # type: ignore[arg-type]
 
     def _sparsity(self) -> tuple[Any, list[Array]]:
         """The Jacobian's pattern (from differences of every column at a generic state,
@@ -550,6 +621,7 @@ class RodsRobot:
         st.pos[1:] += rng.normal(scale=1e-3, size=st.pos[1:].shape)
         st.rot[1:] = st.rot[1:] @ _expm(rng.normal(scale=0.1, size=(c["D"], 3)))
         st.wrench += rng.normal(scale=[1, 1, 1, 1e-2, 1e-2, 1e-2], size=st.wrench.shape)
+        st.srot = _expm(rng.normal(scale=0.1, size=(c["S_free"], 3)))
         q = rng.normal(scale=1e-3, size=3 * c["n"])
         wrench = rng.normal(size=6)
         shot, steps = self._shoot_perturbed(st, 1.0)
@@ -605,8 +677,9 @@ class RodsRobot:
     ) -> Any:
         pattern, groups = self._sparsity()
         m = self._c["m"]
-        shot, steps = self._shoot_perturbed(st, g_scale)
-        rs = self._grouped(st, shot, steps, groups, q, wrench, control)
+        with np.errstate(over="ignore", invalid="ignore"):
+            shot, steps = self._shoot_perturbed(st, g_scale)
+            rs = self._grouped(st, shot, steps, groups, q, wrench, control)
         color = np.empty(m, int)
         for g, cols in enumerate(groups):
             color[cols] = g
@@ -689,8 +762,8 @@ class RodsRobot:
         return st, it, norm, lu, jacobians
 
     def _commit(self, st: _State, dx: Array) -> _State:
-        pos, rot, w, ell = self._apply(st, dx[:, None])
-        return _State(pos[:, :, 0], rot[0], w[:, :, 0], ell[:, 0])
+        pos, rot, w, ell, srot = self._apply(st, dx[:, None])
+        return _State(pos[:, :, 0], rot[0], w[:, :, 0], ell[:, 0], srot[0])
 
     # ------------------------------------------------------------------ solving
     def _check_vector(self, v: Any, name: str, size: int) -> Array:
@@ -767,7 +840,7 @@ class RodsRobot:
 
     def _state_size(self) -> int:
         c = self._c
-        return 3 * (c["D"] + 1) + 9 * (c["D"] + 1) + 6 * c["S"] + c["S_sec"]
+        return 3 * (c["D"] + 1) + 9 * (c["D"] + 1) + 6 * c["S"] + c["S_sec"] + 9 * c["S_free"]
 
     def _unpack(self, v: Array) -> _State:
         c = self._c
@@ -779,7 +852,10 @@ class RodsRobot:
         o += 9 * d1
         w = v[o : o + 6 * s].reshape(s, 6)
         o += 6 * s
-        return _State(pos.copy(), rot.copy(), w.copy(), v[o:].copy())
+        ell = v[o : o + c["S_sec"]]
+        o += c["S_sec"]
+        srot = v[o:].reshape(c["S_free"], 3, 3)
+        return _State(pos.copy(), rot.copy(), w.copy(), ell.copy(), srot.copy())
 
     def _equilibrium(
         self,

@@ -21,11 +21,11 @@ plant factory), ``baud`` (sim+serial, default 1000000, also paces the simulated 
 (``arc``, the quasi-static default, ``cosserat`` or ``rods``: sets the scenario's ``[plant]
 model``; docs/cosserat.md), ``hole_fit`` (0..1, with ``plant=cosserat``: the physically
 valid Cosserat model with the torsional stiffness of loose (0) to tight (1) disk holes;
-``plant=rods`` has tight holes, 1; sets ``[plant] hole_fit``), ``clock`` (``real``: the
-board keeps its own 1 kHz; ``virtual``: the board runs in lockstep with the host, tick by
-tick as the host reads its samples, so that results do not depend on how busy the machine
-is; ``paced``: lockstep, but never faster than the wall clock, for live use such as
-teleoperation; see ``emulator`` and
+``plant=rods``: 1 tight holes, the default, or 0 loose; sets ``[plant] hole_fit``),
+``clock`` (``real``: the board keeps its own 1 kHz; ``virtual``: the board runs in lockstep
+with the host, tick by tick as the host reads its samples, so that results do not depend on
+how busy the machine is; ``paced``: lockstep, but never faster than the wall clock, for
+live use such as teleoperation; see ``emulator`` and
 ``actuation.backend``). Keyword options: ``plant_factory``, ``device_config``,
 ``faults``, ``scenario`` (a mapping), ``config`` (BackendConfig), ``clock_ns``,
 ``record_samples``, ``emulator_options``, ``in_process``, ``clock`` (the default when the
