@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from itertools import chain
 from operator import itemgetter
 from typing import Any, NamedTuple, Protocol
 
@@ -25,10 +24,10 @@ import numpy as np
 from scipy.linalg import lapack
 
 from continuum_wrench.errors import NonFiniteError
-from continuum_wrench.estimation.kinematics import SERIES_EPS, THETA_0, Array, Params
+from continuum_wrench.estimation import segment_kernel as _k
+from continuum_wrench.estimation.kinematics import Array, Params
+from continuum_wrench.estimation.segment_kernel import THETA_0
 
-_C1, _S1 = math.cos(2 * math.pi / 3), math.sin(2 * math.pi / 3)
-_C2, _S2 = math.cos(4 * math.pi / 3), math.sin(4 * math.pi / 3)
 _dgetrf = lapack.dgetrf
 _dgetri = lapack.dgetri
 _dlange = lapack.dlange
@@ -127,198 +126,60 @@ def assemble(k: Consts, ps: list[Any], ts: list[Any], vec: bool) -> tuple[list[A
     -J_nq^T (``k.nq_pick(src)`` gives its column-major entries).
 
     ``ps`` holds the 2n configuration values and ``ts`` the 3n backbone forces, each a float
-    (``vec`` False) or an (N,) array (``vec`` True).
+    (``vec`` False) or an (N,) array (``vec`` True); the per-segment math is the kernel's
+    (:mod:`continuum_wrench.estimation.segment_kernel`).
     """
-    if vec:
-        cos, sin, fabs = np.cos, np.sin, np.abs
-        zero = np.zeros_like(ps[0])
-    else:
-        cos, sin, fabs = math.cos, math.sin, abs
-        zero = 0.0
+    zero = np.zeros_like(ps[0]) if vec else 0.0
     n = k.n
-    r = k.radius
-    # Q = R_{t-1} Rz(-delta_t) by columns (q0, q1, q2); in that frame segment t bends in
-    # its x-z plane, so (eq. 6) v0 = L a q0 + L c q2, v1 = -L b q1, w0 = -q1,
-    # w1 = cos(theta) q0 + (sin(theta) - 1) q2, p_t = L b q0 + L s0 q2 (MODEL.md forms)
-    x0, y0, z0, x1, y1, z1, x2, y2, z2 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    px = py = pz = 0.0
-    cols = []  # per joint column (vx, vy, vz, wx, wy, wz) in {b1}
-    rhs = []  # grad E - J_q^T tau
-    nq = []  # per segment: (-dq/dtheta, -dq/ddelta) for its 3 backbones
+    ch = _k.chain(ps, k.lengths, tip_rot=False)
     # suffix sums of tau per backbone index over segments t..n-1 (eq. 10 coupling)
     suffix: list[tuple[Any, Any, Any]] = [(zero, zero, zero)] * n
     acc0 = acc1 = acc2 = zero
     for t in range(n - 1, -1, -1):
         acc0, acc1, acc2 = acc0 + ts[3 * t], acc1 + ts[3 * t + 1], acc2 + ts[3 * t + 2]
         suffix[t] = (acc0, acc1, acc2)
-    for t in range(n):
-        th = ps[2 * t]
-        de = ps[2 * t + 1]
-        L = k.lengths[t]
-        e = th - THETA_0
-        if vec:
-            small = fabs(e) < SERIES_EPS
-            es = np.where(small, 1.0, e)
-            ce, se = cos(es), sin(es)
-            ie = 1.0 / es
-            e2 = e * e
-            a = np.where(
-                small,
-                -0.5 + e2 * (0.125 - e2 * (1.0 / 144.0 - e2 * (7.0 / 40320.0))),
-                (1.0 - ce - es * se) * ie * ie,
-            )
-            b = np.where(small, e * (-0.5 + e2 * (1.0 / 24.0 - e2 / 720.0)), (ce - 1.0) * ie)
-            c = np.where(
-                small, e * (-1.0 / 3.0 + e2 * (1.0 / 30.0 - e2 / 840.0)), (es * ce - se) * ie * ie
-            )
-            s0 = np.where(small, 1.0 - e2 * (1.0 / 6.0 - e2 * (1.0 / 120.0 - e2 / 5040.0)), se * ie)
-            ct, st = cos(th), sin(th)
-        elif -SERIES_EPS < e < SERIES_EPS:
-            e2 = e * e
-            a = -0.5 + e2 * (0.125 - e2 * (1.0 / 144.0 - e2 * (7.0 / 40320.0)))
-            b = e * (-0.5 + e2 * (1.0 / 24.0 - e2 / 720.0))
-            c = e * (-1.0 / 3.0 + e2 * (1.0 / 30.0 - e2 / 840.0))
-            s0 = 1.0 - e2 * (1.0 / 6.0 - e2 * (1.0 / 120.0 - e2 / 5040.0))
-            ct, st = cos(th), sin(th)
-        else:
-            ce, se = cos(e), sin(e)
-            ie = 1.0 / e
-            a = (1.0 - ce - e * se) * ie * ie
-            b = (ce - 1.0) * ie
-            c = (e * ce - se) * ie * ie
-            s0 = se * ie
-            ct, st = -se, ce  # theta = pi/2 + eps
-        cd, sd = cos(de), sin(de)
-        # Q = R_{t-1} Rz(-d): col0 = cd r0 - sd r1, col1 = sd r0 + cd r1, col2 = r2
-        if t == 0:
-            x0, y0, z0, x1, y1, z1 = cd, -sd, zero, sd, cd, zero
-        else:
-            x0, y0, z0, x1, y1, z1 = (
-                cd * x0 - sd * x1,
-                cd * y0 - sd * y1,
-                cd * z0 - sd * z1,
-                sd * x0 + cd * x1,
-                sd * y0 + cd * y1,
-                sd * z0 + cd * z1,
-            )
-        La, Lb, Lc, Ls = L * a, L * b, L * c, L * s0
-        sm1 = st - 1.0
-        px = px + Lb * x0 + Ls * x2
-        py = py + Lb * y0 + Ls * y2
-        pz = pz + Lb * z0 + Ls * z2
-        # columns with the -w x P_t part of the arm term of eq. (8) folded in now; the
-        # +w x P_n part is added once P_n is known
-        wx, wy, wz = ct * x0 + sm1 * x2, ct * y0 + sm1 * y2, ct * z0 + sm1 * z2
-        cols.append(
-            (
-                La * x0 + Lc * x2 + y1 * pz - z1 * py,
-                La * y0 + Lc * y2 + z1 * px - x1 * pz,
-                La * z0 + Lc * z2 + x1 * py - y1 * px,
-                -x1,
-                -y1,
-                -z1,
-            )
-        )
-        cols.append(
-            (
-                -Lb * x1 - wy * pz + wz * py,
-                -Lb * y1 - wz * px + wx * pz,
-                -Lb * z1 - wx * py + wy * px,
-                wx,
-                wy,
-                wz,
-            )
-        )
-        if t < n - 1:
-            # R_t = Q Ry(phi) Rz(d), eq. (4); cos phi = sin theta, sin phi = cos theta
-            u0, v0_, w0_ = st * x0 - ct * x2, st * y0 - ct * y2, st * z0 - ct * z2
-            x2, y2, z2 = ct * x0 + st * x2, ct * y0 + st * y2, ct * z0 + st * z2
-            x0, y0, z0, x1, y1, z1 = (
-                cd * u0 + sd * x1,
-                cd * v0_ + sd * y1,
-                cd * w0_ + sd * z1,
-                cd * x1 - sd * u0,
-                cd * y1 - sd * v0_,
-                cd * z1 - sd * w0_,
-            )
-        # joint values within the segment (eq. 2 / eq. 25 as read in MODEL.md: f(eps) =
-        # sign(eps) max(kappa |eps| - theta_c, 0)) and the gradient of eq. (14)
-        kap = k.kappas[t]
-        mag = kap * fabs(e) - k.tcs[t]
-        if vec:
-            live = mag >= 0.0
-            f = np.where(live, np.sign(e) * mag, 0.0)
-            rdf = np.where(live, r * kap, 0.0)
-        elif mag >= 0.0:
-            f = -mag if e < 0.0 else (mag if e > 0.0 else 0.0)
-            rdf = r * kap
-        else:
-            f = rdf = 0.0
-        rf = r * f
-        c1, s1 = cd * _C1 - sd * _S1, sd * _C1 + cd * _S1
-        c2, s2 = cd * _C2 - sd * _S2, sd * _C2 + cd * _S2
-        i0 = 1.0 / (L + rf * cd)
-        i1 = 1.0 / (L + rf * c1)
-        i2 = 1.0 / (L + rf * c2)
-        ei = k.eis[t]
-        half = 0.5 * e * e * ei
-        nth = (-rdf * cd, -rdf * c1, -rdf * c2)
-        nde = (rf * sd, rf * s1, rf * s2)
-        s_0, s_1, s_2 = suffix[t]
-        rhs.append(
-            e * ei * (1.0 / L + i0 + i1 + i2)
-            - half * rdf * (cd * i0 * i0 + c1 * i1 * i1 + c2 * i2 * i2)
-            + nth[0] * s_0
-            + nth[1] * s_1
-            + nth[2] * s_2
-        )
-        rhs.append(
-            half * rf * (sd * i0 * i0 + s1 * i1 * i1 + s2 * i2 * i2)
-            + nde[0] * s_0
-            + nde[1] * s_1
-            + nde[2] * s_2
-        )
-        nq.append((nth, nde))
+    rhs = []  # grad E - J_q^T tau, eqs. (13), (14)
+    src = [zero]  # per segment: -dq/dtheta, -dq/ddelta of its 3 backbones
+    for t, (e, cd, sd) in enumerate(ch.segments):
+        f, df = _k.effective_bend(e, k.kappas[t], k.tcs[t])
+        q, dth, dde = _k.joint_terms(k.radius, f, df, _k.backbone_angles(cd, sd))
+        g_th, g_de = _k.elastic_gradient(e, k.eis[t], k.lengths[t], q, dth + dde)
+        s0, s1, s2 = suffix[t]
+        rhs.append(g_th - (dth[0] * s0 + dth[1] * s1 + dth[2] * s2))
+        rhs.append(g_de - (dde[0] * s0 + dde[1] * s1 + dde[2] * s2))
+        src += (-dth[0], -dth[1], -dth[2], -dde[0], -dde[1], -dde[2])
     inv_l = k.inv_l
-    rows = [  # row j of A^T: [(v + w x P_n) / l, w] with v already holding -w x P_t
-        (
-            (u + b_ * pz - c_ * py) * inv_l,
-            (v + c_ * px - a_ * pz) * inv_l,
-            (w + a_ * py - b_ * px) * inv_l,
-            a_,
-            b_,
-            c_,
-        )
-        for u, v, w, a_, b_, c_ in cols
-    ]
-    src = [zero]
-    for nth, nde in nq:
-        src.extend(nth)
-        src.extend(nde)
-    flat = list(chain.from_iterable(zip(*rows, strict=True)))  # column-major A^T
-    flat.extend(rhs)
+    # column-major A^T: row j of A^T is column j of J_nx with its force part divided by l
+    cols = ch.columns
+    flat = [c[0] * inv_l for c in cols]
+    flat += [c[1] * inv_l for c in cols]
+    flat += [c[2] * inv_l for c in cols]
+    flat += [c[3] for c in cols]
+    flat += [c[4] for c in cols]
+    flat += [c[5] for c in cols]
+    flat += rhs
     return flat, src
 
 
 def solve_one(
     k: Consts, ps: list[float], ts: list[float]
-) -> tuple[Array, float, Array, list[float]] | tuple[None, Array, list[float]]:
+) -> tuple[Array, float, Array, list[float]] | None:
     """Eq. (17) for one configuration of a 3-segment robot.
 
-    Returns (wrench (6,), condition, scaled inverse of A^T, -J_nq^T sources), or, when the
-    pose is too ill-conditioned for eq. (17), (None, block [A^T | rhs], sources) for the
-    caller's eq. (16). The sensitivity is ``inverse @ nq_matrix(k, sources)``.
+    Returns (wrench (6,), condition, scaled inverse of A^T, -J_nq^T sources), or None when
+    the pose is too ill-conditioned for eq. (17) (the caller's general path then applies
+    eq. 16). The sensitivity is ``inverse @ nq_matrix(k, sources)``.
     """
     flat, src = assemble(k, ps, ts, False)
     block = np.array(flat).reshape((6, 7), order="F")
     at = block[:, :6]
     lu, piv, info = _dgetrf(at)
     if info:
-        return None, block, src
+        return None
     inv, info = _dgetri(lu, piv)
     cond = _dlange("1", at) * _dlange("1", inv)
     if info or not cond <= k.max_condition:
-        return None, block, src
+        return None
     inv[:3] *= k.inv_l
     return inv.dot(block[:, 6]), cond, inv, src
 

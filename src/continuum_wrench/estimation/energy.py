@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from continuum_wrench.estimation import segment_kernel as _k
 from continuum_wrench.estimation.kinematics import (
     THETA_0,
     Array,
@@ -42,16 +43,13 @@ def elastic_energy(theta: Array, delta: Array, p: Params) -> Array:
 
 
 def elastic_gradient(theta: Array, delta: Array, p: Params) -> tuple[Array, Array]:
-    """dE/dtheta_L and dE/ddelta of eq. (14), each (..., n)."""
-    eps = theta - THETA_0
-    q, dq_dth, dq_dde = local_joint_values(theta, delta, p)
-    lengths = p.length[..., None] + q
-    inv = 1.0 / p.length + np.sum(1.0 / lengths, axis=-1)
-    inv2 = 1.0 / lengths**2
-    half = 0.5 * eps**2 * p.ei
-    d_theta = eps * p.ei * inv - half * np.sum(inv2 * dq_dth, axis=-1)
-    d_delta = -half * np.sum(inv2 * dq_dde, axis=-1)
-    return d_theta, d_delta
+    """dE/dtheta_L and dE/ddelta of eq. (14), each (..., n)
+    (:func:`continuum_wrench.estimation.segment_kernel.elastic_gradient` on the arrays)."""
+    eps = np.asarray(theta, dtype=np.float64) - THETA_0
+    f, df = _k.effective_bend(eps, p.kappa, p.theta_c, p.smooth)
+    angles = _k.backbone_angles(np.cos(delta), np.sin(delta))
+    q, dq_dth, dq_dde = _k.joint_terms(p.radius, f, df, angles)
+    return _k.elastic_gradient(eps, p.ei, p.length, q, dq_dth + dq_dde)
 
 
 def _centroids(theta: Array, delta: Array, p: Params) -> tuple[Array, Array, Array]:

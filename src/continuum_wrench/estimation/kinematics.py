@@ -17,6 +17,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from continuum_wrench.estimation import segment_kernel as _k
+from continuum_wrench.estimation.segment_kernel import BETA, SERIES_EPS, THETA_0
+
 __all__ = [
     "BETA",
     "SERIES_EPS",
@@ -37,10 +40,6 @@ __all__ = [
     "split",
     "stack_frames",
 ]
-
-THETA_0 = np.pi / 2.0
-BETA = 2.0 * np.pi / 3.0
-SERIES_EPS = 1e-2
 
 Array = NDArray[np.float64]
 
@@ -63,63 +62,16 @@ def split(psi: Array) -> tuple[Array, Array]:
     return psi[..., 0::2], psi[..., 1::2]
 
 
-def _series_or_exact(eps: Array, series, exact) -> Array:
-    small = np.abs(eps) < SERIES_EPS
-    safe = np.where(small, 1.0, eps)
-    return np.where(small, series(eps), exact(safe))
-
-
 def coeff_abc(eps: Array) -> tuple[Array, Array, Array, Array]:
-    """a, b, c of J_v (MODEL.md) and s0 = sin(eps)/eps of the position, series near 0.
-
-    b = (cos eps - 1)/eps and s0 are the position factors; a = db/deps, c = ds0/deps.
-    """
-    a = _series_or_exact(
-        eps,
-        lambda e: -0.5 + e**2 / 8.0 - e**4 / 144.0 + 7.0 * e**6 / 40320.0,
-        lambda e: (1.0 - np.cos(e) - e * np.sin(e)) / e**2,
-    )
-    b = _series_or_exact(
-        eps,
-        lambda e: -e / 2.0 + e**3 / 24.0 - e**5 / 720.0,
-        lambda e: (np.cos(e) - 1.0) / e,
-    )
-    c = _series_or_exact(
-        eps,
-        lambda e: -e / 3.0 + e**3 / 30.0 - e**5 / 840.0,
-        lambda e: (e * np.cos(e) - np.sin(e)) / e**2,
-    )
-    s0 = _series_or_exact(
-        eps,
-        lambda e: 1.0 - e**2 / 6.0 + e**4 / 120.0 - e**6 / 5040.0,
-        lambda e: np.sin(e) / e,
-    )
-    return a, b, c, s0
+    """a, b, c of J_v (MODEL.md) and s0 = sin(eps)/eps of the position, series near 0
+    (:func:`continuum_wrench.estimation.segment_kernel.coefficients`)."""
+    return _k.coefficients(np.asarray(eps, dtype=np.float64))
 
 
 def coeff_centroid(eps: Array) -> tuple[Array, Array, Array, Array]:
-    """Arc-centroid factors g1, g2 (MODEL.md) and their derivatives d/deps."""
-    g1 = _series_or_exact(
-        eps,
-        lambda e: -e / 6.0 + e**3 / 120.0 - e**5 / 5040.0,
-        lambda e: (np.sin(e) - e) / e**2,
-    )
-    g2 = _series_or_exact(
-        eps,
-        lambda e: 0.5 - e**2 / 24.0 + e**4 / 720.0,
-        lambda e: (1.0 - np.cos(e)) / e**2,
-    )
-    dg1 = _series_or_exact(
-        eps,
-        lambda e: -1.0 / 6.0 + e**2 / 40.0 - e**4 / 1008.0,
-        lambda e: ((np.cos(e) - 1.0) * e - 2.0 * (np.sin(e) - e)) / e**3,
-    )
-    dg2 = _series_or_exact(
-        eps,
-        lambda e: -e / 12.0 + e**3 / 180.0,
-        lambda e: (e * np.sin(e) - 2.0 * (1.0 - np.cos(e))) / e**3,
-    )
-    return g1, g2, dg1, dg2
+    """Arc-centroid factors g1, g2 (MODEL.md) and their derivatives d/deps
+    (:func:`continuum_wrench.estimation.segment_kernel.centroid`)."""
+    return _k.centroid(np.asarray(eps, dtype=np.float64))
 
 
 class SegmentKinematics(NamedTuple):
@@ -132,38 +84,28 @@ class SegmentKinematics(NamedTuple):
 
 
 def segment_kinematics(theta: Array, delta: Array, length: Array) -> SegmentKinematics:
-    """Eqs. (4)-(6) of the paper for every segment at once."""
-    eps = theta - THETA_0
-    a, b, c, s0 = coeff_abc(eps)
-    cd, sd = np.cos(delta), np.sin(delta)
-    ct, st = np.cos(theta), np.sin(theta)
-    cphi, sphi = st, ct  # phi = pi/2 - theta
-    v = 1.0 - cphi
-    rot = np.empty((*theta.shape, 3, 3))
-    rot[..., 0, 0] = 1.0 - v * cd * cd
-    rot[..., 0, 1] = v * cd * sd
-    rot[..., 0, 2] = cd * sphi
-    rot[..., 1, 0] = v * cd * sd
-    rot[..., 1, 1] = 1.0 - v * sd * sd
-    rot[..., 1, 2] = -sd * sphi
-    rot[..., 2, 0] = -sphi * cd
-    rot[..., 2, 1] = sphi * sd
-    rot[..., 2, 2] = cphi
-    pos = np.stack([length * cd * b, -length * sd * b, length * s0], axis=-1)
-    jv = np.empty((*theta.shape, 3, 2))
-    jv[..., 0, 0] = length * cd * a
-    jv[..., 0, 1] = -length * sd * b
-    jv[..., 1, 0] = -length * sd * a
-    jv[..., 1, 1] = -length * cd * b
-    jv[..., 2, 0] = length * c
-    jv[..., 2, 1] = 0.0
-    jw = np.empty((*theta.shape, 3, 2))
-    jw[..., 0, 0] = -sd
-    jw[..., 0, 1] = cd * ct
-    jw[..., 1, 0] = -cd
-    jw[..., 1, 1] = -sd * ct
-    jw[..., 2, 0] = 0.0
-    jw[..., 2, 1] = st - 1.0
+    """Eqs. (4)-(6) of the paper for every segment at once: the kernel's one-segment chain
+    (:func:`continuum_wrench.estimation.segment_kernel.chain`) on the (..., n) arrays."""
+    theta = np.asarray(theta, dtype=np.float64)
+    delta = np.asarray(delta, dtype=np.float64)
+    ch = _k.chain([theta, delta], (length,))
+    shape = np.broadcast_shapes(theta.shape, delta.shape, np.shape(length))
+    rot = np.empty((*shape, 3, 3))
+    r = ch.tip_rot
+    assert r is not None
+    for j in range(3):
+        for i in range(3):
+            rot[..., i, j] = r[3 * j + i]
+    pos = np.empty((*shape, 3))
+    for i in range(3):
+        pos[..., i] = ch.tip_pos[i]
+    jv = np.empty((*shape, 3, 2))
+    jw = np.empty((*shape, 3, 2))
+    for j in range(2):
+        col = ch.columns[j]
+        for i in range(3):
+            jv[..., i, j] = col[i]
+            jw[..., i, j] = col[3 + i]
     return SegmentKinematics(rot, pos, jv, jw)
 
 
@@ -229,29 +171,9 @@ def jacobian_x(seg: SegmentKinematics, frames: Stack) -> Array:
 def effective_bend(
     eps: Array, kappa: Array, theta_c: Array, smooth: bool = False
 ) -> tuple[Array, Array]:
-    """Corrected joint-space bend f(eps) and its slope df/deps (eq. 25, MODEL.md reading).
-
-    Dead band (default, the MODEL.md reading): f(eps) = sign(eps) max(kappa |eps| -
-    theta_c, 0), equal to kappa eps + theta_c for a bent segment (eps < 0), zero in the dead
-    band |eps| < theta_c/kappa, and exactly eps when uncorrected (kappa = 1, theta_c = 0).
-
-    Smooth (``smooth=True``, for simulated truth robots): f(eps) = kappa eps - theta_c
-    tanh(eps / w), w = 2 |theta_c| / kappa. It tends to the same kappa eps + theta_c for a
-    bent segment (within 0.5 % of theta_c beyond a bend of 3 w), passes through 0 at straight
-    with slope kappa (1 - sign(theta_c) / 2), between kappa / 2 and 3 kappa / 2, and is
-    strictly increasing, so J_nq never vanishes and the statics stay regular near straight.
-    """
-    if smooth:
-        w = np.where(theta_c != 0.0, 2.0 * np.abs(theta_c) / kappa, 1.0)
-        th = np.tanh(eps / w)
-        f = kappa * eps - theta_c * th
-        df = kappa - (theta_c / w) * (1.0 - th * th)
-        return f, df
-    mag = kappa * np.abs(eps) - theta_c
-    live = mag >= 0.0
-    f = np.where(live, np.sign(eps) * mag, 0.0)
-    df = np.where(live, kappa, 0.0) * np.ones_like(eps)
-    return f, df
+    """Corrected joint-space bend f(eps) and its slope (eq. 25, MODEL.md reading), on arrays:
+    :func:`continuum_wrench.estimation.segment_kernel.effective_bend`."""
+    return _k.effective_bend(np.asarray(eps, dtype=np.float64), kappa, theta_c, smooth)
 
 
 def inverse_effective_bend(f: Array, kappa: Array, theta_c: Array, smooth: bool = False) -> Array:
@@ -272,15 +194,14 @@ def inverse_effective_bend(f: Array, kappa: Array, theta_c: Array, smooth: bool 
 def local_joint_values(theta: Array, delta: Array, p: Params) -> tuple[Array, Array, Array]:
     """Local joint values q_ti (eq. 2 / eq. 25) and their partials, each (..., n, 3).
 
-    Returns q, dq/dtheta_L, dq/ddelta for backbone i of each segment within that segment.
+    Returns q, dq/dtheta_L, dq/ddelta for backbone i of each segment within that segment
+    (:func:`continuum_wrench.estimation.segment_kernel.joint_terms` on the arrays).
     """
-    eps = theta - THETA_0
-    f, df = effective_bend(eps, p.kappa, p.theta_c, p.smooth)
-    di = delta[..., None] + BETA * np.arange(3)
-    cdi, sdi = np.cos(di), np.sin(di)
-    q = p.radius * cdi * f[..., None]
-    dq_dtheta = p.radius * cdi * df[..., None]
-    dq_ddelta = -p.radius * sdi * f[..., None]
+    eps = np.asarray(theta, dtype=np.float64) - THETA_0
+    f, df = _k.effective_bend(eps, p.kappa, p.theta_c, p.smooth)
+    angles = _k.backbone_angles(np.cos(delta), np.sin(delta))
+    terms = _k.joint_terms(p.radius, f, df, angles)
+    q, dq_dtheta, dq_ddelta = (np.stack(np.broadcast_arrays(*x), axis=-1) for x in terms)
     return q, dq_dtheta, dq_ddelta
 
 

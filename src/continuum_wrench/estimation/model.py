@@ -433,81 +433,93 @@ class RobotModel:
         """
         if tau_error_n is not None:
             _check_tau_error(tau_error_n)
+        one = self._estimate_one(psi, tau, prior, tau_error_n)
+        if one is not None:
+            return one
+        p, t, eta, err = self._estimate_inputs(psi, tau, prior, tau_error_n)
+        if p.ndim == 1 and t.ndim == 1 and (eta is None or eta.ndim == 1):
+            return _squeeze(self._estimate(p[None], t[None], eta, err))
+        return self._estimate(p, t, eta, err)
+
+    def estimate_wrench_batch(
+        self, psi: Any, tau: Any, prior: Any = None, tau_error_n: Any = None
+    ) -> _statics.EstimateResult:
+        """:meth:`estimate_wrench` with the batch axis kept (shapes (N, ...))."""
+        if tau_error_n is not None:
+            _check_tau_error(tau_error_n)
+        p, t, eta, err = self._estimate_inputs(psi, tau, prior, tau_error_n)
+        return self._estimate(np.atleast_2d(p), np.atleast_2d(t), eta, err)
+
+    def _estimate_inputs(
+        self, psi: Any, tau: Any, prior: Any, tau_error_n: Any
+    ) -> tuple[Array, Array, Array | None, Any]:
+        p = self.check_psi(psi)
+        t = as_array(tau, "tau", self.n_joints)
+        eta = None if prior is None else as_array(prior, "prior", 6)
+        err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
+        return p, t, eta, err
+
+    def _estimate_one(
+        self, psi: Any, tau: Any, prior: Any, tau_error_n: Any
+    ) -> _statics.EstimateResult | None:
+        """The private speed strategy: one well-conditioned configuration of a 3-segment,
+        gravity-free robot given as flat float sequences, assembled and solved on Python
+        floats (eq. 17 through one LU factorisation). None when it does not apply; the
+        caller then takes the general path, which gives the same result."""
         k = self._fast_consts
-        if (
+        if not (
             prior is None
             and k.n == 3
             and k.gravity_off
             and (tau_error_n is None or type(tau_error_n) is float)
         ):
-            ps, ts = _fast_lists(psi, tau)
-            if ps is not None and len(ps) == 6 and len(ts) == 9:
-                _fast.check_one(self, k, ps, ts)
-                solved = _fast.solve_one(k, ps, ts)
-                err1 = self.tau_error_n if tau_error_n is None else tau_error_n
-                if solved[0] is not None:
-                    w, cond, inv, src = solved
-                    return _statics.EstimateResult(
-                        w, np.True_, cond, None, err1, (inv, partial(_fast.nq_matrix, k, src))
-                    )
-                _, block, src = solved
-                w, valid, cond, g = _statics.solve_small(
-                    block[:, :6], block[:, 6], None, self.length_scale_m, self.max_condition
-                )
-                return _statics.EstimateResult(
-                    w, np.bool_(valid), cond, None, err1, (g, partial(_fast.nq_matrix, k, src))
-                )
-        p = self.check_psi(psi)
-        t = as_array(tau, "tau", self.n_joints)
-        eta = None if prior is None else as_array(prior, "prior", 6)
-        err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
-        if p.ndim == 1 and t.ndim == 1 and (eta is None or eta.ndim == 1):
-            return _squeeze(self._estimate_vectorised(p[None], t[None], eta, err))
-        return self._estimate_vectorised(p, t, eta, err)
+            return None
+        ps, ts = _fast_lists(psi, tau)
+        if ps is None or ts is None or len(ps) != 6 or len(ts) != 9:
+            return None
+        _fast.check_one(self, k, ps, ts)
+        solved = _fast.solve_one(k, ps, ts)
+        if solved is None:
+            return None
+        w, cond, inv, src = solved
+        err = self.tau_error_n if tau_error_n is None else tau_error_n
+        return _statics.EstimateResult(
+            w, np.True_, cond, None, err, (inv, partial(_fast.nq_matrix, k, src))
+        )
 
-    def estimate_wrench_batch(
-        self, psi: Any, tau: Any, prior: Any = None, tau_error_n: Any = None
-    ) -> _statics.EstimateResult:
-        """:meth:`estimate_wrench` always through the vectorised path (shapes (N, ...))."""
-        if tau_error_n is not None:
-            _check_tau_error(tau_error_n)
-        p = np.atleast_2d(self.check_psi(psi))
-        t = np.atleast_2d(as_array(tau, "tau", self.n_joints))
-        eta = None if prior is None else as_array(prior, "prior", 6)
-        err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
-        return self._estimate_vectorised(p, t, eta, err)
-
-    def _estimate_vectorised(
-        self, p: Array, t: Array, eta: Array | None, err: Any
-    ) -> _statics.EstimateResult:
+    def _estimate(self, p: Array, t: Array, eta: Array | None, err: Any) -> _statics.EstimateResult:
+        """Eqs. (16)/(17) over a batch (..., 2n), (..., 3n): the one general path."""
         p, t = broadcast_lead("psi", p, "tau", t)
         lead = p.shape[:-1]
         p2 = p.reshape(-1, p.shape[-1])
         t2 = t.reshape(-1, t.shape[-1])
         if eta is not None:
             eta = np.broadcast_to(eta, (*lead, 6)).reshape(-1, 6)
-        k = self._fast_consts
-        if k.gravity_off and p2.shape[0] == 1:
-            a, rhs, src1 = _fast.assemble_single(k, p2[0], t2[0])
-            neg_jqt: Any = partial(_fast.nq_single, k, src1)
-        elif k.gravity_off:
-            a, rhs, src = _fast.assemble_batch(k, p2, t2)
-            neg_jqt = partial(_fast.nq_batch, k, src)
-        else:
-            a, rhs, njqt = self.estimation_system(p2, t2)
-            neg_jqt = partial(_identity, njqt)
+        a, rhs, neg_jqt = self._system(p2, t2)
         w, valid, cond, g = _statics.solve_system(
             a, rhs, eta, self.length_scale_m, self.max_condition
         )
-        shape6 = (*lead, 6)
         return _statics.EstimateResult(
-            w.reshape(shape6),
+            w.reshape(*lead, 6),
             valid.reshape(lead),
             cond.reshape(lead),
             None,
             np.asarray(err, float),
             (g.reshape(*lead, 6, g.shape[-1]), _reshaped(neg_jqt, lead, self.n_joints)),
         )
+
+    def _system(self, p: Array, t: Array) -> tuple[Array, Array, Any]:
+        """A (N, 6, 2n), rhs (N, 2n) and a maker of -J_nq^T (N, 2n, 3n) for flat batches: the
+        kernel's assembly for a gravity-free robot, else the matrix form (gravity)."""
+        k = self._fast_consts
+        if not k.gravity_off:
+            a, rhs, njqt = self.estimation_system(p, t)
+            return a, rhs, partial(_identity, njqt)
+        if p.shape[0] == 1:  # one configuration: the assembly on floats is the cheaper
+            a, rhs, src1 = _fast.assemble_single(k, p[0], t[0])
+            return a, rhs, partial(_fast.nq_single, k, src1)
+        a, rhs, src = _fast.assemble_batch(k, p, t)
+        return a, rhs, partial(_fast.nq_batch, k, src)
 
     def estimation_system(self, psi: Any, tau: Any) -> tuple[Array, Array, Array]:
         """A = [J_nv / l; J_nw] (..., 6, 2n), rhs = grad E - J_nq^T tau (..., 2n) and -J_nq^T

@@ -32,7 +32,6 @@ __all__ = [
     "kappa1",
     "matrix_system",
     "sensitivity_in_unit",
-    "solve_small",
     "solve_system",
     "truncated_pinv",
 ]
@@ -225,42 +224,6 @@ def solve_system(
         null_part[..., :3] *= 1.0 / length_scale
         w[rest] += null_part
     return w, valid, cond, g
-
-
-def solve_small(
-    at: Array, rhs: Array, prior: Array | None, length_scale: float, max_condition: float
-) -> tuple[Array, bool, float, Array]:
-    """Eq. (16)/(17) for one system A^T (2n, 6) y = rhs with one SVD: the single-sample
-    counterpart of :func:`solve_system`, used when LU finds the pose too ill-conditioned.
-
-    Returns wrench (6,), valid, condition (kappa_1) and G (6, 2n) as in solve_system.
-    """
-    u, s, vt = np.linalg.svd(at, full_matrices=False)
-    smax = s[0] if s.size else 0.0
-    with np.errstate(all="ignore"):
-        full = s > smax * max(at.shape) * np.finfo(float).eps
-        inv_full = np.where(full, 1.0 / np.where(full, s, 1.0), 0.0)
-        pinv_full = (vt.T * inv_full) @ u.T
-        cond = float(np.abs(at).sum(axis=0).max() * np.abs(pinv_full).sum(axis=0).max())
-        if not np.all(full) or not np.isfinite(cond):
-            cond = CONDITION_CAP
-    cond = min(cond, CONDITION_CAP)
-    m = at.shape[0]
-    valid = m >= 6 and cond <= max_condition
-    if valid:
-        g = pinv_full
-    else:
-        keep = s > smax / max_condition
-        g = (vt.T * np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)) @ u.T
-    y = g @ rhs
-    if prior is not None and not valid:
-        eta = np.array(prior, dtype=float)
-        eta[:3] *= length_scale
-        y = y + (np.eye(6) - g @ at) @ eta
-    g = g.copy()
-    g[:3] *= 1.0 / length_scale
-    y[:3] *= 1.0 / length_scale
-    return y, valid, cond, g
 
 
 def sensitivity_in_unit(jx: Array, jq: Array, length_unit: float) -> tuple[Array, Array]:

@@ -1,0 +1,326 @@
+"""The per-segment math, written once (MODEL.md; paper eqs. 2, 4-10, 14, 25).
+
+Every function here takes Python floats (one configuration, the estimator's single-sample
+path and teleop's 1 kHz loop: ``math`` on scalars, no numpy overhead) or numpy arrays of any
+one shape (a batch, or the (..., n) arrays of :mod:`continuum_wrench.estimation.kinematics`),
+and returns the same kind. The only place the two differ is the choice between the series
+and the exact quotients near straight: an ``if`` on a float, ``np.where`` on an array.
+
+Conventions (MODEL.md, from [12] and eq. 4 of the paper): theta_0 = pi/2 is straight,
+eps = theta_L - theta_0 (<= 0 when bent), phi = -eps is the bend angle, delta is the angle of
+the bending plane, backbone i sits at delta + (i - 1) beta, beta = 2 pi / 3.
+
+Frames are 9-tuples of columns (c0x, c0y, c0z, c1x, c1y, c1z, c2x, c2y, c2z). In the plane
+frame Q = R_{t-1} Rz(-delta_t) segment t bends in Q's x-z plane, so (eqs. 4-6)
+
+    p_t = L b q0 + L s0 q2                                    (end-disk position)
+    J_tv = [L a q0 + L c q2,  -L b q1]                        (columns theta_tL, delta_t)
+    J_tw = [-q1,  cos(theta) q0 + (sin(theta) - 1) q2]
+    R_t = Q Ry(phi) Rz(delta)
+
+with a, b, c, s0 of :func:`bend`; stacked base to tip, block column k of J_nx is
+[R_{k-1} J_kv - (P_n - P_k)^ R_{k-1} J_kw ; R_{k-1} J_kw] (eq. 8).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+__all__ = [
+    "BETA",
+    "SERIES_EPS",
+    "THETA_0",
+    "Chain",
+    "backbone_angles",
+    "bend",
+    "centroid",
+    "chain",
+    "coefficients",
+    "effective_bend",
+    "elastic_gradient",
+    "joint_terms",
+]
+
+THETA_0 = math.pi / 2.0
+BETA = 2.0 * math.pi / 3.0
+#: below this |eps| the quotients are replaced by their series, never evaluated as 0/0
+SERIES_EPS = 1e-2
+
+_C1, _S1 = math.cos(BETA), math.sin(BETA)
+_C2, _S2 = math.cos(2.0 * BETA), math.sin(2.0 * BETA)
+
+#: a float or a numpy array (of one shape throughout a call)
+Num = Any
+
+
+def _abc_series(e: Num) -> tuple[Num, Num, Num, Num]:
+    e2 = e * e
+    return (
+        -0.5 + e2 * (0.125 - e2 * (1.0 / 144.0 - e2 * (7.0 / 40320.0))),
+        e * (-0.5 + e2 * (1.0 / 24.0 - e2 / 720.0)),
+        e * (-1.0 / 3.0 + e2 * (1.0 / 30.0 - e2 / 840.0)),
+        1.0 - e2 * (1.0 / 6.0 - e2 * (1.0 / 120.0 - e2 / 5040.0)),
+    )
+
+
+def _abc_exact(e: Num, ce: Num, se: Num) -> tuple[Num, Num, Num, Num]:
+    ie = 1.0 / e
+    return (1.0 - ce - e * se) * ie * ie, (ce - 1.0) * ie, (e * ce - se) * ie * ie, se * ie
+
+
+def bend(theta: Num) -> tuple[Num, Num, Num, Num, Num, Num, Num]:
+    """(eps, a, b, c, s0, cos theta, sin theta) of one segment angle theta_L (MODEL.md).
+
+    a = (1 - cos eps - eps sin eps)/eps^2, b = (cos eps - 1)/eps, c = (eps cos eps -
+    sin eps)/eps^2 (J_x) and s0 = sin(eps)/eps (the position); b and s0 are the position
+    factors, a = db/deps and c = ds0/deps. Series for |eps| < SERIES_EPS.
+    """
+    if isinstance(theta, float):
+        e = theta - THETA_0
+        if -SERIES_EPS < e < SERIES_EPS:
+            a, b, c, s0 = _abc_series(e)
+            return e, a, b, c, s0, math.cos(theta), math.sin(theta)
+        ce, se = math.cos(e), math.sin(e)
+        a, b, c, s0 = _abc_exact(e, ce, se)
+        return e, a, b, c, s0, -se, ce  # theta = pi/2 + eps
+    th = np.asarray(theta, dtype=np.float64)
+    e = th - THETA_0
+    a, b, c, s0 = coefficients(e)
+    return e, a, b, c, s0, np.cos(th), np.sin(th)
+
+
+def coefficients(eps: Num) -> tuple[Num, Num, Num, Num]:
+    """(a, b, c, s0) of :func:`bend` from eps itself (a float or an array)."""
+    if isinstance(eps, float):
+        if -SERIES_EPS < eps < SERIES_EPS:
+            return _abc_series(eps)
+        return _abc_exact(eps, math.cos(eps), math.sin(eps))
+    e = np.asarray(eps, dtype=np.float64)
+    small = np.abs(e) < SERIES_EPS
+    es = np.where(small, 1.0, e)
+    exact = _abc_exact(es, np.cos(es), np.sin(es))
+    return tuple(np.where(small, s, x) for s, x in zip(_abc_series(e), exact, strict=True))  # type: ignore[return-value]
+
+
+def centroid(eps: Num) -> tuple[Num, Num, Num, Num]:
+    """Arc-centroid factors g1 = (sin eps - eps)/eps^2, g2 = (1 - cos eps)/eps^2 (MODEL.md)
+    and their derivatives d/deps; series for |eps| < SERIES_EPS."""
+
+    def series(e: Num) -> tuple[Num, Num, Num, Num]:
+        e2 = e * e
+        return (
+            e * (-1.0 / 6.0 + e2 * (1.0 / 120.0 - e2 / 5040.0)),
+            0.5 - e2 * (1.0 / 24.0 - e2 / 720.0),
+            -1.0 / 6.0 + e2 * (1.0 / 40.0 - e2 / 1008.0),
+            e * (-1.0 / 12.0 + e2 / 180.0),
+        )
+
+    def exact(e: Num, ce: Num, se: Num) -> tuple[Num, Num, Num, Num]:
+        ie = 1.0 / e
+        return (
+            (se - e) * ie * ie,
+            (1.0 - ce) * ie * ie,
+            ((ce - 1.0) * e - 2.0 * (se - e)) * ie * ie * ie,
+            (e * se - 2.0 * (1.0 - ce)) * ie * ie * ie,
+        )
+
+    if isinstance(eps, float):
+        if -SERIES_EPS < eps < SERIES_EPS:
+            return series(eps)
+        return exact(eps, math.cos(eps), math.sin(eps))
+    e = np.asarray(eps, dtype=np.float64)
+    small = np.abs(e) < SERIES_EPS
+    es = np.where(small, 1.0, e)
+    g = exact(es, np.cos(es), np.sin(es))
+    s = series(e)
+    return tuple(np.where(small, si, gi) for si, gi in zip(s, g, strict=True))  # type: ignore[return-value]
+
+
+class Chain(NamedTuple):
+    """A stacked robot in {b1} from :func:`chain` (columns of frames as 9-tuples)."""
+
+    tip_rot: tuple[Num, ...] | None  # R_n (None unless asked for)
+    tip_pos: tuple[Num, Num, Num]  # P_n
+    columns: list[tuple[Num, ...]]  # J_nx column j as (vx, vy, vz, wx, wy, wz), eq. (8)
+    segments: list[tuple[Num, Num, Num]]  # per segment (eps, cos delta, sin delta)
+    base_rot: list[tuple[Num, ...]]  # R_{t-1} per segment
+    end_pos: list[tuple[Num, Num, Num]]  # P_t per segment
+    local: list[tuple[Num, ...]]  # R_{t-1}-frame columns: J_tv, J_tw of segment t in {b1}
+
+
+def chain(
+    ps: list[Num], lengths: tuple[float, ...], tip_rot: bool = True, jacobian: bool = True
+) -> Chain:
+    """Eqs. (4)-(8) base to tip for ``ps`` = [theta_1L, delta_1, ..., theta_nL, delta_n].
+
+    Returns the tip frame, the columns of J_nx in {b1} (moment about P_n), and per segment
+    eps, cos/sin delta (for the joint-space terms), R_{t-1}, P_t and R_{t-1} [J_tv, J_tw].
+    ``tip_rot`` False skips the last segment's rotation (the estimator does not need it),
+    ``jacobian`` False the Jacobian columns (``columns`` and ``local`` are then empty).
+    """
+    scalar = isinstance(ps[0], float)
+    cos, sin = (math.cos, math.sin) if scalar else (np.cos, np.sin)
+    zero = 0.0 if scalar else np.zeros(np.shape(ps[0]))
+    n = len(lengths)
+    x0, y0, z0, x1, y1, z1, x2, y2, z2 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    segs = []
+    base_rot = []
+    end_pos = []
+    local = []
+    rot: tuple[Num, ...] | None = None
+    for t in range(n):
+        th = ps[2 * t]
+        de = ps[2 * t + 1]
+        L = lengths[t]
+        e, a, b, c, s0, ct, st = bend(th)
+        cd, sd = cos(de), sin(de)
+        segs.append((e, cd, sd))
+        base_rot.append((x0, y0, z0, x1, y1, z1, x2, y2, z2))
+        # Q = R_{t-1} Rz(-d): col0 = cd r0 - sd r1, col1 = sd r0 + cd r1, col2 = r2
+        if t == 0:
+            x0, y0, z0, x1, y1, z1 = cd, -sd, zero, sd, cd, zero
+        else:
+            x0, y0, z0, x1, y1, z1 = (
+                cd * x0 - sd * x1,
+                cd * y0 - sd * y1,
+                cd * z0 - sd * z1,
+                sd * x0 + cd * x1,
+                sd * y0 + cd * y1,
+                sd * z0 + cd * z1,
+            )
+        La, Lb, Lc, Ls = L * a, L * b, L * c, L * s0
+        sm1 = st - 1.0
+        px = px + Lb * x0 + Ls * x2
+        py = py + Lb * y0 + Ls * y2
+        pz = pz + Lb * z0 + Ls * z2
+        end_pos.append((px, py, pz))
+        if jacobian:
+            local.append(
+                (
+                    La * x0 + Lc * x2,
+                    La * y0 + Lc * y2,
+                    La * z0 + Lc * z2,
+                    -x1,
+                    -y1,
+                    -z1,
+                    -Lb * x1,
+                    -Lb * y1,
+                    -Lb * z1,
+                    ct * x0 + sm1 * x2,
+                    ct * y0 + sm1 * y2,
+                    ct * z0 + sm1 * z2,
+                )
+            )
+        if t < n - 1 or tip_rot:
+            # R_t = Q Ry(phi) Rz(d), eq. (4); cos phi = sin theta, sin phi = cos theta
+            u0, v0, w0 = st * x0 - ct * x2, st * y0 - ct * y2, st * z0 - ct * z2
+            x2, y2, z2 = ct * x0 + st * x2, ct * y0 + st * y2, ct * z0 + st * z2
+            x0, y0, z0, x1, y1, z1 = (
+                cd * u0 + sd * x1,
+                cd * v0 + sd * y1,
+                cd * w0 + sd * z1,
+                cd * x1 - sd * u0,
+                cd * y1 - sd * v0,
+                cd * z1 - sd * w0,
+            )
+    if tip_rot:
+        rot = (x0, y0, z0, x1, y1, z1, x2, y2, z2)
+    cols = []
+    for (qx, qy, qz), (vx, vy, vz, wx, wy, wz, ux, uy, uz, ox, oy, oz) in zip(
+        end_pos if jacobian else (), local, strict=True
+    ):
+        # R J_v - (P_n - P_t)^ R J_w = R J_v + w x (P_n - P_t), eq. (8)
+        ax, ay, az = px - qx, py - qy, pz - qz
+        cols.append(
+            (vx + wy * az - wz * ay, vy + wz * ax - wx * az, vz + wx * ay - wy * ax, wx, wy, wz)
+        )
+        cols.append(
+            (ux + oy * az - oz * ay, uy + oz * ax - ox * az, uz + ox * ay - oy * ax, ox, oy, oz)
+        )
+    return Chain(rot, (px, py, pz), cols, segs, base_rot, end_pos, local)
+
+
+def effective_bend(eps: Num, kappa: Num, theta_c: Num, smooth: bool = False) -> tuple[Num, Num]:
+    """Corrected joint-space bend f(eps) and its slope df/deps (eq. 25, MODEL.md reading).
+
+    Dead band (default, the MODEL.md reading): f(eps) = sign(eps) max(kappa |eps| -
+    theta_c, 0), equal to kappa eps + theta_c for a bent segment (eps < 0), zero in the dead
+    band |eps| < theta_c/kappa, and exactly eps when uncorrected (kappa = 1, theta_c = 0).
+
+    Smooth (``smooth=True``, for simulated truth robots): f(eps) = kappa eps - theta_c
+    tanh(eps / w), w = 2 |theta_c| / kappa. It tends to the same kappa eps + theta_c for a
+    bent segment (within 0.5 % of theta_c beyond a bend of 3 w), passes through 0 at straight
+    with slope kappa (1 - sign(theta_c) / 2), between kappa / 2 and 3 kappa / 2, and is
+    strictly increasing, so J_nq never vanishes and the statics stay regular near straight.
+    """
+    scalar = isinstance(eps, float) and isinstance(kappa, float) and isinstance(theta_c, float)
+    if smooth:
+        if scalar:
+            w = 2.0 * abs(theta_c) / kappa if theta_c != 0.0 else 1.0
+            th = math.tanh(eps / w)
+        else:
+            w = np.where(theta_c != 0.0, 2.0 * np.abs(theta_c) / kappa, 1.0)
+            th = np.tanh(eps / w)
+        return kappa * eps - theta_c * th, kappa - (theta_c / w) * (1.0 - th * th)
+    if scalar:
+        mag = kappa * abs(eps) - theta_c
+        if mag >= 0.0:
+            return (-mag if eps < 0.0 else (mag if eps > 0.0 else 0.0)), kappa
+        return 0.0, 0.0
+    mag = kappa * np.abs(eps) - theta_c
+    live = mag >= 0.0
+    f = np.where(live, np.sign(eps) * mag, 0.0)
+    df = np.where(live, kappa, 0.0) * np.ones_like(eps)
+    return f, df
+
+
+def backbone_angles(cd: Num, sd: Num) -> tuple[Num, Num, Num, Num, Num, Num]:
+    """cos and sin of delta_i = delta + (i - 1) beta for the three backbones, from cos and
+    sin of delta: (c0, s0, c1, s1, c2, s2)."""
+    return (
+        cd,
+        sd,
+        cd * _C1 - sd * _S1,
+        sd * _C1 + cd * _S1,
+        cd * _C2 - sd * _S2,
+        sd * _C2 + cd * _S2,
+    )
+
+
+def joint_terms(
+    radius: float, f: Num, df: Num, angles: tuple[Num, ...]
+) -> tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], tuple[Num, Num, Num]]:
+    """Local joint values of one segment (eq. 2 / eq. 25 as read in MODEL.md) and their
+    partials: q_i = r cos(delta_i) f, dq_i/dtheta_L = r cos(delta_i) df, dq_i/ddelta =
+    -r sin(delta_i) f, each as a 3-tuple over the backbones; J_tq row i is
+    (dq_i/dtheta_L, dq_i/ddelta)."""
+    c0, s0, c1, s1, c2, s2 = angles
+    rf, rdf = radius * f, radius * df
+    return (
+        (rf * c0, rf * c1, rf * c2),
+        (rdf * c0, rdf * c1, rdf * c2),
+        (-rf * s0, -rf * s1, -rf * s2),
+    )
+
+
+def elastic_gradient(
+    eps: Num, ei: Num, length: Num, q: tuple[Num, Num, Num], dq: tuple[Num, ...]
+) -> tuple[Num, Num]:
+    """dE_t/dtheta_L and dE_t/ddelta of eq. (14) for one segment, with L_i = L + q_i:
+    E_t = (eps^2 / 2) [E I / L + sum_i E I / L_i]; ``q`` are the local joint values and
+    ``dq`` their partials (d/dtheta for the 3 backbones, then d/ddelta), as from
+    :func:`joint_terms`."""
+    i0 = 1.0 / (length + q[0])
+    i1 = 1.0 / (length + q[1])
+    i2 = 1.0 / (length + q[2])
+    half = 0.5 * eps * eps * ei
+    j0, j1, j2 = i0 * i0, i1 * i1, i2 * i2
+    d_theta = eps * ei * (1.0 / length + i0 + i1 + i2) - half * (
+        dq[0] * j0 + dq[1] * j1 + dq[2] * j2
+    )
+    d_delta = -half * (dq[3] * j0 + dq[4] * j1 + dq[5] * j2)
+    return d_theta, d_delta
