@@ -1,5 +1,6 @@
-"""One kernel, three users: the single-sample path (floats), the batch path (arrays), the
-matrix-form model and teleop's kinematics agree on random configurations."""
+"""One kernel, three users: the single-sample path (floats), the batch path (arrays, as the
+model's kinematics and the batch estimate use it) and teleop's kinematics agree on random
+configurations (the kinematics' own truth is the finite differences of test_kinematics)."""
 
 from __future__ import annotations
 
@@ -44,7 +45,7 @@ def test_floats_arrays_matrix_form_and_teleop_agree(psis):
     psi = np.array(psis)
     lengths = tuple(IDEAL.params.length.tolist())
     batch = kernel.chain(list(psi.T), lengths)  # (N,) arrays
-    jx_model = IDEAL.jacobian_x(psi)  # matrix form (kinematics.stack_frames, jacobian_x)
+    jx_model = IDEAL.jacobian_x(psi)  # the model: kinematics.stack on (N, n) arrays
     rot_model, pos_model = IDEAL.tip_pose(psi)
     for i, ps in enumerate(psis):
         one = kernel.chain(list(ps), lengths)  # floats

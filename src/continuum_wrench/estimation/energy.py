@@ -18,7 +18,6 @@ from continuum_wrench.estimation.kinematics import (
     THETA_0,
     Array,
     Params,
-    SegmentKinematics,
     Stack,
     coeff_centroid,
     cross,
@@ -72,9 +71,7 @@ def gravity_energy(theta: Array, delta: Array, p: Params, frames: Stack) -> Arra
     return -np.sum(m * (x @ p.gravity), axis=-1)
 
 
-def gravity_gradient(
-    theta: Array, delta: Array, p: Params, seg: SegmentKinematics, frames: Stack
-) -> tuple[Array, Array]:
+def gravity_gradient(theta: Array, delta: Array, p: Params, frames: Stack) -> tuple[Array, Array]:
     """Analytic gradient of :func:`gravity_energy`, each (..., n).
 
     For k < t the centroid x_t moves rigidly with segment k's end disk:
@@ -86,8 +83,8 @@ def gravity_gradient(
     g = p.gravity
     n = theta.shape[-1]
     weight = m[:, None] * g  # (n, 3) gravity force on each segment
-    jv = frames.base_rot @ seg.jv  # (..., n, 3, 2)
-    jw = frames.base_rot @ seg.jw
+    jv = frames.jv  # (..., n, 3, 2) R_{k-1} J_kv
+    jw = frames.jw
     grads = []
     for col, dc in ((0, dc_th), (1, dc_de)):
         own = np.einsum("...ij,...j->...i", frames.base_rot, dc)  # (..., n, 3)

@@ -12,7 +12,7 @@ never evaluated as 0/0.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,12 +33,11 @@ __all__ = [
     "effective_bend",
     "inverse_effective_bend",
     "jacobian_q",
-    "jacobian_x",
     "joint_values",
     "local_joint_values",
     "segment_kinematics",
     "split",
-    "stack_frames",
+    "stack",
 ]
 
 Array = NDArray[np.float64]
@@ -122,50 +121,57 @@ def cross(u: Array, v: Array) -> Array:
 
 
 class Stack(NamedTuple):
-    """Frames of a stacked robot in {b1}."""
+    """Frames and J_nx of a stacked robot in {b1}."""
 
     base_rot: Array  # (..., n, 3, 3) R_{t-1}: rotation of segment t's base
     base_pos: Array  # (..., n, 3)    P_{t-1}: position of segment t's base
     end_pos: Array  # (..., n, 3)    P_t: end-disk position of segment t
     tip_rot: Array  # (..., 3, 3)    R_n
     tip_pos: Array  # (..., 3)       P_n
+    jv: Array  # (..., n, 3, 2) R_{t-1} J_tv: segment t's linear Jacobian in {b1}
+    jw: Array  # (..., n, 3, 2) R_{t-1} J_tw
+    jx: Array  # (..., 6, 2n)   J_nx, eq. (8)
 
 
-def stack_frames(seg: SegmentKinematics) -> Stack:
-    """Compose the segment transforms base to tip (eq. 4 stacked).
+def _entries(values: list[Any], lead: tuple[int, ...]) -> Array:
+    """Stack a list of floats / arrays of shape ``lead`` along a new last axis."""
+    if not lead:  # one configuration: the kernel ran on floats
+        return np.array(values, dtype=np.float64)
+    return np.stack([v if isinstance(v, np.ndarray) else np.full(lead, v) for v in values], axis=-1)
 
-    R_t = R_{t-1} R_t^loc and P_t = P_{t-1} + R_{t-1} p_t.
+
+def stack(theta: Array, delta: Array, length: Array) -> Stack:
+    """Eqs. (4)-(8) base to tip for every segment: the kernel's chain
+    (:func:`continuum_wrench.estimation.segment_kernel.chain`) on (..., n) arrays.
+
+    R_t = R_{t-1} R_t^loc, P_t = P_{t-1} + R_{t-1} p_t, and block column k of J_nx is
+    [R_{k-1} J_kv - (P_n - P_k)^ R_{k-1} J_kw ; R_{k-1} J_kw].
     """
-    lead = seg.pos.shape[:-2]
-    n = seg.pos.shape[-2]
-    base_rot = np.empty((*lead, n, 3, 3))
-    base_pos = np.empty((*lead, n, 3))
-    end_pos = np.empty((*lead, n, 3))
-    rot = np.broadcast_to(np.eye(3), (*lead, 3, 3)).copy()
-    pos = np.zeros((*lead, 3))
+    theta = np.asarray(theta, dtype=np.float64)
+    delta = np.asarray(delta, dtype=np.float64)
+    lead = np.broadcast_shapes(theta.shape, delta.shape)[:-1]
+    n = theta.shape[-1]
+    ps: list[Any] = []
     for t in range(n):
-        base_rot[..., t, :, :] = rot
-        base_pos[..., t, :] = pos
-        pos = pos + np.einsum("...ij,...j->...i", rot, seg.pos[..., t, :])
-        rot = rot @ seg.rot[..., t, :, :]
-        end_pos[..., t, :] = pos
-    return Stack(base_rot, base_pos, end_pos, rot, pos)
-
-
-def jacobian_x(seg: SegmentKinematics, frames: Stack) -> Array:
-    """J_nx (..., 6, 2n), eqs. (6)/(8) generalised: block column k is
-    [R_{k-1} J_kv - (P_n - P_k)^ R_{k-1} J_kw ; R_{k-1} J_kw]."""
-    jv = frames.base_rot @ seg.jv  # (..., n, 3, 2)
-    jw = frames.base_rot @ seg.jw
-    arm = frames.tip_pos[..., None, :] - frames.end_pos  # (..., n, 3)
-    # -(arm)^ w = w x arm, column by column
-    lin = jv + np.swapaxes(cross(np.swapaxes(jw, -1, -2), arm[..., None, :]), -1, -2)
-    lead = seg.pos.shape[:-2]
-    n = seg.pos.shape[-2]
-    out = np.empty((*lead, 6, 2 * n))
-    out[..., :3, :] = np.swapaxes(lin, -2, -3).reshape(*lead, 3, 2 * n)
-    out[..., 3:, :] = np.swapaxes(jw, -2, -3).reshape(*lead, 3, 2 * n)
-    return out
+        ps += [theta[..., t], delta[..., t]]
+    ch = _k.chain(ps, tuple(float(x) for x in np.reshape(length, -1)))
+    assert ch.tip_rot is not None
+    # frames as columns: (..., 3 columns, 3 entries) -> swap to (..., row, column)
+    base_rot = np.swapaxes(
+        _entries([v for r in ch.base_rot for v in r], lead).reshape(*lead, n, 3, 3), -1, -2
+    )
+    end_pos = _entries([v for p in ch.end_pos for v in p], lead).reshape(*lead, n, 3)
+    base_pos = np.concatenate([np.zeros((*lead, 1, 3)), end_pos[..., :-1, :]], axis=-2)
+    tip_rot = np.swapaxes(_entries(list(ch.tip_rot), lead).reshape(*lead, 3, 3), -1, -2)
+    tip_pos = _entries(list(ch.tip_pos), lead)
+    # local: per segment (J_v col 0, J_w col 0, J_v col 1, J_w col 1), 3 entries each
+    loc = _entries([v for j in ch.local for v in j], lead).reshape(*lead, n, 2, 2, 3)
+    jv = np.swapaxes(loc[..., 0, :], -1, -2)
+    jw = np.swapaxes(loc[..., 1, :], -1, -2)
+    jx = np.swapaxes(
+        _entries([v for c in ch.columns for v in c], lead).reshape(*lead, 2 * n, 6), -1, -2
+    )
+    return Stack(base_rot, base_pos, end_pos, tip_rot, tip_pos, jv, jw, jx)
 
 
 def effective_bend(

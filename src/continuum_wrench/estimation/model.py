@@ -274,10 +274,9 @@ class RobotModel:
             )
         return arr
 
-    def _kinematics(self, psi: Array) -> tuple[Array, Array, _kin.SegmentKinematics, _kin.Stack]:
+    def _kinematics(self, psi: Array) -> tuple[Array, Array, _kin.Stack]:
         theta, delta = _kin.split(psi)
-        seg = _kin.segment_kinematics(theta, delta, self._params.length)
-        return theta, delta, seg, _kin.stack_frames(seg)
+        return theta, delta, _kin.stack(theta, delta, self._params.length)
 
     # ------------------------------------------------------------------ kinematics
     def joint_values(self, psi: Any) -> Array:
@@ -313,19 +312,19 @@ class RobotModel:
 
     def tip_pose(self, psi: Any) -> tuple[Array, Array]:
         """Rotation (..., 3, 3) and position (..., 3) of segment n's end disk in {b1}."""
-        _, _, _, frames = self._kinematics(self.check_psi(psi))
+        _, _, frames = self._kinematics(self.check_psi(psi))
         return frames.tip_rot, frames.tip_pos
 
     def disk_frames(self, psi: Any) -> tuple[Array, Array]:
         """End-disk rotations (..., n, 3, 3) and positions (..., n, 3) of every segment in {b1}."""
-        _, _, seg, frames = self._kinematics(self.check_psi(psi))
-        rots = frames.base_rot @ seg.rot
+        _, _, frames = self._kinematics(self.check_psi(psi))
+        rots = np.concatenate([frames.base_rot[..., 1:, :, :], frames.tip_rot[..., None, :, :]], -3)
         return rots, frames.end_pos
 
     def backbone_curve(self, psi: Any, points_per_segment: int = 20) -> Array:
         """Primary backbone centre line (..., n * points + 1, 3) in {b1}, base to tip."""
         p = self.check_psi(psi)
-        theta, delta, _, frames = self._kinematics(p)
+        theta, delta, frames = self._kinematics(p)
         s = np.linspace(0.0, 1.0, points_per_segment + 1)[1:]
         eps = theta - THETA_0  # (..., n)
         # point at arc fraction s: same formulas with eps -> s eps, L -> s L
@@ -343,8 +342,8 @@ class RobotModel:
 
     def jacobian_x(self, psi: Any) -> Array:
         """J_nx (..., 6, 2n): tip twist [v; w] in {b1} per psi rate, eqs. (6)/(8)."""
-        _, _, seg, frames = self._kinematics(self.check_psi(psi))
-        return _kin.jacobian_x(seg, frames)
+        _, _, frames = self._kinematics(self.check_psi(psi))
+        return frames.jx
 
     def jacobian_q(self, psi: Any) -> Array:
         """J_nq (..., 3n, 2n): coupled joint-space Jacobian, eq. (10) (eq. 26 when corrected)."""
@@ -354,7 +353,7 @@ class RobotModel:
     # ------------------------------------------------------------------ energy
     def energy(self, psi: Any) -> Array:
         """Potential energy (...): elastic, eq. (14), plus gravity when mass_per_length > 0."""
-        theta, delta, _, frames = self._kinematics(self.check_psi(psi))
+        theta, delta, frames = self._kinematics(self.check_psi(psi))
         e = _energy.elastic_energy(theta, delta, self._params)
         if np.any(self._params.mass):
             e = e + _energy.gravity_energy(theta, delta, self._params, frames)
@@ -362,15 +361,13 @@ class RobotModel:
 
     def energy_gradient(self, psi: Any) -> Array:
         """Analytic dE/dpsi (..., 2n) of :meth:`energy`."""
-        theta, delta, seg, frames = self._kinematics(self.check_psi(psi))
-        return self._gradient(theta, delta, seg, frames)
+        theta, delta, frames = self._kinematics(self.check_psi(psi))
+        return self._gradient(theta, delta, frames)
 
-    def _gradient(
-        self, theta: Array, delta: Array, seg: _kin.SegmentKinematics, frames: _kin.Stack
-    ) -> Array:
+    def _gradient(self, theta: Array, delta: Array, frames: _kin.Stack) -> Array:
         d_th, d_de = _energy.elastic_gradient(theta, delta, self._params)
         if np.any(self._params.mass):
-            g_th, g_de = _energy.gravity_gradient(theta, delta, self._params, seg, frames)
+            g_th, g_de = _energy.gravity_gradient(theta, delta, self._params, frames)
             d_th, d_de = d_th + g_th, d_de + g_de
         out = np.empty((*theta.shape[:-1], 2 * theta.shape[-1]))
         out[..., 0::2] = d_th
@@ -385,11 +382,11 @@ class RobotModel:
         ``tip_rot`` (..., 3, 3), ``tip_pos`` (..., 3).
         """
         p = self.check_psi(psi)
-        theta, delta, seg, frames = self._kinematics(p)
+        theta, delta, frames = self._kinematics(p)
         return {
-            "jx": _kin.jacobian_x(seg, frames),
+            "jx": frames.jx,
             "jq": _kin.jacobian_q(theta, delta, self._params),
-            "grad": self._gradient(theta, delta, seg, frames),
+            "grad": self._gradient(theta, delta, frames),
             "tip_rot": frames.tip_rot,
             "tip_pos": frames.tip_pos,
         }
@@ -551,8 +548,8 @@ class RobotModel:
                 f"length_unit must be a positive number of metres, got {length_unit!r}"
             )
         p = self.check_psi(psi)
-        theta, delta, seg, frames = self._kinematics(p)
-        jx = _kin.jacobian_x(seg, frames)
+        theta, delta, frames = self._kinematics(p)
+        jx = frames.jx
         jq = _kin.jacobian_q(theta, delta, self._params)
         k, cond = _statics.sensitivity_in_unit(jx, jq, float(length_unit))
         force = np.sqrt(np.sum(k[..., :3, :] ** 2, axis=(-1, -2)))
