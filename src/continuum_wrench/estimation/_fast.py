@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from itertools import chain
 from operator import itemgetter
 from typing import Any, NamedTuple, Protocol
 
@@ -28,8 +29,7 @@ from continuum_wrench.estimation import segment_kernel as _k
 from continuum_wrench.estimation.kinematics import Array, Params
 from continuum_wrench.estimation.segment_kernel import THETA_0
 
-_dgetrf = lapack.dgetrf
-_dgetri = lapack.dgetri
+_dgesv = lapack.dgesv
 _dlange = lapack.dlange
 
 
@@ -61,6 +61,7 @@ class Consts(NamedTuple):
 
     n: int
     lengths: tuple[float, ...]
+    unit_lengths: tuple[float, ...]  # L_t / l: the chain on these gives A^T directly
     eis: tuple[float, ...]
     kappas: tuple[float, ...]
     tcs: tuple[float, ...]
@@ -70,7 +71,10 @@ class Consts(NamedTuple):
     upper: tuple[float, ...]
     max_condition: float
     gravity_off: bool  # gravity off and the dead-band correction: what this module handles
-    nq_pick: Callable[[list[Any]], tuple[Any, ...]]  # -J_nq^T entries from their sources
+    single_ok: bool  # ... and n == 3: what solve_one handles
+    scale6: Array  # D = diag(1/l, 1/l, 1/l, 1, 1, 1): W = D y
+    rhs_eye: Array  # [0 | I] (6, 7), Fortran order: solve_one's right-hand sides
+    nq_pick: Callable[[list[Any]], tuple[Any, ...]]  # J_nq^T entries from their sources
 
 
 def consts(model: _Model) -> Consts:
@@ -80,6 +84,7 @@ def consts(model: _Model) -> Consts:
     return Consts(
         model.n_segments,
         tuple(p.length.tolist()),
+        tuple((p.length / model.length_scale_m).tolist()),
         tuple(p.ei.tolist()),
         tuple(p.kappa.tolist()),
         tuple(p.theta_c.tolist()),
@@ -89,6 +94,9 @@ def consts(model: _Model) -> Consts:
         tuple(THETA_0 + x + 1e-12 for x in lim),
         float(model.max_condition),
         not p.mass.any() and not p.smooth,
+        model.n_segments == 3 and not p.mass.any() and not p.smooth,
+        np.array([1.0 / model.length_scale_m] * 3 + [1.0] * 3),
+        np.asfortranarray(np.hstack([np.zeros((6, 1)), np.eye(6)])),
         itemgetter(*_nq_pattern(model.n_segments)),
     )
 
@@ -121,9 +129,12 @@ def check_one(model: _Model, k: Consts, ps: list[float], ts: list[float]) -> Non
             model.check_psi(ps)  # raises OutOfRangeError with the full message
 
 
-def assemble(k: Consts, ps: list[Any], ts: list[Any], vec: bool) -> tuple[list[Any], list[Any]]:
-    """Column-major entries of [A^T | rhs] (2n x 7), eqs. (6)-(17), and the sources of
-    -J_nq^T (``k.nq_pick(src)`` gives its column-major entries).
+def assemble(
+    k: Consts, ps: list[Any], ts: list[Any], vec: bool
+) -> tuple[list[tuple[Any, ...]], list[Any], list[Any]]:
+    """The rows of A^T (2n 6-tuples), rhs = grad E - J_nq^T tau (2n), eqs. (6)-(17), and the
+    sources of J_nq^T (``k.nq_pick(src)`` gives its column-major entries; :func:`nq_matrix`
+    negates).
 
     ``ps`` holds the 2n configuration values and ``ts`` the 3n backbone forces, each a float
     (``vec`` False) or an (N,) array (``vec`` True); the per-segment math is the kernel's
@@ -131,66 +142,59 @@ def assemble(k: Consts, ps: list[Any], ts: list[Any], vec: bool) -> tuple[list[A
     """
     zero = np.zeros_like(ps[0]) if vec else 0.0
     n = k.n
-    ch = _k.chain(ps, k.lengths, tip_rot=False)
-    # suffix sums of tau per backbone index over segments t..n-1 (eq. 10 coupling)
-    suffix: list[tuple[Any, Any, Any]] = [(zero, zero, zero)] * n
-    acc0 = acc1 = acc2 = zero
+    # with every length divided by l the chain's columns are those of A^T: J_nv / l, J_nw
+    ch = _k.chain(ps, k.unit_lengths, tip_rot=False, frames=False)
+    # tip to base, so that the sums of tau per backbone index over segments t..n-1 (the
+    # eq. 10 coupling: segment t's bend moves the actuators of t and of every distal segment)
+    # accumulate as we go
+    rhs: list[Any] = [zero] * (2 * n)  # grad E - J_q^T tau, eqs. (13), (14)
+    src: list[Any] = [zero] * (6 * n + 1)  # 0, then per segment dq/dtheta, dq/ddelta (J_tq)
+    r, eis, lengths, kappas, tcs = k.radius, k.eis, k.lengths, k.kappas, k.tcs
+    s0 = s1 = s2 = zero
     for t in range(n - 1, -1, -1):
-        acc0, acc1, acc2 = acc0 + ts[3 * t], acc1 + ts[3 * t + 1], acc2 + ts[3 * t + 2]
-        suffix[t] = (acc0, acc1, acc2)
-    rhs = []  # grad E - J_q^T tau, eqs. (13), (14)
-    src = [zero]  # per segment: -dq/dtheta, -dq/ddelta of its 3 backbones
-    for t, (e, cd, sd) in enumerate(ch.segments):
-        f, df = _k.effective_bend(e, k.kappas[t], k.tcs[t])
-        q, dth, dde = _k.joint_terms(k.radius, f, df, _k.backbone_angles(cd, sd))
-        g_th, g_de = _k.elastic_gradient(e, k.eis[t], k.lengths[t], q, dth + dde)
-        s0, s1, s2 = suffix[t]
-        rhs.append(g_th - (dth[0] * s0 + dth[1] * s1 + dth[2] * s2))
-        rhs.append(g_de - (dde[0] * s0 + dde[1] * s1 + dde[2] * s2))
-        src += (-dth[0], -dth[1], -dth[2], -dde[0], -dde[1], -dde[2])
-    inv_l = k.inv_l
-    # column-major A^T: row j of A^T is column j of J_nx with its force part divided by l
-    cols = ch.columns
-    flat = [c[0] * inv_l for c in cols]
-    flat += [c[1] * inv_l for c in cols]
-    flat += [c[2] * inv_l for c in cols]
-    flat += [c[3] for c in cols]
-    flat += [c[4] for c in cols]
-    flat += [c[5] for c in cols]
-    flat += rhs
-    return flat, src
+        e, cd, sd = ch.segments[t]
+        s0, s1, s2 = s0 + ts[3 * t], s1 + ts[3 * t + 1], s2 + ts[3 * t + 2]
+        f, df = _k.effective_bend(e, kappas[t], tcs[t])
+        q, dth, dde = _k.joint_terms(r, f, df, cd, sd)
+        g_th, g_de = _k.elastic_gradient(e, eis[t], lengths[t], q, dth, dde)
+        rhs[2 * t] = g_th - (dth[0] * s0 + dth[1] * s1 + dth[2] * s2)
+        rhs[2 * t + 1] = g_de - (dde[0] * s0 + dde[1] * s1 + dde[2] * s2)
+        src[1 + 6 * t : 7 + 6 * t] = dth + dde
+    return ch.columns, rhs, src
 
 
-def solve_one(
-    k: Consts, ps: list[float], ts: list[float]
-) -> tuple[Array, float, Array, list[float]] | None:
-    """Eq. (17) for one configuration of a 3-segment robot.
+def solve_one(k: Consts, ps: list[float], ts: list[float]) -> tuple[Array, float, Array] | None:
+    """Eq. (17) for one configuration of a 3-segment robot, in one LAPACK call.
 
-    Returns (wrench (6,), condition, scaled inverse of A^T, -J_nq^T sources), or None when
-    the pose is too ill-conditioned for eq. (17) (the caller's general path then applies
-    eq. 16). The sensitivity is ``inverse @ nq_matrix(k, sources)``.
+    A^T [y | X] = [rhs | I] (LU with partial pivoting) gives y and X = (A^T)^-1, so
+    W = D y with D = diag(1/l, 1/l, 1/l, 1, 1, 1) and the condition kappa_1(A^T) =
+    ||A^T||_1 ||X||_1. Returns (wrench (6,), condition, the system [y | X] (6, 7)), or None
+    when the pose is too ill-conditioned for eq. (17) (the caller's general path then
+    applies eq. 16). The sensitivity is :func:`sensitivity_one`.
     """
-    flat, src = assemble(k, ps, ts, False)
-    block = np.array(flat).reshape((6, 7), order="F")
-    at = block[:, :6]
-    lu, piv, info = _dgetrf(at)
+    rows, rhs, src = assemble(k, ps, ts, False)
+    at = np.array(rows)
+    b = k.rhs_eye.copy(order="F")
+    b[:, 0] = rhs
+    _, _, x, info = _dgesv(at, b)
     if info:
         return None
-    inv, info = _dgetri(lu, piv)
-    cond = _dlange("1", at) * _dlange("1", inv)
-    if info or not cond <= k.max_condition:
+    cond = _dlange("1", at) * _dlange("1", x[:, 1:])
+    if not cond <= k.max_condition:
         return None
-    inv[:3] *= k.inv_l
-    return inv.dot(block[:, 6]), cond, inv, src
+    return x[:, 0] * k.scale6, cond, x, src  # type: ignore[return-value]
+
+
+def sensitivity_one(k: Consts, x: Array, src: list[float]) -> Array:
+    """dW/dtau = -D (A^T)^-1 J_nq^T (6, 3n) from :func:`solve_one`'s system and sources."""
+    return k.scale6[:, None] * (x[:, 1:] @ nq_matrix(k, src))
 
 
 def assemble_single(k: Consts, psi: Array, tau: Array) -> tuple[Array, Array, list[float]]:
     """A (1, 6, 2n), rhs (1, 2n) and the -J_nq^T sources for one configuration, with the
     scalar assembly (cheaper than the array path for a batch of one)."""
-    flat, src = assemble(k, psi.tolist(), tau.tolist(), False)
-    m = 2 * k.n
-    arr = np.array(flat)
-    return arr[: 6 * m].reshape(1, 6, m), arr[6 * m :].reshape(1, m), src
+    rows, rhs, src = assemble(k, psi.tolist(), tau.tolist(), False)
+    return np.array(rows).T[None].copy(), np.array(rhs)[None], src
 
 
 def nq_single(k: Consts, src: list[float]) -> Array:
@@ -200,13 +204,15 @@ def nq_single(k: Consts, src: list[float]) -> Array:
 
 def nq_matrix(k: Consts, src: list[float]) -> Array:
     """-J_nq^T (2n, 3n) from the sources of :func:`assemble`."""
-    return np.array(k.nq_pick(src)).reshape((2 * k.n, 3 * k.n), order="F")
+    return np.negative(np.array(k.nq_pick(src))).reshape((2 * k.n, 3 * k.n), order="F")
 
 
 def assemble_batch(k: Consts, psi: Array, tau: Array) -> tuple[Array, Array, list[Array]]:
     """A (N, 6, 2n) = [J_nv / l; J_nw], rhs (N, 2n) and the -J_nq^T sources for a batch."""
     n = k.n
-    flat, src = assemble(k, list(psi.T), list(tau.T), True)
+    rows, rhs_, src = assemble(k, list(psi.T), list(tau.T), True)
+    flat = list(chain.from_iterable(zip(*rows, strict=True)))  # column-major A^T
+    flat += rhs_
     soa = np.array(flat)  # (6 * 2n + 2n, N): column-major A^T == row-major A
     a = np.ascontiguousarray(soa[: 12 * n].T).reshape(psi.shape[0], 6, 2 * n)
     rhs = np.ascontiguousarray(soa[12 * n :].T)
@@ -216,5 +222,5 @@ def assemble_batch(k: Consts, psi: Array, tau: Array) -> tuple[Array, Array, lis
 def nq_batch(k: Consts, src: list[Array]) -> Array:
     """-J_nq^T (N, 2n, 3n) from the batch sources of :func:`assemble`."""
     n = k.n
-    cols = np.array(k.nq_pick(src))  # (2n * 3n, N) column-major
+    cols = np.negative(np.array(k.nq_pick(src)))  # (2n * 3n, N) column-major
     return np.ascontiguousarray(cols.T).reshape(-1, 3 * n, 2 * n).swapaxes(-1, -2)

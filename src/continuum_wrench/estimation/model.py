@@ -465,10 +465,7 @@ class RobotModel:
         caller then takes the general path, which gives the same result."""
         k = self._fast_consts
         if not (
-            prior is None
-            and k.n == 3
-            and k.gravity_off
-            and (tau_error_n is None or type(tau_error_n) is float)
+            k.single_ok and prior is None and (tau_error_n is None or type(tau_error_n) is float)
         ):
             return None
         ps, ts = _fast_lists(psi, tau)
@@ -478,10 +475,10 @@ class RobotModel:
         solved = _fast.solve_one(k, ps, ts)
         if solved is None:
             return None
-        w, cond, inv, src = solved
+        w, cond, x, src = solved
         err = self.tau_error_n if tau_error_n is None else tau_error_n
         return _statics.EstimateResult(
-            w, np.True_, cond, None, err, (inv, partial(_fast.nq_matrix, k, src))
+            w, np.True_, cond, None, err, partial(_fast.sensitivity_one, k, x, src)
         )
 
     def _estimate(self, p: Array, t: Array, eta: Array | None, err: Any) -> _statics.EstimateResult:
@@ -502,7 +499,9 @@ class RobotModel:
             cond.reshape(lead),
             None,
             np.asarray(err, float),
-            (g.reshape(*lead, 6, g.shape[-1]), _reshaped(neg_jqt, lead, self.n_joints)),
+            partial(
+                _product, g.reshape(*lead, 6, g.shape[-1]), _reshaped(neg_jqt, lead, self.n_joints)
+            ),
         )
 
     def _system(self, p: Array, t: Array) -> tuple[Array, Array, Any]:
@@ -583,6 +582,11 @@ def _squeeze(res: _statics.EstimateResult) -> _statics.EstimateResult:
 
 def _identity(x: Array) -> Array:
     return x
+
+
+def _product(g: Array, make: Any) -> Array:
+    """The sensitivity G (-J_nq^T) on first access (EstimateResult's lazy part)."""
+    return np.matmul(g, make())
 
 
 class _reshaped:

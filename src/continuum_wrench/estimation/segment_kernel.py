@@ -25,6 +25,7 @@ with a, b, c, s0 of :func:`bend`; stacked base to tip, block column k of J_nx is
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -34,7 +35,6 @@ __all__ = [
     "SERIES_EPS",
     "THETA_0",
     "Chain",
-    "backbone_angles",
     "bend",
     "centroid",
     "chain",
@@ -92,41 +92,13 @@ def bend(theta: Num) -> tuple[Num, Num, Num, Num, Num, Num, Num]:
     return e, a, b, c, s0, np.cos(th), np.sin(th)
 
 
-def coefficients(eps: Num) -> tuple[Num, Num, Num, Num]:
-    """(a, b, c, s0) of :func:`bend` from eps itself (a float or an array)."""
-    if isinstance(eps, float):
-        if -SERIES_EPS < eps < SERIES_EPS:
-            return _abc_series(eps)
-        return _abc_exact(eps, math.cos(eps), math.sin(eps))
-    e = np.asarray(eps, dtype=np.float64)
-    small = np.abs(e) < SERIES_EPS
-    es = np.where(small, 1.0, e)
-    exact = _abc_exact(es, np.cos(es), np.sin(es))
-    return tuple(np.where(small, s, x) for s, x in zip(_abc_series(e), exact, strict=True))  # type: ignore[return-value]
-
-
-def centroid(eps: Num) -> tuple[Num, Num, Num, Num]:
-    """Arc-centroid factors g1 = (sin eps - eps)/eps^2, g2 = (1 - cos eps)/eps^2 (MODEL.md)
-    and their derivatives d/deps; series for |eps| < SERIES_EPS."""
-
-    def series(e: Num) -> tuple[Num, Num, Num, Num]:
-        e2 = e * e
-        return (
-            e * (-1.0 / 6.0 + e2 * (1.0 / 120.0 - e2 / 5040.0)),
-            0.5 - e2 * (1.0 / 24.0 - e2 / 720.0),
-            -1.0 / 6.0 + e2 * (1.0 / 40.0 - e2 / 1008.0),
-            e * (-1.0 / 12.0 + e2 / 180.0),
-        )
-
-    def exact(e: Num, ce: Num, se: Num) -> tuple[Num, Num, Num, Num]:
-        ie = 1.0 / e
-        return (
-            (se - e) * ie * ie,
-            (1.0 - ce) * ie * ie,
-            ((ce - 1.0) * e - 2.0 * (se - e)) * ie * ie * ie,
-            (e * se - 2.0 * (1.0 - ce)) * ie * ie * ie,
-        )
-
+def _series_or_exact(
+    eps: Num,
+    series: Callable[[Num], tuple[Num, ...]],
+    exact: Callable[[Num, Num, Num], tuple[Num, ...]],
+) -> tuple[Num, ...]:
+    """``series(eps)`` for |eps| < SERIES_EPS, else ``exact(eps, cos eps, sin eps)``: an
+    ``if`` on a float, ``np.where`` on an array (the quotients never see 0/0)."""
     if isinstance(eps, float):
         if -SERIES_EPS < eps < SERIES_EPS:
             return series(eps)
@@ -134,9 +106,39 @@ def centroid(eps: Num) -> tuple[Num, Num, Num, Num]:
     e = np.asarray(eps, dtype=np.float64)
     small = np.abs(e) < SERIES_EPS
     es = np.where(small, 1.0, e)
-    g = exact(es, np.cos(es), np.sin(es))
-    s = series(e)
-    return tuple(np.where(small, si, gi) for si, gi in zip(s, g, strict=True))  # type: ignore[return-value]
+    quotients = exact(es, np.cos(es), np.sin(es))
+    return tuple(np.where(small, s, x) for s, x in zip(series(e), quotients, strict=True))
+
+
+def coefficients(eps: Num) -> tuple[Num, Num, Num, Num]:
+    """(a, b, c, s0) of :func:`bend` from eps itself (a float or an array)."""
+    return _series_or_exact(eps, _abc_series, _abc_exact)  # type: ignore[return-value]
+
+
+def _centroid_series(e: Num) -> tuple[Num, Num, Num, Num]:
+    e2 = e * e
+    return (
+        e * (-1.0 / 6.0 + e2 * (1.0 / 120.0 - e2 / 5040.0)),
+        0.5 - e2 * (1.0 / 24.0 - e2 / 720.0),
+        -1.0 / 6.0 + e2 * (1.0 / 40.0 - e2 / 1008.0),
+        e * (-1.0 / 12.0 + e2 / 180.0),
+    )
+
+
+def _centroid_exact(e: Num, ce: Num, se: Num) -> tuple[Num, Num, Num, Num]:
+    ie = 1.0 / e
+    return (
+        (se - e) * ie * ie,
+        (1.0 - ce) * ie * ie,
+        ((ce - 1.0) * e - 2.0 * (se - e)) * ie * ie * ie,
+        (e * se - 2.0 * (1.0 - ce)) * ie * ie * ie,
+    )
+
+
+def centroid(eps: Num) -> tuple[Num, Num, Num, Num]:
+    """Arc-centroid factors g1 = (sin eps - eps)/eps^2, g2 = (1 - cos eps)/eps^2 (MODEL.md)
+    and their derivatives d/deps; series for |eps| < SERIES_EPS."""
+    return _series_or_exact(eps, _centroid_series, _centroid_exact)  # type: ignore[return-value]
 
 
 class Chain(NamedTuple):
@@ -152,14 +154,19 @@ class Chain(NamedTuple):
 
 
 def chain(
-    ps: list[Num], lengths: tuple[float, ...], tip_rot: bool = True, jacobian: bool = True
+    ps: list[Num],
+    lengths: tuple[float, ...],
+    tip_rot: bool = True,
+    jacobian: bool = True,
+    frames: bool = True,
 ) -> Chain:
     """Eqs. (4)-(8) base to tip for ``ps`` = [theta_1L, delta_1, ..., theta_nL, delta_n].
 
     Returns the tip frame, the columns of J_nx in {b1} (moment about P_n), and per segment
     eps, cos/sin delta (for the joint-space terms), R_{t-1}, P_t and R_{t-1} [J_tv, J_tw].
     ``tip_rot`` False skips the last segment's rotation (the estimator does not need it),
-    ``jacobian`` False the Jacobian columns (``columns`` and ``local`` are then empty).
+    ``jacobian`` False the Jacobian columns (``columns`` and ``local`` are then empty),
+    ``frames`` False the record of R_{t-1} (``base_rot`` is then empty).
     """
     scalar = isinstance(ps[0], float)
     cos, sin = (math.cos, math.sin) if scalar else (np.cos, np.sin)
@@ -179,7 +186,8 @@ def chain(
         e, a, b, c, s0, ct, st = bend(th)
         cd, sd = cos(de), sin(de)
         segs.append((e, cd, sd))
-        base_rot.append((x0, y0, z0, x1, y1, z1, x2, y2, z2))
+        if frames:
+            base_rot.append((x0, y0, z0, x1, y1, z1, x2, y2, z2))
         # Q = R_{t-1} Rz(-d): col0 = cd r0 - sd r1, col1 = sd r0 + cd r1, col2 = r2
         if t == 0:
             x0, y0, z0, x1, y1, z1 = cd, -sd, zero, sd, cd, zero
@@ -231,7 +239,7 @@ def chain(
         rot = (x0, y0, z0, x1, y1, z1, x2, y2, z2)
     cols = []
     for (qx, qy, qz), (vx, vy, vz, wx, wy, wz, ux, uy, uz, ox, oy, oz) in zip(
-        end_pos if jacobian else (), local, strict=True
+        end_pos[:-1] if jacobian else (), local[:-1], strict=True
     ):
         # R J_v - (P_n - P_t)^ R J_w = R J_v + w x (P_n - P_t), eq. (8)
         ax, ay, az = px - qx, py - qy, pz - qz
@@ -241,6 +249,8 @@ def chain(
         cols.append(
             (ux + oy * az - oz * ay, uy + oz * ax - ox * az, uz + ox * ay - oy * ax, ox, oy, oz)
         )
+    if jacobian:  # the last segment's arm P_n - P_n is zero
+        cols += (local[-1][0:6], local[-1][6:12])
     return Chain(rot, (px, py, pz), cols, segs, base_rot, end_pos, local)
 
 
@@ -256,8 +266,9 @@ def effective_bend(eps: Num, kappa: Num, theta_c: Num, smooth: bool = False) -> 
     bent segment (within 0.5 % of theta_c beyond a bend of 3 w), passes through 0 at straight
     with slope kappa (1 - sign(theta_c) / 2), between kappa / 2 and 3 kappa / 2, and is
     strictly increasing, so J_nq never vanishes and the statics stay regular near straight.
+    A float ``eps`` takes float ``kappa`` and ``theta_c``.
     """
-    scalar = isinstance(eps, float) and isinstance(kappa, float) and isinstance(theta_c, float)
+    scalar = isinstance(eps, float)  # then kappa and theta_c are floats too
     if smooth:
         if scalar:
             w = 2.0 * abs(theta_c) / kappa if theta_c != 0.0 else 1.0
@@ -278,49 +289,37 @@ def effective_bend(eps: Num, kappa: Num, theta_c: Num, smooth: bool = False) -> 
     return f, df
 
 
-def backbone_angles(cd: Num, sd: Num) -> tuple[Num, Num, Num, Num, Num, Num]:
-    """cos and sin of delta_i = delta + (i - 1) beta for the three backbones, from cos and
-    sin of delta: (c0, s0, c1, s1, c2, s2)."""
-    return (
-        cd,
-        sd,
-        cd * _C1 - sd * _S1,
-        sd * _C1 + cd * _S1,
-        cd * _C2 - sd * _S2,
-        sd * _C2 + cd * _S2,
-    )
-
-
 def joint_terms(
-    radius: float, f: Num, df: Num, angles: tuple[Num, ...]
+    radius: float, f: Num, df: Num, cd: Num, sd: Num
 ) -> tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], tuple[Num, Num, Num]]:
     """Local joint values of one segment (eq. 2 / eq. 25 as read in MODEL.md) and their
-    partials: q_i = r cos(delta_i) f, dq_i/dtheta_L = r cos(delta_i) df, dq_i/ddelta =
-    -r sin(delta_i) f, each as a 3-tuple over the backbones; J_tq row i is
-    (dq_i/dtheta_L, dq_i/ddelta)."""
-    c0, s0, c1, s1, c2, s2 = angles
+    partials, from the corrected bend f, its slope df and cos/sin delta: q_i = r cos(delta_i)
+    f, dq_i/dtheta_L = r cos(delta_i) df, dq_i/ddelta = -r sin(delta_i) f with delta_i =
+    delta + (i - 1) beta, each a 3-tuple over the backbones; J_tq row i is (dq_i/dtheta_L,
+    dq_i/ddelta)."""
+    c1, s1 = cd * _C1 - sd * _S1, sd * _C1 + cd * _S1
+    c2, s2 = cd * _C2 - sd * _S2, sd * _C2 + cd * _S2
     rf, rdf = radius * f, radius * df
     return (
-        (rf * c0, rf * c1, rf * c2),
-        (rdf * c0, rdf * c1, rdf * c2),
-        (-rf * s0, -rf * s1, -rf * s2),
+        (rf * cd, rf * c1, rf * c2),
+        (rdf * cd, rdf * c1, rdf * c2),
+        (-rf * sd, -rf * s1, -rf * s2),
     )
 
 
 def elastic_gradient(
-    eps: Num, ei: Num, length: Num, q: tuple[Num, Num, Num], dq: tuple[Num, ...]
+    eps: Num, ei: Num, length: Num, q: tuple[Num, ...], dth: tuple[Num, ...], dde: tuple[Num, ...]
 ) -> tuple[Num, Num]:
     """dE_t/dtheta_L and dE_t/ddelta of eq. (14) for one segment, with L_i = L + q_i:
     E_t = (eps^2 / 2) [E I / L + sum_i E I / L_i]; ``q`` are the local joint values and
-    ``dq`` their partials (d/dtheta for the 3 backbones, then d/ddelta), as from
-    :func:`joint_terms`."""
+    ``dth``, ``dde`` their partials, as from :func:`joint_terms`."""
     i0 = 1.0 / (length + q[0])
     i1 = 1.0 / (length + q[1])
     i2 = 1.0 / (length + q[2])
     half = 0.5 * eps * eps * ei
     j0, j1, j2 = i0 * i0, i1 * i1, i2 * i2
     d_theta = eps * ei * (1.0 / length + i0 + i1 + i2) - half * (
-        dq[0] * j0 + dq[1] * j1 + dq[2] * j2
+        dth[0] * j0 + dth[1] * j1 + dth[2] * j2
     )
-    d_delta = -half * (dq[3] * j0 + dq[4] * j1 + dq[5] * j2)
+    d_delta = -half * (dde[0] * j0 + dde[1] * j1 + dde[2] * j2)
     return d_theta, d_delta

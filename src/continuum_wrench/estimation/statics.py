@@ -64,7 +64,7 @@ class EstimateResult:
         condition: Array,
         sensitivity: Array | None,
         tau_error_n: Array | float,
-        lazy: tuple[Array, Callable[[], Array]] | None = None,
+        lazy: Callable[[], Array] | None = None,
     ) -> None:
         self.wrench = wrench
         self.valid = valid
@@ -77,8 +77,7 @@ class EstimateResult:
     def sensitivity(self) -> Array:
         """(..., 6, 3n) dW/dtau = -(J_nx^T)^+ J_nq^T."""
         if self._sensitivity is None:
-            inv, neg_jqt = self._lazy  # type: ignore[misc]
-            self._sensitivity = np.matmul(inv, neg_jqt())
+            self._sensitivity = self._lazy()  # type: ignore[misc]
         return self._sensitivity
 
     def __repr__(self) -> str:

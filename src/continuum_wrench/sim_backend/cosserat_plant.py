@@ -46,7 +46,6 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench import schema
-from continuum_wrench.constants import GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, ConvergenceError, InputError
 from continuum_wrench.sim_backend.cosserat import (
     CosseratRobot,
@@ -55,9 +54,12 @@ from continuum_wrench.sim_backend.cosserat import (
     solve_by_continuation,
 )
 from continuum_wrench.sim_backend.plant import (
+    FRICTION_COULOMB_N,
+    FRICTION_STATIC_N,
     SHARED_PLANT_KEYS,
     Load,
     backbone_friction,
+    check_friction,
     loads_wrench,
     plant_timing_and_friction,
     run_time_loads,
@@ -99,20 +101,19 @@ class CosseratPlant:
         self,
         model: CosseratRobot,
         loads: Sequence[Load] = (),
-        friction_coulomb_n: float = 0.3 * GRAM_FORCE_N,
-        friction_static_n: float = 0.45 * GRAM_FORCE_N,
+        friction_coulomb_n: float = FRICTION_COULOMB_N,
+        friction_static_n: float = FRICTION_STATIC_N,
         update_period_s: float = 0.005,
         background: bool = True,
         gravity_m_s2: Sequence[float] = (0.0, 0.0, -9.81),
     ) -> None:
-        if friction_static_n < friction_coulomb_n:
-            raise InputError("static friction must be at least the Coulomb friction")
+        self.friction_coulomb_n, self.friction_static_n = check_friction(
+            friction_coulomb_n, friction_static_n
+        )
         if not (math.isfinite(update_period_s) and update_period_s >= 0.0):
             raise InputError(f"update_period_s must be >= 0, got {update_period_s!r}")
         self.model = model
         self.loads = tuple(loads)
-        self.friction_coulomb_n = float(friction_coulomb_n)
-        self.friction_static_n = float(friction_static_n)
         self.update_period_ns = int(update_period_s * 1e9)
         self.background = bool(background)
         self._gravity = tuple(float(x) for x in gravity_m_s2)

@@ -77,11 +77,14 @@ from continuum_wrench.estimation import RobotModel
 from continuum_wrench.sim_backend.load_window import TIME_KEYS, TimedLoad, time_window
 
 __all__ = [
+    "FRICTION_COULOMB_N",
+    "FRICTION_STATIC_N",
     "SHARED_PLANT_KEYS",
     "Load",
     "RobotPlant",
     "arc_options",
     "backbone_friction",
+    "check_friction",
     "loads_wrench",
     "plant_table",
     "plant_timing_and_friction",
@@ -91,6 +94,18 @@ __all__ = [
     "starting_at",
     "truth_robot",
 ]
+
+#: default backbone friction of every plant (N): Coulomb (sliding) and static (breakaway)
+FRICTION_COULOMB_N = 0.3 * GRAM_FORCE_N
+FRICTION_STATIC_N = 0.45 * GRAM_FORCE_N
+
+
+def check_friction(coulomb_n: float, static_n: float) -> tuple[float, float]:
+    """(Coulomb, static) friction as floats; InputError unless static >= Coulomb."""
+    if static_n < coulomb_n:
+        raise InputError("static friction must be at least the Coulomb friction")
+    return float(coulomb_n), float(static_n)
+
 
 #: the ``[plant]`` keys every truth plant reads (:func:`scenario_truth_robot`,
 #: :func:`plant_timing_and_friction`); each plant adds its own
@@ -270,18 +285,17 @@ class RobotPlant:
         self,
         robot: RobotModel,
         loads: Sequence[Load] = (),
-        friction_coulomb_n: float = 0.3 * GRAM_FORCE_N,
-        friction_static_n: float = 0.45 * GRAM_FORCE_N,
+        friction_coulomb_n: float = FRICTION_COULOMB_N,
+        friction_static_n: float = FRICTION_STATIC_N,
         preload_stiffness: bool = True,
         update_period_s: float = 0.005,
         gravity_m_s2: Sequence[float] = (0.0, 0.0, -9.81),
     ) -> None:
-        if friction_static_n < friction_coulomb_n:
-            raise InputError("static friction must be at least the Coulomb friction")
+        self.friction_coulomb_n, self.friction_static_n = check_friction(
+            friction_coulomb_n, friction_static_n
+        )
         self.robot = robot
         self.loads = tuple(loads)
-        self.friction_coulomb_n = float(friction_coulomb_n)
-        self.friction_static_n = float(friction_static_n)
         n = robot.n_segments
         areas = np.array(
             [math.pi / 4 * (s.outer_diameter_m**2 - s.inner_diameter_m**2) for s in robot.segments]
@@ -415,10 +429,10 @@ def plant_timing_and_friction(table: Mapping[str, Any], where: str) -> dict[str,
     """The ``[plant]`` keys every truth plant shares: backbone friction and update period."""
     out = {
         "friction_coulomb_n": schema.number(
-            table, "friction_coulomb_n", where, default=0.3 * GRAM_FORCE_N, lo=0.0, hi=10.0
+            table, "friction_coulomb_n", where, default=FRICTION_COULOMB_N, lo=0.0, hi=10.0
         ),
         "friction_static_n": schema.number(
-            table, "friction_static_n", where, default=0.45 * GRAM_FORCE_N, lo=0.0, hi=10.0
+            table, "friction_static_n", where, default=FRICTION_STATIC_N, lo=0.0, hi=10.0
         ),
         "update_period_s": schema.number(
             table, "update_period_s", where, default=0.005, lo=0.0, hi=1.0

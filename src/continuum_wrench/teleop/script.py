@@ -60,6 +60,11 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "twist": ("linear_m_s", "angular_rad_s", "duration_s"),
 }
 _PLANES = {"xy": (0, 1), "yz": (1, 2), "zx": (2, 0)}
+#: the 3-vectors (default zero) each timed phase kind reads
+_VECTORS: dict[str, tuple[str, ...]] = {
+    "line": ("offset_m",),
+    "twist": ("linear_m_s", "angular_rad_s"),
+}
 
 
 @dataclass(frozen=True)
@@ -136,26 +141,13 @@ class MasterScript:
                 )
                 continue
             dur = schema.number(t, "duration_s", where, lo=0.0, hi=1e5)
+            fields: dict[str, Any] = {
+                name: schema.vector(t, name, where, 3, (0.0, 0.0, 0.0))
+                for name in _VECTORS.get(kind, ())
+            }
             if kind == "line":
-                phases.append(
-                    Phase(
-                        kind,
-                        dur,
-                        offset_m=schema.vector(t, "offset_m", where, 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-                        clutch=schema.boolean(t, "clutch", where, False),
-                    )
-                )
-            elif kind == "twist":
-                phases.append(
-                    Phase(
-                        kind,
-                        dur,
-                        linear_m_s=schema.vector(t, "linear_m_s", where, 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-                        angular_rad_s=schema.vector(t, "angular_rad_s", where, 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-                    )
-                )
-            else:
-                phases.append(Phase(kind, dur))
+                fields["clutch"] = schema.boolean(t, "clutch", where, False)
+            phases.append(Phase(kind, dur, **fields))
         return cls(tuple(phases), rate)
 
     def at(self, t_s: float) -> tuple[int, int, list[float]] | None:
