@@ -46,9 +46,8 @@ def elastic_gradient(theta: Array, delta: Array, p: Params) -> tuple[Array, Arra
     (:func:`continuum_wrench.estimation.segment_kernel.elastic_gradient` on the arrays)."""
     eps = np.asarray(theta, dtype=np.float64) - THETA_0
     f, df = _k.effective_bend(eps, p.kappa, p.theta_c, p.smooth)
-    angles = _k.backbone_angles(np.cos(delta), np.sin(delta))
-    q, dq_dth, dq_dde = _k.joint_terms(p.radius, f, df, angles)
-    return _k.elastic_gradient(eps, p.ei, p.length, q, dq_dth + dq_dde)
+    q, dq_dth, dq_dde = _k.joint_terms(p.radius, f, df, np.cos(delta), np.sin(delta))
+    return _k.elastic_gradient(eps, p.ei, p.length, q, dq_dth, dq_dde)
 
 
 def _centroids(theta: Array, delta: Array, p: Params) -> tuple[Array, Array, Array]:

@@ -205,8 +205,7 @@ def local_joint_values(theta: Array, delta: Array, p: Params) -> tuple[Array, Ar
     """
     eps = np.asarray(theta, dtype=np.float64) - THETA_0
     f, df = _k.effective_bend(eps, p.kappa, p.theta_c, p.smooth)
-    angles = _k.backbone_angles(np.cos(delta), np.sin(delta))
-    terms = _k.joint_terms(p.radius, f, df, angles)
+    terms = _k.joint_terms(p.radius, f, df, np.cos(delta), np.sin(delta))
     q, dq_dtheta, dq_ddelta = (np.stack(np.broadcast_arrays(*x), axis=-1) for x in terms)
     return q, dq_dtheta, dq_ddelta
 

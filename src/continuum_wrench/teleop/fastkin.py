@@ -53,8 +53,7 @@ class FastKinematics:
             eps = vals[2 * t] - _k.THETA_0
             f, df = _k.effective_bend(eps, self.kappa[t], self.theta_c[t], self.smooth)
             d = vals[2 * t + 1]
-            angles = _k.backbone_angles(math.cos(d), math.sin(d))
-            (q0, q1, q2), _, _ = _k.joint_terms(self.radius, f, df, angles)
+            (q0, q1, q2), _, _ = _k.joint_terms(self.radius, f, df, math.cos(d), math.sin(d))
             a0, a1, a2 = a0 + q0, a1 + q1, a2 + q2
             out[3 * t : 3 * t + 3] = (a0, a1, a2)
         return np.array(out)
