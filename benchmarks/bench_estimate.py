@@ -1,9 +1,10 @@
-"""Benchmark of the estimator (issue: one estimate <= 6x a bare 6x6 numpy solve; batch of 1e5
->= 3e5 samples/s, reported as a ratio to a batched 6x6 numpy solve in the same run).
+"""Benchmark of the estimator (issue 18, target 7: one estimate <= 5x a bare 6x6 numpy
+solve; a batch of 1e5 >= 0.15 of a batched 6x6 numpy solve, and >= 3e5 samples/s).
 
 Prints one JSON object. Baselines are measured in the same run, interleaved with the
 measured code, and the best of several rounds is kept for both, so that machine noise hits
-both sides alike. Run: ``python benchmarks/bench_estimate.py [--rounds R] [--batch N]``.
+both sides alike; ``single_ratio_median`` is the median over the rounds of each round's
+ratio. Run: ``python benchmarks/bench_estimate.py [--rounds R] [--batch N]``.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import statistics
 import time
 import timeit
 
@@ -65,13 +67,18 @@ def main() -> None:
         "single_estimate_us": round(t_single * 1e6, 2),
         "numpy_solve_6x6_us": round(t_solve * 1e6, 2),
         "single_ratio": round(t_single / t_solve, 2),
-        "single_target_ratio": 6.0,
-        "single_ok": t_single / t_solve <= 6.0,
+        "single_ratio_median": round(
+            statistics.median(a / b for a, b in zip(single, solve, strict=True)), 2
+        ),
+        "single_target_ratio": 5.0,
+        "single_ok": t_single / t_solve <= 5.0,
         "batch_samples": n,
         "batch_valid_fraction": float(np.mean(res.valid)),
         "batch_samples_per_s": round(rate),
         "numpy_batched_solve_per_s": round(rate_solve),
         "batch_ratio": round(rate / rate_solve, 3),
+        "batch_target_ratio": 0.15,
+        "batch_ratio_ok": rate / rate_solve >= 0.15,
         "batch_target_per_s": 300_000,
         "batch_ok": rate >= 300_000,
     }
