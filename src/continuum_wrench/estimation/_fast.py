@@ -1,12 +1,12 @@
 """Structure-of-arrays assembly of eq. (17) and its solvers: the estimator's hot path.
 
-The same equations as the matrix-form reference in kinematics.py / energy.py, written one
-scalar at a time so that they run either on Python floats (one configuration: ``math`` for
-the 2x2/3x3 blocks, then one LAPACK LU factorisation) or on (N,) numpy arrays (a batch:
-every operation is a whole-column numpy call, no tiny trailing axes). Agreement with the
-matrix-form reference is a test.
+The per-segment math is the kernel's (:mod:`continuum_wrench.estimation.segment_kernel`),
+run either on Python floats (one configuration: ``math``, then one LAPACK call) or on (N,)
+numpy arrays (a batch: every operation is a whole-column numpy call, no tiny trailing
+axes). Agreement with the model's matrix assembly (``RobotModel.estimation_system``, the
+gravity path) is a test.
 
-The assembled block is [A^T | grad E - J_nq^T tau | -J_nq^T] (2n rows), where
+The assembled system is A^T, rhs = grad E - J_nq^T tau and -J_nq^T (2n rows), where
 A^T = [J_nv^T / l, J_nw^T] is J_nx^T with its force columns scaled by the robot's length l.
 
 Condition number: kappa_1(A^T) = ||A^T||_1 ||(A^T)^+||_1, exact, from the inverse (n = 3)

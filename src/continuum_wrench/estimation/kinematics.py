@@ -6,8 +6,10 @@ phi_t = -eps_t. Segment t's end disk in its base frame: R_t = Rz(-delta) Ry(phi)
 p_t = (L/phi) [cos d (1 - cos phi), -sin d (1 - cos phi), sin phi].
 
 Every function takes arrays with arbitrary leading (batch) dimensions and a trailing segment
-axis of length n. Near straight (|eps| < 1e-2) the quotients are replaced by their series,
-never evaluated as 0/0.
+axis of length n, and evaluates the per-segment kernel
+(:mod:`continuum_wrench.estimation.segment_kernel`) on them: the same code the estimator's
+single-sample path and teleop run on floats. Near straight (|eps| < 1e-2) the quotients are
+replaced by their series, never evaluated as 0/0.
 """
 
 from __future__ import annotations

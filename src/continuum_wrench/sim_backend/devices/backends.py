@@ -36,7 +36,7 @@ import contextlib
 import os
 import time
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
@@ -186,6 +186,31 @@ class _SimMixin:
         o = self._sim_options  # type: ignore[attr-defined]
         return build_model(self.config.n_segments, **o)  # type: ignore[attr-defined]
 
+    def _start_emulator(
+        self, emulator_cls: Callable[..., DeviceEmulator], *args: Any, **kwargs: Any
+    ) -> DeviceEmulator:
+        """The board in this process: ``emulator_cls(model, *args, **kwargs)`` with this
+        backend's recording, clock and emulator options, started."""
+        self.emulator = emulator_cls(
+            self._model(),
+            *args,
+            record_samples=self._record,
+            **kwargs,
+            **{"clock": self.clock, **self._emu_options},  # type: ignore[attr-defined]
+        )
+        self.emulator.start()
+        return self.emulator
+
+    def _board_process(self, kind: str, **kwargs: Any) -> BoardProcess:
+        """The board in its own process (not started): ``kind`` "can" or "serial"."""
+        return BoardProcess(
+            kind,
+            self.config.n_segments,  # type: ignore[attr-defined]
+            self._sim_options,
+            {"spin_s": CHILD_SPIN_S, "clock": self.clock},  # type: ignore[attr-defined]
+            **kwargs,
+        )
+
     def _set_clock(self, clock: str) -> None:
         if clock not in CLOCKS:
             raise BadValueError(
@@ -263,27 +288,12 @@ class SimCanBackend(_SimMixin, CanBackend):
 
     async def _open_link(self) -> None:
         if self.in_process:
-            model = self._model()
-            self.emulator = CanDeviceEmulator(
-                model,
-                self.channel,
-                fd=self.fd,
-                record_samples=self._record,
-                **{"clock": self.clock, **self._emu_options},
-            )
-            self.emulator.start()
+            self._start_emulator(CanDeviceEmulator, self.channel, fd=self.fd)
         else:
             host_end, board_end = socket_pair()
             self.channel = str(host_end.detach())  # the host's bus owns it from here on
             try:
-                board = BoardProcess(
-                    "can",
-                    self.config.n_segments,
-                    self._sim_options,
-                    {"spin_s": CHILD_SPIN_S, "clock": self.clock},
-                    bus_fd=board_end.fileno(),
-                    fd=self.fd,
-                )
+                board = self._board_process("can", bus_fd=board_end.fileno(), fd=self.fd)
                 await self._start_board(board)
             except BaseException:
                 os.close(int(self.channel))
@@ -322,23 +332,10 @@ class SimSerialBackend(_SimMixin, SerialBackend):
 
     async def _open_link(self) -> None:
         if self.in_process:
-            model = self._model()
-            self.emulator = SerialDeviceEmulator(
-                model,
-                baud=self.baud,
-                record_samples=self._record,
-                **{"clock": self.clock, **self._emu_options},
-            )
-            self.port = self.emulator.path
-            self.emulator.start()
+            emulator = self._start_emulator(SerialDeviceEmulator, baud=self.baud)
+            self.port = emulator.path  # type: ignore[attr-defined]
         else:
-            board = BoardProcess(
-                "serial",
-                self.config.n_segments,
-                self._sim_options,
-                {"spin_s": CHILD_SPIN_S, "clock": self.clock},
-                baud=self.baud,
-            )
+            board = self._board_process("serial", baud=self.baud)
             info = await self._start_board(board)
             self.port = info["path"]
         try:
