@@ -88,6 +88,10 @@ def bend(theta: Num) -> tuple[Num, Num, Num, Num, Num, Num, Num]:
         return e, a, b, c, s0, -se, ce  # theta = pi/2 + eps
     th = np.asarray(theta, dtype=np.float64)
     e = th - THETA_0
+    if not np.any(np.abs(e) < SERIES_EPS):  # a batch of bent segments: as on floats
+        ce, se = np.cos(e), np.sin(e)
+        a, b, c, s0 = _abc_exact(e, ce, se)
+        return e, a, b, c, s0, -se, ce
     a, b, c, s0 = coefficients(e)
     return e, a, b, c, s0, np.cos(th), np.sin(th)
 
@@ -105,6 +109,8 @@ def _series_or_exact(
         return exact(eps, math.cos(eps), math.sin(eps))
     e = np.asarray(eps, dtype=np.float64)
     small = np.abs(e) < SERIES_EPS
+    if not small.any():
+        return exact(e, np.cos(e), np.sin(e))
     es = np.where(small, 1.0, e)
     quotients = exact(es, np.cos(es), np.sin(es))
     return tuple(np.where(small, s, x) for s, x in zip(series(e), quotients, strict=True))
