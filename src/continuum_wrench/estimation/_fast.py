@@ -30,6 +30,7 @@ from continuum_wrench.estimation.kinematics import Array, Params
 from continuum_wrench.estimation.segment_kernel import THETA_0
 
 _dgesv = lapack.dgesv
+_dgetri = lapack.dgetri
 _dlange = lapack.dlange
 
 
@@ -73,7 +74,6 @@ class Consts(NamedTuple):
     gravity_off: bool  # gravity off and the dead-band correction: what this module handles
     single_ok: bool  # ... and n == 3: what solve_one handles
     scale6: Array  # D = diag(1/l, 1/l, 1/l, 1, 1, 1): W = D y
-    rhs_eye: Array  # [0 | I] (6, 7), Fortran order: solve_one's right-hand sides
     nq_pick: Callable[[list[Any]], tuple[Any, ...]]  # J_nq^T entries from their sources
 
 
@@ -96,7 +96,6 @@ def consts(model: _Model) -> Consts:
         not p.mass.any() and not p.smooth,
         model.n_segments == 3 and not p.mass.any() and not p.smooth,
         np.array([1.0 / model.length_scale_m] * 3 + [1.0] * 3),
-        np.asfortranarray(np.hstack([np.zeros((6, 1)), np.eye(6)])),
         itemgetter(*_nq_pattern(model.n_segments)),
     )
 
@@ -164,30 +163,29 @@ def assemble(
 
 
 def solve_one(k: Consts, ps: list[float], ts: list[float]) -> tuple[Array, float, Array] | None:
-    """Eq. (17) for one configuration of a 3-segment robot, in one LAPACK call.
+    """Eq. (17) for one configuration of a 3-segment robot.
 
-    A^T [y | X] = [rhs | I] (LU with partial pivoting) gives y and X = (A^T)^-1, so
-    W = D y with D = diag(1/l, 1/l, 1/l, 1, 1, 1) and the condition kappa_1(A^T) =
-    ||A^T||_1 ||X||_1. Returns (wrench (6,), condition, the system [y | X] (6, 7)), or None
-    when the pose is too ill-conditioned for eq. (17) (the caller's general path then
-    applies eq. 16). The sensitivity is :func:`sensitivity_one`.
+    A^T y = rhs by LU with partial pivoting (dgesv), X = (A^T)^-1 from the same LU (dgetri),
+    so W = D y with D = diag(1/l, 1/l, 1/l, 1, 1, 1) and the condition kappa_1(A^T) =
+    ||A^T||_1 ||X||_1. Returns (wrench (6,), condition, X, the J_nq^T sources), or None when
+    the pose is too ill-conditioned for eq. (17) (the caller's general path then applies
+    eq. 16). The sensitivity is :func:`sensitivity_one`.
     """
     rows, rhs, src = assemble(k, ps, ts, False)
     at = np.array(rows)
-    b = k.rhs_eye.copy(order="F")
-    b[:, 0] = rhs
-    _, _, x, info = _dgesv(at, b)
+    lu, piv, y, info = _dgesv(at, np.array(rhs))
     if info:
         return None
-    cond = _dlange("1", at) * _dlange("1", x[:, 1:])
-    if not cond <= k.max_condition:
+    inv, info = _dgetri(lu, piv)
+    cond = _dlange("1", at) * _dlange("1", inv)
+    if info or not cond <= k.max_condition:
         return None
-    return x[:, 0] * k.scale6, cond, x, src  # type: ignore[return-value]
+    return y * k.scale6, cond, inv, src  # type: ignore[return-value]
 
 
-def sensitivity_one(k: Consts, x: Array, src: list[float]) -> Array:
-    """dW/dtau = -D (A^T)^-1 J_nq^T (6, 3n) from :func:`solve_one`'s system and sources."""
-    return k.scale6[:, None] * (x[:, 1:] @ nq_matrix(k, src))
+def sensitivity_one(k: Consts, inv: Array, src: list[float]) -> Array:
+    """dW/dtau = -D (A^T)^-1 J_nq^T (6, 3n) from :func:`solve_one`'s inverse and sources."""
+    return k.scale6[:, None] * (inv @ nq_matrix(k, src))
 
 
 def assemble_single(k: Consts, psi: Array, tau: Array) -> tuple[Array, Array, list[float]]:

@@ -475,10 +475,10 @@ class RobotModel:
         solved = _fast.solve_one(k, ps, ts)
         if solved is None:
             return None
-        w, cond, x, src = solved
+        w, cond, inv, src = solved
         err = self.tau_error_n if tau_error_n is None else tau_error_n
         return _statics.EstimateResult(
-            w, np.True_, cond, None, err, partial(_fast.sensitivity_one, k, x, src)
+            w, np.True_, cond, None, err, partial(_fast.sensitivity_one, k, inv, src)
         )
 
     def _estimate(self, p: Array, t: Array, eta: Array | None, err: Any) -> _statics.EstimateResult:
