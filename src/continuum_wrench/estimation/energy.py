@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from continuum_wrench.estimation import segment_kernel as _k
 from continuum_wrench.estimation.kinematics import (
     THETA_0,
     Array,
     Params,
-    SegmentKinematics,
     Stack,
     coeff_centroid,
     cross,
@@ -42,16 +42,12 @@ def elastic_energy(theta: Array, delta: Array, p: Params) -> Array:
 
 
 def elastic_gradient(theta: Array, delta: Array, p: Params) -> tuple[Array, Array]:
-    """dE/dtheta_L and dE/ddelta of eq. (14), each (..., n)."""
-    eps = theta - THETA_0
-    q, dq_dth, dq_dde = local_joint_values(theta, delta, p)
-    lengths = p.length[..., None] + q
-    inv = 1.0 / p.length + np.sum(1.0 / lengths, axis=-1)
-    inv2 = 1.0 / lengths**2
-    half = 0.5 * eps**2 * p.ei
-    d_theta = eps * p.ei * inv - half * np.sum(inv2 * dq_dth, axis=-1)
-    d_delta = -half * np.sum(inv2 * dq_dde, axis=-1)
-    return d_theta, d_delta
+    """dE/dtheta_L and dE/ddelta of eq. (14), each (..., n)
+    (:func:`continuum_wrench.estimation.segment_kernel.elastic_gradient` on the arrays)."""
+    eps = np.asarray(theta, dtype=np.float64) - THETA_0
+    f, df = _k.effective_bend(eps, p.kappa, p.theta_c, p.smooth)
+    q, dq_dth, dq_dde = _k.joint_terms(p.radius, f, df, np.cos(delta), np.sin(delta))
+    return _k.elastic_gradient(eps, p.ei, p.length, q, dq_dth, dq_dde)
 
 
 def _centroids(theta: Array, delta: Array, p: Params) -> tuple[Array, Array, Array]:
@@ -74,9 +70,7 @@ def gravity_energy(theta: Array, delta: Array, p: Params, frames: Stack) -> Arra
     return -np.sum(m * (x @ p.gravity), axis=-1)
 
 
-def gravity_gradient(
-    theta: Array, delta: Array, p: Params, seg: SegmentKinematics, frames: Stack
-) -> tuple[Array, Array]:
+def gravity_gradient(theta: Array, delta: Array, p: Params, frames: Stack) -> tuple[Array, Array]:
     """Analytic gradient of :func:`gravity_energy`, each (..., n).
 
     For k < t the centroid x_t moves rigidly with segment k's end disk:
@@ -88,8 +82,8 @@ def gravity_gradient(
     g = p.gravity
     n = theta.shape[-1]
     weight = m[:, None] * g  # (n, 3) gravity force on each segment
-    jv = frames.base_rot @ seg.jv  # (..., n, 3, 2)
-    jw = frames.base_rot @ seg.jw
+    jv = frames.jv  # (..., n, 3, 2) R_{k-1} J_kv
+    jw = frames.jw
     grads = []
     for col, dc in ((0, dc_th), (1, dc_de)):
         own = np.einsum("...ij,...j->...i", frames.base_rot, dc)  # (..., n, 3)

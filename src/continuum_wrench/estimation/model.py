@@ -274,10 +274,9 @@ class RobotModel:
             )
         return arr
 
-    def _kinematics(self, psi: Array) -> tuple[Array, Array, _kin.SegmentKinematics, _kin.Stack]:
+    def _kinematics(self, psi: Array) -> tuple[Array, Array, _kin.Stack]:
         theta, delta = _kin.split(psi)
-        seg = _kin.segment_kinematics(theta, delta, self._params.length)
-        return theta, delta, seg, _kin.stack_frames(seg)
+        return theta, delta, _kin.stack(theta, delta, self._params.length)
 
     # ------------------------------------------------------------------ kinematics
     def joint_values(self, psi: Any) -> Array:
@@ -313,19 +312,19 @@ class RobotModel:
 
     def tip_pose(self, psi: Any) -> tuple[Array, Array]:
         """Rotation (..., 3, 3) and position (..., 3) of segment n's end disk in {b1}."""
-        _, _, _, frames = self._kinematics(self.check_psi(psi))
+        _, _, frames = self._kinematics(self.check_psi(psi))
         return frames.tip_rot, frames.tip_pos
 
     def disk_frames(self, psi: Any) -> tuple[Array, Array]:
         """End-disk rotations (..., n, 3, 3) and positions (..., n, 3) of every segment in {b1}."""
-        _, _, seg, frames = self._kinematics(self.check_psi(psi))
-        rots = frames.base_rot @ seg.rot
+        _, _, frames = self._kinematics(self.check_psi(psi))
+        rots = np.concatenate([frames.base_rot[..., 1:, :, :], frames.tip_rot[..., None, :, :]], -3)
         return rots, frames.end_pos
 
     def backbone_curve(self, psi: Any, points_per_segment: int = 20) -> Array:
         """Primary backbone centre line (..., n * points + 1, 3) in {b1}, base to tip."""
         p = self.check_psi(psi)
-        theta, delta, _, frames = self._kinematics(p)
+        theta, delta, frames = self._kinematics(p)
         s = np.linspace(0.0, 1.0, points_per_segment + 1)[1:]
         eps = theta - THETA_0  # (..., n)
         # point at arc fraction s: same formulas with eps -> s eps, L -> s L
@@ -343,8 +342,8 @@ class RobotModel:
 
     def jacobian_x(self, psi: Any) -> Array:
         """J_nx (..., 6, 2n): tip twist [v; w] in {b1} per psi rate, eqs. (6)/(8)."""
-        _, _, seg, frames = self._kinematics(self.check_psi(psi))
-        return _kin.jacobian_x(seg, frames)
+        _, _, frames = self._kinematics(self.check_psi(psi))
+        return frames.jx
 
     def jacobian_q(self, psi: Any) -> Array:
         """J_nq (..., 3n, 2n): coupled joint-space Jacobian, eq. (10) (eq. 26 when corrected)."""
@@ -354,7 +353,7 @@ class RobotModel:
     # ------------------------------------------------------------------ energy
     def energy(self, psi: Any) -> Array:
         """Potential energy (...): elastic, eq. (14), plus gravity when mass_per_length > 0."""
-        theta, delta, _, frames = self._kinematics(self.check_psi(psi))
+        theta, delta, frames = self._kinematics(self.check_psi(psi))
         e = _energy.elastic_energy(theta, delta, self._params)
         if np.any(self._params.mass):
             e = e + _energy.gravity_energy(theta, delta, self._params, frames)
@@ -362,15 +361,13 @@ class RobotModel:
 
     def energy_gradient(self, psi: Any) -> Array:
         """Analytic dE/dpsi (..., 2n) of :meth:`energy`."""
-        theta, delta, seg, frames = self._kinematics(self.check_psi(psi))
-        return self._gradient(theta, delta, seg, frames)
+        theta, delta, frames = self._kinematics(self.check_psi(psi))
+        return self._gradient(theta, delta, frames)
 
-    def _gradient(
-        self, theta: Array, delta: Array, seg: _kin.SegmentKinematics, frames: _kin.Stack
-    ) -> Array:
+    def _gradient(self, theta: Array, delta: Array, frames: _kin.Stack) -> Array:
         d_th, d_de = _energy.elastic_gradient(theta, delta, self._params)
         if np.any(self._params.mass):
-            g_th, g_de = _energy.gravity_gradient(theta, delta, self._params, seg, frames)
+            g_th, g_de = _energy.gravity_gradient(theta, delta, self._params, frames)
             d_th, d_de = d_th + g_th, d_de + g_de
         out = np.empty((*theta.shape[:-1], 2 * theta.shape[-1]))
         out[..., 0::2] = d_th
@@ -385,11 +382,11 @@ class RobotModel:
         ``tip_rot`` (..., 3, 3), ``tip_pos`` (..., 3).
         """
         p = self.check_psi(psi)
-        theta, delta, seg, frames = self._kinematics(p)
+        theta, delta, frames = self._kinematics(p)
         return {
-            "jx": _kin.jacobian_x(seg, frames),
+            "jx": frames.jx,
             "jq": _kin.jacobian_q(theta, delta, self._params),
-            "grad": self._gradient(theta, delta, seg, frames),
+            "grad": self._gradient(theta, delta, frames),
             "tip_rot": frames.tip_rot,
             "tip_pos": frames.tip_pos,
         }
@@ -433,81 +430,92 @@ class RobotModel:
         """
         if tau_error_n is not None:
             _check_tau_error(tau_error_n)
-        k = self._fast_consts
-        if (
-            prior is None
-            and k.n == 3
-            and k.gravity_off
-            and (tau_error_n is None or type(tau_error_n) is float)
-        ):
-            ps, ts = _fast_lists(psi, tau)
-            if ps is not None and len(ps) == 6 and len(ts) == 9:
-                _fast.check_one(self, k, ps, ts)
-                solved = _fast.solve_one(k, ps, ts)
-                err1 = self.tau_error_n if tau_error_n is None else tau_error_n
-                if solved[0] is not None:
-                    w, cond, inv, src = solved
-                    return _statics.EstimateResult(
-                        w, np.True_, cond, None, err1, (inv, partial(_fast.nq_matrix, k, src))
-                    )
-                _, block, src = solved
-                w, valid, cond, g = _statics.solve_small(
-                    block[:, :6], block[:, 6], None, self.length_scale_m, self.max_condition
-                )
-                return _statics.EstimateResult(
-                    w, np.bool_(valid), cond, None, err1, (g, partial(_fast.nq_matrix, k, src))
-                )
-        p = self.check_psi(psi)
-        t = as_array(tau, "tau", self.n_joints)
-        eta = None if prior is None else as_array(prior, "prior", 6)
-        err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
+        one = self._estimate_one(psi, tau, prior, tau_error_n)
+        if one is not None:
+            return one
+        p, t, eta, err = self._estimate_inputs(psi, tau, prior, tau_error_n)
         if p.ndim == 1 and t.ndim == 1 and (eta is None or eta.ndim == 1):
-            return _squeeze(self._estimate_vectorised(p[None], t[None], eta, err))
-        return self._estimate_vectorised(p, t, eta, err)
+            return _squeeze(self._estimate(p[None], t[None], eta, err))
+        return self._estimate(p, t, eta, err)
 
     def estimate_wrench_batch(
         self, psi: Any, tau: Any, prior: Any = None, tau_error_n: Any = None
     ) -> _statics.EstimateResult:
-        """:meth:`estimate_wrench` always through the vectorised path (shapes (N, ...))."""
+        """:meth:`estimate_wrench` with the batch axis kept (shapes (N, ...))."""
         if tau_error_n is not None:
             _check_tau_error(tau_error_n)
-        p = np.atleast_2d(self.check_psi(psi))
-        t = np.atleast_2d(as_array(tau, "tau", self.n_joints))
+        p, t, eta, err = self._estimate_inputs(psi, tau, prior, tau_error_n)
+        return self._estimate(np.atleast_2d(p), np.atleast_2d(t), eta, err)
+
+    def _estimate_inputs(
+        self, psi: Any, tau: Any, prior: Any, tau_error_n: Any
+    ) -> tuple[Array, Array, Array | None, Any]:
+        p = self.check_psi(psi)
+        t = as_array(tau, "tau", self.n_joints)
         eta = None if prior is None else as_array(prior, "prior", 6)
         err = self.tau_error_n if tau_error_n is None else as_array(tau_error_n, "tau_error_n")
-        return self._estimate_vectorised(p, t, eta, err)
+        return p, t, eta, err
 
-    def _estimate_vectorised(
-        self, p: Array, t: Array, eta: Array | None, err: Any
-    ) -> _statics.EstimateResult:
+    def _estimate_one(
+        self, psi: Any, tau: Any, prior: Any, tau_error_n: Any
+    ) -> _statics.EstimateResult | None:
+        """The private speed strategy: one well-conditioned configuration of a 3-segment,
+        gravity-free robot given as flat float sequences, assembled and solved on Python
+        floats (eq. 17 through one LU factorisation). None when it does not apply; the
+        caller then takes the general path, which gives the same result."""
+        k = self._fast_consts
+        if not (
+            k.single_ok and prior is None and (tau_error_n is None or type(tau_error_n) is float)
+        ):
+            return None
+        ps, ts = _fast_lists(psi, tau)
+        if ps is None or ts is None or len(ps) != 6 or len(ts) != 9:
+            return None
+        _fast.check_one(self, k, ps, ts)
+        solved = _fast.solve_one(k, ps, ts)
+        if solved is None:
+            return None
+        w, cond, inv, src = solved
+        err = self.tau_error_n if tau_error_n is None else tau_error_n
+        return _statics.EstimateResult(
+            w, np.True_, cond, None, err, partial(_fast.sensitivity_one, k, inv, src)
+        )
+
+    def _estimate(self, p: Array, t: Array, eta: Array | None, err: Any) -> _statics.EstimateResult:
+        """Eqs. (16)/(17) over a batch (..., 2n), (..., 3n): the one general path."""
         p, t = broadcast_lead("psi", p, "tau", t)
         lead = p.shape[:-1]
         p2 = p.reshape(-1, p.shape[-1])
         t2 = t.reshape(-1, t.shape[-1])
         if eta is not None:
             eta = np.broadcast_to(eta, (*lead, 6)).reshape(-1, 6)
-        k = self._fast_consts
-        if k.gravity_off and p2.shape[0] == 1:
-            a, rhs, src1 = _fast.assemble_single(k, p2[0], t2[0])
-            neg_jqt: Any = partial(_fast.nq_single, k, src1)
-        elif k.gravity_off:
-            a, rhs, src = _fast.assemble_batch(k, p2, t2)
-            neg_jqt = partial(_fast.nq_batch, k, src)
-        else:
-            a, rhs, njqt = self.estimation_system(p2, t2)
-            neg_jqt = partial(_identity, njqt)
+        a, rhs, neg_jqt = self._system(p2, t2)
         w, valid, cond, g = _statics.solve_system(
             a, rhs, eta, self.length_scale_m, self.max_condition
         )
-        shape6 = (*lead, 6)
         return _statics.EstimateResult(
-            w.reshape(shape6),
+            w.reshape(*lead, 6),
             valid.reshape(lead),
             cond.reshape(lead),
             None,
             np.asarray(err, float),
-            (g.reshape(*lead, 6, g.shape[-1]), _reshaped(neg_jqt, lead, self.n_joints)),
+            partial(
+                _product, g.reshape(*lead, 6, g.shape[-1]), _reshaped(neg_jqt, lead, self.n_joints)
+            ),
         )
+
+    def _system(self, p: Array, t: Array) -> tuple[Array, Array, Any]:
+        """A (N, 6, 2n), rhs (N, 2n) and a maker of -J_nq^T (N, 2n, 3n) for flat batches: the
+        kernel's assembly for a gravity-free robot, else the matrix form (gravity)."""
+        k = self._fast_consts
+        if not k.gravity_off:
+            a, rhs, njqt = self.estimation_system(p, t)
+            return a, rhs, partial(_identity, njqt)
+        if p.shape[0] == 1:  # one configuration: the assembly on floats is the cheaper
+            a, rhs, src1 = _fast.assemble_single(k, p[0], t[0])
+            return a, rhs, partial(_fast.nq_single, k, src1)
+        a, rhs, src = _fast.assemble_batch(k, p, t)
+        return a, rhs, partial(_fast.nq_batch, k, src)
 
     def estimation_system(self, psi: Any, tau: Any) -> tuple[Array, Array, Array]:
         """A = [J_nv / l; J_nw] (..., 6, 2n), rhs = grad E - J_nq^T tau (..., 2n) and -J_nq^T
@@ -539,8 +547,8 @@ class RobotModel:
                 f"length_unit must be a positive number of metres, got {length_unit!r}"
             )
         p = self.check_psi(psi)
-        theta, delta, seg, frames = self._kinematics(p)
-        jx = _kin.jacobian_x(seg, frames)
+        theta, delta, frames = self._kinematics(p)
+        jx = frames.jx
         jq = _kin.jacobian_q(theta, delta, self._params)
         k, cond = _statics.sensitivity_in_unit(jx, jq, float(length_unit))
         force = np.sqrt(np.sum(k[..., :3, :] ** 2, axis=(-1, -2)))
@@ -574,6 +582,11 @@ def _squeeze(res: _statics.EstimateResult) -> _statics.EstimateResult:
 
 def _identity(x: Array) -> Array:
     return x
+
+
+def _product(g: Array, make: Any) -> Array:
+    """The sensitivity G (-J_nq^T) on first access (EstimateResult's lazy part)."""
+    return np.matmul(g, make())
 
 
 class _reshaped:
