@@ -48,6 +48,8 @@ class Tap:
 
     def __init__(self) -> None:
         self.seqs: list[int] = []
+        #: each sample's arrival on the link's clock (``/timing``; the topics' stamps are
+        #: the samples' own device times, which a stall of the host does not move)
         self.stamps: list[int] = []
         self.forces: list[np.ndarray] = []
         self.counts: list[np.ndarray] = []
@@ -59,7 +61,6 @@ class Tap:
     def publish(self, topic: str, stamp_ns: int, record: Any) -> None:
         if topic == "/loadcell/raw":
             self.seqs.append(int(record["seq"]))
-            self.stamps.append(stamp_ns)
             self.counts.append(np.array(record["counts"]))
         elif topic == "/backbone/state":
             self.forces.append(np.asarray(record["effort"], dtype=float))
@@ -67,6 +68,8 @@ class Tap:
             self.valid.append(bool(record["valid"]))
             if self.on_sample is not None:
                 self.on_sample(len(self.valid) - 1)
+        elif topic == "/timing":
+            self.stamps.append(int(record["arrival_ns"]))
         elif topic == "/events":
             self.events.append((len(self.seqs) - 1, record["code"], record["text"]))
         self.changed.set()

@@ -89,3 +89,51 @@ def teleop_cycle(i: int) -> dict[str, dict[str, Any]]:
             **counters,
         },
     }
+
+
+def scene_cycle(i: int) -> dict[str, dict[str, Any]]:
+    """Records of the frame, 3D and raw CAN topics (published every 100 cycles)."""
+    import numpy as np
+
+    s = math.sin(i * 1e-3)
+    c, sn = math.cos(0.2 * s), math.sin(0.2 * s)
+    rot = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+    return {
+        "/tf": {
+            "transforms": (
+                (
+                    "base",
+                    "disk_1",
+                    [0.0, 0.001 * s, 0.05],
+                    [0.0, 0.0, math.sin(0.1), math.cos(0.1)],
+                ),
+                ("base", "wrench_point", [0.01, 0.0, 0.12], [0.0, 0.0, 0.0, 1.0]),
+            )
+        },
+        "/tf_static": {"transforms": (("disk_3", "probe_tip", [0.0, 0.0, 0.025], [0, 0, 0, 1]),)},
+        "/robot/markers": {
+            "backbones": [np.array([[0.0, 0.0, 0.0], [0.0, 0.001 * s, 0.05], [0.01, 0.0, 0.12]])],
+            "disk_positions": np.array([[0.0, 0.001 * s, 0.05], [0.01, 0.0, 0.12]]),
+            "disk_rotations": np.stack([rot, np.eye(3)]),
+            "disk_radius_m": 0.0045,
+            "force_n": [0.01 * s, -0.02, 0.05],
+        },
+        "/can/rx": {
+            "id": 0x100,
+            "is_rtr": False,
+            "is_extended": False,
+            "is_error": False,
+            "dlc": 8,
+            "data": bytes(range(i % 7, i % 7 + 8)),
+            "frame_id": "can0",
+        },
+        "/can/tx": {
+            "id": 0x1ABCDE0,
+            "is_rtr": False,
+            "is_extended": True,
+            "is_error": False,
+            "dlc": 2,
+            "data": b"\x09\x08",
+            "frame_id": "can0",
+        },
+    }

@@ -204,7 +204,10 @@ def test_fast_written_file_reads_back_identically(tmp_path):
         assert message.publish_time == ets
         if et != "/timing" and et != "/events":
             assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == ets
-            assert msg.header.frame_id == "base"
+            # a wrench's frame has its moment point as origin (docs/logging.md, Frames)
+            frames = {"/teleop/feedback": "master"}
+            wrench = et in ("/wrench/estimate", "/sim/truth/wrench")
+            assert msg.header.frame_id == ("wrench_point" if wrench else frames.get(et, "base"))
         back = TOPICS[et].from_message(msg)
         assert type(back) is TOPICS[et]
         assert _same(back, {k: er[k] for k in back}), et

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -18,7 +19,7 @@ from continuum_wrench.logging import (
 )
 from continuum_wrench.logging.mcap_format import MAX_CHUNK_SIZE
 
-from .records import EVENTS, cycle, teleop_cycle
+from .records import EVENTS, cycle, scene_cycle, teleop_cycle
 
 INFO = RecordingInfo(
     robot_config_toml="[robot]\nn_segments = 3\nlength_m = [0.1, 0.1, 0.1]\n",
@@ -43,13 +44,16 @@ def _write(path, n=300, **kw):
                 ev = EVENTS[(i // 100) % len(EVENTS)]
                 rec.publish("/events", stamp, ev)
                 expected.append(("/events", stamp, ev))
-                for topic, record in teleop_cycle(i).items():
+                for topic, record in {**teleop_cycle(i), **scene_cycle(i)}.items():
                     rec.publish(topic, stamp, record)
                     expected.append((topic, stamp, record))
     return expected
 
 
 def _same(a, b):
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-12, atol=1e-15))
     if isinstance(a, float) or isinstance(b, float):
         return a == b or (math.isnan(a) and math.isnan(b))
     if isinstance(a, list | tuple):
@@ -72,6 +76,10 @@ def test_every_topic_round_trips_bit_for_bit(tmp_path):
         assert (t1, s1) == (t2, s2)
         assert set(r2) == set(r1) == set(TOPICS[t1].record_keys)
         for key in r1:
+            if t1 == "/robot/markers":  # a display topic: the arrow gives the force back to
+                # rounding (its tip is start + ARROW_M_PER_N * force), the rest exactly
+                assert np.allclose(np.asarray(r1[key], float), np.asarray(r2[key], float)), key
+                continue
             assert _same(r1[key], r2[key]), (t1, key, r1[key], r2[key])
     assert info == INFO
     assert counts["/wrench/estimate"] == 300 and counts["/events"] == 3
@@ -95,7 +103,7 @@ def test_standard_mcap_reader_decodes_the_file_without_this_package(tmp_path):
         for _, channel, message, decoded in reader.iter_decoded_messages():
             msgs.setdefault(channel.topic, (message, decoded))
         message, w = msgs["/wrench/estimate"]
-        assert w.header.frame_id == "base"
+        assert w.header.frame_id == "wrench_point"  # origin at the moment point
         assert w.header.stamp.sec * 10**9 + w.header.stamp.nanosec == message.log_time == T0
         _, js = msgs["/backbone/state"]
         assert js.name[0] == "s1b1" and len(js.effort) == 9 and js.velocity == []
@@ -211,7 +219,8 @@ def test_fast_replay_decoders_agree_with_the_generic_ros2_decoder(tmp_path):
     _write(path, n=200)
     with Recording(path) as fast, Recording(path, fast_decode=False) as generic:
         a, b = list(fast.iter()), list(generic.iter())
-    assert a == b and len(a) == 200 * 7 + 2 + 2 * len(teleop_cycle(0))
+    per_100 = len(teleop_cycle(0)) + len(scene_cycle(0))
+    assert a == b and len(a) == 200 * 7 + 2 + 2 * per_100
 
 
 def test_a_failing_file_thread_stops_the_recording_at_the_next_publish(tmp_path):

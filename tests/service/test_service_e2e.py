@@ -156,7 +156,7 @@ def test_every_topic_is_recorded_once_per_sample(weighed):
         first = next(reader.iter_decoded_messages(topics=["/wrench/estimate"]))
     assert {t: plain[t] for t in PER_SAMPLE} == {t: counts[t] for t in PER_SAMPLE}
     assert first.schema.name == "geometry_msgs/msg/WrenchStamped"
-    assert first.decoded_message.header.frame_id == "base"
+    assert first.decoded_message.header.frame_id == "wrench_point"
 
 
 @pytest.mark.slow

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 from continuum_wrench.errors import BadRecordError, InputError, LogFormatError, RecordingError
+from continuum_wrench.logging.topics import CanRx, CanTx
 
 __all__ = [
     "CAN_TOPICS",
@@ -44,39 +45,19 @@ __all__ = [
 ]
 
 #: Frames the host received.
-RX_TOPIC = "/can/rx"
+RX_TOPIC = CanRx.topic
 #: Frames the host sent.
-TX_TOPIC = "/can/tx"
+TX_TOPIC = CanTx.topic
 CAN_TOPICS: tuple[str, str] = (RX_TOPIC, TX_TOPIC)
-FRAME_SCHEMA = "can_msgs/msg/Frame"
-
-_SEP = "=" * 80
-#: ``can_msgs/msg/Frame`` (ros-industrial ros_canopen, as ros2_socketcan uses it) with its
-#: dependencies, the way ros2 bag embeds a definition
-FRAME_MSGDEF = f"""std_msgs/Header header
-uint32 id
-bool is_rtr
-bool is_extended
-bool is_error
-uint8 dlc
-uint8[8] data
-{_SEP}
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-{_SEP}
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
+FRAME_SCHEMA = CanRx.schema_name
+#: ``can_msgs/msg/Frame`` with its dependencies, the way ros2 bag embeds a definition
+FRAME_MSGDEF = CanRx.msgdef
 
 #: Keys of a frame record (the message's fields; ``frame_id`` is the bus's name).
-FRAME_KEYS: tuple[str, ...] = ("id", "is_rtr", "is_extended", "is_error", "dlc", "data", "frame_id")
+FRAME_KEYS: tuple[str, ...] = CanRx.record_keys
 
 #: Output formats of :func:`export_can`, by file suffix (python-can writer class names).
 EXPORT_SUFFIXES: dict[str, str] = {".asc": "ASCWriter", ".blf": "BLFWriter"}
-
-_ID_11, _ID_29 = (1 << 11) - 1, (1 << 29) - 1
 
 
 class CanFrameRecord(NamedTuple):
@@ -157,77 +138,24 @@ class CanFrameRecord(NamedTuple):
 FrameTap = Callable[[CanFrameRecord], None]
 
 
-def _field(record: Mapping[str, Any], key: str, topic: str) -> Any:
-    try:
-        return record[key]
-    except KeyError:
-        raise BadRecordError(f"record for {topic} lacks key {key!r}") from None
-    except TypeError:
-        raise BadRecordError(
-            f"record for {topic} must be a mapping, got {type(record).__name__}"
-        ) from None
-
-
-def _uint(value: Any, topic: str, key: str, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= hi:
-        raise BadRecordError(f"{topic}.{key} = {value!r} is not an integer in [0, {hi}]")
-    return int(value)
+def _frame_class(topic: str) -> type[CanRx] | type[CanTx]:
+    if topic == RX_TOPIC:
+        return CanRx
+    if topic == TX_TOPIC:
+        return CanTx
+    raise BadRecordError(f"{topic} is not a CAN frame topic ({', '.join(CAN_TOPICS)})")
 
 
 def encode_frame_message(topic: str, stamp_ns: int, record: Mapping[str, Any]) -> dict[str, Any]:
-    """The ``can_msgs/msg/Frame`` dict (for ``mcap_ros2``'s writer) of a frame record.
-
-    ``data`` is padded with zeros to the message's eight bytes (``dlc`` says how many
-    count); an id must fit 11 bits, or 29 when ``is_extended`` (or ``is_error``: the error
-    class bits); a remote frame carries no data. Raises BadRecordError otherwise.
-    """
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    if not -(2**31) <= sec < 2**31:
-        raise BadRecordError(f"stamp_ns {stamp_ns} does not fit a ROS 2 Time (int32 seconds)")
-    extended = bool(_field(record, "is_extended", topic))
-    error = bool(_field(record, "is_error", topic))
-    rtr = bool(_field(record, "is_rtr", topic))
-    ident = _uint(_field(record, "id", topic), topic, "id", _ID_29 if extended or error else _ID_11)
-    dlc = _uint(_field(record, "dlc", topic), topic, "dlc", 8)
-    raw = _field(record, "data", topic)
-    try:
-        data = bytes(raw)
-    except (TypeError, ValueError):
-        raise BadRecordError(f"{topic}.data must be bytes, got {type(raw).__name__}") from None
-    if len(data) > 8:
-        raise BadRecordError(
-            f"{topic}.data has {len(data)} bytes; can_msgs/msg/Frame carries at most 8"
-        )
-    if rtr and data:
-        raise BadRecordError(f"{topic}: a remote frame carries no data, got {len(data)} bytes")
-    if not rtr and len(data) != dlc:
-        raise BadRecordError(f"{topic}: dlc {dlc} for {len(data)} data bytes")
-    frame_id = _field(record, "frame_id", topic)
-    if not isinstance(frame_id, str):
-        raise BadRecordError(f"{topic}.frame_id must be a string, got {frame_id!r}")
-    return {
-        "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id},
-        "id": ident,
-        "is_rtr": rtr,
-        "is_extended": extended,
-        "is_error": error,
-        "dlc": dlc,
-        "data": data.ljust(8, b"\0"),
-    }
+    """The ``can_msgs/msg/Frame`` dict of a frame record (the topic table's codec,
+    :class:`~continuum_wrench.logging.topics.CanRx`): BadRecordError names what is wrong."""
+    cls = _frame_class(topic)
+    return cls.message(stamp_ns, cls.coerce(record))
 
 
 def decode_frame_message(m: Any) -> dict[str, Any]:
     """The frame record of a decoded ``can_msgs/msg/Frame`` (data cut to ``dlc`` bytes)."""
-    rtr = bool(m.is_rtr)
-    return {
-        "id": int(m.id),
-        "is_rtr": rtr,
-        "is_extended": bool(m.is_extended),
-        "is_error": bool(m.is_error),
-        "dlc": int(m.dlc),
-        "data": b"" if rtr else bytes(m.data)[: int(m.dlc)],
-        "frame_id": str(m.header.frame_id),
-    }
+    return dict(CanRx.from_message(m))
 
 
 def _stamp_ns(m: Any) -> int:

@@ -39,6 +39,13 @@ def register(sub: Any) -> None:
         "stale_after_s",
         enable_motion="allow --psi-deg to move a real rig (always allowed in simulation)",
     )
+    p.add_argument(
+        "--record-can",
+        action="store_true",
+        help="also record every CAN frame, both directions, on /can/rx and /can/tx "
+        "(can_msgs/msg/Frame; needs --record and a CAN link: can://, sim://); "
+        "export them with export-can",
+    )
     p.set_defaults(handler=run)
 
 
@@ -49,7 +56,9 @@ def run(args: argparse.Namespace) -> int:
     from continuum_wrench.cli._common import run_options, session_fields
     from continuum_wrench.daq.runner import run_service
 
-    options = run_options(args, **session_fields(args), stats_json_path=args.stats_json)
+    options = run_options(
+        args, **session_fields(args), stats_json_path=args.stats_json, record_can=args.record_can
+    )
     summary = asyncio.run(run_service(options))
     brief = {
         k: summary[k]

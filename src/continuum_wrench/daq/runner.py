@@ -57,7 +57,15 @@ from continuum_wrench.daq.service import AcquisitionService, tty_status
 from continuum_wrench.daq.supervisor import Supervisor
 from continuum_wrench.errors import InputError, RecordingStoppedError
 from continuum_wrench.host.cpu import leave_loop_cpu
-from continuum_wrench.logging import CycleTiming, Event, IdleTimeSink, QueuedSink, Sink
+from continuum_wrench.logging import (
+    CanRx,
+    CanTx,
+    CycleTiming,
+    Event,
+    IdleTimeSink,
+    QueuedSink,
+    Sink,
+)
 
 __all__ = [
     "PACKAGED_SCENARIOS",
@@ -116,6 +124,26 @@ class RunOptions:
     force_calibration: bool = False
     #: the simulator's clock when the URL names none (None: the environment's, else real)
     sim_clock: str | None = None
+    #: record every CAN frame, both directions, on /can/rx and /can/tx (``--record-can``;
+    #: needs ``record_path`` and a link with a frame tap: can://, sim://)
+    record_can: bool = False
+
+
+def _tap_can(backend: Any, sink: Sink, url: str) -> None:
+    """Every CAN frame the link sends or receives goes to ``sink`` as /can/rx or /can/tx,
+    stamped with the bus's time of the frame (``--record-can``)."""
+    tap = getattr(backend, "tap_frames", None)
+    if tap is None:
+        raise InputError(f"--record-can needs a CAN link (can://, sim://); {url} has no frames")
+    kinds = {"rx": CanRx, "tx": CanTx}
+
+    def on_frame(f: Any) -> None:
+        cls = kinds[f.direction]
+        data = b"" if f.is_remote else bytes(f.data)
+        frame = cls(f.arbitration_id, f.is_remote, f.is_extended, f.is_error, f.dlc, data, f.bus)
+        sink.publish(cls.topic, f.timestamp_ns, frame)
+
+    tap(on_frame)
 
 
 def rig_options(o: RunOptions) -> RigOptions:
@@ -150,6 +178,8 @@ async def run_service(options: RunOptions) -> dict[str, Any]:
     o = options
     # everything is loaded and checked before anything opens (the rig), goals included
     rig = Rig(rig_options(o))
+    if o.record_can and o.record_path is None:
+        raise InputError("--record-can records into the --record file: give --record OUT.mcap")
     psi_rad = rig.check_goal(o.psi_deg) if o.psi_deg is not None else None
     if o.goal_psi_deg is not None:
         check_goal(rig.model, o.goal_psi_deg, rig.limits)
@@ -222,7 +252,10 @@ async def _run(
             rec = rig.recorder(o.record_path, params)
             # in the loop's own time after each cycle (its file writes in a thread of its
             # own): a worker thread would fight the loop for the interpreter lock
-            sinks.insert(0, IdleTimeSink(rec, o.queue_size, name="mcap", on_error=on_sink_error))
+            mcap = IdleTimeSink(rec, o.queue_size, name="mcap", on_error=on_sink_error)
+            sinks.insert(0, mcap)
+            if o.record_can:
+                _tap_can(backend, mcap, rig.url)
         show_status = sys.stderr.isatty() if o.status is None else o.status
         stamps = _LastStamp(o.duration_s)
         service = rig.service(
@@ -276,6 +309,8 @@ async def _run(
             loop.remove_signal_handler(sig)
         if show_status:
             sys.stderr.write("\n")
+        if o.record_can:
+            backend.tap_frames(None)  # type: ignore[attr-defined]  # no frame after the close
         # the loop's finally has disabled motion; now finish the recording, then the link
         await asyncio.to_thread(_close_sinks, sinks)
         backend_close = await rig.close()

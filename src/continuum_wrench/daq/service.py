@@ -35,6 +35,7 @@ from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import EVENT_LEVELS, ControlInput, Controller, ControlOutput
 from continuum_wrench.daq.motion import Trajectory, plan_move
 from continuum_wrench.daq.pipeline import CycleEstimate, Estimator, estimate_records
+from continuum_wrench.daq.sample_clock import SampleClock
 from continuum_wrench.daq.supervisor import Level, Supervisor, SupervisorEvent
 from continuum_wrench.errors import (
     BackendError,
@@ -49,16 +50,24 @@ from continuum_wrench.errors import (
 )
 from continuum_wrench.logging.sinks import Sink
 from continuum_wrench.logging.topics import (
+    FRAME_ID,
+    WRENCH_FRAME_ID,
     BackboneState,
     CycleTiming,
     Event,
     LoadCellRaw,
+    RobotMarkers,
     RobotShape,
     SimTruthWrench,
+    Tf,
+    TfStatic,
+    rotation_to_quaternion_xyzw,
 )
 
 __all__ = [
     "BACKLOG_CYCLES_PER_YIELD",
+    "DISK_DRAW_RADIUS_FACTOR",
+    "PROBE_LENGTH_M",
     "SINK_BACKLOG_RECORDS",
     "SINK_KEEP_UP_RECORDS",
     "SINK_SLICE_S",
@@ -87,6 +96,11 @@ SINK_KEEP_UP_RECORDS = 64
 #: after every one (a loop iteration per sample slows the catch-up after a stall; measured:
 #: wire-to-estimate p99 3.1-3.7 ms against 3.4-4.3 ms when yielding after every cycle)
 BACKLOG_CYCLES_PER_YIELD = 4
+#: the probe's length along the last end disk's axis (the ``probe_tip`` frame), m: the
+#: simulated scenarios' default probe
+PROBE_LENGTH_M = 0.025
+#: the 3D view draws the spacer disks at this multiple of the backbones' pitch radius
+DISK_DRAW_RADIUS_FACTOR = 1.5
 
 
 def backbone_names(n_segments: int) -> list[str]:
@@ -118,6 +132,8 @@ class RunStats:
     holding: bool = False
     hold_reasons: list[str] = field(default_factory=list)
     loop_cpu: int | None = None  # the CPU the loop thread was pinned to (runner), or None
+    #: how the samples' stamps were tied to the system clock (SampleClockQuality.as_dict)
+    sample_clock: dict[str, Any] | None = None
 
     def summary(self) -> dict[str, Any]:
         wall = max((self.stopped_ns - self.started_ns) * 1e-9, 1e-9)
@@ -142,7 +158,21 @@ class RunStats:
             "holding": self.holding,
             "hold_reasons": self.hold_reasons,
             "loop_cpu": self.loop_cpu,
+            "sample_clock": self.sample_clock,
         }
+
+
+def _wall_minus(clock: Callable[[], int], pairs: int = 5) -> int:
+    """System clock - ``clock``, from the tightest of ``pairs`` readings."""
+    best: tuple[int, int] | None = None
+    for _ in range(pairs):
+        c0 = clock()
+        w = time.time_ns()
+        c1 = clock()
+        if best is None or c1 - c0 < best[0]:
+            best = (c1 - c0, w - (c0 + c1) // 2)
+    assert best is not None
+    return best[1]
 
 
 def _percentiles_us(values_ns: array) -> dict[str, float]:
@@ -171,8 +201,11 @@ class AcquisitionService:
         shape_every: int = 50,
         status: Callable[[str], None] | None = None,
         status_period_s: float = 0.5,
+        probe_length_m: float = PROBE_LENGTH_M,
     ) -> None:
         self.backend = backend
+        #: the probe along the last end disk's axis (/tf_static's ``probe_tip``), m
+        self.probe_length_m = float(probe_length_m)
         self.model = model
         self.estimator = Estimator(model)
         self.sinks = list(sinks)
@@ -181,6 +214,11 @@ class AcquisitionService:
         self.supervisor = supervisor or Supervisor()
         #: the link's clock by default: monotonic, or a simulated board's virtual time
         self.clock: Callable[[], int] = clock_ns or getattr(backend, "clock_ns", time.monotonic_ns)
+        #: system clock - the link's clock: what turns the link's times (arrivals, events)
+        #: into the recording's time base (docs/logging.md, "Time")
+        self.wall_offset_ns = _wall_minus(self.clock)
+        #: the per-sample stamps (made at the first sample, when the link's rate is known)
+        self.sample_clock: SampleClock | None = None
         self.truth = truth
         self.shape_every = max(1, shape_every)
         self.status = status
@@ -198,6 +236,7 @@ class AcquisitionService:
         self._controller: Controller | None = None
         self._shape_key = b""
         self._shape: tuple[Any, Any, Any] = (None, None, None)
+        self._tf = Tf(())
         self._motion_active = False
         self.supervisor.stuck_window = backend.config.stuck_window
         self._running = False
@@ -422,6 +461,20 @@ class AcquisitionService:
             await self._hold_motion()
             st.stopped_ns = self.clock()
             st.cpu_s = time.process_time() - cpu0
+            if self.sample_clock is not None:
+                q = self.sample_clock.quality()
+                st.sample_clock = q.as_dict()
+                self._publish_event(
+                    self.supervisor.info(
+                        st.stopped_ns,
+                        "SAMPLE_CLOCK",
+                        f"sample stamps: device time x {q.period_ns} ns on the system clock "
+                        f"(min-delay filter): {q.samples} samples, delay p50 "
+                        f"{q.delay_p50_ns / 1e3:.1f} us, p99 {q.delay_p99_ns / 1e3:.1f} us, "
+                        f"max {q.delay_max_ns / 1e3:.1f} us, {q.resets} restarts, "
+                        f"{q.clamped} stamps moved to keep them increasing",
+                    )
+                )
             self._publish_event(self.supervisor.info(st.stopped_ns, "STOP", "acquisition stopped"))
             if self._move_done is not None and not self._move_done.done():
                 self._move_done.set_exception(SafetyError("the loop stopped during a move"))
@@ -432,9 +485,38 @@ class AcquisitionService:
             st.hold_reasons = list(self.supervisor.reasons)
         return st
 
+    def _frames(self, ends: Any, rots: Any) -> Tf:
+        """base -> each end disk (``disk_1`` ...) and base -> ``wrench_point`` (the moment
+        point with the base's axes: the frame of the wrench topics)."""
+        out: list[Any] = []
+        for k, (p, r) in enumerate(zip(ends, rots, strict=True)):
+            out.append((FRAME_ID, f"disk_{k + 1}", p.tolist(), rotation_to_quaternion_xyzw(r)))
+        out.append((FRAME_ID, WRENCH_FRAME_ID, np.asarray(ends[-1]).tolist(), [0.0, 0.0, 0.0, 1.0]))
+        return Tf(tuple(out))
+
+    def _tf_static(self) -> TfStatic:
+        """The last end disk -> ``probe_tip``, ``probe_length_m`` along its axis."""
+        last = f"disk_{self.model.n_segments}"
+        tip = ("probe_tip", [0.0, 0.0, self.probe_length_m], [0.0, 0.0, 0.0, 1.0])
+        return TfStatic(((last, *tip),))
+
+    def time_ns(self) -> int:
+        """Now on the recording's time base: the system clock (ns since the epoch)."""
+        return self.clock() + self.wall_offset_ns
+
+    def _sample_stamp(self, sample: Any) -> int:
+        """The sample's own time (its device sample time, mapped to the system clock)."""
+        sc = self.sample_clock
+        if sc is None:
+            rates = self.backend.config.rates
+            rate = rates.sample_rate_hz if rates is not None else 1000.0
+            sc = self.sample_clock = SampleClock(round(1e9 / rate), wall_offset=self.wall_offset_ns)
+        return sc.stamp(sample.seq, sample.stamp_ns)
+
     async def _cycle(self, sample: Any) -> None:
         st = self.stats
         st.samples += 1
+        stamp = self._sample_stamp(sample)
         if sample.lost:
             st.gaps += 1
             st.lost_samples += sample.lost
@@ -472,8 +554,7 @@ class AcquisitionService:
         if self._trajectory is not None:
             await self._motion_step()
         elif self._controller is not None:
-            await self._control_step(sample, positions, est)
-        stamp = sample.stamp_ns
+            await self._control_step(sample, positions, est, stamp)
         pub = self._publish
         pub(LoadCellRaw.topic, stamp, LoadCellRaw(sample.seq, sample.counts, sample.status))
         pub(BackboneState.topic, stamp, BackboneState(self._names, positions, sample.forces_n))
@@ -484,11 +565,14 @@ class AcquisitionService:
             if truth is not None and "wrench" in truth:
                 w = np.asarray(truth["wrench"], dtype=float)
                 pub(SimTruthWrench.topic, stamp, SimTruthWrench(w[:3], w[3:]))
+        if st.samples == 1:
+            pub(TfStatic.topic, stamp, self._tf_static())
         if st.samples % self.shape_every == 1:
             key = est.psi.tobytes()
             if key != self._shape_key:  # the robot at rest keeps its shape
                 rots, ends = self.model.disk_frames(est.psi)
                 self._shape = (self.model.backbone_curve(est.psi, 12), ends, rots)
+                self._tf = self._frames(ends, rots)
                 self._shape_key = key
             points, ends, rots = self._shape
             pub(
@@ -502,14 +586,18 @@ class AcquisitionService:
                     torque_nm=est.torque_nm,
                 ),
             )
+            pub(Tf.topic, stamp, self._tf)
+            radius = DISK_DRAW_RADIUS_FACTOR * self.model.pitch_radius_m
+            pub(RobotMarkers.topic, stamp, RobotMarkers(points, ends, rots, radius, est.force_n))
         for ev in events:
             self._publish_event(ev)
         done = self.clock()
-        st.latencies_ns.append(done - stamp)
+        st.latencies_ns.append(done - sample.stamp_ns)
         wire = sample.wire_ns
         if wire is not None:
             st.wire_latencies_ns.append(done - wire)
-        pub(CycleTiming.topic, stamp, CycleTiming(stamp, done, sample.seq))
+        # arrival and publication on the link's clock (monotonic): the latency's terms
+        pub(CycleTiming.topic, stamp, CycleTiming(sample.stamp_ns, done, sample.seq))
         if self.status is not None and done - self._last_status_ns >= self.status_period_ns:
             self._status_line(done)
 
@@ -548,7 +636,9 @@ class AcquisitionService:
         if traj.done(t):
             self._finish_move(None)
 
-    async def _control_step(self, sample: Any, positions: np.ndarray, est: CycleEstimate) -> None:
+    async def _control_step(
+        self, sample: Any, positions: np.ndarray, est: CycleEstimate, stamp: int
+    ) -> None:
         assert self._controller is not None
         inp = ControlInput(
             now_ns=self.clock(),
@@ -569,7 +659,7 @@ class AcquisitionService:
             lvl = Level(level) if level in EVENT_LEVELS else Level.WARNING
             self._publish_event(SupervisorEvent(inp.now_ns, lvl, code, text))
         for topic, record in out.records:
-            self._publish(topic, sample.stamp_ns, record)
+            self._publish(topic, stamp, record)
         if out.fault is not None:
             self._fault(*out.fault)
             await self._hold_motion()
@@ -651,7 +741,8 @@ class AcquisitionService:
 
     def _publish_event(self, ev: SupervisorEvent) -> None:
         self.stats.events += 1
-        self._publish(Event.topic, ev.stamp_ns, Event(ev.level.value, ev.code, ev.text))
+        stamp = ev.stamp_ns + self.wall_offset_ns  # the link's clock -> the system clock
+        self._publish(Event.topic, stamp, Event(ev.level.value, ev.code, ev.text))
 
     def _status_line(self, now_ns: int) -> None:
         assert self.status is not None

@@ -406,7 +406,7 @@ class Session:
         """Publish an ``/events`` record (recorded with the run)."""
         svc = self._svc()
         record = Event(level, code, text)
-        stamp = svc.clock()
+        stamp = svc.time_ns()  # the recording's time base, as the service's own events
         for s in self._sinks:
             s.publish(Event.topic, stamp, record)
 

@@ -30,6 +30,8 @@ from continuum_wrench.errors import BadRecordError, UnknownTopicError
 from continuum_wrench.logging import _cdr_fast as cdr
 
 __all__ = [
+    "ARROW_M_PER_N",
+    "CAN_FRAME_MSGDEF",
     "CYCLE_TIMING_MSGDEF",
     "DISPLAY_TOPICS",
     "ESTIMATE_QUALITY_MSGDEF",
@@ -37,30 +39,41 @@ __all__ = [
     "LOADCELL_RAW_MSGDEF",
     "LOG_LEVELS",
     "LOG_MSGDEF",
+    "MARKER_ARRAY_MSGDEF",
     "POSE_STAMPED_MSGDEF",
     "RECORD_TYPES",
     "REPLAY_TOPICS",
     "TELEOP_COUNTERS",
     "TELEOP_STATUS_MSGDEF",
+    "TF_MESSAGE_MSGDEF",
     "TOPICS",
+    "WRENCH_FRAME_ID",
     "WRENCH_STAMPED_MSGDEF",
     "BackboneState",
+    "CanRx",
+    "CanTx",
     "CycleTiming",
     "EstimateQuality",
     "Event",
     "LoadCellRaw",
     "RobotConfiguration",
+    "RobotMarkers",
     "RobotShape",
     "SimTruthWrench",
     "TeleopFeedback",
     "TeleopStatus",
     "TeleopTarget",
     "TeleopTip",
+    "Tf",
+    "TfStatic",
     "TopicRecord",
     "TopicSpec",
+    "Transform",
     "View",
     "WrenchEstimate",
     "check_record",
+    "quaternion_xyzw_to_rotation",
+    "rotation_to_quaternion_xyzw",
     "spec",
     "table",
 ]
@@ -191,8 +204,12 @@ LOG_LEVELS: dict[str, int] = {"debug": 10, "info": 20, "warn": 30, "error": 40, 
 _LEVEL_NAMES = {v: k for k, v in LOG_LEVELS.items()}
 
 
-#: the frame of every stamped message
+#: the frame of the stamped messages (but the wrenches'): the robot's base
 FRAME_ID = "base"
+#: the frame of the estimated and the true tip wrench: its origin is the moment point (the
+#: last end disk's centre), its axes the base's (ROS takes a wrench's moment about the
+#: origin of its frame); /tf carries base -> this frame
+WRENCH_FRAME_ID = "wrench_point"
 
 
 def _sec_nsec(stamp_ns: int) -> tuple[int, int]:
@@ -374,10 +391,13 @@ class TopicRecord(Mapping[str, Any]):
 
 @dataclass(frozen=True, slots=True, eq=False)
 class _Wrench(TopicRecord):
-    """A wrench, N and N m (geometry_msgs/msg/WrenchStamped, frame_id 'base')."""
+    """A wrench, N and N m (geometry_msgs/msg/WrenchStamped in ``frame_id``)."""
 
     force_n: Vector
     torque_nm: Vector
+
+    #: the message's frame: its origin is the point the moment is taken about
+    frame_id: ClassVar[str] = WRENCH_FRAME_ID
 
     schema_name = "geometry_msgs/msg/WrenchStamped"
     msgdef = WRENCH_STAMPED_MSGDEF
@@ -392,12 +412,13 @@ class _Wrench(TopicRecord):
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
         f, t = cls._checked(r)
-        return {"header": _header(stamp_ns), "wrench": {"force": _xyz(f), "torque": _xyz(t)}}
+        wrench = {"force": _xyz(f), "torque": _xyz(t)}
+        return {"header": _header(stamp_ns, cls.frame_id), "wrench": wrench}
 
     @classmethod
     def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
         f, t = cls._checked(r)
-        return cdr.pack_wrench_stamped(*_sec_nsec(stamp_ns), FRAME_ID, f, t)
+        return cdr.pack_wrench_stamped(*_sec_nsec(stamp_ns), cls.frame_id, f, t)
 
     @classmethod
     def from_message(cls: type[R], m: Any) -> R:
@@ -407,7 +428,8 @@ class _Wrench(TopicRecord):
 
 @dataclass(frozen=True, slots=True, eq=False)
 class WrenchEstimate(_Wrench):
-    """The estimated tip wrench in the base frame (frame_id 'base'), N and N m."""
+    """The estimated tip wrench, N and N m, in frame ``wrench_point`` (base axes, origin at
+    the last end disk's centre, the moment point of eqs. 16/17)."""
 
     topic = "/wrench/estimate"
     view = View("wrench", series=True)
@@ -415,7 +437,7 @@ class WrenchEstimate(_Wrench):
 
 @dataclass(frozen=True, slots=True, eq=False)
 class SimTruthWrench(_Wrench):
-    """Simulation only: the plant's true tip wrench, N and N m."""
+    """Simulation only: the plant's true tip wrench, N and N m, in frame ``wrench_point``."""
 
     topic = "/sim/truth/wrench"
     view = View("truth", series=True)
@@ -426,6 +448,7 @@ class TeleopFeedback(_Wrench):
     """Teleoperation: the force feedback sent to the master (master frame), N and N m."""
 
     topic = "/teleop/feedback"
+    frame_id = "master"
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -801,6 +824,433 @@ class RobotShape(TopicRecord):
     view = View("shape")
 
 
+# --- frames, the 3D scene and raw CAN frames -------------------------------------------
+
+_TRANSFORM_DEPS = (
+    """MSG: geometry_msgs/TransformStamped
+std_msgs/Header header
+string child_frame_id
+geometry_msgs/Transform transform""",
+    _HEADER,
+    _TIME,
+    """MSG: geometry_msgs/Transform
+geometry_msgs/Vector3 translation
+geometry_msgs/Quaternion rotation""",
+    _VECTOR3,
+    """MSG: geometry_msgs/Quaternion
+float64 x
+float64 y
+float64 z
+float64 w""",
+)
+
+#: tf2_msgs/msg/TFMessage as ros2 bag embeds it
+TF_MESSAGE_MSGDEF = _msgdef("geometry_msgs/TransformStamped[] transforms", *_TRANSFORM_DEPS)
+
+#: visualization_msgs/msg/MarkerArray (ROS 2 Humble and later) as ros2 bag embeds it
+MARKER_ARRAY_MSGDEF = _msgdef(
+    "visualization_msgs/Marker[] markers",
+    """MSG: visualization_msgs/Marker
+int32 ARROW=0
+int32 CUBE=1
+int32 SPHERE=2
+int32 CYLINDER=3
+int32 LINE_STRIP=4
+int32 LINE_LIST=5
+int32 CUBE_LIST=6
+int32 SPHERE_LIST=7
+int32 POINTS=8
+int32 TEXT_VIEW_FACING=9
+int32 MESH_RESOURCE=10
+int32 TRIANGLE_LIST=11
+int32 ADD=0
+int32 MODIFY=0
+int32 DELETE=2
+int32 DELETEALL=3
+std_msgs/Header header
+string ns
+int32 id
+int32 type
+int32 action
+geometry_msgs/Pose pose
+geometry_msgs/Vector3 scale
+std_msgs/ColorRGBA color
+builtin_interfaces/Duration lifetime
+bool frame_locked
+geometry_msgs/Point[] points
+std_msgs/ColorRGBA[] colors
+string texture_resource
+sensor_msgs/CompressedImage texture
+visualization_msgs/UVCoordinate[] uv_coordinates
+string text
+string mesh_resource
+visualization_msgs/MeshFile mesh_file
+bool mesh_use_embedded_materials""",
+    _HEADER,
+    _TIME,
+    """MSG: geometry_msgs/Pose
+geometry_msgs/Point position
+geometry_msgs/Quaternion orientation""",
+    """MSG: geometry_msgs/Point
+float64 x
+float64 y
+float64 z""",
+    """MSG: geometry_msgs/Quaternion
+float64 x
+float64 y
+float64 z
+float64 w""",
+    _VECTOR3,
+    """MSG: std_msgs/ColorRGBA
+float32 r
+float32 g
+float32 b
+float32 a""",
+    """MSG: builtin_interfaces/Duration
+int32 sec
+uint32 nanosec""",
+    """MSG: sensor_msgs/CompressedImage
+std_msgs/Header header
+string format
+uint8[] data""",
+    """MSG: visualization_msgs/UVCoordinate
+float32 u
+float32 v""",
+    """MSG: visualization_msgs/MeshFile
+string filename
+uint8[] data""",
+)
+
+#: can_msgs/msg/Frame (ros-industrial ros_canopen, as ros2_socketcan publishes it)
+CAN_FRAME_MSGDEF = _msgdef(
+    """std_msgs/Header header
+uint32 id
+bool is_rtr
+bool is_extended
+bool is_error
+uint8 dlc
+uint8[8] data""",
+    _HEADER,
+    _TIME,
+)
+
+
+def _quat_xyzw(q: Sequence[float]) -> dict[str, float]:
+    return {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}
+
+
+#: One transform of a TF record: (parent frame, child frame, translation m (3),
+#: rotation quaternion x y z w (4)), the order geometry_msgs/Transform has.
+Transform: TypeAlias = tuple[str, str, Sequence[float], Sequence[float]]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _Transforms(TopicRecord):
+    """Frames: a list of (parent, child, translation m, rotation x y z w)."""
+
+    transforms: Sequence[Transform]
+
+    schema_name = "tf2_msgs/msg/TFMessage"
+    msgdef = TF_MESSAGE_MSGDEF
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        out = []
+        if isinstance(r.transforms, (str, bytes, Mapping)):
+            raise BadRecordError(f"{topic} transforms must be a list of transforms")
+        for k, t in enumerate(r.transforms):
+            try:
+                parent, child, xyz, quat = t
+            except (TypeError, ValueError):
+                raise BadRecordError(
+                    f"{topic} transform {k} must be (parent, child, translation, rotation)"
+                ) from None
+            if not (isinstance(parent, str) and isinstance(child, str) and parent and child):
+                raise BadRecordError(f"{topic} transform {k}: frame names must be strings")
+            xyz = _floats(xyz, topic, f"transforms[{k}] translation", 3)
+            quat = _floats(quat, topic, f"transforms[{k}] rotation", 4)
+            out.append(
+                {
+                    "header": _header(stamp_ns, parent),
+                    "child_frame_id": child,
+                    "transform": {"translation": _xyz(xyz), "rotation": _quat_xyzw(quat)},
+                }
+            )
+        return {"transforms": out}
+
+    @classmethod
+    def from_message(cls: type[R], m: Any) -> R:
+        transforms = []
+        for t in m.transforms:
+            q = t.transform.rotation
+            transforms.append(
+                (
+                    t.header.frame_id,
+                    t.child_frame_id,
+                    _vector(t.transform.translation),
+                    [q.x, q.y, q.z, q.w],
+                )
+            )
+        return cls(tuple(transforms))  # type: ignore[call-arg]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Tf(_Transforms):
+    """The moving frames (tf2): base -> each segment's end disk (``disk_k``) and base ->
+    ``wrench_point``, the wrench's moment point (the end-disk centre) with the base's axes."""
+
+    topic = "/tf"
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TfStatic(_Transforms):
+    """The fixed frames (tf2, latched): the last end disk -> ``probe_tip``."""
+
+    topic = "/tf_static"
+
+
+#: the wrench arrow of :class:`RobotMarkers`: metres of arrow per newton
+ARROW_M_PER_N = 0.05
+_MARKER_BACKBONE, _MARKER_DISK, _MARKER_FORCE = "backbone", "disk", "force"
+_LINE_STRIP, _CYLINDER, _ARROW = 4, 3, 0
+_BACKBONE_WIDTH_M = 0.0008
+_DISK_THICKNESS_M = 0.0015
+
+
+def _marker(
+    stamp_ns: int,
+    ns: str,
+    mid: int,
+    kind: int,
+    scale: Sequence[float],
+    rgba: Sequence[float],
+    *,
+    position: Sequence[float] = (0.0, 0.0, 0.0),
+    orientation_xyzw: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+    points: Sequence[Sequence[float]] = (),
+) -> dict[str, Any]:
+    return {
+        "header": _header(stamp_ns),
+        "ns": ns,
+        "id": mid,
+        "type": kind,
+        "action": 0,
+        "pose": {"position": _xyz(position), "orientation": _quat_xyzw(orientation_xyzw)},
+        "scale": _xyz(scale),
+        "color": dict(zip("rgba", map(float, rgba), strict=True)),
+        "lifetime": {"sec": 0, "nanosec": 0},
+        "frame_locked": False,
+        "points": [_xyz(p) for p in points],
+        "colors": [],
+        "texture_resource": "",
+        "texture": {"header": _header(0, ""), "format": "", "data": b""},
+        "uv_coordinates": [],
+        "text": "",
+        "mesh_resource": "",
+        "mesh_file": {"filename": "", "data": b""},
+        "mesh_use_embedded_materials": False,
+    }
+
+
+def rotation_to_quaternion_xyzw(r: Any) -> list[float]:
+    """The unit quaternion (x, y, z, w) of a 3x3 rotation matrix (Shepperd's method)."""
+    m = np.asarray(r, dtype=np.float64).reshape(3, 3)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        w = np.sqrt(1.0 + tr) * 2.0
+        q = [(m[2, 1] - m[1, 2]) / w, (m[0, 2] - m[2, 0]) / w, (m[1, 0] - m[0, 1]) / w, w / 4]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
+        q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
+        q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q, dtype=np.float64)
+    q /= np.linalg.norm(q)
+    if q[3] < 0:
+        q = -q
+    return [float(v) for v in q]
+
+
+def quaternion_xyzw_to_rotation(q: Sequence[float]) -> np.ndarray:
+    """The 3x3 rotation matrix of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = (float(v) for v in q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RobotMarkers(TopicRecord):
+    """The robot and its wrench for a 3D panel (visualization_msgs/MarkerArray, base frame):
+    a line strip per backbone, a disk per segment's end disk and the force as an arrow from
+    the moment point (``ARROW_M_PER_N`` m per N).
+
+    ``backbones``: a list of (N, 3) polylines, m; ``disk_positions`` (K, 3), m;
+    ``disk_rotations`` (K, 3, 3); ``disk_radius_m`` the disks' radius; ``force_n`` (3,).
+    """
+
+    backbones: Sequence[Any]
+    disk_positions: Any
+    disk_rotations: Any
+    disk_radius_m: float
+    force_n: Vector
+
+    topic = "/robot/markers"
+    schema_name = "visualization_msgs/msg/MarkerArray"
+    msgdef = MARKER_ARRAY_MSGDEF
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        topic = cls.topic
+        markers = []
+        lines = [r.backbones] if np.ndim(r.backbones) == 2 else list(r.backbones)
+        for k, line in enumerate(lines):
+            pts = np.asarray(line, dtype=np.float64)
+            if pts.ndim != 2 or pts.shape[1] != 3 or not np.isfinite(pts).all():
+                raise BadRecordError(f"{topic} backbone {k} must be a finite (N, 3) polyline")
+            width = (_BACKBONE_WIDTH_M,) * 3
+            grey = (0.75, 0.75, 0.78, 1.0)
+            markers.append(
+                _marker(stamp_ns, _MARKER_BACKBONE, k, _LINE_STRIP, width, grey, points=pts)
+            )
+        pos = np.asarray(r.disk_positions, dtype=np.float64).reshape(-1, 3)
+        rots = np.asarray(r.disk_rotations, dtype=np.float64).reshape(-1, 3, 3)
+        if len(pos) != len(rots) or not (np.isfinite(pos).all() and np.isfinite(rots).all()):
+            raise BadRecordError(f"{topic} needs one finite rotation per disk position")
+        d = 2.0 * _float(r.disk_radius_m, topic, "disk_radius_m")
+        for k, (p, rot) in enumerate(zip(pos, rots, strict=True)):
+            markers.append(
+                _marker(
+                    stamp_ns,
+                    _MARKER_DISK,
+                    k,
+                    _CYLINDER,
+                    (d, d, _DISK_THICKNESS_M),
+                    (0.30, 0.55, 0.85, 0.9),
+                    position=p,
+                    orientation_xyzw=rotation_to_quaternion_xyzw(rot),
+                )
+            )
+        f = np.asarray(_floats(r.force_n, topic, "force_n", 3))
+        start = pos[-1] if len(pos) else np.zeros(3)
+        markers.append(
+            _marker(
+                stamp_ns,
+                _MARKER_FORCE,
+                0,
+                _ARROW,
+                (0.0015, 0.003, 0.004),  # shaft diameter, head diameter, head length
+                (0.95, 0.35, 0.15, 1.0),
+                points=(start, start + ARROW_M_PER_N * f),
+            )
+        )
+        return {"markers": markers}
+
+    @classmethod
+    def from_message(cls, m: Any) -> RobotMarkers:
+        """The geometry back, as lists (the force to rounding: the arrow's tip is the
+        moment point + ``ARROW_M_PER_N`` * force)."""
+        lines: list[list[list[float]]] = []
+        pos: list[list[float]] = []
+        rots: list[list[list[float]]] = []
+        radius, force = 0.0, [0.0, 0.0, 0.0]
+        for mk in m.markers:
+            if mk.ns == _MARKER_BACKBONE:
+                lines.append([_vector(p) for p in mk.points])
+            elif mk.ns == _MARKER_DISK:
+                o = mk.pose.orientation
+                pos.append(_vector(mk.pose.position))
+                rots.append(quaternion_xyzw_to_rotation([o.x, o.y, o.z, o.w]).tolist())
+                radius = mk.scale.x / 2.0
+            elif mk.ns == _MARKER_FORCE and len(mk.points) == 2:
+                a, b = (np.array(_vector(p)) for p in mk.points)
+                force = ((b - a) / ARROW_M_PER_N).tolist()
+        return cls(lines, pos, rots, radius, force)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _CanFrame(TopicRecord):
+    """One raw CAN frame (can_msgs/msg/Frame, as ros2_socketcan publishes it): the stamp is
+    the bus's time of the frame, ``frame_id`` the bus's name; ``data`` up to 8 bytes."""
+
+    id: int
+    is_rtr: bool
+    is_extended: bool
+    is_error: bool
+    dlc: int
+    data: bytes
+    frame_id: str = "can"
+
+    schema_name = "can_msgs/msg/Frame"
+    msgdef = CAN_FRAME_MSGDEF
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        """``data`` is padded with zeros to the message's eight bytes (``dlc`` says how many
+        count); an id must fit 11 bits, or 29 when ``is_extended`` (or ``is_error``: the
+        error class bits); a remote frame carries no data."""
+        topic = cls.topic
+        ext, err, rtr = bool(r.is_extended), bool(r.is_error), bool(r.is_rtr)
+        cid = _int(r.id, topic, "id", 0, (1 << 29) - 1 if ext or err else (1 << 11) - 1)
+        dlc = _int(r.dlc, topic, "dlc", 0, 8)
+        try:
+            data = bytes(r.data)
+        except (TypeError, ValueError):
+            raise BadRecordError(
+                f"{topic}.data must be bytes, got {type(r.data).__name__}"
+            ) from None
+        if len(data) > 8:
+            raise BadRecordError(
+                f"{topic}.data has {len(data)} bytes; can_msgs/msg/Frame carries at most 8"
+            )
+        if rtr and data:
+            raise BadRecordError(f"{topic}: a remote frame carries no data, got {len(data)} bytes")
+        if not rtr and len(data) != dlc:
+            raise BadRecordError(f"{topic}: dlc {dlc} for {len(data)} data bytes")
+        if not isinstance(r.frame_id, str):
+            raise BadRecordError(f"{topic}.frame_id must be a string, got {r.frame_id!r}")
+        return {
+            "header": _header(stamp_ns, r.frame_id),
+            "id": cid,
+            "is_rtr": rtr,
+            "is_extended": ext,
+            "is_error": err,
+            "dlc": dlc,
+            "data": data.ljust(8, b"\0"),
+        }
+
+    @classmethod
+    def from_message(cls: type[R], m: Any) -> R:
+        """Data cut to ``dlc`` bytes (none for a remote frame)."""
+        rtr, dlc = bool(m.is_rtr), int(m.dlc)
+        data = b"" if rtr else bytes(m.data)[:dlc]
+        ext, err = bool(m.is_extended), bool(m.is_error)
+        return cls(int(m.id), rtr, ext, err, dlc, data, str(m.header.frame_id))  # type: ignore[call-arg]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class CanRx(_CanFrame):
+    """Raw CAN frames the host received (``run --record-can``)."""
+
+    topic = "/can/rx"
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class CanTx(_CanFrame):
+    """Raw CAN frames the host sent (``run --record-can``)."""
+
+    topic = "/can/tx"
+
+
 def _fast_init(cls: type[TopicRecord]) -> None:
     """Give a frozen slots record class an ``__init__`` that stores its fields through their
     slot descriptors: the same signature and the same instance as the dataclass's own, at
@@ -861,6 +1311,11 @@ RECORD_TYPES: dict[str, type[TopicRecord]] = table(
     TeleopFeedback,
     TeleopStatus,
     RobotShape,
+    Tf,
+    TfStatic,
+    RobotMarkers,
+    CanRx,
+    CanTx,
 )
 
 #: A row of :data:`TOPICS`: a record class.
