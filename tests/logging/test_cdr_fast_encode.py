@@ -1,7 +1,9 @@
-"""The hand-written CDR encoders write exactly the bytes of mcap_ros2's generic encoder."""
+"""The hand-written CDR encoders (and the rosbags generic one) write exactly the bytes of
+mcap_ros2's public Writer, read back with the mcap reader."""
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Mapping
 
@@ -9,13 +11,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
-from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.writer import Writer as Ros2Writer
 
 from continuum_wrench.logging import McapRecorder, RecordingInfo, open_recording
+from continuum_wrench.logging.cdr_generic import generic_encoder
 from continuum_wrench.logging.topics import TOPICS, check_record
 
-from .records import EVENTS, cycle
+from .records import EVENTS, cycle, teleop_cycle
 
 PER_SAMPLE = (
     "/wrench/estimate",
@@ -70,14 +73,40 @@ RECORDS = {
     "/timing": st.fixed_dictionaries({"arrival_ns": _i64, "published_ns": _i64, "seq": _u32}),
 }
 
-_GENERIC = {}
-
 
 def _generic(schema: str, msgdef: str):
-    enc = _GENERIC.get(schema)
-    if enc is None:
-        enc = _GENERIC[schema] = serialize_dynamic(schema, msgdef)[schema]
-    return enc
+    """``msg -> bytes`` as mcap_ros2's public Writer stores them (written, read back)."""
+
+    def encode(msg):
+        out = io.BytesIO()
+        w = Ros2Writer(out)
+        w.write_message("/t", w.register_msgdef(schema, msgdef), msg, log_time=0, publish_time=0)
+        w.finish()
+        out.seek(0)
+        ((_, _, m),) = make_reader(out).iter_messages()
+        return bytes(m.data)
+
+    return encode
+
+
+ALL_RECORDS = {**cycle(3, 7_000_000_123), "/events": EVENTS[1], **teleop_cycle(5)}
+
+
+@pytest.mark.parametrize("topic", sorted(ALL_RECORDS))
+def test_every_recorded_topic_packs_by_hand_and_generically_to_mcap_ros2s_bytes(topic):
+    """Every topic has a hand-written ``cdr_pack``; it and the rosbags generic encoder (the
+    recorder's ``fast_encode=False`` and its fallback for a class without one) give the
+    bytes mcap_ros2's Writer stores."""
+    s = TOPICS[topic]
+    msg = check_record(topic, 7_000_000_123, ALL_RECORDS[topic])
+    want = _generic(s.schema_name, s.msgdef)(msg)
+    assert s.cdr_pack is not None
+    assert s.cdr_pack(7_000_000_123, s.coerce(ALL_RECORDS[topic])) == want
+    assert generic_encoder(s.schema_name, s.msgdef)(msg) == want
+
+
+def test_every_recorded_topic_is_covered():
+    assert set(ALL_RECORDS) == set(TOPICS)
 
 
 @pytest.mark.parametrize("topic", PER_SAMPLE)
@@ -201,7 +230,7 @@ def test_fast_written_file_reads_back_identically(tmp_path):
     assert len(decoded) == len(expected)
     for (_, channel, message, msg), (et, ets, er) in zip(decoded, expected, strict=True):
         assert channel.topic == et and message.log_time == ets
-        assert message.publish_time == ets
+        assert message.publish_time == ets  # foxglove-sdk: publish time = log time
         if et != "/timing" and et != "/events":
             assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == ets
             assert msg.header.frame_id == "base"

@@ -100,7 +100,11 @@ def test_standard_mcap_reader_decodes_the_file_without_this_package(tmp_path):
         _, js = msgs["/backbone/state"]
         assert js.name[0] == "s1b1" and len(js.effort) == 9 and js.velocity == []
         _, log = msgs["/events"]
-        assert (log.level, log.name, log.msg) == (20, "run.start", "recording started")
+        assert (log.level, log.name, log.msg) == (
+            20,
+            "continuum_wrench",
+            "run.start: recording started",
+        )
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         assert meta["continuum_wrench"]["software_version"] == "9.9.9-test"
         names = {a.name for a in reader.iter_attachments()}

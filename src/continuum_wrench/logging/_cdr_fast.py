@@ -338,3 +338,63 @@ def pack_loadcell_raw(
 
 def encode_loadcell_raw(msg: dict[str, Any]) -> bytes:
     return pack_loadcell_raw(*_head(msg), msg["seq"], msg["counts"], msg["status"])
+
+
+def _pose_body(rel: int) -> str:
+    return f"{_pad(rel, 8)}x7d"
+
+
+def pack_pose_stamped(
+    sec: int, nanosec: int, frame_id: str, p: Sequence[float], q_xyzw: Sequence[float]
+) -> bytes:
+    """PoseStamped bytes of a stamp, a frame, a position and a quaternion (x y z w)."""
+    frame = _frame(frame_id)
+    return _stamped_struct("pose", frame, _pose_body).pack(
+        _CDR_LE, sec, nanosec, frame[0], p[0], p[1], p[2], *q_xyzw[:4]
+    )
+
+
+def pack_teleop_status(
+    sec: int, nanosec: int, frame_id: str, head: Sequence[Any], counters: Sequence[int]
+) -> bytes:
+    """TeleopStatus bytes: (state, coupled, deadman, session, command_seq, command_age_ns)
+    and the uint64 counters after them."""
+    frame = _frame(frame_id)
+    n = len(counters)
+
+    def body(rel: int) -> str:
+        return f"B??{_pad(rel + 3, 8)}xQQq{n}Q"
+
+    return _stamped_struct(f"teleop{n}", frame, body).pack(
+        _CDR_LE, sec, nanosec, frame[0], *head, *counters
+    )
+
+
+def _cdr_string(rel: int, value: str) -> tuple[bytes, int]:
+    """Padding, length and NUL-terminated bytes of a CDR string at ``rel``; the new rel."""
+    data = value.encode("utf-8")
+    pad = _pad(rel, 4)
+    return b"\0" * pad + _U32.pack(len(data) + 1) + data + b"\0", rel + pad + 4 + len(data) + 1
+
+
+_LOG_HEAD = struct.Struct("<4siIB")
+
+
+def pack_log(
+    sec: int,
+    nanosec: int,
+    level: int,
+    name: str,
+    msg: str,
+    file: str = "",
+    function: str = "",
+    line: int = 0,
+) -> bytes:
+    """rcl_interfaces/msg/Log bytes."""
+    parts = [_LOG_HEAD.pack(_CDR_LE, sec, nanosec, level)]
+    rel = 9
+    for text in (name, msg, file, function):
+        b, rel = _cdr_string(rel, text)
+        parts.append(b)
+    parts.append(b"\0" * _pad(rel, 4) + _U32.pack(line))
+    return b"".join(parts)

@@ -1,7 +1,9 @@
 """A write-only file whose bytes a thread of its own hands to the OS (the recorder's file).
 
 The thread that records never waits for the disk; the first OS error stops the writes and
-is raised by the next call (see :class:`BackgroundFile`).
+is raised by the next call (see :class:`BackgroundFile`). It is seekable (the MCAP writer
+goes back to fill in a chunk's length once the chunk is written): each write is queued with
+its offset and written there (``os.pwrite``), in order.
 """
 
 from __future__ import annotations
@@ -30,17 +32,20 @@ class BackgroundFile:
     acquisition loop, through ``IdleTimeSink``) never waits for the disk. Short writes are
     retried. The first OS error (ENOSPC, EFBIG, EIO...) stops the thread: nothing after it
     is written, and the next ``write``/``flush``/``close`` raises it. ``backlog`` is the
-    number of bytes still waiting.
+    number of bytes still waiting. ``seek`` moves the position the next ``write`` goes to
+    (the writer patches a record it wrote before); ``size`` is the file's length once the
+    queue is written.
     """
 
     def __init__(self, path: Path, on_thread_start: Callable[[], None] | None = None) -> None:
         self._on_thread_start = on_thread_start
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         self._pos = 0
+        self.size = 0
         self.writes = 0
         self.backlog = 0
         self.unwritten = 0  # bytes accepted that never reached the file (after an error)
-        self._queue: deque[bytes] = deque()
+        self._queue: deque[tuple[int, bytes]] = deque()
         self._cv = threading.Condition()
         self._error: OSError | None = None
         self._closing = False
@@ -51,24 +56,45 @@ class BackgroundFile:
         if self._error is not None:
             raise self._error
 
+    def check(self) -> None:
+        """Raise the error that stopped the writes, if any."""
+        self._raise()
+
     @property
     def error(self) -> OSError | None:
         """The error that stopped the writes, or None."""
         return self._error
 
     def write(self, data: bytes) -> int:
-        self._raise()
+        """Queue ``data`` at the current position; after a write error the bytes are only
+        counted (``unwritten``): the error is raised by ``flush`` / ``close`` / ``drain``
+        and seen by the recorder through :attr:`error`, not thrown into the MCAP writer."""
         b = bytes(data)
         with self._cv:
-            if self._error is None:  # else stopped meanwhile: counted in ``unwritten``
-                self._queue.append(b)
+            if self._error is None:  # else stopped: counted in ``unwritten``
+                self._queue.append((self._pos, b))
                 self.backlog += len(b)
                 self._cv.notify()
             else:
                 self.unwritten += len(b)
         self._pos += len(b)
+        self.size = max(self.size, self._pos)
         self.writes += 1
         return len(b)
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        """Move the position of the next write (SEEK_SET, SEEK_CUR, SEEK_END); the new one."""
+        base = {os.SEEK_SET: 0, os.SEEK_CUR: self._pos, os.SEEK_END: self.size}[whence]
+        if base + offset < 0:
+            raise OSError(errno.EINVAL, "negative seek position")
+        self._pos = base + offset
+        return self._pos
+
+    def seekable(self) -> bool:
+        return True
+
+    def writable(self) -> bool:
+        return True
 
     def _run(self) -> None:
         if self._on_thread_start is not None:
@@ -80,12 +106,13 @@ class BackgroundFile:
                     self._cv.wait()
                 if not self._queue:
                     return
-                data = self._queue[0]
+                at, data = self._queue[0]
             try:
                 view = memoryview(data)
                 while view:
-                    n = os.write(fd, view)
+                    n = os.pwrite(fd, view, at)
                     view = view[n:]
+                    at += n
             except BaseException as exc:
                 err = exc if isinstance(exc, OSError) else OSError(f"file thread: {exc!r}")
                 with self._cv:
@@ -101,12 +128,11 @@ class BackgroundFile:
                 self._cv.notify_all()
 
     def tell(self) -> int:
-        """Bytes accepted so far (the file's size once the thread has caught up)."""
+        """The position of the next write."""
         return self._pos
 
     def flush(self) -> None:
-        """Raise the error that stopped the writes, if any (the thread writes by itself)."""
-        self._raise()
+        """Nothing to do (the thread writes by itself): the MCAP writer calls it."""
 
     def drain(self, timeout_s: float | None = None) -> None:
         """Wait until every queued byte has been handed to the OS (or the writes stopped)."""

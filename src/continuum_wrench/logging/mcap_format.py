@@ -18,10 +18,13 @@ from continuum_wrench.errors import BadRecordError
 __all__ = [
     "CALIBRATION_ATTACHMENT",
     "FORMAT_TAG",
+    "LATCHED_TOPICS",
     "MAX_CHUNK_SIZE",
     "METADATA_NAME",
     "ROBOT_CONFIG_ATTACHMENT",
     "RecordingInfo",
+    "channel_metadata",
+    "offered_qos_profiles",
 ]
 
 #: Name of the MCAP metadata record this package writes.
@@ -62,3 +65,29 @@ class RecordingInfo:
             "run_params_json": params,
             "started_wall_ns": str(started_wall_ns),
         }
+
+
+#: topics a subscriber gets the last message of on joining (rosbag2: transient_local);
+#: a topic class may also say so itself with ``latched = True``
+LATCHED_TOPICS = frozenset({"/tf_static"})
+
+_INFINITE = "\n    sec: 9223372036\n    nsec: 854775807"
+
+
+def offered_qos_profiles(latched: bool = False) -> str:
+    """The ``offered_qos_profiles`` channel metadata rosbag2 writes (YAML list of one QoS
+    profile, named values as rosbag2 since Jazzy writes them): reliable, keep last 10,
+    volatile; transient_local (keep last 1) for a latched topic such as ``/tf_static``."""
+    durability, depth = ("transient_local", 1) if latched else ("volatile", 10)
+    return (
+        f"- history: keep_last\n  depth: {depth}\n  reliability: reliable\n"
+        f"  durability: {durability}\n  deadline:{_INFINITE}\n  lifespan:{_INFINITE}\n"
+        f"  liveliness: automatic\n  liveliness_lease_duration:{_INFINITE}\n"
+        "  avoid_ros_namespace_conventions: false"
+    )
+
+
+def channel_metadata(topic_class: Any) -> dict[str, str]:
+    """The channel metadata of a recorded topic (its record class): ``offered_qos_profiles``."""
+    latched = bool(getattr(topic_class, "latched", False)) or topic_class.topic in LATCHED_TOPICS
+    return {"offered_qos_profiles": offered_qos_profiles(latched)}

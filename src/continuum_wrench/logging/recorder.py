@@ -21,23 +21,19 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType
-from mcap.writer import Writer as _McapWriter
-
-# mcap_ros2 builds its CDR codecs in _dynamic; its public Writer/DecoderFactory use the same
-# functions, but hide the chunk flush and the per-schema encoder this recorder needs.
-from mcap_ros2._dynamic import serialize_dynamic
+import foxglove
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from continuum_wrench.errors import BadRecordError, RecordingError, RecordingStoppedError
 from continuum_wrench.logging.background_file import MAX_WRITE_BACKLOG_BYTES, BackgroundFile
-from continuum_wrench.logging.fast_messages import FastMessages
+from continuum_wrench.logging.cdr_generic import generic_encoder
 from continuum_wrench.logging.mcap_format import (
     CALIBRATION_ATTACHMENT,
     MAX_CHUNK_SIZE,
     METADATA_NAME,
     ROBOT_CONFIG_ATTACHMENT,
     RecordingInfo,
+    channel_metadata,
 )
 from continuum_wrench.logging.topics import DISPLAY_TOPICS, TOPICS, TopicSpec, spec
 
@@ -45,29 +41,59 @@ __all__ = ["McapRecorder"]
 
 
 class _File:
-    """One open MCAP file of a recording."""
+    """One open MCAP file of a recording: foxglove-sdk's MCAP writer on a context of its own
+    (its channels log to this file only), writing through a :class:`BackgroundFile`."""
 
     def __init__(
         self,
         path: Path,
         chunk_size: int,
-        compression: CompressionType,
+        compression: MCAPCompression | None,
         on_thread_start: Callable[[], None] | None = None,
     ) -> None:
         self.path = path
         self.stream = BackgroundFile(path, on_thread_start)
-        self.writer = _McapWriter(self.stream, chunk_size=chunk_size, compression=compression)
-        self._fast = FastMessages.attach(self.writer)
-        self.schemas: dict[str, int] = {}
-        self.channels: dict[str, int] = {}
+        self.context = foxglove.Context()
+        options = MCAPWriteOptions(
+            compression=compression,
+            profile="ros2",
+            chunk_size=chunk_size,
+            compression_threads=0,  # compress in the recording thread, as mcap's writer did
+        )
+        try:
+            self.writer = foxglove.open_mcap(
+                self.stream, context=self.context, writer_options=options
+            )
+        except BaseException:
+            self.stream.close()
+            raise
+        self.channels: dict[str, Callable[..., None]] = {}  # topic -> its channel's log
         self.first_stamp_ns: int | None = None
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
-        """``Writer.add_message`` with publish time = log time, through the fast path."""
-        if self._fast is not None:
-            self._fast.add(channel_id, log_time, data, sequence)
-        else:
-            self.writer.add_message(channel_id, log_time, data, log_time, sequence)
+    def log(self, topic: str, log_time: int, data: bytes) -> None:
+        log = self.channels.get(topic)
+        if log is None:
+            s = spec(topic)
+            schema = foxglove.Schema(name=s.schema_name, encoding="ros2msg", data=s.msgdef.encode())
+            channel = foxglove.Channel(
+                topic,
+                schema=schema,
+                message_encoding="cdr",
+                context=self.context,
+                metadata=channel_metadata(s),
+            )
+            log = self.channels[topic] = channel.log
+        log(data, log_time=log_time)
+
+    def close(self) -> None:
+        """Write the summary and close the file (the writer's errors as OSError)."""
+        try:
+            self.writer.close()
+        except RuntimeError as exc:  # FoxgloveError: the file thread's error is the cause
+            self.stream.check()
+            raise OSError(f"MCAP writer: {exc}") from exc
+        finally:
+            self.stream.close()
 
 
 class McapRecorder:
@@ -80,7 +106,12 @@ class McapRecorder:
     what is recorded (default: every table topic). Display-only topics (``/robot/shape``)
     are skipped and counted. ``on_error`` is called once, from the publishing thread, with
     the ``RecordingStoppedError`` that stopped the recording. ``fast_encode=False`` encodes
-    with mcap_ros2's generic CDR encoder instead of the hand-written ones (same bytes).
+    with rosbags' generic CDR encoder instead of the hand-written ones (same bytes).
+
+    The file is written by foxglove-sdk's MCAP writer (public API; benchmarks/
+    bench_mcap_writer.py: about 2.5 us per message against 7-8 us for ``mcap``'s
+    ``Writer.add_message``). It takes no publish time: a message's ``publish_time`` is its
+    ``log_time``, the sample stamp, and the SDK numbers each channel's messages from 1.
     """
 
     def __init__(
@@ -108,9 +139,7 @@ class McapRecorder:
         if rotate_s is not None and not rotate_s > 0:
             raise BadRecordError(f"rotate_s must be > 0, got {rotate_s}")
         try:
-            self._compression = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[
-                compression
-            ]
+            self._compression = {"zstd": MCAPCompression.Zstd, "none": None}[compression]
         except KeyError:
             msg = f"compression must be 'zstd' or 'none', got {compression!r}"
             raise BadRecordError(msg) from None
@@ -133,7 +162,6 @@ class McapRecorder:
         self._fast_encode = fast_encode
         self._on_thread_start = on_thread_start
         self._encoders: dict[str, Callable[[int, Any], bytes]] = {}  # by topic
-        self._generic: dict[str, Callable[[Any], bytes]] = {}  # by schema name
         self._counts: Counter[str] = Counter()
         self._skipped: Counter[str] = Counter()
         self._bad_records = 0
@@ -176,7 +204,7 @@ class McapRecorder:
             raise RecordingError(f"recorder for {self._base} is closed")
         f = self._file
         if f is not None and f.stream.error is not None:  # seen now, not at the next chunk
-            self._guard(f.stream.flush)
+            self._guard(f.stream.check)
         cls = self._topics.get(topic)
         if cls is None:
             if topic in DISPLAY_TOPICS or topic in TOPICS:
@@ -220,7 +248,7 @@ class McapRecorder:
 
     def stats(self) -> dict[str, Any]:
         """Counts per topic, bytes written, files, and the stopping error if any."""
-        current = self._file.stream.tell() if self._file is not None else 0
+        current = self._file.stream.size if self._file is not None else 0
         return {
             "messages": dict(self._counts),
             "skipped": dict(self._skipped),
@@ -271,40 +299,39 @@ class McapRecorder:
         f = _File(path, self._chunk_size, self._compression, self._on_thread_start)
         self._file = f
         self._paths.append(path)
-        f.writer.start(profile="ros2", library=f"continuum-wrench {self._info.software_version}")
-        f.writer.add_metadata(METADATA_NAME, self._meta)
+        f.writer.write_metadata(METADATA_NAME, self._meta)
         now = time.time_ns()
+        attachments = []
         if self._info.robot_config_toml:
             data = self._info.robot_config_toml.encode()
-            f.writer.add_attachment(now, now, ROBOT_CONFIG_ATTACHMENT, "application/toml", data)
+            attachments.append((ROBOT_CONFIG_ATTACHMENT, "application/toml", data))
         if self._info.calibration_toml:
             data = self._info.calibration_toml.encode()
-            f.writer.add_attachment(now, now, CALIBRATION_ATTACHMENT, "application/toml", data)
-        for name, data in self._extra.items():
-            f.writer.add_attachment(now, now, name, "application/octet-stream", data)
+            attachments.append((CALIBRATION_ATTACHMENT, "application/toml", data))
+        attachments += [(n, "application/octet-stream", d) for n, d in self._extra.items()]
+        for name, media_type, data in attachments:
+            f.writer.attach(
+                log_time=now, create_time=now, name=name, media_type=media_type, data=data
+            )
         self._chunk_t0 = None
         self._chunk_writes = f.stream.writes
 
     def _finish_file(self) -> None:
         assert self._file is not None
-        self._file.writer.finish()
-        self._bytes_closed += self._file.stream.tell()
+        self._file.close()
+        self._bytes_closed += self._file.stream.size
         self._unwritten_closed += self._file.stream.unwritten
-        self._file.stream.close()
 
     def _encoder(self, s: TopicSpec) -> Callable[[int, Any], bytes]:
         """``(stamp_ns, record) -> CDR bytes`` for a topic: its class's hand-written
-        ``cdr_pack``, or the class's message dict through mcap_ros2's generic encoder
+        ``cdr_pack``, or the class's message dict through rosbags' generic encoder
         (``fast_encode=False``, or a class without one); the same bytes either way."""
         enc = self._encoders.get(s.topic)
         if enc is None:
             if self._fast_encode and s.cdr_pack is not None:
                 enc = s.cdr_pack
             else:
-                generic = self._generic.get(s.schema_name)
-                if generic is None:
-                    generic = serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
-                    self._generic[s.schema_name] = generic
+                generic = generic_encoder(s.schema_name, s.msgdef)
                 message = s.message
 
                 def enc(stamp_ns: int, r: Any) -> bytes:
@@ -313,25 +340,11 @@ class McapRecorder:
             self._encoders[s.topic] = enc
         return enc
 
-    def _channel(self, f: _File, topic: str) -> int:
-        cid = f.channels.get(topic)
-        if cid is None:
-            s = spec(topic)
-            sid = f.schemas.get(s.schema_name)
-            if sid is None:
-                sid = f.writer.register_schema(
-                    s.schema_name, SchemaEncoding.ROS2, s.msgdef.encode()
-                )
-                f.schemas[s.schema_name] = sid
-            cid = f.writer.register_channel(topic, MessageEncoding.CDR, sid)
-            f.channels[topic] = cid
-        return cid
-
     def _write(self, topic: str, stamp_ns: int, data: bytes) -> None:
         f = self._file
         assert f is not None
         if self._rotating and f.first_stamp_ns is not None:
-            too_big = self._rotate_bytes is not None and f.stream.tell() >= self._rotate_bytes
+            too_big = self._rotate_bytes is not None and f.stream.size >= self._rotate_bytes
             too_long = (
                 self._rotate_ns is not None and stamp_ns - f.first_stamp_ns >= self._rotate_ns
             )
@@ -342,8 +355,7 @@ class McapRecorder:
                 assert f is not None
         if f.first_stamp_ns is None:
             f.first_stamp_ns = stamp_ns
-        cid = self._channel(f, topic)
-        f.add_message(cid, stamp_ns, data, self._counts[topic] & 0xFFFFFFFF)
+        f.log(topic, stamp_ns, data)
         self._counts[topic] += 1
         if f.stream.writes != self._chunk_writes:  # the writer just emitted a chunk
             self._chunk_writes = f.stream.writes

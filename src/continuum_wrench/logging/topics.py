@@ -35,6 +35,7 @@ __all__ = [
     "ESTIMATE_QUALITY_MSGDEF",
     "JOINT_STATE_MSGDEF",
     "LOADCELL_RAW_MSGDEF",
+    "LOGGER_NAME",
     "LOG_LEVELS",
     "LOG_MSGDEF",
     "POSE_STAMPED_MSGDEF",
@@ -584,10 +585,23 @@ class LoadCellRaw(TopicRecord):
         return cls(m.seq, list(m.counts), list(m.status))
 
 
+#: ``Log.name`` of the service's events: the logger, as ROS 2 names it
+LOGGER_NAME = "continuum_wrench"
+
+
+def _event_fields(name: str, msg: str) -> tuple[str, str]:
+    """(code, text) of a Log's name and msg: ``msg`` = ``"CODE: text"`` under the logger's
+    name; a recording from before issue 17 has the code in ``name`` and the text in ``msg``."""
+    if name == LOGGER_NAME or name.startswith(LOGGER_NAME + "."):
+        code, sep, text = msg.partition(": ")
+        return (code, text) if sep else ("", msg)
+    return name, msg
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class Event(TopicRecord):
-    """Service events: level (debug/info/warn/error/fatal), code in Log.name, text in
-    Log.msg."""
+    """Service events: level (debug/info/warn/error/fatal), code and text, in Log.msg as
+    ``"CODE: text"`` with Log.name the logger (``continuum_wrench``)."""
 
     level: str
     code: str
@@ -599,7 +613,7 @@ class Event(TopicRecord):
     view = View("event")
 
     @classmethod
-    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+    def _checked(cls, r: Any) -> tuple[int, str]:
         topic = cls.topic
         level, code, text = r.level, r.code, r.text
         if level not in LOG_LEVELS:
@@ -608,19 +622,31 @@ class Event(TopicRecord):
             )
         if not isinstance(code, str) or not isinstance(text, str):
             raise BadRecordError(f"{topic}.code and {topic}.text must be strings")
+        if ": " in code or not code:
+            raise BadRecordError(f"{topic}.code must be non-empty without ': ', got {code!r}")
+        return LOG_LEVELS[level], f"{code}: {text}"
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        level, msg = cls._checked(r)
         return {
             "stamp": _stamp(stamp_ns),
-            "level": LOG_LEVELS[level],
-            "name": code,
-            "msg": text,
+            "level": level,
+            "name": LOGGER_NAME,
+            "msg": msg,
             "file": "",
             "function": "",
             "line": 0,
         }
 
     @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        level, msg = cls._checked(r)
+        return cdr.pack_log(*_sec_nsec(stamp_ns), level, LOGGER_NAME, msg)
+
+    @classmethod
     def from_message(cls, m: Any) -> Event:
-        return cls(_LEVEL_NAMES.get(m.level, str(m.level)), m.name, m.msg)
+        return cls(_LEVEL_NAMES.get(m.level, str(m.level)), *_event_fields(m.name, m.msg))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -669,12 +695,21 @@ class _Pose(TopicRecord):
     schema_name = "geometry_msgs/msg/PoseStamped"
 
     @classmethod
-    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+    def _checked(cls, r: Any) -> tuple[list[float], list[float]]:
         topic = cls.topic
         p = _floats(r.position_m, topic, "position_m", 3)
-        q = _floats(r.orientation_wxyz, topic, "orientation_wxyz", 4)
+        return p, _floats(r.orientation_wxyz, topic, "orientation_wxyz", 4)
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        p, q = cls._checked(r)
         pose = {"position": _xyz(p), "orientation": {**_xyz(q[1:]), "w": q[0]}}
         return {"header": _header(stamp_ns), "pose": pose}
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        p, q = cls._checked(r)
+        return cdr.pack_pose_stamped(*_sec_nsec(stamp_ns), FRAME_ID, p, [*q[1:], q[0]])
 
     @classmethod
     def from_message(cls: type[R], m: Any) -> R:
@@ -745,6 +780,13 @@ class TeleopStatus(TopicRecord):
         for name in TELEOP_COUNTERS:
             msg[name] = _int(getattr(r, name), topic, name, *_U64)
         return msg
+
+    @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        m = cls.message(stamp_ns, r)
+        head = [m[k] for k in _TELEOP_STATE]
+        counters = [m[k] for k in TELEOP_COUNTERS]
+        return cdr.pack_teleop_status(*_sec_nsec(stamp_ns), FRAME_ID, head, counters)
 
     @classmethod
     def from_message(cls, m: Any) -> TeleopStatus:

@@ -1,0 +1,246 @@
+"""MCAP writer cost per message: foxglove-sdk's writer against mcap's public Writer.
+
+Prints one JSON object. All measured in the same run, on the same typed records (a 1 kHz
+cycle of the seven per-sample topics with sensor-like noise), each packed to CDR by the
+topic's hand-written ``cdr_pack`` (the same bytes for every writer):
+
+- ``private_fast_path`` (the old baseline): mcap's Writer with the Message records packed
+  straight into its open chunk through its name-mangled private state (what
+  ``logging/fast_messages.py`` did before issue 17; re-created here, benchmarks only).
+- ``mcap_public``: ``mcap.writer.Writer.add_message`` (log time = the stamp, publish time =
+  the write time), the recorder's writer.
+- ``foxglove``: ``foxglove.open_mcap`` + ``foxglove.Channel(...).log(data, log_time=stamp)``
+  (publish time = log time: the SDK takes no publish time).
+- ``recorder``: ``McapRecorder.publish`` of the typed records (encode + write, the file
+  thread included), what the service pays per message.
+
+Each writer writes through the recorder's ``BackgroundFile`` (the disk in a thread of its
+own) where it can: foxglove needs a seekable file, so it writes its own path. Repeated
+``--repeats`` times, interleaved; the minimum and the median per message are reported.
+
+    .venv/bin/python benchmarks/bench_mcap_writer.py [--seconds 5] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import random
+import statistics
+import struct
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from mcap.records import MessageIndex
+from mcap.writer import CompressionType, Writer
+
+from continuum_wrench.logging import McapRecorder, RecordingInfo
+from continuum_wrench.logging.background_file import BackgroundFile
+from continuum_wrench.logging.topics import TOPICS
+
+NAMES = [f"s{s}b{b}" for s in (1, 2, 3) for b in (1, 2, 3)]
+PSI = ["theta1L", "delta1", "theta2L", "delta2", "theta3L", "delta3"]
+CHUNK = 128 * 1024
+
+
+def cycle(i: int, stamp: int, rnd: random.Random) -> dict[str, dict[str, Any]]:
+    """One cycle of every per-sample topic with sensor-like noise."""
+    g = rnd.gauss
+    return {
+        "/loadcell/raw": {
+            "seq": i,
+            "counts": [int(32768 + 500 * k + g(0, 30)) for k in range(9)],
+            "status": [0] * 9,
+        },
+        "/backbone/state": {
+            "name": NAMES,
+            "position": [1e-3 * math.sin(i * 1e-3) * (k + 1) + g(0, 1e-7) for k in range(9)],
+            "effort": [2.0 + 0.1 * k + g(0, 0.005) for k in range(9)],
+        },
+        "/robot/configuration": {"name": PSI, "psi_rad": [1.5 + g(0, 1e-4) for _ in PSI]},
+        "/wrench/estimate": {
+            "force_n": [g(0, 0.003), g(0, 0.003), 0.049 + g(0, 0.003)],
+            "torque_nm": [g(0, 1e-4) for _ in range(3)],
+        },
+        "/wrench/estimate/quality": {
+            "valid": True,
+            "condition": 40 + g(0, 0.01),
+            "force_bound_n": 0.012 + g(0, 1e-5),
+            "moment_bound_nm": 3e-4 + g(0, 1e-7),
+            "chi": 1.7 + g(0, 1e-4),
+        },
+        "/sim/truth/wrench": {"force_n": [0.0, 0.0, 0.049], "torque_nm": [0.0, 0.0, 0.0]},
+        "/timing": {
+            "arrival_ns": stamp,
+            "published_ns": stamp + 40_000 + int(abs(g(0, 5000))),
+            "seq": i,
+        },
+    }
+
+
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+
+
+class _OldFastPath:
+    """The pre-issue-17 fast path (private mcap state), kept here as the baseline only."""
+
+    def __init__(self, writer: Writer) -> None:
+        self.stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        self.chunk = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        self.finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        assert isinstance(self.chunk.record_writer._buffer, io.BytesIO)
+
+    def add(self, channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
+        st, cb = self.stats, self.chunk
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time, log_time))
+        buf.write(data)
+        self.finalize()
+
+
+Stream = list[tuple[str, int, Any]]
+
+
+def _mcap_writer(path: Path, private: bool, stream: Stream) -> float:
+    f = BackgroundFile(path)
+    w = Writer(f, chunk_size=CHUNK, compression=CompressionType.ZSTD)
+    w.start(profile="ros2", library="bench")
+    cids: dict[str, int] = {}
+    for t, s in TOPICS.items():
+        sid = w.register_schema(s.schema_name, "ros2msg", s.msgdef.encode())
+        cids[t] = w.register_channel(t, "cdr", sid, {"offered_qos_profiles": ""})
+    fast = _OldFastPath(w) if private else None
+    seq: dict[str, int] = dict.fromkeys(TOPICS, 0)
+    pack = {t: s.cdr_pack for t, s in TOPICS.items()}
+    now = time.time_ns
+    t0 = time.perf_counter()
+    for topic, stamp, rec in stream:
+        data = pack[topic](stamp, rec)
+        n = seq[topic]
+        seq[topic] = n + 1
+        if fast is not None:
+            fast.add(cids[topic], stamp, data, n)
+        else:
+            w.add_message(cids[topic], stamp, data, now(), n)
+    w.finish()
+    f.close()
+    return time.perf_counter() - t0
+
+
+def _foxglove(path: Path, stream: Stream) -> float:
+    import foxglove
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+    ctx = foxglove.Context()
+    opts = MCAPWriteOptions(
+        compression=MCAPCompression.Zstd, profile="ros2", chunk_size=CHUNK, compression_threads=0
+    )
+    writer = foxglove.open_mcap(path, allow_overwrite=True, context=ctx, writer_options=opts)
+    chans = {
+        t: foxglove.Channel(
+            t,
+            schema=foxglove.Schema(name=s.schema_name, encoding="ros2msg", data=s.msgdef.encode()),
+            message_encoding="cdr",
+            context=ctx,
+            metadata={"offered_qos_profiles": ""},
+        )
+        for t, s in TOPICS.items()
+    }
+    log = {t: c.log for t, c in chans.items()}
+    pack = {t: s.cdr_pack for t, s in TOPICS.items()}
+    t0 = time.perf_counter()
+    for topic, stamp, rec in stream:
+        log[topic](pack[topic](stamp, rec), log_time=stamp)
+    writer.close()
+    return time.perf_counter() - t0
+
+
+def _recorder(path: Path, stream: Stream) -> float:
+    rec = McapRecorder(path, RecordingInfo(robot_config_toml="[robot]\n" * 20))
+    t0 = time.perf_counter()
+    for topic, stamp, r in stream:
+        rec.publish(topic, stamp, r)
+    rec.close()
+    return time.perf_counter() - t0
+
+
+def _check_same_messages(paths: dict[str, Path]) -> bool:
+    """Every writer's file holds the same (topic, log time, sequence, bytes)."""
+    from mcap.reader import make_reader
+
+    seen = []
+    for p in paths.values():
+        with open(p, "rb") as fh:
+            seen.append(
+                [
+                    (c.topic, m.log_time, bytes(m.data))
+                    for _, c, m in make_reader(fh).iter_messages(log_time_order=False)
+                ]
+            )
+    return all(s == seen[0] for s in seen)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds at 1 kHz")
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args(argv)
+    rnd = random.Random(1)
+    n = int(args.seconds * 1000)
+    stream: Stream = []
+    for i in range(n):
+        stamp = 1_700_000_000 * 10**9 + i * 10**6
+        for topic, r in cycle(i, stamp, rnd).items():
+            stream.append((topic, stamp, TOPICS[topic].coerce(r)))
+    runs: dict[str, Callable[[Path], float]] = {
+        "private_fast_path": lambda path: _mcap_writer(path, True, stream),
+        "mcap_public": lambda path: _mcap_writer(path, False, stream),
+        "foxglove": lambda path: _foxglove(path, stream),
+        "recorder": lambda path: _recorder(path, stream),
+    }
+    us: dict[str, list[float]] = {k: [] for k in runs}
+    sizes: dict[str, int] = {}
+    with tempfile.TemporaryDirectory() as d:
+        paths = {k: Path(d) / f"{k}.mcap" for k in runs}
+        for _ in range(args.repeats):
+            for k, run in runs.items():
+                us[k].append(run(paths[k]) / len(stream) * 1e6)
+                sizes[k] = paths[k].stat().st_size
+        same = _check_same_messages(paths)
+    out = {
+        "python": sys.version.split()[0],
+        "messages": len(stream),
+        "topics_per_cycle": len({t for t, _, _ in stream}),
+        "us_per_msg_min": {k: round(min(v), 2) for k, v in us.items()},
+        "us_per_msg_median": {k: round(statistics.median(v), 2) for k, v in us.items()},
+        "file_bytes": sizes,
+        "same_messages_in_every_file": same,
+    }
+    json.dump(out, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
