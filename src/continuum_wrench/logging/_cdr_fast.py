@@ -71,18 +71,22 @@ def _array(data: bytes, pos: int, code: str, size: int) -> tuple[list[Any], int]
     return list(struct.unpack_from(f"<{count}{code}", data, pos)), end
 
 
-_last_names: list[Any] = [b"", []]  # raw bytes and list of the last name sequence seen
+#: raw bytes and list of the name sequences seen last (one per JointState topic)
+_last_names: list[tuple[bytes, list[str]]] = []
 
 
 def joint_state(data: bytes) -> tuple[list[str], list[float], list[float], list[float]]:
     pos = _skip_header(data)
-    raw, cached = _last_names
     start = _align(pos, 4)
-    if raw and data[start : start + len(raw)] == raw:  # the same names as last time
-        names, pos = list(cached), start + len(raw)
+    for raw, cached in _last_names:
+        if data.startswith(raw, start):  # names seen before
+            names, pos = list(cached), start + len(raw)
+            break
     else:
         names, pos = _strings(data, pos)
-        _last_names[:] = [bytes(data[start:pos]), list(names)]
+        if len(_last_names) >= 4:
+            del _last_names[0]
+        _last_names.append((bytes(data[start:pos]), list(names)))
     position, pos = _array(data, pos, "d", 8)
     velocity, pos = _array(data, pos, "d", 8)
     effort, pos = _array(data, pos, "d", 8)

@@ -3,8 +3,13 @@
 ``open_recording`` reads a file back: metadata, per-topic counts, and ``iter(topics=...)``
 yielding ``(topic, log_time_ns, record)`` with the topic's typed record
 (:mod:`continuum_wrench.logging.topics`), as it was published. A file without summary
-(killed writer, full disk) is read up to its last complete chunk. Any malformed input is a
+(killed writer, full disk) is read up to its last complete record. Any malformed input is a
 ``LogFormatError`` naming the problem.
+
+The file is parsed by the ``mcap`` package's public ``StreamReader`` (records in file
+order, chunks emitted whole) and ``breakup_chunk`` (a chunk's records, its CRC checked);
+topics this package knows decode with their hand-written CDR decoders, anything else with
+mcap_ros2's public ``DecoderFactory``.
 """
 
 from __future__ import annotations
@@ -13,21 +18,30 @@ import contextlib
 import io
 import json
 import os
-import struct
 import warnings
-import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
-from mcap.data_stream import ReadDataStream
-from mcap.records import Attachment, Channel, Metadata, Schema
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
+from mcap.reader import make_reader
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
-
-# mcap_ros2 builds its CDR codecs in _dynamic (its public DecoderFactory uses the same)
-from mcap_ros2._dynamic import generate_dynamic
+from mcap_ros2.decoder import DecoderFactory
 
 from continuum_wrench.errors import LogFormatError, RecordingError, unreadable
 from continuum_wrench.logging.mcap_format import (
@@ -44,24 +58,21 @@ _MAGIC = b"\x89MCAP0\r\n"
 _MAX_UNCOMPRESSED = 64 * 1024 * 1024
 
 
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
-_OP_ATTACHMENT, _OP_STATISTICS, _OP_METADATA, _OP_DATA_END = 0x09, 0x0B, 0x0C, 0x0F
-_U8Q = struct.Struct("<BQ")
-_MSG_HEAD = struct.Struct("<HIQQ")
+class _Exact:
+    """The file for ``StreamReader``: a read that gets fewer bytes than asked for is the
+    file's end (``EndOfFile``), so a cut-off record is told from a complete one, and
+    ``pos`` is where the last complete record ended."""
 
+    def __init__(self, fh: BinaryIO, start: int = 0) -> None:
+        self._fh = fh
+        self.pos = start
 
-def _parse(cls: Any, body: bytes, what: str, offset: int) -> Any:
-    try:
-        return cls.read(ReadDataStream(io.BytesIO(body)))
-    except Exception as exc:
-        raise LogFormatError(f"malformed {what} record at byte {offset}: {exc}") from exc
-
-
-@dataclass(frozen=True)
-class _ChunkRef:
-    offset: int
-    body_offset: int
-    length: int
+    def read(self, n: int = -1) -> bytes:
+        data = self._fh.read(n)
+        if n > 0 and len(data) < n:
+            raise EndOfFile()
+        self.pos += len(data)
+        return data
 
 
 @dataclass(frozen=True)
@@ -93,13 +104,13 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         self.attachments: dict[str, bytes] = {}
         self.complete = False
         self.truncated_at: int | None = None
+        self.skipped_chunks = 0
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
-        self._chunks: list[_ChunkRef] = []
-        self._loose: list[tuple[int, int]] = []  # (offset, length) of top-level messages
         self._stat_counts: dict[int, int] | None = None
         self._counts: dict[str, int] | None = None
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
+        self._chunk_offsets: list[int] | None = None  # from the summary's chunk index
         try:
             self._scan()
         except BaseException:
@@ -197,20 +208,32 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         """
         wanted = None if topics is None else frozenset(topics)
         self.skipped_chunks = 0
-        for kind, ref in self._data_refs():
-            if kind == "loose":
-                off, length = ref
-                body = self._read_at(off, length)
-                yield from self._messages_in([(_OP_MESSAGE, off, body)], wanted)
-                continue
-            try:
-                records = self._chunk_records(ref)
-            except LogFormatError:
+        records = self._records() if self._chunk_offsets is None else self._indexed_chunks()
+        for offset, record in records:
+            if isinstance(record, LogFormatError):
                 if not skip_bad_chunks:
-                    raise
+                    raise record
                 self.skipped_chunks += 1
                 continue
-            yield from self._messages_in(records, wanted)
+            if isinstance(record, Chunk):
+                try:
+                    inner = self._chunk_records(offset, record)
+                except LogFormatError:
+                    if not skip_bad_chunks:
+                        raise
+                    self.skipped_chunks += 1
+                    continue
+                for r in inner:
+                    if isinstance(r, Message):
+                        m = self._raw(offset, r, wanted)
+                        if m is not None:
+                            yield m
+            elif isinstance(record, Message):
+                m = self._raw(offset, record, wanted)
+                if m is not None:
+                    yield m
+            elif isinstance(record, Footer):
+                return
 
     def close(self) -> None:
         self._fh.close()
@@ -227,81 +250,166 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         except UnicodeDecodeError as exc:
             raise LogFormatError(f"{self.path}: attachment {name} is not UTF-8 text") from exc
 
-    def _read_at(self, offset: int, length: int) -> bytes:
-        self._fh.seek(offset)
-        data = self._fh.read(length)
-        if len(data) != length:
-            raise LogFormatError(f"{self.path}: record at byte {offset} is cut short")
-        return data
-
-    def _scan(self) -> None:
-        fh, size = self._fh, self._size
-        magic = fh.read(8)
+    def _records(self) -> Iterator[tuple[int, Any]]:
+        """``(offset, record)`` of every top-level record (chunks whole) in file order, up to
+        the last complete one; malformed ones are a LogFormatError."""
+        self._fh.seek(0)
+        magic = self._fh.read(8)
         if magic != _MAGIC:
             what = "empty file" if not magic else "no MCAP magic at the start"
             raise LogFormatError(f"{self.path} is not an MCAP file ({what})")
+        src = _Exact(self._fh, 8)
+        reader = StreamReader(
+            src,  # type: ignore[arg-type]  # a reader of bytes
+            skip_magic=True,
+            emit_chunks=True,
+            record_size_limit=self._size,
+        )
+        records = reader.records
         pos = 8
         first = True
-        in_summary = False
         while True:
-            head = fh.read(9)
-            if len(head) < 9:
+            try:
+                record = next(records)
+            except StopIteration:
+                # the footer (StreamReader stops there, the magic after it unread)
+                tail = self._fh.read(8)
+                if tail != _MAGIC:
+                    raise LogFormatError(f"{self.path}: no MCAP magic after the footer") from None
+                return
+            except (EndOfFile, RecordLengthLimitExceeded):
                 self.truncated_at = pos
                 return
-            opcode, length = _U8Q.unpack(head)
-            body_pos = pos + 9
-            if length > size - body_pos:
-                self.truncated_at = pos
-                return
-            if first and opcode != _OP_HEADER:
+            except LogFormatError:
+                raise
+            except Exception as exc:
+                raise LogFormatError(f"{self.path}: malformed record at byte {pos}: {exc}") from exc
+            if first and not isinstance(record, Header):
                 raise LogFormatError(f"{self.path}: first record is not an MCAP header")
             first = False
-            if opcode == _OP_CHUNK:
-                self._chunks.append(_ChunkRef(pos, body_pos, length))
-                fh.seek(length, os.SEEK_CUR)
-            elif opcode == _OP_MESSAGE and not in_summary:
-                self._loose.append((body_pos, length))
-                fh.seek(length, os.SEEK_CUR)
-            else:
-                body = fh.read(length)
-                self._top_record(opcode, body, pos, in_summary)
-                if opcode == _OP_DATA_END:
-                    in_summary = True
-                if opcode == _OP_FOOTER:
-                    tail = fh.read(8)
-                    if tail != _MAGIC:
-                        raise LogFormatError(f"{self.path}: no MCAP magic after the footer")
-                    self.complete = True
-                    return
-            pos = body_pos + length
+            yield pos, record
+            pos = src.pos
+            if isinstance(record, Footer):
+                records = iter(())  # the next ``next`` checks the magic after it
 
-    def _top_record(self, opcode: int, body: bytes, pos: int, in_summary: bool) -> None:
-        if opcode == _OP_HEADER:
-            stream = ReadDataStream(io.BytesIO(body))
+    def _indexed_chunks(self) -> Iterator[tuple[int, Chunk | LogFormatError]]:
+        """``(offset, chunk)`` of each chunk the summary indexes, read where it says (the
+        message indexes between chunks are not parsed); a chunk that does not read is
+        given as its LogFormatError (``iter_raw`` raises it or, recovering, skips it)."""
+        assert self._chunk_offsets is not None
+        for offset in self._chunk_offsets:
+            self._fh.seek(offset)
             try:
-                self.profile = stream.read_prefixed_string()
-                self.library = stream.read_prefixed_string()
+                reader = StreamReader(
+                    _Exact(self._fh, offset),  # type: ignore[arg-type]
+                    skip_magic=True,
+                    emit_chunks=True,
+                    record_size_limit=self._size,
+                )
+                chunk = next(reader.records)
+                if not isinstance(chunk, Chunk):
+                    raise ValueError(f"the chunk index points at a {type(chunk).__name__}")
             except Exception as exc:
-                raise LogFormatError(f"{self.path}: malformed header record: {exc}") from exc
-        elif opcode == _OP_SCHEMA:
-            self._add_schema(_parse(Schema, body, "schema", pos))
-        elif opcode == _OP_CHANNEL:
-            self._add_channel(_parse(Channel, body, "channel", pos))
-        elif opcode == _OP_METADATA and not in_summary:
-            meta = _parse(Metadata, body, "metadata", pos)
-            self.metadata[meta.name] = dict(meta.metadata)
-        elif opcode == _OP_ATTACHMENT and not in_summary:
-            if len(body) >= 4:
-                (crc,) = struct.unpack_from("<I", body, len(body) - 4)
-                if crc != 0 and crc != zlib.crc32(body[:-4]):
-                    raise LogFormatError(f"{self.path}: attachment at byte {pos} fails its CRC")
-            att = _parse(Attachment, body, "attachment", pos)
-            self.attachments[att.name] = bytes(att.data)
-        elif opcode == _OP_STATISTICS and in_summary:
-            from mcap.records import Statistics
+                yield offset, LogFormatError(f"{self.path}: chunk at byte {offset}: {exc}")
+                continue
+            yield offset, chunk
 
-            stats = _parse(Statistics, body, "statistics", pos)
-            self._stat_counts = dict(stats.channel_message_counts)
+    def _scan(self) -> None:
+        """Schemas, channels, metadata, attachments and counts: from the summary section
+        when the file has a usable one, else by reading every record."""
+        try:
+            if self._scan_indexed():
+                return
+        except Exception:  # a damaged summary: read the file record by record instead
+            pass
+        self.profile = self.library = ""
+        self.metadata, self.attachments = {}, {}
+        self._schemas, self._channels = {}, {}
+        self._stat_counts, self._chunk_offsets, self.complete = None, None, False
+        self._scan_records()
+
+    def _scan_indexed(self) -> bool:
+        reader = make_reader(self._fh)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        if summary is None or not summary.chunk_indexes or summary.statistics is None:
+            return False
+        self.profile, self.library = header.profile, header.library
+        for sch in summary.schemas.values():
+            self._add_schema(sch)
+        for ch in summary.channels.values():
+            self._add_channel(ch)
+        for meta in reader.iter_metadata():
+            self.metadata[meta.name] = dict(meta.metadata)
+        for att in reader.iter_attachments():
+            self.attachments[att.name] = bytes(att.data)
+        self._stat_counts = dict(summary.statistics.channel_message_counts)
+        self._chunk_offsets = sorted(ci.chunk_start_offset for ci in summary.chunk_indexes)
+        for offset in self._chunk_offsets:
+            if not 8 <= offset < self._size:
+                raise LogFormatError(f"{self.path}: chunk index points outside the file")
+        self.complete = True
+        return True
+
+    def _scan_records(self) -> None:
+        in_summary = False
+        for offset, r in self._records():
+            if isinstance(r, Header):
+                self.profile, self.library = r.profile, r.library
+            elif isinstance(r, Schema):
+                self._add_schema(r)
+            elif isinstance(r, Channel):
+                self._add_channel(r)
+            elif isinstance(r, Metadata) and not in_summary:
+                self.metadata[r.name] = dict(r.metadata)
+            elif isinstance(r, Attachment) and not in_summary:
+                self.attachments[r.name] = bytes(r.data)
+            elif isinstance(r, Statistics):
+                self._stat_counts = dict(r.channel_message_counts)
+            elif isinstance(r, Chunk):
+                self._check_chunk(offset, r)
+            elif isinstance(r, DataEnd):
+                in_summary = True
+            elif isinstance(r, Footer):
+                self.complete = True
+
+    def _check_chunk(self, offset: int, chunk: Chunk) -> None:
+        if chunk.uncompressed_size > _MAX_UNCOMPRESSED:
+            raise LogFormatError(
+                f"{self.path}: chunk at byte {offset} claims {chunk.uncompressed_size} "
+                "uncompressed bytes (corrupt)"
+            )
+
+    def _chunk_records(self, offset: int, chunk: Chunk) -> list[Any]:
+        """The records of a chunk (its CRC checked); schemas and channels in it are kept."""
+        where = f"{self.path}: chunk at byte {offset}"
+        self._check_chunk(offset, chunk)
+        try:
+            records = breakup_chunk(chunk, validate_crc=True)
+        except Exception as exc:
+            what = "fails its CRC" if "CRC" in type(exc).__name__ else "does not decompress"
+            raise LogFormatError(f"{where} {what}: {type(exc).__name__}: {exc}") from exc
+        for r in records:
+            if isinstance(r, Schema):
+                self._add_schema(r)
+            elif isinstance(r, Channel):
+                self._add_channel(r)
+        return records
+
+    def _raw(self, offset: int, m: Message, wanted: frozenset[str] | None) -> RawMessage | None:
+        ch = self._channels.get(m.channel_id)
+        if ch is None:
+            raise LogFormatError(
+                f"{self.path}: message near byte {offset} on undeclared channel {m.channel_id}"
+            )
+        if wanted is not None and ch.topic not in wanted:
+            return None
+        schema = self._schemas.get(ch.schema_id)
+        if schema is None:
+            raise LogFormatError(
+                f"{self.path}: channel {ch.topic} refers to undeclared schema {ch.schema_id}"
+            )
+        return RawMessage(ch, schema, m.log_time, m.publish_time, m.sequence, bytes(m.data))
 
     def _add_schema(self, s: Schema) -> None:
         if s.id == 0:
@@ -310,101 +418,6 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
 
     def _add_channel(self, ch: Channel) -> None:
         self._channels.setdefault(ch.id, ch)
-
-    def _data_refs(self) -> Iterator[tuple[str, Any]]:
-        loose = iter(self._loose)
-        next_loose = next(loose, None)
-        for ref in self._chunks:
-            while next_loose is not None and next_loose[0] < ref.offset:
-                yield "loose", next_loose
-                next_loose = next(loose, None)
-            yield "chunk", ref
-        while next_loose is not None:
-            yield "loose", next_loose
-            next_loose = next(loose, None)
-
-    def _chunk_records(self, ref: _ChunkRef) -> list[tuple[int, int, bytes]]:
-        body = self._read_at(ref.body_offset, ref.length)
-        where = f"{self.path}: chunk at byte {ref.offset}"
-        try:
-            _, _, usize, crc = struct.unpack_from("<QQQI", body, 0)
-            (clen,) = struct.unpack_from("<I", body, 28)
-            compression = body[32 : 32 + clen].decode()
-            (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
-        except (struct.error, UnicodeDecodeError) as exc:
-            raise LogFormatError(f"{where} has a malformed header: {exc}") from exc
-        start = 40 + clen
-        if start + rlen > len(body):
-            raise LogFormatError(f"{where} claims more data than it holds")
-        data = body[start : start + rlen]
-        if usize > _MAX_UNCOMPRESSED:
-            raise LogFormatError(f"{where} claims {usize} uncompressed bytes (corrupt)")
-        if compression == "zstd":
-            import zstandard
-
-            try:
-                if zstandard.frame_content_size(data) not in (usize, -1):
-                    raise LogFormatError(f"{where}: zstd frame size disagrees with the chunk")
-                raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
-            except zstandard.ZstdError as exc:
-                raise LogFormatError(f"{where} does not decompress: {exc}") from exc
-        elif compression == "lz4":
-            try:
-                import lz4.frame
-
-                raw = lz4.frame.decompress(data)
-            except ImportError as exc:
-                raise LogFormatError(f"{where} is lz4-compressed; install lz4") from exc
-            except Exception as exc:
-                raise LogFormatError(f"{where} does not decompress: {exc}") from exc
-        elif compression == "":
-            raw = data
-        else:
-            raise LogFormatError(f"{where} uses unknown compression {compression!r}")
-        if len(raw) != usize:
-            raise LogFormatError(f"{where} decompresses to {len(raw)} bytes, expected {usize}")
-        if crc != 0 and zlib.crc32(raw) != crc:
-            raise LogFormatError(f"{where} fails its CRC (corrupted bytes)")
-        out: list[tuple[int, int, bytes]] = []
-        pos = 0
-        n = len(raw)
-        while pos < n:
-            if pos + 9 > n:
-                raise LogFormatError(f"{where}: record header cut short inside the chunk")
-            opcode, length = _U8Q.unpack_from(raw, pos)
-            pos += 9
-            if length > n - pos:
-                raise LogFormatError(f"{where}: record overruns the chunk")
-            rec = raw[pos : pos + length]
-            if opcode == _OP_SCHEMA:
-                self._add_schema(_parse(Schema, rec, "schema", ref.offset))
-            elif opcode == _OP_CHANNEL:
-                self._add_channel(_parse(Channel, rec, "channel", ref.offset))
-            elif opcode == _OP_MESSAGE:
-                out.append((opcode, ref.offset, rec))
-            pos += length
-        return out
-
-    def _messages_in(
-        self, records: list[tuple[int, int, bytes]], wanted: frozenset[str] | None
-    ) -> Iterator[RawMessage]:
-        for _, offset, rec in records:
-            if len(rec) < _MSG_HEAD.size:
-                raise LogFormatError(f"{self.path}: message record near byte {offset} too short")
-            cid, seq, log_time, pub_time = _MSG_HEAD.unpack_from(rec, 0)
-            ch = self._channels.get(cid)
-            if ch is None:
-                raise LogFormatError(
-                    f"{self.path}: message near byte {offset} on undeclared channel {cid}"
-                )
-            if wanted is not None and ch.topic not in wanted:
-                continue
-            schema = self._schemas.get(ch.schema_id)
-            if schema is None:
-                raise LogFormatError(
-                    f"{self.path}: channel {ch.topic} refers to undeclared schema {ch.schema_id}"
-                )
-            yield RawMessage(ch, schema, log_time, pub_time, seq, rec[_MSG_HEAD.size :])
 
     def _decoder(self, ch: Channel, schema: Schema, s: TopicSpec) -> Callable[[bytes], TopicRecord]:
         """bytes -> record for this channel (the class's hand-written decoder when the
@@ -447,7 +460,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         try:
             with contextlib.redirect_stderr(captured), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                return generate_dynamic(schema.name, schema.data.decode())[schema.name]
+                decoder = DecoderFactory().decoder_for(ch.message_encoding, schema)
         except Exception as exc:
             said = " ".join(captured.getvalue().split())
             detail = " ".join(f"{type(exc).__name__}: {exc}".split())
@@ -455,6 +468,9 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
                 f"{self.path}: schema {schema.name!r} of {ch.topic} does not parse: {detail}"
                 + (f" (parser said: {said[:200]})" if said else "")
             ) from exc
+        if decoder is None:
+            raise LogFormatError(f"{self.path}: no ROS 2 decoder for {ch.topic}")
+        return decoder
 
 
 def open_recording(path: str | Path, require: Sequence[str] = ()) -> Recording:
