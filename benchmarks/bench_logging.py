@@ -1,7 +1,7 @@
 """Logging-layer costs: per-message MCAP write cost, bytes/s at 1 kHz, Rerun send cost.
 
 Prints one JSON object. Baselines measured in the same run: a bare CDR encode (what the
-recorder cannot avoid) for the write cost, the generic mcap_ros2 CDR encoder against the
+recorder cannot avoid) for the write cost, the generic (rosbags) CDR encoder against the
 hand-written one (``fast_encode=False`` / default), and one ``rr.log`` per sample for send_columns.
 
     .venv/bin/python benchmarks/bench_logging.py [--seconds 5]
@@ -19,9 +19,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from mcap_ros2._dynamic import serialize_dynamic
 
 from continuum_wrench.logging import McapRecorder, QueuedSink, RecordingInfo, open_recording
+from continuum_wrench.logging.cdr_generic import generic_encoder
 from continuum_wrench.logging.topics import TOPICS, check_record
 
 NAMES = [f"s{s}b{b}" for s in (1, 2, 3) for b in (1, 2, 3)]
@@ -76,16 +76,13 @@ def bench_mcap(seconds: float, tmp: Path) -> dict:
             check_record(topic, 10**9 + i * 10**6, rec)
     encode_us = (time.perf_counter() - t) / msgs * 1e6
 
-    # CDR encode alone (message dicts prebuilt): generic mcap_ros2 encoder vs hand-written
+    # CDR encode alone (message dicts prebuilt): generic rosbags encoder vs hand-written
     msgs_built = [
         (TOPICS[topic].schema_name, check_record(topic, 10**9 + i * 10**6, r))
         for i, c in enumerate(cycles)
         for topic, r in c.items()
     ]
-    generic = {
-        s.schema_name: serialize_dynamic(s.schema_name, s.msgdef)[s.schema_name]
-        for s in TOPICS.values()
-    }
+    generic = {s.schema_name: generic_encoder(s.schema_name, s.msgdef) for s in TOPICS.values()}
     fast = {s.schema_name: s.cdr_encode for s in TOPICS.values() if s.cdr_encode is not None}
     cdr_us = {}
     for label, table in (("generic", generic), ("fast", fast)):

@@ -61,3 +61,33 @@ def test_a_recording_with_the_code_in_log_name_still_decodes(tmp_path):
 def test_an_event_code_that_would_not_decode_back_is_refused(tmp_path, code):
     with McapRecorder(tmp_path / "x.mcap") as rec, pytest.raises(BadRecordError, match="code"):
         rec.publish("/events", T0, {"level": "info", "code": code, "text": "t"})
+
+
+def test_every_channel_offers_its_qos_as_rosbag2_writes_it(tmp_path):
+    from pathlib import Path
+
+    from rosbags.highlevel import AnyReader
+
+    from continuum_wrench.logging.mcap_format import channel_metadata
+
+    path = tmp_path / "qos.mcap"
+    with McapRecorder(path) as rec:
+        rec.publish("/events", T0, EVENTS[0])
+        rec.publish("/wrench/estimate", T0, {"force_n": [0, 0, 1], "torque_nm": [0, 0, 0]})
+    with AnyReader([Path(path)]) as r:
+        profiles = {c.topic: c.ext.offered_qos_profiles for c in r.connections}
+        assert sum(1 for _ in r.messages()) == 2
+    assert set(profiles) == {"/events", "/wrench/estimate"}
+    for (qos,) in profiles.values():
+        assert (qos.reliability.name, qos.durability.name) == ("RELIABLE", "VOLATILE")
+        assert (qos.history.name, qos.depth) == ("KEEP_LAST", 10)
+
+    class TfStatic:
+        topic = "/tf_static"
+
+    class Latched:
+        topic = "/robot/description"
+        latched = True
+
+    for cls in (TfStatic, Latched):
+        assert "durability: transient_local" in channel_metadata(cls)["offered_qos_profiles"]
