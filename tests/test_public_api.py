@@ -102,6 +102,7 @@ SUBPACKAGES = {
         "IdleTimeSink",
         "JOINT_STATE_MSGDEF",
         "LOADCELL_RAW_MSGDEF",
+        "LOGGER_NAME",
         "LOG_LEVELS",
         "LOG_MSGDEF",
         "LoadCellRaw",

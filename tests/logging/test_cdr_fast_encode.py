@@ -18,7 +18,7 @@ from continuum_wrench.logging import McapRecorder, RecordingInfo, open_recording
 from continuum_wrench.logging.cdr_generic import generic_encoder
 from continuum_wrench.logging.topics import TOPICS, check_record
 
-from .records import EVENTS, cycle, teleop_cycle
+from .records import EVENTS, cycle, scene_cycle, teleop_cycle
 
 PER_SAMPLE = (
     "/wrench/estimate",
@@ -89,7 +89,14 @@ def _generic(schema: str, msgdef: str):
     return encode
 
 
-ALL_RECORDS = {**cycle(3, 7_000_000_123), "/events": EVENTS[1], **teleop_cycle(5)}
+ALL_RECORDS = {
+    **cycle(3, 7_000_000_123),
+    "/events": EVENTS[1],
+    **teleop_cycle(5),
+    **scene_cycle(5),
+}
+#: the frame and 3D topics (a few per second) are encoded generically only
+GENERIC_ONLY = {"/tf", "/tf_static", "/robot/markers"}
 
 
 @pytest.mark.parametrize("topic", sorted(ALL_RECORDS))
@@ -100,8 +107,9 @@ def test_every_recorded_topic_packs_by_hand_and_generically_to_mcap_ros2s_bytes(
     s = TOPICS[topic]
     msg = check_record(topic, 7_000_000_123, ALL_RECORDS[topic])
     want = _generic(s.schema_name, s.msgdef)(msg)
-    assert s.cdr_pack is not None
-    assert s.cdr_pack(7_000_000_123, s.coerce(ALL_RECORDS[topic])) == want
+    if topic not in GENERIC_ONLY:
+        assert s.cdr_pack is not None
+        assert s.cdr_pack(7_000_000_123, s.coerce(ALL_RECORDS[topic])) == want
     assert generic_encoder(s.schema_name, s.msgdef)(msg) == want
 
 

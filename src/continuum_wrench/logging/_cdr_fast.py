@@ -191,6 +191,28 @@ def pack_wrench_stamped(
     )
 
 
+def _can_frame_body(rel: int) -> str:
+    return f"{_pad(rel, 4)}xI???B8s"
+
+
+def pack_can_frame(
+    sec: int,
+    nanosec: int,
+    frame_id: str,
+    ident: int,
+    is_rtr: bool,
+    is_extended: bool,
+    is_error: bool,
+    dlc: int,
+    data8: bytes,
+) -> bytes:
+    """can_msgs/msg/Frame bytes (``data8``: the eight data bytes, zero-padded)."""
+    frame = _frame(frame_id)
+    return _stamped_struct("can", frame, _can_frame_body).pack(
+        _CDR_LE, sec, nanosec, frame[0], ident, is_rtr, is_extended, is_error, dlc, data8
+    )
+
+
 def _head(msg: dict[str, Any]) -> tuple[int, int, str]:
     """(sec, nanosec, frame_id) of a stamped message dict."""
     h = msg["header"]

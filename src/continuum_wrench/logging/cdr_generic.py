@@ -85,7 +85,10 @@ def generic_encoder(schema_name: str, msgdef: str) -> Callable[[dict[str, Any]],
         sub = arg[0]
         sarg = sub[1]
         if not isinstance(sarg, str) and isinstance(sarg[0], str) and sarg[0] in _NUMPY:
-            return np.asarray(v, dtype=_NUMPY[sarg[0]])
+            dtype = _NUMPY[sarg[0]]
+            if isinstance(v, bytes | bytearray | memoryview):  # uint8[] as bytes
+                return np.frombuffer(bytes(v), dtype=np.uint8).astype(dtype)
+            return np.asarray(v, dtype=dtype)
         return [convert(sub, x) for x in v]
 
     def encode(msg: dict[str, Any]) -> bytes:

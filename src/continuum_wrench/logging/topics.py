@@ -1271,6 +1271,20 @@ class _CanFrame(TopicRecord):
         }
 
     @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        m = cls.message(stamp_ns, r)
+        return cdr.pack_can_frame(
+            *_sec_nsec(stamp_ns),
+            m["header"]["frame_id"],
+            m["id"],
+            m["is_rtr"],
+            m["is_extended"],
+            m["is_error"],
+            m["dlc"],
+            m["data"],
+        )
+
+    @classmethod
     def from_message(cls: type[R], m: Any) -> R:
         """Data cut to ``dlc`` bytes (none for a remote frame)."""
         rtr, dlc = bool(m.is_rtr), int(m.dlc)
