@@ -308,7 +308,31 @@ def session_fields(args: argparse.Namespace) -> dict[str, Any]:
         "duration_s": args.duration,
         "psi_deg": args.psi_deg,
         "move_duration_s": args.move_duration,
+        "foxglove": getattr(args, "foxglove", None),
     }
+
+
+def _foxglove_address(text: str) -> tuple[str, int]:
+    from continuum_wrench.errors import InputError
+    from continuum_wrench.logging.foxglove_sink import parse_address
+
+    try:
+        return parse_address(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_foxglove_arg(p: argparse.ArgumentParser) -> None:
+    """``--foxglove [HOST:]PORT``: a live Foxglove WebSocket view (run, teleop)."""
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="127.0.0.1:8765",
+        type=_foxglove_address,
+        metavar="[HOST:]PORT",
+        help="serve the topics live to Foxglove over its WebSocket protocol (foxglove-sdk); "
+        "default 127.0.0.1:8765, loopback unless a host is given",
+    )
 
 
 def add_experiment_args(

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from continuum_wrench.cli._common import add_args, add_view_args
+from continuum_wrench.cli._common import add_args, add_foxglove_arg, add_view_args
 
 __all__ = ["register"]
 
@@ -22,6 +22,7 @@ def register(sub: Any) -> None:
     )
     add_args(p, "backend", "config", "calibration", "force", "record")
     add_view_args(p, "serve a live Rerun view on 127.0.0.1:9876")
+    add_foxglove_arg(p)
     add_args(
         p,
         "duration",

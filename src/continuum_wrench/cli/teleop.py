@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import add_args, add_view_args, doc_command
+from continuum_wrench.cli._common import add_args, add_foxglove_arg, add_view_args, doc_command
 
 __all__ = ["register"]
 
@@ -45,6 +45,7 @@ def register(sub: Any) -> None:
     p.add_argument("--teleop-config", type=Path, metavar="FILE", help="teleop TOML")
     add_args(p, "config", "calibration", "record")
     add_view_args(p, "serve a live Rerun view")
+    add_foxglove_arg(p)
     add_args(p, "duration", "scenario", "stats_json")
     first = {"required": False, "help": "move to this configuration first"}
     add_args(p, "psi_deg", psi_deg=first)

@@ -127,6 +127,8 @@ class RunOptions:
     #: record every CAN frame, both directions, on /can/rx and /can/tx (``--record-can``;
     #: needs ``record_path`` and a link with a frame tap: can://, sim://)
     record_can: bool = False
+    #: serve the topics live to Foxglove (``--foxglove``): (host, port), None = no
+    foxglove: tuple[str, int] | None = None
 
 
 def _tap_can(backend: Any, sink: Sink, url: str) -> None:
@@ -228,6 +230,12 @@ async def _run(
                     view, o.queue_size, name="rerun", on_error=on_sink_error, topics=VIEW_TOPICS
                 )
             )
+        if o.foxglove is not None:
+            from continuum_wrench.logging.foxglove_sink import foxglove_view_in_child
+
+            live = foxglove_view_in_child(*o.foxglove, on_thread_start=leave_loop_cpu)
+            print(f"Foxglove view: open a connection to {live.info['url']}", file=sys.stderr)
+            sinks.append(IdleTimeSink(live, o.queue_size, name="foxglove", on_error=on_sink_error))
         for i, extra in enumerate(o.extra_sinks):
             sinks.append(
                 QueuedSink(
