@@ -118,6 +118,11 @@ def scene_cycle(i: int) -> dict[str, dict[str, Any]]:
             "disk_radius_m": 0.0045,
             "force_n": [0.01 * s, -0.02, 0.05],
         },
+        "/loadcell/tare": {
+            "mean_counts": [2048.5 + k for k in range(9)],
+            "expected_n": [0.1 * s * k for k in range(9)],
+            "tare_n": [0.01 * k - 0.03 for k in range(9)],
+        },
         "/can/rx": {
             "id": 0x100,
             "is_rtr": False,

@@ -181,11 +181,24 @@ class LoadCellCalibration:
         a, b = self.to_n(np.zeros(self.n_channels)), self.to_n(np.full(self.n_channels, ADC_MAX))
         return np.minimum(a, b), np.maximum(a, b)
 
-    def tared(self, mean_counts: Sequence[float] | np.ndarray) -> LoadCellCalibration:
-        """A copy whose tare makes ``mean_counts`` (e.g. a mean at no load) read 0 N."""
+    def tared(
+        self,
+        mean_counts: Sequence[float] | np.ndarray,
+        expected_n: Sequence[float] | np.ndarray | None = None,
+    ) -> LoadCellCalibration:
+        """A copy whose tare makes ``mean_counts`` (a mean at no external load) read
+        ``expected_n`` (default 0 N; a tare in a bent pose expects the forces that hold the
+        pose, eq. 13 with no wrench)."""
         raw = (np.asarray(mean_counts, dtype=float) - self._offset) * self._gain
         if raw.shape != (self.n_channels,) or not np.all(np.isfinite(raw)):
             raise ShapeError(f"tare needs {self.n_channels} finite means, got {raw.tolist()}")
+        if expected_n is not None:
+            want = np.asarray(expected_n, dtype=float)
+            if want.shape != raw.shape or not np.all(np.isfinite(want)):
+                raise ShapeError(
+                    f"tare needs {self.n_channels} finite expected forces, got {want.tolist()}"
+                )
+            raw = raw - want
         return replace(self, tare_n=tuple(float(v) for v in raw))
 
 

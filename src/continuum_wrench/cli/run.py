@@ -41,6 +41,12 @@ def register(sub: Any) -> None:
         enable_motion="allow --psi-deg to move a real rig (always allowed in simulation)",
     )
     p.add_argument(
+        "--tare",
+        action="store_true",
+        help="tare in the commanded pose: after the --psi-deg move (or at the start), "
+        "disable motion and zero the wrench there (recorded on /loadcell/tare)",
+    )
+    p.add_argument(
         "--record-can",
         action="store_true",
         help="also record every CAN frame, both directions, on /can/rx and /can/tx "
@@ -58,7 +64,11 @@ def run(args: argparse.Namespace) -> int:
     from continuum_wrench.daq.runner import run_service
 
     options = run_options(
-        args, **session_fields(args), stats_json_path=args.stats_json, record_can=args.record_can
+        args,
+        **session_fields(args),
+        stats_json_path=args.stats_json,
+        record_can=args.record_can,
+        tare=args.tare,
     )
     summary = asyncio.run(run_service(options))
     brief = {

@@ -36,6 +36,7 @@ from continuum_wrench.logging import (
     BackboneState,
     Event,
     LoadCellRaw,
+    LoadCellTare,
     McapRecorder,
     RecordingInfo,
     SimTruthWrench,
@@ -176,7 +177,13 @@ def _run(
     progress: Progress,
 ) -> dict[str, Any]:
     estimator = Estimator(model)
-    to_n = cal.load_cells.to_n
+    load_cells = cal.load_cells
+    to_n = load_cells.to_n
+    # tares the run made (/loadcell/tare): re-done on this calibration from the same mean
+    # counts and expected forces (the live arithmetic: bit-exact with the recorded one),
+    # each from the first sample after its stamp
+    tares: deque[tuple[int, Any]] = deque()
+    before_tare: Any = None  # the conversion before the last tare, while samples may need it
     # Stamps are not unique (the host stamps a burst of samples with one clock reading),
     # so raw samples and states are paired in order: a state goes with the oldest pending
     # raw sample of the same stamp, and a recorded estimate with the oldest replayed one.
@@ -196,7 +203,7 @@ def _run(
 
     # the copied topics only matter to a sink (decoding the truth alone is a quarter of a
     # bare replay's reading)
-    wanted = (RAW, STATE, ESTIMATE, *(COPIED if sinks else ()))
+    wanted = (RAW, STATE, ESTIMATE, LoadCellTare.topic, *(COPIED if sinks else ()))
     progress.set_total(sum(rec.counts.get(t, 0) for t in wanted))
     for topic, stamp, record in rec.iter(topics=wanted):
         done += 1
@@ -222,7 +229,17 @@ def _run(
                 else:
                     diff = np.abs(np.subtract(mine, theirs)).max()
                     max_diff = max(max_diff, float(diff))
+        elif topic == LoadCellTare.topic:
+            load_cells = load_cells.tared(record.mean_counts, record.expected_n)
+            tares.append((stamp, load_cells.to_n))
+            publish(
+                topic,
+                stamp,
+                LoadCellTare(record.mean_counts, record.expected_n, list(load_cells.tare_n)),
+            )
         elif topic == STATE:
+            while tares and tares[0][0] < stamp:
+                before_tare, to_n = to_n, tares.popleft()[1]
             while raws and raws[0][0] < stamp:
                 raws.popleft()
                 unpaired += 1
@@ -231,8 +248,18 @@ def _run(
                 continue
             raw = raws.popleft()[1]
             positions = np.asarray(record.position, dtype=np.float64)
-            forces = to_n(np.asarray(raw.counts, dtype=np.int64))
-            if np.array_equal(forces, np.asarray(record.effort, dtype=np.float64)):
+            counts = np.asarray(raw.counts, dtype=np.int64)
+            forces = to_n(counts)
+            recorded = np.asarray(record.effort, dtype=np.float64)
+            if before_tare is not None:
+                # samples the live backend had converted before the tare took effect (queued
+                # behind it) read as before it: known by the recorded forces, until the
+                # first sample that reads as after it
+                if np.array_equal(forces, recorded):
+                    before_tare = None
+                elif np.array_equal(old := before_tare(counts), recorded):
+                    forces = old
+            if np.array_equal(forces, recorded):
                 forces_equal += 1
             est = estimator(positions, forces)
             samples += 1

@@ -129,6 +129,22 @@ class RunOptions:
     record_can: bool = False
     #: serve the topics live to Foxglove (``--foxglove``): (host, port), None = no
     foxglove: tuple[str, int] | None = None
+    #: tare in the commanded pose (``--tare``): after the move to ``psi_deg`` (or at the
+    #: start), motion is disabled and the load cells read the pose's own forces (eq. 13)
+    tare: bool = False
+
+
+#: samples a ``--tare`` averages (0.2 s at 1 kHz)
+TARE_SAMPLES = 200
+
+
+async def _tare_in_pose(service: AcquisitionService, move: asyncio.Task[Any] | None) -> None:
+    """``--tare``: once the move (if any) has arrived, disable motion (the lead screws hold
+    the pose) and tare the load cells to the pose's own forces."""
+    if move is not None:
+        await move  # a failed move: no tare (the move's error is the run's)
+    await service.disable_motion()
+    await service.tare(TARE_SAMPLES, in_pose=True)
 
 
 def _tap_can(backend: Any, sink: Sink, url: str) -> None:
@@ -281,6 +297,7 @@ async def _run(
     stamps.stop_with(service.stop)
     installed: list[int] = []
     move_error: str | None = None
+    tare_error: str | None = None
     backend_close = "not closed"
     try:
         pinned = policy.place_loop()
@@ -302,6 +319,7 @@ async def _run(
         move_task = None
         if psi_rad is not None:
             move_task = asyncio.create_task(service.move_to(psi_rad, o.move_duration_s))
+        tare_task = asyncio.create_task(_tare_in_pose(service, move_task)) if o.tare else None
         try:
             await run_task
         finally:
@@ -312,6 +330,14 @@ async def _run(
                 results = await asyncio.gather(move_task, return_exceptions=True)
                 if isinstance(results[0], BaseException):
                     move_error = str(results[0]) or type(results[0]).__name__
+            if tare_task is not None:
+                if not tare_task.done():
+                    tare_task.cancel()
+                (tared,) = await asyncio.gather(tare_task, return_exceptions=True)
+                if isinstance(tared, asyncio.CancelledError):
+                    tare_error = "the run ended before the tare did"
+                elif isinstance(tared, BaseException):
+                    tare_error = str(tared) or type(tared).__name__
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)
@@ -330,6 +356,7 @@ async def _run(
     summary = st.summary()
     summary["sinks"] = sink_stats
     summary["move_error"] = move_error
+    summary["tare_error"] = tare_error
     summary["backend_close"] = backend_close
     summary["backend"] = rig.url
     summary["record"] = str(o.record_path) if o.record_path else None
@@ -386,6 +413,9 @@ def run_failure(summary: Mapping[str, Any], texts: Mapping[str, str] | None = No
     if error and error != "CancelledError":  # cancelled: the run ended before the move did
         cause = why or (f" (held: {', '.join(held)})" if held else "")
         return f"the move to --psi-deg failed: {' '.join(str(error).split())}{cause}"
+    tare = summary.get("tare_error")
+    if tare and not error:
+        return f"--tare failed: {' '.join(str(tare).split())}"
     if failed:
         return f"the run ended in a fault: {', '.join(failed)}{why}"
     return None

@@ -56,6 +56,7 @@ from continuum_wrench.logging.topics import (
     CycleTiming,
     Event,
     LoadCellRaw,
+    LoadCellTare,
     RobotMarkers,
     RobotShape,
     SimTruthWrench,
@@ -237,6 +238,7 @@ class AcquisitionService:
         self._shape_key = b""
         self._shape: tuple[Any, Any, Any] = (None, None, None)
         self._tf = Tf(())
+        self._sample_stamp_last = 0
         self._motion_active = False
         self.supervisor.stuck_window = backend.config.stuck_window
         self._running = False
@@ -244,6 +246,7 @@ class AcquisitionService:
         self._tare_n = 0
         self._tare_taken = 0
         self._tare_first_seq = 0
+        self._tare_in_pose = False
         self._tare_done: asyncio.Future[Calibration] | None = None
         from threadpoolctl import ThreadpoolController
 
@@ -313,12 +316,15 @@ class AcquisitionService:
         )
         await self._move_done
 
-    async def tare(self, n_samples: int = 200) -> Calibration:
+    async def tare(self, n_samples: int = 200, *, in_pose: bool = False) -> Calibration:
         """Re-zero the load cells on the next ``n_samples`` samples the loop reads.
 
         The mean counts of those samples read 0 N from then on (the backend's calibration
-        gets a new ``tare_n``; the robot must be unloaded and at rest). Published as a
-        ``TARE`` event with the mean counts and the old and new ``tare_n``. A tare is what
+        gets a new ``tare_n``; the robot must be unloaded and at rest); ``in_pose``: they
+        read the forces that hold the current pose with no wrench (eq. 13), so the wrench
+        estimated there reads zero, as an F/T sensor tared in place. Published as a
+        ``TARE`` event with the mean counts and the old and new ``tare_n``, and as a
+        /loadcell/tare record (which replay applies). A tare is what
         clears a stuck load cell's latch (``LOAD_CELL_STUCK``); the hold then needs a
         reset, as every hold. Refused (SafetyError) while a planned move runs, while
         another tare runs, while motion is enabled or when the loop is not running (and
@@ -339,6 +345,7 @@ class AcquisitionService:
             raise SafetyError("cannot tare while motion is enabled: disable motion first")
         self._tare_acc = np.zeros(self.backend.n_channels)
         self._tare_n, self._tare_taken = int(n_samples), 0
+        self._tare_in_pose = bool(in_pose)
         self._tare_done = asyncio.get_running_loop().create_future()
         try:
             return await self._tare_done
@@ -374,13 +381,24 @@ class AcquisitionService:
         self._end_tare()
         backend = self.backend
         old = backend.calibration
+        expected = np.zeros(len(mean))
         try:
-            lc = old.load_cells.tared(mean)
+            if self._tare_in_pose:  # the forces that hold this pose with no wrench (eq. 13)
+                psi = self.last.psi if self.last is not None else None
+                if psi is None:
+                    raise SafetyError("tare in pose: no configuration estimated yet")
+                expected = np.asarray(self.model.backbone_forces(psi, np.zeros(6)), float)
+            lc = old.load_cells.tared(mean, expected)
         except ContinuumWrenchError as exc:
             if not fut.done():
                 fut.set_exception(exc)
             return [SupervisorEvent(self.clock(), Level.WARNING, "TARE_FAILED", str(exc))]
         backend.calibration = replace(old, load_cells=lc)
+        self._publish(
+            LoadCellTare.topic,
+            self._sample_stamp_last,
+            LoadCellTare(mean.tolist(), expected.tolist(), list(lc.tare_n)),
+        )
         now = self.clock()
         was = np.round(old.load_cells.tare_n, 6).tolist()
         out = [
@@ -389,7 +407,12 @@ class AcquisitionService:
                 "TARE",
                 f"load cells re-zeroed on {n} samples (seq {self._tare_first_seq}..{sample.seq})"
                 f": mean counts {np.round(mean, 2).tolist()}, "
-                f"tare_n {np.round(lc.tare_n, 6).tolist()} N (was {was} N)",
+                f"tare_n {np.round(lc.tare_n, 6).tolist()} N (was {was} N)"
+                + (
+                    f", in the pose (expected {np.round(expected, 6).tolist()} N)"
+                    if self._tare_in_pose
+                    else ""
+                ),
             )
         ]
         cleared = self.supervisor.tared(now)
@@ -516,7 +539,7 @@ class AcquisitionService:
     async def _cycle(self, sample: Any) -> None:
         st = self.stats
         st.samples += 1
-        stamp = self._sample_stamp(sample)
+        stamp = self._sample_stamp_last = self._sample_stamp(sample)
         if sample.lost:
             st.gaps += 1
             st.lost_samples += sample.lost

@@ -37,6 +37,7 @@ __all__ = [
     "ESTIMATE_QUALITY_MSGDEF",
     "JOINT_STATE_MSGDEF",
     "LOADCELL_RAW_MSGDEF",
+    "LOADCELL_TARE_MSGDEF",
     "LOGGER_NAME",
     "LOG_LEVELS",
     "LOG_MSGDEF",
@@ -57,6 +58,7 @@ __all__ = [
     "EstimateQuality",
     "Event",
     "LoadCellRaw",
+    "LoadCellTare",
     "RobotConfiguration",
     "RobotMarkers",
     "RobotShape",
@@ -866,6 +868,47 @@ class RobotShape(TopicRecord):
     view = View("shape")
 
 
+LOADCELL_TARE_MSGDEF = _msgdef(
+    """# A tare of the load cells (continuum-wrench): from this stamp on, channel k reads
+# (counts - offset) * gain - tare_n[k]. mean_counts: the counts averaged at no external
+# load; expected_n: the forces they must read (0, or eq. 13's at the tare's pose).
+std_msgs/Header header
+float64[] mean_counts
+float64[] expected_n
+float64[] tare_n""",
+    _HEADER,
+    _TIME,
+)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class LoadCellTare(TopicRecord):
+    """A tare of the load cells: the mean counts, the forces they read from then on and the
+    resulting tare_n, N (replay re-tares from it, so a run with a tare replays bit-exact)."""
+
+    mean_counts: Vector
+    expected_n: Vector
+    tare_n: Vector
+
+    topic = "/loadcell/tare"
+    schema_name = "continuum_wrench_msgs/msg/LoadCellTare"
+    msgdef = LOADCELL_TARE_MSGDEF
+
+    @classmethod
+    def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
+        t = cls.topic
+        return {
+            "header": _header(stamp_ns),
+            "mean_counts": _floats(r.mean_counts, t, "mean_counts"),
+            "expected_n": _floats(r.expected_n, t, "expected_n"),
+            "tare_n": _floats(r.tare_n, t, "tare_n"),
+        }
+
+    @classmethod
+    def from_message(cls, m: Any) -> LoadCellTare:
+        return cls(list(m.mean_counts), list(m.expected_n), list(m.tare_n))
+
+
 # --- frames, the 3D scene and raw CAN frames -------------------------------------------
 
 _TRANSFORM_DEPS = (
@@ -1372,6 +1415,7 @@ RECORD_TYPES: dict[str, type[TopicRecord]] = table(
     RobotMarkers,
     CanRx,
     CanTx,
+    LoadCellTare,
 )
 
 #: A row of :data:`TOPICS`: a record class.
