@@ -296,6 +296,11 @@ class RerunSink:
             if last.shape != (4, 4):
                 raise ValueError(f"disk_frames must be (K, 4, 4), got {last.shape}")
             tip, rot = last[:3, 3], last[:3, :3]
+        elif r.disk_positions is not None and len(r.disk_positions):
+            # what the service sends: the end disks' positions and rotations
+            tip = np.asarray(r.disk_positions[-1], dtype=np.float64).reshape(3)
+            if r.disk_rotations is not None and len(r.disk_rotations):
+                rot = np.asarray(r.disk_rotations[-1], dtype=np.float64).reshape(3, 3)
         rec.set_time("time", duration=self._time(stamp_ns))
         rec.log("/robot/backbones", rr.LineStrips3D(strips, radii=0.0005))
         rec.log(
@@ -389,5 +394,7 @@ def default_blueprint() -> Any:
             ),
             column_shares=[2, 3],
         ),
+        # the timeline every series and the 3D view are logged on (the run's seconds)
+        rrb.TimePanel(timeline="time"),
         collapse_panels=True,
     )
