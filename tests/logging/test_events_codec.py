@@ -82,12 +82,12 @@ def test_every_channel_offers_its_qos_as_rosbag2_writes_it(tmp_path):
         assert (qos.reliability.name, qos.durability.name) == ("RELIABLE", "VOLATILE")
         assert (qos.history.name, qos.depth) == ("KEEP_LAST", 10)
 
-    class TfStatic:
-        topic = "/tf_static"
+    from continuum_wrench.logging import TfStatic, WrenchEstimate
 
     class Latched:
         topic = "/robot/description"
         latched = True
 
-    for cls in (TfStatic, Latched):
+    for cls in (TfStatic, Latched):  # the topic class says it is latched
         assert "durability: transient_local" in channel_metadata(cls)["offered_qos_profiles"]
+    assert "durability: volatile" in channel_metadata(WrenchEstimate)["offered_qos_profiles"]

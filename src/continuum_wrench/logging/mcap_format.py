@@ -18,7 +18,6 @@ from continuum_wrench.errors import BadRecordError
 __all__ = [
     "CALIBRATION_ATTACHMENT",
     "FORMAT_TAG",
-    "LATCHED_TOPICS",
     "MAX_CHUNK_SIZE",
     "METADATA_NAME",
     "ROBOT_CONFIG_ATTACHMENT",
@@ -67,10 +66,6 @@ class RecordingInfo:
         }
 
 
-#: topics a subscriber gets the last message of on joining (rosbag2: transient_local);
-#: a topic class may also say so itself with ``latched = True``
-LATCHED_TOPICS = frozenset({"/tf_static"})
-
 _INFINITE = "\n    sec: 9223372036\n    nsec: 854775807"
 
 
@@ -89,5 +84,5 @@ def offered_qos_profiles(latched: bool = False) -> str:
 
 def channel_metadata(topic_class: Any) -> dict[str, str]:
     """The channel metadata of a recorded topic (its record class): ``offered_qos_profiles``."""
-    latched = bool(getattr(topic_class, "latched", False)) or topic_class.topic in LATCHED_TOPICS
+    latched = bool(getattr(topic_class, "latched", False))  # the topic class says (TfStatic)
     return {"offered_qos_profiles": offered_qos_profiles(latched)}

@@ -338,6 +338,8 @@ class TopicRecord(Mapping[str, Any]):
     doc: ClassVar[str] = ""
     #: False for display-only topics (live views use them, recorders skip them)
     recorded: ClassVar[bool] = True
+    #: True for a latched topic (QoS transient_local: a late subscriber gets the last one)
+    latched: ClassVar[bool] = False
     #: what the live view does with it (None: not shown)
     view: ClassVar[View | None] = None
     record_keys: ClassVar[tuple[str, ...]] = ()
@@ -1093,6 +1095,7 @@ class TfStatic(_Transforms):
     """The fixed frames (tf2, latched): the last end disk -> ``probe_tip``."""
 
     topic = "/tf_static"
+    latched = True
 
 
 #: the wrench arrow of :class:`RobotMarkers`: metres of arrow per newton
