@@ -1,8 +1,9 @@
 """MCAP writer cost per message: foxglove-sdk's writer against mcap's public Writer.
 
 Prints one JSON object. All measured in the same run, on the same typed records (a 1 kHz
-cycle of the seven per-sample topics with sensor-like noise), each packed to CDR by the
-topic's hand-written ``cdr_pack`` (the same bytes for every writer):
+cycle of the seven per-sample topics with sensor-like noise), packed to CDR once by the
+topics' hand-written ``cdr_pack`` (``cdr_pack_only``, what every writer below is handed:
+the writers' figures are the writing alone):
 
 - ``private_fast_path`` (the old baseline): mcap's Writer with the Message records packed
   straight into its open chunk through its name-mangled private state (what
@@ -11,11 +12,12 @@ topic's hand-written ``cdr_pack`` (the same bytes for every writer):
   the write time), the recorder's writer.
 - ``foxglove``: ``foxglove.open_mcap`` + ``foxglove.Channel(...).log(data, log_time=stamp)``
   (publish time = log time: the SDK takes no publish time).
-- ``recorder``: ``McapRecorder.publish`` of the typed records (encode + write, the file
-  thread included), what the service pays per message.
+- ``recorder``: ``McapRecorder.publish`` of the typed records (validation, ``cdr_pack`` and
+  the foxglove writer, the file thread included), what the service pays per message.
 
-Each writer writes through the recorder's ``BackgroundFile`` (the disk in a thread of its
-own) where it can: foxglove needs a seekable file, so it writes its own path. Repeated
+The mcap writers write through the recorder's ``BackgroundFile`` (the disk in a thread of
+its own); foxglove both to its own path (``foxglove``) and through the seekable
+``BackgroundFile`` (``foxglove_background_file``, what the recorder does). Repeated
 ``--repeats`` times, interleaved; the minimum and the median per message are reported.
 
     .venv/bin/python benchmarks/bench_mcap_writer.py [--seconds 5] [--repeats 3]
@@ -132,11 +134,9 @@ def _mcap_writer(path: Path, private: bool, stream: Stream) -> float:
         cids[t] = w.register_channel(t, "cdr", sid, {"offered_qos_profiles": ""})
     fast = _OldFastPath(w) if private else None
     seq: dict[str, int] = dict.fromkeys(TOPICS, 0)
-    pack = {t: s.cdr_pack for t, s in TOPICS.items()}
     now = time.time_ns
     t0 = time.perf_counter()
-    for topic, stamp, rec in stream:
-        data = pack[topic](stamp, rec)
+    for topic, stamp, data in stream:
         n = seq[topic]
         seq[topic] = n + 1
         if fast is not None:
@@ -148,7 +148,7 @@ def _mcap_writer(path: Path, private: bool, stream: Stream) -> float:
     return time.perf_counter() - t0
 
 
-def _foxglove(path: Path, stream: Stream) -> float:
+def _foxglove(path: Path, stream: Stream, background: bool = False) -> float:
     import foxglove
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
@@ -156,7 +156,8 @@ def _foxglove(path: Path, stream: Stream) -> float:
     opts = MCAPWriteOptions(
         compression=MCAPCompression.Zstd, profile="ros2", chunk_size=CHUNK, compression_threads=0
     )
-    writer = foxglove.open_mcap(path, allow_overwrite=True, context=ctx, writer_options=opts)
+    out = BackgroundFile(path) if background else path
+    writer = foxglove.open_mcap(out, allow_overwrite=True, context=ctx, writer_options=opts)
     chans = {
         t: foxglove.Channel(
             t,
@@ -168,11 +169,12 @@ def _foxglove(path: Path, stream: Stream) -> float:
         for t, s in TOPICS.items()
     }
     log = {t: c.log for t, c in chans.items()}
-    pack = {t: s.cdr_pack for t, s in TOPICS.items()}
     t0 = time.perf_counter()
-    for topic, stamp, rec in stream:
-        log[topic](pack[topic](stamp, rec), log_time=stamp)
+    for topic, stamp, data in stream:
+        log[topic](data, log_time=stamp)
     writer.close()
+    if isinstance(out, BackgroundFile):
+        out.close()
     return time.perf_counter() - t0
 
 
@@ -213,10 +215,20 @@ def main(argv: list[str] | None = None) -> int:
         stamp = 1_700_000_000 * 10**9 + i * 10**6
         for topic, r in cycle(i, stamp, rnd).items():
             stream.append((topic, stamp, TOPICS[topic].coerce(r)))
+
+    def pack_only(_path: Path) -> float:
+        t0 = time.perf_counter()
+        for topic, stamp, r in stream:
+            TOPICS[topic].cdr_pack(stamp, r)
+        return time.perf_counter() - t0
+
+    packed: Stream = [(t, st, TOPICS[t].cdr_pack(st, r)) for t, st, r in stream]
     runs: dict[str, Callable[[Path], float]] = {
-        "private_fast_path": lambda path: _mcap_writer(path, True, stream),
-        "mcap_public": lambda path: _mcap_writer(path, False, stream),
-        "foxglove": lambda path: _foxglove(path, stream),
+        "cdr_pack_only": pack_only,
+        "private_fast_path": lambda path: _mcap_writer(path, True, packed),
+        "mcap_public": lambda path: _mcap_writer(path, False, packed),
+        "foxglove": lambda path: _foxglove(path, packed),
+        "foxglove_background_file": lambda path: _foxglove(path, packed, background=True),
         "recorder": lambda path: _recorder(path, stream),
     }
     us: dict[str, list[float]] = {k: [] for k in runs}
@@ -226,8 +238,9 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(args.repeats):
             for k, run in runs.items():
                 us[k].append(run(paths[k]) / len(stream) * 1e6)
-                sizes[k] = paths[k].stat().st_size
-        same = _check_same_messages(paths)
+                if paths[k].exists():
+                    sizes[k] = paths[k].stat().st_size
+        same = _check_same_messages({k: v for k, v in paths.items() if k in sizes})
     out = {
         "python": sys.version.split()[0],
         "messages": len(stream),
