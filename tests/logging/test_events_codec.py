@@ -7,7 +7,7 @@ from mcap_ros2.writer import Writer as Ros2Writer
 
 from continuum_wrench.errors import BadRecordError
 from continuum_wrench.logging import McapRecorder, open_recording
-from continuum_wrench.logging.topics import LOG_MSGDEF, LOGGER_NAME, Event
+from continuum_wrench.logging.topics import LOG_MSGDEF, Event
 
 from .records import EVENTS
 
@@ -28,7 +28,7 @@ def test_events_round_trip_with_the_code_in_msg_and_the_logger_in_name(tmp_path)
         raw = [m.data for m in r.iter_raw()]
     assert b"continuum_wrench\0" in raw[0] and b"run.start: recording started\0" in raw[0]
     msg = Event.message(T0, Event(**EVENTS[0]))
-    assert (msg["name"], msg["msg"]) == (LOGGER_NAME, "run.start: recording started")
+    assert (msg["name"], msg["msg"]) == ("continuum_wrench", "run.start: recording started")
 
 
 def test_a_recording_with_the_code_in_log_name_still_decodes(tmp_path):
