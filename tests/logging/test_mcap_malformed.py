@@ -150,3 +150,47 @@ def test_fuzz_mutated_bytes_only_raise_log_format_error(tmp_path_factory, good, 
         _read_all(p)
     except LogFormatError:
         pass
+
+
+def test_every_state_the_writer_leaves_between_two_writes_reads(tmp_path):
+    """The recorder's writer (foxglove-sdk) writes a chunk's lengths after its data: a process
+    killed between any two of its writes leaves a file that reads up to its last complete
+    chunk (its unfinished last chunk is the truncated tail, not a LogFormatError)."""
+    import io
+
+    import foxglove
+    from foxglove.mcap import MCAPWriteOptions
+
+    from continuum_wrench.logging.topics import TOPICS
+
+    class Snapshots:  # a seekable file keeping its bytes after every write
+        def __init__(self):
+            self.buf, self.states = io.BytesIO(), []
+
+        def write(self, b):
+            n = self.buf.write(b)
+            self.states.append(self.buf.getvalue())
+            return n
+
+        def seek(self, offset, whence=0):
+            return self.buf.seek(offset, whence)
+
+        def flush(self):
+            pass
+
+    out, ctx = Snapshots(), foxglove.Context()
+    opts = MCAPWriteOptions(chunk_size=2048, profile="ros2", compression_threads=0)
+    writer = foxglove.open_mcap(out, context=ctx, writer_options=opts)
+    s = TOPICS["/timing"]
+    schema = foxglove.Schema(name=s.schema_name, encoding="ros2msg", data=s.msgdef.encode())
+    channel = foxglove.Channel(s.topic, schema=schema, message_encoding="cdr", context=ctx)
+    for i in range(300):
+        record = s.coerce({"arrival_ns": i, "published_ns": i, "seq": i})
+        channel.log(s.cdr_pack(0, record), log_time=T0 + i)
+    writer.close()
+    seen = []
+    for k, state in enumerate(out.states):
+        p = _put(tmp_path / f"s{k}.mcap", state)
+        with open_recording(p) as r:
+            seen.append(sum(1 for _ in r.iter()))
+    assert seen[-1] == 300 and seen == sorted(seen)

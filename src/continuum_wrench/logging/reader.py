@@ -283,6 +283,12 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
             except LogFormatError:
                 raise
             except Exception as exc:
+                if self._ends_the_file(pos):
+                    # the writer was stopped while finishing its last record: the MCAP
+                    # writer fills in a chunk's lengths after its data, so a killed process
+                    # can leave the last chunk with placeholders; the file ends before it
+                    self.truncated_at = pos
+                    return
                 raise LogFormatError(f"{self.path}: malformed record at byte {pos}: {exc}") from exc
             if first and not isinstance(record, Header):
                 raise LogFormatError(f"{self.path}: first record is not an MCAP header")
@@ -313,6 +319,15 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
                 yield offset, LogFormatError(f"{self.path}: chunk at byte {offset}: {exc}")
                 continue
             yield offset, chunk
+
+    def _ends_the_file(self, pos: int) -> bool:
+        """True if the record at ``pos`` claims to reach the end of the file (or beyond)."""
+        self._fh.seek(pos)
+        head = self._fh.read(9)
+        if len(head) < 9:
+            return True
+        length = int.from_bytes(head[1:], "little")
+        return pos + 9 + length >= self._size
 
     def _scan(self) -> None:
         """Schemas, channels, metadata, attachments and counts: from the summary section
