@@ -4,6 +4,8 @@
 (:mod:`continuum_wrench.logging.topics`) and appends it to a chunked, zstd-compressed MCAP
 file that Foxglove, the ``mcap`` CLI and ROS 2 bag tools open without this package.
 Everything needed to replay the file travels in it (:mod:`continuum_wrench.logging.mcap_format`).
+The file is written by foxglove-sdk's MCAP writer (public API), each channel with the
+``offered_qos_profiles`` metadata rosbag2 writes.
 
 Crash safety: the file is written unbuffered, and a chunk goes to the OS as soon as it holds
 ``chunk_size`` bytes or spans ``flush_interval_s`` of log time, so a killed process loses at
@@ -84,6 +86,14 @@ class _File:
             )
             log = self.channels[topic] = channel.log
         log(data, log_time=log_time)
+
+    def flush(self) -> None:
+        """Finish the chunk in progress (the writer's errors as OSError)."""
+        try:
+            self.writer.flush()
+        except RuntimeError as exc:  # FoxgloveError
+            self.stream.check()
+            raise OSError(f"MCAP writer: {exc}") from exc
 
     def close(self) -> None:
         """Write the summary and close the file (the writer's errors as OSError)."""
@@ -233,7 +243,7 @@ class McapRecorder:
     def flush(self) -> None:
         """Finish the chunk in progress and hand it to the file thread."""
         if self._failed is None and not self._closed and self._file is not None:
-            self._guard(self._file.writer.flush)
+            self._guard(self._file.flush)
             self._chunk_t0 = None
 
     def close(self) -> None:
@@ -363,6 +373,6 @@ class McapRecorder:
         elif self._chunk_t0 is None:
             self._chunk_t0 = stamp_ns
         elif stamp_ns - self._chunk_t0 >= self._flush_ns:
-            f.writer.flush()
+            f.flush()
             self._chunk_writes = f.stream.writes
             self._chunk_t0 = None
