@@ -194,3 +194,16 @@ def test_every_state_the_writer_leaves_between_two_writes_reads(tmp_path):
         with open_recording(p) as r:
             seen.append(sum(1 for _ in r.iter()))
     assert seen[-1] == 300 and seen == sorted(seen)
+
+
+@pytest.mark.parametrize("cut_summary", [False, True])
+def test_a_corrupted_attachment_fails_its_crc(tmp_path, good, cut_summary):
+    """robot.toml's bytes changed on disk: a LogFormatError, never a wrong configuration
+    (read through the summary's attachment index, or record by record without summary)."""
+    data = bytearray(good)
+    at = data.index(b"[r]\n")
+    data[at + 1] ^= 0x01  # "[s]" : still valid TOML, so only the CRC tells
+    if cut_summary:
+        data = data[: int(len(data) * 0.9)]
+    with pytest.raises(LogFormatError, match=r"attachment at byte \d+ fails its CRC"):
+        open_recording(_put(tmp_path / "att.mcap", bytes(data)))

@@ -19,6 +19,7 @@ import io
 import json
 import os
 import warnings
+import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -320,6 +321,20 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
                 continue
             yield offset, chunk
 
+    def _check_attachment_crc(self, offset: int) -> None:
+        """LogFormatError unless the attachment record at ``offset`` matches its CRC (the
+        record's last 4 bytes, over the rest of its body; 0 = none), which mcap's reader
+        does not check."""
+        self._fh.seek(offset)
+        head = self._fh.read(9)
+        length = int.from_bytes(head[1:9], "little") if len(head) == 9 else 0
+        body = self._fh.read(length) if 4 <= length <= self._size else b""
+        if len(body) != length or length < 4:
+            raise LogFormatError(f"{self.path}: attachment at byte {offset} is cut short")
+        crc = int.from_bytes(body[-4:], "little")
+        if crc != 0 and crc != zlib.crc32(body[:-4]):
+            raise LogFormatError(f"{self.path}: attachment at byte {offset} fails its CRC")
+
     def _ends_the_file(self, pos: int) -> bool:
         """True if the record at ``pos`` claims to reach the end of the file (or beyond)."""
         self._fh.seek(pos)
@@ -358,6 +373,8 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
             self.metadata[meta.name] = dict(meta.metadata)
         for att in reader.iter_attachments():
             self.attachments[att.name] = bytes(att.data)
+        for index in summary.attachment_indexes:
+            self._check_attachment_crc(index.offset)
         self._stat_counts = dict(summary.statistics.channel_message_counts)
         self._chunk_offsets = sorted(ci.chunk_start_offset for ci in summary.chunk_indexes)
         for offset in self._chunk_offsets:
@@ -378,6 +395,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
             elif isinstance(r, Metadata) and not in_summary:
                 self.metadata[r.name] = dict(r.metadata)
             elif isinstance(r, Attachment) and not in_summary:
+                self._check_attachment_crc(offset)
                 self.attachments[r.name] = bytes(r.data)
             elif isinstance(r, Statistics):
                 self._stat_counts = dict(r.channel_message_counts)
