@@ -103,7 +103,6 @@ SUBPACKAGES = {
         "JOINT_STATE_MSGDEF",
         "LOADCELL_RAW_MSGDEF",
         "LOADCELL_TARE_MSGDEF",
-        "LOGGER_NAME",
         "LOG_LEVELS",
         "LOG_MSGDEF",
         "LoadCellRaw",

@@ -50,6 +50,14 @@ def test_every_sample_has_its_own_stamp_on_the_system_clock(recording) -> None:
     assert before - 5 * 10**9 < est[0] and est[-1] < after + 5 * 10**9
     q = summary["sample_clock"]
     assert q["method"] == "min-delay" and q["samples"] == n and q["resets"] == 0
+    assert q["link_clock"] == "virtual"
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["sample_clock"]["samples"] == str(n)  # recorded with the file, at its end
+    assert meta["sample_clock"]["link_clock"] == "virtual"
+    assert int(meta["sample_clock"]["wall_offset_ns"]) == q["wall_offset_ns"]
 
 
 def test_the_wrench_frame_is_in_tf_and_the_3d_topic_shows_the_robot(recording) -> None:

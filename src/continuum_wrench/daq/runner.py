@@ -55,7 +55,7 @@ from continuum_wrench.daq.rig import (
 )
 from continuum_wrench.daq.service import AcquisitionService, tty_status
 from continuum_wrench.daq.supervisor import Supervisor
-from continuum_wrench.errors import InputError, RecordingStoppedError
+from continuum_wrench.errors import ContinuumWrenchError, InputError, RecordingStoppedError
 from continuum_wrench.host.cpu import leave_loop_cpu
 from continuum_wrench.logging import (
     CanRx,
@@ -69,6 +69,7 @@ from continuum_wrench.logging import (
 
 __all__ = [
     "PACKAGED_SCENARIOS",
+    "SAMPLE_CLOCK_METADATA",
     "RunOptions",
     "board_params",
     "calibration_for",
@@ -134,6 +135,8 @@ class RunOptions:
     tare: bool = False
 
 
+#: the MCAP metadata record with the sample clock's quality, written at the end of a run
+SAMPLE_CLOCK_METADATA = "sample_clock"
 #: samples a ``--tare`` averages (0.2 s at 1 kHz)
 TARE_SAMPLES = 200
 
@@ -226,6 +229,7 @@ async def _run(
             service.report("SINK_ERROR", f"{name}: {exc!r}")
 
     holds: list[asyncio.Task[None]] = []
+    rec: Any = None
     sinks: list[QueuedSink | IdleTimeSink] = []
     opened = False
     try:
@@ -345,6 +349,10 @@ async def _run(
             sys.stderr.write("\n")
         if o.record_can:
             backend.tap_frames(None)  # type: ignore[attr-defined]  # no frame after the close
+        if rec is not None and service.stats.sample_clock:
+            # how the stamps were tied to the system clock, known only now (docs/logging.md)
+            with contextlib.suppress(ContinuumWrenchError):  # a failed recorder said why
+                rec.add_metadata(SAMPLE_CLOCK_METADATA, service.stats.sample_clock)
         # the loop's finally has disabled motion; now finish the recording, then the link
         await asyncio.to_thread(_close_sinks, sinks)
         backend_close = await rig.close()

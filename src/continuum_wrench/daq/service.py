@@ -485,19 +485,10 @@ class AcquisitionService:
             st.stopped_ns = self.clock()
             st.cpu_s = time.process_time() - cpu0
             if self.sample_clock is not None:
-                q = self.sample_clock.quality()
-                st.sample_clock = q.as_dict()
-                self._publish_event(
-                    self.supervisor.info(
-                        st.stopped_ns,
-                        "SAMPLE_CLOCK",
-                        f"sample stamps: device time x {q.period_ns} ns on the system clock "
-                        f"(min-delay filter): {q.samples} samples, delay p50 "
-                        f"{q.delay_p50_ns / 1e3:.1f} us, p99 {q.delay_p99_ns / 1e3:.1f} us, "
-                        f"max {q.delay_max_ns / 1e3:.1f} us, {q.resets} restarts, "
-                        f"{q.clamped} stamps moved to keep them increasing",
-                    )
-                )
+                st.sample_clock = {
+                    **self.sample_clock.quality().as_dict(),
+                    "link_clock": str(getattr(self.backend, "clock", "real")),
+                }
             self._publish_event(self.supervisor.info(st.stopped_ns, "STOP", "acquisition stopped"))
             if self._move_done is not None and not self._move_done.done():
                 self._move_done.set_exception(SafetyError("the loop stopped during a move"))
