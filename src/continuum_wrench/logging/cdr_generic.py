@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-__all__ = ["generic_encoder"]
+__all__ = ["generic_encoder", "record_encoder"]
 
 _NUMPY = {
     "bool": np.bool_,
@@ -93,5 +93,19 @@ def generic_encoder(schema_name: str, msgdef: str) -> Callable[[dict[str, Any]],
 
     def encode(msg: dict[str, Any]) -> bytes:
         return bytes(store.serialize_cdr(build(schema_name, msg), schema_name))
+
+    return encode
+
+
+def record_encoder(topic_class: Any, fast: bool = True) -> Callable[[int, Any], bytes]:
+    """``(stamp_ns, record) -> CDR bytes`` for a topic class: its hand-written ``cdr_pack``
+    (``fast``), or its message dict through :func:`generic_encoder`; the same bytes."""
+    if fast and topic_class.cdr_pack is not None:
+        return topic_class.cdr_pack
+    generic = generic_encoder(topic_class.schema_name, topic_class.msgdef)
+    message = topic_class.message
+
+    def encode(stamp_ns: int, r: Any) -> bytes:
+        return generic(message(stamp_ns, r))
 
     return encode

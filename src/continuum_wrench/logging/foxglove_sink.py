@@ -19,7 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 from continuum_wrench.errors import InputError
-from continuum_wrench.logging.cdr_generic import generic_encoder
+from continuum_wrench.logging.cdr_generic import record_encoder
 from continuum_wrench.logging.mcap_format import channel_metadata
 from continuum_wrench.logging.topics import RECORD_TYPES, TOPICS, TfStatic
 
@@ -90,15 +90,7 @@ class FoxgloveSink:
         hit = self._channels.get(topic)
         if hit is None:
             cls = RECORD_TYPES[topic]
-            if cls.cdr_pack is not None:
-                enc = cls.cdr_pack
-            else:
-                generic = generic_encoder(cls.schema_name, cls.msgdef)
-                message = cls.message
-
-                def enc(stamp_ns: int, r: Any) -> bytes:
-                    return generic(message(stamp_ns, r))
-
+            enc = record_encoder(cls)
             schema = self._fg.Schema(
                 name=cls.schema_name, encoding="ros2msg", data=cls.msgdef.encode()
             )

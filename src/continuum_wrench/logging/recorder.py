@@ -28,7 +28,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from continuum_wrench.errors import BadRecordError, RecordingError, RecordingStoppedError
 from continuum_wrench.logging.background_file import MAX_WRITE_BACKLOG_BYTES, BackgroundFile
-from continuum_wrench.logging.cdr_generic import generic_encoder
+from continuum_wrench.logging.cdr_generic import record_encoder
 from continuum_wrench.logging.mcap_format import (
     CALIBRATION_ATTACHMENT,
     MAX_CHUNK_SIZE,
@@ -348,15 +348,7 @@ class McapRecorder:
         (``fast_encode=False``, or a class without one); the same bytes either way."""
         enc = self._encoders.get(s.topic)
         if enc is None:
-            if self._fast_encode and s.cdr_pack is not None:
-                enc = s.cdr_pack
-            else:
-                generic = generic_encoder(s.schema_name, s.msgdef)
-                message = s.message
-
-                def enc(stamp_ns: int, r: Any) -> bytes:
-                    return generic(message(stamp_ns, r))
-
+            enc = record_encoder(s, self._fast_encode)
             self._encoders[s.topic] = enc
         return enc
 
