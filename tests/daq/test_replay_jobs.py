@@ -40,6 +40,10 @@ def test_two_jobs_give_one_row_per_log_all_bit_exact(logs: list[Path], tmp_path:
         n = _samples(p)
         assert row["samples"] == row["compared"] == row["bit_exact"] == n > 300
         assert Path(row["out"]).is_file() and _samples(Path(row["out"])) == n
+        # the simulator's truth is recorded: the replayed estimate's error against it
+        truth = row["truth"]
+        assert truth["n"] == n and set(truth["force_err_g"]) == {"mean", "std", "p95", "max"}
+        assert 0 <= truth["moment_err_mNm"]["p95"] <= truth["moment_err_mNm"]["max"]
     assert res["samples"] == sum(_samples(p) for p in logs)
     assert res["elapsed_s"] > 0
 
@@ -103,4 +107,4 @@ def test_the_command_prints_one_table_and_exits_1_naming_a_failed_log(
     cap = capsys.readouterr()
     assert "2001" not in cap.err and cap.err.count("\n") == 1
     assert f"1 of 2 logs failed; first: {bad}" in cap.err
-    assert str(logs[0]) in cap.out and "no truth recorded" in cap.out
+    assert str(logs[0]) in cap.out and "force " in cap.out and " g" in cap.out

@@ -28,6 +28,7 @@ import numpy as np
 
 from continuum_wrench import schema
 from continuum_wrench.actuation.units import Calibration
+from continuum_wrench.constants import G0
 from continuum_wrench.daq.pipeline import Estimator, estimate_records
 from continuum_wrench.daq.rig import load_calibration, load_robot
 from continuum_wrench.daq.service import configuration_names
@@ -70,6 +71,9 @@ class ReplayOptions:
     sinks: Sequence[Sink] = field(default_factory=tuple)  # extra sinks (called directly)
     #: apply a calibration fitted for another robot or board than the recording's
     force_calibration: bool = False
+    #: where the recording holds the simulator's truth (/sim/truth/wrench): the replayed
+    #: estimate's error against it (``truth`` in the summary; reading it costs time)
+    truth_stats: bool = False
 
 
 @dataclass(frozen=True)
@@ -161,7 +165,7 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
                 )
                 stack.callback(view.close)
                 sinks.append(view)
-            summary = _run(rec, model, cal, sinks, o.speed, progress)
+            summary = _run(rec, model, cal, sinks, o.speed, progress, o.truth_stats)
     summary["out"] = str(o.out_path) if o.out_path else None
     summary["calibration"] = str(o.calibration_path) if o.calibration_path else "recorded"
     summary["config"] = str(o.config_path) if o.config_path else "recorded"
@@ -175,6 +179,7 @@ def _run(
     sinks: Sequence[Sink],
     speed: float | None,
     progress: Progress,
+    truth_stats: bool = False,
 ) -> dict[str, Any]:
     estimator = Estimator(model)
     load_cells = cal.load_cells
@@ -203,7 +208,12 @@ def _run(
 
     # the copied topics only matter to a sink (decoding the truth alone is a quarter of a
     # bare replay's reading)
-    wanted = (RAW, STATE, ESTIMATE, LoadCellTare.topic, *(COPIED if sinks else ()))
+    truth_topic = SimTruthWrench.topic
+    with_truth = truth_stats and rec.counts.get(truth_topic, 0) > 0
+    copied = COPIED if sinks else (truth_topic,) if with_truth else ()
+    wanted = (RAW, STATE, ESTIMATE, LoadCellTare.topic, *copied)
+    last_est: tuple[int, tuple[float, ...]] | None = None
+    errors: list[tuple[float, ...]] = []  # replayed estimate - truth, per sample
     progress.set_total(sum(rec.counts.get(t, 0) for t in wanted))
     for topic, stamp, record in rec.iter(topics=wanted):
         done += 1
@@ -266,9 +276,15 @@ def _run(
             publish(STATE, stamp, BackboneState(list(record.name), positions, forces))
             for est_record in estimate_records(est, cfg_names):
                 publish(est_record.topic, stamp, est_record)
-            replayed.append((stamp, (*est.force_n.tolist(), *est.torque_nm.tolist())))
+            mine = (*est.force_n.tolist(), *est.torque_nm.tolist())
+            replayed.append((stamp, mine))
+            last_est = (stamp, mine)
         else:
-            publish(topic, stamp, record)
+            if topic == truth_topic and with_truth and last_est and last_est[0] == stamp:
+                truth = (*record.force_n, *record.torque_nm)
+                errors.append(tuple(a - b for a, b in zip(last_est[1], truth, strict=True)))
+            if sinks:
+                publish(topic, stamp, record)
         progress.update(done)
     elapsed = time.monotonic() - t0
     unpaired += len(raws)
@@ -284,4 +300,25 @@ def _run(
         "log_span_s": span,
         "elapsed_s": elapsed,
         "x_real_time": span / elapsed if elapsed > 0 else float("inf"),
+        "truth": _truth_errors(errors) if with_truth else None,
     }
+
+
+def _truth_errors(errors: list[tuple[float, ...]]) -> dict[str, Any] | None:
+    """The replayed estimate's error against the simulator's truth: per-component force
+    (g) and moment (mN m) figures over all compared samples (norm for p95 and max)."""
+    if not errors:
+        return None
+    e = np.asarray(errors, dtype=np.float64)
+    force_g, moment = e[:, :3] / (G0 * 1e-3), e[:, 3:] * 1e3
+
+    def figures(x: np.ndarray) -> dict[str, float]:
+        norm = np.linalg.norm(x, axis=1)
+        return {
+            "mean": float(x.mean()),
+            "std": float(x.std()),
+            "p95": float(np.percentile(norm, 95)),
+            "max": float(norm.max()),
+        }
+
+    return {"n": len(e), "force_err_g": figures(force_g), "moment_err_mNm": figures(moment)}

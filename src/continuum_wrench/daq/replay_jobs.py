@@ -99,7 +99,7 @@ def replay_many(
         raise InputError(f"replay: no such recording: {', '.join(missing)}")
     outs = _outputs(paths, out_dir)
     per_log = [
-        replace(options, input_path=Path(p), out_path=o, progress=False, sinks=())
+        replace(options, input_path=Path(p), out_path=o, progress=False, sinks=(), truth_stats=True)
         for p, o in zip(paths, outs, strict=True)
     ]
     t0 = time.monotonic()
