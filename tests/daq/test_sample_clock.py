@@ -104,3 +104,19 @@ def test_the_wall_offset_puts_monotonic_stamps_on_the_system_clock() -> None:
     clock = SampleClock(PERIOD)
     s = clock.stamp(0, time.monotonic_ns())
     assert abs(s - time.time_ns()) < 1_000_000_000
+
+
+def test_a_stall_of_the_host_does_not_lift_the_stamps() -> None:
+    """Samples 2000-3199 are read in one burst after a 1.2 s stall (each waited up to
+    1.2 s): their stamps stay at their device times, within the link's normal delay."""
+    clock = SampleClock(PERIOD, wall_offset=0)
+    worst = 0
+    for k in range(6000):
+        true = 10**9 + k * PERIOD
+        arrival = true + 50_000  # the link's delay
+        if 2000 <= k < 3200:
+            arrival = 10**9 + 3200 * PERIOD + 50_000  # read in one burst after the stall
+        got = clock.stamp(k % SEQ_MODULUS, arrival)
+        if k >= 1100:
+            worst = max(worst, abs(got - true - 50_000))
+    assert worst <= 20_000, worst  # 20 us; a stall's block lifted it by 670 ms before

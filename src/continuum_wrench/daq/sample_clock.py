@@ -10,10 +10,12 @@ minimum-delay filter, the way NTP and PTP servos do:
   ``seen = arrival - k * period`` is the offset plus a delay, and its lower envelope is the
   offset plus the link's smallest delay;
 - the envelope is a line: its level is the lowest ``seen`` so far (a sample below the line
-  moves the line down to it), its slope the clocks' relative drift, taken from the lowest
-  ``seen`` of consecutive blocks of samples (half a second at 1 kHz) and bounded by
-  ``drift_ppm``; so a device clock slower than the host's (whose offset grows) is followed
-  as well as a faster one, without the saw-tooth of a leaking minimum;
+  moves the line down to it), its slope the clocks' relative drift, the median slope
+  between the lowest ``seen`` of the last blocks of samples (half a second each at 1 kHz),
+  bounded by ``drift_ppm``; the level rises no faster than that bound, so a stall of the
+  host (a block whose every sample waited) does not lift the stamps; a device clock slower
+  than the host's (whose offset grows) is followed as well as a faster one, without the
+  saw-tooth of a leaking minimum;
 - a sequence that goes back (the board restarted, or a new host was granted tick 0) starts
   the filter again and counts a reset.
 
@@ -25,6 +27,7 @@ goes into the recording's metadata (:meth:`SampleClock.quality`).
 
 from __future__ import annotations
 
+import math
 import time
 from array import array
 from collections import deque
@@ -40,6 +43,9 @@ _MAX_FORWARD = SEQ_MODULUS // 2
 _DELAY_WINDOW = 10_000
 #: the slope is taken over this many blocks (four seconds at 1 kHz)
 _BASELINE_BLOCKS = 8
+#: blocks in a row whose low is left out as a host stall before it is taken as the
+#: device's time moving (two seconds at 1 kHz)
+_STALL_BLOCKS = 4
 
 
 def wall_offset_ns(pairs: int = 5) -> int:
@@ -130,6 +136,7 @@ class SampleClock:
         self._block_start = 0
         #: the low points of the last finished blocks (the slope's baseline)
         self._lows: deque[tuple[int, float]] = deque(maxlen=_BASELINE_BLOCKS + 1)
+        self._stalled = 0
 
     def stamp(self, seq: int, arrival_ns: int) -> int:
         """The system-clock stamp (ns) of sample ``seq`` (16-bit) that arrived at ``arrival_ns``.
@@ -170,16 +177,37 @@ class SampleClock:
         return out
 
     def _end_block(self) -> None:
-        """A block's lowest point: with earlier blocks' it gives the drift (the slope)."""
-        here = (self._block_k, self._block_min)
-        self._lows.append(here)
-        first = self._lows[0]
-        if here[0] > first[0]:
-            skew = (here[1] - first[1]) / (here[0] - first[0])
-            self._skew = max(-self._max_skew, min(self._max_skew, skew))
-            # the line goes through the newest low point with the new slope
-            self._anchor_k, self._anchor = here
+        """A block's lowest point: with earlier blocks' it gives the drift (the slope).
+
+        A block whose low lies above what the line plus the largest drift allows is a stall
+        of the host (every sample of it waited): it is left out, unless
+        ``_STALL_BLOCKS`` in a row are, which is then the device's time itself moving. The
+        slope is the median of the slopes between every two of the kept lows (Theil-Sen),
+        bounded by ``drift_ppm``; the line goes through the newest kept low with it.
+        """
+        k, low = self._block_k, self._block_min
         self._block_min, self._block_k, self._block_start = float("inf"), self._k, self._k
+        if math.isinf(self._anchor):  # nothing seen yet
+            return
+        cap = self._anchor + self._skew * (k - self._anchor_k)
+        cap += self._max_skew * abs(k - self._anchor_k)
+        if low > cap + self.period_ns * 1e-3 and self._stalled < _STALL_BLOCKS:
+            self._stalled += 1
+            return
+        self._stalled = 0
+        self._lows.append((k, low))
+        lows = list(self._lows)
+        slopes = sorted(
+            (q[1] - p[1]) / (q[0] - p[0])
+            for i, p in enumerate(lows)
+            for q in lows[i + 1 :]
+            if q[0] > p[0]
+        )
+        if slopes:
+            mid = len(slopes) // 2
+            skew = slopes[mid] if len(slopes) % 2 else 0.5 * (slopes[mid - 1] + slopes[mid])
+            self._skew = max(-self._max_skew, min(self._max_skew, skew))
+        self._anchor_k, self._anchor = k, min(low, cap)
 
     def quality(self) -> SampleClockQuality:
         """The filter's figures so far."""
