@@ -195,5 +195,24 @@ def test_an_input_that_is_not_an_mcap(tmp_path, capsys):
     path.write_text("not an mcap file\n" * 10)
     out = tmp_path / "out.asc"
     assert main(["export-can", str(path), str(out)]) == 2
-    assert "is not a readable MCAP file" in _one_line(capsys)
+    assert "is not an MCAP file" in _one_line(capsys)
     assert not out.exists()
+
+
+def test_a_recording_cut_short_by_a_crash_exports_what_it_holds(tmp_path, capsys):
+    """Forensics is for the run that crashed: a file cut mid-way (no summary, a torn last
+    chunk) exports every frame of its whole chunks."""
+    rec = tmp_path / "run.mcap"
+    argv = ["run", "--backend", "sim://?clock=virtual", "--duration", "3", "--record"]
+    assert main([*argv, str(rec), "--record-can"]) == 0
+    data = rec.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    capsys.readouterr()
+    out = tmp_path / "cut.asc"
+    assert main(["export-can", str(cut), str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    frames = list(can.ASCReader(str(out)))
+    assert report["rx_frames"] > 1000 and len(frames) == report["rx_frames"] + report["tx_frames"]
+    stamps = [f.timestamp for f in frames]
+    assert stamps == sorted(stamps)

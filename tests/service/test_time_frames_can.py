@@ -103,6 +103,14 @@ def test_raw_can_frames_are_recorded_both_ways_and_export_to_asc(recording, tmp_
     # the host's heartbeat (on the virtual clock: the time grants, which stand for it)
     assert ids_tx[0x700] + ids_tx[0x703] >= 100
     assert all(len(f.data) == f.dlc for f in frames if not f.is_remote_frame)
+    # on the virtual clock the frames are on the samples' time base: the same span
+    spans = {}
+    with AnyReader([path]) as r:
+        for topic in ("/can/rx", "/wrench/estimate"):
+            ts = [t for c, t, _raw in r.messages([c for c in r.connections if c.topic == topic])]
+            spans[topic] = (min(ts), max(ts))
+    (c0, c1), (w0, w1) = spans["/can/rx"], spans["/wrench/estimate"]
+    assert abs((c1 - c0) - (w1 - w0)) < 0.05 * (w1 - w0) and abs(c0 - w0) < 50_000_000
 
 
 def test_record_can_is_refused_by_name_without_a_file_or_a_can_link(tmp_path, capsys) -> None:

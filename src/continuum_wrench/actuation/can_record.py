@@ -19,7 +19,6 @@ eight bytes on CAN FD too), a longer payload is refused.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,8 +157,13 @@ def decode_frame_message(m: Any) -> dict[str, Any]:
     return dict(CanRx.from_message(m))
 
 
-def _stamp_ns(m: Any) -> int:
-    return int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+#: frames are written in log-time order within this many (the file is in publish order)
+_REORDER_WINDOW = 4096
+
+
+def _unpack(item: tuple[int, int, str, Any]) -> tuple[int, str, Any]:
+    stamp, _n, topic, record = item
+    return stamp, topic, record
 
 
 @dataclass(frozen=True)
@@ -205,53 +209,52 @@ def export_can(in_path: str | Path, out_path: str | Path) -> CanExportReport:
         )
     if not src.is_file():
         raise RecordingError(f"recording not found: {src}")
+    import heapq
+
     import can
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
+
+    from continuum_wrench.logging.reader import open_recording
 
     writer_cls = getattr(can, EXPORT_SUFFIXES[suffix])
     writer: Any = None
     counts = {RX_TOPIC: 0, TX_TOPIC: 0}
     first = last = 0
     done = False
+    pending: list[tuple[int, int, str, Any]] = []  # a reorder window, by log time
+
+    def write(stamp: int, topic: str, record: Any) -> None:
+        nonlocal writer, first, last
+        frame = CanFrameRecord.from_record(topic, stamp, record)
+        if writer is None:
+            writer = writer_cls(dst)
+            first = stamp
+        writer.on_message_received(frame.to_can_message())
+        counts[topic] += 1
+        last = stamp
+
     try:
-        with src.open("rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            summary = None
-            with contextlib.suppress(McapError):
-                summary = reader.get_summary()
-            if summary is not None and not {c.topic for c in summary.channels.values()} & set(
-                CAN_TOPICS
-            ):
+        # the project's reader: a recording cut short by a crash (the case forensics is
+        # for) reads up to its last whole chunk
+        with open_recording(src) as rec:
+            if not set(rec.counts) & set(CAN_TOPICS):
                 raise LogFormatError(
                     f"{src}: no CAN frames ({' or '.join(CAN_TOPICS)}); "
                     "record them with run --record-can"
                 )
-            for schema, channel, _message, ros in reader.iter_decoded_messages(
-                topics=list(CAN_TOPICS), log_time_order=True
-            ):
-                if schema is None or schema.name != FRAME_SCHEMA:
-                    raise LogFormatError(
-                        f"{src}: {channel.topic} carries "
-                        f"{schema.name if schema else 'no schema'}, not {FRAME_SCHEMA}"
-                    )
-                stamp = _stamp_ns(ros)
-                rec = CanFrameRecord.from_record(channel.topic, stamp, decode_frame_message(ros))
-                if writer is None:
-                    writer = writer_cls(dst)
-                    first = stamp
-                writer.on_message_received(rec.to_can_message())
-                counts[channel.topic] += 1
-                last = stamp
+            n = 0
+            for topic, stamp, record in rec.iter(topics=CAN_TOPICS):
+                heapq.heappush(pending, (stamp, n, topic, record))
+                n += 1
+                if len(pending) > _REORDER_WINDOW:
+                    write(*_unpack(heapq.heappop(pending)))
+            while pending:
+                write(*_unpack(heapq.heappop(pending)))
         if writer is None:
             raise LogFormatError(
                 f"{src}: no CAN frames ({' or '.join(CAN_TOPICS)}); "
                 "record them with run --record-can"
             )
         done = True
-    except McapError as exc:
-        raise LogFormatError(f"{src} is not a readable MCAP file: {exc}") from exc
     except BadRecordError as exc:
         raise LogFormatError(f"{src}: a malformed CAN frame: {exc}") from exc
     finally:

@@ -150,19 +150,22 @@ async def _tare_in_pose(service: AcquisitionService, move: asyncio.Task[Any] | N
     await service.tare(TARE_SAMPLES, in_pose=True)
 
 
-def _tap_can(backend: Any, sink: Sink, url: str) -> None:
-    """Every CAN frame the link sends or receives goes to ``sink`` as /can/rx or /can/tx,
-    stamped with the bus's time of the frame (``--record-can``)."""
+def _tap_can(backend: Any, sink: Sink, url: str, service: AcquisitionService) -> None:
+    """Every CAN frame the link sends or receives goes to ``sink`` as /can/rx or /can/tx
+    (``--record-can``), stamped with the bus's time of the frame on the system clock; on a
+    simulated board's own clock (virtual, paced) with the service's time of it instead,
+    the samples' time base."""
     tap = getattr(backend, "tap_frames", None)
     if tap is None:
         raise InputError(f"--record-can needs a CAN link (can://, sim://); {url} has no frames")
     kinds = {"rx": CanRx, "tx": CanTx}
+    bus_time = getattr(backend, "clock", "real") == "real"
 
     def on_frame(f: Any) -> None:
         cls = kinds[f.direction]
         data = b"" if f.is_remote else bytes(f.data)
         frame = cls(f.arbitration_id, f.is_remote, f.is_extended, f.is_error, f.dlc, data, f.bus)
-        sink.publish(cls.topic, f.timestamp_ns, frame)
+        sink.publish(cls.topic, f.timestamp_ns if bus_time else service.time_ns(), frame)
 
     tap(on_frame)
 
@@ -282,8 +285,7 @@ async def _run(
             # own): a worker thread would fight the loop for the interpreter lock
             mcap = IdleTimeSink(rec, o.queue_size, name="mcap", on_error=on_sink_error)
             sinks.insert(0, mcap)
-            if o.record_can:
-                _tap_can(backend, mcap, rig.url)
+
         show_status = sys.stderr.isatty() if o.status is None else o.status
         stamps = _LastStamp(o.duration_s)
         service = rig.service(
@@ -291,6 +293,8 @@ async def _run(
             supervisor=o.supervisor,
             status=tty_status if show_status else None,
         )
+        if o.record_can:
+            _tap_can(backend, mcap, rig.url, service)  # record_can needs record_path
     except BaseException:
         for s in sinks:
             s.close(SINK_CLOSE_TIMEOUT_S)
