@@ -96,7 +96,7 @@ ALL_RECORDS = {
     **scene_cycle(5),
 }
 #: the frame and 3D topics (a few per second) are encoded generically only
-GENERIC_ONLY = {"/tf", "/tf_static", "/robot/markers", "/loadcell/tare"}
+GENERIC_ONLY = {"/robot/markers", "/loadcell/tare"}
 
 
 @pytest.mark.parametrize("topic", sorted(ALL_RECORDS))

@@ -85,7 +85,8 @@ def test_the_wrench_frame_is_in_tf_and_the_3d_topic_shows_the_robot(recording) -
     assert frame == "wrench_point" and ("base", "wrench_point") in tf_children
     assert {("base", f"disk_{k}") for k in (1, 2, 3)} <= tf_children
     assert static == {("disk_3", "probe_tip")} and seen["/tf_static"] == 1
-    assert seen["/tf"] == seen["/robot/markers"] >= 20  # decimated: one per 50 samples
+    assert seen["/tf"] >= 20 and seen["/robot/markers"] >= 5  # one per 50 and 200 samples
+    assert seen["/robot/markers"] == (seen["/tf"] + 3) // 4
     kinds = Counter((m.ns, m.type) for m in markers.markers)
     assert kinds == {("backbone", 4): 1, ("disk", 3): 3, ("force", 0): 1}
 

@@ -68,6 +68,7 @@ from continuum_wrench.logging.topics import (
 __all__ = [
     "BACKLOG_CYCLES_PER_YIELD",
     "DISK_DRAW_RADIUS_FACTOR",
+    "MARKERS_EVERY_SHAPES",
     "PROBE_LENGTH_M",
     "SINK_BACKLOG_RECORDS",
     "SINK_KEEP_UP_RECORDS",
@@ -102,6 +103,9 @@ BACKLOG_CYCLES_PER_YIELD = 4
 PROBE_LENGTH_M = 0.025
 #: the 3D view draws the spacer disks at this multiple of the backbones' pitch radius
 DISK_DRAW_RADIUS_FACTOR = 1.5
+#: /robot/markers goes with every this-many /tf (5 Hz at 1 kHz: its generic encoding costs
+#: about 0.7 ms, which the loop's idle time pays)
+MARKERS_EVERY_SHAPES = 4
 
 
 def backbone_names(n_segments: int) -> list[str]:
@@ -601,8 +605,11 @@ class AcquisitionService:
                 ),
             )
             pub(Tf.topic, stamp, self._tf)
-            radius = DISK_DRAW_RADIUS_FACTOR * self.model.pitch_radius_m
-            pub(RobotMarkers.topic, stamp, RobotMarkers(points, ends, rots, radius, est.force_n))
+            if st.samples % (MARKERS_EVERY_SHAPES * self.shape_every) == 1:
+                # the MarkerArray is encoded generically (~0.7 ms): a few times a second
+                radius = DISK_DRAW_RADIUS_FACTOR * self.model.pitch_radius_m
+                markers = RobotMarkers(points, ends, rots, radius, est.force_n)
+                pub(RobotMarkers.topic, stamp, markers)
         for ev in events:
             self._publish_event(ev)
         done = self.clock()

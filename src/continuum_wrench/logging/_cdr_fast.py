@@ -213,6 +213,31 @@ def pack_can_frame(
     )
 
 
+def pack_tf_message(
+    sec: int,
+    nanosec: int,
+    transforms: Sequence[tuple[str, str, Sequence[float], Sequence[float]]],
+) -> bytes:
+    """tf2_msgs/TFMessage bytes: (parent, child, translation (3), rotation x y z w (4))
+    each, all with one stamp (offsets relative to byte 4, as XCDR1 aligns them)."""
+    out = bytearray(_CDR_LE)
+    out += _U32.pack(len(transforms))
+    for parent, child, t, q in transforms:
+        rel = len(out) - 4
+        out += b"\0" * _pad(rel, 4)
+        out += struct.pack("<iI", sec, nanosec)
+        for text in (parent, child):
+            data = text.encode("utf-8")
+            out += b"\0" * _pad(len(out) - 4, 4)
+            out += _U32.pack(len(data) + 1) + data + b"\0"
+        out += b"\0" * _pad(len(out) - 4, 8)
+        out += _SEVEN_DOUBLES.pack(t[0], t[1], t[2], q[0], q[1], q[2], q[3])
+    return bytes(out)
+
+
+_SEVEN_DOUBLES = struct.Struct("<7d")
+
+
 def _head(msg: dict[str, Any]) -> tuple[int, int, str]:
     """(sec, nanosec, frame_id) of a stamped message dict."""
     h = msg["header"]

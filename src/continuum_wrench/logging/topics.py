@@ -1066,6 +1066,22 @@ class _Transforms(TopicRecord):
         return {"transforms": out}
 
     @classmethod
+    def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
+        m = cls.message(stamp_ns, r)  # validated
+        rows = []
+        for t in m["transforms"]:
+            tr, rot = t["transform"]["translation"], t["transform"]["rotation"]
+            rows.append(
+                (
+                    t["header"]["frame_id"],
+                    t["child_frame_id"],
+                    (tr["x"], tr["y"], tr["z"]),
+                    (rot["x"], rot["y"], rot["z"], rot["w"]),
+                )
+            )
+        return cdr.pack_tf_message(*_sec_nsec(stamp_ns), rows)
+
+    @classmethod
     def from_message(cls: type[R], m: Any) -> R:
         transforms = []
         for t in m.transforms:
@@ -1178,8 +1194,9 @@ def quaternion_xyzw_to_rotation(q: Sequence[float]) -> np.ndarray:
 @dataclass(frozen=True, slots=True, eq=False)
 class RobotMarkers(TopicRecord):
     """The robot and its wrench for a 3D panel (visualization_msgs/MarkerArray, base frame):
-    a line strip per backbone, a disk per segment's end disk and the force as an arrow from
-    the moment point (``ARROW_M_PER_N`` m per N).
+    a line strip per polyline given (the service gives the centre line), a disk per
+    segment's end disk and the force as an arrow from the moment point (``ARROW_M_PER_N``
+    m per N).
 
     ``backbones``: a list of (N, 3) polylines, m; ``disk_positions`` (K, 3), m;
     ``disk_rotations`` (K, 3, 3); ``disk_radius_m`` the disks' radius; ``force_n`` (3,).
