@@ -44,6 +44,7 @@ def test_two_jobs_give_one_row_per_log_all_bit_exact(logs: list[Path], tmp_path:
         truth = row["truth"]
         assert truth["n"] == n and set(truth["force_err_g"]) == {"mean", "std", "p95", "max"}
         assert 0 <= truth["moment_err_mNm"]["p95"] <= truth["moment_err_mNm"]["max"]
+        assert len(truth["force_err_g"]["mean"]) == len(truth["force_err_g"]["std"]) == 3
     assert res["samples"] == sum(_samples(p) for p in logs)
     assert res["elapsed_s"] > 0
 
@@ -107,4 +108,10 @@ def test_the_command_prints_one_table_and_exits_1_naming_a_failed_log(
     cap = capsys.readouterr()
     assert "2001" not in cap.err and cap.err.count("\n") == 1
     assert f"1 of 2 logs failed; first: {bad}" in cap.err
-    assert str(logs[0]) in cap.out and "force " in cap.out and " g" in cap.out
+    assert str(logs[0]) in cap.out and "force error p95" in cap.out
+
+
+def test_one_log_on_the_cluster_path_keeps_out_a_file(logs: list[Path], tmp_path: Path) -> None:
+    out = tmp_path / "re.mcap"
+    res = replay_many(logs[:1], ReplayOptions(input_path=logs[0]), jobs=2, out_dir=out)
+    assert res["failed"] == 0 and out.is_file() and _samples(out) == _samples(logs[0])

@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         speed=args.speed,
         progress=not args.quiet,
     )
-    if len(args.input) > 1 or args.dask is not None or args.jobs > 1:
+    if len(args.input) > 1 or args.dask is not None:
         return _run_many(args, options)
     summary = replay(options)
     if args.json:
@@ -156,7 +156,8 @@ def _print_table(result: dict[str, Any]) -> None:
             continue
         truth = r.get("truth")
         tail = (
-            f"force {truth['force_err_g']['mean']:+.3f} +- {truth['force_err_g']['std']:.3f} g"
+            f"force error p95 {truth['force_err_g']['p95']:.3f} g, "
+            f"moment p95 {truth['moment_err_mNm']['p95']:.3f} mN m"
             if truth
             else "no truth recorded"
         )

@@ -42,6 +42,8 @@ from continuum_wrench.logging import (
     RecordingInfo,
     SimTruthWrench,
     Sink,
+    Tf,
+    TfStatic,
     WrenchEstimate,
     open_recording,
 )
@@ -53,7 +55,7 @@ RAW = LoadCellRaw.topic
 STATE = BackboneState.topic
 ESTIMATE = WrenchEstimate.topic
 #: recorded topics a replay writes out as they are
-COPIED = (Event.topic, SimTruthWrench.topic)
+COPIED = (Event.topic, SimTruthWrench.topic, Tf.topic, TfStatic.topic)
 
 
 @dataclass
@@ -305,19 +307,19 @@ def _run(
 
 
 def _truth_errors(errors: list[tuple[float, ...]]) -> dict[str, Any] | None:
-    """The replayed estimate's error against the simulator's truth: per-component force
-    (g) and moment (mN m) figures over all compared samples (norm for p95 and max)."""
+    """The replayed estimate's error against the simulator's truth over all compared
+    samples: force (g) and moment (mN m) mean and std per axis, p95 and max of the norm."""
     if not errors:
         return None
     e = np.asarray(errors, dtype=np.float64)
     force_g, moment = e[:, :3] / (G0 * 1e-3), e[:, 3:] * 1e3
 
-    def figures(x: np.ndarray) -> dict[str, float]:
+    def figures(x: np.ndarray) -> dict[str, Any]:
         norm = np.linalg.norm(x, axis=1)
         return {
-            "mean": float(x.mean()),
-            "std": float(x.std()),
-            "p95": float(np.percentile(norm, 95)),
+            "mean": [float(v) for v in x.mean(axis=0)],  # per axis x, y, z
+            "std": [float(v) for v in x.std(axis=0)],
+            "p95": float(np.percentile(norm, 95)),  # of the error's norm
             "max": float(norm.max()),
         }
 

@@ -45,6 +45,15 @@ def _one(options: ReplayOptions) -> dict[str, Any]:
     return summary
 
 
+def _result(fut: Any, options: ReplayOptions) -> dict[str, Any]:
+    """A worker's summary, or its log's row with the error that took the worker down (a
+    crash, a killed process): the other logs' rows are kept."""
+    try:
+        return fut.result()
+    except Exception as exc:
+        return {"input": str(options.input_path), "error": f"{type(exc).__name__}: {exc}"}
+
+
 def _row(summary: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {"input": summary["input"], "error": summary.get("error")}
     for key in _ROW_KEYS:
@@ -97,7 +106,10 @@ def replay_many(
     missing = [str(p) for p in paths if not Path(p).is_file()]
     if missing:
         raise InputError(f"replay: no such recording: {', '.join(missing)}")
-    outs = _outputs(paths, out_dir)
+    if out_dir is not None and len(paths) == 1 and not out_dir.is_dir():
+        outs: list[Path | None] = [out_dir]  # one log: --out names its file, as for replay
+    else:
+        outs = _outputs(paths, out_dir)
     per_log = [
         replace(options, input_path=Path(p), out_path=o, progress=False, sinks=(), truth_stats=True)
         for p, o in zip(paths, outs, strict=True)
@@ -147,7 +159,7 @@ def _on_processes(
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         futures = {pool.submit(_one, o): k for k, o in enumerate(per_log)}
         for done, fut in enumerate(as_completed(futures), start=1):
-            results[futures[fut]] = fut.result()
+            results[futures[fut]] = _result(fut, per_log[futures[fut]])
             if on_done:
                 on_done(done, n)
     return [r for r in results if r is not None], "processes", workers
@@ -171,7 +183,7 @@ def _on_dask(
         index = {f.key: k for k, f in enumerate(futures)}
         results: list[dict[str, Any] | None] = [None] * len(per_log)
         for done, fut in enumerate(dask_completed(futures), start=1):
-            results[index[fut.key]] = fut.result()
+            results[index[fut.key]] = _result(fut, per_log[index[fut.key]])
             if on_done:
                 on_done(done, len(per_log))
     return [r for r in results if r is not None], "dask", workers

@@ -21,7 +21,7 @@ from typing import Any
 from continuum_wrench.errors import InputError
 from continuum_wrench.logging.cdr_generic import record_encoder
 from continuum_wrench.logging.mcap_format import channel_metadata
-from continuum_wrench.logging.topics import RECORD_TYPES, TOPICS, TfStatic
+from continuum_wrench.logging.topics import RECORD_TYPES, TOPICS, Event, LoadCellTare, TfStatic
 
 __all__ = [
     "DEFAULT_ADDRESS",
@@ -146,7 +146,10 @@ def foxglove_view_in_child(
         import foxglove  # noqa: F401  (fail here, with the fix, not in the child)
     except ImportError as exc:
         raise InputError(f"--foxglove needs foxglove-sdk: {FOXGLOVE_EXTRA_HINT}") from exc
-    per_sample = [t for t, c in TOPICS.items() if c.view is not None and c.view.series]
+    # every topic at most rate_hz, but the ones where each message counts (events, the
+    # static frames, tares); /tf and the markers come slower than that anyway
+    whole = {Event.topic, TfStatic.topic, LoadCellTare.topic}
+    per_sample = [t for t in TOPICS if t not in whole]
     return ChildProcessSink(
         f"{__name__}:FoxgloveSink",
         {"host": host, "port": port},
