@@ -18,7 +18,7 @@ def test_a_tare_in_the_commanded_pose_zeroes_the_wrench_and_replays_bit_exact(
 ) -> None:
     rec, stats = tmp_path / "tare.mcap", tmp_path / "stats.json"
     argv = ["run", "--backend", "sim://?clock=virtual", "--psi-deg", "30,0,20,90,10,180"]
-    argv += ["--move-duration", "1", "--duration", "2.5", "--tare", "--record", str(rec)]
+    argv += ["--move-duration", "1", "--duration", "3", "--tare", "--record", str(rec)]
     assert main([*argv, "--stats-json", str(stats)]) == 0
     summary = json.loads(stats.read_text())
     assert summary["tare_error"] is None and summary["failure"] is None
@@ -32,17 +32,18 @@ def test_a_tare_in_the_commanded_pose_zeroes_the_wrench_and_replays_bit_exact(
             elif topic == "/events" and record.code == "TARE":
                 events.append(record.text)
             elif topic == "/wrench/estimate":
-                force.append((stamp, np.linalg.norm(record.force_n) / G))
+                force.append((stamp, *(np.asarray(record.force_n) / G)))
     assert len(tares) == len(events) == 1
     stamp, tare = tares[0]
     assert len(tare.mean_counts) == len(tare.expected_n) == len(tare.tare_n) == 9
     assert np.any(np.abs(tare.expected_n) > 0.05)  # a bent pose holds forces of its own
     assert "in the pose" in events[0] and "mean counts" in events[0]
     f = np.array(force)
-    before = f[f[:, 0] < stamp][-100:, 1].mean()
-    after = f[f[:, 0] > stamp][:500, 1].mean()
+    # the mean force vector (per-sample noise is a gram or so at 12 bits and 100 counts/N)
+    before = np.linalg.norm(f[f[:, 0] < stamp][-100:, 1:].mean(axis=0))
+    after = np.linalg.norm(f[f[:, 0] > stamp][:500, 1:].mean(axis=0))
     # the simulated robot differs from the model in this pose; tared there, it reads ~0
-    assert after < 2.0 and after < before / 10, (before, after)
+    assert after < 1.0 and after < before / 20, (before, after)
     capsys.readouterr()
     assert main(["replay", str(rec), "--json", "--quiet"]) == 0
     out = json.loads(capsys.readouterr().out)

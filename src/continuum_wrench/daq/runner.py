@@ -137,8 +137,10 @@ class RunOptions:
 
 #: the MCAP metadata record with the sample clock's quality, written at the end of a run
 SAMPLE_CLOCK_METADATA = "sample_clock"
-#: samples a ``--tare`` averages (0.2 s at 1 kHz)
+#: samples a ``--tare`` averages (0.2 s at 1 kHz), after TARE_SETTLE_SAMPLES to settle (the
+#: simulated robot creeps for a few hundred ms after a move: 0.04-0.6 g left after 0.5 s)
 TARE_SAMPLES = 200
+TARE_SETTLE_SAMPLES = 500
 
 
 async def _tare_in_pose(service: AcquisitionService, move: asyncio.Task[Any] | None) -> None:
@@ -147,6 +149,7 @@ async def _tare_in_pose(service: AcquisitionService, move: asyncio.Task[Any] | N
     if move is not None:
         await move  # a failed move: no tare (the move's error is the run's)
     await service.disable_motion()
+    await service.after_samples(TARE_SETTLE_SAMPLES)  # the robot settles in the pose
     await service.tare(TARE_SAMPLES, in_pose=True)
 
 

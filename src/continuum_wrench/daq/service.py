@@ -242,6 +242,7 @@ class AcquisitionService:
         self._shape_key = b""
         self._shape: tuple[Any, Any, Any] = (None, None, None)
         self._tf = Tf(())
+        self._sample_waiters: list[tuple[int, asyncio.Future[None]]] = []
         self._sample_stamp_last = 0
         self._motion_active = False
         self.supervisor.stuck_window = backend.config.stuck_window
@@ -357,6 +358,17 @@ class AcquisitionService:
             self._end_tare()
             raise
 
+    async def after_samples(self, n: int) -> None:
+        """Return once the loop has processed ``n`` more samples (sample time, not wall
+        time: on a simulated board's virtual clock as many as on real time)."""
+        if n < 0:
+            raise InputError(f"after_samples needs n >= 0, got {n}")
+        if not self._running:
+            raise SafetyError("cannot wait for samples: the acquisition loop is not running")
+        fut = asyncio.get_running_loop().create_future()
+        self._sample_waiters.append((self.stats.samples + int(n), fut))
+        await fut
+
     @property
     def taring(self) -> bool:
         """True while a tare takes its samples (motion must not be enabled meanwhile)."""
@@ -425,6 +437,17 @@ class AcquisitionService:
         if not fut.done():
             fut.set_result(backend.calibration)
         return out
+
+    def _wake_sample_waiters(self) -> None:
+        n, keep = self.stats.samples, []
+        for target, fut in self._sample_waiters:
+            if fut.done():
+                continue
+            if n >= target:
+                fut.set_result(None)
+            else:
+                keep.append((target, fut))
+        self._sample_waiters = keep
 
     def _end_tare(self) -> None:
         self._tare_acc = None
@@ -499,6 +522,10 @@ class AcquisitionService:
             if self._tare_done is not None and not self._tare_done.done():
                 self._end_tare()
                 self._tare_done.set_exception(SafetyError("the loop stopped during a tare"))
+            for _target, fut in self._sample_waiters:
+                if not fut.done():
+                    fut.set_exception(SafetyError("the loop stopped before those samples"))
+            self._sample_waiters = []
             st.holding = self.supervisor.holding
             st.hold_reasons = list(self.supervisor.reasons)
         return st
@@ -535,6 +562,8 @@ class AcquisitionService:
         st = self.stats
         st.samples += 1
         stamp = self._sample_stamp_last = self._sample_stamp(sample)
+        if self._sample_waiters:
+            self._wake_sample_waiters()
         if sample.lost:
             st.gaps += 1
             st.lost_samples += sample.lost
