@@ -51,10 +51,12 @@ __all__ = [
     "DEFAULT_DATA_STD",
     "DEFAULT_PRIOR_STD",
     "PARAMETER_GROUPS",
+    "STIFFNESS_GROUPS",
     "BenchSample",
     "CalibrationFit",
     "fit_calibration",
     "fitted_model",
+    "fitted_twist",
     "sensed_wrenches",
 ]
 
@@ -63,7 +65,10 @@ G0 = 9.80665  # standard gravity (constants.G0; estimation imports nothing but e
 _SCALE = np.array([1e3 / G0] * 3 + [1e3] * 3)
 
 #: parameter groups that can be fitted
-PARAMETER_GROUPS = ("kappa", "theta_c", "gain", "offset")
+PARAMETER_GROUPS = ("kappa", "theta_c", "gain", "offset", "ei", "gj", "compliance")
+#: the twist estimator's stiffness groups (estimation.twist), fitted as log factors about
+#: the start stiffness: only with ``stiffness`` given (the twist estimator)
+STIFFNESS_GROUPS = ("ei", "gj", "compliance")
 
 
 @dataclass(frozen=True)
@@ -104,6 +109,10 @@ class CalibrationFit:
     condition: float = math.nan  # of the data Jacobian (raw parameter units)
     singular_values: Array = field(default_factory=lambda: np.zeros(0))  # prior-scaled
     at_bound: tuple[str, ...] = ()  # parameters that ended on a bound
+    #: the twist estimator's fitted stiffness (None: the paper estimator was fitted)
+    stiffness: Any = None
+    #: relative (log) std of ei_1..n, gj_1..n, compliance_1..n (the prior's where not fitted)
+    stiffness_std: Array = field(default_factory=lambda: np.zeros(0))
 
     @property
     def correlation(self) -> Array:
@@ -137,9 +146,15 @@ def _stack(samples: Sequence[BenchSample], n_joints: int) -> tuple[Array, ...]:
     return tuple(arrs)
 
 
-def _estimate(model: Any, q: Array, tau: Array) -> Array:
-    """Wrench estimates (N, 6) at actuator positions q (N, 3n) for forces tau (N, 3n)."""
+def _estimate(model: Any, q: Array, tau: Array, stiffness: Any = None) -> Array:
+    """Wrench estimates (N, 6) at actuator positions q (N, 3n) for forces tau (N, 3n);
+    with ``stiffness`` (estimation.twist.TwistStiffness) the twist estimator's."""
     from dataclasses import replace
+
+    if stiffness is not None:
+        from continuum_wrench.estimation.twist import TwistModel
+
+        return TwistModel(model, stiffness).estimate_batch(q, tau).wrench
 
     loose = replace(
         model, segments=tuple(replace(s, bend_limit_rad=math.pi) for s in model.segments)
@@ -154,20 +169,21 @@ def sensed_wrenches(
     gain_n_per_count: Any,
     offset_counts: Any,
     tared: bool = True,
+    stiffness: Any = None,
 ) -> Array:
     """Sensed wrench (N, 6) of each sample with this model and load-cell calibration.
 
     Tared (the bench's way): load-window estimate minus tare-window estimate; else the
-    load-window estimate alone.
+    load-window estimate alone. ``stiffness``: the twist estimator's (None: the paper's).
     """
     n = model.n_joints
     qt, ct, ql, cl, _ = _stack(samples, n)
     g = np.broadcast_to(np.asarray(gain_n_per_count, float), (n,))
     o = np.broadcast_to(np.asarray(offset_counts, float), (n,))
-    w_load = _estimate(model, ql, (cl - o) * g)
+    w_load = _estimate(model, ql, (cl - o) * g, stiffness)
     if not tared:
         return w_load
-    return w_load - _estimate(model, qt, (ct - o) * g)
+    return w_load - _estimate(model, qt, (ct - o) * g, stiffness)
 
 
 #: Prior standard deviations per parameter group, about the nominal values (the start):
@@ -180,7 +196,14 @@ DEFAULT_PRIOR_STD: dict[str, float] = {
     "theta_c": math.radians(10.0),
     "gain": 0.01,
     "offset": 20.0,
+    "ei": 0.2,
+    "gj": 1.0,
+    "compliance": 0.5,
 }
+#: Stiffness priors (twist estimator; relative, as the std of the log factor): EI 20 %
+#: (the composite's EI is the design's; the disks and friction change it a little), GJ a
+#: factor e (the disk design spans x0.26 .. x5.7 of the composite's G J, docs/cosserat.md),
+#: axial compliance a factor 1.6 (the backbones' E A; end fittings add to it)
 #: The error floor of bench data that the model cannot explain (friction, noise, the
 #: truth's unmodelled mass), in the residual units (g and mN m): it weighs the prior
 #: against the data (MAP: data residuals / DATA_STD, prior residuals (x - x0) / prior std).
@@ -194,6 +217,9 @@ _BOUNDS = {
     "theta_c": (-math.radians(45.0), math.radians(45.0)),
     "gain": (-0.5, 0.5),
     "offset": (-500.0, 500.0),
+    "ei": (-1.5, 1.5),
+    "gj": (-2.5, 2.5),
+    "compliance": (-3.0, 3.0),
 }
 
 
@@ -225,6 +251,7 @@ def fit_calibration(
     correction_shape: str = "smooth",
     prior_std: Mapping[str, float] | None = None,
     data_std: float = DEFAULT_DATA_STD,
+    stiffness: Any = None,
 ) -> CalibrationFit:
     """Fit the chosen parameter groups (:data:`PARAMETER_GROUPS`) to ``samples``.
 
@@ -239,6 +266,10 @@ def fit_calibration(
     none), weighed against data residuals of std ``data_std`` (g, mN m). A parameter the
     data do not identify stays near its start instead of running to a bound; ``rank`` and
     ``condition`` of the result say how many directions the data alone identify.
+
+    ``stiffness`` (estimation.twist.TwistStiffness): fit for the twist estimator, starting
+    from this stiffness; the groups ``ei``, ``gj``, ``compliance`` (per segment, log
+    factors about the start) may then be fitted too.
     """
     groups = tuple(dict.fromkeys(fit))
     bad = [g for g in groups if g not in PARAMETER_GROUPS]
@@ -253,6 +284,12 @@ def fit_calibration(
     if not (math.isfinite(sigma_d) and sigma_d > 0):
         raise InputError(f"data_std must be a positive number, got {data_std!r}")
     priors = _prior_std(groups, prior_std)
+    stiff_groups = [g for g in groups if g in STIFFNESS_GROUPS]
+    if stiff_groups and stiffness is None:
+        raise InputError(
+            f"group(s) {', '.join(stiff_groups)} are the twist estimator's stiffness: "
+            "fit them with the twist estimator"
+        )
     from scipy.optimize import least_squares
 
     nseg, n = model.n_segments, model.n_joints
@@ -270,15 +307,16 @@ def fit_calibration(
     lo: list[float] = []
     hi: list[float] = []
     sig: list[float] = []
+    per_segment = ("kappa", "theta_c", *STIFFNESS_GROUPS)
     for grp in groups:
-        m = nseg if grp in ("kappa", "theta_c") else n
+        m = nseg if grp in per_segment else n
         names += [f"{grp}_{i + 1}" for i in range(m)]
         if grp == "kappa":
             x0 += k0.tolist()
         elif grp == "theta_c":
             x0 += tc0.tolist()
         else:
-            x0 += [0.0] * m  # gain: relative change dg_i; offset: counts added to o0
+            x0 += [0.0] * m  # gain: dg_i; offset: counts added to o0; stiffness: log factor
         lo += [_BOUNDS[grp][0]] * m
         hi += [_BOUNDS[grp][1]] * m
         sig += [priors[grp]] * m
@@ -289,7 +327,7 @@ def fit_calibration(
         k, tc, g, o = k0.copy(), tc0.copy(), g0.copy(), o0.copy()
         i = 0
         for grp in groups:
-            m = nseg if grp in ("kappa", "theta_c") else n
+            m = nseg if grp in per_segment else n
             part = x[i : i + m]
             if grp == "kappa":
                 k = part.copy()
@@ -297,10 +335,22 @@ def fit_calibration(
                 tc = part.copy()
             elif grp == "gain":
                 g = g0 * (1.0 + part)
-            else:
+            elif grp == "offset":
                 o = o0 + part
             i += m
         return k, tc, g, o
+
+    def stiff(x: Array) -> Any:
+        if stiffness is None:
+            return None
+        f = {grp: np.zeros(nseg) for grp in STIFFNESS_GROUPS}
+        i = 0
+        for grp in groups:
+            m = nseg if grp in per_segment else n
+            if grp in STIFFNESS_GROUPS:
+                f[grp] = x[i : i + m]
+            i += m
+        return stiffness.scaled(np.exp(f["ei"]), np.exp(f["gj"]), np.exp(f["compliance"]))
 
     from dataclasses import replace
 
@@ -312,11 +362,12 @@ def fit_calibration(
     def data_residuals(x: Array) -> Array:
         k, tc, g, o = unpack(x)
         m = corrected(k, tc)
-        w_load = _estimate(m, ql, (cl - o) * g)
+        st = stiff(x)
+        w_load = _estimate(m, ql, (cl - o) * g, st)
         if tared:
-            r = (w_load - _estimate(m, qt, (ct - o) * g) - wa) * _SCALE
+            r = (w_load - _estimate(m, qt, (ct - o) * g, st) - wa) * _SCALE
         else:
-            r = np.concatenate([w_load - wa, _estimate(m, qt, (ct - o) * g)]) * _SCALE
+            r = np.concatenate([w_load - wa, _estimate(m, qt, (ct - o) * g, st)]) * _SCALE
         return r.ravel()
 
     def residuals(x: Array) -> Array:
@@ -359,15 +410,27 @@ def fit_calibration(
         for nm, x, lw, h, sp in zip(names, sol.x, lo, hi, span, strict=True)
         if min(x - lw, h - x) <= 1e-3 * sp
     )
+    stiff_std = np.zeros(0)
+    if stiffness is not None:  # relative std per stiffness parameter (prior if not fitted)
+        stiff_std = np.repeat([priors[grp] for grp in STIFFNESS_GROUPS], nseg)
+        for j, nm in enumerate(names):
+            grp, _, idx = nm.rpartition("_")
+            if grp in STIFFNESS_GROUPS:
+                stiff_std[STIFFNESS_GROUPS.index(grp) * nseg + int(idx) - 1] = std[j]
     i = 0
     for grp in groups:  # report gains in N/count (dg -> g0 (1 + dg))
-        m = nseg if grp in ("kappa", "theta_c") else n
+        m = nseg if grp in per_segment else n
         if grp == "gain":
             values[i : i + m] = g0 * (1.0 + sol.x[i : i + m])
             std[i : i + m] = np.abs(g0) * std[i : i + m]
             prior_out[i : i + m] = np.abs(g0) * prior_out[i : i + m]
         elif grp == "offset":
             values[i : i + m] = o0 + sol.x[i : i + m]
+        elif grp in STIFFNESS_GROUPS:  # report the stiffness itself (SI)
+            start = np.array(getattr(stiffness, _STIFF_FIELD[grp]))
+            values[i : i + m] = start * np.exp(sol.x[i : i + m])
+            std[i : i + m] = values[i : i + m] * std[i : i + m]
+            prior_out[i : i + m] = values[i : i + m] * prior_out[i : i + m]
         i += m
     return CalibrationFit(
         kappa=k,
@@ -391,7 +454,21 @@ def fit_calibration(
         condition=condition,
         singular_values=sv,
         at_bound=at_bound,
+        stiffness=stiff(sol.x),
+        stiffness_std=stiff_std,
     )
+
+
+_STIFF_FIELD = {"ei": "ei_nm2", "gj": "gj_nm2", "compliance": "compliance_m_n"}
+
+
+def fitted_twist(model: Any, fit: CalibrationFit) -> Any:
+    """The twist estimator (estimation.twist.TwistModel) of a twist fit (None otherwise)."""
+    if fit.stiffness is None:
+        return None
+    from continuum_wrench.estimation.twist import TwistModel
+
+    return TwistModel(fitted_model(model, fit), fit.stiffness)
 
 
 def fitted_model(model: Any, fit: CalibrationFit) -> Any:

@@ -1,0 +1,96 @@
+"""Benchmark of the twist-aware estimator (issue 15 item 3: one estimate <= 1 ms, a batch
+>= 1e4 samples/s for replay), with the paper's estimator as the baseline in the same run.
+
+Both as the service runs them: ``daq.pipeline`` ``Estimator`` (paper; a new set of
+actuator positions every call, so its per-configuration cache never hits) and
+``TwistEstimator`` per sample; the batch is ``TwistModel.estimate_batch`` against the
+paper's ``RobotModel.estimate_wrench_batch`` (with its ``configuration``). Rounds are
+interleaved and the best of each kept. Prints one JSON object.
+Run: ``python benchmarks/bench_twist.py [--rounds R] [--batch N] [--number K]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+
+from continuum_wrench.daq.pipeline import Estimator, TwistEstimator
+from continuum_wrench.estimation import RobotModel
+from continuum_wrench.estimation.twist import DEFAULT_ITERATIONS, TwistModel, nominal_stiffness
+
+
+def per_call(fn, qs: np.ndarray, tau: np.ndarray) -> float:
+    t0 = time.perf_counter()
+    for q in qs:
+        fn(q, tau)
+    return (time.perf_counter() - t0) / len(qs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--batch", type=int, default=10_000)
+    ap.add_argument("--number", type=int, default=200)
+    ap.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS)
+    args = ap.parse_args()
+
+    model = RobotModel.reference()
+    rng = np.random.default_rng(0)
+    psi = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])
+    q0 = model.joint_values(psi)
+    tau = model.backbone_forces(psi, np.array([0.1, -0.2, 0.3, 0.004, -0.002, 0.001])) - 1.0
+    qs = q0 + rng.normal(0.0, 1e-6, (args.number, 9))  # every sample its own positions
+    stiff = nominal_stiffness(model).scaled(gj=3.0)
+    paper = Estimator(model)
+    twist = TwistEstimator(model)
+    twist.twist = TwistModel(model, stiff, args.iterations)
+
+    n = args.batch
+    bp = np.empty((n, 6))
+    bp[:, 0::2] = np.radians(90.0 - rng.uniform(10, 80, (n, 3)))
+    bp[:, 1::2] = rng.uniform(-np.pi, np.pi, (n, 3))
+    bq = model.joint_values(bp)
+    bt = model.backbone_forces(bp, rng.normal(0, 0.1, (n, 6)) * [1, 1, 1, 0.01, 0.01, 0.01]) - 1
+    tm = TwistModel(model, stiff, args.iterations)
+
+    single_p, single_t, batch_p, batch_t = [], [], [], []
+    for _ in range(args.rounds):
+        single_p.append(per_call(paper, qs, tau))
+        single_t.append(per_call(twist, qs, tau))
+        t0 = time.perf_counter()
+        model.estimate_wrench_batch(model.configuration(bq), bt)
+        batch_p.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        res = tm.estimate_batch(bq, bt)
+        batch_t.append(time.perf_counter() - t0)
+    t_p, t_t = min(single_p), min(single_t)
+    r_p, r_t = n / min(batch_p), n / min(batch_t)
+    print(
+        json.dumps(
+            {
+                "benchmark": "twist_estimator",
+                "machine": platform.machine(),
+                "python": platform.python_version(),
+                "iterations": args.iterations,
+                "single_us": t_t * 1e6,
+                "single_paper_us": t_p * 1e6,
+                "single_ratio_to_paper": t_t / t_p,
+                "single_target_us": 1000.0,
+                "batch": n,
+                "batch_samples_per_s": r_t,
+                "batch_paper_samples_per_s": r_p,
+                "batch_ratio_to_paper": r_t / r_p,
+                "batch_target_samples_per_s": 1e4,
+                "batch_converged_fraction": float(np.mean(res.residual < 1e-4)),
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,460 @@
+"""A twist-aware wrench estimator: the wrench together with the deflected shape (issue 15).
+
+The paper's estimator (eqs. 13-17) takes the shape from the actuator positions alone
+(constant-curvature bends, no twist) and its Jacobians at that unloaded shape. Here each
+segment t is a constant-strain Cosserat segment: curvature u_t = (u_x, u_y, u_z) in its base
+frame, u_z the uniform twist rate, so its end disk is the SE(3) exponential of L_t u_t (a
+bend plus a twist; with u_z = 0 exactly the paper's arc, eq. 4). A secondary backbone at
+r_i = r (cos a_i, sin a_i, 0), a_i = (i - 1) 2 pi / 3, then has the path length (a helix)
+
+    l_ti = L_t sqrt((1 + u_x r_iy - u_y r_ix)^2 + (r u_z)^2)
+
+and the actuators hold q_ti = sum_{k <= t} (l_ki - L_k) + c_t tau_ti (c_t the backbone's
+axial compliance, tau positive in compression). The energy, eq. (14) with torsion, is
+E = sum_t L_t / 2 (EI_t (u_x^2 + u_y^2) + GJ_t u_z^2), and the statics are eq. (13) around
+the deflected state, 3n equations:
+
+    dE/du - J_q(u)^T tau - J_x(u)^T W = 0
+
+with J_q = dq/du (its twist column is the tension torque of the helix) and J_x the tip
+twist per curvature at the deflected shape. With the 2n differential actuator equations
+(the common mode of each segment carries the unknown preload, as in the paper) these are
+3n + 2n = 15 equations for the 3n + 6 = 15 unknowns (u, W) when n = 3. They are solved by
+a fixed number of Newton iterations from the paper's estimate (:class:`TwistModel`), so an
+estimate is a deterministic function of (q, tau): live and replay agree bit for bit, and a
+batch gives the same numbers as single calls.
+
+Derivatives: J_x, J_q and dE/du analytic (the segment exponential's left Jacobian); the
+Newton matrix's load-dependent part (d(J_x^T W)/du, the geometric stiffness of the load, as
+large as GJ at the paper's loads) by a forward difference of those. Stiffness parameters
+(:class:`TwistStiffness`, per segment EI, GJ_eff and the axial compliance) are calibration
+data (:mod:`estimation.calibration`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from continuum_wrench.errors import InputError, ShapeError
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "DEFAULT_ITERATIONS",
+    "MAX_STEP_RAD",
+    "TwistModel",
+    "TwistResult",
+    "TwistStiffness",
+    "nominal_stiffness",
+]
+
+#: Newton iterations per estimate (fixed: deterministic; see the module doc)
+DEFAULT_ITERATIONS = 6
+#: the largest change of a segment's bend or twist angle in one iteration (rad)
+MAX_STEP_RAD = 0.25
+_BETA = 2.0 * math.pi / 3.0
+_CA = np.cos(_BETA * np.arange(3))
+_SA = np.sin(_BETA * np.arange(3))
+_H_REAL = 1e-5  # forward difference of the Newton matrix (1/m)
+#: orthonormal differential combinations of a segment's three backbones
+_DIFF = np.array([[2.0, -1.0, -1.0], [0.0, 1.0, -1.0]]) / np.array(
+    [[math.sqrt(6.0)], [math.sqrt(2.0)]]
+)
+
+
+@dataclass(frozen=True)
+class TwistStiffness:
+    """Per-segment stiffness of the reduced model (SI).
+
+    ei_nm2: bending stiffness of the segment's composite (the primary and every secondary
+    through it); gj_nm2: its effective torsional stiffness; compliance_m_n: the axial
+    compliance of one of the segment's own secondary backbones (base to its end disk).
+    """
+
+    ei_nm2: tuple[float, ...]
+    gj_nm2: tuple[float, ...]
+    compliance_m_n: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.ei_nm2)
+        if len(self.gj_nm2) != n or len(self.compliance_m_n) != n:
+            raise ShapeError("twist stiffness: ei_nm2, gj_nm2 and compliance_m_n differ in length")
+        for name in ("ei_nm2", "gj_nm2"):
+            vals = getattr(self, name)
+            if not all(math.isfinite(v) and v > 0 for v in vals):
+                raise InputError(f"twist stiffness: {name} must be positive, got {list(vals)}")
+        if not all(math.isfinite(v) and v >= 0 for v in self.compliance_m_n):
+            raise InputError(
+                f"twist stiffness: compliance_m_n must be >= 0, got {list(self.compliance_m_n)}"
+            )
+
+    def scaled(self, ei: Any = 1.0, gj: Any = 1.0, compliance: Any = 1.0) -> TwistStiffness:
+        """A copy with every group multiplied per segment (scalars or (n,))."""
+        n = len(self.ei_nm2)
+
+        def mul(vals: tuple[float, ...], f: Any) -> tuple[float, ...]:
+            return tuple((np.asarray(vals) * np.broadcast_to(np.asarray(f, float), (n,))).tolist())
+
+        return TwistStiffness(
+            mul(self.ei_nm2, ei), mul(self.gj_nm2, gj), mul(self.compliance_m_n, compliance)
+        )
+
+
+def nominal_stiffness(model: Any, poisson_ratio: float = 0.33) -> TwistStiffness:
+    """The design values of ``model`` (a RobotModel): composite EI_t = EI_t + 3 sum_{k>=t}
+    EI_k, GJ_t = EI_t / (1 + nu) of the same composite (the tubes' own G J: the soft end
+    of docs/cosserat.md), compliance = (L_1 + .. + L_t) / (E A_t)."""
+    segs = model.segments
+    ei = [s.bending_stiffness_nm2 for s in segs]
+    comp = [ei[k] + 3.0 * sum(ei[k:]) for k in range(len(segs))]
+    path = np.cumsum([s.length_m for s in segs])
+    area = [math.pi / 4 * (s.outer_diameter_m**2 - s.inner_diameter_m**2) for s in segs]
+    return TwistStiffness(
+        tuple(comp),
+        tuple(v / (1.0 + poisson_ratio) for v in comp),
+        tuple(
+            float(p / (s.youngs_modulus_pa * a)) for p, s, a in zip(path, segs, area, strict=True)
+        ),
+    )
+
+
+@dataclass(frozen=True)
+class TwistResult:
+    """A twist estimate (leading batch shape of the inputs).
+
+    wrench (..., 6) on the robot in {b1} about the end-disk centre of segment n, as the
+    paper estimator's; curvature (..., n, 3) the deflected shape's u_t (1/m, u_z the twist
+    rate: the twist angle is L_t u_z); sensitivity (..., 6, 3n) dW/dtau at the deflected
+    shape (eq. 22); model_sensitivity (..., 6, 3n_stiff) dW/d(log stiffness) per parameter
+    (EI_1..n, GJ_1..n, compliance_1..n); residual (...) the largest |equation| before the
+    last step, in rad (kinematics, divided by r) and 1/m (statics, divided by EI_t L_t),
+    an upper estimate of the final error (Newton converges quadratically); paper_wrench the
+    paper estimate it started from; valid as the paper's.
+    """
+
+    wrench: Array
+    curvature: Array
+    sensitivity: Array
+    model_sensitivity: Array
+    residual: Array
+    paper_wrench: Array
+    valid: Array
+    condition: Array
+
+    def twist_rad(self, model: Any) -> Array:
+        """Twist angle (..., n) of every segment, L_t u_z (rad)."""
+        lengths = np.array([s.length_m for s in model.segments])
+        return self.curvature[..., 2] * lengths
+
+    def error_bound(
+        self, tau_error_n: float | Array, stiffness_std: Array | None = None
+    ) -> tuple[Array, Array]:
+        """(force bound N, moment bound N m): eq. (22) with the sensitivity at the deflected
+        shape, plus the model term sqrt(sum_j (dW/dp_j sigma_j)^2) over the stiffness
+        parameters' relative std (log) ``stiffness_std`` (3n,) (None: no model term)."""
+        e = np.asarray(tau_error_n, float)
+        shape = (*self.sensitivity.shape[:-2], self.sensitivity.shape[-1])
+        norm_e = np.sqrt(np.sum(np.broadcast_to(e, shape) ** 2, axis=-1))
+        fb = np.sqrt(np.sum(self.sensitivity[..., :3, :] ** 2, axis=(-1, -2))) * norm_e
+        mb = np.sqrt(np.sum(self.sensitivity[..., 3:, :] ** 2, axis=(-1, -2))) * norm_e
+        if stiffness_std is not None:
+            d = self.model_sensitivity * np.asarray(stiffness_std, float)
+            fb = fb + np.sqrt(np.sum(d[..., :3, :] ** 2, axis=(-1, -2)))
+            mb = mb + np.sqrt(np.sum(d[..., 3:, :] ** 2, axis=(-1, -2)))
+        return fb, mb
+
+
+@dataclass(frozen=True)
+class TwistModel:
+    """The twist-aware estimator for a 3-segment ``model`` (a RobotModel).
+
+    ``model`` gives the geometry, the paper estimate the iterations start from and the
+    kinematic corrections (applied to the actuator positions as in the paper's inverse);
+    ``stiffness`` the reduced model's EI, GJ_eff and axial compliance (default
+    :func:`nominal_stiffness`); ``iterations`` the fixed Newton count.
+    """
+
+    model: Any
+    stiffness: TwistStiffness | None = None
+    iterations: int = DEFAULT_ITERATIONS
+    _k: dict[str, Any] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        m = self.model
+        if m.n_segments != 3:
+            raise InputError(
+                f"the twist estimator needs 3 segments (15 equations, 15 unknowns); "
+                f"{m.name} has {m.n_segments}"
+            )
+        if not (isinstance(self.iterations, int) and 1 <= self.iterations <= 50):
+            raise InputError(f"iterations must be an integer in 1..50, got {self.iterations!r}")
+        st = self.stiffness if self.stiffness is not None else nominal_stiffness(m)
+        if len(st.ei_nm2) != m.n_segments:
+            raise ShapeError(
+                f"twist stiffness has {len(st.ei_nm2)} segments, the robot {m.n_segments}"
+            )
+        object.__setattr__(self, "stiffness", st)
+        lengths = np.array([s.length_m for s in m.segments])
+        uncorrected = replace(
+            m,
+            corrected=False,
+            segments=tuple(replace(s, bend_limit_rad=math.pi) for s in m.segments),
+        )
+        loose = replace(m, segments=tuple(replace(s, bend_limit_rad=math.pi) for s in m.segments))
+        k = {
+            "L": lengths,
+            "r": float(m.pitch_radius_m),
+            "ei": np.array(st.ei_nm2),
+            "gj": np.array(st.gj_nm2),
+            "comp": np.repeat(np.array(st.compliance_m_n), 3),
+            "loose": loose,
+            "plain": uncorrected,
+            "corrected": bool(m.corrected),
+        }
+        object.__setattr__(self, "_k", k)
+
+    # ------------------------------------------------------------------ pieces
+    def _start(self, q: Array, tau: Array) -> tuple[Array, Array, Array, Array, Array]:
+        """Paper estimate at q - c tau: (u0 (N, n, 3), W0 (N, 6), qloc (N, n, 3) the local
+        uncorrected-equivalent actuator displacements, valid, condition)."""
+        k = self._k
+        qg = q - k["comp"] * tau
+        psi = k["loose"].configuration(qg)
+        res = k["loose"].estimate_wrench_batch(psi, tau)
+        if k["corrected"]:  # the corrections map q to the bend; the exact model takes it
+            qg = k["plain"].joint_values(psi)
+        n = len(k["L"])
+        coupled = qg.reshape(-1, n, 3)
+        qloc = np.diff(coupled, axis=-2, prepend=np.zeros_like(coupled[:, :1, :]))
+        phi = np.pi / 2 - psi[:, 0::2]
+        delta = psi[:, 1::2]
+        curv = phi / k["L"]
+        u0 = np.stack([curv * np.sin(delta), curv * np.cos(delta), np.zeros_like(curv)], axis=-1)
+        return u0, np.asarray(res.wrench), qloc, np.asarray(res.valid), np.asarray(res.condition)
+
+    def _terms(self, u: Array, tsum: Array, wrench: Array) -> tuple[Array, Array, Array, Array]:
+        """At curvatures u (B, n, 3): kinematic lengths ell (B, n, 3), their derivatives
+        dl (B, n, 3 backbones, 3 vars), J_x (B, 6, 3n) and the statics residual (B, 3n)
+        dE/du - J_q^T tau - J_x^T W (tsum (B, n, 3): summed backbone force at each angle).
+
+        Analytic: with w = L u and t = |w|, the segment's rotation is exp(w^), its
+        angular velocity per dw the left Jacobian J_l(w) = I + B w^ + C w^2, and its end
+        position L J_l(w) e3, differentiated through B(t^2), C(t^2)."""
+        k = self._k
+        b, n = u.shape[0], u.shape[1]
+        lg = k["L"]
+        w = u * lg[:, None]
+        wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
+        t2 = wx * wx + wy * wy + wz * wz
+        small = t2 < 1e-4
+        ts = np.where(small, 1.0, t2)
+        t = np.sqrt(ts)
+        st, ct = np.sin(t), np.cos(t)
+        a_ = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, st / t)
+        b_ = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - ct) / ts)
+        c_ = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (t - st) / (ts * t))
+        # dB/d(t^2), dC/d(t^2)
+        db = np.where(small, -1.0 / 24.0 + t2 / 360.0, (a_ - 2.0 * b_) / (2.0 * ts))
+        dc = np.where(small, -1.0 / 120.0 + t2 / 2520.0, (b_ - 3.0 * c_) / (2.0 * ts))
+        # rotation R = I + A w^ + B w^2 (B, n, 3, 3)
+        rot = np.empty((b, n, 3, 3))
+        rot[..., 0, 0] = 1.0 - b_ * (wy * wy + wz * wz)
+        rot[..., 1, 1] = 1.0 - b_ * (wx * wx + wz * wz)
+        rot[..., 2, 2] = 1.0 - b_ * (wx * wx + wy * wy)
+        rot[..., 0, 1] = -a_ * wz + b_ * wx * wy
+        rot[..., 1, 0] = a_ * wz + b_ * wx * wy
+        rot[..., 0, 2] = a_ * wy + b_ * wx * wz
+        rot[..., 2, 0] = -a_ * wy + b_ * wx * wz
+        rot[..., 1, 2] = -a_ * wx + b_ * wy * wz
+        rot[..., 2, 1] = a_ * wx + b_ * wy * wz
+        # J_l = I + B w^ + C w^2: angular velocity (local base frame) per dw
+        jl = np.empty((b, n, 3, 3))
+        jl[..., 0, 0] = 1.0 - c_ * (wy * wy + wz * wz)
+        jl[..., 1, 1] = 1.0 - c_ * (wx * wx + wz * wz)
+        jl[..., 2, 2] = 1.0 - c_ * (wx * wx + wy * wy)
+        jl[..., 0, 1] = -b_ * wz + c_ * wx * wy
+        jl[..., 1, 0] = b_ * wz + c_ * wx * wy
+        jl[..., 0, 2] = b_ * wy + c_ * wx * wz
+        jl[..., 2, 0] = -b_ * wy + c_ * wx * wz
+        jl[..., 1, 2] = -b_ * wx + c_ * wy * wz
+        jl[..., 2, 1] = b_ * wx + c_ * wy * wz
+        # p = L (e3 + B (wy, -wx, 0) + C (wx wz, wy wz, wz^2 - t^2)); dp/dw (B, n, 3, 3)
+        v1 = np.stack([wy, -wx, np.zeros_like(wx)], axis=-1)
+        v2 = np.stack([wx * wz, wy * wz, -(wx * wx + wy * wy)], axis=-1)
+        pos = lg[:, None] * (b_[..., None] * v1 + c_[..., None] * v2)
+        pos[..., 2] += lg
+        dpdw = 2.0 * (
+            db[..., None, None] * v1[..., :, None] + dc[..., None, None] * v2[..., :, None]
+        )
+        dpdw = dpdw * w[..., None, :]
+        dpdw[..., 0, 1] += b_
+        dpdw[..., 1, 0] -= b_
+        cz = c_ * wz
+        dpdw[..., 0, 0] += cz
+        dpdw[..., 0, 2] += c_ * wx
+        dpdw[..., 1, 1] += cz
+        dpdw[..., 1, 2] += c_ * wy
+        dpdw[..., 2, 0] -= 2.0 * c_ * wx
+        dpdw[..., 2, 1] -= 2.0 * c_ * wy
+        dpdu = dpdw * (lg * lg)[:, None, None]  # dp/du = L dp/dw, p itself carries L
+        wloc = jl * lg[:, None, None]  # angular velocity per du
+        # backbone path lengths and their derivatives (B, n, 3) / (B, n, 3, 3)
+        r = k["r"]
+        lin = 1.0 + r * (u[..., 0, None] * _SA - u[..., 1, None] * _CA)
+        tw = r * u[..., 2, None]
+        cc = np.sqrt(lin * lin + tw * tw)
+        ell0 = lg[:, None] * (cc - 1.0)
+        dl = np.empty((b, n, 3, 3))
+        g = lg[:, None] / cc
+        dl[..., 0] = g * lin * r * _SA
+        dl[..., 1] = -g * lin * r * _CA
+        dl[..., 2] = g * r * tw
+        # stack: base frames R_{k-1}, P_{k-1}; tip twist per du in {b1}
+        jx = np.empty((b, 6, 3 * n))
+        rr = np.broadcast_to(np.eye(3), (b, 3, 3))
+        pp = np.zeros((b, 3))
+        base_r, end_p = [], []
+        for i in range(n):
+            base_r.append(rr)
+            pp = pp + np.einsum("bij,bj->bi", rr, pos[:, i])
+            rr = rr @ rot[:, i]
+            end_p.append(pp)
+        for i in range(n):
+            om = base_r[i] @ wloc[:, i]  # (B, 3, 3 vars)
+            vv = base_r[i] @ dpdu[:, i]
+            lever = pp - end_p[i]  # (B, 3)
+            vv = vv + np.cross(om, lever[:, :, None], axis=1)
+            jx[:, :3, 3 * i : 3 * i + 3] = vv
+            jx[:, 3:, 3 * i : 3 * i + 3] = om
+        grad_e = np.stack(
+            [lg * k["ei"] * u[..., 0], lg * k["ei"] * u[..., 1], lg * k["gj"] * u[..., 2]],
+            axis=-1,
+        )  # (B, n, 3)
+        jqt = np.einsum("bni,bnij->bnj", tsum, dl)  # J_q^T tau per segment (B, n, 3)
+        stat = (grad_e - jqt).reshape(b, 3 * n) - np.einsum("bij,bi->bj", jx, wrench)
+        return ell0, dl, jx, stat
+
+    def estimate_batch(self, q: Any, tau: Any) -> TwistResult:
+        """Estimates for actuator positions q (N, 3n) (m) and backbone forces tau (N, 3n)."""
+        qa = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        ta = np.atleast_2d(np.asarray(tau, dtype=np.float64))
+        n = len(self._k["L"])
+        if qa.shape[-1] != 3 * n or ta.shape[-1] != 3 * n or qa.ndim != 2 or ta.ndim != 2:
+            raise ShapeError(f"q and tau must be (N, {3 * n}), got {qa.shape} and {ta.shape}")
+        qa, ta = np.broadcast_arrays(qa, ta)
+        if not (np.all(np.isfinite(qa)) and np.all(np.isfinite(ta))):
+            raise InputError("q and tau must be finite")
+        return self._solve(np.ascontiguousarray(qa), np.ascontiguousarray(ta))
+
+    def estimate(self, q: Any, tau: Any) -> TwistResult:
+        """One estimate (q, tau of shape (3n,)); the batch path with N = 1, squeezed."""
+        res = self.estimate_batch(np.asarray(q, float)[None], np.asarray(tau, float)[None])
+        return TwistResult(*(getattr(res, f)[0] for f in _FIELDS))
+
+    def _solve(self, q: Array, tau: Array) -> TwistResult:
+        k = self._k
+        n = len(k["L"])
+        m = 3 * n
+        bsz = q.shape[0]
+        u, w, qloc, valid, cond = self._start(q, tau)
+        w_paper = w.copy()
+        tsum = np.cumsum(tau.reshape(bsz, n, 3)[:, ::-1], axis=1)[:, ::-1]
+        r = k["r"]
+        eye = np.eye(m)
+        for _ in range(self.iterations):
+            jac, f, dl = self._newton_system(u, w, tsum, qloc, eye)
+            step = np.linalg.solve(jac, -f[..., None])[..., 0]
+            du = step[:, :m].reshape(bsz, n, 3)
+            # trust region: no segment turns by more than MAX_STEP_RAD in one iteration
+            turn = np.max(np.abs(du) * k["L"][:, None], axis=(-1, -2))
+            scale = np.minimum(1.0, MAX_STEP_RAD / np.maximum(turn, 1e-300))
+            u = u + scale[:, None, None] * du
+            w = w + scale[:, None] * step[:, m:]
+        # the last Newton matrix (at the previous iterate: the step was the last
+        # correction) gives the sensitivities; the residual is that iterate's
+        # dW/dtau: F(z, tau) = 0 -> dz/dtau = -jac^-1 dF/dtau
+        dfdt = np.zeros((bsz, 2 * n + m, m))
+        # statics: -J_q^T (coupled: tau_ti acts on every segment k <= t)
+        for t in range(n):
+            for kk in range(t + 1):
+                # d stat_(kk, var) / d tau_(t, i) = -dl[kk, i, var]
+                dfdt[:, 2 * n + 3 * kk : 2 * n + 3 * kk + 3, 3 * t : 3 * t + 3] = -np.swapaxes(
+                    dl[:, kk], -1, -2
+                )
+        # kinematics: qloc = diff(q - c tau): d/dtau of -P qloc / r
+        comp = k["comp"].reshape(n, 3)
+        for t in range(n):
+            dfdt[:, 2 * t : 2 * t + 2, 3 * t : 3 * t + 3] += _DIFF * comp[t] / r
+            if t + 1 < n:
+                dfdt[:, 2 * (t + 1) : 2 * t + 4, 3 * t : 3 * t + 3] -= _DIFF * comp[t] / r
+        # d F / d log(stiffness): EI, GJ (statics), compliance (kinematics)
+        lg = k["L"]
+        dfdp = np.zeros((bsz, 2 * n + m, 3 * n))
+        for t in range(n):
+            row = 2 * n + 3 * t
+            dfdp[:, row, t] = lg[t] * k["ei"][t] * u[:, t, 0]
+            dfdp[:, row + 1, t] = lg[t] * k["ei"][t] * u[:, t, 1]
+            dfdp[:, row + 2, n + t] = lg[t] * k["gj"][t] * u[:, t, 2]
+            ct = comp[t] * tau.reshape(bsz, n, 3)[:, t]  # (B, 3)
+            dfdp[:, 2 * t : 2 * t + 2, 2 * n + t] += ct @ _DIFF.T / r
+            if t + 1 < n:
+                dfdp[:, 2 * t + 2 : 2 * t + 4, 2 * n + t] -= ct @ _DIFF.T / r
+        sol = np.linalg.solve(jac, -np.concatenate([dfdt, dfdp], axis=-1))
+        sens = sol[:, m:, :m]
+        msens = sol[:, m:, m:]
+        # residual: kinematic rows in rad, statics rows as curvature (1/m): / (EI_t L_t)
+        norm = np.concatenate([np.ones(2 * n), np.repeat(1.0 / (k["ei"] * k["L"]), 3)])
+        resid = np.max(np.abs(f) * norm, axis=-1)
+        return TwistResult(w, u, sens, msens, resid, w_paper, valid, cond)
+
+    def _newton_system(
+        self, u: Array, w: Array, tsum: Array, qloc: Array, eye: Array
+    ) -> tuple[Array, Array, Array]:
+        """Newton matrix (B, 15, 15), residual (B, 15) and the backbone length derivatives
+        dl (B, n, 3, 3) at (u, W). Unknowns
+        (u_1x, u_1y, u_1z, ..., W); rows: 2n kinematic (rad), 3n statics (N m^2 ... as
+        dE/du)."""
+        k = self._k
+        n = len(k["L"])
+        m = 3 * n
+        bsz = u.shape[0]
+        r = k["r"]
+        # base point and m forward-difference points in one pass
+        up = np.repeat(u.reshape(bsz, 1, m), m + 1, axis=1)
+        up[:, 1:] += _H_REAL * eye
+        upf = up.reshape(bsz * (m + 1), n, 3)
+        wr = np.repeat(w, m + 1, axis=0)
+        ts = np.repeat(tsum, m + 1, axis=0)
+        ell, dl, jx, stat = self._terms(upf, ts, wr)
+        ell0 = ell.reshape(bsz, m + 1, n, 3)[:, 0]
+        dl0 = dl.reshape(bsz, m + 1, n, 3, 3)[:, 0]
+        jx0 = jx.reshape(bsz, m + 1, 6, m)[:, 0]
+        st = stat.reshape(bsz, m + 1, m)
+        f = np.empty((bsz, 2 * n + m))
+        jac = np.zeros((bsz, 2 * n + m, 2 * n + m))
+        kin = np.einsum("ci,bni->bnc", _DIFF, ell0 - qloc) / r  # (B, n, 2)
+        f[:, : 2 * n] = kin.reshape(bsz, 2 * n)
+        dk = np.einsum("ci,bniv->bncv", _DIFF, dl0) / r  # (B, n, 2, 3)
+        for t in range(n):
+            jac[:, 2 * t : 2 * t + 2, 3 * t : 3 * t + 3] = dk[:, t]
+        f[:, 2 * n :] = st[:, 0]
+        jac[:, 2 * n :, :m] = np.swapaxes((st[:, 1:] - st[:, :1]) / _H_REAL, -1, -2)
+        jac[:, 2 * n :, m:] = -np.swapaxes(jx0, -1, -2)
+        return jac, f, dl0
+
+
+_FIELDS = (
+    "wrench",
+    "curvature",
+    "sensitivity",
+    "model_sensitivity",
+    "residual",
+    "paper_wrench",
+    "valid",
+    "condition",
+)

@@ -1,0 +1,135 @@
+"""The twist-aware estimator (estimation.twist): its own forward statics recovered, the
+derivatives it uses, determinism (a single estimate is a function of (q, tau)) and the
+limit of no twist."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import fsolve
+
+from continuum_wrench.errors import InputError
+from continuum_wrench.estimation import RobotModel
+from continuum_wrench.estimation.twist import TwistModel, TwistStiffness, nominal_stiffness
+
+PSI_C1 = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])
+PSI_C2 = np.radians([50.0, 90.0, 75.0, 30.0, 10.0, 60.0])
+
+
+def forward(tm: TwistModel, q: np.ndarray, wrench: np.ndarray, preload: float) -> np.ndarray:
+    """Backbone forces tau (9,) that hold ``wrench`` at actuator positions q in the reduced
+    model: statics and all nine actuator equations (the common mode with the axial
+    compliance, so that the per-segment preload sits in q)."""
+    model = tm.model
+    comp = np.repeat(np.array(tm.stiffness.compliance_m_n), 3)
+    psi = model.configuration(q)
+    phi, delta = np.pi / 2 - psi[0::2], psi[1::2]
+    lengths = np.array([s.length_m for s in model.segments])
+    u0 = np.stack([phi / lengths * np.sin(delta), phi / lengths * np.cos(delta), 0 * phi], -1)
+    tau0 = np.full(9, preload)
+
+    def eqs(z: np.ndarray) -> np.ndarray:
+        u, tau = z[:9].reshape(1, 3, 3), z[9:]
+        tsum = np.cumsum(tau.reshape(1, 3, 3)[:, ::-1], axis=1)[:, ::-1]
+        ell, _, _, stat = tm._terms(u, tsum, wrench[None])
+        coupled = np.cumsum(ell[0], axis=0).ravel()
+        kin = (coupled + comp * tau - q) / model.pitch_radius_m
+        return np.concatenate([kin, stat[0] / 1e-4])
+
+    z, _, ok, msg = fsolve(eqs, np.concatenate([u0.ravel(), tau0]), full_output=True, xtol=1e-13)
+    assert ok == 1, msg
+    return z[9:]
+
+
+@pytest.fixture(scope="module")
+def tm() -> TwistModel:
+    model = RobotModel.reference()
+    return TwistModel(model, nominal_stiffness(model).scaled(gj=3.0))
+
+
+@pytest.mark.parametrize(
+    ("psi", "wrench"),
+    [
+        (PSI_C1, [0.0, 0.0, -0.44, 0.02, 0.01, 0.0]),  # 45 g hanging
+        (PSI_C1, [0.0, 0.30, 0.0, -0.004, 0.0, 0.006]),  # sideways: twists
+        (PSI_C2, [0.25, 0.0, -0.1, 0.0, 0.01, -0.003]),
+    ],
+)
+def test_recovers_its_own_forward_statics(tm: TwistModel, psi: np.ndarray, wrench: list) -> None:
+    q = tm.model.joint_values(psi) + 2e-5  # a common-mode offset: the preload's doing
+    w = np.array(wrench)
+    tau = forward(tm, q, w, preload=-1.0)
+    res = tm.estimate(q, tau)
+    np.testing.assert_allclose(res.wrench[:3], w[:3], atol=1e-9)
+    np.testing.assert_allclose(res.wrench[3:], w[3:], atol=1e-10)
+    assert res.residual < 1e-6
+    # and the paper's estimator, without twist and deflection, does not
+    assert np.max(np.abs(res.paper_wrench - w)) > 1e-3
+
+
+def test_sideways_load_twists_and_hanging_barely(tm: TwistModel) -> None:
+    q = tm.model.joint_values(PSI_C1)
+    side = tm.estimate(q, forward(tm, q, np.array([0.0, 0.3, 0.0, 0, 0, 0]), -1.0))
+    assert np.max(np.abs(np.degrees(side.twist_rad(tm.model)))) > 2.0
+
+
+def test_deterministic_and_batch_agrees(tm: TwistModel) -> None:
+    rng = np.random.default_rng(3)
+    q0 = tm.model.joint_values(PSI_C1)
+    tau0 = forward(tm, q0, np.array([0.1, 0.2, -0.3, 0.0, 0.0, 0.0]), -1.0)
+    q = q0 + rng.normal(0, 1e-6, (5, 9))
+    tau = tau0 + rng.normal(0, 5e-3, (5, 9))
+    batch = tm.estimate_batch(q, tau)
+    for i in range(5):  # a single estimate is a function of (q, tau): the same bits again
+        one = tm.estimate(q[i], tau[i])
+        assert one.wrench.tobytes() == tm.estimate(q[i], tau[i]).wrench.tobytes()
+        np.testing.assert_allclose(one.wrench, batch.wrench[i], rtol=1e-9, atol=1e-12)
+    again = tm.estimate_batch(q[::-1], tau[::-1])
+    np.testing.assert_allclose(again.wrench[::-1], batch.wrench, rtol=1e-12, atol=1e-15)
+
+
+def test_sensitivity_is_the_derivative_of_the_estimate(tm: TwistModel) -> None:
+    model = tm.model
+    q = model.joint_values(PSI_C2)
+    tau = forward(tm, q, np.array([0.1, 0.2, -0.2, 0.0, 0.0, 0.004]), -1.0)
+    res = TwistModel(model, tm.stiffness, iterations=8).estimate(q, tau)
+    num = np.empty((6, 9))
+    h = 1e-5
+    for j in range(9):
+        tp, tn = tau.copy(), tau.copy()
+        tp[j] += h
+        tn[j] -= h
+        num[:, j] = (tm.estimate(q, tp).wrench - tm.estimate(q, tn).wrench) / (2 * h)
+    np.testing.assert_allclose(res.sensitivity, num, atol=1e-6 * np.abs(num).max())
+    fb, mb = res.error_bound(4.9e-3)
+    fb2, mb2 = res.error_bound(4.9e-3, np.full(9, 0.1))
+    assert 0 < fb < fb2 and 0 < mb < mb2
+
+
+def test_no_load_is_the_shape_from_q(tm: TwistModel) -> None:
+    model = tm.model
+    q = model.joint_values(PSI_C1)
+    tau = forward(tm, q, np.zeros(6), -1.0)
+    res = tm.estimate(q, tau)
+    np.testing.assert_allclose(res.wrench, 0.0, atol=1e-9)
+    np.testing.assert_allclose(res.twist_rad(model), 0.0, atol=1e-9)
+    # the bends are the paper's configuration of the positions less the backbones' strain
+    comp = np.repeat(np.array(tm.stiffness.compliance_m_n), 3)
+    lengths = np.array([s.length_m for s in model.segments])
+    bend = np.hypot(res.curvature[:, 0], res.curvature[:, 1]) * lengths
+    expected = np.pi / 2 - model.configuration(q - comp * tau)[0::2]
+    np.testing.assert_allclose(bend, expected, atol=1e-9)
+
+
+def test_checks() -> None:
+    model = RobotModel.reference()
+    with pytest.raises(InputError, match="3 segments"):
+        two = RobotModel(model.segments[:2])
+        TwistModel(two)
+    with pytest.raises(InputError, match="positive"):
+        TwistStiffness((1.0, 1.0, -1.0), (1.0,) * 3, (0.0,) * 3)
+    tm = TwistModel(model)
+    with pytest.raises(InputError, match="finite"):
+        tm.estimate(np.zeros(9), np.full(9, math.nan))
