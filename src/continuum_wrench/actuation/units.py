@@ -59,6 +59,7 @@ __all__ = [
     "HeldOutStats",
     "KinematicCorrections",
     "LoadCellCalibration",
+    "TwistStiffnessTable",
 ]
 
 
@@ -467,6 +468,42 @@ def _numbers(
     return tuple(out) * n if name is not None else tuple(out)
 
 
+@dataclass(frozen=True)
+class TwistStiffnessTable:
+    """``[twist]``: the twist estimator's per-segment stiffness (``estimation.twist``), SI.
+
+    ``std`` is the relative (log) one-sigma uncertainty of ei_1..n, gj_1..n,
+    compliance_1..n (what the estimate's model bound uses); empty when not given.
+    """
+
+    ei_nm2: tuple[float, ...]
+    gj_nm2: tuple[float, ...]
+    compliance_m_n: tuple[float, ...]
+    std: tuple[float, ...] = ()
+
+
+_TWIST_KEYS = {"ei_nm2", "gj_nm2", "compliance_m_n", "std"}
+
+
+def _twist(table: Any, n_segments: int) -> TwistStiffnessTable:
+    if not isinstance(table, Mapping):
+        raise BadValueError("[twist] must be a table")
+    bad = set(table) - _TWIST_KEYS
+    if bad:
+        raise UnknownKeyError(
+            f"unknown key(s) in [twist]: {sorted(bad)} (known: {sorted(_TWIST_KEYS)})"
+        )
+    vals = []
+    for key, lo in (("ei_nm2", 1e-12), ("gj_nm2", 1e-12), ("compliance_m_n", 0.0)):
+        if key not in table:
+            raise MissingKeyError(f"missing key {key!r} in [twist]")
+        vals.append(_numbers("twist", key, table[key], n_segments, lo, 1e6, scalar=False))
+    std = ()
+    if "std" in table:
+        std = _numbers("twist", "std", table["std"], 3 * n_segments, 0.0, 10.0, scalar=False)
+    return TwistStiffnessTable(*vals, std)
+
+
 _IDENTITY_KEYS = {"robot_digest", "board_id", "counts_per_n", "fitted_utc"}
 _FIT_KEYS = {
     "groups",
@@ -612,6 +649,8 @@ class Calibration:
     kinematics: KinematicCorrections | None = None
     identity: CalibrationIdentity | None = None
     fit: FitRecord | None = None
+    #: the twist estimator's fitted stiffness (``calibrate --estimator twist``), or None
+    twist: TwistStiffnessTable | None = None
 
     def __post_init__(self) -> None:
         if self.encoder.n_channels != self.load_cells.n_channels:
@@ -647,10 +686,13 @@ class Calibration:
         [fit]          groups, parameters, values, std, prior_std, correlation,
                        fitted_configs, holdout, [[fit.holdout_stats]], residual_std, rank,
                        condition, warnings (a record of the fit; optional)
+        [twist]        ei_nm2, gj_nm2, compliance_m_n (lists of n), std (list of 3n,
+                       relative): the twist estimator's stiffness (optional; the file's
+                       [identity] covers it as the rest)
         """
         if not isinstance(data, Mapping):
             raise BadValueError(f"a calibration must be a table, got {type(data).__name__}")
-        unknown = set(data) - {"encoder", "load_cells", "kinematics", "identity", "fit"}
+        unknown = set(data) - {"encoder", "load_cells", "kinematics", "identity", "fit", "twist"}
         if unknown:
             raise UnknownKeyError(f"unknown calibration section(s): {sorted(unknown)}")
         if not isinstance(n_segments, int) or not 1 <= n_segments <= 16:
@@ -696,6 +738,7 @@ class Calibration:
         kin = _kinematics(data["kinematics"], n_segments) if "kinematics" in data else None
         ident = _identity(data["identity"]) if "identity" in data else None
         fit = _fit(data["fit"]) if "fit" in data else None
+        twist = _twist(data["twist"], n_segments) if "twist" in data else None
         try:
             return cls(
                 EncoderScale(n_channels=n, **enc),
@@ -703,6 +746,7 @@ class Calibration:
                 kin,
                 ident,
                 fit,
+                twist,
             )
         except ConfigError:
             raise
@@ -750,6 +794,16 @@ class Calibration:
                 f"kappa = {_toml_floats(kin.kappa)}",
                 f"theta_c_deg = {_toml_floats([math.degrees(t) for t in kin.theta_c_rad])}",
                 f"correction_shape = {_toml_str(kin.correction_shape)}",
+                "",
+            ]
+        tw = self.twist
+        if tw is not None:
+            lines += [
+                "[twist]",
+                f"ei_nm2 = {_toml_floats(tw.ei_nm2)}",
+                f"gj_nm2 = {_toml_floats(tw.gj_nm2)}",
+                f"compliance_m_n = {_toml_floats(tw.compliance_m_n)}",
+                *([f"std = {_toml_floats(tw.std)}"] if tw.std else []),
                 "",
             ]
         fit = self.fit

@@ -214,6 +214,16 @@ SHARED_ARGS: dict[str, tuple[str, dict[str, Any]]] = {
         {"action": "store_true", "help": "allow moving a real rig"},
     ),
     "json": ("--json", {"action": "store_true", "help": "print the summary as JSON"}),
+    #: the per-sample estimator (``daq.pipeline.make_estimator``)
+    "estimator": (
+        "--estimator",
+        {
+            "choices": ("paper", "twist"),
+            "default": "paper",
+            "help": "wrench estimator: paper (Xu & Simaan eqs. 16/17, the default) or twist "
+            "(the deflected shape with twist; stiffness from the calibration's [twist])",
+        },
+    ),
     #: no progress on stderr (``continuum_wrench.progress``); errors still are printed
     "quiet": (
         "--quiet",
@@ -296,6 +306,7 @@ def run_options(args: argparse.Namespace, **fields: Any) -> Any:
         "enable_motion": getattr(args, "enable_motion", False),
         "supervisor": supervisor_from(args),
         "loop_cpu": args.cpu,
+        "estimator": getattr(args, "estimator", "paper"),
     }
     return RunOptions(**{**shared, **fields})
 
@@ -318,7 +329,7 @@ def add_experiment_args(
     --calibration, [--force], --scenario (``changes`` as :func:`add_args`)."""
     add_args(parser, "backend", backend="default sim://")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR")
-    names = ("config", "calibration", *(("force",) if force else ()), "scenario")
+    names = ("config", "calibration", *(("force",) if force else ()), "scenario", "estimator")
     add_args(parser, *names, config="robot TOML (default Table II)", **changes)
 
 
@@ -332,6 +343,7 @@ def experiment_options(args: argparse.Namespace) -> dict[str, Any]:
         "scenario": args.scenario,
         "enable_motion": args.enable_motion,
         "progress": not args.quiet,
+        "estimator": args.estimator,
     }
 
 

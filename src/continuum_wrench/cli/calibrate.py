@@ -13,7 +13,15 @@ from continuum_wrench.cli._common import add_args
 __all__ = ["register"]
 
 #: prior-std keys of --prior-std and their group (theta_c given in degrees)
-_PRIOR_KEYS = {"kappa": "kappa", "theta_c_deg": "theta_c", "gain": "gain", "offset": "offset"}
+_PRIOR_KEYS = {
+    "kappa": "kappa",
+    "theta_c_deg": "theta_c",
+    "gain": "gain",
+    "offset": "offset",
+    "ei": "ei",
+    "gj": "gj",
+    "compliance": "compliance",
+}
 
 
 def _names(text: str) -> list[str]:
@@ -97,8 +105,9 @@ def register(sub: Any) -> None:
         default=None,
         metavar="KEY=STD,...",
         help="prior std about the nominal values, per group: kappa, theta_c_deg, gain "
-        "(relative), offset (counts); 'none' for no prior (default kappa=0.2, "
-        "theta_c_deg=10, gain=0.01, offset=20)",
+        "(relative), offset (counts); with --estimator twist also ei, gj, compliance (of "
+        "the log stiffness); 'none' for no prior (default kappa=0.2, theta_c_deg=10, "
+        "gain=0.01, offset=20, ei=0.2, gj=1, compliance=0.5)",
     )
     p.add_argument(
         "--data-std",
@@ -118,6 +127,15 @@ def register(sub: Any) -> None:
         action="store_true",
         help="a parameter on a bound or a held-out error that rose is an error (exit 3, "
         "nothing written)",
+    )
+    add_args(
+        p,
+        "estimator",
+        estimator={
+            "help": "the estimator to calibrate: paper (default) or twist (also fits its "
+            "stiffness: the groups ei, gj, compliance are added to --fit, and the file gets "
+            "a [twist] table)"
+        },
     )
     add_args(p, "json", "quiet")
     p.set_defaults(handler=run)
@@ -150,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
             data_std,
             cv=args.cv,
             progress=bar,
+            estimator=args.estimator,
         )
     failed = bool(args.strict and summary["warnings"])
     if not failed:
@@ -178,9 +197,10 @@ def run(args: argparse.Namespace) -> int:
         f"condition {summary['condition'] or float('inf'):.3g}"
     )
     for name, v in summary["parameters"].items():
-        if name.startswith(("kappa", "theta_c")):
-            unit = " deg" if name.startswith("theta_c") else ""
-            print(f"  {name} = {v['value']:.5g} +- {v['std']:.2g}{unit}")
+        if name.startswith(("kappa", "theta_c", "ei_", "gj_", "compliance_")):
+            unit = {"theta_c": " deg", "ei_": " N m^2", "gj_": " N m^2", "compliance": " m/N"}
+            tail = next((u for k, u in unit.items() if name.startswith(k)), "")
+            print(f"  {name} = {v['value']:.5g} +- {v['std']:.2g}{tail}")
     names, corr = summary["correlation"]["names"], summary["correlation"]["matrix"]
     pairs = sorted(
         ((corr[i][j], names[i], names[j]) for i in range(len(names)) for j in range(i)),

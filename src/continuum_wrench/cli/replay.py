@@ -73,6 +73,14 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--speed", type=_speed, default=None, metavar="1|max", help="1 = real time; default max"
     )
+    add_args(
+        p,
+        "estimator",
+        estimator={
+            "default": None,
+            "help": "wrench estimator: paper or twist (default: the recording's, else paper)",
+        },
+    )
     add_args(p, "json", "quiet")
     p.set_defaults(handler=run)
 
@@ -91,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         save_view_path=args.save_view,
         speed=args.speed,
         progress=not args.quiet,
+        estimator=args.estimator,
     )
     if len(args.input) > 1 or args.dask is not None or args.jobs > 1:
         return _run_many(args, options)

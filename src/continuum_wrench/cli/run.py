@@ -20,7 +20,7 @@ def register(sub: Any) -> None:
         "an MCAP recording and/or a Rerun view. Stops at --duration or on SIGINT/SIGTERM "
         "(motion disabled first, recording finished, exit status 0).",
     )
-    add_args(p, "backend", "config", "calibration", "force", "record")
+    add_args(p, "backend", "config", "calibration", "force", "record", "estimator")
     add_view_args(p, "serve a live Rerun view on 127.0.0.1:9876")
     add_args(
         p,

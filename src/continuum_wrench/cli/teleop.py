@@ -43,7 +43,7 @@ def register(sub: Any) -> None:
     p.add_argument("--enable", action="store_true", help="give the local enable at start")
     p.add_argument("--console", action="store_true", help="read operator commands on stdin")
     p.add_argument("--teleop-config", type=Path, metavar="FILE", help="teleop TOML")
-    add_args(p, "config", "calibration", "record")
+    add_args(p, "config", "calibration", "record", "estimator")
     add_view_args(p, "serve a live Rerun view")
     add_args(p, "duration", "scenario", "stats_json")
     first = {"required": False, "help": "move to this configuration first"}

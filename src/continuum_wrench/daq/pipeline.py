@@ -19,7 +19,20 @@ from numpy.typing import NDArray
 from continuum_wrench.errors import InputError, OutOfRangeError
 from continuum_wrench.logging.topics import EstimateQuality, RobotConfiguration, WrenchEstimate
 
-__all__ = ["CycleEstimate", "Estimator", "estimate_records"]
+__all__ = [
+    "ESTIMATORS",
+    "CycleEstimate",
+    "Estimator",
+    "TwistEstimator",
+    "estimate_records",
+    "make_estimator",
+]
+
+#: the estimators a run can use: the paper's (eqs. 16/17, the default) and the twist-aware
+#: one (estimation.twist)
+ESTIMATORS = ("paper", "twist")
+#: the twist estimate is valid when its last residual is below this (rad and 1/m)
+CONVERGED = 1e-4
 
 Array = NDArray[np.float64]
 
@@ -114,3 +127,70 @@ class Estimator:
             raise InputError(f"forces_n must be {sens.shape[1]} finite values, got {tau!r}")
         w = w0 + sens @ tau
         return CycleEstimate(psi, w[:3], w[3:], valid, cond, fb, mb, chi, ok)
+
+
+class TwistEstimator:
+    """``(positions_m, forces_n) -> CycleEstimate`` with the twist-aware estimator
+    (``estimation.twist.TwistModel``): the wrench with the deflected shape, a fixed number of
+    Newton iterations from the paper's estimate, so that it is one function of (positions,
+    forces) and replay reproduces it bit for bit. ``stiffness``: the ``[twist]`` table of the
+    calibration (None: the design values); its ``std`` gives the bound's model term (eq. 22
+    plus the stiffness uncertainty). ``psi`` is the actuator positions' configuration (eq.
+    10^-1), as the paper estimator reports it.
+    """
+
+    def __init__(self, model: Any, stiffness: Any = None) -> None:
+        from dataclasses import replace
+
+        from continuum_wrench.estimation.twist import TwistModel, TwistStiffness
+
+        self.model = model
+        st = None
+        self._std: Array | None = None
+        if stiffness is not None:
+            st = TwistStiffness(
+                tuple(stiffness.ei_nm2), tuple(stiffness.gj_nm2), tuple(stiffness.compliance_m_n)
+            )
+            if stiffness.std:
+                self._std = np.asarray(stiffness.std, dtype=np.float64)
+        self.twist = TwistModel(model, st)
+        self._loose = replace(
+            model, segments=tuple(replace(s, bend_limit_rad=math.inf) for s in model.segments)
+        )
+        self._limits = np.array([s.bend_limit_rad for s in model.segments])
+        self._n = model.n_joints
+
+    def __call__(self, positions_m: Array, forces_n: Array) -> CycleEstimate:
+        q = np.asarray(positions_m, dtype=np.float64)
+        tau = np.asarray(forces_n, dtype=np.float64)
+        if tau.shape != (self._n,) or not math.isfinite(tau.dot(tau)):
+            raise InputError(f"forces_n must be {self._n} finite values, got {tau!r}")
+        psi = self._loose.configuration(q)
+        bend = np.abs(psi[0::2] - np.pi / 2)
+        ok = bool(np.all(bend <= self._limits + 1e-12))
+        if not ok:
+            psi[0::2] = np.clip(psi[0::2], np.pi / 2 - self._limits, np.pi / 2 + self._limits)
+        res = self.twist.estimate(q, tau)
+        fb, mb = res.error_bound(self.model.tau_error_n, self._std)
+        w = res.wrench
+        return CycleEstimate(
+            psi,
+            w[:3].copy(),
+            w[3:].copy(),
+            bool(res.valid) and ok and bool(res.residual < CONVERGED),
+            float(res.condition),
+            float(fb),
+            float(mb),
+            float(np.linalg.norm(res.sensitivity)),
+            ok,
+        )
+
+
+def make_estimator(model: Any, estimator: str = "paper", calibration: Any = None) -> Any:
+    """The per-sample estimator a run uses: ``paper`` (:class:`Estimator`, eqs. 16/17) or
+    ``twist`` (:class:`TwistEstimator`, with the calibration's ``[twist]`` stiffness)."""
+    if estimator == "paper":
+        return Estimator(model)
+    if estimator == "twist":
+        return TwistEstimator(model, getattr(calibration, "twist", None))
+    raise InputError(f"unknown estimator {estimator!r}; choose from {', '.join(ESTIMATORS)}")

@@ -28,7 +28,7 @@ import numpy as np
 
 from continuum_wrench import schema
 from continuum_wrench.actuation.units import Calibration
-from continuum_wrench.daq.pipeline import Estimator, estimate_records
+from continuum_wrench.daq.pipeline import Estimator, estimate_records, make_estimator
 from continuum_wrench.daq.rig import load_calibration, load_robot
 from continuum_wrench.daq.service import configuration_names
 from continuum_wrench.errors import ConfigError, LogFormatError
@@ -69,6 +69,8 @@ class ReplayOptions:
     sinks: Sequence[Sink] = field(default_factory=tuple)  # extra sinks (called directly)
     #: apply a calibration fitted for another robot or board than the recording's
     force_calibration: bool = False
+    #: "paper" or "twist"; None: the recording's run_params["estimator"], else "paper"
+    estimator: str | None = None
 
 
 @dataclass(frozen=True)
@@ -160,7 +162,10 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
                 )
                 stack.callback(view.close)
                 sinks.append(view)
-            summary = _run(rec, model, cal, sinks, o.speed, progress)
+            kind = o.estimator or str((info.run_params or {}).get("estimator", "paper"))
+            estimator = make_estimator(model, kind, cal)
+            summary = _run(rec, model, cal, sinks, o.speed, progress, estimator)
+            summary["estimator"] = kind
     summary["out"] = str(o.out_path) if o.out_path else None
     summary["calibration"] = str(o.calibration_path) if o.calibration_path else "recorded"
     summary["config"] = str(o.config_path) if o.config_path else "recorded"
@@ -174,8 +179,9 @@ def _run(
     sinks: Sequence[Sink],
     speed: float | None,
     progress: Progress,
+    estimator: Any = None,
 ) -> dict[str, Any]:
-    estimator = Estimator(model)
+    estimator = Estimator(model) if estimator is None else estimator
     to_n = cal.load_cells.to_n
     # Stamps are not unique (the host stamps a burst of samples with one clock reading),
     # so raw samples and states are paired in order: a state goes with the oldest pending

@@ -101,6 +101,8 @@ class RigOptions:
     #: the loop thread's CPU (``host.cpu.place_loop``): "auto", a CPU number, or None
     loop_cpu: str | int | None = "auto"
     switch_interval_s: float = SWITCH_INTERVAL_S
+    #: the per-sample estimator: "paper" (eqs. 16/17) or "twist" (daq.pipeline.make_estimator)
+    estimator: str = "paper"
 
     @classmethod
     def of(cls, options: Any, **overrides: Any) -> RigOptions:
@@ -363,6 +365,7 @@ class Rig:
             "calibration": str(o.calibration_path) if o.calibration_path else "default",
             "scenario": self.scenario_name,
             "clock": self.clock,
+            "estimator": o.estimator,
             **board_params(self.backend),
             **dict(extra or {}),
         }
@@ -396,11 +399,14 @@ class Rig:
     ) -> AcquisitionService:
         """The acquisition service on this rig's open backend (the truth topic when the
         backend is simulated)."""
+        from continuum_wrench.daq.pipeline import make_estimator
+
         sim = self.simulator
         return AcquisitionService(
             self.backend,
             self.model,
             list(sinks),
+            estimator=make_estimator(self.model, self.options.estimator, self.calibration),
             supervisor=supervisor,
             truth=None if sim is None else sim.truth,
             status=status,

@@ -116,6 +116,8 @@ class RunOptions:
     force_calibration: bool = False
     #: the simulator's clock when the URL names none (None: the environment's, else real)
     sim_clock: str | None = None
+    #: the per-sample estimator: "paper" (eqs. 16/17) or "twist" (daq.pipeline.make_estimator)
+    estimator: str = "paper"
 
 
 def rig_options(o: RunOptions) -> RigOptions:

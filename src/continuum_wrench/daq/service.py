@@ -171,10 +171,12 @@ class AcquisitionService:
         shape_every: int = 50,
         status: Callable[[str], None] | None = None,
         status_period_s: float = 0.5,
+        estimator: Callable[[Any, Any], CycleEstimate] | None = None,
     ) -> None:
         self.backend = backend
         self.model = model
-        self.estimator = Estimator(model)
+        #: the per-sample estimator (default the paper's, ``pipeline.Estimator``)
+        self.estimator = Estimator(model) if estimator is None else estimator
         self.sinks = list(sinks)
         #: sinks that work in the loop's own time, after each cycle (``IdleTimeSink``)
         self._idle_sinks = [s for s in self.sinks if callable(getattr(s, "run_pending", None))]

@@ -169,6 +169,20 @@ class TwistResult:
         return fb, mb
 
 
+def _mm3(a: Array, b: Array) -> Array:
+    """Batched 3 x 3 products (B, 3, 3): matmul for a few (one BLAS call per matrix), entry
+    by entry for many (numpy's matmul on 1e4 tiny matrices is 10x slower)."""
+    if a.shape[0] <= 64:
+        return a @ b
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    for i in range(3):
+        for j in range(3):
+            out[:, i, j] = (
+                a[:, i, 0] * b[:, 0, j] + a[:, i, 1] * b[:, 1, j] + a[:, i, 2] * b[:, 2, j]
+            )
+    return out
+
+
 @dataclass(frozen=True)
 class TwistModel:
     """The twist-aware estimator for a 3-segment ``model`` (a RobotModel).
@@ -321,14 +335,17 @@ class TwistModel:
         base_r, end_p = [], []
         for i in range(n):
             base_r.append(rr)
-            pp = pp + np.einsum("bij,bj->bi", rr, pos[:, i])
-            rr = rr @ rot[:, i]
+            pp = pp + np.sum(rr * pos[:, i, None, :], axis=-1)
+            rr = _mm3(rr, rot[:, i])
             end_p.append(pp)
         for i in range(n):
-            om = base_r[i] @ wloc[:, i]  # (B, 3, 3 vars)
-            vv = base_r[i] @ dpdu[:, i]
+            om = _mm3(base_r[i], wloc[:, i])  # (B, 3, 3 vars)
+            vv = _mm3(base_r[i], dpdu[:, i])
             lever = pp - end_p[i]  # (B, 3)
-            vv = vv + np.cross(om, lever[:, :, None], axis=1)
+            lx, ly, lz = lever[:, 0, None], lever[:, 1, None], lever[:, 2, None]
+            vv[:, 0] += om[:, 1] * lz - om[:, 2] * ly  # + om x lever, per variable
+            vv[:, 1] += om[:, 2] * lx - om[:, 0] * lz
+            vv[:, 2] += om[:, 0] * ly - om[:, 1] * lx
             jx[:, :3, 3 * i : 3 * i + 3] = vv
             jx[:, 3:, 3 * i : 3 * i + 3] = om
         grad_e = np.stack(

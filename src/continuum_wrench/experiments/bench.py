@@ -81,7 +81,8 @@ __all__ = [
 
 DEFAULT_PLAN_TOML = """\
 # The paper's Experiment I (Xu & Simaan 2010, Table III): three configurations,
-# calibration weights of 15-45 g at the tip of a 25 mm probe.
+# calibration weights of 15-45 g at the tip of a 25 mm probe, hanging (direction -z),
+# and sideways over a pulley at C1 and C2.
 [bench]
 probe_length_m = 0.025
 loads_g = [15.0, 25.0, 35.0, 45.0]
@@ -98,6 +99,18 @@ psi_deg = [60.0, -45.0, 30.0, 0.0, 10.0, 150.0]
 [[config]]
 name = "C2"
 psi_deg = [50.0, 90.0, 75.0, 30.0, 10.0, 60.0]
+
+# sideways loads over a pulley (horizontal pulls) at C1 and C2: they twist the segments,
+# so that a calibration sees the torsional stiffness (issue 15); C3 stays held out
+[[config]]
+name = "C1s"
+psi_deg = [60.0, -45.0, 30.0, 0.0, 10.0, 150.0]
+direction = [0.0, 1.0, 0.0]
+
+[[config]]
+name = "C2s"
+psi_deg = [50.0, 90.0, 75.0, 30.0, 10.0, 60.0]
+direction = [1.0, 0.0, 0.0]
 
 [[config]]
 name = "C3"
@@ -333,6 +346,7 @@ async def run_bench(o: BenchOptions) -> dict[str, Any]:
         backend_url=o.backend_url,
         config_path=o.config_path,
         calibration_path=o.calibration_path,
+        estimator=o.estimator,
         force_calibration=o.force_calibration,
         record_path=mcap,
         scenario=o.scenario if o.scenario is not None or not _sim(o) else DEFAULT_SIM_SCENARIO,

@@ -42,12 +42,14 @@ from continuum_wrench.actuation.units import (
     HeldOutStats,
     KinematicCorrections,
     LoadCellCalibration,
+    TwistStiffnessTable,
     board_name,
 )
 from continuum_wrench.constants import G0
 from continuum_wrench.errors import ConfigError, InputError, LogFormatError
 from continuum_wrench.estimation.calibration import (
     DEFAULT_DATA_STD,
+    STIFFNESS_GROUPS,
     BenchSample,
     CalibrationFit,
     fit_calibration,
@@ -60,6 +62,7 @@ from continuum_wrench.progress import Progress
 __all__ = [
     "DEVICE_INFO_EVENT",
     "DEVICE_INFO_PARAM",
+    "TWIST_GJ_START",
     "BenchData",
     "RecordedBoard",
     "cross_validate",
@@ -73,6 +76,24 @@ __all__ = [
 DEVICE_INFO_EVENT = "DEVICE_INFO"
 #: the recording's ``run_params`` key that may carry the same (a mapping)
 DEVICE_INFO_PARAM = "device_info"
+
+
+#: the twist fit's start for G J when the data's calibration has no [twist]: a factor of
+#: the composite's (tubes') G J, the geometric middle of the disk design's x0.26 .. x5.7
+#: (docs/cosserat.md) rounded up: the soft end makes the reduced model's Newton iterations
+#: fail to converge at the paper's loads (a twist of 75 deg at x1)
+TWIST_GJ_START = 2.0
+
+
+def twist_start(data: BenchData) -> Any:
+    """The twist fit's start: the data's calibration's [twist], else the design values with
+    G J x :data:`TWIST_GJ_START`."""
+    from continuum_wrench.estimation.twist import TwistStiffness, nominal_stiffness
+
+    tw = data.calibration.twist
+    if tw is not None:
+        return TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n))
+    return nominal_stiffness(data.model).scaled(gj=TWIST_GJ_START)
 
 
 @dataclass(frozen=True)
@@ -188,10 +209,13 @@ def _rows(samples: Sequence[BenchSample], sensed: np.ndarray) -> list[ResultRow]
     ]
 
 
-def _stats(model: Any, samples: Sequence[BenchSample], gain: Any, offset: Any) -> Any:
+def _stats(
+    model: Any, samples: Sequence[BenchSample], gain: Any, offset: Any, stiffness: Any = None
+) -> Any:
     if not samples:
         return None
-    return error_stats(_rows(samples, sensed_wrenches(model, samples, gain, offset)))
+    sensed = sensed_wrenches(model, samples, gain, offset, stiffness=stiffness)
+    return error_stats(_rows(samples, sensed))
 
 
 def _fit_warnings(fit: CalibrationFit, before: Any, after: Any) -> list[str]:
@@ -231,6 +255,7 @@ def cross_validate(
     prior_std: Mapping[str, float] | None,
     data_std: float,
     progress: Progress | None = None,
+    stiffness: Any = None,
 ) -> dict[str, Any] | None:
     """Leave-one-configuration-out over ``samples``: per configuration, the error std of
     the fit on the others, before (the calibration the data were taken with) and after.
@@ -247,13 +272,16 @@ def cross_validate(
             progress.note(f"cross-validation: {c} left out")
         train = [s for s in samples if s.config != c]
         test = [s for s in samples if s.config == c]
-        res = fit_calibration(start, train, gain0, off0, fit, correction_shape, prior_std, data_std)
+        res = fit_calibration(
+            start, train, gain0, off0, fit, correction_shape, prior_std, data_std, stiffness
+        )
         if progress is not None:
             progress.advance()
         model = fitted_model(data.model, res)
+        after = _stats(model, test, res.gain_n_per_count, res.offset_counts, res.stiffness)
         out[c] = {
-            "before": _short(_stats(start, test, gain0, off0)),
-            "after": _short(_stats(model, test, res.gain_n_per_count, res.offset_counts)),
+            "before": _short(_stats(start, test, gain0, off0, stiffness)),
+            "after": _short(after),
         }
     return {"left_out": out}
 
@@ -268,6 +296,7 @@ def run_calibration(
     now: datetime | None = None,
     cv: bool = False,
     progress: Progress | None = None,
+    estimator: str = "paper",
 ) -> tuple[CalibrationFit, dict[str, Any]]:
     """Fit on the configurations not held out; statistics before / after on both sets.
 
@@ -280,7 +309,15 @@ def run_calibration(
     configuration out in turn (:func:`cross_validate`, key ``cross_validation``); a
     left-out configuration whose force or moment error std rose is a warning.
     ``progress`` counts the fits (one, and one per left-out configuration with ``cv``).
+    ``estimator`` "twist": calibrate the twist estimator (estimation.twist), its stiffness
+    groups (ei, gj, compliance) added to ``fit``, from :func:`twist_start`; the summary's
+    ``twist`` then gives the fitted stiffness.
     """
+    if estimator not in ("paper", "twist"):
+        raise InputError(f"unknown estimator {estimator!r}; choose from paper, twist")
+    stiffness = twist_start(data) if estimator == "twist" else None
+    if stiffness is not None:
+        fit = (*fit, *(g for g in STIFFNESS_GROUPS if g not in fit))
     configs = list(dict.fromkeys(s.config for s in data.samples))
     if holdout is None:
         held = configs[-1:] if len(configs) >= 2 else []
@@ -302,23 +339,26 @@ def run_calibration(
         n_cv = len(dict.fromkeys(s.config for s in fit_s)) if cv else 0
         progress.set_total(1 + (n_cv if n_cv >= 2 else 0))
         progress.note("fitting")
-    result = fit_calibration(before, fit_s, gain0, off0, fit, correction_shape, prior_std, data_std)
+    result = fit_calibration(
+        before, fit_s, gain0, off0, fit, correction_shape, prior_std, data_std, stiffness
+    )
     if progress is not None:
         progress.advance()
     after = fitted_model(data.model, result)
+    g1, o1, s1 = result.gain_n_per_count, result.offset_counts, result.stiffness
     stats = {
         "before": {
-            "fitted": _stats(before, fit_s, gain0, off0),
-            "held_out": _stats(before, held_s, gain0, off0),
+            "fitted": _stats(before, fit_s, gain0, off0, stiffness),
+            "held_out": _stats(before, held_s, gain0, off0, stiffness),
         },
         "after": {
-            "fitted": _stats(after, fit_s, result.gain_n_per_count, result.offset_counts),
-            "held_out": _stats(after, held_s, result.gain_n_per_count, result.offset_counts),
+            "fitted": _stats(after, fit_s, g1, o1, s1),
+            "held_out": _stats(after, held_s, g1, o1, s1),
         },
     }
     warnings = _fit_warnings(result, stats["before"]["held_out"], stats["after"]["held_out"])
     loco = (
-        cross_validate(data, fit_s, fit, correction_shape, prior_std, data_std, progress)
+        cross_validate(data, fit_s, fit, correction_shape, prior_std, data_std, progress, stiffness)
         if cv
         else None
     )
@@ -345,6 +385,7 @@ def run_calibration(
         "fitted_configs": [c for c in configs if c not in held],
         "held_out_configs": held,
         "fit": list(result.fitted),
+        "estimator": estimator,
         "correction_shape": correction_shape,
         "success": result.success,
         "message": result.message,
@@ -372,6 +413,14 @@ def run_calibration(
         "cross_validation": loco,
         "warnings": warnings,
         "notes": notes,
+        "twist": None
+        if s1 is None
+        else {
+            "ei_nm2": list(s1.ei_nm2),
+            "gj_nm2": list(s1.gj_nm2),
+            "compliance_m_n": list(s1.compliance_m_n),
+            "std": [float(v) for v in result.stiffness_std],
+        },
         "identity": {
             "robot_digest": data.model.digest(),
             "board_id": dev.board_id if dev else None,
@@ -425,6 +474,15 @@ def fitted_calibration(
             tuple(map(float, fit.kappa)), tuple(map(float, fit.theta_c_rad)), fit.correction_shape
         )
     ident = summary["identity"]
+    twist = base.twist
+    if fit.stiffness is not None:
+        st = fit.stiffness
+        twist = TwistStiffnessTable(
+            tuple(st.ei_nm2),
+            tuple(st.gj_nm2),
+            tuple(st.compliance_m_n),
+            tuple(float(v) for v in fit.stiffness_std),
+        )
     record = FitRecord(
         groups=tuple(fit.fitted),
         parameters=tuple(fit.names),
@@ -448,4 +506,5 @@ def fitted_calibration(
             ident["robot_digest"], ident["fitted_utc"], ident["board_id"], ident["counts_per_n"]
         ),
         fit=record,
+        twist=twist,
     )

@@ -80,6 +80,8 @@ class ExperimentOptions:
     enable_motion: bool = False  # required to move a real rig
     progress: bool = True  # on stderr (continuum_wrench.progress); False: silent
     plots: bool = True
+    #: the per-sample estimator: "paper" (eqs. 16/17) or "twist" (daq.pipeline.make_estimator)
+    estimator: str = "paper"
 
 
 @dataclass
@@ -100,6 +102,8 @@ class SessionOptions:
     force_calibration: bool = False
     #: the simulator's clock when the URL names none (module doc)
     sim_clock: str = "virtual"
+    #: the per-sample estimator: "paper" (eqs. 16/17) or "twist" (daq.pipeline.make_estimator)
+    estimator: str = "paper"
 
 
 @dataclass(frozen=True)

@@ -153,6 +153,7 @@ async def run_palpation(o: PalpationOptions) -> dict[str, Any]:
             backend_url=o.backend_url,
             config_path=o.config_path,
             calibration_path=o.calibration_path,
+            estimator=o.estimator,
             record_path=None if o.dry_run else out / "palpation.mcap",
             scenario=scenario,
             enable_motion=o.enable_motion,
