@@ -46,6 +46,7 @@ Array = NDArray[np.float64]
 
 __all__ = [
     "DEFAULT_ITERATIONS",
+    "DEFAULT_PIECES",
     "MAX_STEP_RAD",
     "TwistModel",
     "TwistResult",
@@ -55,6 +56,8 @@ __all__ = [
 
 #: Newton iterations per estimate (fixed: deterministic; see the module doc)
 DEFAULT_ITERATIONS = 6
+#: constant-strain elements per segment
+DEFAULT_PIECES = 1
 #: the largest change of a segment's bend or twist angle in one iteration (rad)
 MAX_STEP_RAD = 0.25
 _BETA = 2.0 * math.pi / 3.0
@@ -149,7 +152,7 @@ class TwistResult:
     def twist_rad(self, model: Any) -> Array:
         """Twist angle (..., n) of every segment, L_t u_z (rad)."""
         lengths = np.array([s.length_m for s in model.segments])
-        return self.curvature[..., 2] * lengths
+        return self.curvature[..., 2] * lengths  # the mean twist rate times L
 
     def error_bound(
         self, tau_error_n: float | Array, stiffness_std: Array | None = None
@@ -196,6 +199,9 @@ class TwistModel:
     model: Any
     stiffness: TwistStiffness | None = None
     iterations: int = DEFAULT_ITERATIONS
+    #: constant-strain elements per segment (1: one bend and one uniform twist each; more
+    #: let curvature and twist vary along a segment, as a tip load's moment does)
+    pieces: int = DEFAULT_PIECES
     _k: dict[str, Any] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -207,6 +213,8 @@ class TwistModel:
             )
         if not (isinstance(self.iterations, int) and 1 <= self.iterations <= 50):
             raise InputError(f"iterations must be an integer in 1..50, got {self.iterations!r}")
+        if not (isinstance(self.pieces, int) and 1 <= self.pieces <= 8):
+            raise InputError(f"pieces must be an integer in 1..8, got {self.pieces!r}")
         st = self.stiffness if self.stiffness is not None else nominal_stiffness(m)
         if len(st.ei_nm2) != m.n_segments:
             raise ShapeError(
@@ -220,11 +228,14 @@ class TwistModel:
             segments=tuple(replace(s, bend_limit_rad=math.pi) for s in m.segments),
         )
         loose = replace(m, segments=tuple(replace(s, bend_limit_rad=math.pi) for s in m.segments))
+        pc = self.pieces
         k = {
-            "L": lengths,
+            "Lseg": lengths,
+            "L": np.repeat(lengths / pc, pc),  # per element
+            "p": pc,
             "r": float(m.pitch_radius_m),
-            "ei": np.array(st.ei_nm2),
-            "gj": np.array(st.gj_nm2),
+            "ei": np.repeat(np.array(st.ei_nm2), pc),
+            "gj": np.repeat(np.array(st.gj_nm2), pc),
             "comp": np.repeat(np.array(st.compliance_m_n), 3),
             "loose": loose,
             "plain": uncorrected,
@@ -242,13 +253,14 @@ class TwistModel:
         res = k["loose"].estimate_wrench_batch(psi, tau)
         if k["corrected"]:  # the corrections map q to the bend; the exact model takes it
             qg = k["plain"].joint_values(psi)
-        n = len(k["L"])
+        n = len(k["Lseg"])
         coupled = qg.reshape(-1, n, 3)
         qloc = np.diff(coupled, axis=-2, prepend=np.zeros_like(coupled[:, :1, :]))
         phi = np.pi / 2 - psi[:, 0::2]
         delta = psi[:, 1::2]
-        curv = phi / k["L"]
+        curv = phi / k["Lseg"]
         u0 = np.stack([curv * np.sin(delta), curv * np.cos(delta), np.zeros_like(curv)], axis=-1)
+        u0 = np.repeat(u0, k["p"], axis=1)  # every element of a segment alike
         return u0, np.asarray(res.wrench), qloc, np.asarray(res.valid), np.asarray(res.condition)
 
     def _terms(self, u: Array, tsum: Array, wrench: Array) -> tuple[Array, Array, Array, Array]:
@@ -360,7 +372,7 @@ class TwistModel:
         """Estimates for actuator positions q (N, 3n) (m) and backbone forces tau (N, 3n)."""
         qa = np.atleast_2d(np.asarray(q, dtype=np.float64))
         ta = np.atleast_2d(np.asarray(tau, dtype=np.float64))
-        n = len(self._k["L"])
+        n = len(self._k["Lseg"])
         if qa.shape[-1] != 3 * n or ta.shape[-1] != 3 * n or qa.ndim != 2 or ta.ndim != 2:
             raise ShapeError(f"q and tau must be (N, {3 * n}), got {qa.shape} and {ta.shape}")
         qa, ta = np.broadcast_arrays(qa, ta)
@@ -375,19 +387,22 @@ class TwistModel:
 
     def _solve(self, q: Array, tau: Array) -> TwistResult:
         k = self._k
-        n = len(k["L"])
-        m = 3 * n
+        n, pc = len(k["Lseg"]), k["p"]
+        ne = n * pc  # elements
+        m = 3 * ne  # curvature unknowns
+        nk = 2 * n  # kinematic rows
         bsz = q.shape[0]
         u, w, qloc, valid, cond = self._start(q, tau)
         w_paper = w.copy()
         tsum = np.cumsum(tau.reshape(bsz, n, 3)[:, ::-1], axis=1)[:, ::-1]
+        tsum = np.repeat(tsum, pc, axis=1)  # per element: the forces through it
         r = k["r"]
         eye = np.eye(m)
         for _ in range(self.iterations):
             jac, f, dl = self._newton_system(u, w, tsum, qloc, eye)
             step = np.linalg.solve(jac, -f[..., None])[..., 0]
-            du = step[:, :m].reshape(bsz, n, 3)
-            # trust region: no segment turns by more than MAX_STEP_RAD in one iteration
+            du = step[:, :m].reshape(bsz, ne, 3)
+            # trust region: no element turns by more than MAX_STEP_RAD in one iteration
             turn = np.max(np.abs(du) * k["L"][:, None], axis=(-1, -2))
             scale = np.minimum(1.0, MAX_STEP_RAD / np.maximum(turn, 1e-300))
             u = u + scale[:, None, None] * du
@@ -395,14 +410,13 @@ class TwistModel:
         # the last Newton matrix (at the previous iterate: the step was the last
         # correction) gives the sensitivities; the residual is that iterate's
         # dW/dtau: F(z, tau) = 0 -> dz/dtau = -jac^-1 dF/dtau
-        dfdt = np.zeros((bsz, 2 * n + m, m))
-        # statics: -J_q^T (coupled: tau_ti acts on every segment k <= t)
-        for t in range(n):
-            for kk in range(t + 1):
-                # d stat_(kk, var) / d tau_(t, i) = -dl[kk, i, var]
-                dfdt[:, 2 * n + 3 * kk : 2 * n + 3 * kk + 3, 3 * t : 3 * t + 3] = -np.swapaxes(
-                    dl[:, kk], -1, -2
-                )
+        nj = 3 * n
+        dfdt = np.zeros((bsz, nk + m, nj))
+        # statics: -J_q^T (coupled: tau_ti acts on every element of the segments k <= t)
+        for e in range(ne):
+            rows = slice(nk + 3 * e, nk + 3 * e + 3)
+            for t in range(e // pc, n):
+                dfdt[:, rows, 3 * t : 3 * t + 3] = -np.swapaxes(dl[:, e], -1, -2)
         # kinematics: qloc = diff(q - c tau): d/dtau of -P qloc / r
         comp = k["comp"].reshape(n, 3)
         for t in range(n):
@@ -411,57 +425,61 @@ class TwistModel:
                 dfdt[:, 2 * (t + 1) : 2 * t + 4, 3 * t : 3 * t + 3] -= _DIFF * comp[t] / r
         # d F / d log(stiffness): EI, GJ (statics), compliance (kinematics)
         lg = k["L"]
-        dfdp = np.zeros((bsz, 2 * n + m, 3 * n))
+        dfdp = np.zeros((bsz, nk + m, 3 * n))
+        for e in range(ne):
+            row, t = nk + 3 * e, e // pc
+            dfdp[:, row, t] = lg[e] * k["ei"][e] * u[:, e, 0]
+            dfdp[:, row + 1, t] = lg[e] * k["ei"][e] * u[:, e, 1]
+            dfdp[:, row + 2, n + t] = lg[e] * k["gj"][e] * u[:, e, 2]
         for t in range(n):
-            row = 2 * n + 3 * t
-            dfdp[:, row, t] = lg[t] * k["ei"][t] * u[:, t, 0]
-            dfdp[:, row + 1, t] = lg[t] * k["ei"][t] * u[:, t, 1]
-            dfdp[:, row + 2, n + t] = lg[t] * k["gj"][t] * u[:, t, 2]
             ct = comp[t] * tau.reshape(bsz, n, 3)[:, t]  # (B, 3)
             dfdp[:, 2 * t : 2 * t + 2, 2 * n + t] += ct @ _DIFF.T / r
             if t + 1 < n:
                 dfdp[:, 2 * t + 2 : 2 * t + 4, 2 * n + t] -= ct @ _DIFF.T / r
         sol = np.linalg.solve(jac, -np.concatenate([dfdt, dfdp], axis=-1))
-        sens = sol[:, m:, :m]
-        msens = sol[:, m:, m:]
-        # residual: kinematic rows in rad, statics rows as curvature (1/m): / (EI_t L_t)
-        norm = np.concatenate([np.ones(2 * n), np.repeat(1.0 / (k["ei"] * k["L"]), 3)])
+        sens = sol[:, m:, :nj]
+        msens = sol[:, m:, nj:]
+        # residual: kinematic rows in rad, statics rows as curvature (1/m): / (EI L)
+        norm = np.concatenate([np.ones(nk), np.repeat(1.0 / (k["ei"] * k["L"]), 3)])
         resid = np.max(np.abs(f) * norm, axis=-1)
-        return TwistResult(w, u, sens, msens, resid, w_paper, valid, cond)
+        curv = u.reshape(bsz, n, pc, 3).mean(axis=2)  # per segment: the mean over elements
+        return TwistResult(w, curv, sens, msens, resid, w_paper, valid, cond)
 
     def _newton_system(
         self, u: Array, w: Array, tsum: Array, qloc: Array, eye: Array
     ) -> tuple[Array, Array, Array]:
-        """Newton matrix (B, 15, 15), residual (B, 15) and the backbone length derivatives
-        dl (B, n, 3, 3) at (u, W). Unknowns
-        (u_1x, u_1y, u_1z, ..., W); rows: 2n kinematic (rad), 3n statics (N m^2 ... as
-        dE/du)."""
+        """Newton matrix (B, 2n + 3np + 6, same), residual and the backbone length
+        derivatives dl (B, n p, 3, 3) at (u, W). Unknowns (u of every element, W); rows:
+        2n kinematic (rad), 3 n p statics (as dE/du)."""
         k = self._k
-        n = len(k["L"])
-        m = 3 * n
+        n, pc = len(k["Lseg"]), k["p"]
+        ne = n * pc
+        m = 3 * ne
+        nk = 2 * n
         bsz = u.shape[0]
         r = k["r"]
         # base point and m forward-difference points in one pass
         up = np.repeat(u.reshape(bsz, 1, m), m + 1, axis=1)
         up[:, 1:] += _H_REAL * eye
-        upf = up.reshape(bsz * (m + 1), n, 3)
+        upf = up.reshape(bsz * (m + 1), ne, 3)
         wr = np.repeat(w, m + 1, axis=0)
         ts = np.repeat(tsum, m + 1, axis=0)
         ell, dl, jx, stat = self._terms(upf, ts, wr)
-        ell0 = ell.reshape(bsz, m + 1, n, 3)[:, 0]
-        dl0 = dl.reshape(bsz, m + 1, n, 3, 3)[:, 0]
+        ell0 = ell.reshape(bsz, m + 1, n, pc, 3)[:, 0].sum(axis=2)  # per segment
+        dl0 = dl.reshape(bsz, m + 1, ne, 3, 3)[:, 0]
         jx0 = jx.reshape(bsz, m + 1, 6, m)[:, 0]
         st = stat.reshape(bsz, m + 1, m)
-        f = np.empty((bsz, 2 * n + m))
-        jac = np.zeros((bsz, 2 * n + m, 2 * n + m))
+        f = np.empty((bsz, nk + m))
+        jac = np.zeros((bsz, nk + m, nk + m))
         kin = np.einsum("ci,bni->bnc", _DIFF, ell0 - qloc) / r  # (B, n, 2)
-        f[:, : 2 * n] = kin.reshape(bsz, 2 * n)
-        dk = np.einsum("ci,bniv->bncv", _DIFF, dl0) / r  # (B, n, 2, 3)
-        for t in range(n):
-            jac[:, 2 * t : 2 * t + 2, 3 * t : 3 * t + 3] = dk[:, t]
-        f[:, 2 * n :] = st[:, 0]
-        jac[:, 2 * n :, :m] = np.swapaxes((st[:, 1:] - st[:, :1]) / _H_REAL, -1, -2)
-        jac[:, 2 * n :, m:] = -np.swapaxes(jx0, -1, -2)
+        f[:, :nk] = kin.reshape(bsz, nk)
+        dk = np.einsum("ci,bniv->bncv", _DIFF, dl0) / r  # (B, n p, 2, 3)
+        for e in range(ne):
+            t = e // pc
+            jac[:, 2 * t : 2 * t + 2, 3 * e : 3 * e + 3] = dk[:, e]
+        f[:, nk:] = st[:, 0]
+        jac[:, nk:, :m] = np.swapaxes((st[:, 1:] - st[:, :1]) / _H_REAL, -1, -2)
+        jac[:, nk:, m:] = -np.swapaxes(jx0, -1, -2)
         return jac, f, dl0
 
 
