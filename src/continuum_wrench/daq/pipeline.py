@@ -31,8 +31,6 @@ __all__ = [
 #: the estimators a run can use: the paper's (eqs. 16/17, the default) and the twist-aware
 #: one (estimation.twist)
 ESTIMATORS = ("paper", "twist")
-#: the twist estimate is valid when its last residual is below this (rad and 1/m)
-CONVERGED = 1e-4
 
 Array = NDArray[np.float64]
 
@@ -177,7 +175,7 @@ class TwistEstimator:
             psi,
             w[:3].copy(),
             w[3:].copy(),
-            bool(res.valid) and ok and bool(res.residual < CONVERGED),
+            bool(res.valid) and ok,
             float(res.condition),
             float(fb),
             float(mb),

@@ -45,6 +45,7 @@ from continuum_wrench.errors import InputError, ShapeError
 Array = NDArray[np.float64]
 
 __all__ = [
+    "CONVERGED",
     "DEFAULT_ITERATIONS",
     "DEFAULT_PIECES",
     "MAX_STEP_RAD",
@@ -58,6 +59,8 @@ __all__ = [
 DEFAULT_ITERATIONS = 6
 #: constant-strain elements per segment
 DEFAULT_PIECES = 1
+#: an estimate has converged when its last residual is below this (rad and 1/m)
+CONVERGED = 1e-4
 #: the largest change of a segment's bend or twist angle in one iteration (rad)
 MAX_STEP_RAD = 0.25
 _BETA = 2.0 * math.pi / 3.0
@@ -131,13 +134,16 @@ class TwistResult:
     """A twist estimate (leading batch shape of the inputs).
 
     wrench (..., 6) on the robot in {b1} about the end-disk centre of segment n, as the
-    paper estimator's; curvature (..., n, 3) the deflected shape's u_t (1/m, u_z the twist
-    rate: the twist angle is L_t u_z); sensitivity (..., 6, 3n) dW/dtau at the deflected
-    shape (eq. 22); model_sensitivity (..., 6, 3n_stiff) dW/d(log stiffness) per parameter
-    (EI_1..n, GJ_1..n, compliance_1..n); residual (...) the largest |equation| before the
-    last step, in rad (kinematics, divided by r) and 1/m (statics, divided by EI_t L_t),
-    an upper estimate of the final error (Newton converges quadratically); paper_wrench the
-    paper estimate it started from; valid as the paper's.
+    paper estimator's: the twist model's where it converged (:data:`CONVERGED`) to a stable
+    state, else the paper's (``twist_wrench`` keeps the model's own); curvature (..., n, 3)
+    the deflected shape's u_t (1/m, u_z the twist rate: the twist angle is L_t u_z);
+    sensitivity (..., 6, 3n) dW/dtau at the deflected shape (eq. 22); model_sensitivity
+    (..., 6, 3n) dW/d(log stiffness) per parameter (EI_1..n, GJ_1..n, compliance_1..n);
+    residual (...) the largest |equation| before the last step, in rad (kinematics,
+    divided by r) and 1/m (statics, divided by EI_t L_t), an upper estimate of the final
+    error (Newton converges quadratically); paper_wrench the paper estimate it started
+    from; valid the paper's, and False where the twist model did not converge or is
+    unstable.
     """
 
     wrench: Array
@@ -148,6 +154,15 @@ class TwistResult:
     paper_wrench: Array
     valid: Array
     condition: Array
+    #: (...) the equilibrium found is stable: the statics' stiffness restricted to the
+    #: shapes the actuators allow (the null space of the kinematic rows) is positive
+    #: definite (its symmetric part). An unstable one is not the robot's state: the
+    #: stiffness is wrong there (e.g. a G J so low that the backbones' compression
+    #: buckles the twist)
+    stable: Array = field(default_factory=lambda: np.ones((), dtype=bool))
+    #: (..., 6) the twist model's wrench whatever its convergence and stability
+    #: (``wrench`` falls back to the paper's where the model has no converged, stable state)
+    twist_wrench: Array = field(default_factory=lambda: np.zeros(6))
 
     def twist_rad(self, model: Any) -> Array:
         """Twist angle (..., n) of every segment, L_t u_z (rad)."""
@@ -443,7 +458,10 @@ class TwistModel:
         norm = np.concatenate([np.ones(nk), np.repeat(1.0 / (k["ei"] * k["L"]), 3)])
         resid = np.max(np.abs(f) * norm, axis=-1)
         curv = u.reshape(bsz, n, pc, 3).mean(axis=2)  # per segment: the mean over elements
-        return TwistResult(w, curv, sens, msens, resid, w_paper, valid, cond)
+        stable = _stable(jac[:, :nk, :m], jac[:, nk:, :m])
+        ok = stable & (resid < CONVERGED)
+        wout = np.where(ok[:, None], w, w_paper)
+        return TwistResult(wout, curv, sens, msens, resid, w_paper, valid & ok, cond, stable, w)
 
     def _newton_system(
         self, u: Array, w: Array, tsum: Array, qloc: Array, eye: Array
@@ -483,6 +501,16 @@ class TwistModel:
         return jac, f, dl0
 
 
+def _stable(kin: Array, stat: Array) -> Array:
+    """(B,) True where the statics Jacobian ``stat`` (B, m, m) is positive definite on the
+    null space of the kinematic rows ``kin`` (B, k, m) (its symmetric part)."""
+    _, sv, vt = np.linalg.svd(kin)
+    z = np.swapaxes(vt[:, kin.shape[1] :, :], -1, -2)  # (B, m, m - k)
+    red = np.swapaxes(z, -1, -2) @ stat @ z
+    red = 0.5 * (red + np.swapaxes(red, -1, -2))
+    return np.all(np.linalg.eigvalsh(red) > 0.0, axis=-1) & (sv[:, -1] > 0.0)
+
+
 _FIELDS = (
     "wrench",
     "curvature",
@@ -492,4 +520,6 @@ _FIELDS = (
     "paper_wrench",
     "valid",
     "condition",
+    "stable",
+    "twist_wrench",
 )
