@@ -123,6 +123,13 @@ def test_no_load_is_the_shape_from_q(tm: TwistModel) -> None:
     np.testing.assert_allclose(bend, expected, atol=1e-9)
 
 
+def test_a_straight_robot_falls_back_to_the_paper_estimate() -> None:
+    model = RobotModel.reference()
+    res = TwistModel(model).estimate(np.zeros(9), np.zeros(9))
+    assert np.all(np.isfinite(res.wrench)) and not res.valid
+    np.testing.assert_array_equal(res.wrench, res.paper_wrench)
+
+
 def test_checks() -> None:
     model = RobotModel.reference()
     with pytest.raises(InputError, match="3 segments"):

@@ -415,7 +415,7 @@ class TwistModel:
         eye = np.eye(m)
         for _ in range(self.iterations):
             jac, f, dl = self._newton_system(u, w, tsum, qloc, eye)
-            step = np.linalg.solve(jac, -f[..., None])[..., 0]
+            step = _lin_solve(jac, -f[..., None])[..., 0]
             du = step[:, :m].reshape(bsz, ne, 3)
             # trust region: no element turns by more than MAX_STEP_RAD in one iteration
             turn = np.max(np.abs(du) * k["L"][:, None], axis=(-1, -2))
@@ -451,7 +451,7 @@ class TwistModel:
             dfdp[:, 2 * t : 2 * t + 2, 2 * n + t] += ct @ _DIFF.T / r
             if t + 1 < n:
                 dfdp[:, 2 * t + 2 : 2 * t + 4, 2 * n + t] -= ct @ _DIFF.T / r
-        sol = np.linalg.solve(jac, -np.concatenate([dfdt, dfdp], axis=-1))
+        sol = _lin_solve(jac, -np.concatenate([dfdt, dfdp], axis=-1))
         sens = sol[:, m:, :nj]
         msens = sol[:, m:, nj:]
         # residual: kinematic rows in rad, statics rows as curvature (1/m): / (EI L)
@@ -499,6 +499,15 @@ class TwistModel:
         jac[:, nk:, :m] = np.swapaxes((st[:, 1:] - st[:, :1]) / _H_REAL, -1, -2)
         jac[:, nk:, m:] = -np.swapaxes(jx0, -1, -2)
         return jac, f, dl0
+
+
+def _lin_solve(a: Array, b: Array) -> Array:
+    """a^-1 b (batched); where some a is exactly singular (a straight robot, where the
+    wrench is not observable: eq. 16's case) the pseudo-inverse for the whole batch."""
+    try:
+        return np.linalg.solve(a, b)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(a) @ b
 
 
 def _stable(kin: Array, stat: Array) -> Array:
