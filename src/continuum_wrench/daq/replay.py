@@ -29,7 +29,7 @@ import numpy as np
 from continuum_wrench import schema
 from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.constants import G0
-from continuum_wrench.daq.pipeline import Estimator, estimate_records
+from continuum_wrench.daq.pipeline import Estimator, estimate_records, make_estimator
 from continuum_wrench.daq.rig import load_calibration, load_robot
 from continuum_wrench.daq.service import configuration_names
 from continuum_wrench.errors import ConfigError, LogFormatError
@@ -76,6 +76,8 @@ class ReplayOptions:
     #: where the recording holds the simulator's truth (/sim/truth/wrench): the replayed
     #: estimate's error against it (``truth`` in the summary; reading it costs time)
     truth_stats: bool = False
+    #: "paper" or "twist"; None: the recording's run_params["estimator"], else "paper"
+    estimator: str | None = None
 
 
 @dataclass(frozen=True)
@@ -167,7 +169,10 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
                 )
                 stack.callback(view.close)
                 sinks.append(view)
-            summary = _run(rec, model, cal, sinks, o.speed, progress, o.truth_stats)
+            kind = o.estimator or str((info.run_params or {}).get("estimator", "paper"))
+            estimator = make_estimator(model, kind, cal)
+            summary = _run(rec, model, cal, sinks, o.speed, progress, o.truth_stats, estimator)
+            summary["estimator"] = kind
     summary["out"] = str(o.out_path) if o.out_path else None
     summary["calibration"] = str(o.calibration_path) if o.calibration_path else "recorded"
     summary["config"] = str(o.config_path) if o.config_path else "recorded"
@@ -182,8 +187,9 @@ def _run(
     speed: float | None,
     progress: Progress,
     truth_stats: bool = False,
+    estimator: Any = None,
 ) -> dict[str, Any]:
-    estimator = Estimator(model)
+    estimator = Estimator(model) if estimator is None else estimator
     load_cells = cal.load_cells
     to_n = load_cells.to_n
     # tares the run made (/loadcell/tare): re-done on this calibration from the same mean

@@ -133,6 +133,8 @@ class RunOptions:
     #: tare in the commanded pose (``--tare``): after the move to ``psi_deg`` (or at the
     #: start), motion is disabled and the load cells read the pose's own forces (eq. 13)
     tare: bool = False
+    #: the per-sample estimator: "paper" (eqs. 16/17) or "twist" (daq.pipeline.make_estimator)
+    estimator: str = "paper"
 
 
 #: the MCAP metadata record with the sample clock's quality, written at the end of a run

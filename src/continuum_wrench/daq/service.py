@@ -207,12 +207,14 @@ class AcquisitionService:
         status: Callable[[str], None] | None = None,
         status_period_s: float = 0.5,
         probe_length_m: float = PROBE_LENGTH_M,
+        estimator: Callable[[Any, Any], CycleEstimate] | None = None,
     ) -> None:
         self.backend = backend
         #: the probe along the last end disk's axis (/tf_static's ``probe_tip``), m
         self.probe_length_m = float(probe_length_m)
         self.model = model
-        self.estimator = Estimator(model)
+        #: the per-sample estimator (default the paper's, ``pipeline.Estimator``)
+        self.estimator = Estimator(model) if estimator is None else estimator
         self.sinks = list(sinks)
         #: sinks that work in the loop's own time, after each cycle (``IdleTimeSink``)
         self._idle_sinks = [s for s in self.sinks if callable(getattr(s, "run_pending", None))]
