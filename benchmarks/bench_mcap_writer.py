@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import io
 import json
-import math
 import random
 import statistics
 import struct
@@ -42,48 +41,13 @@ from typing import Any
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
+# one 1 kHz cycle of every per-sample topic with sensor-like noise: bench_logging's
+from bench_logging import cycle
 from continuum_wrench.logging import McapRecorder, RecordingInfo
 from continuum_wrench.logging.background_file import BackgroundFile
 from continuum_wrench.logging.topics import TOPICS
 
-NAMES = [f"s{s}b{b}" for s in (1, 2, 3) for b in (1, 2, 3)]
-PSI = ["theta1L", "delta1", "theta2L", "delta2", "theta3L", "delta3"]
 CHUNK = 128 * 1024
-
-
-def cycle(i: int, stamp: int, rnd: random.Random) -> dict[str, dict[str, Any]]:
-    """One cycle of every per-sample topic with sensor-like noise."""
-    g = rnd.gauss
-    return {
-        "/loadcell/raw": {
-            "seq": i,
-            "counts": [int(32768 + 500 * k + g(0, 30)) for k in range(9)],
-            "status": [0] * 9,
-        },
-        "/backbone/state": {
-            "name": NAMES,
-            "position": [1e-3 * math.sin(i * 1e-3) * (k + 1) + g(0, 1e-7) for k in range(9)],
-            "effort": [2.0 + 0.1 * k + g(0, 0.005) for k in range(9)],
-        },
-        "/robot/configuration": {"name": PSI, "psi_rad": [1.5 + g(0, 1e-4) for _ in PSI]},
-        "/wrench/estimate": {
-            "force_n": [g(0, 0.003), g(0, 0.003), 0.049 + g(0, 0.003)],
-            "torque_nm": [g(0, 1e-4) for _ in range(3)],
-        },
-        "/wrench/estimate/quality": {
-            "valid": True,
-            "condition": 40 + g(0, 0.01),
-            "force_bound_n": 0.012 + g(0, 1e-5),
-            "moment_bound_nm": 3e-4 + g(0, 1e-7),
-            "chi": 1.7 + g(0, 1e-4),
-        },
-        "/sim/truth/wrench": {"force_n": [0.0, 0.0, 0.049], "torque_nm": [0.0, 0.0, 0.0]},
-        "/timing": {
-            "arrival_ns": stamp,
-            "published_ns": stamp + 40_000 + int(abs(g(0, 5000))),
-            "seq": i,
-        },
-    }
 
 
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
