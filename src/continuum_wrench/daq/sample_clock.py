@@ -31,6 +31,7 @@ import math
 import time
 from array import array
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 __all__ = ["SEQ_MODULUS", "SampleClock", "SampleClockQuality", "wall_offset_ns"]
@@ -48,15 +49,16 @@ _BASELINE_BLOCKS = 8
 _STALL_BLOCKS = 4
 
 
-def wall_offset_ns(pairs: int = 5) -> int:
-    """``time.time_ns() - time.monotonic_ns()``, from the tightest of ``pairs`` readings."""
+def wall_offset_ns(clock: Callable[[], int] = time.monotonic_ns, pairs: int = 5) -> int:
+    """``time.time_ns() - clock()`` (the monotonic clock by default, or a link's own, a
+    simulated board's virtual time), from the tightest of ``pairs`` readings."""
     best: tuple[int, int] | None = None
     for _ in range(max(1, pairs)):
-        m0 = time.monotonic_ns()
+        c0 = clock()
         w = time.time_ns()
-        m1 = time.monotonic_ns()
-        if best is None or m1 - m0 < best[0]:
-            best = (m1 - m0, w - (m0 + m1) // 2)
+        c1 = clock()
+        if best is None or c1 - c0 < best[0]:
+            best = (c1 - c0, w - (c0 + c1) // 2)
     assert best is not None
     return best[1]
 

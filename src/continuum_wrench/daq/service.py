@@ -35,7 +35,7 @@ from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import EVENT_LEVELS, ControlInput, Controller, ControlOutput
 from continuum_wrench.daq.motion import Trajectory, plan_move
 from continuum_wrench.daq.pipeline import CycleEstimate, Estimator, estimate_records
-from continuum_wrench.daq.sample_clock import SampleClock
+from continuum_wrench.daq.sample_clock import SampleClock, wall_offset_ns
 from continuum_wrench.daq.supervisor import Level, Supervisor, SupervisorEvent
 from continuum_wrench.errors import (
     BackendError,
@@ -167,19 +167,6 @@ class RunStats:
         }
 
 
-def _wall_minus(clock: Callable[[], int], pairs: int = 5) -> int:
-    """System clock - ``clock``, from the tightest of ``pairs`` readings."""
-    best: tuple[int, int] | None = None
-    for _ in range(pairs):
-        c0 = clock()
-        w = time.time_ns()
-        c1 = clock()
-        if best is None or c1 - c0 < best[0]:
-            best = (c1 - c0, w - (c0 + c1) // 2)
-    assert best is not None
-    return best[1]
-
-
 def _percentiles_us(values_ns: array) -> dict[str, float]:
     lat = np.frombuffer(values_ns, dtype=np.int64) / 1e3 if values_ns else np.zeros(0)
     pct = (lambda q: float(np.percentile(lat, q))) if lat.size else (lambda q: math.nan)
@@ -223,7 +210,7 @@ class AcquisitionService:
         self.clock: Callable[[], int] = clock_ns or getattr(backend, "clock_ns", time.monotonic_ns)
         #: system clock - the link's clock: what turns the link's times (arrivals, events)
         #: into the recording's time base (docs/logging.md, "Time")
-        self.wall_offset_ns = _wall_minus(self.clock)
+        self.wall_offset_ns = wall_offset_ns(self.clock)
         #: the per-sample stamps (made at the first sample, when the link's rate is known)
         self.sample_clock: SampleClock | None = None
         self.truth = truth
