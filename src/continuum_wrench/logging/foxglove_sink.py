@@ -79,7 +79,8 @@ class FoxgloveSink:
         except Exception as exc:  # the SDK raises its own error for a port in use
             raise InputError(f"--foxglove {host}:{port}: cannot serve there ({exc})") from exc
         self.host, self.port = host, int(self._server.port)
-        self.url = f"ws://{host}:{self.port}"
+        shown = f"[{host}]" if ":" in host else host  # an IPv6 address goes in brackets
+        self.url = f"ws://{shown}:{self.port}"
         self.mode = "foxglove"
         self._channels: dict[str, tuple[Any, Callable[[int, Any], bytes]]] = {}
         self._static: tuple[int, Any] | None = None
