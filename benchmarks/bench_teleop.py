@@ -108,8 +108,8 @@ async def _teleop(tmp: Path, seconds: float) -> dict[str, Any]:
         orig = backend.write_setpoints
         last = {"call": None, "sent": None}
 
-        async def timed(positions: Any, *, t_ns: int | None = None) -> bool:
-            sent = await orig(positions, t_ns=t_ns)
+        async def timed(positions: Any, **kw: Any) -> bool:
+            sent = await orig(positions, **kw)
             done = time.monotonic_ns()
             recv = ctl.setpoint_command_recv_ns
             if recv is not None and ctl._coupled:

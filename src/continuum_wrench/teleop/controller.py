@@ -39,12 +39,11 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from continuum_wrench.actuation.limits import CommandLimits, MotionState, check_setpoints
+from continuum_wrench.actuation.limits import CommandLimits
 from continuum_wrench.actuation.messages import SEQ_MODULUS
 from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import ControlInput, ControlOutput
 from continuum_wrench.daq.motion import bend_vectors
-from continuum_wrench.errors import CommandError
 from continuum_wrench.logging.topics import (
     TeleopFeedback,
     TeleopStatus,
@@ -53,16 +52,22 @@ from continuum_wrench.logging.topics import (
     TopicRecord,
 )
 from continuum_wrench.teleop.config import TeleopConfig
-from continuum_wrench.teleop.fastkin import FastKinematics
-from continuum_wrench.teleop.kinematics import (
-    bend_floor,
-    dls,
-    jacobian_u,
-    matrix_to_quat,
-    quat_to_matrix,
-    rotation_exp,
-    rotation_log,
+from continuum_wrench.teleop.fastkin import (
+    IDENTITY,
+    FastKinematics,
+    Rot,
+    Vec3,
+    mat_mul,
+    mat_mul_t,
+    mat_t_vec,
+    mat_vec,
+    quat_rot,
+    rot_exp,
+    rot_log,
+    rot_of,
+    rot_quat,
 )
+from continuum_wrench.teleop.kinematics import dls
 from continuum_wrench.teleop.link import DROP_CATEGORIES, FeedbackSend, LinkReceiver, Received
 from continuum_wrench.teleop.protocol import (
     FLAG_COUPLED,
@@ -90,10 +95,10 @@ _IDLE = (State.DISABLED, State.ARMED, State.FAULT)
 @dataclass
 class _Anchor:
     mode: int
-    master_p: np.ndarray
-    master_r: np.ndarray
-    robot_p: np.ndarray
-    robot_r: np.ndarray
+    master_p: Vec3
+    master_r: Rot
+    robot_p: Vec3
+    robot_r: Rot
 
 
 class TeleopController:
@@ -137,19 +142,24 @@ class TeleopController:
         #: up to a lockstep window: against receive stamps, commands would look younger.
         self.link_clock_ns = link_clock_ns
         m, s, f = self.cfg.motion, self.cfg.safety, self.cfg.feedback
-        self._M = m.master_rotation()
-        self._w = np.array([1.0, 1.0, 1.0] + [m.orientation_weight_m_per_rad] * 3)
+        # the motion and feedback run on Python floats (numpy costs microseconds per call
+        # on vectors this small): matrices are row-major 9-tuples (teleop.fastkin)
+        self._M = rot_of(m.master_rotation())
+        self._ow = m.orientation_weight_m_per_rad
         self._rows = 6 if m.orientation_weight_m_per_rad > 0 else 3
-        self._bend_lim = np.array(
-            [
-                max(seg.bend_limit_rad - math.radians(m.bend_margin_deg), 0.0)
-                for seg in model.segments
-            ]
-        )
-        self._lo = np.asarray(limits.position_min_m) + m.position_margin_m
-        self._hi = np.asarray(limits.position_max_m) - m.position_margin_m
+        self._bend_lim = [
+            max(seg.bend_limit_rad - math.radians(m.bend_margin_deg), 0.0) for seg in model.segments
+        ]
+        self._min_bend = math.radians(m.min_bend_deg)
+        self._lo = [float(x) + m.position_margin_m for x in limits.position_min_m]
+        self._hi = [float(x) - m.position_margin_m for x in limits.position_max_m]
         self._vmax = limits.velocity_max_m_s * m.limit_margin
         self._amax = limits.acceleration_max_m_s2 * m.limit_margin
+        # actuation.limits.check_setpoints's bounds (the same arithmetic, on floats)
+        self._lim_lo = [float(x) for x in limits.position_min_m]
+        self._lim_hi = [float(x) for x in limits.position_max_m]
+        self._lim_v = limits.velocity_max_m_s * (1 + 1e-9)
+        self._lim_a = limits.acceleration_max_m_s2 * (1 + 1e-9)
         self._timeout_ns = int(s.command_timeout_s * 1e9)
         self._link_timeout_ns = int(self.cfg.link.link_timeout_s * 1e9)
         self._fb_period_ns = int(1e9 / f.rate_hz) if f.rate_hz > 0 else 0
@@ -167,25 +177,29 @@ class TeleopController:
         self._deadman_last = True
         # motion state
         self._init = False
-        self._u = np.zeros((model.n_segments, 2))
-        self._udot = np.zeros_like(self._u)
-        self._delta = np.zeros(model.n_segments)
-        self._q_off = np.zeros(model.n_joints)
-        self._q = np.zeros(model.n_joints)
-        self._v = np.zeros(model.n_joints)
+        n, nq = model.n_segments, model.n_joints
+        self._n = n
+        #: bend vectors u_t (flat: ux_1, uy_1, ..., ux_n, uy_n) and their rates
+        self._u = [0.0] * (2 * n)
+        self._udot = [0.0] * (2 * n)
+        self._delta = [0.0] * n
+        self._q_off = [0.0] * nq
+        self._q = [0.0] * nq
+        self._v = [0.0] * nq
         self._anchor: _Anchor | None = None
-        self._target_p = np.zeros(3)
-        self._target_r = np.eye(3)
+        self._target_p: Vec3 = (0.0, 0.0, 0.0)
+        self._target_r: Rot = IDENTITY
         self._coupled = False
         self._last_now: int | None = None
         self._last_seq = -2
         self._refusing: dict[str, int] = {}
+        self._tau: list[float] = []  # this cycle's backbone forces (floats)
         # feedback
-        self._filt = np.zeros(6)
+        self._filt = [0.0] * 6
         #: the tare subtracted from the feedback (master frame, scaled), set at each engage
         self.feedback_tare = np.zeros(6)
-        self._bias = self.feedback_tare
-        self._rest: np.ndarray | None = None  # mean wrench while ARMED (the next tare)
+        self._bias = [0.0] * 6
+        self._rest: list[float] | None = None  # mean wrench while ARMED (the next tare)
         self._fb_seq = 0
         self._fb_last_ns = 0
         self.feedback_sent = 0
@@ -223,6 +237,7 @@ class TeleopController:
         self._cycles += 1
         dt = 1e-3 if self._last_now is None else min(max((now - self._last_now) * 1e-9, 1e-6), 0.05)
         self._last_now = now
+        self._tau = inp.forces_n.tolist()  # the backbone forces as floats, once a cycle
         events: list[tuple[str, str, str]] = []
         records: list[tuple[str, TopicRecord]] = []
         link_now, link_lost, latest, fresh = self._link_cycle(now, events)
@@ -286,7 +301,7 @@ class TeleopController:
         """Step 2 (safety): the backbone force hard limit, then the service hold;
         (fault to report to the service, fault event this cycle)."""
         hard = self.cfg.safety.force_hard_limit_n
-        self._hard_run = hard_limit_run(self._hard_run, inp.forces_n, hard)
+        self._hard_run = hard_limit_run(self._hard_run, self._tau, hard)
         if self._hard_run >= self.cfg.safety.hard_limit_samples and self.state is not State.FAULT:
             over = np.flatnonzero(~(np.abs(inp.forces_n) <= hard))
             self.fault_reason = (
@@ -337,7 +352,7 @@ class TeleopController:
             not inp.enabled
             or inp.holding
             or (inp.seq - self._last_seq) % SEQ_MODULUS != 1
-            or (self.state in (State.DISABLED, State.ARMED) and not np.any(self._v))
+            or (self.state in (State.DISABLED, State.ARMED) and not any(self._v))
         ):
             self._init = False
         self._last_seq = inp.seq
@@ -367,7 +382,7 @@ class TeleopController:
             mdt = min(max((now - self._last_motion_ns) * 1e-9, 1e-6), 0.05)
         self._last_motion_ns = now
         setpoints = None
-        if self.state in _IDLE and not coupled and (not self._init or not np.any(self._v)):
+        if self.state in _IDLE and not coupled and (not self._init or not any(self._v)):
             # at rest and not commanding: no pose, no step (the board keeps its last
             # setpoint; the start is re-derived when motion resumes); only a refusal
             # episode still open is closed
@@ -379,7 +394,7 @@ class TeleopController:
         if setpoints is not None and latest is not None:
             self.setpoint_command_recv_ns = latest.recv_ns
         if self.state in (State.ENGAGED, State.HOLD):
-            rm, pm, _ = self.kin.pose_and_jacobian(inp.estimate.psi, jacobian=False)
+            rm, pm, _ = self.kin.pose_lists(inp.estimate.psi.tolist(), jacobian=False)
             records.append(
                 (TeleopTarget.topic, _pose(TeleopTarget, self._target_p, self._target_r))
             )
@@ -399,13 +414,20 @@ class TeleopController:
         if not self._init:
             self._initialise(inp)
         psi_c = self._psi(self._u)
-        psi_e = bend_floor(psi_c, math.radians(self.cfg.motion.min_bend_deg))
-        rc, pc, jac = self.kin.pose_and_jacobian(psi_e, jacobian=coupled)
-        if not np.array_equal(psi_e, psi_c):
-            rc, pc, _ = self.kin.pose_and_jacobian(psi_c, jacobian=False)
+        jac = None
+        psi_e = psi_c
         if coupled:
+            # J_u at a bend of at least min_bend_deg (teleop.kinematics.bend_floor)
+            floor = math.pi / 2 - self._min_bend
+            if any(psi_c[2 * t] > floor for t in range(self._n)):
+                psi_e = [min(x, floor) if i % 2 == 0 else x for i, x in enumerate(psi_c)]
+            rc, pc, jac = self.kin.pose_lists(psi_e, jacobian=True)
+            if psi_e is not psi_c:
+                rc, pc, _ = self.kin.pose_lists(psi_c, jacobian=False)
             assert latest is not None
             self._update_target(latest.cmd, pc, rc, mdt)
+        else:
+            rc, pc, _ = self.kin.pose_lists(psi_c, jacobian=False)
         self._coupled = coupled
         return self._motion(inp, coupled, pc, rc, psi_e, jac, mdt, events)
 
@@ -431,163 +453,212 @@ class TeleopController:
     # ------------------------------------------------------------------ motion
     def _initialise(self, inp: ControlInput) -> None:
         psi = np.asarray(inp.estimate.psi, dtype=float)
-        self._u = bend_vectors(psi).copy()
-        self._delta = psi[1::2].copy()
-        self._q = np.asarray(inp.positions_m, dtype=float).copy()
-        self._q_off = self._q - self.model.joint_values(psi)
-        self._v = np.zeros_like(self._q)
-        self._udot = np.zeros_like(self._u)
+        self._u = bend_vectors(psi).reshape(-1).tolist()
+        self._delta = psi[1::2].tolist()
+        q = np.asarray(inp.positions_m, dtype=float)
+        self._q = q.tolist()
+        self._q_off = (q - self.model.joint_values(psi)).tolist()
+        self._v = [0.0] * len(self._q)
+        self._udot = [0.0] * len(self._u)
         self._anchor = None
         self._init = True
-        r, p, _ = self.kin.pose_and_jacobian(self._psi(self._u), jacobian=False)
+        r, p, _ = self.kin.pose_lists(self._psi(self._u), jacobian=False)
         self._target_p, self._target_r = p, r
 
-    def _psi(self, u: np.ndarray) -> np.ndarray:
+    def _psi(self, u: list[float]) -> list[float]:
         """psi from bend vectors (``daq.motion.psi_from_bend_vectors`` for one configuration;
         a straight segment keeps its last bending plane)."""
         out = []
-        for t, (ux, uy) in enumerate(u.tolist()):
+        delta = self._delta
+        for t in range(self._n):
+            ux, uy = u[2 * t], u[2 * t + 1]
             phi = math.hypot(ux, uy)
             if phi > 1e-12:
-                self._delta[t] = math.atan2(uy, ux)
+                delta[t] = math.atan2(uy, ux)
             out.append(math.pi / 2 - phi)
-            out.append(float(self._delta[t]))
-        return np.array(out)
+            out.append(delta[t])
+        return out
 
-    def _update_target(self, cmd: Any, pc: np.ndarray, rc: np.ndarray, dt: float) -> None:
+    def _update_target(self, cmd: Any, pc: Vec3, rc: Rot, dt: float) -> None:
         m = self.cfg.motion
         v = cmd.values
+        M = self._M
         if not self._coupled or self._anchor is None or self._anchor.mode != cmd.mode:
-            mp = np.array(v[:3]) if cmd.mode == Mode.POSE else np.zeros(3)
-            mr = quat_to_matrix(*v[3:7]) if cmd.mode == Mode.POSE else np.eye(3)
-            self._anchor = _Anchor(cmd.mode, mp, mr, pc.copy(), rc.copy())
-            self._target_p, self._target_r = pc.copy(), rc.copy()
+            pose = cmd.mode == Mode.POSE
+            mp = (v[0], v[1], v[2]) if pose else (0.0, 0.0, 0.0)
+            mr = quat_rot(v[3], v[4], v[5], v[6]) if pose else IDENTITY
+            self._anchor = _Anchor(cmd.mode, mp, mr, pc, rc)
+            self._target_p, self._target_r = pc, rc
         a = self._anchor
         if cmd.mode == Mode.POSE:
-            dp = self._M @ (np.array(v[:3]) - a.master_p)
-            dr = self._M @ rotation_log(quat_to_matrix(*v[3:7]) @ a.master_r.T)
-            self._target_p = a.robot_p + m.position_scale * dp
-            self._target_r = rotation_exp(m.rotation_scale * dr) @ a.robot_r
+            mp = a.master_p
+            dp = mat_vec(M, v[0] - mp[0], v[1] - mp[1], v[2] - mp[2])
+            dr = mat_vec(M, *rot_log(mat_mul_t(quat_rot(v[3], v[4], v[5], v[6]), a.master_r)))
+            sp, sr = m.position_scale, m.rotation_scale
+            rp = a.robot_p
+            self._target_p = (rp[0] + sp * dp[0], rp[1] + sp * dp[1], rp[2] + sp * dp[2])
+            self._target_r = mat_mul(rot_exp(sr * dr[0], sr * dr[1], sr * dr[2]), a.robot_r)
         else:
-            self._target_p = self._target_p + m.position_scale * dt * (self._M @ np.array(v[:3]))
-            w = m.rotation_scale * dt * (self._M @ np.array(v[3:6]))
-            self._target_r = rotation_exp(w) @ self._target_r
-            lead = self._target_p - pc
-            d = float(np.linalg.norm(lead))
+            k = m.position_scale * dt
+            lin = mat_vec(M, v[0], v[1], v[2])
+            tp = self._target_p
+            tp = (tp[0] + k * lin[0], tp[1] + k * lin[1], tp[2] + k * lin[2])
+            kr = m.rotation_scale * dt
+            w = mat_vec(M, v[3], v[4], v[5])
+            self._target_r = mat_mul(rot_exp(kr * w[0], kr * w[1], kr * w[2]), self._target_r)
+            lead = (tp[0] - pc[0], tp[1] - pc[1], tp[2] - pc[2])
+            d = math.sqrt(lead[0] ** 2 + lead[1] ** 2 + lead[2] ** 2)
             if d > m.max_lead_m:
-                self._target_p = pc + lead * (m.max_lead_m / d)
-            e = rotation_log(self._target_r @ rc.T)
-            ang = float(np.linalg.norm(e))
+                f = m.max_lead_m / d
+                tp = (pc[0] + lead[0] * f, pc[1] + lead[1] * f, pc[2] + lead[2] * f)
+            self._target_p = tp
+            e = rot_log(mat_mul_t(self._target_r, rc))
+            ang = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
             if ang > 0.5:
-                self._target_r = rotation_exp(e * (0.5 / ang)) @ rc
+                f = 0.5 / ang
+                self._target_r = mat_mul(rot_exp(e[0] * f, e[1] * f, e[2] * f), rc)
 
     def _motion(
         self,
         inp: ControlInput,
         coupled: bool,
-        pc: np.ndarray,
-        rc: np.ndarray,
-        psi_e: np.ndarray,
-        jac: np.ndarray | None,
+        pc: Vec3,
+        rc: Rot,
+        psi_e: list[float],
+        jac: list[tuple[float, ...]] | None,
         dt: float,
         events: list[tuple[str, str, str]],
     ) -> np.ndarray | None:
         m = self.cfg.motion
         refusing: dict[str, str] = {}
-        udot_des = np.zeros_like(self._u)
+        nu = len(self._u)
+        udot_des = [0.0] * nu
         q_des = None  # joint values of the desired step, when computed
         if coupled:
-            ep = self._target_p - pc
-            er = rotation_log(self._target_r @ rc.T)
-            v = m.gain_per_s * ep
-            w = m.gain_per_s * er
-            sv, sw = float(np.linalg.norm(v)), float(np.linalg.norm(w))
-            if sv > m.max_tip_speed_m_s:
-                v *= m.max_tip_speed_m_s / sv
-            if sw > m.max_tip_rate_rad_s:
-                w *= m.max_tip_rate_rad_s / sw
             assert jac is not None
-            ju = jacobian_u(jac, psi_e)
-            xdot = np.concatenate([v, w]) * self._w
-            jw = ju * self._w[:, None]
+            tp = self._target_p
+            g = m.gain_per_s
+            v = [g * (tp[0] - pc[0]), g * (tp[1] - pc[1]), g * (tp[2] - pc[2])]
+            w = [g * x for x in rot_log(mat_mul_t(self._target_r, rc))]
+            sv = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+            sw = math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+            if sv > m.max_tip_speed_m_s:
+                f = m.max_tip_speed_m_s / sv
+                v = [x * f for x in v]
+            if sw > m.max_tip_rate_rad_s:
+                f = m.max_tip_rate_rad_s / sw
+                w = [x * f for x in w]
             rows = self._rows
-            du, _ = dls(jw[:rows], xdot[:rows], m.damping_m, m.singular_threshold_m)
-            udot_des = du.reshape(self._u.shape)
+            ow = self._ow
+            xdot = (v + [x * ow for x in w])[:rows]
+            # J_u = J_nx dpsi/du (teleop.kinematics.jacobian_u), orientation rows weighted
+            ju: list[list[float]] = [[] for _ in range(rows)]
+            for t in range(self._n):
+                delta = psi_e[2 * t + 1]
+                phi = math.pi / 2 - psi_e[2 * t]
+                jt, jd = jac[2 * t], jac[2 * t + 1]
+                c, s = math.cos(delta), math.sin(delta)
+                sp, cp = s / phi, c / phi
+                for r in range(rows):
+                    wr = 1.0 if r < 3 else ow
+                    ju[r].append((-jt[r] * c - jd[r] * sp) * wr)
+                    ju[r].append((-jt[r] * s + jd[r] * cp) * wr)
+            du, _ = dls(np.array(ju), np.array(xdot), m.damping_m, m.singular_threshold_m)
+            udot_des = du.tolist()
             # bend limits: clip the candidate
-            cand = self._u + udot_des * dt
-            phi = np.hypot(cand[:, 0], cand[:, 1])
-            over = phi > self._bend_lim
-            if np.any(over):
-                cand[over] *= (self._bend_lim[over] / phi[over])[:, None]
-                udot_des = (cand - self._u) / dt
+            u = self._u
+            cand = [x + y * dt for x, y in zip(u, udot_des, strict=True)]
+            clipped = False
+            for t, lim in enumerate(self._bend_lim):
+                phi = math.hypot(cand[2 * t], cand[2 * t + 1])
+                if phi > lim:
+                    f = lim / phi
+                    cand[2 * t] *= f
+                    cand[2 * t + 1] *= f
+                    clipped = True
+            if clipped:
+                udot_des = [(x - y) / dt for x, y in zip(cand, u, strict=True)]
             q_cand = self._joint(cand)
             q_des = q_cand
-            if np.any((q_cand < self._lo) | (q_cand > self._hi)):
-                bad = np.flatnonzero((q_cand < self._lo) | (q_cand > self._hi)).tolist()
+            lo, hi = self._lo, self._hi
+            bad = [i for i, x in enumerate(q_cand) if x < lo[i] or x > hi[i]]
+            if bad:
                 refusing["TELEOP_REFUSED_POSITION"] = f"actuator(s) {bad} at the position window"
-                udot_des[:] = 0.0
+                udot_des = [0.0] * nu
                 q_des = None
             else:
-                inc = force_increasing(
-                    inp.forces_n, q_cand - self._q, self.cfg.safety.force_soft_limit_n
-                )
+                step = [x - y for x, y in zip(q_cand, self._q, strict=True)]
+                inc = force_increasing(self._tau, step, self.cfg.safety.force_soft_limit_n)
                 if inc:
                     refusing["TELEOP_REFUSED_FORCE"] = (
                         f"backbone(s) {inc} above the soft limit "
                         f"{self.cfg.safety.force_soft_limit_n:g} N; retreat only"
                     )
-                    udot_des[:] = 0.0
+                    udot_des = [0.0] * nu
                     q_des = None
         out = self._limited_step(udot_des, dt, refusing, q_des)
         self._episodes(refusing, events)
-        moving = bool(np.any(np.abs(self._v) > 1e-9))
+        moving = any(abs(x) > 1e-9 for x in self._v)
         if out is None:
             return None
         if coupled or moving or self.state is State.HOLD:
-            return out[0]  # HOLD at rest: keep the board on the held position
+            return np.array(out[0])  # HOLD at rest: keep the board on the held position
         return None  # at rest and not commanding: the board keeps its last setpoint
 
-    def _joint(self, u: np.ndarray) -> np.ndarray:
-        return self.kin.joint_values(self._psi(u)) + self._q_off
+    def _joint(self, u: list[float]) -> list[float]:
+        return [x + y for x, y in zip(self.kin.joint_list(self._psi(u)), self._q_off, strict=True)]
 
     def _limited_step(
         self,
-        udot_des: np.ndarray,
+        udot_des: list[float],
         dt: float,
         refusing: dict[str, str],
-        q_des: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, bool] | None:
+        q_des: list[float] | None = None,
+    ) -> tuple[list[float], bool] | None:
         """Blend toward the desired rate within the velocity/acceleration limits."""
+        q0, v0, u0, ud0 = self._q, self._v, self._u, self._udot
         if q_des is None:
-            q_des = self._joint(self._u + udot_des * dt)
-        v_des = (q_des - self._q) / dt
-        dv = v_des - self._v
+            q_des = self._joint([x + y * dt for x, y in zip(u0, udot_des, strict=True)])
         beta = 1.0
-        adv = np.abs(dv)
-        big = adv > 1e-15
-        if np.any(big):
-            beta = min(beta, float(np.min(self._amax * dt / adv[big])))
-        fast = np.abs(v_des) > self._vmax
-        if np.any(fast):
-            lim = np.sign(dv[fast]) * self._vmax
-            cross = (lim - self._v[fast]) / dv[fast]
-            beta = min(beta, float(np.min(np.clip(cross, 0.0, 1.0))))
-        prev = MotionState(tuple(self._q.tolist()), tuple(self._v.tolist()))
+        amax_dt, vmax = self._amax * dt, self._vmax
+        for qd, q, v in zip(q_des, q0, v0, strict=True):
+            vd = (qd - q) / dt
+            dv = vd - v
+            adv = abs(dv)
+            if adv > 1e-15:
+                beta = min(beta, amax_dt / adv)
+            if abs(vd) > vmax and dv != 0.0:
+                cross = (math.copysign(vmax, dv) - v) / dv
+                beta = min(beta, min(max(cross, 0.0), 1.0))
         for _ in range(12):
-            udot = self._udot + beta * (udot_des - self._udot)
-            u = self._u + udot * dt
+            udot = [a + beta * (b - a) for a, b in zip(ud0, udot_des, strict=True)]
+            u = [a + b * dt for a, b in zip(u0, udot, strict=True)]
             q = q_des if beta == 1.0 else self._joint(u)
-            try:
-                check_setpoints(self.limits, q, prev, dt)
-            except CommandError:
+            v = self._check(q, dt)
+            if v is None:
                 beta *= 0.5
                 continue
-            moved = bool(np.any(q != self._q))
-            self._v = (q - self._q) / dt
+            moved = q != q0
+            self._v = v
             self._q, self._u, self._udot = q, u, udot
             return q, moved
         refusing["TELEOP_REFUSED_LIMITS"] = "no step within the actuator limits"
         return None
+
+    def _check(self, q: list[float], dt: float) -> list[float] | None:
+        """``actuation.limits.check_setpoints`` against the last setpoint (the same
+        arithmetic on floats): the step's velocities, or None when it is refused (non-finite,
+        outside the window, beyond the velocity or acceleration limit)."""
+        lo, hi, vlim, alim = self._lim_lo, self._lim_hi, self._lim_v, self._lim_a
+        out = []
+        for i, (x, xp, vp) in enumerate(zip(q, self._q, self._v, strict=True)):
+            if not (math.isfinite(x) and lo[i] <= x <= hi[i]):
+                return None
+            v = (x - xp) / dt
+            if abs(v) > vlim or abs((v - vp) / dt) > alim:
+                return None
+            out.append(v)
+        return out
 
     def _episodes(self, refusing: dict[str, str], events: list[tuple[str, str, str]]) -> None:
         """One event when a refusal starts and one when it ends (with its length)."""
@@ -607,36 +678,36 @@ class TeleopController:
     # ------------------------------------------------------------------ feedback
     def _feedback(
         self, inp: ControlInput, coupled: bool, dt: float, latest: Any
-    ) -> np.ndarray | None:
+    ) -> list[float] | None:
         f = self.cfg.feedback
         est = inp.estimate
+        w: list[float] | None = None
         if est.valid and (coupled or self.state is State.ARMED):
-            w = np.concatenate(
-                [
-                    f.force_scale * (self._M.T @ est.force_n),
-                    f.torque_scale * (self._M.T @ est.torque_nm),
-                ]
-            )
-        else:
-            w = None
+            fs, ts, M = f.force_scale, f.torque_scale, self._M
+            w = [fs * x for x in mat_t_vec(M, *est.force_n.tolist())]
+            w += [ts * x for x in mat_t_vec(M, *est.torque_nm.tolist())]
         if w is not None and self.state is State.ARMED and f.tare_window_s > 0:
             # the wrench at rest before a press: the tare of the next engage (_tare)
             if self._rest is None:
-                self._rest = w.copy()
+                self._rest = w
             else:
-                self._rest = self._rest + (1.0 - math.exp(-dt / f.tare_window_s)) * (w - self._rest)
+                k = 1.0 - math.exp(-dt / f.tare_window_s)
+                self._rest = [r + k * (x - r) for r, x in zip(self._rest, w, strict=True)]
         elif self.state is not State.ENGAGED:
             self._rest = None
         if w is not None and coupled:
             alpha = 1.0 - math.exp(-2.0 * math.pi * f.cutoff_hz * dt)
-            self._filt = self._filt + alpha * (w - self._bias - self._filt)
+            self._filt = [
+                y + alpha * (x - b - y) for x, b, y in zip(w, self._bias, self._filt, strict=True)
+            ]
         else:
-            self._filt = np.zeros(6)
-        out = self._filt.copy()
-        for sl, cap in ((slice(0, 3), f.max_force_n), (slice(3, 6), f.max_torque_nm)):
-            n = float(np.linalg.norm(out[sl]))
+            self._filt = [0.0] * 6
+        out = list(self._filt)
+        for lo, cap in ((0, f.max_force_n), (3, f.max_torque_nm)):
+            n = math.sqrt(out[lo] ** 2 + out[lo + 1] ** 2 + out[lo + 2] ** 2)
             if n > cap:
-                out[sl] *= cap / n
+                k = cap / n
+                out[lo : lo + 3] = [x * k for x in out[lo : lo + 3]]
         if latest is None or self.send is None or self.receiver.session is None:
             return None
         if self._fb_period_ns and inp.now_ns - self._fb_last_ns < self._fb_period_ns:
@@ -656,7 +727,7 @@ class TeleopController:
             latest.cmd.seq,
             int(self.state),
             flags,
-            out.tolist(),
+            out,
         )
         self.send(data, latest.addr)
         self.feedback_sent += 1
@@ -669,15 +740,16 @@ class TeleopController:
         robot may be touching something then."""
         f = self.cfg.feedback
         rest = self._rest if f.tare_window_s > 0 else None
-        self._bias = self.feedback_tare = np.zeros(6) if rest is None else rest.copy()
+        self._bias = [0.0] * 6 if rest is None else list(rest)
+        self.feedback_tare = np.array(self._bias)
         self._rest = None
-        g = np.round(self._bias[:3] / G0 * 1e3, 2).tolist()
+        g = np.round(self.feedback_tare[:3] / G0 * 1e3, 2).tolist()
         why = "" if rest is not None else " (no valid estimate at rest: none subtracted)"
         return (
             "info",
             "TELEOP_TARE",
             f"feedback tared at engage: force {g} g, torque "
-            f"{np.round(self._bias[3:] * 1e3, 3).tolist()} mN m subtracted{why}",
+            f"{np.round(self.feedback_tare[3:] * 1e3, 3).tolist()} mN m subtracted{why}",
         )
 
     # ------------------------------------------------------------------ records
@@ -721,6 +793,6 @@ class TeleopController:
 P = TypeVar("P", TeleopTarget, TeleopTip)
 
 
-def _pose(cls: type[P], p: np.ndarray, r: np.ndarray) -> P:
-    w, x, y, z = matrix_to_quat(r)
-    return cls([float(v) for v in p], [w, x, y, z])
+def _pose(cls: type[P], p: Vec3, r: Rot) -> P:
+    w, x, y, z = rot_quat(r)
+    return cls(list(p), [w, x, y, z])

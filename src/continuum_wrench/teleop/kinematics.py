@@ -119,11 +119,11 @@ def dls(j: Array, xdot: Array, damping: float, threshold: float) -> tuple[Array,
     u, sig, vt, info = _gesdd(j, full_matrices=0)  # LAPACK directly: 10 us against 16
     if info != 0:
         u, sig, vt = np.linalg.svd(j, full_matrices=False)
-    smin = float(sig[-1])
+    s = sig.tolist()
+    smin = s[-1]
     lam2 = damping * damping * (1.0 - (smin / threshold) ** 2) if smin < threshold else 0.0
-    gain = (
-        sig / (sig * sig + lam2)
-        if lam2 > 0
-        else np.where(sig > 1e-12, 1.0 / np.where(sig > 1e-12, sig, 1.0), 0.0)
-    )
-    return vt.T @ (gain * (u.T @ xdot)), smin
+    if lam2 > 0:
+        gain = [x / (x * x + lam2) for x in s]
+    else:
+        gain = [1.0 / x if x > 1e-12 else 0.0 for x in s]
+    return vt.T @ (np.array(gain) * (u.T @ xdot)), smin

@@ -73,6 +73,9 @@ class Buttons(enum.IntFlag):
     CLUTCH = 2  # pressed: master decoupled (reposition the hand); released: coupled again
 
 
+_DEADMAN, _CLUTCH = int(Buttons.DEADMAN), int(Buttons.CLUTCH)
+
+
 @dataclass(frozen=True, slots=True)
 class Command:
     """An authenticated master command (SI, master frame)."""
@@ -86,11 +89,11 @@ class Command:
 
     @property
     def deadman(self) -> bool:
-        return bool(self.buttons & Buttons.DEADMAN)
+        return bool(self.buttons & _DEADMAN)  # an int, not the IntFlag: once per cycle
 
     @property
     def clutch(self) -> bool:
-        return bool(self.buttons & Buttons.CLUTCH)
+        return bool(self.buttons & _CLUTCH)
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,8 +115,26 @@ FLAG_COUPLED = 2
 FLAG_FAULT = 4
 
 
+#: HMAC-SHA256 keyed once per key (the key's pads hashed once): a copy per datagram costs
+#: a third of ``hmac.new``; the tags are the same bytes
+_KEYED: dict[bytes, hmac.HMAC] = {}
+
+
+def _tag(key: bytes, body: bytes) -> bytes:
+    if type(key) is not bytes:
+        key = bytes(key)
+    keyed = _KEYED.get(key)
+    if keyed is None:
+        if len(_KEYED) >= 16:  # a process holds a key or two; never grow without bound
+            _KEYED.clear()
+        keyed = _KEYED[key] = hmac.new(key, digestmod=hashlib.sha256)
+    h = keyed.copy()
+    h.update(body)
+    return h.digest()
+
+
 def _seal(key: bytes, body: bytes) -> bytes:
-    return body + hmac.new(key, body, hashlib.sha256).digest()
+    return body + _tag(key, body)
 
 
 def encode_command(
@@ -148,6 +169,10 @@ _RANGES = {
 
 def _fields(**fields: int) -> None:
     """ProtocolError naming an integer field that does not fit its slot of the datagram."""
+    if all(type(v) is int for v in fields.values()) and all(
+        _RANGES[k][0] <= v <= _RANGES[k][1] for k, v in fields.items()
+    ):
+        return  # the common case, plain ints in range (operator.index below for the rest)
     for name, value in fields.items():
         lo, hi = _RANGES[name]
         try:
@@ -194,7 +219,7 @@ def open_datagram(key: bytes, data: bytes, expect: MsgType) -> Command | Feedbac
     ):
         raise ProtocolError(_header_fault(bytes(data[:8]), expect))
     body = data[:-TAG_SIZE]
-    tag = hmac.new(key, body, hashlib.sha256).digest()
+    tag = _tag(key, body)
     if not hmac.compare_digest(tag, data[-TAG_SIZE:]):
         raise AuthenticationError("datagram tag does not verify")
     _, _, _, _, session, seq, send_ns = HEADER.unpack_from(body, 0)

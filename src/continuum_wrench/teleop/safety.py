@@ -198,17 +198,24 @@ def force_increasing(
     overflow or underflow of the product). Fail-safe: a non-finite force is above the
     limit and any non-zero step of its actuator (or a NaN step) counts as an increase.
     """
-    tau = np.asarray(forces_n, dtype=float)
-    dq = np.asarray(step_m, dtype=float)
-    over = ~(np.abs(tau) <= soft_n)  # NaN is over
-    with np.errstate(invalid="ignore"):
-        pushes = np.sign(dq) * np.sign(tau) > 0.0
-    unknown = (np.isnan(tau) & (dq != 0.0)) | np.isnan(dq)
-    return np.flatnonzero(over & (pushes | unknown)).tolist()
+    tau = forces_n.tolist() if isinstance(forces_n, np.ndarray) else [float(x) for x in forces_n]
+    dq = step_m.tolist() if isinstance(step_m, np.ndarray) else [float(x) for x in step_m]
+    if len(tau) != len(dq):
+        raise ValueError(f"{len(tau)} forces and {len(dq)} steps")
+    out = []
+    for i, (t, d) in enumerate(zip(tau, dq, strict=True)):  # floats: no array per cycle
+        if abs(t) <= soft_n:  # NaN is over
+            continue
+        if (d > 0.0 and t > 0.0) or (d < 0.0 and t < 0.0) or d != d or (t != t and d != 0.0):
+            out.append(i)
+    return out
 
 
 def hard_limit_run(run: int, forces_n: np.ndarray | Sequence[float], hard_n: float) -> int:
     """Consecutive samples with some |tau_i| above the hard limit (0 when none is); a
     non-finite force counts as above it (fail-safe)."""
-    over = ~(np.abs(np.asarray(forces_n, dtype=float)) <= hard_n)
-    return run + 1 if bool(np.any(over)) else 0
+    tau = forces_n.tolist() if isinstance(forces_n, np.ndarray) else forces_n
+    for t in tau:
+        if not abs(t) <= hard_n:  # NaN is over
+            return run + 1
+    return 0
