@@ -1,19 +1,43 @@
-"""Teleoperation at 1 kHz on ``sim://`` with recording on: latency and feedback rate.
+"""Teleoperation at 1 kHz on ``sim://`` with recording on: controller cost, loop, latency, CPU.
 
-The reference master runs in its own process (``continuum-wrench master --script``, a
-circle at 500 Hz); the service runs ``run_teleop`` with the board at 1 kHz and an MCAP
-recording. Measured:
+Three parts, each against a baseline measured in the same run:
 
-- master-to-setpoint latency: a command datagram read by the loop (the receiver's stamp)
-  -> the first setpoint computed from it returned by ``backend.write_setpoints`` (p50, p99,
-  max); also to the first setpoint actually sent on the link (the link carries setpoints at
-  ``setpoint_rate_hz``, 250 Hz, so up to 4 ms more);
-- force-feedback rate: datagrams sent by the service and received by the master, per
-  second of the engaged phase;
-- the loop's sample-to-publish latency and CPU, against the baseline measured in the same
-  run: the same service, recording on, without the teleop controller.
+1. **The controller cycle** (``TeleopController.step`` alone, on a synthetic loop with
+   ideal actuators and the real estimator, engaged and circling, no I/O): p50/p99 of the
+   cycles with a motion update (250 Hz) and of the others, in us. Baselines: a numpy 6x6
+   solve (``np.linalg.solve``) in this process, and the same cycle at ``--baseline-commit``
+   (default dc4e1f4, the controller before issue 18 item 6; its ``src`` is taken with
+   ``git archive`` and run in a subprocess; ``none`` skips it).
+2. **The quick start's session** (docs/teleop.md): ``run_teleop`` with the board at 1 kHz,
+   an MCAP recording, the start move in 2 s, and the reference master in its own process
+   playing the quick start's script (``--script quickstart``: a 6 mm circle, 4 s period,
+   200 Hz; ``bench``: 3 s period at 500 Hz) for ``--seconds`` of circling. Measured on the
+   wall clock (the simulated board runs on the paced clock, whose own time only slows
+   when the loop is behind, so the service's ``latency_us`` reads 0 there):
 
-    .venv/bin/python benchmarks/bench_teleop.py [--seconds 10]
+   - ``loop_latency_us``: a sample read by the loop (``read_sample`` returns) -> the cycle's
+     last record (``/timing``) published, as the service's ``latency_us`` but on the wall
+     clock, p50/p99/max over the circling; ``loop_busy_per_sample_us``: read -> the loop
+     asks for the next sample (the sinks' idle-time work and the loop's other callbacks
+     included);
+   - ``sample_age_at_read_us``: how long after its tick's wall time the loop read each sample
+     (the paced board's pipeline of up to 8 ticks included);
+   - ``wall_rate_hz``: cycles per wall second while circling (1000 when the loop keeps up);
+   - ``master_to_setpoint``: a command datagram read by the loop -> the first setpoint
+     computed from it returned by ``write_setpoints`` (``call``), and the first one sent on
+     the link (``sent``; setpoints go out at 250 Hz);
+   - ``faults``: the service's faults, and whether the session ended in FAULT;
+   - ``service_cpu_core``: the service process's CPU time over the wall time of the circling
+     (the board and the master are processes of their own).
+3. The same service without teleop (``--service-baseline``, on by default): recording on,
+   at rest after its start move, on the board's real clock.
+
+    python benchmarks/bench_teleop.py [--seconds 10] [--script quickstart|bench]
+        [--clock paced|real] [--baseline-commit dc4e1f4|none] [--no-service-baseline]
+
+``--seconds 60`` is the issue's 60 s run (targets: loop p99 <= 1 ms, master-to-setpoint
+p99 <= 5 ms, 0 faults, service CPU <= 0.35 core, on a quiet machine; ``targets`` in the
+JSON). The load average is reported at the start and the end.
 """
 
 from __future__ import annotations
@@ -21,6 +45,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
+import os
 import socket
 import subprocess
 import sys
@@ -31,48 +57,156 @@ from typing import Any
 
 import numpy as np
 
-from continuum_wrench.daq.runner import RunOptions, run_service
-from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
-from continuum_wrench.teleop.config import TeleopConfig
-from continuum_wrench.teleop.protocol import write_key
-from continuum_wrench.teleop.runner import TeleopOptions, run_teleop
-
 PSI_DEG = [70.0, -45.0, 60.0, 0.0, 50.0, 150.0]
-IDLE_S = 3.5  # the service starts and moves to PSI_DEG meanwhile
+IDLE_S = 4.5  # the service starts and moves to PSI_DEG meanwhile (the move takes 2 s)
+SCRIPTS = {"quickstart": (200.0, 4.0), "bench": (500.0, 3.0)}  # rate_hz, period_s
+REPO = Path(__file__).resolve().parents[1]
 
 
-def _pct(values: list[int]) -> dict[str, float]:
-    if not values:
+def _pct_us(values_ns: list[int] | np.ndarray) -> dict[str, float]:
+    a = np.asarray(values_ns, dtype=float) / 1e3
+    if a.size == 0:
         return {"n": 0}
-    a = np.asarray(values, dtype=float) / 1e3
     return {
         "n": int(a.size),
-        "p50_us": float(np.percentile(a, 50)),
-        "p99_us": float(np.percentile(a, 99)),
-        "max_us": float(a.max()),
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
     }
 
 
-def _brief(summary: dict[str, Any]) -> dict[str, Any]:
-    return {
-        "samples": summary["samples"],
-        "rate_hz": summary["rate_hz"],
-        "gaps": summary["gaps"],
-        "faults": summary["faults"],
-        "loop_latency_us": summary["latency_us"],
-        "cpu_fraction": summary["cpu_fraction"],
-        "sink_drops": summary["sink_drops"],
-        "hold_reasons": summary["hold_reasons"],
-    }
+# ---------------------------------------------------------------------- 1. the cycle
+CYCLE_CODE = r"""
+import json, math, sys, time
+import numpy as np
+from continuum_wrench.actuation.limits import CommandLimits
+from continuum_wrench.daq.control import ControlInput
+from continuum_wrench.daq.pipeline import Estimator
+from continuum_wrench.estimation import RobotModel
+from continuum_wrench.teleop.config import TeleopConfig
+from continuum_wrench.teleop.controller import TeleopController
+from continuum_wrench.teleop.link import LinkReceiver
+from continuum_wrench.teleop.protocol import Buttons, Mode, encode_command
+
+def main(n):
+    key = bytes(range(32))
+    model = RobotModel.reference()
+    cfg = TeleopConfig.from_mapping({"motion": {"control_rate_hz": 250.0}})
+    rx = LinkReceiver(key, cfg.link, cfg.safety)
+    clock = [10 * 10**9]
+    ctl = TeleopController(model, CommandLimits.symmetric(9), key, rx, lambda d, a: None, cfg,
+                           realtime_ns=lambda: clock[0])
+    est = Estimator(model)
+    q = model.joint_values(np.radians([70.0, -45.0, 60.0, 0.0, 50.0, 150.0]))
+    tau = np.zeros(9)
+    seq = [0]
+    def command(p, deadman=True):
+        seq[0] += 1
+        data = encode_command(key, 0x1234, seq[0], clock[0], Mode.POSE,
+                              Buttons.DEADMAN if deadman else 0, [*p, 1.0, 0.0, 0.0, 0.0])
+        rx.receive(data, ("127.0.0.1", 50000), clock[0], clock[0])
+    motion, other = [], []
+    ctl.enable()
+    for k in range(n + 400):
+        if k == 0:
+            command((0.0, 0.0, 0.0), deadman=False)
+        elif k % 2 == 0:  # the master at 500 Hz: a 6 mm circle in 3 s
+            a = 2 * math.pi * k / 3000
+            command((0.006 * (math.cos(a) - 1), 0.006 * math.sin(a), 0.0))
+        e = est(q, tau)
+        inp = ControlInput(clock[0], clock[0], k % 65536, q.copy(), tau, e, False, True)
+        before = ctl.setpoint_command_recv_ns
+        t0 = time.perf_counter_ns()
+        out = ctl.step(inp)
+        dt = time.perf_counter_ns() - t0
+        if out.setpoints_m is not None:
+            q = np.asarray(out.setpoints_m, dtype=float).copy()
+        if k >= 400:
+            (motion if out.setpoints_m is not None else other).append(dt)
+        clock[0] += 1_000_000
+    assert ctl.state.name == "ENGAGED", ctl.state
+    return motion, other
+
+def pct(v):
+    a = np.asarray(v, dtype=float) / 1e3
+    p50, p99 = np.percentile(a, [50, 99])
+    return {"n": int(a.size), "p50": float(p50), "p99": float(p99)}
+
+motion, other = main(int(sys.argv[1]))
+allc = motion + other
+print(json.dumps({"motion_update": pct(motion), "other": pct(other),
+                  "mean_per_cycle": float(np.mean(allc)) / 1e3}))
+"""
 
 
-def _options(tmp: Path, name: str, seconds: float) -> RunOptions:
+def _cycle(src: Path, n: int) -> dict[str, Any]:
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    out = subprocess.run(
+        [sys.executable, "-c", CYCLE_CODE, str(n)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _solve_us(n: int = 20000) -> float:
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(6, 6)) + 6 * np.eye(6)
+    b = np.ones(6)
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter_ns()
+        np.linalg.solve(a, b)
+        ts.append(time.perf_counter_ns() - t0)
+    return float(np.median(ts)) / 1e3
+
+
+def bench_cycle(commit: str | None, n: int) -> dict[str, Any]:
+    out: dict[str, Any] = {"numpy_solve_6x6_us": _solve_us()}
+    out["now"] = _cycle(REPO / "src", n)
+    if commit:
+        with tempfile.TemporaryDirectory() as d:
+            arch = subprocess.run(
+                ["git", "-C", str(REPO), "archive", commit, "src"], capture_output=True, check=True
+            )
+            subprocess.run(["tar", "-x", "-C", d], input=arch.stdout, check=True)
+            out[f"at_{commit}"] = _cycle(Path(d) / "src", n)
+        base = out[f"at_{commit}"]
+        out["motion_update_p50_ratio_to_commit"] = (
+            out["now"]["motion_update"]["p50"] / base["motion_update"]["p50"]
+        )
+        out["mean_ratio_to_commit"] = out["now"]["mean_per_cycle"] / base["mean_per_cycle"]
+    out["numpy_solve_6x6_us_after"] = _solve_us()  # again, after the subprocesses
+    solve = 0.5 * (out["numpy_solve_6x6_us"] + out["numpy_solve_6x6_us_after"])
+    out["now_mean_per_cycle_in_solves"] = out["now"]["mean_per_cycle"] / solve
+    return out
+
+
+# ---------------------------------------------------------------------- 2. the session
+def _script(path: Path, seconds: float, kind: str) -> None:
+    rate, period = SCRIPTS[kind]
+    path.write_text(
+        f"rate_hz = {rate}\n"
+        f'[[phase]]\nkind = "idle"\nduration_s = {IDLE_S}\n'
+        '[[phase]]\nkind = "hold"\nduration_s = 0.5\n'
+        f'[[phase]]\nkind = "circle"\nradius_m = 0.006\nperiod_s = {period}\n'
+        f"turns = {seconds / period}\n"
+        '[[phase]]\nkind = "hold"\nduration_s = 1.0\n'
+    )
+
+
+def _run_options(tmp: Path, name: str, seconds: float, url: str, scenario: Any) -> Any:
+    from continuum_wrench.daq.runner import RunOptions
+    from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
+
     return RunOptions(
-        backend_url="sim://",
-        scenario={"plant": {"corrected": False, "gravity": False}},
+        backend_url=url,
+        scenario=scenario,
         duration_s=seconds,
         psi_deg=PSI_DEG,
-        move_duration_s=1.0,
+        move_duration_s=2.0,
         record_path=tmp / f"{name}.mcap",
         supervisor=Supervisor(SupervisorConfig(stale_after_s=0.5)),
         signals=False,
@@ -80,36 +214,33 @@ def _options(tmp: Path, name: str, seconds: float) -> RunOptions:
     )
 
 
-def _script(path: Path, seconds: float) -> None:
-    path.write_text(
-        "rate_hz = 500.0\n"
-        f'[[phase]]\nkind = "idle"\nduration_s = {IDLE_S}\n'
-        '[[phase]]\nkind = "hold"\nduration_s = 0.3\n'
-        f'[[phase]]\nkind = "circle"\nradius_m = 0.006\nperiod_s = 3.0\nturns = {seconds / 3.0}\n'
-        '[[phase]]\nkind = "hold"\nduration_s = 0.5\n'
-    )
+async def _teleop(tmp: Path, seconds: float, kind: str, clock: str) -> dict[str, Any]:
+    from continuum_wrench.teleop.config import TeleopConfig
+    from continuum_wrench.teleop.protocol import write_key
+    from continuum_wrench.teleop.runner import TeleopOptions, run_teleop
 
-
-async def _teleop(tmp: Path, seconds: float) -> dict[str, Any]:
     key = tmp / "bench.key"
     write_key(key)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     script = tmp / "circle.toml"
-    _script(script, seconds)
+    _script(script, seconds, kind)
     lat_call: list[int] = []
     lat_sent: list[int] = []
-    engaged: dict[str, int] = {}
+    loop_ns: list[int] = []
+    busy_ns: list[int] = []
+    age_ns: list[int] = []
+    mark: dict[str, Any] = {}
 
     def on_ready(session: Any) -> None:
         backend = session.service.backend
         ctl = session.controller
-        orig = backend.write_setpoints
-        last = {"call": None, "sent": None}
+        write, read = backend.write_setpoints, backend.read_sample
+        last: dict[str, Any] = {"call": None, "sent": None, "out": None}
 
-        async def timed(positions: Any, **kw: Any) -> bool:
-            sent = await orig(positions, **kw)
+        async def timed_write(positions: Any, **kw: Any) -> bool:
+            sent = await write(positions, **kw)
             done = time.monotonic_ns()
             recv = ctl.setpoint_command_recv_ns
             if recv is not None and ctl._coupled:
@@ -119,13 +250,39 @@ async def _teleop(tmp: Path, seconds: float) -> dict[str, Any]:
                 if sent and recv != last["sent"]:
                     lat_sent.append(done - recv)
                     last["sent"] = recv
-                engaged.setdefault("first_ns", done)
-                engaged["last_ns"] = done
-                engaged["fb_first"] = engaged.get("fb_first", ctl.feedback_sent)
-                engaged["fb_last"] = ctl.feedback_sent
+                if "first_ns" not in mark:
+                    mark.update(first_ns=done, cpu0=time.process_time(), cyc0=ctl._cycles)
+                    mark["fb0"] = ctl.feedback_sent
+                mark.update(last_ns=done, cpu1=time.process_time(), cyc1=ctl._cycles)
+                mark["fb1"] = ctl.feedback_sent
             return sent
 
-        backend.write_setpoints = timed
+        class CycleEnd:
+            """A sink on the loop's thread: the wall time of each cycle's last record."""
+
+            def publish(self, topic: str, stamp_ns: int, record: Any) -> None:
+                if topic == "/timing" and last["out"] is not None and "first_ns" in mark:
+                    if ctl._coupled:
+                        loop_ns.append(time.monotonic_ns() - last["out"])
+
+            def close(self) -> None:
+                pass
+
+        session.service.sinks.append(CycleEnd())
+
+        async def timed_read(*a: Any, **kw: Any) -> Any:
+            t_in = time.monotonic_ns()
+            out = last["out"]
+            if out is not None and "first_ns" in mark and ctl._coupled:
+                busy_ns.append(t_in - out)  # the previous cycle, read -> next read asked
+            sample = await read(*a, **kw)
+            t_out = last["out"] = time.monotonic_ns()
+            if "first_ns" in mark and ctl._coupled:
+                age_ns.append(t_out - sample.stamp_ns)
+            return sample
+
+        backend.write_setpoints = timed_write
+        backend.read_sample = timed_read
 
     config = TeleopConfig.from_mapping({"link": {"listen": f"127.0.0.1:{port}"}})
     master = subprocess.Popen(
@@ -146,53 +303,99 @@ async def _teleop(tmp: Path, seconds: float) -> dict[str, Any]:
         stdout=subprocess.PIPE,
         text=True,
     )
-    total = IDLE_S + 0.3 + seconds + 0.5 + 1.0
+    total = IDLE_S + 0.5 + seconds + 1.0 + 1.0
+    url = "sim://" if clock == "paced" else f"sim://?clock={clock}"
     opts = TeleopOptions(
-        run=_options(tmp, "teleop", total),
+        run=_run_options(tmp, "teleop", total, url, None),
         key_path=key,
         config=config,
         enable=True,
         on_ready=on_ready,
     )
-    summary = await run_teleop(opts)
-    out, _ = await asyncio.to_thread(master.communicate, timeout=60)
-    m = json.loads(out.strip().splitlines()[-1])
-    span = (engaged.get("last_ns", 0) - engaged.get("first_ns", 0)) / 1e9
-    fb_rate = (engaged.get("fb_last", 0) - engaged.get("fb_first", 0)) / span if span > 0 else 0
+    try:
+        summary = await run_teleop(opts)
+    finally:
+        out, _ = await asyncio.to_thread(master.communicate, timeout=120)
+    lines = out.strip().splitlines()
+    m = json.loads(lines[-1]) if lines else {}
+    span = (mark.get("last_ns", 0) - mark.get("first_ns", 0)) / 1e9
+    ok = span > 0
+    p99 = lambda d: d.get("p99", math.inf)  # noqa: E731
+    res = {
+        "samples": summary["samples"],
+        "board_rate_hz": summary["rate_hz"],
+        "gaps": summary["gaps"],
+        "faults": summary["faults"],
+        "failure": summary.get("failure"),
+        "hold_reasons": summary["hold_reasons"],
+        "final_state": summary["teleop"]["state"],
+        "service_latency_us_on_its_clock": summary["latency_us"],
+        "loop_latency_us": _pct_us(loop_ns),
+        "loop_busy_per_sample_us": _pct_us(busy_ns),
+        "sample_age_at_read_us": _pct_us(age_ns),
+        "engaged_s": span,
+        "wall_rate_hz": (mark["cyc1"] - mark["cyc0"]) / span if ok else 0.0,
+        "master_to_setpoint_call_us": _pct_us(lat_call),
+        "master_to_setpoint_sent_us": _pct_us(lat_sent),
+        "feedback_sent_rate_hz": (mark["fb1"] - mark["fb0"]) / span if ok else 0.0,
+        "feedback_received_by_master": m.get("feedback_received"),
+        "master_commands_sent": m.get("commands_sent"),
+        "service_cpu_core": (mark["cpu1"] - mark["cpu0"]) / span if ok else math.nan,
+        "service_cpu_fraction_whole_run": summary["cpu_fraction"],
+        "sink_drops": summary["sink_drops"],
+        "counters": summary["teleop"]["counters"],
+    }
+    res["targets"] = {
+        "loop_p99_le_1ms": p99(res["loop_latency_us"]) <= 1000.0,
+        "master_to_setpoint_p99_le_5ms": p99(res["master_to_setpoint_call_us"]) <= 5000.0,
+        "no_faults": res["faults"] == 0 and res["final_state"] != "FAULT",
+        "service_cpu_le_0.35": res["service_cpu_core"] <= 0.35,
+    }
+    return res
+
+
+def _service_baseline(tmp: Path, seconds: float) -> dict[str, Any]:
+    from continuum_wrench.daq.runner import run_service
+
+    s = asyncio.run(run_service(_run_options(tmp, "base", IDLE_S + 1.5 + seconds, "sim://", None)))
     return {
-        **_brief(summary),
-        "master_to_setpoint_call": _pct(lat_call),
-        "master_to_setpoint_sent": _pct(lat_sent),
-        "feedback_sent_rate_hz": fb_rate,
-        "feedback_received_by_master": m["feedback_received"],
-        "master_commands_sent": m["commands_sent"],
-        "master_feedback_rate_hz_whole_script": m["feedback_rate_hz"],
-        "teleop": {k: v for k, v in summary["teleop"].items() if k in ("state", "counters")},
+        "samples": s["samples"],
+        "rate_hz": s["rate_hz"],
+        "gaps": s["gaps"],
+        "faults": s["faults"],
+        "loop_latency_us": s["latency_us"],
+        "cpu_fraction": s["cpu_fraction"],
+        "hold_reasons": s["hold_reasons"],
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="engaged (circle) time")
+    ap.add_argument("--seconds", type=float, default=10.0, help="circling time (60: the issue's)")
+    ap.add_argument("--script", choices=sorted(SCRIPTS), default="quickstart")
+    ap.add_argument("--clock", choices=("paced", "real"), default="paced", help="the board's")
+    ap.add_argument("--baseline-commit", default="dc4e1f4", help="'none' skips it")
+    ap.add_argument("--cycles", type=int, default=4000, help="controller cycles timed")
+    ap.add_argument("--no-service-baseline", action="store_true")
     args = ap.parse_args()
+    load0 = os.getloadavg()
+    commit = None if args.baseline_commit == "none" else args.baseline_commit
+    report: dict[str, Any] = {
+        "benchmark": "teleop",
+        "sample_rate_hz": 1000,
+        "recording": True,
+        "script": args.script,
+        "board_clock": args.clock,
+        "controller_cycle_us": bench_cycle(commit, args.cycles),
+    }
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        base = asyncio.run(run_service(_options(tmp, "base", IDLE_S + 0.8 + args.seconds)))
-        tele = asyncio.run(_teleop(tmp, args.seconds))
-    print(
-        json.dumps(
-            {
-                "benchmark": "teleop",
-                "sample_rate_hz": 1000,
-                "recording": True,
-                "baseline_service_without_teleop": _brief(base),
-                "teleop": tele,
-                "loop_latency_p99_ratio": tele["loop_latency_us"]["p99"]
-                / max(base["latency_us"]["p99"], 1e-9),
-            },
-            indent=2,
-        )
-    )
+        report["teleop"] = asyncio.run(_teleop(tmp, args.seconds, args.script, args.clock))
+        if not args.no_service_baseline:
+            report["baseline_service_without_teleop"] = _service_baseline(tmp, args.seconds)
+    report["load_average_1_5_15"] = {"start": load0, "end": os.getloadavg()}
+    report["cpus"] = os.cpu_count()
+    print(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":

@@ -194,6 +194,7 @@ class TeleopController:
         self._last_seq = -2
         self._refusing: dict[str, int] = {}
         self._tau: list[float] = []  # this cycle's backbone forces (floats)
+        self._transitions: dict[tuple[Any, ...], tuple[State, list[Event]]] = {}
         # feedback
         self._filt = [0.0] * 6
         #: the tare subtracted from the feedback (master frame, scaled), set at each engage
@@ -324,19 +325,38 @@ class TeleopController:
         prev: bool,
         events: list[tuple[str, str, str]],
     ) -> State:
-        """The cycle's events through the transition table; the state before them."""
-        evs = cycle_events(
-            fault=fault,
-            enabled=self.local_enable and inp.enabled and not inp.holding,
-            link_lost=link_lost,
-            fresh=fresh,
-            deadman=deadman,
-            previous_deadman=prev,
-            reset=self._reset_request,
+        """The cycle's events through the transition table; the state before them.
+
+        ``cycle_events`` and ``run_events`` are pure: their result for (state, the cycle's
+        seven conditions) is kept (at most 5 x 128 entries; hashing Enum events costs a
+        Python call each, about 10 us a cycle)."""
+        enabled = self.local_enable and inp.enabled and not inp.holding
+        key = (
+            int(self.state),
+            bool(fault),
+            bool(enabled),
+            bool(link_lost),
+            bool(fresh),
+            bool(deadman),
+            bool(prev),
+            self._reset_request,
         )
+        hit = self._transitions.get(key)
+        if hit is None:
+            evs = cycle_events(
+                fault=fault,
+                enabled=enabled,
+                link_lost=link_lost,
+                fresh=fresh,
+                deadman=deadman,
+                previous_deadman=prev,
+                reset=self._reset_request,
+            )
+            hit = self._transitions[key] = (run_events(self.state, evs), evs)
+        new, evs = hit
         self._reset_request = False
         old = self.state
-        self.state = run_events(old, evs)
+        self.state = new
         if self.state is not old:
             events.append(self._transition_event(old, self.state, evs))
             if self.state is State.DISABLED and old is State.FAULT:

@@ -56,6 +56,9 @@ DATAGRAM_SIZE = HEADER.size + PAYLOAD_SIZE + TAG_SIZE  # 124 bytes
 KEY_MIN_BYTES = 32
 KEY_FILE_MODE = 0o600  # the only mode a key file may have (docs/teleop.md)
 assert COMMAND_PAYLOAD.size == PAYLOAD_SIZE == FEEDBACK_PAYLOAD.size
+#: header + FEEDBACK payload in one pack (the same bytes as HEADER then FEEDBACK_PAYLOAD)
+_FEEDBACK_BODY = struct.Struct("<4sBBHQQq" + FEEDBACK_PAYLOAD.format[1:])
+assert _FEEDBACK_BODY.size == HEADER.size + PAYLOAD_SIZE
 
 
 class MsgType(enum.IntEnum):
@@ -167,6 +170,10 @@ _RANGES = {
 }
 
 
+_U64, _I63 = 2**64 - 1, 2**63
+_FEEDBACK = int(MsgType.FEEDBACK)
+
+
 def _fields(**fields: int) -> None:
     """ProtocolError naming an integer field that does not fit its slot of the datagram."""
     if all(type(v) is int for v in fields.values()) and all(
@@ -196,10 +203,28 @@ def encode_feedback(
     """One FEEDBACK datagram (``wrench``: force N then torque N m, master frame)."""
     if len(wrench) != 6:
         raise ProtocolError(f"a feedback message carries 6 values, got {len(wrench)}")
-    _fields(session=session, seq=seq, send_ns=send_ns, ack_seq=ack_seq, state=state, flags=flags)
-    header = HEADER.pack(MAGIC, VERSION, MsgType.FEEDBACK, PAYLOAD_SIZE, session, seq, send_ns)
-    payload = FEEDBACK_PAYLOAD.pack(ack_seq, state, flags, 0, *map(float, wrench))
-    return _seal(key, header + payload)
+    if not (  # the robot sends one a cycle: plain ints in range pass here, the rest below
+        type(session) is int
+        and type(seq) is int
+        and type(send_ns) is int
+        and type(ack_seq) is int
+        and type(state) is int
+        and type(flags) is int
+        and 0 <= session <= _U64
+        and 0 <= seq <= _U64
+        and 0 <= ack_seq <= _U64
+        and -_I63 <= send_ns < _I63
+        and 0 <= state <= 255
+        and 0 <= flags <= 255
+    ):
+        _fields(
+            session=session, seq=seq, send_ns=send_ns, ack_seq=ack_seq, state=state, flags=flags
+        )
+    body = _FEEDBACK_BODY.pack(
+        MAGIC, VERSION, _FEEDBACK, PAYLOAD_SIZE, session, seq, send_ns,
+        ack_seq, state, flags, 0, *map(float, wrench),
+    )  # fmt: skip
+    return body + _tag(key, body)
 
 
 def open_datagram(key: bytes, data: bytes, expect: MsgType) -> Command | Feedback:
