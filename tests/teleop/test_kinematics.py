@@ -8,7 +8,18 @@ from hypothesis import strategies as st
 
 from continuum_wrench.daq.motion import bend_vectors, psi_from_bend_vectors
 from continuum_wrench.estimation import RobotModel
-from continuum_wrench.teleop.fastkin import FastKinematics
+from continuum_wrench.teleop.fastkin import (
+    FastKinematics,
+    mat_mul,
+    mat_mul_t,
+    mat_t_vec,
+    mat_vec,
+    quat_rot,
+    rot_exp,
+    rot_log,
+    rot_of,
+    rot_quat,
+)
 from continuum_wrench.teleop.kinematics import (
     bend_floor,
     dls,
@@ -39,6 +50,12 @@ def test_fast_kinematics_equal_the_model(psi):
     assert np.allclose(r, rm, atol=1e-13) and np.allclose(p, pm, atol=1e-15)
     assert np.allclose(j, MODEL.jacobian_x(psi), atol=1e-13)
     assert np.allclose(FK.joint_values(psi), MODEL.joint_values(psi), atol=1e-16)
+    # the controller's float path: the same numbers, no arrays
+    r9, p3, cols = FK.pose_lists(psi.tolist())
+    assert np.allclose(np.reshape(r9, (3, 3)), rm, atol=1e-13) and np.allclose(p3, pm, atol=1e-15)
+    assert np.allclose(np.array(cols).T, j, atol=1e-13)
+    assert FK.pose_lists(psi.tolist(), jacobian=False)[2] is None
+    assert np.allclose(FK.joint_list(psi.tolist()), MODEL.joint_values(psi), atol=1e-16)
 
 
 def _pose_u(u, hint):
@@ -87,6 +104,33 @@ def test_rotations_round_trip():
         assert np.allclose(rotation_log(r), w, atol=1e-9)
         q = matrix_to_quat(r)
         assert np.allclose(quat_to_matrix(*q), r, atol=1e-12)
+
+
+def test_float_rotations_equal_the_array_ones():
+    rng = np.random.default_rng(4)
+    # a random axis at random angles, angles near 0 and near pi (the branches of the log)
+    angles = [*rng.uniform(0, 3.1, 40), 0.0, 1e-10, 1e-5, np.pi - 1e-7, np.pi]
+    for ang in angles:
+        w = rng.normal(size=3)
+        w *= ang / np.linalg.norm(w)
+        r = rotation_exp(w)
+        r9 = rot_exp(*w.tolist())
+        assert np.allclose(np.reshape(r9, (3, 3)), r, atol=1e-15)
+        assert rot_of(r) == tuple(r.reshape(9).tolist())
+        assert np.allclose(rot_log(r9), rotation_log(r), atol=1e-12)
+        assert np.allclose(rot_quat(r9), matrix_to_quat(r), atol=1e-15)
+        q = rng.normal(size=4)
+        assert np.allclose(np.reshape(quat_rot(*q.tolist()), (3, 3)), quat_to_matrix(*q))
+        a, b = rotation_exp(rng.normal(size=3)), r
+        a9, v = rot_of(a), rng.normal(size=3)
+        assert np.allclose(np.reshape(mat_mul(a9, r9), (3, 3)), a @ b, atol=1e-15)
+        assert np.allclose(np.reshape(mat_mul_t(a9, r9), (3, 3)), a @ b.T, atol=1e-15)
+        assert np.allclose(mat_vec(a9, *v), a @ v, atol=1e-15)
+        assert np.allclose(mat_t_vec(a9, *v), a.T @ v, atol=1e-15)
+    # matrix_to_quat's other branches (trace <= 0): rotations by pi about each axis
+    for axis in np.eye(3):
+        r = rotation_exp(np.pi * axis)
+        assert np.allclose(rot_quat(rot_of(r)), matrix_to_quat(r), atol=1e-15)
 
 
 def test_dls_is_exact_away_from_singularities_and_bounded_at_them():

@@ -64,6 +64,30 @@ def test_feedback_round_trip():
     assert fb.force_n == (0.1, -0.2, 0.3) and fb.torque_nm == (1e-3, 0.0, -1e-3)
 
 
+def test_feedback_bytes_follow_the_layout_table():
+    """docs/teleop.md's table, packed by hand, tagged with hmac.new: the same 124 bytes."""
+    import hashlib
+    import hmac
+    import struct
+
+    wrench = [0.1, -0.2, 0.3, 1e-3, 0.0, -5e-324]
+    body = (
+        b"CWT1"
+        + struct.pack("<BBH", 1, 2, 60)
+        + struct.pack("<QQq", 2**64 - 1, 9, -(2**63))
+        + struct.pack("<QBBH", 8, 4, 7, 0)
+        + struct.pack("<6d", *wrench)
+    )
+    want = body + hmac.new(KEY, body, hashlib.sha256).digest()
+    assert encode_feedback(KEY, 2**64 - 1, 9, -(2**63), 8, 4, 7, wrench) == want
+    assert encode_feedback(bytearray(KEY), 2**64 - 1, 9, -(2**63), 8, 4, 7, wrench) == want
+    for bad in ({"seq": 2**64}, {"state": 256}, {"flags": -1}, {"send_ns": 2**63}):
+        args = {"session": 1, "seq": 1, "send_ns": 0, "ack_seq": 0, "state": 0, "flags": 0}
+        args.update(bad)
+        with pytest.raises(ProtocolError, match=next(iter(bad))):
+            encode_feedback(KEY, wrench=wrench, **args)
+
+
 def test_wrong_key_or_any_flipped_bit_fails_authentication():
     d = encode_command(KEY, 1, 1, 0, 0, 1, [0.0] * 3 + [1.0, 0, 0, 0])
     with pytest.raises(AuthenticationError):
