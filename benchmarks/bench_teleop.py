@@ -3,11 +3,13 @@
 Three parts, each against a baseline measured in the same run:
 
 1. **The controller cycle** (``TeleopController.step`` alone, on a synthetic loop with
-   ideal actuators and the real estimator, engaged and circling, no I/O): p50/p99 of the
+   ideal actuators and the real estimator, engaged and circling, no I/O, BLAS on one
+   thread as in the service's loop): p50/p99 of the
    cycles with a motion update (250 Hz) and of the others, in us. Baselines: a numpy 6x6
    solve (``np.linalg.solve``) in this process, and the same cycle at ``--baseline-commit``
    (default dc4e1f4, the controller before issue 18 item 6; its ``src`` is taken with
-   ``git archive`` and run in a subprocess; ``none`` skips it).
+   ``git archive``; ``none`` skips it). Each side runs in a subprocess, three times,
+   alternately; the run with the lowest ``p50_per_cycle`` is reported.
 2. **The quick start's session** (docs/teleop.md): ``run_teleop`` with the board at 1 kHz,
    an MCAP recording, the start move in 2 s, and the reference master in its own process
    playing the quick start's script (``--script quickstart``: a 6 mm circle, 4 s period,
@@ -132,10 +134,14 @@ def pct(v):
     p50, p99 = np.percentile(a, [50, 99])
     return {"n": int(a.size), "p50": float(p50), "p99": float(p99)}
 
-motion, other = main(int(sys.argv[1]))
+from threadpoolctl import threadpool_limits
+with threadpool_limits(limits=1):  # as the service's loop runs (AcquisitionService.run)
+    motion, other = main(int(sys.argv[1]))
 allc = motion + other
-print(json.dumps({"motion_update": pct(motion), "other": pct(other),
-                  "mean_per_cycle": float(np.mean(allc)) / 1e3}))
+m, o = pct(motion), pct(other)
+share = len(motion) / len(allc)
+print(json.dumps({"motion_update": m, "other": o, "mean_per_cycle": float(np.mean(allc)) / 1e3,
+                  "p50_per_cycle": share * m["p50"] + (1 - share) * o["p50"]}))
 """
 
 
@@ -163,24 +169,37 @@ def _solve_us(n: int = 20000) -> float:
     return float(np.median(ts)) / 1e3
 
 
-def bench_cycle(commit: str | None, n: int) -> dict[str, Any]:
+def bench_cycle(commit: str | None, n: int, repeats: int = 3) -> dict[str, Any]:
+    """The cycle now and at ``commit``, run alternately ``repeats`` times (a loaded machine
+    slows whichever runs at a bad moment); each side's run with the lowest ``p50_per_cycle``
+    (the p50s of the motion-update and the other cycles, weighted by their shares: robust to
+    the preemptions that make the mean and p99 on a loaded machine) is kept."""
     out: dict[str, Any] = {"numpy_solve_6x6_us": _solve_us()}
-    out["now"] = _cycle(REPO / "src", n)
-    if commit:
-        with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as d:
+        srcs = {"now": REPO / "src"}
+        if commit:
             arch = subprocess.run(
                 ["git", "-C", str(REPO), "archive", commit, "src"], capture_output=True, check=True
             )
             subprocess.run(["tar", "-x", "-C", d], input=arch.stdout, check=True)
-            out[f"at_{commit}"] = _cycle(Path(d) / "src", n)
+            srcs[f"at_{commit}"] = Path(d) / "src"
+        runs: dict[str, list[dict[str, Any]]] = {k: [] for k in srcs}
+        for _ in range(repeats):
+            for name, src in srcs.items():
+                runs[name].append(_cycle(src, n))
+    for name, rs in runs.items():
+        out[name] = min(rs, key=lambda r: r["p50_per_cycle"])
+        out[name]["p50_per_cycle_of_the_runs"] = [r["p50_per_cycle"] for r in rs]
+    if commit:
         base = out[f"at_{commit}"]
         out["motion_update_p50_ratio_to_commit"] = (
             out["now"]["motion_update"]["p50"] / base["motion_update"]["p50"]
         )
-        out["mean_ratio_to_commit"] = out["now"]["mean_per_cycle"] / base["mean_per_cycle"]
+        out["other_p50_ratio_to_commit"] = out["now"]["other"]["p50"] / base["other"]["p50"]
+        out["p50_per_cycle_ratio_to_commit"] = out["now"]["p50_per_cycle"] / base["p50_per_cycle"]
     out["numpy_solve_6x6_us_after"] = _solve_us()  # again, after the subprocesses
-    solve = 0.5 * (out["numpy_solve_6x6_us"] + out["numpy_solve_6x6_us_after"])
-    out["now_mean_per_cycle_in_solves"] = out["now"]["mean_per_cycle"] / solve
+    solve = min(out["numpy_solve_6x6_us"], out["numpy_solve_6x6_us_after"])
+    out["now_p50_per_cycle_in_solves"] = out["now"]["p50_per_cycle"] / solve
     return out
 
 
@@ -375,7 +394,7 @@ def main() -> None:
     ap.add_argument("--script", choices=sorted(SCRIPTS), default="quickstart")
     ap.add_argument("--clock", choices=("paced", "real"), default="paced", help="the board's")
     ap.add_argument("--baseline-commit", default="dc4e1f4", help="'none' skips it")
-    ap.add_argument("--cycles", type=int, default=4000, help="controller cycles timed")
+    ap.add_argument("--cycles", type=int, default=2000, help="controller cycles per run")
     ap.add_argument("--no-service-baseline", action="store_true")
     args = ap.parse_args()
     load0 = os.getloadavg()
