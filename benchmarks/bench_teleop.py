@@ -31,11 +31,15 @@ Three parts, each against a baseline measured in the same run:
    - ``faults``: the service's faults, and whether the session ended in FAULT;
    - ``service_cpu_core``: the service process's CPU time over the wall time of the circling
      (the board and the master are processes of their own).
-3. The same service without teleop (``--service-baseline``, on by default): recording on,
+   The session also runs at ``--baseline-commit`` (``--no-session-at-commit`` skips it);
+   ``service_cpu_us_per_cycle`` is each one's CPU per loop cycle (service CPU core / wall
+   rate), comparable when the loops ran at different rates.
+3. The same service without teleop (``--no-service-baseline`` skips it): recording on,
    at rest after its start move, on the board's real clock.
 
     python benchmarks/bench_teleop.py [--seconds 10] [--script quickstart|bench]
-        [--clock paced|real] [--baseline-commit dc4e1f4|none] [--no-service-baseline]
+        [--clock paced|real] [--baseline-commit dc4e1f4|none] [--no-session-at-commit]
+        [--no-service-baseline]
 
 ``--seconds 60`` is the issue's 60 s run (targets: loop p99 <= 1 ms, master-to-setpoint
 p99 <= 5 ms, 0 faults, service CPU <= 0.35 core, on a quiet machine; ``targets`` in the
@@ -46,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import os
@@ -54,6 +59,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -117,7 +123,6 @@ def main(n):
             command((0.006 * (math.cos(a) - 1), 0.006 * math.sin(a), 0.0))
         e = est(q, tau)
         inp = ControlInput(clock[0], clock[0], k % 65536, q.copy(), tau, e, False, True)
-        before = ctl.setpoint_command_recv_ns
         t0 = time.perf_counter_ns()
         out = ctl.step(inp)
         dt = time.perf_counter_ns() - t0
@@ -169,12 +174,38 @@ def _solve_us(n: int = 20000) -> float:
     return float(np.median(ts)) / 1e3
 
 
-def bench_cycle(commit: str | None, n: int, repeats: int = 3) -> dict[str, Any]:
-    """The cycle now and at ``commit``, run alternately ``repeats`` times (a loaded machine
-    slows whichever runs at a bad moment); each side's run with the lowest ``p50_per_cycle``
-    (the p50s of the motion-update and the other cycles, weighted by their shares: robust to
-    the preemptions that make the mean and p99 on a loaded machine) is kept."""
+def bench_cycle(srcs: dict[str, Path], n: int, repeats: int = 3) -> dict[str, Any]:
+    """The cycle of each source tree (``now``, ``at_COMMIT``), run alternately ``repeats``
+    times (a loaded machine slows whichever runs at a bad moment); each side's run with the
+    lowest ``p50_per_cycle`` (the p50s of the motion-update and the other cycles, weighted
+    by their shares: robust to the preemptions that make the mean and p99 on a loaded
+    machine) is kept."""
     out: dict[str, Any] = {"numpy_solve_6x6_us": _solve_us()}
+    runs: dict[str, list[dict[str, Any]]] = {k: [] for k in srcs}
+    for _ in range(repeats):
+        for name, src in srcs.items():
+            runs[name].append(_cycle(src, n))
+    for name, rs in runs.items():
+        out[name] = min(rs, key=lambda r: r["p50_per_cycle"])
+        out[name]["p50_per_cycle_of_the_runs"] = [r["p50_per_cycle"] for r in rs]
+    for name in srcs:
+        if name == "now":
+            continue
+        base = out[name]
+        out[f"motion_update_p50_ratio_{name}"] = (
+            out["now"]["motion_update"]["p50"] / base["motion_update"]["p50"]
+        )
+        out[f"other_p50_ratio_{name}"] = out["now"]["other"]["p50"] / base["other"]["p50"]
+        out[f"p50_per_cycle_ratio_{name}"] = out["now"]["p50_per_cycle"] / base["p50_per_cycle"]
+    out["numpy_solve_6x6_us_after"] = _solve_us()  # again, after the subprocesses
+    solve = min(out["numpy_solve_6x6_us"], out["numpy_solve_6x6_us_after"])
+    out["now_p50_per_cycle_in_solves"] = out["now"]["p50_per_cycle"] / solve
+    return out
+
+
+@contextlib.contextmanager
+def source_trees(commit: str | None) -> Iterator[dict[str, Path]]:
+    """``now`` (this tree's src) and ``at_COMMIT`` (``git archive COMMIT src``)."""
     with tempfile.TemporaryDirectory() as d:
         srcs = {"now": REPO / "src"}
         if commit:
@@ -183,24 +214,16 @@ def bench_cycle(commit: str | None, n: int, repeats: int = 3) -> dict[str, Any]:
             )
             subprocess.run(["tar", "-x", "-C", d], input=arch.stdout, check=True)
             srcs[f"at_{commit}"] = Path(d) / "src"
-        runs: dict[str, list[dict[str, Any]]] = {k: [] for k in srcs}
-        for _ in range(repeats):
-            for name, src in srcs.items():
-                runs[name].append(_cycle(src, n))
-    for name, rs in runs.items():
-        out[name] = min(rs, key=lambda r: r["p50_per_cycle"])
-        out[name]["p50_per_cycle_of_the_runs"] = [r["p50_per_cycle"] for r in rs]
-    if commit:
-        base = out[f"at_{commit}"]
-        out["motion_update_p50_ratio_to_commit"] = (
-            out["now"]["motion_update"]["p50"] / base["motion_update"]["p50"]
-        )
-        out["other_p50_ratio_to_commit"] = out["now"]["other"]["p50"] / base["other"]["p50"]
-        out["p50_per_cycle_ratio_to_commit"] = out["now"]["p50_per_cycle"] / base["p50_per_cycle"]
-    out["numpy_solve_6x6_us_after"] = _solve_us()  # again, after the subprocesses
-    solve = min(out["numpy_solve_6x6_us"], out["numpy_solve_6x6_us_after"])
-    out["now_p50_per_cycle_in_solves"] = out["now"]["p50_per_cycle"] / solve
-    return out
+        yield srcs
+
+
+def _session(src: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """One quick-start session with ``src`` on the path (a subprocess: its own imports)."""
+    cmd = [sys.executable, __file__, "--session-only", "--seconds", str(args.seconds)]
+    cmd += ["--script", args.script, "--clock", args.clock]
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
 
 
 # ---------------------------------------------------------------------- 2. the session
@@ -271,9 +294,10 @@ async def _teleop(tmp: Path, seconds: float, kind: str, clock: str) -> dict[str,
                     last["sent"] = recv
                 if "first_ns" not in mark:
                     mark.update(first_ns=done, cpu0=time.process_time(), cyc0=ctl._cycles)
-                    mark["fb0"] = ctl.feedback_sent
-                mark.update(last_ns=done, cpu1=time.process_time(), cyc1=ctl._cycles)
-                mark["fb1"] = ctl.feedback_sent
+                    mark.update(fb0=ctl.feedback_sent, cpu_ns=done)
+                if done - mark["cpu_ns"] >= 50_000_000:  # the process's CPU clock: 20 Hz
+                    mark.update(last_ns=done, cpu1=time.process_time(), cyc1=ctl._cycles)
+                    mark.update(fb1=ctl.feedback_sent, cpu_ns=done)
             return sent
 
         class CycleEnd:
@@ -395,8 +419,17 @@ def main() -> None:
     ap.add_argument("--clock", choices=("paced", "real"), default="paced", help="the board's")
     ap.add_argument("--baseline-commit", default="dc4e1f4", help="'none' skips it")
     ap.add_argument("--cycles", type=int, default=2000, help="controller cycles per run")
+    ap.add_argument(
+        "--no-session-at-commit", action="store_true", help="skip the session at the commit"
+    )
     ap.add_argument("--no-service-baseline", action="store_true")
+    ap.add_argument("--session-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.session_only:  # one session, its JSON (part 2, run by main in a subprocess)
+        with tempfile.TemporaryDirectory() as d:
+            res = asyncio.run(_teleop(Path(d), args.seconds, args.script, args.clock))
+        print(json.dumps(res))
+        return
     load0 = os.getloadavg()
     commit = None if args.baseline_commit == "none" else args.baseline_commit
     report: dict[str, Any] = {
@@ -405,13 +438,20 @@ def main() -> None:
         "recording": True,
         "script": args.script,
         "board_clock": args.clock,
-        "controller_cycle_us": bench_cycle(commit, args.cycles),
     }
-    with tempfile.TemporaryDirectory() as d:
-        tmp = Path(d)
-        report["teleop"] = asyncio.run(_teleop(tmp, args.seconds, args.script, args.clock))
-        if not args.no_service_baseline:
-            report["baseline_service_without_teleop"] = _service_baseline(tmp, args.seconds)
+    with source_trees(commit) as srcs:
+        report["controller_cycle_us"] = bench_cycle(srcs, args.cycles)
+        sessions = {"now": report.setdefault("teleop", _session(srcs["now"], args))}
+        if commit and not args.no_session_at_commit:
+            at = report[f"teleop_at_{commit}"] = _session(srcs[f"at_{commit}"], args)
+            sessions[f"at_{commit}"] = at
+        per_cycle = report["service_cpu_us_per_cycle"] = {}
+        for name, r in sessions.items():
+            rate = r["wall_rate_hz"]
+            per_cycle[name] = r["service_cpu_core"] / rate * 1e6 if rate > 0 else math.nan
+    if not args.no_service_baseline:
+        with tempfile.TemporaryDirectory() as d:
+            report["baseline_service_without_teleop"] = _service_baseline(Path(d), args.seconds)
     report["load_average_1_5_15"] = {"start": load0, "end": os.getloadavg()}
     report["cpus"] = os.cpu_count()
     print(json.dumps(report, indent=2))
