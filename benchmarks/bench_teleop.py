@@ -71,6 +71,17 @@ SCRIPTS = {"quickstart": (200.0, 4.0), "bench": (500.0, 3.0)}  # rate_hz, period
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _finite(x: Any) -> Any:
+    """``x`` with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    return x
+
+
 def _pct_us(values_ns: list[int] | np.ndarray) -> dict[str, float]:
     a = np.asarray(values_ns, dtype=float) / 1e3
     if a.size == 0:
@@ -383,7 +394,7 @@ async def _teleop(tmp: Path, seconds: float, kind: str, clock: str) -> dict[str,
         "feedback_sent_rate_hz": (mark["fb1"] - mark["fb0"]) / span if ok else 0.0,
         "feedback_received_by_master": m.get("feedback_received"),
         "master_commands_sent": m.get("commands_sent"),
-        "service_cpu_core": (mark["cpu1"] - mark["cpu0"]) / span if ok else math.nan,
+        "service_cpu_core": (mark["cpu1"] - mark["cpu0"]) / span if ok else None,
         "service_cpu_fraction_whole_run": summary["cpu_fraction"],
         "sink_drops": summary["sink_drops"],
         "counters": summary["teleop"]["counters"],
@@ -392,7 +403,7 @@ async def _teleop(tmp: Path, seconds: float, kind: str, clock: str) -> dict[str,
         "loop_p99_le_1ms": p99(res["loop_latency_us"]) <= 1000.0,
         "master_to_setpoint_p99_le_5ms": p99(res["master_to_setpoint_call_us"]) <= 5000.0,
         "no_faults": res["faults"] == 0 and res["final_state"] != "FAULT",
-        "service_cpu_le_0.35": res["service_cpu_core"] <= 0.35,
+        "service_cpu_le_0.35": ok and res["service_cpu_core"] <= 0.35,
     }
     return res
 
@@ -428,7 +439,7 @@ def main() -> None:
     if args.session_only:  # one session, its JSON (part 2, run by main in a subprocess)
         with tempfile.TemporaryDirectory() as d:
             res = asyncio.run(_teleop(Path(d), args.seconds, args.script, args.clock))
-        print(json.dumps(res))
+        print(json.dumps(_finite(res), allow_nan=False))
         return
     load0 = os.getloadavg()
     commit = None if args.baseline_commit == "none" else args.baseline_commit
@@ -448,13 +459,14 @@ def main() -> None:
         per_cycle = report["service_cpu_us_per_cycle"] = {}
         for name, r in sessions.items():
             rate = r["wall_rate_hz"]
-            per_cycle[name] = r["service_cpu_core"] / rate * 1e6 if rate > 0 else math.nan
+            cpu = r["service_cpu_core"]
+            per_cycle[name] = cpu / rate * 1e6 if rate > 0 and cpu is not None else None
     if not args.no_service_baseline:
         with tempfile.TemporaryDirectory() as d:
             report["baseline_service_without_teleop"] = _service_baseline(Path(d), args.seconds)
     report["load_average_1_5_15"] = {"start": load0, "end": os.getloadavg()}
     report["cpus"] = os.cpu_count()
-    print(json.dumps(report, indent=2))
+    print(json.dumps(_finite(report), indent=2, allow_nan=False))
 
 
 if __name__ == "__main__":
