@@ -500,3 +500,32 @@ def test_command_age_is_measured_on_the_link_clock_when_the_loop_runs_on_another
 
     timeout_cycles = round(Harness().cfg.safety.command_timeout_s * 1000)
     assert first_hold(0) == first_hold(8_000_000) == timeout_cycles + 1
+
+
+def test_pose_records_follow_each_motion_update_at_the_control_rate():
+    """At 250 Hz the target and tip records come in the cycle after each update (not in the
+    update's own cycle), once per update, while ENGAGED or HOLD; the tip is the measured one
+    of the cycle that records it."""
+    h = Harness(TeleopConfig.from_mapping({"motion": {"control_rate_hz": 250.0}}))
+    h.engage()
+    qs = []
+    for i in range(400):
+        if i % 2 == 0:
+            h.pose((0.003 * math.sin(i / 100), 0.0, 0.0))
+        qs.append(h.q.copy())  # the positions the controller sees in this cycle
+        h.cycle()
+    outs = h.outs[-400:]
+    moved = [o.setpoints_m is not None for o in outs]
+    tips = [{t: r for t, r in o.records if t in ("/teleop/tip", "/teleop/target")} for o in outs]
+    has_tip = ["/teleop/tip" in r for r in tips]
+    assert all(("/teleop/target" in r) == ("/teleop/tip" in r) for r in tips)
+    assert 95 <= sum(moved) <= 105 and abs(sum(has_tip) - sum(moved)) <= 1  # 250 Hz
+    assert not any(m and t for m, t in zip(moved, has_tip, strict=True))  # never together
+    assert all(moved[k - 1] for k in range(1, 400) if has_tip[k])  # the cycle after one
+    for k in [k for k in range(400) if has_tip[k]][::10]:
+        _r, p = MODEL.tip_pose(h.est(qs[k], np.zeros(9)).psi)
+        assert np.allclose(tips[k]["/teleop/tip"].position_m, p, atol=1e-12)
+    for _ in range(40):  # timeout -> HOLD: still recorded
+        h.cycle()
+    assert h.ctl.state is State.HOLD
+    assert any(t == "/teleop/tip" for o in h.outs[-8:] for t, _r in o.records)

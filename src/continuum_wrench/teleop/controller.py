@@ -195,6 +195,7 @@ class TeleopController:
         self._refusing: dict[str, int] = {}
         self._tau: list[float] = []  # this cycle's backbone forces (floats)
         self._transitions: dict[tuple[Any, ...], tuple[State, list[Event]]] = {}
+        self._records_due = False  # the target and tip records of the last motion update
         # feedback
         self._filt = [0.0] * 6
         #: the tare subtracted from the feedback (master frame, scaled), set at each engage
@@ -387,7 +388,9 @@ class TeleopController:
         records: list[tuple[str, TopicRecord]],
     ) -> np.ndarray | None:
         """Step 3 at the control rate (or at a coupling change): the setpoints, or None;
-        the target and tip records while ENGAGED or HOLD."""
+        the target and tip records while ENGAGED or HOLD, at the control rate: in the cycle
+        after the update when the motion runs below the loop's rate (the tip's pose is then
+        not evaluated in the update's cycle, the loop's longest)."""
         now = inp.now_ns
         period = self._ctl_period_ns
         if not (
@@ -396,7 +399,11 @@ class TeleopController:
             or now - self._last_motion_ns >= 0.9 * period
             or coupled != self._coupled
         ):
+            if self._records_due:
+                self._pose_records(inp, records)
             return None
+        if self._records_due:  # two updates in a row (a coupling change): the last one's
+            self._pose_records(inp, records)
         mdt = dt
         if period and self._last_motion_ns is not None:
             mdt = min(max((now - self._last_motion_ns) * 1e-9, 1e-6), 0.05)
@@ -414,12 +421,20 @@ class TeleopController:
         if setpoints is not None and latest is not None:
             self.setpoint_command_recv_ns = latest.recv_ns
         if self.state in (State.ENGAGED, State.HOLD):
+            self._records_due = True
+            if period == 0:
+                self._pose_records(inp, records)
+        return setpoints
+
+    def _pose_records(self, inp: ControlInput, records: list[tuple[str, TopicRecord]]) -> None:
+        """The target and the tip from the measured positions, while ENGAGED or HOLD."""
+        self._records_due = False
+        if self.state in (State.ENGAGED, State.HOLD):
             rm, pm, _ = self.kin.pose_lists(inp.estimate.psi.tolist(), jacobian=False)
             records.append(
                 (TeleopTarget.topic, _pose(TeleopTarget, self._target_p, self._target_r))
             )
             records.append((TeleopTip.topic, _pose(TeleopTip, pm, rm)))
-        return setpoints
 
     def _move(
         self,
