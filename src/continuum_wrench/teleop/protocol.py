@@ -58,7 +58,8 @@ KEY_FILE_MODE = 0o600  # the only mode a key file may have (docs/teleop.md)
 assert COMMAND_PAYLOAD.size == PAYLOAD_SIZE == FEEDBACK_PAYLOAD.size
 #: header + FEEDBACK payload in one pack (the same bytes as HEADER then FEEDBACK_PAYLOAD)
 _FEEDBACK_BODY = struct.Struct("<4sBBHQQq" + FEEDBACK_PAYLOAD.format[1:])
-assert _FEEDBACK_BODY.size == HEADER.size + PAYLOAD_SIZE
+_COMMAND_BODY = struct.Struct("<4sBBHQQq" + COMMAND_PAYLOAD.format[1:])
+assert _FEEDBACK_BODY.size == _COMMAND_BODY.size == HEADER.size + PAYLOAD_SIZE
 
 
 class MsgType(enum.IntEnum):
@@ -172,6 +173,8 @@ _RANGES = {
 
 _U64, _I63 = 2**64 - 1, 2**63
 _FEEDBACK = int(MsgType.FEEDBACK)
+#: the four constant header fields (magic, version, type, payload length) of each type
+_PREFIX = {t: HEADER.pack(MAGIC, VERSION, t, PAYLOAD_SIZE, 0, 0, 0)[:8] for t in MsgType}
 
 
 def _fields(**fields: int) -> None:
@@ -237,22 +240,27 @@ def open_datagram(key: bytes, data: bytes, expect: MsgType) -> Command | Feedbac
     if len(data) != DATAGRAM_SIZE:
         raise ProtocolError(f"datagram of {len(data)} bytes, expected {DATAGRAM_SIZE}")
     if (
-        data[0:4] != MAGIC
-        or data[4] != VERSION
-        or data[5] != expect
-        or data[6:8] != PAYLOAD_SIZE.to_bytes(2, "little")
+        data[:8] != _PREFIX.get(expect)
+        and (  # the four constant fields at once, else each
+            data[0:4] != MAGIC
+            or data[4] != VERSION
+            or data[5] != expect
+            or data[6:8] != PAYLOAD_SIZE.to_bytes(2, "little")
+        )
     ):
         raise ProtocolError(_header_fault(bytes(data[:8]), expect))
     body = data[:-TAG_SIZE]
     tag = _tag(key, body)
     if not hmac.compare_digest(tag, data[-TAG_SIZE:]):
         raise AuthenticationError("datagram tag does not verify")
-    _, _, _, _, session, seq, send_ns = HEADER.unpack_from(body, 0)
     if expect is MsgType.COMMAND:
-        mode, buttons, reserved, *vals = COMMAND_PAYLOAD.unpack_from(body, HEADER.size)
+        _, _, _, _, session, seq, send_ns, mode, buttons, reserved, *vals = (
+            _COMMAND_BODY.unpack_from(body, 0)
+        )
         if reserved:  # authentic but not ours to read: a newer or broken master
             raise ProtocolError(f"command reserved field is 0x{reserved:04x}, must be 0")
         return Command(session, seq, send_ns, mode, buttons, tuple(vals))  # type: ignore[arg-type]
+    _, _, _, _, session, seq, send_ns = HEADER.unpack_from(body, 0)
     ack, state, flags, _, *w = FEEDBACK_PAYLOAD.unpack_from(body, HEADER.size)
     return Feedback(session, seq, send_ns, ack, state, flags, tuple(w[:3]), tuple(w[3:]))  # type: ignore[arg-type]
 
