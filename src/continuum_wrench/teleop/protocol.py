@@ -260,8 +260,9 @@ def open_datagram(key: bytes, data: bytes, expect: MsgType) -> Command | Feedbac
         if reserved:  # authentic but not ours to read: a newer or broken master
             raise ProtocolError(f"command reserved field is 0x{reserved:04x}, must be 0")
         return Command(session, seq, send_ns, mode, buttons, tuple(vals))  # type: ignore[arg-type]
-    _, _, _, _, session, seq, send_ns = HEADER.unpack_from(body, 0)
-    ack, state, flags, _, *w = FEEDBACK_PAYLOAD.unpack_from(body, HEADER.size)
+    _, _, _, _, session, seq, send_ns, ack, state, flags, _, *w = _FEEDBACK_BODY.unpack_from(
+        body, 0
+    )
     return Feedback(session, seq, send_ns, ack, state, flags, tuple(w[:3]), tuple(w[3:]))  # type: ignore[arg-type]
 
 
