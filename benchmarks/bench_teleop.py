@@ -233,7 +233,10 @@ def _session(src: Path, args: argparse.Namespace) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--session-only", "--seconds", str(args.seconds)]
     cmd += ["--script", args.script, "--clock", args.clock]
     env = {**os.environ, "PYTHONPATH": str(src)}
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if out.returncode != 0:  # e.g. the board not enabling in time on a loaded machine
+        lines = out.stderr.strip().splitlines()
+        return {"error": lines[-1] if lines else f"exit status {out.returncode}"}
     return json.loads(out.stdout)
 
 
@@ -458,12 +461,18 @@ def main() -> None:
             sessions[f"at_{commit}"] = at
         per_cycle = report["service_cpu_us_per_cycle"] = {}
         for name, r in sessions.items():
+            if "error" in r:
+                continue
             rate = r["wall_rate_hz"]
             cpu = r["service_cpu_core"]
             per_cycle[name] = cpu / rate * 1e6 if rate > 0 and cpu is not None else None
     if not args.no_service_baseline:
         with tempfile.TemporaryDirectory() as d:
-            report["baseline_service_without_teleop"] = _service_baseline(Path(d), args.seconds)
+            try:
+                base = _service_baseline(Path(d), args.seconds)
+            except Exception as exc:  # a run that failed is a figure of its own
+                base = {"error": f"{type(exc).__name__}: {exc}"}
+            report["baseline_service_without_teleop"] = base
     report["load_average_1_5_15"] = {"start": load0, "end": os.getloadavg()}
     report["cpus"] = os.cpu_count()
     print(json.dumps(_finite(report), indent=2, allow_nan=False))
