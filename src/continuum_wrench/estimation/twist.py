@@ -62,11 +62,12 @@ DEFAULT_PIECES = 1
 #: an estimate has converged when its last residual is below this (rad and 1/m)
 CONVERGED = 1e-4
 #: the largest change of a segment's bend or twist angle in one iteration (rad)
-MAX_STEP_RAD = 0.25
+MAX_STEP_RAD = 0.5
 _BETA = 2.0 * math.pi / 3.0
 _CA = np.cos(_BETA * np.arange(3))
 _SA = np.sin(_BETA * np.arange(3))
 _H_REAL = 1e-5  # forward difference of the Newton matrix (1/m)
+_CHUNK = 256  # samples per pass of the fast path's batch (its arrays stay in cache)
 #: orthonormal differential combinations of a segment's three backbones
 _DIFF = np.array([[2.0, -1.0, -1.0], [0.0, 1.0, -1.0]]) / np.array(
     [[math.sqrt(6.0)], [math.sqrt(2.0)]]
@@ -217,6 +218,10 @@ class TwistModel:
     #: constant-strain elements per segment (1: one bend and one uniform twist each; more
     #: let curvature and twist vary along a segment, as a tip load's moment does)
     pieces: int = DEFAULT_PIECES
+    #: ``"fast"`` (one element per segment: the structure-of-arrays Newton of
+    #: :func:`_fast_solve`, batch and single bit for bit the same) or ``"reference"`` (the
+    #: general element-array Newton, any ``pieces``; the fast path's test oracle)
+    method: str = "fast"
     _k: dict[str, Any] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -230,6 +235,8 @@ class TwistModel:
             raise InputError(f"iterations must be an integer in 1..50, got {self.iterations!r}")
         if not (isinstance(self.pieces, int) and 1 <= self.pieces <= 8):
             raise InputError(f"pieces must be an integer in 1..8, got {self.pieces!r}")
+        if self.method not in ("fast", "reference"):
+            raise InputError(f"method must be 'fast' or 'reference', got {self.method!r}")
         st = self.stiffness if self.stiffness is not None else nominal_stiffness(m)
         if len(st.ei_nm2) != m.n_segments:
             raise ShapeError(
@@ -255,7 +262,20 @@ class TwistModel:
             "loose": loose,
             "plain": uncorrected,
             "corrected": bool(m.corrected),
+            "cache": {},  # the paper's terms at the last q of a single estimate
         }
+        ls = lengths[:, None, None]
+        stiff = np.array([st.ei_nm2, st.ei_nm2, st.gj_nm2])  # (component, segment)
+        k.update(
+            Ls=ls,
+            Ls2=ls * ls,
+            rSA=(k["r"] * _SA)[:, None, None, None],
+            rCA=(k["r"] * _CA)[:, None, None, None],
+            nrCA=(-k["r"] * _CA)[:, None, None, None],
+            gs=(stiff * lengths)[:, :, None, None],
+            eye=np.eye(3)[:, :, None, None],
+            rnorm=np.concatenate([np.ones(6), np.repeat(1.0 / (stiff[0] * lengths), 3)]),
+        )
         object.__setattr__(self, "_k", k)
 
     # ------------------------------------------------------------------ pieces
@@ -393,12 +413,64 @@ class TwistModel:
         qa, ta = np.broadcast_arrays(qa, ta)
         if not (np.all(np.isfinite(qa)) and np.all(np.isfinite(ta))):
             raise InputError("q and tau must be finite")
-        return self._solve(np.ascontiguousarray(qa), np.ascontiguousarray(ta))
+        qa, ta = np.ascontiguousarray(qa), np.ascontiguousarray(ta)
+        if not (self.method == "fast" and self.pieces == 1):
+            return self._solve(qa, ta)
+        n = qa.shape[0]
+        if n <= _CHUNK:
+            return self._fast(qa, ta, self._paper(qa))
+        # in chunks that stay in cache (every sample's numbers are its own: the same bits)
+        parts = [
+            self._fast(qa[i : i + _CHUNK], ta[i : i + _CHUNK], self._paper(qa[i : i + _CHUNK]))
+            for i in range(0, n, _CHUNK)
+        ]
+        return TwistResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
 
     def estimate(self, q: Any, tau: Any) -> TwistResult:
-        """One estimate (q, tau of shape (3n,)); the batch path with N = 1, squeezed."""
-        res = self.estimate_batch(np.asarray(q, float)[None], np.asarray(tau, float)[None])
+        """One estimate (q, tau of shape (3n,)); the batch path with N = 1, squeezed (the
+        fast path: the same bits as that sample in any batch). The paper estimator's terms
+        depend on q alone and are kept for the last q (a hold costs no paper estimate)."""
+        qa, ta = np.asarray(q, float)[None], np.asarray(tau, float)[None]
+        if not (self.method == "fast" and self.pieces == 1):
+            res = self.estimate_batch(qa, ta)
+        else:
+            if qa.shape != (1, 9) or ta.shape != (1, 9):
+                raise ShapeError(f"q and tau must be (9,), got {np.shape(q)} and {np.shape(tau)}")
+            if not (math.isfinite(qa[0].dot(qa[0])) and math.isfinite(ta[0].dot(ta[0]))):
+                raise InputError("q and tau must be finite")
+            key = qa.tobytes()
+            cache = self._k["cache"]
+            kv = cache.get("kv")
+            if kv is None or kv[0] != key:
+                kv = cache["kv"] = (key, self._paper(qa))
+            res = self._fast(qa, np.ascontiguousarray(ta), kv[1])
         return TwistResult(*(getattr(res, f)[0] for f in _FIELDS))
+
+    def _paper(self, q: Array) -> tuple[Array, Array, Array, Array]:
+        """The paper estimator's terms at actuator positions q (N, 3n), functions of q
+        alone (eqs. 16/17 are linear in tau): W_0 (6, N) for tau = 0, S = dW/dtau (6, 3n, N),
+        valid (N,), condition (N,)."""
+        loose = self._k["loose"]
+        res = loose.estimate_wrench_batch(loose.configuration(q), np.zeros_like(q))
+        w0 = np.ascontiguousarray(np.asarray(res.wrench, float).T)
+        sens = np.ascontiguousarray(np.moveaxis(np.asarray(res.sensitivity, float), 0, -1))
+        return w0, sens, np.asarray(res.valid, bool), np.asarray(res.condition, float)
+
+    def _fast(self, q: Array, tau: Array, paper: tuple[Array, Array, Array, Array]) -> TwistResult:
+        """:func:`_fast_solve` from the start at q - c tau and the paper's terms."""
+        k = self._k
+        w0, sens, valid, cond = paper
+        tt = np.ascontiguousarray(tau.T)  # (3n, N)
+        w_paper = w0.copy()
+        for j in range(tt.shape[0]):  # W_0 + S tau, term by term (the same bits in any batch)
+            w_paper += sens[:, j] * tt[j]
+        qg = q - k["comp"] * tau
+        if k["corrected"]:  # the corrections map q to the bend; the exact model takes it
+            qg = k["plain"].joint_values(k["loose"].configuration(qg))
+        qc = np.ascontiguousarray(qg.T).reshape(3, 3, -1)  # (segment, backbone, N)
+        qloc = qc.copy()
+        qloc[1:] -= qc[:-1]  # local: each segment's own share of its backbones' lengths
+        return _fast_solve(k, self.iterations, qloc, tt.reshape(3, 3, -1), w_paper, valid, cond)
 
     def _solve(self, q: Array, tau: Array) -> TwistResult:
         k = self._k
@@ -503,11 +575,17 @@ class TwistModel:
 
 def _lin_solve(a: Array, b: Array) -> Array:
     """a^-1 b (batched); where some a is exactly singular (a straight robot, where the
-    wrench is not observable: eq. 16's case) the pseudo-inverse for the whole batch."""
+    wrench is not observable: eq. 16's case) the pseudo-inverse for that sample."""
     try:
         return np.linalg.solve(a, b)
     except np.linalg.LinAlgError:
-        return np.linalg.pinv(a) @ b
+        out = np.empty(np.broadcast_shapes(a.shape[:-2], b.shape[:-2]) + b.shape[-2:])
+        for i in range(a.shape[0]):  # sample by sample: each the same as alone
+            try:
+                out[i] = np.linalg.solve(a[i], b[i])
+            except np.linalg.LinAlgError:
+                out[i] = np.linalg.pinv(a[i]) @ b[i]
+        return out
 
 
 def _stable(kin: Array, stat: Array) -> Array:
@@ -532,3 +610,253 @@ _FIELDS = (
     "stable",
     "twist_wrench",
 )
+
+
+# ---------------------------------------------------------------------------------------
+# The fast path (one element per segment): structure of arrays, the batch on the last
+# axis, every reduction written out (a[0] + a[1] + a[2]), so that each sample's numbers
+# are the same bits whatever the batch around it (numpy's own sums change their order
+# with the layout); one LAPACK solve per sample and step.
+_HP = np.zeros((3, 3, 10, 1))  # the 9 difference points: component, segment, point
+_HP[[0, 1, 2] * 3, np.repeat(np.arange(3), 3), np.arange(1, 10)] = _H_REAL
+_KI = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])  # skew(w) = w[_KI] * _KS
+_KS = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])[:, :, None, None, None]
+# series of A = sin t / t, B = (1 - cos t) / t^2, C = (t - sin t) / t^3 and dB/dt^2, dC/dt^2
+# in x = t^2 (three terms: below x = 1e-4 the next is under 1e-16 of the value)
+_SER = np.array(
+    [
+        [1.0, -1.0 / 6.0, 1.0 / 120.0],
+        [0.5, -1.0 / 24.0, 1.0 / 720.0],
+        [1.0 / 6.0, -1.0 / 120.0, 1.0 / 5040.0],
+        [-1.0 / 24.0, 1.0 / 360.0, -1.0 / 13440.0],
+        [-1.0 / 120.0, 1.0 / 2520.0, -1.0 / 120960.0],
+    ]
+)[:, :, None, None, None]
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """a x b along axis 0 (broadcasting the rest)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a[1] * b[2], a[2] * b[1], out=out[0])
+    np.subtract(a[2] * b[0], a[0] * b[2], out=out[1])
+    np.subtract(a[0] * b[1], a[1] * b[0], out=out[2])
+    return out
+
+
+def _sum3(a: Array) -> Array:
+    """a[0] + a[1] + a[2]: a sum over axis 0 in a fixed order."""
+    return a[0] + a[1] + a[2]
+
+
+def _fast_eval(
+    k: dict[str, Any], up: Array, wf: Array, wm: Array, tsum: Array
+) -> tuple[Array, Array, Array, Array]:
+    """At curvatures up (3 components, 3 segments, P points, B): the statics residual
+    dE/du - J_q^T tau - J_x^T W (3, 3, P, B), and at point 0 the backbone lengths
+    ell - L (3 backbones, 3 segments, B), their derivatives dl (3 vars, 3 backbones, 3, B)
+    and J_x (6, 9, B) (columns 3 segment + component). W = (wf, wm) (3, B) each, tsum
+    (3 backbones, 3 segments, B) the summed backbone forces. The same equations as
+    :meth:`TwistModel._terms`, with J_x^T W as f_t . dp_t/du + m_t . dw_t/du (the force and
+    the moment about segment t's end disk in its base frame)."""
+    ls = k["Ls"]  # (3, 1, 1)
+    w = up * ls
+    ww = w[:, None] * w[None, :]  # (3, 3, S, P, B)
+    t2 = ww[0, 0] + ww[1, 1] + ww[2, 2]
+    small = t2 < 1e-4
+    ts = np.where(small, 1.0, t2)
+    t = np.sqrt(ts)
+    st = np.sin(t)
+    closed = np.empty((5, *t2.shape))
+    np.divide(st, t, out=closed[0])
+    np.divide(1.0 - np.cos(t), ts, out=closed[1])
+    np.divide(t - st, ts * t, out=closed[2])
+    t2s = 2.0 * ts
+    np.divide(closed[0] - 2.0 * closed[1], t2s, out=closed[3])
+    np.divide(closed[1] - 3.0 * closed[2], t2s, out=closed[4])
+    series = _SER[:, 0] + t2 * (_SER[:, 1] + t2 * _SER[:, 2])
+    a_, b_, c_, db, dc = np.where(small, series, closed)
+    kw = w[_KI] * _KS  # skew(w)
+    rot = a_ * kw + b_ * ww  # exp(w^) = (1 - B t^2) I + A w^ + B w w^T
+    dg = 1.0 - b_ * t2
+    rot[0, 0] += dg
+    rot[1, 1] += dg
+    rot[2, 2] += dg
+    jl = b_ * kw + c_ * ww  # left Jacobian (1 - C t^2) I + B w^ + C w w^T
+    dg = 1.0 - c_ * t2
+    jl[0, 0] += dg
+    jl[1, 1] += dg
+    jl[2, 2] += dg
+    pos = jl[:, 2] * ls  # p = L J_l e3
+    v1 = np.empty_like(w)
+    v1[0] = w[1]
+    np.negative(w[0], out=v1[1])
+    v1[2] = 0.0
+    v2 = w * w[2]
+    v2[2] -= t2
+    dp = (2.0 * (db * v1 + dc * v2))[:, None] * w[None, :]  # d(J_l e3)/dw (3, 3, ...)
+    dp[0, 1] += b_
+    dp[1, 0] -= b_
+    cz = c_ * w[2]
+    dp[0, 0] += cz
+    dp[1, 1] += cz
+    cw = c_ * w
+    dp[0, 2] += cw[0]
+    dp[1, 2] += cw[1]
+    dp[2, 0] -= 2.0 * cw[0]
+    dp[2, 1] -= 2.0 * cw[1]
+    dpdu = dp * k["Ls2"]
+    wloc = jl * ls
+    # helix lengths of the backbones (3 backbones, S, P, B) and their derivatives
+    lin = 1.0 + (up[0] * k["rSA"] - up[1] * k["rCA"])
+    tw = k["r"] * up[2]
+    cc = np.sqrt(lin * lin + tw * tw)
+    g = ls / cc
+    gl = g * lin
+    dl = np.empty((3, *cc.shape))
+    dl[0] = gl * k["rSA"]
+    dl[1] = gl * k["nrCA"]
+    dl[2] = g * tw * k["r"]
+    prod = dl * tsum[None, :, :, None]
+    jqt = prod[:, 0] + prod[:, 1] + prod[:, 2]  # J_q^T tau (3, S, P, B)
+    # the chain: base rotations Rb_t (3, 3, S, P, B) and end-disk positions (3, S, P, B)
+    r1 = rot[:, :, 0]
+    pe0 = pos[:, 0]
+    pe1 = pe0 + r1[:, 0] * pos[0, 1] + r1[:, 1] * pos[1, 1] + r1[:, 2] * pos[2, 1]
+    r2 = r1[:, 0, None] * rot[0, :, 1] + r1[:, 1, None] * rot[1, :, 1]
+    r2 += r1[:, 2, None] * rot[2, :, 1]
+    tip = pe1 + r2[:, 0] * pos[0, 2] + r2[:, 1] * pos[1, 2] + r2[:, 2] * pos[2, 2]
+    rbs = np.empty_like(rot)
+    rbs[:, :, 0] = k["eye"]
+    rbs[:, :, 1] = r1
+    rbs[:, :, 2] = r2
+    lever = np.empty_like(pos)  # tip - end disk
+    np.subtract(tip, pe0, out=lever[:, 0])
+    np.subtract(tip, pe1, out=lever[:, 1])
+    lever[:, 2] = 0.0
+    # J_x^T W per segment: f = Rb^T W_f, m = Rb^T (W_m + lever x W_f)
+    wf3, wm3 = wf[:, None, None], wm[:, None, None]
+    f = rbs[0] * wf3[0] + rbs[1] * wf3[1] + rbs[2] * wf3[2]
+    mom = wm3 + _cross(lever, wf3)
+    m = rbs[0] * mom[0] + rbs[1] * mom[1] + rbs[2] * mom[2]
+    gw = dpdu[0] * f[0] + dpdu[1] * f[1] + dpdu[2] * f[2]
+    gw += wloc[0] * m[0] + wloc[1] * m[1] + wloc[2] * m[2]
+    stat = k["gs"] * up - jqt - gw
+    # point 0: lengths, their derivatives and J_x (the twist of the tip per du)
+    ell = ls[:, 0] * (cc[:, :, 0] - 1.0)
+    rb0, wl0, dp0, lv0 = rbs[:, :, :, 0], wloc[:, :, :, 0], dpdu[:, :, :, 0], lever[:, :, 0]
+    om = rb0[:, 0, None] * wl0[0] + rb0[:, 1, None] * wl0[1] + rb0[:, 2, None] * wl0[2]
+    vv = rb0[:, 0, None] * dp0[0] + rb0[:, 1, None] * dp0[1] + rb0[:, 2, None] * dp0[2]
+    vv += _cross(om, lv0[:, None])
+    jx = np.concatenate([vv, om]).transpose(0, 2, 1, 3).reshape(6, 9, -1)
+    return stat, ell, dl[:, :, :, 0], jx
+
+
+def _fast_solve(
+    k: dict[str, Any],
+    iterations: int,
+    qloc: Array,
+    tau: Array,
+    w_paper: Array,
+    valid: Array,
+    cond: Array,
+) -> TwistResult:
+    """Newton from the bends of qloc (3 segments, 3 backbones, B: the local, uncorrected
+    equivalent displacements less the backbones' strain) and the paper's W (6, B); tau
+    (3 segments, 3 backbones, B). The same equations, trust region, residual and outputs as
+    :meth:`TwistModel._solve` with one element per segment."""
+    bsz = qloc.shape[-1]
+    r = k["r"]
+    lr = (k["Lseg"] * r)[:, None]
+    ql = qloc.transpose(1, 0, 2)  # (backbone, segment, B)
+    sx = ql[0] * _SA[0] + ql[1] * _SA[1] + ql[2] * _SA[2]
+    cx = ql[0] * _CA[0] + ql[1] * _CA[1] + ql[2] * _CA[2]
+    u = np.stack([(2.0 / 3.0) * sx / lr, (-2.0 / 3.0) * cx / lr, np.zeros_like(sx)])
+    w = w_paper.copy()
+    tb = tau.transpose(1, 0, 2)
+    tsum = tb.copy()  # the forces through each segment (backbone, segment, B)
+    tsum[:, 1] += tsum[:, 2]
+    tsum[:, 0] += tsum[:, 1]
+    dd = _DIFF[:, :, None, None]
+    jac = np.zeros((bsz, 15, 15))
+    for _ in range(iterations):
+        up = u[:, :, None] + _HP  # the point and its 9 forward differences
+        stat, ell, dl0, jx = _fast_eval(k, up, w[:3], w[3:], tsum)
+        e = ell - ql
+        kin = (dd[:, 0] * e[0] + dd[:, 1] * e[1] + dd[:, 2] * e[2]) / r  # (2, S, B)
+        dk = (dd[:, 0, None] * dl0[None, :, 0] + dd[:, 1, None] * dl0[None, :, 1]) / r
+        dk += dd[:, 2, None] * dl0[None, :, 2] / r  # (2 rows, 3 vars, S, B)
+        for s in range(3):
+            jac[:, 2 * s : 2 * s + 2, 3 * s : 3 * s + 3] = dk[:, :, s].transpose(2, 0, 1)
+        fd = (stat[:, :, 1:] - stat[:, :, :1]) / _H_REAL  # (var, segment, 9, B)
+        jac[:, 6:, :9] = fd.transpose(3, 1, 0, 2).reshape(bsz, 9, 9)
+        jac[:, 6:, 9:] = -jx.transpose(2, 1, 0)
+        f = np.concatenate(
+            [
+                kin.transpose(2, 1, 0).reshape(bsz, 6),
+                stat[:, :, 0].transpose(2, 1, 0).reshape(bsz, 9),
+            ],
+            axis=1,
+        )
+        step = _lin_solve(jac, -f[..., None])[..., 0]  # (B, 15)
+        du = step[:, :9].reshape(bsz, 3, 3).transpose(2, 1, 0)  # (component, segment, B)
+        turn = np.max(np.abs(du) * k["Ls"][:, :, 0], axis=(0, 1))
+        scale = np.minimum(1.0, MAX_STEP_RAD / np.maximum(turn, 1e-300))
+        u = u + scale * du
+        w = w + scale * step[:, 9:].T
+    # dW/dtau and dW/d(log stiffness) from the last Newton matrix (as the reference)
+    dfdt = np.zeros((bsz, 15, 9))
+    dfdp = np.zeros((bsz, 15, 9))
+    comp = k["comp"].reshape(3, 3)
+    ur = u * k["gs"][:, :, 0]  # L EI u_x, L EI u_y, L GJ u_z (component, segment, B)
+    for e in range(3):
+        blk = -dl0[:, :, e].transpose(2, 0, 1)  # (B, var, backbone)
+        for t in range(e, 3):
+            dfdt[:, 6 + 3 * e : 9 + 3 * e, 3 * t : 3 * t + 3] = blk
+        dfdp[:, 6 + 3 * e, e] = ur[0, e]
+        dfdp[:, 7 + 3 * e, e] = ur[1, e]
+        dfdp[:, 8 + 3 * e, 3 + e] = ur[2, e]
+    for t in range(3):
+        dfdt[:, 2 * t : 2 * t + 2, 3 * t : 3 * t + 3] += _DIFF * comp[t] / r
+        ct = comp[t][:, None] * tau[t]  # (backbone, B)
+        dc = (_DIFF[:, 0, None] * ct[0] + _DIFF[:, 1, None] * ct[1] + _DIFF[:, 2, None] * ct[2]) / r
+        dfdp[:, 2 * t : 2 * t + 2, 6 + t] += dc.T
+        if t + 1 < 3:
+            dfdt[:, 2 * t + 2 : 2 * t + 4, 3 * t : 3 * t + 3] -= _DIFF * comp[t] / r
+            dfdp[:, 2 * t + 2 : 2 * t + 4, 6 + t] -= dc.T
+    sol = _lin_solve(jac, -np.concatenate([dfdt, dfdp], axis=-1))
+    resid = np.max(np.abs(f) * k["rnorm"], axis=-1)
+    stable = _fast_stable(dk, fd)
+    ok = stable & (resid < CONVERGED)
+    wt = w.T.copy()
+    wp = w_paper.T
+    wout = np.where(ok[:, None], wt, wp)
+    curv = u.transpose(2, 1, 0).copy()
+    return TwistResult(
+        wout, curv, sol[:, 9:, :9], sol[:, 9:, 9:], resid, wp.copy(), valid & ok, cond, stable, wt
+    )
+
+
+def _fast_stable(dk: Array, fd: Array) -> Array:
+    """:func:`_stable` for one element per segment: the kinematic rows dk (2, 3 vars,
+    3 segments, B) are block diagonal, so the null space is one vector per segment (the
+    cross product of its two rows), and positive definiteness of the 3 x 3 reduced
+    symmetric stiffness is Sylvester's criterion; fd (var, segment, 9 columns, B) the
+    statics Jacobian."""
+    nv = _cross(dk[0], dk[1])  # (var, segment, B)
+    nn = np.sqrt(nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2])
+    full = (nn[0] > 0.0) & (nn[1] > 0.0) & (nn[2] > 0.0)
+    nv = nv / np.where(nn > 0.0, nn, 1.0)
+    h = fd.reshape(3, 3, 3, 3, -1)  # (var i, segment i, segment j, var j, B)
+    t1 = nv[0][:, None, None] * h[0] + nv[1][:, None, None] * h[1] + nv[2][:, None, None] * h[2]
+    nt = nv.transpose(1, 0, 2)[None]  # (1, segment j, var j, B)
+    p = t1 * nt
+    red = p[:, :, 0] + p[:, :, 1] + p[:, :, 2]  # (segment i, segment j, B)
+    red = 0.5 * (red + red.transpose(1, 0, 2))
+    d1 = red[0, 0]
+    d2 = red[0, 0] * red[1, 1] - red[0, 1] * red[1, 0]
+    d3 = (
+        red[0, 0] * (red[1, 1] * red[2, 2] - red[1, 2] * red[2, 1])
+        - red[0, 1] * (red[1, 0] * red[2, 2] - red[1, 2] * red[2, 0])
+        + red[0, 2] * (red[1, 0] * red[2, 1] - red[1, 1] * red[2, 0])
+    )
+    return (d1 > 0.0) & (d2 > 0.0) & (d3 > 0.0) & full
