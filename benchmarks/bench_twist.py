@@ -3,9 +3,13 @@
 
 Both as the service runs them: ``daq.pipeline`` ``Estimator`` (paper; a new set of
 actuator positions every call, so its per-configuration cache never hits) and
-``TwistEstimator`` per sample; the batch is ``TwistModel.estimate_batch`` against the
-paper's ``RobotModel.estimate_wrench_batch`` (with its ``configuration``). Rounds are
-interleaved and the best of each kept. Prints one JSON object.
+``TwistEstimator`` per sample, with new positions every call (``single_us``) and at a hold
+(the same positions, new forces: ``single_hold_us``, the paper's terms at q reused); the
+batch is ``TwistModel.estimate_batch`` against the paper's
+``RobotModel.estimate_wrench_batch`` (with its ``configuration``). ``*_reference_*`` is the
+twist estimator's reference path (``method="reference"``, the implementation before the
+fast path) in the same run. Rounds are interleaved and the best of each kept. Prints one
+JSON object, with the load average.
 Run: ``python benchmarks/bench_twist.py [--rounds R] [--batch N] [--number K]``.
 """
 
@@ -13,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 
@@ -48,6 +53,9 @@ def main() -> None:
     paper = Estimator(model)
     twist = TwistEstimator(model)
     twist.twist = TwistModel(model, stiff, args.iterations)
+    twist_ref = TwistEstimator(model)
+    twist_ref.twist = TwistModel(model, stiff, args.iterations, method="reference")
+    taus = tau + rng.normal(0.0, 5e-3, (args.number, 9))  # a hold: noisy forces, fixed q
 
     n = args.batch
     bp = np.empty((n, 6))
@@ -56,19 +64,34 @@ def main() -> None:
     bq = model.joint_values(bp)
     bt = model.backbone_forces(bp, rng.normal(0, 0.1, (n, 6)) * [1, 1, 1, 0.01, 0.01, 0.01]) - 1
     tm = TwistModel(model, stiff, args.iterations)
+    tm_ref = TwistModel(model, stiff, args.iterations, method="reference")
+    nref = min(n, 2000)  # the reference path is slow: a part of the batch
 
-    single_p, single_t, batch_p, batch_t = [], [], [], []
+    def hold(fn) -> float:
+        t0 = time.perf_counter()
+        for t in taus:
+            fn(q0, t)
+        return (time.perf_counter() - t0) / len(taus)
+
+    load0 = os.getloadavg()
+    single_p, single_t, single_h, single_r, batch_p, batch_t, batch_r = ([] for _ in range(7))
     for _ in range(args.rounds):
         single_p.append(per_call(paper, qs, tau))
         single_t.append(per_call(twist, qs, tau))
+        single_h.append(hold(twist))
+        single_r.append(per_call(twist_ref, qs[: max(10, len(qs) // 4)], tau))
         t0 = time.perf_counter()
         model.estimate_wrench_batch(model.configuration(bq), bt)
         batch_p.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         res = tm.estimate_batch(bq, bt)
         batch_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        res_ref = tm_ref.estimate_batch(bq[:nref], bt[:nref])
+        batch_r.append(time.perf_counter() - t0)
     t_p, t_t = min(single_p), min(single_t)
     r_p, r_t = n / min(batch_p), n / min(batch_t)
+    same = bool(np.all(res.wrench[:nref] == res_ref.wrench))
     print(
         json.dumps(
             {
@@ -79,13 +102,19 @@ def main() -> None:
                 "single_us": t_t * 1e6,
                 "single_paper_us": t_p * 1e6,
                 "single_ratio_to_paper": t_t / t_p,
+                "single_hold_us": min(single_h) * 1e6,
+                "single_reference_us": min(single_r) * 1e6,
                 "single_target_us": 1000.0,
                 "batch": n,
                 "batch_samples_per_s": r_t,
                 "batch_paper_samples_per_s": r_p,
                 "batch_ratio_to_paper": r_t / r_p,
+                "batch_reference_samples_per_s": nref / min(batch_r),
                 "batch_target_samples_per_s": 1e4,
                 "batch_converged_fraction": float(np.mean(res.residual < 1e-4)),
+                "batch_reference_converged_fraction": float(np.mean(res_ref.residual < 1e-4)),
+                "batch_reference_same_bits": same,
+                "loadavg_1min_before_after": [load0[0], os.getloadavg()[0]],
             },
             indent=2,
         )

@@ -75,19 +75,84 @@ def test_sideways_load_twists_and_hanging_barely(tm: TwistModel) -> None:
     assert np.max(np.abs(np.degrees(side.twist_rad(tm.model)))) > 2.0
 
 
-def test_deterministic_and_batch_agrees(tm: TwistModel) -> None:
+FIELDS = ("wrench", "curvature", "sensitivity", "model_sensitivity", "residual",
+          "paper_wrench", "valid", "condition", "stable", "twist_wrench")  # fmt: skip
+
+
+def _same_bits(a, b, i: int | None = None) -> bool:
+    return all(
+        np.asarray(getattr(a, f)).tobytes()
+        == np.asarray(getattr(b, f) if i is None else getattr(b, f)[i]).tobytes()
+        for f in FIELDS
+    )
+
+
+def _random_samples(model: RobotModel, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Random bent poses (10-80 deg) with random loads (forces from the paper's statics)."""
+    rng = np.random.default_rng(seed)
+    psi = np.empty((n, 6))
+    psi[:, 0::2] = np.radians(90.0 - rng.uniform(10, 80, (n, 3)))
+    psi[:, 1::2] = rng.uniform(-np.pi, np.pi, (n, 3))
+    w = rng.normal(0, 0.1, (n, 6)) * [1, 1, 1, 0.01, 0.01, 0.01]
+    return model.joint_values(psi), model.backbone_forces(psi, w) - 1.0
+
+
+def test_deterministic_and_batch_agrees_bit_for_bit(tm: TwistModel) -> None:
     rng = np.random.default_rng(3)
     q0 = tm.model.joint_values(PSI_C1)
     tau0 = forward(tm, q0, np.array([0.1, 0.2, -0.3, 0.0, 0.0, 0.0]), -1.0)
     q = q0 + rng.normal(0, 1e-6, (5, 9))
     tau = tau0 + rng.normal(0, 5e-3, (5, 9))
+    q[3] = q[2]  # a hold: the same positions, other forces (the paper's terms reused)
     batch = tm.estimate_batch(q, tau)
-    for i in range(5):  # a single estimate is a function of (q, tau): the same bits again
+    for i in range(5):  # a single estimate is a function of (q, tau): the batch's bits
         one = tm.estimate(q[i], tau[i])
-        assert one.wrench.tobytes() == tm.estimate(q[i], tau[i]).wrench.tobytes()
-        np.testing.assert_allclose(one.wrench, batch.wrench[i], rtol=1e-9, atol=1e-12)
+        assert _same_bits(one, batch, i)
+        assert _same_bits(one, tm.estimate(q[i], tau[i]))
     again = tm.estimate_batch(q[::-1], tau[::-1])
-    np.testing.assert_allclose(again.wrench[::-1], batch.wrench, rtol=1e-12, atol=1e-15)
+    for f in FIELDS:
+        assert np.asarray(getattr(again, f))[::-1].tobytes() == getattr(batch, f).tobytes()
+
+
+def test_a_batch_larger_than_a_chunk_is_each_samples_own() -> None:
+    model = RobotModel.reference()
+    tm = TwistModel(model, nominal_stiffness(model).scaled(gj=3.0))
+    q, tau = _random_samples(model, 300, 5)  # two chunks (256 + 44)
+    q[7] = 0.0  # a straight robot in the batch: its Newton matrix is singular
+    batch = tm.estimate_batch(q, tau)
+    assert 0.2 < np.mean(batch.valid) < 1.0  # the set has both
+    assert not batch.valid[7] and np.all(np.isfinite(batch.wrench))
+    for i in (0, 7, 8, 255, 256, 299):
+        assert _same_bits(tm.estimate(q[i], tau[i]), batch, i)
+
+
+def test_the_fast_path_is_the_reference_newton_solution() -> None:
+    model = RobotModel.reference()
+    st = nominal_stiffness(model).scaled(gj=3.0)
+    q, tau = _random_samples(model, 120, 11)
+    fast = TwistModel(model, st, iterations=12).estimate_batch(q, tau)
+    ref = TwistModel(model, st, iterations=12, method="reference").estimate_batch(q, tau)
+    both = (fast.residual < 1e-10) & (ref.residual < 1e-10)
+    # forces from the paper's statics are not the reduced model's: a few have more than
+    # one equilibrium (segment 3 buckled in twist either way, 100 deg), and the two starts
+    # (the paper's estimate at q, at q - c tau) may find either
+    same = np.abs(fast.twist_wrench - ref.twist_wrench).max(axis=1) < 1e-12
+    assert np.mean(same[both]) > 0.9
+    both &= np.all(np.abs(ref.twist_rad(model)) < math.radians(45.0), axis=1)
+    assert both.sum() > 50
+    np.testing.assert_array_equal(fast.stable[both], ref.stable[both])
+    np.testing.assert_allclose(fast.twist_wrench[both], ref.twist_wrench[both], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.curvature[both], ref.curvature[both], rtol=0, atol=1e-9)
+    scale = np.abs(ref.sensitivity[both]).max()
+    np.testing.assert_allclose(fast.sensitivity[both], ref.sensitivity[both], atol=1e-7 * scale)
+    scale = np.abs(ref.model_sensitivity[both]).max()
+    np.testing.assert_allclose(
+        fast.model_sensitivity[both], ref.model_sensitivity[both], atol=1e-7 * scale
+    )
+    # the fallback is the paper estimator's own estimate at the positions
+    paper = model.estimate_wrench_batch(model.configuration(q), tau).wrench
+    np.testing.assert_allclose(fast.paper_wrench, paper, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(fast.wrench[~fast.valid], fast.paper_wrench[~fast.valid])
 
 
 def test_sensitivity_is_the_derivative_of_the_estimate(tm: TwistModel) -> None:
@@ -140,3 +205,7 @@ def test_checks() -> None:
     tm = TwistModel(model)
     with pytest.raises(InputError, match="finite"):
         tm.estimate(np.zeros(9), np.full(9, math.nan))
+    with pytest.raises(InputError, match="finite"):
+        tm.estimate_batch(np.zeros((2, 9)), np.full((2, 9), math.inf))
+    with pytest.raises(InputError, match="method"):
+        TwistModel(model, method="quick")

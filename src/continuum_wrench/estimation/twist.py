@@ -451,10 +451,31 @@ class TwistModel:
         alone (eqs. 16/17 are linear in tau): W_0 (6, N) for tau = 0, S = dW/dtau (6, 3n, N),
         valid (N,), condition (N,)."""
         loose = self._k["loose"]
-        res = loose.estimate_wrench_batch(loose.configuration(q), np.zeros_like(q))
-        w0 = np.ascontiguousarray(np.asarray(res.wrench, float).T)
-        sens = np.ascontiguousarray(np.moveaxis(np.asarray(res.sensitivity, float), 0, -1))
-        return w0, sens, np.asarray(res.valid, bool), np.asarray(res.condition, float)
+
+        def paper(qq: Array) -> tuple[Array, Array, Array, Array]:
+            res = loose.estimate_wrench_batch(loose.configuration(qq), np.zeros_like(qq))
+            return (
+                np.asarray(res.wrench, float),
+                np.asarray(res.sensitivity, float),
+                np.asarray(res.valid, bool),
+                np.asarray(res.condition, float),
+            )
+
+        out = paper(q)
+        bad = ~out[2]
+        if np.any(bad) and q.shape[0] > 1:
+            # an exactly singular sample changes the paper's batch path for all: the valid
+            # samples again without the others, each of the others alone (as estimate())
+            out = tuple(np.array(a) for a in out)
+            if not np.all(bad):
+                for a, b in zip(out, paper(q[~bad]), strict=True):
+                    a[~bad] = b
+            for i in np.flatnonzero(bad):
+                for a, b in zip(out, paper(q[i : i + 1]), strict=True):
+                    a[i] = b[0]
+        w0 = np.ascontiguousarray(out[0].T)
+        sens = np.ascontiguousarray(np.moveaxis(out[1], 0, -1))
+        return w0, sens, out[2], out[3]
 
     def _fast(self, q: Array, tau: Array, paper: tuple[Array, Array, Array, Array]) -> TwistResult:
         """:func:`_fast_solve` from the start at q - c tau and the paper's terms."""
