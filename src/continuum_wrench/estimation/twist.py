@@ -640,6 +640,14 @@ _FIELDS = (
 # with the layout); one LAPACK solve per sample and step.
 _HP = np.zeros((3, 3, 10, 1))  # the 9 difference points: component, segment, point
 _HP[[0, 1, 2] * 3, np.repeat(np.arange(3), 3), np.arange(1, 10)] = _H_REAL
+_HP4 = np.zeros((3, 1, 4, 1))  # a segment's own points: u and its 3 differences
+_HP4[[0, 1, 2], 0, [1, 2, 3]] = _H_REAL
+# point j of the 10 takes segment s's own point _GJ[s, j] (0: unperturbed)
+_GS = np.arange(3)[:, None]
+_GJ = np.array(
+    [[1 + (j - 1) % 3 if j and (j - 1) // 3 == s else 0 for j in range(10)] for s in range(3)]
+)
+_GATHER = 16  # from this batch size on, a segment's own terms at 4 points, then gathered
 _KI = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])  # skew(w) = w[_KI] * _KS
 _KS = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])[:, :, None, None, None]
 # series of A = sin t / t, B = (1 - cos t) / t^2, C = (t - sin t) / t^3 and dB/dt^2, dC/dt^2
@@ -669,16 +677,13 @@ def _sum3(a: Array) -> Array:
     return a[0] + a[1] + a[2]
 
 
-def _fast_eval(
-    k: dict[str, Any], up: Array, wf: Array, wm: Array, tsum: Array
-) -> tuple[Array, Array, Array, Array]:
-    """At curvatures up (3 components, 3 segments, P points, B): the statics residual
-    dE/du - J_q^T tau - J_x^T W (3, 3, P, B), and at point 0 the backbone lengths
-    ell - L (3 backbones, 3 segments, B), their derivatives dl (3 vars, 3 backbones, 3, B)
-    and J_x (6, 9, B) (columns 3 segment + component). W = (wf, wm) (3, B) each, tsum
-    (3 backbones, 3 segments, B) the summed backbone forces. The same equations as
-    :meth:`TwistModel._terms`, with J_x^T W as f_t . dp_t/du + m_t . dw_t/du (the force and
-    the moment about segment t's end disk in its base frame)."""
+def _fast_local(
+    k: dict[str, Any], up: Array, tsum: Array
+) -> tuple[Array, Array, Array, Array, Array, Array, Array]:
+    """Each segment's own terms at curvatures up (3 components, 3 segments, P, B): its
+    rotation and end position (the segment exponential), dp/du, the angular velocity per
+    du (L J_l), J_q^T tau (3, 3, P, B), the helix factor sqrt(lin^2 + tw^2) and the length
+    derivatives dl (3 vars, 3 backbones, 3, P, B)."""
     ls = k["Ls"]  # (3, 1, 1)
     w = up * ls
     ww = w[:, None] * w[None, :]  # (3, 3, S, P, B)
@@ -739,6 +744,33 @@ def _fast_eval(
     dl[2] = g * tw * k["r"]
     prod = dl * tsum[None, :, :, None]
     jqt = prod[:, 0] + prod[:, 1] + prod[:, 2]  # J_q^T tau (3, S, P, B)
+    return rot, pos, dpdu, wloc, jqt, cc, dl
+
+
+def _fast_eval(
+    k: dict[str, Any], u: Array, wf: Array, wm: Array, tsum: Array
+) -> tuple[Array, Array, Array, Array]:
+    """At curvatures u (3 components, 3 segments, B) and its 9 forward differences (10
+    points): the statics residual dE/du - J_q^T tau - J_x^T W (3, 3, 10, B), and at u the
+    backbone lengths ell - L (3 backbones, 3 segments, B), their derivatives dl (3 vars,
+    3 backbones, 3, B) and J_x (6, 9, B) (columns 3 segment + component). W = (wf, wm)
+    (3, B) each, tsum (3 backbones, 3 segments, B) the summed backbone forces. The same
+    equations as :meth:`TwistModel._terms`, with J_x^T W as f_t . dp_t/du + m_t . dw_t/du
+    (the force and the moment about segment t's end disk in its base frame).
+
+    A segment's own terms differ between the 10 points only where its own curvature is
+    perturbed: for a larger batch they are computed at 4 points (u and its 3 differences)
+    and gathered, the same numbers (each is u + 0 or u + h either way) with 12 segment
+    evaluations instead of 30."""
+    up = u[:, :, None] + _HP  # the point and its 9 forward differences
+    if u.shape[-1] >= _GATHER:
+        loc = _fast_local(k, u[:, :, None] + _HP4, tsum)
+        rot, pos, dpdu, wloc, jqt = (a[..., _GS, _GJ, :] for a in loc[:5])
+        cc0, dl0 = loc[5][:, :, 0], loc[6][:, :, :, 0]
+    else:
+        rot, pos, dpdu, wloc, jqt, cc, dl = _fast_local(k, up, tsum)
+        cc0, dl0 = cc[:, :, 0], dl[:, :, :, 0]
+    ls = k["Ls"]
     # the chain: base rotations Rb_t (3, 3, S, P, B) and end-disk positions (3, S, P, B)
     r1 = rot[:, :, 0]
     pe0 = pos[:, 0]
@@ -763,13 +795,13 @@ def _fast_eval(
     gw += wloc[0] * m[0] + wloc[1] * m[1] + wloc[2] * m[2]
     stat = k["gs"] * up - jqt - gw
     # point 0: lengths, their derivatives and J_x (the twist of the tip per du)
-    ell = ls[:, 0] * (cc[:, :, 0] - 1.0)
+    ell = ls[:, 0] * (cc0 - 1.0)
     rb0, wl0, dp0, lv0 = rbs[:, :, :, 0], wloc[:, :, :, 0], dpdu[:, :, :, 0], lever[:, :, 0]
     om = rb0[:, 0, None] * wl0[0] + rb0[:, 1, None] * wl0[1] + rb0[:, 2, None] * wl0[2]
     vv = rb0[:, 0, None] * dp0[0] + rb0[:, 1, None] * dp0[1] + rb0[:, 2, None] * dp0[2]
     vv += _cross(om, lv0[:, None])
     jx = np.concatenate([vv, om]).transpose(0, 2, 1, 3).reshape(6, 9, -1)
-    return stat, ell, dl[:, :, :, 0], jx
+    return stat, ell, dl0, jx
 
 
 def _fast_solve(
@@ -797,27 +829,23 @@ def _fast_solve(
     tsum = tb.copy()  # the forces through each segment (backbone, segment, B)
     tsum[:, 1] += tsum[:, 2]
     tsum[:, 0] += tsum[:, 1]
-    dd = _DIFF[:, :, None, None]
+    dd = (_DIFF / r)[:, :, None, None]  # the differential combinations, in rad
     jac = np.zeros((bsz, 15, 15))
+    f = np.empty((bsz, 15))
+    fk = f[:, :6].reshape(bsz, 3, 2)  # views: kinematic rows (segment, combination)
+    fs = f[:, 6:].reshape(bsz, 3, 3)  # statics rows (segment, component)
     for _ in range(iterations):
-        up = u[:, :, None] + _HP  # the point and its 9 forward differences
-        stat, ell, dl0, jx = _fast_eval(k, up, w[:3], w[3:], tsum)
+        stat, ell, dl0, jx = _fast_eval(k, u, w[:3], w[3:], tsum)
         e = ell - ql
-        kin = (dd[:, 0] * e[0] + dd[:, 1] * e[1] + dd[:, 2] * e[2]) / r  # (2, S, B)
-        dk = (dd[:, 0, None] * dl0[None, :, 0] + dd[:, 1, None] * dl0[None, :, 1]) / r
-        dk += dd[:, 2, None] * dl0[None, :, 2] / r  # (2 rows, 3 vars, S, B)
+        fk[...] = (dd[:, 0] * e[0] + dd[:, 1] * e[1] + dd[:, 2] * e[2]).T  # (B, S, 2)
+        dk = dd[:, 0, None] * dl0[None, :, 0] + dd[:, 1, None] * dl0[None, :, 1]
+        dk += dd[:, 2, None] * dl0[None, :, 2]  # (2 rows, 3 vars, S, B)
         for s in range(3):
             jac[:, 2 * s : 2 * s + 2, 3 * s : 3 * s + 3] = dk[:, :, s].transpose(2, 0, 1)
         fd = (stat[:, :, 1:] - stat[:, :, :1]) / _H_REAL  # (var, segment, 9, B)
         jac[:, 6:, :9] = fd.transpose(3, 1, 0, 2).reshape(bsz, 9, 9)
         jac[:, 6:, 9:] = -jx.transpose(2, 1, 0)
-        f = np.concatenate(
-            [
-                kin.transpose(2, 1, 0).reshape(bsz, 6),
-                stat[:, :, 0].transpose(2, 1, 0).reshape(bsz, 9),
-            ],
-            axis=1,
-        )
+        fs[...] = stat[:, :, 0].T
         step = _lin_solve(jac, -f[..., None])[..., 0]  # (B, 15)
         du = step[:, :9].reshape(bsz, 3, 3).transpose(2, 1, 0)  # (component, segment, B)
         turn = np.max(np.abs(du) * k["Ls"][:, :, 0], axis=(0, 1))
