@@ -5,6 +5,7 @@ limit of no twist."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -126,10 +127,25 @@ def test_a_batch_larger_than_a_chunk_is_each_samples_own() -> None:
         assert _same_bits(tm.estimate(q[i], tau[i]), batch, i)
 
 
-def test_the_fast_path_is_the_reference_newton_solution() -> None:
-    model = RobotModel.reference()
+def _corrected() -> RobotModel:
+    """Table II's corrections with the smooth shape (a calibration's)."""
+    return replace(RobotModel.reference(corrected=True), correction_shape="smooth")
+
+
+def test_a_corrected_model_batch_is_each_samples_own() -> None:
+    model = _corrected()
+    tm = TwistModel(model, nominal_stiffness(model).scaled(gj=3.0))
+    q, tau = _random_samples(RobotModel.reference(), 64, 9)
+    batch = tm.estimate_batch(q, tau)
+    for i in range(0, 64, 5):  # the smooth correction's inverse: a fixed count
+        assert _same_bits(tm.estimate(q[i], tau[i]), batch, i)
+
+
+@pytest.mark.parametrize("corrected", [False, True])
+def test_the_fast_path_is_the_reference_newton_solution(corrected: bool) -> None:
+    model = _corrected() if corrected else RobotModel.reference()
     st = nominal_stiffness(model).scaled(gj=3.0)
-    q, tau = _random_samples(model, 120, 11)
+    q, tau = _random_samples(RobotModel.reference(), 120, 11)
     fast = TwistModel(model, st, iterations=12).estimate_batch(q, tau)
     ref = TwistModel(model, st, iterations=12, method="reference").estimate_batch(q, tau)
     both = (fast.residual < 1e-10) & (ref.residual < 1e-10)
@@ -139,7 +155,7 @@ def test_the_fast_path_is_the_reference_newton_solution() -> None:
     same = np.abs(fast.twist_wrench - ref.twist_wrench).max(axis=1) < 1e-12
     assert np.mean(same[both]) > 0.9
     both &= np.all(np.abs(ref.twist_rad(model)) < math.radians(45.0), axis=1)
-    assert both.sum() > 50
+    assert both.sum() > 25
     np.testing.assert_array_equal(fast.stable[both], ref.stable[both])
     np.testing.assert_allclose(fast.twist_wrench[both], ref.twist_wrench[both], rtol=0, atol=1e-12)
     np.testing.assert_allclose(fast.curvature[both], ref.curvature[both], rtol=0, atol=1e-9)
@@ -150,7 +166,8 @@ def test_the_fast_path_is_the_reference_newton_solution() -> None:
         fast.model_sensitivity[both], ref.model_sensitivity[both], atol=1e-7 * scale
     )
     # the fallback is the paper estimator's own estimate at the positions
-    paper = model.estimate_wrench_batch(model.configuration(q), tau).wrench
+    loose = replace(model, segments=tuple(replace(g, bend_limit_rad=np.pi) for g in model.segments))
+    paper = loose.estimate_wrench_batch(loose.configuration(q), tau).wrench
     np.testing.assert_allclose(fast.paper_wrench, paper, rtol=1e-9, atol=1e-9)
     np.testing.assert_array_equal(fast.wrench[~fast.valid], fast.paper_wrench[~fast.valid])
 

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from continuum_wrench.errors import InputError, ShapeError
+from continuum_wrench.estimation import kinematics as _kin
 
 Array = NDArray[np.float64]
 
@@ -453,7 +454,8 @@ class TwistModel:
         loose = self._k["loose"]
 
         def paper(qq: Array) -> tuple[Array, Array, Array, Array]:
-            res = loose.estimate_wrench_batch(loose.configuration(qq), np.zeros_like(qq))
+            psi = loose.check_psi(self._configuration(qq)[0])
+            res = loose.estimate_wrench_batch(psi, np.zeros_like(qq))
             return (
                 np.asarray(res.wrench, float),
                 np.asarray(res.sensitivity, float),
@@ -477,6 +479,39 @@ class TwistModel:
         sens = np.ascontiguousarray(np.moveaxis(out[1], 0, -1))
         return w0, sens, out[2], out[3]
 
+    def _configuration(self, q: Array) -> tuple[Array, Array]:
+        """psi (N, 2n) of actuator positions q (N, 3n), as ``RobotModel.configuration``, and
+        per segment the ratio (3, N) of the corrected bend to the uncorrected one (1 without
+        corrections): the differential part of the local q of the uncorrected arc of that
+        bend is the ratio times q's. Written out, with a fixed 6 Newton steps for the smooth
+        correction (the model's own loop runs until its whole batch has converged, so its
+        last bits depend on the batch; 5 steps reach the rounding)."""
+        prm = self._k["loose"].params
+        n = q.shape[0]
+        qc = q.reshape(n, 3, 3)
+        loc = qc.copy()
+        loc[:, 1:] -= qc[:, :-1]
+        cx = loc[..., 0] * _CA[0] + loc[..., 1] * _CA[1] + loc[..., 2] * _CA[2]
+        cy = loc[..., 0] * _SA[0] + loc[..., 1] * _SA[1] + loc[..., 2] * _SA[2]
+        scale = 2.0 / (3.0 * prm.radius)
+        x, y = -scale * cx, scale * cy  # phi_eff cos(delta), phi_eff sin(delta)
+        phi_eff = np.hypot(x, y)
+        delta = np.where(phi_eff > 0.0, np.arctan2(y, x), 0.0)
+        phi, ratio = phi_eff, np.ones((3, n))
+        if self._k["corrected"]:
+            f = -phi_eff
+            eps = np.where(f < 0.0, (f - prm.theta_c) / prm.kappa, 0.0)
+            if prm.smooth:
+                for _ in range(6):
+                    g, dg = _kin.effective_bend(eps, prm.kappa, prm.theta_c, True)
+                    eps = eps - (g - f) / dg
+            phi = -eps
+            ratio = np.where(phi_eff > 0.0, phi / np.where(phi_eff > 0.0, phi_eff, 1.0), 0.0).T
+        psi = np.empty((n, 6))
+        psi[:, 0::2] = np.pi / 2 - phi
+        psi[:, 1::2] = delta
+        return psi, ratio
+
     def _fast(self, q: Array, tau: Array, paper: tuple[Array, Array, Array, Array]) -> TwistResult:
         """:func:`_fast_solve` from the start at q - c tau and the paper's terms."""
         k = self._k
@@ -486,11 +521,11 @@ class TwistModel:
         for j in range(tt.shape[0]):  # W_0 + S tau, term by term (the same bits in any batch)
             w_paper += sens[:, j] * tt[j]
         qg = q - k["comp"] * tau
-        if k["corrected"]:  # the corrections map q to the bend; the exact model takes it
-            qg = k["plain"].joint_values(k["loose"].configuration(qg))
         qc = np.ascontiguousarray(qg.T).reshape(3, 3, -1)  # (segment, backbone, N)
         qloc = qc.copy()
         qloc[1:] -= qc[:-1]  # local: each segment's own share of its backbones' lengths
+        if k["corrected"]:  # the corrections map q to the bend; the exact model takes it
+            qloc *= self._configuration(qg)[1][:, None, :]
         return _fast_solve(k, self.iterations, qloc, tt.reshape(3, 3, -1), w_paper, valid, cond)
 
     def _solve(self, q: Array, tau: Array) -> TwistResult:
