@@ -22,7 +22,7 @@ from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.constants import G0
 from continuum_wrench.errors import ConvergenceError
 from continuum_wrench.estimation import RobotModel
-from continuum_wrench.estimation.twist import TwistModel, TwistStiffness
+from continuum_wrench.estimation.twist import DEFAULT_ITERATIONS, TwistModel, TwistStiffness
 from continuum_wrench.sim_backend.cosserat import CosseratRobot, solve_by_continuation
 from continuum_wrench.sim_backend.plant import Load, truth_robot
 from continuum_wrench.sim_backend.rods import RodsRobot
@@ -46,7 +46,8 @@ def main() -> None:
     ap.add_argument("--loads", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pieces", type=int, default=1)
-    ap.add_argument("--iterations", type=int, default=6)
+    ap.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS)
+    ap.add_argument("--method", default="fast", choices=("fast", "reference"))
     ap.add_argument(
         "--truth-stiffness",
         action="store_true",
@@ -66,7 +67,7 @@ def main() -> None:
         comp = tuple((1.0 / cr.axial_stiffness_n_m[::3]).tolist())
         st = TwistStiffness(cr.bending_stiffness_nm2, cr.torsional_stiffness_nm2, comp)
         tmodel = loose
-    twist = TwistModel(tmodel, st, args.iterations, args.pieces)
+    twist = TwistModel(tmodel, st, args.iterations, args.pieces, args.method)
     pcal = Calibration.from_toml(args.paper_calibration) if args.paper_calibration else cal
     paper = pcal.apply_kinematics(loose)
     plant = truth(args.truth)
@@ -107,6 +108,7 @@ def main() -> None:
             err["paper"].append((wp - eq.wrench) * SCALE)
             err["twist"].append((wt - eq.wrench) * SCALE)
     out = {"truth": args.truth, "n": len(err["twist"]), "failures": failures,
+           "iterations": args.iterations, "method": args.method,
            "elapsed_s": time.perf_counter() - t0,
            "twist_converged_fraction": float(np.mean(conv))}  # fmt: skip
     ok = np.array(conv)
