@@ -4,7 +4,9 @@
 Both as the service runs them: ``daq.pipeline`` ``Estimator`` (paper; a new set of
 actuator positions every call, so its per-configuration cache never hits) and
 ``TwistEstimator`` per sample, with new positions every call (``single_us``) and at a hold
-(the same positions, new forces: ``single_hold_us``, the paper's terms at q reused); the
+(the same positions, new forces: ``single_hold_us``, the paper's terms at q reused);
+``block_us_per_sample``: ``TwistModel.estimate_batch`` on blocks of 8-64 samples (a loop
+that estimates every few samples at once; a batch gives each sample's own bits); the
 batch is ``TwistModel.estimate_batch`` against the paper's
 ``RobotModel.estimate_wrench_batch`` (with its ``configuration``). ``*_reference_*`` is the
 twist estimator's reference path (``method="reference"``, the implementation before the
@@ -73,13 +75,25 @@ def main() -> None:
             fn(q0, t)
         return (time.perf_counter() - t0) / len(taus)
 
+    def block(size: int) -> float:
+        """Per-sample time of estimates in blocks of ``size`` (a live loop that estimates
+        every ``size`` samples at once: the same bits as one by one)."""
+        m = (min(n, 2048) // size) * size
+        t0 = time.perf_counter()
+        for i in range(0, m, size):
+            tm.estimate_batch(bq[i : i + size], bt[i : i + size])
+        return (time.perf_counter() - t0) / m
+
     load0 = os.getloadavg()
     single_p, single_t, single_h, single_r, batch_p, batch_t, batch_r = ([] for _ in range(7))
+    blocks: dict[int, list[float]] = {8: [], 16: [], 32: [], 64: []}
     for _ in range(args.rounds):
         single_p.append(per_call(paper, qs, tau))
         single_t.append(per_call(twist, qs, tau))
         single_h.append(hold(twist))
         single_r.append(per_call(twist_ref, qs[: max(10, len(qs) // 4)], tau))
+        for size, times in blocks.items():
+            times.append(block(size))
         t0 = time.perf_counter()
         model.estimate_wrench_batch(model.configuration(bq), bt)
         batch_p.append(time.perf_counter() - t0)
@@ -105,6 +119,7 @@ def main() -> None:
                 "single_hold_us": min(single_h) * 1e6,
                 "single_reference_us": min(single_r) * 1e6,
                 "single_target_us": 1000.0,
+                "block_us_per_sample": {str(b): min(t) * 1e6 for b, t in blocks.items()},
                 "batch": n,
                 "batch_samples_per_s": r_t,
                 "batch_paper_samples_per_s": r_p,
