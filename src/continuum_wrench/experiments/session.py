@@ -383,9 +383,11 @@ class Session:
     ) -> None:
         """Simulated rig: wait until the sample stream shows what the simulator's load cells
         read now (the board may run in another process, behind the truth), up to the
-        board's gain error (1 %) and 0.5 gram-force per channel."""
+        board's gain error (1 %), the calibration's own gain deviation from the board's
+        range (a fitted gain can be a few % off it) and 0.5 gram-force per channel."""
         if bias is None:
             return
+        rel = 0.01 + self._gain_deviation()
         used = 0
         while used < timeout_samples:
             win = await self.window(n)
@@ -394,7 +396,7 @@ class Session:
             if t is None:
                 return
             meas = np.asarray(t["tau_measured_n"], float)
-            if np.all(np.abs(win.forces_n - meas - bias) <= 5e-3 + 0.01 * np.abs(meas)):
+            if np.all(np.abs(win.forces_n - meas - bias) <= 5e-3 + rel * np.abs(meas)):
                 return
         rate = 1.0
         if self.backend is not None and self.backend.config.rates is not None:
@@ -405,6 +407,15 @@ class Session:
             f"({used / rate:.1f} s of board time)",
             "warn",
         )
+
+    def _gain_deviation(self) -> np.ndarray:
+        """Per channel |gain x counts_per_n - 1|: how far the calibration's gains are from
+        the range the board reports (0 where it reports none)."""
+        gain = np.asarray(self.calibration.load_cells.gain_n_per_count, float)
+        info = self.backend.device_info if self.backend is not None else None
+        if info is None:
+            return np.zeros_like(gain)
+        return np.abs(gain * float(info.counts_per_n) - 1.0)
 
     def event(self, code: str, text: str, level: str = "info") -> None:
         """Publish an ``/events`` record (recorded with the run)."""
