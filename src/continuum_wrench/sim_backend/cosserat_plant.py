@@ -155,6 +155,8 @@ class CosseratPlant:
         self._solved_key = self._key(0.0)
         self._solved_t_ns = 0
         self._measured = eq.tau.copy()
+        #: counts the changes of :meth:`truth` (a reader that saw this count has its truth)
+        self.truth_version = 0
 
     # ------------------------------------------------------------------ loads
     def _key(self, t_s: float) -> tuple[Any, ...]:
@@ -204,6 +206,7 @@ class CosseratPlant:
         self._solved_q = q.copy()
         self._solved_key = key
         self._solved_t_ns = t_ns
+        self.truth_version += 1
 
     def forces_n(self, t_ns: int, actuator_positions_m: np.ndarray) -> np.ndarray:
         """Backbone forces (3n,) the load cells see, tau positive in compression."""

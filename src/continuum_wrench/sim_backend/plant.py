@@ -312,6 +312,8 @@ class RobotPlant:
         self._wrench = np.zeros(6)
         self._tip = (np.eye(3), np.array([0.0, 0.0, float(path[-1])]))
         self._first = True
+        #: counts the changes of :meth:`truth` (a reader that saw this count has its truth)
+        self.truth_version = 0
         self._last_t_ns = -(2**62)
         self._seen_t_ns = 0
         self._gravity = tuple(float(x) for x in gravity_m_s2)
@@ -367,6 +369,7 @@ class RobotPlant:
             self._psi = psi
             self._wrench = wrench
             self._tip = (terms["tip_rot"], terms["tip_pos"])
+            self.truth_version += 1
             return self._measured.copy()
 
     def _update_friction(self, q: np.ndarray, tau: np.ndarray) -> None:

@@ -95,19 +95,27 @@ class _TruthWriter:
 
     Two slots, written in turn, each under its own sequence lock and stamped with a
     generation: a reader that finds the board preempted mid-write in one slot takes the
-    other, which is the tick before.
+    other, which is the tick before. A plant that counts the changes of its truth
+    (``truth_version``) is copied only when it changed: at rest, or between the re-solves
+    of a move, the newest slot already holds it.
     """
 
     def __init__(self, buf: np.ndarray, plant: Any, n_segments: int) -> None:
         self.buf = buf
+        self.plant = plant
         self.get = getattr(plant, "truth", None)
         self.layout = _layout(n_segments)
         self.slot = _slot_size(n_segments)
         self.generation = 0
+        self.written: int | None = None  # the plant's truth_version last copied
 
     def __call__(self, _t_ns: int) -> None:
         if not callable(self.get):
             return
+        version = getattr(self.plant, "truth_version", None)
+        if version is not None and version == self.written:
+            return
+        self.written = version  # read before the truth: a change meanwhile is copied next
         truth = self.get()
         self.generation += 1
         base = (self.generation % 2) * self.slot

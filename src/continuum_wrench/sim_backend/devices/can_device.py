@@ -4,12 +4,19 @@ In-process (``sim://?process=0``) the bus is python-can's virtual bus; with the 
 child process (the default) it is the board's end of the host's ``AF_UNIX`` socket pair
 (python-can interface ``socketpair``, ``actuation.socketpair_bus``), reachable by the two
 processes only.
+
+On the socket pair the board writes its frames to the socket itself, in the bus's own
+layout (``socketpair_bus.CAN_FRAME``, ``encode_frame``: the same bytes ``send`` writes),
+without a ``can.Message`` per frame; the encoded frames of a message the board repeats
+(feedback at rest, status, heartbeats, its identity) are kept. It reads through the bus.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import os
+import socket
 import threading
 from collections.abc import Mapping
 from typing import Any
@@ -26,7 +33,9 @@ from continuum_wrench.actuation.can_codec import (
     CanDecoder,
     CanFrame,
 )
-from continuum_wrench.actuation.messages import Message
+from continuum_wrench.actuation.messages import LoadCellSample, Message
+from continuum_wrench.actuation.socketpair_bus import CAN_FRAME, encode_frame
+from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
 from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
 from continuum_wrench.sim_backend.devices.model import DeviceModel
 
@@ -34,6 +43,16 @@ __all__ = ["CanDeviceEmulator"]
 
 #: a bus error that means the host closed its end (socketpair_bus): the board goes quiet
 _PEER_GONE = frozenset((errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN))
+#: encoded messages kept for repeats (beyond it the store starts again)
+ENCODED_CACHE_SIZE = 1024
+
+
+def wire_bytes(f: CanFrame) -> bytes:
+    """The datagram of one frame on the socket pair: what ``SocketPairBus.send`` writes for
+    ``can_message(f)`` (``struct can_frame``, or ``struct canfd_frame`` for CAN FD)."""
+    if f.is_fd:
+        return encode_frame(can_message(f))
+    return CAN_FRAME.pack(f.arbitration_id, len(f.data), f.data)
 
 
 class CanDeviceEmulator(DeviceEmulator):
@@ -69,6 +88,12 @@ class CanDeviceEmulator(DeviceEmulator):
         )
         self._bus: can.BusABC | None = can.Bus(interface=interface, channel=channel, **opts)
         self._bus_lock = threading.Lock()
+        #: the socket pair's end, to write frames to (a second descriptor of the bus's)
+        self._sock: socket.socket | None = None
+        if interface == SOCKETPAIR:
+            self._sock = socket.socket(fileno=os.dup(int(channel)))
+        #: message -> its frames and their datagrams (messages other than samples)
+        self._encoded: dict[Message, tuple[tuple[CanFrame, bytes], ...]] = {}
 
     def _receive(self, timeout_s: float = 0.0) -> list[Message]:
         bus = self._bus
@@ -90,19 +115,37 @@ class CanDeviceEmulator(DeviceEmulator):
         self.stats.decode_errors = self.decoder.stats.errors
         return out
 
+    def _frames(self, msg: Message) -> tuple[tuple[CanFrame, bytes], ...]:
+        """The frames of ``msg`` with their datagrams (a repeated message's are kept)."""
+        if isinstance(msg, LoadCellSample):  # a new sequence number every tick
+            return tuple((f, wire_bytes(f)) for f in self.codec.encode(msg))
+        got = self._encoded.get(msg)
+        if got is None:
+            if len(self._encoded) >= ENCODED_CACHE_SIZE:
+                self._encoded.clear()
+            got = self._encoded[msg] = tuple((f, wire_bytes(f)) for f in self.codec.encode(msg))
+        return got
+
     def _send(self, msg: Message) -> bool:
-        bus = self._bus
+        bus, sock = self._bus, self._sock
         if bus is None:
             return False
         ok = True
-        for f in self.codec.encode(msg):
+        for f, data in self._frames(msg):
             _, corrupted = self._corrupt(f.data)
             if corrupted:  # destroyed by the bus CRC: never delivered
                 self.stats.corrupted += 1
                 ok = False
                 continue
-            try:  # a board never waits for its host: a host that stops reading loses frames
-                bus.send(can_message(f), timeout=0)
+            # a board never waits for its host: a host that stops reading loses frames
+            try:
+                if sock is not None:
+                    sock.send(data)  # non-blocking: the bus set its descriptor so
+                else:
+                    bus.send(can_message(f), timeout=0)
+            except BlockingIOError:
+                self.stats.tx_overruns += 1
+                return False
             except can.CanOperationError as exc:
                 if exc.error_code in _PEER_GONE:
                     self._close_transport()
@@ -110,11 +153,23 @@ class CanDeviceEmulator(DeviceEmulator):
                     raise
                 self.stats.tx_overruns += 1
                 return False
+            except OSError as exc:  # the socket pair's own errors, as its bus reports them
+                if exc.errno not in _PEER_GONE:
+                    raise can.CanOperationError(
+                        f"socketpair: send failed: {exc}", error_code=exc.errno
+                    ) from exc
+                self._close_transport()
+                self.stats.tx_overruns += 1
+                return False
         return ok
 
     def _close_transport(self) -> None:
         with self._bus_lock:
             bus, self._bus = self._bus, None
+            sock, self._sock = self._sock, None
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.close()
         if bus is not None:
             with contextlib.suppress(Exception):
                 bus.shutdown()

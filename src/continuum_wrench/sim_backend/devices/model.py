@@ -185,6 +185,18 @@ _DEVICE_FLOATS: dict[str, tuple[float, float, bool]] = {
 }
 
 
+def _to_count(x: float) -> int:
+    """One A/D reading: ``clip(rint(nan_to_num(x, nan=0)), 0, ADC_MAX)`` on a float, as an
+    int (``round`` ties to even, as ``numpy.rint``); NaN reads 0 counts, inf the rails."""
+    if x != x:
+        return 0
+    if x >= ADC_MAX:
+        return ADC_MAX
+    if x <= 0.0:
+        return 0
+    return round(x)
+
+
 @dataclass
 class DeviceCounters:
     """What the simulated board did (for tests and the simulator's own report)."""
@@ -241,13 +253,18 @@ class DeviceModel:
         self._start_ns: int | None = None
         self._last_host_hb_ns: int | None = None
         self._hb_counter = 0
-        self._last_counts = np.full(n, int(config.offset_counts), dtype=np.int64)
+        self._last_counts: tuple[int, ...] = (int(config.offset_counts),) * n
         self._injected = _Injected()
         self._pending: deque[tuple[str, tuple[Any, ...]]] = deque()
         self._lock = threading.Lock()
         self.injection_log: list[tuple[int, str]] = []  # (first seq affected, what)
         self.last_forces_n = np.zeros(n)
         self.last_sample: LoadCellSample | None = None
+        # the motor positions (array object) the load side was last clipped to, and the
+        # feedback message of those positions: the motors at rest keep their array (``_move``
+        # makes a new one for every step), so neither is computed again
+        self._load_follows: np.ndarray | None = None
+        self._feedback: tuple[np.ndarray, ActuatorFeedback] | None = None
 
     # ------------------------------------------------------------------ injection API
     def inject(self, kind: str, *args: Any) -> None:
@@ -264,6 +281,8 @@ class DeviceModel:
 
     def _apply_pending(self, t_ns: int) -> list[Message]:
         out: list[Message] = []
+        if not self._pending:  # an injection racing this check is applied on the next tick
+            return out
         with self._lock:
             pending = list(self._pending)
             self._pending.clear()
@@ -288,11 +307,21 @@ class DeviceModel:
 
     def _apply_plan(self, t_ns: int) -> None:
         """Time-triggered faults of the FaultPlan (once each)."""
-        plan, start = self.faults, self._start_ns or t_ns
-        t = (t_ns - start) / 1e9
         armed = getattr(self, "_armed", None)
         if armed is None:
             armed = self._armed = {"stuck", "saturate", "heartbeat", "actuator"}
+        if not armed:
+            return
+        plan, start = self.faults, self._start_ns or t_ns
+        t = (t_ns - start) / 1e9
+        if not plan.stuck_channels:
+            armed.discard("stuck")
+        if not plan.saturated_channels:
+            armed.discard("saturate")
+        if plan.heartbeat_gap_at_s is None:
+            armed.discard("heartbeat")
+        if plan.actuator_fault_at_s is None:
+            armed.discard("actuator")
         if "stuck" in armed and plan.stuck_channels and t >= plan.stuck_at_s:
             armed.discard("stuck")
             for c in plan.stuck_channels:
@@ -416,15 +445,20 @@ class DeviceModel:
             bad = err > cfg.following_error_max_m
             if bad.any():
                 out += self._latch(FaultCode.FOLLOWING_ERROR, int(np.argmax(bad)))
-        half = cfg.backlash_m / 2
-        self.load_m = np.clip(self.load_m, self.motor_m - half, self.motor_m + half)
+        motor = self.motor_m
+        if motor is not self._load_follows:  # the motors moved (a new array): the backlash
+            half = cfg.backlash_m / 2
+            self.load_m = np.clip(self.load_m, motor - half, motor + half)
+            self._load_follows = motor
         # load cells
         out.append(self._sample(t_ns))
         k = self.counters.ticks
         if k % cfg.feedback_every == 0:
-            c = np.rint(self.motor_m * self.encoder.counts_per_m).astype(np.int64)
-            c = np.clip(c, POSITION_MIN_COUNTS, POSITION_MAX_COUNTS)
-            out.append(ActuatorFeedback(tuple(int(v) for v in c)))
+            if self._feedback is None or self._feedback[0] is not motor:
+                c = np.rint(motor * self.encoder.counts_per_m).astype(np.int64)
+                c = np.clip(c, POSITION_MIN_COUNTS, POSITION_MAX_COUNTS)
+                self._feedback = (motor, ActuatorFeedback(tuple(int(v) for v in c)))
+            out.append(self._feedback[1])
         if k % cfg.status_every == 0:
             out.append(ActuatorStatus(tuple(self.actuator_states), tuple(self.actuator_faults)))
         if k % cfg.heartbeat_every == 0 and self._heartbeat_on(t_ns):
@@ -488,15 +522,21 @@ class DeviceModel:
             raise ShapeError(f"plant returned forces of shape {forces.shape}, expected ({self.n},)")
         self.last_forces_n = forces
         t = (t_ns - (self._start_ns or t_ns)) / 1e9
-        x = (
-            self.offset_counts
-            + self.gain_counts_per_n * forces
-            + self.drift_counts_per_s * t
-            + self.noise_counts * self._rng.standard_normal(self.n)
-        )
-        if not math.isfinite(x.sum()):  # a broken plant: NaN reads 0 counts, inf the rails
-            x = np.nan_to_num(x, nan=0.0)
-        counts = np.minimum(np.maximum(np.rint(x), 0), ADC_MAX).astype(np.int64)
+        # offset + gain f + drift t + noise, rounded to the nearest count (ties to even, as
+        # numpy.rint) and clipped to the 12 bits: on Python floats, the same IEEE operations
+        # in the same order as the arrays would do them, a tenth of the cost for 3n channels
+        nc = self.noise_counts
+        counts = [
+            _to_count(o + g * f + d * t + nc * z)
+            for o, g, f, d, z in zip(
+                self.offset_counts.tolist(),
+                self.gain_counts_per_n.tolist(),
+                forces.tolist(),
+                self.drift_counts_per_s.tolist(),
+                self._rng.standard_normal(self.n).tolist(),
+                strict=True,
+            )
+        ]
         inj = self._injected
         for c in inj.stuck:
             if 0 <= c < self.n:
@@ -504,8 +544,8 @@ class DeviceModel:
         for c in inj.saturated:
             if 0 <= c < self.n:
                 counts[c] = ADC_MAX
-        self._last_counts = counts
-        values = tuple(counts.tolist())
+        values = tuple(counts)
+        self._last_counts = values
         status = tuple(1 if c == 0 else 2 if c == ADC_MAX else 0 for c in values)
         s = LoadCellSample(self.seq, values, status)
         self.seq = (self.seq + 1) % SEQ_MODULUS
