@@ -186,3 +186,23 @@ def test_bad_scenarios_name_the_problem(scenario, error, words):
 def test_segment_count_must_match_the_board():
     with pytest.raises(BadValueError, match="segments"):
         default_plant(2, None)
+
+
+@pytest.mark.parametrize("corrected, gravity", [(True, True), (False, False), (True, False)])
+def test_one_pass_statics_are_the_models_own_bits(corrected, gravity):
+    """The plant's one-pass statics (joint terms shared by the residual and J_nq) give the
+    same bits as RobotModel.configuration, joint_values and statics_terms."""
+    robot = truth_robot(corrected=corrected, gravity=gravity)
+    plant = RobotPlant(robot)
+    rng = np.random.default_rng(7)
+    q_bent = robot.joint_values(PSI)
+    for q in [np.zeros(9), q_bent, *(q_bent * rng.uniform(-1.5, 1.5) for _ in range(20))]:
+        q = q + rng.normal(0.0, 1e-4, 9) * (q.any())
+        psi, residual, terms = plant._statics(q)
+        psi_ref = robot.configuration(q)
+        np.testing.assert_array_equal(psi, psi_ref)
+        np.testing.assert_array_equal(residual, q - robot.joint_values(psi_ref))
+        ref = robot.statics_terms(psi_ref)
+        assert terms.keys() == ref.keys()
+        for key, value in ref.items():
+            np.testing.assert_array_equal(terms[key], value, err_msg=key)
