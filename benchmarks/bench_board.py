@@ -21,6 +21,7 @@ Measures, in one run:
 Prints one JSON object (core fractions: CPU seconds per wall second).
 
     .venv/bin/python benchmarks/bench_board.py [--seconds 20] [--ref dc4e1f4 | --ref none]
+        [--url sim://?scenario=PATH]
 """
 
 from __future__ import annotations
@@ -77,14 +78,14 @@ def idle_timer(seconds: float) -> dict[str, float]:
     return {"core": round((_cpu_s(os.getpid()) - c0) / seconds, 4), "ticks": k - 1}
 
 
-async def board_cpu(seconds: float, moving: bool) -> dict[str, object]:
-    """Host reads every sample of ``sim://`` for ``seconds``; the board process's CPU."""
+async def board_cpu(seconds: float, moving: bool, url: str = "sim://") -> dict[str, object]:
+    """Host reads every sample of ``url`` for ``seconds``; the board process's CPU."""
     from continuum_wrench.actuation.registry import open_backend
-    from continuum_wrench.errors import ContinuumWrenchError
+    from continuum_wrench.errors import DeviceFaultError
     from continuum_wrench.estimation import RobotModel
 
     qa = RobotModel.reference().joint_values(np.radians(PSI_DEG))
-    async with open_backend("sim://") as b:
+    async with open_backend(url) as b:
         board = b.board  # type: ignore[attr-defined]
         for _ in range(300):  # past the board's start-up
             await b.read_sample()
@@ -92,6 +93,7 @@ async def board_cpu(seconds: float, moving: bool) -> dict[str, object]:
             await b.enable()
         before = board.call("stats")
         gaps0 = b.stats.gaps
+        faults: list[str] = []
         t0 = time.monotonic()
         c0, n = _cpu_s(board.pid), 0
         t0_ns = time.monotonic_ns()
@@ -103,8 +105,12 @@ async def board_cpu(seconds: float, moving: bool) -> dict[str, object]:
                 w = (1.0 - math.cos(2.0 * math.pi * (now - t0_ns) / 1e9 / MOVE_PERIOD_S)) / 2.0
                 try:
                     await b.write_setpoints(w * qa, t_ns=now)
-                except ContinuumWrenchError as exc:
-                    raise RuntimeError(f"{exc} (board fault: {b.device.fault.name})") from exc
+                except DeviceFaultError:
+                    # a host stalled past the board's watchdog on a busy machine: count it,
+                    # clear it and go on moving (the board's CPU is what is measured)
+                    faults.append(b.device.fault.name)
+                    await b.reset_fault()
+                    await b.enable()
         wall = time.monotonic() - t0
         cpu = _cpu_s(board.pid) - c0
         after = board.call("stats")
@@ -119,6 +125,7 @@ async def board_cpu(seconds: float, moving: bool) -> dict[str, object]:
         "gaps": gaps,
         "late_ticks": after["late_ticks"] - before["late_ticks"],
         "overruns": after["overruns"] - before["overruns"],
+        "faults": faults,
         "load_average_1min": round(os.getloadavg()[0], 2),
     }
 
@@ -184,13 +191,13 @@ def _worker(args: argparse.Namespace) -> dict[str, object]:
         return idle_timer(args.seconds)
     if args.worker == "digest":
         return {"digest": digest_run()}
-    return asyncio.run(board_cpu(args.seconds, args.worker == "moving"))
+    return asyncio.run(board_cpu(args.seconds, args.worker == "moving", args.url))
 
 
-def _run(kind: str, seconds: float, src: Path) -> dict[str, object]:
+def _run(kind: str, seconds: float, src: Path, url: str = "sim://") -> dict[str, object]:
     """One worker in a subprocess on the tree ``src`` (its ``continuum_wrench``)."""
     env = {**os.environ, "PYTHONPATH": str(src)}
-    cmd = [sys.executable, str(HERE), "--worker", kind, "--seconds", str(seconds)]
+    cmd = [sys.executable, str(HERE), "--worker", kind, "--seconds", str(seconds), "--url", url]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         return {"error": done.stderr.strip().splitlines()[-1:] or ["failed"]}
@@ -213,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--ref", default="dc4e1f4", help="git commit of the baseline board, or none")
+    ap.add_argument("--url", default="sim://", help="the simulated board (a sim:// URL)")
     ap.add_argument(
         "--worker", choices=("idle", "rest", "moving", "digest"), help=argparse.SUPPRESS
     )
@@ -223,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     cur = ROOT / "src"
     out: dict[str, object] = {
         "seconds": a.seconds,
+        "url": a.url,
         "load_average_1min": round(os.getloadavg()[0], 2),
     }
     with tempfile.TemporaryDirectory() as d:
@@ -231,9 +240,9 @@ def main(argv: list[str] | None = None) -> int:
         board: dict[str, object] = {}
         base: dict[str, object] = {}
         for kind in ("rest", "moving"):
-            board[kind] = _run(kind, a.seconds, cur)
+            board[kind] = _run(kind, a.seconds, cur, a.url)
             if ref is not None:
-                base[kind] = _run(kind, a.seconds, ref)
+                base[kind] = _run(kind, a.seconds, ref, a.url)
         out["board"] = board
         digest = {"current": _run("digest", 0, cur).get("digest")}
         if ref is not None:
