@@ -9,7 +9,9 @@ Measures, in one run:
   over ``--seconds`` of real time while a host reads every sample, ``rest`` (motion
   disabled) and ``moving`` (motion enabled, the host streams setpoints of a slow continuous
   move between the straight pose and a bent one, so the plant re-solves its statics at its
-  update rate the whole time), with the samples read, gaps and the board's late ticks;
+  update rate the whole time), with the samples read, gaps and the board's late ticks
+  (the board's host watchdog at 2 s: a host stalled past the default 50 ms on a busy
+  machine would end the move; a fault that still comes ends the run, named in ``faults``);
 - with ``--ref`` (default ``dc4e1f4``, the tree before this benchmark): the same two runs
   with the board of that git commit (its ``src`` tree, extracted with ``git archive``, run
   in a subprocess), interleaved with the current ones so that both see the same load;
@@ -49,6 +51,8 @@ PSI_DEG = (60.0, -45.0, 30.0, 0.0, 10.0, 150.0)
 MOVE_PERIOD_S = 6.0
 SPIN_NS = 50_000  # the board in its own process spins this long before each deadline
 DIGEST_TICKS = 6000
+#: the board's host watchdog in the CPU runs (s): the default 0.05 trips on a busy machine
+WATCHDOG_S = 2.0
 
 
 def _cpu_s(pid: int) -> float:
@@ -106,16 +110,14 @@ async def board_cpu(seconds: float, moving: bool, url: str = "sim://") -> dict[s
                 try:
                     await b.write_setpoints(w * qa, t_ns=now)
                 except DeviceFaultError:
-                    # a host stalled past the board's watchdog on a busy machine: count it,
-                    # clear it and go on moving (the board's CPU is what is measured)
+                    # the measurement ends here (its span is the wall time until now)
                     faults.append(b.device.fault.name)
-                    await b.reset_fault()
-                    await b.enable()
+                    break
         wall = time.monotonic() - t0
         cpu = _cpu_s(board.pid) - c0
         after = board.call("stats")
         gaps = b.stats.gaps - gaps0
-        if moving:
+        if moving and not faults:
             await b.disable()
     return {
         "core": round(cpu / wall, 4),
@@ -191,7 +193,18 @@ def _worker(args: argparse.Namespace) -> dict[str, object]:
         return idle_timer(args.seconds)
     if args.worker == "digest":
         return {"digest": digest_run()}
-    return asyncio.run(board_cpu(args.seconds, args.worker == "moving", args.url))
+    url = args.url
+    if url == "sim://":
+        # a busy machine stalls the host now and then past the board's 50 ms watchdog,
+        # which ends a move: this board waits longer (both trees read the same key)
+        with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
+            f.write(f"[device]\nhost_heartbeat_timeout_s = {WATCHDOG_S}\n")
+        url = f"sim://?scenario={f.name}"
+    try:
+        return asyncio.run(board_cpu(args.seconds, args.worker == "moving", url))
+    finally:
+        if url != args.url:
+            os.unlink(url.partition("=")[2])
 
 
 def _run(kind: str, seconds: float, src: Path, url: str = "sim://") -> dict[str, object]:
