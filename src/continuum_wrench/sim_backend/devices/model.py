@@ -524,7 +524,8 @@ class DeviceModel:
         t = (t_ns - (self._start_ns or t_ns)) / 1e9
         # offset + gain f + drift t + noise, rounded to the nearest count (ties to even, as
         # numpy.rint) and clipped to the 12 bits: on Python floats, the same IEEE operations
-        # in the same order as the arrays would do them, a tenth of the cost for 3n channels
+        # in the same order as the arrays would do them, cheaper than a dozen numpy calls on
+        # 3n values (tests/sim_devices/test_board_tick.py, bench_board's digest)
         nc = self.noise_counts
         counts = [
             _to_count(o + g * f + d * t + nc * z)
