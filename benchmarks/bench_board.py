@@ -20,7 +20,9 @@ Measures, in one run:
   the truth a host reads after every tick, for the current tree and the ref: whether the
   board's output is bit-identical.
 
-Prints one JSON object (core fractions: CPU seconds per wall second).
+Prints one JSON object: ``core`` is CPU seconds per wall second, ``cpu_us_per_tick`` CPU
+per sample the host read (per tick the board ran: on a machine too busy for it the board
+gives up ticks, ``overruns``, and its core fraction drops with them).
 
     .venv/bin/python benchmarks/bench_board.py [--seconds 20] [--ref dc4e1f4 | --ref none]
         [--url sim://?scenario=PATH]
@@ -121,7 +123,8 @@ async def board_cpu(seconds: float, moving: bool, url: str = "sim://") -> dict[s
             await b.disable()
     return {
         "core": round(cpu / wall, 4),
-        "cpu_us_per_tick": round(cpu / wall * 1e3, 1),
+        # per tick the board ran (a board starved on a busy machine skips ticks: overruns)
+        "cpu_us_per_tick": round(cpu / max(n, 1) * 1e6, 1),
         "samples": n,
         "rate_hz": round(n / wall, 1),
         "gaps": gaps,
