@@ -307,6 +307,7 @@ class RobotPlant:
         self._axial_n_m = np.repeat(e_mod * areas / path, 3) if preload_stiffness else None
         self._lock = threading.Lock()
         self._last_q: np.ndarray | None = None
+        self._last_q_list: list[float] = []
         self._last_key: tuple[Any, ...] | None = None
         self._true_tau = np.zeros(3 * n)
         self._measured = np.zeros(3 * n)
@@ -385,7 +386,8 @@ class RobotPlant:
             self._seen_t_ns = t_ns
             key = (self.loads, tuple(load.scale(t_s) for load in self.loads))
             if self._last_q is not None and key == self._last_key:
-                if np.array_equal(q, self._last_q):
+                # the positions as floats: equal as numpy.array_equal has them, cheaper
+                if q.tolist() == self._last_q_list:
                     return self._measured.copy()  # nothing moved or changed: stiction holds
                 if t_ns - self._last_t_ns < self.update_period_ns:
                     return self._measured.copy()  # quasi-static: re-solve at the update rate
@@ -396,6 +398,7 @@ class RobotPlant:
                 tau = tau + self._axial_n_m * residual
             self._update_friction(q, tau)
             self._last_q = q.copy()
+            self._last_q_list = q.tolist()
             self._last_key = key
             self._last_t_ns = t_ns
             self._true_tau = tau

@@ -131,12 +131,14 @@ class CanDeviceEmulator(DeviceEmulator):
         if bus is None:
             return False
         ok = True
+        corrupting = self.faults.corrupt_byte_rate > 0.0
         for f, data in self._frames(msg):
-            _, corrupted = self._corrupt(f.data)
-            if corrupted:  # destroyed by the bus CRC: never delivered
-                self.stats.corrupted += 1
-                ok = False
-                continue
+            if corrupting:
+                _, corrupted = self._corrupt(f.data)
+                if corrupted:  # destroyed by the bus CRC: never delivered
+                    self.stats.corrupted += 1
+                    ok = False
+                    continue
             # a board never waits for its host: a host that stops reading loses frames
             try:
                 if sock is not None:

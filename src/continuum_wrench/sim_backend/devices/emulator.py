@@ -262,7 +262,8 @@ class DeviceEmulator(abc.ABC):
         self._close_transport()
 
     def _emit(self, msg: Message) -> None:
-        if isinstance(msg, LoadCellSample):
+        if isinstance(msg, LoadCellSample) and self._drop_seqs:  # (read without the lock:
+            # a drop_samples racing this sample takes effect from the next one)
             with self._drop_lock:
                 drop = msg.seq in self._drop_seqs
                 if drop:
