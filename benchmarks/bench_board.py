@@ -18,7 +18,10 @@ Measures, in one run:
 - ``digest``: SHA-256 of a scripted 6000-tick run of the board (heartbeats, enable, a
   streamed move, disable, a stuck channel, a 25 g weight): every CAN frame it sends and
   the truth a host reads after every tick, for the current tree and the ref: whether the
-  board's output is bit-identical.
+  board's output is bit-identical; ``scripted_cpu_us_per_tick``: the CPU per tick of that
+  run's work (model, plant, frames, truth copy, without the socket and the pacing), moving
+  and at rest, the least of three runs per tree taken in turn: the work itself, apart
+  from how much of a core a busy machine leaves the real-time board.
 
 Prints one JSON object: ``core`` is CPU seconds per wall second, ``cpu_us_per_tick`` CPU
 per sample the host read (per tick the board ran: on a machine too busy for it the board
@@ -135,8 +138,10 @@ async def board_cpu(seconds: float, moving: bool, url: str = "sim://") -> dict[s
     }
 
 
-def digest_run(ticks: int = DIGEST_TICKS) -> str:
-    """SHA-256 of a scripted run: every frame the board sends, the truth after every tick."""
+def digest_run(ticks: int = DIGEST_TICKS) -> dict[str, object]:
+    """SHA-256 of a scripted run: every frame the board sends, the truth after every tick;
+    and the CPU per tick of that work (model, plant, frames, truth copy; no socket, no
+    pacing) while moving (ticks 100-4000) and at rest after the move (4600-6000)."""
     from continuum_wrench.actuation.can_codec import CanCodec
     from continuum_wrench.actuation.messages import (
         ActuatorSetpoints,
@@ -163,8 +168,10 @@ def digest_run(ticks: int = DIGEST_TICKS) -> str:
     qa = RobotModel.reference().joint_values(np.radians(PSI_DEG))
     encoder = model.config.encoder
     h = hashlib.sha256()
+    cpu = {"moving": 0.0, "rest": 0.0}
     for k in range(ticks):
         t = k * 1_000_000
+        c0 = time.thread_time()
         out = []
         if k % 10 == 0:
             out += model.handle(HostHeartbeat(k // 10 % 256), t)
@@ -178,16 +185,27 @@ def digest_run(ticks: int = DIGEST_TICKS) -> str:
         if k == 5000:
             model.inject("stuck", 2)
         out += model.tick(t)
-        for m in out:
-            for f in codec.encode(m):
-                h.update(f.arbitration_id.to_bytes(2, "little") + f.data)
+        frames = [f for m in out for f in codec.encode(m)]
         write(t)
+        c1 = time.thread_time()
+        if 100 <= k < 4000:
+            cpu["moving"] += c1 - c0
+        elif k >= 4600:
+            cpu["rest"] += c1 - c0
+        for f in frames:
+            h.update(f.arbitration_id.to_bytes(2, "little") + f.data)
         # what a host reads: the newest whole slot, without its lock and generation
         a, b = buf[:slot], buf[slot:]
         newest = a if a[1] >= b[1] else b
         for _key, _shape, lo, hi in layout:
             h.update(newest[lo:hi].tobytes())
-    return h.hexdigest()
+    return {
+        "digest": h.hexdigest(),
+        "cpu_us_per_tick": {
+            "moving": round(cpu["moving"] / 3900 * 1e6, 1),
+            "rest": round(cpu["rest"] / (ticks - 4600) * 1e6, 1),
+        },
+    }
 
 
 # ---------------------------------------------------------------------- driver
@@ -195,7 +213,7 @@ def _worker(args: argparse.Namespace) -> dict[str, object]:
     if args.worker == "idle":
         return idle_timer(args.seconds)
     if args.worker == "digest":
-        return {"digest": digest_run()}
+        return digest_run()
     url = args.url
     if url == "sim://":
         # a busy machine stalls the host now and then past the board's 50 ms watchdog,
@@ -260,12 +278,28 @@ def main(argv: list[str] | None = None) -> int:
             if ref is not None:
                 base[kind] = _run(kind, a.seconds, ref, a.url)
         out["board"] = board
-        digest = {"current": _run("digest", 0, cur).get("digest")}
+        # the scripted run three times per tree, in turn: its digest, and the least CPU
+        # per tick of the three (the least disturbed by the rest of the machine)
+        trees = {"current": cur, **({"ref": ref} if ref is not None else {})}
+        runs: dict[str, list[dict[str, object]]] = {name: [] for name in trees}
+        for _ in range(3):
+            for name, src in trees.items():
+                runs[name].append(_run("digest", 0, src))
+        digest: dict[str, object] = {}
+        scripted: dict[str, object] = {}
+        for name, done in runs.items():
+            digest[name] = done[0].get("digest")
+            costs = [d["cpu_us_per_tick"] for d in done if "cpu_us_per_tick" in d]
+            scripted[name] = (
+                {phase: min(c[phase] for c in costs) for phase in ("moving", "rest")}
+                if costs
+                else done[0]
+            )
         if ref is not None:
             out["ref"] = {"commit": a.ref, "board": base}
-            digest["ref"] = _run("digest", 0, ref).get("digest")
             digest["bit_identical"] = digest["ref"] == digest["current"]
         out["digest"] = digest
+        out["scripted_cpu_us_per_tick"] = scripted
     out["load_average_1min_after"] = round(os.getloadavg()[0], 2)
     json.dump(out, sys.stdout, indent=2)
     sys.stdout.write("\n")
