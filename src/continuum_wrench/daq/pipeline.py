@@ -5,6 +5,13 @@
 
 Same inputs, same bits: replay calls exactly this with the recorded counts and positions.
 The estimate agrees with ``RobotModel.estimate_wrench`` to rounding (a test).
+
+The per-sample product W = W_0 + S tau is one kernel, :func:`wrench_block`, for a block of
+samples: the live loop calls it with a block of one, replay with blocks of thousands
+(:meth:`Estimator.estimate_block`). Its result for a sample does not depend on the block:
+each entry is the same sequence of IEEE operations (products, then a left-to-right
+running sum over the 3n columns, then W_0), with no BLAS whose summation order may change
+with the shapes.
 """
 
 from __future__ import annotations
@@ -21,11 +28,13 @@ from continuum_wrench.logging.topics import EstimateQuality, RobotConfiguration,
 
 __all__ = [
     "ESTIMATORS",
+    "BlockEstimate",
     "CycleEstimate",
     "Estimator",
     "TwistEstimator",
     "estimate_records",
     "make_estimator",
+    "wrench_block",
 ]
 
 #: the estimators a run can use: the paper's (eqs. 16/17, the default) and the twist-aware
@@ -48,6 +57,33 @@ class CycleEstimate:
     moment_bound_nm: float
     chi: float
     configuration_ok: bool  # False when the positions map outside the bend limits
+
+
+def wrench_block(w0: Array, sens: Array, tau: Array) -> Array:
+    """W = W_0 + S tau (eqs. 16/17 linear in tau) for a block of m samples: ``w0`` (m, 6),
+    ``sens`` (m, 6, 3n), ``tau`` (m, 3n) -> (m, 6); one sample without the block axis
+    (``w0`` (6,), ``sens`` (6, 3n), ``tau`` (3n,) -> (6,)), the same operations.
+
+    Entry (k, i) is ``w0[k, i] + (((S[k,i,0] tau[k,0] + S[k,i,1] tau[k,1]) + ...)``: the
+    products, their running sum left to right (``add.accumulate``, a sequential scan by
+    definition) and W_0 last, each an elementwise IEEE operation. So a sample's result is
+    the same bits in a block of one (the live loop) and in a block of many (replay).
+    """
+    products = sens * tau[..., None, :]
+    return w0 + np.add.accumulate(products, axis=-1)[..., -1]
+
+
+@dataclass(frozen=True, slots=True)
+class BlockEstimate:
+    """What a block of m samples yields (:meth:`Estimator.estimate_block`): the wrench of
+    each sample and, per sample, the index of its configuration in ``configs``."""
+
+    force_n: Array  # (m, 3)
+    torque_nm: Array  # (m, 3)
+    config_index: NDArray[np.intp]  # (m,)
+    #: per distinct configuration: (psi, valid, condition, force_bound_n, moment_bound_nm,
+    #: chi, configuration_ok), as :class:`CycleEstimate` carries them
+    configs: list[tuple[Array, bool, float, float, float, float, bool]]
 
 
 def estimate_records(
@@ -123,8 +159,51 @@ class Estimator:
         # tau . tau is inf or nan exactly when some entry is (forces are far below 1e150 N)
         if tau.shape != (sens.shape[1],) or not math.isfinite(tau.dot(tau)):
             raise InputError(f"forces_n must be {sens.shape[1]} finite values, got {tau!r}")
-        w = w0 + sens @ tau
+        w = wrench_block(w0, sens, tau)
         return CycleEstimate(psi, w[:3], w[3:], valid, cond, fb, mb, chi, ok)
+
+    def estimate_block(self, positions_m: Array, forces_n: Array) -> BlockEstimate:
+        """The estimates of m samples at once, ``positions_m`` and ``forces_n`` (m, 3n):
+        bit for bit what m calls of this estimator give (:func:`wrench_block`). What
+        depends on the configuration is computed once per run of equal positions."""
+        q = np.ascontiguousarray(positions_m, dtype=np.float64)
+        tau = np.ascontiguousarray(forces_n, dtype=np.float64)
+        m = len(q)
+        nj = self.model.n_joints
+        if tau.shape != (m, nj) or q.shape != (m, nj):
+            raise InputError(
+                f"positions_m and forces_n must be ({m}, {nj}), got {q.shape} and {tau.shape}"
+            )
+        finite = np.isfinite(tau).all(axis=1)
+        if not finite.all():
+            bad = int(np.argmin(finite))
+            raise InputError(f"forces_n must be {nj} finite values, got {tau[bad]!r}")
+        # runs of equal positions (as bytes, as the per-sample cache compares them)
+        if m:
+            bits = q.view(np.uint64)  # the per-sample cache keys on the bytes
+            change = np.empty(m, dtype=bool)
+            change[0] = True
+            np.any(bits[1:] != bits[:-1], axis=1, out=change[1:])
+            starts = np.flatnonzero(change)
+        else:
+            starts = np.zeros(0, dtype=np.intp)
+        configs: list[tuple[Array, bool, float, float, float, float, bool]] = []
+        w0s = np.empty((len(starts), 6))
+        senss = np.empty((len(starts), 6, nj))
+        for k, i in enumerate(starts.tolist()):
+            row = q[i]
+            key = row.tobytes()
+            if key != self._key or self._cached is None:
+                self._prepare(row)
+                self._key = key
+            psi, w0, sens, valid, cond, fb, mb, chi, ok = self._cached  # type: ignore[misc]
+            configs.append((psi, valid, cond, fb, mb, chi, ok))
+            w0s[k] = w0
+            senss[k] = sens
+        index = np.cumsum(change) - 1 if m else np.zeros(0, dtype=np.intp)
+        index = index.astype(np.intp, copy=False)
+        w = wrench_block(w0s[index], senss[index], tau)
+        return BlockEstimate(w[:, :3], w[:, 3:], index, configs)
 
 
 class TwistEstimator:

@@ -34,12 +34,15 @@ from continuum_wrench.daq.rig import load_calibration, load_robot
 from continuum_wrench.daq.service import configuration_names
 from continuum_wrench.errors import ConfigError, LogFormatError
 from continuum_wrench.logging import (
+    TOPICS,
     BackboneState,
+    EstimateQuality,
     Event,
     LoadCellRaw,
     LoadCellTare,
     McapRecorder,
     RecordingInfo,
+    RobotConfiguration,
     SimTruthWrench,
     Sink,
     Tf,
@@ -47,6 +50,8 @@ from continuum_wrench.logging import (
     WrenchEstimate,
     open_recording,
 )
+from continuum_wrench.logging.cdr_generic import record_encoder
+from continuum_wrench.logging.columns import NotColumnarError, TopicColumns, encode_columns
 from continuum_wrench.progress import Progress
 
 __all__ = ["ReplayOptions", "replay"]
@@ -171,7 +176,15 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
                 sinks.append(view)
             kind = o.estimator or str((info.run_params or {}).get("estimator", "paper"))
             estimator = make_estimator(model, kind, cal)
-            summary = _run(rec, model, cal, sinks, o.speed, progress, o.truth_stats, estimator)
+            args = (rec, model, cal, sinks, o.speed, progress, o.truth_stats, estimator)
+            summary = None
+            if o.speed is None and all(isinstance(s, McapRecorder) for s in sinks):
+                try:
+                    summary = _run_columns(*args)
+                except NotColumnarError:
+                    summary = None  # a recording whose topics change shape: record by record
+            if summary is None:
+                summary = _run(*args)
             summary["estimator"] = kind
     summary["out"] = str(o.out_path) if o.out_path else None
     summary["calibration"] = str(o.calibration_path) if o.calibration_path else "recorded"
@@ -310,6 +323,324 @@ def _run(
         "x_real_time": span / elapsed if elapsed > 0 else float("inf"),
         "truth": _truth_errors(errors) if with_truth else None,
     }
+
+
+#: samples estimated at once by the column path (bounds its memory: ~1 kB a sample)
+BLOCK = 8192
+
+
+def _pair(
+    a_order: np.ndarray, a_stamp: np.ndarray, b_order: np.ndarray, b_stamp: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Pair each b with the oldest pending a of the same stamp, as the record path's deque
+    does (an a is pending from its place in the file on; b pops the older stamps): the
+    indexes (into a, into b) of the pairs and how many a and b stayed unpaired."""
+    na, nb = len(a_order), len(b_order)
+    if (
+        na == nb
+        and np.array_equal(a_stamp, b_stamp)
+        and bool(np.all(a_order < b_order))
+        and bool(np.all(a_order[1:] > b_order[:-1]))
+    ):  # each b right after its a: the common case, no loop
+        idx = np.arange(na)
+        return idx, idx, 0
+    ia: list[int] = []
+    ib: list[int] = []
+    unpaired = 0
+    i = 0
+    ao, ast = a_order.tolist(), a_stamp.tolist()
+    for j, (o, st) in enumerate(zip(b_order.tolist(), b_stamp.tolist(), strict=True)):
+        while i < na and ao[i] < o and ast[i] < st:
+            i += 1
+            unpaired += 1
+        if i < na and ao[i] < o and ast[i] == st:
+            ia.append(i)
+            ib.append(j)
+            i += 1
+        else:
+            unpaired += 1
+    unpaired += na - i
+    return np.array(ia, dtype=np.intp), np.array(ib, dtype=np.intp), unpaired
+
+
+def _estimate_columns(
+    estimator: Any, positions: np.ndarray, forces: np.ndarray
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The wrench (m, 6) and the quality and psi columns of every sample: the paper
+    estimator in blocks (``Estimator.estimate_block``, bit for bit its per-sample call),
+    any other (twist) sample by sample."""
+    m = len(positions)
+    w = np.empty((m, 6))
+    valid = np.empty(m, dtype=bool)
+    quality = np.empty((m, 4))
+    psi: np.ndarray | None = None
+    if isinstance(estimator, Estimator):
+        for lo in range(0, m, BLOCK):
+            hi = min(m, lo + BLOCK)
+            b = estimator.estimate_block(positions[lo:hi], forces[lo:hi])
+            w[lo:hi, :3], w[lo:hi, 3:] = b.force_n, b.torque_nm
+            per = b.configs
+            p = np.array([c[0] for c in per])
+            if psi is None:
+                psi = np.empty((m, p.shape[1]))
+            psi[lo:hi] = p[b.config_index]
+            valid[lo:hi] = np.array([c[1] for c in per], dtype=bool)[b.config_index]
+            quality[lo:hi] = np.array([c[2:6] for c in per], dtype=np.float64)[b.config_index]
+    else:
+        for k in range(m):
+            e = estimator(positions[k], forces[k])
+            if psi is None:
+                psi = np.empty((m, len(e.psi)))
+            w[k, :3], w[k, 3:], psi[k] = e.force_n, e.torque_nm, e.psi
+            valid[k] = e.valid
+            quality[k] = (e.condition, e.force_bound_n, e.moment_bound_nm, e.chi)
+    cols = {
+        "psi_rad": psi if psi is not None else np.empty((0, 0)),
+        "valid": valid,
+        "condition": quality[:, 0],
+        "force_bound_n": quality[:, 1],
+        "moment_bound_nm": quality[:, 2],
+        "chi": quality[:, 3],
+    }
+    return w, cols
+
+
+def _run_columns(
+    rec: Any,
+    model: Any,
+    cal: Calibration,
+    sinks: Sequence[Sink],
+    speed: float | None,
+    progress: Progress,
+    truth_stats: bool = False,
+    estimator: Any = None,
+) -> dict[str, Any]:
+    """:func:`_run` over columns (``Recording.columns``): the same pairing, tares,
+    estimates, comparison and output, whole topics at a time. Only for ``speed`` None
+    and sinks that are ``McapRecorder`` (the ``--out`` file, written with
+    ``write_encoded``)."""
+    estimator = Estimator(model) if estimator is None else estimator
+    outs = [s for s in sinks if isinstance(s, McapRecorder)]
+    truth_topic = SimTruthWrench.topic
+    tare_topic = LoadCellTare.topic
+    with_truth = truth_stats and rec.counts.get(truth_topic, 0) > 0
+    copied = COPIED if sinks else (truth_topic,) if with_truth else ()
+    wanted = (RAW, STATE, ESTIMATE, tare_topic, *copied)
+    progress.set_total(sum(rec.counts.get(t, 0) for t in wanted))
+    t0 = time.monotonic()
+    cols = rec.columns(wanted)
+    raw, state, recorded = cols[RAW], cols[STATE], cols[ESTIMATE]
+    tares = cols[tare_topic]
+    # the span: the first and the last message read, in file order
+    orders = [c.order for c in cols.values() if len(c)]
+    stamps = [c.log_time_ns for c in cols.values() if len(c)]
+    if orders:
+        first = min(range(len(orders)), key=lambda k: orders[k][0])
+        last = max(range(len(orders)), key=lambda k: orders[k][-1])
+        span = (int(stamps[last][-1]) - int(stamps[first][0])) * 1e-9
+    else:
+        span = 0.0
+    ir, js, unpaired = _pair(raw.order, raw.log_time_ns, state.order, state.log_time_ns)
+    st_order, st_stamp = state.order[js], state.log_time_ns[js]
+    counts = raw.values["counts"][ir]
+    positions = state.values["position"][js]
+    recorded_forces = state.values["effort"][js]
+    # tares: each applies to the states after its stamp (popped at a state, in file order,
+    # as the record path's deque); conversions[k] after the k-th
+    load_cells = cal.load_cells
+    conversions = [load_cells.to_n]
+    tare_out: list[LoadCellTare] = []
+    for r in tares.records or []:
+        load_cells = load_cells.tared(r.mean_counts, r.expected_n)
+        conversions.append(load_cells.to_n)
+        tare_out.append(LoadCellTare(r.mean_counts, r.expected_n, list(load_cells.tare_n)))
+    conv = np.zeros(len(js), dtype=np.intp)
+    windows: list[tuple[int, int]] = []  # (first paired sample after a pop, conversion)
+    if tare_out:
+        t_order, t_stamp = tares.order.tolist(), tares.log_time_ns.tolist()
+        all_order, all_stamp = state.order.tolist(), state.log_time_ns.tolist()
+        paired_at = np.full(len(state), -1, dtype=np.intp)
+        paired_at[js] = np.arange(len(js))
+        ti = 0
+        nxt = 0  # the next paired sample
+        for j in range(len(state)):
+            popped = False
+            while ti < len(t_order) and t_order[ti] < all_order[j] and t_stamp[ti] < all_stamp[j]:
+                ti += 1
+                popped = True
+            if popped:
+                windows.append((nxt, ti))
+            if paired_at[j] >= 0:
+                conv[paired_at[j]] = ti
+                nxt = paired_at[j] + 1
+        windows = [(p, k) for p, k in windows if p < len(js)]
+    forces = np.empty(recorded_forces.shape)
+    for k in np.unique(conv).tolist():
+        sel = conv == k
+        forces[sel] = conversions[k](counts[sel])
+    for w_i, (p0, k) in enumerate(windows):
+        # samples converted before the tare took effect read as before it, until the first
+        # that reads as after it (the record path's ``before_tare``)
+        p1 = windows[w_i + 1][0] if w_i + 1 < len(windows) else len(js)
+        new_eq = np.all(forces[p0:p1] == recorded_forces[p0:p1], axis=1)
+        stop = p0 + (int(np.argmax(new_eq)) if new_eq.any() else p1 - p0)
+        if stop > p0:
+            old = conversions[k - 1](counts[p0:stop])
+            old_eq = np.all(old == recorded_forces[p0:stop], axis=1)
+            forces[p0:stop][old_eq] = old[old_eq]
+    forces_equal = int(np.count_nonzero(np.all(forces == recorded_forces, axis=1)))
+    w, quality = _estimate_columns(estimator, positions, forces)
+    samples = len(js)
+    # the recorded estimates, each with the oldest replayed one of its stamp
+    ie, ke, _ = _pair(st_order, st_stamp, recorded.order, recorded.log_time_ns)
+    theirs = np.concatenate(
+        [recorded.values["force_n"][ke], recorded.values["torque_nm"][ke]], axis=1
+    )
+    mine = w[ie]
+    same = np.all(mine == theirs, axis=1)
+    exact = int(np.count_nonzero(same))
+    compared = len(ie)
+    max_diff = float(np.abs(mine[~same] - theirs[~same]).max()) if exact < compared else 0.0
+    truth = None
+    if with_truth:
+        tc = cols[truth_topic]
+        at = np.searchsorted(st_order, tc.order) - 1  # the last replayed estimate before it
+        ok = at >= 0
+        ok[ok] = st_stamp[at[ok]] == tc.log_time_ns[ok]
+        true_w = np.concatenate([tc.values["force_n"], tc.values["torque_nm"]], axis=1)
+        errors = w[at[ok]] - true_w[ok]
+        truth = _truth_errors([tuple(e) for e in errors.tolist()])
+    if outs:
+        messages = _encoded_output(
+            model,
+            raw,
+            state,
+            js,
+            st_stamp,
+            st_order,
+            positions,
+            forces,
+            w,
+            quality,
+            tares,
+            tare_out,
+            {t: cols[t] for t in copied},
+        )
+        for out in outs:
+            out.write_encoded(messages)
+    progress.update(sum(len(c) for c in cols.values()))
+    elapsed = time.monotonic() - t0
+    return {
+        "input": str(rec.path),
+        "samples": samples,
+        "unpaired": unpaired,
+        "compared": compared,
+        "bit_exact": exact,
+        "max_abs_diff": max_diff,
+        "forces_equal_recorded": forces_equal,
+        "log_span_s": span,
+        "elapsed_s": elapsed,
+        "x_real_time": span / elapsed if elapsed > 0 else float("inf"),
+        "truth": truth,
+    }
+
+
+def _encoded_output(
+    model: Any,
+    raw: TopicColumns,
+    state: TopicColumns,
+    js: np.ndarray,
+    st_stamp: np.ndarray,
+    st_order: np.ndarray,
+    positions: np.ndarray,
+    forces: np.ndarray,
+    w: np.ndarray,
+    quality: dict[str, np.ndarray],
+    tares: TopicColumns,
+    tare_out: list[LoadCellTare],
+    copied: dict[str, TopicColumns],
+) -> list[tuple[str, int, bytes]]:
+    """What the record path publishes to ``--out``, encoded, in its order: each raw sample
+    and copied message where it was in the file, each replayed sample's state,
+    configuration, estimate and quality where its recorded state was."""
+    names = state.names or []
+    per_state = [
+        (
+            STATE,
+            encode_columns(
+                BackboneState, st_stamp, {"position": positions, "effort": forces}, names
+            ),
+        ),
+        (
+            RobotConfiguration.topic,
+            encode_columns(
+                RobotConfiguration,
+                st_stamp,
+                {"psi_rad": quality["psi_rad"]},
+                configuration_names(model.n_segments),
+            ),
+        ),
+        (
+            ESTIMATE,
+            encode_columns(WrenchEstimate, st_stamp, {"force_n": w[:, :3], "torque_nm": w[:, 3:]}),
+        ),
+        (
+            EstimateQuality.topic,
+            encode_columns(
+                EstimateQuality,
+                st_stamp,
+                {
+                    k: quality[k]
+                    for k in ("valid", "condition", "force_bound_n", "moment_bound_nm", "chi")
+                },
+            ),
+        ),
+    ]
+    keys: list[np.ndarray] = []
+    items: list[tuple[str, list[int], list[bytes]]] = []
+
+    def add(topic: str, order: np.ndarray, sub: int, stamps: np.ndarray, data: list[bytes]):
+        keys.append(order * 8 + sub)
+        items.append((topic, stamps.tolist(), data))
+
+    add(
+        RAW, raw.order, 0, raw.log_time_ns, encode_columns(LoadCellRaw, raw.log_time_ns, raw.values)
+    )
+    for sub, (topic, data) in enumerate(per_state, start=1):
+        add(topic, st_order, sub, st_stamp, data)
+    if tare_out:
+        encode = record_encoder(LoadCellTare)
+        stamps = tares.log_time_ns.tolist()
+        add(
+            LoadCellTare.topic,
+            tares.order,
+            0,
+            tares.log_time_ns,
+            [encode(t, r) for t, r in zip(stamps, tare_out, strict=True)],
+        )
+    for topic, c in copied.items():
+        if not len(c):
+            continue
+        cls = TOPICS[topic]
+        if c.records is not None:
+            encode = record_encoder(cls)
+            stamps = c.log_time_ns.tolist()
+            data = [encode(t, cls.coerce(r)) for t, r in zip(stamps, c.records, strict=True)]
+        else:
+            data = encode_columns(cls, c.log_time_ns, c.values, c.names)
+        add(topic, c.order, 0, c.log_time_ns, data)
+    if not keys:
+        return []
+    key = np.concatenate(keys)
+    which = np.concatenate([np.full(len(k), i, dtype=np.intp) for i, k in enumerate(keys)])
+    local = np.concatenate([np.arange(len(k)) for k in keys])
+    perm = np.argsort(key, kind="stable")
+    out: list[tuple[str, int, bytes]] = []
+    append = out.append
+    for i, k in zip(which[perm].tolist(), local[perm].tolist(), strict=True):
+        topic, stamps, data = items[i]
+        append((topic, stamps[k], data[k]))
+    return out
 
 
 def _truth_errors(errors: list[tuple[float, ...]]) -> dict[str, Any] | None:

@@ -449,3 +449,84 @@ def pack_log(
         parts.append(b)
     parts.append(b"\0" * _pad(rel, 4) + _U32.pack(line))
     return b"".join(parts)
+
+
+# --- layouts: where a message's values sit, for decoding many messages at once ----------
+#
+# ``*_layout(data)`` walks one message exactly as its decoder above does (raising where it
+# raises) and returns its value regions: ``(key, offset, dtype, count)``, ``key`` the
+# record's field (None: a region whose values are not returned, e.g. JointState.velocity).
+# Every other byte but the stamp (bytes 4..12) is layout: a message with the same length
+# and the same layout bytes has its values at the same offsets (logging.columns).
+
+Region = tuple[str | None, int, str, int]
+
+
+def _array_region(data: bytes, pos: int, size: int) -> tuple[int, int, int]:
+    """(count, first element, end) of a primitive sequence at ``pos`` (as ``_array``)."""
+    pos = _align(pos, 4)
+    (count,) = _U32.unpack_from(data, pos)
+    pos += 4
+    if count:
+        pos = _align(pos, size)
+    end = pos + count * size
+    if end > len(data):
+        raise ValueError("array overruns the message")
+    return count, pos, end
+
+
+def loadcell_raw_layout(data: bytes) -> list[Region]:
+    """LoadCellRaw: seq, counts, status."""
+    pos = _align(_skip_header(data), 4)
+    if pos + 4 > len(data):
+        raise ValueError("seq overruns the message")
+    n, c0, end = _array_region(data, pos + 4, 2)
+    k, s0, _ = _array_region(data, end, 1)
+    return [("seq", pos, "<u4", 1), ("counts", c0, "<u2", n), ("status", s0, "u1", k)]
+
+
+def joint_state_layout(data: bytes) -> list[Region]:
+    """JointState: position, velocity, effort (the names are layout)."""
+    _, pos = _strings(data, _skip_header(data))
+    out: list[Region] = []
+    for key in ("position", "velocity", "effort"):
+        n, start, pos = _array_region(data, pos, 8)
+        out.append((key, start, "<f8", n))
+    return out
+
+
+def wrench_stamped_layout(data: bytes) -> list[Region]:
+    """WrenchStamped: force, torque."""
+    pos = _align(_skip_header(data), 8)
+    if pos + 48 > len(data):
+        raise ValueError("wrench overruns the message")
+    return [("force", pos, "<f8", 3), ("torque", pos + 24, "<f8", 3)]
+
+
+def estimate_quality_layout(data: bytes) -> list[Region]:
+    """EstimateQuality: valid, condition, force_bound_n, moment_bound_nm, chi."""
+    pos = _skip_header(data)
+    if pos + 1 > len(data):
+        raise ValueError("valid overruns the message")
+    start = _align(pos + 1, 8)
+    if start + 32 > len(data):
+        raise ValueError("quality overruns the message")
+    return [
+        ("valid", pos, "?", 1),
+        ("condition", start, "<f8", 1),
+        ("force_bound_n", start + 8, "<f8", 1),
+        ("moment_bound_nm", start + 16, "<f8", 1),
+        ("chi", start + 24, "<f8", 1),
+    ]
+
+
+_FOUR_DOUBLES = struct.Struct("<4d")
+
+
+def estimate_quality(data: bytes) -> tuple[bool, float, float, float, float]:
+    """EstimateQuality bytes -> (valid, condition, force_bound_n, moment_bound_nm, chi)."""
+    regions = estimate_quality_layout(data)
+    byte = data[regions[0][1]]
+    if byte > 1:
+        raise ValueError(f"bool byte {byte}")
+    return (bool(byte), *_FOUR_DOUBLES.unpack_from(data, regions[1][1]))

@@ -18,6 +18,7 @@ import contextlib
 import io
 import json
 import os
+import struct
 import warnings
 import zlib
 from collections import Counter
@@ -26,12 +27,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.reader import make_reader
 from mcap.records import (
     Attachment,
     Channel,
     Chunk,
+    ChunkIndex,
     DataEnd,
     Footer,
     Header,
@@ -40,11 +44,12 @@ from mcap.records import (
     Schema,
     Statistics,
 )
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_ros2.decoder import DecoderFactory
 
 from continuum_wrench.errors import LogFormatError, RecordingError, unreadable
+from continuum_wrench.logging.columns import TopicColumns, _Collector, gather_rows
 from continuum_wrench.logging.mcap_format import (
     CALIBRATION_ATTACHMENT,
     METADATA_NAME,
@@ -57,6 +62,12 @@ __all__ = ["RawMessage", "Recording", "open_recording", "recording_files"]
 
 _MAGIC = b"\x89MCAP0\r\n"
 _MAX_UNCOMPRESSED = 64 * 1024 * 1024
+#: a record's opcode and length; a message record's channel id, sequence and log time
+_RECORD = struct.Struct("<BQ")
+_MESSAGE = struct.Struct("<BQHIQ")
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x03, 0x04, 0x05, 0x07
+#: a message index record's opcode, length, channel id and byte length of its entries
+_INDEX_HEAD = struct.Struct("<BQHI")
 
 
 class _Exact:
@@ -112,6 +123,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         self._counts: dict[str, int] | None = None
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         self._chunk_offsets: list[int] | None = None  # from the summary's chunk index
+        self._chunk_index: list[ChunkIndex] | None = None  # the same, whole
         try:
             self._scan()
         except BaseException:
@@ -198,6 +210,176 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
                     f"decode as {m.schema.name}: {exc}"
                 ) from exc
             yield topic, m.log_time_ns, record
+
+    def columns(self, topics: Iterable[str]) -> dict[str, TopicColumns]:
+        """The messages of ``topics`` as columns (:mod:`continuum_wrench.logging.columns`):
+        per topic its log times, file order and values, read chunk by chunk without a
+        Python object per message. Topics without a column layout come as records; a
+        topic with no message has empty columns.
+
+        In a file with a summary each chunk's messages of those topics are found through
+        its message indexes (the summary's chunk index says where they are), checked
+        against the chunk's own records (opcode, channel, log time, length) and the
+        summary's counts; a file without one (or whose indexes disagree) is walked record
+        by record."""
+        wanted = {t: spec(t) for t in topics}
+        if self._chunk_index is not None:
+            coll = self._collectors(wanted)
+            if self._columns_indexed(coll):
+                return self._finish(coll)
+        coll = self._collectors(wanted)
+        self._columns_walked(coll)
+        return self._finish(coll)
+
+    def _collectors(self, wanted: dict[str, TopicSpec]) -> dict[str, _Collector]:
+        return {t: _Collector(t, cls, self.fast_decode) for t, cls in wanted.items()}
+
+    def _finish(self, coll: dict[str, _Collector]) -> dict[str, TopicColumns]:
+        return {
+            t: c.finish(self.path, getattr(c, "decode", None) or _no_decoder)
+            for t, c in coll.items()
+        }
+
+    def _target(self, coll: dict[str, _Collector], cid: int, offset: int) -> _Collector | None:
+        """The collector of channel ``cid``'s topic (None: not wanted); checks its schema."""
+        ch = self._channels.get(cid)
+        if ch is None:
+            raise LogFormatError(
+                f"{self.path}: message near byte {offset} on undeclared channel {cid}"
+            )
+        c = coll.get(ch.topic)
+        if c is None:
+            return None
+        schema = self._schemas.get(ch.schema_id)
+        if schema is None:
+            raise LogFormatError(
+                f"{self.path}: channel {ch.topic} refers to undeclared schema {ch.schema_id}"
+            )
+        c.decode = self._decoder(ch, schema, c.cls)  # type: ignore[attr-defined]
+        if bytes(schema.data) != c.cls.msgdef.encode():
+            c.columnar = False  # another msgdef: decoded record by record
+        return c
+
+    def _columns_indexed(self, coll: dict[str, _Collector]) -> bool:
+        """Fill ``coll`` through the chunks' message indexes; False (nothing kept) if an
+        index is missing or disagrees with the summary's counts."""
+        assert self._chunk_index is not None
+        targets = {}
+        for cid in self._channels:
+            c = self._target(coll, cid, 0)
+            if c is not None:
+                targets[cid] = c
+        found: Counter[int] = Counter()
+        for ci in self._chunk_index:
+            offset = ci.chunk_start_offset
+            mine = [cid for cid in ci.message_index_offsets if cid in targets]
+            if not mine:
+                continue
+            chunk = self._chunk_at(offset)
+            data = self._chunk_data(offset, chunk)
+            buf = np.frombuffer(data, dtype=np.uint8)
+            index_start = offset + ci.chunk_length
+            self._fh.seek(index_start)
+            index = self._fh.read(ci.message_index_length)
+            for cid in mine:
+                at = ci.message_index_offsets[cid] - index_start
+                if not 0 <= at <= len(index) - 15:
+                    return False
+                op, length, ch_id, n_bytes = _INDEX_HEAD.unpack_from(index, at)
+                if (
+                    op != _OP_MESSAGE_INDEX
+                    or length != 6 + n_bytes
+                    or ch_id != cid
+                    or n_bytes % 16
+                    or at + 15 + n_bytes > len(index)
+                ):
+                    return False
+                entries = np.frombuffer(index, dtype="<u8", count=n_bytes // 8, offset=at + 15)
+                pos = np.sort(entries.reshape(-1, 2)[:, 1].astype(np.int64))
+                stamps, starts, lens = self._messages_at(buf, pos, cid, offset)
+                targets[cid].add(buf, stamps, (offset << 26) + pos, starts, lens, offset)
+                found[cid] += len(pos)
+        counts = self._stat_counts or {}
+        return all(found[cid] == counts.get(cid, 0) for cid in targets)
+
+    def _messages_at(
+        self, buf: np.ndarray, pos: np.ndarray, cid: int, offset: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Log times, data starts and data lengths of the message records at ``pos`` of a
+        chunk's records, each checked to be a message record of channel ``cid``."""
+        if len(pos) and (pos[0] < 0 or pos[-1] > len(buf) - 31):
+            raise LogFormatError(f"{self.path}: chunk at byte {offset}: index past its end")
+        head = gather_rows(buf, pos, 23)
+        length = np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0].astype(np.int64)
+        channel = np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0]
+        stamps = np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0].astype(np.int64)
+        if (
+            np.any(head[:, 0] != _OP_MESSAGE)
+            or np.any(channel != cid)
+            or np.any(length < 22)
+            or np.any(pos + 9 + length > len(buf))
+        ):
+            raise LogFormatError(
+                f"{self.path}: chunk at byte {offset}: its message index does not point at "
+                f"messages of channel {cid}"
+            )
+        return stamps, pos + 31, length - 22
+
+    def _chunk_at(self, offset: int) -> Chunk:
+        self._fh.seek(offset)
+        try:
+            reader = StreamReader(
+                _Exact(self._fh, offset),  # type: ignore[arg-type]
+                skip_magic=True,
+                emit_chunks=True,
+                record_size_limit=self._size,
+            )
+            chunk = next(reader.records)
+        except Exception as exc:
+            raise LogFormatError(f"{self.path}: chunk at byte {offset}: {exc}") from exc
+        if not isinstance(chunk, Chunk):
+            raise LogFormatError(f"{self.path}: the chunk index points at a {type(chunk).__name__}")
+        return chunk
+
+    def _columns_walked(self, coll: dict[str, _Collector]) -> None:
+        """Fill ``coll`` by walking every record of the file (no index needed)."""
+        by_channel: dict[int, tuple[_Collector, list[int]] | None] = {}
+        loose = bytearray()  # messages outside chunks (a file written without chunking)
+        loose_entries: dict[int, list[int]] = {}
+
+        def target(cid: int, offset: int) -> tuple[_Collector, list[int]] | None:
+            c = self._target(coll, cid, offset)
+            hit = by_channel[cid] = None if c is None else (c, [])
+            return hit
+
+        records = self._records() if self._chunk_offsets is None else self._indexed_chunks()
+        for offset, record in records:
+            if isinstance(record, LogFormatError):
+                raise record
+            if isinstance(record, Chunk):
+                data = self._chunk_data(offset, record)
+                self._walk(data, offset, by_channel, target)
+                buf = np.frombuffer(data, dtype=np.uint8)
+                for hit in by_channel.values():
+                    if hit is not None and hit[1]:
+                        _add_flat(hit[0], buf, hit[1], offset)
+                        hit[1].clear()
+            elif isinstance(record, Message):
+                hit = by_channel.get(record.channel_id, ...)
+                if hit is ...:
+                    hit = target(record.channel_id, offset)
+                if hit is not None:
+                    entry = loose_entries.setdefault(record.channel_id, [])
+                    entry += (record.log_time, offset << 26, len(loose), len(record.data))
+                    loose += record.data
+            elif isinstance(record, Footer):
+                break
+        if loose_entries:
+            buf = np.frombuffer(bytes(loose), dtype=np.uint8)
+            for cid, entry in loose_entries.items():
+                hit = by_channel.get(cid)
+                if hit is not None:
+                    _add_flat(hit[0], buf, entry, 0)
 
     def iter_raw(
         self, topics: Iterable[str] | None = None, skip_bad_chunks: bool = False
@@ -356,6 +538,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         self.metadata, self.attachments = {}, {}
         self._schemas, self._channels = {}, {}
         self._stat_counts, self._chunk_offsets, self.complete = None, None, False
+        self._chunk_index = None
         self._scan_records()
 
     def _scan_indexed(self) -> bool:
@@ -377,6 +560,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
             self._check_attachment_crc(index.offset)
         self._stat_counts = dict(summary.statistics.channel_message_counts)
         self._chunk_offsets = sorted(ci.chunk_start_offset for ci in summary.chunk_indexes)
+        self._chunk_index = sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset)
         for offset in self._chunk_offsets:
             if not 8 <= offset < self._size:
                 raise LogFormatError(f"{self.path}: chunk index points outside the file")
@@ -428,6 +612,73 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
             elif isinstance(r, Channel):
                 self._add_channel(r)
         return records
+
+    def _chunk_data(self, offset: int, chunk: Chunk) -> bytes:
+        """A chunk's records, decompressed (its CRC checked) by mcap's public
+        ``get_chunk_data_stream``."""
+        self._check_chunk(offset, chunk)
+        try:
+            stream, length = get_chunk_data_stream(chunk, validate_crc=True)
+            return stream.read(length)
+        except Exception as exc:
+            what = "fails its CRC" if "CRC" in type(exc).__name__ else "does not decompress"
+            raise LogFormatError(
+                f"{self.path}: chunk at byte {offset} {what}: {type(exc).__name__}: {exc}"
+            ) from exc
+
+    def _walk(
+        self,
+        data: bytes,
+        offset: int,
+        by_channel: dict[int, Any],
+        target: Callable[[int, int], Any],
+    ) -> None:
+        """Walk a chunk's records (opcode, uint64 length, body: the MCAP chunk layout):
+        each message of a wanted channel adds (log time, order, data start, data length)
+        to its channel's list, the order ``offset << 26`` plus its place in the chunk;
+        schemas and channels are read by mcap's public record classes."""
+        pos, end = 0, len(data)
+        unpack, unpack_record = _MESSAGE.unpack_from, _RECORD.unpack_from
+        get = by_channel.get
+        miss = ...
+        base = offset << 26
+        while pos < end:
+            if end - pos >= 23:
+                op, length, cid, _seq, log_time = unpack(data, pos)
+            elif end - pos >= 9:
+                op, length = unpack_record(data, pos)
+                cid = log_time = 0
+            else:
+                raise LogFormatError(f"{self.path}: chunk at byte {offset} ends inside a record")
+            body = pos + 9
+            nxt = body + length
+            if nxt > end:
+                raise LogFormatError(
+                    f"{self.path}: chunk at byte {offset}: a record overruns the chunk"
+                )
+            if op == _OP_MESSAGE:
+                if length < 22:
+                    raise LogFormatError(
+                        f"{self.path}: chunk at byte {offset}: message record of {length} bytes"
+                    )
+                hit = get(cid, miss)
+                if hit is miss:
+                    hit = target(cid, offset)
+                if hit is not None:
+                    hit[1].extend((log_time, base + pos, body + 22, length - 22))
+            elif op in (_OP_SCHEMA, _OP_CHANNEL):
+                stream = ReadDataStream(io.BytesIO(data[body:nxt]))
+                try:
+                    rec = (Schema if op == _OP_SCHEMA else Channel).read(stream)
+                except Exception as exc:
+                    raise LogFormatError(
+                        f"{self.path}: chunk at byte {offset}: malformed record: {exc}"
+                    ) from exc
+                if isinstance(rec, Schema):
+                    self._add_schema(rec)
+                else:
+                    self._add_channel(rec)
+            pos = nxt
 
     def _raw(self, offset: int, m: Message, wanted: frozenset[str] | None) -> RawMessage | None:
         ch = self._channels.get(m.channel_id)
@@ -504,6 +755,16 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         if decoder is None:
             raise LogFormatError(f"{self.path}: no ROS 2 decoder for {ch.topic}")
         return decoder
+
+
+def _add_flat(c: _Collector, buf: np.ndarray, entries: list[int], where: int) -> None:
+    """Add (log time, order, data start, data length) entries, flat, to a collector."""
+    a = np.array(entries, dtype=np.int64).reshape(-1, 4)
+    c.add(buf, a[:, 0], a[:, 1], a[:, 2], a[:, 3], where)
+
+
+def _no_decoder(data: bytes) -> Any:  # a topic without messages never decodes one
+    raise LogFormatError("no channel")
 
 
 def open_recording(path: str | Path, require: Sequence[str] = ()) -> Recording:

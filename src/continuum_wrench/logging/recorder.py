@@ -235,6 +235,17 @@ class McapRecorder:
             raise BadRecordError(f"record for {topic} does not encode: {exc}") from exc
         self._guard(self._write, topic, stamp_ns, data)
 
+    def write_encoded(self, messages: Iterable[tuple[str, int, bytes]]) -> None:
+        """Append messages already encoded, ``(topic, stamp_ns, CDR bytes)`` in order: bytes
+        this package's encoders made for the topic's record (``cdr_pack``, or
+        ``logging.columns.encode_columns`` for many at once; replay ``--out``). They are not
+        decoded or checked again; topics not recorded are skipped and counted."""
+        if self._failed is not None:
+            raise self._failed
+        if self._closed:
+            raise RecordingError(f"recorder for {self._base} is closed")
+        self._guard(self._write_all, messages)
+
     def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
         """Write one more MCAP metadata record ``name`` (values as strings) into the open
         file: what is known only at the end of a run (the sample clock's quality)."""
@@ -351,6 +362,15 @@ class McapRecorder:
             enc = record_encoder(s, self._fast_encode)
             self._encoders[s.topic] = enc
         return enc
+
+    def _write_all(self, messages: Iterable[tuple[str, int, bytes]]) -> None:
+        topics, write = self._topics, self._write
+        for topic, stamp_ns, data in messages:
+            if topic in topics:
+                write(topic, stamp_ns, data)
+            else:
+                spec(topic)  # UnknownTopicError for a topic of no table
+                self._skipped[topic] += 1
 
     def _write(self, topic: str, stamp_ns: int, data: bytes) -> None:
         f = self._file

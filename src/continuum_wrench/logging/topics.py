@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import MISSING, dataclass, fields
+from types import MappingProxyType
 from typing import Any, ClassVar, TypeAlias, TypeVar
 
 import numpy as np
@@ -307,6 +308,14 @@ _U32 = (0, 0xFFFFFFFF)
 
 R = TypeVar("R", bound="TopicRecord")
 
+ESTIMATE_QUALITY_FIELDS = ("valid", "condition", "force_bound_n", "moment_bound_nm", "chi")
+
+
+def _columns(*same: str, **renamed: str) -> Mapping[str, str]:
+    """A topic class's ``cdr_columns``: layout regions named as the record's fields
+    (``same``) or as another field (``renamed``: region=field), read-only."""
+    return MappingProxyType({**{k: k for k in same}, **renamed})
+
 
 @dataclass(frozen=True, slots=True)
 class View:
@@ -347,6 +356,11 @@ class TopicRecord(Mapping[str, Any]):
     #: ``cdr_pack(stamp_ns, record) -> bytes``: validated as ``message``, then packed with
     #: the bytes ``cdr_encode(message(stamp_ns, record))`` gives (a classmethod), or None
     cdr_pack: ClassVar[Callable[[int, Any], bytes] | None] = None
+    #: ``cdr_layout(data) -> regions``: where one message's values sit (``_cdr_fast``'s
+    #: ``*_layout``), for decoding a topic's messages as columns (logging.columns); with
+    #: ``cdr_columns``, the record field of each region (regions not named are skipped)
+    cdr_layout: ClassVar[Callable[[bytes], list[Any]] | None] = None
+    cdr_columns: ClassVar[Mapping[str, str]] = MappingProxyType({})
     _keyset: ClassVar[frozenset[str]] = frozenset()
     _required: ClassVar[frozenset[str]] = frozenset()
 
@@ -407,6 +421,8 @@ class _Wrench(TopicRecord):
     msgdef = WRENCH_STAMPED_MSGDEF
     cdr_encode = staticmethod(cdr.encode_wrench_stamped)
     cdr_fields = staticmethod(cdr.wrench_stamped)
+    cdr_layout = staticmethod(cdr.wrench_stamped_layout)
+    cdr_columns = _columns(force="force_n", torque="torque_nm")
 
     @classmethod
     def _checked(cls, r: Any) -> tuple[list[float], list[float]]:
@@ -470,6 +486,9 @@ class EstimateQuality(TopicRecord):
     msgdef = ESTIMATE_QUALITY_MSGDEF
     view = View("quality", series=True)
     cdr_encode = staticmethod(cdr.encode_estimate_quality)
+    cdr_fields = staticmethod(cdr.estimate_quality)
+    cdr_layout = staticmethod(cdr.estimate_quality_layout)
+    cdr_columns = _columns(*ESTIMATE_QUALITY_FIELDS)
 
     @classmethod
     def _checked(cls, r: Any) -> tuple[bool, float, float, float, float]:
@@ -546,6 +565,8 @@ class BackboneState(_JointState):
     topic = "/backbone/state"
     view = View("backbone", series=True)
     cdr_fields = staticmethod(cdr.backbone_state)
+    cdr_layout = staticmethod(cdr.joint_state_layout)
+    cdr_columns = _columns("position", "effort")
 
     @classmethod
     def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
@@ -565,6 +586,8 @@ class RobotConfiguration(_JointState):
 
     topic = "/robot/configuration"
     cdr_fields = staticmethod(cdr.configuration)
+    cdr_layout = staticmethod(cdr.joint_state_layout)
+    cdr_columns = _columns(position="psi_rad")
 
     @classmethod
     def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
@@ -588,6 +611,8 @@ class LoadCellRaw(TopicRecord):
     msgdef = LOADCELL_RAW_MSGDEF
     cdr_encode = staticmethod(cdr.encode_loadcell_raw)
     cdr_fields = staticmethod(cdr.loadcell_raw)
+    cdr_layout = staticmethod(cdr.loadcell_raw_layout)
+    cdr_columns = _columns("seq", "counts", "status")
 
     @classmethod
     def _checked(cls, r: Any) -> tuple[int, list[int], list[int]]:
