@@ -14,6 +14,9 @@ the writers' figures are the writing alone):
   (publish time = log time: the SDK takes no publish time).
 - ``recorder``: ``McapRecorder.publish`` of the typed records (validation, ``cdr_pack`` and
   the foxglove writer, the file thread included), what the service pays per message.
+- ``recorder_service_records``: the same with the records as the service builds them (numpy
+  arrays for counts, status, positions, forces, psi and the wrenches: ``service_cycle``);
+  ``recorder_us_per_sample`` is its cost for one sample's seven topics.
 
 The mcap writers write through the recorder's ``BackgroundFile`` (the disk in a thread of
 its own); foxglove both to its own path (``foxglove``) and through the seekable
@@ -142,11 +145,35 @@ def _foxglove(path: Path, stream: Stream, background: bool = False) -> float:
     return time.perf_counter() - t0
 
 
-def _recorder(path: Path, stream: Stream) -> float:
+def service_cycle(i: int, stamp: int, rnd: random.Random) -> dict[str, Any]:
+    """One cycle's typed records as the service publishes them (numpy arrays where it
+    has them: ``Sample.counts``/``status``/``forces_n``, positions, psi, the estimate)."""
+    import numpy as np
+
+    c = cycle(i, stamp, rnd)
+    out: dict[str, Any] = {}
+    for topic, r in c.items():
+        r = dict(r)
+        for k, v in r.items():
+            if isinstance(v, list) and v and not isinstance(v[0], str):
+                dtype = {"counts": np.int64, "status": np.uint8}.get(k, np.float64)
+                r[k] = np.asarray(v, dtype=dtype)
+        out[topic] = TOPICS[topic].coerce(r)
+    return out
+
+
+#: CPU time of the publishing thread per recorder run (s): what the loop pays, less
+#: sensitive than wall time to other processes on a shared machine
+THREAD_CPU: dict[str, list[float]] = {}
+
+
+def _recorder(path: Path, stream: Stream, label: str = "recorder") -> float:
     rec = McapRecorder(path, RecordingInfo(robot_config_toml="[robot]\n" * 20))
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     for topic, stamp, r in stream:
         rec.publish(topic, stamp, r)
+    THREAD_CPU.setdefault(label, []).append(time.thread_time() - c0)
     rec.close()
     return time.perf_counter() - t0
 
@@ -186,6 +213,12 @@ def main(argv: list[str] | None = None) -> int:
             TOPICS[topic].cdr_pack(stamp, r)
         return time.perf_counter() - t0
 
+    rnd = random.Random(1)
+    service: Stream = []
+    for i in range(n):
+        stamp = 1_700_000_000 * 10**9 + i * 10**6
+        for topic, r in service_cycle(i, stamp, rnd).items():
+            service.append((topic, stamp, r))
     packed: Stream = [(t, st, TOPICS[t].cdr_pack(st, r)) for t, st, r in stream]
     runs: dict[str, Callable[[Path], float]] = {
         "cdr_pack_only": pack_only,
@@ -194,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         "foxglove": lambda path: _foxglove(path, packed),
         "foxglove_background_file": lambda path: _foxglove(path, packed, background=True),
         "recorder": lambda path: _recorder(path, stream),
+        "recorder_service_records": lambda path: _recorder(path, service, "service"),
     }
     us: dict[str, list[float]] = {k: [] for k in runs}
     sizes: dict[str, int] = {}
@@ -211,6 +245,11 @@ def main(argv: list[str] | None = None) -> int:
         "topics_per_cycle": len({t for t, _, _ in stream}),
         "us_per_msg_min": {k: round(min(v), 2) for k, v in us.items()},
         "us_per_msg_median": {k: round(statistics.median(v), 2) for k, v in us.items()},
+        "recorder_us_per_sample": round(
+            min(us["recorder_service_records"]) * len(stream) / n, 1
+        ),
+        # the publishing thread's CPU per sample (seven topics), service-like records
+        "recorder_thread_cpu_us_per_sample": round(min(THREAD_CPU["service"]) / n * 1e6, 1),
         "file_bytes": sizes,
         "same_messages_in_every_file": same,
     }

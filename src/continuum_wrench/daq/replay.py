@@ -21,6 +21,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +84,9 @@ class ReplayOptions:
     truth_stats: bool = False
     #: "paper" or "twist"; None: the recording's run_params["estimator"], else "paper"
     estimator: str | None = None
+    #: decode and estimate record by record (the reference path; the default reads whole
+    #: topics as columns when it can: ``speed`` None and no sink but the ``--out`` file)
+    by_record: bool = False
 
 
 @dataclass(frozen=True)
@@ -178,7 +182,8 @@ def replay(o: ReplayOptions) -> dict[str, Any]:
             estimator = make_estimator(model, kind, cal)
             args = (rec, model, cal, sinks, o.speed, progress, o.truth_stats, estimator)
             summary = None
-            if o.speed is None and all(isinstance(s, McapRecorder) for s in sinks):
+            columns = not o.by_record and o.speed is None
+            if columns and all(isinstance(s, McapRecorder) for s in sinks):
                 try:
                     summary = _run_columns(*args)
                 except NotColumnarError:
@@ -597,17 +602,21 @@ def _encoded_output(
         ),
     ]
     keys: list[np.ndarray] = []
-    items: list[tuple[str, list[int], list[bytes]]] = []
+    topics: list[str] = []
+    stamp_parts: list[np.ndarray] = []
+    all_data: list[bytes] = []
 
-    def add(topic: str, order: np.ndarray, sub: int, stamps: np.ndarray, data: list[bytes]):
+    def add(topic: str, order: np.ndarray, sub: int, stamps: np.ndarray, encoded: list[bytes]):
         keys.append(order * 8 + sub)
-        items.append((topic, stamps.tolist(), data))
+        topics.append(topic)
+        stamp_parts.append(np.asarray(stamps, dtype=np.int64))
+        all_data.extend(encoded)
 
     add(
         RAW, raw.order, 0, raw.log_time_ns, encode_columns(LoadCellRaw, raw.log_time_ns, raw.values)
     )
-    for sub, (topic, data) in enumerate(per_state, start=1):
-        add(topic, st_order, sub, st_stamp, data)
+    for sub, (topic, encoded) in enumerate(per_state, start=1):
+        add(topic, st_order, sub, st_stamp, encoded)
     if tare_out:
         encode = record_encoder(LoadCellTare)
         stamps = tares.log_time_ns.tolist()
@@ -631,16 +640,12 @@ def _encoded_output(
         add(topic, c.order, 0, c.log_time_ns, data)
     if not keys:
         return []
-    key = np.concatenate(keys)
-    which = np.concatenate([np.full(len(k), i, dtype=np.intp) for i, k in enumerate(keys)])
-    local = np.concatenate([np.arange(len(k)) for k in keys])
-    perm = np.argsort(key, kind="stable")
-    out: list[tuple[str, int, bytes]] = []
-    append = out.append
-    for i, k in zip(which[perm].tolist(), local[perm].tolist(), strict=True):
-        topic, stamps, data = items[i]
-        append((topic, stamps[k], data[k]))
-    return out
+    perm = np.argsort(np.concatenate(keys), kind="stable")
+    which = np.repeat(np.arange(len(keys)), [len(k) for k in keys])[perm]
+    names = itemgetter(*which.tolist())(topics) if len(perm) > 1 else (topics[which[0]],)
+    stamps = np.concatenate(stamp_parts)[perm].tolist()
+    ordered = itemgetter(*perm.tolist())(all_data) if len(perm) > 1 else (all_data[perm[0]],)
+    return list(zip(names, stamps, ordered, strict=True))
 
 
 def _truth_errors(errors: list[tuple[float, ...]]) -> dict[str, Any] | None:

@@ -530,3 +530,38 @@ def estimate_quality(data: bytes) -> tuple[bool, float, float, float, float]:
     if byte > 1:
         raise ValueError(f"bool byte {byte}")
     return (bool(byte), *_FOUR_DOUBLES.unpack_from(data, regions[1][1]))
+
+
+def _string(data: bytes, pos: int) -> tuple[str, int]:
+    pos = _align(pos, 4)
+    (n,) = _U32.unpack_from(data, pos)
+    pos += 4
+    if n == 0 or pos + n > len(data):
+        raise ValueError("string overruns the message")
+    return data[pos : pos + n - 1].decode(), pos + n
+
+
+_STAMP = struct.Struct("<iI")
+
+
+def tf_message(
+    data: bytes,
+) -> tuple[tuple[tuple[str, str, list[float], list[float]], ...]]:
+    """TFMessage bytes -> ((parent, child, translation, rotation x y z w) per transform,);
+    the transforms' own stamps are not kept (a TF record has its message's)."""
+    if data[:4] != _CDR_LE:
+        raise ValueError("not little-endian CDR")
+    (count,) = _U32.unpack_from(data, 4)
+    if count > len(data):
+        raise ValueError("transform sequence longer than the message")
+    pos = 8
+    out = []
+    for _ in range(count):
+        pos = _align(pos, 4) + _STAMP.size
+        parent, pos = _string(data, pos)
+        child, pos = _string(data, pos)
+        pos = _align(pos, 8)
+        v = _SEVEN_DOUBLES.unpack_from(data, pos)
+        pos += 56
+        out.append((parent, child, list(v[:3]), list(v[3:])))
+    return (tuple(out),)

@@ -92,7 +92,7 @@ class _Block:
     buf: np.ndarray  # uint8, the decompressed chunk
     starts: np.ndarray  # int64
     lens: np.ndarray  # int64
-    where: int  # the chunk's byte offset in the file (for errors)
+    where: int | np.ndarray  # the chunk's byte offset in the file, or each message's
 
 
 class _Collector:
@@ -113,7 +113,7 @@ class _Collector:
         orders: np.ndarray,
         starts: np.ndarray,
         lens: np.ndarray,
-        where: int,
+        where: int | np.ndarray,
     ) -> None:
         """A chunk's messages of this topic: log times, orders, data starts and lengths."""
         self.stamps.append(stamps)
@@ -145,11 +145,12 @@ class _Collector:
 
     def _fail(self, path: Any, b: _Block, k: int, exc: Exception) -> LogFormatError:
         stamp = "?"
+        chunk = int(b.where[k]) if isinstance(b.where, np.ndarray) else b.where
         for blk, st in zip(self.blocks, self.stamps, strict=True):
             if blk is b:
                 stamp = str(int(st[k]))
         return LogFormatError(
-            f"{path}: message on {self.topic} at log time {stamp} (chunk at byte {b.where}) "
+            f"{path}: message on {self.topic} at log time {stamp} (chunk at byte {chunk}) "
             f"does not decode as {self.cls.schema_name}: {exc}"
         )
 

@@ -269,15 +269,17 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
             c = self._target(coll, cid, 0)
             if c is not None:
                 targets[cid] = c
-        found: Counter[int] = Counter()
+        # every chunk with a wanted message, decompressed into one buffer; per channel the
+        # messages' places in it (from the indexes), the end of their chunk and its offset
+        datas: list[bytes] = []
+        base = 0
+        parts: dict[int, list[tuple[np.ndarray, int, int, int]]] = {cid: [] for cid in targets}
         for ci in self._chunk_index:
             offset = ci.chunk_start_offset
             mine = [cid for cid in ci.message_index_offsets if cid in targets]
             if not mine:
                 continue
-            chunk = self._chunk_at(offset)
-            data = self._chunk_data(offset, chunk)
-            buf = np.frombuffer(data, dtype=np.uint8)
+            data = self._chunk_data(offset, self._chunk_at(offset))
             index_start = offset + ci.chunk_length
             self._fh.seek(index_start)
             index = self._fh.read(ci.message_index_length)
@@ -296,32 +298,46 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
                     return False
                 entries = np.frombuffer(index, dtype="<u8", count=n_bytes // 8, offset=at + 15)
                 pos = np.sort(entries.reshape(-1, 2)[:, 1].astype(np.int64))
-                stamps, starts, lens = self._messages_at(buf, pos, cid, offset)
-                targets[cid].add(buf, stamps, (offset << 26) + pos, starts, lens, offset)
-                found[cid] += len(pos)
+                parts[cid].append((pos, base, base + len(data), offset))
+            datas.append(data)
+            base += len(data)
         counts = self._stat_counts or {}
-        return all(found[cid] == counts.get(cid, 0) for cid in targets)
+        if any(sum(len(p[0]) for p in parts[cid]) != counts.get(cid, 0) for cid in targets):
+            return False
+        buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+        for cid, chunks in parts.items():
+            if not chunks:
+                continue
+            pos = np.concatenate([p + b for p, b, _, _ in chunks])
+            ends = np.concatenate([np.full(len(p), e, dtype=np.int64) for p, _, e, _ in chunks])
+            where = np.concatenate([np.full(len(p), o, dtype=np.int64) for p, _, _, o in chunks])
+            order = np.concatenate([(o << 26) + p for p, _, _, o in chunks])
+            stamps, starts, lens = self._messages_at(buf, pos, ends, cid, where)
+            targets[cid].add(buf, stamps, order, starts, lens, where)
+        return True
 
     def _messages_at(
-        self, buf: np.ndarray, pos: np.ndarray, cid: int, offset: int
+        self, buf: np.ndarray, pos: np.ndarray, ends: np.ndarray, cid: int, where: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Log times, data starts and data lengths of the message records at ``pos`` of a
-        chunk's records, each checked to be a message record of channel ``cid``."""
-        if len(pos) and (pos[0] < 0 or pos[-1] > len(buf) - 31):
-            raise LogFormatError(f"{self.path}: chunk at byte {offset}: index past its end")
-        head = gather_rows(buf, pos, 23)
-        length = np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0].astype(np.int64)
-        channel = np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0]
-        stamps = np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0].astype(np.int64)
-        if (
-            np.any(head[:, 0] != _OP_MESSAGE)
-            or np.any(channel != cid)
-            or np.any(length < 22)
-            or np.any(pos + 9 + length > len(buf))
-        ):
+        """Log times, data starts and data lengths of the message records at ``pos`` of
+        ``buf`` (the chunks' records; ``ends``: each one's chunk end, ``where``: its chunk's
+        offset in the file), each checked to be a message record of channel ``cid``."""
+        bad = np.flatnonzero((pos < 0) | (pos + 31 > ends))
+        if len(bad) == 0:
+            head = gather_rows(buf, pos, 23)
+            length = np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0].astype(np.int64)
+            channel = np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0]
+            stamps = np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0].astype(np.int64)
+            bad = np.flatnonzero(
+                (head[:, 0] != _OP_MESSAGE)
+                | (channel != cid)
+                | (length < 22)
+                | (pos + 9 + length > ends)
+            )
+        if len(bad):
             raise LogFormatError(
-                f"{self.path}: chunk at byte {offset}: its message index does not point at "
-                f"messages of channel {cid}"
+                f"{self.path}: chunk at byte {int(where[bad[0]])}: its message index does not "
+                f"point at a message of channel {cid}"
             )
         return stamps, pos + 31, length - 22
 

@@ -20,6 +20,7 @@ import contextlib
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -106,6 +107,10 @@ class _File:
             self.stream.close()
 
 
+def _reraise(exc: BaseException) -> None:
+    raise exc
+
+
 class McapRecorder:
     """Sink that records the topic table's topics into an MCAP file (ROS 2 encoding).
 
@@ -172,6 +177,8 @@ class McapRecorder:
         self._fast_encode = fast_encode
         self._on_thread_start = on_thread_start
         self._encoders: dict[str, Callable[[int, Any], bytes]] = {}  # by topic
+        #: topic -> (class, encoder, the channel's log, the file): the per-sample path
+        self._fast: dict[str, tuple[TopicSpec, Callable[[int, Any], bytes], Any, Any]] = {}
         self._counts: Counter[str] = Counter()
         self._skipped: Counter[str] = Counter()
         self._bad_records = 0
@@ -208,6 +215,39 @@ class McapRecorder:
 
         ``record`` is the topic's record (``WrenchEstimate`` on ``WrenchEstimate.topic``,
         ...) or a mapping with its keys."""
+        hit = self._fast.get(topic)
+        if hit is None or type(stamp_ns) is not int:
+            self._publish(topic, stamp_ns, record)
+            return
+        # the per-sample path: a topic already written to this file, not rotating, no error
+        cls, encode, log, stream = hit
+        if stream.error is not None:
+            self._publish(topic, stamp_ns, record)
+            return
+        r = record if type(record) is cls else cls.coerce(record)
+        try:
+            data = encode(stamp_ns, r)
+        except BadRecordError:
+            raise
+        except Exception as exc:
+            self._bad_records += 1
+            raise BadRecordError(f"record for {topic} does not encode: {exc}") from exc
+        try:
+            log(data, log_time=stamp_ns)
+        except OSError as exc:
+            self._guard(_reraise, exc)
+        self._counts[topic] += 1
+        if stream.writes != self._chunk_writes:  # the writer just emitted a chunk
+            self._chunk_writes = stream.writes
+            self._chunk_t0 = None
+        elif self._chunk_t0 is None:
+            self._chunk_t0 = stamp_ns
+        elif stamp_ns - self._chunk_t0 >= self._flush_ns:
+            self._guard(self._flush_chunk)
+
+    def _publish(self, topic: str, stamp_ns: int, record: Any) -> None:
+        """``publish`` with every check (the first record of a topic in a file, rotation,
+        an error seen)."""
         if self._failed is not None:
             raise self._failed
         if self._closed:
@@ -234,6 +274,16 @@ class McapRecorder:
             self._bad_records += 1
             raise BadRecordError(f"record for {topic} does not encode: {exc}") from exc
         self._guard(self._write, topic, stamp_ns, data)
+        f = self._file
+        if not self._rotating and f is not None and self._failed is None:
+            self._fast[topic] = (cls, encode, f.channels[topic], f.stream)
+
+    def _flush_chunk(self) -> None:
+        f = self._file
+        assert f is not None
+        f.flush()
+        self._chunk_writes = f.stream.writes
+        self._chunk_t0 = None
 
     def write_encoded(self, messages: Iterable[tuple[str, int, bytes]]) -> None:
         """Append messages already encoded, ``(topic, stamp_ns, CDR bytes)`` in order: bytes
@@ -272,6 +322,7 @@ class McapRecorder:
         if self._closed:
             return
         self._closed = True
+        self._fast.clear()
         if self._file is not None and self._failed is None:
             self._guard(self._finish_file)
         elif self._file is not None:
@@ -312,6 +363,7 @@ class McapRecorder:
             )
             err.__cause__ = exc
             self._failed = err
+            self._fast.clear()
             if self._file is not None:
                 with contextlib.suppress(OSError):  # the file is already failing
                     self._file.stream.close()
@@ -346,6 +398,7 @@ class McapRecorder:
             )
         self._chunk_t0 = None
         self._chunk_writes = f.stream.writes
+        self._fast.clear()
 
     def _finish_file(self) -> None:
         assert self._file is not None
@@ -365,12 +418,47 @@ class McapRecorder:
 
     def _write_all(self, messages: Iterable[tuple[str, int, bytes]]) -> None:
         topics, write = self._topics, self._write
-        for topic, stamp_ns, data in messages:
-            if topic in topics:
-                write(topic, stamp_ns, data)
-            else:
-                spec(topic)  # UnknownTopicError for a topic of no table
-                self._skipped[topic] += 1
+        logs: dict[str, Callable[..., None]] = {}
+        items = messages if isinstance(messages, list) else list(messages)
+        done = 0  # messages handled (written or skipped)
+        slow: Counter[str] = Counter()  # of those, not through the fast lane
+        try:
+            f = self._file
+            assert f is not None
+            stream, flush_ns = f.stream, self._flush_ns
+            seen, t0 = self._chunk_writes, self._chunk_t0
+            for topic, stamp_ns, data in items:
+                log = logs.get(topic)
+                if log is not None:  # a topic written before, not rotating
+                    log(data, log_time=stamp_ns)
+                    done += 1
+                    # a chunk spans at most flush_interval_s of log time (as ``_write``)
+                    if stream.writes != seen:
+                        seen, t0 = stream.writes, None
+                    elif t0 is None:
+                        t0 = stamp_ns
+                    elif stamp_ns - t0 >= flush_ns:
+                        f.flush()
+                        seen, t0 = stream.writes, None
+                    continue
+                self._chunk_writes, self._chunk_t0 = seen, t0
+                if topic in topics:
+                    write(topic, stamp_ns, data)  # counts it
+                    if not self._rotating:
+                        logs[topic] = f.channels[topic]
+                else:
+                    spec(topic)  # UnknownTopicError for a topic of no table
+                    self._skipped[topic] += 1
+                slow[topic] += 1
+                done += 1
+                f = self._file
+                assert f is not None
+                stream, seen, t0 = f.stream, self._chunk_writes, self._chunk_t0
+            self._chunk_writes, self._chunk_t0 = seen, t0
+        finally:  # the fast lane's messages, counted per topic at once
+            fast = Counter(map(itemgetter(0), items[:done] if done < len(items) else items))
+            fast.subtract(slow)
+            self._counts.update(+fast)
 
     def _write(self, topic: str, stamp_ns: int, data: bytes) -> None:
         f = self._file

@@ -261,9 +261,9 @@ def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
         out = _as_list(value, "iu", int, "integers")
     except ValueError as exc:
         raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
-    for v in out:
-        if not lo <= v <= hi:
-            raise BadRecordError(f"{topic}.{key} value {v} outside [{lo}, {hi}]")
+    if out and not (lo <= min(out) and max(out) <= hi):
+        v = next(v for v in out if not lo <= v <= hi)
+        raise BadRecordError(f"{topic}.{key} value {v} outside [{lo}, {hi}]")
     return out
 
 
@@ -296,10 +296,25 @@ def _vector(m: Any) -> list[float]:
     return [m.x, m.y, m.z]
 
 
-def _strings(value: Any, topic: str, key: str) -> list[str]:
-    if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+#: the name lists checked before (the service publishes the same few every cycle)
+_CHECKED_NAMES: set[tuple[str, ...]] = set()
+
+
+def _strings(value: Any, topic: str, key: str) -> tuple[str, ...]:
+    if isinstance(value, str):
         raise BadRecordError(f"{topic}.{key} must be a list of strings")
-    return list(value)
+    try:
+        names = tuple(value)
+        if names in _CHECKED_NAMES:  # checked before: no second look at each
+            return names
+    except TypeError:
+        raise BadRecordError(f"{topic}.{key} must be a list of strings") from None
+    if not all(isinstance(v, str) for v in names):
+        raise BadRecordError(f"{topic}.{key} must be a list of strings")
+    if len(_CHECKED_NAMES) >= 64:
+        _CHECKED_NAMES.clear()
+    _CHECKED_NAMES.add(names)
+    return names
 
 
 _I64 = (-(2**63), 2**63 - 1)
@@ -528,7 +543,7 @@ class _JointState(TopicRecord):
     @classmethod
     def _joints(
         cls, names: Any, key: str, position: Any, effort: Any = None
-    ) -> tuple[list[str], list[float], list[float]]:
+    ) -> tuple[tuple[str, ...], list[float], list[float]]:
         """``names`` with their ``position`` (the record's ``key``) and, if given,
         ``effort``, checked: each the length of the names."""
         topic = cls.topic
@@ -538,14 +553,15 @@ class _JointState(TopicRecord):
         return name, pos, [] if effort is None else _floats(effort, topic, "effort", n)
 
     @classmethod
-    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+    def _checked(cls, r: Any) -> tuple[tuple[str, ...], list[float], list[float]]:
         raise NotImplementedError
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
         name, pos, eff = cls._checked(r)
         header = _header(stamp_ns)
-        return {"header": header, "name": name, "position": pos, "velocity": [], "effort": eff}
+        msg = {"name": list(name), "position": pos, "velocity": [], "effort": eff}
+        return {"header": header, **msg}
 
     @classmethod
     def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
@@ -569,7 +585,7 @@ class BackboneState(_JointState):
     cdr_columns = _columns("position", "effort")
 
     @classmethod
-    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+    def _checked(cls, r: Any) -> tuple[tuple[str, ...], list[float], list[float]]:
         return cls._joints(r.name, "position", r.position, r.effort)
 
     @classmethod
@@ -590,7 +606,7 @@ class RobotConfiguration(_JointState):
     cdr_columns = _columns(position="psi_rad")
 
     @classmethod
-    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+    def _checked(cls, r: Any) -> tuple[tuple[str, ...], list[float], list[float]]:
         return cls._joints(r.name, "psi_rad", r.psi_rad)
 
     @classmethod
@@ -1063,6 +1079,7 @@ class _Transforms(TopicRecord):
 
     schema_name = "tf2_msgs/msg/TFMessage"
     msgdef = TF_MESSAGE_MSGDEF
+    cdr_fields = staticmethod(cdr.tf_message)
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
