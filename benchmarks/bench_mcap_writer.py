@@ -194,11 +194,70 @@ def _check_same_messages(paths: dict[str, Path]) -> bool:
     return all(s == seen[0] for s in seen)
 
 
+BASELINE_COMMIT = "dc4e1f4"  # before the recorder's per-sample path was cut
+
+
+def _service_stream(n: int) -> Stream:
+    rnd = random.Random(1)
+    service: Stream = []
+    for i in range(n):
+        stamp = 1_700_000_000 * 10**9 + i * 10**6
+        for topic, r in service_cycle(i, stamp, rnd).items():
+            service.append((topic, stamp, r))
+    return service
+
+
+def _recorder_only(seconds: float, repeats: int) -> int:
+    """Print the recorder's publishing-thread CPU per sample (service-like records)."""
+    n = int(seconds * 1000)
+    service = _service_stream(n)
+    with tempfile.TemporaryDirectory() as d:
+        for _ in range(repeats):
+            _recorder(Path(d) / "r.mcap", service, "service")
+    cpu = min(THREAD_CPU["service"]) / n * 1e6
+    print(json.dumps({"recorder_thread_cpu_us_per_sample": round(cpu, 1)}))
+    return 0
+
+
+def _baseline(commit: str, seconds: float, repeats: int) -> dict[str, Any]:
+    """This benchmark's recorder figure with the package at ``commit`` (git history)."""
+    import os
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    d = Path(tempfile.mkdtemp(prefix="bench_mcap_baseline_"))
+    more = ["--repeats", str(repeats)]
+    try:
+        tar = subprocess.run(
+            ["git", "archive", commit, "src"], cwd=root, check=True, capture_output=True
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", str(d)], input=tar, check=True)
+        res = subprocess.run(
+            [sys.executable, __file__, "--recorder-only", "--seconds", str(seconds), *more],
+            env={**os.environ, "PYTHONPATH": f"{d / 'src'}{os.pathsep}{Path(__file__).parent}"},
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+    except (OSError, subprocess.CalledProcessError) as exc:
+        return {"commit": commit, "skipped": str(exc)}
+    return {"commit": commit, **json.loads(res.stdout.strip().splitlines()[-1])}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds at 1 kHz")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument(
+        "--baseline-commit",
+        default=BASELINE_COMMIT,
+        help="also measure the recorder of this commit (git history, a child process); "
+        "'none' to skip",
+    )
+    p.add_argument("--recorder-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.recorder_only:  # the child that measures a baseline tree's recorder
+        return _recorder_only(args.seconds, args.repeats)
     rnd = random.Random(1)
     n = int(args.seconds * 1000)
     stream: Stream = []
@@ -213,12 +272,7 @@ def main(argv: list[str] | None = None) -> int:
             TOPICS[topic].cdr_pack(stamp, r)
         return time.perf_counter() - t0
 
-    rnd = random.Random(1)
-    service: Stream = []
-    for i in range(n):
-        stamp = 1_700_000_000 * 10**9 + i * 10**6
-        for topic, r in service_cycle(i, stamp, rnd).items():
-            service.append((topic, stamp, r))
+    service = _service_stream(n)
     packed: Stream = [(t, st, TOPICS[t].cdr_pack(st, r)) for t, st, r in stream]
     runs: dict[str, Callable[[Path], float]] = {
         "cdr_pack_only": pack_only,
@@ -245,14 +299,25 @@ def main(argv: list[str] | None = None) -> int:
         "topics_per_cycle": len({t for t, _, _ in stream}),
         "us_per_msg_min": {k: round(min(v), 2) for k, v in us.items()},
         "us_per_msg_median": {k: round(statistics.median(v), 2) for k, v in us.items()},
-        "recorder_us_per_sample": round(
-            min(us["recorder_service_records"]) * len(stream) / n, 1
-        ),
+        "recorder_us_per_sample": round(min(us["recorder_service_records"]) * len(stream) / n, 1),
         # the publishing thread's CPU per sample (seven topics), service-like records
         "recorder_thread_cpu_us_per_sample": round(min(THREAD_CPU["service"]) / n * 1e6, 1),
         "file_bytes": sizes,
         "same_messages_in_every_file": same,
     }
+    if args.baseline_commit != "none":
+        # interleaved with this tree's recorder, one run each at a time: the load changes
+        base: list[dict[str, Any]] = []
+        with tempfile.TemporaryDirectory() as d:
+            for _ in range(args.repeats):
+                base.append(_baseline(args.baseline_commit, args.seconds, 1))
+                _recorder(Path(d) / "r.mcap", service, "interleaved")
+        cpus = [b["recorder_thread_cpu_us_per_sample"] for b in base if "skipped" not in b]
+        out["recorder_thread_cpu_us_per_sample_interleaved"] = {
+            "this": round(min(THREAD_CPU["interleaved"]) / n * 1e6, 1),
+            "baseline": min(cpus) if cpus else None,
+            "baseline_commit": args.baseline_commit,
+        }
     json.dump(out, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0

@@ -181,14 +181,20 @@ def _quality_body(rel: int) -> str:
     return f"?{_pad(rel + 1, 8)}x4d"
 
 
+_WRENCH_PACK: dict[str, tuple[Any, bytes]] = {}
+
+
 def pack_wrench_stamped(
     sec: int, nanosec: int, frame_id: str, f: Sequence[float], t: Sequence[float]
 ) -> bytes:
     """WrenchStamped bytes of a stamp, a frame and force / torque (3 floats each)."""
-    frame = _frame(frame_id)
-    return _stamped_struct("wrench", frame, _wrench_body).pack(
-        _CDR_LE, sec, nanosec, frame[0], f[0], f[1], f[2], t[0], t[1], t[2]
-    )
+    hit = _WRENCH_PACK.get(frame_id)
+    if hit is None:
+        frame = _frame(frame_id)
+        if len(_WRENCH_PACK) > 64:
+            _WRENCH_PACK.clear()
+        hit = _WRENCH_PACK[frame_id] = (_stamped_struct("wrench", frame, _wrench_body), frame[0])
+    return hit[0].pack(_CDR_LE, sec, nanosec, hit[1], f[0], f[1], f[2], t[0], t[1], t[2])
 
 
 def _can_frame_body(rel: int) -> str:
@@ -262,10 +268,21 @@ def pack_estimate_quality(
     chi: float,
 ) -> bytes:
     """EstimateQuality bytes of a stamp, a frame and the quality's values."""
-    frame = _frame(frame_id)
-    return _stamped_struct("quality", frame, _quality_body).pack(
-        _CDR_LE, sec, nanosec, frame[0], valid, condition, force_bound_n, moment_bound_nm, chi
+    hit = _QUALITY_PACK.get(frame_id)
+    if hit is None:
+        frame = _frame(frame_id)
+        if len(_QUALITY_PACK) > 64:
+            _QUALITY_PACK.clear()
+        hit = _QUALITY_PACK[frame_id] = (
+            _stamped_struct("quality", frame, _quality_body),
+            frame[0],
+        )
+    return hit[0].pack(
+        _CDR_LE, sec, nanosec, hit[1], valid, condition, force_bound_n, moment_bound_nm, chi
     )
+
+
+_QUALITY_PACK: dict[str, tuple[Any, bytes]] = {}
 
 
 def encode_estimate_quality(msg: dict[str, Any]) -> bytes:

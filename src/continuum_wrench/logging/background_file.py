@@ -48,6 +48,8 @@ class BackgroundFile:
         self._queue: deque[tuple[int, bytes]] = deque()
         self._cv = threading.Condition()
         self._error: OSError | None = None
+        #: True once a write failed (a plain attribute: the recorder looks at it per message)
+        self.failing = False
         self._closing = False
         self._thread = threading.Thread(target=self._run, name="mcap-file", daemon=True)
         self._thread.start()
@@ -63,7 +65,7 @@ class BackgroundFile:
     @property
     def error(self) -> OSError | None:
         """The error that stopped the writes, or None."""
-        return self._error
+        return self._error if self.failing else None
 
     def write(self, data: bytes) -> int:
         """Queue ``data`` at the current position; after a write error the bytes are only
@@ -117,6 +119,7 @@ class BackgroundFile:
                 err = exc if isinstance(exc, OSError) else OSError(f"file thread: {exc!r}")
                 with self._cv:
                     self._error = err
+                    self.failing = True
                     self.unwritten += self.backlog  # never reaches the disk: reported
                     self._queue.clear()
                     self.backlog = 0
@@ -161,6 +164,7 @@ class BackgroundFile:
                 last, deadline = self.backlog, now + timeout_s
             elif now >= deadline:
                 self._fd = -1
+                self.failing = True
                 self._error = self._error or OSError(
                     errno.ETIMEDOUT, f"the disk took no data for {timeout_s:.0f} s"
                 )

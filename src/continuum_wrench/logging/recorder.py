@@ -216,17 +216,13 @@ class McapRecorder:
         ``record`` is the topic's record (``WrenchEstimate`` on ``WrenchEstimate.topic``,
         ...) or a mapping with its keys."""
         hit = self._fast.get(topic)
-        if hit is None or type(stamp_ns) is not int:
+        if hit is None or type(stamp_ns) is not int or hit[3].failing:
             self._publish(topic, stamp_ns, record)
             return
         # the per-sample path: a topic already written to this file, not rotating, no error
         cls, encode, log, stream = hit
-        if stream.error is not None:
-            self._publish(topic, stamp_ns, record)
-            return
-        r = record if type(record) is cls else cls.coerce(record)
         try:
-            data = encode(stamp_ns, r)
+            data = encode(stamp_ns, record if type(record) is cls else cls.coerce(record))
         except BadRecordError:
             raise
         except Exception as exc:
@@ -237,8 +233,9 @@ class McapRecorder:
         except OSError as exc:
             self._guard(_reraise, exc)
         self._counts[topic] += 1
-        if stream.writes != self._chunk_writes:  # the writer just emitted a chunk
-            self._chunk_writes = stream.writes
+        writes = stream.writes
+        if writes != self._chunk_writes:  # the writer just emitted a chunk
+            self._chunk_writes = writes
             self._chunk_t0 = None
         elif self._chunk_t0 is None:
             self._chunk_t0 = stamp_ns

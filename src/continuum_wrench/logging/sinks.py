@@ -302,6 +302,11 @@ class QueuedSink(_BoundedQueue):
             self._report(exc, True)
 
 
+#: how many records an IdleTimeSink hands on between two looks at ``congested`` (the MCAP
+#: recorder's disk backlog): the look costs more than a record's queueing
+CONGESTION_EVERY = 16
+
+
 class IdleTimeSink(_BoundedQueue):
     """Runs ``inner`` in the publishing thread, in the slices of time it gives away.
 
@@ -343,25 +348,31 @@ class IdleTimeSink(_BoundedQueue):
         need = max(1, min(self._new, keep_up))
         self._new = 0
         end = None if budget_s is None else time.perf_counter_ns() + int(budget_s * 1e9)
-        n = 0
-        while items:
-            if end is not None and n >= need and time.perf_counter_ns() >= end:
-                break
-            topic, stamp_ns, record = items.popleft()
-            n += 1
-            # at close a congested inner sink is waited for (its close drains it), not dropped
-            if self._failed is not None or (
-                not self._closing and getattr(inner, "congested", False)
-            ):
-                with self._lock:
-                    self._dropped_taken[topic] += 1
-                continue
-            try:
-                inner.publish(topic, stamp_ns, record)
-            except Exception as exc:
-                self._error(exc)
-            else:
-                self._written += 1
+        clock = time.perf_counter_ns
+        publish = inner.publish
+        n = written = 0
+        congested = False
+        try:
+            while items:
+                if end is not None and n >= need and clock() >= end:
+                    break
+                if not n % CONGESTION_EVERY:  # the inner sink's state, every few records
+                    # at close a congested inner sink is waited for (its close drains it)
+                    congested = not self._closing and getattr(inner, "congested", False)
+                topic, stamp_ns, record = items.popleft()
+                n += 1
+                if congested or self._failed is not None:
+                    with self._lock:
+                        self._dropped_taken[topic] += 1
+                    continue
+                try:
+                    publish(topic, stamp_ns, record)
+                except Exception as exc:
+                    self._error(exc)
+                else:
+                    written += 1
+        finally:
+            self._written += written
         return n
 
     def _error(self, exc: BaseException) -> None:

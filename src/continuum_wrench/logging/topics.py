@@ -217,7 +217,7 @@ WRENCH_FRAME_ID = "wrench_point"
 
 def _sec_nsec(stamp_ns: int) -> tuple[int, int]:
     """A ROS 2 Time's (sec, nanosec) of ``stamp_ns`` (BadRecordError past int32 seconds)."""
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    sec, nsec = divmod(stamp_ns if type(stamp_ns) is int else int(stamp_ns), 1_000_000_000)
     if not -(2**31) <= sec < 2**31:
         raise BadRecordError(f"stamp_ns {stamp_ns} does not fit a ROS 2 Time (int32 seconds)")
     return sec, nsec
@@ -247,13 +247,20 @@ def _as_list(value: Any, kinds: str, convert: Callable[[Any], Any], what: str) -
 
 
 def _floats(value: Any, topic: str, key: str, length: int | None = None) -> list[float]:
-    try:
-        out = _as_list(value, "f", float, "numbers")
-    except ValueError as exc:
-        raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
+    if type(value) is np.ndarray and value.ndim == 1 and value.dtype.kind == "f":
+        out: list[float] = value.tolist()  # what the service publishes: no second look
+    else:
+        try:
+            out = _as_list(value, "f", float, "numbers")
+        except ValueError as exc:
+            raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
     if length is not None and len(out) != length:
         raise BadRecordError(f"{topic}.{key} must have {length} values, got {len(out)}")
     return out
+
+
+#: the range of values an integer dtype holds
+_INT_RANGE: dict[Any, tuple[int, int]] = {}
 
 
 def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
@@ -261,6 +268,14 @@ def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
         out = _as_list(value, "iu", int, "integers")
     except ValueError as exc:
         raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
+    dtype = getattr(value, "dtype", None)
+    if dtype is not None:
+        held = _INT_RANGE.get(dtype)
+        if held is None and dtype.kind in "iu":
+            info = np.iinfo(dtype)
+            held = _INT_RANGE[dtype] = (int(info.min), int(info.max))
+        if held is not None and lo <= held[0] and held[1] <= hi:
+            return out  # the dtype holds nothing out of range (uint8 status)
     if out and not (lo <= min(out) and max(out) <= hi):
         v = next(v for v in out if not lo <= v <= hi)
         raise BadRecordError(f"{topic}.{key} value {v} outside [{lo}, {hi}]")
@@ -268,6 +283,8 @@ def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
 
 
 def _int(value: Any, topic: str, key: str, lo: int, hi: int) -> int:
+    if type(value) is int and lo <= value <= hi:
+        return value
     if isinstance(value, bool):
         raise BadRecordError(f"{topic}.{key} must be an integer, got {value!r}")
     try:
