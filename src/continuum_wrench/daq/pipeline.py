@@ -104,9 +104,10 @@ class Estimator:
     Eqs. (16)/(17) are linear in tau for a fixed configuration: W = W_0(psi) + S(psi) tau,
     with S = dW/dtau = -(J_nx^T)^+ J_nq^T and W_0 the estimate for tau = 0. Everything that
     depends on psi (W_0, S, validity, condition, the eq. (22) bounds, chi) is computed once
-    per distinct set of actuator positions, and each sample costs one 6 x 3n product. The
-    result is the same function of (positions, forces) whatever the order of the samples,
-    so replay reproduces the live estimate bit for bit.
+    per distinct set of actuator positions, and each sample costs one 6 x 3n product
+    (:func:`wrench_block`). The result is the same function of (positions, forces)
+    whatever the order of the samples and however they are blocked
+    (:meth:`estimate_block`), so replay reproduces the live estimate bit for bit.
     """
 
     def __init__(self, model: Any) -> None:

@@ -11,6 +11,13 @@ in the summary counts it).
 Written to ``out``: ``/wrench/estimate``, ``/wrench/estimate/quality``,
 ``/robot/configuration``, ``/backbone/state`` (effort recomputed) and copies of
 ``/loadcell/raw``, ``/events`` and ``/sim/truth/wrench``.
+
+Two paths give the same summary and the same ``out`` file (a test compares them): at
+``speed`` None with no sink but the ``out`` file, whole topics are read as columns
+(``Recording.columns``), estimated in blocks (``Estimator.estimate_block``, the live
+kernel: bit for bit the per-sample estimate) and written encoded in batches
+(``encode_columns``, ``McapRecorder.write_encoded``); otherwise (paced replay, a live
+view, extra sinks, ``by_record``) record by record, as the live loop publishes.
 """
 
 from __future__ import annotations

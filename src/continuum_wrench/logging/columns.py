@@ -102,6 +102,8 @@ class _Collector:
         self.topic = topic
         self.cls = cls
         self.columnar = columnar
+        #: the record decoder of the topic's channel (set by the reader)
+        self.decode: Callable[[bytes], TopicRecord] | None = None
         self.blocks: list[_Block] = []
         self.stamps: list[np.ndarray] = []
         self.orders: list[np.ndarray] = []

@@ -235,10 +235,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         return {t: _Collector(t, cls, self.fast_decode) for t, cls in wanted.items()}
 
     def _finish(self, coll: dict[str, _Collector]) -> dict[str, TopicColumns]:
-        return {
-            t: c.finish(self.path, getattr(c, "decode", None) or _no_decoder)
-            for t, c in coll.items()
-        }
+        return {t: c.finish(self.path, c.decode or _no_decoder) for t, c in coll.items()}
 
     def _target(self, coll: dict[str, _Collector], cid: int, offset: int) -> _Collector | None:
         """The collector of channel ``cid``'s topic (None: not wanted); checks its schema."""
@@ -255,7 +252,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
             raise LogFormatError(
                 f"{self.path}: channel {ch.topic} refers to undeclared schema {ch.schema_id}"
             )
-        c.decode = self._decoder(ch, schema, c.cls)  # type: ignore[attr-defined]
+        c.decode = self._decoder(ch, schema, c.cls)
         if bytes(schema.data) != c.cls.msgdef.encode():
             c.columnar = False  # another msgdef: decoded record by record
         return c
@@ -264,21 +261,24 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         """Fill ``coll`` through the chunks' message indexes; False (nothing kept) if an
         index is missing or disagrees with the summary's counts."""
         assert self._chunk_index is not None
-        targets = {}
-        for cid in self._channels:
-            c = self._target(coll, cid, 0)
-            if c is not None:
-                targets[cid] = c
+        wanted = {cid for cid, ch in self._channels.items() if ch.topic in coll}
+        targets: dict[int, _Collector] = {}  # those with messages (their schema checked)
         # every chunk with a wanted message, decompressed into one buffer; per channel the
         # messages' places in it (from the indexes), the end of their chunk and its offset
         datas: list[bytes] = []
         base = 0
-        parts: dict[int, list[tuple[np.ndarray, int, int, int]]] = {cid: [] for cid in targets}
+        parts: dict[int, list[tuple[np.ndarray, int, int, int]]] = {}
         for ci in self._chunk_index:
             offset = ci.chunk_start_offset
-            mine = [cid for cid in ci.message_index_offsets if cid in targets]
+            mine = [cid for cid in ci.message_index_offsets if cid in wanted]
             if not mine:
                 continue
+            for cid in mine:
+                if cid not in targets:
+                    c = self._target(coll, cid, offset)
+                    assert c is not None
+                    targets[cid] = c
+                    parts[cid] = []
             data = self._chunk_data(offset, self._chunk_at(offset))
             index_start = offset + ci.chunk_length
             self._fh.seek(index_start)
@@ -302,7 +302,8 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
             datas.append(data)
             base += len(data)
         counts = self._stat_counts or {}
-        if any(sum(len(p[0]) for p in parts[cid]) != counts.get(cid, 0) for cid in targets):
+        found = {cid: sum(len(p[0]) for p in parts.get(cid, ())) for cid in wanted}
+        if any(n != counts.get(cid, 0) for cid, n in found.items()):
             return False
         buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
         for cid, chunks in parts.items():
