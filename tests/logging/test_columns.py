@@ -194,3 +194,15 @@ def test_encode_columns_refuses_a_stamp_cdr_pack_refuses() -> None:
         WrenchEstimate.cdr_pack(int(late[1]), WrenchEstimate([0.0] * 3, [0.0] * 3))
     with pytest.raises(BadRecordError, match="int32 seconds"):
         encode_columns(WrenchEstimate, late, values)
+
+
+def test_columns_read_a_few_chunks_at_a_time_alike(tmp_path: Path, monkeypatch) -> None:
+    from continuum_wrench.logging import reader
+
+    path = tmp_path / "a.mcap"
+    _write(path, 400)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-5000])
+    monkeypatch.setattr(reader, "GROUP_BYTES", 5000)  # a group of one or two chunks
+    _check_against_records(path)
+    _check_against_records(cut)

@@ -87,16 +87,30 @@ class TopicColumns:
 
 @dataclass
 class _Block:
-    """A topic's messages in one chunk: the chunk's bytes and where each message's data is."""
+    """A topic's messages in a buffer of chunks: the bytes, where each message's data is,
+    its log time and its chunk's byte offset in the file (for errors)."""
 
-    buf: np.ndarray  # uint8, the decompressed chunk
+    buf: np.ndarray  # uint8, decompressed chunks
     starts: np.ndarray  # int64
     lens: np.ndarray  # int64
-    where: int | np.ndarray  # the chunk's byte offset in the file, or each message's
+    stamps: np.ndarray  # int64
+    where: int | np.ndarray
+
+
+@dataclass
+class _Layout:
+    """A columnar topic's layout, from its first message."""
+
+    template: np.ndarray  # uint8, the first message
+    mask: np.ndarray  # bool: the bytes every message must share with it
+    wanted: list[tuple[str, int, np.dtype[Any], int]]  # field, offset, dtype, count
+    scalar: set[str]
+    names: list[str] | None
 
 
 class _Collector:
-    """What ``Recording.columns`` gathers for one topic, chunk by chunk."""
+    """What ``Recording.columns`` gathers for one topic, decoded a few chunks at a time
+    (``flush``: the chunks' bytes are not kept)."""
 
     def __init__(self, topic: str, cls: TopicSpec, columnar: bool) -> None:
         self.topic = topic
@@ -104,9 +118,12 @@ class _Collector:
         self.columnar = columnar
         #: the record decoder of the topic's channel (set by the reader)
         self.decode: Callable[[bytes], TopicRecord] | None = None
-        self.blocks: list[_Block] = []
+        self.blocks: list[_Block] = []  # not decoded yet
         self.stamps: list[np.ndarray] = []
         self.orders: list[np.ndarray] = []
+        self.parts: list[dict[str, np.ndarray]] = []  # decoded values, block by block
+        self.records: list[TopicRecord] = []
+        self.layout: _Layout | None = None
 
     def add(
         self,
@@ -117,24 +134,46 @@ class _Collector:
         lens: np.ndarray,
         where: int | np.ndarray,
     ) -> None:
-        """A chunk's messages of this topic: log times, orders, data starts and lengths."""
+        """Messages of this topic in ``buf``: log times, orders, data starts and lengths."""
         self.stamps.append(stamps)
         self.orders.append(orders)
-        self.blocks.append(_Block(buf, starts, lens, where))
+        self.blocks.append(_Block(buf, starts, lens, stamps, where))
 
-    def finish(self, path: Any, decode_record: Callable[[bytes], TopicRecord]) -> TopicColumns:
+    def flush(self, path: Any) -> None:
+        """Decode the blocks added since the last flush (and let their bytes go)."""
+        if not self.blocks:
+            return
+        if not self.columnar or self.cls.cdr_layout is None:
+            decode = self.decode
+            for b in self.blocks:
+                for k in range(len(b.starts)):
+                    try:
+                        assert decode is not None
+                        self.records.append(decode(self._message(b, k)))
+                    except LogFormatError:
+                        raise
+                    except Exception as exc:
+                        raise self._fail(path, b, k, exc) from exc
+        else:
+            self.parts.append(self._decode(path))
+        self.blocks = []
+
+    def finish(self, path: Any) -> TopicColumns:
+        self.flush(path)
         stamps = np.concatenate(self.stamps) if self.stamps else np.zeros(0, np.int64)
         orders = np.concatenate(self.orders) if self.orders else np.zeros(0, np.int64)
         out = TopicColumns(self.topic, stamps, orders)
-        if not self.columnar or self.cls.cdr_layout is None:
-            records = [r for b, k, r in self._each_record(path, decode_record)]
-            if self.cls.cdr_layout is None:
-                out.records = records
-            else:
-                self._from_records(out, records)
-            return _in_file_order(out)
-        if len(stamps):
-            self._decode(out, path)
+        if self.cls.cdr_layout is None:
+            out.records = self.records
+        elif not self.columnar:
+            self._from_records(out, self.records)
+        elif self.parts:
+            assert self.layout is not None
+            out.values = {
+                f: np.concatenate([p[f] for p in self.parts]) if len(self.parts) > 1 else v
+                for f, v in self.parts[0].items()
+            }
+            out.names = self.layout.names
         else:
             out.values = {f: np.zeros((0,)) for f in self.cls.cdr_columns.values()}
         return _in_file_order(out)
@@ -146,29 +185,11 @@ class _Collector:
         return b.buf[s : s + int(b.lens[k])].tobytes()
 
     def _fail(self, path: Any, b: _Block, k: int, exc: Exception) -> LogFormatError:
-        stamp = "?"
         chunk = int(b.where[k]) if isinstance(b.where, np.ndarray) else b.where
-        for blk, st in zip(self.blocks, self.stamps, strict=True):
-            if blk is b:
-                stamp = str(int(st[k]))
         return LogFormatError(
-            f"{path}: message on {self.topic} at log time {stamp} (chunk at byte {chunk}) "
-            f"does not decode as {self.cls.schema_name}: {exc}"
+            f"{path}: message on {self.topic} at log time {int(b.stamps[k])} (chunk at byte "
+            f"{chunk}) does not decode as {self.cls.schema_name}: {exc}"
         )
-
-    def _each_record(
-        self, path: Any, decode: Callable[[bytes], TopicRecord]
-    ) -> list[tuple[_Block, int, TopicRecord]]:
-        out = []
-        for b in self.blocks:
-            for k in range(len(b.starts)):
-                try:
-                    out.append((b, k, decode(self._message(b, k))))
-                except LogFormatError:
-                    raise
-                except Exception as exc:
-                    raise self._fail(path, b, k, exc) from exc
-        return out
 
     def _from_records(self, out: TopicColumns, records: list[TopicRecord]) -> None:
         """Columns of records decoded one by one (a msgdef other than the class's)."""
@@ -185,15 +206,7 @@ class _Collector:
 
     # -- columns ------------------------------------------------------------------------
 
-    def _locate(self, g: int) -> tuple[_Block, int]:
-        """The block and the index in it of the topic's ``g``-th message."""
-        for b in self.blocks:
-            if g < len(b.starts):
-                return b, g
-            g -= len(b.starts)
-        raise IndexError(g)
-
-    def _decode(self, out: TopicColumns, path: Any) -> None:
+    def _layout(self, path: Any) -> _Layout:
         cls = self.cls
         assert cls.cdr_layout is not None and cls.cdr_fields is not None
         first = self.blocks[0]
@@ -203,8 +216,7 @@ class _Collector:
             head = cls(*cls.cdr_fields(template))
         except Exception as exc:
             raise self._fail(path, first, 0, exc) from exc
-        length = len(template)
-        mask = np.ones(length, dtype=bool)
+        mask = np.ones(len(template), dtype=bool)
         mask[4:12] = False  # the stamp
         wanted: list[tuple[str, int, np.dtype[Any], int]] = []
         for key, off, dtype, count in regions:
@@ -212,15 +224,28 @@ class _Collector:
             mask[off : off + dt.itemsize * count] = False
             if key is not None and key in cls.cdr_columns:
                 wanted.append((cls.cdr_columns[key], off, dt, count))
-        n_total = len(out.log_time_ns)
-        scalar = {f for f, _, _, _ in wanted if np.ndim(head[f]) == 0}
+        return _Layout(
+            np.frombuffer(template, dtype=np.uint8),
+            mask,
+            wanted,
+            {f for f, _, _, _ in wanted if np.ndim(head[f]) == 0},
+            list(head["name"]) if "name" in cls.record_keys else None,
+        )
+
+    def _decode(self, path: Any) -> dict[str, np.ndarray]:
+        """The values of the pending blocks' messages, one row per message."""
+        if self.layout is None:
+            self.layout = self._layout(path)
+        lay = self.layout
+        length = len(lay.template)
+        n_total = sum(len(b.starts) for b in self.blocks)
         values = {
-            f: np.empty((n_total,) if f in scalar else (n_total, count), dtype=dt)
-            for f, _, dt, count in wanted
+            f: np.empty((n_total,) if f in lay.scalar else (n_total, count), dtype=dt)
+            for f, _, dt, count in lay.wanted
         }
-        names = list(head["name"]) if "name" in cls.record_keys else None
         # every message of the template's length, gathered into one (k, length) array
-        parts, where_parts, odd = [], [], []
+        parts, where_parts = [], []
+        odd: list[tuple[_Block, int, int]] = []  # decoded alone: (block, index, row)
         base = 0
         for b in self.blocks:
             m = len(b.starts)
@@ -231,38 +256,37 @@ class _Collector:
                 same = np.flatnonzero(b.lens == length)
                 odd += [(b, k, base + k) for k in np.flatnonzero(b.lens != length).tolist()]
                 parts.append(gather_rows(b.buf, b.starts[same], length))
-            where_parts.append(base + same)
+            where_parts.append((b, base, same))
             base += m
         rows = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        at = np.concatenate(where_parts) if len(where_parts) > 1 else where_parts[0]
-        expect_full = np.frombuffer(template, dtype=np.uint8)
-        bad = np.any((rows != expect_full) & mask, axis=1)
+        at = np.concatenate([base + same for _, base, same in where_parts])
+        bad = np.any((rows != lay.template) & lay.mask, axis=1)
         if bad.any():
-            for k in np.flatnonzero(bad).tolist():
-                g = int(at[k])
-                b, local = self._locate(g)
-                odd.append((b, local, g))
+            bad_rows = set(at[bad].tolist())
+            for b, base, same in where_parts:
+                odd += [(b, k, base + k) for k in same.tolist() if base + k in bad_rows]
             rows, at = rows[~bad], at[~bad]
-        for f, off, dt, count in wanted:
+        for f, off, dt, count in lay.wanted:
             col = np.ascontiguousarray(rows[:, off : off + dt.itemsize * count]).view(dt)
-            values[f][at] = col[:, 0] if f in scalar else col
+            values[f][at] = col[:, 0] if f in lay.scalar else col
+        cls = self.cls
+        assert cls.cdr_fields is not None
         for b, k, g in odd:
             try:
                 rec = cls(*cls.cdr_fields(self._message(b, k)))
             except Exception as exc:
                 raise self._fail(path, b, k, exc) from exc
-            if names is not None and list(rec["name"]) != names:
+            if lay.names is not None and list(rec["name"]) != lay.names:
                 raise NotColumnarError(f"{self.topic}: the names change within the recording")
-            for f, _, _, count in wanted:
+            for f, _, _, count in lay.wanted:
                 v = np.asarray(rec[f])
                 if v.size != count:
                     raise NotColumnarError(
                         f"{self.topic}.{f}: {v.size} values at log time "
-                        f"{int(out.log_time_ns[g])}, {count} before"
+                        f"{int(b.stamps[k])}, {count} before"
                     )
                 values[f][g] = v
-        out.values = values
-        out.names = names
+        return values
 
 
 def _in_file_order(c: TopicColumns) -> TopicColumns:

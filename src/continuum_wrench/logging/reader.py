@@ -66,6 +66,8 @@ _MAX_UNCOMPRESSED = 64 * 1024 * 1024
 _RECORD = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<BQHIQ")
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x03, 0x04, 0x05, 0x07
+#: ``columns`` decodes the chunks this many decompressed bytes at a time (its memory)
+GROUP_BYTES = 32 * 1024 * 1024
 #: a message index record's opcode, length, channel id and byte length of its entries
 _INDEX_HEAD = struct.Struct("<BQHI")
 
@@ -235,7 +237,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         return {t: _Collector(t, cls, self.fast_decode) for t, cls in wanted.items()}
 
     def _finish(self, coll: dict[str, _Collector]) -> dict[str, TopicColumns]:
-        return {t: c.finish(self.path, c.decode or _no_decoder) for t, c in coll.items()}
+        return {t: c.finish(self.path) for t, c in coll.items()}
 
     def _target(self, coll: dict[str, _Collector], cid: int, offset: int) -> _Collector | None:
         """The collector of channel ``cid``'s topic (None: not wanted); checks its schema."""
@@ -263,11 +265,30 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         assert self._chunk_index is not None
         wanted = {cid for cid, ch in self._channels.items() if ch.topic in coll}
         targets: dict[int, _Collector] = {}  # those with messages (their schema checked)
-        # every chunk with a wanted message, decompressed into one buffer; per channel the
-        # messages' places in it (from the indexes), the end of their chunk and its offset
+        # the chunks with a wanted message, decompressed into one buffer a group at a time
+        # (GROUP_BYTES); per channel the messages' places in it (from the indexes), the end
+        # of their chunk and its offset in the file
         datas: list[bytes] = []
         base = 0
+        found: Counter[int] = Counter()
         parts: dict[int, list[tuple[np.ndarray, int, int, int]]] = {}
+
+        def emit() -> None:
+            buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+            for cid, chunks in parts.items():
+                if not chunks:
+                    continue
+                pos = np.concatenate([p + b for p, b, _, _ in chunks])
+                ends = np.concatenate([np.full(len(p), e, np.int64) for p, _, e, _ in chunks])
+                where = np.concatenate([np.full(len(p), o, np.int64) for p, _, _, o in chunks])
+                order = np.concatenate([(o << 26) + p for p, _, _, o in chunks])
+                stamps, starts, lens = self._messages_at(buf, pos, ends, cid, where)
+                targets[cid].add(buf, stamps, order, starts, lens, where)
+                chunks.clear()
+            for c in targets.values():
+                c.flush(self.path)
+            datas.clear()
+
         for ci in self._chunk_index:
             offset = ci.chunk_start_offset
             mine = [cid for cid in ci.message_index_offsets if cid in wanted]
@@ -299,23 +320,16 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
                 entries = np.frombuffer(index, dtype="<u8", count=n_bytes // 8, offset=at + 15)
                 pos = np.sort(entries.reshape(-1, 2)[:, 1].astype(np.int64))
                 parts[cid].append((pos, base, base + len(data), offset))
+                found[cid] += len(pos)
             datas.append(data)
             base += len(data)
+            if base >= GROUP_BYTES:
+                emit()
+                base = 0
+        if datas:
+            emit()
         counts = self._stat_counts or {}
-        found = {cid: sum(len(p[0]) for p in parts.get(cid, ())) for cid in wanted}
-        if any(n != counts.get(cid, 0) for cid, n in found.items()):
-            return False
-        buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
-        for cid, chunks in parts.items():
-            if not chunks:
-                continue
-            pos = np.concatenate([p + b for p, b, _, _ in chunks])
-            ends = np.concatenate([np.full(len(p), e, dtype=np.int64) for p, _, e, _ in chunks])
-            where = np.concatenate([np.full(len(p), o, dtype=np.int64) for p, _, _, o in chunks])
-            order = np.concatenate([(o << 26) + p for p, _, _, o in chunks])
-            stamps, starts, lens = self._messages_at(buf, pos, ends, cid, where)
-            targets[cid].add(buf, stamps, order, starts, lens, where)
-        return True
+        return all(found[cid] == counts.get(cid, 0) for cid in wanted)
 
     def _messages_at(
         self, buf: np.ndarray, pos: np.ndarray, ends: np.ndarray, cid: int, where: np.ndarray
@@ -363,6 +377,7 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
         by_channel: dict[int, tuple[_Collector, list[int]] | None] = {}
         loose = bytearray()  # messages outside chunks (a file written without chunking)
         loose_entries: dict[int, list[int]] = {}
+        pending = 0  # chunk bytes added since the last flush
 
         def target(cid: int, offset: int) -> tuple[_Collector, list[int]] | None:
             c = self._target(coll, cid, offset)
@@ -381,6 +396,11 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
                     if hit is not None and hit[1]:
                         _add_flat(hit[0], buf, hit[1], offset)
                         hit[1].clear()
+                pending += len(data)
+                if pending >= GROUP_BYTES:
+                    for c in coll.values():
+                        c.flush(self.path)
+                    pending = 0
             elif isinstance(record, Message):
                 hit = by_channel.get(record.channel_id, ...)
                 if hit is ...:
@@ -778,10 +798,6 @@ def _add_flat(c: _Collector, buf: np.ndarray, entries: list[int], where: int) ->
     """Add (log time, order, data start, data length) entries, flat, to a collector."""
     a = np.array(entries, dtype=np.int64).reshape(-1, 4)
     c.add(buf, a[:, 0], a[:, 1], a[:, 2], a[:, 3], where)
-
-
-def _no_decoder(data: bytes) -> Any:  # a topic without messages never decodes one
-    raise LogFormatError("no channel")
 
 
 def open_recording(path: str | Path, require: Sequence[str] = ()) -> Recording:
