@@ -125,10 +125,13 @@ def _messages(path: Path) -> list[tuple[str, int, bytes]]:
         return [(m.channel.topic, m.log_time_ns, m.data) for m in r.iter_raw()]
 
 
-@pytest.mark.parametrize("name", ["move", "tare"])
+@pytest.mark.parametrize(("name", "block"), [("move", 8192), ("move", 97), ("tare", 8192)])
 def test_a_run_replays_bit_exact_through_columns_as_through_records(
-    runs: dict[str, Path], tmp_path: Path, name: str
+    runs: dict[str, Path], tmp_path: Path, name: str, block: int, monkeypatch
 ) -> None:
+    from continuum_wrench.daq import replay as replay_module
+
+    monkeypatch.setattr(replay_module, "BLOCK", block)  # estimated and written in blocks
     rec = runs[name]
     with open_recording(rec) as r:
         n = r.counts["/wrench/estimate"]

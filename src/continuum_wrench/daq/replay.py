@@ -28,6 +28,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from operator import itemgetter
 from pathlib import Path
 from typing import Any
@@ -523,23 +524,27 @@ def _run_columns(
         errors = w[at[ok]] - true_w[ok]
         truth = _truth_errors([tuple(e) for e in errors.tolist()])
     if outs:
-        messages = _encoded_output(
-            model,
-            raw,
-            state,
-            js,
-            st_stamp,
-            st_order,
-            positions,
-            forces,
-            w,
-            quality,
-            tares,
-            tare_out,
-            {t: cols[t] for t in copied},
-        )
-        for out in outs:
-            out.write_encoded(messages)
+        # BLOCK replayed samples (and what lies between them in the file) at a time
+        edges = [-1, *st_order[BLOCK::BLOCK].tolist(), np.iinfo(np.int64).max]
+        copies = {t: cols[t] for t in copied}
+        for lo, hi in pairwise(edges):
+            messages = _encoded_output(
+                model,
+                raw,
+                state,
+                st_stamp,
+                st_order,
+                positions,
+                forces,
+                w,
+                quality,
+                tares,
+                tare_out,
+                copies,
+                (lo, hi),
+            )
+            for out in outs:
+                out.write_encoded(messages)
     progress.update(sum(len(c) for c in cols.values()))
     elapsed = time.monotonic() - t0
     return {
@@ -561,7 +566,6 @@ def _encoded_output(
     model: Any,
     raw: TopicColumns,
     state: TopicColumns,
-    js: np.ndarray,
     st_stamp: np.ndarray,
     st_order: np.ndarray,
     positions: np.ndarray,
@@ -571,43 +575,18 @@ def _encoded_output(
     tares: TopicColumns,
     tare_out: list[LoadCellTare],
     copied: dict[str, TopicColumns],
+    span: tuple[int, int],
 ) -> list[tuple[str, int, bytes]]:
-    """What the record path publishes to ``--out``, encoded, in its order: each raw sample
-    and copied message where it was in the file, each replayed sample's state,
-    configuration, estimate and quality where its recorded state was."""
-    names = state.names or []
-    per_state = [
-        (
-            STATE,
-            encode_columns(
-                BackboneState, st_stamp, {"position": positions, "effort": forces}, names
-            ),
-        ),
-        (
-            RobotConfiguration.topic,
-            encode_columns(
-                RobotConfiguration,
-                st_stamp,
-                {"psi_rad": quality["psi_rad"]},
-                configuration_names(model.n_segments),
-            ),
-        ),
-        (
-            ESTIMATE,
-            encode_columns(WrenchEstimate, st_stamp, {"force_n": w[:, :3], "torque_nm": w[:, 3:]}),
-        ),
-        (
-            EstimateQuality.topic,
-            encode_columns(
-                EstimateQuality,
-                st_stamp,
-                {
-                    k: quality[k]
-                    for k in ("valid", "condition", "force_bound_n", "moment_bound_nm", "chi")
-                },
-            ),
-        ),
-    ]
+    """What the record path publishes to ``--out`` for the recorded messages whose file
+    order is in ``span`` [lo, hi), encoded, in its order: each raw sample and copied
+    message where it was in the file, each replayed sample's state, configuration,
+    estimate and quality where its recorded state was."""
+    lo, hi = span
+
+    def part(order: np.ndarray) -> slice:
+        a, b = np.searchsorted(order, (lo, hi))
+        return slice(int(a), int(b))
+
     keys: list[np.ndarray] = []
     topics: list[str] = []
     stamp_parts: list[np.ndarray] = []
@@ -619,40 +598,64 @@ def _encoded_output(
         stamp_parts.append(np.asarray(stamps, dtype=np.int64))
         all_data.extend(encoded)
 
+    r = part(raw.order)
     add(
-        RAW, raw.order, 0, raw.log_time_ns, encode_columns(LoadCellRaw, raw.log_time_ns, raw.values)
+        RAW,
+        raw.order[r],
+        0,
+        raw.log_time_ns[r],
+        encode_columns(LoadCellRaw, raw.log_time_ns[r], {k: v[r] for k, v in raw.values.items()}),
     )
-    for sub, (topic, encoded) in enumerate(per_state, start=1):
-        add(topic, st_order, sub, st_stamp, encoded)
+    p = part(st_order)
+    order, stamps = st_order[p], st_stamp[p]
+    per_state = (
+        (BackboneState, {"position": positions[p], "effort": forces[p]}, state.names or []),
+        (
+            RobotConfiguration,
+            {"psi_rad": quality["psi_rad"][p]},
+            configuration_names(model.n_segments),
+        ),
+        (WrenchEstimate, {"force_n": w[p, :3], "torque_nm": w[p, 3:]}, None),
+        (EstimateQuality, {k: quality[k][p] for k in EstimateQuality.cdr_columns}, None),
+    )
+    for sub, (cls, values, names) in enumerate(per_state, start=1):
+        add(cls.topic, order, sub, stamps, encode_columns(cls, stamps, values, names))
     if tare_out:
         encode = record_encoder(LoadCellTare)
-        stamps = tares.log_time_ns.tolist()
+        t = part(tares.order)
         add(
             LoadCellTare.topic,
-            tares.order,
+            tares.order[t],
             0,
-            tares.log_time_ns,
-            [encode(t, r) for t, r in zip(stamps, tare_out, strict=True)],
+            tares.log_time_ns[t],
+            [
+                encode(stamp, rec)
+                for stamp, rec in zip(tares.log_time_ns[t].tolist(), tare_out[t], strict=True)
+            ],
         )
     for topic, c in copied.items():
-        if not len(c):
+        k = part(c.order)
+        if k.start == k.stop:
             continue
         cls = TOPICS[topic]
+        at = c.log_time_ns[k]
         if c.records is not None:
             encode = record_encoder(cls)
-            stamps = c.log_time_ns.tolist()
-            data = [encode(t, cls.coerce(r)) for t, r in zip(stamps, c.records, strict=True)]
+            data = [
+                encode(stamp, cls.coerce(rec))
+                for stamp, rec in zip(at.tolist(), c.records[k], strict=True)
+            ]
         else:
-            data = encode_columns(cls, c.log_time_ns, c.values, c.names)
-        add(topic, c.order, 0, c.log_time_ns, data)
-    if not keys:
+            data = encode_columns(cls, at, {f: v[k] for f, v in c.values.items()}, c.names)
+        add(topic, c.order[k], 0, at, data)
+    if not all_data:
         return []
     perm = np.argsort(np.concatenate(keys), kind="stable")
     which = np.repeat(np.arange(len(keys)), [len(k) for k in keys])[perm]
-    names = itemgetter(*which.tolist())(topics) if len(perm) > 1 else (topics[which[0]],)
-    stamps = np.concatenate(stamp_parts)[perm].tolist()
+    names_ = itemgetter(*which.tolist())(topics) if len(perm) > 1 else (topics[which[0]],)
+    stamps_ = np.concatenate(stamp_parts)[perm].tolist()
     ordered = itemgetter(*perm.tolist())(all_data) if len(perm) > 1 else (all_data[perm[0]],)
-    return list(zip(names, stamps, ordered, strict=True))
+    return list(zip(names_, stamps_, ordered, strict=True))
 
 
 def _truth_errors(errors: list[tuple[float, ...]]) -> dict[str, Any] | None:
