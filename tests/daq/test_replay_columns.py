@@ -179,3 +179,29 @@ def test_another_calibration_replays_alike_on_both_paths(
         k: v for k, v in slow.items() if k not in timing
     }
     assert fast["bit_exact"] < fast["samples"] and fast["forces_equal_recorded"] == 0
+
+
+def test_a_recording_without_estimates_replays_alike_on_both_paths(tmp_path: Path) -> None:
+    from continuum_wrench.daq.rig import load_calibration, load_robot
+    from continuum_wrench.logging import BackboneState, LoadCellRaw, McapRecorder, RecordingInfo
+
+    model, robot = load_robot(None)
+    cal, cal_text = load_calibration(None, model.n_segments)
+    path = tmp_path / "raw_only.mcap"
+    names = [f"s{s}b{b}" for s in (1, 2, 3) for b in (1, 2, 3)]
+    with McapRecorder(path, RecordingInfo(robot_config_toml=robot, calibration_toml=cal_text)) as r:
+        for i in range(50):
+            counts = [2048 + i + k for k in range(9)]
+            stamp = 10**9 + i * 10**6 // (1 + (i == 20))  # one stamp out of order
+            r.publish(LoadCellRaw.topic, stamp, LoadCellRaw(i, counts, [0] * 9))
+            if i % 7:  # some raw samples without a state: unpaired
+                forces = cal.load_cells.to_n(counts)
+                r.publish(BackboneState.topic, stamp, BackboneState(names, POSITIONS[0], forces))
+    fast = replay(ReplayOptions(path, progress=False, out_path=tmp_path / "c.mcap"))
+    slow = replay(ReplayOptions(path, progress=False, out_path=tmp_path / "r.mcap", by_record=True))
+    timing = {"elapsed_s", "x_real_time", "out"}
+    assert {k: v for k, v in fast.items() if k not in timing} == {
+        k: v for k, v in slow.items() if k not in timing
+    }
+    assert fast["compared"] == 0 and fast["unpaired"] > 0 and fast["samples"] > 30
+    assert _messages(tmp_path / "c.mcap") == _messages(tmp_path / "r.mcap")

@@ -506,9 +506,12 @@ def _run_columns(
     samples = len(js)
     # the recorded estimates, each with the oldest replayed one of its stamp
     ie, ke, _ = _pair(st_order, st_stamp, recorded.order, recorded.log_time_ns)
-    theirs = np.concatenate(
-        [recorded.values["force_n"][ke], recorded.values["torque_nm"][ke]], axis=1
-    )
+    if len(recorded):
+        theirs = np.concatenate(
+            [recorded.values["force_n"][ke], recorded.values["torque_nm"][ke]], axis=1
+        )
+    else:  # a recording without estimates: nothing to compare
+        theirs = np.zeros((0, 6))
     mine = w[ie]
     same = np.all(mine == theirs, axis=1)
     exact = int(np.count_nonzero(same))
