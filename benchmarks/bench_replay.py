@@ -195,7 +195,11 @@ def main(argv: list[str] | None = None) -> int:
         with open(path, "rb"):
             size = path.stat().st_size
     out: dict[str, Any] = {
-        "recording": "synthetic" if args.synthetic else "sim (virtual clock, a 2 s move)",
+        "recording": str(args.recording)
+        if args.recording
+        else "synthetic"
+        if args.synthetic
+        else "sim (virtual clock, a 2 s move)",
         "recording_s": args.seconds,
         "file_bytes": size,
         "record_s": round(record_s, 1),
