@@ -44,12 +44,22 @@ def test_the_kernel_gives_a_sample_the_same_bits_in_any_block(n, m, cuts, seed) 
     w0 = rng.normal(size=(m, 6)) * 10.0 ** rng.integers(-3, 3, size=(m, 6))
     sens = rng.normal(size=(m, 6, n)) * scale
     tau = rng.normal(size=(m, n)) * 10.0 ** rng.integers(-3, 3, size=(m, n))
-    one_by_one = np.array([wrench_block(w0[k], sens[k], tau[k]) for k in range(m)])
+    sens_t = np.ascontiguousarray(sens.transpose(0, 2, 1))
+    one_by_one = np.array([wrench_block(w0[k], sens_t[k], tau[k]) for k in range(m)])
     bounds = sorted({0, m, *(c for c in cuts if c < m)})
     blocks = np.concatenate(
-        [wrench_block(w0[a:b], sens[a:b], tau[a:b]) for a, b in pairwise(bounds)]
+        [wrench_block(w0[a:b], sens_t[a:b], tau[a:b]) for a, b in pairwise(bounds)]
     )
     assert one_by_one.tobytes() == blocks.tobytes()
+    # the definition: W_0, then each column's product, added left to right
+    by_hand = w0.copy()
+    for j in range(n):
+        by_hand = by_hand + sens[:, :, j] * tau[:, j, None]
+    assert by_hand.tobytes() == blocks.tobytes()
+    buffered = np.empty((n + 1, 6))  # the live estimator's buffer, W_0 in its first row
+    for k in range(m):
+        buffered[0] = w0[k]
+        assert wrench_block(w0[k], sens_t[k], tau[k], buffered).tobytes() == blocks[k].tobytes()
     assert np.allclose(blocks, w0 + np.einsum("kij,kj->ki", sens, tau), rtol=1e-9, atol=1e-6)
 
 

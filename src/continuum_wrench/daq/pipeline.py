@@ -59,18 +59,29 @@ class CycleEstimate:
     configuration_ok: bool  # False when the positions map outside the bend limits
 
 
-def wrench_block(w0: Array, sens: Array, tau: Array) -> Array:
+def wrench_block(w0: Array, sens_t: Array, tau: Array, terms: Array | None = None) -> Array:
     """W = W_0 + S tau (eqs. 16/17 linear in tau) for a block of m samples: ``w0`` (m, 6),
-    ``sens`` (m, 6, 3n), ``tau`` (m, 3n) -> (m, 6); one sample without the block axis
-    (``w0`` (6,), ``sens`` (6, 3n), ``tau`` (3n,) -> (6,)), the same operations.
+    ``sens_t`` = S transposed (m, 3n, 6), ``tau`` (m, 3n) -> (m, 6); one sample without the
+    block axis (``w0`` (6,), ``sens_t`` (3n, 6), ``tau`` (3n,) -> (6,)), the same operations.
 
-    Entry (k, i) is ``w0[k, i] + (((S[k,i,0] tau[k,0] + S[k,i,1] tau[k,1]) + ...)``: the
-    products, their running sum left to right (``add.accumulate``, a sequential scan by
-    definition) and W_0 last, each an elementwise IEEE operation. So a sample's result is
-    the same bits in a block of one (the live loop) and in a block of many (replay).
+    Entry (k, i) is ``((W_0[k,i] + S[k,i,0] tau[k,0]) + S[k,i,1] tau[k,1]) + ...``: W_0 and
+    the products in rows of ``terms`` (m, 3n + 1, 6), their running sum down the rows
+    (``add.accumulate``, a sequential scan by definition), each an elementwise IEEE
+    operation. So a sample's result is the same bits in a block of one (the live loop) and
+    in a block of many (replay), whatever the BLAS. ``terms``: a buffer of that shape whose
+    first row already holds W_0 (the live estimator keeps one per configuration).
     """
-    products = sens * tau[..., None, :]
-    return w0 + np.add.accumulate(products, axis=-1)[..., -1]
+    if terms is None:
+        terms = np.empty((*sens_t.shape[:-2], sens_t.shape[-2] + 1, sens_t.shape[-1]))
+        terms[..., 0, :] = w0
+    out: Array
+    if sens_t.ndim == 2:  # one sample (the live loop): plain indexes, the same operations
+        np.multiply(sens_t, tau[:, None], out=terms[1:])
+        out = np.add.accumulate(terms, axis=0)[-1]
+    else:
+        np.multiply(sens_t, tau[:, :, None], out=terms[:, 1:])
+        out = np.add.accumulate(terms, axis=1)[:, -1]
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,6 +133,7 @@ class Estimator:
         self._key: bytes | None = None
         self._cached: tuple[Array, Array, Array, bool, float, float, float, float, bool] | None
         self._cached = None
+        self._terms = np.empty((model.n_joints + 1, 6))
 
     def _prepare(self, positions_m: Array) -> None:
         try:
@@ -137,10 +149,14 @@ class Estimator:
         # eq. (23) in SI is the Frobenius norm of the estimator's own dW/dtau (equal to
         # performance_index(psi) whenever eq. 17 applies; no second kinematics pass)
         chi = float(np.linalg.norm(res.sensitivity))
+        w0 = np.asarray(res.wrench, dtype=np.float64).copy()
+        sens_t = np.ascontiguousarray(np.asarray(res.sensitivity, dtype=np.float64).T)
+        self._terms = np.empty((sens_t.shape[0] + 1, 6))  # wrench_block's, W_0 first
+        self._terms[0] = w0
         self._cached = (
             psi,
-            np.asarray(res.wrench, dtype=np.float64).copy(),
-            np.ascontiguousarray(res.sensitivity),
+            w0,
+            sens_t,
             bool(res.valid) and ok,
             float(res.condition),
             float(fb),
@@ -158,9 +174,9 @@ class Estimator:
         psi, w0, sens, valid, cond, fb, mb, chi, ok = self._cached  # type: ignore[misc]
         tau = np.asarray(forces_n, dtype=np.float64)
         # tau . tau is inf or nan exactly when some entry is (forces are far below 1e150 N)
-        if tau.shape != (sens.shape[1],) or not math.isfinite(tau.dot(tau)):
-            raise InputError(f"forces_n must be {sens.shape[1]} finite values, got {tau!r}")
-        w = wrench_block(w0, sens, tau)
+        if tau.shape != (sens.shape[0],) or not math.isfinite(tau.dot(tau)):
+            raise InputError(f"forces_n must be {sens.shape[0]} finite values, got {tau!r}")
+        w = wrench_block(w0, sens, tau, self._terms)
         return CycleEstimate(psi, w[:3], w[3:], valid, cond, fb, mb, chi, ok)
 
     def estimate_block(self, positions_m: Array, forces_n: Array) -> BlockEstimate:
@@ -190,7 +206,7 @@ class Estimator:
             starts = np.zeros(0, dtype=np.intp)
         configs: list[tuple[Array, bool, float, float, float, float, bool]] = []
         w0s = np.empty((len(starts), 6))
-        senss = np.empty((len(starts), 6, nj))
+        senss = np.empty((len(starts), nj, 6))  # S transposed, as wrench_block takes it
         for k, i in enumerate(starts.tolist()):
             row = q[i]
             key = row.tobytes()
