@@ -181,14 +181,20 @@ def _quality_body(rel: int) -> str:
     return f"?{_pad(rel + 1, 8)}x4d"
 
 
+_WRENCH_PACK: dict[str, tuple[Any, bytes]] = {}
+
+
 def pack_wrench_stamped(
     sec: int, nanosec: int, frame_id: str, f: Sequence[float], t: Sequence[float]
 ) -> bytes:
     """WrenchStamped bytes of a stamp, a frame and force / torque (3 floats each)."""
-    frame = _frame(frame_id)
-    return _stamped_struct("wrench", frame, _wrench_body).pack(
-        _CDR_LE, sec, nanosec, frame[0], f[0], f[1], f[2], t[0], t[1], t[2]
-    )
+    hit = _WRENCH_PACK.get(frame_id)
+    if hit is None:
+        frame = _frame(frame_id)
+        if len(_WRENCH_PACK) > 64:
+            _WRENCH_PACK.clear()
+        hit = _WRENCH_PACK[frame_id] = (_stamped_struct("wrench", frame, _wrench_body), frame[0])
+    return hit[0].pack(_CDR_LE, sec, nanosec, hit[1], f[0], f[1], f[2], t[0], t[1], t[2])
 
 
 def _can_frame_body(rel: int) -> str:
@@ -262,10 +268,21 @@ def pack_estimate_quality(
     chi: float,
 ) -> bytes:
     """EstimateQuality bytes of a stamp, a frame and the quality's values."""
-    frame = _frame(frame_id)
-    return _stamped_struct("quality", frame, _quality_body).pack(
-        _CDR_LE, sec, nanosec, frame[0], valid, condition, force_bound_n, moment_bound_nm, chi
+    hit = _QUALITY_PACK.get(frame_id)
+    if hit is None:
+        frame = _frame(frame_id)
+        if len(_QUALITY_PACK) > 64:
+            _QUALITY_PACK.clear()
+        hit = _QUALITY_PACK[frame_id] = (
+            _stamped_struct("quality", frame, _quality_body),
+            frame[0],
+        )
+    return hit[0].pack(
+        _CDR_LE, sec, nanosec, hit[1], valid, condition, force_bound_n, moment_bound_nm, chi
     )
+
+
+_QUALITY_PACK: dict[str, tuple[Any, bytes]] = {}
 
 
 def encode_estimate_quality(msg: dict[str, Any]) -> bytes:
@@ -449,3 +466,119 @@ def pack_log(
         parts.append(b)
     parts.append(b"\0" * _pad(rel, 4) + _U32.pack(line))
     return b"".join(parts)
+
+
+# --- layouts: where a message's values sit, for decoding many messages at once ----------
+#
+# ``*_layout(data)`` walks one message exactly as its decoder above does (raising where it
+# raises) and returns its value regions: ``(key, offset, dtype, count)``, ``key`` the
+# record's field (None: a region whose values are not returned, e.g. JointState.velocity).
+# Every other byte but the stamp (bytes 4..12) is layout: a message with the same length
+# and the same layout bytes has its values at the same offsets (logging.columns).
+
+Region = tuple[str | None, int, str, int]
+
+
+def _array_region(data: bytes, pos: int, size: int) -> tuple[int, int, int]:
+    """(count, first element, end) of a primitive sequence at ``pos`` (as ``_array``)."""
+    pos = _align(pos, 4)
+    (count,) = _U32.unpack_from(data, pos)
+    pos += 4
+    if count:
+        pos = _align(pos, size)
+    end = pos + count * size
+    if end > len(data):
+        raise ValueError("array overruns the message")
+    return count, pos, end
+
+
+def loadcell_raw_layout(data: bytes) -> list[Region]:
+    """LoadCellRaw: seq, counts, status."""
+    pos = _align(_skip_header(data), 4)
+    if pos + 4 > len(data):
+        raise ValueError("seq overruns the message")
+    n, c0, end = _array_region(data, pos + 4, 2)
+    k, s0, _ = _array_region(data, end, 1)
+    return [("seq", pos, "<u4", 1), ("counts", c0, "<u2", n), ("status", s0, "u1", k)]
+
+
+def joint_state_layout(data: bytes) -> list[Region]:
+    """JointState: position, velocity, effort (the names are layout)."""
+    _, pos = _strings(data, _skip_header(data))
+    out: list[Region] = []
+    for key in ("position", "velocity", "effort"):
+        n, start, pos = _array_region(data, pos, 8)
+        out.append((key, start, "<f8", n))
+    return out
+
+
+def wrench_stamped_layout(data: bytes) -> list[Region]:
+    """WrenchStamped: force, torque."""
+    pos = _align(_skip_header(data), 8)
+    if pos + 48 > len(data):
+        raise ValueError("wrench overruns the message")
+    return [("force", pos, "<f8", 3), ("torque", pos + 24, "<f8", 3)]
+
+
+def estimate_quality_layout(data: bytes) -> list[Region]:
+    """EstimateQuality: valid, condition, force_bound_n, moment_bound_nm, chi."""
+    pos = _skip_header(data)
+    if pos + 1 > len(data):
+        raise ValueError("valid overruns the message")
+    start = _align(pos + 1, 8)
+    if start + 32 > len(data):
+        raise ValueError("quality overruns the message")
+    return [
+        ("valid", pos, "?", 1),
+        ("condition", start, "<f8", 1),
+        ("force_bound_n", start + 8, "<f8", 1),
+        ("moment_bound_nm", start + 16, "<f8", 1),
+        ("chi", start + 24, "<f8", 1),
+    ]
+
+
+_FOUR_DOUBLES = struct.Struct("<4d")
+
+
+def estimate_quality(data: bytes) -> tuple[bool, float, float, float, float]:
+    """EstimateQuality bytes -> (valid, condition, force_bound_n, moment_bound_nm, chi)."""
+    regions = estimate_quality_layout(data)
+    byte = data[regions[0][1]]
+    if byte > 1:
+        raise ValueError(f"bool byte {byte}")
+    return (bool(byte), *_FOUR_DOUBLES.unpack_from(data, regions[1][1]))
+
+
+def _string(data: bytes, pos: int) -> tuple[str, int]:
+    pos = _align(pos, 4)
+    (n,) = _U32.unpack_from(data, pos)
+    pos += 4
+    if n == 0 or pos + n > len(data):
+        raise ValueError("string overruns the message")
+    return data[pos : pos + n - 1].decode(), pos + n
+
+
+_STAMP = struct.Struct("<iI")
+
+
+def tf_message(
+    data: bytes,
+) -> tuple[tuple[tuple[str, str, list[float], list[float]], ...]]:
+    """TFMessage bytes -> ((parent, child, translation, rotation x y z w) per transform,);
+    the transforms' own stamps are not kept (a TF record has its message's)."""
+    if data[:4] != _CDR_LE:
+        raise ValueError("not little-endian CDR")
+    (count,) = _U32.unpack_from(data, 4)
+    if count > len(data):
+        raise ValueError("transform sequence longer than the message")
+    pos = 8
+    out = []
+    for _ in range(count):
+        pos = _align(pos, 4) + _STAMP.size
+        parent, pos = _string(data, pos)
+        child, pos = _string(data, pos)
+        pos = _align(pos, 8)
+        v = _SEVEN_DOUBLES.unpack_from(data, pos)
+        pos += 56
+        out.append((parent, child, list(v[:3]), list(v[3:])))
+    return (tuple(out),)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import MISSING, dataclass, fields
+from types import MappingProxyType
 from typing import Any, ClassVar, TypeAlias, TypeVar
 
 import numpy as np
@@ -216,7 +217,7 @@ WRENCH_FRAME_ID = "wrench_point"
 
 def _sec_nsec(stamp_ns: int) -> tuple[int, int]:
     """A ROS 2 Time's (sec, nanosec) of ``stamp_ns`` (BadRecordError past int32 seconds)."""
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    sec, nsec = divmod(stamp_ns if type(stamp_ns) is int else int(stamp_ns), 1_000_000_000)
     if not -(2**31) <= sec < 2**31:
         raise BadRecordError(f"stamp_ns {stamp_ns} does not fit a ROS 2 Time (int32 seconds)")
     return sec, nsec
@@ -246,13 +247,20 @@ def _as_list(value: Any, kinds: str, convert: Callable[[Any], Any], what: str) -
 
 
 def _floats(value: Any, topic: str, key: str, length: int | None = None) -> list[float]:
-    try:
-        out = _as_list(value, "f", float, "numbers")
-    except ValueError as exc:
-        raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
+    if type(value) is np.ndarray and value.ndim == 1 and value.dtype.kind == "f":
+        out: list[float] = value.tolist()  # what the service publishes: no second look
+    else:
+        try:
+            out = _as_list(value, "f", float, "numbers")
+        except ValueError as exc:
+            raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
     if length is not None and len(out) != length:
         raise BadRecordError(f"{topic}.{key} must have {length} values, got {len(out)}")
     return out
+
+
+#: the range of values an integer dtype holds
+_INT_RANGE: dict[Any, tuple[int, int]] = {}
 
 
 def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
@@ -260,13 +268,23 @@ def _ints(value: Any, topic: str, key: str, lo: int, hi: int) -> list[int]:
         out = _as_list(value, "iu", int, "integers")
     except ValueError as exc:
         raise BadRecordError(f"{topic}.{key} must be a sequence of {exc}") from None
-    for v in out:
-        if not lo <= v <= hi:
-            raise BadRecordError(f"{topic}.{key} value {v} outside [{lo}, {hi}]")
+    dtype = getattr(value, "dtype", None)
+    if dtype is not None:
+        held = _INT_RANGE.get(dtype)
+        if held is None and dtype.kind in "iu":
+            info = np.iinfo(dtype)
+            held = _INT_RANGE[dtype] = (int(info.min), int(info.max))
+        if held is not None and lo <= held[0] and held[1] <= hi:
+            return out  # the dtype holds nothing out of range (uint8 status)
+    if out and not (lo <= min(out) and max(out) <= hi):
+        v = next(v for v in out if not lo <= v <= hi)
+        raise BadRecordError(f"{topic}.{key} value {v} outside [{lo}, {hi}]")
     return out
 
 
 def _int(value: Any, topic: str, key: str, lo: int, hi: int) -> int:
+    if type(value) is int and lo <= value <= hi:
+        return value
     if isinstance(value, bool):
         raise BadRecordError(f"{topic}.{key} must be an integer, got {value!r}")
     try:
@@ -295,10 +313,25 @@ def _vector(m: Any) -> list[float]:
     return [m.x, m.y, m.z]
 
 
-def _strings(value: Any, topic: str, key: str) -> list[str]:
-    if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+#: the name lists checked before (the service publishes the same few every cycle)
+_CHECKED_NAMES: set[tuple[str, ...]] = set()
+
+
+def _strings(value: Any, topic: str, key: str) -> tuple[str, ...]:
+    if isinstance(value, str):
         raise BadRecordError(f"{topic}.{key} must be a list of strings")
-    return list(value)
+    try:
+        names = tuple(value)
+        if names in _CHECKED_NAMES:  # checked before: no second look at each
+            return names
+    except TypeError:
+        raise BadRecordError(f"{topic}.{key} must be a list of strings") from None
+    if not all(isinstance(v, str) for v in names):
+        raise BadRecordError(f"{topic}.{key} must be a list of strings")
+    if len(_CHECKED_NAMES) >= 64:
+        _CHECKED_NAMES.clear()
+    _CHECKED_NAMES.add(names)
+    return names
 
 
 _I64 = (-(2**63), 2**63 - 1)
@@ -306,6 +339,14 @@ _U64 = (0, 2**64 - 1)
 _U32 = (0, 0xFFFFFFFF)
 
 R = TypeVar("R", bound="TopicRecord")
+
+ESTIMATE_QUALITY_FIELDS = ("valid", "condition", "force_bound_n", "moment_bound_nm", "chi")
+
+
+def _columns(*same: str, **renamed: str) -> Mapping[str, str]:
+    """A topic class's ``cdr_columns``: layout regions named as the record's fields
+    (``same``) or as another field (``renamed``: region=field), read-only."""
+    return MappingProxyType({**{k: k for k in same}, **renamed})
 
 
 @dataclass(frozen=True, slots=True)
@@ -347,6 +388,11 @@ class TopicRecord(Mapping[str, Any]):
     #: ``cdr_pack(stamp_ns, record) -> bytes``: validated as ``message``, then packed with
     #: the bytes ``cdr_encode(message(stamp_ns, record))`` gives (a classmethod), or None
     cdr_pack: ClassVar[Callable[[int, Any], bytes] | None] = None
+    #: ``cdr_layout(data) -> regions``: where one message's values sit (``_cdr_fast``'s
+    #: ``*_layout``), for decoding a topic's messages as columns (logging.columns); with
+    #: ``cdr_columns``, the record field of each region (regions not named are skipped)
+    cdr_layout: ClassVar[Callable[[bytes], list[Any]] | None] = None
+    cdr_columns: ClassVar[Mapping[str, str]] = MappingProxyType({})
     _keyset: ClassVar[frozenset[str]] = frozenset()
     _required: ClassVar[frozenset[str]] = frozenset()
 
@@ -407,6 +453,8 @@ class _Wrench(TopicRecord):
     msgdef = WRENCH_STAMPED_MSGDEF
     cdr_encode = staticmethod(cdr.encode_wrench_stamped)
     cdr_fields = staticmethod(cdr.wrench_stamped)
+    cdr_layout = staticmethod(cdr.wrench_stamped_layout)
+    cdr_columns = _columns(force="force_n", torque="torque_nm")
 
     @classmethod
     def _checked(cls, r: Any) -> tuple[list[float], list[float]]:
@@ -470,6 +518,9 @@ class EstimateQuality(TopicRecord):
     msgdef = ESTIMATE_QUALITY_MSGDEF
     view = View("quality", series=True)
     cdr_encode = staticmethod(cdr.encode_estimate_quality)
+    cdr_fields = staticmethod(cdr.estimate_quality)
+    cdr_layout = staticmethod(cdr.estimate_quality_layout)
+    cdr_columns = _columns(*ESTIMATE_QUALITY_FIELDS)
 
     @classmethod
     def _checked(cls, r: Any) -> tuple[bool, float, float, float, float]:
@@ -509,7 +560,7 @@ class _JointState(TopicRecord):
     @classmethod
     def _joints(
         cls, names: Any, key: str, position: Any, effort: Any = None
-    ) -> tuple[list[str], list[float], list[float]]:
+    ) -> tuple[tuple[str, ...], list[float], list[float]]:
         """``names`` with their ``position`` (the record's ``key``) and, if given,
         ``effort``, checked: each the length of the names."""
         topic = cls.topic
@@ -519,14 +570,15 @@ class _JointState(TopicRecord):
         return name, pos, [] if effort is None else _floats(effort, topic, "effort", n)
 
     @classmethod
-    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+    def _checked(cls, r: Any) -> tuple[tuple[str, ...], list[float], list[float]]:
         raise NotImplementedError
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
         name, pos, eff = cls._checked(r)
         header = _header(stamp_ns)
-        return {"header": header, "name": name, "position": pos, "velocity": [], "effort": eff}
+        msg = {"name": list(name), "position": pos, "velocity": [], "effort": eff}
+        return {"header": header, **msg}
 
     @classmethod
     def cdr_pack(cls, stamp_ns: int, r: Any) -> bytes:  # type: ignore[override]
@@ -546,9 +598,11 @@ class BackboneState(_JointState):
     topic = "/backbone/state"
     view = View("backbone", series=True)
     cdr_fields = staticmethod(cdr.backbone_state)
+    cdr_layout = staticmethod(cdr.joint_state_layout)
+    cdr_columns = _columns("position", "effort")
 
     @classmethod
-    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+    def _checked(cls, r: Any) -> tuple[tuple[str, ...], list[float], list[float]]:
         return cls._joints(r.name, "position", r.position, r.effort)
 
     @classmethod
@@ -565,9 +619,11 @@ class RobotConfiguration(_JointState):
 
     topic = "/robot/configuration"
     cdr_fields = staticmethod(cdr.configuration)
+    cdr_layout = staticmethod(cdr.joint_state_layout)
+    cdr_columns = _columns(position="psi_rad")
 
     @classmethod
-    def _checked(cls, r: Any) -> tuple[list[str], list[float], list[float]]:
+    def _checked(cls, r: Any) -> tuple[tuple[str, ...], list[float], list[float]]:
         return cls._joints(r.name, "psi_rad", r.psi_rad)
 
     @classmethod
@@ -588,6 +644,8 @@ class LoadCellRaw(TopicRecord):
     msgdef = LOADCELL_RAW_MSGDEF
     cdr_encode = staticmethod(cdr.encode_loadcell_raw)
     cdr_fields = staticmethod(cdr.loadcell_raw)
+    cdr_layout = staticmethod(cdr.loadcell_raw_layout)
+    cdr_columns = _columns("seq", "counts", "status")
 
     @classmethod
     def _checked(cls, r: Any) -> tuple[int, list[int], list[int]]:
@@ -1038,6 +1096,7 @@ class _Transforms(TopicRecord):
 
     schema_name = "tf2_msgs/msg/TFMessage"
     msgdef = TF_MESSAGE_MSGDEF
+    cdr_fields = staticmethod(cdr.tf_message)
 
     @classmethod
     def message(cls, stamp_ns: int, r: Any) -> dict[str, Any]:
