@@ -5,8 +5,14 @@ bus's receive time of the sample's last frame, so with the wait before the loop 
 the service process's CPU
 fraction, the simulated board's CPU (its own process), sink drops, then replays the
 recording with ``--speed max`` (x real time, bit-exactness), without and with ``--out``.
-Baseline measured in the same run: the backend alone (samples read and dropped, no
-estimate, no sinks), the floor of the service's CPU on this link.
+Baselines measured in the same run: the backend alone (samples read and dropped, no
+estimate, no sinks), the floor of the service's CPU on this link; a numpy 6x6 solve and a
+fixed pure-Python workload (how fast the machine was just then).
+
+``steady`` covers the run from 1 s after the loop started until 0.5 s before its end (no
+set-up, no close): the service's CPU per sample, split by thread (``/proc/self/task``),
+and the children's (the simulated board; the view, the child at nice > 0). The latency
+figures are the whole run's (``--seconds 600`` for the 10-minute measurement).
 
     .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--backend sim://] [--cpu auto]
 """
@@ -15,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import sys
@@ -82,6 +89,114 @@ def _board_cpu_during(seconds: float) -> dict[str, float]:
     return out
 
 
+_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def _stat_fields(path: str) -> list[str] | None:
+    try:
+        with open(path) as f:
+            return f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
+def _thread_cpu_s() -> dict[str, float]:
+    """CPU seconds of each live thread of this process, by Python thread name (the OS name
+    for threads Python did not start)."""
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    out: dict[str, float] = {}
+    for tid in os.listdir("/proc/self/task"):
+        fields = _stat_fields(f"/proc/self/task/{tid}/stat")
+        if fields is None:
+            continue
+        name = names.get(int(tid))
+        if name is None:
+            with contextlib.suppress(OSError), open(f"/proc/self/task/{tid}/comm") as f:
+                name = f"os:{f.read().strip()}"
+        key = name or f"tid{tid}"
+        out[key] = out.get(key, 0.0) + (int(fields[11]) + int(fields[12])) / _TCK
+    return out
+
+
+def _children_cpu_s() -> dict[str, float]:
+    """CPU seconds of the fork server's children: ``view`` (nice > 0), ``board`` (the rest)."""
+    from continuum_wrench.host.children import server_pid
+
+    server = server_pid()
+    out = {"board": 0.0, "view": 0.0}
+    if server is None:
+        return out
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        fields = _stat_fields(f"/proc/{entry}/stat")
+        if fields is None or int(fields[1]) != server:  # ppid
+            continue
+        kind = "view" if int(fields[16]) > 0 else "board"  # field 19: nice
+        out[kind] += (int(fields[11]) + int(fields[12])) / _TCK
+    return out
+
+
+class _Steady:
+    """CPU per sample while the loop runs: from 1 s after it starts to 0.5 s before the end."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+        self.result: dict[str, object] = {}
+        self._thread: threading.Thread | None = None
+
+    def on_start(self, service: object) -> None:
+        self._thread = threading.Thread(target=self._watch, args=(service,), daemon=True)
+        self._thread.start()
+
+    def _snap(self, service: object) -> tuple[float, int, float, dict, dict]:
+        return (
+            time.monotonic(),
+            service.stats.samples,  # type: ignore[attr-defined]
+            time.process_time(),
+            _thread_cpu_s(),
+            _children_cpu_s(),
+        )
+
+    def _watch(self, service: object) -> None:
+        time.sleep(1.0)
+        t0, n0, p0, th0, ch0 = self._snap(service)
+        time.sleep(max(0.5, self.seconds - 1.5))
+        t1, n1, p1, th1, ch1 = self._snap(service)
+        n, wall = max(n1 - n0, 1), t1 - t0
+        us = 1e6 / n
+        self.result = {
+            "wall_s": round(wall, 3),
+            "samples": n1 - n0,
+            "rate_hz": round((n1 - n0) / wall, 1),
+            "process_cpu_fraction": round((p1 - p0) / wall, 4),
+            "process_cpu_us_per_sample": round((p1 - p0) * us, 1),
+            "thread_cpu_us_per_sample": {
+                k: round((v - th0.get(k, 0.0)) * us, 1)
+                for k, v in sorted(th1.items(), key=lambda kv: -kv[1] + th0.get(kv[0], 0.0))
+                if v - th0.get(k, 0.0) > 0
+            },
+            "children_cpu_fraction": {k: round((ch1[k] - ch0[k]) / wall, 4) for k in ch1},
+            "children_cpu_us_per_sample": {k: round((ch1[k] - ch0[k]) * us, 1) for k in ch1},
+        }
+
+
+def _solve_us() -> float:
+    """Median time of one 6x6 numpy.linalg.solve (the estimation benchmarks' baseline)."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((6, 6)) + 6 * np.eye(6)
+    b = rng.standard_normal(6)
+    times = []
+    for _ in range(7):
+        t0 = time.perf_counter()
+        for _ in range(2000):
+            np.linalg.solve(a, b)
+        times.append((time.perf_counter() - t0) / 2000 * 1e6)
+    return sorted(times)[len(times) // 2]
+
+
 def _machine_ms() -> float:
     """Median time of a fixed pure-Python workload: how fast this machine was just now.
 
@@ -109,10 +224,14 @@ def main() -> None:
     ap.add_argument("--switch-interval", type=float, default=5e-3)
     ap.add_argument("--baseline-seconds", type=float, default=5.0)
     ap.add_argument("--cpu", default="auto", help="the run's loop CPU: auto, none or N")
+    ap.add_argument("--no-replay", action="store_true", help="skip the replay of the recording")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         rec, view = Path(d) / "bench.mcap", Path(d) / "bench.rrd"
         machine_before = _machine_ms()
+        solve_us = _solve_us()
+        load_before = os.getloadavg()
+        steady = _Steady(args.seconds)
         base = asyncio.run(_backend_only(args.backend, args.baseline_seconds, args.switch_interval))
         board = _board_cpu_during(args.seconds)
         s = asyncio.run(
@@ -126,12 +245,17 @@ def main() -> None:
                     signals=False,
                     switch_interval_s=args.switch_interval,
                     loop_cpu=parse_cpu(args.cpu),
+                    on_start=steady.on_start,
                 )
             )
         )
         machine_after = _machine_ms()
-        r0 = replay(ReplayOptions(rec, progress=False))
-        r = replay(ReplayOptions(rec, out_path=Path(d) / "re.mcap", progress=False))
+        load_after = os.getloadavg()
+        keys = ("samples", "bit_exact", "compared", "elapsed_s", "x_real_time")
+        r0 = r = dict.fromkeys(keys)
+        if not args.no_replay:
+            r0 = replay(ReplayOptions(rec, progress=False))
+            r = replay(ReplayOptions(rec, out_path=Path(d) / "re.mcap", progress=False))
         out = {
             "backend": args.backend,
             "seconds": args.seconds,
@@ -155,14 +279,13 @@ def main() -> None:
             "mcap_bytes": rec.stat().st_size,
             "rrd_bytes": view.stat().st_size,
             "board_cpu_fraction": board.get("board_cpu_fraction"),
+            "steady": steady.result,
             "baseline_backend_only": base,
+            "baseline_solve6_us": round(solve_us, 3),
             "machine_ms_before_after": [round(machine_before, 2), round(machine_after, 2)],
-            "replay": {
-                k: r0[k] for k in ("samples", "bit_exact", "compared", "elapsed_s", "x_real_time")
-            },
-            "replay_with_out": {
-                k: r[k] for k in ("samples", "bit_exact", "compared", "elapsed_s", "x_real_time")
-            },
+            "loadavg_before_after": [round(load_before[0], 2), round(load_after[0], 2)],
+            "replay": {k: r0[k] for k in keys},
+            "replay_with_out": {k: r[k] for k in keys},
         }
     print(json.dumps(out, indent=2))
 

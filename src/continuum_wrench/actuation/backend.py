@@ -306,6 +306,11 @@ class Lockstep:
         return (stamp_ns - self.origin_ns) // self.period_ns
 
 
+def _set_none(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
 class Backend(abc.ABC):
     """Async backend: open/close, read samples, write setpoints, enable/disable/reset."""
 
@@ -325,6 +330,9 @@ class Backend(abc.ABC):
         self.device = DeviceStatus()
         self._n = CHANNELS_PER_SEGMENT * self.config.n_segments
         self._wire_ns: int | None = None  # set by _deliver for the sample being handled
+        #: what the read_sample calls waiting on an empty queue await (set when an item is
+        #: queued, or by their timer)
+        self._reader_wakes: list[asyncio.Future[None]] = []
         self._reset_stream()
 
     def _reset_stream(self) -> None:
@@ -532,26 +540,36 @@ class Backend(abc.ABC):
             if self._disconnected is not None:
                 raise self._disconnected
             timeout = self.config.sample_timeout_s if timeout_s is None else timeout_s
-            try:
-                # asyncio.timeout, not wait_for: wait_for can lose a cancellation that
-                # races with the queue (seen on 3.11), which then hangs close().
-                async with asyncio.timeout(timeout):
-                    item = await q.get()
-            except TimeoutError:
+            # a future that the next queued item (or the timer) completes: a fraction of
+            # what asyncio.timeout around q.get() costs per sample (a Timeout, a task
+            # cancellation path); cancelling the read cancels only its own future
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + timeout
+            while q.empty():
                 if self._disconnected is not None:
-                    raise self._disconnected from None
-                await asyncio.sleep(0.001)  # after a host stall: let pending I/O land
-                if not q.empty():
-                    return await self.read_sample(timeout_s)
-                err = HeartbeatTimeoutError(
-                    f"no load-cell sample from {self.url} for {timeout * 1e3:.0f} ms "
-                    f"(last seq {self._last_seq})"
-                )
-                self._latch_fault()
-                self.stats.heartbeat_timeouts += 1
-                raise err from None
-        else:
-            item = q.get_nowait()
+                    raise self._disconnected
+                if loop.time() >= deadline:
+                    await asyncio.sleep(0.001)  # after a host stall: let pending I/O land
+                    if not q.empty():
+                        break
+                    err = HeartbeatTimeoutError(
+                        f"no load-cell sample from {self.url} for {timeout * 1e3:.0f} ms "
+                        f"(last seq {self._last_seq})"
+                    )
+                    self._latch_fault()
+                    self.stats.heartbeat_timeouts += 1
+                    raise err
+                wake = loop.create_future()
+                self._reader_wakes.append(wake)
+                timer = loop.call_at(deadline, _set_none, wake)
+                try:
+                    await wake
+                finally:
+                    timer.cancel()
+                    wakes = self._reader_wakes
+                    if wakes and wake in wakes:  # woken by the timer, or cancelled
+                        wakes.remove(wake)
+        item = q.get_nowait()
         if isinstance(item, BackendError):
             raise item
         return item
@@ -960,6 +978,8 @@ class Backend(abc.ABC):
             stuck,
         )
         q.put_nowait(sample)
+        if self._reader_wakes:
+            self._wake_readers()
 
     def _put(self, item: BackendError) -> None:
         """Queue an error in stream order; errors are never dropped (one slot is kept)."""
@@ -971,6 +991,15 @@ class Backend(abc.ABC):
                 self.stats.queue_overruns += 1
                 self._overflow += 1
         q.put_nowait(item)
+        if self._reader_wakes:
+            self._wake_readers()
+
+    def _wake_readers(self) -> None:
+        """An item was queued: every read_sample waiting on the empty queue looks again."""
+        wakes, self._reader_wakes = self._reader_wakes, []
+        for w in wakes:
+            if not w.done():
+                w.set_result(None)
 
     def _on_heartbeat(self, m: DeviceHeartbeat, now: int) -> None:
         last = self.device.heartbeat_ns

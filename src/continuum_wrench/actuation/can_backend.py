@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
+from collections.abc import Callable
 from typing import Any, Literal
 
 import can
@@ -20,6 +21,12 @@ from continuum_wrench.actuation.can_codec import CanCodec, CanDecoder, CanFrame
 from continuum_wrench.actuation.can_record import CanFrameRecord, FrameTap
 from continuum_wrench.actuation.link_budget import LinkBudget, can_budget
 from continuum_wrench.actuation.messages import Message
+from continuum_wrench.actuation.socketpair_bus import (
+    CAN_EFF_FLAG,
+    CAN_ERR_FLAG,
+    CAN_RTR_FLAG,
+    RawFrame,
+)
 from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
 
 __all__ = ["CanBackend", "can_message", "frame_record"]
@@ -31,6 +38,8 @@ DRAIN_MAX_FRAMES = 256
 #: socket pair's 4 MiB buffer holds), so that a bus that goes on receiving cannot keep the
 #: heartbeat task there
 DRAIN_MAX_BATCHES = 64
+#: a SocketCAN id word with any of these flags is no frame of our protocol
+_NOT_OURS = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
 
 
 def can_message(f: CanFrame) -> can.Message:
@@ -97,6 +106,8 @@ class CanBackend(Backend):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._rx_error: DisconnectedError | None = None
         self._wire: list[int | None] | None = None  # of the last _receive's messages
+        #: the bus's raw receive (socketpair_bus.recv_raw_waiting), None if it has none
+        self._raw_waiting: Callable[[list[RawFrame], int], int] | None = None
 
     def tap_frames(self, on_frame: FrameTap | None) -> None:
         """Call ``on_frame`` with every frame from now on, both directions (None: stop).
@@ -131,6 +142,7 @@ class CanBackend(Backend):
     async def _open_link(self) -> None:
         self.decoder = CanDecoder(self.codec)
         self._rx_error = None
+        self._raw_waiting = None
         kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
         if self.interface != "virtual":
             kwargs["bitrate"] = self.bitrate
@@ -156,6 +168,7 @@ class CanBackend(Backend):
         if fd >= 0:
             # a bus with a file descriptor is drained from the loop itself, every frame that
             # is waiting at once (a Notifier hands over one frame per loop iteration)
+            self._raw_waiting = getattr(self._bus, "recv_raw_waiting", None)
             loop = asyncio.get_running_loop()
             loop.add_reader(fd, self._drain)
             self._fd, self._loop = fd, loop
@@ -170,6 +183,8 @@ class CanBackend(Backend):
         bus, reader = self._bus, self._reader
         if bus is None or reader is None:
             return 0
+        if self._tap is None and self._raw_waiting is not None and not bus.filters:
+            return self._drain_raw(self._raw_waiting, reader)
         raw: list[can.Message] = []
         # a bus that can hand over everything waiting at once (socketpair_bus) does so
         waiting = getattr(bus, "recv_waiting", None)
@@ -191,6 +206,37 @@ class CanBackend(Backend):
             msgs = self._decode(raw, wire)
             self._deliver(msgs, wire)
         return len(raw)
+
+    def _drain_raw(
+        self, waiting: Callable[[list[RawFrame], int], int], reader: can.AsyncBufferedReader
+    ) -> int:
+        """:meth:`_drain` of a bus that hands over its frames as :data:`RawFrame` tuples
+        (socketpair_bus, no tap): no :class:`can.Message` per frame."""
+        frames: list[RawFrame] = []
+        try:
+            waiting(frames, DRAIN_MAX_FRAMES)
+        except (can.CanError, OSError) as exc:
+            self._stop_reader()
+            self._rx_error = DisconnectedError(f"{self.url}: receive failed: {exc}")
+            reader.buffer.put_nowait(None)  # wake the receiver, which raises it
+        if not frames:
+            return 0
+        dec = self.decoder
+        feed = dec.feed_frame
+        wire = self._new_wire()
+        out: list[Message] = []
+        offset = time.time_ns() - time.monotonic_ns()
+        for can_id, data, fd, stamp in frames:
+            if can_id & _NOT_OURS:  # error, remote and extended frames
+                dec.stats.foreign += 1
+                continue
+            got = feed(can_id, data, fd)
+            if got:
+                out += got
+                if wire is not None:
+                    wire += [stamp - offset] * len(got)
+        self._deliver(out, wire)
+        return len(frames)
 
     def _drain_receive(self) -> None:
         if self._bus is None or self._reader is None:
@@ -286,7 +332,7 @@ class CanBackend(Backend):
             if m.is_error_frame or m.is_remote_frame or m.is_extended_id:
                 self.decoder.stats.foreign += 1
                 continue
-            got = self.decoder.feed(CanFrame(m.arbitration_id, bytes(m.data), m.is_fd))
+            got = self.decoder.feed_frame(m.arbitration_id, bytes(m.data), m.is_fd)
             if got:
                 out += got
                 if wire_ns is not None:

@@ -380,6 +380,43 @@ class CanCodec:
         return None
 
 
+#: a load-cell frame's layout for :meth:`CanDecoder.feed_frame`: (length, segment start,
+#: segment mask, seq start, seq mask, per segment ((counts start, mask, status start,
+#: mask) per channel))
+_LcFields = tuple[int, int, int, int, int, tuple[tuple[tuple[int, int, int, int], ...], ...]]
+
+
+def _lc_fields(codec: CanCodec) -> _LcFields | None:
+    """The shifts of LC_SAMPLE's fields, or None where the general path must decode it:
+    a layout that is not plain integers, a signed field, or a range check besides the
+    segment's (the fast path checks only that)."""
+    layout = codec._layouts.get(ID_LC_SAMPLE)
+    if layout is None or layout.mux is None or layout.mux[0] != "segment":
+        return None
+    _mux, per = codec._checks[ID_LC_SAMPLE + codec.id_offset]
+    if any(name != "segment" for checks in per.values() for name, _lo, _hi in checks):
+        return None
+    seq: tuple[int, int] | None = None
+    segments = []
+    for s in range(codec.n_segments):
+        by_name = {f[0]: f for f in layout.by_mux.get(s, ())}
+        if any(f[3] for f in by_name.values()) or "seq" not in by_name:
+            return None
+        seq = (by_name["seq"][1], by_name["seq"][4])
+        chans = []
+        for k in range(CHANNELS_PER_SEGMENT * s, CHANNELS_PER_SEGMENT * (s + 1)):
+            c, st = by_name.get(_COUNTS[k]), by_name.get(_STATUS[k])
+            if c is None or st is None:
+                return None
+            chans.append((c[1], c[4], st[1], st[4]))
+        if len(by_name) != 2 + 2 * CHANNELS_PER_SEGMENT:
+            return None  # a field this path would not read
+        segments.append(tuple(chans))
+    assert seq is not None
+    _name, start, mask = layout.mux
+    return (layout.length, start, mask, seq[0], seq[1], tuple(segments))
+
+
 @dataclass
 class _Partial:
     key: int | None = None
@@ -408,22 +445,48 @@ class CanDecoder:
     (new ``seq`` or a segment seen twice) abandons the partial one (``stats.incomplete``).
     """
 
-    def __init__(self, codec: CanCodec) -> None:
+    def __init__(self, codec: CanCodec, *, fast_samples: bool = True) -> None:
+        """``fast_samples=False``: load-cell frames take the general path too (the
+        reference that the fast path is tested against)."""
         self.codec = codec
         self.stats = CanDecoderStats()
         self.last_error: ProtocolError | None = None
         self._partial: dict[int, _Partial] = {
             b: _Partial() for b in (ID_LC_SAMPLE, ID_ACT_SETPOINT, ID_ACT_FEEDBACK, ID_ACT_STATUS)
         }
+        self._lc_id = ID_LC_SAMPLE + codec.id_offset
+        self._lc = _lc_fields(codec) if fast_samples else None
 
     def feed(self, frame: CanFrame) -> list[Message]:
         """Messages completed by this frame (zero or one)."""
+        return self.feed_frame(frame.arbitration_id, frame.data, frame.is_fd, frame)
+
+    def feed_frame(
+        self, arbitration_id: int, data: bytes, is_fd: bool = False, frame: CanFrame | None = None
+    ) -> list[Message]:
+        """:meth:`feed` of a frame given by its parts (an 11-bit id and its payload).
+
+        A well-formed load-cell frame (the DBC's length, a segment of this codec) is
+        unpacked by the shifts of its fields read from the DBC once (``_lc_fields``), without
+        a signal dict: the same messages, counters and errors as the general path, which
+        takes every other frame. ``frame``: the same frame as a CanFrame, if the caller has it."""
+        lc = self._lc
+        if arbitration_id == self._lc_id and lc is not None and len(data) == lc[0]:
+            raw = int.from_bytes(data, "little")
+            seg = (raw >> lc[1]) & lc[2]
+            if seg < self.codec.n_segments:
+                self.stats.frames += 1
+                msg = self._feed_lc(raw, seg, lc)
+                if msg is None:
+                    return []
+                self.stats.messages += 1
+                return [msg]
         self.stats.frames += 1
-        if not self.codec.is_ours(frame.arbitration_id):
+        if not self.codec.is_ours(arbitration_id):
             self.stats.foreign += 1
             return []
         try:
-            msg = self._feed(frame)
+            msg = self._feed(frame or CanFrame(arbitration_id, bytes(data), is_fd))
         except ProtocolError as exc:
             self.stats.errors += 1
             self.last_error = exc
@@ -432,6 +495,29 @@ class CanDecoder:
             return []
         self.stats.messages += 1
         return [msg]
+
+    def _feed_lc(self, raw: int, seg: int, lc: _LcFields) -> LoadCellSample | None:
+        """One load-cell frame (segment ``seg``, payload ``raw`` as a little-endian int)."""
+        p = self._partial[ID_LC_SAMPLE]
+        seq = (raw >> lc[3]) & lc[4]
+        if p.parts and (seq != p.key or seg in p.parts):
+            self.stats.incomplete += 1
+            p.parts = {}
+        p.key = seq
+        p.parts[seg] = raw  # type: ignore[assignment]  # this path's parts are ints
+        n = self.codec.n_segments
+        if len(p.parts) < n:
+            return None
+        parts, p.parts = p.parts, {}
+        counts: list[int] = []
+        status: list[int] = []
+        fields = lc[5]
+        for s in range(n):
+            r: int = parts[s]  # type: ignore[assignment]
+            for cs, cm, ss, sm in fields[s]:
+                counts.append((r >> cs) & cm)
+                status.append((r >> ss) & sm)
+        return LoadCellSample(seq, tuple(counts), tuple(status))
 
     def _feed(self, frame: CanFrame) -> Message | None:
         codec = self.codec

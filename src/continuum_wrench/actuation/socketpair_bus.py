@@ -39,6 +39,7 @@ __all__ = [
     "CAN_FRAME",
     "FD_LENGTHS",
     "INTERFACE",
+    "RawFrame",
     "SocketPairBus",
     "decode_frame",
     "encode_frame",
@@ -139,6 +140,31 @@ def decode_frame(raw: bytes, timestamp: float, channel: Any = None) -> can.Messa
         channel=channel,
         check=False,
     )
+
+
+#: a received frame without its :class:`can.Message`: (the SocketCAN ``can_id`` word with
+#: its EFF/RTR/ERR flags, the payload, CAN FD, the receive stamp in ns since the epoch)
+RawFrame = tuple[int, bytes, bool, int]
+
+
+def _raw_frame(raw: bytes) -> tuple[int, bytes, bool] | None:
+    """``(can_id word, payload, fd)`` of one datagram; None where :func:`decode_frame` gives
+    None (the same checks)."""
+    if len(raw) == CAN_FRAME.size:
+        can_id, length, data = CAN_FRAME.unpack(raw)
+        if length > 8:
+            return None
+        fd = False
+    elif len(raw) == CANFD_FRAME.size:
+        can_id, length, _flags, data = CANFD_FRAME.unpack(raw)
+        if length not in FD_LENGTHS:
+            return None
+        fd = True
+    else:
+        return None
+    if not can_id & CAN_EFF_FLAG and can_id & CAN_EFF_MASK & ~0x7FF:
+        return None  # an 11-bit id with bits above it set
+    return can_id, data[:length], fd
 
 
 def _passes(msg: can.Message, filters: can.typechecking.CanFilters) -> bool:
@@ -256,6 +282,44 @@ class SocketPairBus(can.BusABC):
                 return
             if not filters or _passes(msg, filters):
                 into.append(msg)
+
+    def recv_raw_waiting(self, into: list[RawFrame], max_frames: int) -> int:
+        """Append to ``into`` the frames already received, at most ``max_frames``, as
+        :data:`RawFrame` tuples, without waiting; returns how many. What
+        :meth:`recv_waiting` gives, without a :class:`can.Message` per frame; filters are
+        not applied (a caller with filters set uses :meth:`recv_waiting`). Malformed
+        datagrams are counted and skipped, errors raised as there, after the frames before
+        them were appended."""
+        recvmsg, size = self._sock.recvmsg, CANFD_FRAME.size + 1
+        n = 0
+        while n < max_frames:
+            try:
+                raw, anc, _flags, _addr = recvmsg(size, _ANC_BUFSIZE)
+            except BlockingIOError:
+                if self._peer_reset:
+                    raise self._gone() from None
+                return n
+            except ConnectionResetError:
+                self._peer_reset = True  # as in _recv_internal: the peer's last frames follow
+                continue
+            except OSError as exc:
+                raise can.CanOperationError(
+                    f"socketpair: receive failed: {exc}", error_code=exc.errno
+                ) from exc
+            if not raw:
+                raise self._gone()
+            frame = _raw_frame(raw)
+            if frame is None:
+                self.malformed += 1
+                continue
+            stamp = 0
+            for level, kind, data in anc:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                    sec, nsec = _TIMESPEC.unpack(data[: _TIMESPEC.size])
+                    stamp = sec * 1_000_000_000 + nsec
+            into.append((*frame, stamp or time.time_ns()))
+            n += 1
+        return n
 
     @staticmethod
     def _gone() -> can.CanOperationError:

@@ -489,12 +489,16 @@ class AcquisitionService:
                 if self._idle_sinks:
                     self._run_idle_sinks()
                 # a backlog of queued samples must not starve the other tasks (heartbeat,
-                # receive, the caller's moves): yield once per cycle, or, while samples
-                # wait, every few cycles (a loop iteration per sample slows the catch-up)
+                # receive, the caller's moves): while samples wait, yield every few cycles
+                # (a loop iteration per sample slows the catch-up); with none waiting, the
+                # next read waits, and so yields, by itself (a sleep(0) here cost one more
+                # loop iteration per sample)
                 since_yield += 1
-                if since_yield >= BACKLOG_CYCLES_PER_YIELD or not self.backend.pending_samples:
+                if since_yield >= BACKLOG_CYCLES_PER_YIELD and self.backend.pending_samples:
                     since_yield = 0
                     await asyncio.sleep(0)
+                elif not self.backend.pending_samples:
+                    since_yield = 0
         finally:
             self._running = False
             await self._hold_motion()
