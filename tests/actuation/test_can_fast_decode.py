@@ -3,6 +3,7 @@ general paths give: the same messages, counters and errors, the same frames and 
 
 from __future__ import annotations
 
+import asyncio
 import select
 
 import can
@@ -142,3 +143,49 @@ def test_raw_receive_gives_the_frames_and_stamps_of_recv_waiting(pair):
         assert stamp > 0 and abs(stamp * 1e-9 - m.timestamp) < 5.0  # the kernel's stamp
     stamps = [r[3] for r in raw]
     assert stamps == sorted(stamps)
+
+
+def _board_traffic_start(codec: CanCodec, board) -> None:
+    from continuum_wrench.actuation.can_backend import can_message
+    from continuum_wrench.actuation.messages import DeviceInfo
+    from continuum_wrench.actuation.socketpair_bus import encode_frame
+
+    for m in (DeviceHeartbeat(0, 1, 0), DeviceInfo(1, 1.0, 2048)):
+        for f in codec.encode(m):
+            board.send(encode_frame(can_message(f)))
+
+
+def test_a_sample_whose_frames_arrive_apart_is_assembled_once_whole():
+    """The drain that finds a sample's group incomplete waits a bounded time for the rest;
+    a frame that never comes leaves nothing queued, and the next whole sample is read."""
+    from continuum_wrench.actuation.can_backend import CanBackend, can_message
+    from continuum_wrench.actuation.socketpair_bus import encode_frame
+
+    async def run() -> list[LoadCellSample]:
+        host, board = socket_pair()
+        codec = CanCodec(3)
+        b = CanBackend(INTERFACE, str(host.detach()))
+        _board_traffic_start(codec, board)
+        await b.open()
+        try:
+            got = []
+            a = codec.encode(LoadCellSample(5, tuple(range(9)), (0,) * 9))
+            c = codec.encode(LoadCellSample(7, (9,) * 9, (1,) * 9))
+            for f in a[:2]:  # the third frame of seq 5 is lost
+                board.send(encode_frame(can_message(f)))
+            for _ in range(50):
+                await asyncio.sleep(0.002)
+                if b.decoder.stats.frames >= 4:  # heartbeat + info + two frames taken
+                    break
+            assert b.pending_samples == 0 and b.decoder.group_pending
+            for f in c:
+                board.send(encode_frame(can_message(f)))
+            got.append(await b.read_sample(timeout_s=5.0))
+            assert b.decoder.stats.incomplete == 1 and not b.decoder.group_pending
+            return got
+        finally:
+            await b.close()
+            board.close()
+
+    (s,) = asyncio.run(run())
+    assert s.seq == 7 and s.counts.tolist() == [9] * 9 and s.lost == 0

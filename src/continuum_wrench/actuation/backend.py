@@ -923,24 +923,25 @@ class Backend(abc.ABC):
                 self.stats.gaps += 1
                 self.stats.lost_samples += lost
         self._last_seq = m.seq
-        # plain Python on 3n small ints: an order of magnitude cheaper than numpy here
+        # plain Python on 3n small ints: an order of magnitude cheaper than numpy here;
+        # the per-channel flags only for a sample at a rail or with a long run (C-speed
+        # scans of the tuple first: nothing per channel on a healthy stream)
         raw = m.counts
-        last, run = self._last_counts, self._run
+        pairs = zip(self._run, raw, self._last_counts, strict=True)
+        run = self._run = [r + 1 if c == c0 else 0 for r, c, c0 in pairs]
         stuck_after = self.config.stuck_window - 1
-        flags = list(m.status)
-        flagged = any(flags)
-        for i, c in enumerate(raw):
-            r = run[i] + 1 if c == last[i] else 0
-            run[i] = r
-            if c == 0:
-                flags[i] |= _LOW
-                flagged = True
-            elif c == ADC_MAX:
-                flags[i] |= _HIGH
-                flagged = True
-            if r >= stuck_after:
-                flags[i] |= _STUCK
-                flagged = True
+        flagged = any(m.status)
+        flags: list[int] | tuple[int, ...] = m.status
+        if 0 in raw or ADC_MAX in raw or max(run) >= stuck_after:
+            flags = list(m.status)
+            for i, c in enumerate(raw):
+                if c == 0:
+                    flags[i] |= _LOW
+                elif c == ADC_MAX:
+                    flags[i] |= _HIGH
+                if run[i] >= stuck_after:
+                    flags[i] |= _STUCK
+            flagged = True
         self._last_counts = raw
         self.stats.samples += 1
         self._samples_since_hb += 1

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import select
 import time
 from collections.abc import Callable
 from typing import Any, Literal
@@ -38,6 +39,11 @@ DRAIN_MAX_FRAMES = 256
 #: socket pair's 4 MiB buffer holds), so that a bus that goes on receiving cannot keep the
 #: heartbeat task there
 DRAIN_MAX_BATCHES = 64
+#: how long a drain waits for the rest of a sample's frames when its last frame left the
+#: group incomplete, s (the board sends them back to back: tens of us apart), and how many
+#: such waits one drain makes at most (one per missing frame of a 3-segment sample)
+GROUP_WAIT_S = 200e-6
+GROUP_WAITS = 4
 #: a SocketCAN id word with any of these flags is no frame of our protocol
 _NOT_OURS = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
 
@@ -213,30 +219,46 @@ class CanBackend(Backend):
         """:meth:`_drain` of a bus that hands over its frames as :data:`RawFrame` tuples
         (socketpair_bus, no tap): no :class:`can.Message` per frame."""
         frames: list[RawFrame] = []
-        try:
-            waiting(frames, DRAIN_MAX_FRAMES)
-        except (can.CanError, OSError) as exc:
-            self._stop_reader()
-            self._rx_error = DisconnectedError(f"{self.url}: receive failed: {exc}")
-            reader.buffer.put_nowait(None)  # wake the receiver, which raises it
-        if not frames:
-            return 0
         dec = self.decoder
         feed = dec.feed_frame
         wire = self._new_wire()
         out: list[Message] = []
         offset = time.time_ns() - time.monotonic_ns()
-        for can_id, data, fd, stamp in frames:
-            if can_id & _NOT_OURS:  # error, remote and extended frames
-                dec.stats.foreign += 1
-                continue
-            got = feed(can_id, data, fd)
-            if got:
-                out += got
-                if wire is not None:
-                    wire += [stamp - offset] * len(got)
-        self._deliver(out, wire)
-        return len(frames)
+        done, waits = 0, 0
+        while True:
+            try:
+                waiting(frames, DRAIN_MAX_FRAMES - len(frames))
+            except (can.CanError, OSError) as exc:
+                self._stop_reader()
+                self._rx_error = DisconnectedError(f"{self.url}: receive failed: {exc}")
+                reader.buffer.put_nowait(None)  # wake the receiver, which raises it
+                waits = GROUP_WAITS  # no more waiting on this bus
+            for i in range(done, len(frames)):
+                can_id, data, fd, stamp = frames[i]
+                if can_id & _NOT_OURS:  # error, remote and extended frames
+                    dec.stats.foreign += 1
+                    continue
+                got = feed(can_id, data, fd)
+                if got:
+                    out += got
+                    if wire is not None:
+                        wire += [stamp - offset] * len(got)
+            done = len(frames)
+            # a sample's frames leave the board back to back: when the last frame read
+            # leaves its group incomplete, the rest is microseconds away. Waiting for it
+            # here (bounded) saves the loop a wake-up per frame (an asyncio iteration:
+            # about 30 us of CPU on the 2-core VM), and the sample is whole sooner
+            if (
+                waits >= GROUP_WAITS
+                or done >= DRAIN_MAX_FRAMES
+                or not dec.group_pending
+                or not select.select((self._fd,), (), (), GROUP_WAIT_S)[0]
+            ):
+                break
+            waits += 1
+        if done:
+            self._deliver(out, wire)
+        return done
 
     def _drain_receive(self) -> None:
         if self._bus is None or self._reader is None:

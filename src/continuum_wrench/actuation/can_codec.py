@@ -28,8 +28,10 @@ import cantools
 import cantools.database
 
 from continuum_wrench.actuation.messages import (
+    ADC_MAX,
     CHANNELS_PER_SEGMENT,
     MAX_SEGMENTS,
+    SEQ_MODULUS,
     ActuatorFeedback,
     ActuatorSetpoints,
     ActuatorStatus,
@@ -41,6 +43,7 @@ from continuum_wrench.actuation.messages import (
     LoadCellSample,
     Message,
     SimClock,
+    _load_cell_sample_in_range,
 )
 from continuum_wrench.errors import ProtocolError, ShapeError
 
@@ -413,6 +416,10 @@ def _lc_fields(codec: CanCodec) -> _LcFields | None:
             return None  # a field this path would not read
         segments.append(tuple(chans))
     assert seq is not None
+    if seq[1] >= SEQ_MODULUS or any(
+        cm > ADC_MAX or sm > 3 for chans in segments for _cs, cm, _ss, sm in chans
+    ):
+        return None  # a field that could hold a value the message refuses
     _name, start, mask = layout.mux
     return (layout.length, start, mask, seq[0], seq[1], tuple(segments))
 
@@ -456,6 +463,11 @@ class CanDecoder:
         }
         self._lc_id = ID_LC_SAMPLE + codec.id_offset
         self._lc = _lc_fields(codec) if fast_samples else None
+
+    @property
+    def group_pending(self) -> bool:
+        """Whether a load-cell sample's frames have begun to arrive and not all have."""
+        return bool(self._partial[ID_LC_SAMPLE].parts)
 
     def feed(self, frame: CanFrame) -> list[Message]:
         """Messages completed by this frame (zero or one)."""
@@ -517,7 +529,8 @@ class CanDecoder:
             for cs, cm, ss, sm in fields[s]:
                 counts.append((r >> cs) & cm)
                 status.append((r >> ss) & sm)
-        return LoadCellSample(seq, tuple(counts), tuple(status))
+        # every field's mask keeps it in its message's range (checked in _lc_fields)
+        return _load_cell_sample_in_range(seq, tuple(counts), tuple(status))
 
     def _feed(self, frame: CanFrame) -> Message | None:
         codec = self.codec

@@ -119,8 +119,11 @@ def _check_len(name: str, values: tuple[object, ...]) -> int:
     return n
 
 
+_INT_ONLY = frozenset((int,))
+
+
 def _check_ints(name: str, values: tuple[int, ...], lo: int, hi: int) -> None:
-    if all(type(v) is int for v in values) and lo <= min(values) and max(values) <= hi:
+    if _INT_ONLY.issuperset(map(type, values)) and lo <= min(values) and max(values) <= hi:
         return  # the common case, at C speed; the loop below names the culprit
     for k, v in enumerate(values):
         if not isinstance(v, int):
@@ -149,6 +152,19 @@ class LoadCellSample:
     @property
     def n_segments(self) -> int:
         return len(self.counts) // CHANNELS_PER_SEGMENT
+
+
+def _load_cell_sample_in_range(
+    seq: int, counts: tuple[int, ...], status: tuple[int, ...]
+) -> LoadCellSample:
+    """A LoadCellSample without its checks, for a decoder whose fields cannot hold a value
+    out of range (``can_codec``'s load-cell fast path checks that against the DBC once):
+    ``seq`` < SEQ_MODULUS, 3n counts in [0, ADC_MAX] and 3n status values in [0, 3]."""
+    sample = object.__new__(LoadCellSample)
+    object.__setattr__(sample, "seq", seq)
+    object.__setattr__(sample, "counts", counts)
+    object.__setattr__(sample, "status", status)
+    return sample
 
 
 @dataclass(frozen=True, slots=True)
