@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import math
 import sys
 import time
@@ -98,6 +99,16 @@ SINK_KEEP_UP_RECORDS = 64
 #: after every one (a loop iteration per sample slows the catch-up after a stall; measured:
 #: wire-to-estimate p99 3.1-3.7 ms against 3.4-4.3 ms when yielding after every cycle)
 BACKLOG_CYCLES_PER_YIELD = 4
+#: the cyclic collector runs in the loop's idle time during a run, never inside a cycle:
+#: measured (10 s run, recording and view, loaded 2-core VM) its automatic passes came
+#: 2.6 times per 1000 samples at 210 us CPU median (3 ms max) for the youngest generation
+#: and 4.3 ms for the middle one, each inside whichever cycle allocated past the threshold.
+#: The loop collects once the youngest generation holds the interpreter's threshold (when
+#: no sample waits; at GC_BACKLOG_FACTOR times it while samples wait), the older
+#: generations on the interpreter's own counts, a full pass only GC_FULL_FACTOR times as
+#: rarely as the interpreter's count asks (what the set-up built is frozen: rig policy)
+GC_BACKLOG_FACTOR = 20
+GC_FULL_FACTOR = 10
 #: the probe's length along the last end disk's axis (the ``probe_tip`` frame), m: the
 #: simulated scenarios' default probe
 PROBE_LENGTH_M = 0.025
@@ -205,6 +216,8 @@ class AcquisitionService:
         self.sinks = list(sinks)
         #: sinks that work in the loop's own time, after each cycle (``IdleTimeSink``)
         self._idle_sinks = [s for s in self.sinks if callable(getattr(s, "run_pending", None))]
+        #: topic -> the publish methods of the sinks that take it (``_route``)
+        self._routes: dict[str, tuple[Callable[[str, int, Any], None], ...]] = {}
         self.supervisor = supervisor or Supervisor()
         #: the link's clock by default: monotonic, or a simulated board's virtual time
         self.clock: Callable[[], int] = clock_ns or getattr(backend, "clock_ns", time.monotonic_ns)
@@ -467,6 +480,8 @@ class AcquisitionService:
         )
         since_yield = 0
         self._running = True
+        collector_on = gc.isenabled()
+        gc.disable()  # collected in the loop's idle time (_collect_garbage)
         try:
             while not self._stop.is_set():
                 if deadline is not None and self.clock() >= deadline:
@@ -494,12 +509,16 @@ class AcquisitionService:
                 # next read waits, and so yields, by itself (a sleep(0) here cost one more
                 # loop iteration per sample)
                 since_yield += 1
+                if collector_on:
+                    self._collect_garbage()
                 if since_yield >= BACKLOG_CYCLES_PER_YIELD and self.backend.pending_samples:
                     since_yield = 0
                     await asyncio.sleep(0)
                 elif not self.backend.pending_samples:
                     since_yield = 0
         finally:
+            if collector_on:
+                gc.enable()
             self._running = False
             await self._hold_motion()
             st.stopped_ns = self.clock()
@@ -522,6 +541,21 @@ class AcquisitionService:
             st.holding = self.supervisor.holding
             st.hold_reasons = list(self.supervisor.reasons)
         return st
+
+    def _collect_garbage(self) -> None:
+        """The collector's pass that the interpreter would have made by now, in idle time
+        (see GC_BACKLOG_FACTOR): the generation by the interpreter's counts, a full pass
+        GC_FULL_FACTOR times as rarely."""
+        c0, c1, c2 = gc.get_count()
+        t0, t1, t2 = gc.get_threshold()
+        if t0 <= 0 or c0 < t0:
+            return
+        if c0 < GC_BACKLOG_FACTOR * t0 and self.backend.pending_samples:
+            return  # a sample waits: later
+        gen = 0
+        if c1 >= t1:
+            gen = 2 if c2 >= t2 * GC_FULL_FACTOR else 1
+        gc.collect(gen)
 
     def _frames(self, ends: Any, rots: Any) -> Tf:
         """base -> each end disk (``disk_1`` ...) and base -> ``wrench_point`` (the moment
@@ -607,6 +641,17 @@ class AcquisitionService:
                 pub(SimTruthWrench.topic, stamp, SimTruthWrench(w[:3], w[3:]))
         if st.samples == 1:
             pub(TfStatic.topic, stamp, self._tf_static())
+        for ev in events:
+            self._publish_event(ev)
+        done = self.clock()
+        st.latencies_ns.append(done - sample.stamp_ns)
+        wire = sample.wire_ns
+        if wire is not None:
+            st.wire_latencies_ns.append(done - wire)
+        # arrival and publication on the link's clock (monotonic): the latency's terms
+        pub(CycleTiming.topic, stamp, CycleTiming(sample.stamp_ns, done, sample.seq))
+        # the 3D view's records after the latency's end: the shape (about 0.4 ms for a robot
+        # that moved) is no part of the estimate
         if st.samples % self.shape_every == 1:
             key = est.psi.tobytes()
             if key != self._shape_key:  # the robot at rest keeps its shape
@@ -632,15 +677,6 @@ class AcquisitionService:
                 radius = DISK_DRAW_RADIUS_FACTOR * self.model.pitch_radius_m
                 markers = RobotMarkers(points, ends, rots, radius, est.force_n)
                 pub(RobotMarkers.topic, stamp, markers)
-        for ev in events:
-            self._publish_event(ev)
-        done = self.clock()
-        st.latencies_ns.append(done - sample.stamp_ns)
-        wire = sample.wire_ns
-        if wire is not None:
-            st.wire_latencies_ns.append(done - wire)
-        # arrival and publication on the link's clock (monotonic): the latency's terms
-        pub(CycleTiming.topic, stamp, CycleTiming(sample.stamp_ns, done, sample.seq))
         if self.status is not None and done - self._last_status_ns >= self.status_period_ns:
             self._status_line(done)
 
@@ -779,8 +815,23 @@ class AcquisitionService:
                 sink.run_pending(0.0, SINK_KEEP_UP_RECORDS)
 
     def _publish(self, topic: str, stamp_ns: int, record: Any) -> None:
+        route = self._routes.get(topic)
+        if route is None:
+            route = self._routes[topic] = self._route(topic)
+        for publish in route:
+            publish(topic, stamp_ns, record)
+
+    def _route(self, topic: str) -> tuple[Callable[[str, int, Any], None], ...]:
+        """The sinks that take ``topic``: a sink with a ``topics`` set (the queued sinks'
+        filter, which ignores the others uncounted) gets only those; calling it with every
+        topic cost a call per record and sink."""
+        out = []
         for sink in self.sinks:
-            sink.publish(topic, stamp_ns, record)
+            topics = getattr(sink, "topics", None)
+            if isinstance(topics, frozenset) and topic not in topics:
+                continue
+            out.append(sink.publish)
+        return tuple(out)
 
     def _publish_event(self, ev: SupervisorEvent) -> None:
         self.stats.events += 1
