@@ -11,8 +11,10 @@ fixed pure-Python workload (how fast the machine was just then).
 
 ``steady`` covers the run from 1 s after the loop started until 0.5 s before its end (no
 set-up, no close): the service's CPU per sample, split by thread (``/proc/self/task``),
-and the children's (the simulated board; the view, the child at nice > 0). The latency
-figures are the whole run's (``--seconds 600`` for the 10-minute measurement).
+and the children's (the simulated board; the view, the child at nice > 0), and the
+latencies of the samples from then to the end (those queued while the run was set up
+waited for the loop to start: they are in the whole run's ``latency_us`` and
+``wire_latency_us``). ``--seconds 600 --no-replay`` is the 10-minute measurement.
 
     .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--backend sim://] [--cpu auto]
 """
@@ -29,6 +31,8 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+
+import numpy as np
 
 from continuum_wrench.actuation.registry import open_backend
 from continuum_wrench.daq.replay import ReplayOptions, replay
@@ -145,6 +149,30 @@ class _Steady:
         self.result: dict[str, object] = {}
         self._thread: threading.Thread | None = None
 
+    def latency_after_start(self) -> dict[str, object]:
+        """The latencies of the samples from 1 s after the loop started to the end (the
+        samples queued while the run was set up waited for the loop to start)."""
+        service = getattr(self, "service", None)
+        if service is None:
+            return {}
+        st, (a, b) = service.stats, self.marks  # type: ignore[attr-defined]
+
+        def pct(values: object) -> dict[str, float] | None:
+            v = np.frombuffer(values, dtype=np.int64) / 1e3  # type: ignore[arg-type]
+            if not v.size:
+                return None
+            return {
+                "p50": float(np.percentile(v, 50)),
+                "p99": float(np.percentile(v, 99)),
+                "max": float(v.max()),
+                "n": int(v.size),
+            }
+
+        return {
+            "latency_us": pct(st.latencies_ns[a:]),
+            "wire_latency_us": pct(st.wire_latencies_ns[b:]),
+        }
+
     def on_start(self, service: object) -> None:
         self._thread = threading.Thread(target=self._watch, args=(service,), daemon=True)
         self._thread.start()
@@ -160,6 +188,9 @@ class _Steady:
 
     def _watch(self, service: object) -> None:
         time.sleep(1.0)
+        self.service = service
+        st = service.stats  # type: ignore[attr-defined]
+        self.marks = (len(st.latencies_ns), len(st.wire_latencies_ns))
         t0, n0, p0, th0, ch0 = self._snap(service)
         time.sleep(max(0.5, self.seconds - 1.5))
         t1, n1, p1, th1, ch1 = self._snap(service)
@@ -183,8 +214,6 @@ class _Steady:
 
 def _solve_us() -> float:
     """Median time of one 6x6 numpy.linalg.solve (the estimation benchmarks' baseline)."""
-    import numpy as np
-
     rng = np.random.default_rng(0)
     a = rng.standard_normal((6, 6)) + 6 * np.eye(6)
     b = rng.standard_normal(6)
@@ -279,7 +308,7 @@ def main() -> None:
             "mcap_bytes": rec.stat().st_size,
             "rrd_bytes": view.stat().st_size,
             "board_cpu_fraction": board.get("board_cpu_fraction"),
-            "steady": steady.result,
+            "steady": {**steady.result, **steady.latency_after_start()},
             "baseline_backend_only": base,
             "baseline_solve6_us": round(solve_us, 3),
             "machine_ms_before_after": [round(machine_before, 2), round(machine_after, 2)],

@@ -246,12 +246,14 @@ class CanBackend(Backend):
             done = len(frames)
             # a sample's frames leave the board back to back: when the last frame read
             # leaves its group incomplete, the rest is microseconds away. Waiting for it
-            # here (bounded) saves the loop a wake-up per frame (an asyncio iteration:
-            # about 30 us of CPU on the 2-core VM), and the sample is whole sooner
+            # here (bounded; only when no sample waits for the loop) saves the loop a
+            # wake-up per frame (an asyncio iteration: about 30 us of CPU on the 2-core VM)
             if (
                 waits >= GROUP_WAITS
                 or done >= DRAIN_MAX_FRAMES
                 or not dec.group_pending
+                or self.pending_samples
+                or self._fd < 0
                 or not select.select((self._fd,), (), (), GROUP_WAIT_S)[0]
             ):
                 break
