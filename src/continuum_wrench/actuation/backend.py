@@ -267,6 +267,19 @@ class DeviceStatus:
     last_fault: DeviceFault | None = None
 
 
+def _status_with(d: DeviceStatus, **changes: Any) -> DeviceStatus:
+    """``dataclasses.replace(d, **changes)`` for the messages that come hundreds of times a
+    second (feedback, status, heartbeat): a copy of the instance dict, no field-by-field
+    init (DeviceStatus has no __post_init__ and no slots; its names are checked here)."""
+    new = object.__new__(DeviceStatus)
+    fields = new.__dict__
+    fields.update(d.__dict__)
+    if not fields.keys() >= changes.keys():
+        raise TypeError(f"DeviceStatus has no field(s) {sorted(set(changes) - set(fields))}")
+    fields.update(changes)
+    return new
+
+
 class Lockstep:
     """Host side of a board on a virtual clock (module doc): what was granted, received
     and read, in board ticks (unwrapped from the 16-bit sample sequence)."""
@@ -896,14 +909,16 @@ class Backend(abc.ABC):
             )
         elif isinstance(m, ActuatorFeedback):
             pos = self.calibration.encoder.to_m(m.positions_counts)
-            self.device = replace(
+            self.device = _status_with(
                 self.device,
                 positions_counts=m.positions_counts,
                 positions_m=tuple(pos.tolist()),
                 feedback_ns=now,
             )
         elif isinstance(m, ActuatorStatus):
-            self.device = replace(self.device, actuator_states=m.states, actuator_faults=m.faults)
+            self.device = _status_with(
+                self.device, actuator_states=m.states, actuator_faults=m.faults
+            )
         elif isinstance(m, DeviceInfo):
             self.device_info = m
             if self._device_changed is not None:
@@ -1006,7 +1021,7 @@ class Backend(abc.ABC):
         last = self.device.heartbeat_ns
         if last is not None and now - last > self.config.device_heartbeat_timeout_s * 0.5e9:
             self.stats.late_heartbeats += 1
-        self.device = replace(self.device, state=m.state, fault=m.fault, heartbeat_ns=now)
+        self.device = _status_with(self.device, state=m.state, fault=m.fault, heartbeat_ns=now)
         self._heartbeats += 1
         self._hb_missing = False
         self._samples_since_hb = 0
