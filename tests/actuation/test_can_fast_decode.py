@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from continuum_wrench.actuation.can_codec import ID_LC_SAMPLE, CanCodec, CanDecoder, CanFrame
+from continuum_wrench.actuation.can_codec import CanCodec, CanDecoder, CanFrame
 from continuum_wrench.actuation.messages import (
     ActuatorFeedback,
     DeviceHeartbeat,
@@ -23,6 +23,9 @@ from continuum_wrench.actuation.socketpair_bus import (
     INTERFACE,
     socket_pair,
 )
+
+#: LC_SAMPLE's frame id in the DBC (before the node offset)
+LC_SAMPLE_ID = 0x100
 
 
 def _stats(dec: CanDecoder) -> tuple:
@@ -47,7 +50,7 @@ def _frames_of(codec: CanCodec, draw) -> list[CanFrame]:
         elif kind == "hb":
             out += codec.encode(DeviceHeartbeat(i % 256, 1, 0))
         else:
-            cid = draw(st.sampled_from([ID_LC_SAMPLE + codec.id_offset, 0x123, 0x280, 0x701]))
+            cid = draw(st.sampled_from([LC_SAMPLE_ID + codec.id_offset, 0x123, 0x280, 0x701]))
             out.append(CanFrame(cid, draw(st.binary(max_size=8))))
     ops = draw(st.lists(st.tuples(st.integers(0, 5), st.integers(0, 10**6)), max_size=6))
     for op, at in ops:
