@@ -340,6 +340,7 @@ class Backend(abc.ABC):
         self.lockstep: Lockstep | None = None
         self._state = LifecycleState.CLOSED
         self.stats = LinkStats()
+        self._decoder_seen: dict[str, int] | None = None  # last synced into stats
         self.device = DeviceStatus()
         self._n = CHANNELS_PER_SEGMENT * self.config.n_segments
         self._wire_ns: int | None = None  # set by _deliver for the sample being handled
@@ -453,6 +454,7 @@ class Backend(abc.ABC):
         check_budget(self._budget())
         self._reset_stream()
         self.stats = LinkStats()
+        self._decoder_seen = None
         self.device = DeviceStatus()
         if self.lockstep is not None:
             # a new board starts at tick 0
@@ -891,7 +893,11 @@ class Backend(abc.ABC):
         self._sync_decoder_stats()
 
     def _sync_decoder_stats(self) -> None:
-        for k, v in self._decoder_errors().items():
+        errors = self._decoder_errors()
+        if errors == self._decoder_seen:
+            return  # nothing new (the common case, after every batch of frames)
+        self._decoder_seen = errors
+        for k, v in errors.items():
             setattr(self.stats, k, v)
 
     def _handle(self, m: Message, now: int) -> None:

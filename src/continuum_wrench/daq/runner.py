@@ -484,8 +484,10 @@ async def _stop_after(
     if duration_s is None:
         return
     hard = service.clock() + int((duration_s + DURATION_GRACE_S) * 1e9)
-    while service.clock() < hard:
-        await asyncio.sleep(0.05)
+    while (left_ns := hard - service.clock()) > 0:
+        # at most a second at a time (the link's clock may be a simulated board's), not
+        # every 50 ms: each wake-up of the loop costs it a cold start
+        await asyncio.sleep(min(max(left_ns * 1e-9, 0.05), 1.0))
     service.stop()
 
 
