@@ -319,6 +319,11 @@ class Lockstep:
         return (stamp_ns - self.origin_ns) // self.period_ns
 
 
+#: the host heartbeat goes out on the first message batch after its period, and at the
+#: latest after this many periods (the board's watchdog allows 5: 50 ms at 10 ms)
+HEARTBEAT_LATEST_PERIODS = 1.5
+
+
 def _set_none(fut: asyncio.Future[None]) -> None:
     if not fut.done():
         fut.set_result(None)
@@ -344,6 +349,8 @@ class Backend(abc.ABC):
         self.device = DeviceStatus()
         self._n = CHANNELS_PER_SEGMENT * self.config.n_segments
         self._wire_ns: int | None = None  # set by _deliver for the sample being handled
+        #: (due, future) of the heartbeat task's wait (``_wait_heartbeat_slot``), or None
+        self._hb_slot: tuple[float, asyncio.Future[None]] | None = None
         #: what the read_sample calls waiting on an empty queue await (set when an item is
         #: queued, or by their timer)
         self._reader_wakes: list[asyncio.Future[None]] = []
@@ -891,6 +898,9 @@ class Backend(abc.ABC):
                 self._check_heartbeat(now)
         self._wire_ns = None
         self._sync_decoder_stats()
+        slot = self._hb_slot
+        if slot is not None and not slot[1].done() and time.monotonic() >= slot[0]:
+            slot[1].set_result(None)  # the host heartbeat is due: it rides on this wake-up
 
     def _sync_decoder_stats(self) -> None:
         errors = self._decoder_errors()
@@ -1105,7 +1115,22 @@ class Backend(abc.ABC):
                 self._disconnect(exc)
                 return
             counter = (counter + 1) % 256
-            await asyncio.sleep(period)
+            await self._wait_heartbeat_slot(period)
+
+    async def _wait_heartbeat_slot(self, period: float) -> None:
+        """Wait ``period``, ended by the first batch of messages after it (``_deliver``):
+        the heartbeat then goes out in a wake-up the loop makes anyway, not in one of its
+        own (100 a second, each a cold start of the loop); at the latest after
+        HEARTBEAT_LATEST_PERIODS periods when nothing arrives."""
+        loop = asyncio.get_running_loop()
+        wake = loop.create_future()
+        self._hb_slot = (time.monotonic() + period, wake)
+        timer = loop.call_later(HEARTBEAT_LATEST_PERIODS * period, _set_none, wake)
+        try:
+            await wake
+        finally:
+            timer.cancel()
+            self._hb_slot = None
 
     # ---------------------------------------------------------------- driver hooks
     @abc.abstractmethod
