@@ -445,6 +445,9 @@ class _LastStamp:
     """In-loop sink that remembers the newest sample stamp published (one assignment) and
     the last text of each event that makes a run a failure (:data:`FAILURE_CODES`)."""
 
+    #: the topics it reads (the service routes it no others: ``AcquisitionService._route``)
+    topics = frozenset((_TIMING, _EVENTS))
+
     def __init__(self, duration_s: float | None = None) -> None:
         self.stamp_ns = 0
         self.first_ns: int | None = None
