@@ -267,6 +267,19 @@ class DeviceStatus:
     last_fault: DeviceFault | None = None
 
 
+def _status_with(d: DeviceStatus, **changes: Any) -> DeviceStatus:
+    """``dataclasses.replace(d, **changes)`` for the messages that come hundreds of times a
+    second (feedback, status, heartbeat): a copy of the instance dict, no field-by-field
+    init (DeviceStatus has no __post_init__ and no slots; its names are checked here)."""
+    new = object.__new__(DeviceStatus)
+    fields = new.__dict__
+    fields.update(d.__dict__)
+    if not fields.keys() >= changes.keys():
+        raise TypeError(f"DeviceStatus has no field(s) {sorted(set(changes) - set(fields))}")
+    fields.update(changes)
+    return new
+
+
 class Lockstep:
     """Host side of a board on a virtual clock (module doc): what was granted, received
     and read, in board ticks (unwrapped from the 16-bit sample sequence)."""
@@ -306,6 +319,16 @@ class Lockstep:
         return (stamp_ns - self.origin_ns) // self.period_ns
 
 
+#: the host heartbeat goes out on the first message batch after its period, and at the
+#: latest after this many periods (the board's watchdog allows 5: 50 ms at 10 ms)
+HEARTBEAT_LATEST_PERIODS = 1.5
+
+
+def _set_none(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
 class Backend(abc.ABC):
     """Async backend: open/close, read samples, write setpoints, enable/disable/reset."""
 
@@ -322,9 +345,15 @@ class Backend(abc.ABC):
         self.lockstep: Lockstep | None = None
         self._state = LifecycleState.CLOSED
         self.stats = LinkStats()
+        self._decoder_seen: dict[str, int] | None = None  # last synced into stats
         self.device = DeviceStatus()
         self._n = CHANNELS_PER_SEGMENT * self.config.n_segments
         self._wire_ns: int | None = None  # set by _deliver for the sample being handled
+        #: (due, future) of the heartbeat task's wait (``_wait_heartbeat_slot``), or None
+        self._hb_slot: tuple[float, asyncio.Future[None]] | None = None
+        #: what the read_sample calls waiting on an empty queue await (set when an item is
+        #: queued, or by their timer)
+        self._reader_wakes: list[asyncio.Future[None]] = []
         self._reset_stream()
 
     def _reset_stream(self) -> None:
@@ -432,6 +461,7 @@ class Backend(abc.ABC):
         check_budget(self._budget())
         self._reset_stream()
         self.stats = LinkStats()
+        self._decoder_seen = None
         self.device = DeviceStatus()
         if self.lockstep is not None:
             # a new board starts at tick 0
@@ -532,26 +562,36 @@ class Backend(abc.ABC):
             if self._disconnected is not None:
                 raise self._disconnected
             timeout = self.config.sample_timeout_s if timeout_s is None else timeout_s
-            try:
-                # asyncio.timeout, not wait_for: wait_for can lose a cancellation that
-                # races with the queue (seen on 3.11), which then hangs close().
-                async with asyncio.timeout(timeout):
-                    item = await q.get()
-            except TimeoutError:
+            # a future that the next queued item (or the timer) completes: a fraction of
+            # what asyncio.timeout around q.get() costs per sample (a Timeout, a task
+            # cancellation path); cancelling the read cancels only its own future
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + timeout
+            while q.empty():
                 if self._disconnected is not None:
-                    raise self._disconnected from None
-                await asyncio.sleep(0.001)  # after a host stall: let pending I/O land
-                if not q.empty():
-                    return await self.read_sample(timeout_s)
-                err = HeartbeatTimeoutError(
-                    f"no load-cell sample from {self.url} for {timeout * 1e3:.0f} ms "
-                    f"(last seq {self._last_seq})"
-                )
-                self._latch_fault()
-                self.stats.heartbeat_timeouts += 1
-                raise err from None
-        else:
-            item = q.get_nowait()
+                    raise self._disconnected
+                if loop.time() >= deadline:
+                    await asyncio.sleep(0.001)  # after a host stall: let pending I/O land
+                    if not q.empty():
+                        break
+                    err = HeartbeatTimeoutError(
+                        f"no load-cell sample from {self.url} for {timeout * 1e3:.0f} ms "
+                        f"(last seq {self._last_seq})"
+                    )
+                    self._latch_fault()
+                    self.stats.heartbeat_timeouts += 1
+                    raise err
+                wake = loop.create_future()
+                self._reader_wakes.append(wake)
+                timer = loop.call_at(deadline, _set_none, wake)
+                try:
+                    await wake
+                finally:
+                    timer.cancel()
+                    wakes = self._reader_wakes
+                    if wakes and wake in wakes:  # woken by the timer, or cancelled
+                        wakes.remove(wake)
+        item = q.get_nowait()
         if isinstance(item, BackendError):
             raise item
         return item
@@ -858,9 +898,16 @@ class Backend(abc.ABC):
                 self._check_heartbeat(now)
         self._wire_ns = None
         self._sync_decoder_stats()
+        slot = self._hb_slot
+        if slot is not None and not slot[1].done() and time.monotonic() >= slot[0]:
+            slot[1].set_result(None)  # the host heartbeat is due: it rides on this wake-up
 
     def _sync_decoder_stats(self) -> None:
-        for k, v in self._decoder_errors().items():
+        errors = self._decoder_errors()
+        if errors == self._decoder_seen:
+            return  # nothing new (the common case, after every batch of frames)
+        self._decoder_seen = errors
+        for k, v in errors.items():
             setattr(self.stats, k, v)
 
     def _handle(self, m: Message, now: int) -> None:
@@ -878,14 +925,16 @@ class Backend(abc.ABC):
             )
         elif isinstance(m, ActuatorFeedback):
             pos = self.calibration.encoder.to_m(m.positions_counts)
-            self.device = replace(
+            self.device = _status_with(
                 self.device,
                 positions_counts=m.positions_counts,
                 positions_m=tuple(pos.tolist()),
                 feedback_ns=now,
             )
         elif isinstance(m, ActuatorStatus):
-            self.device = replace(self.device, actuator_states=m.states, actuator_faults=m.faults)
+            self.device = _status_with(
+                self.device, actuator_states=m.states, actuator_faults=m.faults
+            )
         elif isinstance(m, DeviceInfo):
             self.device_info = m
             if self._device_changed is not None:
@@ -905,24 +954,25 @@ class Backend(abc.ABC):
                 self.stats.gaps += 1
                 self.stats.lost_samples += lost
         self._last_seq = m.seq
-        # plain Python on 3n small ints: an order of magnitude cheaper than numpy here
+        # plain Python on 3n small ints: an order of magnitude cheaper than numpy here;
+        # the per-channel flags only for a sample at a rail or with a long run (C-speed
+        # scans of the tuple first: nothing per channel on a healthy stream)
         raw = m.counts
-        last, run = self._last_counts, self._run
+        pairs = zip(self._run, raw, self._last_counts, strict=True)
+        run = self._run = [r + 1 if c == c0 else 0 for r, c, c0 in pairs]
         stuck_after = self.config.stuck_window - 1
-        flags = list(m.status)
-        flagged = any(flags)
-        for i, c in enumerate(raw):
-            r = run[i] + 1 if c == last[i] else 0
-            run[i] = r
-            if c == 0:
-                flags[i] |= _LOW
-                flagged = True
-            elif c == ADC_MAX:
-                flags[i] |= _HIGH
-                flagged = True
-            if r >= stuck_after:
-                flags[i] |= _STUCK
-                flagged = True
+        flagged = any(m.status)
+        flags: list[int] | tuple[int, ...] = m.status
+        if 0 in raw or ADC_MAX in raw or max(run) >= stuck_after:
+            flags = list(m.status)
+            for i, c in enumerate(raw):
+                if c == 0:
+                    flags[i] |= _LOW
+                elif c == ADC_MAX:
+                    flags[i] |= _HIGH
+                if run[i] >= stuck_after:
+                    flags[i] |= _STUCK
+            flagged = True
         self._last_counts = raw
         self.stats.samples += 1
         self._samples_since_hb += 1
@@ -960,6 +1010,8 @@ class Backend(abc.ABC):
             stuck,
         )
         q.put_nowait(sample)
+        if self._reader_wakes:
+            self._wake_readers()
 
     def _put(self, item: BackendError) -> None:
         """Queue an error in stream order; errors are never dropped (one slot is kept)."""
@@ -971,12 +1023,21 @@ class Backend(abc.ABC):
                 self.stats.queue_overruns += 1
                 self._overflow += 1
         q.put_nowait(item)
+        if self._reader_wakes:
+            self._wake_readers()
+
+    def _wake_readers(self) -> None:
+        """An item was queued: every read_sample waiting on the empty queue looks again."""
+        wakes, self._reader_wakes = self._reader_wakes, []
+        for w in wakes:
+            if not w.done():
+                w.set_result(None)
 
     def _on_heartbeat(self, m: DeviceHeartbeat, now: int) -> None:
         last = self.device.heartbeat_ns
         if last is not None and now - last > self.config.device_heartbeat_timeout_s * 0.5e9:
             self.stats.late_heartbeats += 1
-        self.device = replace(self.device, state=m.state, fault=m.fault, heartbeat_ns=now)
+        self.device = _status_with(self.device, state=m.state, fault=m.fault, heartbeat_ns=now)
         self._heartbeats += 1
         self._hb_missing = False
         self._samples_since_hb = 0
@@ -1054,7 +1115,22 @@ class Backend(abc.ABC):
                 self._disconnect(exc)
                 return
             counter = (counter + 1) % 256
-            await asyncio.sleep(period)
+            await self._wait_heartbeat_slot(period)
+
+    async def _wait_heartbeat_slot(self, period: float) -> None:
+        """Wait ``period``, ended by the first batch of messages after it (``_deliver``):
+        the heartbeat then goes out in a wake-up the loop makes anyway, not in one of its
+        own (100 a second, each a cold start of the loop); at the latest after
+        HEARTBEAT_LATEST_PERIODS periods when nothing arrives."""
+        loop = asyncio.get_running_loop()
+        wake = loop.create_future()
+        self._hb_slot = (time.monotonic() + period, wake)
+        timer = loop.call_later(HEARTBEAT_LATEST_PERIODS * period, _set_none, wake)
+        try:
+            await wake
+        finally:
+            timer.cancel()
+            self._hb_slot = None
 
     # ---------------------------------------------------------------- driver hooks
     @abc.abstractmethod

@@ -445,6 +445,9 @@ class _LastStamp:
     """In-loop sink that remembers the newest sample stamp published (one assignment) and
     the last text of each event that makes a run a failure (:data:`FAILURE_CODES`)."""
 
+    #: the topics it reads (the service routes it no others: ``AcquisitionService._route``)
+    topics = frozenset((_TIMING, _EVENTS))
+
     def __init__(self, duration_s: float | None = None) -> None:
         self.stamp_ns = 0
         self.first_ns: int | None = None
@@ -484,8 +487,10 @@ async def _stop_after(
     if duration_s is None:
         return
     hard = service.clock() + int((duration_s + DURATION_GRACE_S) * 1e9)
-    while service.clock() < hard:
-        await asyncio.sleep(0.05)
+    while (left_ns := hard - service.clock()) > 0:
+        # at most a second at a time (the link's clock may be a simulated board's), not
+        # every 50 ms: each wake-up of the loop costs it a cold start
+        await asyncio.sleep(min(max(left_ns * 1e-9, 0.05), 1.0))
     service.stop()
 
 
