@@ -98,7 +98,9 @@ def _random_samples(model: RobotModel, n: int, seed: int) -> tuple[np.ndarray, n
     return model.joint_values(psi), model.backbone_forces(psi, w) - 1.0
 
 
-def test_deterministic_and_batch_agrees_bit_for_bit(tm: TwistModel) -> None:
+@pytest.mark.parametrize("method", ["compiled", "fast"])
+def test_deterministic_and_batch_agrees_bit_for_bit(tm: TwistModel, method: str) -> None:
+    tm = TwistModel(tm.model, tm.stiffness, method=method)
     rng = np.random.default_rng(3)
     q0 = tm.model.joint_values(PSI_C1)
     tau0 = forward(tm, q0, np.array([0.1, 0.2, -0.3, 0.0, 0.0, 0.0]), -1.0)
@@ -115,9 +117,10 @@ def test_deterministic_and_batch_agrees_bit_for_bit(tm: TwistModel) -> None:
         assert np.asarray(getattr(again, f))[::-1].tobytes() == getattr(batch, f).tobytes()
 
 
-def test_a_batch_larger_than_a_chunk_is_each_samples_own() -> None:
+@pytest.mark.parametrize("method", ["compiled", "fast"])
+def test_a_batch_larger_than_a_chunk_is_each_samples_own(method: str) -> None:
     model = RobotModel.reference()
-    tm = TwistModel(model, nominal_stiffness(model).scaled(gj=3.0))
+    tm = TwistModel(model, nominal_stiffness(model).scaled(gj=3.0), method=method)
     q, tau = _random_samples(model, 300, 5)  # two chunks (256 + 44)
     q[7] = 0.0  # a straight robot in the batch: its Newton matrix is singular
     batch = tm.estimate_batch(q, tau)
@@ -141,12 +144,13 @@ def test_a_corrected_model_batch_is_each_samples_own() -> None:
         assert _same_bits(tm.estimate(q[i], tau[i]), batch, i)
 
 
+@pytest.mark.parametrize("method", ["compiled", "fast"])
 @pytest.mark.parametrize("corrected", [False, True])
-def test_the_fast_path_is_the_reference_newton_solution(corrected: bool) -> None:
+def test_the_fast_path_is_the_reference_newton_solution(corrected: bool, method: str) -> None:
     model = _corrected() if corrected else RobotModel.reference()
     st = nominal_stiffness(model).scaled(gj=3.0)
     q, tau = _random_samples(RobotModel.reference(), 120, 11)
-    fast = TwistModel(model, st, iterations=12).estimate_batch(q, tau)
+    fast = TwistModel(model, st, iterations=12, method=method).estimate_batch(q, tau)
     ref = TwistModel(model, st, iterations=12, method="reference").estimate_batch(q, tau)
     both = (fast.residual < 1e-10) & (ref.residual < 1e-10)
     # forces from the paper's statics are not the reduced model's: a few have more than

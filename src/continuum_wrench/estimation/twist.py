@@ -34,6 +34,8 @@ data (:mod:`estimation.calibration`).
 from __future__ import annotations
 
 import math
+import time
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -53,6 +55,7 @@ __all__ = [
     "TwistModel",
     "TwistResult",
     "TwistStiffness",
+    "compiled_available",
     "nominal_stiffness",
 ]
 
@@ -219,10 +222,13 @@ class TwistModel:
     #: constant-strain elements per segment (1: one bend and one uniform twist each; more
     #: let curvature and twist vary along a segment, as a tip load's moment does)
     pieces: int = DEFAULT_PIECES
-    #: ``"fast"`` (one element per segment: the structure-of-arrays Newton of
-    #: :func:`_fast_solve`, batch and single bit for bit the same) or ``"reference"`` (the
-    #: general element-array Newton, any ``pieces``; the fast path's test oracle)
-    method: str = "fast"
+    #: ``"compiled"`` (one element per segment: the fast path's Newton compiled with numba,
+    #: ``_twist_jit.solve_batch``; without numba it falls back to ``"fast"`` with a warning),
+    #: ``"fast"`` (the same in numpy: the structure-of-arrays Newton of :func:`_fast_solve`)
+    #: or ``"reference"`` (the general element-array Newton, any ``pieces``; the fast
+    #: path's test oracle). Each gives batch and single estimates bit for bit the same;
+    #: ``kernel`` says which one runs
+    method: str = "compiled"
     _k: dict[str, Any] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -236,8 +242,8 @@ class TwistModel:
             raise InputError(f"iterations must be an integer in 1..50, got {self.iterations!r}")
         if not (isinstance(self.pieces, int) and 1 <= self.pieces <= 8):
             raise InputError(f"pieces must be an integer in 1..8, got {self.pieces!r}")
-        if self.method not in ("fast", "reference"):
-            raise InputError(f"method must be 'fast' or 'reference', got {self.method!r}")
+        if self.method not in _METHODS:
+            raise InputError(f"method must be one of {_METHODS}, got {self.method!r}")
         st = self.stiffness if self.stiffness is not None else nominal_stiffness(m)
         if len(st.ei_nm2) != m.n_segments:
             raise ShapeError(
@@ -264,6 +270,7 @@ class TwistModel:
             "plain": uncorrected,
             "corrected": bool(m.corrected),
             "cache": {},  # the paper's terms at the last q of a single estimate
+            "kernel": _kernel(self.method, pc),
         }
         ls = lengths[:, None, None]
         stiff = np.array([st.ei_nm2, st.ei_nm2, st.gj_nm2])  # (component, segment)
@@ -278,6 +285,26 @@ class TwistModel:
             rnorm=np.concatenate([np.ones(6), np.repeat(1.0 / (stiff[0] * lengths), 3)]),
         )
         object.__setattr__(self, "_k", k)
+        if k["kernel"] == "compiled":
+            self.warm_up()
+
+    @property
+    def kernel(self) -> str:
+        """The Newton that runs: ``"compiled"`` (numba), ``"fast"`` (numpy) or
+        ``"reference"``; a function of ``method``, ``pieces`` and whether numba imports, so
+        that replay on the same install gives the same bits as live. ``"compiled"`` gives
+        ``"fast"``'s bits where numba's LAPACK and sin/cos are numpy's (the reference
+        install: every field the same), else agrees to rounding (~1e-13 on a converged
+        wrench)."""
+        return str(self._k["kernel"])
+
+    def warm_up(self) -> float:
+        """Compile (or load from numba's cache) the compiled kernel, once per process, so
+        the first live estimate is not a JIT; the seconds it took (0 once warm or without
+        the compiled kernel). The constructor calls it."""
+        if self._k["kernel"] != "compiled":
+            return 0.0
+        return _warm_up()
 
     # ------------------------------------------------------------------ pieces
     def _start(self, q: Array, tau: Array) -> tuple[Array, Array, Array, Array, Array]:
@@ -415,7 +442,7 @@ class TwistModel:
         if not (np.all(np.isfinite(qa)) and np.all(np.isfinite(ta))):
             raise InputError("q and tau must be finite")
         qa, ta = np.ascontiguousarray(qa), np.ascontiguousarray(ta)
-        if not (self.method == "fast" and self.pieces == 1):
+        if self._k["kernel"] == "reference":
             return self._solve(qa, ta)
         n = qa.shape[0]
         if n <= _CHUNK:
@@ -432,7 +459,7 @@ class TwistModel:
         fast path: the same bits as that sample in any batch). The paper estimator's terms
         depend on q alone and are kept for the last q (a hold costs no paper estimate)."""
         qa, ta = np.asarray(q, float)[None], np.asarray(tau, float)[None]
-        if not (self.method == "fast" and self.pieces == 1):
+        if self._k["kernel"] == "reference":
             res = self.estimate_batch(qa, ta)
         else:
             if qa.shape != (1, 9) or ta.shape != (1, 9):
@@ -513,7 +540,8 @@ class TwistModel:
         return psi, ratio
 
     def _fast(self, q: Array, tau: Array, paper: tuple[Array, Array, Array, Array]) -> TwistResult:
-        """:func:`_fast_solve` from the start at q - c tau and the paper's terms."""
+        """:func:`_fast_solve` (or its compiled twin) from the start at q - c tau and the
+        paper's terms."""
         k = self._k
         w0, sens, valid, cond = paper
         tt = np.ascontiguousarray(tau.T)  # (3n, N)
@@ -526,6 +554,8 @@ class TwistModel:
         qloc[1:] -= qc[:-1]  # local: each segment's own share of its backbones' lengths
         if k["corrected"]:  # the corrections map q to the bend; the exact model takes it
             qloc *= self._configuration(qg)[1][:, None, :]
+        if k["kernel"] == "compiled":
+            return _compiled_solve(k, self.iterations, qloc, tt, w_paper, valid, cond)
         return _fast_solve(k, self.iterations, qloc, tt.reshape(3, 3, -1), w_paper, valid, cond)
 
     def _solve(self, q: Array, tau: Array) -> TwistResult:
@@ -944,3 +974,109 @@ def _fast_stable(dk: Array, fd: Array) -> Array:
         + red[0, 2] * (red[1, 0] * red[2, 1] - red[1, 1] * red[2, 0])
     )
     return (d1 > 0.0) & (d2 > 0.0) & (d3 > 0.0) & full
+
+
+# ---------------------------------------------------------------------------------------
+# The compiled kernel (numba, the ``twist`` extra): ``_twist_jit.solve_batch``.
+_METHODS = ("compiled", "fast", "reference")
+_JIT: dict[str, Any] = {}  # "module": the kernel's module or None; "warm": compiled
+
+
+def _jit_module() -> Any:
+    """``_twist_jit`` if numba imports, else None (and a one-line warning, once)."""
+    if "module" not in _JIT:
+        try:
+            from continuum_wrench.estimation import _twist_jit
+        except ImportError as exc:
+            _JIT["module"] = None
+            warnings.warn(
+                f"twist estimator: numba unavailable ({exc}); using the numpy fast path "
+                "(3-4 ms an estimate): pip install 'continuum-wrench[twist]'",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+        else:
+            _JIT["module"] = _twist_jit
+    return _JIT["module"]
+
+
+def compiled_available() -> bool:
+    """Whether the compiled kernel (numba) is there: ``method="compiled"`` runs it."""
+    return _jit_module() is not None
+
+
+def _kernel(method: str, pieces: int) -> str:
+    if pieces != 1 or method == "reference":
+        return "reference"
+    if method == "compiled" and _jit_module() is not None:
+        return "compiled"
+    return "fast"
+
+
+def _jit_consts(k: dict[str, Any]) -> tuple[Any, ...]:
+    """The kernel's constants from the model's terms (kept in k)."""
+    if "jit" not in k:
+        st = np.ascontiguousarray(k["gs"][:, :, 0, 0])  # (component, segment)
+        k["jit"] = (
+            np.ascontiguousarray(k["Lseg"], dtype=np.float64),
+            float(k["r"]),
+            st,
+            np.ascontiguousarray(k["comp"].reshape(3, 3)[:, 0]),
+            np.ascontiguousarray(k["rnorm"]),
+            np.ascontiguousarray(_DIFF),
+            np.ascontiguousarray(_SA),
+            np.ascontiguousarray(_CA),
+            np.ascontiguousarray(_SER[:, :, 0, 0, 0]),
+        )
+    return k["jit"]
+
+
+def _compiled_solve(
+    k: dict[str, Any],
+    iterations: int,
+    qloc: Array,
+    tt: Array,
+    w_paper: Array,
+    valid: Array,
+    cond: Array,
+) -> TwistResult:
+    """:func:`_fast_solve`'s inputs (qloc (segment, backbone, N), tt (9, N), w_paper (6, N))
+    through the compiled kernel: the same outputs."""
+    jit = _jit_module()
+    n = qloc.shape[-1]
+    ql = np.ascontiguousarray(qloc.transpose(2, 0, 1))
+    ta = np.ascontiguousarray(tt.T).reshape(n, 3, 3)
+    wp = np.ascontiguousarray(w_paper.T)
+    twist_w = np.empty((n, 6))
+    curv = np.empty((n, 3, 3))
+    sens = np.empty((n, 6, 9))
+    msens = np.empty((n, 6, 9))
+    resid = np.empty(n)
+    stable = np.empty(n, dtype=np.bool_)
+    ok = np.empty(n, dtype=np.bool_)
+    ls, r, gs, comp, rnorm, diff, sa, ca, ser = _jit_consts(k)
+    jit.solve_batch(
+        ql, ta, wp, ls, r, gs, comp, rnorm, diff, sa, ca, ser, int(iterations),
+        _H_REAL, MAX_STEP_RAD, CONVERGED, twist_w, curv, sens, msens, resid, stable, ok,
+    )  # fmt: skip
+    wout = np.where(ok[:, None], twist_w, wp)
+    return TwistResult(wout, curv, sens, msens, resid, wp.copy(), valid & ok, cond, stable, twist_w)
+
+
+def _warm_up() -> float:
+    """Compile the kernel (numba's cache: a load) with one sample; seconds taken."""
+    if _JIT.get("warm") or _jit_module() is None:
+        return 0.0
+    t0 = time.perf_counter()
+    from continuum_wrench.estimation.model import RobotModel
+
+    m = RobotModel.reference()
+    _JIT["warm"] = True  # the model below does not warm up again
+    try:
+        TwistModel(m, method="compiled", iterations=1).estimate(
+            m.joint_values(np.radians([60.0, 0.0, 45.0, 90.0, 30.0, 180.0])), np.full(9, -1.0)
+        )
+    except BaseException:
+        _JIT["warm"] = False
+        raise
+    return time.perf_counter() - t0
