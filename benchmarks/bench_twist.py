@@ -10,9 +10,16 @@ that estimates every few samples at once; a batch gives each sample's own bits);
 batch is ``TwistModel.estimate_batch`` against the paper's
 ``RobotModel.estimate_wrench_batch`` (with its ``configuration``). ``*_reference_*`` is the
 twist estimator's reference path (``method="reference"``, the implementation before the
-fast path) in the same run. Rounds are interleaved and the best of each kept. Prints one
-JSON object, with the load average.
-Run: ``python benchmarks/bench_twist.py [--rounds R] [--batch N] [--number K]``.
+fast path) in the same run. The twist estimator runs its default kernel (``kernel``:
+``"compiled"``, numba, where it imports); ``*_fast_*`` is the numpy fast path
+(``method="fast"``, the fallback without numba) in the same run, and
+``batch_compiled_fast_same_bits`` whether the two gave the same bits on the whole batch.
+``compile_cold_s``/``compile_cached_s``: a fresh process's import and construction of a
+``TwistModel`` (its warm-up) with an empty numba cache, then with the one that left.
+Rounds are interleaved and the best of each kept. Prints one JSON object, with the load
+average.
+Run: ``python benchmarks/bench_twist.py [--rounds R] [--batch N] [--number K]
+[--no-compile-time]``.
 """
 
 from __future__ import annotations
@@ -21,6 +28,9 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -37,13 +47,46 @@ def per_call(fn, qs: np.ndarray, tau: np.ndarray) -> float:
     return (time.perf_counter() - t0) / len(qs)
 
 
+_COMPILE = """
+import json, time
+t0 = time.perf_counter()
+from continuum_wrench.estimation import RobotModel
+from continuum_wrench.estimation.twist import TwistModel
+t1 = time.perf_counter()
+tm = TwistModel(RobotModel.reference())
+t2 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "construct_s": t2 - t1, "kernel": tm.kernel}))
+"""
+
+
+def compile_times() -> dict[str, float | str]:
+    """A fresh process's import and first TwistModel (the kernel compiled or loaded):
+    with an empty numba cache (cold), then with the one it wrote (cached)."""
+    out: dict[str, float | str] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for name in ("cold", "cached"):
+            run = subprocess.run(
+                [sys.executable, "-c", _COMPILE], capture_output=True, text=True, env=env
+            )
+            got = json.loads(run.stdout.strip().splitlines()[-1])
+            out[f"compile_{name}_s"] = got["construct_s"]
+            out[f"compile_{name}_import_s"] = got["import_s"]
+            out["compile_kernel"] = got["kernel"]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--batch", type=int, default=10_000)
     ap.add_argument("--number", type=int, default=200)
     ap.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS)
+    ap.add_argument(
+        "--no-compile-time", action="store_true", help="skip the cold/cached compile runs"
+    )
     args = ap.parse_args()
+    compiled = {} if args.no_compile_time else compile_times()
 
     model = RobotModel.reference()
     rng = np.random.default_rng(0)
@@ -55,6 +98,8 @@ def main() -> None:
     paper = Estimator(model)
     twist = TwistEstimator(model)
     twist.twist = TwistModel(model, stiff, args.iterations)
+    twist_fast = TwistEstimator(model)
+    twist_fast.twist = TwistModel(model, stiff, args.iterations, method="fast")
     twist_ref = TwistEstimator(model)
     twist_ref.twist = TwistModel(model, stiff, args.iterations, method="reference")
     taus = tau + rng.normal(0.0, 5e-3, (args.number, 9))  # a hold: noisy forces, fixed q
@@ -66,6 +111,7 @@ def main() -> None:
     bq = model.joint_values(bp)
     bt = model.backbone_forces(bp, rng.normal(0, 0.1, (n, 6)) * [1, 1, 1, 0.01, 0.01, 0.01]) - 1
     tm = TwistModel(model, stiff, args.iterations)
+    tm_fast = TwistModel(model, stiff, args.iterations, method="fast")
     tm_ref = TwistModel(model, stiff, args.iterations, method="reference")
     nref = min(n, 2000)  # the reference path is slow: a part of the batch
 
@@ -86,11 +132,14 @@ def main() -> None:
 
     load0 = os.getloadavg()
     single_p, single_t, single_h, single_r, batch_p, batch_t, batch_r = ([] for _ in range(7))
+    single_f, single_hf, batch_f = [], [], []
     blocks: dict[int, list[float]] = {8: [], 16: [], 32: [], 64: []}
     for _ in range(args.rounds):
         single_p.append(per_call(paper, qs, tau))
         single_t.append(per_call(twist, qs, tau))
+        single_f.append(per_call(twist_fast, qs, tau))
         single_h.append(hold(twist))
+        single_hf.append(hold(twist_fast))
         single_r.append(per_call(twist_ref, qs[: max(10, len(qs) // 4)], tau))
         for size, times in blocks.items():
             times.append(block(size))
@@ -101,11 +150,19 @@ def main() -> None:
         res = tm.estimate_batch(bq, bt)
         batch_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
+        res_fast = tm_fast.estimate_batch(bq, bt)
+        batch_f.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
         res_ref = tm_ref.estimate_batch(bq[:nref], bt[:nref])
         batch_r.append(time.perf_counter() - t0)
     t_p, t_t = min(single_p), min(single_t)
     r_p, r_t = n / min(batch_p), n / min(batch_t)
     same = bool(np.all(res.wrench[:nref] == res_ref.wrench))
+    fields = ("wrench", "twist_wrench", "curvature", "sensitivity", "model_sensitivity")
+    same_fast = all(np.array_equal(getattr(res, f), getattr(res_fast, f)) for f in fields)
+    same_fast &= bool(np.all(res.valid == res_fast.valid))
+    ok = res.valid & res_fast.valid
+    dev = np.abs(res.wrench[ok] - res_fast.wrench[ok]).max() / np.abs(res_fast.wrench[ok]).max()
     print(
         json.dumps(
             {
@@ -113,15 +170,19 @@ def main() -> None:
                 "machine": platform.machine(),
                 "python": platform.python_version(),
                 "iterations": args.iterations,
+                "kernel": tm.kernel,
                 "single_us": t_t * 1e6,
+                "single_fast_us": min(single_f) * 1e6,
                 "single_paper_us": t_p * 1e6,
                 "single_ratio_to_paper": t_t / t_p,
                 "single_hold_us": min(single_h) * 1e6,
+                "single_hold_fast_us": min(single_hf) * 1e6,
                 "single_reference_us": min(single_r) * 1e6,
                 "single_target_us": 1000.0,
                 "block_us_per_sample": {str(b): min(t) * 1e6 for b, t in blocks.items()},
                 "batch": n,
                 "batch_samples_per_s": r_t,
+                "batch_fast_samples_per_s": n / min(batch_f),
                 "batch_paper_samples_per_s": r_p,
                 "batch_ratio_to_paper": r_t / r_p,
                 "batch_reference_samples_per_s": nref / min(batch_r),
@@ -129,6 +190,9 @@ def main() -> None:
                 "batch_converged_fraction": float(np.mean(res.residual < 1e-4)),
                 "batch_reference_converged_fraction": float(np.mean(res_ref.residual < 1e-4)),
                 "batch_reference_same_bits": same,
+                "batch_compiled_fast_same_bits": bool(same_fast),
+                "batch_compiled_fast_max_rel_wrench": float(dev),
+                **compiled,
                 "loadavg_1min_before_after": [load0[0], os.getloadavg()[0]],
             },
             indent=2,
