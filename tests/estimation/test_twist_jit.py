@@ -7,6 +7,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import pickle
 import subprocess
 import sys
 
@@ -70,6 +71,11 @@ def test_the_compiled_kernel_is_the_default_and_compiled_ahead(models) -> None:
     assert len(_twist_jit.solve_batch.signatures) >= 1
     assert compiled.warm_up() == 0.0  # once per process
     assert fast.warm_up() == 0.0
+    again = pickle.loads(pickle.dumps(compiled))  # a replay worker's copy: its own kernel
+    assert again == compiled and again.kernel == "compiled"
+    q = model.joint_values(PSI_C1)
+    one, two = again.estimate(q, np.full(9, -1.0)), compiled.estimate(q, np.full(9, -1.0))
+    assert one.twist_wrench.tobytes() == two.twist_wrench.tobytes()
 
 
 def test_compiled_agrees_with_the_numpy_fast_path(models) -> None:

@@ -96,7 +96,7 @@ def _local(
                 pos[i] = jl * ls
     v1 = (w[1], -w[0], 0.0)
     v2 = (w[0] * w[2], w[1] * w[2], w[2] * w[2] - t2)
-    dp = np.empty((3, 3))
+    dp = dpdu  # d(J_l e3)/dw first, then times L^2 in place
     for i in range(3):
         fi = 2.0 * (db * v1[i] + dc * v2[i])
         for j in range(3):
@@ -114,7 +114,7 @@ def _local(
     ls2 = ls * ls
     for i in range(3):
         for j in range(3):
-            dpdu[i, j] = dp[i, j] * ls2
+            dp[i, j] = dp[i, j] * ls2
     tw = r * u2
     p0, p1, p2 = 0.0, 0.0, 0.0
     for b in range(3):

@@ -288,6 +288,11 @@ class TwistModel:
         if k["kernel"] == "compiled":
             self.warm_up()
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled as its arguments: a process that loads it (a replay worker) builds its
+        own terms, chooses its own kernel and compiles it ahead."""
+        return (TwistModel, (self.model, self.stiffness, self.iterations, self.pieces, self.method))
+
     @property
     def kernel(self) -> str:
         """The Newton that runs: ``"compiled"`` (numba), ``"fast"`` (numpy) or
