@@ -486,7 +486,7 @@ class TwistModel:
         loose = self._k["loose"]
 
         def paper(qq: Array) -> tuple[Array, Array, Array, Array]:
-            psi = loose.check_psi(self._configuration(qq)[0])
+            psi = self._configuration(qq)[0]  # estimate_wrench_batch checks it
             res = loose.estimate_wrench_batch(psi, np.zeros_like(qq))
             return (
                 np.asarray(res.wrench, float),
