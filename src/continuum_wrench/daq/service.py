@@ -98,6 +98,11 @@ SINK_KEEP_UP_RECORDS = 64
 #: after every one (a loop iteration per sample slows the catch-up after a stall; measured:
 #: wire-to-estimate p99 3.1-3.7 ms against 3.4-4.3 ms when yielding after every cycle)
 BACKLOG_CYCLES_PER_YIELD = 4
+#: a cycle that woke a waiter (``after_samples``, ``request_turn``) then yields this many
+#: times, so that the woken coroutine acts before the next sample: a future's waiter wakes
+#: two ready-queue passes after ``set_result`` (its callback, then its task), and asyncio
+#: runs ready callbacks in order, so the coroutine acts after the same sample on every run
+TURN_YIELDS = 4
 #: the probe's length along the last end disk's axis (the ``probe_tip`` frame), m: the
 #: simulated scenarios' default probe
 PROBE_LENGTH_M = 0.025
@@ -232,6 +237,7 @@ class AcquisitionService:
         self._shape: tuple[Any, Any, Any] = (None, None, None)
         self._tf = Tf(())
         self._sample_waiters: list[tuple[int, asyncio.Future[None]]] = []
+        self._turn = False  # a waiter woke in this cycle (request_turn)
         self._sample_stamp_last = 0
         self._motion_active = False
         self.supervisor.stuck_window = backend.config.stuck_window
@@ -347,6 +353,13 @@ class AcquisitionService:
             self._end_tare()
             raise
 
+    def request_turn(self) -> None:
+        """Let the coroutines this cycle woke act before the next sample is processed (a
+        sink that resolves a caller's wait calls it): what a session does after "n
+        samples" then happens after sample n on a quiet and on a busy machine alike (on a
+        virtual clock, a run repeats sample for sample). Costs TURN_YIELDS loop passes."""
+        self._turn = True
+
     async def after_samples(self, n: int) -> None:
         """Return once the loop has processed ``n`` more samples (sample time, not wall
         time: on a simulated board's virtual clock as many as on real time)."""
@@ -425,6 +438,7 @@ class AcquisitionService:
             out.append(cleared)
         if not fut.done():
             fut.set_result(backend.calibration)
+            self._turn = True
         return out
 
     def _wake_sample_waiters(self) -> None:
@@ -434,6 +448,7 @@ class AcquisitionService:
                 continue
             if n >= target:
                 fut.set_result(None)
+                self._turn = True
             else:
                 keep.append((target, fut))
         self._sample_waiters = keep
@@ -488,6 +503,10 @@ class AcquisitionService:
                 await self._cycle(sample)
                 if self._idle_sinks:
                     self._run_idle_sinks()
+                if self._turn:
+                    self._turn = False
+                    for _ in range(TURN_YIELDS):
+                        await asyncio.sleep(0)
                 # a backlog of queued samples must not starve the other tasks (heartbeat,
                 # receive, the caller's moves): yield once per cycle, or, while samples
                 # wait, every few cycles (a loop iteration per sample slows the catch-up)
@@ -719,6 +738,7 @@ class AcquisitionService:
                 fut.set_result(None)
             else:
                 fut.set_exception(error)
+            self._turn = True  # the mover acts after this sample (request_turn)
 
     # ------------------------------------------------------------------ public control
     @property

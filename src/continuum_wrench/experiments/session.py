@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -143,6 +143,9 @@ class SampleCollector:
         self.positions_m: Any = None
         #: (sample count, future) of the waits of :meth:`after`, resolved in publish
         self._waits: list[tuple[int, asyncio.Future[None]]] = []
+        #: called when publish resolves a wait (the service's ``request_turn``: the waiting
+        #: session acts after this sample, not a few later)
+        self.on_wake: Callable[[], None] | None = None
 
     def after(self, n: int) -> asyncio.Future[None]:
         """A future resolved once ``n`` more samples have been published."""
@@ -192,6 +195,8 @@ class SampleCollector:
                 self._open = None
                 if not self._done.done():
                     self._done.set_result(win)
+                    if self.on_wake is not None:
+                        self.on_wake()
 
     def _wake(self) -> None:
         waits, due = [], self.samples
@@ -200,6 +205,8 @@ class SampleCollector:
                 continue
             if target <= due:
                 fut.set_result(None)
+                if self.on_wake is not None:
+                    self.on_wake()
             else:
                 waits.append((target, fut))
         self._waits = waits
@@ -256,6 +263,7 @@ class Session:
                     SupervisorConfig(stale_after_s=max(o.stale_after_s, 2.0 * self.simulated))
                 ),
             )
+            self._collector.on_wake = self.service.request_turn
             await self.backend.enable()
         except BaseException:
             await asyncio.to_thread(self._close_sinks)

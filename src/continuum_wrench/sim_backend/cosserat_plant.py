@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -167,10 +167,25 @@ class CosseratPlant:
         return loads_wrench(self.loads, t_s, rot, pos)
 
     def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
-        """Replace the external loads (``[[load]]`` tables); their times count from now."""
+        """Replace the external loads at run time (``[[load]]`` tables of the scenario).
+
+        Their ``start_s`` / ``end_s`` count from now (the last time the board sampled the
+        plant), so ``[{"kind": "weight", "mass_g": 25}]`` hangs the weight at once. Bad
+        tables raise before anything changes.
+        """
+        self.prepare_loads(tables)()
+
+    def prepare_loads(self, tables: Sequence[Mapping[str, Any]]) -> Callable[[], None]:
+        """:meth:`set_loads` in two steps: the tables are checked now (a bad one raises),
+        and the returned call replaces the loads when it is made (a lockstep board makes
+        it at the tick the host names: ``DeviceEmulator.at_host_tick``)."""
         loads = run_time_loads(tables, self._gravity)
-        with self._lock:
-            self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
+
+        def apply() -> None:
+            with self._lock:
+                self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
+
+        return apply
 
     # ------------------------------------------------------------------ solving
     def _solve_to(self, q: np.ndarray, t_s: float, prev: Equilibrium | None) -> Equilibrium:

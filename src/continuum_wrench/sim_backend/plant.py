@@ -64,7 +64,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -331,9 +331,19 @@ class RobotPlant:
         plant), so ``[{"kind": "weight", "mass_g": 25}]`` hangs the weight at once. Bad
         tables raise before anything changes.
         """
+        self.prepare_loads(tables)()
+
+    def prepare_loads(self, tables: Sequence[Mapping[str, Any]]) -> Callable[[], None]:
+        """:meth:`set_loads` in two steps: the tables are checked now (a bad one raises),
+        and the returned call replaces the loads when it is made (a lockstep board makes
+        it at the tick the host names: ``DeviceEmulator.at_host_tick``)."""
         loads = run_time_loads(tables, self._gravity)
-        with self._lock:
-            self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
+
+        def apply() -> None:
+            with self._lock:
+                self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
+
+        return apply
 
     # ------------------------------------------------------------------ physics
     def _statics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:

@@ -58,7 +58,7 @@ from continuum_wrench.errors import (
 )
 from continuum_wrench.sim_backend.devices.board_process import BoardProcess
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
-from continuum_wrench.sim_backend.devices.emulator import CLOCKS, DeviceEmulator
+from continuum_wrench.sim_backend.devices.emulator import CLOCKS, DeviceEmulator, prepared_loads
 from continuum_wrench.sim_backend.devices.model import DeviceModel
 from continuum_wrench.sim_backend.devices.serial_device import SerialDeviceEmulator
 from continuum_wrench.sim_backend.scenario import build_model, validate_scenario
@@ -122,19 +122,18 @@ class SimulatorHandle:
 
         Bad tables raise a typed error naming the key, and change nothing.
         """
+        # on a lockstep clock the loads change at the first tick the host has not granted
+        # (DeviceEmulator.at_host_tick): the same tick on every run of the same commands
+        lockstep = getattr(self._backend, "lockstep", None)
+        at = None if lockstep is None else lockstep.granted + 1
         board = self._backend.board
         if board is not None:
-            board.set_loads(tables)
+            board.set_loads(tables, at)
             return
         emu = self._backend.emulator
         if emu is None:
             raise BackendStateError("the simulated rig is not running: open the backend first")
-        setter = getattr(emu.model.plant, "set_loads", None)
-        if not callable(setter):
-            raise BackendStateError(
-                f"the plant {type(emu.model.plant).__name__} cannot change its loads"
-            )
-        setter([dict(t) for t in tables])
+        emu.at_host_tick(at, prepared_loads(emu.model.plant, [dict(t) for t in tables]))
 
     def inject(self, kind: str, *args: Any) -> None:
         """Inject a board fault now (see ``DeviceModel.inject``)."""

@@ -44,6 +44,7 @@ from continuum_wrench.errors import (
     DisconnectedError,
 )
 from continuum_wrench.host.children import fork_child
+from continuum_wrench.sim_backend.devices.emulator import prepared_loads
 from continuum_wrench.sim_backend.scenario import build_model
 
 __all__ = [
@@ -191,12 +192,7 @@ def _serve(conn: Connection, truth_fd: int, bus_fd: int, spec: Mapping[str, Any]
                 return
             try:
                 if cmd == "set_loads":
-                    setter = getattr(model.plant, "set_loads", None)
-                    if not callable(setter):
-                        raise BackendStateError(
-                            f"the plant {type(model.plant).__name__} cannot change its loads"
-                        )
-                    setter(args[0])
+                    emulator.at_host_tick(args[1], prepared_loads(model.plant, args[0]))
                     result: Any = None
                 elif cmd in ("inject", "disconnect", "drop_samples"):
                     result = getattr(emulator, cmd)(*args)
@@ -399,5 +395,9 @@ class BoardProcess:
             raise payload
         return payload
 
-    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
-        self.call("set_loads", [dict(t) for t in tables])
+    def set_loads(
+        self, tables: Sequence[Mapping[str, Any]], at_host_tick: int | None = None
+    ) -> None:
+        """Replace the plant's loads (checked now), at the host's tick ``at_host_tick`` on a
+        lockstep clock (``DeviceEmulator.at_host_tick``), else now."""
+        self.call("set_loads", [dict(t) for t in tables], at_host_tick)

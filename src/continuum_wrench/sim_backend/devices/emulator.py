@@ -33,23 +33,34 @@ import abc
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from continuum_wrench.actuation.messages import U32_MODULUS, LoadCellSample, Message, SimClock
-from continuum_wrench.errors import BadValueError
+from continuum_wrench.errors import BackendStateError, BadValueError
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
 from continuum_wrench.sim_backend.devices.model import DeviceModel
 
-__all__ = ["CLOCKS", "DeviceEmulator", "EmulatorStats"]
+__all__ = ["CLOCKS", "DeviceEmulator", "EmulatorStats", "prepared_loads"]
 
 #: the clocks of a simulated board (module doc); ``paced`` is ``virtual`` on the board,
 #: the host holding its grants back to the wall clock
 CLOCKS = ("real", "virtual", "paced")
 #: how long a lockstep board waits for input at a time before it checks for stop
 LOCKSTEP_POLL_S = 0.05
+
+
+def prepared_loads(plant: object, tables: Sequence[Mapping[str, Any]]) -> Callable[[], None]:
+    """The plant's ``prepare_loads(tables)``: the tables checked now (a typed error names a
+    bad key), the returned call replaces the loads; a plant without loads is refused."""
+    prepare = getattr(plant, "prepare_loads", None)
+    if not callable(prepare):
+        raise BackendStateError(f"the plant {type(plant).__name__} cannot change its loads")
+    action: Callable[[], None] = prepare(tables)
+    return action
 
 
 @dataclass
@@ -65,6 +76,7 @@ class EmulatorStats:
     late_ticks: int = 0  # ticks run more than one period late
     decode_errors: int = 0
     grants: int = 0  # lockstep: SIM_CLOCK messages taken
+    late_commands: int = 0  # lockstep: at_host_tick actions run after their tick
 
 
 class DeviceEmulator(abc.ABC):
@@ -103,8 +115,46 @@ class DeviceEmulator(abc.ABC):
         #: seq -> counts of every sample actually put on the wire (if record_samples).
         self.sent_samples: dict[int, tuple[int, ...]] | None = {} if record_samples else None
         self.error: BaseException | None = None
+        #: lockstep: actions to run at the start of a board tick (at_host_tick), in order
+        self._at_tick: deque[tuple[int, Callable[[], None]]] = deque()
+        self._at_tick_lock = threading.Lock()
+        #: lockstep: this board's tick minus the current host's (None before its first grant)
+        self._host_offset: int | None = None
 
     # ------------------------------------------------------------------ control
+    def at_host_tick(self, host_tick: int | None, action: Callable[[], None]) -> None:
+        """Run ``action`` in the board thread at the start of the host's tick ``host_tick``,
+        before that tick's sample; now where ``host_tick`` is None or no host is in lockstep.
+
+        A run-time command that does not travel on the bus (a load the simulator hangs) takes
+        effect at a tick the host names, not at whatever tick the board has reached: on the
+        virtual clock the board runs up to a window ahead of the host, by as much as the
+        machine's load lets it, so "now" would differ from run to run. The host names the
+        first tick it has not granted (the board cannot have run it), so a run repeats tick
+        for tick.
+        """
+        with self._at_tick_lock:
+            offset = self._host_offset
+            if host_tick is None or offset is None or self.clock == "real":
+                run_now = True
+            else:
+                run_now = False
+                self._at_tick.append((host_tick + offset, action))
+        if run_now:
+            action()
+
+    def _run_due(self, k: int) -> None:
+        """Run the at_host_tick actions due at board tick ``k`` (lockstep loop)."""
+        with self._at_tick_lock:
+            due = []
+            while self._at_tick and self._at_tick[0][0] <= k:
+                tick, action = self._at_tick.popleft()
+                if tick < k:
+                    self.stats.late_commands += 1
+                due.append(action)
+        for action in due:
+            action()
+
     def start(self) -> None:
         """Start the device thread."""
         self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
@@ -242,6 +292,7 @@ class DeviceEmulator(abc.ABC):
                             granted = k - 1  # the host's tick 0 is the board's next tick
                         host_granted += ahead
                         granted += ahead
+                        self._host_offset = granted - host_granted
                     # the host was alive to grant every tick up to ``granted``: a wide
                     # window must not read as host silence between two grants
                     self.model.note_host_alive(max(t_ns, start + granted * period))
@@ -249,6 +300,8 @@ class DeviceEmulator(abc.ABC):
                 out += self.model.handle(msg, t_ns)
             if granted < k:
                 continue  # stopped or unplugged while waiting
+            if self._at_tick:
+                self._run_due(k)
             out += self.model.tick(t_ns)
             # the sample last: when the host sees tick k's sample, it has every other message
             # of tick k (a wait that grants one tick at a time then grants at the same tick
