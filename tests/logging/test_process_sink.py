@@ -8,7 +8,7 @@ import time
 import pytest
 
 from continuum_wrench.errors import BadRecordError, ChildSinkError, InputError
-from continuum_wrench.logging import open_recording
+from continuum_wrench.logging import IdleTimeSink, open_recording
 from continuum_wrench.logging.process_sink import ChildProcessSink
 
 RECORDER = "continuum_wrench.logging.recorder:McapRecorder"
@@ -42,6 +42,40 @@ def test_records_cross_thinned_and_the_file_is_complete(tmp_path):
     assert counts.get("/timing", 0) == 0  # not a topic of this sink: never sent
     assert counts["/wrench/estimate"] == 100 == sink.sent - 1  # one per 10 ms, plus the event
     assert sink.thinned == 900
+    assert forces[:3] == pytest.approx([0.0, 0.01, 0.02])
+
+
+def test_thinned_before_the_queue_gives_the_same_file(tmp_path):
+    """The service queues a view in the loop's idle time: with the child's thinning in front
+    of the queue (``admit=sink.thinning()``) only what crosses is queued, and the child gets
+    the same records as when it thins them itself."""
+    path = tmp_path / "child.mcap"
+    sink = ChildProcessSink(
+        RECORDER,
+        {"path": str(path)},
+        topics={"/wrench/estimate", "/events"},
+        min_period_s={"/wrench/estimate": 0.01},
+        batch_s=0.005,
+        max_batches=10_000,
+    )
+    queue = IdleTimeSink(sink, 100_000, topics=sink.topics, admit=sink.thinning())
+    for k in range(1000):  # 1 kHz for 1 s
+        stamp = 1_000_000_000 + k * 1_000_000
+        queue.publish("/wrench/estimate", stamp, _wrench(k))
+        queue.publish("/timing", stamp, {"arrival_ns": stamp, "published_ns": stamp, "seq": k})
+        assert queue.pending <= 1  # a record in ten is queued at all
+        queue.run_pending(None)
+    queue.publish("/events", 2_000_000_000, {"level": "info", "code": "X", "text": "done"})
+    queue.run_pending(None)
+    stats = queue.stats()
+    queue.close()
+    with open_recording(path) as rec:
+        assert rec.complete
+        counts = rec.counts
+        forces = [r["force_n"][0] for _t, _s, r in rec.iter(topics=["/wrench/estimate"])]
+    assert counts["/wrench/estimate"] == 100 and counts.get("/timing", 0) == 0
+    assert sink.thinned == 900
+    assert stats["published"] == stats["written"] == 101 and stats["dropped"] == 0
     assert forces[:3] == pytest.approx([0.0, 0.01, 0.02])
 
 

@@ -252,10 +252,16 @@ async def _run(
             )
             if o.view:
                 print(f"Rerun view: open a viewer on {view.url}", file=sys.stderr)
-            # thinned and pickled in the loop's own time; a sender thread writes the pipe
+            # thinned before it is queued, pickled in the loop's own time; a sender thread
+            # writes the pipe
             sinks.append(
                 IdleTimeSink(
-                    view, o.queue_size, name="rerun", on_error=on_sink_error, topics=VIEW_TOPICS
+                    view,
+                    o.queue_size,
+                    name="rerun",
+                    on_error=on_sink_error,
+                    topics=VIEW_TOPICS,
+                    admit=view.thinning(),
                 )
             )
         if o.foxglove is not None:
@@ -263,7 +269,16 @@ async def _run(
 
             live = foxglove_view_in_child(*o.foxglove, on_thread_start=leave_loop_cpu)
             print(f"Foxglove view: open a connection to {live.info['url']}", file=sys.stderr)
-            sinks.append(IdleTimeSink(live, o.queue_size, name="foxglove", on_error=on_sink_error))
+            sinks.append(
+                IdleTimeSink(
+                    live,
+                    o.queue_size,
+                    name="foxglove",
+                    on_error=on_sink_error,
+                    topics=live.topics,
+                    admit=live.thinning(),
+                )
+            )
         for i, extra in enumerate(o.extra_sinks):
             sinks.append(
                 QueuedSink(

@@ -67,6 +67,7 @@ class ChildProcessSink:
         self.topics = None if topics is None else frozenset(topics)
         self._min_ns = {t: int(p * 1e9) for t, p in (min_period_s or {}).items()}
         self._last: dict[str, int] = {}
+        self._thinned_before = False  # thinning() hands the thinning to a queue
         self._batch: list[tuple[str, int, Mapping[str, Any]]] = []
         self._batch_ns = int(batch_s * 1e9)
         self._batch_t0: int | None = None
@@ -159,18 +160,31 @@ class ChildProcessSink:
         # due, whether or not this record passes the thinning; flushed after it is batched,
         # so that a failing flush counts it with its batch instead of losing it
         due = self._batch_t0 is not None and stamp_ns - self._batch_t0 >= self._batch_ns
-        period = self._min_ns.get(topic)
-        last = self._last.get(topic) if period else None
-        if period and last is not None and stamp_ns - last < period:
-            self.thinned += 1
-        else:
-            if period:
-                self._last[topic] = stamp_ns
+        if self._thinned_before or self._passes(topic, stamp_ns):
             self._batch.append((topic, stamp_ns, record))
             if self._batch_t0 is None:
                 self._batch_t0 = stamp_ns
         if due:
             self._flush()
+
+    def _passes(self, topic: str, stamp_ns: int) -> bool:
+        """The thinning: at most one record per ``min_period_s`` of log time per topic."""
+        period = self._min_ns.get(topic)
+        if not period:
+            return True
+        last = self._last.get(topic)
+        if last is not None and stamp_ns - last < period:
+            self.thinned += 1
+            return False
+        self._last[topic] = stamp_ns
+        return True
+
+    def thinning(self) -> Callable[[str, int], bool]:
+        """The thinning as a ``(topic, stamp_ns) -> bool`` for a queue in front of this sink
+        (``IdleTimeSink(admit=...)``): the records it drops are then never queued (at 1 kHz
+        a display keeps about 3 % of them); :meth:`publish` no longer thins."""
+        self._thinned_before = True
+        return self._passes
 
     def _flush(self) -> None:
         batch, self._batch, self._batch_t0 = self._batch, [], None

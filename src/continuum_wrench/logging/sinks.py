@@ -66,10 +66,14 @@ class _BoundedQueue:
         name: str | None = None,
         on_error: ErrorCallback | None = None,
         topics: Iterable[str] | None = None,
+        admit: Callable[[str, int], bool] | None = None,
     ) -> None:
         if maxsize < 1:
             raise InputError(f"maxsize must be >= 1, got {maxsize}")
         self.inner = inner
+        #: ``(topic, stamp_ns) -> bool`` asked before a record is queued (a display's
+        #: thinning: ``ChildProcessSink.thinning``); a record it refuses is not queued
+        self._admit = admit
         self.name = name or type(inner).__name__
         self.maxsize = maxsize
         self.topics = None if topics is None else frozenset(topics)
@@ -93,6 +97,8 @@ class _BoundedQueue:
         """Queue one record (True); a full queue or a closed/failed sink counts a drop."""
         if self.topics is not None and topic not in self.topics:
             return False
+        if self._admit is not None and not self._admit(topic, stamp_ns):
+            return False  # as a topic not taken: neither published nor dropped here
         self._published[topic] += 1
         if self._closing or self._failed is not None or len(self._items) >= self.maxsize:
             self._dropped[topic] += 1
