@@ -23,11 +23,16 @@ def register(sub: Any) -> None:
     ssub = p.add_subparsers(dest="study_command", metavar="WHAT", required=True)
     f = ssub.add_parser(
         "fidelity",
-        help="the paper's estimator against the Cosserat truth: grid and Experiment I bench",
-        description="Estimate tip wrenches from the backbone forces of a static Cosserat-rod "
-        "model of the Table II robot (ideal and corrected estimator; docs/cosserat.md) over a "
-        "grid of configurations and probe loads, and run the Experiment I bench on the "
-        "Cosserat plant. Writes fidelity.csv, bench.csv, summary.json, report.md and PNGs.",
+        help="every truth x every estimator: Experiment I through the simulated board, "
+        "and a grid of configurations and loads",
+        description="Every truth (arc; cosserat at hole_fit 0 and 1; rods) x every estimator "
+        "(paper, twist): the Experiment I bench through the simulated board's device model "
+        "(noise, 12-bit counts, gain errors, friction at 0.3 and 10 gf, window means), each "
+        "estimator calibrated on C1 and C2 and evaluated on the held-out C3; and a grid of "
+        "configurations x loads (sideways included) on each truth. Plus the first-order part "
+        "(the paper's ideal and corrected estimator against the first-order Cosserat truth; "
+        "docs/cosserat.md). Writes cases_*.csv, fidelity.csv, bench.csv, summary.json, "
+        "report.md and PNGs. --json: {bench: [...], grid: [...], ...}.",
     )
     f.add_argument("--out", type=Path, default=Path("fidelity"), metavar="DIR")
     f.add_argument("--configs", type=positive_int, default=None, metavar="N",
@@ -46,14 +51,54 @@ def register(sub: Any) -> None:
                    metavar="S", help="multiplies the composite G J")  # fmt: skip
     f.add_argument("--tau-error-g", type=positive_float, default=0.5, metavar="G",
                    help="load-cell error per channel for eq. (22) (default 0.5 g)")  # fmt: skip
-    f.add_argument("--quick", action="store_true", help="a small grid (seconds)")
+    f.add_argument("--truths", type=_truths, default=None, metavar="A,B",
+                   help="truths of the cases (default all: arc, cosserat_hole_fit_0, "
+                   "cosserat_hole_fit_1, rods)")  # fmt: skip
+    f.add_argument("--frictions-gf", type=_frictions, default=None, metavar="F,G",
+                   help="bench backbone friction, Coulomb gram-force (default 0.3,10)")  # fmt: skip
+    f.add_argument("--bootstrap", type=positive_int, default=None, metavar="B",
+                   help="bootstrap resamples (default 1000; 200 quick)")  # fmt: skip
+    f.add_argument("--jobs", type=positive_int, default=1, metavar="N",
+                   help="processes the truths run in (default 1)")  # fmt: skip
+    f.add_argument("--no-first-order", action="store_true",
+                   help="skip the first-order part (ideal/corrected vs the first-order "
+                   "Cosserat truth)")  # fmt: skip
+    f.add_argument("--quick", action="store_true", help="a small grid and a short bench plan")
     add_args(f, "json", "quiet")
     f.set_defaults(handler=run_fidelity)
 
 
+def _truths(text: str) -> tuple[str, ...]:
+    from continuum_wrench.experiments.fidelity import TRUTHS
+
+    names = tuple(t.strip() for t in text.split(",") if t.strip())
+    bad = [t for t in names if t not in TRUTHS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown truth(s) {', '.join(bad) or '(none)'}; choose from {', '.join(TRUTHS)}"
+        )
+    return names
+
+
+def _frictions(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    if not vals or any(not (0.0 <= v <= 100.0) for v in vals):
+        raise argparse.ArgumentTypeError(f"frictions must be in [0, 100] gf: {text!r}")
+    return vals
+
+
 def run_fidelity(args: argparse.Namespace) -> int:
     from continuum_wrench.constants import GRAM_FORCE_N
-    from continuum_wrench.experiments.fidelity import MODELS, PAPER, FidelityOptions, write_study
+    from continuum_wrench.experiments.fidelity import (
+        MODELS,
+        PAPER,
+        CaseOptions,
+        FidelityOptions,
+        write_study,
+    )
     from continuum_wrench.progress import Progress
 
     kw: dict[str, Any] = {
@@ -72,13 +117,47 @@ def run_fidelity(args: argparse.Namespace) -> int:
     if args.loads_per_config is not None:
         kw["loads_per_config"] = args.loads_per_config
     opts = FidelityOptions.quick(**kw) if args.quick else FidelityOptions(**kw)
+    ckw: dict[str, Any] = {
+        "max_load_g": args.max_load_g,
+        "probe_length_m": args.probe_length_m,
+        "seed": args.seed,
+        "bench": not args.no_bench,
+        "jobs": args.jobs,
+    }
+    for key, value in (
+        ("truths", args.truths),
+        ("frictions_gf", args.frictions_gf),
+        ("bootstrap", args.bootstrap),
+        ("n_configs", args.configs),
+        ("loads_per_config", args.loads_per_config),
+    ):
+        if value is not None:
+            ckw[key] = value
+    cases = CaseOptions.for_quick(**ckw) if args.quick else CaseOptions(**ckw)
     out = out_dir(args.out)
     with Progress("study", unit="configurations", quiet=args.quiet) as bar:
-        summary = write_study(opts, out, bar)
+        summary = write_study(opts, out, bar, cases, first_order=not args.no_first_order)
     if args.json:
         print_json(summary)
         return 0
-    g = summary["grid"]
+    print("bench (held-out C3 after calibrating on C1, C2; through the simulated board):")
+    for r in summary["bench"]:
+        print(
+            f"  {r['truth']:<20} {r['estimator']:<6} {r['friction_gf']:>5g} gf   force std "
+            f"{r['force_std_g']:7.3f} g   moment std {r['moment_std_mNm']:7.3f} mN m"
+        )
+    print("grid (tared; the truth's own forces):")
+    for r in summary["grid"]:
+        print(
+            f"  {r['truth']:<20} {r['estimator']:<6} n {r['n']:4d}   force p95 "
+            f"{r['force_p95_g']:8.3f} g   moment p95 {r['moment_p95_mNm']:8.3f} mN m"
+        )
+    first = summary["first_order"]
+    if first is None:
+        print(f"wrote {out / 'report.md'} (and CSV, JSON, PNGs in {out})")
+        return 0
+    g = first["grid"]
+    print("first-order part (ideal / corrected against the first-order Cosserat truth):")
     print(f"grid: {g['n_configs']} configurations, {g['n_loads']} loads (tared errors)")
     for k in MODELS:
         f, m = g[k]["tared_force_g"], g[k]["tared_moment_mnm"]
@@ -88,7 +167,7 @@ def run_fidelity(args: argparse.Namespace) -> int:
             f"(median |e| {m['median_abs']:.2f})   within eq. 22: "
             f"{100 * g[k]['within_eq22_tared']:.0f} %"
         )
-    b = summary["bench"]
+    b = first["bench"]
     if b is not None:
         print("bench (Experiment I plan on the Cosserat plant):")
         for k in ("ideal", "corrected", "calibrated"):

@@ -1,4 +1,15 @@
-"""Fidelity study: the paper's estimator against a model-independent truth (issue 7).
+"""Fidelity study: the estimators against model-independent truths (issues 7 and 15).
+
+**Cases** (``fidelity.cases``, issue 15): every truth (arc; cosserat at hole_fit 0 and 1;
+rods) x every estimator (paper, twist), on the Experiment I bench through the simulated
+board's device model (two friction levels; calibrated on C1 and C2, C3 held out) and on a
+grid of configurations x loads; ``case_output`` writes their tables and figures. The
+study's JSON contract is theirs: ``{"bench": [{"truth", "estimator", "friction_gf",
+"force_std_g", "moment_std_mNm", ...}], "grid": [{"truth", "estimator", "force_p95_g",
+"moment_p95_mNm", "n", ...}], ...}``.
+
+**First-order part** (issue 7, below): the paper's estimator, ideal and corrected, against
+the first-order Cosserat truth.
 
 The truth is the static Cosserat-rod model of ``sim_backend.cosserat`` (composite
 cross-section; ``docs/cosserat.md``), not the circular-arc and energy model the estimator
@@ -26,10 +37,14 @@ Outputs (``write_study``): ``fidelity.csv``, ``bench.csv``, ``summary.json``, ``
 and PNG maps of the errors over the workspace and histograms.
 """
 
+from continuum_wrench.experiments.fidelity import case_output as _case_output
+from continuum_wrench.experiments.fidelity import cases as _cases
 from continuum_wrench.experiments.fidelity import output as _output
 from continuum_wrench.experiments.fidelity import study as _study
+from continuum_wrench.experiments.fidelity.case_output import *  # noqa: F403
+from continuum_wrench.experiments.fidelity.cases import *  # noqa: F403
 from continuum_wrench.experiments.fidelity.output import *  # noqa: F403
 from continuum_wrench.experiments.fidelity.study import *  # noqa: F403
 
-#: the two modules' public names, listed once there
-__all__ = [*_study.__all__, *_output.__all__]
+#: the modules' public names, listed once there
+__all__ = [*_study.__all__, *_output.__all__, *_cases.__all__, *_case_output.__all__]

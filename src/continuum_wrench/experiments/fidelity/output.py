@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import time
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -13,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from continuum_wrench.experiments.fidelity.case_output import cases_markdown, write_cases
+from continuum_wrench.experiments.fidelity.cases import CaseOptions, case_steps, run_cases
 from continuum_wrench.experiments.fidelity.study import (
     BENCH_CONFIGS_DEG,
     MODELS,
@@ -228,37 +231,99 @@ def report_markdown(o: FidelityOptions, grid: dict[str, Any], bench: dict[str, A
     return "\n".join(lines)
 
 
-def write_study(o: FidelityOptions, out: Path, progress: Progress | None = None) -> dict[str, Any]:
-    """Run both parts and write CSV, JSON, Markdown and PNGs to ``out``; the summary.
-    ``progress`` counts the configurations: the grid's, the bench's and its calibration's."""
+def write_study(
+    o: FidelityOptions,
+    out: Path,
+    progress: Progress | None = None,
+    cases: CaseOptions | None = None,
+    first_order: bool = True,
+) -> dict[str, Any]:
+    """Run the study and write CSV, JSON, Markdown and PNGs to ``out``; the summary.
+
+    Without ``cases``: the first-order part only (the grid and bench of the paper's ideal
+    and corrected estimator against the first-order Cosserat truth), its summary as ever.
+    With ``cases`` (``fidelity.cases``, every truth x every estimator): the summary's
+    ``bench`` and ``grid`` are the cases' rows (the study's JSON contract), the first-order
+    part's summary moves to ``first_order`` (None when ``first_order`` is False).
+    ``progress`` counts configurations: the grids', the benches' and the calibration's.
+    """
+    t_start = time.perf_counter()
+    run_first = first_order or cases is None
     if progress is not None:
-        bench_configs = len(BENCH_CONFIGS_DEG) + o.calibration_configs
-        progress.set_total(o.n_configs + (bench_configs if o.bench else 0))
-    grid = run_grid(o, progress)
-    bench = run_bench(o, progress) if o.bench else None
+        total = 0
+        if run_first:
+            bench_configs = len(BENCH_CONFIGS_DEG) + o.calibration_configs
+            total += o.n_configs + (bench_configs if o.bench else 0)
+        if cases is not None:
+            total += case_steps(cases)
+        progress.set_total(total)
     out.mkdir(parents=True, exist_ok=True)
-    _write_grid_csv(out / "fidelity.csv", grid["rows"])
-    files = {"grid_csv": out / "fidelity.csv"}
-    if bench is not None:
-        _write_bench_csv(out / "bench.csv", bench["rows"])
-        files["bench_csv"] = out / "bench.csv"
-    files["force_map_png"] = _plot_maps(
-        out / "map_force_error.png", grid["per_config"], "force_rms_g", "force error [g]"
-    )
-    files["moment_map_png"] = _plot_maps(
-        out / "map_moment_error.png", grid["per_config"], "moment_rms_mnm", "moment error [mN m]"
-    )
-    files["histogram_png"] = _plot_histograms(out / "error_histograms.png", grid["rows"])
-    (out / "report.md").write_text(report_markdown(o, grid, bench), encoding="utf-8")
+    files: dict[str, Path] = {}
+    first: dict[str, Any] | None = None
+    grid = bench = None
+    if run_first:
+        grid = run_grid(o, progress)
+        bench = run_bench(o, progress) if o.bench else None
+        _write_grid_csv(out / "fidelity.csv", grid["rows"])
+        files["grid_csv"] = out / "fidelity.csv"
+        if bench is not None:
+            _write_bench_csv(out / "bench.csv", bench["rows"])
+            files["bench_csv"] = out / "bench.csv"
+        files["force_map_png"] = _plot_maps(
+            out / "map_force_error.png", grid["per_config"], "force_rms_g", "force error [g]"
+        )
+        files["moment_map_png"] = _plot_maps(
+            out / "map_moment_error.png",
+            grid["per_config"],
+            "moment_rms_mnm",
+            "moment error [mN m]",
+        )
+        files["histogram_png"] = _plot_histograms(out / "error_histograms.png", grid["rows"])
+        first = {
+            "grid": grid["summary"],
+            "bench": None if bench is None else bench["summary"],
+        }
+    case_result = None
+    if cases is not None:
+        case_result = run_cases(cases, progress)
+        files.update(write_cases(out, case_result))
+    elapsed = time.perf_counter() - t_start
+    text: list[str] = []
+    if case_result is not None and cases is not None:
+        text += [
+            "# Fidelity study: every truth x every estimator",
+            "",
+            *cases_markdown(cases, case_result, elapsed),
+        ]
+    if grid is not None:
+        legacy = report_markdown(o, grid, bench)
+        if text:
+            legacy = legacy.replace(
+                "# Fidelity study: the paper's estimator against a Cosserat-rod truth",
+                "## First-order part: the paper's estimator against the first-order Cosserat truth",
+            ).replace("\n## ", "\n### ")
+        text.append(legacy)
+    (out / "report.md").write_text("\n".join(text), encoding="utf-8")
     files["report"] = out / "report.md"
-    summary = {
-        "options": asdict(o),
-        "grid": grid["summary"],
-        "bench": None if bench is None else bench["summary"],
-        "paper": PAPER,
-        "files": {k: str(v) for k, v in files.items()},
-    }
+    summary: dict[str, Any] = {"options": asdict(o)}
+    if case_result is None:
+        assert first is not None
+        summary.update(first)
+    else:
+        assert cases is not None
+        summary.update(
+            {
+                "bench": case_result["bench"],
+                "grid": case_result["grid"],
+                "first_order": first,
+                "case_options": asdict(cases),
+                "timing_s": case_result["timing_s"],
+            }
+        )
+    summary["elapsed_s"] = elapsed
+    summary["paper"] = PAPER
+    summary["files"] = {k: str(v) for k, v in files.items()}
     (out / "summary.json").write_text(
-        json.dumps(summary, indent=2, default=jsonable) + "\n", encoding="utf-8"
+        json.dumps(summary, indent=2, default=jsonable, allow_nan=True) + "\n", encoding="utf-8"
     )
     return summary
