@@ -144,7 +144,7 @@ def test_a_command_draws_the_bar_on_a_terminal_stderr_and_keeps_stdout_json(tmp_
 
     master, slave = pty.openpty()
     args = ["study", "fidelity", "--quick", "--configs", "2", "--loads-per-config", "1",
-            "--no-bench", "--out", str(tmp_path), "--json"]  # fmt: skip
+            "--no-bench", "--truths", "arc", "--out", str(tmp_path), "--json"]  # fmt: skip
     try:
         child = subprocess.Popen(
             [sys.executable, "-m", "continuum_wrench", *args],
@@ -161,7 +161,8 @@ def test_a_command_draws_the_bar_on_a_terminal_stderr_and_keeps_stdout_json(tmp_
     finally:
         os.close(master)
     assert child.returncode == 0
-    assert json.loads(out)["grid"]["n_configs"] == 2  # stdout: the JSON, nothing else
+    # stdout: the JSON, nothing else
+    assert json.loads(out)["first_order"]["grid"]["n_configs"] == 2
     text = b"".join(chunks).decode("utf-8", "replace")
-    assert "━" in text and "2/2" in text and "ETA" in text and "configurations/s" in text
-    assert "study: 1/2 configurations" not in text  # not the plain lines
+    assert "━" in text and "4/4" in text and "ETA" in text and "configurations/s" in text
+    assert "study: 1/4 configurations" not in text  # not the plain lines

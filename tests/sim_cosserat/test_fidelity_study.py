@@ -10,18 +10,18 @@ import pytest
 
 from continuum_wrench.cli import main
 from continuum_wrench.errors import InputError
-from continuum_wrench.experiments.fidelity import FidelityOptions, run_grid
+from continuum_wrench.experiments.fidelity import FidelityOptions, run_grid, write_study
+from continuum_wrench.progress import Progress
 from tests.progress_lines import assert_progress, progress_lines
 
 
 @pytest.mark.slow
-def test_quick_study_writes_every_output(tmp_path, capsys):
+def test_quick_first_order_study_writes_every_output(tmp_path, capsys):
+    """The first-order part alone (``write_study`` without cases: its summary as ever)."""
     out = tmp_path / "fid"
-    rc = main(["study", "fidelity", "--quick", "--configs", "3", "--loads-per-config", "2",
-               "--out", str(out), "--json"])  # fmt: skip
-    assert rc == 0
+    with Progress("study", unit="configurations") as bar:
+        summary = write_study(FidelityOptions.quick(n_configs=3, loads_per_config=2), out, bar)
     captured = capsys.readouterr()
-    summary = json.loads(captured.out)
     assert_progress(captured.err, "study")  # 3 grid + 3 bench + 3 calibration configurations
     assert progress_lines(captured.err, "study")[-1].startswith("study: 9/9 configurations")
     names = ["fidelity.csv", "bench.csv", "summary.json", "report.md"]
@@ -44,13 +44,16 @@ def test_quick_study_writes_every_output(tmp_path, capsys):
 
 def test_quiet_study_prints_no_progress(tmp_path, capsys):
     args = ["study", "fidelity", "--quick", "--configs", "2", "--loads-per-config", "1",
-            "--no-bench", "--out", str(tmp_path), "--json"]  # fmt: skip
+            "--no-bench", "--truths", "arc", "--out", str(tmp_path), "--json"]  # fmt: skip
     assert main([*args, "--quiet"]) == 0
     captured = capsys.readouterr()
-    assert captured.err == "" and json.loads(captured.out)["grid"]["n_loads"] == 2
+    summary = json.loads(captured.out)
+    assert captured.err == "" and summary["first_order"]["grid"]["n_loads"] == 2
+    # no bench: the cases' grid only (the arc truth's 2 loads, both estimators)
+    assert summary["bench"] == [] and [r["n"] for r in summary["grid"]] == [2, 2]
     assert main(args) == 0
-    lines = progress_lines(capsys.readouterr().err, "study")
-    assert lines[0].startswith("study: 1/2 configurations (50 %)") and "ETA " in lines[0]
+    lines = progress_lines(capsys.readouterr().err, "study")  # 2 first-order + 2 arc grid
+    assert lines[0].startswith("study: 1/4 configurations (25 %)") and "ETA " in lines[0]
 
 
 def test_the_grid_measures_model_error_not_noise():
@@ -79,3 +82,7 @@ def test_bad_arguments():
     with pytest.raises(SystemExit) as exc:
         main(["study", "fidelity", "--configs", "0"])
     assert exc.value.code == 2
+    for bad in (["--truths", "arc,cosserat"], ["--frictions-gf", "0.3,x"], ["--jobs", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["study", "fidelity", *bad])
+        assert exc.value.code == 2
