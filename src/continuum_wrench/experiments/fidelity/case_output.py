@@ -151,8 +151,13 @@ def _ci(s: Mapping[str, Any], key: str) -> str:
 def _limits(
     truth: str, est: str, bench: Sequence[Mapping[str, Any]], grid: Mapping[str, Any] | None
 ) -> str:
-    """A paragraph on what limits one case, from its numbers."""
+    """A paragraph on what limits one case, from its numbers. The board's floor is the
+    paper estimator's held-out std on the arc truth at the lowest friction (the estimator's
+    own model: what is left is noise, counts, gains and friction)."""
     parts: list[str] = []
+    arc = sorted((r for r in bench if r["truth"] == "arc" and r["estimator"] == "paper"),
+                 key=lambda r: r["friction_gf"])  # fmt: skip
+    floor = arc[0]["force_std_g"] if arc else None
     rows = sorted((r for r in bench if r["truth"] == truth and r["estimator"] == est),
                   key=lambda r: r["friction_gf"])  # fmt: skip
     if rows:
@@ -180,14 +185,28 @@ def _limits(
                 )
             else:
                 parts.append(
-                    f"Friction hardly matters ({ratio:.2f} x from {lo['friction_gf']:g} to "
-                    f"{hi['friction_gf']:g} gf): the reseat cancels it."
+                    f"Friction is not what limits it ({ratio:.2f} x from "
+                    f"{lo['friction_gf']:g} to {hi['friction_gf']:g} gf)."
+                )
+        if floor is not None and (truth, est) != ("arc", "paper"):
+            over = lo["force_std_g"] / max(floor, 1e-9)
+            if over <= 2.0:
+                parts.append(
+                    f"At {lo['friction_gf']:g} gf it is at the board's floor (the arc truth "
+                    f"read by the paper's estimator, its own model: {floor:.2f} g)."
+                )
+            else:
+                parts.append(
+                    f"At {lo['friction_gf']:g} gf it is {over:.0f} x the board's floor ("
+                    f"{floor:.2f} g, the arc truth read by its own model): the model's form, "
+                    "not the board, limits it."
                 )
         b0, a0 = lo["before_force_std_g"], lo["force_std_g"]
         if a0 > b0:
             parts.append(
                 f"Calibration made C3 worse at {lo['friction_gf']:g} gf ({b0:.2f} -> {a0:.2f} "
-                "g): what it fitted on C1/C2 does not carry to C3 (model form, not parameters)."
+                "g): what it fitted on C1/C2 does not carry to C3, so the parameters stand in "
+                "for a model form they cannot express."
             )
         else:
             parts.append(
