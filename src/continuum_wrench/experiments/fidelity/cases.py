@@ -506,52 +506,55 @@ def run_truth_grid(
     failures: list[str] = []
     t_ns = 0
     t0 = time.perf_counter()
+    # a pose the truth cannot hold overflows its shooting before it gives up (counted)
+    quiet = np.errstate(over="ignore", invalid="ignore", divide="ignore")
     try:
-        for cfg in configs:
-            if progress is not None:
-                progress(f"grid {truth}: configuration {cfg['config'] + 1}/{len(configs)}")
-            q = cfg["q"]
-            try:
-                plant.set_loads([])
-                t_ns += 1_000_000
-                plant.forces_n(t_ns, q)
-                base = np.asarray(plant.truth()["tau_true_n"], float).copy()
-                for ld in cfg["loads"]:
-                    plant.set_loads(
-                        [
-                            {
-                                "kind": "weight",
-                                "mass_g": ld["mass_g"],
-                                "direction": ld["direction"].tolist(),
-                                "probe_length_m": o.probe_length_m,
-                            }
-                        ]
-                    )
+        with quiet:
+            for cfg in configs:
+                if progress is not None:
+                    progress(f"grid {truth}: configuration {cfg['config'] + 1}/{len(configs)}")
+                q = cfg["q"]
+                try:
+                    plant.set_loads([])
                     t_ns += 1_000_000
                     plant.forces_n(t_ns, q)
-                    tr = plant.truth()
-                    rows.append(
-                        {
-                            "config": cfg["config"],
-                            "psi": cfg["psi"],
-                            "q": q,
-                            "mass_g": ld["mass_g"],
-                            "direction": ld["direction"],
-                            "sideways": ld["sideways"],
-                            "tau_tare": base,
-                            "tau_load": np.asarray(tr["tau_true_n"], float).copy(),
-                            "applied": np.asarray(tr["wrench"], float).copy(),
-                        }
-                    )
-            except ConvergenceError as exc:  # a truth that cannot hold the pose: skip it
-                failures.append(f"configuration {cfg['config']}: {exc}")
-                close = getattr(plant, "close", None)
-                if callable(close):
-                    close()
-                plant = truth_plant(truth, 0.0, 0.0)
-                t_ns = 0
-            if advance is not None:
-                advance()
+                    base = np.asarray(plant.truth()["tau_true_n"], float).copy()
+                    for ld in cfg["loads"]:
+                        plant.set_loads(
+                            [
+                                {
+                                    "kind": "weight",
+                                    "mass_g": ld["mass_g"],
+                                    "direction": ld["direction"].tolist(),
+                                    "probe_length_m": o.probe_length_m,
+                                }
+                            ]
+                        )
+                        t_ns += 1_000_000
+                        plant.forces_n(t_ns, q)
+                        tr = plant.truth()
+                        rows.append(
+                            {
+                                "config": cfg["config"],
+                                "psi": cfg["psi"],
+                                "q": q,
+                                "mass_g": ld["mass_g"],
+                                "direction": ld["direction"],
+                                "sideways": ld["sideways"],
+                                "tau_tare": base,
+                                "tau_load": np.asarray(tr["tau_true_n"], float).copy(),
+                                "applied": np.asarray(tr["wrench"], float).copy(),
+                            }
+                        )
+                except ConvergenceError as exc:  # a truth that cannot hold the pose: skip it
+                    failures.append(f"configuration {cfg['config']}: {exc}")
+                    close = getattr(plant, "close", None)
+                    if callable(close):
+                        close()
+                    plant = truth_plant(truth, 0.0, 0.0)
+                    t_ns = 0
+                if advance is not None:
+                    advance()
     finally:
         close = getattr(plant, "close", None)
         if callable(close):
