@@ -291,7 +291,7 @@ def write_study(
     text: list[str] = []
     if case_result is not None and cases is not None:
         text += [
-            "# Fidelity study: every truth x every estimator",
+            "# Fidelity study",
             "",
             *cases_markdown(cases, case_result, elapsed),
         ]
