@@ -143,6 +143,14 @@ def write_cases(out: Path, cases: Mapping[str, Any]) -> dict[str, Path]:
     return files
 
 
+def _share(sub: Mapping[str, Any] | None) -> str:
+    """'share, p95' of a grid subset (well conditioned, twist valid), '' without one."""
+    if not sub:
+        return ""
+    p95 = f"{sub['force_g']['p95']:.3g}" if sub.get("force_g") else "-"
+    return f"{100 * sub['fraction']:.0f} %, {p95}"
+
+
 def _ci(s: Mapping[str, Any], key: str) -> str:
     lo, hi = s["ci"][key]
     return f"{s[key]:.3g} [{lo:.3g}, {hi:.3g}]"
@@ -229,11 +237,25 @@ def _limits(
             )
         if f["max"] > 5 * max(f["p95"], 1e-9):
             parts.append("A few poses near a singular configuration dominate the max (p95 << max).")
-        vf = grid.get("twist_valid_fraction")
-        if est == "twist" and vf is not None and not math.isnan(vf) and vf < 1.0:
+        wc = grid.get("well_conditioned")
+        if wc and wc.get("force_g") and wc["fraction"] < 1.0:
             parts.append(
-                f"The twist model converged to a stable state on {100 * vf:.0f} % of the "
-                "loads; elsewhere the estimate is the paper's (valid False)."
+                f"On the {100 * wc['fraction']:.0f} % of the poses whose eq. (17) is well "
+                f"conditioned (condition <= 1e3) the force p95 is {wc['force_g']['p95']:.2f} g: "
+                "the rest, near singular poses, set the p95 of the whole grid."
+                if wc["force_g"]["p95"] < 0.67 * f["p95"]
+                else f"Conditioning is not what sets the p95 (well-conditioned poses: "
+                f"{wc['force_g']['p95']:.2f} g)."
+            )
+        tv = grid.get("twist_valid")
+        if est == "twist" and tv and tv["fraction"] < 1.0:
+            p95 = f"{tv['force_g']['p95']:.2f} g" if tv.get("force_g") else "none"
+            parts.append(
+                f"The twist model converged to a stable state (tare and load) on "
+                f"{100 * tv['fraction']:.0f} % of the loads (force p95 there {p95}); "
+                "elsewhere its estimate is the paper's with the twist fit's kinematic "
+                "corrections, which were fitted beside the stiffness and do not suit the "
+                "paper's model: those loads set the grid's p95."
             )
         if grid["failures"]:
             parts.append(f"The truth did not solve at {len(grid['failures'])} configuration(s).")
@@ -321,18 +343,17 @@ def cases_markdown(
         + ".",
         "",
         "| truth | estimator | n | force p95 g | moment p95 mN m | force std g | force mean g "
-        "| force max g | moment max mN m | twist valid |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| force max g | moment max mN m | well conditioned: share, force p95 g | twist "
+        "valid: share, force p95 g |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in grid:
-        vf = r["twist_valid_fraction"]
         lines.append(
             f"| {r['truth']} | {r['estimator']} | {r['n']} | {_ci(r['force_g'], 'p95')} | "
             f"{_ci(r['moment_mNm'], 'p95')} | {_ci(r['force_g'], 'std')} | "
             f"{_ci(r['force_g'], 'mean')} | {r['force_g']['max']:.3g} | "
-            f"{r['moment_mNm']['max']:.3g} | "
-            + ("" if vf is None or math.isnan(vf) else f"{100 * vf:.0f} %")
-            + " |"
+            f"{r['moment_mNm']['max']:.3g} | {_share(r.get('well_conditioned'))} | "
+            f"{_share(r.get('twist_valid'))} |"
         )
     lines += [
         "",

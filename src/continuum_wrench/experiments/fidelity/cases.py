@@ -75,6 +75,7 @@ from continuum_wrench.experiments.calibration_io import (
     run_calibration,
     twist_start,
 )
+from continuum_wrench.experiments.fidelity.study import WELL_CONDITIONED
 from continuum_wrench.progress import Progress
 from continuum_wrench.sim_backend.devices.model import DeviceConfig, DeviceModel
 from continuum_wrench.sim_backend.truth_plant import plant_from_scenario
@@ -580,25 +581,58 @@ def grid_estimators(cal: Mapping[str, Any] | None) -> dict[str, tuple[Any, Any]]
 
 
 def grid_errors(rows: Sequence[Mapping[str, Any]], model: Any, stiffness: Any) -> dict[str, Any]:
-    """Tared errors (N, 6) in g and mN m of one estimator over the grid's loads, and (for
-    the twist estimator) the fraction of loaded estimates its model converged on."""
+    """Tared errors (N, 6) in g and mN m of one estimator over the grid's loads; the pose's
+    condition (eq. 17 of the ideal model at the loaded forces, ``condition``) and, for the
+    twist estimator, where its model converged to a stable state in both the tare and the
+    loaded estimate (``valid``; elsewhere its estimate is the paper's with its fit's
+    corrections)."""
     samples = [
         BenchSample("grid", r["mass_g"], r["q"], r["tau_tare"], r["q"], r["tau_load"], r["applied"])
         for r in rows
     ]
     if not samples:
-        return {"errors": np.zeros((0, 6)), "valid_fraction": math.nan}
+        empty = np.zeros(0)
+        return {"errors": np.zeros((0, 6)), "valid_fraction": math.nan, "valid": empty > 0,
+                "condition": empty}  # fmt: skip
     sensed = sensed_wrenches(model, samples, 1.0, 0.0, stiffness=stiffness)
     applied = np.array([r["applied"] for r in rows])
-    valid = math.nan
+    q = np.array([r["q"] for r in rows])
+    ideal = RobotModel.reference()
+    loose = replace(
+        ideal, segments=tuple(replace(g, bend_limit_rad=math.pi) for g in ideal.segments)
+    )
+    cond = np.asarray(
+        loose.estimate_wrench_batch(
+            loose.configuration(q), np.array([r["tau_load"] for r in rows])
+        ).condition,
+        float,
+    )
+    valid = np.ones(len(rows), dtype=bool)
+    fraction = math.nan
     if stiffness is not None:
         from continuum_wrench.estimation.twist import TwistModel
 
-        res = TwistModel(model, stiffness).estimate_batch(
-            np.array([r["q"] for r in rows]), np.array([r["tau_load"] for r in rows])
-        )
-        valid = float(np.mean(res.valid))
-    return {"errors": (sensed - applied) * _SCALE, "valid_fraction": valid}
+        tm = TwistModel(model, stiffness)
+        load = tm.estimate_batch(q, np.array([r["tau_load"] for r in rows]))
+        tare = tm.estimate_batch(q, np.array([r["tau_tare"] for r in rows]))
+        valid = np.asarray(load.valid, bool) & np.asarray(tare.valid, bool)
+        fraction = float(np.mean(valid))
+    return {
+        "errors": (sensed - applied) * _SCALE,
+        "valid_fraction": fraction,
+        "valid": valid,
+        "condition": cond,
+    }
+
+
+def _subset(e: np.ndarray, mask: np.ndarray, o: CaseOptions) -> dict[str, Any]:
+    """Statistics of the loads in ``mask``: their fraction, force and moment."""
+    sub = e[mask]
+    return {
+        "fraction": float(np.mean(mask)) if mask.size else math.nan,
+        "force_g": error_stats(sub[:, :3], o.bootstrap, o.seed) if len(sub) else None,
+        "moment_mNm": error_stats(sub[:, 3:], o.bootstrap, o.seed) if len(sub) else None,
+    }
 
 
 # ---------------------------------------------------------------------- all cases
@@ -755,6 +789,10 @@ def _tables(
                     "twist_valid_fraction": None
                     if math.isnan(ge["valid_fraction"])
                     else ge["valid_fraction"],
+                    # the poses whose eq. (17) is well conditioned (the first-order part's
+                    # WELL_CONDITIONED), and the twist model's converged loads
+                    "well_conditioned": _subset(e, ge["condition"] <= WELL_CONDITIONED, o),
+                    "twist_valid": None if est != "twist" else _subset(e, ge["valid"], o),
                     "calibrated_at_gf": g["calibrated_at_gf"],
                     "failures": list(g["failures"]),
                 }
