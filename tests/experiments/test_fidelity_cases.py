@@ -74,6 +74,8 @@ def test_quick_study_keeps_the_json_contract(tmp_path, capsys):
     for r in grid:
         assert GRID_KEYS <= set(r)
         assert isinstance(r["n"], int) and r["n"] > 0
+        assert 0.0 <= r["well_conditioned"]["fraction"] <= 1.0
+        assert (r["twist_valid"] is None) == (r["estimator"] == "paper")
         for k in ("force_p95_g", "moment_p95_mNm"):
             assert isinstance(r[k], float) and math.isfinite(r[k]) and r[k] >= 0, (k, r[k])
         _check_ci(r["force_g"])
