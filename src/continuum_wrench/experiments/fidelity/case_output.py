@@ -236,7 +236,7 @@ def _limits(
                 "bench's, whose fit saw only the Table III poses."
             )
         if f["max"] > 5 * max(f["p95"], 1e-9):
-            parts.append("A few poses near a singular configuration dominate the max (p95 << max).")
+            parts.append(f"A few loads make the max ({f['max'] / f['p95']:.0f} x the p95).")
         wc = grid.get("well_conditioned")
         if wc and wc.get("force_g") and wc["fraction"] < 1.0:
             parts.append(
