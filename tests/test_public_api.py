@@ -26,6 +26,8 @@ TESTS = Path(__file__).resolve().parent
 #: the math kernels (estimation._fast)
 PRIVATE_IMPORTS_LEFT = {
     ("continuum_wrench.estimation", "_fast"),
+    # the compiled twist kernel's own test (tests/estimation/test_twist_jit.py)
+    ("continuum_wrench.estimation", "_twist_jit"),
     # the palpation stream's profile against the one quintic (tests/daq/test_minimum_jerk)
     ("continuum_wrench.experiments.palpation", "_Stream"),
 }

@@ -20,13 +20,13 @@ from continuum_wrench.actuation.messages import (
 )
 from continuum_wrench.actuation.socketpair_bus import INTERFACE, decode_frame, socket_pair
 from continuum_wrench.sim_backend.devices.board_process import (
-    _layout,
-    _slot_size,
-    _truth_size,
-    _TruthWriter,
+    TruthWriter,
+    truth_layout,
+    truth_size,
+    truth_slot_size,
 )
 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator, wire_bytes
-from continuum_wrench.sim_backend.devices.model import _to_count
+from continuum_wrench.sim_backend.devices.model import to_count
 from continuum_wrench.sim_backend.scenario import build_model
 
 #: ties (to even), the rails, past them, the non-finite
@@ -40,8 +40,8 @@ COUNT_EDGES += (4094.51, 4095.0, 4095.4, 5e9, math.inf, math.nan)
 )
 def test_a_count_is_numpys_rint_clipped_to_12_bits(x):
     ref = np.clip(np.rint(np.nan_to_num(np.array([x]), nan=0.0)), 0, ADC_MAX).astype(np.int64)
-    assert _to_count(x) == int(ref[0])
-    assert type(_to_count(x)) is int
+    assert to_count(x) == int(ref[0])
+    assert type(to_count(x)) is int
 
 
 def _ticks(model, n, t0=0):
@@ -119,9 +119,9 @@ def test_a_host_that_closes_its_end_silences_the_board():
 def test_the_truth_is_copied_when_the_plant_changes_it():
     model = build_model(3, scenario={"load": [{"kind": "weight", "mass_g": 25.0}]})
     n = 3
-    buf = np.zeros(_truth_size(n))
-    write = _TruthWriter(buf, model.plant, n)
-    slot, layout = _slot_size(n), _layout(n)
+    buf = np.zeros(truth_size(n))
+    write = TruthWriter(buf, model.plant, n)
+    slot, layout = truth_slot_size(n), truth_layout(n)
 
     def newest():
         a, b = buf[:slot], buf[slot:]

@@ -50,6 +50,10 @@ from continuum_wrench.sim_backend.scenario import build_model
 __all__ = [
     "TRUTH_KEYS",
     "BoardProcess",
+    "TruthWriter",
+    "truth_layout",
+    "truth_size",
+    "truth_slot_size",
 ]
 
 #: the truth entries carried through shared memory: (key, shape for n segments)
@@ -70,7 +74,7 @@ CALL_TIMEOUT_S = 5.0
 TRUTH_READ_TRIES = 1000
 
 
-def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
+def truth_layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
     """Where each truth key sits in one slot: [0] sequence lock, [1] generation (0: unwritten)."""
     out, offset = [], 2
     for key, shape_of in TRUTH_KEYS:
@@ -81,17 +85,17 @@ def _layout(n_segments: int) -> list[tuple[str, tuple[int, ...], int, int]]:
     return out
 
 
-def _slot_size(n_segments: int) -> int:
-    return _layout(n_segments)[-1][3]
+def truth_slot_size(n_segments: int) -> int:
+    return truth_layout(n_segments)[-1][3]
 
 
-def _truth_size(n_segments: int) -> int:
+def truth_size(n_segments: int) -> int:
     """Two slots: the board writes them in turn, so one is always whole and at most a tick old."""
-    return 2 * _slot_size(n_segments)
+    return 2 * truth_slot_size(n_segments)
 
 
 # ---------------------------------------------------------------------- the child side
-class _TruthWriter:
+class TruthWriter:
     """Copies the plant's truth into shared memory after every tick.
 
     Two slots, written in turn, each under its own sequence lock and stamped with a
@@ -105,8 +109,8 @@ class _TruthWriter:
         self.buf = buf
         self.plant = plant
         self.get = getattr(plant, "truth", None)
-        self.layout = _layout(n_segments)
-        self.slot = _slot_size(n_segments)
+        self.layout = truth_layout(n_segments)
+        self.slot = truth_slot_size(n_segments)
         self.generation = 0
         self.written: int | None = None  # the plant's truth_version last copied
 
@@ -137,15 +141,15 @@ def _board_child(conn: Connection, fds: list[int], spec: Mapping[str, Any]) -> N
 
 def _serve(conn: Connection, truth_fd: int, bus_fd: int, spec: Mapping[str, Any]) -> None:
     n = int(spec["n_segments"])
-    shm = mmap.mmap(truth_fd, _truth_size(n) * 8)
+    shm = mmap.mmap(truth_fd, truth_size(n) * 8)
     os.close(truth_fd)
     emulator: Any = None
     try:
         try:
             model = build_model(n, **spec["sim_options"])
-            buf = np.ndarray((_truth_size(n),), dtype=np.float64, buffer=shm)
+            buf = np.ndarray((truth_size(n),), dtype=np.float64, buffer=shm)
             options = dict(spec["emulator_options"])
-            options.setdefault("on_tick", _TruthWriter(buf, model.plant, n))
+            options.setdefault("on_tick", TruthWriter(buf, model.plant, n))
             if spec["kind"] == "can":
                 from continuum_wrench.sim_backend.devices.can_device import CanDeviceEmulator
 
@@ -246,8 +250,8 @@ class BoardProcess:
         if kind == "can" and bus_fd < 0:
             raise BackendStateError("a CAN board needs its end of the bus (bus_fd)")
         self._bus_fd = bus_fd
-        self._layout = _layout(n_segments)
-        self._slot = _slot_size(n_segments)
+        self._layout = truth_layout(n_segments)
+        self._slot = truth_slot_size(n_segments)
         self._pid: int | None = None
         self._conn: Connection | None = None
         self._mm: mmap.mmap | None = None
@@ -259,7 +263,7 @@ class BoardProcess:
     # -------------------------------------------------------------- lifecycle
     def start(self) -> dict[str, Any]:
         """Start the board and wait until it runs; returns what it reported."""
-        size = _truth_size(self.n_segments) * 8
+        size = truth_size(self.n_segments) * 8
         memfd = os.memfd_create("continuum-wrench-truth")
         mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         try:

@@ -39,7 +39,7 @@ from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
 from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
 from continuum_wrench.sim_backend.devices.model import DeviceModel
 
-__all__ = ["CanDeviceEmulator"]
+__all__ = ["CanDeviceEmulator", "wire_bytes"]
 
 #: a bus error that means the host closed its end (socketpair_bus): the board goes quiet
 _PEER_GONE = frozenset((errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN))

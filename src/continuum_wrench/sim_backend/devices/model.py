@@ -63,7 +63,7 @@ from continuum_wrench.errors import BadValueError, ShapeError
 from continuum_wrench.sim_backend.devices.faults import FaultPlan
 from continuum_wrench.sim_backend.devices.protocol import Plant
 
-__all__ = ["DeviceConfig", "DeviceModel"]
+__all__ = ["DeviceConfig", "DeviceModel", "to_count"]
 
 
 @dataclass(frozen=True)
@@ -185,7 +185,7 @@ _DEVICE_FLOATS: dict[str, tuple[float, float, bool]] = {
 }
 
 
-def _to_count(x: float) -> int:
+def to_count(x: float) -> int:
     """One A/D reading: ``clip(rint(nan_to_num(x, nan=0)), 0, ADC_MAX)`` on a float, as an
     int (``round`` ties to even, as ``numpy.rint``); NaN reads 0 counts, inf the rails."""
     if x != x:
@@ -528,7 +528,7 @@ class DeviceModel:
         # 3n values (tests/sim_devices/test_board_tick.py, bench_board's digest)
         nc = self.noise_counts
         counts = [
-            _to_count(o + g * f + d * t + nc * z)
+            to_count(o + g * f + d * t + nc * z)
             for o, g, f, d, z in zip(
                 self.offset_counts.tolist(),
                 self.gain_counts_per_n.tolist(),
