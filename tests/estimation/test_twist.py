@@ -230,3 +230,22 @@ def test_checks() -> None:
         tm.estimate_batch(np.zeros((2, 9)), np.full((2, 9), math.inf))
     with pytest.raises(InputError, match="method"):
         TwistModel(model, method="quick")
+
+
+def test_a_bend_past_pi_is_estimated_as_invalid_not_refused():
+    """A calibration fit's trial corrections can bend a segment past 180 degrees (the
+    study's full run stopped on one: "theta_3L = -92.798 deg is a bend of 182.798 deg"): the
+    twist model takes such a bend at pi and reports the sample invalid, the others as they
+    are."""
+    m = RobotModel.reference()
+    tm = TwistModel(m, nominal_stiffness(m))
+    psi = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])
+    q = np.asarray(m.joint_values(psi), float)
+    past = q.copy()
+    past[6:] *= 12.0  # segment 3 bent 254 degrees
+    tau = np.asarray(m.backbone_forces(psi, np.zeros(6)), float)
+    both = tm.estimate_batch(np.stack([q, past]), np.stack([tau, tau]))
+    alone = tm.estimate_batch(q[None], tau[None])
+    assert np.isfinite(both.wrench).all()
+    assert both.valid.tolist() == [True, False]
+    assert np.array_equal(both.wrench[0], alone.wrench[0])

@@ -540,7 +540,10 @@ class TwistModel:
             phi = -eps
             ratio = np.where(phi_eff > 0.0, phi / np.where(phi_eff > 0.0, phi_eff, 1.0), 0.0).T
         psi = np.empty((n, 6))
-        psi[:, 0::2] = np.pi / 2 - phi
+        # a bend past pi (no robot reaches one: the loop flags a bend past its limit first,
+        # daq.pipeline) is taken at pi, so that a calibration fit's trial corrections that
+        # bend a segment that far get an estimate, not an error
+        psi[:, 0::2] = np.pi / 2 - np.clip(phi, -np.pi, np.pi)
         psi[:, 1::2] = delta
         return psi, ratio
 
