@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -63,14 +63,13 @@ from continuum_wrench.sim_backend.plant import (
     FRICTION_STATIC_N,
     SHARED_PLANT_KEYS,
     Load,
+    RunTimeLoads,
     backbone_friction,
     check_friction,
     loads_wrench,
     plant_timing_and_friction,
-    run_time_loads,
     scenario_loads,
     scenario_truth_robot,
-    starting_at,
 )
 from continuum_wrench.sim_backend.rods import RodsRobot
 
@@ -104,7 +103,7 @@ _KEYS = (
 )
 
 
-class CosseratPlant:
+class CosseratPlant(RunTimeLoads):
     """Actuator positions -> measured backbone forces of the Cosserat robot (module doc).
 
     Implements the ``Plant`` protocol of ``sim_backend.devices``, ``truth()`` and
@@ -165,27 +164,6 @@ class CosseratPlant:
     def external_wrench(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Sum of the loads at t_s for the tip pose (rot, pos), about the end-disk centre."""
         return loads_wrench(self.loads, t_s, rot, pos)
-
-    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
-        """Replace the external loads at run time (``[[load]]`` tables of the scenario).
-
-        Their ``start_s`` / ``end_s`` count from now (the last time the board sampled the
-        plant), so ``[{"kind": "weight", "mass_g": 25}]`` hangs the weight at once. Bad
-        tables raise before anything changes.
-        """
-        self.prepare_loads(tables)()
-
-    def prepare_loads(self, tables: Sequence[Mapping[str, Any]]) -> Callable[[], None]:
-        """:meth:`set_loads` in two steps: the tables are checked now (a bad one raises),
-        and the returned call replaces the loads when it is made (a lockstep board makes
-        it at the tick the host names: ``DeviceEmulator.at_host_tick``)."""
-        loads = run_time_loads(tables, self._gravity)
-
-        def apply() -> None:
-            with self._lock:
-                self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
-
-        return apply
 
     # ------------------------------------------------------------------ solving
     def _solve_to(self, q: np.ndarray, t_s: float, prev: Equilibrium | None) -> Equilibrium:

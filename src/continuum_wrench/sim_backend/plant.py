@@ -84,6 +84,7 @@ __all__ = [
     "SHARED_PLANT_KEYS",
     "Load",
     "RobotPlant",
+    "RunTimeLoads",
     "arc_options",
     "backbone_friction",
     "check_friction",
@@ -277,7 +278,39 @@ def backbone_friction(
     return np.where(moving, sliding, at_rest)
 
 
-class RobotPlant:
+class RunTimeLoads:
+    """``set_loads`` and ``prepare_loads`` of a plant (``RobotPlant``, ``CosseratPlant``):
+    the plant has ``loads``, ``_gravity``, ``_seen_t_ns`` (the last time the board sampled
+    it) and ``_lock``."""
+
+    loads: tuple[Load, ...]
+    _gravity: tuple[float, ...]
+    _seen_t_ns: int
+    _lock: Any
+
+    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
+        """Replace the external loads at run time (``[[load]]`` tables of the scenario).
+
+        Their ``start_s`` / ``end_s`` count from now (the last time the board sampled the
+        plant), so ``[{"kind": "weight", "mass_g": 25}]`` hangs the weight at once. Bad
+        tables raise before anything changes.
+        """
+        self.prepare_loads(tables)()
+
+    def prepare_loads(self, tables: Sequence[Mapping[str, Any]]) -> Callable[[], None]:
+        """:meth:`set_loads` in two steps: the tables are checked now (a bad one raises),
+        and the returned call replaces the loads when it is made (a lockstep board makes
+        it at the tick the host names: ``DeviceEmulator.at_host_tick``)."""
+        loads = run_time_loads(tables, self._gravity)
+
+        def apply() -> None:
+            with self._lock:
+                self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
+
+        return apply
+
+
+class RobotPlant(RunTimeLoads):
     """Actuator positions -> measured backbone forces of the truth robot (see module doc).
 
     Implements the ``Plant`` protocol of ``sim_backend.devices`` and ``truth()``.
@@ -323,27 +356,6 @@ class RobotPlant:
         #: while the actuators move (or a load changes) the equilibrium is re-solved at most
         #: once per update period; in between the last solution is streamed
         self.update_period_ns = int(update_period_s * 1e9)
-
-    def set_loads(self, tables: Sequence[Mapping[str, Any]]) -> None:
-        """Replace the external loads at run time (``[[load]]`` tables of the scenario).
-
-        Their ``start_s`` / ``end_s`` count from now (the last time the board sampled the
-        plant), so ``[{"kind": "weight", "mass_g": 25}]`` hangs the weight at once. Bad
-        tables raise before anything changes.
-        """
-        self.prepare_loads(tables)()
-
-    def prepare_loads(self, tables: Sequence[Mapping[str, Any]]) -> Callable[[], None]:
-        """:meth:`set_loads` in two steps: the tables are checked now (a bad one raises),
-        and the returned call replaces the loads when it is made (a lockstep board makes
-        it at the tick the host names: ``DeviceEmulator.at_host_tick``)."""
-        loads = run_time_loads(tables, self._gravity)
-
-        def apply() -> None:
-            with self._lock:
-                self.loads = starting_at(loads, self._seen_t_ns * 1e-9)
-
-        return apply
 
     # ------------------------------------------------------------------ physics
     def _statics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
