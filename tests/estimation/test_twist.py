@@ -232,13 +232,14 @@ def test_checks() -> None:
         TwistModel(model, method="quick")
 
 
-def test_a_bend_past_pi_is_estimated_as_invalid_not_refused():
+@pytest.mark.parametrize("method", ["fast", "reference"])
+def test_a_bend_past_pi_is_estimated_as_invalid_not_refused(method):
     """A calibration fit's trial corrections can bend a segment past 180 degrees (the
     study's full run stopped on one: "theta_3L = -92.798 deg is a bend of 182.798 deg"): the
     twist model takes such a bend at pi and reports the sample invalid, the others as they
     are."""
     m = RobotModel.reference()
-    tm = TwistModel(m, nominal_stiffness(m))
+    tm = TwistModel(m, nominal_stiffness(m), method=method)
     psi = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])
     q = np.asarray(m.joint_values(psi), float)
     past = q.copy()
@@ -248,4 +249,7 @@ def test_a_bend_past_pi_is_estimated_as_invalid_not_refused():
     alone = tm.estimate_batch(q[None], tau[None])
     assert np.isfinite(both.wrench).all()
     assert both.valid.tolist() == [True, False]
-    assert np.array_equal(both.wrench[0], alone.wrench[0])
+    if method == "fast":  # a sample's bits alone or in a batch (the reference: near)
+        assert np.array_equal(both.wrench[0], alone.wrench[0])
+    else:
+        np.testing.assert_allclose(both.wrench[0], alone.wrench[0], rtol=1e-9, atol=1e-12)

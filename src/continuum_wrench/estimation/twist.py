@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from continuum_wrench.errors import InputError, ShapeError
+from continuum_wrench.errors import InputError, OutOfRangeError, ShapeError
 from continuum_wrench.estimation import kinematics as _kin
 
 Array = NDArray[np.float64]
@@ -317,7 +317,10 @@ class TwistModel:
         uncorrected-equivalent actuator displacements, valid, condition)."""
         k = self._k
         qg = q - k["comp"] * tau
-        psi = k["loose"].configuration(qg)
+        try:
+            psi = k["loose"].configuration(qg)
+        except OutOfRangeError:  # a bend past pi: taken at pi, as the fast path does
+            psi = self._configuration(qg)[0]
         res = k["loose"].estimate_wrench_batch(psi, tau)
         if k["corrected"]:  # the corrections map q to the bend; the exact model takes it
             qg = k["plain"].joint_values(psi)

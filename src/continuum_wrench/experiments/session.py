@@ -236,6 +236,8 @@ class Session:
         self.service: AcquisitionService | None = None
         self._sinks: list[IdleTimeSink] = []
         self._collector = SampleCollector()
+        #: the simulator's load-cell forces when the last sim_force_bias was taken
+        self._bias_truth_n: np.ndarray | None = None
         self._task: asyncio.Task[Any] | None = None
         #: what the calibration check found when the session opened
         self.warnings: list[str] = []
@@ -384,7 +386,8 @@ class Session:
         t = self.truth()
         if t is None or "tau_measured_n" not in t:
             return None
-        return win.forces_n - np.asarray(t["tau_measured_n"], float)
+        self._bias_truth_n = np.asarray(t["tau_measured_n"], float)
+        return win.forces_n - self._bias_truth_n
 
     async def wait_sim_follow(
         self, bias: np.ndarray | None, n: int = 25, timeout_samples: int = 20_000
@@ -395,7 +398,9 @@ class Session:
         range (a fitted gain can be a few % off it) and 0.5 gram-force per channel."""
         if bias is None:
             return
-        rel = 0.01 + self._gain_deviation()
+        dev = self._gain_deviation()
+        # a gain off by dev leaves dev x (the change since the bias was taken) on a channel
+        at_bias = self._bias_truth_n
         used = 0
         while used < timeout_samples:
             win = await self.window(n)
@@ -404,7 +409,9 @@ class Session:
             if t is None:
                 return
             meas = np.asarray(t["tau_measured_n"], float)
-            if np.all(np.abs(win.forces_n - meas - bias) <= 5e-3 + rel * np.abs(meas)):
+            change = np.abs(meas if at_bias is None else meas - at_bias)
+            tol = 5e-3 + 0.01 * np.abs(meas) + dev * np.maximum(np.abs(meas), change)
+            if np.all(np.abs(win.forces_n - meas - bias) <= tol):
                 return
         rate = 1.0
         if self.backend is not None and self.backend.config.rates is not None:

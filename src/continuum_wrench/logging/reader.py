@@ -347,8 +347,13 @@ class Recording(contextlib.AbstractContextManager["Recording"]):
                 (head[:, 0] != _OP_MESSAGE)
                 | (channel != cid)
                 | (length < 22)
-                | (pos + 9 + length > ends)
+                | (length > ends - pos - 9)  # (not pos + 9 + length: no overflow)
             )
+        if len(bad) == 0 and np.unique(pos).size != pos.size:
+            # message indexes carry no CRC: one that lists a message twice (and so misses
+            # another, the counts still agreeing) must not read a sample twice
+            first = int(np.flatnonzero(np.diff(np.sort(pos)) == 0)[0])
+            bad = np.flatnonzero(pos == np.sort(pos)[first])
         if len(bad):
             raise LogFormatError(
                 f"{self.path}: chunk at byte {int(where[bad[0]])}: its message index does not "

@@ -118,8 +118,6 @@ class DeviceEmulator(abc.ABC):
         #: lockstep: actions to run at the start of a board tick (at_host_tick), in order
         self._at_tick: deque[tuple[int, Callable[[], None]]] = deque()
         self._at_tick_lock = threading.Lock()
-        #: lockstep: this board's tick minus the current host's (None before its first grant)
-        self._host_offset: int | None = None
 
     # ------------------------------------------------------------------ control
     def at_host_tick(self, host_tick: int | None, action: Callable[[], None]) -> None:
@@ -133,23 +131,20 @@ class DeviceEmulator(abc.ABC):
         first tick it has not granted (the board cannot have run it), so a run repeats tick
         for tick.
         """
-        with self._at_tick_lock:
-            offset = self._host_offset
-            if host_tick is None or offset is None or self.clock == "real":
-                run_now = True
-            else:
-                run_now = False
-                self._at_tick.append((host_tick + offset, action))
-        if run_now:
+        if host_tick is None or self.clock == "real":
             action()
+            return
+        with self._at_tick_lock:  # mapped to a board tick by the loop (its host's offset)
+            self._at_tick.append((host_tick, action))
 
-    def _run_due(self, k: int) -> None:
-        """Run the at_host_tick actions due at board tick ``k`` (lockstep loop)."""
+    def _run_due(self, k: int, offset: int) -> None:
+        """Run the at_host_tick actions due at board tick ``k``, the host's tick k - offset
+        (lockstep loop)."""
         with self._at_tick_lock:
             due = []
-            while self._at_tick and self._at_tick[0][0] <= k:
+            while self._at_tick and self._at_tick[0][0] + offset <= k:
                 tick, action = self._at_tick.popleft()
-                if tick < k:
+                if tick + offset < k:
                     self.stats.late_commands += 1
                 due.append(action)
         for action in due:
@@ -282,8 +277,11 @@ class DeviceEmulator(abc.ABC):
                 if isinstance(msg, SimClock):
                     self.stats.grants += 1
                     if msg.tick == 0 and host_granted >= 0:
-                        # a new host (module doc): its tick 0 is this board's tick k
+                        # a new host (module doc): its tick 0 is this board's tick k; what
+                        # the host before asked for at its ticks is dropped with it
                         host_granted = -1
+                        with self._at_tick_lock:
+                            self._at_tick.clear()
                         out += self.model.restart_sequence()
                     # the tick counts modulo 2**32: take the grant nearest above the last
                     ahead = (msg.tick - host_granted) % U32_MODULUS
@@ -292,7 +290,6 @@ class DeviceEmulator(abc.ABC):
                             granted = k - 1  # the host's tick 0 is the board's next tick
                         host_granted += ahead
                         granted += ahead
-                        self._host_offset = granted - host_granted
                     # the host was alive to grant every tick up to ``granted``: a wide
                     # window must not read as host silence between two grants
                     self.model.note_host_alive(max(t_ns, start + granted * period))
@@ -301,7 +298,7 @@ class DeviceEmulator(abc.ABC):
             if granted < k:
                 continue  # stopped or unplugged while waiting
             if self._at_tick:
-                self._run_due(k)
+                self._run_due(k, granted - host_granted)
             out += self.model.tick(t_ns)
             # the sample last: when the host sees tick k's sample, it has every other message
             # of tick k (a wait that grants one tick at a time then grants at the same tick
