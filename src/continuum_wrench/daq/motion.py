@@ -70,7 +70,10 @@ def minimum_jerk(tau: Any) -> Any:
     palpation stream all time their paths with it. Scalar math on a float (it runs once
     per loop cycle), elementwise on an array.
     """
-    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+    # the cube by the C library's pow, as Python's ** on a float: numpy's power on float64
+    # arrays is not that pow from numpy 2.4 on (an ulp apart in 5 % of taus), float_power is
+    cube = np.float_power(tau, 3) if isinstance(tau, np.ndarray) else tau**3
+    return cube * (10.0 - 15.0 * tau + 6.0 * tau * tau)
 
 
 def minimum_jerk_at(t_s: float, duration_s: float) -> float:

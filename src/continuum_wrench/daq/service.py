@@ -232,6 +232,8 @@ class AcquisitionService:
         #: the per-sample stamps (made at the first sample, when the link's rate is known)
         self.sample_clock: SampleClock | None = None
         self.truth = truth
+        self._truth_seen: Any = None  # the truth mapping _truth_record was made from
+        self._truth_record: Any = None
         self.shape_every = max(1, shape_every)
         self.status = status
         self.status_period_ns = int(status_period_s * 1e9)
@@ -656,8 +658,10 @@ class AcquisitionService:
         if self.truth is not None:
             truth = self.truth()
             if truth is not None and "wrench" in truth:
-                w = np.asarray(truth["wrench"], dtype=float)
-                pub(SimTruthWrench.topic, stamp, SimTruthWrench(w[:3], w[3:]))
+                if truth is not self._truth_seen:  # the board's truth changed: a new record
+                    w = np.asarray(truth["wrench"], dtype=float)
+                    self._truth_seen, self._truth_record = truth, SimTruthWrench(w[:3], w[3:])
+                pub(SimTruthWrench.topic, stamp, self._truth_record)
         if st.samples == 1:
             pub(TfStatic.topic, stamp, self._tf_static())
         for ev in events:

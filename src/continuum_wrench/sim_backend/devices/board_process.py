@@ -258,6 +258,7 @@ class BoardProcess:
         self._buf: np.ndarray | None = None
         self._lock = threading.Lock()
         self._last_truth: dict[str, Any] | None = None
+        self._last_generation = 0.0  # the generation of _last_truth
         self.info: dict[str, Any] = {}
 
     # -------------------------------------------------------------- lifecycle
@@ -270,6 +271,7 @@ class BoardProcess:
             os.ftruncate(memfd, size)
             self._mm = mmap.mmap(memfd, size)
             self._buf = np.ndarray((size // 8,), dtype=np.float64, buffer=self._mm)
+            self._last_truth, self._last_generation = None, 0.0  # a new board, a new count
             fds = [theirs.fileno(), memfd] + ([self._bus_fd] if self._bus_fd >= 0 else [])
             self._pid = fork_child(BOARD_ENTRY, self._spec, fds)
         except (OSError, BackendUnavailableError) as exc:
@@ -348,11 +350,23 @@ class BoardProcess:
 
     # -------------------------------------------------------------- beside the wire
     def truth(self) -> dict[str, Any] | None:
-        """The latest truth the board published (at most one tick old), None before its first."""
+        """The latest truth the board published (at most one tick old), None before its first.
+
+        While the board has published nothing newer (at rest, or between a move's re-solves)
+        this is the same mapping as the last call's: read it, do not change it."""
         buf = self._buf
         if buf is None:
             return None
         n = self._slot
+        l0, l1 = buf[0], buf[n]
+        if (
+            self._last_truth is not None
+            and not (l0 % 2.0 or l1 % 2.0)  # neither slot being written
+            and max(buf[1], buf[n + 1]) == self._last_generation
+            and buf[0] == l0
+            and buf[n] == l1
+        ):
+            return self._last_truth
         best: np.ndarray | None = None
         started = False
         for attempt in range(TRUTH_READ_TRIES):
@@ -375,6 +389,7 @@ class BoardProcess:
         for key, shape, lo, hi in self._layout:
             out[key] = best[lo:hi].reshape(shape)
         self._last_truth = out
+        self._last_generation = float(best[1])
         return out
 
     def call(self, cmd: str, *args: Any) -> Any:
