@@ -150,12 +150,27 @@ def digest_run(ticks: int = DIGEST_TICKS) -> dict[str, object]:
         HostHeartbeat,
     )
     from continuum_wrench.estimation import RobotModel
-    from continuum_wrench.sim_backend.devices.board_process import (
-        _layout,
-        _slot_size,
-        _truth_size,
-        _TruthWriter,
-    )
+
+    try:  # the public names (since the public-names change); the ref tree has the old ones
+        from continuum_wrench.sim_backend.devices.board_process import (
+            TruthWriter as _TruthWriter,
+        )
+        from continuum_wrench.sim_backend.devices.board_process import (
+            truth_layout as _layout,
+        )
+        from continuum_wrench.sim_backend.devices.board_process import (
+            truth_size as _truth_size,
+        )
+        from continuum_wrench.sim_backend.devices.board_process import (
+            truth_slot_size as _slot_size,
+        )
+    except ImportError:
+        from continuum_wrench.sim_backend.devices.board_process import (  # type: ignore[attr-defined,no-redef]
+            _layout,
+            _slot_size,
+            _truth_size,
+            _TruthWriter,
+        )
     from continuum_wrench.sim_backend.scenario import build_model
 
     n = 3
