@@ -32,6 +32,8 @@ from continuum_wrench.estimation.segment_kernel import THETA_0
 _dgesv = lapack.dgesv
 _dgetri = lapack.dgetri
 _dlange = lapack.dlange
+_fromiter = np.fromiter
+_flatten = chain.from_iterable
 
 
 class _Model(Protocol):
@@ -113,18 +115,17 @@ def _nq_pattern(n: int) -> tuple[int, ...]:
 
 def check_one(model: _Model, k: Consts, ps: list[float], ts: list[float]) -> None:
     """Finite and within the bend limits, in plain Python (raises the typed errors)."""
-    try:
-        total = math.fsum(ps) + math.fsum(ts)
-    except (ValueError, OverflowError):  # inf - inf, or an overflowing partial sum
-        total = math.nan
-    if not math.isfinite(total):
+    # a non-finite value makes the sum non-finite; an overflowing sum of finite values only
+    # costs the search below, which then finds nothing
+    if not math.isfinite(sum(ps) + sum(ts)):
         for name, seq in (("psi", ps), ("tau", ts)):
             for i, x in enumerate(seq):
                 if not math.isfinite(x):
                     raise NonFiniteError(f"{name} contains a non-finite value at index ({i},)")
+    lower, upper = k.lower, k.upper
     for t in range(k.n):
         th = ps[2 * t]
-        if th < k.lower[t] or th > k.upper[t]:
+        if th < lower[t] or th > upper[t]:
             model.check_psi(ps)  # raises OutOfRangeError with the full message
 
 
@@ -149,15 +150,23 @@ def assemble(
     rhs: list[Any] = [zero] * (2 * n)  # grad E - J_q^T tau, eqs. (13), (14)
     src: list[Any] = [zero] * (6 * n + 1)  # 0, then per segment dq/dtheta, dq/ddelta (J_tq)
     r, eis, lengths, kappas, tcs = k.radius, k.eis, k.lengths, k.kappas, k.tcs
+    segments = ch.segments
+    effective_bend, joint_terms, elastic_gradient = (
+        _k.effective_bend,
+        _k.joint_terms,
+        _k.elastic_gradient,
+    )
     s0 = s1 = s2 = zero
     for t in range(n - 1, -1, -1):
-        e, cd, sd = ch.segments[t]
+        e, cd, sd = segments[t]
         s0, s1, s2 = s0 + ts[3 * t], s1 + ts[3 * t + 1], s2 + ts[3 * t + 2]
-        f, df = _k.effective_bend(e, kappas[t], tcs[t])
-        q, dth, dde = _k.joint_terms(r, f, df, cd, sd)
-        g_th, g_de = _k.elastic_gradient(e, eis[t], lengths[t], q, dth, dde)
-        rhs[2 * t] = g_th - (dth[0] * s0 + dth[1] * s1 + dth[2] * s2)
-        rhs[2 * t + 1] = g_de - (dde[0] * s0 + dde[1] * s1 + dde[2] * s2)
+        f, df = effective_bend(e, kappas[t], tcs[t])
+        q, dth, dde = joint_terms(r, f, df, cd, sd)
+        g_th, g_de = elastic_gradient(e, eis[t], lengths[t], q, dth, dde)
+        a0, a1, a2 = dth
+        b0, b1, b2 = dde
+        rhs[2 * t] = g_th - (a0 * s0 + a1 * s1 + a2 * s2)
+        rhs[2 * t + 1] = g_de - (b0 * s0 + b1 * s1 + b2 * s2)
         src[1 + 6 * t : 7 + 6 * t] = dth + dde
     return ch.columns, rhs, src
 
@@ -172,12 +181,17 @@ def solve_one(k: Consts, ps: list[float], ts: list[float]) -> tuple[Array, float
     eq. 16). The sensitivity is :func:`sensitivity_one`.
     """
     rows, rhs, src = assemble(k, ps, ts, False)
-    at = np.array(rows)
-    lu, piv, y, info = _dgesv(at, np.array(rhs))
+    # one conversion for A^T (row-major, 36) and rhs (6): fromiter with a known count is the
+    # cheapest way from Python floats to an array
+    buf = _fromiter(_flatten((*rows, rhs)), float, 42)
+    at = buf[:36].reshape(6, 6)
+    lu, piv, y, info = _dgesv(at, buf[36:])
     if info:
         return None
     inv, info = _dgetri(lu, piv)
-    cond = _dlange("1", at) * _dlange("1", inv)
+    # ||A^T||_1 as the inf-norm of its transpose, a Fortran-ordered view (no copy); dlange
+    # adds each column's magnitudes in the same order either way
+    cond = _dlange("I", at.T) * _dlange("1", inv)
     if info or not cond <= k.max_condition:
         return None
     return y * k.scale6, cond, inv, src  # type: ignore[return-value]

@@ -207,6 +207,7 @@ def chain(
                 sd * z0 + cd * z1,
             )
         La, Lb, Lc, Ls = L * a, L * b, L * c, L * s0
+        nLb = -Lb  # (-Lb) * x, negated once
         sm1 = st - 1.0
         px = px + Lb * x0 + Ls * x2
         py = py + Lb * y0 + Ls * y2
@@ -221,9 +222,9 @@ def chain(
                     -x1,
                     -y1,
                     -z1,
-                    -Lb * x1,
-                    -Lb * y1,
-                    -Lb * z1,
+                    nLb * x1,
+                    nLb * y1,
+                    nLb * z1,
                     ct * x0 + sm1 * x2,
                     ct * y0 + sm1 * y2,
                     ct * z0 + sm1 * z2,
@@ -306,10 +307,11 @@ def joint_terms(
     c1, s1 = cd * _C1 - sd * _S1, sd * _C1 + cd * _S1
     c2, s2 = cd * _C2 - sd * _S2, sd * _C2 + cd * _S2
     rf, rdf = radius * f, radius * df
+    nrf = -rf  # (-rf) * s, negated once: the same bits as before
     return (
         (rf * cd, rf * c1, rf * c2),
         (rdf * cd, rdf * c1, rdf * c2),
-        (-rf * sd, -rf * s1, -rf * s2),
+        (nrf * sd, nrf * s1, nrf * s2),
     )
 
 
