@@ -16,6 +16,7 @@ or the pseudo-inverse (n != 3); the same definition on both paths.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from itertools import chain
 from operator import itemgetter
@@ -32,8 +33,7 @@ from continuum_wrench.estimation.segment_kernel import THETA_0
 _dgesv = lapack.dgesv
 _dgetri = lapack.dgetri
 _dlange = lapack.dlange
-_fromiter = np.fromiter
-_flatten = chain.from_iterable
+_pack42 = struct.Struct("42d").pack  # A^T (6, 6) row-major, then rhs (6)
 
 
 class _Model(Protocol):
@@ -181,9 +181,10 @@ def solve_one(k: Consts, ps: list[float], ts: list[float]) -> tuple[Array, float
     eq. 16). The sensitivity is :func:`sensitivity_one`.
     """
     rows, rhs, src = assemble(k, ps, ts, False)
-    # one conversion for A^T (row-major, 36) and rhs (6): fromiter with a known count is the
-    # cheapest way from Python floats to an array
-    buf = _fromiter(_flatten((*rows, rhs)), float, 42)
+    r0, r1, r2, r3, r4, r5 = rows
+    # one conversion for A^T (row-major, 36) and rhs (6): packing the floats and viewing the
+    # bytes is the cheapest way from Python floats to an array (read-only: LAPACK copies)
+    buf = np.frombuffer(_pack42(*r0, *r1, *r2, *r3, *r4, *r5, *rhs))
     at = buf[:36].reshape(6, 6)
     lu, piv, y, info = _dgesv(at, buf[36:])
     if info:
