@@ -157,7 +157,10 @@ def test_palpate_on_real_time_keeps_its_bounds(tmp_path, capsys):
     captured = capsys.readouterr()
     summary = json.loads(captured.out)
     if code != 0:  # only a hold for the host's load (the loop or the board starved)
-        assert code == EXIT_FAILED and summary["fault"]["code"] == "MOTION_HELD", captured.err
+        # the service's hold (MOTION_HELD), or a move the board aborted: a board starved of
+        # its ticks lags the streamed setpoints into FOLLOWING_ERROR (PALPATE_FAILED, CI 19)
+        assert code == EXIT_FAILED, captured.err
+        assert summary["fault"]["code"] in ("MOTION_HELD", "PALPATE_FAILED"), captured.err
         assert any(h in summary["fault"]["text"] for h in HOST_LOAD_HOLDS), captured.err
     rows, _ = _check_bounds_and_readings(out, summary, RT_SCAN)
     if code == 0:

@@ -107,8 +107,13 @@ def test_missing_device_heartbeat(url):
     run(body())
 
 
-@pytest.mark.parametrize("url", SIM)
+@pytest.mark.parametrize("url", [f"{u}?clock=virtual" for u in SIM])
 def test_late_heartbeat_within_timeout_is_counted_not_fatal(url):
+    """On the virtual clock: a heartbeat 40 ms after the last (the 30 ms gap, then the 10 ms
+    period) is late (over half the 50 ms timeout) and not fatal. On real time the host's
+    receive times decide, and a busy machine that delivers the link's bytes in bursts
+    shortens the gap it sees below half the timeout (0 late heartbeats, CI 19)."""
+
     async def body():
         async with backend(url) as b:
             await b.read_sample()
