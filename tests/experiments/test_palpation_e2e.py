@@ -162,6 +162,8 @@ def test_palpate_on_real_time_keeps_its_bounds(tmp_path, capsys):
         assert code == EXIT_FAILED, captured.err
         assert summary["fault"]["code"] in ("MOTION_HELD", "PALPATE_FAILED"), captured.err
         assert any(h in summary["fault"]["text"] for h in HOST_LOAD_HOLDS), captured.err
+        if summary["fault"]["code"] == "PALPATE_FAILED":
+            assert "FOLLOWING_ERROR" in summary["fault"]["text"], captured.err
     rows, _ = _check_bounds_and_readings(out, summary, RT_SCAN)
     if code == 0:
         assert [r["status"] for r in rows] == ["measured"] * 2, [r["note"] for r in rows]

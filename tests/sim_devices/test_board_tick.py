@@ -20,6 +20,7 @@ from continuum_wrench.actuation.messages import (
 )
 from continuum_wrench.actuation.socketpair_bus import INTERFACE, decode_frame, socket_pair
 from continuum_wrench.sim_backend.devices.board_process import (
+    BoardProcess,
     TruthWriter,
     truth_layout,
     truth_size,
@@ -146,6 +147,49 @@ def test_the_truth_is_copied_when_the_plant_changes_it():
     # a move re-solves (new truth each time), rest copies nothing: fewer copies than ticks
     assert 2 < write.generation < 300
     assert write.generation == model.plant.truth_version
+
+
+def test_the_truth_read_is_the_same_mapping_until_a_newer_generation():
+    """BoardProcess.truth against the TruthWriter's two slots (no process: the reader on the
+    writer's buffer): the same read-only mapping while nothing newer is published, a new one
+    after a write, and the slow path while a slot's sequence lock is odd."""
+    model = build_model(3, scenario={"load": [{"kind": "weight", "mass_g": 25.0}]})
+    n = 3
+    buf = np.zeros(truth_size(n))
+    write = TruthWriter(buf, model.plant, n)
+    reader = BoardProcess("serial", n, {})
+    reader._buf = buf  # the reader's view of the shared memory, as start() maps it
+    assert reader.truth() is None  # nothing written yet
+
+    def step(t):
+        model.tick(t)
+        write(t)
+
+    model.handle(HostHeartbeat(0), 0)
+    step(0)
+    first = reader.truth()
+    assert first is not None and reader.truth() is first  # at rest: the same mapping
+    assert not first["wrench"].flags.writeable  # shared, so read-only
+    np.testing.assert_array_equal(first["wrench"], model.plant.truth()["wrench"])
+    model.handle(DeviceCommand(Command.ENABLE), 1_000_000)
+    model.handle(ActuatorSetpoints(model.config.encoder.to_counts([2e-4] * 9)), 1_000_000)
+    gen = write.generation
+    t = 1_000_000
+    while write.generation == gen:  # until the move re-solves
+        t += 1_000_000
+        model.handle(HostHeartbeat(t // 10_000_000), t)
+        step(t)
+    second = reader.truth()
+    assert second is not first and reader.truth() is second
+    np.testing.assert_array_equal(second["psi"], model.plant.truth()["psi"])
+    assert not np.array_equal(second["psi"], first["psi"])
+    base = (write.generation % 2) * truth_slot_size(n)  # the newest slot
+    buf[base] += 1.0  # odd: the board is writing it
+    during = reader.truth()  # the slow path: the other slot (the first truth), not the cache
+    assert write.generation == gen + 1 and during is not second
+    np.testing.assert_array_equal(during["psi"], first["psi"])
+    buf[base] += 1.0  # written (even again), the same generation: a fresh read once
+    assert reader.truth() is reader.truth()
 
 
 def test_a_can_message_on_the_virtual_bus_is_still_sent_through_python_can():

@@ -109,7 +109,10 @@ class SimulatorHandle:
         self._backend = backend
 
     def truth(self) -> Mapping[str, Any] | None:
-        """The plant's ground truth (``wrench``, ``psi``, ...), None before the first tick."""
+        """The plant's ground truth (``wrench``, ``psi``, ...), None before the first tick.
+
+        Read it, do not change it: a board in its own process hands out the same read-only
+        arrays until it publishes a newer truth (copy what you keep and modify)."""
         board = self._backend.board
         if board is not None:
             return board.truth()

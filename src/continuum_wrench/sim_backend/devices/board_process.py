@@ -257,8 +257,9 @@ class BoardProcess:
         self._mm: mmap.mmap | None = None
         self._buf: np.ndarray | None = None
         self._lock = threading.Lock()
-        self._last_truth: dict[str, Any] | None = None
-        self._last_generation = 0.0  # the generation of _last_truth
+        #: (generation, mapping) of the newest truth read: one attribute, so that two
+        #: threads reading at once never pair one read's mapping with the other's generation
+        self._last: tuple[float, dict[str, Any]] | None = None
         self.info: dict[str, Any] = {}
 
     # -------------------------------------------------------------- lifecycle
@@ -271,7 +272,7 @@ class BoardProcess:
             os.ftruncate(memfd, size)
             self._mm = mmap.mmap(memfd, size)
             self._buf = np.ndarray((size // 8,), dtype=np.float64, buffer=self._mm)
-            self._last_truth, self._last_generation = None, 0.0  # a new board, a new count
+            self._last = None  # a new board, a new count
             fds = [theirs.fileno(), memfd] + ([self._bus_fd] if self._bus_fd >= 0 else [])
             self._pid = fork_child(BOARD_ENTRY, self._spec, fds)
         except (OSError, BackendUnavailableError) as exc:
@@ -353,20 +354,21 @@ class BoardProcess:
         """The latest truth the board published (at most one tick old), None before its first.
 
         While the board has published nothing newer (at rest, or between a move's re-solves)
-        this is the same mapping as the last call's: read it, do not change it."""
+        this is the same mapping as the last call's; its arrays are read-only."""
         buf = self._buf
         if buf is None:
             return None
         n = self._slot
+        last = self._last
         l0, l1 = buf[0], buf[n]
         if (
-            self._last_truth is not None
+            last is not None
             and not (l0 % 2.0 or l1 % 2.0)  # neither slot being written
-            and max(buf[1], buf[n + 1]) == self._last_generation
+            and max(buf[1], buf[n + 1]) == last[0]
             and buf[0] == l0
             and buf[n] == l1
         ):
-            return self._last_truth
+            return last[1]
         best: np.ndarray | None = None
         started = False
         for attempt in range(TRUTH_READ_TRIES):
@@ -384,12 +386,15 @@ class BoardProcess:
             if attempt:
                 time.sleep(0)
         if best is None:
-            return self._last_truth
+            return None if last is None else last[1]
+        best.setflags(write=False)  # shared by the calls until the next generation
         out: dict[str, Any] = {}
         for key, shape, lo, hi in self._layout:
             out[key] = best[lo:hi].reshape(shape)
-        self._last_truth = out
-        self._last_generation = float(best[1])
+        generation = float(best[1])
+        last = self._last
+        if last is None or generation >= last[0]:  # a slower reader keeps the newer one
+            self._last = (generation, out)
         return out
 
     def call(self, cmd: str, *args: Any) -> Any:
