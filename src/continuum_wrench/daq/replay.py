@@ -323,19 +323,9 @@ def _run(
     elapsed = time.monotonic() - t0
     unpaired += len(raws)
     span = 0.0 if first_stamp is None else (last_stamp - first_stamp) * 1e-9
-    return {
-        "input": str(rec.path),
-        "samples": samples,
-        "unpaired": unpaired,
-        "compared": compared,
-        "bit_exact": exact,
-        "max_abs_diff": max_diff,
-        "forces_equal_recorded": forces_equal,
-        "log_span_s": span,
-        "elapsed_s": elapsed,
-        "x_real_time": span / elapsed if elapsed > 0 else float("inf"),
-        "truth": _truth_errors(errors) if with_truth else None,
-    }
+    truth = _truth_errors(errors) if with_truth else None
+    counts = (samples, unpaired, compared, exact)
+    return _summary(rec, counts, max_diff, forces_equal, span, elapsed, truth)
 
 
 #: samples estimated at once by the column path (bounds its memory: ~1 kB a sample)
@@ -550,6 +540,22 @@ def _run_columns(
                 out.write_encoded(messages)
     progress.update(sum(len(c) for c in cols.values()))
     elapsed = time.monotonic() - t0
+    counts = (samples, unpaired, compared, exact)
+    return _summary(rec, counts, max_diff, forces_equal, span, elapsed, truth)
+
+
+def _summary(
+    rec: Any,
+    counts: tuple[int, int, int, int],
+    max_diff: Any,
+    forces_equal: Any,
+    span: float,
+    elapsed: float,
+    truth: dict[str, Any] | None,
+) -> dict[str, Any]:
+    """One log's replay summary (the keys of ``replay --json`` and the jobs table), from
+    either path: ``counts`` = (samples, unpaired, compared, bit-exact)."""
+    samples, unpaired, compared, exact = counts
     return {
         "input": str(rec.path),
         "samples": samples,
