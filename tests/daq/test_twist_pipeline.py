@@ -90,7 +90,11 @@ def test_a_twist_run_replays_bit_exact(tmp_path) -> None:
             RunOptions(
                 backend_url="sim://?clock=virtual",
                 record_path=rec,
-                duration_s=0.15,
+                # bent: at the straight pose the wrench is not observable, and every twist
+                # estimate is the paper's fallback (the replay with the paper's would agree)
+                psi_deg=(40.0, 0.0, 30.0, 90.0, 20.0, 180.0),
+                move_duration_s=0.1,
+                duration_s=0.3,
                 status=False,
                 estimator="twist",
                 supervisor=Supervisor(SupervisorConfig(stale_after_s=2.0, overrun_budget_s=2.0)),

@@ -209,6 +209,56 @@ def test_no_load_is_the_shape_from_q(tm: TwistModel) -> None:
     np.testing.assert_allclose(bend, expected, atol=1e-9)
 
 
+# One pose of the Cosserat truth's grid (benchmarks/grid_twist.py, hole_fit 1, seed 0):
+# actuator positions (m), and for two probe loads the truth's backbone forces (N) and the
+# force on the end disk (N, untared). The paper's estimate of the second is 2 N off, and
+# Newton from it has not converged after its iterations (residual 0.5).
+_GRID_Q = [0.002046134346271935, 0.0009925303859489964, -0.003038664732220931,
+           0.0057541743477016365, -0.0021204261296817514, -0.003633748218019886,
+           0.005030388932679897, -0.002341468571293415, -0.0026889203613864833]  # fmt: skip
+_GRID_LOADS = [
+    ([3.0171171223063356, 14.64853566425352, -17.953725620967095, 11.348176798623653,
+      -9.957945573791239, -1.7604867086619977, 1.571434142512864, -3.5160661861796667,
+      1.6491684631240622],
+     [-0.165554088739384, -0.33484913968694086, 0.07163402191799893]),
+    ([4.35039454682886, 14.30045659208546, -18.849796256233855, 9.269264644095305,
+      -6.231504126007834, -3.3205604193366622, -1.1655431776613365, 1.2517925479951422,
+      -0.31589119635026847],
+     [-0.08100819479478422, 0.23609674532878427, 0.059739809875058954]),
+]  # fmt: skip
+
+
+def _truth_model(method: str) -> TwistModel:
+    """The twist estimator with the hole_fit 1 Cosserat truth's own stiffness."""
+    from continuum_wrench.sim_backend.cosserat import CosseratRobot
+    from continuum_wrench.sim_backend.plant import truth_robot
+
+    cr = CosseratRobot(truth_robot(corrected=False, gravity=True), hole_fit=1.0)
+    comp = tuple((1.0 / cr.axial_stiffness_n_m[::3]).tolist())
+    st = TwistStiffness(cr.bending_stiffness_nm2, cr.torsional_stiffness_nm2, comp)
+    base = RobotModel.reference()
+    loose = replace(base, segments=tuple(replace(s, bend_limit_rad=3.1) for s in base.segments))
+    return TwistModel(loose, st, method=method)
+
+
+@pytest.mark.parametrize("method", ["compiled", "fast", "reference"])
+def test_where_newton_from_the_paper_estimate_fails_it_starts_from_no_load(method: str) -> None:
+    tm = _truth_model(method)
+    tau, force = _GRID_LOADS[1]
+    res = tm.estimate(_GRID_Q, tau)
+    assert res.residual < 1e-6 and res.stable and res.valid
+    assert np.max(np.abs(res.wrench[:3] - force)) < 0.04  # N, untared (the tare: 0.03 N)
+    assert np.max(np.abs(res.paper_wrench[:3] - force)) > 1.0
+    # in a batch beside a sample that converged from the first start: the same bits (it
+    # reaches a buckled twist there, 0.7 N off; docs/estimation.md, the order of the starts)
+    first = tm.estimate(_GRID_Q, _GRID_LOADS[0][0])
+    assert first.valid
+    batch = tm.estimate_batch(np.tile(_GRID_Q, (2, 1)), [_GRID_LOADS[0][0], tau])
+    for i, one in enumerate((first, res)):
+        for name in ("wrench", "sensitivity", "residual", "twist_wrench"):
+            np.testing.assert_array_equal(getattr(batch, name)[i], getattr(one, name))
+
+
 def test_a_straight_robot_falls_back_to_the_paper_estimate() -> None:
     model = RobotModel.reference()
     res = TwistModel(model).estimate(np.zeros(9), np.zeros(9))

@@ -200,7 +200,7 @@ def _stable(dk: np.ndarray, fd: np.ndarray) -> bool:  # pragma: no cover
 def solve_batch(
     qloc: np.ndarray,
     tau: np.ndarray,
-    w_paper: np.ndarray,
+    w_start: np.ndarray,
     ls: np.ndarray,
     r: float,
     gs: np.ndarray,
@@ -223,7 +223,7 @@ def solve_batch(
     ok: np.ndarray,
 ) -> None:  # pragma: no cover
     """Newton for every sample i from the bends of qloc[i] (3 segments, 3 backbones: local,
-    uncorrected-equivalent, less the backbones' strain) and the paper's W w_paper[i] (6,);
+    uncorrected-equivalent, less the backbones' strain) and the wrench w_start[i] (6,);
     tau[i] (3 segments, 3 backbones). Constants: segment lengths ls (3,), pitch radius r,
     gs (component, segment) = (EI, EI, GJ) L, compliance (3,), rnorm (15,) the residual's
     scales, diff (2, 3) the differential combinations, sa/ca (3,) the backbones' sin/cos,
@@ -273,7 +273,7 @@ def solve_batch(
             u[1, s] = (-2.0 / 3.0) * cx / lr
             u[2, s] = 0.0
         for i in range(6):
-            w[i] = w_paper[n, i]
+            w[i] = w_start[n, i]
         for b in range(3):
             tsum[b, 2] = tau[n, 2, b]
             tsum[b, 1] = tau[n, 1, b] + tsum[b, 2]

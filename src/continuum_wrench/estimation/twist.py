@@ -20,9 +20,15 @@ with J_q = dq/du (its twist column is the tension torque of the helix) and J_x t
 twist per curvature at the deflected shape. With the 2n differential actuator equations
 (the common mode of each segment carries the unknown preload, as in the paper) these are
 3n + 2n = 15 equations for the 3n + 6 = 15 unknowns (u, W) when n = 3. They are solved by
-a fixed number of Newton iterations from the paper's estimate (:class:`TwistModel`), so an
-estimate is a deterministic function of (q, tau): live and replay agree bit for bit, and a
-batch gives the same numbers as single calls.
+a fixed number of Newton iterations (:class:`TwistModel`), so an estimate is a deterministic
+function of (q, tau): live and replay agree bit for bit, and a batch gives the same numbers
+as single calls. The iterations start from the paper's shape (the bends of q - c tau, no
+twist) and the paper's estimate; where they do not reach a converged, stable state from
+there, once more from the same shape and no load, W = 0, the unloaded robot. Where the
+paper's model is far off (hundreds of grams at some poses of the grids of
+docs/estimation.md), Newton from its estimate leaves for another equilibrium or none, while
+a lab's loads are tens of grams from W = 0. Where neither start converges, the estimate is
+the paper's (the fallback).
 
 Derivatives: J_x, J_q and dE/du analytic (the segment exponential's left Jacobian); the
 Newton matrix's load-dependent part (d(J_x^T W)/du, the geometric stiffness of the load, as
@@ -59,8 +65,8 @@ __all__ = [
     "nominal_stiffness",
 ]
 
-#: Newton iterations per estimate (fixed: deterministic; see the module doc)
-DEFAULT_ITERATIONS = 6
+#: Newton iterations per estimate (fixed: deterministic; see the module doc); per start
+DEFAULT_ITERATIONS = 8
 #: constant-strain elements per segment
 DEFAULT_PIECES = 1
 #: an estimate has converged when its last residual is below this (rad and 1/m)
@@ -146,8 +152,8 @@ class TwistResult:
     (..., 6, 3n) dW/d(log stiffness) per parameter (EI_1..n, GJ_1..n, compliance_1..n);
     residual (...) the largest |equation| before the last step, in rad (kinematics,
     divided by r) and 1/m (statics, divided by EI_t L_t), an upper estimate of the final
-    error (Newton converges quadratically); paper_wrench the paper estimate it started
-    from; valid the paper's, and False where the twist model did not converge or is
+    error (Newton converges quadratically); paper_wrench the paper's estimate (the
+    fallback); valid the paper's, and False where the twist model did not converge or is
     unstable.
     """
 
@@ -566,18 +572,42 @@ class TwistModel:
         if k["corrected"]:  # the corrections map q to the bend; the exact model takes it
             qloc *= self._configuration(qg)[1][:, None, :]
         if k["kernel"] == "compiled":
-            return _compiled_solve(k, self.iterations, qloc, tt, w_paper, valid, cond)
-        return _fast_solve(k, self.iterations, qloc, tt.reshape(3, 3, -1), w_paper, valid, cond)
+            solve = _compiled_solve
+        else:
+
+            def solve(k: dict[str, Any], it: int, ql: Array, t: Array, *rest: Array) -> TwistResult:
+                return _fast_solve(k, it, ql, t.reshape(3, 3, -1), *rest)
+
+        res = solve(k, self.iterations, qloc, tt, w_paper, w_paper, valid, cond)
+        again = np.flatnonzero(~_converged(res))
+        if again.size:  # each sample's second start: the same bits alone and in a batch
+            wp = np.ascontiguousarray(w_paper[:, again])
+            alt = solve(
+                k, self.iterations, np.ascontiguousarray(qloc[..., again]),
+                np.ascontiguousarray(tt[:, again]), np.zeros_like(wp), wp, valid[again],
+                cond[again],
+            )  # fmt: skip
+            res = _take(res, alt, again)
+        return res
 
     def _solve(self, q: Array, tau: Array) -> TwistResult:
+        """The reference Newton from the paper's estimate, then from W = 0 where that did
+        not converge (the module doc)."""
+        res = self._solve_from(q, tau, True)
+        again = np.flatnonzero(~_converged(res))
+        if again.size:
+            res = _take(res, self._solve_from(q[again], tau[again], False), again)
+        return res
+
+    def _solve_from(self, q: Array, tau: Array, paper_start: bool) -> TwistResult:
         k = self._k
         n, pc = len(k["Lseg"]), k["p"]
         ne = n * pc  # elements
         m = 3 * ne  # curvature unknowns
         nk = 2 * n  # kinematic rows
         bsz = q.shape[0]
-        u, w, qloc, valid, cond = self._start(q, tau)
-        w_paper = w.copy()
+        u, w_paper, qloc, valid, cond = self._start(q, tau)
+        w = w_paper.copy() if paper_start else np.zeros_like(w_paper)
         tsum = np.cumsum(tau.reshape(bsz, n, 3)[:, ::-1], axis=1)[:, ::-1]
         tsum = np.repeat(tsum, pc, axis=1)  # per element: the forces through it
         r = k["r"]
@@ -683,6 +713,26 @@ def _lin_solve(a: Array, b: Array) -> Array:
             except np.linalg.LinAlgError:
                 out[i] = np.linalg.pinv(a[i]) @ b[i]
         return out
+
+
+def _converged(res: TwistResult) -> Array:
+    """(B,) where the iterations reached a converged, stable state."""
+    return res.stable & (res.residual < CONVERGED)
+
+
+def _take(res: TwistResult, alt: TwistResult, idx: Array) -> TwistResult:
+    """``res`` with its samples ``idx`` from ``alt`` (those samples, in order) where
+    ``alt`` converged (new arrays: ``res``'s may be shared, as the paper's condition)."""
+    ok = _converged(alt)
+    if not ok.any():
+        return res
+    dst, src = idx[ok], np.flatnonzero(ok)
+    out = []
+    for name in _FIELDS:
+        a = np.array(getattr(res, name))
+        a[dst] = getattr(alt, name)[src]
+        out.append(a)
+    return TwistResult(*out)
 
 
 def _stable(kin: Array, stat: Array) -> Array:
@@ -885,14 +935,16 @@ def _fast_solve(
     iterations: int,
     qloc: Array,
     tau: Array,
+    w_start: Array,
     w_paper: Array,
     valid: Array,
     cond: Array,
 ) -> TwistResult:
     """Newton from the bends of qloc (3 segments, 3 backbones, B: the local, uncorrected
-    equivalent displacements less the backbones' strain) and the paper's W (6, B); tau
-    (3 segments, 3 backbones, B). The same equations, trust region, residual and outputs as
-    :meth:`TwistModel._solve` with one element per segment."""
+    equivalent displacements less the backbones' strain) and the wrench w_start (6, B);
+    tau (3 segments, 3 backbones, B); the paper's W (6, B) the fallback. The same
+    equations, trust region, residual and outputs as :meth:`TwistModel._solve_from` with
+    one element per segment."""
     bsz = qloc.shape[-1]
     r = k["r"]
     lr = (k["Lseg"] * r)[:, None]
@@ -900,7 +952,7 @@ def _fast_solve(
     sx = ql[0] * _SA[0] + ql[1] * _SA[1] + ql[2] * _SA[2]
     cx = ql[0] * _CA[0] + ql[1] * _CA[1] + ql[2] * _CA[2]
     u = np.stack([(2.0 / 3.0) * sx / lr, (-2.0 / 3.0) * cx / lr, np.zeros_like(sx)])
-    w = w_paper.copy()
+    w = w_start.copy()
     tb = tau.transpose(1, 0, 2)
     tsum = tb.copy()  # the forces through each segment (backbone, segment, B)
     tsum[:, 1] += tsum[:, 2]
@@ -1047,17 +1099,19 @@ def _compiled_solve(
     iterations: int,
     qloc: Array,
     tt: Array,
+    w_start: Array,
     w_paper: Array,
     valid: Array,
     cond: Array,
 ) -> TwistResult:
-    """:func:`_fast_solve`'s inputs (qloc (segment, backbone, N), tt (9, N), w_paper (6, N))
-    through the compiled kernel: the same outputs."""
+    """:func:`_fast_solve`'s inputs (qloc (segment, backbone, N), tt (9, N), w_start and
+    w_paper (6, N)) through the compiled kernel: the same outputs."""
     jit = _jit_module()
     n = qloc.shape[-1]
     ql = np.ascontiguousarray(qloc.transpose(2, 0, 1))
     ta = np.ascontiguousarray(tt.T).reshape(n, 3, 3)
     wp = np.ascontiguousarray(w_paper.T)
+    ws = np.ascontiguousarray(w_start.T)
     twist_w = np.empty((n, 6))
     curv = np.empty((n, 3, 3))
     sens = np.empty((n, 6, 9))
@@ -1067,7 +1121,7 @@ def _compiled_solve(
     ok = np.empty(n, dtype=np.bool_)
     ls, r, gs, comp, rnorm, diff, sa, ca, ser = _jit_consts(k)
     jit.solve_batch(
-        ql, ta, wp, ls, r, gs, comp, rnorm, diff, sa, ca, ser, int(iterations),
+        ql, ta, ws, ls, r, gs, comp, rnorm, diff, sa, ca, ser, int(iterations),
         _H_REAL, MAX_STEP_RAD, CONVERGED, twist_w, curv, sens, msens, resid, stable, ok,
     )  # fmt: skip
     wout = np.where(ok[:, None], twist_w, wp)
