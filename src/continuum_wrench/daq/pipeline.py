@@ -226,8 +226,9 @@ class Estimator:
 class TwistEstimator:
     """``(positions_m, forces_n) -> CycleEstimate`` with the twist-aware estimator
     (``estimation.twist.TwistModel``): the wrench with the deflected shape, a fixed number of
-    Newton iterations from the paper's estimate, so that it is one function of (positions,
-    forces) and replay reproduces it bit for bit. ``stiffness``: the ``[twist]`` table of the
+    Newton iterations from the paper's estimate (and from no load where those do not
+    converge), so that it is one function of (positions, forces) and replay reproduces it
+    bit for bit. ``stiffness``: the ``[twist]`` table of the
     calibration (None: the design values); its ``std`` gives the bound's model term (eq. 22
     plus the stiffness uncertainty). ``psi`` is the actuator positions' configuration (eq.
     10^-1), as the paper estimator reports it.
