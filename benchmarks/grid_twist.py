@@ -59,14 +59,17 @@ def main() -> None:
     base = RobotModel.reference()
     loose = replace(base, segments=tuple(replace(s, bend_limit_rad=3.1) for s in base.segments))
     cal = Calibration.from_toml(args.calibration)
-    tw = cal.twist
-    st = TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n))
-    tmodel = cal.apply_kinematics(loose)
-    if args.truth_stiffness:
+    if args.truth_stiffness:  # the calibration gives the paper estimator's kinematics only
         cr = truth(args.truth)
         comp = tuple((1.0 / cr.axial_stiffness_n_m[::3]).tolist())
         st = TwistStiffness(cr.bending_stiffness_nm2, cr.torsional_stiffness_nm2, comp)
         tmodel = loose
+    elif cal.twist is None:
+        ap.error(f"{args.calibration} has no [twist] table (calibrate --estimator twist)")
+    else:
+        tw = cal.twist
+        st = TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n))
+        tmodel = cal.apply_kinematics(loose)
     twist = TwistModel(tmodel, st, args.iterations, args.pieces, args.method)
     pcal = Calibration.from_toml(args.paper_calibration) if args.paper_calibration else cal
     paper = pcal.apply_kinematics(loose)
