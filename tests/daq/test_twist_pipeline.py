@@ -90,8 +90,8 @@ def test_a_twist_run_replays_bit_exact(tmp_path) -> None:
             RunOptions(
                 backend_url="sim://?clock=virtual",
                 record_path=rec,
-                # bent: at the straight pose the wrench is not observable, and every twist
-                # estimate is the paper's fallback (the replay with the paper's would agree)
+                # bent: at the straight pose the wrench is not observable (the paper's
+                # estimate is invalid), and a start from W = 0 alone did not converge there
                 psi_deg=(40.0, 0.0, 30.0, 90.0, 20.0, 180.0),
                 move_duration_s=0.1,
                 duration_s=0.3,
