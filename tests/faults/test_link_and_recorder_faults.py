@@ -224,7 +224,9 @@ def test_board_refuses_enable_without_a_recent_host_heartbeat(url):
     than the watchdog's 50 ms; the host's enable() then times out with a typed error."""
 
     async def body():
-        b, log = logged_backend(url, config=replace(HOST, command_timeout_s=0.5))
+        # HOST's 2 s command timeout: on real time a loaded machine puts the board's thread
+        # hundreds of ms behind (it catches up); the refused ENABLE waits that long
+        b, log = logged_backend(url)
         async with b:
             log.model = model = b.emulator.model
             await b.read_sample()
@@ -242,15 +244,39 @@ def test_board_refuses_enable_without_a_recent_host_heartbeat(url):
             assert model.state is DeviceState.DISABLED
             assert b.state is LifecycleState.CONNECTED
             b.suspend_heartbeat(0.0)
+            await _read_backlog(b)  # reading it gives the loop (the heartbeat) no turn
             await log.wait(b, lambda r: r.host_hb_ns is not None and r.host_hb_ns > quiet.t_ns)
-            for _ in range(3000):  # the backlog read (reading it gives the loop no turn)
-                if not b.pending_samples:
-                    break
-                await b.read_sample()
-            await b.enable()
-            assert model.state is DeviceState.ENABLED
+            await _read_backlog(b)
+            asked = log.rows[-1].t_ns
+            tripped = None
+            try:
+                await b.enable()
+            except DeviceFaultError as exc:
+                tripped = exc  # only as below: the watchdog, after the board enabled
+            # accepted: the board went ENABLED once it heard the host again
+            # (the board logs a tick after it sent the tick's messages: read on to see it)
+            on = await log.wait(b, lambda r: r.t_ns >= asked and r.state is DeviceState.ENABLED)
+            if tripped is not None or model.state is not DeviceState.ENABLED:
+                # real time on a loaded machine (CI 28): the host stalled past the watchdog
+                # right after the ENABLE; the board then latches as designed, and only so
+                assert model.fault is FaultCode.HOST_HEARTBEAT_LOST, tripped
+                assert log.find(
+                    lambda r: (
+                        r.t_ns > on.t_ns
+                        and r.host_hb_ns is not None
+                        and r.t_ns - r.host_hb_ns > HOST_HB_TIMEOUT_NS
+                    )
+                )
 
     run(body())
+
+
+async def _read_backlog(b: Backend) -> None:
+    """Read the samples already queued (at most 3000)."""
+    for _ in range(3000):
+        if not b.pending_samples:
+            return
+        await b.read_sample()
 
 
 def _last_heartbeat_before(log: TickLog, seq: int) -> int:

@@ -374,6 +374,7 @@ class Backend(abc.ABC):
         self._opened_ns = 0
         self._device_changed: asyncio.Event | None = None
         self._hb_suspended_until = 0.0
+        self._hb_counter = 0  # the next HOST_HEARTBEAT's counter
         self._motion: MotionState | None = None
         self._last_cmd_ns = 0
         self._sent_any = False
@@ -688,6 +689,11 @@ class Backend(abc.ABC):
                 f"{self.url}: a fault is latched ({self.device.fault.name}); {self.fault_hint}"
             )
         next_state(self._state, Event.ENABLE)
+        if time.monotonic() >= self._hb_suspended_until:
+            # the board accepts ENABLE only within its watchdog time of the host's last
+            # heartbeat (docs/protocol.md): the host asking proves it alive first, whatever
+            # a busy loop did to the heartbeat task's timing
+            await self._send_heartbeat()
         await self._send(DeviceCommand(Command.ENABLE))
         st = await self.wait_device_state(DeviceState.ENABLED, DeviceState.FAULT)
         if st.state is DeviceState.FAULT:
@@ -887,7 +893,11 @@ class Backend(abc.ABC):
             wire_ns = None  # the link's receive stamps are wall time, not board time
         hb_limit = self._hb_limit
         for i, m in enumerate(msgs):
-            if wire_ns is not None and isinstance(m, LoadCellSample):
+            if ls is not None:
+                # a message's board time is that of the last sample before it in the
+                # stream, not of the batch's start: batching depends on the machine's load
+                now = ls.origin_ns + ls.received * ls.period_ns
+            elif wire_ns is not None and isinstance(m, LoadCellSample):
                 w = wire_ns[i]
                 # a stamp from another clock (hardware, boot-relative) or a stepped wall
                 # clock is no receive time of this sample: rather none than a wrong one
@@ -1099,22 +1109,25 @@ class Backend(abc.ABC):
         board's watchdog disables motion). Everything else goes on."""
         self._hb_suspended_until = time.monotonic() + duration_s
 
+    async def _send_heartbeat(self) -> None:
+        """One HOST_HEARTBEAT (the counter advances by one per heartbeat sent)."""
+        await self._send(HostHeartbeat(self._hb_counter))
+        self._hb_counter = (self._hb_counter + 1) % 256
+
     async def _heartbeat_loop(self) -> None:
-        counter = 0
         period = self.config.host_heartbeat_period_s
         while True:
             if time.monotonic() < self._hb_suspended_until:
                 await asyncio.sleep(period)
                 continue
             try:
-                await self._send(HostHeartbeat(counter))
+                await self._send_heartbeat()
             except DisconnectedError as exc:
                 # the send side can see the end first: the board's last messages, still
                 # in the receive buffer, come before the error (stream order)
                 self._drain_receive()
                 self._disconnect(exc)
                 return
-            counter = (counter + 1) % 256
             await self._wait_heartbeat_slot(period)
 
     async def _wait_heartbeat_slot(self, period: float) -> None:
