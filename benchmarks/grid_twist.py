@@ -45,7 +45,13 @@ def main() -> None:
     ap.add_argument("--configs", type=int, default=12)
     ap.add_argument("--loads", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--pieces", type=int, default=1)
+    ap.add_argument(
+        "--pieces",
+        type=int,
+        default=None,
+        help="elements per segment (default: the "
+        "calibration's [twist] pieces; with --truth-stiffness 1)",
+    )
     ap.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS)
     ap.add_argument("--method", default="fast", choices=("fast", "reference"))
     ap.add_argument(
@@ -62,13 +68,15 @@ def main() -> None:
     if args.truth_stiffness:  # the calibration gives the paper estimator's kinematics only
         cr = truth(args.truth)
         comp = tuple((1.0 / cr.axial_stiffness_n_m[::3]).tolist())
-        st = TwistStiffness(cr.bending_stiffness_nm2, cr.torsional_stiffness_nm2, comp)
+        st = TwistStiffness(
+            cr.bending_stiffness_nm2, cr.torsional_stiffness_nm2, comp, args.pieces or 1
+        )
         tmodel = loose
     elif cal.twist is None:
         ap.error(f"{args.calibration} has no [twist] table (calibrate --estimator twist)")
     else:
         tw = cal.twist
-        st = TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n))
+        st = TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n), tw.pieces)
         tmodel = cal.apply_kinematics(loose)
     twist = TwistModel(tmodel, st, args.iterations, args.pieces, args.method)
     pcal = Calibration.from_toml(args.paper_calibration) if args.paper_calibration else cal

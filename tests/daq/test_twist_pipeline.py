@@ -39,6 +39,31 @@ def test_twist_table_round_trips_and_is_checked() -> None:
         Calibration.from_mapping({"twist": bad}, 3)
 
 
+def test_the_twist_table_carries_its_elements_per_segment_to_the_estimator() -> None:
+    """A stiffness fitted for p elements per segment is written with them, read back with
+    them, and the estimator built from the file runs them; a bad count is refused by name."""
+    import tomllib
+    from dataclasses import replace
+
+    three = replace(TABLE, pieces=3)
+    text = Calibration(twist=three).to_toml()
+    assert "pieces = 3" in text
+    again = Calibration.from_mapping(tomllib.loads(text), 3)
+    assert again.twist == three
+    # a file from before (no pieces) is one element per segment, and is written unchanged
+    assert "pieces" not in Calibration(twist=TABLE).to_toml()
+    est = make_estimator(RobotModel.reference(), "twist", again)
+    assert isinstance(est, TwistEstimator)
+    assert est.twist.pieces == 3 and est.twist.kernel == "reference"
+    assert (
+        make_estimator(RobotModel.reference(), "twist", Calibration(twist=TABLE)).twist.pieces == 1
+    )
+    for bad in (0, 9, 2.0, "3", True):
+        table = {"ei_nm2": [1e-3] * 3, "gj_nm2": [1e-3] * 3, "compliance_m_n": [0.0] * 3}
+        with pytest.raises(ConfigError, match=r"\[twist\] pieces"):
+            Calibration.from_mapping({"twist": {**table, "pieces": bad}}, 3)
+
+
 def test_make_estimator_and_the_twist_estimate_is_a_function_of_its_inputs() -> None:
     model = RobotModel.reference()
     assert isinstance(make_estimator(model), Estimator)

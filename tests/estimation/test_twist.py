@@ -282,6 +282,28 @@ def test_checks() -> None:
         TwistModel(model, method="quick")
 
 
+def test_the_elements_per_segment_are_the_stiffnesss() -> None:
+    """A stiffness holds for the elements per segment it was fitted with: the estimator
+    takes its count, refuses another, and the count is checked."""
+    model = RobotModel.reference()
+    two = nominal_stiffness(model, pieces=2)
+    assert two.scaled(gj=2.0).pieces == 2
+    tm = TwistModel(model, two)
+    assert tm.pieces == 2 and tm.kernel == "reference"
+    assert TwistModel(model, two, pieces=2).pieces == 2
+    assert TwistModel(model).pieces == 1 and TwistModel(model, pieces=3).stiffness.pieces == 3
+    with pytest.raises(InputError, match="differs from the stiffness's 2"):
+        TwistModel(model, two, pieces=1)
+    for bad in (0, 9, 1.5):
+        with pytest.raises(InputError, match="pieces"):
+            TwistStiffness((1.0,) * 3, (1.0,) * 3, (0.0,) * 3, bad)
+    # pickled with its count (a replay worker builds the same estimator)
+    import pickle
+
+    back = pickle.loads(pickle.dumps(tm))
+    assert back.pieces == 2 and back.stiffness == two
+
+
 @pytest.mark.parametrize("method", ["fast", "reference"])
 def test_a_bend_past_pi_is_estimated_as_invalid_not_refused(method):
     """A calibration fit's trial corrections can bend a segment past 180 degrees (the

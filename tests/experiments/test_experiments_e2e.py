@@ -176,6 +176,45 @@ def test_default_calibration_generalises_and_knows_its_robot(bench_dir, tmp_path
 
 
 @pytest.mark.slow
+def test_a_twist_fit_for_two_elements_per_segment_is_written_and_run_with_them(
+    bench_dir, tmp_path, capsys
+):
+    """A twist fit starts from the elements per segment asked for, the file's [twist] says
+    how many the fit was for, and the estimator built from the file runs that many; the
+    CLI's ``--twist-pieces`` without the twist estimator, or out of range, is refused."""
+    from continuum_wrench.daq.pipeline import make_estimator
+    from continuum_wrench.estimation.twist import TwistStiffness
+    from continuum_wrench.experiments.calibration_io import (
+        fitted_calibration,
+        load_bench_data,
+        run_calibration,
+        twist_start,
+    )
+
+    data = load_bench_data(bench_dir)
+    assert twist_start(data).pieces == 1 and twist_start(data, 2).pieces == 2
+    # a real fit (one element: the compiled kernel; two take the reference kernel's
+    # milliseconds an estimate, minutes for a fit), then its stiffness as one for two
+    few = replace(data, samples=tuple(s for s in data.samples if s.config in ("K1", "C1")))
+    fit, summary = run_calibration(few, ("gain",), estimator="twist")
+    st = fit.stiffness
+    fit = replace(fit, stiffness=TwistStiffness(st.ei_nm2, st.gj_nm2, st.compliance_m_n, 2))
+    cal = tmp_path / "cal.toml"
+    fitted_calibration(data.calibration, fit, summary).save(cal, "test")
+    parsed = Calibration.from_toml(cal)
+    assert parsed.twist is not None and parsed.twist.pieces == 2
+    assert parsed.twist.gj_nm2 == pytest.approx(st.gj_nm2)
+    est = make_estimator(RobotModel.reference(), "twist", parsed)
+    assert est.twist.pieces == 2 and est.twist.kernel == "reference"
+    args = ["calibrate", "--from", str(bench_dir), "--out", str(tmp_path / "x.toml")]
+    assert main([*args, "--twist-pieces", "2"]) == 2
+    assert "twist_pieces is the twist estimator's" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as usage:  # argparse's usage error
+        main([*args, "--estimator", "twist", "--twist-pieces", "9"])
+    assert usage.value.code == 2 and "an integer 1-8, got 9" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 def test_strict_fails_an_unregularised_fit_and_writes_nothing(bench_dir, tmp_path, capsys):
     """Without a prior the gains alone absorb what the ideal kinematics get wrong on two
     configurations: gains on their bounds and a worse held-out C3; --strict exits 3."""

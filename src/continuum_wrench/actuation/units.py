@@ -487,15 +487,20 @@ class TwistStiffnessTable:
 
     ``std`` is the relative (log) one-sigma uncertainty of ei_1..n, gj_1..n,
     compliance_1..n (what the estimate's model bound uses); empty when not given.
+    ``pieces``: the elements per segment the stiffness was fitted for (the estimator built
+    from the file takes the same; absent in the file: 1).
     """
 
     ei_nm2: tuple[float, ...]
     gj_nm2: tuple[float, ...]
     compliance_m_n: tuple[float, ...]
     std: tuple[float, ...] = ()
+    pieces: int = 1
 
 
-_TWIST_KEYS = {"ei_nm2", "gj_nm2", "compliance_m_n", "std"}
+_TWIST_KEYS = {"ei_nm2", "gj_nm2", "compliance_m_n", "std", "pieces"}
+#: the most elements per segment of a [twist] table (estimation.twist.MAX_PIECES)
+_MAX_PIECES = 8
 
 
 def _twist(table: Any, n_segments: int) -> TwistStiffnessTable:
@@ -514,7 +519,12 @@ def _twist(table: Any, n_segments: int) -> TwistStiffnessTable:
     std = ()
     if "std" in table:
         std = _numbers("twist", "std", table["std"], 3 * n_segments, 0.0, 10.0, scalar=False)
-    return TwistStiffnessTable(*vals, std)
+    pieces = table.get("pieces", 1)
+    if isinstance(pieces, bool) or not isinstance(pieces, int) or not 1 <= pieces <= _MAX_PIECES:
+        raise BadValueError(
+            f"calibration [twist] pieces = {pieces!r} must be an integer in 1..{_MAX_PIECES}"
+        )
+    return TwistStiffnessTable(*vals, std, pieces)
 
 
 _IDENTITY_KEYS = {"robot_digest", "board_id", "counts_per_n", "fitted_utc"}
@@ -700,7 +710,8 @@ class Calibration:
                        fitted_configs, holdout, [[fit.holdout_stats]], residual_std, rank,
                        condition, warnings (a record of the fit; optional)
         [twist]        ei_nm2, gj_nm2, compliance_m_n (lists of n), std (list of 3n,
-                       relative): the twist estimator's stiffness (optional; the file's
+                       relative), pieces (elements per segment, default 1): the twist
+                       estimator's stiffness (optional; the file's
                        [identity] covers it as the rest)
         """
         if not isinstance(data, Mapping):
@@ -817,6 +828,7 @@ class Calibration:
                 f"gj_nm2 = {_toml_floats(tw.gj_nm2)}",
                 f"compliance_m_n = {_toml_floats(tw.compliance_m_n)}",
                 *([f"std = {_toml_floats(tw.std)}"] if tw.std else []),
+                *([f"pieces = {tw.pieces}"] if tw.pieces != 1 else []),
                 "",
             ]
         fit = self.fit

@@ -137,8 +137,28 @@ def register(sub: Any) -> None:
             "a [twist] table)"
         },
     )
+    p.add_argument(
+        "--twist-pieces",
+        type=_pieces,
+        default=None,
+        metavar="N",
+        help="with --estimator twist: constant-strain elements per segment, 1-8 (default: "
+        "the bench data's [twist] table's, else 1); the file's [twist] records it and the "
+        "estimator built from the file takes it; more than 1 runs the reference kernel "
+        "(milliseconds an estimate: for bench, replay and study, not the 1 kHz loop)",
+    )
     add_args(p, "json", "quiet")
     p.set_defaults(handler=run)
+
+
+def _pieces(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"an integer 1-8, got {text!r}") from None
+    if not 1 <= v <= 8:
+        raise argparse.ArgumentTypeError(f"an integer 1-8, got {v}")
+    return v
 
 
 def run(args: argparse.Namespace) -> int:
@@ -169,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
             cv=args.cv,
             progress=bar,
             estimator=args.estimator,
+            twist_pieces=args.twist_pieces,
         )
     failed = bool(args.strict and summary["warnings"])
     if not failed:

@@ -244,7 +244,10 @@ class TwistEstimator:
         self._std: Array | None = None
         if stiffness is not None:
             st = TwistStiffness(
-                tuple(stiffness.ei_nm2), tuple(stiffness.gj_nm2), tuple(stiffness.compliance_m_n)
+                tuple(stiffness.ei_nm2),
+                tuple(stiffness.gj_nm2),
+                tuple(stiffness.compliance_m_n),
+                stiffness.pieces,
             )
             if stiffness.std:
                 self._std = np.asarray(stiffness.std, dtype=np.float64)

@@ -57,6 +57,7 @@ __all__ = [
     "CONVERGED",
     "DEFAULT_ITERATIONS",
     "DEFAULT_PIECES",
+    "MAX_PIECES",
     "MAX_STEP_RAD",
     "TwistModel",
     "TwistResult",
@@ -67,8 +68,10 @@ __all__ = [
 
 #: Newton iterations per estimate (fixed: deterministic; see the module doc); per start
 DEFAULT_ITERATIONS = 8
-#: constant-strain elements per segment
+#: constant-strain elements per segment (a stiffness without its own count)
 DEFAULT_PIECES = 1
+#: the most elements per segment
+MAX_PIECES = 8
 #: an estimate has converged when its last residual is below this (rad and 1/m)
 CONVERGED = 1e-4
 #: the largest change of a segment's bend or twist angle in one iteration (rad)
@@ -90,14 +93,22 @@ class TwistStiffness:
 
     ei_nm2: bending stiffness of the segment's composite (the primary and every secondary
     through it); gj_nm2: its effective torsional stiffness; compliance_m_n: the axial
-    compliance of one of the segment's own secondary backbones (base to its end disk).
+    compliance of one of the segment's own secondary backbones (base to its end disk);
+    pieces: the constant-strain elements per segment the values are for (a fit is one of its
+    discretisation: the estimator built from it takes the same).
     """
 
     ei_nm2: tuple[float, ...]
     gj_nm2: tuple[float, ...]
     compliance_m_n: tuple[float, ...]
+    pieces: int = 1
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.pieces, int) and 1 <= self.pieces <= MAX_PIECES):
+            raise InputError(
+                f"twist stiffness: pieces must be an integer in 1..{MAX_PIECES}, "
+                f"got {self.pieces!r}"
+            )
         n = len(self.ei_nm2)
         if len(self.gj_nm2) != n or len(self.compliance_m_n) != n:
             raise ShapeError("twist stiffness: ei_nm2, gj_nm2 and compliance_m_n differ in length")
@@ -118,14 +129,20 @@ class TwistStiffness:
             return tuple((np.asarray(vals) * np.broadcast_to(np.asarray(f, float), (n,))).tolist())
 
         return TwistStiffness(
-            mul(self.ei_nm2, ei), mul(self.gj_nm2, gj), mul(self.compliance_m_n, compliance)
+            mul(self.ei_nm2, ei),
+            mul(self.gj_nm2, gj),
+            mul(self.compliance_m_n, compliance),
+            self.pieces,
         )
 
 
-def nominal_stiffness(model: Any, poisson_ratio: float = 0.33) -> TwistStiffness:
+def nominal_stiffness(
+    model: Any, poisson_ratio: float = 0.33, pieces: int = DEFAULT_PIECES
+) -> TwistStiffness:
     """The design values of ``model`` (a RobotModel): composite EI_t = EI_t + 3 sum_{k>=t}
     EI_k, GJ_t = EI_t / (1 + nu) of the same composite (the tubes' own G J: the soft end
-    of docs/cosserat.md), compliance = (L_1 + .. + L_t) / (E A_t)."""
+    of docs/cosserat.md), compliance = (L_1 + .. + L_t) / (E A_t); for ``pieces`` elements
+    per segment (the values do not depend on it)."""
     segs = model.segments
     ei = [s.bending_stiffness_nm2 for s in segs]
     comp = [ei[k] + 3.0 * sum(ei[k:]) for k in range(len(segs))]
@@ -137,6 +154,7 @@ def nominal_stiffness(model: Any, poisson_ratio: float = 0.33) -> TwistStiffness
         tuple(
             float(p / (s.youngs_modulus_pa * a)) for p, s, a in zip(path, segs, area, strict=True)
         ),
+        pieces,
     )
 
 
@@ -226,8 +244,10 @@ class TwistModel:
     stiffness: TwistStiffness | None = None
     iterations: int = DEFAULT_ITERATIONS
     #: constant-strain elements per segment (1: one bend and one uniform twist each; more
-    #: let curvature and twist vary along a segment, as a tip load's moment does)
-    pieces: int = DEFAULT_PIECES
+    #: let curvature and twist vary along a segment, as a tip load's moment does); None:
+    #: the stiffness's own (``TwistStiffness.pieces``); a count other than the stiffness's
+    #: is refused (a fit holds for its own discretisation)
+    pieces: int | None = None
     #: ``"compiled"`` (one element per segment: the fast path's Newton compiled with numba,
     #: ``_twist_jit.solve_batch``; without numba it falls back to ``"fast"`` with a warning),
     #: ``"fast"`` (the same in numpy: the structure-of-arrays Newton of :func:`_fast_solve`)
@@ -246,11 +266,20 @@ class TwistModel:
             )
         if not (isinstance(self.iterations, int) and 1 <= self.iterations <= 50):
             raise InputError(f"iterations must be an integer in 1..50, got {self.iterations!r}")
-        if not (isinstance(self.pieces, int) and 1 <= self.pieces <= 8):
-            raise InputError(f"pieces must be an integer in 1..8, got {self.pieces!r}")
+        pc = self.pieces
+        if pc is not None and not (isinstance(pc, int) and 1 <= pc <= MAX_PIECES):
+            raise InputError(f"pieces must be an integer in 1..{MAX_PIECES}, got {pc!r}")
         if self.method not in _METHODS:
             raise InputError(f"method must be one of {_METHODS}, got {self.method!r}")
-        st = self.stiffness if self.stiffness is not None else nominal_stiffness(m)
+        st = self.stiffness
+        if st is None:
+            st = nominal_stiffness(m, pieces=DEFAULT_PIECES if pc is None else pc)
+        elif pc is not None and pc != st.pieces:
+            raise InputError(
+                f"pieces {pc} differs from the stiffness's {st.pieces} (the stiffness was "
+                "fitted for its own count of elements per segment)"
+            )
+        object.__setattr__(self, "pieces", st.pieces)
         if len(st.ei_nm2) != m.n_segments:
             raise ShapeError(
                 f"twist stiffness has {len(st.ei_nm2)} segments, the robot {m.n_segments}"

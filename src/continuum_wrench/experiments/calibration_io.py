@@ -69,6 +69,7 @@ __all__ = [
     "fitted_calibration",
     "load_bench_data",
     "run_calibration",
+    "twist_start",
 ]
 
 #: the ``/events`` code whose text (JSON: board_id, counts_per_n, offset_counts) records
@@ -85,15 +86,19 @@ DEVICE_INFO_PARAM = "device_info"
 TWIST_GJ_START = 2.0
 
 
-def twist_start(data: BenchData) -> Any:
+def twist_start(data: BenchData, pieces: int | None = None) -> Any:
     """The twist fit's start: the data's calibration's [twist], else the design values with
-    G J x :data:`TWIST_GJ_START`."""
+    G J x :data:`TWIST_GJ_START`; for ``pieces`` elements per segment (None: the [twist]
+    table's, else 1)."""
     from continuum_wrench.estimation.twist import TwistStiffness, nominal_stiffness
 
     tw = data.calibration.twist
     if tw is not None:
-        return TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n))
-    return nominal_stiffness(data.model).scaled(gj=TWIST_GJ_START)
+        st = TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n), tw.pieces)
+        if pieces is not None and pieces != st.pieces:  # refit for another discretisation
+            st = TwistStiffness(st.ei_nm2, st.gj_nm2, st.compliance_m_n, pieces)
+        return st
+    return nominal_stiffness(data.model, pieces=pieces or 1).scaled(gj=TWIST_GJ_START)
 
 
 @dataclass(frozen=True)
@@ -297,6 +302,7 @@ def run_calibration(
     cv: bool = False,
     progress: Progress | None = None,
     estimator: str = "paper",
+    twist_pieces: int | None = None,
 ) -> tuple[CalibrationFit, dict[str, Any]]:
     """Fit on the configurations not held out; statistics before / after on both sets.
 
@@ -311,11 +317,15 @@ def run_calibration(
     ``progress`` counts the fits (one, and one per left-out configuration with ``cv``).
     ``estimator`` "twist": calibrate the twist estimator (estimation.twist), its stiffness
     groups (ei, gj, compliance) added to ``fit``, from :func:`twist_start`; the summary's
-    ``twist`` then gives the fitted stiffness.
+    ``twist`` then gives the fitted stiffness. ``twist_pieces``: the twist estimator's
+    elements per segment (None: the data's [twist] table's, else 1; more than 1 runs the
+    reference kernel, milliseconds an estimate: docs/estimation.md).
     """
     if estimator not in ("paper", "twist"):
         raise InputError(f"unknown estimator {estimator!r}; choose from paper, twist")
-    stiffness = twist_start(data) if estimator == "twist" else None
+    if twist_pieces is not None and estimator != "twist":
+        raise InputError("twist_pieces is the twist estimator's: give estimator='twist'")
+    stiffness = twist_start(data, twist_pieces) if estimator == "twist" else None
     if stiffness is not None:
         fit = (*fit, *(g for g in STIFFNESS_GROUPS if g not in fit))
     configs = list(dict.fromkeys(s.config for s in data.samples))
@@ -482,6 +492,7 @@ def fitted_calibration(
             tuple(st.gj_nm2),
             tuple(st.compliance_m_n),
             tuple(float(v) for v in fit.stiffness_std),
+            st.pieces,
         )
     record = FitRecord(
         groups=tuple(fit.fitted),
