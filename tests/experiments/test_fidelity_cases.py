@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from continuum_wrench.cli import main
+from continuum_wrench.errors import InputError
 from continuum_wrench.estimation import RobotModel
 from continuum_wrench.experiments.fidelity import (
     ESTIMATORS,
@@ -142,3 +143,18 @@ def test_device_bench_reads_the_board_and_calibrates_the_paper_estimator():
     before, after = s["before"]["held_out"], s["after"]["held_out"]
     assert after["force"]["std_g"] < 0.5 < before["force"]["std_g"]
     assert np.std(cal["errors"][:, :3], ddof=1) == pytest.approx(after["force"]["std_g"])
+
+
+def test_the_twist_estimators_elements_per_segment_reach_its_grid_and_are_checked():
+    """``--twist-pieces``: the uncalibrated grid estimator starts from a stiffness for that
+    many elements per segment (and runs them); a count outside 1..8 is refused by name."""
+    from continuum_wrench.experiments.fidelity import grid_estimators
+
+    for pieces in (1, 3):
+        _, stiffness = grid_estimators(None, pieces)["twist"]
+        assert stiffness.pieces == pieces
+    assert grid_estimators(None)["paper"][1] is None
+    for bad in (0, 9, True, 2.0):
+        with pytest.raises(InputError, match="twist_pieces"):
+            CaseOptions(twist_pieces=bad)
+    assert main(["study", "fidelity", "--out", "/nonexistent/x", "--twist-pieces", "9"]) == 2

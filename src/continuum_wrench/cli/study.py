@@ -60,6 +60,10 @@ def register(sub: Any) -> None:
                    help="bootstrap resamples (default 1000; 200 quick)")  # fmt: skip
     f.add_argument("--jobs", type=positive_int, default=1, metavar="N",
                    help="processes the truths run in (default 1)")  # fmt: skip
+    f.add_argument("--twist-pieces", type=positive_int, default=1, metavar="N",
+                   help="the twist estimator's elements per segment, 1-8 (default 1; "
+                   "more run the reference kernel: milliseconds an estimate, minutes a "
+                   "fit)")  # fmt: skip
     f.add_argument("--no-first-order", action="store_true",
                    help="skip the first-order part (ideal/corrected vs the first-order "
                    "Cosserat truth)")  # fmt: skip
@@ -123,6 +127,7 @@ def run_fidelity(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "bench": not args.no_bench,
         "jobs": args.jobs,
+        "twist_pieces": args.twist_pieces,
     }
     for key, value in (
         ("truths", args.truths),

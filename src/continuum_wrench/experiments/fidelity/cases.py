@@ -68,6 +68,7 @@ from continuum_wrench.estimation.calibration import (
     fitted_model,
     sensed_wrenches,
 )
+from continuum_wrench.estimation.twist import MAX_PIECES
 from continuum_wrench.experiments.bench import BenchPlan, load_plan
 from continuum_wrench.experiments.calibration_io import (
     BenchData,
@@ -150,6 +151,8 @@ class CaseOptions:
     #: the plants re-solve at most this often while the actuators move (s; None: the
     #: study's :data:`UPDATE_PERIOD_S`, quick :data:`QUICK_UPDATE_PERIOD_S`)
     update_period_s: float | None = None
+    #: the twist estimator's elements per segment (its fit and its grid estimates)
+    twist_pieces: int = 1
 
     @classmethod
     def for_quick(cls, **kw: Any) -> CaseOptions:
@@ -171,6 +174,9 @@ class CaseOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise InputError(f"{name} must be a positive integer, got {v!r}")
+        tp = self.twist_pieces
+        if isinstance(tp, bool) or not (isinstance(tp, int) and 1 <= tp <= MAX_PIECES):
+            raise InputError(f"twist_pieces must be an integer in 1..{MAX_PIECES}, got {tp!r}")
 
 
 def quick_plan() -> BenchPlan:
@@ -394,11 +400,13 @@ def _held_out_errors(data: BenchData, fit: CalibrationFit, held: Sequence[str]) 
     return (sensed - applied) * _SCALE
 
 
-def calibrate_bench(data: BenchData, estimator: str) -> dict[str, Any]:
+def calibrate_bench(data: BenchData, estimator: str, twist_pieces: int = 1) -> dict[str, Any]:
     """The default ``calibrate`` fit for ``estimator`` on ``data`` (last config held out):
-    the fit, its summary, and the held-out errors (N, 6) in g and mN m."""
+    the fit, its summary, and the held-out errors (N, 6) in g and mN m; the twist
+    estimator's with ``twist_pieces`` elements per segment."""
     t0 = time.perf_counter()
-    fit, summary = run_calibration(data, estimator=estimator)
+    pieces = twist_pieces if estimator == "twist" else None
+    fit, summary = run_calibration(data, estimator=estimator, twist_pieces=pieces)
     errors = _held_out_errors(data, fit, summary["held_out_configs"])
     return {
         "fit": fit,
@@ -563,9 +571,12 @@ def run_truth_grid(
     return {"rows": rows, "failures": failures, "elapsed_s": time.perf_counter() - t0}
 
 
-def grid_estimators(cal: Mapping[str, Any] | None) -> dict[str, tuple[Any, Any]]:
+def grid_estimators(
+    cal: Mapping[str, Any] | None, twist_pieces: int = 1
+) -> dict[str, tuple[Any, Any]]:
     """(model, twist stiffness or None) per estimator: as calibrated on the 0.3 gf bench
-    (``cal[estimator]`` from :func:`calibrate_bench`), else the uncalibrated start."""
+    (``cal[estimator]`` from :func:`calibrate_bench`), else the uncalibrated start (the
+    twist estimator's for ``twist_pieces`` elements per segment)."""
     ref = RobotModel.reference()
     out: dict[str, tuple[Any, Any]] = {}
     for est in ESTIMATORS:
@@ -575,7 +586,8 @@ def grid_estimators(cal: Mapping[str, Any] | None) -> dict[str, tuple[Any, Any]]
         else:
             stiff = None
             if est == "twist":
-                stiff = twist_start(BenchData((), ref, Calibration.default(3), "nominal"))
+                nominal = BenchData((), ref, Calibration.default(3), "nominal")
+                stiff = twist_start(nominal, twist_pieces)
             out[est] = (ref, stiff)
     return out
 
@@ -672,7 +684,7 @@ def _run_truth(
         for est in ESTIMATORS:
             if note is not None:
                 note(f"{truth} {f:g} gf: calibrating {est}")
-            cal[est] = calibrate_bench(data, est)
+            cal[est] = calibrate_bench(data, est, o.twist_pieces)
         bench[(truth, f)] = {"data": data, "cal": cal, "run_s": t_run}
         timing[f"bench {truth} {f:g} gf"] = t_run
         for est in ESTIMATORS:
@@ -682,7 +694,7 @@ def _run_truth(
     ref_f: float | None = None
     if o.bench:
         ref_f = min(o.frictions_gf, key=lambda v: abs(v - FRICTIONS_GF[0]))
-    ests = grid_estimators(None if ref_f is None else bench[(truth, ref_f)]["cal"])
+    ests = grid_estimators(None if ref_f is None else bench[(truth, ref_f)]["cal"], o.twist_pieces)
     per_est = {est: grid_errors(truth_grid["rows"], m, s) for est, (m, s) in ests.items()}
     grid = {**truth_grid, "estimators": per_est, "calibrated_at_gf": ref_f}
     timing[f"grid {truth}"] = time.perf_counter() - t0
