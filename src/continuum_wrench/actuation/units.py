@@ -38,6 +38,7 @@ from continuum_wrench.actuation.messages import (
     POSITION_MAX_COUNTS,
     POSITION_MIN_COUNTS,
 )
+from continuum_wrench.constants import TWIST_MAX_PIECES
 from continuum_wrench.errors import (
     BadValueError,
     CalibrationMismatchError,
@@ -499,8 +500,6 @@ class TwistStiffnessTable:
 
 
 _TWIST_KEYS = {"ei_nm2", "gj_nm2", "compliance_m_n", "std", "pieces"}
-#: the most elements per segment of a [twist] table (estimation.twist.MAX_PIECES)
-_MAX_PIECES = 8
 
 
 def _twist(table: Any, n_segments: int) -> TwistStiffnessTable:
@@ -520,9 +519,13 @@ def _twist(table: Any, n_segments: int) -> TwistStiffnessTable:
     if "std" in table:
         std = _numbers("twist", "std", table["std"], 3 * n_segments, 0.0, 10.0, scalar=False)
     pieces = table.get("pieces", 1)
-    if isinstance(pieces, bool) or not isinstance(pieces, int) or not 1 <= pieces <= _MAX_PIECES:
+    if (
+        isinstance(pieces, bool)
+        or not isinstance(pieces, int)
+        or not 1 <= pieces <= TWIST_MAX_PIECES
+    ):
         raise BadValueError(
-            f"calibration [twist] pieces = {pieces!r} must be an integer in 1..{_MAX_PIECES}"
+            f"calibration [twist] pieces = {pieces!r} must be an integer in 1..{TWIST_MAX_PIECES}"
         )
     return TwistStiffnessTable(*vals, std, pieces)
 

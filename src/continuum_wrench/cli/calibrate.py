@@ -152,12 +152,14 @@ def register(sub: Any) -> None:
 
 
 def _pieces(text: str) -> int:
+    from continuum_wrench.constants import TWIST_MAX_PIECES
+
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"an integer 1-8, got {text!r}") from None
-    if not 1 <= v <= 8:
-        raise argparse.ArgumentTypeError(f"an integer 1-8, got {v}")
+        raise argparse.ArgumentTypeError(f"an integer 1-{TWIST_MAX_PIECES}, got {text!r}") from None
+    if not 1 <= v <= TWIST_MAX_PIECES:
+        raise argparse.ArgumentTypeError(f"an integer 1-{TWIST_MAX_PIECES}, got {v}")
     return v
 
 

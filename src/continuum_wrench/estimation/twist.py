@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from continuum_wrench.constants import TWIST_MAX_PIECES
 from continuum_wrench.errors import InputError, OutOfRangeError, ShapeError
 from continuum_wrench.estimation import kinematics as _kin
 
@@ -71,7 +72,7 @@ DEFAULT_ITERATIONS = 8
 #: constant-strain elements per segment (a stiffness without its own count)
 DEFAULT_PIECES = 1
 #: the most elements per segment
-MAX_PIECES = 8
+MAX_PIECES = TWIST_MAX_PIECES
 #: an estimate has converged when its last residual is below this (rad and 1/m)
 CONVERGED = 1e-4
 #: the largest change of a segment's bend or twist angle in one iteration (rad)
@@ -104,7 +105,8 @@ class TwistStiffness:
     pieces: int = 1
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.pieces, int) and 1 <= self.pieces <= MAX_PIECES):
+        pc = self.pieces
+        if isinstance(pc, bool) or not (isinstance(pc, int) and 1 <= pc <= MAX_PIECES):
             raise InputError(
                 f"twist stiffness: pieces must be an integer in 1..{MAX_PIECES}, "
                 f"got {self.pieces!r}"
@@ -267,7 +269,9 @@ class TwistModel:
         if not (isinstance(self.iterations, int) and 1 <= self.iterations <= 50):
             raise InputError(f"iterations must be an integer in 1..50, got {self.iterations!r}")
         pc = self.pieces
-        if pc is not None and not (isinstance(pc, int) and 1 <= pc <= MAX_PIECES):
+        if pc is not None and (
+            isinstance(pc, bool) or not (isinstance(pc, int) and 1 <= pc <= MAX_PIECES)
+        ):
             raise InputError(f"pieces must be an integer in 1..{MAX_PIECES}, got {pc!r}")
         if self.method not in _METHODS:
             raise InputError(f"method must be one of {_METHODS}, got {self.method!r}")
