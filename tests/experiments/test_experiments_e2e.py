@@ -197,6 +197,7 @@ def test_a_twist_fit_for_two_elements_per_segment_is_written_and_run_with_them(
     # milliseconds an estimate, minutes for a fit), then its stiffness as one for two
     few = replace(data, samples=tuple(s for s in data.samples if s.config in ("K1", "C1")))
     fit, summary = run_calibration(few, ("gain",), estimator="twist")
+    assert summary["twist"]["pieces"] == 1  # what calibrate --json prints
     st = fit.stiffness
     fit = replace(fit, stiffness=TwistStiffness(st.ei_nm2, st.gj_nm2, st.compliance_m_n, 2))
     cal = tmp_path / "cal.toml"
@@ -211,7 +212,8 @@ def test_a_twist_fit_for_two_elements_per_segment_is_written_and_run_with_them(
     assert "twist_pieces is the twist estimator's" in capsys.readouterr().err
     with pytest.raises(SystemExit) as usage:  # argparse's usage error
         main([*args, "--estimator", "twist", "--twist-pieces", "9"])
-    assert usage.value.code == 2 and "an integer 1-8, got 9" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert usage.value.code == 2 and "--twist-pieces: '9' must be a whole number in [1, 8]" in err
 
 
 @pytest.mark.slow

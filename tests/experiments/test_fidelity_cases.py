@@ -145,7 +145,7 @@ def test_device_bench_reads_the_board_and_calibrates_the_paper_estimator():
     assert np.std(cal["errors"][:, :3], ddof=1) == pytest.approx(after["force"]["std_g"])
 
 
-def test_the_twist_estimators_elements_per_segment_reach_its_grid_and_are_checked():
+def test_the_twist_estimators_elements_per_segment_reach_its_grid_and_are_checked(tmp_path, capsys):
     """``--twist-pieces``: the uncalibrated grid estimator starts from a stiffness for that
     many elements per segment (and runs them); a count outside 1..8 is refused by name."""
     from continuum_wrench.experiments.fidelity import grid_estimators
@@ -157,4 +157,8 @@ def test_the_twist_estimators_elements_per_segment_reach_its_grid_and_are_checke
     for bad in (0, 9, True, 2.0):
         with pytest.raises(InputError, match="twist_pieces"):
             CaseOptions(twist_pieces=bad)
-    assert main(["study", "fidelity", "--out", "/nonexistent/x", "--twist-pieces", "9"]) == 2
+    with pytest.raises(SystemExit) as usage:  # argparse's usage error, before any work
+        main(["study", "fidelity", "--out", str(tmp_path / "s"), "--twist-pieces", "9"])
+    assert usage.value.code == 2
+    assert "--twist-pieces: '9' must be a whole number in [1, 8]" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()

@@ -473,6 +473,7 @@ class Backend(abc.ABC):
         self._opened_ns = self._clock()
         self._transition(Event.OPEN)
         self._tasks = [asyncio.create_task(self._rx_loop(), name=f"rx {self.url}")]
+        self._hb_counter = 0  # each connection's heartbeats count from 0
         if self.lockstep is None or self.lockstep.paced:
             # on the virtual clock the grants are the host's heartbeats (the board's watchdog
             # counts a grant as one): a heartbeat every 10 ms of wall time would only cost a
@@ -689,10 +690,12 @@ class Backend(abc.ABC):
                 f"{self.url}: a fault is latched ({self.device.fault.name}); {self.fault_hint}"
             )
         next_state(self._state, Event.ENABLE)
-        if time.monotonic() >= self._hb_suspended_until:
+        ls = self.lockstep
+        if (ls is None or ls.paced) and time.monotonic() >= self._hb_suspended_until:
             # the board accepts ENABLE only within its watchdog time of the host's last
             # heartbeat (docs/protocol.md): the host asking proves it alive first, whatever
-            # a busy loop did to the heartbeat task's timing
+            # a busy loop did to the heartbeat task's timing (on clock=virtual the grants
+            # are the heartbeats)
             await self._send_heartbeat()
         await self._send(DeviceCommand(Command.ENABLE))
         st = await self.wait_device_state(DeviceState.ENABLED, DeviceState.FAULT)
@@ -1110,9 +1113,11 @@ class Backend(abc.ABC):
         self._hb_suspended_until = time.monotonic() + duration_s
 
     async def _send_heartbeat(self) -> None:
-        """One HOST_HEARTBEAT (the counter advances by one per heartbeat sent)."""
-        await self._send(HostHeartbeat(self._hb_counter))
-        self._hb_counter = (self._hb_counter + 1) % 256
+        """One HOST_HEARTBEAT (the counter advances by one per heartbeat, taken before the
+        send waits: ``enable`` and the heartbeat task never send the same counter)."""
+        counter = self._hb_counter
+        self._hb_counter = (counter + 1) % 256
+        await self._send(HostHeartbeat(counter))
 
     async def _heartbeat_loop(self) -> None:
         period = self.config.host_heartbeat_period_s

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from continuum_wrench.constants import TWIST_MAX_PIECES
 from continuum_wrench.errors import InputError
 
 
@@ -97,6 +98,10 @@ seconds = number_type(0.0, MAX_SECONDS, lo_open=True, what="seconds")
 positive_int: Callable[[str], int] = number_type(1, integer=True)  # type: ignore[assignment]
 #: argparse type: a whole number >= 0 (seeds)
 non_negative_int: Callable[[str], int] = number_type(0, integer=True)  # type: ignore[assignment]
+#: argparse type: the twist estimator's elements per segment, 1..TWIST_MAX_PIECES
+twist_pieces: Callable[[str], int] = number_type(  # type: ignore[assignment]
+    1, TWIST_MAX_PIECES, integer=True, what="elements per segment"
+)
 
 
 def cpu_arg(text: str) -> str | int | None:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from continuum_wrench.cli._common import add_args
+from continuum_wrench.cli._common import add_args, twist_pieces
 
 __all__ = ["register"]
 
@@ -139,7 +139,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--twist-pieces",
-        type=_pieces,
+        type=twist_pieces,
         default=None,
         metavar="N",
         help="with --estimator twist: constant-strain elements per segment, 1-8 (default: "
@@ -149,18 +149,6 @@ def register(sub: Any) -> None:
     )
     add_args(p, "json", "quiet")
     p.set_defaults(handler=run)
-
-
-def _pieces(text: str) -> int:
-    from continuum_wrench.constants import TWIST_MAX_PIECES
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"an integer 1-{TWIST_MAX_PIECES}, got {text!r}") from None
-    if not 1 <= v <= TWIST_MAX_PIECES:
-        raise argparse.ArgumentTypeError(f"an integer 1-{TWIST_MAX_PIECES}, got {v}")
-    return v
 
 
 def run(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ from continuum_wrench.cli._common import (
     positive_float,
     positive_int,
     print_json,
+    twist_pieces,
 )
 
 __all__ = ["register"]
@@ -60,7 +61,7 @@ def register(sub: Any) -> None:
                    help="bootstrap resamples (default 1000; 200 quick)")  # fmt: skip
     f.add_argument("--jobs", type=positive_int, default=1, metavar="N",
                    help="processes the truths run in (default 1)")  # fmt: skip
-    f.add_argument("--twist-pieces", type=positive_int, default=1, metavar="N",
+    f.add_argument("--twist-pieces", type=twist_pieces, default=1, metavar="N",
                    help="the twist estimator's elements per segment, 1-8 (default 1; "
                    "more run the reference kernel: milliseconds an estimate, minutes a "
                    "fit)")  # fmt: skip

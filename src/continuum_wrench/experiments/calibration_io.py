@@ -430,6 +430,7 @@ def run_calibration(
             "gj_nm2": list(s1.gj_nm2),
             "compliance_m_n": list(s1.compliance_m_n),
             "std": [float(v) for v in result.stiffness_std],
+            "pieces": s1.pieces,
         },
         "identity": {
             "robot_digest": data.model.digest(),
