@@ -13,14 +13,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from continuum_wrench.actuation.socketpair_bus import (
+    CAN_EFF_FLAG,
     CAN_FRAME,
     CANFD_FRAME,
     FD_LENGTHS,
     INTERFACE,
+    MAX_BUNDLE_FRAMES,
     SocketPairBus,
     decode_frame,
+    encode_bundle,
     encode_frame,
     socket_pair,
+    split_datagram,
 )
 
 
@@ -316,3 +320,116 @@ def test_recv_waiting_keeps_the_frames_before_the_end_of_the_bus():
         assert [m.data[0] for m in got] == [0, 1, 2] and end.value.error_code == errno.EPIPE
     finally:
         host.shutdown()
+
+
+def _fd(cid: int, n: int, **kw) -> can.Message:
+    return can.Message(
+        arbitration_id=cid, data=bytes([cid & 0xFF]) * n, is_fd=True, is_extended_id=False, **kw
+    )
+
+
+def test_a_bundle_crosses_in_one_datagram_and_is_handed_over_frame_by_frame(pair):
+    host, board = pair
+    sent = [_frame(1), _fd(0x201, 12, bitrate_switch=True), _frame(2), _fd(0x202, 64)]
+    sent.append(can.Message(arbitration_id=0x1ABCDE, data=b"\x07", is_extended_id=True))
+    board.send_bundle(sent)
+    board.send(_frame(3))
+    _wait_readable(host)
+    first: list = []
+    assert host.recv_raw_waiting(first, 2) == 2  # one read; the bundle's rest waits
+    assert [f[0] & 0x7FF for f in first] == [0x100, 0x201] and first[1][2] is True
+    rest = [host.recv(1.0) for _ in range(4)]
+    assert all(m is not None for m in rest)
+    for m, want in zip(rest, [*sent[2:], _frame(3)], strict=True):
+        assert m.equals(want, timestamp_delta=None, check_channel=False, check_direction=False)
+    # a bundle's frames share the stamp of its datagram (the send), in ns and in s
+    assert first[0][3] == first[1][3]
+    assert rest[0].timestamp == rest[1].timestamp == rest[2].timestamp
+    assert abs(rest[0].timestamp * 1e9 - first[0][3]) < 1e3
+    assert host.recv(0) is None and host.malformed == 0
+
+
+def test_a_long_bundle_goes_as_several_datagrams_in_order(pair):
+    host, board = pair
+    sent = [_frame(k % 256) for k in range(3 * MAX_BUNDLE_FRAMES + 5)]
+    board.send_bundle(sent)
+    got = [host.recv(1.0) for _ in sent]
+    assert [bytes(m.data) for m in got] == [bytes(m.data) for m in sent]
+    assert host.recv(0) is None
+    datagrams = encode_bundle([encode_frame(m) for m in sent])
+    assert [len(d) // CAN_FRAME.size for d in datagrams] == [MAX_BUNDLE_FRAMES] * 3 + [5]
+
+
+def test_a_bundle_on_a_classic_bus_refuses_fd_frames_before_sending_any():
+    a, b = socket_pair()
+    bus = can.Bus(interface=INTERFACE, channel=a.detach())
+    try:
+        with pytest.raises(can.CanOperationError, match="FD"):
+            bus.send_bundle([_frame(1), _fd(0x10, 8)])
+        b.setblocking(False)
+        with pytest.raises(BlockingIOError):
+            b.recv(100)  # not even the classic frame before it
+    finally:
+        bus.shutdown()
+        b.close()
+
+
+def test_datagrams_the_frames_do_not_tile_are_one_malformed_each_and_bad_frames_are_skipped():
+    a, b = socket_pair()
+    host = can.Bus(interface=INTERFACE, channel=a.detach())
+    try:
+        good = CAN_FRAME.pack(0x321, 2, b"\xab\xcd" + bytes(6))
+        bad_len = CAN_FRAME.pack(0x10, 9, bytes(8))
+        b.send(good + good[:15])  # a tail short of a frame: nothing of it is taken
+        b.send(good + bytes(40))  # 56 bytes: no tiling
+        b.send(bytes(MAX_BUNDLE_FRAMES * CANFD_FRAME.size + 16))  # longer than any bundle
+        b.send(good + bad_len + good)  # tiles: the bad frame alone is skipped
+        got = [host.recv(1.0) for _ in range(2)]
+        assert [m.arbitration_id for m in got] == [0x321, 0x321]
+        assert host.recv(0) is None
+        assert host.malformed == 4
+    finally:
+        host.shutdown()
+        b.close()
+
+
+_frames_st = st.lists(
+    st.tuples(st.booleans(), st.integers(0, 0x7FF), st.integers(0, 64), st.booleans()),
+    min_size=1,
+    max_size=2 * MAX_BUNDLE_FRAMES + 3,
+)
+
+
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(_frames_st)
+def test_any_bundle_gives_back_its_frames_in_order(spec):
+    sent = []
+    for fd, cid, n, brs in spec:
+        if fd:
+            n = min(x for x in FD_LENGTHS if x >= n)
+            sent.append(_fd(cid, n, bitrate_switch=brs))
+        else:
+            sent.append(
+                can.Message(arbitration_id=cid, data=bytes(min(n, 8)), is_extended_id=False)
+            )
+    frames = []
+    for d in encode_bundle([encode_frame(m) for m in sent]):
+        got, bad = split_datagram(d)
+        assert bad == 0
+        frames += got
+    assert [(f[0], f[1], f[3]) for f in frames] == [
+        (m.arbitration_id, bytes(m.data), m.is_fd) for m in sent
+    ]
+
+
+@settings(max_examples=400, deadline=None, derandomize=True)
+@given(st.binary(min_size=0, max_size=300))
+def test_any_datagram_splits_into_well_formed_frames_or_counts_malformed(raw):
+    frames, bad = split_datagram(raw)
+    for can_id, data, _flags, fd in frames:
+        assert len(data) <= (64 if fd else 8)
+        assert not fd or len(data) in FD_LENGTHS
+        assert can_id & CAN_EFF_FLAG or not can_id & 0x1FFFF800
+    assert bad >= 0
+    if raw:
+        assert frames or bad  # a datagram is frames, or counted

@@ -18,7 +18,14 @@ from continuum_wrench.actuation.messages import (
     DeviceCommand,
     HostHeartbeat,
 )
-from continuum_wrench.actuation.socketpair_bus import INTERFACE, decode_frame, socket_pair
+from continuum_wrench.actuation.socketpair_bus import (
+    CAN_FRAME,
+    CANFD_FRAME,
+    INTERFACE,
+    MAX_BUNDLE_FRAMES,
+    decode_frame,
+    socket_pair,
+)
 from continuum_wrench.sim_backend.devices.board_process import (
     BoardProcess,
     TruthWriter,
@@ -63,8 +70,8 @@ def _ticks(model, n, t0=0):
 
 @pytest.mark.parametrize("fd", [False, True])
 def test_the_socket_pair_carries_the_buses_own_bytes(fd):
-    """The board writes each frame's datagram itself: the same bytes the bus would send, in
-    the same order, repeated messages from its store as well."""
+    """The board writes the frames itself, bundled at the tick's end: the same bytes the
+    bus would send, in the same order, repeated messages from its store as well."""
     model = build_model(3)
     host, board = socket_pair()
     emu = CanDeviceEmulator(
@@ -79,15 +86,24 @@ def test_the_socket_pair_carries_the_buses_own_bytes(fd):
         for m in msgs:
             want += [(f.arbitration_id, f.data) for f in codec.encode(m)]
             emu._emit(m)
-        got = []
+        with pytest.raises(BlockingIOError):
+            host.recv(100)  # nothing before the tick's end
+        emu._flush()  # the tick's end: the frames leave as bundles
+        got, sizes = [], []
+        width = CANFD_FRAME.size if fd else CAN_FRAME.size
         with pytest.raises(BlockingIOError):
             while True:
-                raw = host.recv(100)
-                assert raw == wire_bytes(decode_frame_of(raw, fd))
-                msg = decode_frame(raw, 0.0)
-                assert msg is not None and msg.is_fd == fd
-                got.append((msg.arbitration_id, bytes(msg.data)))
+                bundle = host.recv(MAX_BUNDLE_FRAMES * CANFD_FRAME.size)
+                assert len(bundle) % width == 0
+                sizes.append(len(bundle) // width)
+                for off in range(0, len(bundle), width):
+                    raw = bundle[off : off + width]
+                    assert raw == wire_bytes(decode_frame_of(raw, fd))
+                    msg = decode_frame(raw, 0.0)
+                    assert msg is not None and msg.is_fd == fd
+                    got.append((msg.arbitration_id, bytes(msg.data)))
         assert got == want
+        assert max(sizes) == MAX_BUNDLE_FRAMES and sum(sizes) == len(want)
         assert emu.stats.tx_overruns == 0
     finally:
         emu.stop()
@@ -111,9 +127,11 @@ def test_a_host_that_closes_its_end_silences_the_board():
     host, board = socket_pair()
     emu = CanDeviceEmulator(model, str(board.detach()), interface=INTERFACE)
     host.close()
-    for m in model.tick(0):
+    msgs = model.tick(0)
+    for m in msgs:
         emu._emit(m)
-    assert emu._bus is None and emu.stats.tx_overruns == 1
+    emu._flush()  # the tick's end: its bundle finds the bus closed
+    assert emu._bus is None and emu.stats.tx_overruns == len(msgs)
     emu.stop()
 
 

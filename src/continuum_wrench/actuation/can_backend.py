@@ -309,7 +309,20 @@ class CanBackend(Backend):
         if bus is None:
             raise DisconnectedError(f"{self.url}: bus is closed")
         tap = self._tap
-        for f in self.codec.encode(msg):
+        frames = self.codec.encode(msg)
+        bundle = getattr(bus, "send_bundle", None) if len(frames) > 1 else None
+        if bundle is not None:  # the socket pair: a message's frames in one datagram
+            ms = [can_message(f) for f in frames]
+            t = time.time_ns() if tap is not None else 0
+            try:
+                bundle(ms, timeout=0.01)
+            except can.CanError as exc:
+                raise DisconnectedError(f"{self.url}: send failed: {exc}") from exc
+            if tap is not None:
+                for m in ms:
+                    tap(frame_record(m, "tx", t, self.bus_name))
+            return
+        for f in frames:
             m = can_message(f)
             t = time.time_ns() if tap is not None else 0
             try:

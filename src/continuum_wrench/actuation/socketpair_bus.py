@@ -7,13 +7,20 @@ host was taken as board traffic. This bus is an ``AF_UNIX`` ``SOCK_SEQPACKET`` s
 (:func:`socket_pair`): it has no address and no path, so nothing but the two processes that
 hold its ends can send to it or read from it, not even another process of the same user.
 
-Each datagram is one frame in the layout of Linux SocketCAN (``struct can_frame``, 16 bytes,
+A datagram carries frames in the layout of Linux SocketCAN (``struct can_frame``, 16 bytes,
 or ``struct canfd_frame``, 72 bytes; ``<linux/can.h>``), so the frames are those a SocketCAN
-raw socket carries. Frames are stamped by the kernel when they are sent (``SO_TIMESTAMPNS``,
-on the wall clock, as python-can's socket buses stamp). The pair keeps boundaries and order
-and never loses a frame; a peer that stops reading fills its 4 MiB buffer (about 10,000 frames,
-2.5 s of the simulated board's traffic) and then ``send`` times out with
-:class:`can.CanOperationError`. A peer that closes its end ends the bus: ``recv`` and ``send`` raise
+raw socket carries: one frame (what ``send`` writes), or a *bundle* of up to
+:data:`MAX_BUNDLE_FRAMES` frames back to back (``send_bundle``: the frames a node puts on the
+bus at one instant, as a USB-CAN adapter hands over a transfer of several; the simulated
+board sends each tick's frames so). In a bundle each frame's size is its own: 72 bytes where
+its ``flags`` byte has ``CANFD_FDF``, else 16; a datagram of exactly 72 bytes is one CAN FD
+frame, as before bundles. The receiver reads a bundle in one system call and hands its frames
+over one by one, in order. Frames are stamped by the kernel when they are sent
+(``SO_TIMESTAMPNS``, on the wall clock, as python-can's socket buses stamp; a bundle's frames
+share its stamp). The pair keeps boundaries and order and never loses a frame; a peer that
+stops reading fills its 4 MiB buffer (about 10,000 single frames, 2.5 s of the simulated
+board's traffic) and then ``send`` times out with :class:`can.CanOperationError`.
+A peer that closes its end ends the bus: ``recv`` and ``send`` raise
 :class:`can.CanOperationError` with ``error_code`` ``errno.EPIPE``.
 
 Registered with python-can as interface ``socketpair`` (entry point ``can.interface``):
@@ -30,6 +37,7 @@ import socket
 import struct
 import sys
 import time
+from collections import deque
 from typing import Any
 
 import can
@@ -39,11 +47,14 @@ __all__ = [
     "CAN_FRAME",
     "FD_LENGTHS",
     "INTERFACE",
+    "MAX_BUNDLE_FRAMES",
     "RawFrame",
     "SocketPairBus",
     "decode_frame",
+    "encode_bundle",
     "encode_frame",
     "socket_pair",
+    "split_datagram",
 ]
 
 #: python-can interface name (the ``can.interface`` entry point in pyproject.toml)
@@ -67,6 +78,10 @@ FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _TIMESPEC = struct.Struct("@ll")
 _ANC_BUFSIZE = socket.CMSG_SPACE(_TIMESPEC.size)
+#: most frames in one datagram (``send_bundle`` splits longer lists)
+MAX_BUNDLE_FRAMES = 64
+#: the receive buffer: the longest bundle (a longer datagram is truncated: malformed)
+_RX_BYTES = MAX_BUNDLE_FRAMES * 72
 
 
 def socket_pair() -> tuple[socket.socket, socket.socket]:
@@ -108,38 +123,63 @@ def encode_frame(msg: can.Message) -> bytes:
     return CAN_FRAME.pack(can_id, len(data), data)
 
 
+def encode_bundle(frames: list[bytes]) -> list[bytes]:
+    """The datagrams that carry these encoded frames (``encode_frame``'s bytes) in order:
+    bundles of at most :data:`MAX_BUNDLE_FRAMES` frames. A lone CAN FD frame without
+    ``CANFD_FDF`` cannot sit in a bundle (its size would read as 16): it goes alone."""
+    out: list[bytes] = []
+    run: list[bytes] = []
+    for f in frames:
+        if len(f) == CANFD_FRAME.size and not f[5] & CANFD_FDF:
+            if run:
+                out.append(b"".join(run))
+                run = []
+            out.append(f)
+            continue
+        run.append(f)
+        if len(run) == MAX_BUNDLE_FRAMES:
+            out.append(b"".join(run))
+            run = []
+    if run:
+        out.append(b"".join(run))
+    return out
+
+
+def split_datagram(raw: bytes) -> tuple[list[tuple[int, bytes, int, bool]], int]:
+    """The frames of one datagram, ``(can_id word, payload, flags, fd)`` each, and how many
+    parts of it are no well-formed frame: a datagram that the frames' sizes do not tile
+    exactly counts one and gives none (its framing cannot be trusted); otherwise each
+    frame that fails :func:`decode_frame`'s checks counts one and is skipped."""
+    size = len(raw)
+    if size == CAN_FRAME.size or size == CANFD_FRAME.size:
+        one = _raw_frame(raw)
+        return ([] if one is None else [one]), int(one is None)
+    cuts = []
+    off = 0
+    while off < size:
+        if size - off < CAN_FRAME.size:
+            return [], 1
+        width = CANFD_FRAME.size if raw[off + 5] & CANFD_FDF else CAN_FRAME.size
+        cuts.append((off, width))
+        off += width
+    if off != size or not cuts:
+        return [], 1
+    frames: list[tuple[int, bytes, int, bool]] = []
+    bad = 0
+    for off, width in cuts:
+        one = _raw_frame(raw[off : off + width])
+        if one is None:
+            bad += 1
+        else:
+            frames.append(one)
+    return frames, bad
+
+
 def decode_frame(raw: bytes, timestamp: float, channel: Any = None) -> can.Message | None:
-    """The message of one datagram, or None if it is not a well-formed SocketCAN frame."""
-    if len(raw) == CAN_FRAME.size:
-        can_id, length, data = CAN_FRAME.unpack(raw)
-        flags, fd = 0, False
-        if length > 8:
-            return None
-    elif len(raw) == CANFD_FRAME.size:
-        can_id, length, flags, data = CANFD_FRAME.unpack(raw)
-        fd = True
-        if length not in FD_LENGTHS:
-            return None
-    else:
-        return None
-    extended = bool(can_id & CAN_EFF_FLAG)
-    arbitration_id = can_id & (CAN_EFF_MASK if extended else 0x7FF)
-    if not extended and can_id & CAN_EFF_MASK & ~0x7FF:
-        return None  # an 11-bit id with bits above it set
-    return can.Message(
-        timestamp=timestamp,
-        arbitration_id=arbitration_id,
-        is_extended_id=extended,
-        is_remote_frame=bool(can_id & CAN_RTR_FLAG),
-        is_error_frame=bool(can_id & CAN_ERR_FLAG),
-        is_fd=fd,
-        bitrate_switch=bool(flags & CANFD_BRS),
-        error_state_indicator=bool(flags & CANFD_ESI),
-        dlc=length,
-        data=data[:length],
-        channel=channel,
-        check=False,
-    )
+    """The message of one frame's datagram, or None if it is not a well-formed SocketCAN
+    frame (a bundle's frames: :func:`split_datagram`)."""
+    one = _raw_frame(raw)
+    return None if one is None else _message(*one, timestamp, channel)
 
 
 #: a received frame without its :class:`can.Message`: (the SocketCAN ``can_id`` word with
@@ -147,16 +187,16 @@ def decode_frame(raw: bytes, timestamp: float, channel: Any = None) -> can.Messa
 RawFrame = tuple[int, bytes, bool, int]
 
 
-def _raw_frame(raw: bytes) -> tuple[int, bytes, bool] | None:
-    """``(can_id word, payload, fd)`` of one datagram; None where :func:`decode_frame` gives
-    None (the same checks)."""
+def _raw_frame(raw: bytes) -> tuple[int, bytes, int, bool] | None:
+    """``(can_id word, payload, flags, fd)`` of one frame's bytes; None where
+    :func:`decode_frame` gives None (the same checks)."""
     if len(raw) == CAN_FRAME.size:
         can_id, length, data = CAN_FRAME.unpack(raw)
         if length > 8:
             return None
-        fd = False
+        flags, fd = 0, False
     elif len(raw) == CANFD_FRAME.size:
-        can_id, length, _flags, data = CANFD_FRAME.unpack(raw)
+        can_id, length, flags, data = CANFD_FRAME.unpack(raw)
         if length not in FD_LENGTHS:
             return None
         fd = True
@@ -164,7 +204,26 @@ def _raw_frame(raw: bytes) -> tuple[int, bytes, bool] | None:
         return None
     if not can_id & CAN_EFF_FLAG and can_id & CAN_EFF_MASK & ~0x7FF:
         return None  # an 11-bit id with bits above it set
-    return can_id, data[:length], fd
+    return can_id, data[:length], flags, fd
+
+
+def _message(can_id: int, data: bytes, flags: int, fd: bool, timestamp: float, channel: Any):
+    """The :class:`can.Message` of one checked frame (``_raw_frame``'s parts)."""
+    extended = bool(can_id & CAN_EFF_FLAG)
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=can_id & (CAN_EFF_MASK if extended else 0x7FF),
+        is_extended_id=extended,
+        is_remote_frame=bool(can_id & CAN_RTR_FLAG),
+        is_error_frame=bool(can_id & CAN_ERR_FLAG),
+        is_fd=fd,
+        bitrate_switch=bool(flags & CANFD_BRS),
+        error_state_indicator=bool(flags & CANFD_ESI),
+        dlc=len(data),
+        data=data,
+        channel=channel,
+        check=False,
+    )
 
 
 def _passes(msg: can.Message, filters: can.typechecking.CanFilters) -> bool:
@@ -223,6 +282,9 @@ class SocketPairBus(can.BusABC):
             self.fd_enabled = fd
             self.malformed = 0
             self._peer_reset = False
+            #: frames read and not yet handed over (a bundle's rest):
+            #: (can_id word, payload, flags, fd, stamp s, stamp ns)
+            self._rx: deque[tuple[int, bytes, int, bool, float, int]] = deque()
             self.channel_info = f"socketpair fd {fileno}"
             self.channel = fileno
             super().__init__(channel=fileno, can_filters=can_filters, **kwargs)
@@ -233,20 +295,17 @@ class SocketPairBus(can.BusABC):
     def fileno(self) -> int:
         return self._sock.fileno()
 
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+    def _read_datagram(self) -> bool:
+        """Read one datagram into the frames waiting to be handed over; False if none was
+        waiting. Malformed parts are counted and skipped; the end of the bus and receive
+        errors raise :class:`can.CanOperationError`."""
         while True:
             try:
-                raw, anc, _flags, _addr = self._sock.recvmsg(CANFD_FRAME.size + 1, _ANC_BUFSIZE)
+                raw, anc, flags, _addr = self._sock.recvmsg(_RX_BYTES, _ANC_BUFSIZE)
             except BlockingIOError:
                 if self._peer_reset:  # the peer is gone and everything it sent was read
                     raise self._gone() from None
-                left = None if deadline is None else deadline - time.monotonic()
-                if left is not None and left <= 0:
-                    return None, False
-                if not self._wait(select.POLLIN, left):
-                    return None, False
-                continue
+                return False
             except ConnectionResetError:
                 # the peer closed with frames of ours unread: the kernel reports that once,
                 # before the frames the peer sent last; those are still read, then the end
@@ -258,16 +317,38 @@ class SocketPairBus(can.BusABC):
                 ) from exc
             if not raw:
                 raise self._gone()
-            stamp = 0.0
+            if flags & socket.MSG_TRUNC:  # longer than any bundle: no datagram of ours
+                self.malformed += 1
+                return True
+            sec = nsec = -1
             for level, kind, data in anc:
                 if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
                     sec, nsec = _TIMESPEC.unpack(data[: _TIMESPEC.size])
-                    stamp = sec + nsec * 1e-9
-            msg = decode_frame(raw, stamp or time.time(), self.channel)
-            if msg is None:
-                self.malformed += 1
+            frames, bad = split_datagram(raw)
+            self.malformed += bad
+            if frames:
+                if sec < 0:
+                    stamp, stamp_ns = time.time(), time.time_ns()
+                else:
+                    stamp, stamp_ns = sec + nsec * 1e-9, sec * 1_000_000_000 + nsec
+                rx = self._rx
+                for f in frames:
+                    rx.append((*f, stamp, stamp_ns))
+            return True
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        rx = self._rx
+        while not rx:
+            if self._read_datagram():
                 continue
-            return msg, False
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return None, False
+            if not self._wait(select.POLLIN, left):
+                return None, False
+        can_id, data, flags, fd, stamp, _ns = rx.popleft()
+        return _message(can_id, data, flags, fd, stamp, self.channel), False
 
     def recv_waiting(self, into: list[can.Message], max_frames: int) -> None:
         """Append to ``into`` the frames already received that pass the filters, at most
@@ -290,35 +371,15 @@ class SocketPairBus(can.BusABC):
         not applied (a caller with filters set uses :meth:`recv_waiting`). Malformed
         datagrams are counted and skipped, errors raised as there, after the frames before
         them were appended."""
-        recvmsg, size = self._sock.recvmsg, CANFD_FRAME.size + 1
+        rx, read = self._rx, self._read_datagram
         n = 0
         while n < max_frames:
-            try:
-                raw, anc, _flags, _addr = recvmsg(size, _ANC_BUFSIZE)
-            except BlockingIOError:
-                if self._peer_reset:
-                    raise self._gone() from None
+            if not rx and not read():
                 return n
-            except ConnectionResetError:
-                self._peer_reset = True  # as in _recv_internal: the peer's last frames follow
-                continue
-            except OSError as exc:
-                raise can.CanOperationError(
-                    f"socketpair: receive failed: {exc}", error_code=exc.errno
-                ) from exc
-            if not raw:
-                raise self._gone()
-            frame = _raw_frame(raw)
-            if frame is None:
-                self.malformed += 1
-                continue
-            stamp = 0
-            for level, kind, data in anc:
-                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
-                    sec, nsec = _TIMESPEC.unpack(data[: _TIMESPEC.size])
-                    stamp = sec * 1_000_000_000 + nsec
-            into.append((*frame, stamp or time.time_ns()))
-            n += 1
+            while rx and n < max_frames:
+                can_id, data, _flags, fd, _stamp, stamp_ns = rx.popleft()
+                into.append((can_id, data, fd, stamp_ns))
+                n += 1
         return n
 
     @staticmethod
@@ -334,7 +395,9 @@ class SocketPairBus(can.BusABC):
         """Send one frame; waits up to ``timeout`` s (None: for ever) for buffer space."""
         if msg.is_fd and not self.fd_enabled:
             raise can.CanOperationError("socketpair: CAN FD frame on a classic bus")
-        data = encode_frame(msg)
+        self._send_datagram(encode_frame(msg), timeout)
+
+    def _send_datagram(self, data: bytes, timeout: float | None) -> None:
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         while True:
             try:
@@ -351,6 +414,16 @@ class SocketPairBus(can.BusABC):
                 raise can.CanOperationError(
                     f"socketpair: send failed: {exc}", error_code=exc.errno
                 ) from exc
+
+    def send_bundle(self, msgs: list[can.Message], timeout: float | None = None) -> None:
+        """Send frames that leave at one instant as one datagram (module doc; more than
+        :data:`MAX_BUNDLE_FRAMES` as several): one system call for the sender and one for
+        the receiver, the same frames in the same order as ``send`` of each."""
+        for m in msgs:
+            if m.is_fd and not self.fd_enabled:
+                raise can.CanOperationError("socketpair: CAN FD frame on a classic bus")
+        for data in encode_bundle([encode_frame(m) for m in msgs]):
+            self._send_datagram(data, timeout)
 
     def shutdown(self) -> None:
         super().shutdown()

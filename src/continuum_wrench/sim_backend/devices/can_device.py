@@ -7,8 +7,11 @@ processes only.
 
 On the socket pair the board writes its frames to the socket itself, in the bus's own
 layout (``socketpair_bus.CAN_FRAME``, ``encode_frame``: the same bytes ``send`` writes),
-without a ``can.Message`` per frame; the encoded frames of a message the board repeats
-(feedback at rest, status, heartbeats, its identity) are kept. It reads through the bus.
+without a ``can.Message`` per frame, and each tick's frames as one bundle (``send_bundle``'s
+datagrams, at the tick's end): one system call a tick for the board and one for the host,
+where a frame a datagram cost four (the host's receive was a quarter of its loop). The
+encoded frames of a message the board repeats (feedback at rest, status, heartbeats, its
+identity) are kept. It reads through the bus.
 """
 
 from __future__ import annotations
@@ -34,7 +37,11 @@ from continuum_wrench.actuation.can_codec import (
     CanFrame,
 )
 from continuum_wrench.actuation.messages import LoadCellSample, Message
-from continuum_wrench.actuation.socketpair_bus import CAN_FRAME, encode_frame
+from continuum_wrench.actuation.socketpair_bus import (
+    CAN_FRAME,
+    MAX_BUNDLE_FRAMES,
+    encode_frame,
+)
 from continuum_wrench.actuation.socketpair_bus import INTERFACE as SOCKETPAIR
 from continuum_wrench.sim_backend.devices.emulator import DeviceEmulator
 from continuum_wrench.sim_backend.devices.model import DeviceModel
@@ -94,6 +101,10 @@ class CanDeviceEmulator(DeviceEmulator):
             self._sock = socket.socket(fileno=os.dup(int(channel)))
         #: message -> its frames and their datagrams (messages other than samples)
         self._encoded: dict[Message, tuple[tuple[CanFrame, bytes], ...]] = {}
+        #: the tick's frames for the socket pair, sent as bundles by ``_flush``; per message
+        #: queued: the count of frames queued up to its last, and its sample's seq (or None)
+        self._tx: list[bytes] = []
+        self._tx_msgs: list[tuple[int, int | None]] = []
 
     def _receive(self, timeout_s: float = 0.0) -> list[Message]:
         bus = self._bus
@@ -131,23 +142,28 @@ class CanDeviceEmulator(DeviceEmulator):
         if bus is None:
             return False
         ok = True
-        corrupting = self.faults.corrupt_byte_rate > 0.0
-        for f, data in self._frames(msg):
-            if corrupting:
+        frames = self._frames(msg)
+        if self.faults.corrupt_byte_rate > 0.0:
+            kept = []
+            for f, data in frames:
                 _, corrupted = self._corrupt(f.data)
                 if corrupted:  # destroyed by the bus CRC: never delivered
                     self.stats.corrupted += 1
                     ok = False
-                    continue
-            # a board never waits for its host: a host that stops reading loses frames
-            try:
-                if sock is not None:
-                    sock.send(data)  # non-blocking: the bus set its descriptor so
                 else:
-                    bus.send(can_message(f), timeout=0)
-            except BlockingIOError:
-                self.stats.tx_overruns += 1
-                return False
+                    kept.append((f, data))
+            frames = tuple(kept)
+        if sock is not None:  # on the wire at the tick's end (_flush)
+            if frames:
+                tx = self._tx
+                tx += [data for _, data in frames]
+                seq = msg.seq if isinstance(msg, LoadCellSample) else None
+                self._tx_msgs.append((len(tx), seq))
+            return ok
+        # a board never waits for its host: a host that stops reading loses frames
+        for f, _data in frames:
+            try:
+                bus.send(can_message(f), timeout=0)
             except can.CanOperationError as exc:
                 if exc.error_code in _PEER_GONE:
                     self._close_transport()
@@ -155,20 +171,45 @@ class CanDeviceEmulator(DeviceEmulator):
                     raise
                 self.stats.tx_overruns += 1
                 return False
-            except OSError as exc:  # the socket pair's own errors, as its bus reports them
-                if exc.errno not in _PEER_GONE:
-                    raise can.CanOperationError(
-                        f"socketpair: send failed: {exc}", error_code=exc.errno
-                    ) from exc
-                self._close_transport()
-                self.stats.tx_overruns += 1
-                return False
         return ok
+
+    def _flush(self) -> None:
+        """The tick's frames on the socket pair, as bundles of at most MAX_BUNDLE_FRAMES (a
+        board never waits for its host: a full buffer loses the rest of the tick, each
+        message of it counted in ``tx_overruns``)."""
+        tx, msgs = self._tx, self._tx_msgs
+        if not tx:
+            return
+        self._tx, self._tx_msgs = [], []
+        sock = self._sock
+        sent = 0  # frames on the wire
+        try:
+            while sent < len(tx) and sock is not None:
+                part = tx[sent : sent + MAX_BUNDLE_FRAMES]
+                sock.send(part[0] if len(part) == 1 else b"".join(part))
+                sent += len(part)
+        except BlockingIOError:
+            pass
+        except OSError as exc:  # the socket pair's own errors, as its bus reports them
+            if exc.errno not in _PEER_GONE:
+                raise can.CanOperationError(
+                    f"socketpair: send failed: {exc}", error_code=exc.errno
+                ) from exc
+            self._close_transport()
+        if sent == len(tx):
+            return
+        lost = [seq for end, seq in msgs if end > sent]
+        self.stats.tx_overruns += len(lost)
+        if self.sent_samples is not None:
+            for seq in lost:
+                if seq is not None:
+                    self.sent_samples.pop(seq, None)
 
     def _close_transport(self) -> None:
         with self._bus_lock:
             bus, self._bus = self._bus, None
             sock, self._sock = self._sock, None
+            self._tx, self._tx_msgs = [], []
         if sock is not None:
             with contextlib.suppress(OSError):
                 sock.close()
