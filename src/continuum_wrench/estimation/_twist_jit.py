@@ -434,3 +434,344 @@ def solve_batch(
         for s in range(3):
             for c in range(3):
                 curv[n, s, c] = u[c, s]
+
+
+# ---------------------------------------------------------------------------------------
+# More than one element per segment: the reference Newton compiled (``solve_batch_pieces``).
+
+
+@njit(cache=True)
+def _stable_general(jac: np.ndarray, m: int) -> bool:  # pragma: no cover
+    """``twist._stable`` for one sample: the statics Jacobian jac[6:, :m] positive definite
+    (its symmetric part) on the null space of the kinematic rows jac[:6, :m], and those rows
+    of full rank. The null space from the SVD (as the reference: any basis of it gives the
+    same signs of the eigenvalues); not finite: unstable."""
+    kin = np.ascontiguousarray(jac[:6, :m])
+    stat = np.ascontiguousarray(jac[6:, :m])
+    if not (np.all(np.isfinite(kin)) and np.all(np.isfinite(stat))):
+        return False
+    try:
+        _, sv, vt = np.linalg.svd(kin)
+    except Exception:  # LAPACK did not converge
+        return False
+    if not sv[sv.shape[0] - 1] > 0.0:
+        return False
+    z = np.ascontiguousarray(vt[6:, :])  # (m - 6, m): the null space, one basis vector a row
+    red = z @ stat @ np.ascontiguousarray(z.T)
+    sym = 0.5 * (red + red.T)
+    ev = np.linalg.eigvalsh(sym)
+    for i in range(ev.shape[0]):
+        if not ev[i] > 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _chain(
+    start: int,
+    pert: int,
+    qp: int,
+    rot: np.ndarray,
+    pos: np.ndarray,
+    rb: np.ndarray,
+    pe: np.ndarray,
+) -> None:  # pragma: no cover
+    """The element chain from element ``start`` on: base rotations rb (ne, 3, 3) and end
+    positions pe (ne, 3) in {b1}, element j at its own point qp if j == pert else at u (0);
+    the entries before ``start`` (and rb[start]) are the caller's (unchanged)."""
+    ne = rb.shape[0]
+    for j in range(start, ne):
+        q = qp if j == pert else 0
+        pj = pos[j, q]
+        rj = rb[j]
+        if j == 0:
+            for i in range(3):
+                pe[0, i] = pj[i]
+        else:
+            for i in range(3):
+                pe[j, i] = pe[j - 1, i] + (rj[i, 0] * pj[0] + rj[i, 1] * pj[1] + rj[i, 2] * pj[2])
+        if j + 1 < ne:
+            ro = rot[j, q]
+            for i in range(3):
+                for c in range(3):
+                    v = rj[i, 0] * ro[0, c] + rj[i, 1] * ro[1, c]
+                    rb[j + 1, i, c] = v + rj[i, 2] * ro[2, c]
+
+
+@njit(cache=True)
+def _statics(
+    pert: int,
+    qp: int,
+    u: np.ndarray,
+    h: float,
+    w: np.ndarray,
+    gs: np.ndarray,
+    rb: np.ndarray,
+    pe: np.ndarray,
+    dpdu: np.ndarray,
+    wloc: np.ndarray,
+    jqt: np.ndarray,
+    out: np.ndarray,
+) -> None:  # pragma: no cover
+    """The statics residual (ne, 3) dE/du - J_q^T tau - J_x^T W of every element at the
+    point where element ``pert``'s curvature component qp - 1 is u's + h (pert < 0: at u):
+    J_x^T W as f_j . dp_j/du + m_j . dw_j/du, f_j = Rb_j^T W_f, m_j = Rb_j^T (W_m +
+    (tip - p_j) x W_f) (``twist._fast_eval``'s, per element)."""
+    ne = rb.shape[0]
+    tip0, tip1, tip2 = pe[ne - 1, 0], pe[ne - 1, 1], pe[ne - 1, 2]
+    for j in range(ne):
+        q = qp if j == pert else 0
+        rj = rb[j]
+        l0, l1, l2 = tip0 - pe[j, 0], tip1 - pe[j, 1], tip2 - pe[j, 2]
+        mo0 = w[3] + (l1 * w[2] - l2 * w[1])
+        mo1 = w[4] + (l2 * w[0] - l0 * w[2])
+        mo2 = w[5] + (l0 * w[1] - l1 * w[0])
+        f0 = rj[0, 0] * w[0] + rj[1, 0] * w[1] + rj[2, 0] * w[2]
+        f1 = rj[0, 1] * w[0] + rj[1, 1] * w[1] + rj[2, 1] * w[2]
+        f2 = rj[0, 2] * w[0] + rj[1, 2] * w[1] + rj[2, 2] * w[2]
+        m0 = rj[0, 0] * mo0 + rj[1, 0] * mo1 + rj[2, 0] * mo2
+        m1 = rj[0, 1] * mo0 + rj[1, 1] * mo1 + rj[2, 1] * mo2
+        m2 = rj[0, 2] * mo0 + rj[1, 2] * mo1 + rj[2, 2] * mo2
+        dps = dpdu[j, q]
+        wls = wloc[j, q]
+        for v in range(3):
+            gw = dps[0, v] * f0 + dps[1, v] * f1 + dps[2, v] * f2
+            gw = gw + (wls[0, v] * m0 + wls[1, v] * m1 + wls[2, v] * m2)
+            upv = u[v, j] + (h if (j == pert and v == qp - 1) else 0.0)
+            out[j, v] = gs[v, j] * upv - jqt[j, q, v] - gw
+
+
+@njit(cache=True)
+def solve_batch_pieces(
+    qloc: np.ndarray,
+    tau: np.ndarray,
+    w_start: np.ndarray,
+    lseg: np.ndarray,
+    pieces: int,
+    r: float,
+    gs: np.ndarray,
+    compliance: np.ndarray,
+    rnorm: np.ndarray,
+    diff: np.ndarray,
+    sa: np.ndarray,
+    ca: np.ndarray,
+    ser: np.ndarray,
+    iterations: int,
+    h: float,
+    max_step: float,
+    converged: float,
+    twist_w: np.ndarray,
+    curv: np.ndarray,
+    sens: np.ndarray,
+    msens: np.ndarray,
+    resid: np.ndarray,
+    stable: np.ndarray,
+    ok: np.ndarray,
+) -> None:  # pragma: no cover
+    """:func:`solve_batch` for ``pieces`` constant-strain elements per segment (ne = 3
+    pieces elements, element e in segment e // pieces, of length lseg / pieces): the
+    reference Newton (``TwistModel._solve_from`` and ``_newton_system``: the same equations,
+    unknowns, forward-difference Newton matrix, trust region, residual, sensitivities and
+    stability test) one sample at a time. Inputs as :func:`solve_batch`; gs (component,
+    element) = (EI, EI, GJ) L_e, rnorm (6 + 3 ne,) the residual's scales per element. Its
+    statics are ``solve_batch``'s (``twist._fast_eval``'s) per element, the chain's
+    products in another order than the reference's numpy: it agrees with the reference to
+    rounding, not bit for bit; curv (N, 3 segments, 3) the mean over a segment's elements."""
+    pc = pieces
+    ne = 3 * pc
+    m = 3 * ne
+    nn = 6 + m
+    rsa = np.empty(3)
+    rca = np.empty(3)
+    for b in range(3):
+        rsa[b] = r * sa[b]
+        rca[b] = r * ca[b]
+    dd = np.empty((2, 3))
+    for c in range(2):
+        for b in range(3):
+            dd[c, b] = diff[c, b] / r
+    le = np.empty(ne)
+    for e in range(ne):
+        le[e] = lseg[e // pc] / pc
+    u = np.empty((3, ne))  # (component, element)
+    w = np.empty(6)
+    tsum = np.empty((3, 3))  # (backbone, segment)
+    rot = np.empty((ne, 4, 3, 3))  # element, own point (u, u + h e_c), ...
+    pos = np.empty((ne, 4, 3))
+    dpdu = np.empty((ne, 4, 3, 3))
+    wloc = np.empty((ne, 4, 3, 3))
+    jqt = np.empty((ne, 4, 3))
+    cc = np.empty((ne, 4, 3))
+    dl = np.empty((ne, 4, 3, 3))
+    rb0 = np.empty((ne, 3, 3))
+    pe0 = np.empty((ne, 3))
+    rbp = np.empty((ne, 3, 3))
+    pep = np.empty((ne, 3))
+    st0 = np.empty((ne, 3))
+    stp = np.empty((ne, 3))
+    om = np.empty(3)
+    f = np.empty(nn)
+    jac = np.empty((nn, nn))
+    rhs = np.empty((nn, 1))
+    big = np.empty((nn, 18))
+    for n in range(qloc.shape[0]):
+        for s in range(3):
+            lr = lseg[s] * r
+            sx = qloc[n, s, 0] * sa[0] + qloc[n, s, 1] * sa[1] + qloc[n, s, 2] * sa[2]
+            cx = qloc[n, s, 0] * ca[0] + qloc[n, s, 1] * ca[1] + qloc[n, s, 2] * ca[2]
+            ux = (2.0 / 3.0) * sx / lr
+            uy = (-2.0 / 3.0) * cx / lr
+            for e in range(s * pc, (s + 1) * pc):  # every element of a segment alike
+                u[0, e] = ux
+                u[1, e] = uy
+                u[2, e] = 0.0
+        for i in range(6):
+            w[i] = w_start[n, i]
+        for b in range(3):
+            tsum[b, 2] = tau[n, 2, b]
+            tsum[b, 1] = tau[n, 1, b] + tsum[b, 2]
+            tsum[b, 0] = tau[n, 0, b] + tsum[b, 1]
+        for _ in range(iterations):
+            # each element's own terms at u and its 3 forward differences
+            for e in range(ne):
+                for q in range(4):
+                    v0 = u[0, e] + (h if q == 1 else 0.0)
+                    v1 = u[1, e] + (h if q == 2 else 0.0)
+                    v2 = u[2, e] + (h if q == 3 else 0.0)
+                    _local(
+                        v0, v1, v2, le[e], r, rsa, rca, tsum, e // pc, ser,
+                        rot[e, q], pos[e, q], dpdu[e, q], wloc[e, q], jqt[e, q],
+                        cc[e, q], dl[e, q],
+                    )  # fmt: skip
+            # at u: the chain, the statics and J_x (the columns of W in the Newton matrix)
+            for i in range(3):
+                for c in range(3):
+                    rb0[0, i, c] = 1.0 if i == c else 0.0
+            _chain(0, -1, 0, rot, pos, rb0, pe0)
+            _statics(-1, 0, u, h, w, gs, rb0, pe0, dpdu, wloc, jqt, st0)
+            for i in range(nn):
+                for j in range(nn):
+                    jac[i, j] = 0.0
+            tip = pe0[ne - 1]
+            for e in range(ne):
+                rj = rb0[e]
+                wls = wloc[e, 0]
+                dps = dpdu[e, 0]
+                l0, l1, l2 = tip[0] - pe0[e, 0], tip[1] - pe0[e, 1], tip[2] - pe0[e, 2]
+                for v in range(3):
+                    for i in range(3):
+                        o = rj[i, 0] * wls[0, v] + rj[i, 1] * wls[1, v]
+                        om[i] = o + rj[i, 2] * wls[2, v]
+                    row = 6 + 3 * e + v
+                    vv0 = rj[0, 0] * dps[0, v] + rj[0, 1] * dps[1, v] + rj[0, 2] * dps[2, v]
+                    vv1 = rj[1, 0] * dps[0, v] + rj[1, 1] * dps[1, v] + rj[1, 2] * dps[2, v]
+                    vv2 = rj[2, 0] * dps[0, v] + rj[2, 1] * dps[1, v] + rj[2, 2] * dps[2, v]
+                    jac[row, m + 0] = -(vv0 + (om[1] * l2 - om[2] * l1))
+                    jac[row, m + 1] = -(vv1 + (om[2] * l0 - om[0] * l2))
+                    jac[row, m + 2] = -(vv2 + (om[0] * l1 - om[1] * l0))
+                    jac[row, m + 3] = -om[0]
+                    jac[row, m + 4] = -om[1]
+                    jac[row, m + 5] = -om[2]
+                    f[row] = st0[e, v]
+            # the forward differences: element e's component c perturbed (the chain before
+            # e as at u)
+            for e in range(ne):
+                for c in range(3):
+                    for j in range(e + 1):
+                        for i in range(3):
+                            for k in range(3):
+                                rbp[j, i, k] = rb0[j, i, k]
+                    for j in range(e):
+                        for i in range(3):
+                            pep[j, i] = pe0[j, i]
+                    _chain(e, e, c + 1, rot, pos, rbp, pep)
+                    _statics(e, c + 1, u, h, w, gs, rbp, pep, dpdu, wloc, jqt, stp)
+                    col = 3 * e + c
+                    for j in range(ne):
+                        for v in range(3):
+                            jac[6 + 3 * j + v, col] = (stp[j, v] - st0[j, v]) / h
+            # the kinematic rows (segment, combination): the backbones' lengths summed over
+            # the segment's elements
+            for s in range(3):
+                ell0, ell1, ell2 = 0.0, 0.0, 0.0
+                for e in range(s * pc, (s + 1) * pc):
+                    ell0 = ell0 + le[e] * (cc[e, 0, 0] - 1.0)
+                    ell1 = ell1 + le[e] * (cc[e, 0, 1] - 1.0)
+                    ell2 = ell2 + le[e] * (cc[e, 0, 2] - 1.0)
+                e0 = ell0 - qloc[n, s, 0]
+                e1 = ell1 - qloc[n, s, 1]
+                e2 = ell2 - qloc[n, s, 2]
+                for c in range(2):
+                    f[2 * s + c] = dd[c, 0] * e0 + dd[c, 1] * e1 + dd[c, 2] * e2
+                    for e in range(s * pc, (s + 1) * pc):
+                        dls = dl[e, 0]
+                        for v in range(3):
+                            x = dd[c, 0] * dls[v, 0] + dd[c, 1] * dls[v, 1]
+                            jac[2 * s + c, 3 * e + v] = x + dd[c, 2] * dls[v, 2]
+            for i in range(nn):
+                rhs[i, 0] = -f[i]
+            _solve(jac, rhs)
+            # trust region: no element turns by more than max_step in one iteration
+            turn = abs(rhs[0, 0]) * le[0]
+            nan = turn != turn
+            for e in range(ne):
+                for c in range(3):
+                    x = abs(rhs[3 * e + c, 0]) * le[e]
+                    if x != x:
+                        nan = True
+                    elif x > turn:
+                        turn = x
+            if nan:
+                scale = math.nan
+            else:
+                scale = min(1.0, max_step / max(turn, 1e-300))
+            for e in range(ne):
+                for c in range(3):
+                    u[c, e] = u[c, e] + scale * rhs[3 * e + c, 0]
+            for i in range(6):
+                w[i] = w[i] + scale * rhs[m + i, 0]
+        # dW/dtau and dW/d(log stiffness) from the last Newton matrix
+        for i in range(nn):
+            for j in range(18):
+                big[i, j] = 0.0
+        for e in range(ne):
+            s = e // pc
+            for t in range(s, 3):
+                for v in range(3):
+                    for b in range(3):
+                        big[6 + 3 * e + v, 3 * t + b] = dl[e, 0, v, b]  # -(dF/dtau) = -(-dl)
+            big[6 + 3 * e, 9 + s] = -(u[0, e] * gs[0, e])
+            big[7 + 3 * e, 9 + s] = -(u[1, e] * gs[1, e])
+            big[8 + 3 * e, 9 + 3 + s] = -(u[2, e] * gs[2, e])
+        for t in range(3):
+            ct0 = compliance[t] * tau[n, t, 0]
+            ct1 = compliance[t] * tau[n, t, 1]
+            ct2 = compliance[t] * tau[n, t, 2]
+            for c in range(2):
+                dc = (diff[c, 0] * ct0 + diff[c, 1] * ct1 + diff[c, 2] * ct2) / r
+                for b in range(3):
+                    x = diff[c, b] * compliance[t] / r
+                    big[2 * t + c, 3 * t + b] = -(0.0 + x)
+                    if t + 1 < 3:
+                        big[2 * t + 2 + c, 3 * t + b] = -(0.0 - x)
+                big[2 * t + c, 9 + 6 + t] = -(0.0 + dc)
+                if t + 1 < 3:
+                    big[2 * t + 2 + c, 9 + 6 + t] = -(0.0 - dc)
+        st = _stable_general(jac, m)
+        _solve(jac, big)
+        for i in range(6):
+            for j in range(9):
+                sens[n, i, j] = big[m + i, j]
+                msens[n, i, j] = big[m + i, 9 + j]
+        res = _nanmax_abs_scaled(f, rnorm)
+        resid[n] = res
+        stable[n] = st
+        ok[n] = st and res < converged
+        for i in range(6):
+            twist_w[n, i] = w[i]
+        for s in range(3):
+            for c in range(3):
+                acc = u[c, s * pc]
+                for e in range(s * pc + 1, (s + 1) * pc):
+                    acc = acc + u[c, e]
+                curv[n, s, c] = acc / pc

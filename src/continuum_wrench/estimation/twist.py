@@ -348,7 +348,7 @@ class TwistModel:
         the compiled kernel). The constructor calls it."""
         if self._k["kernel"] != "compiled":
             return 0.0
-        return _warm_up()
+        return _warm_up(self._k["p"])
 
     # ------------------------------------------------------------------ pieces
     def _start(self, q: Array, tau: Array) -> tuple[Array, Array, Array, Array, Array]:
@@ -1087,7 +1087,8 @@ def _jit_module() -> Any:
             _JIT["module"] = None
             warnings.warn(
                 f"twist estimator: numba unavailable ({exc}); using the numpy fast path "
-                "(3-4 ms an estimate): pip install 'continuum-wrench[twist]'",
+                "(3-4 ms an estimate; the reference Newton for more than one element per "
+                "segment, 12-16 ms): pip install 'continuum-wrench[twist]'",
                 RuntimeWarning,
                 stacklevel=4,
             )
@@ -1102,23 +1103,30 @@ def compiled_available() -> bool:
 
 
 def _kernel(method: str, pieces: int) -> str:
-    if pieces != 1 or method == "reference":
+    if method == "reference":
         return "reference"
     if method == "compiled" and _jit_module() is not None:
-        return "compiled"
-    return "fast"
+        return "compiled"  # any pieces: solve_batch (1) or solve_batch_pieces
+    return "fast" if pieces == 1 else "reference"  # numpy: the fast path has one element
 
 
 def _jit_consts(k: dict[str, Any]) -> tuple[Any, ...]:
     """The kernel's constants from the model's terms (kept in k)."""
     if "jit" not in k:
-        st = np.ascontiguousarray(k["gs"][:, :, 0, 0])  # (component, segment)
+        if k["p"] == 1:
+            st = np.ascontiguousarray(k["gs"][:, :, 0, 0])  # (component, segment)
+            rnorm = k["rnorm"]
+        else:  # per element, as the reference's statics and residual
+            st = np.ascontiguousarray(
+                np.stack([k["L"] * k["ei"], k["L"] * k["ei"], k["L"] * k["gj"]])
+            )  # (component, element)
+            rnorm = np.concatenate([np.ones(6), np.repeat(1.0 / (k["ei"] * k["L"]), 3)])
         k["jit"] = (
             np.ascontiguousarray(k["Lseg"], dtype=np.float64),
             float(k["r"]),
             st,
             np.ascontiguousarray(k["comp"].reshape(3, 3)[:, 0]),
-            np.ascontiguousarray(k["rnorm"]),
+            np.ascontiguousarray(rnorm),
             np.ascontiguousarray(_DIFF),
             np.ascontiguousarray(_SA),
             np.ascontiguousarray(_CA),
@@ -1153,28 +1161,38 @@ def _compiled_solve(
     stable = np.empty(n, dtype=np.bool_)
     ok = np.empty(n, dtype=np.bool_)
     ls, r, gs, comp, rnorm, diff, sa, ca, ser = _jit_consts(k)
-    jit.solve_batch(
-        ql, ta, ws, ls, r, gs, comp, rnorm, diff, sa, ca, ser, int(iterations),
-        _H_REAL, MAX_STEP_RAD, CONVERGED, twist_w, curv, sens, msens, resid, stable, ok,
-    )  # fmt: skip
+    if k["p"] == 1:
+        jit.solve_batch(
+            ql, ta, ws, ls, r, gs, comp, rnorm, diff, sa, ca, ser, int(iterations),
+            _H_REAL, MAX_STEP_RAD, CONVERGED, twist_w, curv, sens, msens, resid, stable, ok,
+        )  # fmt: skip
+    else:
+        jit.solve_batch_pieces(
+            ql, ta, ws, ls, int(k["p"]), r, gs, comp, rnorm, diff, sa, ca, ser,
+            int(iterations), _H_REAL, MAX_STEP_RAD, CONVERGED, twist_w, curv, sens, msens,
+            resid, stable, ok,
+        )  # fmt: skip
     wout = np.where(ok[:, None], twist_w, wp)
     return TwistResult(wout, curv, sens, msens, resid, wp.copy(), valid & ok, cond, stable, twist_w)
 
 
-def _warm_up() -> float:
-    """Compile the kernel (numba's cache: a load) with one sample; seconds taken."""
-    if _JIT.get("warm") or _jit_module() is None:
+def _warm_up(pieces: int = 1) -> float:
+    """Compile the kernel for one element per segment (``solve_batch``) or for more
+    (``solve_batch_pieces``, one for every count) (numba's cache: a load) with one sample;
+    seconds taken."""
+    flag = "warm" if pieces == 1 else "warm_pieces"
+    if _JIT.get(flag) or _jit_module() is None:
         return 0.0
     t0 = time.perf_counter()
     from continuum_wrench.estimation.model import RobotModel
 
     m = RobotModel.reference()
-    _JIT["warm"] = True  # the model below does not warm up again
+    _JIT[flag] = True  # the model below does not warm up again
     try:
-        TwistModel(m, method="compiled", iterations=1).estimate(
+        TwistModel(m, method="compiled", iterations=1, pieces=1 if pieces == 1 else 2).estimate(
             m.joint_values(np.radians([60.0, 0.0, 45.0, 90.0, 30.0, 180.0])), np.full(9, -1.0)
         )
     except BaseException:
-        _JIT["warm"] = False
+        _JIT[flag] = False
         raise
     return time.perf_counter() - t0
