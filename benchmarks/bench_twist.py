@@ -18,8 +18,17 @@ fast path) in the same run. The twist estimator runs its default kernel (``kerne
 ``TwistModel`` (its warm-up) with an empty numba cache, then with the one that left.
 Rounds are interleaved and the best of each kept. Prints one JSON object, with the load
 average.
+
+``--pieces 1 2 3`` adds ``pieces``: for each count of elements per segment (nominal stiffness
+of that count, GJ x 3) the default kernel's ``single_us``, ``single_hold_us`` and
+``batch_samples_per_s`` (on the first ``--pieces-batch`` samples of the batch) against the
+reference's (``method="reference"``, a part of that batch) in the same run, and their
+agreement: ``valid_same_fraction``, and on the samples where both converged (residual
+< 1e-10) to the same equilibrium (the two start from the paper's estimate at q and at
+q - c tau: a few find another) the largest relative deviation of the twist wrench and of
+the sensitivities. ``compile_*`` then also times a 3-piece model (the second kernel).
 Run: ``python benchmarks/bench_twist.py [--rounds R] [--batch N] [--number K]
-[--no-compile-time]``.
+[--pieces P ...] [--pieces-batch M] [--no-compile-time]``.
 """
 
 from __future__ import annotations
@@ -55,7 +64,10 @@ from continuum_wrench.estimation.twist import TwistModel
 t1 = time.perf_counter()
 tm = TwistModel(RobotModel.reference())
 t2 = time.perf_counter()
-print(json.dumps({"import_s": t1 - t0, "construct_s": t2 - t1, "kernel": tm.kernel}))
+tm3 = TwistModel(RobotModel.reference(), pieces=3)
+t3 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "construct_s": t2 - t1, "kernel": tm.kernel,
+                  "construct3_s": t3 - t2, "kernel3": tm3.kernel}))
 """
 
 
@@ -72,8 +84,60 @@ def compile_times() -> dict[str, float | str]:
             got = json.loads(run.stdout.strip().splitlines()[-1])
             out[f"compile_{name}_s"] = got["construct_s"]
             out[f"compile_{name}_import_s"] = got["import_s"]
+            out[f"compile_{name}_pieces3_s"] = got["construct3_s"]
             out["compile_kernel"] = got["kernel"]
+            out["compile_kernel_pieces3"] = got["kernel3"]
     return out
+
+
+def pieces_run(
+    model: RobotModel, count: int, args: argparse.Namespace, qs, tau, taus, q0, bq, bt
+) -> dict[str, object]:
+    """The default kernel against the reference with ``count`` elements per segment."""
+    stiff = nominal_stiffness(model, pieces=count).scaled(gj=3.0)
+    tm = TwistModel(model, stiff, args.iterations)
+    ref = TwistModel(model, stiff, args.iterations, method="reference")
+    nb = min(len(bq), args.pieces_batch)
+    nr = min(nb, max(50, nb // 10))  # the reference: a part
+    nsr = max(10, len(qs) // 8)
+    single, hold, single_r, batch, batch_r = [], [], [], [], []
+    for _ in range(args.rounds):
+        single.append(per_call(tm.estimate, qs, tau))
+        t0 = time.perf_counter()
+        for t in taus:
+            tm.estimate(q0, t)
+        hold.append((time.perf_counter() - t0) / len(taus))
+        single_r.append(per_call(ref.estimate, qs[:nsr], tau))
+        t0 = time.perf_counter()
+        res = tm.estimate_batch(bq[:nb], bt[:nb])
+        batch.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        res_r = ref.estimate_batch(bq[:nr], bt[:nr])
+        batch_r.append(time.perf_counter() - t0)
+    both = (res.residual[:nr] < 1e-10) & (res_r.residual < 1e-10)
+    tw, tr = res.twist_wrench[:nr], res_r.twist_wrench
+    scale = np.abs(tr).max(axis=1)
+    dev = np.abs(tw - tr).max(axis=1) / scale
+    same = both & (dev < 1e-6)
+    sd = np.abs(res.sensitivity[:nr] - res_r.sensitivity).max(axis=(1, 2))
+    sd = sd / np.abs(res_r.sensitivity).max(axis=(1, 2))
+    return {
+        "kernel": tm.kernel,
+        "single_us": min(single) * 1e6,
+        "single_hold_us": min(hold) * 1e6,
+        "single_reference_us": min(single_r) * 1e6,
+        "batch": nb,
+        "batch_samples_per_s": nb / min(batch),
+        "batch_reference": nr,
+        "batch_reference_samples_per_s": nr / min(batch_r),
+        "batch_converged_fraction": float(np.mean(res.residual < 1e-4)),
+        "batch_reference_converged_fraction": float(np.mean(res_r.residual < 1e-4)),
+        "valid_same_fraction": float(np.mean(res.valid[:nr] == res_r.valid)),
+        "both_converged": int(both.sum()),
+        "same_equilibrium_fraction": float(np.mean(same[both])) if both.any() else None,
+        "max_rel_twist_wrench": float(dev[same].max()) if same.any() else None,
+        "max_rel_sensitivity": float(sd[same].max()) if same.any() else None,
+    }
 
 
 def main() -> None:
@@ -85,6 +149,10 @@ def main() -> None:
     ap.add_argument(
         "--no-compile-time", action="store_true", help="skip the cold/cached compile runs"
     )
+    ap.add_argument(
+        "--pieces", type=int, nargs="+", default=[], help="elements per segment to compare"
+    )
+    ap.add_argument("--pieces-batch", type=int, default=2000)
     args = ap.parse_args()
     compiled = {} if args.no_compile_time else compile_times()
 
@@ -155,6 +223,9 @@ def main() -> None:
         t0 = time.perf_counter()
         res_ref = tm_ref.estimate_batch(bq[:nref], bt[:nref])
         batch_r.append(time.perf_counter() - t0)
+    per_pieces = {
+        str(p): pieces_run(model, p, args, qs, tau, taus, q0, bq, bt) for p in args.pieces
+    }
     t_p, t_t = min(single_p), min(single_t)
     r_p, r_t = n / min(batch_p), n / min(batch_t)
     same = bool(np.all(res.wrench[:nref] == res_ref.wrench))
@@ -192,6 +263,7 @@ def main() -> None:
                 "batch_reference_same_bits": same,
                 "batch_compiled_fast_same_bits": bool(same_fast),
                 "batch_compiled_fast_max_rel_wrench": float(dev),
+                **({"pieces": per_pieces} if per_pieces else {}),
                 **compiled,
                 "loadavg_1min_before_after": [load0[0], os.getloadavg()[0]],
             },

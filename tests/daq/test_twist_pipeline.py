@@ -16,6 +16,7 @@ from continuum_wrench.daq.runner import RunOptions, run_service
 from continuum_wrench.daq.supervisor import Supervisor, SupervisorConfig
 from continuum_wrench.errors import ConfigError, InputError
 from continuum_wrench.estimation import RobotModel
+from continuum_wrench.estimation.twist import compiled_available
 
 PSI = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])
 TABLE = TwistStiffnessTable(
@@ -54,7 +55,8 @@ def test_the_twist_table_carries_its_elements_per_segment_to_the_estimator() -> 
     assert "pieces" not in Calibration(twist=TABLE).to_toml()
     est = make_estimator(RobotModel.reference(), "twist", again)
     assert isinstance(est, TwistEstimator)
-    assert est.twist.pieces == 3 and est.twist.kernel == "reference"
+    kernel = "compiled" if compiled_available() else "reference"
+    assert est.twist.pieces == 3 and est.twist.kernel == kernel
     assert (
         make_estimator(RobotModel.reference(), "twist", Calibration(twist=TABLE)).twist.pieces == 1
     )

@@ -13,7 +13,12 @@ from scipy.optimize import fsolve
 
 from continuum_wrench.errors import InputError
 from continuum_wrench.estimation import RobotModel
-from continuum_wrench.estimation.twist import TwistModel, TwistStiffness, nominal_stiffness
+from continuum_wrench.estimation.twist import (
+    TwistModel,
+    TwistStiffness,
+    compiled_available,
+    nominal_stiffness,
+)
 
 PSI_C1 = np.radians([60.0, -45.0, 30.0, 0.0, 10.0, 150.0])
 PSI_C2 = np.radians([50.0, 90.0, 75.0, 30.0, 10.0, 60.0])
@@ -289,7 +294,7 @@ def test_the_elements_per_segment_are_the_stiffnesss() -> None:
     two = nominal_stiffness(model, pieces=2)
     assert two.scaled(gj=2.0).pieces == 2
     tm = TwistModel(model, two)
-    assert tm.pieces == 2 and tm.kernel == "reference"
+    assert tm.pieces == 2 and tm.kernel == ("compiled" if compiled_available() else "reference")
     assert TwistModel(model, two, pieces=2).pieces == 2
     assert TwistModel(model).pieces == 1 and TwistModel(model, pieces=3).stiffness.pieces == 3
     with pytest.raises(InputError, match="differs from the stiffness's 2"):

@@ -64,7 +64,7 @@ def test_the_compiled_kernel_is_the_default_and_compiled_ahead(models) -> None:
     assert fast.kernel == "fast"
     model = compiled.model
     assert TwistModel(model, method="reference").kernel == "reference"
-    assert TwistModel(model, pieces=2).kernel == "reference"  # one element per segment only
+    assert TwistModel(model, pieces=2).kernel == "compiled"  # any elements per segment
     from continuum_wrench.estimation import _twist_jit
 
     # the constructor compiled it: the loop's first estimate calls machine code

@@ -441,28 +441,136 @@ def solve_batch(
 
 
 @njit(cache=True)
-def _stable_general(jac: np.ndarray, m: int) -> bool:  # pragma: no cover
+def _lu(a: np.ndarray, piv: np.ndarray) -> bool:  # pragma: no cover
+    """a <- its LU factors with partial pivoting (LAPACK's getrf, unblocked), the row of
+    each step in piv; False where a pivot is exactly zero (a singular matrix)."""
+    n = a.shape[0]
+    for c in range(n):
+        p = c
+        mx = abs(a[c, c])
+        for i in range(c + 1, n):
+            x = abs(a[i, c])
+            if x > mx:
+                mx = x
+                p = i
+        piv[c] = p
+        if p != c:
+            for j in range(n):
+                t = a[c, j]
+                a[c, j] = a[p, j]
+                a[p, j] = t
+        d = a[c, c]
+        if d == 0.0:
+            return False
+        for i in range(c + 1, n):
+            a[i, c] = a[i, c] / d
+        for i in range(c + 1, n):
+            li = a[i, c]
+            if li != 0.0:
+                for j in range(c + 1, n):
+                    a[i, j] = a[i, j] - li * a[c, j]
+    return True
+
+
+@njit(cache=True)
+def _lu_solve(a: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:  # pragma: no cover
+    """b <- A^-1 b for the factors of :func:`_lu` (b (n, k))."""
+    n = a.shape[0]
+    k = b.shape[1]
+    for c in range(n):
+        p = piv[c]
+        if p != c:
+            for j in range(k):
+                t = b[c, j]
+                b[c, j] = b[p, j]
+                b[p, j] = t
+    for i in range(1, n):
+        for c in range(i):
+            li = a[i, c]
+            if li != 0.0:
+                for j in range(k):
+                    b[i, j] = b[i, j] - li * b[c, j]
+    for i in range(n - 1, -1, -1):
+        for c in range(i + 1, n):
+            ui = a[i, c]
+            if ui != 0.0:
+                for j in range(k):
+                    b[i, j] = b[i, j] - ui * b[c, j]
+        d = a[i, i]
+        for j in range(k):
+            b[i, j] = b[i, j] / d
+
+
+@njit(cache=True)
+def _stable_general(
+    jac: np.ndarray, pc: int, z: np.ndarray, red: np.ndarray
+) -> bool:  # pragma: no cover
     """``twist._stable`` for one sample: the statics Jacobian jac[6:, :m] positive definite
     (its symmetric part) on the null space of the kinematic rows jac[:6, :m], and those rows
-    of full rank. The null space from the SVD (as the reference: any basis of it gives the
-    same signs of the eigenvalues); not finite: unstable."""
-    kin = np.ascontiguousarray(jac[:6, :m])
-    stat = np.ascontiguousarray(jac[6:, :m])
-    if not (np.all(np.isfinite(kin)) and np.all(np.isfinite(stat))):
-        return False
-    try:
-        _, sv, vt = np.linalg.svd(kin)
-    except Exception:  # LAPACK did not converge
-        return False
-    if not sv[sv.shape[0] - 1] > 0.0:
-        return False
-    z = np.ascontiguousarray(vt[6:, :])  # (m - 6, m): the null space, one basis vector a row
-    red = z @ stat @ np.ascontiguousarray(z.T)
-    sym = 0.5 * (red + red.T)
-    ev = np.linalg.eigvalsh(sym)
-    for i in range(ev.shape[0]):
-        if not ev[i] > 0.0:
+    of full rank. The kinematic rows are block diagonal (segment t's two rows touch its own
+    elements' 3 pc columns), so a basis of the null space is per segment: for each of its
+    columns but the two of its largest 2 x 2 minor (zero: rank deficient, unstable), that
+    column less its share of those two (not the reference's orthonormal basis from the SVD:
+    positive definiteness does not depend on the basis). Positive definite: Cholesky's
+    pivots all positive (the reference: the eigenvalues). z (m - 6, 3) and red (m - 6,
+    m - 6) scratch."""
+    nc = 3 * pc
+    m = 3 * nc
+    k = 0
+    zi = np.empty((m - 6, 3), dtype=np.int64)
+    for t in range(3):
+        c0 = t * nc
+        best = 0.0
+        ba, bb = -1, -1
+        for a in range(nc):
+            for b in range(a + 1, nc):
+                x = jac[2 * t, c0 + a] * jac[2 * t + 1, c0 + b]
+                x = x - jac[2 * t, c0 + b] * jac[2 * t + 1, c0 + a]
+                if abs(x) > best:
+                    best = abs(x)
+                    ba, bb = a, b
+        if not best > 0.0:
             return False
+        m00, m01 = jac[2 * t, c0 + ba], jac[2 * t, c0 + bb]
+        m10, m11 = jac[2 * t + 1, c0 + ba], jac[2 * t + 1, c0 + bb]
+        det = m00 * m11 - m01 * m10
+        for j in range(nc):
+            if j == ba or j == bb:
+                continue
+            k0, k1 = jac[2 * t, c0 + j], jac[2 * t + 1, c0 + j]
+            zi[k, 0] = c0 + j
+            zi[k, 1] = c0 + ba
+            zi[k, 2] = c0 + bb
+            z[k, 0] = 1.0
+            z[k, 1] = -(m11 * k0 - m01 * k1) / det
+            z[k, 2] = -(m00 * k1 - m10 * k0) / det
+            k += 1
+    nr = m - 6
+    for p in range(nr):
+        for q in range(nr):
+            acc = 0.0
+            for a in range(3):
+                ra = 6 + zi[p, a]
+                for b in range(3):
+                    acc = acc + z[p, a] * jac[ra, zi[q, b]] * z[q, b]
+            red[p, q] = acc
+    for p in range(nr):
+        for q in range(p + 1):
+            x = 0.5 * (red[p, q] + red[q, p])
+            red[p, q] = x
+    for j in range(nr):  # Cholesky on the lower triangle, in place
+        d = red[j, j]
+        for c in range(j):
+            d = d - red[j, c] * red[j, c]
+        if not d > 0.0:  # also NaN
+            return False
+        d = math.sqrt(d)
+        red[j, j] = d
+        for i in range(j + 1, nr):
+            x = red[i, j]
+            for c in range(j):
+                x = x - red[i, c] * red[j, c]
+            red[i, j] = x / d
     return True
 
 
@@ -605,15 +713,23 @@ def solve_batch_pieces(
     dl = np.empty((ne, 4, 3, 3))
     rb0 = np.empty((ne, 3, 3))
     pe0 = np.empty((ne, 3))
-    rbp = np.empty((ne, 3, 3))
-    pep = np.empty((ne, 3))
     st0 = np.empty((ne, 3))
-    stp = np.empty((ne, 3))
-    om = np.empty(3)
+    om = np.empty((ne, 3, 3))  # (element, var, i): its angular velocity per du in {b1}
+    fl = np.empty((ne, 3))
+    ml = np.empty((ne, 3))
+    rho = np.empty((ne, 3))
+    jxt = np.empty((m, 6))  # J_x^T
+    tw3 = np.empty(6)
+    dw = np.empty(6)
     f = np.empty(nn)
     jac = np.empty((nn, nn))
+    lu = np.empty((nn, nn))
+    piv = np.empty(nn, dtype=np.int64)
     rhs = np.empty((nn, 1))
     big = np.empty((nn, 18))
+    zs = np.empty((m - 6, 3))
+    red = np.empty((m - 6, m - 6))
+    regular = True
     for n in range(qloc.shape[0]):
         for s in range(3):
             lr = lseg[s] * r
@@ -643,7 +759,9 @@ def solve_batch_pieces(
                         rot[e, q], pos[e, q], dpdu[e, q], wloc[e, q], jqt[e, q],
                         cc[e, q], dl[e, q],
                     )  # fmt: skip
-            # at u: the chain, the statics and J_x (the columns of W in the Newton matrix)
+            # at u: the chain, the statics, J_x (the columns of W in the Newton matrix) and
+            # per element W in its base frame (fl, ml) and the rest of the chain after it in
+            # the next element's base frame (rho)
             for i in range(3):
                 for c in range(3):
                     rb0[0, i, c] = 1.0 if i == c else 0.0
@@ -658,38 +776,93 @@ def solve_batch_pieces(
                 wls = wloc[e, 0]
                 dps = dpdu[e, 0]
                 l0, l1, l2 = tip[0] - pe0[e, 0], tip[1] - pe0[e, 1], tip[2] - pe0[e, 2]
+                for i in range(3):
+                    fl[e, i] = rj[0, i] * w[0] + rj[1, i] * w[1] + rj[2, i] * w[2]
+                    ml[e, i] = rj[0, i] * w[3] + rj[1, i] * w[4] + rj[2, i] * w[5]
+                if e + 1 < ne:
+                    rn = rb0[e + 1]
+                    for i in range(3):
+                        rho[e, i] = rn[0, i] * l0 + rn[1, i] * l1 + rn[2, i] * l2
+                else:
+                    rho[e, 0], rho[e, 1], rho[e, 2] = 0.0, 0.0, 0.0
                 for v in range(3):
                     for i in range(3):
                         o = rj[i, 0] * wls[0, v] + rj[i, 1] * wls[1, v]
-                        om[i] = o + rj[i, 2] * wls[2, v]
+                        om[e, v, i] = o + rj[i, 2] * wls[2, v]
+                    o0, o1, o2 = om[e, v, 0], om[e, v, 1], om[e, v, 2]
                     row = 6 + 3 * e + v
                     vv0 = rj[0, 0] * dps[0, v] + rj[0, 1] * dps[1, v] + rj[0, 2] * dps[2, v]
                     vv1 = rj[1, 0] * dps[0, v] + rj[1, 1] * dps[1, v] + rj[1, 2] * dps[2, v]
                     vv2 = rj[2, 0] * dps[0, v] + rj[2, 1] * dps[1, v] + rj[2, 2] * dps[2, v]
-                    jac[row, m + 0] = -(vv0 + (om[1] * l2 - om[2] * l1))
-                    jac[row, m + 1] = -(vv1 + (om[2] * l0 - om[0] * l2))
-                    jac[row, m + 2] = -(vv2 + (om[0] * l1 - om[1] * l0))
-                    jac[row, m + 3] = -om[0]
-                    jac[row, m + 4] = -om[1]
-                    jac[row, m + 5] = -om[2]
+                    jxt[3 * e + v, 0] = vv0 + (o1 * l2 - o2 * l1)
+                    jxt[3 * e + v, 1] = vv1 + (o2 * l0 - o0 * l2)
+                    jxt[3 * e + v, 2] = vv2 + (o0 * l1 - o1 * l0)
+                    jxt[3 * e + v, 3] = o0
+                    jxt[3 * e + v, 4] = o1
+                    jxt[3 * e + v, 5] = o2
+                    for i in range(6):
+                        jac[row, m + i] = -jxt[3 * e + v, i]
                     f[row] = st0[e, v]
-            # the forward differences: element e's component c perturbed (the chain before
-            # e as at u)
+            # the forward differences, element e's component c perturbed: the elements
+            # before e see the tip moved by dt (their moment arm), those after e the
+            # chain's rest turned with e (W turned back: W~ - W through J_x), e itself its
+            # own terms at the point (the same differences as the reference's statics
+            # evaluated there, to rounding)
             for e in range(ne):
+                rj = rb0[e]
+                r0, r1, r2 = rho[e, 0], rho[e, 1], rho[e, 2]
                 for c in range(3):
-                    for j in range(e + 1):
-                        for i in range(3):
-                            for k in range(3):
-                                rbp[j, i, k] = rb0[j, i, k]
-                    for j in range(e):
-                        for i in range(3):
-                            pep[j, i] = pe0[j, i]
-                    _chain(e, e, c + 1, rot, pos, rbp, pep)
-                    _statics(e, c + 1, u, h, w, gs, rbp, pep, dpdu, wloc, jqt, stp)
+                    q = c + 1
+                    ro = rot[e, q]
+                    rp0 = ro[0, 0] * r0 + ro[0, 1] * r1 + ro[0, 2] * r2
+                    rp1 = ro[1, 0] * r0 + ro[1, 1] * r1 + ro[1, 2] * r2
+                    rp2 = ro[2, 0] * r0 + ro[2, 1] * r1 + ro[2, 2] * r2
+                    ps = pos[e, q]
+                    a0, a1, a2 = ps[0] + rp0, ps[1] + rp1, ps[2] + rp2
                     col = 3 * e + c
-                    for j in range(ne):
-                        for v in range(3):
-                            jac[6 + 3 * j + v, col] = (stp[j, v] - st0[j, v]) / h
+                    # e itself: f its own base frame's W, m about its end disk moved
+                    f0, f1, f2 = fl[e, 0], fl[e, 1], fl[e, 2]
+                    m0 = ml[e, 0] + (rp1 * f2 - rp2 * f1)
+                    m1 = ml[e, 1] + (rp2 * f0 - rp0 * f2)
+                    m2 = ml[e, 2] + (rp0 * f1 - rp1 * f0)
+                    dps = dpdu[e, q]
+                    wls = wloc[e, q]
+                    for v in range(3):
+                        gw = dps[0, v] * f0 + dps[1, v] * f1 + dps[2, v] * f2
+                        gw = gw + (wls[0, v] * m0 + wls[1, v] * m1 + wls[2, v] * m2)
+                        upv = u[v, e] + (h if v == c else 0.0)
+                        x = gs[v, e] * upv - jqt[e, q, v] - gw
+                        jac[6 + 3 * e + v, col] = (x - st0[e, v]) / h
+                    if e > 0:  # before e: the tip moved by dt, their moment dt x W_f
+                        d0 = rj[0, 0] * a0 + rj[0, 1] * a1 + rj[0, 2] * a2
+                        d1 = rj[1, 0] * a0 + rj[1, 1] * a1 + rj[1, 2] * a2
+                        d2 = rj[2, 0] * a0 + rj[2, 1] * a1 + rj[2, 2] * a2
+                        d0 = (pe0[e - 1, 0] + d0) - tip[0]
+                        d1 = (pe0[e - 1, 1] + d1) - tip[1]
+                        d2 = (pe0[e - 1, 2] + d2) - tip[2]
+                        x0 = d1 * w[2] - d2 * w[1]
+                        x1 = d2 * w[0] - d0 * w[2]
+                        x2 = d0 * w[1] - d1 * w[0]
+                        for j in range(e):
+                            for v in range(3):
+                                g = om[j, v, 0] * x0 + om[j, v, 1] * x1 + om[j, v, 2] * x2
+                                jac[6 + 3 * j + v, col] = -g / h
+                    if e + 1 < ne:  # after e: W~ = G^T W, G the turn of the rest
+                        rn = rb0[e + 1]
+                        for i in range(3):
+                            tf = ro[0, i] * f0 + ro[1, i] * f1 + ro[2, i] * f2
+                            tm = ro[0, i] * ml[e, 0] + ro[1, i] * ml[e, 1] + ro[2, i] * ml[e, 2]
+                            tw3[i] = tf
+                            tw3[3 + i] = tm
+                        for i in range(3):
+                            x = rn[i, 0] * tw3[0] + rn[i, 1] * tw3[1] + rn[i, 2] * tw3[2]
+                            y = rn[i, 0] * tw3[3] + rn[i, 1] * tw3[4] + rn[i, 2] * tw3[5]
+                            dw[i] = x - w[i]
+                            dw[3 + i] = y - w[3 + i]
+                        for rr in range(3 * (e + 1), m):
+                            g = jxt[rr, 0] * dw[0] + jxt[rr, 1] * dw[1] + jxt[rr, 2] * dw[2]
+                            g = g + (jxt[rr, 3] * dw[3] + jxt[rr, 4] * dw[4] + jxt[rr, 5] * dw[5])
+                            jac[6 + rr, col] = -g / h
             # the kinematic rows (segment, combination): the backbones' lengths summed over
             # the segment's elements
             for s in range(3):
@@ -710,7 +883,13 @@ def solve_batch_pieces(
                             jac[2 * s + c, 3 * e + v] = x + dd[c, 2] * dls[v, 2]
             for i in range(nn):
                 rhs[i, 0] = -f[i]
-            _solve(jac, rhs)
+                for j in range(nn):
+                    lu[i, j] = jac[i, j]
+            regular = _lu(lu, piv)
+            if regular:
+                _lu_solve(lu, piv, rhs)
+            else:  # exactly singular (a straight robot: eq. 16's case): the pseudo-inverse
+                rhs[:, :] = np.linalg.pinv(jac) @ rhs
             # trust region: no element turns by more than max_step in one iteration
             turn = abs(rhs[0, 0]) * le[0]
             nan = turn != turn
@@ -757,8 +936,11 @@ def solve_batch_pieces(
                 big[2 * t + c, 9 + 6 + t] = -(0.0 + dc)
                 if t + 1 < 3:
                     big[2 * t + 2 + c, 9 + 6 + t] = -(0.0 - dc)
-        st = _stable_general(jac, m)
-        _solve(jac, big)
+        st = _stable_general(jac, pc, zs, red)
+        if regular:  # the last Newton matrix's factors
+            _lu_solve(lu, piv, big)
+        else:
+            big[:, :] = np.linalg.pinv(jac) @ big
         for i in range(6):
             for j in range(9):
                 sens[n, i, j] = big[m + i, j]
