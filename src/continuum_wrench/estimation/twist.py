@@ -250,12 +250,14 @@ class TwistModel:
     #: the stiffness's own (``TwistStiffness.pieces``); a count other than the stiffness's
     #: is refused (a fit holds for its own discretisation)
     pieces: int | None = None
-    #: ``"compiled"`` (one element per segment: the fast path's Newton compiled with numba,
-    #: ``_twist_jit.solve_batch``; without numba it falls back to ``"fast"`` with a warning),
-    #: ``"fast"`` (the same in numpy: the structure-of-arrays Newton of :func:`_fast_solve`)
-    #: or ``"reference"`` (the general element-array Newton, any ``pieces``; the fast
-    #: path's test oracle). Each gives batch and single estimates bit for bit the same;
-    #: ``kernel`` says which one runs
+    #: ``"compiled"`` (numba: one element per segment the fast path's Newton,
+    #: ``_twist_jit.solve_batch``; more the reference Newton one sample at a time,
+    #: ``_twist_jit.solve_batch_pieces``, from the fast path's starts; without numba it falls
+    #: back to ``"fast"``, or ``"reference"`` for more elements, with a warning), ``"fast"``
+    #: (one element in numpy: the structure-of-arrays Newton of :func:`_fast_solve`; more
+    #: elements run the reference) or ``"reference"`` (the general element-array Newton, any
+    #: ``pieces``; the test oracle of the others). Each gives batch and single estimates
+    #: bit for bit the same; ``kernel`` says which one runs
     method: str = "compiled"
     _k: dict[str, Any] = field(init=False, repr=False, compare=False)
 
@@ -339,7 +341,8 @@ class TwistModel:
         that replay on the same install gives the same bits as live. ``"compiled"`` gives
         ``"fast"``'s bits where numba's LAPACK and sin/cos are numpy's (the reference
         install: every field the same), else agrees to rounding (~1e-13 on a converged
-        wrench)."""
+        wrench); with more than one element per segment it agrees with the reference to
+        rounding (~1e-13 on a converged wrench, ~1e-7 on the sensitivities)."""
         return str(self._k["kernel"])
 
     def warm_up(self) -> float:
