@@ -17,6 +17,7 @@ from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.cli import EXIT_FAILED, main
 from continuum_wrench.errors import CalibrationMismatchError
 from continuum_wrench.estimation import RobotModel
+from continuum_wrench.estimation.twist import compiled_available
 from continuum_wrench.experiments.report import COLUMNS, read_results
 from continuum_wrench.logging import open_recording
 from tests.progress_lines import assert_progress, progress_lines
@@ -206,7 +207,9 @@ def test_a_twist_fit_for_two_elements_per_segment_is_written_and_run_with_them(
     assert parsed.twist is not None and parsed.twist.pieces == 2
     assert parsed.twist.gj_nm2 == pytest.approx(st.gj_nm2)
     est = make_estimator(RobotModel.reference(), "twist", parsed)
-    assert est.twist.pieces == 2 and est.twist.kernel == "reference"
+    # the compiled kernel takes any count of elements where numba imports
+    want = "compiled" if compiled_available() else "reference"
+    assert est.twist.pieces == 2 and est.twist.kernel == want
     args = ["calibrate", "--from", str(bench_dir), "--out", str(tmp_path / "x.toml")]
     assert main([*args, "--twist-pieces", "2"]) == 2
     assert "twist_pieces is the twist estimator's" in capsys.readouterr().err
