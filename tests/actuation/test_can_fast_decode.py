@@ -192,3 +192,42 @@ def test_a_sample_whose_frames_arrive_apart_is_assembled_once_whole():
 
     (s,) = asyncio.run(run())
     assert s.seq == 7 and s.counts.tolist() == [9] * 9 and s.lost == 0
+
+
+def test_a_bundle_split_by_the_drain_limit_is_read_without_another_datagram():
+    """A drain stops at DRAIN_MAX_FRAMES; a bundle it split keeps its rest in the bus, where
+    the descriptor does not show it: the backend reads it without waiting for the board's
+    next datagram."""
+    from continuum_wrench.actuation.can_backend import DRAIN_MAX_FRAMES, CanBackend, can_message
+    from continuum_wrench.actuation.socketpair_bus import encode_frame
+
+    async def run() -> list[int]:
+        host, board = socket_pair()
+        codec = CanCodec(3)
+        b = CanBackend(INTERFACE, str(host.detach()))
+        _board_traffic_start(codec, board)
+        await b.open()
+        try:
+            frames = []
+            n = 86  # 258 sample frames and 8 heartbeats: past one drain's limit
+            for k in range(n):
+                msgs = [LoadCellSample(k, (k % 4000,) * 9, (0,) * 9)]
+                if k % 10 == 9:  # the board's heartbeat, every 10 ms
+                    msgs.append(DeviceHeartbeat(k // 10 % 256, 1, 0))
+                for m in msgs:
+                    frames += [encode_frame(can_message(f)) for f in codec.encode(m)]
+            # bundles of 60 (as a board may send them): the drain's limit falls inside
+            # the last one, so its rest waits in the bus with the socket empty
+            assert len(frames) % 60 > DRAIN_MAX_FRAMES % 60
+            for i in range(0, len(frames), 60):
+                board.send(b"".join(frames[i : i + 60]))
+            got = []
+            for _ in range(n):  # no datagram follows: each must come from what was sent
+                got.append((await b.read_sample(timeout_s=2.0)).seq)
+            return got
+        finally:
+            await b.close()
+            board.close()
+
+    got = asyncio.run(run())
+    assert got == list(range(len(got)))

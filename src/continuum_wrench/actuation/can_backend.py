@@ -189,6 +189,13 @@ class CanBackend(Backend):
         bus, reader = self._bus, self._reader
         if bus is None or reader is None:
             return 0
+        n = self._drain_bus(bus, reader)
+        if getattr(bus, "buffered", 0) and self._loop is not None and self._fd >= 0:
+            # a bundle split by the limit: its rest is in the bus, not on the descriptor
+            self._loop.call_soon(self._drain)
+        return n
+
+    def _drain_bus(self, bus: can.BusABC, reader: can.AsyncBufferedReader) -> int:
         if self._tap is None and self._raw_waiting is not None and not bus.filters:
             return self._drain_raw(self._raw_waiting, reader)
         raw: list[can.Message] = []

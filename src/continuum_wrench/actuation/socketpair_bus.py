@@ -295,6 +295,13 @@ class SocketPairBus(can.BusABC):
     def fileno(self) -> int:
         return self._sock.fileno()
 
+    @property
+    def buffered(self) -> int:
+        """Frames read and not yet handed over: the rest of a bundle that a ``max_frames``
+        limit (or ``recv``, a frame a call) split. The descriptor does not show them: a
+        reader woken by it reads until this is 0 (``CanBackend`` does)."""
+        return len(self._rx)
+
     def _read_datagram(self) -> bool:
         """Read one datagram into the frames waiting to be handed over; False if none was
         waiting. Malformed parts are counted and skipped; the end of the bus and receive
@@ -417,8 +424,8 @@ class SocketPairBus(can.BusABC):
 
     def send_bundle(self, msgs: list[can.Message], timeout: float | None = None) -> None:
         """Send frames that leave at one instant as one datagram (module doc; more than
-        :data:`MAX_BUNDLE_FRAMES` as several): one system call for the sender and one for
-        the receiver, the same frames in the same order as ``send`` of each."""
+        :data:`MAX_BUNDLE_FRAMES` as several): one datagram for the sender to write and the
+        receiver to read, the same frames in the same order as ``send`` of each."""
         for m in msgs:
             if m.is_fd and not self.fd_enabled:
                 raise can.CanOperationError("socketpair: CAN FD frame on a classic bus")

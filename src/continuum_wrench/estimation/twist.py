@@ -342,7 +342,10 @@ class TwistModel:
         ``"fast"``'s bits where numba's LAPACK and sin/cos are numpy's (the reference
         install: every field the same), else agrees to rounding (~1e-13 on a converged
         wrench); with more than one element per segment it agrees with the reference to
-        rounding (~1e-13 on a converged wrench, ~1e-7 on the sensitivities)."""
+        rounding where both converge to the same equilibrium (~1e-13 on the wrench, ~1e-7
+        on the sensitivities), but it starts from the paper's estimate at q, the reference
+        at q - c tau: 2-3 % of samples find another equilibrium or none, and the fallback
+        ``paper_wrench`` differs by that start (docs/estimation.md)."""
         return str(self._k["kernel"])
 
     def warm_up(self) -> float:

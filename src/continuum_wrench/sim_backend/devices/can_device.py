@@ -8,8 +8,8 @@ processes only.
 On the socket pair the board writes its frames to the socket itself, in the bus's own
 layout (``socketpair_bus.CAN_FRAME``, ``encode_frame``: the same bytes ``send`` writes),
 without a ``can.Message`` per frame, and each tick's frames as one bundle (``send_bundle``'s
-datagrams, at the tick's end): one system call a tick for the board and one for the host,
-where a frame a datagram cost four (the host's receive was a quarter of its loop). The
+datagrams, at the tick's end): one datagram a tick, where a frame a datagram made four
+(a send each for the board, a receive each for the host). The
 encoded frames of a message the board repeats (feedback at rest, status, heartbeats, its
 identity) are kept. It reads through the bus.
 """

@@ -71,7 +71,9 @@ class EmulatorStats:
     messages_received: int = 0
     dropped: int = 0  # injected drops
     corrupted: int = 0  # frames with at least one injected corrupt byte
-    tx_overruns: int = 0  # frames not sent: link busy (baud) or nobody reading
+    #: losses for want of a reader or of link time (baud): on serial a frame dropped or a
+    #: burst discarded, on CAN a message
+    tx_overruns: int = 0
     overruns: int = 0  # ticks skipped after a long stall
     late_ticks: int = 0  # ticks run more than one period late
     decode_errors: int = 0
