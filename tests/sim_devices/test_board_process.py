@@ -157,6 +157,10 @@ def test_samples_carry_the_links_receive_time_on_the_host_clock(url):
         b = open_backend(url)
         await b.open()
         try:
+            # past the samples queued while the link was opened: a sample the host read
+            # more than WIRE_STAMP_WINDOW_NS after it arrived has no stamp, by design
+            for _ in range(20):
+                await b.read_sample()
             return [await b.read_sample() for _ in range(50)]
         finally:
             await b.close()

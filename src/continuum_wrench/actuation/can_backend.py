@@ -30,7 +30,7 @@ from continuum_wrench.actuation.socketpair_bus import (
 )
 from continuum_wrench.errors import BackendUnavailableError, DisconnectedError
 
-__all__ = ["CanBackend", "can_message", "frame_record"]
+__all__ = ["DRAIN_MAX_FRAMES", "CanBackend", "can_message", "frame_record", "wall_offset_ns"]
 
 
 #: most frames taken from the bus in one loop callback (the rest wait for the next one)
@@ -46,6 +46,24 @@ GROUP_WAIT_S = 200e-6
 GROUP_WAITS = 4
 #: a SocketCAN id word with any of these flags is no frame of our protocol
 _NOT_OURS = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
+
+
+def wall_offset_ns() -> int:
+    """The system clock minus the monotonic clock, ns: what turns python-can's receive
+    stamps (system time) into the host's monotonic clock. Read between two monotonic reads,
+    the closer of two tries: a thread preempted between the reads would shift every stamp
+    of a batch by the time it was away (a stamp then lay in the future, and was dropped)."""
+    best = None
+    for _ in range(2):
+        m0 = time.monotonic_ns()
+        w = time.time_ns()
+        m1 = time.monotonic_ns()
+        if best is None or m1 - m0 < best[0]:
+            best = (m1 - m0, w - (m0 + m1) // 2)
+        if m1 - m0 < 20_000:
+            break
+    assert best is not None
+    return best[1]
 
 
 def can_message(f: CanFrame) -> can.Message:
@@ -230,7 +248,7 @@ class CanBackend(Backend):
         feed = dec.feed_frame
         wire = self._new_wire()
         out: list[Message] = []
-        offset = time.time_ns() - time.monotonic_ns()
+        offset = wall_offset_ns()
         done, waits = 0, 0
         while True:
             try:
@@ -371,7 +389,7 @@ class CanBackend(Backend):
         if tap is not None:
             self._tap_rx(tap, raw)
         out: list[Message] = []
-        offset = time.time_ns() - time.monotonic_ns()
+        offset = wall_offset_ns()
         for m in raw:
             if m.is_error_frame or m.is_remote_frame or m.is_extended_id:
                 self.decoder.stats.foreign += 1

@@ -44,6 +44,7 @@ import can
 
 __all__ = [
     "CANFD_FRAME",
+    "CAN_EFF_FLAG",
     "CAN_FRAME",
     "FD_LENGTHS",
     "INTERFACE",
