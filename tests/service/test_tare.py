@@ -13,16 +13,16 @@ from continuum_wrench.logging import open_recording
 G = 9.80665e-3  # N per gram-force
 
 
-def test_a_tare_in_the_commanded_pose_zeroes_the_wrench_and_replays_bit_exact(
-    tmp_path, capsys
-) -> None:
-    rec, stats = tmp_path / "tare.mcap", tmp_path / "stats.json"
+def _tared_run(path, capsys) -> tuple[int, object, list[str], np.ndarray, list[int]]:
+    """``run --tare`` after a move on the virtual clock: the tare's stamp and record, the
+    TARE events, (stamp, force in g) of every estimate and their stamps as integers."""
+    rec, stats = path / "tare.mcap", path / "stats.json"
     argv = ["run", "--backend", "sim://?clock=virtual", "--psi-deg", "30,0,20,90,10,180"]
     argv += ["--move-duration", "1", "--duration", "3", "--tare", "--record", str(rec)]
     assert main([*argv, "--stats-json", str(stats)]) == 0
     summary = json.loads(stats.read_text())
     assert summary["tare_error"] is None and summary["failure"] is None
-    tares, events, force = [], [], []
+    tares, events, force, stamps = [], [], [], []
     with open_recording(rec) as r:
         for topic, stamp, record in r.iter(
             topics=["/loadcell/tare", "/events", "/wrench/estimate"]
@@ -33,24 +33,46 @@ def test_a_tare_in_the_commanded_pose_zeroes_the_wrench_and_replays_bit_exact(
                 events.append(record.text)
             elif topic == "/wrench/estimate":
                 force.append((stamp, *(np.asarray(record.force_n) / G)))
+                stamps.append(stamp)
     assert len(tares) == len(events) == 1
-    stamp, tare = tares[0]
+    capsys.readouterr()
+    return tares[0][0], tares[0][1], events, np.array(force), stamps
+
+
+def test_a_tare_in_the_commanded_pose_zeroes_the_wrench_and_replays_bit_exact(
+    tmp_path, capsys
+) -> None:
+    stamp, tare, events, f, _ = _tared_run(tmp_path, capsys)
     assert len(tare.mean_counts) == len(tare.expected_n) == len(tare.tare_n) == 9
     assert np.any(np.abs(tare.expected_n) > 0.05)  # a bent pose holds forces of its own
     assert "in the pose" in events[0] and "mean counts" in events[0]
-    f = np.array(force)
     # the mean force vector (per-sample noise is a gram or so at 12 bits and 100 counts/N)
     before = np.linalg.norm(f[f[:, 0] < stamp][-100:, 1:].mean(axis=0))
     after = np.linalg.norm(f[f[:, 0] > stamp][:500, 1:].mean(axis=0))
-    # the simulated robot differs from the model in this pose; tared there, it reads ~0.
-    # Not to the gram: when the tare's window starts after the move depends on the event
-    # loop's turns even on the virtual clock (1710-1719 samples in; 0.14-1.08 g after, the
-    # last in CI on 2026-12-18, the tree before that day's change alike): a known defect
-    assert after < 1.5 and after < before / 20, (before, after)
-    capsys.readouterr()
-    assert main(["replay", str(rec), "--json", "--quiet"]) == 0
+    # the simulated robot differs from the model in this pose; tared there, it reads ~0
+    # (what is left is the noise of the tare's 200-sample mean)
+    assert after < 1.0 and after < before / 20, (before, after)
+    assert main(["replay", str(tmp_path / "tare.mcap"), "--json", "--quiet"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["samples"] == out["bit_exact"] == out["compared"] == len(force)
+    assert out["samples"] == out["bit_exact"] == out["compared"] == len(f)
+
+
+def test_a_tare_on_the_virtual_clock_repeats_sample_for_sample(tmp_path, capsys) -> None:
+    """The settle counts from the board's tick of the disable and the samples queued unread
+    are converted with the new tare: how far the host's receive side runs ahead of the loop
+    (the machine's load) changes neither the tare's window nor the forces after it."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first = _tared_run(tmp_path / "a", capsys)
+    second = _tared_run(tmp_path / "b", capsys)
+    # the tare's stamp from the first estimate's, in ns (integers: a float64 of an epoch
+    # stamp in ns is 256 ns coarse)
+    assert first[0] - first[4][0] == second[0] - second[4][0]
+    assert first[1].mean_counts == second[1].mean_counts
+    assert first[1].tare_n == second[1].tare_n
+    a, b = first[3], second[3]
+    assert len(a) == len(b)
+    np.testing.assert_array_equal(a[:, 1:], b[:, 1:])  # every estimate, bit for bit
 
 
 def test_a_tare_that_cannot_run_fails_the_run_with_one_line(tmp_path, capsys) -> None:

@@ -380,6 +380,10 @@ class Backend(abc.ABC):
         self._sent_any = False
         #: the board's identity and load-cell range (DEVICE_INFO), None until it reports
         self.device_info: DeviceInfo | None = None
+        #: on a virtual clock, the board tick at which the reported device state last
+        #: changed (None before, and on a real clock): the receive side runs ahead of the
+        #: samples' reader by as many ticks as the machine's load allows, this tick does not
+        self.device_state_tick: int | None = None
 
     # ---------------------------------------------------------------- clock
     def _use_lockstep(self, window: int | None = None, paced: bool = False) -> None:
@@ -508,15 +512,22 @@ class Backend(abc.ABC):
                 gain_n_per_count=(1.0 / info.counts_per_n,) * n,
                 offset_counts=(float(info.offset_counts),) * n,
             )
-            self.calibration = replace(self.calibration, load_cells=lc)
             # the samples that came while connecting were converted with the old range
-            q = self._queue
-            assert q is not None
-            queued = [q.get_nowait() for _ in range(q.qsize())]
-            for item in queued:
-                if isinstance(item, Sample):
-                    item = replace(item, forces_n=lc.to_n(item.counts))
-                q.put_nowait(item)
+            self.use_load_cells(lc)
+
+    def use_load_cells(self, load_cells: LoadCellCalibration) -> None:
+        """Convert counts with ``load_cells`` from now on (a tare, the board's range),
+        the samples received and not yet read included: they come after whatever the new
+        conversion was made from, and how many wait depends on the machine's load."""
+        self.calibration = replace(self.calibration, load_cells=load_cells)
+        q = self._queue
+        if q is None:
+            return
+        queued = [q.get_nowait() for _ in range(q.qsize())]
+        for item in queued:
+            if isinstance(item, Sample):
+                item = replace(item, forces_n=load_cells.to_n(item.counts))
+            q.put_nowait(item)
 
     async def close(self) -> None:
         """Disable motion (best effort), stop the tasks and release the link."""
@@ -666,8 +677,7 @@ class Backend(abc.ABC):
         acc = np.zeros(self._n)
         for _ in range(n_samples):
             acc += (await self.read_sample()).counts
-        lc = self.calibration.load_cells.tared(acc / n_samples)
-        self.calibration = replace(self.calibration, load_cells=lc)
+        self.use_load_cells(self.calibration.load_cells.tared(acc / n_samples))
         return self.calibration
 
     # ---------------------------------------------------------------- motion
@@ -1050,6 +1060,10 @@ class Backend(abc.ABC):
         last = self.device.heartbeat_ns
         if last is not None and now - last > self.config.device_heartbeat_timeout_s * 0.5e9:
             self.stats.late_heartbeats += 1
+        if m.state is not self.device.state and (ls := self.lockstep) is not None:
+            # the board tick of this report: that of the sample after it (a tick's sample
+            # comes last), whatever the host's reader has reached (device_state_tick)
+            self.device_state_tick = ls.received + 1
         self.device = _status_with(self.device, state=m.state, fault=m.fault, heartbeat_ns=now)
         self._heartbeats += 1
         self._hb_missing = False

@@ -150,8 +150,9 @@ async def _tare_in_pose(service: AcquisitionService, move: asyncio.Task[Any] | N
     the pose) and tare the load cells to the pose's own forces."""
     if move is not None:
         await move  # a failed move: no tare (the move's error is the run's)
-    await service.disable_motion()
-    await service.after_samples(TARE_SETTLE_SAMPLES)  # the robot settles in the pose
+    # the robot settles in the pose, counted from the board's disable (a virtual clock's
+    # run repeats sample for sample)
+    await service.disable_motion(settle_samples=TARE_SETTLE_SAMPLES)
     await service.tare(TARE_SAMPLES, in_pose=True)
 
 

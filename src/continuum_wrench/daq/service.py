@@ -426,7 +426,7 @@ class AcquisitionService:
             if not fut.done():
                 fut.set_exception(exc)
             return [SupervisorEvent(self.clock(), Level.WARNING, "TARE_FAILED", str(exc))]
-        backend.calibration = replace(old, load_cells=lc)
+        backend.use_load_cells(lc)  # the samples queued unread are converted anew too
         self._publish(
             LoadCellTare.topic,
             self._sample_stamp_last,
@@ -812,9 +812,34 @@ class AcquisitionService:
         self._publish_event(ev)
         return ev.text
 
-    async def disable_motion(self) -> None:
-        """Disable motion on the board (the safe state a hold leads to); idempotent."""
+    async def disable_motion(self, settle_samples: int = 0) -> None:
+        """Disable motion on the board (the safe state a hold leads to); idempotent.
+
+        ``settle_samples`` > 0: then return once the loop has processed that many more
+        samples (the robot settles in the pose with the lead screws holding). On a virtual
+        clock they count from the board tick at which the board reported the disable
+        (``backend.device_state_tick``), not from when this coroutine resumed: the host's
+        receive side runs ahead of the loop by a number of ticks that depends on the
+        machine's load, so a run then repeats sample for sample.
+        """
+        if settle_samples < 0:
+            raise InputError(f"settle_samples must be >= 0, got {settle_samples}")
+        backend = self.backend
+        was_enabled = backend.state is LifecycleState.ENABLED
         await self._hold_motion()
+        if not settle_samples or not self._running:
+            return
+        n = settle_samples
+        ls = getattr(backend, "lockstep", None)
+        tick = getattr(backend, "device_state_tick", None)
+        if (
+            ls is not None
+            and was_enabled
+            and tick is not None
+            and backend.state is not (LifecycleState.ENABLED)
+        ):
+            n = max(tick + settle_samples - ls.read, 0)
+        await self.after_samples(n)
 
     async def _hold_motion(self) -> None:
         """Hold = disable motion on the board (safe state); idempotent."""
