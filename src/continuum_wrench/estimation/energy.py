@@ -84,20 +84,23 @@ def gravity_gradient(theta: Array, delta: Array, p: Params, frames: Stack) -> tu
     weight = m[:, None] * g  # (n, 3) gravity force on each segment
     jv = frames.jv  # (..., n, 3, 2) R_{k-1} J_kv
     jw = frames.jw
+    # per proximal segment k: the total distal weight and its moment about end disk k (the
+    # same for the theta and the delta column, so computed once)
+    distal = []
+    for k in range(n - 1):
+        wsum = weight[k + 1 :].sum(axis=0)  # total distal weight
+        arm = x[..., k + 1 :, :] - frames.end_pos[..., k, None, :]
+        moment = np.sum(cross(arm, np.broadcast_to(weight[k + 1 :], arm.shape)), axis=-2)
+        distal.append((wsum, moment))
     grads = []
     for col, dc in ((0, dc_th), (1, dc_de)):
         own = np.einsum("...ij,...j->...i", frames.base_rot, dc)  # (..., n, 3)
         d = -np.sum(own * weight, axis=-1)  # k = t term, (..., n)
         terms = []
-        for k in range(n):
-            if k + 1 >= n:
-                terms.append(np.zeros(theta.shape[:-1]))
-                continue
-            wsum = weight[k + 1 :].sum(axis=0)  # total distal weight
+        for k, (wsum, moment) in enumerate(distal):
             lin = -(jv[..., k, :, col] @ wsum)
-            arm = x[..., k + 1 :, :] - frames.end_pos[..., k, None, :]
-            moment = np.sum(cross(arm, np.broadcast_to(weight[k + 1 :], arm.shape)), axis=-2)
             ang = -np.sum(jw[..., k, :, col] * moment, axis=-1)
             terms.append(lin + ang)
+        terms.append(np.zeros(theta.shape[:-1]))  # the tip segment moves no distal weight
         grads.append(d + np.stack(terms, axis=-1))
     return grads[0], grads[1]
