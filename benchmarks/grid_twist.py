@@ -97,7 +97,7 @@ def main() -> None:
         ap.error(f"{args.calibration} has no [twist] table (calibrate --estimator twist)")
     else:
         tw = cal.twist
-        st = TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n), tw.pieces)
+        st = TwistStiffness.of_table(tw)
         tmodel = cal.apply_kinematics(loose)
     twist = TwistModel(tmodel, st, args.iterations, args.pieces, args.method)
     pcal = Calibration.from_toml(args.paper_calibration) if args.paper_calibration else cal

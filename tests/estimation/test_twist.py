@@ -330,3 +330,21 @@ def test_a_bend_past_pi_is_estimated_as_invalid_not_refused(method):
         assert np.array_equal(both.wrench[0], alone.wrench[0])
     else:
         np.testing.assert_allclose(both.wrench[0], alone.wrench[0], rtol=1e-9, atol=1e-12)
+
+
+def test_the_stiffness_of_a_calibration_table_is_checked_and_takes_its_pieces() -> None:
+    """``TwistStiffness.of_table``: the one conversion of a ``[twist]`` table (calibrate's
+    start, the live estimator, the grid benchmark), a ``pieces`` override for a refit."""
+    from continuum_wrench.actuation.units import TwistStiffnessTable
+
+    table = TwistStiffnessTable((1e-3, 2e-3, 3e-3), (4e-4, 5e-4, 6e-4), (1e-6, 0.0, 2e-6), (), 3)
+    st = TwistStiffness.of_table(table)
+    assert (st.ei_nm2, st.gj_nm2, st.compliance_m_n, st.pieces) == (
+        (1e-3, 2e-3, 3e-3),
+        (4e-4, 5e-4, 6e-4),
+        (1e-6, 0.0, 2e-6),
+        3,
+    )
+    assert TwistStiffness.of_table(table, 2).pieces == 2
+    with pytest.raises(InputError, match="gj_nm2 must be positive"):
+        TwistStiffness.of_table(replace(table, gj_nm2=(4e-4, -1.0, 6e-4)))

@@ -243,12 +243,7 @@ class TwistEstimator:
         st = None
         self._std: Array | None = None
         if stiffness is not None:
-            st = TwistStiffness(
-                tuple(stiffness.ei_nm2),
-                tuple(stiffness.gj_nm2),
-                tuple(stiffness.compliance_m_n),
-                stiffness.pieces,
-            )
+            st = TwistStiffness.of_table(stiffness)
             if stiffness.std:
                 self._std = np.asarray(stiffness.std, dtype=np.float64)
         self.twist = TwistModel(model, st)

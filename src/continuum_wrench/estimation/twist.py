@@ -123,6 +123,18 @@ class TwistStiffness:
                 f"twist stiffness: compliance_m_n must be >= 0, got {list(self.compliance_m_n)}"
             )
 
+    @classmethod
+    def of_table(cls, table: Any, pieces: int | None = None) -> TwistStiffness:
+        """From a calibration's ``[twist]`` table (``actuation.units.TwistStiffnessTable``:
+        ``ei_nm2``, ``gj_nm2``, ``compliance_m_n``, ``pieces``), checked here; ``pieces``
+        overrides the table's (a refit for another discretisation)."""
+        return cls(
+            tuple(table.ei_nm2),
+            tuple(table.gj_nm2),
+            tuple(table.compliance_m_n),
+            table.pieces if pieces is None else pieces,
+        )
+
     def scaled(self, ei: Any = 1.0, gj: Any = 1.0, compliance: Any = 1.0) -> TwistStiffness:
         """A copy with every group multiplied per segment (scalars or (n,))."""
         n = len(self.ei_nm2)

@@ -94,10 +94,7 @@ def twist_start(data: BenchData, pieces: int | None = None) -> Any:
 
     tw = data.calibration.twist
     if tw is not None:
-        st = TwistStiffness(tuple(tw.ei_nm2), tuple(tw.gj_nm2), tuple(tw.compliance_m_n), tw.pieces)
-        if pieces is not None and pieces != st.pieces:  # refit for another discretisation
-            st = TwistStiffness(st.ei_nm2, st.gj_nm2, st.compliance_m_n, pieces)
-        return st
+        return TwistStiffness.of_table(tw, pieces)  # pieces: a refit for another one
     return nominal_stiffness(data.model, pieces=pieces or 1).scaled(gj=TWIST_GJ_START)
 
 
