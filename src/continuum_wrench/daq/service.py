@@ -31,6 +31,7 @@ import numpy as np
 
 from continuum_wrench.actuation.backend import Backend
 from continuum_wrench.actuation.lifecycle import LifecycleState
+from continuum_wrench.actuation.messages import DeviceState
 from continuum_wrench.actuation.units import Calibration
 from continuum_wrench.constants import G0
 from continuum_wrench.daq.control import EVENT_LEVELS, ControlInput, Controller, ControlOutput
@@ -252,8 +253,12 @@ class AcquisitionService:
         self._shape: tuple[Any, Any, Any] = (None, None, None)
         self._tf = Tf(())
         self._sample_waiters: list[tuple[int, asyncio.Future[None]]] = []
+        #: (board time ns, future): woken by the first sample of that board time or later
+        #: (a settle counted on the board's clock: ``disable_motion``)
+        self._board_waiters: list[tuple[int, asyncio.Future[None]]] = []
         self._turn = False  # a waiter woke in this cycle (request_turn)
         self._sample_stamp_last = 0
+        self._board_ns_last = -1  # the last processed sample's stamp_ns (the link's clock)
         self._motion_active = False
         self.supervisor.stuck_window = backend.config.stuck_window
         self._running = False
@@ -555,10 +560,11 @@ class AcquisitionService:
             if self._tare_done is not None and not self._tare_done.done():
                 self._end_tare()
                 self._tare_done.set_exception(SafetyError("the loop stopped during a tare"))
-            for _target, fut in self._sample_waiters:
+            for _target, fut in [*self._sample_waiters, *self._board_waiters]:
                 if not fut.done():
                     fut.set_exception(SafetyError("the loop stopped before those samples"))
             self._sample_waiters = []
+            self._board_waiters = []
             st.holding = self.supervisor.holding
             st.hold_reasons = list(self.supervisor.reasons)
         return st
@@ -587,6 +593,18 @@ class AcquisitionService:
         out.append((FRAME_ID, WRENCH_FRAME_ID, np.asarray(ends[-1]).tolist(), [0.0, 0.0, 0.0, 1.0]))
         return Tf(tuple(out))
 
+    def _wake_board_waiters(self, board_ns: int) -> None:
+        keep = []
+        for target, fut in self._board_waiters:
+            if fut.done():
+                continue
+            if board_ns >= target:
+                fut.set_result(None)
+                self._turn = True
+            else:
+                keep.append((target, fut))
+        self._board_waiters = keep
+
     def _tf_static(self) -> TfStatic:
         """The last end disk -> ``probe_tip``, ``probe_length_m`` along its axis."""
         last = f"disk_{self.model.n_segments}"
@@ -610,8 +628,11 @@ class AcquisitionService:
         st = self.stats
         st.samples += 1
         stamp = self._sample_stamp_last = self._sample_stamp(sample)
+        self._board_ns_last = sample.stamp_ns
         if self._sample_waiters:
             self._wake_sample_waiters()
+        if self._board_waiters:
+            self._wake_board_waiters(sample.stamp_ns)
         if sample.lost:
             st.gaps += 1
             st.lost_samples += sample.lost
@@ -816,30 +837,37 @@ class AcquisitionService:
         """Disable motion on the board (the safe state a hold leads to); idempotent.
 
         ``settle_samples`` > 0: then return once the loop has processed that many more
-        samples (the robot settles in the pose with the lead screws holding). On a virtual
-        clock they count from the board tick at which the board reported the disable
-        (``backend.device_state_tick``), not from when this coroutine resumed: the host's
-        receive side runs ahead of the loop by a number of ticks that depends on the
-        machine's load, so a run then repeats sample for sample.
+        samples (the robot settles in the pose with the lead screws holding), counted from
+        the board's last report of its state (``backend.device_state_tick``: the disable,
+        or without one the DISABLED it reported when the link opened) on a virtual clock,
+        where that sample has not been processed yet: the host's receive side runs ahead of
+        the loop by a number of ticks that depends on the machine's load, and so does when
+        this coroutine resumes; so a run repeats sample for sample. Else (a real clock, a
+        report the loop has passed) counted from now. Raises SafetyError when the loop is
+        not running or the board does not report motion disabled (a DISABLE that got no
+        answer: nothing may settle or tare while the board may still track setpoints).
         """
         if settle_samples < 0:
             raise InputError(f"settle_samples must be >= 0, got {settle_samples}")
-        backend = self.backend
-        was_enabled = backend.state is LifecycleState.ENABLED
         await self._hold_motion()
-        if not settle_samples or not self._running:
+        if not settle_samples:
             return
-        n = settle_samples
-        ls = getattr(backend, "lockstep", None)
-        tick = getattr(backend, "device_state_tick", None)
-        if (
-            ls is not None
-            and was_enabled
-            and tick is not None
-            and backend.state is not (LifecycleState.ENABLED)
-        ):
-            n = max(tick + settle_samples - ls.read, 0)
-        await self.after_samples(n)
+        if not self._running:
+            raise SafetyError("cannot settle: the acquisition loop is not running")
+        backend = self.backend
+        state = backend.device.state
+        if state not in (DeviceState.DISABLED, DeviceState.FAULT):
+            name = "nothing" if state is None else state.name
+            raise SafetyError(f"motion not disabled: the board still reports {name}")
+        ls, tick = backend.lockstep, backend.device_state_tick
+        if ls is not None and tick is not None:
+            target = ls.origin_ns + (tick + settle_samples) * ls.period_ns
+            if target > self._board_ns_last:
+                fut = asyncio.get_running_loop().create_future()
+                self._board_waiters.append((target, fut))
+                await fut
+                return
+        await self.after_samples(settle_samples)
 
     async def _hold_motion(self) -> None:
         """Hold = disable motion on the board (safe state); idempotent."""
