@@ -57,6 +57,28 @@ def _same_bits(a, b, i: int) -> bool:
     )
 
 
+def test_a_kernel_that_does_not_compile_fails_at_construction_naming_the_fix(
+    models, monkeypatch
+) -> None:
+    """A numba that cannot compile the kernel (a version that does not match numpy): the
+    constructor's warm-up raises DependencyMissingError naming the fix, not numba's
+    traceback from the first live estimate; the next construction tries again."""
+    import numba
+
+    from continuum_wrench.errors import DependencyMissingError
+    from continuum_wrench.estimation import _twist_jit, twist
+
+    def broken(*args: object) -> None:
+        raise numba.core.errors.TypingError("Failed in nopython mode pipeline (frontend)")
+
+    compiled, _ = models
+    monkeypatch.setattr(_twist_jit, "solve_batch", broken)
+    monkeypatch.setitem(twist._JIT, "warm", False)  # this process compiled it already
+    with pytest.raises(DependencyMissingError, match=r"did not compile.*TypingError"):
+        TwistModel(compiled.model, method="compiled")
+    assert twist._JIT["warm"] is False
+
+
 def test_the_compiled_kernel_is_the_default_and_compiled_ahead(models) -> None:
     compiled, fast = models
     assert compiled_available()

@@ -49,7 +49,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from continuum_wrench.constants import TWIST_MAX_PIECES
-from continuum_wrench.errors import InputError, OutOfRangeError, ShapeError
+from continuum_wrench.errors import (
+    ContinuumWrenchError,
+    DependencyMissingError,
+    InputError,
+    OutOfRangeError,
+    ShapeError,
+)
 from continuum_wrench.estimation import kinematics as _kin
 
 Array = NDArray[np.float64]
@@ -1210,6 +1216,21 @@ def _warm_up(pieces: int = 1) -> float:
         TwistModel(m, method="compiled", iterations=1, pieces=1 if pieces == 1 else 2).estimate(
             m.joint_values(np.radians([60.0, 0.0, 45.0, 90.0, 30.0, 180.0])), np.full(9, -1.0)
         )
+    except ContinuumWrenchError:
+        _JIT[flag] = False
+        raise
+    except Exception as exc:  # numba's own (typing, lowering, a cache it cannot write)
+        _JIT[flag] = False
+        import numba
+
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise DependencyMissingError(
+            f"twist estimator: the compiled kernel did not compile with numba "
+            f"{numba.__version__} and numpy {np.__version__} ({type(exc).__name__}: {first}); "
+            "install the versions the 'twist' extra pins (pip install "
+            "'continuum-wrench[twist]'), point NUMBA_CACHE_DIR at a writable directory, or "
+            "uninstall numba for the numpy path"
+        ) from exc
     except BaseException:
         _JIT[flag] = False
         raise
