@@ -252,17 +252,25 @@ class TwistEstimator:
         )
         self._limits = np.array([s.bend_limit_rad for s in model.segments])
         self._n = model.n_joints
+        #: the positions' bytes and their (psi, within the limits): the actuators hold
+        #: still for most samples, as the paper estimator's cache has it
+        self._key: bytes | None = None
+        self._config: tuple[Array, bool] = (np.zeros(2 * model.n_segments), True)
 
     def __call__(self, positions_m: Array, forces_n: Array) -> CycleEstimate:
         q = np.asarray(positions_m, dtype=np.float64)
         tau = np.asarray(forces_n, dtype=np.float64)
         if tau.shape != (self._n,) or not math.isfinite(tau.dot(tau)):
             raise InputError(f"forces_n must be {self._n} finite values, got {tau!r}")
-        psi = self._loose.configuration(q)
-        bend = np.abs(psi[0::2] - np.pi / 2)
-        ok = bool(np.all(bend <= self._limits + 1e-12))
-        if not ok:
-            psi[0::2] = np.clip(psi[0::2], np.pi / 2 - self._limits, np.pi / 2 + self._limits)
+        key = q.tobytes()
+        if key != self._key:
+            psi = self._loose.configuration(q)
+            bend = np.abs(psi[0::2] - np.pi / 2)
+            ok = bool(np.all(bend <= self._limits + 1e-12))
+            if not ok:
+                psi[0::2] = np.clip(psi[0::2], np.pi / 2 - self._limits, np.pi / 2 + self._limits)
+            self._config, self._key = (psi, ok), key
+        psi, ok = self._config
         res = self.twist.estimate(q, tau)
         fb, mb = res.error_bound(self.model.tau_error_n, self._std)
         w = res.wrench
