@@ -78,6 +78,13 @@ def test_a_kernel_that_does_not_compile_fails_at_construction_naming_the_fix(
         TwistModel(compiled.model, method="compiled")
     assert twist._JIT["warm"] is False
 
+    def ours(*args: object) -> None:  # not numba's: passes through as it is
+        raise ZeroDivisionError("a bug of ours")
+
+    monkeypatch.setattr(_twist_jit, "solve_batch", ours)
+    with pytest.raises(ZeroDivisionError, match="a bug of ours"):
+        TwistModel(compiled.model, method="compiled")
+
 
 def test_the_compiled_kernel_is_the_default_and_compiled_ahead(models) -> None:
     compiled, fast = models

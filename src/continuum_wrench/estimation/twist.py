@@ -1219,10 +1219,16 @@ def _warm_up(pieces: int = 1) -> float:
     except ContinuumWrenchError:
         _JIT[flag] = False
         raise
-    except Exception as exc:  # numba's own (typing, lowering, a cache it cannot write)
+    except Exception as exc:
         _JIT[flag] = False
         import numba
+        from numba.core.errors import NumbaError
 
+        # numba's own (typing, lowering) and a cache it cannot write; anything else is ours
+        if not isinstance(exc, NumbaError) and not (
+            isinstance(exc, RuntimeError) and "cache" in str(exc)
+        ):
+            raise
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise DependencyMissingError(
             f"twist estimator: the compiled kernel did not compile with numba "
