@@ -106,7 +106,7 @@ class _Seqs:
             self.seqs.append(int(record.seq))
 
     def close(self) -> None:
-        pass
+        """Nothing to release (the Sink protocol's end of a run)."""
 
 
 def test_disable_motion_settles_from_the_boards_report_and_refuses_what_it_cannot() -> None:

@@ -461,17 +461,21 @@ class AcquisitionService:
             self._turn = True
         return out
 
-    def _wake_sample_waiters(self) -> None:
-        n, keep = self.stats.samples, []
-        for target, fut in self._sample_waiters:
+    def _wake(
+        self, waiters: list[tuple[int, asyncio.Future[None]]], now: int
+    ) -> list[tuple[int, asyncio.Future[None]]]:
+        """Wake the waiters whose target ``now`` has reached (a sample count, or a board
+        time); the others, still waiting, are returned."""
+        keep = []
+        for target, fut in waiters:
             if fut.done():
                 continue
-            if n >= target:
+            if now >= target:
                 fut.set_result(None)
                 self._turn = True
             else:
                 keep.append((target, fut))
-        self._sample_waiters = keep
+        return keep
 
     def _end_tare(self) -> None:
         self._tare_acc = None
@@ -593,18 +597,6 @@ class AcquisitionService:
         out.append((FRAME_ID, WRENCH_FRAME_ID, np.asarray(ends[-1]).tolist(), [0.0, 0.0, 0.0, 1.0]))
         return Tf(tuple(out))
 
-    def _wake_board_waiters(self, board_ns: int) -> None:
-        keep = []
-        for target, fut in self._board_waiters:
-            if fut.done():
-                continue
-            if board_ns >= target:
-                fut.set_result(None)
-                self._turn = True
-            else:
-                keep.append((target, fut))
-        self._board_waiters = keep
-
     def _tf_static(self) -> TfStatic:
         """The last end disk -> ``probe_tip``, ``probe_length_m`` along its axis."""
         last = f"disk_{self.model.n_segments}"
@@ -630,9 +622,9 @@ class AcquisitionService:
         stamp = self._sample_stamp_last = self._sample_stamp(sample)
         self._board_ns_last = sample.stamp_ns
         if self._sample_waiters:
-            self._wake_sample_waiters()
+            self._sample_waiters = self._wake(self._sample_waiters, st.samples)
         if self._board_waiters:
-            self._wake_board_waiters(sample.stamp_ns)
+            self._board_waiters = self._wake(self._board_waiters, sample.stamp_ns)
         if sample.lost:
             st.gaps += 1
             st.lost_samples += sample.lost
