@@ -4,15 +4,19 @@ configurations (the kinematics' own truth is the finite differences of test_kine
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from continuum_wrench.errors import NonFiniteError, OutOfRangeError, ShapeError
 from continuum_wrench.estimation import RobotModel
 from continuum_wrench.estimation import segment_kernel as kernel
 from continuum_wrench.teleop.fastkin import FastKinematics
+from tests.estimation import helpers
 
 IDEAL = RobotModel.reference()
 CORRECTED = IDEAL.with_corrections([1.076, 1.075, 1.132], np.radians([7.2, 7.3, 12.7]))
@@ -91,3 +95,56 @@ def test_series_and_quotients_meet_at_the_switch():
         close([x[0] for x in arr], below)
         close([x[1] for x in arr], above)
         close(kernel.centroid(eps), kernel.centroid(eps * (1 + 2e-9)), 1e-8)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+@pytest.mark.parametrize("shape", ["ideal", "dead_band", "smooth"])
+@pytest.mark.parametrize("mass", [0.0, 0.02])
+def test_positions_statics_on_floats_equal_the_array_path(n, shape, mass):
+    """RobotModel.positions_statics (the kernel on floats: the simulated plant's re-solve)
+    gives what configuration, joint_values, statics_terms and forces_from_terms give on
+    arrays, from straight (the series branch) to 85 deg, with and without gravity."""
+    model = helpers.robot(n, mass=mass, corrected=shape != "ideal")
+    if shape == "smooth":
+        model = dataclasses.replace(model, correction_shape="smooth")
+    rng = np.random.default_rng(n)
+    psis = [helpers.psi_from_bends([0.0] * n, [0.0] * n), helpers.random_psi(rng, n, 0.0, 0.5)]
+    psis += [helpers.random_psi(rng, n, 0.0, 85.0) for _ in range(15)]
+    for psi in psis:
+        q = model.joint_values(psi) + rng.normal(0.0, 1e-5, 3 * n)  # with a common mode
+        fw = model.positions_statics(q)
+        psi_ref = model.configuration(q)
+        close(fw.psi, psi_ref, 1e-12)
+        close(fw.residual, q - model.joint_values(psi_ref), 1e-9)
+        ref = model.statics_terms(psi_ref)
+        close(np.array(fw.columns).T, ref["jx"])
+        close(fw.grad, ref["grad"], 1e-9)
+        jq = np.zeros((3 * n, 2 * n))
+        for k, (dth, dde) in enumerate(fw.jq):
+            for t in range(k, n):
+                jq[3 * t : 3 * t + 3, 2 * k] = dth
+                jq[3 * t : 3 * t + 3, 2 * k + 1] = dde
+        close(jq, ref["jq"])
+        close(np.array(fw.tip_rot).reshape(3, 3).T, ref["tip_rot"])
+        close(fw.tip_pos, ref["tip_pos"])
+        wrench = np.concatenate([rng.normal(0.0, 0.3, 3), rng.normal(0.0, 0.01, 3)])
+        close(
+            model.forces_from_positions_statics(fw, wrench),
+            model.forces_from_terms(ref, wrench),
+            1e-9,
+        )
+
+
+def test_positions_statics_refuse_bad_positions():
+    model = helpers.robot(3, mass=0.02)
+    q = model.joint_values(helpers.psi_from_bends([30.0, 20.0, 10.0], [0.0, 90.0, -90.0]))
+    with pytest.raises(NonFiniteError, match=r"index \(4,\)"):
+        model.positions_statics(np.where(np.arange(9) == 4, np.nan, q))
+    with pytest.raises(ShapeError, match="shape"):
+        model.positions_statics(q[:8])
+    with pytest.raises(ShapeError, match="shape"):
+        model.positions_statics(np.stack([q, q]))
+    far = model.joint_values(helpers.psi_from_bends([30.0, 20.0, 10.0], [0.0, 0.0, 0.0])) * 1.0
+    far[3:6] += far[3:6] * 20.0  # segment 2 bent far past its 90 deg limit
+    with pytest.raises(OutOfRangeError, match="segment 2"):
+        model.positions_statics(far)

@@ -189,20 +189,24 @@ def test_segment_count_must_match_the_board():
 
 
 @pytest.mark.parametrize("corrected, gravity", [(True, True), (False, False), (True, False)])
-def test_one_pass_statics_are_the_models_own_bits(corrected, gravity):
-    """The plant's one-pass statics (joint terms shared by the residual and J_nq) give the
-    same bits as RobotModel.configuration, joint_values and statics_terms."""
+def test_float_statics_equal_the_models_array_path(corrected, gravity):
+    """The plant's re-solve (RobotModel.positions_statics on floats) gives the model's psi
+    (configuration), tip pose and eq. (13) forces (backbone_forces on arrays) plus the axial
+    preload of each segment's common mode (q - joint_values(psi)), within rounding."""
     robot = truth_robot(corrected=corrected, gravity=gravity)
-    plant = RobotPlant(robot)
+    weight = Load("weight", mass_g=25.0, direction=(1.0, 0.0, 0.0))
+    plant = RobotPlant(robot, [weight])
     rng = np.random.default_rng(7)
     q_bent = robot.joint_values(PSI)
+    axial = plant._axial_n_m
     for q in [np.zeros(9), q_bent, *(q_bent * rng.uniform(-1.5, 1.5) for _ in range(20))]:
         q = q + rng.normal(0.0, 1e-4, 9) * (q.any())
-        psi, residual, terms = plant._statics(q)
+        psi, tau, rot, pos, wrench = plant._statics(q, 1.0)
         psi_ref = robot.configuration(q)
-        np.testing.assert_array_equal(psi, psi_ref)
-        np.testing.assert_array_equal(residual, q - robot.joint_values(psi_ref))
-        ref = robot.statics_terms(psi_ref)
-        assert terms.keys() == ref.keys()
-        for key, value in ref.items():
-            np.testing.assert_array_equal(terms[key], value, err_msg=key)
+        np.testing.assert_allclose(psi, psi_ref, rtol=0.0, atol=1e-12)
+        rot_ref, pos_ref = robot.tip_pose(psi_ref)
+        np.testing.assert_allclose(rot, rot_ref, rtol=0.0, atol=1e-13)
+        np.testing.assert_allclose(pos, pos_ref, rtol=0.0, atol=1e-15)
+        np.testing.assert_allclose(wrench, plant.external_wrench(1.0, rot_ref, pos_ref), atol=1e-12)
+        ref = robot.backbone_forces(psi_ref, wrench) + axial * (q - robot.joint_values(psi_ref))
+        np.testing.assert_allclose(tau, ref, rtol=0.0, atol=1e-9 * np.max(np.abs(ref)) + 1e-12)

@@ -33,6 +33,8 @@ from continuum_wrench.estimation.segment_kernel import THETA_0
 _dgesv = lapack.dgesv
 _dgetri = lapack.dgetri
 _dlange = lapack.dlange
+_dgelsd = lapack.dgelsd
+_dgelsd_lwork = lapack.dgelsd_lwork
 _pack42 = struct.Struct("42d").pack  # A^T (6, 6) row-major, then rhs (6)
 
 
@@ -77,6 +79,9 @@ class Consts(NamedTuple):
     single_ok: bool  # ... and n == 3: what solve_one handles
     scale6: Array  # D = diag(1/l, 1/l, 1/l, 1, 1, 1): W = D y
     nq_pick: Callable[[list[Any]], tuple[Any, ...]]  # J_nq^T entries from their sources
+    smooth: bool  # the smooth correction shape (simulated truth robots)
+    weights: tuple[tuple[float, float, float], ...]  # gamma_t L_t g per segment
+    has_mass: bool
 
 
 def consts(model: _Model) -> Consts:
@@ -99,6 +104,12 @@ def consts(model: _Model) -> Consts:
         model.n_segments == 3 and not p.mass.any() and not p.smooth,
         np.array([1.0 / model.length_scale_m] * 3 + [1.0] * 3),
         itemgetter(*_nq_pattern(model.n_segments)),
+        bool(p.smooth),
+        tuple(
+            (float(m * p.gravity[0]), float(m * p.gravity[1]), float(m * p.gravity[2]))
+            for m in (p.mass * p.length).tolist()
+        ),
+        bool(p.mass.any()),
     )
 
 
@@ -237,3 +248,98 @@ def nq_batch(k: Consts, src: list[Array]) -> Array:
     n = k.n
     cols = np.negative(np.array(k.nq_pick(src)))  # (2n * 3n, N) column-major
     return np.ascontiguousarray(cols.T).reshape(-1, 3 * n, 2 * n).swapaxes(-1, -2)
+
+
+# ---------------------------------------------------------------------- forward statics
+
+
+class Forward(NamedTuple):
+    """Eq. (13)'s terms at one set of actuator positions, as Python floats
+    (:func:`forward_one`)."""
+
+    psi: list[float]  # [theta_1L, delta_1, ...] from q
+    residual: list[float]  # q - joint_values(psi): each segment's common mode (3n)
+    tip_rot: tuple[float, ...]  # R_n as 9 column entries
+    tip_pos: tuple[float, float, float]  # P_n
+    columns: list[tuple[float, ...]]  # J_nx column j as (vx, vy, vz, wx, wy, wz)
+    grad: list[float]  # dE/dpsi (2n): elastic, eq. (14), plus gravity
+    jq: list[tuple[tuple[float, ...], tuple[float, ...]]]  # per segment (dq/dtheta, dq/ddelta)
+
+
+def forward_one(model: _Model, k: Consts, q: list[float]) -> Forward:
+    """psi from the actuator positions q (3n floats) and the statics terms there: the
+    kernel's math on floats, the same as ``RobotModel.configuration``, ``joint_values`` and
+    ``statics_terms`` on arrays (equal within rounding: a test), without numpy's cost per
+    call on 3-element arrays. q must be finite; psi outside the bend limits raises
+    :class:`~continuum_wrench.errors.OutOfRangeError` (through ``model.check_psi``)."""
+    if not math.isfinite(sum(q)):
+        i = next(i for i, x in enumerate(q) if not math.isfinite(x))
+        raise NonFiniteError(f"q contains a non-finite value at index ({i},)")
+    n, r = k.n, k.radius
+    scale = 2.0 / (3.0 * r)
+    c1, s1, c2, s2 = _k._C1, _k._S1, _k._C2, _k._S2
+    ps: list[float] = []
+    prev = (0.0, 0.0, 0.0)
+    for t in range(n):
+        # the local q_t = q_t - q_{t-1}, fitted in least squares over the common mode
+        l0, l1, l2 = q[3 * t] - prev[0], q[3 * t + 1] - prev[1], q[3 * t + 2] - prev[2]
+        prev = (q[3 * t], q[3 * t + 1], q[3 * t + 2])
+        x = -scale * (l0 + l1 * c1 + l2 * c2)
+        y = scale * (l1 * s1 + l2 * s2)
+        phi_eff = math.hypot(x, y)
+        delta = math.atan2(y, x) if phi_eff > 0.0 else 0.0
+        phi = -_k.inverse_effective_bend(-phi_eff, k.kappas[t], k.tcs[t], k.smooth)
+        th = THETA_0 - phi
+        if th < k.lower[t] or th > k.upper[t]:
+            model.check_psi([*ps, th, delta, *([THETA_0, 0.0] * (n - t - 1))])  # raises
+        ps += [th, delta]
+    ch = _k.chain(ps, k.lengths, tip_rot=True, jacobian=True, frames=k.has_mass)
+    grad: list[float] = []
+    jq = []
+    residual: list[float] = []
+    a0 = a1 = a2 = 0.0  # the coupled joint values of the segments so far, eq. (10)
+    for t in range(n):
+        e, cd, sd = ch.segments[t]
+        f, df = _k.effective_bend(e, k.kappas[t], k.tcs[t], k.smooth)
+        ql, dth, dde = _k.joint_terms(r, f, df, cd, sd)
+        a0, a1, a2 = a0 + ql[0], a1 + ql[1], a2 + ql[2]
+        residual += [q[3 * t] - a0, q[3 * t + 1] - a1, q[3 * t + 2] - a2]
+        grad += _k.elastic_gradient(e, k.eis[t], k.lengths[t], ql, dth, dde)
+        jq.append((dth, dde))
+    if k.has_mass:
+        gg = _k.gravity_gradient(
+            ch.segments, ch.base_rot, ch.end_pos, ch.local, k.lengths, list(k.weights)
+        )
+        grad = [grad[2 * t + c] + gg[t][c] for t in range(n) for c in (0, 1)]
+    assert ch.tip_rot is not None
+    return Forward(ps, residual, ch.tip_rot, ch.tip_pos, ch.columns, grad, jq)
+
+
+_GELSD: dict[int, tuple[int, int]] = {}
+
+
+def forces_one(k: Consts, fw: Forward, wrench: list[float]) -> list[float]:
+    """Eq. (13) solved for tau (3n): the minimum-norm solution of J_nq^T tau = grad E -
+    J_nx^T W, by LAPACK's SVD least squares (dgelsd) with the cut-off of ``numpy.linalg.pinv``
+    (singular values at or below 1e-15 of the largest count as zero), as
+    ``RobotModel.forces_from_terms`` on the same terms."""
+    n = k.n
+    w0, w1, w2, w3, w4, w5 = wrench
+    b = np.zeros((3 * n, 1))
+    for j, (c0, c1, c2, c3, c4, c5) in enumerate(fw.columns):
+        b[j, 0] = fw.grad[j] - (c0 * w0 + c1 * w1 + c2 * w2 + c3 * w3 + c4 * w4 + c5 * w5)
+    # J_nq^T (2n, 3n): row (segment kk, theta | delta), the local partials of kk in every
+    # channel block t >= kk (eq. 10)
+    a = np.zeros((2 * n, 3 * n))
+    for kk, (dth, dde) in enumerate(fw.jq):
+        for t in range(kk, n):
+            a[2 * kk, 3 * t : 3 * t + 3] = dth
+            a[2 * kk + 1, 3 * t : 3 * t + 3] = dde
+    if n not in _GELSD:
+        work, iwork, info = _dgelsd_lwork(2 * n, 3 * n, 1, 1e-15)
+        _GELSD[n] = (int(work), int(iwork))
+    lwork, liwork = _GELSD[n]
+    x, _, _, info = _dgelsd(a, b, lwork, liwork, 1e-15)
+    if info:
+        raise NonFiniteError(f"the forward statics did not converge (dgelsd info {info})")
+    return x[:, 0].tolist()

@@ -21,7 +21,9 @@ def as_array(value: Any, name: str, last: int | None = None) -> Array:
             raise ShapeError(f"{name} must have shape (..., {last}), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise NonFiniteError(f"{name} contains a non-finite value at index {tuple(bad)}")
+        raise NonFiniteError(
+            f"{name} contains a non-finite value at index {tuple(int(i) for i in bad)}"
+        )
     return arr
 
 

@@ -20,7 +20,6 @@ from continuum_wrench.estimation.kinematics import (
     Params,
     Stack,
     coeff_centroid,
-    cross,
     local_joint_values,
 )
 
@@ -71,36 +70,27 @@ def gravity_energy(theta: Array, delta: Array, p: Params, frames: Stack) -> Arra
 
 
 def gravity_gradient(theta: Array, delta: Array, p: Params, frames: Stack) -> tuple[Array, Array]:
-    """Analytic gradient of :func:`gravity_energy`, each (..., n).
+    """Analytic gradient of :func:`gravity_energy`, each (..., n): the kernel's
+    (:func:`continuum_wrench.estimation.segment_kernel.gravity_gradient`) on the arrays.
 
     For k < t the centroid x_t moves rigidly with segment k's end disk:
     dx_t/dpsi_k = R_{k-1} J_kv + (R_{k-1} J_kw) x (x_t - P_k); for k = t only through c_t.
     """
-    c, dc_th, dc_de = _centroids(theta, delta, p)
-    x = frames.base_pos + np.einsum("...ij,...j->...i", frames.base_rot, c)
-    m = p.mass * p.length  # (n,)
+    eps = np.asarray(theta, dtype=np.float64) - THETA_0
+    cd, sd = np.cos(delta), np.sin(delta)
+    rot, end, jv, jw = frames.base_rot, frames.end_pos, frames.jv, frames.jw
+    n = eps.shape[-1]
+    m = p.mass * p.length
     g = p.gravity
-    n = theta.shape[-1]
-    weight = m[:, None] * g  # (n, 3) gravity force on each segment
-    jv = frames.jv  # (..., n, 3, 2) R_{k-1} J_kv
-    jw = frames.jw
-    # per proximal segment k: the total distal weight and its moment about end disk k (the
-    # same for the theta and the delta column, so computed once)
-    distal = []
-    for k in range(n - 1):
-        wsum = weight[k + 1 :].sum(axis=0)  # total distal weight
-        arm = x[..., k + 1 :, :] - frames.end_pos[..., k, None, :]
-        moment = np.sum(cross(arm, np.broadcast_to(weight[k + 1 :], arm.shape)), axis=-2)
-        distal.append((wsum, moment))
-    grads = []
-    for col, dc in ((0, dc_th), (1, dc_de)):
-        own = np.einsum("...ij,...j->...i", frames.base_rot, dc)  # (..., n, 3)
-        d = -np.sum(own * weight, axis=-1)  # k = t term, (..., n)
-        terms = []
-        for k, (wsum, moment) in enumerate(distal):
-            lin = -(jv[..., k, :, col] @ wsum)
-            ang = -np.sum(jw[..., k, :, col] * moment, axis=-1)
-            terms.append(lin + ang)
-        terms.append(np.zeros(theta.shape[:-1]))  # the tip segment moves no distal weight
-        grads.append(d + np.stack(terms, axis=-1))
-    return grads[0], grads[1]
+    grads = _k.gravity_gradient(
+        [(eps[..., t], cd[..., t], sd[..., t]) for t in range(n)],
+        [tuple(rot[..., t, i, j] for j in range(3) for i in range(3)) for t in range(n)],
+        [(end[..., t, 0], end[..., t, 1], end[..., t, 2]) for t in range(n)],
+        [
+            tuple(a[..., t, i, col] for col in range(2) for a in (jv, jw) for i in range(3))
+            for t in range(n)
+        ],
+        tuple(float(x) for x in p.length),
+        [(float(m[t] * g[0]), float(m[t] * g[1]), float(m[t] * g[2])) for t in range(n)],
+    )
+    return np.stack([d[0] for d in grads], axis=-1), np.stack([d[1] for d in grads], axis=-1)

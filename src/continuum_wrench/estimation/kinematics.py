@@ -186,17 +186,9 @@ def effective_bend(
 
 def inverse_effective_bend(f: Array, kappa: Array, theta_c: Array, smooth: bool = False) -> Array:
     """eps <= 0 from a joint-space bend f <= 0 (the inverse of :func:`effective_bend` on the
-    bent side); 0 for f == 0 (straight, or inside the dead band)."""
-    if not smooth:
-        return np.where(f < 0.0, (f - theta_c) / kappa, 0.0)
-    eps = np.where(f < 0.0, (f - theta_c) / kappa, 0.0)
-    for _ in range(50):  # Newton on a strictly increasing function with slope >= kappa / 2
-        g, dg = effective_bend(eps, kappa, theta_c, True)
-        step = (g - f) / dg
-        eps = eps - step
-        if np.all(np.abs(step) < 1e-15):
-            break
-    return eps
+    bent side); 0 for f == 0 (straight, or inside the dead band): the kernel's
+    (:func:`continuum_wrench.estimation.segment_kernel.inverse_effective_bend`) on arrays."""
+    return _k.inverse_effective_bend(np.asarray(f, dtype=np.float64), kappa, theta_c, smooth)
 
 
 def local_joint_values(theta: Array, delta: Array, p: Params) -> tuple[Array, Array, Array]:

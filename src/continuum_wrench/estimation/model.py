@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from continuum_wrench import schema
-from continuum_wrench.errors import BadValueError, InputError, OutOfRangeError
+from continuum_wrench.errors import BadValueError, InputError, OutOfRangeError, ShapeError
 from continuum_wrench.estimation import _fast
 from continuum_wrench.estimation import energy as _energy
 from continuum_wrench.estimation import kinematics as _kin
@@ -415,6 +415,24 @@ class RobotModel:
             pre = as_array(preload, "preload", self.n_segments)
             tau = tau + np.repeat(pre, 3, axis=-1)
         return tau
+
+    def positions_statics(self, q: Any) -> _fast.Forward:
+        """psi and eq. (13)'s terms at one set of actuator positions q (3n,), on Python
+        floats: :meth:`configuration`, :meth:`joint_values` and :meth:`statics_terms` in one
+        pass (equal within rounding), for a simulated plant's re-solve at 200 Hz. The
+        result's ``residual`` is q - joint_values(psi) (each segment's common mode)."""
+        arr = as_array(q, "q", self.n_joints)
+        if arr.ndim != 1:
+            raise ShapeError(f"q must have shape ({self.n_joints},), got {arr.shape}")
+        return _fast.forward_one(self, self._fast_consts, arr.tolist())
+
+    def forces_from_positions_statics(self, terms: _fast.Forward, wrench: Any) -> Array:
+        """Eq. (13) solved for tau (3n,) with :meth:`positions_statics`' terms: the
+        minimum-norm tau holding ``wrench`` (6,), as :meth:`forces_from_terms`."""
+        w = as_array(wrench, "wrench", 6)
+        if w.ndim != 1:
+            raise ShapeError(f"wrench must have shape (6,), got {w.shape}")
+        return np.array(_fast.forces_one(self._fast_consts, terms, w.tolist()))
 
     def estimate_wrench(
         self, psi: Any, tau: Any, prior: Any = None, tau_error_n: Any = None

@@ -41,6 +41,8 @@ __all__ = [
     "coefficients",
     "effective_bend",
     "elastic_gradient",
+    "gravity_gradient",
+    "inverse_effective_bend",
     "joint_terms",
 ]
 
@@ -296,6 +298,32 @@ def effective_bend(eps: Num, kappa: Num, theta_c: Num, smooth: bool = False) -> 
     return f, df
 
 
+def inverse_effective_bend(f: Num, kappa: Num, theta_c: Num, smooth: bool = False) -> Num:
+    """eps <= 0 from a joint-space bend f <= 0: the inverse of :func:`effective_bend` on the
+    bent side, 0 for f >= 0 (straight, or inside the dead band). The smooth shape is
+    inverted by Newton's method (strictly increasing, slope >= kappa / 2). A float ``f``
+    takes float ``kappa`` and ``theta_c``."""
+    if isinstance(f, float):
+        eps = (f - theta_c) / kappa if f < 0.0 else 0.0
+        if smooth:
+            for _ in range(50):
+                g, dg = effective_bend(eps, kappa, theta_c, True)
+                step = (g - f) / dg
+                eps = eps - step
+                if abs(step) < 1e-15:
+                    break
+        return eps
+    eps = np.where(f < 0.0, (f - theta_c) / kappa, 0.0)
+    if smooth:
+        for _ in range(50):
+            g, dg = effective_bend(eps, kappa, theta_c, True)
+            step = (g - f) / dg
+            eps = eps - step
+            if np.all(np.abs(step) < 1e-15):
+                break
+    return eps
+
+
 def joint_terms(
     radius: float, f: Num, df: Num, cd: Num, sd: Num
 ) -> tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], tuple[Num, Num, Num]]:
@@ -331,3 +359,73 @@ def elastic_gradient(
     )
     d_delta = -half * (dde[0] * j0 + dde[1] * j1 + dde[2] * j2)
     return d_theta, d_delta
+
+
+def gravity_gradient(
+    segments: list[tuple[Num, Num, Num]],
+    base_rot: list[tuple[Num, ...]],
+    end_pos: list[tuple[Num, Num, Num]],
+    local: list[tuple[Num, ...]],
+    lengths: tuple[float, ...],
+    weights: list[tuple[float, float, float]],
+) -> list[tuple[Num, Num]]:
+    """dE_g/dtheta_tL and dE_g/ddelta_t per segment, E_g = -sum_t (P_{t-1} + R_{t-1} c_t) . w_t
+    (MODEL.md's gravity; the paper differentiated it numerically), w_t = gamma_t L_t g the
+    weight of segment t and c_t its arc centroid in its base frame (:func:`centroid`).
+
+    The inputs are a :func:`chain`'s ``segments``, ``base_rot``, ``end_pos`` and ``local``.
+    Segment k's own centroid moves through c_k; every distal centroid x_t (t > k) moves
+    rigidly with segment k's end disk: dx_t/dpsi_k = R_{k-1} J_kv + (R_{k-1} J_kw) x (x_t -
+    P_k), so column k gathers the distal weight W_k = sum_{t>k} w_t and its moment about P_k,
+    sum_{t>k} x_t x w_t - P_k x W_k (accumulated tip to base).
+    """
+    n = len(lengths)
+    xs = []
+    out: list[tuple[Num, Num]] = []
+    px = py = pz = 0.0
+    for t in range(n):
+        e, cd, sd = segments[t]
+        g1, g2, dg1, dg2 = centroid(e)
+        L = lengths[t]
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = base_rot[t]
+        wx, wy, wz = weights[t]
+        lcg, lsg = L * cd * g1, L * sd * g1  # c_t = (L cd g1, -L sd g1, L g2)
+        c2 = L * g2
+        xs.append(
+            (
+                px + r0 * lcg - r3 * lsg + r6 * c2,
+                py + r1 * lcg - r4 * lsg + r7 * c2,
+                pz + r2 * lcg - r5 * lsg + r8 * c2,
+            )
+        )
+        # dc/dtheta = (L cd dg1, -L sd dg1, L dg2), dc/ddelta = (-L sd g1, -L cd g1, 0)
+        a0, a1, a2 = L * cd * dg1, -(L * sd * dg1), L * dg2
+        own_th = (
+            (r0 * a0 + r3 * a1 + r6 * a2) * wx
+            + (r1 * a0 + r4 * a1 + r7 * a2) * wy
+            + (r2 * a0 + r5 * a1 + r8 * a2) * wz
+        )
+        own_de = (
+            (-r0 * lsg - r3 * lcg) * wx + (-r1 * lsg - r4 * lcg) * wy + (-r2 * lsg - r5 * lcg) * wz
+        )
+        out.append((-own_th, -own_de))
+        px, py, pz = end_pos[t]
+    # tip to base: the distal weight and its moment about the origin, then about P_k
+    sx = sy = sz = 0.0  # sum of w_t, t > k
+    mx = my = mz = 0.0  # sum of x_t x w_t, t > k
+    for k in range(n - 2, -1, -1):
+        wx, wy, wz = weights[k + 1]
+        x0, x1, x2 = xs[k + 1]
+        sx, sy, sz = sx + wx, sy + wy, sz + wz
+        mx, my, mz = mx + (x1 * wz - x2 * wy), my + (x2 * wx - x0 * wz), mz + (x0 * wy - x1 * wx)
+        qx, qy, qz = end_pos[k]
+        ax = mx - (qy * sz - qz * sy)
+        ay = my - (qz * sx - qx * sz)
+        az = mz - (qx * sy - qy * sx)
+        vx, vy, vz, ox, oy, oz, ux, uy, uz, hx, hy, hz = local[k]
+        d_th, d_de = out[k]
+        out[k] = (
+            d_th - ((vx * sx + vy * sy + vz * sz) + (ox * ax + oy * ay + oz * az)),
+            d_de - ((ux * sx + uy * sy + uz * sz) + (hx * ax + hy * ay + hz * az)),
+        )
+    return out

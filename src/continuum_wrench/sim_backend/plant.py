@@ -74,8 +74,6 @@ from continuum_wrench import schema
 from continuum_wrench.constants import G0, GRAM_FORCE_N
 from continuum_wrench.errors import BadValueError, InputError
 from continuum_wrench.estimation import RobotModel
-from continuum_wrench.estimation import energy as _energy
-from continuum_wrench.estimation import kinematics as _kin
 from continuum_wrench.sim_backend.load_window import TIME_KEYS, TimedLoad, time_window
 
 __all__ = [
@@ -358,43 +356,26 @@ class RobotPlant(RunTimeLoads):
         self.update_period_ns = int(update_period_s * 1e9)
 
     # ------------------------------------------------------------------ physics
-    def _statics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-        """psi from q, the common-mode residual of each segment's actuators (q minus the
-        joint values of psi) and ``robot.statics_terms(psi)``, in one pass.
+    def _statics(
+        self, q: np.ndarray, t_s: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """psi, tau (3n: eq. 13 under the scenario's loads at t_s, plus the axial preload of
+        each segment's common mode), the tip rotation and position, and the loads' wrench, at
+        actuator positions q.
 
-        The same functions of ``estimation.kinematics`` and ``estimation.energy`` on the same
-        arrays as ``RobotModel.joint_values``, ``jacobian_q`` and ``statics_terms`` (so the
-        same bits: tests/sim_plant compares them), but the joint terms (eq. 10), which the
-        residual and J_nq both need, are computed once and psi is validated once.
+        ``RobotModel.positions_statics`` on Python floats (the kernel of ``estimation``: the
+        same math as ``configuration`` and ``statics_terms`` on arrays, 20x cheaper on a
+        3-segment robot; tests/sim_plant compares them).
         """
         robot = self.robot
-        psi = robot.configuration(q)  # validated: within the bend limits
-        p = robot.params
-        theta, delta = _kin.split(psi)
-        n = theta.shape[-1]
-        q_local, dq_dtheta, dq_ddelta = _kin.local_joint_values(theta, delta, p)
-        residual = q - np.cumsum(q_local, axis=-2).reshape(3 * n)  # q - joint_values(psi)
-        jq_local = np.stack([dq_dtheta, dq_ddelta], axis=-1)  # J_kq, (n, 3, 2)
-        jq = np.zeros((3 * n, 2 * n))
-        for t in range(n):
-            for k in range(t + 1):
-                jq[3 * t : 3 * t + 3, 2 * k : 2 * k + 2] = jq_local[k]
-        frames = _kin.stack(theta, delta, p.length)
-        d_th, d_de = _energy.elastic_gradient(theta, delta, p)
-        if np.any(p.mass):
-            g_th, g_de = _energy.gravity_gradient(theta, delta, p, frames)
-            d_th, d_de = d_th + g_th, d_de + g_de
-        grad = np.empty(2 * n)
-        grad[0::2] = d_th
-        grad[1::2] = d_de
-        terms = {
-            "jx": frames.jx,
-            "jq": jq,
-            "grad": grad,
-            "tip_rot": frames.tip_rot,
-            "tip_pos": frames.tip_pos,
-        }
-        return psi, residual, terms
+        terms = robot.positions_statics(q)  # psi validated: within the bend limits
+        rot = np.array(terms.tip_rot).reshape(3, 3).T  # columns -> rows
+        pos = np.array(terms.tip_pos)
+        wrench = self.external_wrench(t_s, rot, pos)
+        tau = robot.forces_from_positions_statics(terms, wrench)
+        if self._axial_n_m is not None:
+            tau = tau + self._axial_n_m * np.array(terms.residual)
+        return np.array(terms.psi), tau, rot, pos, wrench
 
     def external_wrench(self, t_s: float, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Sum of the scenario's loads at t_s for the tip pose (rot, pos), about the end disk."""
@@ -413,11 +394,7 @@ class RobotPlant(RunTimeLoads):
                     return self._measured.copy()  # nothing moved or changed: stiction holds
                 if t_ns - self._last_t_ns < self.update_period_ns:
                     return self._measured.copy()  # quasi-static: re-solve at the update rate
-            psi, residual, terms = self._statics(q)
-            wrench = self.external_wrench(t_s, terms["tip_rot"], terms["tip_pos"])
-            tau = self.robot.forces_from_terms(terms, wrench)
-            if self._axial_n_m is not None:
-                tau = tau + self._axial_n_m * residual
+            psi, tau, rot, pos, wrench = self._statics(q, t_s)
             self._update_friction(q, tau)
             self._last_q = q.copy()
             self._last_q_list = q.tolist()
@@ -426,7 +403,7 @@ class RobotPlant(RunTimeLoads):
             self._true_tau = tau
             self._psi = psi
             self._wrench = wrench
-            self._tip = (terms["tip_rot"], terms["tip_pos"])
+            self._tip = (rot, pos)
             self.truth_version += 1
             return self._measured.copy()
 
