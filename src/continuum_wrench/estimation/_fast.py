@@ -325,16 +325,18 @@ def forces_one(k: Consts, fw: Forward, wrench: list[float]) -> list[float]:
     ``RobotModel.forces_from_terms`` on the same terms."""
     n = k.n
     w0, w1, w2, w3, w4, w5 = wrench
-    b = np.zeros((3 * n, 1))
-    for j, (c0, c1, c2, c3, c4, c5) in enumerate(fw.columns):
-        b[j, 0] = fw.grad[j] - (c0 * w0 + c1 * w1 + c2 * w2 + c3 * w3 + c4 * w4 + c5 * w5)
-    # J_nq^T (2n, 3n): row (segment kk, theta | delta), the local partials of kk in every
-    # channel block t >= kk (eq. 10)
-    a = np.zeros((2 * n, 3 * n))
+    rhs = [
+        g - (c0 * w0 + c1 * w1 + c2 * w2 + c3 * w3 + c4 * w4 + c5 * w5)
+        for g, (c0, c1, c2, c3, c4, c5) in zip(fw.grad, fw.columns, strict=True)
+    ]
+    b = np.array([*rhs, *([0.0] * n)]).reshape(3 * n, 1)  # dgelsd's b holds max(m, n) rows
+    # J_nq^T (2n, 3n): row (segment kk, theta | delta) holds the local partials of kk in
+    # every channel block t >= kk (eq. 10)
+    rows = []
     for kk, (dth, dde) in enumerate(fw.jq):
-        for t in range(kk, n):
-            a[2 * kk, 3 * t : 3 * t + 3] = dth
-            a[2 * kk + 1, 3 * t : 3 * t + 3] = dde
+        lead = (0.0,) * (3 * kk)
+        rows += [lead + dth * (n - kk), lead + dde * (n - kk)]
+    a = np.array(rows)
     if n not in _GELSD:
         work, iwork, info = _dgelsd_lwork(2 * n, 3 * n, 1, 1e-15)
         _GELSD[n] = (int(work), int(iwork))

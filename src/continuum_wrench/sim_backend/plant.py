@@ -215,7 +215,10 @@ class Load(TimedLoad):
             n = np.asarray(self.normal, float)
             depth = float(np.dot(np.asarray(self.point_m, float) - tip, n))
             force = s * self.stiffness_n_m * max(depth, 0.0) * n
-        return np.concatenate([force, np.cross(arm, force)])
+        # the moment arm x force, as numpy.cross computes it (the same bits), without its
+        # cost per call on 3-vectors
+        (a0, a1, a2), (f0, f1, f2) = arm.tolist(), force.tolist()
+        return np.array([f0, f1, f2, a1 * f2 - a2 * f1, a2 * f0 - a0 * f2, a0 * f1 - a1 * f0])
 
 
 def _unit(v: Sequence[float], where: str) -> tuple[float, float, float]:

@@ -440,15 +440,19 @@ class DeviceModel:
             out += self._latch(FaultCode.HOST_HEARTBEAT_LOST, None)
         # actuators
         if self.state is DeviceState.ENABLED:
-            self._move(dt)
-            err = np.abs(self.target_m - self.motor_m)
-            bad = err > cfg.following_error_max_m
-            if bad.any():
-                out += self._latch(FaultCode.FOLLOWING_ERROR, int(np.argmax(bad)))
+            bad = self._move(dt)
+            if bad >= 0:
+                out += self._latch(FaultCode.FOLLOWING_ERROR, bad)
         motor = self.motor_m
         if motor is not self._load_follows:  # the motors moved (a new array): the backlash
             half = cfg.backlash_m / 2
-            self.load_m = np.clip(self.load_m, motor - half, motor + half)
+            # numpy.clip(load, motor - half, motor + half) on floats: the same bits
+            self.load_m = np.array(
+                [
+                    min(max(x, m - half), m + half)
+                    for x, m in zip(self.load_m.tolist(), motor.tolist(), strict=True)
+                ]
+            )
             self._load_follows = motor
         # load cells
         out.append(self._sample(t_ns))
@@ -492,27 +496,55 @@ class DeviceModel:
         """Lockstep: a time grant proves the host alive, as a heartbeat does."""
         self._last_host_hb_ns = t_ns
 
-    def _move(self, dt: float) -> None:
-        """One step of a discrete bang-bang profile: |v| <= v_max, |dv| <= a_max dt.
+    def _move(self, dt: float) -> int:
+        """One step of a discrete bang-bang profile: |v| <= v_max, |dv| <= a_max dt; returns
+        the first channel whose following error |target - position| then exceeds
+        ``following_error_max_m``, or -1.
 
         The braking speed is the largest v from which decelerating by a_max dt per step
         stops within the remaining distance e: v = a dt (sqrt(2|e|/(a dt^2) + 1/4) - 1/2).
-        The last step snaps onto the target, stopping from at most 2 a dt.
+        The last step snaps onto the target, stopping from at most 2 a dt. On Python floats
+        per channel: the IEEE operations numpy would do on the arrays, in the same order
+        (the board's digest in benchmarks/bench_board.py is unchanged), without a dozen
+        numpy calls on 3n values a tick.
         """
         if not self.velocity_m_s.any() and np.array_equal(self.target_m, self.motor_m):
-            return  # at rest on the target: the step below would change nothing
+            return -1  # at rest on the target: the step below would change nothing
         cfg = self.config
-        e = self.target_m - self.motor_m
         vmax, amax = cfg.velocity_max_m_s, cfg.acceleration_max_m_s2
         adt = amax * dt
-        v_brake = adt * (np.sqrt(2 * np.abs(e) / (adt * dt) + 0.25) - 0.5)
-        v_des = np.sign(e) * np.minimum(vmax, v_brake)
-        dv = np.clip(v_des - self.velocity_m_s, -adt, adt)
-        self.velocity_m_s = self.velocity_m_s + dv
-        step = self.velocity_m_s * dt
-        arrive = (np.abs(e) <= np.abs(step)) & (np.abs(self.velocity_m_s) <= adt * (1 + 1e-9))
-        self.motor_m = np.where(arrive, self.target_m, self.motor_m + step)
-        self.velocity_m_s = np.where(arrive, 0.0, self.velocity_m_s)
+        adt_dt = adt * dt
+        stop = adt * (1 + 1e-9)
+        err_max = cfg.following_error_max_m
+        motor: list[float] = []
+        velocity: list[float] = []
+        bad = -1
+        for i, (tgt, m, v) in enumerate(
+            zip(
+                self.target_m.tolist(),
+                self.motor_m.tolist(),
+                self.velocity_m_s.tolist(),
+                strict=True,
+            )
+        ):
+            e = tgt - m
+            ae = abs(e)
+            v_brake = adt * (math.sqrt(2 * ae / adt_dt + 0.25) - 0.5)
+            sign = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
+            v_des = sign * min(vmax, v_brake)
+            v = v + min(max(v_des - v, -adt), adt)
+            step = v * dt
+            if ae <= abs(step) and abs(v) <= stop:
+                m, v = tgt, 0.0
+            else:
+                m = m + step
+            motor.append(m)
+            velocity.append(v)
+            if bad < 0 and abs(tgt - m) > err_max:
+                bad = i
+        self.motor_m = np.array(motor)
+        self.velocity_m_s = np.array(velocity)
+        return bad
 
     def _sample(self, t_ns: int) -> LoadCellSample:
         start = self._start_ns if self._start_ns is not None else t_ns
