@@ -113,7 +113,7 @@ def test_positions_statics_on_floats_equal_the_array_path(n, shape, mass):
     for psi in psis:
         q = model.joint_values(psi) + rng.normal(0.0, 1e-5, 3 * n)  # with a common mode
         fw = model.positions_statics(q)
-        psi_ref = model.configuration(q)
+        psi_ref = model.configuration(q[None])[0]  # the array path
         close(fw.psi, psi_ref, 1e-12)
         close(fw.residual, q - model.joint_values(psi_ref), 1e-9)
         ref = model.statics_terms(psi_ref)
@@ -148,3 +148,26 @@ def test_positions_statics_refuse_bad_positions():
     far[3:6] += far[3:6] * 20.0  # segment 2 bent far past its 90 deg limit
     with pytest.raises(OutOfRangeError, match="segment 2"):
         model.positions_statics(far)
+
+
+@pytest.mark.parametrize("shape", ["ideal", "dead_band", "smooth"])
+def test_one_configuration_on_floats_equals_the_array_path(shape):
+    """RobotModel.configuration of one q (the kernel on floats: the live estimator's path at
+    each new set of positions) agrees with the same q in a batch (the kernel on arrays)
+    within rounding, from straight to 85 deg (math.atan2 and numpy's arctan2 differ in the
+    last bit on some inputs)."""
+    model = helpers.robot(3, corrected=shape != "ideal")
+    if shape == "smooth":
+        model = dataclasses.replace(model, correction_shape="smooth")
+    rng = np.random.default_rng(5)
+    psis = np.stack([helpers.random_psi(rng, 3, 0.0, 85.0) for _ in range(40)])
+    psis[0] = helpers.psi_from_bends([0.0] * 3, [0.0] * 3)
+    qs = model.joint_values(psis) + rng.normal(0.0, 1e-5, (40, 9))
+    batch = model.configuration(qs)
+    for q, row in zip(qs, batch, strict=True):
+        one = model.configuration(q)
+        assert one.shape == (6,)
+        close(one, model.configuration(q[None])[0], 1e-15)
+        close(one, row, 1e-15)
+    with pytest.raises(NonFiniteError, match=r"index \(2,\)"):
+        model.configuration(np.where(np.arange(9) == 2, np.inf, qs[1]))

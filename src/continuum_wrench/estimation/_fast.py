@@ -266,33 +266,39 @@ class Forward(NamedTuple):
     jq: list[tuple[tuple[float, ...], tuple[float, ...]]]  # per segment (dq/dtheta, dq/ddelta)
 
 
+def configuration_one(model: _Model, k: Consts, q: list[float]) -> list[float]:
+    """psi (2n floats) from the actuator positions q (3n floats): the inverse of eq. (10)
+    per segment (:func:`continuum_wrench.estimation.segment_kernel.local_bend`, then the
+    inverse of the correction), what ``RobotModel.configuration`` does on arrays, the same
+    operations. Non-finite q raises NonFiniteError; psi outside the bend limits raises
+    OutOfRangeError (through ``model.check_psi``)."""
+    if not math.isfinite(sum(q)):
+        i = next(i for i, x in enumerate(q) if not math.isfinite(x))
+        raise NonFiniteError(f"q contains a non-finite value at index ({i},)")
+    n, r = k.n, k.radius
+    ps: list[float] = []
+    p0 = p1 = p2 = 0.0
+    for t in range(n):
+        c0, c1, c2 = q[3 * t], q[3 * t + 1], q[3 * t + 2]
+        # the local q_t = q_t - q_{t-1}
+        phi_eff, delta = _k.local_bend(c0 - p0, c1 - p1, c2 - p2, r)
+        p0, p1, p2 = c0, c1, c2
+        phi = -_k.inverse_effective_bend(-phi_eff, k.kappas[t], k.tcs[t], k.smooth)
+        th = THETA_0 - phi
+        if th < k.lower[t] or th > k.upper[t]:
+            model.check_psi([*ps, th, delta, *([THETA_0, 0.0] * (n - t - 1))])  # raises
+        ps += [th, delta]
+    return ps
+
+
 def forward_one(model: _Model, k: Consts, q: list[float]) -> Forward:
     """psi from the actuator positions q (3n floats) and the statics terms there: the
     kernel's math on floats, the same as ``RobotModel.configuration``, ``joint_values`` and
     ``statics_terms`` on arrays (equal within rounding: a test), without numpy's cost per
     call on 3-element arrays. q must be finite; psi outside the bend limits raises
     :class:`~continuum_wrench.errors.OutOfRangeError` (through ``model.check_psi``)."""
-    if not math.isfinite(sum(q)):
-        i = next(i for i, x in enumerate(q) if not math.isfinite(x))
-        raise NonFiniteError(f"q contains a non-finite value at index ({i},)")
+    ps = configuration_one(model, k, q)
     n, r = k.n, k.radius
-    scale = 2.0 / (3.0 * r)
-    c1, s1, c2, s2 = _k._C1, _k._S1, _k._C2, _k._S2
-    ps: list[float] = []
-    prev = (0.0, 0.0, 0.0)
-    for t in range(n):
-        # the local q_t = q_t - q_{t-1}, fitted in least squares over the common mode
-        l0, l1, l2 = q[3 * t] - prev[0], q[3 * t + 1] - prev[1], q[3 * t + 2] - prev[2]
-        prev = (q[3 * t], q[3 * t + 1], q[3 * t + 2])
-        x = -scale * (l0 + l1 * c1 + l2 * c2)
-        y = scale * (l1 * s1 + l2 * s2)
-        phi_eff = math.hypot(x, y)
-        delta = math.atan2(y, x) if phi_eff > 0.0 else 0.0
-        phi = -_k.inverse_effective_bend(-phi_eff, k.kappas[t], k.tcs[t], k.smooth)
-        th = THETA_0 - phi
-        if th < k.lower[t] or th > k.upper[t]:
-            model.check_psi([*ps, th, delta, *([THETA_0, 0.0] * (n - t - 1))])  # raises
-        ps += [th, delta]
     ch = _k.chain(ps, k.lengths, tip_rot=True, jacobian=True, frames=k.has_mass)
     grad: list[float] = []
     jq = []

@@ -22,9 +22,10 @@ from continuum_wrench.errors import BadValueError, InputError, OutOfRangeError, 
 from continuum_wrench.estimation import _fast
 from continuum_wrench.estimation import energy as _energy
 from continuum_wrench.estimation import kinematics as _kin
+from continuum_wrench.estimation import segment_kernel as _k
 from continuum_wrench.estimation import statics as _statics
 from continuum_wrench.estimation._validate import as_array, broadcast_lead
-from continuum_wrench.estimation.kinematics import BETA, THETA_0, Array, Params
+from continuum_wrench.estimation.kinematics import THETA_0, Array, Params
 
 __all__ = ["MAX_SEGMENTS", "RobotModel", "Segment"]
 
@@ -293,17 +294,13 @@ class RobotModel:
         delta_t is 0 for a straight (or dead-band) segment; delta is wrapped to (-pi, pi].
         """
         arr = as_array(q, "q", self.n_joints)
+        if arr.ndim == 1:  # one configuration: the same kernel on Python floats
+            return np.array(_fast.configuration_one(self, self._fast_consts, arr.tolist()))
         p = self._params
         n = self.n_segments
         coupled = arr.reshape(*arr.shape[:-1], n, 3)
         local = np.diff(coupled, axis=-2, prepend=np.zeros_like(coupled[..., :1, :]))
-        beta = BETA * np.arange(3)
-        cx = local @ np.cos(beta)
-        cy = local @ np.sin(beta)
-        scale = 2.0 / (3.0 * p.radius)
-        x, y = -scale * cx, scale * cy  # phi_eff cos(delta), phi_eff sin(delta)
-        phi_eff = np.hypot(x, y)
-        delta = np.where(phi_eff > 0.0, np.arctan2(y, x), 0.0)
+        phi_eff, delta = _k.local_bend(local[..., 0], local[..., 1], local[..., 2], p.radius)
         phi = -_kin.inverse_effective_bend(-phi_eff, p.kappa, p.theta_c, p.smooth)
         psi = np.empty((*arr.shape[:-1], 2 * n))
         psi[..., 0::2] = THETA_0 - phi

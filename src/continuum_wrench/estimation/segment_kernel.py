@@ -44,6 +44,7 @@ __all__ = [
     "gravity_gradient",
     "inverse_effective_bend",
     "joint_terms",
+    "local_bend",
 ]
 
 THETA_0 = math.pi / 2.0
@@ -322,6 +323,22 @@ def inverse_effective_bend(f: Num, kappa: Num, theta_c: Num, smooth: bool = Fals
             if np.all(np.abs(step) < 1e-15):
                 break
     return eps
+
+
+def local_bend(l0: Num, l1: Num, l2: Num, radius: float) -> tuple[Num, Num]:
+    """(phi_eff, delta) of one segment from its local joint values q_t0, q_t1, q_t2: the
+    least-squares inverse of eq. (2) over the common mode (sum_i q_ti carries no
+    configuration). phi_eff = |(x, y)| with x = -(2 / 3r) sum_i q_i cos((i - 1) beta),
+    y = (2 / 3r) sum_i q_i sin((i - 1) beta) is the corrected (joint-space) bend, delta =
+    atan2(y, x) its plane, 0 for a straight segment."""
+    scale = 2.0 / (3.0 * radius)
+    x = -scale * (l0 + l1 * _C1 + l2 * _C2)
+    y = scale * (l1 * _S1 + l2 * _S2)
+    if isinstance(x, float):
+        phi = math.sqrt(x * x + y * y)
+        return phi, (math.atan2(y, x) if phi > 0.0 else 0.0)
+    phi = np.sqrt(x * x + y * y)
+    return phi, np.where(phi > 0.0, np.arctan2(y, x), 0.0)
 
 
 def joint_terms(
