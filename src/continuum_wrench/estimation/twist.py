@@ -57,6 +57,7 @@ from continuum_wrench.errors import (
     ShapeError,
 )
 from continuum_wrench.estimation import kinematics as _kin
+from continuum_wrench.estimation import segment_kernel as _seg
 
 Array = NDArray[np.float64]
 
@@ -589,12 +590,7 @@ class TwistModel:
         qc = q.reshape(n, 3, 3)
         loc = qc.copy()
         loc[:, 1:] -= qc[:, :-1]
-        cx = loc[..., 0] * _CA[0] + loc[..., 1] * _CA[1] + loc[..., 2] * _CA[2]
-        cy = loc[..., 0] * _SA[0] + loc[..., 1] * _SA[1] + loc[..., 2] * _SA[2]
-        scale = 2.0 / (3.0 * prm.radius)
-        x, y = -scale * cx, scale * cy  # phi_eff cos(delta), phi_eff sin(delta)
-        phi_eff = np.hypot(x, y)
-        delta = np.where(phi_eff > 0.0, np.arctan2(y, x), 0.0)
+        phi_eff, delta = _seg.local_bend(loc[..., 0], loc[..., 1], loc[..., 2], prm.radius)
         phi, ratio = phi_eff, np.ones((3, n))
         if self._k["corrected"]:
             f = -phi_eff
