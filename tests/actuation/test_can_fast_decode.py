@@ -4,6 +4,7 @@ general paths give: the same messages, counters and errors, the same frames and 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import select
 
 import can
@@ -148,29 +149,36 @@ def test_raw_receive_gives_the_frames_and_stamps_of_recv_waiting(pair):
     assert stamps == sorted(stamps)
 
 
-def _board_traffic_start(codec: CanCodec, board) -> None:
-    from continuum_wrench.actuation.can_backend import can_message
+@contextlib.asynccontextmanager
+async def _opened_backend():
+    """A CanBackend on one end of a socket pair, opened after the board's first heartbeat
+    and info on the other end; yields (backend, board socket, codec), closes both."""
+    from continuum_wrench.actuation.can_backend import CanBackend, can_message
     from continuum_wrench.actuation.messages import DeviceInfo
     from continuum_wrench.actuation.socketpair_bus import encode_frame
 
+    host, board = socket_pair()
+    codec = CanCodec(3)
+    b = CanBackend(INTERFACE, str(host.detach()))
     for m in (DeviceHeartbeat(0, 1, 0), DeviceInfo(1, 1.0, 2048)):
         for f in codec.encode(m):
             board.send(encode_frame(can_message(f)))
+    await b.open()
+    try:
+        yield b, board, codec
+    finally:
+        await b.close()
+        board.close()
 
 
 def test_a_sample_whose_frames_arrive_apart_is_assembled_once_whole():
     """The drain that finds a sample's group incomplete waits a bounded time for the rest;
     a frame that never comes leaves nothing queued, and the next whole sample is read."""
-    from continuum_wrench.actuation.can_backend import CanBackend, can_message
+    from continuum_wrench.actuation.can_backend import can_message
     from continuum_wrench.actuation.socketpair_bus import encode_frame
 
     async def run() -> list[LoadCellSample]:
-        host, board = socket_pair()
-        codec = CanCodec(3)
-        b = CanBackend(INTERFACE, str(host.detach()))
-        _board_traffic_start(codec, board)
-        await b.open()
-        try:
+        async with _opened_backend() as (b, board, codec):
             got = []
             a = codec.encode(LoadCellSample(5, tuple(range(9)), (0,) * 9))
             c = codec.encode(LoadCellSample(7, (9,) * 9, (1,) * 9))
@@ -186,9 +194,6 @@ def test_a_sample_whose_frames_arrive_apart_is_assembled_once_whole():
             got.append(await b.read_sample(timeout_s=5.0))
             assert b.decoder.stats.incomplete == 1 and not b.decoder.group_pending
             return got
-        finally:
-            await b.close()
-            board.close()
 
     (s,) = asyncio.run(run())
     assert s.seq == 7 and s.counts.tolist() == [9] * 9 and s.lost == 0
@@ -198,16 +203,11 @@ def test_a_bundle_split_by_the_drain_limit_is_read_without_another_datagram():
     """A drain stops at DRAIN_MAX_FRAMES; a bundle it split keeps its rest in the bus, where
     the descriptor does not show it: the backend reads it without waiting for the board's
     next datagram."""
-    from continuum_wrench.actuation.can_backend import DRAIN_MAX_FRAMES, CanBackend, can_message
+    from continuum_wrench.actuation.can_backend import DRAIN_MAX_FRAMES, can_message
     from continuum_wrench.actuation.socketpair_bus import encode_frame
 
     async def run() -> list[int]:
-        host, board = socket_pair()
-        codec = CanCodec(3)
-        b = CanBackend(INTERFACE, str(host.detach()))
-        _board_traffic_start(codec, board)
-        await b.open()
-        try:
+        async with _opened_backend() as (b, board, codec):
             frames = []
             n = 86  # 258 sample frames and 8 heartbeats: past one drain's limit
             for k in range(n):
@@ -225,9 +225,6 @@ def test_a_bundle_split_by_the_drain_limit_is_read_without_another_datagram():
             for _ in range(n):  # no datagram follows: each must come from what was sent
                 got.append((await b.read_sample(timeout_s=2.0)).seq)
             return got
-        finally:
-            await b.close()
-            board.close()
 
     got = asyncio.run(run())
     assert got == list(range(len(got)))
