@@ -48,8 +48,9 @@ def _check_ci(stats: dict) -> None:
 @pytest.mark.slow
 def test_quick_study_keeps_the_json_contract(tmp_path, capsys):
     out = tmp_path / "fid"
+    # the truths in two processes (the parallel path, and half the wall time of one)
     rc = main(["study", "fidelity", "--quick", "--no-first-order", "--out", str(out), "--json",
-               "--quiet"])  # fmt: skip
+               "--quiet", "--jobs", "2"])  # fmt: skip
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert set(TRUTHS) == TRUTH_NAMES and set(ESTIMATORS) == {"paper", "twist"}
