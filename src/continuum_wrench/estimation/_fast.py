@@ -9,6 +9,11 @@ gravity path) is a test.
 The assembled system is A^T, rhs = grad E - J_nq^T tau and -J_nq^T (2n rows), where
 A^T = [J_nv^T / l, J_nw^T] is J_nx^T with its force columns scaled by the robot's length l.
 
+The forward statics of one configuration on floats (:func:`forward_one`,
+:func:`forces_one`: a simulated plant's re-solve) and the configuration of one set of
+actuator positions (:func:`configuration_one`: the live estimator at each new set) run the
+same kernel.
+
 Condition number: kappa_1(A^T) = ||A^T||_1 ||(A^T)^+||_1, exact, from the inverse (n = 3)
 or the pseudo-inverse (n != 3); the same definition on both paths.
 """
@@ -25,7 +30,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 from scipy.linalg import lapack
 
-from continuum_wrench.errors import NonFiniteError
+from continuum_wrench.errors import ConvergenceError, NonFiniteError
 from continuum_wrench.estimation import segment_kernel as _k
 from continuum_wrench.estimation.kinematics import Array, Params
 from continuum_wrench.estimation.segment_kernel import THETA_0
@@ -269,8 +274,9 @@ class Forward(NamedTuple):
 def configuration_one(model: _Model, k: Consts, q: list[float]) -> list[float]:
     """psi (2n floats) from the actuator positions q (3n floats): the inverse of eq. (10)
     per segment (:func:`continuum_wrench.estimation.segment_kernel.local_bend`, then the
-    inverse of the correction), what ``RobotModel.configuration`` does on arrays, the same
-    operations. Non-finite q raises NonFiniteError; psi outside the bend limits raises
+    inverse of the correction), the kernel ``RobotModel.configuration`` runs on arrays
+    (equal within rounding: math.atan2 and numpy's arctan2 can differ in the last bit; a
+    test). Non-finite q raises NonFiniteError; psi outside the bend limits raises
     OutOfRangeError (through ``model.check_psi``)."""
     if not math.isfinite(sum(q)):
         i = next(i for i, x in enumerate(q) if not math.isfinite(x))
@@ -349,5 +355,5 @@ def forces_one(k: Consts, fw: Forward, wrench: list[float]) -> list[float]:
     lwork, liwork = _GELSD[n]
     x, _, _, info = _dgelsd(a, b, lwork, liwork, 1e-15)
     if info:
-        raise NonFiniteError(f"the forward statics did not converge (dgelsd info {info})")
+        raise ConvergenceError(f"eq. (13): the SVD of J_nq^T did not converge (dgelsd info {info})")
     return x[:, 0].tolist()

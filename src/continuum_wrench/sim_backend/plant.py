@@ -367,8 +367,9 @@ class RobotPlant(RunTimeLoads):
         actuator positions q.
 
         ``RobotModel.positions_statics`` on Python floats (the kernel of ``estimation``: the
-        same math as ``configuration`` and ``statics_terms`` on arrays, 20x cheaper on a
-        3-segment robot; tests/sim_plant compares them).
+        same math as ``configuration`` and ``statics_terms`` on arrays, equal within
+        rounding, tests/sim_plant; about 250 us a solve against 1.6-3 ms for the array code
+        on 3-element arrays).
         """
         robot = self.robot
         terms = robot.positions_statics(q)  # psi validated: within the bend limits
