@@ -304,23 +304,17 @@ def inverse_effective_bend(f: Num, kappa: Num, theta_c: Num, smooth: bool = Fals
     bent side, 0 for f >= 0 (straight, or inside the dead band). The smooth shape is
     inverted by Newton's method (strictly increasing, slope >= kappa / 2). A float ``f``
     takes float ``kappa`` and ``theta_c``."""
-    if isinstance(f, float):
+    scalar = isinstance(f, float)
+    if scalar:
         eps = (f - theta_c) / kappa if f < 0.0 else 0.0
-        if smooth:
-            for _ in range(50):
-                g, dg = effective_bend(eps, kappa, theta_c, True)
-                step = (g - f) / dg
-                eps = eps - step
-                if abs(step) < 1e-15:
-                    break
-        return eps
-    eps = np.where(f < 0.0, (f - theta_c) / kappa, 0.0)
+    else:
+        eps = np.where(f < 0.0, (f - theta_c) / kappa, 0.0)
     if smooth:
         for _ in range(50):
             g, dg = effective_bend(eps, kappa, theta_c, True)
             step = (g - f) / dg
             eps = eps - step
-            if np.all(np.abs(step) < 1e-15):
+            if (abs(step) < 1e-15) if scalar else np.all(np.abs(step) < 1e-15):
                 break
     return eps
 
